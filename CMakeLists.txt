@@ -39,6 +39,8 @@ configure_file(include/mlid/version.h.in
                "${PROJECT_BINARY_DIR}/include/mlid/version.h" @ONLY)
 
 add_library(mlid
+  src/aerodb/gridded_table.cc
+  src/aircraft/derivative_set.cc
   src/autodiff_model.cc
   src/case_file.cc
   src/error.cc

@@ -12,6 +12,7 @@ set(MLID_TESTS
   expression_test
   filter_error_test
   gauss_newton_test
+  gridded_table_test
   integrator_test
   kalman_test
   manoeuvre_test
