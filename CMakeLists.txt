@@ -40,6 +40,7 @@ configure_file(include/mlid/version.h.in
 
 add_library(mlid
   src/aerodb/gridded_table.cc
+  src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/autodiff_model.cc
   src/case_file.cc

@@ -8,6 +8,7 @@ set(MLID_TESTS
   autodiff_model_test
   case_file_test
   cli_test
+  control_system_test
   csv_reader_test
   expression_test
   filter_error_test
