@@ -47,6 +47,7 @@ add_library(mlid
   src/error.cc
   src/estimation.cc
   src/expression.cc
+  src/extended_kalman.cc
   src/filter_error.cc
   src/gauss_newton.cc
   src/integrator.cc

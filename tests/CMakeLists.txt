@@ -11,6 +11,7 @@ set(MLID_TESTS
   control_system_test
   csv_reader_test
   expression_test
+  extended_kalman_test
   filter_error_test
   gauss_newton_test
   gridded_table_test
