@@ -138,6 +138,8 @@ class CaseReader {
     return out;
   }
 
+  void ReadFilterErrorOptions(const toml::value& options, FilterErrorOptions* fe) const;
+  void ReadProcessNoise(const toml::value* section, CaseDefinition* def) const;
   void ReadOptions(const toml::value& options, int num_outputs,
                    const std::vector<std::string>& output_names, CaseDefinition* def);
   void ReadParameters(const toml::value& section, const toml::value* priors, CaseDefinition* def);
@@ -148,6 +150,144 @@ class CaseReader {
   bool central_differences_ = false;
   double central_difference_step_ = 1e-6;
 };
+
+// The keys [options] shares with output error go to both option sets; those of the
+// filter alone only here. Ranges are checked by FilterErrorOptions::IsValid.
+void CaseReader::ReadFilterErrorOptions(const toml::value& o, FilterErrorOptions* fe) const {
+  if (auto* v = Find(o, "integrator")) {
+    fe->integrator.method =
+        Choice<IntegratorOptions::Method>(*v, "options.integrator",
+                                          {{"rk4", IntegratorOptions::Method::kRungeKutta4},
+                                           {"heun", IntegratorOptions::Method::kHeun},
+                                           {"euler", IntegratorOptions::Method::kEuler}});
+  }
+  if (auto* v = Find(o, "substeps")) fe->integrator.substeps = Integer(*v, "options.substeps");
+  if (auto* v = Find(o, "input_interpolation")) {
+    fe->integrator.input_interpolation = Choice<IntegratorOptions::InputInterpolation>(
+        *v, "options.input_interpolation",
+        {{"linear", IntegratorOptions::InputInterpolation::kLinear},
+         {"zero-order-hold", IntegratorOptions::InputInterpolation::kZeroOrderHold}});
+  }
+  if (auto* v = Find(o, "max_iterations"))
+    fe->max_iterations = Integer(*v, "options.max_iterations");
+  if (auto* v = Find(o, "max_step_halvings"))
+    fe->max_step_halvings = Integer(*v, "options.max_step_halvings");
+  if (auto* v = Find(o, "noise_determinant_tolerance"))
+    fe->noise_determinant_tolerance = Number(*v, "options.noise_determinant_tolerance");
+  if (auto* v = Find(o, "rank_threshold"))
+    fe->rank_threshold = Number(*v, "options.rank_threshold");
+  if (auto* v = Find(o, "correlation_warning"))
+    fe->correlation_warning = Number(*v, "options.correlation_warning");
+  if (auto* v = Find(o, "fit_max_lag")) fe->fit_max_lag = Integer(*v, "options.fit_max_lag");
+  if (auto* v = Find(o, "sensitivities")) {
+    fe->sensitivities = Choice<FilterErrorOptions::Sensitivities>(
+        *v, "options.sensitivities",
+        {{"exact", FilterErrorOptions::Sensitivities::kExact},
+         {"forward-difference", FilterErrorOptions::Sensitivities::kForwardDifference}});
+  }
+  if (auto* v = Find(o, "sensitivity_step"))
+    fe->sensitivity_step = Number(*v, "options.sensitivity_step");
+  if (auto* v = Find(o, "linearization")) {
+    fe->linearization = Choice<FilterErrorOptions::Linearization>(
+        *v, "options.linearization",
+        {{"central-difference", FilterErrorOptions::Linearization::kCentralDifference},
+         {"exact", FilterErrorOptions::Linearization::kExact}});
+  }
+  if (auto* v = Find(o, "linearization_step"))
+    fe->linearization_step = Number(*v, "options.linearization_step");
+  if (auto* v = Find(o, "gain_derivative")) {
+    fe->gain_derivative = Choice<FilterErrorOptions::GainDerivative>(
+        *v, "options.gain_derivative",
+        {{"riccati", FilterErrorOptions::GainDerivative::kRiccati},
+         {"central-difference", FilterErrorOptions::GainDerivative::kCentralDifference}});
+  }
+  if (auto* v = Find(o, "gain_derivative_step"))
+    fe->gain_derivative_step = Number(*v, "options.gain_derivative_step");
+  if (auto* v = Find(o, "compensation_start_iteration"))
+    fe->compensation_start_iteration = Integer(*v, "options.compensation_start_iteration");
+  if (auto* v = Find(o, "constrain_gain")) fe->constrain_gain = Bool(*v, "options.constrain_gain");
+  if (auto* v = Find(o, "covariance_point")) {
+    fe->covariance_point = Choice<FilterErrorOptions::CovariancePoint>(
+        *v, "options.covariance_point",
+        {{"solution", FilterErrorOptions::CovariancePoint::kSolution},
+         {"last-step", FilterErrorOptions::CovariancePoint::kLastStep}});
+  }
+  std::string error;
+  if (!fe->IsValid(&error)) {
+    std::string key;
+    for (const auto& kv : o.as_table()) {
+      if (error.find(kv.first) != std::string::npos && kv.first.size() > key.size()) {
+        key = kv.first;
+      }
+    }
+    FailAt(o, key, "[options]: " + error);
+  }
+}
+
+// One f_ii per state: a bare number is a free start value (SCIDNT option 5), a table
+// may hold it (`free = false`, option 6: given, in the filter, not identified) and
+// bound it. States not listed have f_ii = 0, fixed.
+void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* def) const {
+  const ModelSignature& sig = def->model.model->signature();
+  const int nx = sig.num_states();
+  std::vector<Parameter> f(nx);
+  for (int i = 0; i < nx; ++i) {
+    const std::string n = std::to_string(i + 1);
+    f[i].name = nx < 10 ? "f" + n + n : "f" + n + "_" + n;
+    if (def->parameters.Find(f[i].name) >= 0) {
+      Fail(section != nullptr ? *section : toml::value(),
+           "[process_noise]: the model has a parameter named '" + f[i].name +
+               "', the name of the process-noise element of state '" + sig.states[i] +
+               "'; rename the parameter");
+    }
+    f[i].value = 0.0;
+    f[i].free = false;
+    f[i].lower = 0.0;
+  }
+  if (section != nullptr) {
+    if (!section->is_table()) Fail(*section, "[process_noise] must be a table state = f_ii");
+    for (const auto& kv : section->as_table()) {
+      const int i = IndexOf(sig.states, kv.first);
+      if (i < 0) {
+        std::string known;
+        for (const std::string& s : sig.states) known += (known.empty() ? "" : ", ") + s;
+        Fail(kv.second,
+             "[process_noise]: '" + kv.first + "' is not a state of the model (" + known + ")");
+      }
+      const std::string what = "process_noise." + kv.first;
+      Parameter& p = f[i];
+      p.free = true;
+      if (kv.second.is_table()) {
+        AllowKeys(kv.second, {"value", "free", "lower", "upper"}, "[process_noise] " + kv.first);
+        if (!Find(kv.second, "value")) Fail(kv.second, what + " needs value = f_ii");
+        p.value = Number(kv.second.at("value"), what + ".value");
+        if (auto* v = Find(kv.second, "free")) p.free = Bool(*v, what + ".free");
+        if (auto* v = Find(kv.second, "lower")) {
+          p.lower = Number(*v, what + ".lower");
+          if (p.lower < 0.0) Fail(*v, what + ".lower must be >= 0 (F enters as F F^T)");
+        }
+        if (auto* v = Find(kv.second, "upper")) p.upper = Number(*v, what + ".upper", true);
+      } else {
+        p.value = Number(kv.second, what);
+      }
+      const toml::value& at = kv.second.is_table() ? kv.second.at("value") : kv.second;
+      if (p.value < 0.0) {
+        Fail(at, what + " = " + std::to_string(p.value) +
+                     " is negative; f_ii is a standard deviation density [state unit/sqrt(s)], "
+                     ">= 0");
+      }
+      if (!(p.lower <= p.value && p.value <= p.upper)) {
+        Fail(at, what + ": value " + std::to_string(p.value) + " lies outside [" +
+                     std::to_string(p.lower) + ", " + std::to_string(p.upper) + "]");
+      }
+    }
+  }
+  try {
+    def->process_noise = ParameterSet(f);
+  } catch (const InputError& e) {
+    throw InputError(source_ + ": " + e.what());
+  }
+}
 
 void CaseReader::ReadOptions(const toml::value& o, int ny,
                              const std::vector<std::string>& output_names, CaseDefinition* def) {
@@ -176,8 +316,42 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
              "start_search_evaluations",
              "start_search_box",
              "sensitivities",
-             "sensitivity_step"},
+             "sensitivity_step",
+             "linearization",
+             "linearization_step",
+             "gain_derivative",
+             "gain_derivative_step",
+             "compensation_start_iteration",
+             "constrain_gain",
+             "covariance_point"},
             "[options]");
+  // Keys of the other method are refused, not ignored.
+  const bool filter_error = def->method == EstimationMethod::kFilterError;
+  const std::vector<const char*> output_error_only = {"noise",
+                                                      "noise_std",
+                                                      "noise_covariance",
+                                                      "optimizer",
+                                                      "levenberg_marquardt_fallback",
+                                                      "relative_cost_tolerance",
+                                                      "newton_decrement_tolerance",
+                                                      "step_tolerance",
+                                                      "coloured_residual_correction",
+                                                      "start_search",
+                                                      "start_search_evaluations",
+                                                      "start_search_box"};
+  const std::vector<const char*> filter_error_only = {
+      "linearization",        "linearization_step",           "gain_derivative",
+      "gain_derivative_step", "compensation_start_iteration", "constrain_gain",
+      "covariance_point"};
+  for (const char* key : filter_error ? output_error_only : filter_error_only) {
+    if (Find(o, key)) {
+      FailAt(o, key,
+             std::string("options.") + key + " applies to method = \"" +
+                 (filter_error ? "output-error" : "filter-error") + "\", not to this \"" +
+                 ToString(def->method) + "\" case");
+    }
+  }
+  if (filter_error) ReadFilterErrorOptions(o, &def->filter_error_options);
   OutputErrorOptions& opt = def->options;
   if (auto* v = Find(o, "noise")) {
     opt.noise =
@@ -686,7 +860,8 @@ void CaseReader::ReadRecord(const toml::value& entry, int index, CaseDefinition*
 }
 
 CaseDefinition CaseReader::Read(const toml::value& root) {
-  AllowKeys(root, {"case", "options", "parameters", "priors", "records"}, "the case file");
+  AllowKeys(root, {"case", "options", "parameters", "priors", "process_noise", "records"},
+            "the case file");
   CaseDefinition def;
   def.path = source_;
   if (!Find(root, "case")) Fail(root, "the case file needs a [case] table with model = \"...\"");
@@ -694,7 +869,11 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   AllowKeys(c, {"name", "model", "method"}, "[case]");
   if (auto* v = Find(c, "name")) def.name = String(*v, "case.name");
   if (auto* v = Find(c, "method")) {
-    Choice<int>(*v, "case.method", {{"output-error", 0}});
+    def.method = Choice<EstimationMethod>(*v, "case.method",
+                                          {{"output-error", EstimationMethod::kOutputError},
+                                           {"filter-error", EstimationMethod::kFilterError},
+                                           {"output_error", EstimationMethod::kOutputError},
+                                           {"filter_error", EstimationMethod::kFilterError}});
   }
   if (!Find(c, "model")) Fail(c, "[case] needs model = \"model.toml\"");
   def.model_path = ResolvePath(c.at("model"), "case.model");
@@ -704,12 +883,53 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   if (auto* v = Find(root, "options")) ReadOptions(*v, sig.num_outputs(), sig.outputs, &def);
   ReadParameters(Find(root, "parameters") ? root.at("parameters") : toml::value(),
                  Find(root, "priors"), &def);
+  const bool filter_error = def.method == EstimationMethod::kFilterError;
+  if (filter_error) {
+    ReadProcessNoise(Find(root, "process_noise"), &def);
+    // The filter-error likelihood has no prior term.
+    if (auto* v = Find(root, "priors")) {
+      Fail(*v,
+           "[[priors]] apply to method = \"output-error\"; the filter-error estimator "
+           "takes no priors");
+    }
+    if (!def.parameters.priors().empty()) {
+      const std::string name = def.parameters.priors().front().names.front();
+      const toml::value* p = Find(root, "parameters");
+      const toml::value* entry = p != nullptr ? Find(*p, name) : nullptr;
+      if (entry != nullptr && Find(*entry, "prior")) {
+        Fail(entry->at("prior"),
+             "parameters." + name + ".prior: the filter-error estimator takes no priors");
+      }
+      FailAt(c, "model",
+             "the model file " + def.model_path + " puts a prior on '" + name +
+                 "': the filter-error estimator takes no priors");
+    }
+  } else if (auto* v = Find(root, "process_noise")) {
+    Fail(*v,
+         "[process_noise] applies to method = \"filter-error\"; this case is "
+         "\"output-error\" ([case] method)");
+  }
   if (!Find(root, "records") || !root.at("records").is_array() ||
       root.at("records").as_array().empty()) {
     Fail(root, "the case file needs at least one [[records]] entry");
   }
   const toml::array& records = root.at("records").as_array();
-  for (size_t i = 0; i < records.size(); ++i) ReadRecord(records[i], static_cast<int>(i), &def);
+  for (size_t i = 0; i < records.size(); ++i) {
+    const size_t first = def.segments.size();
+    ReadRecord(records[i], static_cast<int>(i), &def);
+    if (!filter_error) continue;
+    // The filter-error estimator holds initial states fixed.
+    for (size_t s = first; s < def.segments.size(); ++s) {
+      for (size_t k = 0; k < def.segments[s].initial_state_free.size(); ++k) {
+        if (def.segments[s].initial_state_free[k]) {
+          FailAt(records[i], "estimate_initial_state",
+                 "[[records]] #" + std::to_string(i + 1) + ": initial state '" + sig.states[k] +
+                     "' is free (estimate_initial_state here or free = true in the model "
+                     "file); the filter-error estimator holds initial states fixed");
+        }
+      }
+    }
+  }
   def.estimation_model = central_differences_
                              ? WithCentralDifferences(def.model.model, central_difference_step_)
                              : def.model.model;
@@ -732,6 +952,16 @@ std::string TomlMessage(const toml::exception& error, const std::string& source)
 }
 
 }  // namespace
+
+const char* ToString(EstimationMethod method) {
+  switch (method) {
+    case EstimationMethod::kFilterError:
+      return "filter-error";
+    case EstimationMethod::kOutputError:
+      break;
+  }
+  return "output-error";
+}
 
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory) {

@@ -79,43 +79,43 @@ json Options(const OutputErrorOptions& o) {
   return j;
 }
 
-}  // namespace
-
-std::string Sha256OfFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw InputError("cannot read '" + path + "' to hash it");
-  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
-  if (ctx == nullptr || EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr) != 1) {
-    if (ctx) EVP_MD_CTX_free(ctx);
-    throw InputError("SHA-256 is not available");
-  }
-  char buffer[1 << 16];
-  while (in) {
-    in.read(buffer, sizeof(buffer));
-    if (in.gcount() > 0) EVP_DigestUpdate(ctx, buffer, static_cast<size_t>(in.gcount()));
-  }
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int length = 0;
-  EVP_DigestFinal_ex(ctx, digest, &length);
-  EVP_MD_CTX_free(ctx);
-  std::ostringstream hex;
-  for (unsigned int i = 0; i < length; ++i) {
-    hex << std::hex << std::setw(2) << std::setfill('0') << static_cast<int>(digest[i]);
-  }
-  return hex.str();
+const char* ToText(FilterErrorOptions::Linearization l) {
+  return l == FilterErrorOptions::Linearization::kExact ? "exact" : "central-difference";
+}
+const char* ToText(FilterErrorOptions::GainDerivative g) {
+  return g == FilterErrorOptions::GainDerivative::kRiccati ? "riccati" : "central-difference";
+}
+const char* ToText(FilterErrorOptions::CovariancePoint c) {
+  return c == FilterErrorOptions::CovariancePoint::kSolution ? "solution" : "last-step";
 }
 
-std::string UtcTimestamp() {
-  const std::time_t now = std::time(nullptr);
-  std::tm utc{};
-  gmtime_r(&now, &utc);
-  char buffer[32];
-  std::strftime(buffer, sizeof(buffer), "%Y-%m-%dT%H:%M:%SZ", &utc);
-  return buffer;
+json Options(const FilterErrorOptions& o) {
+  json j;
+  j["filter"] = "steady-state";
+  j["integrator"] = ToString(o.integrator.method);
+  j["substeps"] = o.integrator.substeps;
+  j["input_interpolation"] = ToString(o.integrator.input_interpolation);
+  j["linearization"] = ToText(o.linearization);
+  j["linearization_step"] = o.linearization_step;
+  j["gain_derivative"] = ToText(o.gain_derivative);
+  j["gain_derivative_step"] = o.gain_derivative_step;
+  j["sensitivities"] =
+      o.sensitivities == FilterErrorOptions::Sensitivities::kExact ? "exact" : "forward-difference";
+  j["sensitivity_step"] = o.sensitivity_step;
+  j["max_iterations"] = o.max_iterations;
+  j["noise_determinant_tolerance"] = o.noise_determinant_tolerance;
+  j["max_step_halvings"] = o.max_step_halvings;
+  j["compensation_start_iteration"] = o.compensation_start_iteration;
+  j["constrain_gain"] = o.constrain_gain;
+  j["covariance_point"] = ToText(o.covariance_point);
+  j["rank_threshold"] = o.rank_threshold;
+  j["correlation_warning"] = o.correlation_warning;
+  j["fit_max_lag"] = o.fit_max_lag;
+  return j;
 }
 
-std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& options,
-                          const Provenance& provenance) {
+// Everything but the options, which differ by method.
+json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
   json j;
   j["schema"] = "mlid-result/1";
   j["method"] = s.method;
@@ -169,7 +169,6 @@ std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& 
   j["num_samples"] = s.num_samples;
   j["warnings"] = s.warnings;
   j["wall_time_s"] = s.wall_time_s;
-  j["options"] = Options(options);
   json p;
   p["mlid_version"] = MLID_VERSION_STRING;
   p["command"] = provenance.command;
@@ -182,19 +181,10 @@ std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& 
   p["timestamp_utc"] = provenance.timestamp_utc;
   p["jacobian_method"] = provenance.jacobian_method;
   j["provenance"] = p;
-  // 17 significant digits: nlohmann writes doubles round-trippable by default.
-  return j.dump(2) + "\n";
+  return j;
 }
 
-void WriteResultJson(const std::string& path, const EstimationSummary& summary,
-                     const OutputErrorOptions& options, const Provenance& provenance) {
-  std::ofstream out(path);
-  if (!out) throw InputError("cannot write result file '" + path + "'");
-  out << SummaryToJson(summary, options, provenance);
-  if (!out) throw InputError("error while writing result file '" + path + "'");
-}
-
-std::vector<std::pair<std::string, double>> ReadResultParameters(const std::string& path) {
+json ReadJson(const std::string& path) {
   std::ifstream in(path);
   if (!in) throw InputError("cannot open result file '" + path + "'");
   json j;
@@ -206,24 +196,174 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
   if (!j.is_object() || !j.contains("parameters") || !j["parameters"].is_array()) {
     throw InputError(path + ": no \"parameters\" list (is this an mlid result file?)");
   }
+  return j;
+}
+
+std::vector<std::pair<std::string, double>> NamedValues(const json& list, const std::string& path,
+                                                        const char* list_name,
+                                                        const char* name_key) {
   std::vector<std::pair<std::string, double>> out;
-  for (const json& p : j["parameters"]) {
-    if (!p.is_object() || !p.contains("name") || !p["name"].is_string() || !p.contains("value") ||
-        !p["value"].is_number()) {
-      throw InputError(path + ": a \"parameters\" entry lacks a string name or numeric value");
+  for (const json& p : list) {
+    if (!p.is_object() || !p.contains(name_key) || !p[name_key].is_string() ||
+        !p.contains("value") || !p["value"].is_number()) {
+      throw InputError(path + ": a \"" + list_name + "\" entry lacks a string " + name_key +
+                       " or numeric value");
     }
-    out.emplace_back(p["name"].get<std::string>(), p["value"].get<double>());
+    out.emplace_back(p[name_key].get<std::string>(), p["value"].get<double>());
   }
   return out;
+}
+
+}  // namespace
+
+std::string Sha256OfFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw InputError("cannot read '" + path + "' to hash it");
+  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
+  if (ctx == nullptr || EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr) != 1) {
+    if (ctx) EVP_MD_CTX_free(ctx);
+    throw InputError("SHA-256 is not available");
+  }
+  char buffer[1 << 16];
+  while (in) {
+    in.read(buffer, sizeof(buffer));
+    if (in.gcount() > 0) EVP_DigestUpdate(ctx, buffer, static_cast<size_t>(in.gcount()));
+  }
+  unsigned char digest[EVP_MAX_MD_SIZE];
+  unsigned int length = 0;
+  EVP_DigestFinal_ex(ctx, digest, &length);
+  EVP_MD_CTX_free(ctx);
+  std::ostringstream hex;
+  for (unsigned int i = 0; i < length; ++i) {
+    hex << std::hex << std::setw(2) << std::setfill('0') << static_cast<int>(digest[i]);
+  }
+  return hex.str();
+}
+
+std::string UtcTimestamp() {
+  const std::time_t now = std::time(nullptr);
+  std::tm utc{};
+  gmtime_r(&now, &utc);
+  char buffer[32];
+  std::strftime(buffer, sizeof(buffer), "%Y-%m-%dT%H:%M:%SZ", &utc);
+  return buffer;
+}
+
+std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& options,
+                          const Provenance& provenance) {
+  json j = SummaryBody(s, provenance);
+  j["options"] = Options(options);
+  // 17 significant digits: nlohmann writes doubles round-trippable by default.
+  return j.dump(2) + "\n";
+}
+
+std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& options,
+                          const std::vector<std::string>& states, const Provenance& provenance) {
+  const size_t nx = states.size();
+  if (s.parameters.size() < nx) {
+    throw InputError("result JSON: the summary has " + std::to_string(s.parameters.size()) +
+                     " parameters, fewer than the " + std::to_string(nx) +
+                     " process-noise elements");
+  }
+  json j = SummaryBody(s, provenance);
+  const size_t np = s.parameters.size() - nx;
+  json parameters = json::array(), process_noise = json::array();
+  for (size_t i = 0; i < s.parameters.size(); ++i) {
+    json e = Estimate(s.parameters[i]);
+    if (i < np) {
+      parameters.push_back(e);
+    } else {
+      json f;
+      f["state"] = states[i - np];
+      for (auto it = e.begin(); it != e.end(); ++it) f[it.key()] = it.value();
+      process_noise.push_back(f);
+    }
+  }
+  j["parameters"] = parameters;
+  j["process_noise"] = process_noise;
+  j["options"] = Options(options);
+  return j.dump(2) + "\n";
+}
+
+void WriteResultJson(const std::string& path, const EstimationSummary& summary,
+                     const OutputErrorOptions& options, const Provenance& provenance) {
+  std::ofstream out(path);
+  if (!out) throw InputError("cannot write result file '" + path + "'");
+  out << SummaryToJson(summary, options, provenance);
+  if (!out) throw InputError("error while writing result file '" + path + "'");
+}
+
+void WriteResultJson(const std::string& path, const EstimationSummary& summary,
+                     const FilterErrorOptions& options, const std::vector<std::string>& states,
+                     const Provenance& provenance) {
+  const std::string text = SummaryToJson(summary, options, states, provenance);
+  std::ofstream out(path);
+  if (!out) throw InputError("cannot write result file '" + path + "'");
+  out << text;
+  if (!out) throw InputError("error while writing result file '" + path + "'");
+}
+
+std::vector<std::pair<std::string, double>> ReadResultParameters(const std::string& path) {
+  return NamedValues(ReadJson(path)["parameters"], path, "parameters", "name");
+}
+
+ResultFile ReadResultFile(const std::string& path) {
+  const json j = ReadJson(path);
+  ResultFile r;
+  if (j.contains("method") && j["method"].is_string()) r.method = j["method"].get<std::string>();
+  r.parameters = NamedValues(j["parameters"], path, "parameters", "name");
+  if (j.contains("process_noise")) {
+    if (!j["process_noise"].is_array())
+      throw InputError(path + ": \"process_noise\" must be a list");
+    r.process_noise = NamedValues(j["process_noise"], path, "process_noise", "state");
+  }
+  if (j.contains("outputs") && j.contains("noise_covariance")) {
+    const json& names = j["outputs"];
+    const json& rows = j["noise_covariance"];
+    if (!names.is_array() || !rows.is_array()) {
+      throw InputError(path + ": \"outputs\" and \"noise_covariance\" must be lists");
+    }
+    for (const json& n : names) {
+      if (!n.is_string()) throw InputError(path + ": \"outputs\" must hold strings");
+      r.outputs.push_back(n.get<std::string>());
+    }
+    const int ny = static_cast<int>(r.outputs.size());
+    if (!rows.empty()) {
+      if (static_cast<int>(rows.size()) != ny) {
+        throw InputError(path + ": \"noise_covariance\" has " + std::to_string(rows.size()) +
+                         " rows for " + std::to_string(ny) + " outputs");
+      }
+      r.noise_covariance.resize(ny, ny);
+      for (int a = 0; a < ny; ++a) {
+        if (!rows[a].is_array() || static_cast<int>(rows[a].size()) != ny) {
+          throw InputError(path + ": \"noise_covariance\" row " + std::to_string(a + 1) +
+                           " must hold " + std::to_string(ny) + " numbers");
+        }
+        for (int b = 0; b < ny; ++b) {
+          if (!rows[a][b].is_number()) {
+            throw InputError(path + ": \"noise_covariance\" row " + std::to_string(a + 1) +
+                             " holds a non-number (null: not estimated)");
+          }
+          r.noise_covariance(a, b) = rows[a][b].get<double>();
+        }
+      }
+    }
+  }
+  return r;
 }
 
 void WriteTimeHistoriesCsv(const std::string& path, const EstimationSummary& summary,
                            const std::vector<Segment>& segments) {
   std::ofstream out(path);
   if (!out) throw InputError("cannot write time histories to '" + path + "'");
+  // A filter's model outputs are its one-step predictions, and the residuals its
+  // innovations.
+  const bool filter = summary.method == "filter error";
+  const char* model = filter ? " predicted," : " model,";
+  const char* residual = filter ? " innovation" : " residual";
   out << "segment,time [s]";
   for (const std::string& name : summary.output_names) {
-    out << "," << name << " measured," << name << " model," << name << " residual";
+    out << "," << name << " measured," << name << model << name << residual;
   }
   out << "\n";
   char buffer[40];

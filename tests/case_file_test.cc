@@ -743,5 +743,179 @@ TEST(CaseFileErrors, CannotOpenTheCaseFile) {
   EXPECT_NE(message.find(dir + "/absent.toml"), std::string::npos) << message;
 }
 
+// ---------------------------------------------------------------------------------
+// method = "filter-error": process noise and the filter's options.
+
+const std::string kFilterHead = R"([case]
+name = "filter case"
+model = "model.toml"
+method = "filter-error"
+)";
+
+// The tiny model frees q(0); the filter-error estimator holds initial states fixed.
+const std::string kFixedRecord = R"(
+[[records]]
+file = "record.csv"
+estimate_initial_state = false
+)";
+
+TEST(CaseFileFilterError, ProcessNoiseFreeGivenAndAbsent) {
+  const std::string text = kFilterHead + R"(
+[process_noise]
+alpha = 0.02                                          # identified (SCIDNT option 5)
+q = { value = 0.5, free = false, upper = 2.0 }        # given, in the filter (option 6)
+)" + kFixedRecord;
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  EXPECT_EQ(c.method, EstimationMethod::kFilterError);
+  EXPECT_STREQ(ToString(c.method), "filter-error");
+  ASSERT_EQ(c.process_noise.size(), 2);
+  EXPECT_EQ(c.process_noise[0].name, "f11");
+  EXPECT_EQ(c.process_noise[0].value, 0.02);
+  EXPECT_TRUE(c.process_noise[0].free);
+  EXPECT_EQ(c.process_noise[0].lower, 0.0);
+  EXPECT_TRUE(std::isinf(c.process_noise[0].upper));
+  EXPECT_EQ(c.process_noise[1].name, "f22");
+  EXPECT_EQ(c.process_noise[1].value, 0.5);
+  EXPECT_FALSE(c.process_noise[1].free);
+  EXPECT_EQ(c.process_noise[1].upper, 2.0);
+  EXPECT_EQ(c.segments[0].initial_state_free, (std::vector<bool>{false, false}));
+  // The filter options keep the FVSysID defaults when not given.
+  const FilterErrorOptions defaults;
+  EXPECT_EQ(c.filter_error_options.max_iterations, defaults.max_iterations);
+  EXPECT_EQ(c.filter_error_options.sensitivity_step, defaults.sensitivity_step);
+  EXPECT_EQ(c.filter_error_options.compensation_start_iteration, 3);
+
+  // A state not listed has f_ii = 0, held.
+  const CaseFiles g = WriteCase(kFilterHead + "\n[process_noise]\nq = 0.1\n" + kFixedRecord);
+  const CaseDefinition d = LoadCaseFile(g.case_file);
+  ASSERT_EQ(d.process_noise.size(), 2);
+  EXPECT_EQ(d.process_noise[0].value, 0.0);
+  EXPECT_FALSE(d.process_noise[0].free);
+  EXPECT_EQ(d.process_noise[1].value, 0.1);
+  EXPECT_TRUE(d.process_noise[1].free);
+}
+
+TEST(CaseFileFilterError, EveryFilterOptionMapsToItsField) {
+  const std::string text = kFilterHead + R"(
+[options]
+integrator = "heun"
+substeps = 2
+input_interpolation = "zero-order-hold"
+max_iterations = 21
+max_step_halvings = 7
+noise_determinant_tolerance = 2e-5
+rank_threshold = 1e-9
+correlation_warning = 0.95
+fit_max_lag = 12
+sensitivities = "forward-difference"
+sensitivity_step = 3e-4
+linearization = "exact"
+linearization_step = 2e-4
+gain_derivative = "central-difference"
+gain_derivative_step = 3e-6
+compensation_start_iteration = 0
+constrain_gain = false
+covariance_point = "last-step"
+
+[process_noise]
+alpha = 0.01
+)" + kFixedRecord;
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  const FilterErrorOptions& o = c.filter_error_options;
+  EXPECT_EQ(o.integrator.method, IntegratorOptions::Method::kHeun);
+  EXPECT_EQ(o.integrator.substeps, 2);
+  EXPECT_EQ(o.integrator.input_interpolation,
+            IntegratorOptions::InputInterpolation::kZeroOrderHold);
+  EXPECT_EQ(o.max_iterations, 21);
+  EXPECT_EQ(o.max_step_halvings, 7);
+  EXPECT_EQ(o.noise_determinant_tolerance, 2e-5);
+  EXPECT_EQ(o.rank_threshold, 1e-9);
+  EXPECT_EQ(o.correlation_warning, 0.95);
+  EXPECT_EQ(o.fit_max_lag, 12);
+  EXPECT_EQ(o.sensitivities, FilterErrorOptions::Sensitivities::kForwardDifference);
+  EXPECT_EQ(o.sensitivity_step, 3e-4);
+  EXPECT_EQ(o.linearization, FilterErrorOptions::Linearization::kExact);
+  EXPECT_EQ(o.linearization_step, 2e-4);
+  EXPECT_EQ(o.gain_derivative, FilterErrorOptions::GainDerivative::kCentralDifference);
+  EXPECT_EQ(o.gain_derivative_step, 3e-6);
+  EXPECT_EQ(o.compensation_start_iteration, 0);
+  EXPECT_FALSE(o.constrain_gain);
+  EXPECT_EQ(o.covariance_point, FilterErrorOptions::CovariancePoint::kLastStep);
+  // The other spelling of the methods is accepted.
+  std::string underscored = text;
+  underscored.replace(underscored.find("filter-error"), 12, "filter_error");
+  const CaseFiles g = WriteCase(underscored);
+  EXPECT_EQ(LoadCaseFile(g.case_file).method, EstimationMethod::kFilterError);
+}
+
+TEST(CaseFileFilterErrorErrors, UnknownMethod) {
+  ExpectCaseError("[case]\nmodel = \"model.toml\"\nmethod = \"filter-eror\"\n" + kRecord, "method",
+                  {"case.method", "\"filter-eror\"", "\"output-error\"", "\"filter-error\""});
+}
+
+TEST(CaseFileFilterErrorErrors, NegativeProcessNoise) {
+  ExpectCaseError(kFilterHead + "\n[process_noise]\nalpha = -0.02\n" + kFixedRecord,
+                  "alpha =", {"process_noise.alpha", "negative"});
+  ExpectCaseError(
+      kFilterHead + "\n[process_noise]\nq = { value = -1.0, free = false }\n" + kFixedRecord,
+      "q =", {"process_noise.q", "negative"});
+  ExpectCaseError(
+      kFilterHead + "\n[process_noise]\nq = { value = 0.1, lower = -1.0 }\n" + kFixedRecord,
+      "q =", {"process_noise.q.lower", ">= 0"});
+  ExpectCaseError(
+      kFilterHead + "\n[process_noise]\nq = { value = 3.0, upper = 1.0 }\n" + kFixedRecord,
+      "q =", {"process_noise.q", "outside"});
+  ExpectCaseError(kFilterHead + "\n[process_noise]\nq = nan\n" + kFixedRecord,
+                  "q =", {"process_noise.q", "NaN"});
+}
+
+TEST(CaseFileFilterErrorErrors, ProcessNoiseOfAStateThatDoesNotExist) {
+  ExpectCaseError(kFilterHead + "\n[process_noise]\nalpha = 0.1\ntheta = 0.1\n" + kFixedRecord,
+                  "theta =", {"[process_noise]", "'theta'", "not a state", "alpha, q"});
+  ExpectCaseError(
+      kFilterHead + "\n[process_noise]\nq = { value = 0.1, fre = true }\n" + kFixedRecord, "fre",
+      {"unknown key 'fre'", "value, free, lower, upper"});
+}
+
+TEST(CaseFileFilterErrorErrors, KeysOfTheOtherMethodAreRefused) {
+  ExpectCaseError(kFilterHead + "\n[options]\ncoloured_residual_correction = true\n" + kFixedRecord,
+                  "coloured_residual_correction",
+                  {"options.coloured_residual_correction", "output-error"});
+  ExpectCaseError(kFilterHead + "\n[options]\nnoise = \"given\"\n" + kFixedRecord,
+                  "noise =", {"options.noise", "output-error"});
+  ExpectCaseError(kHead + "\n[options]\nconstrain_gain = true\n" + kRecord, "constrain_gain",
+                  {"options.constrain_gain", "filter-error"});
+  ExpectCaseError(kHead + "\n[process_noise]\nalpha = 0.1\n" + kRecord, "[process_noise]",
+                  {"[process_noise]", "filter-error"});
+}
+
+TEST(CaseFileFilterErrorErrors, FilterOptionsOutOfRange) {
+  ExpectCaseError(kFilterHead + "\n[options]\nlinearization_step = 0.0\n" + kFixedRecord,
+                  "linearization_step", {"linearization_step", "(0, 1]"});
+  ExpectCaseError(kFilterHead + "\n[options]\ncompensation_start_iteration = -2\n" + kFixedRecord,
+                  "compensation_start_iteration", {"compensation_start_iteration"});
+  ExpectCaseError(kFilterHead + "\n[options]\ncovariance_point = \"end\"\n" + kFixedRecord,
+                  "covariance_point", {"options.covariance_point", "\"last-step\""});
+  ExpectCaseError(kFilterHead + "\n[options]\nlinearization = \"exactly\"\n" + kFixedRecord,
+                  "linearization", {"options.linearization", "\"central-difference\""});
+}
+
+TEST(CaseFileFilterErrorErrors, FreeInitialStatesAndPriorsAreRefused) {
+  // The tiny model's q(0) is free unless the record fixes it.
+  ExpectCaseError(kFilterHead + "\n[process_noise]\nalpha = 0.1\n" + kRecord, "[[records]]",
+                  {"[[records]] #1", "initial state 'q'", "fixed"});
+  ExpectCaseError(kFilterHead + kRecord + "estimate_initial_state = [\"alpha\"]\n",
+                  "estimate_initial_state", {"initial state 'alpha'", "fixed"});
+  ExpectCaseError(kFilterHead +
+                      "\n[parameters]\nMa = { value = -4.0, prior = { mean = -4.0, "
+                      "sigma = 1.0 } }\n" +
+                      kFixedRecord,
+                  "Ma =", {"parameters.Ma.prior", "no priors"});
+  ExpectCaseError(
+      kFilterHead + "\n[[priors]]\nnames = [\"Ma\"]\nmean = [0.0]\nsigma = [1.0]\n" + kFixedRecord,
+      "[[priors]]", {"[[priors]]", "no priors"});
+}
 }  // namespace
 }  // namespace mlid

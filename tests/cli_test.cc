@@ -2,6 +2,7 @@
 // Runs the mlid command-line tool as a user would and checks exit codes, what it
 // prints and the files it writes.
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 #include <sys/wait.h>
 
 #include <cmath>
@@ -10,11 +11,14 @@
 #include <fstream>
 #include <map>
 #include <nlohmann/json.hpp>
+#include <random>
 #include <regex>
 #include <sstream>
 #include <string>
 #include <vector>
 
+#include "mlid/case_file.h"
+#include "mlid/filter_error.h"
 #include "mlid/gauss_newton.h"
 #include "mlid/io/csv_reader.h"
 #include "mlid/result_json.h"
@@ -434,6 +438,308 @@ TEST(Cli, BadCommandLinesAreRefusedWithoutACrash) {
     ExpectNoCrash(r);
     EXPECT_NE(r.exit_code, 0) << r.Describe();
     EXPECT_FALSE(r.err.empty() && r.out.empty()) << "no message\n" << r.Describe();
+  }
+}
+
+// ---------------------------------------------------------------------------------
+// Filter error through the CLI.
+
+const std::string kData = MLID_SHARED_DATA_DIR;
+
+bool HaveReferenceData() {
+  struct stat st;
+  return stat((kData + "/fvsysid-flt_data/hfb320_1_10.asc").c_str(), &st) == 0;
+}
+
+#define REQUIRE_REFERENCE_DATA()                                                      \
+  do {                                                                                \
+    if (!HaveReferenceData()) {                                                       \
+      if (MLID_REQUIRE_REFERENCE_DATA) FAIL() << "reference data missing: " << kData; \
+      GTEST_SKIP() << "reference data missing: " << kData;                            \
+    }                                                                                 \
+    setenv("MLID_SHARED_DATA", kData.c_str(), 1);                                     \
+  } while (0)
+
+// The published filter-error estimates of reference case 1 (HFB-320, FVSysID ml_fem2,
+// 12 iterations): /work/shared/data/real/README.md, "Filter-error estimates".
+struct Published {
+  const char* name;
+  double value, sigma;
+};
+const Published kFilterErrorTable[15] = {
+    {"CD0", 0.122688, 3.0116e-3},   {"CDV", -0.0644969, 2.5476e-3}, {"CDa", 0.320055, 7.2315e-3},
+    {"CL0", -0.0929113, 1.9521e-2}, {"CLV", 0.148726, 1.6515e-2},   {"CLa", 4.32785, 4.6744e-2},
+    {"Cm0", 0.111905, 3.6600e-3},   {"CmV", 0.00395154, 3.2446e-3}, {"Cma", -0.967854, 1.0858e-2},
+    {"Cmq", -34.7098, 0.78633},     {"Cmde", -1.52913, 1.9412e-2},  {"f11", 0.358553, 1.6837e-2},
+    {"f22", 2.42099e-3, 7.4349e-5}, {"f33", 4.47607e-4, 4.6632e-5}, {"f44", 1.73778e-3, 9.9789e-5}};
+const char* kStates[4] = {"V", "alpha", "theta", "q"};
+
+// Five significant digits: within half a unit of the fifth digit of the table value.
+void ExpectFiveDigits(double value, double reference, const std::string& name) {
+  const double half_unit = 0.5 * std::pow(10.0, std::floor(std::log10(std::abs(reference))) - 4.0);
+  EXPECT_LE(std::abs(value - reference), half_unit)
+      << name << ": mlid " << value << " vs published " << reference;
+}
+
+// Reference case 1 through the text model examples/models/hfb320.toml, the case file
+// tests/data/hfb320_filter_error.toml (FVSysID's configuration) and the CLI: the 11
+// derivatives and f11 ... f44 to 5 significant digits, σ within 2 %.
+TEST(CliFilterError, ReferenceCase1Hfb320) {
+  REQUIRE_REFERENCE_DATA();
+  const std::string dir = TestDirectory();
+  const std::string case_file = kSource + "/tests/data/hfb320_filter_error.toml";
+  const CliRun r = Mlid(
+      {"estimate", case_file, "--out", "result.json", "--time-histories", "histories.csv"}, dir);
+  ExpectNoCrash(r);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  ExpectContains(r.out, " iter            cost", r);
+  ExpectContains(r.out, "filter error", r);
+  for (const char* name : {"Cmq", "f11", "f44"}) ExpectContains(r.out, name, r);
+
+  const json j = json::parse(ReadText(dir + "/result.json"));
+  EXPECT_EQ(j.at("schema"), "mlid-result/1");
+  EXPECT_EQ(j.at("method"), "filter error");
+  EXPECT_EQ(j.at("converged"), true);
+  EXPECT_EQ(j.at("iterations"), 12);
+  EXPECT_EQ(j.at("options").at("sensitivities"), "forward-difference");
+  EXPECT_EQ(j.at("options").at("covariance_point"), "last-step");
+  EXPECT_EQ(j.at("options").at("filter"), "steady-state");
+  const json& parameters = j.at("parameters");
+  const json& process_noise = j.at("process_noise");
+  ASSERT_EQ(parameters.size(), 11u) << parameters.dump(1);
+  ASSERT_EQ(process_noise.size(), 4u) << process_noise.dump(1);
+  for (int k = 0; k < 15; ++k) {
+    const json& e = k < 11 ? parameters[k] : process_noise[k - 11];
+    const Published& ref = kFilterErrorTable[k];
+    EXPECT_EQ(e.at("name"), ref.name);
+    if (k >= 11) {
+      EXPECT_EQ(e.at("state"), kStates[k - 11]);
+    }
+    ASSERT_TRUE(e.at("std_dev").is_number()) << e.dump();
+    const double value = e.at("value"), sigma = e.at("std_dev");
+    std::printf("%-5s %14.7g %14.7g   sigma %11.5g %11.5g\n", ref.name, value, ref.value, sigma,
+                ref.sigma);
+    ExpectFiveDigits(value, ref.value, ref.name);
+    EXPECT_NEAR(sigma / ref.sigma, 1.0, 0.02) << ref.name << ": sigma " << sigma;
+  }
+  // R is the innovation covariance: diag R of the README within 0.2 %.
+  const double r_diag[7] = {0.01758669, 9.9021e-7,  1.9774e-7, 3.3836e-7,
+                            3.16841e-5, 4.19098e-4, 0.0202031};
+  for (int i = 0; i < 7; ++i) {
+    EXPECT_NEAR(j.at("noise_covariance")[i][i].get<double>() / r_diag[i], 1.0, 2e-3) << i;
+  }
+  // Time histories: predicted outputs and innovations, one row per sample.
+  std::istringstream h(ReadText(dir + "/histories.csv"));
+  std::string line;
+  ASSERT_TRUE(std::getline(h, line));
+  EXPECT_EQ(line.rfind("segment,time [s],V measured,V predicted,V innovation,alpha measured", 0),
+            0u)
+      << line;
+  int rows = 0;
+  while (std::getline(h, line)) ++rows;
+  EXPECT_EQ(rows, 601);
+}
+
+// The same case through the C++ route: LoadCaseFile (text model) and EstimateFilterError.
+TEST(CliFilterError, ReferenceCase1Hfb320ThroughTheLibrary) {
+  REQUIRE_REFERENCE_DATA();
+  const CaseDefinition c = LoadCaseFile(kSource + "/tests/data/hfb320_filter_error.toml");
+  ASSERT_EQ(c.method, EstimationMethod::kFilterError);
+  const EstimationSummary s = EstimateFilterError(
+      *c.estimation_model, c.parameters, c.process_noise, c.segments, c.filter_error_options);
+  ASSERT_TRUE(s.converged()) << s.message;
+  ASSERT_EQ(s.parameters.size(), 15u);
+  for (int k = 0; k < 15; ++k) {
+    EXPECT_EQ(s.parameters[k].name, kFilterErrorTable[k].name);
+    ExpectFiveDigits(s.parameters[k].value, kFilterErrorTable[k].value, kFilterErrorTable[k].name);
+    EXPECT_NEAR(s.parameters[k].cramer_rao_sigma / kFilterErrorTable[k].sigma, 1.0, 0.02)
+        << kFilterErrorTable[k].name;
+  }
+}
+
+// A short-period model whose angle of attack is not measured: only q and q̇ are.
+constexpr char kUnmeasuredModel[] = R"([model]
+name = "short period, alpha unmeasured"
+
+[parameters]
+Za = -1.0
+Ma = -4.0
+Mq = -2.0
+Mde = -5.0
+
+[states]
+alpha = { initial = 0.0, free = false }
+q = { initial = 0.0, free = false }
+
+[inputs]
+de = { channel = "elevator" }
+
+[dynamics]
+alpha = "Za * alpha + q"
+q = "Ma * alpha + Mq * q + Mde * de"
+
+[outputs]
+q = "q"
+qdot = { equation = "Ma * alpha + Mq * q + Mde * de", channel = "qdot" }
+)";
+
+// Truth of the simulated record.
+constexpr double kZa = -1.0, kMa = -4.0, kMq = -2.0, kMde = -5.0;
+constexpr double kF[2] = {0.01, 0.02};                // process noise [rad/√s, rad/s/√s]
+constexpr double kNoiseQ = 0.002, kNoiseQdot = 0.01;  // measurement noise std
+
+// Writes a record simulated with process noise (Euler-Maruyama, 20 substeps per sample)
+// and measurement noise, seeded; "alpha_true" holds the true angle of attack, which
+// the model does not read.
+void WriteTurbulentRecord(const std::string& path) {
+  const int n = 601;
+  const double dt = 0.02;
+  std::mt19937 rng(31);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::ostringstream text;
+  text.precision(17);
+  text << "time [s],elevator [rad],q [rad/s],qdot [rad/s^2],alpha_true [rad]\n";
+  double alpha = 0.0, q = 0.0;
+  auto elevator = [](double t) {
+    // 3-2-1-1 of 0.5 s pulses from 1 s, amplitude 0.05 rad.
+    if (t >= 1.0 && t < 2.5) return 0.05;
+    if (t >= 2.5 && t < 3.5) return -0.05;
+    if (t >= 3.5 && t < 4.0) return 0.05;
+    if (t >= 4.0 && t < 4.5) return -0.05;
+    return 0.0;
+  };
+  const int sub = 20;
+  const double h = dt / sub;
+  for (int k = 0; k < n; ++k) {
+    const double t = k * dt, de = elevator(t);
+    const double qdot = kMa * alpha + kMq * q + kMde * de;
+    text << t << "," << de << "," << q + kNoiseQ * normal(rng) << ","
+         << qdot + kNoiseQdot * normal(rng) << "," << alpha << "\n";
+    for (int j = 0; j < sub; ++j) {
+      const double u = elevator(t + j * h);
+      const double a_dot = kZa * alpha + q, q_dot = kMa * alpha + kMq * q + kMde * u;
+      alpha += h * a_dot + kF[0] * std::sqrt(h) * normal(rng);
+      q += h * q_dot + kF[1] * std::sqrt(h) * normal(rng);
+    }
+  }
+  WriteText(path, text.str());
+}
+
+constexpr char kFilterCase[] = R"([case]
+name = "alpha unmeasured, filter error"
+model = "model.toml"
+method = "filter-error"
+
+[options]
+max_iterations = 50
+noise_determinant_tolerance = 1e-7
+
+[process_noise]
+alpha = 0.005
+q = 0.01
+
+[[records]]
+file = "turbulent.csv"
+)";
+
+// Estimate by filter error, then smooth: the reconstructed angle of attack, which no
+// channel measures, must follow the truth within its own σ.
+TEST(CliSmooth, ReconstructsAnUnmeasuredState) {
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/model.toml", kUnmeasuredModel);
+  WriteText(dir + "/case.toml", kFilterCase);
+  WriteTurbulentRecord(dir + "/turbulent.csv");
+  const CliRun e = Mlid({"estimate", "case.toml", "--out", "result.json"}, dir);
+  ExpectNoCrash(e);
+  ASSERT_EQ(e.exit_code, 0) << e.Describe();
+  const json j = json::parse(ReadText(dir + "/result.json"));
+  ASSERT_EQ(j.at("process_noise").size(), 2u);
+  for (int i = 0; i < 2; ++i) {
+    const json& f = j.at("process_noise")[i];
+    std::printf("%s: %.5g (truth %.5g) sigma %.3g\n", f.at("name").get<std::string>().c_str(),
+                f.at("value").get<double>(), kF[i], f.at("std_dev").get<double>());
+  }
+
+  const CliRun s =
+      Mlid({"smooth", "case.toml", "--parameters", "result.json", "--out", "states.csv"}, dir);
+  ExpectNoCrash(s);
+  ASSERT_EQ(s.exit_code, 0) << s.Describe();
+  ExpectContains(s.out, "wrote states.csv: 601 samples", s);
+  // The record format mlid estimate reads, with units in the header.
+  const std::string header = ReadText(dir + "/states.csv");
+  ExpectContains(header, "time [s],elevator [rad],q [rad/s],qdot [rad/s^2],state:alpha,", s);
+  ExpectContains(header, "state:q [rad/s],state_sigma:q [rad/s]", s);
+  const Record smoothed = ReadCsvRecord(dir + "/states.csv");
+  const Record truth = ReadCsvRecord(dir + "/turbulent.csv");
+  ASSERT_EQ(smoothed.num_samples(), 601);
+  const Eigen::VectorXd& alpha = smoothed.values("state:alpha");
+  const Eigen::VectorXd& sigma = smoothed.values("state_sigma:alpha");
+  const Eigen::VectorXd& alpha_true = truth.values("alpha_true");
+  // Normalised errors: RMS near 1 for a consistent smoother, none beyond 4.5 σ; and
+  // the reconstruction beats a zero guess by far.
+  double sum_sq = 0.0, worst = 0.0, error_sq = 0.0, truth_sq = 0.0;
+  int counted = 0;
+  for (int k = 1; k < 601; ++k) {
+    ASSERT_GT(sigma[k], 0.0) << "k = " << k;
+    const double z = (alpha[k] - alpha_true[k]) / sigma[k];
+    sum_sq += z * z;
+    worst = std::max(worst, std::abs(z));
+    error_sq += std::pow(alpha[k] - alpha_true[k], 2);
+    truth_sq += alpha_true[k] * alpha_true[k];
+    ++counted;
+  }
+  const double rms_z = std::sqrt(sum_sq / counted);
+  const double relative_error = std::sqrt(error_sq / truth_sq);
+  std::printf("alpha: rms of error/sigma %.3f, worst %.2f sigma, rms error / rms alpha %.4f\n",
+              rms_z, worst, relative_error);
+  EXPECT_GT(rms_z, 0.5);
+  EXPECT_LT(rms_z, 1.6);
+  EXPECT_LT(worst, 4.5);
+  EXPECT_LT(relative_error, 0.1);
+}
+
+TEST(CliSmooth, RefusesAnOutputErrorResult) {
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/model.toml", kModel);
+  WriteText(dir + "/sim.toml", kSimulation);
+  WriteText(dir + "/case.toml", kCase);
+  ASSERT_EQ(Mlid({"simulate", "sim.toml"}, dir).exit_code, 0);
+  ASSERT_EQ(Mlid({"estimate", "-q", "case.toml", "--out", "oe.json"}, dir).exit_code, 0);
+  const CliRun r = Mlid({"smooth", "case.toml", "--parameters", "oe.json", "--out", "s.csv"}, dir);
+  ExpectNoCrash(r);
+  EXPECT_EQ(r.exit_code, 1) << r.Describe();
+  ExpectContains(r.err, "oe.json", r);
+  ExpectContains(r.err, "no process noise", r);
+  ExpectContains(r.err, "filter-error", r);
+  EXPECT_FALSE(fs::exists(dir + "/s.csv"));
+  // Without --parameters: a usage error.
+  const CliRun u = Mlid({"smooth", "case.toml", "--out", "s.csv"}, dir);
+  ExpectNoCrash(u);
+  EXPECT_EQ(u.exit_code, 1) << u.Describe();
+}
+
+TEST(CliFilterError, BadFilterCasesNameFileLineAndKey) {
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/model.toml", kUnmeasuredModel);
+  WriteTurbulentRecord(dir + "/turbulent.csv");
+  struct Bad {
+    std::string from, to, marker, part;
+  };
+  for (const Bad& b : std::vector<Bad>{
+           {"method = \"filter-error\"", "method = \"kalman\"", "method", "\"kalman\""},
+           {"alpha = 0.005", "alpha = -0.005", "alpha = -", "negative"},
+           {"alpha = 0.005", "beta = 0.005", "beta", "'beta' is not a state"},
+       }) {
+    std::string text = kFilterCase;
+    text.replace(text.find(b.from), b.from.size(), b.to);
+    WriteText(dir + "/bad.toml", text);
+    const CliRun r = Mlid({"estimate", "bad.toml", "--out", "bad.json"}, dir);
+    ExpectNoCrash(r);
+    EXPECT_EQ(r.exit_code, 1) << r.Describe();
+    const std::string where = "bad.toml:" + std::to_string(LineOf(text, b.marker)) + ":";
+    EXPECT_TRUE(std::regex_search(r.err, std::regex(where + R"(\d+: )"))) << r.Describe();
+    ExpectContains(r.err, b.part, r);
+    EXPECT_FALSE(fs::exists(dir + "/bad.json"));
   }
 }
 

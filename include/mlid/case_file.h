@@ -6,9 +6,11 @@
 #include <string>
 #include <vector>
 
+#include "mlid/filter_error.h"
 #include "mlid/model.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
+#include "mlid/parameters.h"
 #include "mlid/record.h"
 #include "mlid/segment.h"
 
@@ -23,14 +25,28 @@ struct CaseRecord {
   std::vector<Record> records;
 };
 
+/// The estimation method a case file asks for (`[case] method`).
+enum class EstimationMethod {
+  /// Output error (output_error.h): no process noise; the default.
+  kOutputError,
+  /// Filter error (filter_error.h): process noise F w on the states, a Kalman filter
+  /// in the likelihood (Jategaonkar 2015, ch. 5).
+  kFilterError,
+};
+
+/// "output-error" or "filter-error", as written in a case file.
+const char* ToString(EstimationMethod method);
+
 /// Everything an estimation case file defines (format: docs/case-file.md): the model
 /// (a text model file), parameter overrides and priors, the records with their
-/// channel mapping, each segment's initial state and constants, and the estimator
-/// options.
+/// channel mapping, each segment's initial state and constants, the method, the
+/// process noise (filter error), and the estimator options.
 struct CaseDefinition {
   /// The case file and its `name`.
   std::string path;
   std::string name;
+  /// `[case] method`.
+  EstimationMethod method = EstimationMethod::kOutputError;
   /// The compiled text model with the case's parameter overrides applied.
   ModelDefinition model;
   /// The model the estimator uses: `model.model`, or its central-difference wrapper
@@ -42,8 +58,16 @@ struct CaseDefinition {
   std::vector<Segment> segments;
   /// The records as read, per [[records]] entry.
   std::vector<CaseRecord> records;
-  /// Estimator options.
+  /// Output-error options (method kOutputError). With kFilterError the shared keys
+  /// (integrator, iteration limits, tolerances, sensitivities) are read into both.
   OutputErrorOptions options;
+  /// Filter-error options (method kFilterError; defaults otherwise).
+  FilterErrorOptions filter_error_options;
+  /// The diagonal of the process-noise matrix F = diag(f_11 ... f_nn) with one entry
+  /// per state, in the model's state order [state unit / √s] (method kFilterError;
+  /// empty otherwise). Named "f11", "f22", ... ("f10_10" from the tenth state on);
+  /// states not listed in `[process_noise]` have f_ii = 0, fixed.
+  ParameterSet process_noise;
   /// Path of the model file.
   std::string model_path;
 };

@@ -2,11 +2,13 @@
 #ifndef MLID_RESULT_JSON_H_
 #define MLID_RESULT_JSON_H_
 
+#include <Eigen/Core>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "mlid/estimation.h"
+#include "mlid/filter_error.h"
 #include "mlid/output_error.h"
 #include "mlid/segment.h"
 
@@ -45,18 +47,52 @@ std::string UtcTimestamp();
 std::string SummaryToJson(const EstimationSummary& summary, const OutputErrorOptions& options,
                           const Provenance& provenance);
 
+/// The same for a filter-error summary (EstimateFilterError), whose `parameters` end
+/// with the nx process-noise elements f_ii of `states` (in the model's state order):
+/// "parameters" then lists the model parameters only, "process_noise" the f_ii as
+/// {state, name, value, std_dev, ...} [state unit / √s], "noise_covariance" is the
+/// innovation covariance R, and "options" the filter-error options.
+std::string SummaryToJson(const EstimationSummary& summary, const FilterErrorOptions& options,
+                          const std::vector<std::string>& states, const Provenance& provenance);
+
 /// Writes SummaryToJson to a file; throws InputError when it cannot be written.
 void WriteResultJson(const std::string& path, const EstimationSummary& summary,
                      const OutputErrorOptions& options, const Provenance& provenance);
+void WriteResultJson(const std::string& path, const EstimationSummary& summary,
+                     const FilterErrorOptions& options, const std::vector<std::string>& states,
+                     const Provenance& provenance);
 
-/// Parameter values of a result file: (name, value) pairs in file order. Throws
-/// InputError naming the file for malformed JSON or a missing "parameters" list.
+/// Parameter values of a result file: (name, value) pairs in file order (model
+/// parameters only; a filter-error result's f_ii are in ResultFile::process_noise).
+/// Throws InputError naming the file for malformed JSON or a missing "parameters" list.
 std::vector<std::pair<std::string, double>> ReadResultParameters(const std::string& path);
+
+/// What `mlid smooth` needs of a result file.
+struct ResultFile {
+  /// The file's "method": "output error" or "filter error".
+  std::string method;
+  /// Model parameters (name, value), in file order.
+  std::vector<std::pair<std::string, double>> parameters;
+  /// Process-noise elements (state name, f_ii) [state unit / √s]; empty for an
+  /// output-error result.
+  std::vector<std::pair<std::string, double>> process_noise;
+  /// Output names and the noise covariance R in their order (ny × ny, SI): the
+  /// measurement-noise covariance of an output-error result, the innovation covariance
+  /// of a filter-error one. Empty when the file has none.
+  std::vector<std::string> outputs;
+  Eigen::MatrixXd noise_covariance;
+};
+
+/// Reads a result file (schema "mlid-result/1"). Throws InputError naming the file for
+/// malformed JSON, a missing "parameters" list or a malformed entry.
+ResultFile ReadResultFile(const std::string& path);
 
 /// Writes measured and modelled time histories of every segment as one CSV file:
 /// columns "segment" (1-based index), "time [s]", then for each output
 /// "<name> measured", "<name> model", "<name> residual" (SI units; the model's outputs
-/// carry no unit names). 17 significant digits.
+/// carry no unit names). 17 significant digits. For a filter-error summary the model
+/// columns are the filter's predicted outputs h(x̃_k) and are named
+/// "<name> predicted" and "<name> innovation" (ν_k = z_k − h(x̃_k)).
 void WriteTimeHistoriesCsv(const std::string& path, const EstimationSummary& summary,
                            const std::vector<Segment>& segments);
 

@@ -1,14 +1,20 @@
 // SPDX-License-Identifier: Apache-2.0
 // The mlid command-line tool: parses arguments, calls the library, prints its reports.
 #include <CLI/CLI.hpp>
+#include <algorithm>
+#include <cmath>
 #include <cstdio>
 #include <fstream>
 #include <iostream>
+#include <memory>
 #include <sstream>
 #include <string>
+#include <vector>
 
 #include "mlid/case_file.h"
 #include "mlid/error.h"
+#include "mlid/extended_kalman.h"
+#include "mlid/filter_error.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
 #include "mlid/result_json.h"
@@ -54,24 +60,35 @@ void PrintResult(const mlid::EstimationSummary& s) {
 int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
              bool quiet, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  bool first = true;  // outlives the run, which the callbacks below print
   if (!quiet) {
     std::cout << "mlid " << MLID_VERSION_STRING << ": " << (c.name.empty() ? c.path : c.name)
               << "\nmodel " << c.model_path << " (" << c.estimation_model->num_states()
               << " states, " << c.estimation_model->num_parameters() << " parameters, Jacobians by "
               << mlid::ToString(c.estimation_model->jacobian_method()) << "), " << c.segments.size()
               << " segment(s)\n\n";
-    bool first = true;
-    c.options.optimizer.callback = [&first](const mlid::IterationRecord& r) {
+    auto print = [&first](const mlid::IterationRecord& r) {
       std::cout << mlid::FormatIteration(r, first) << std::flush;
       first = false;
       return true;
     };
+    c.options.optimizer.callback = print;
+    c.filter_error_options.callback = print;
   }
+  const bool filter_error = c.method == mlid::EstimationMethod::kFilterError;
   const mlid::EstimationSummary s =
-      mlid::EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
+      filter_error
+          ? mlid::EstimateFilterError(*c.estimation_model, c.parameters, c.process_noise,
+                                      c.segments, c.filter_error_options)
+          : mlid::EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
   if (!quiet) PrintResult(s);
   if (!out.empty()) {
-    mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
+    if (filter_error) {
+      mlid::WriteResultJson(out, s, c.filter_error_options, c.estimation_model->signature().states,
+                            MakeProvenance(c, command));
+    } else {
+      mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
+    }
     if (!quiet) std::cout << "\nresult written to " << out << "\n";
   }
   if (!histories.empty()) {
@@ -109,6 +126,204 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   if (!out.empty()) mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
   if (!histories.empty()) mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
   return s.converged() ? kExitOk : kExitNotConverged;
+}
+
+// The measurement-noise covariance G Gᵀ = R − C P Cᵀ = (I − C K) R of the steady-state
+// filter a filter-error result describes (Jategaonkar 2015, eq. 5.29; K = P Cᵀ R⁻¹), at
+// each segment's linearisation, from the library's own filter.
+std::vector<Eigen::MatrixXd> MeasurementNoise(const mlid::CaseDefinition& c,
+                                              const mlid::ParameterSet& process_noise,
+                                              const Eigen::MatrixXd& innovation_covariance,
+                                              const std::string& result) {
+  // Everything held: the filter at the result's point, no variables.
+  mlid::ParameterSet held, held_noise;
+  for (mlid::Parameter p : c.parameters.parameters()) {
+    p.free = false;
+    held.Add(p);
+  }
+  for (mlid::Parameter p : process_noise.parameters()) {
+    p.free = false;
+    held_noise.Add(p);
+  }
+  // The filter holds x0; so does the smoother (P_0 = 0).
+  std::vector<mlid::Segment> segments = c.segments;
+  for (mlid::Segment& s : segments) s.initial_state_free.assign(s.initial_state_free.size(), false);
+  mlid::FilterErrorProblem problem(*c.estimation_model, held, held_noise, segments,
+                                   c.filter_error_options);
+  problem.set_innovation_covariance(innovation_covariance);
+  mlid::FilterErrorEvaluation e;
+  std::string message;
+  if (!problem.Evaluate(Eigen::VectorXd(0), false, &e, &message)) {
+    throw mlid::InputError(result + ": the steady-state filter of this result fails on " + c.path +
+                           ": " + message);
+  }
+  const mlid::ModelSignature& sig = c.estimation_model->signature();
+  std::vector<Eigen::MatrixXd> out;
+  for (size_t s = 0; s < c.segments.size(); ++s) {
+    const int ny = sig.num_outputs();
+    Eigen::MatrixXd g = (Eigen::MatrixXd::Identity(ny, ny) - e.output_matrices[s] * e.gains[s]) *
+                        innovation_covariance;
+    g = 0.5 * (g + g.transpose()).eval();
+    for (int i = 0; i < ny; ++i) {
+      if (!(g(i, i) > 0.0)) {
+        throw mlid::InputError(result + ": segment '" + c.segments[s].name +
+                               "': the measurement-noise variance of output '" + sig.outputs[i] +
+                               "', R - C P C^T, is " + std::to_string(g(i, i)) +
+                               " (not positive): the filter's gain takes all of it");
+      }
+    }
+    out.push_back(g);
+  }
+  return out;
+}
+
+// The SI unit of a record channel, or "" when the record lacks it.
+std::string UnitOf(const mlid::Record& r, const std::string& channel) {
+  return r.HasChannel(channel) ? r.channel(channel).si_unit : std::string();
+}
+
+int Smooth(const std::string& case_path, const std::string& result, const std::string& out,
+           const std::string& command) {
+  mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  if (result.empty()) {
+    throw mlid::InputError("smooth " + case_path +
+                           ": --parameters RESULT.json (a filter-error result) is required");
+  }
+  if (out.empty()) throw mlid::InputError("smooth " + case_path + ": --out FILE.csv is required");
+  const mlid::ResultFile r = mlid::ReadResultFile(result);
+  if (r.process_noise.empty()) {
+    throw mlid::InputError(result + ": an \"" + r.method +
+                           "\" result has no process noise F; mlid smooth needs a filter-error "
+                           "result (method = \"filter-error\" in the case file)");
+  }
+  ApplyResult(result, &c);
+  const mlid::ModelSignature& sig = c.estimation_model->signature();
+  const int nx = sig.num_states(), ny = sig.num_outputs();
+  // F and R by name, checked against the model.
+  mlid::ParameterSet f = c.process_noise;
+  if (f.size() != nx) {
+    // An output-error case file: F takes the case's names for the result's values.
+    f = mlid::ParameterSet();
+    for (int i = 0; i < nx; ++i) {
+      const std::string n = std::to_string(i + 1);
+      f.Add({nx < 10 ? "f" + n + n : "f" + n + "_" + n, 0.0, false, 0.0});
+    }
+  }
+  std::vector<bool> seen(nx, false);
+  for (const auto& [state, value] : r.process_noise) {
+    const int i = mlid::IndexOf(sig.states, state);
+    if (i < 0) {
+      throw mlid::InputError(result + ": process noise of '" + state +
+                             "', which is not a state of the model " + c.model_path);
+    }
+    if (!(value >= 0.0) || !std::isfinite(value)) {
+      throw mlid::InputError(result + ": process noise of '" + state + "' is " +
+                             std::to_string(value) + "; f_ii must be finite and >= 0");
+    }
+    f[i].value = value;
+    seen[i] = true;
+  }
+  for (int i = 0; i < nx; ++i) {
+    if (!seen[i])
+      throw mlid::InputError(result + ": no process noise for state '" + sig.states[i] + "'");
+  }
+  if (r.outputs != sig.outputs || r.noise_covariance.rows() != ny) {
+    throw mlid::InputError(result +
+                           ": its outputs and noise_covariance do not match the outputs "
+                           "of the model " +
+                           c.model_path);
+  }
+  const std::vector<Eigen::MatrixXd> measurement_noise =
+      MeasurementNoise(c, f, r.noise_covariance, result);
+  const Eigen::MatrixXd process_noise_input = f.values().asDiagonal();
+
+  mlid::ExtendedKalmanOptions options;
+  options.integrator = c.filter_error_options.integrator;
+  options.smooth = true;
+  // Records in segment order (a split record gives several).
+  std::vector<const mlid::Record*> records;
+  for (const mlid::CaseRecord& cr : c.records) {
+    for (const mlid::Record& rec : cr.records) records.push_back(&rec);
+  }
+  std::unique_ptr<mlid::ModelEvaluator> evaluator = c.estimation_model->NewEvaluator();
+  const Eigen::VectorXd theta = c.parameters.values();
+  int status = kExitOk;
+  for (size_t s = 0; s < c.segments.size(); ++s) {
+    const mlid::Segment& seg = c.segments[s];
+    const mlid::Record& source = *records[s];
+    const std::string target =
+        c.segments.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
+    // x0 is known (as in the estimator): P_0 = 0.
+    const mlid::ExtendedKalmanResult k = mlid::RunExtendedKalmanFilter(
+        *c.estimation_model, seg, theta, process_noise_input, measurement_noise[s],
+        seg.initial_state, Eigen::MatrixXd::Zero(nx, nx), options);
+    std::cout << "segment '" << seg.name << "': " << k.BriefReport() << "\n";
+    if (!k.ok() || !k.smoothed) {
+      std::cerr << "mlid: smoothing segment '" << seg.name
+                << "' failed: " << mlid::ToString(k.status) << " (" << k.message << ")\n";
+      status = kExitNotConverged;
+      continue;
+    }
+    mlid::Record rec(seg.name);
+    rec.set_time_s(seg.time_s);
+    const int n = seg.num_samples();
+    for (int i = 0; i < sig.num_inputs(); ++i) {
+      mlid::Channel ch;
+      ch.name = c.model.input_channels[i];
+      ch.si_unit = UnitOf(source, ch.name);
+      ch.values = seg.inputs.row(i).transpose();
+      rec.AddChannel(ch);
+    }
+    Eigen::MatrixXd y(ny, n);
+    for (int j = 0; j < n; ++j) {
+      mlid::ModelPoint point;
+      point.time_s = seg.time_s[j] - seg.time_s[0];
+      const Eigen::VectorXd x = k.smoothed_states.col(j);
+      const Eigen::VectorXd u = seg.inputs.col(j);
+      point.state = x.data();
+      point.input = u.data();
+      point.parameters = theta.data();
+      point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+      Eigen::VectorXd yj(ny);
+      if (!evaluator->Outputs(point, yj.data(), mlid::ModelJacobians())) {
+        throw mlid::InputError("segment '" + seg.name + "': the output equations fail at the " +
+                               "smoothed state at t = " + std::to_string(seg.time_s[j]) + " s");
+      }
+      y.col(j) = yj;
+    }
+    for (int i = 0; i < ny; ++i) {
+      mlid::Channel ch;
+      ch.name = c.model.output_channels[i];
+      ch.si_unit = UnitOf(source, ch.name);
+      ch.values = y.row(i).transpose();
+      rec.AddChannel(ch);
+    }
+    for (int i = 0; i < nx; ++i) {
+      // A state's unit is that of the output of the same name, when there is one.
+      const int o = mlid::IndexOf(sig.outputs, sig.states[i]);
+      const std::string unit = o >= 0 ? UnitOf(source, c.model.output_channels[o]) : "";
+      mlid::Channel x, sigma;
+      x.name = "state:" + sig.states[i];
+      sigma.name = "state_sigma:" + sig.states[i];
+      x.si_unit = sigma.si_unit = unit;
+      x.values = k.smoothed_states.row(i).transpose();
+      sigma.values.resize(n);
+      for (int j = 0; j < n; ++j) {
+        sigma.values[j] = std::sqrt(std::max(k.smoothed_covariances[j](i, i), 0.0));
+      }
+      rec.AddChannel(x);
+      rec.AddChannel(sigma);
+    }
+    rec.SetMetadata("generated_by", std::string("mlid ") + MLID_VERSION_STRING + " smooth");
+    rec.SetMetadata("command", command);
+    rec.SetMetadata("parameters_from", result);
+    rec.SetMetadata("content",
+                    "RTS-smoothed states x(k|N) (state:*), their standard deviations "
+                    "(state_sigma:*), outputs h(x(k|N)) and the recorded inputs");
+    mlid::WriteCsvRecord(rec, target);
+    std::cout << "wrote " << target << ": " << n << " samples\n";
+  }
+  return status;
 }
 
 bool IsSimulationFile(const std::string& path) {
@@ -184,7 +399,8 @@ int main(int argc, char** argv) {
   bool quiet = false, states = false;
   long long seed = -1;
 
-  CLI::App* estimate = app.add_subcommand("estimate", "estimate parameters (output error)");
+  CLI::App* estimate =
+      app.add_subcommand("estimate", "estimate parameters (output or filter error)");
   estimate->add_option("case", case_path, "case file (TOML, docs/case-file.md)")->required();
   estimate->add_option("--out,-o", out, "write the result as JSON");
   estimate->add_option("--time-histories", histories, "write measured and model outputs as CSV");
@@ -203,6 +419,13 @@ int main(int argc, char** argv) {
   simulate->add_option("--seed", seed, "noise seed (overrides the file's)");
   simulate->add_flag("--states", states, "also write the states");
 
+  CLI::App* smooth = app.add_subcommand(
+      "smooth", "reconstruct the states with the EKF and RTS smoother of a filter-error result");
+  smooth->add_option("case", case_path, "case file naming the records")->required();
+  smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
+  smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
+      ->required();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -215,6 +438,7 @@ int main(int argc, char** argv) {
     if (*estimate) return Estimate(case_path, out, histories, quiet, command);
     if (*predict) return Predict(case_path, result, out, histories, command);
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
+    if (*smooth) return Smooth(case_path, result, out, command);
   } catch (const mlid::InputError& e) {
     std::cerr << "mlid: error: " << e.what() << "\n";
     return kExitInputError;
