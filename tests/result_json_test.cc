@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "mlid/error.h"
+#include "mlid/filter_error.h"
 #include "mlid/manoeuvre.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
@@ -452,6 +453,154 @@ TEST(WriteTimeHistoriesCsv, AnUnwritablePathIsAnInputError) {
   const Problem& p = SmallProblem();
   EXPECT_THROW(WriteTimeHistoriesCsv(TestDirectory() + "/no_such_dir/h.csv", p.summary, p.segments),
                InputError);
+}
+
+// A filter-error run on the small problem's first segment: f11 free, f22 held.
+struct FilterProblem {
+  EstimationSummary summary;
+  FilterErrorOptions options;
+  std::vector<Segment> segments;
+  std::vector<std::string> states;
+};
+
+const FilterProblem& SmallFilterProblem() {
+  static const FilterProblem* problem = [] {
+    const Problem& p = SmallProblem();
+    auto* f = new FilterProblem;
+    f->segments = {p.segments[0]};
+    f->states = p.model.model->signature().states;
+    f->options.sensitivities = FilterErrorOptions::Sensitivities::kForwardDifference;
+    f->options.covariance_point = FilterErrorOptions::CovariancePoint::kLastStep;
+    ParameterSet noise;
+    noise.Add({"f11", 0.002, true, 0.0});
+    noise.Add({"f22", 0.001, false, 0.0});
+    f->summary =
+        EstimateFilterError(*p.model.model, p.model.parameters, noise, f->segments, f->options);
+    return f;
+  }();
+  return *problem;
+}
+
+TEST(SummaryToJson, FilterErrorSplitsProcessNoiseFromTheParameters) {
+  const FilterProblem& f = SmallFilterProblem();
+  ASSERT_EQ(f.summary.parameters.size(), 7u);
+  const json j = json::parse(SummaryToJson(f.summary, f.options, f.states, Provenance()));
+  EXPECT_EQ(j.at("method"), "filter error");
+  ASSERT_EQ(j.at("parameters").size(), 5u);
+  for (int k = 0; k < 5; ++k) {
+    EXPECT_EQ(j.at("parameters")[k].at("name"), f.summary.parameters[k].name);
+    EXPECT_EQ(j.at("parameters")[k].at("value").get<double>(), f.summary.parameters[k].value);
+  }
+  const json& pn = j.at("process_noise");
+  ASSERT_EQ(pn.size(), 2u);
+  EXPECT_EQ(pn[0].at("state"), "alpha");
+  EXPECT_EQ(pn[0].at("name"), "f11");
+  EXPECT_EQ(pn[0].at("value").get<double>(), f.summary.parameters[5].value);
+  EXPECT_EQ(pn[0].at("free"), true);
+  ASSERT_TRUE(pn[0].at("std_dev").is_number()) << pn.dump(1);
+  EXPECT_EQ(pn[0].at("std_dev").get<double>(), f.summary.parameters[5].cramer_rao_sigma);
+  EXPECT_EQ(pn[0].at("lower").get<double>(), 0.0);
+  EXPECT_TRUE(pn[0].at("upper").is_null());
+  EXPECT_EQ(pn[1].at("state"), "q");
+  EXPECT_EQ(pn[1].at("free"), false);
+  EXPECT_EQ(pn[1].at("value").get<double>(), 0.001);
+  EXPECT_TRUE(pn[1].at("std_dev").is_null());
+  // The free variables: four model parameters (Zq is fixed), then f11.
+  EXPECT_EQ(j.at("free_labels").size(), 5u);
+  EXPECT_EQ(j.at("free_labels").back(), "f11");
+  // The filter options as used.
+  const json& o = j.at("options");
+  EXPECT_EQ(o.at("filter"), "steady-state");
+  EXPECT_EQ(o.at("sensitivities"), "forward-difference");
+  EXPECT_EQ(o.at("covariance_point"), "last-step");
+  EXPECT_EQ(o.at("linearization"), "central-difference");
+  EXPECT_EQ(o.at("gain_derivative"), "riccati");
+  EXPECT_EQ(o.at("compensation_start_iteration"), 3);
+  EXPECT_EQ(o.at("constrain_gain"), true);
+  EXPECT_EQ(o.at("max_iterations"), 15);
+  EXPECT_FALSE(o.contains("noise")) << o.dump(1);
+  // An output-error result has no process_noise list.
+  const Problem& p = SmallProblem();
+  EXPECT_FALSE(
+      json::parse(SummaryToJson(p.summary, p.options, Provenance())).contains("process_noise"));
+  // A states list longer than the parameters is refused.
+  EXPECT_THROW(SummaryToJson(f.summary, f.options, std::vector<std::string>(9, "x"), Provenance()),
+               InputError);
+}
+
+TEST(ReadResultFile, RoundTripsAFilterErrorResult) {
+  const FilterProblem& f = SmallFilterProblem();
+  const std::string path = TestDirectory() + "/filter.json";
+  WriteResultJson(path, f.summary, f.options, f.states, Provenance());
+  const ResultFile r = ReadResultFile(path);
+  EXPECT_EQ(r.method, "filter error");
+  ASSERT_EQ(r.parameters.size(), 5u);
+  EXPECT_EQ(r.parameters[4].first, "Mde");
+  EXPECT_EQ(r.parameters[4].second, f.summary.parameters[4].value);
+  ASSERT_EQ(r.process_noise.size(), 2u);
+  EXPECT_EQ(r.process_noise[0].first, "alpha");
+  EXPECT_EQ(r.process_noise[0].second, f.summary.parameters[5].value);
+  EXPECT_EQ(r.process_noise[1].first, "q");
+  EXPECT_EQ(r.outputs, (std::vector<std::string>{"alpha", "q"}));
+  ASSERT_EQ(r.noise_covariance.rows(), 2);
+  EXPECT_EQ(r.noise_covariance, f.summary.noise_covariance);
+  // ReadResultParameters gives the model parameters only (predict and simulate use it).
+  EXPECT_EQ(ReadResultParameters(path), r.parameters);
+  // An output-error result reads with no process noise.
+  const Problem& p = SmallProblem();
+  const std::string oe = TestDirectory() + "/oe.json";
+  WriteResultJson(oe, p.summary, p.options, Provenance());
+  const ResultFile o = ReadResultFile(oe);
+  EXPECT_EQ(o.method, "output error");
+  EXPECT_TRUE(o.process_noise.empty());
+  EXPECT_EQ(o.noise_covariance, p.summary.noise_covariance);
+}
+
+TEST(ReadResultFile, MalformedProcessNoiseAndCovarianceNameTheFile) {
+  const std::string dir = TestDirectory();
+  const std::string head = R"({"parameters": [{"name": "a", "value": 1.0}], )";
+  struct Bad {
+    std::string file, text, expected;
+  };
+  for (const Bad& b : std::vector<Bad>{
+           {"pn_object.json", head + R"("process_noise": {"alpha": 1}})", "must be a list"},
+           {"pn_no_state.json", head + R"("process_noise": [{"value": 1}]})", "string state"},
+           {"r_rows.json", head + R"("outputs": ["a", "b"], "noise_covariance": [[1, 0]]})",
+            "1 rows for 2 outputs"},
+           {"r_null.json", head + R"("outputs": ["a"], "noise_covariance": [[null]]})",
+            "non-number"},
+       }) {
+    const std::string path = dir + "/" + b.file;
+    WriteText(path, b.text);
+    try {
+      ReadResultFile(path);
+      ADD_FAILURE() << "no InputError for " << b.file;
+    } catch (const InputError& e) {
+      const std::string m = e.what();
+      EXPECT_NE(m.find(path), std::string::npos) << m;
+      EXPECT_NE(m.find(b.expected), std::string::npos)
+          << "expected '" << b.expected << "' in " << m;
+    }
+  }
+}
+
+TEST(WriteTimeHistoriesCsv, FilterErrorColumnsArePredictionsAndInnovations) {
+  const FilterProblem& f = SmallFilterProblem();
+  const std::string path = TestDirectory() + "/histories.csv";
+  WriteTimeHistoriesCsv(path, f.summary, f.segments);
+  std::istringstream in(ReadText(path));
+  std::string line;
+  ASSERT_TRUE(std::getline(in, line));
+  EXPECT_EQ(line,
+            "segment,time [s],alpha measured,alpha predicted,alpha innovation,q measured,q "
+            "predicted,q innovation");
+  ASSERT_TRUE(std::getline(in, line));
+  ASSERT_TRUE(std::getline(in, line));  // sample 1: the filter has corrected once
+  const std::vector<std::string> fields = Fields(line);
+  ASSERT_EQ(fields.size(), 8u);
+  EXPECT_EQ(std::strtod(fields[3].c_str(), nullptr), f.summary.model_outputs[0](0, 1));
+  EXPECT_EQ(std::strtod(fields[4].c_str(), nullptr),
+            f.segments[0].measurements(0, 1) - f.summary.model_outputs[0](0, 1));
 }
 
 }  // namespace
