@@ -39,9 +39,11 @@ configure_file(include/mlid/version.h.in
                "${PROJECT_BINARY_DIR}/include/mlid/version.h" @ONLY)
 
 add_library(mlid
+  src/aerodb/aero_database.cc
   src/aerodb/gridded_table.cc
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
+  src/aircraft/derivative_set_io.cc
   src/autodiff_model.cc
   src/case_file.cc
   src/error.cc
