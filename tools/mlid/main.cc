@@ -128,9 +128,11 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   return s.converged() ? kExitOk : kExitNotConverged;
 }
 
-// The measurement-noise covariance G Gᵀ = R − C P Cᵀ = (I − C K) R of the steady-state
-// filter a filter-error result describes (Jategaonkar 2015, eq. 5.29; K = P Cᵀ R⁻¹), at
-// each segment's linearisation, from the library's own filter.
+// The measurement-noise covariance of the steady-state filter a filter-error result
+// describes, at each segment's linearisation, from the library's own filter: the
+// diagonal of G Gᵀ = R − C P Cᵀ = (I − C K) R (Jategaonkar 2015, ch. 5; K = P Cᵀ R⁻¹).
+// R is estimated diagonal, so the measurement noise is taken uncorrelated; the full
+// R − C P Cᵀ is in general not positive semi-definite.
 std::vector<Eigen::MatrixXd> MeasurementNoise(const mlid::CaseDefinition& c,
                                               const mlid::ParameterSet& process_noise,
                                               const Eigen::MatrixXd& innovation_covariance,
@@ -161,9 +163,10 @@ std::vector<Eigen::MatrixXd> MeasurementNoise(const mlid::CaseDefinition& c,
   std::vector<Eigen::MatrixXd> out;
   for (size_t s = 0; s < c.segments.size(); ++s) {
     const int ny = sig.num_outputs();
-    Eigen::MatrixXd g = (Eigen::MatrixXd::Identity(ny, ny) - e.output_matrices[s] * e.gains[s]) *
-                        innovation_covariance;
-    g = 0.5 * (g + g.transpose()).eval();
+    const Eigen::MatrixXd full =
+        (Eigen::MatrixXd::Identity(ny, ny) - e.output_matrices[s] * e.gains[s]) *
+        innovation_covariance;
+    Eigen::MatrixXd g = full.diagonal().asDiagonal();
     for (int i = 0; i < ny; ++i) {
       if (!(g(i, i) > 0.0)) {
         throw mlid::InputError(result + ": segment '" + c.segments[s].name +
