@@ -34,13 +34,16 @@ find_package(Threads REQUIRED)
 find_package(OpenSSL REQUIRED COMPONENTS Crypto)  # SHA-256 of input files for provenance
 find_package(Matio REQUIRED)          # cmake/FindMatio.cmake (pkg-config)
 find_package(MlidCholmod REQUIRED)    # cmake/FindMlidCholmod.cmake (find_library)
+find_package(LibXml2 REQUIRED)        # JSBSim and DAVE-ML: parse, and validate XSD/DTD in-process
 
 configure_file(include/mlid/version.h.in
                "${PROJECT_BINARY_DIR}/include/mlid/version.h" @ONLY)
 
 add_library(mlid
   src/aerodb/aero_database.cc
+  src/aerodb/daveml.cc
   src/aerodb/gridded_table.cc
+  src/aerodb/xml.cc
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/aircraft/derivative_set_io.cc
@@ -84,7 +87,8 @@ target_include_directories(mlid PRIVATE "${PROJECT_SOURCE_DIR}/src")
 target_link_libraries(mlid
   PUBLIC Eigen3::Eigen Ceres::ceres
   PRIVATE NLopt::nlopt toml11::toml11 nlohmann_json::nlohmann_json
-          Matio::Matio MlidCholmod::Cholmod OpenSSL::Crypto Threads::Threads)
+          Matio::Matio MlidCholmod::Cholmod OpenSSL::Crypto Threads::Threads
+          LibXml2::LibXml2)
 target_compile_options(mlid PRIVATE -Wall -Wextra -Wno-unused-parameter)
 if(MLID_NATIVE_ARCH)
   # PUBLIC: the AD functors of users' models are compiled in their translation units.

@@ -6,7 +6,7 @@ PACKAGES="build-essential cmake pkg-config git ca-certificates
   libeigen3-dev libceres-dev libnlopt-cxx-dev libsuitesparse-dev libmatio-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libtoml11-dev nlohmann-json3-dev libcli11-dev libssl-dev
-  libxml2-utils"
+  libxml2-dev libxml2-utils"
 missing=""
 for p in $PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"

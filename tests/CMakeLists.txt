@@ -10,6 +10,7 @@ set(MLID_TESTS
   cli_test
   control_system_test
   csv_reader_test
+  daveml_test
   derivative_set_io_test
   expression_test
   extended_kalman_test

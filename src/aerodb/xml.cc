@@ -1,0 +1,360 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aerodb/xml.h"
+
+#include <libxml/catalog.h>
+#include <libxml/parser.h>
+#include <libxml/tree.h>
+#include <libxml/valid.h>
+#include <libxml/xmlerror.h>
+#include <libxml/xmlschemas.h>
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <mutex>
+#include <set>
+
+#include "mlid/error.h"
+
+namespace mlid::xml {
+namespace {
+
+xmlNodePtr AsNode(void* p) { return static_cast<xmlNodePtr>(p); }
+
+// Collects libxml2's structured errors as "file:line: message" while alive. libxml2 keeps
+// the handler per thread, so concurrent parses on other threads are not disturbed.
+class ErrorCollector {
+ public:
+  explicit ErrorCollector(std::string file) : file_(std::move(file)) {
+    xmlSetStructuredErrorFunc(this, &ErrorCollector::Handle);
+  }
+  ~ErrorCollector() { xmlSetStructuredErrorFunc(nullptr, nullptr); }
+  ErrorCollector(const ErrorCollector&) = delete;
+  ErrorCollector& operator=(const ErrorCollector&) = delete;
+
+  const std::vector<std::string>& errors() const { return errors_; }
+  int first_line() const { return first_line_; }
+
+ private:
+  static void Handle(void* self, xmlErrorPtr error) {
+    auto* collector = static_cast<ErrorCollector*>(self);
+    if (error == nullptr || error->level == XML_ERR_WARNING) return;
+    std::string message = error->message != nullptr ? error->message : "unknown XML error";
+    while (!message.empty() && (message.back() == '\n' || message.back() == ' ')) {
+      message.pop_back();
+    }
+    const std::string file =
+        error->file != nullptr && std::strlen(error->file) > 0 ? error->file : collector->file_;
+    if (collector->first_line_ == 0 && error->line > 0) collector->first_line_ = error->line;
+    collector->errors_.push_back(Located(file, error->line, message));
+  }
+  std::string file_;
+  std::vector<std::string> errors_;
+  int first_line_ = 0;
+};
+
+constexpr int kParseOptions = XML_PARSE_NONET | XML_PARSE_NOCDATA | XML_PARSE_BIG_LINES;
+
+void LoadCatalogOnce(const std::string& catalog_path) {
+  static std::mutex mutex;
+  static std::set<std::string> loaded;
+  std::lock_guard<std::mutex> lock(mutex);
+  if (catalog_path.empty() || loaded.count(catalog_path) > 0) return;
+  if (xmlLoadCatalog(catalog_path.c_str()) != 0) {
+    throw InputError(Located(catalog_path, 0, "cannot load the XML catalog"));
+  }
+  loaded.insert(catalog_path);
+}
+
+xmlDocPtr ParseForValidation(const std::string& xml, bool is_text, const std::string& name,
+                             ErrorCollector* collector) {
+  (void)collector;
+  if (is_text) {
+    return xmlReadMemory(xml.data(), static_cast<int>(xml.size()), name.c_str(), nullptr,
+                         kParseOptions);
+  }
+  return xmlReadFile(xml.c_str(), nullptr, kParseOptions);
+}
+
+}  // namespace
+
+std::string Node::name() const {
+  if (node_ == nullptr) return {};
+  return reinterpret_cast<const char*>(AsNode(node_)->name);
+}
+
+int Node::line() const {
+  if (node_ == nullptr) return 0;
+  return static_cast<int>(xmlGetLineNo(AsNode(node_)));
+}
+
+std::optional<std::string> Node::Attribute(const char* name) const {
+  if (node_ == nullptr) return std::nullopt;
+  xmlChar* value = xmlGetProp(AsNode(node_), reinterpret_cast<const xmlChar*>(name));
+  if (value == nullptr) return std::nullopt;
+  std::string result(reinterpret_cast<const char*>(value));
+  xmlFree(value);
+  return result;
+}
+
+std::string Node::AttributeOr(const char* name, const std::string& fallback) const {
+  std::optional<std::string> value = Attribute(name);
+  return value ? *value : fallback;
+}
+
+std::string Node::Text() const {
+  if (node_ == nullptr) return {};
+  std::string result;
+  // Depth-first over text nodes only (xmlNodeGetContent would include nothing else
+  // either, but this keeps comments out explicitly).
+  std::vector<xmlNodePtr> stack;
+  for (xmlNodePtr c = AsNode(node_)->last; c != nullptr; c = c->prev) stack.push_back(c);
+  while (!stack.empty()) {
+    xmlNodePtr n = stack.back();
+    stack.pop_back();
+    if (n->type == XML_TEXT_NODE || n->type == XML_CDATA_SECTION_NODE) {
+      if (n->content != nullptr) result += reinterpret_cast<const char*>(n->content);
+    } else if (n->type == XML_ELEMENT_NODE) {
+      for (xmlNodePtr c = n->last; c != nullptr; c = c->prev) stack.push_back(c);
+    }
+  }
+  return result;
+}
+
+std::vector<Node> Node::Children() const {
+  std::vector<Node> result;
+  if (node_ == nullptr) return result;
+  for (xmlNodePtr c = AsNode(node_)->children; c != nullptr; c = c->next) {
+    if (c->type == XML_ELEMENT_NODE) result.push_back(Node(c));
+  }
+  return result;
+}
+
+std::vector<Node> Node::Children(const char* name) const {
+  std::vector<Node> result;
+  for (const Node& c : Children()) {
+    if (c.name() == name) result.push_back(c);
+  }
+  return result;
+}
+
+Node Node::Child(const char* name) const {
+  if (node_ == nullptr) return Node();
+  for (xmlNodePtr c = AsNode(node_)->children; c != nullptr; c = c->next) {
+    if (c->type == XML_ELEMENT_NODE &&
+        std::strcmp(reinterpret_cast<const char*>(c->name), name) == 0) {
+      return Node(c);
+    }
+  }
+  return Node();
+}
+
+struct Document::Impl {
+  xmlDocPtr doc = nullptr;
+  ~Impl() {
+    if (doc != nullptr) xmlFreeDoc(doc);
+  }
+};
+
+Document::Document(Document&&) noexcept = default;
+Document& Document::operator=(Document&&) noexcept = default;
+Document::~Document() = default;
+
+Document Document::ParseFile(const std::string& path) {
+  Document document;
+  document.file_ = path;
+  document.impl_ = std::make_unique<Impl>();
+  {
+    FILE* probe = std::fopen(path.c_str(), "rb");
+    if (probe == nullptr) {
+      throw InputError(Located(path, 0, std::string("cannot open: ") + std::strerror(errno)));
+    }
+    std::fclose(probe);
+  }
+  ErrorCollector collector(path);
+  document.impl_->doc = xmlReadFile(path.c_str(), nullptr, kParseOptions);
+  if (document.impl_->doc == nullptr) {
+    throw InputError(collector.errors().empty() ? Located(path, 0, "not well-formed XML")
+                                                : collector.errors().front());
+  }
+  return document;
+}
+
+Document Document::ParseString(const std::string& text, const std::string& name) {
+  Document document;
+  document.file_ = name;
+  document.impl_ = std::make_unique<Impl>();
+  ErrorCollector collector(name);
+  document.impl_->doc = xmlReadMemory(text.data(), static_cast<int>(text.size()), name.c_str(),
+                                      nullptr, kParseOptions);
+  if (document.impl_->doc == nullptr) {
+    throw InputError(collector.errors().empty() ? Located(name, 0, "not well-formed XML")
+                                                : collector.errors().front());
+  }
+  return document;
+}
+
+Node Document::root() const {
+  if (!impl_ || impl_->doc == nullptr) return Node();
+  return Node(xmlDocGetRootElement(impl_->doc));
+}
+
+std::string ValidationResult::Message() const {
+  std::string result;
+  for (const std::string& e : errors) {
+    if (!result.empty()) result += '\n';
+    result += e;
+  }
+  return result;
+}
+
+ValidationResult ValidateSchema(const std::string& xml, const std::string& xsd_path, bool is_text,
+                                const std::string& name) {
+  ValidationResult result;
+  const std::string file = is_text ? name : xml;
+  xmlSchemaPtr schema = nullptr;
+  {
+    ErrorCollector schema_errors(xsd_path);
+    xmlSchemaParserCtxtPtr parser = xmlSchemaNewParserCtxt(xsd_path.c_str());
+    if (parser != nullptr) {
+      schema = xmlSchemaParse(parser);
+      xmlSchemaFreeParserCtxt(parser);
+    }
+    if (schema == nullptr) {
+      throw InputError(schema_errors.errors().empty()
+                           ? Located(xsd_path, 0, "cannot load the XML schema")
+                           : schema_errors.errors().front());
+    }
+  }
+  ErrorCollector collector(file);
+  xmlDocPtr doc = ParseForValidation(xml, is_text, name, &collector);
+  if (doc != nullptr) {
+    xmlSchemaValidCtxtPtr validator = xmlSchemaNewValidCtxt(schema);
+    const int status = xmlSchemaValidateDoc(validator, doc);
+    xmlSchemaFreeValidCtxt(validator);
+    xmlFreeDoc(doc);
+    result.valid = status == 0;
+  }
+  xmlSchemaFree(schema);
+  result.errors = collector.errors();
+  if (!result.valid && result.errors.empty()) {
+    result.errors.push_back(Located(file, 0, "does not validate against " + xsd_path));
+  }
+  return result;
+}
+
+ValidationResult ValidateDtd(const std::string& xml, const std::string& dtd_path,
+                             const std::string& catalog_path, bool is_text,
+                             const std::string& name) {
+  LoadCatalogOnce(catalog_path);
+  ValidationResult result;
+  const std::string file = is_text ? name : xml;
+  xmlDtdPtr dtd = nullptr;
+  {
+    ErrorCollector dtd_errors(dtd_path);
+    dtd = xmlParseDTD(nullptr, reinterpret_cast<const xmlChar*>(dtd_path.c_str()));
+    if (dtd == nullptr) {
+      throw InputError(dtd_errors.errors().empty() ? Located(dtd_path, 0, "cannot load the DTD")
+                                                   : dtd_errors.errors().front());
+    }
+  }
+  ErrorCollector collector(file);
+  xmlDocPtr doc = ParseForValidation(xml, is_text, name, &collector);
+  if (doc != nullptr) {
+    xmlValidCtxtPtr validator = xmlNewValidCtxt();
+    result.valid = xmlValidateDtd(validator, doc, dtd) == 1;
+    xmlFreeValidCtxt(validator);
+    xmlFreeDoc(doc);
+  }
+  xmlFreeDtd(dtd);
+  result.errors = collector.errors();
+  if (!result.valid && result.errors.empty()) {
+    result.errors.push_back(Located(file, 0, "does not validate against " + dtd_path));
+  }
+  return result;
+}
+
+std::string Escape(const std::string& text) {
+  std::string result;
+  result.reserve(text.size());
+  for (char c : text) {
+    switch (c) {
+      case '&':
+        result += "&amp;";
+        break;
+      case '<':
+        result += "&lt;";
+        break;
+      case '>':
+        result += "&gt;";
+        break;
+      case '"':
+        result += "&quot;";
+        break;
+      case '\'':
+        result += "&apos;";
+        break;
+      default:
+        result += c;
+    }
+  }
+  return result;
+}
+
+std::vector<double> ParseNumberList(const std::string& text, const std::string& file, int line,
+                                    const std::string& what) {
+  std::vector<double> values;
+  size_t i = 0;
+  const size_t n = text.size();
+  int token_line = line;
+  while (i < n) {
+    const char c = text[i];
+    if (c == '\n') {
+      ++token_line;
+      ++i;
+      continue;
+    }
+    if (c == ' ' || c == '\t' || c == '\r' || c == ',' || c == ';') {
+      ++i;
+      continue;
+    }
+    size_t j = i;
+    while (j < n && !(text[j] == ' ' || text[j] == '\t' || text[j] == '\r' || text[j] == '\n' ||
+                      text[j] == ',' || text[j] == ';')) {
+      ++j;
+    }
+    const std::string token = text.substr(i, j - i);
+    char* end = nullptr;
+    errno = 0;
+    const double value = std::strtod(token.c_str(), &end);
+    if (end == token.c_str() || *end != '\0' || !std::isfinite(value)) {
+      throw InputError(
+          Located(file, token_line, what + ": expected a finite number, found '" + token + "'"));
+    }
+    values.push_back(value);
+    i = j;
+  }
+  return values;
+}
+
+double ParseNumber(const std::string& text, const std::string& file, int line,
+                   const std::string& what) {
+  std::vector<double> values = ParseNumberList(text, file, line, what);
+  if (values.size() != 1) {
+    throw InputError(Located(file, line, what + ": expected one number, found '" + text + "'"));
+  }
+  return values[0];
+}
+
+std::string FormatExact(double value) {
+  char buffer[40];
+  for (int digits = 15; digits <= 17; ++digits) {
+    std::snprintf(buffer, sizeof(buffer), "%.*g", digits, value);
+    if (std::strtod(buffer, nullptr) == value) break;
+  }
+  return buffer;
+}
+
+}  // namespace mlid::xml
