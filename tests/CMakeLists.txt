@@ -4,6 +4,7 @@ find_package(GTest REQUIRED)
 # One test program per unit, mirroring include/mlid/ one to one. A listed test whose
 # source does not exist yet is skipped at configure time.
 set(MLID_TESTS
+  aero_database_test
   ascii_reader_test
   autodiff_model_test
   case_file_test

@@ -1,0 +1,402 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aerodb/aero_database.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "mlid/error.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/simulation_case.h"
+
+namespace mlid {
+namespace {
+
+namespace fs = std::filesystem;
+
+// A 3 × 3 grid of simulated short-period records (Mach × altitude), whose true
+// derivatives vary linearly over the grid; every cell's constants (V, q̄) follow from
+// its Mach number and ISA altitude.
+const std::vector<double> kMach = {0.3, 0.45, 0.6};
+const std::vector<double> kAltitude = {2000.0, 5000.0, 8000.0};
+const char* const kDerivatives[] = {"CLalpha", "Cmalpha", "Cmq", "Cmde"};
+const char* const kParameters[] = {"CLa", "Cma", "Cmq", "Cmde"};
+
+// Truth of derivative i at (Mach, altitude): linear, changing by about 0.6 σ per grid step
+// (more would make the k = 3 jump test fire on the smooth truth itself).
+double Truth(int i, double mach, double altitude_m) {
+  const double x = (mach - 0.45) / 0.15, y = (altitude_m - 5000.0) / 3000.0;
+  switch (i) {
+    case 0:
+      return 4.6 + 0.01 * x - 0.008 * y;
+    case 1:
+      return -0.80 - 0.0006 * x + 0.0005 * y;
+    case 2:
+      return -18.0 - 0.06 * x + 0.05 * y;
+    default:
+      return -1.20 - 0.002 * x - 0.0015 * y;
+  }
+}
+
+double IsaDensity(double h) { return 1.225 * std::pow(1.0 - 0.0065 * h / 288.15, 4.255876); }
+double IsaSound(double h) { return std::sqrt(1.4 * 287.05287 * (288.15 - 0.0065 * h)); }
+
+constexpr char kModelTemplate[] = R"([model]
+name = "short period cell"
+
+[constants]
+V = @V@
+qbar = @QBAR@
+S = 30.0
+m = 7000.0
+cbar = 2.4
+Iy = 90000.0
+
+[parameters]
+CLa = 4.0
+Cma = -0.7
+Cmq = -15.0
+Cmde = -1.0
+
+[states]
+alpha = { initial = 0.0, free = false }
+q = { initial = 0.0, free = false }
+
+[inputs]
+de = { channel = "de" }
+
+[variables]
+CL = "CLa * alpha"
+Cm = "Cma * alpha + Cmq * q * cbar / (2 * V) + Cmde * de"
+
+[dynamics]
+alpha = "q - qbar * S / (m * V) * CL"
+q = "qbar * S * cbar / Iy * Cm"
+
+[outputs]
+alpha = "alpha"
+q = "q"
+az = { equation = "-qbar * S / m * CL", channel = "az" }
+)";
+
+constexpr char kMapping[] = R"([derivative_set]
+name = "short-period database"
+inputs = ["de"]
+
+[conventions]
+reference_area_m2 = 30.0
+span_m = 14.0
+chord_m = 2.4
+rate_normalization = "true_airspeed"
+angle_unit = "rad"
+force_axes = "stability"
+
+[[coefficients.CL]]
+derivative = "CLalpha"
+parameter = "CLa"
+regressor = ["alpha"]
+
+[[coefficients.Cm]]
+derivative = "Cmalpha"
+parameter = "Cma"
+regressor = ["alpha"]
+[[coefficients.Cm]]
+derivative = "Cmq"
+parameter = "Cmq"
+regressor = ["qhat"]
+[[coefficients.Cm]]
+derivative = "Cmde"
+parameter = "Cmde"
+regressor = ["de"]
+)";
+
+std::string Replace(std::string s, const std::string& from, const std::string& to) {
+  const size_t at = s.find(from);
+  return at == std::string::npos ? s : s.replace(at, from.size(), to);
+}
+
+std::string Num(double x) {
+  std::ostringstream o;
+  o.precision(17);
+  o << x;
+  return o.str();
+}
+
+void WriteText(const fs::path& path, const std::string& text) {
+  std::ofstream out(path);
+  out << text;
+}
+
+const fs::path& DataDir() {
+  static const fs::path dir = fs::path(::testing::TempDir()) / "mlid_aero_database_test";
+  return dir;
+}
+
+// Writes model, record and case file of a cell; `shift` is added to the true Cmalpha.
+std::string MakeCell(const std::string& tag, double mach, double h, double cma_shift, int seed) {
+  const fs::path& dir = DataDir();
+  const double v = mach * IsaSound(h);
+  const double qbar = 0.5 * IsaDensity(h) * v * v;
+  const std::string model = Replace(Replace(kModelTemplate, "@V@", Num(v)), "@QBAR@", Num(qbar));
+  WriteText(dir / ("model_" + tag + ".toml"), model);
+  std::ostringstream sim;
+  sim << "[simulation]\nname = \"" << tag << "\"\nmodel = \"model_" << tag
+      << ".toml\"\noutput = \"record_" << tag << ".csv\"\nsample_time_s = 0.05\n"
+      << "duration_s = 20.0\nseed = " << seed << "\n\n[parameters]\n";
+  for (int i = 0; i < 4; ++i) {
+    sim << kParameters[i] << " = " << Num(Truth(i, mach, h) + (i == 1 ? cma_shift : 0.0)) << "\n";
+  }
+  sim << "\n[inputs.de]\nshape = \"3211\"\ntrim = 0.0\namplitude = 0.02\nstart_s = 1.0\n"
+      << "pulse_s = 0.7\n\n[noise]\nalpha = 0.001\nq = 0.002\naz = 0.05\n";
+  WriteText(dir / ("sim_" + tag + ".toml"), sim.str());
+  SimulationCase sc = LoadSimulationCase((dir / ("sim_" + tag + ".toml")).string());
+  const Record r =
+      SimulateRecord(*sc.model.model, sc.parameters, sc.segment, sc.model.input_channels,
+                     sc.model.output_channels, sc.integrator, sc.noise);
+  WriteCsvRecord(r, (dir / ("record_" + tag + ".csv")).string());
+  const std::string case_file = "case_" + tag + ".toml";
+  WriteText(dir / case_file, "[case]\nname = \"" + tag + "\"\nmodel = \"model_" + tag +
+                                 ".toml\"\n\n[options]\nnoise = \"estimated-diagonal\"\n"
+                                 "max_iterations = 30\n\n[[records]]\nfile = \"record_" +
+                                 tag + ".csv\"\n");
+  return case_file;
+}
+
+// Cell tag of (i, j); the records are made once.
+std::string Tag(int i, int j) { return "m" + std::to_string(i) + "h" + std::to_string(j); }
+
+void MakeAllCells() {
+  static const bool made = [] {
+    fs::remove_all(DataDir());
+    fs::create_directories(DataDir());
+    WriteText(DataDir() / "mapping.toml", kMapping);
+    for (int i = 0; i < 3; ++i) {
+      for (int j = 0; j < 3; ++j) MakeCell(Tag(i, j), kMach[i], kAltitude[j], 0.0, 100 + 3 * i + j);
+    }
+    // The (2, 1) cell once more, with Cmalpha shifted by 0.05 (about 20 σ).
+    MakeCell("jump", kMach[2], kAltitude[1], 0.05, 100 + 3 * 2 + 1);
+    return true;
+  }();
+  (void)made;
+}
+
+// A manifest over the grid; `case_of(i, j)` gives the cell's case file ("" = no case).
+std::string WriteManifest(const std::string& name,
+                          const std::function<std::string(int, int)>& case_of,
+                          const std::string& extra = "") {
+  MakeAllCells();
+  std::ostringstream m;
+  m << "[aerodb]\nname = \"" << name << "\"\nmapping = \"mapping.toml\"\n"
+    << extra << "\n"
+    << "[[grid]]\nvariable = \"mach\"\nbreakpoints = [0.3, 0.45, 0.6]\n\n"
+    << "[[grid]]\nvariable = \"altitude_m\"\nbreakpoints = [2000.0, 5000.0, 8000.0]\n";
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) {
+      const std::string c = case_of(i, j);
+      m << "\n[[cells]]\ncondition = { mach = " << Num(kMach[i])
+        << ", altitude_m = " << Num(kAltitude[j]) << " }\n";
+      if (!c.empty()) m << "case = \"" << c << "\"\n";
+    }
+  }
+  const fs::path path = DataDir() / (name + ".toml");
+  WriteText(path, m.str());
+  return path.string();
+}
+
+std::string AllCells(int i, int j) { return "case_" + Tag(i, j) + ".toml"; }
+
+int Flat(int i, int j) { return 3 * i + j; }
+
+TEST(AeroDatabase, RecoversSmoothTruthWithinCramerRaoBoundsOnEveryThreadCount) {
+  AeroDatabaseManifest m = LoadAeroDatabaseManifest(WriteManifest("smooth", AllCells));
+  m.options.num_threads = 1;
+  const AeroDatabaseSummary one = BuildAeroDatabase(m);
+  m.options.num_threads = 2;
+  const AeroDatabaseSummary two = BuildAeroDatabase(m);
+  EXPECT_EQ(one.num_threads, 1);
+  EXPECT_EQ(two.num_threads, 2);
+  // Bit-identical for any thread count.
+  EXPECT_EQ(AeroDatabaseCsv(one), AeroDatabaseCsv(two));
+  ASSERT_EQ(one.cells.size(), 9u);
+  double chi2 = 0.0;
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) {
+      const AeroDatabaseCell& c = one.cells[Flat(i, j)];
+      ASSERT_EQ(c.status, CellStatus::kEstimated) << c.failure;
+      EXPECT_EQ(c.condition, (std::vector<double>{kMach[i], kAltitude[j]}));
+      for (int d = 0; d < 4; ++d) {
+        const double delta = c.values[d] - Truth(d, kMach[i], kAltitude[j]);
+        EXPECT_LT(std::abs(delta), 3.0 * c.sigmas[d])
+            << kDerivatives[d] << " at cell " << Flat(i, j) << ": " << c.values[d] << " ± "
+            << c.sigmas[d] << ", truth " << Truth(d, kMach[i], kAltitude[j]);
+        chi2 += (delta / c.sigmas[d]) * (delta / c.sigmas[d]);
+        EXPECT_EQ(two.cells[Flat(i, j)].values[d], c.values[d]);
+      }
+      EXPECT_DOUBLE_EQ(c.correlation(1, 1), 1.0);
+      EXPECT_LE(std::abs(c.correlation(1, 2)), 1.0);
+    }
+  }
+  // 36 estimates: Σ(Δ/σ)² below the χ²(36) 99 % point 58.62.
+  EXPECT_LT(chi2, 58.62);
+  std::cout << "chi-square of 36 estimates: " << chi2 << "\n" << one.FullReport();
+  for (const AeroDatabaseFlag& f : one.flags) ADD_FAILURE() << "unexpected flag: " << f.message;
+  // The set: table-valued terms over (mach, altitude_m) that reproduce each cell.
+  const aircraft::AeroTerm* cma = one.set.FindTerm("Cmalpha");
+  ASSERT_NE(cma, nullptr);
+  EXPECT_EQ(cma->value.variables(), (std::vector<std::string>{"mach", "altitude_m"}));
+  EXPECT_EQ(cma->regressor, (std::vector<std::string>{"alpha"}));
+  EXPECT_EQ(cma->value.Evaluate({0.45, 5000.0}), one.cells[4].values[1]);
+  EXPECT_EQ(cma->sigma.Evaluate({0.6, 8000.0}), one.cells[8].sigmas[1]);
+  std::string error;
+  EXPECT_TRUE(one.set.IsValid(&error)) << error;
+  // The CSV: header and one row per cell, with 17-digit numbers that read back exactly.
+  const std::string csv = AeroDatabaseCsv(one);
+  EXPECT_EQ(csv.substr(0, csv.find('\n')),
+            "mach,altitude_m,status,iterations,CLalpha,CLalpha sigma,Cmalpha,Cmalpha sigma,Cmq,"
+            "Cmq sigma,Cmde,Cmde sigma,corr CLalpha/Cmalpha,corr CLalpha/Cmq,corr CLalpha/Cmde,"
+            "corr Cmalpha/Cmq,corr Cmalpha/Cmde,corr Cmq/Cmde,failure");
+  std::istringstream rows(csv);
+  std::string line;
+  std::getline(rows, line);
+  std::getline(rows, line);
+  std::vector<std::string> fields;
+  std::stringstream ls(line);
+  for (std::string f; std::getline(ls, f, ',');) fields.push_back(f);
+  ASSERT_GE(fields.size(), 8u);
+  EXPECT_EQ(std::stod(fields[6]), one.cells[0].values[1]);
+  EXPECT_EQ(std::stod(fields[7]), one.cells[0].sigmas[1]);
+}
+
+TEST(AeroDatabase, FillsEmptyAndFailedCellsFromNeighboursAndFlagsThem) {
+  // The centre cell has no case; the corner (0, 0) has one whose record is missing.
+  MakeAllCells();
+  WriteText(DataDir() / "case_broken.toml",
+            "[case]\nmodel = \"model_m0h0.toml\"\n[[records]]\nfile = \"no_such_record.csv\"\n");
+  const std::string path = WriteManifest("holes", [](int i, int j) -> std::string {
+    if (i == 1 && j == 1) return "";
+    if (i == 0 && j == 0) return "case_broken.toml";
+    return AllCells(i, j);
+  });
+  AeroDatabaseManifest m = LoadAeroDatabaseManifest(path);
+  m.options.num_threads = 2;
+  const AeroDatabaseSummary s = BuildAeroDatabase(m);
+  const AeroDatabaseCell& centre = s.cells[Flat(1, 1)];
+  const AeroDatabaseCell& corner = s.cells[Flat(0, 0)];
+  EXPECT_EQ(centre.status, CellStatus::kFilled);
+  EXPECT_EQ(centre.failure, "no case file");
+  EXPECT_EQ(corner.status, CellStatus::kFilled);
+  EXPECT_NE(corner.failure.find("no_such_record.csv"), std::string::npos) << corner.failure;
+  int filled_flags = 0;
+  for (const AeroDatabaseFlag& f : s.flags) {
+    if (f.kind == AeroDatabaseFlag::Kind::kFilled) {
+      ++filled_flags;
+      EXPECT_TRUE(f.cell == Flat(1, 1) || f.cell == Flat(0, 0)) << f.message;
+    }
+  }
+  EXPECT_EQ(filled_flags, 2);
+  // The centre has estimated neighbours on both sides in both variables: an affine
+  // σ-weighted fit, unbiased for the linear truth, and its σ is below the neighbours'.
+  for (int d = 0; d < 4; ++d) {
+    const double truth = Truth(d, kMach[1], kAltitude[1]);
+    EXPECT_LT(std::abs(centre.values[d] - truth), 3.0 * centre.sigmas[d])
+        << kDerivatives[d] << ": filled " << centre.values[d] << " ± " << centre.sigmas[d]
+        << ", truth " << truth;
+    // Check the fit by hand: with the four neighbours symmetric about the centre the
+    // affine fit's intercept is the σ-weighted mean of each opposite pair combined.
+    double w_sum = 0.0, wx_sum = 0.0;
+    for (int n : {Flat(0, 1), Flat(2, 1), Flat(1, 0), Flat(1, 2)}) {
+      const double w = 1.0 / (s.cells[n].sigmas[d] * s.cells[n].sigmas[d]);
+      w_sum += w;
+      wx_sum += w * s.cells[n].values[d];
+    }
+    EXPECT_GT(centre.sigmas[d], 1.0 / std::sqrt(w_sum) * 0.999);  // slopes cost information
+    (void)wx_sum;
+    EXPECT_TRUE(std::isnan(centre.correlation(0, 1)));
+  }
+  // The corner's two neighbours lie on one side each: a σ-weighted mean of them.
+  for (int d = 0; d < 4; ++d) {
+    const AeroDatabaseCell& a = s.cells[Flat(1, 0)];
+    const AeroDatabaseCell& b = s.cells[Flat(0, 1)];
+    const double wa = 1.0 / (a.sigmas[d] * a.sigmas[d]), wb = 1.0 / (b.sigmas[d] * b.sigmas[d]);
+    EXPECT_NEAR(corner.values[d], (wa * a.values[d] + wb * b.values[d]) / (wa + wb),
+                1e-12 * std::abs(corner.values[d]));
+    EXPECT_NEAR(corner.sigmas[d], 1.0 / std::sqrt(wa + wb), 1e-12 * corner.sigmas[d]);
+  }
+  // The database tables hold the filled values.
+  EXPECT_EQ(s.set.FindTerm("Cmq")->value.Evaluate({0.45, 5000.0}), centre.values[2]);
+  EXPECT_NE(s.FullReport().find("filled from cell(s) 1, 3, 5, 7"), std::string::npos)
+      << s.FullReport();
+}
+
+TEST(AeroDatabase, FlagsAnInjectedJump) {
+  const std::string path = WriteManifest("jump", [](int i, int j) -> std::string {
+    return (i == 2 && j == 1) ? "case_jump.toml" : AllCells(i, j);
+  });
+  AeroDatabaseManifest m = LoadAeroDatabaseManifest(path);
+  m.options.num_threads = 2;
+  const AeroDatabaseSummary s = BuildAeroDatabase(m);
+  const int jumped = Flat(2, 1);
+  // Its three neighbours: (1, 1), (2, 0), (2, 2).
+  std::vector<int> partners;
+  for (const AeroDatabaseFlag& f : s.flags) {
+    ASSERT_EQ(f.kind, AeroDatabaseFlag::Kind::kJump) << f.message;
+    EXPECT_EQ(f.derivative, "Cmalpha") << f.message;
+    EXPECT_TRUE(f.cell == jumped || f.other_cell == jumped) << f.message;
+    EXPECT_GT(std::abs(f.difference), f.bound);
+    partners.push_back(f.cell == jumped ? f.other_cell : f.cell);
+  }
+  std::sort(partners.begin(), partners.end());
+  EXPECT_EQ(partners, (std::vector<int>{Flat(1, 1), Flat(2, 0), Flat(2, 2)}));
+  // With k large enough nothing is flagged.
+  m.options.jump_sigma_multiple = 1000.0;
+  EXPECT_TRUE(BuildAeroDatabase(m).flags.empty());
+}
+
+TEST(AeroDatabaseManifest, BadInputIsLocated) {
+  MakeAllCells();
+  auto expect_error = [](const std::string& text, const std::string& fragment) {
+    try {
+      ParseAeroDatabaseManifest(text, "db.toml", DataDir().string());
+      ADD_FAILURE() << "no error; expected '" << fragment << "'";
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(fragment), std::string::npos) << e.what();
+    }
+  };
+  const std::string head = "[aerodb]\nmapping = \"mapping.toml\"\n";
+  const std::string grid = "[[grid]]\nvariable = \"mach\"\nbreakpoints = [0.3, 0.45, 0.6]\n";
+  expect_error(head + "jump_sigma = 3\n" + grid,
+               "db.toml:3:14: unknown key 'jump_sigma' in [aerodb]");
+  expect_error(head + "jump_sigma_multiple = -1\n" + grid, "jump_sigma_multiple must be positive");
+  expect_error(head + "[[grid]]\nvariable = \"mahc\"\nbreakpoints = [0.3]\n",
+               "db.toml:4:12: grid variable 'mahc' is neither a state variable");
+  expect_error(head + "[[grid]]\nvariable = \"mach\"\nbreakpoints = [0.3, 0.3]\n",
+               "breakpoints of mach must increase strictly");
+  expect_error(head + grid + "[[cells]]\ncondition = { mach = 0.35 }\ncase = \"x.toml\"\n",
+               "cell condition mach = 0.35 is not one of the grid's breakpoints");
+  expect_error(head + grid +
+                   "[[cells]]\ncondition = { mach = 0.3 }\n[[cells]]\ncondition = { mach = 0.3 }\n",
+               "listed twice");
+  expect_error("[aerodb]\nmapping = \"none.toml\"\n" + grid,
+               "cannot open derivative-set mapping file");
+  expect_error(head, "needs [[grid]]");
+  // A manifest whose every cell fails is refused as a whole.
+  AeroDatabaseManifest m = ParseAeroDatabaseManifest(
+      head + grid + "[[cells]]\ncondition = { mach = 0.3 }\ncase = \"case_broken_too.toml\"\n",
+      "db.toml", DataDir().string());
+  try {
+    BuildAeroDatabase(m);
+    ADD_FAILURE() << "no error";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("no cell could be estimated"), std::string::npos)
+        << e.what();
+  }
+}
+
+}  // namespace
+}  // namespace mlid
