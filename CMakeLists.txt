@@ -47,6 +47,7 @@ add_library(mlid
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/aircraft/derivative_set_io.cc
+  src/aircraft/handling_qualities.cc
   src/autodiff_model.cc
   src/case_file.cc
   src/error.cc

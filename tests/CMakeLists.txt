@@ -18,6 +18,7 @@ set(MLID_TESTS
   filter_error_test
   gauss_newton_test
   gridded_table_test
+  handling_qualities_test
   integrator_test
   kalman_test
   manoeuvre_test
