@@ -44,10 +44,14 @@ add_library(mlid
   src/aerodb/daveml.cc
   src/aerodb/gridded_table.cc
   src/aerodb/xml.cc
+  src/aircraft/aircraft_model.cc
+  src/aircraft/atmosphere.cc
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/aircraft/derivative_set_io.cc
+  src/aircraft/derivative_set_model.cc
   src/aircraft/handling_qualities.cc
+  src/aircraft/trim.cc
   src/autodiff_model.cc
   src/case_file.cc
   src/error.cc

@@ -5,7 +5,9 @@ find_package(GTest REQUIRED)
 # source does not exist yet is skipped at configure time.
 set(MLID_TESTS
   aero_database_test
+  aircraft_model_test
   ascii_reader_test
+  atmosphere_test
   autodiff_model_test
   case_file_test
   cli_test
@@ -13,6 +15,7 @@ set(MLID_TESTS
   csv_reader_test
   daveml_test
   derivative_set_io_test
+  derivative_set_model_test
   expression_test
   extended_kalman_test
   filter_error_test
@@ -32,11 +35,13 @@ set(MLID_TESTS
   reference_case_test
   record_writer_test
   result_json_test
+  rig_test
   simulation_case_test
   simulation_test
   sparse_solve_test
   start_search_test
   statistics_test
+  trim_test
   units_test
 )
 

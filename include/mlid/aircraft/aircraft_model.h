@@ -1,0 +1,234 @@
+// SPDX-License-Identifier: Apache-2.0
+#ifndef MLID_AIRCRAFT_AIRCRAFT_MODEL_H_
+#define MLID_AIRCRAFT_AIRCRAFT_MODEL_H_
+
+#include <Eigen/Core>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "mlid/aircraft/aero_model.h"
+#include "mlid/aircraft/derivative_set.h"
+#include "mlid/aircraft/derivative_set_model.h"
+#include "mlid/integrator.h"
+#include "mlid/model.h"
+#include "mlid/record.h"
+#include "mlid/simulation_case.h"
+
+namespace mlid::aircraft {
+
+/// A thrust source: a thrust line with a first-order engine lag driven by a throttle.
+///
+///   T_c = δ_th · T_max · (ρ/ρ₀)^k,    Ṫ = (T_c − T) / τ,
+///
+/// acting at `position_m` along `direction_body`, so it adds the moment (r_T − r_cg) × T d̂.
+struct EngineOptions {
+  /// Thrust at throttle 1 at sea-level density [N]; ≥ 0 (0: no engine).
+  double max_thrust_n = 0.0;
+  /// Density exponent k of the thrust lapse [-]; range [0, 2].
+  double density_exponent = 0.0;
+  /// Engine lag τ [s]; > 0.
+  double time_constant_s = 1.0;
+  /// Point of application relative to the reference datum, body axes [m].
+  Eigen::Vector3d position_m = Eigen::Vector3d::Zero();
+  /// Direction of the thrust line, body axes (normalised on use; not zero).
+  Eigen::Vector3d direction_body = Eigen::Vector3d::UnitX();
+};
+
+/// Which equations the model integrates.
+enum class AircraftReduction {
+  /// All six degrees of freedom: states u v w p q r φ θ ψ x y h T.
+  kFull,
+  /// Longitudinal: states V α q θ [h]; β = p = r = φ = 0; thrust is quasi-steady (T = T_c).
+  kLongitudinal,
+  /// Lateral-directional: states β p r φ [ψ]; V, α, q, θ and h held at the reference state.
+  kLateralDirectional,
+};
+const char* ToString(AircraftReduction reduction);
+
+/// Dryden turbulence (MIL-F-8785C, §3.7.2.2): three independent shaping filters driven by
+/// white noise, in body axes (the frozen-field approximation at the airspeed V):
+///
+///   H_u(s) = σ_u √(2 L_u/(π V)) / (1 + (L_u/V) s),
+///   H_v(s) = σ_v √(L_v/(π V)) (1 + √3 (L_v/V) s) / (1 + (L_v/V) s)²,   H_w likewise,
+///
+/// driven by white noise of spectral density π so that each gust has variance σ². The
+/// filters are discretised exactly over each sample interval (kalman.h,
+/// DiscretizeLinearSystem), so the gust is a proper sample of the continuous process.
+struct DrydenOptions {
+  /// Airspeed the field is frozen at [m/s]; > 0.
+  double airspeed_mps = 100.0;
+  /// Intensities σ_u, σ_v, σ_w [m/s]; ≥ 0.
+  double sigma_u_mps = 1.0, sigma_v_mps = 1.0, sigma_w_mps = 1.0;
+  /// Scale lengths L_u, L_v, L_w [m]; > 0 (533.4 m = 1750 ft above 2000 ft).
+  double length_u_m = 533.4, length_v_m = 533.4, length_w_m = 533.4;
+  /// Seed of the std::mt19937_64 generator.
+  std::uint64_t seed = 1;
+  bool IsValid(std::string* error) const;
+};
+
+/// Gust velocities of the air mass in body axes [m/s] on a uniform time axis: 3 × N, rows
+/// u_g, v_g, w_g — the "ug", "vg", "wg" inputs of an AircraftModel with gust inputs.
+/// Throws InputError for invalid options or a non-uniform time axis.
+Eigen::MatrixXd GenerateDrydenGusts(const DrydenOptions& options, const Eigen::VectorXd& time_s);
+
+/// Everything about the airframe that is not aerodynamics.
+struct AircraftModelOptions {
+  /// Mass, centre of gravity (relative to the reference datum) and inertia. Empty: the
+  /// derivative set's mass (an error when it has none).
+  std::optional<MassProperties> mass;
+  EngineOptions engine;
+  /// Air-data vane (α, β, V sensor) and accelerometer positions, relative to the datum,
+  /// body axes [m].
+  Eigen::Vector3d vane_position_m = Eigen::Vector3d::Zero();
+  Eigen::Vector3d accelerometer_position_m = Eigen::Vector3d::Zero();
+  /// Constant wind: velocity of the air mass in north-east-down axes [m/s].
+  Eigen::Vector3d wind_ned_mps = Eigen::Vector3d::Zero();
+  /// Adds the inputs "ug", "vg", "wg": gust velocity of the air mass in body axes [m/s]
+  /// (GenerateDrydenGusts). The gust's own rate is not fed to α̇ and β̇, and gust
+  /// gradients (rotary gusts) are not modelled.
+  bool gust_inputs = false;
+  /// Gravity [m/s²], > 0; flat earth.
+  double gravity_mps2 = 9.80665;
+  /// Altitude of the ground [m] (the aerodynamics see h − ground as height above ground).
+  double ground_altitude_m = 0.0;
+  AircraftReduction reduction = AircraftReduction::kFull;
+  /// Reductions: adds h (longitudinal) or ψ (lateral-directional) as a state and output.
+  bool reduced_with_heading_or_altitude = false;
+  /// Reductions: the full 13-element state (u v w p q r φ θ ψ x y h T) that frozen
+  /// quantities are taken from (a trim point, trim.h). Required for the reductions.
+  Eigen::VectorXd reference_state;
+  /// Uses central differences (step 1e-6 · max(|v|, 1)) for the Jacobians even when the
+  /// aerodynamics are a DerivativeSetModel (for cross-checks); models built on any other
+  /// AeroModel always do.
+  bool central_differences = false;
+
+  bool IsValid(std::string* error) const;
+};
+
+/// The nonlinear rigid-body aircraft over a flat, non-rotating earth, in body axes with
+/// Euler angles (Etkin & Reid 1996, ch. 4; Stevens, Lewis & Johnson 2016, §1.7–1.8;
+/// Jategaonkar 2015, §3.2):
+///
+///   m (v̇ + ω × v) = F_a + F_T + m C_bn [0 0 g]ᵀ,            v = (u, v, w) inertial, body
+///   I ω̇ + ω × I ω = M_a,cg + (r_T − r_cg) × F_T,           ω = (p, q, r)
+///   φ̇ = p + (q sin φ + r cos φ) tan θ,  θ̇ = q cos φ − r sin φ,  ψ̇ = (q sin φ + r cos φ)/cos θ,
+///   [ẋ ẏ −ḣ]ᵀ = C_nb v,   Ṫ = (T_c − T)/τ,
+///
+/// with I = [[Ixx, 0, −Ixz], [0, Iyy, 0], [−Ixz, 0, Izz]], the aerodynamic moment moved from
+/// the moment reference point to the centre of gravity, M_a,cg = M_a + (r_ref − r_cg) × F_a,
+/// and the ISA atmosphere (atmosphere.h). The air-relative velocity is
+/// v_a = v − C_bn W − v_g (constant wind W, gusts v_g); V = |v_a|, α = atan2(w_a, u_a),
+/// β = asin(v_a/V). The aerodynamics see α̇ and β̇ of v_a; because the loads are affine in
+/// them (a DerivativeSetModel guarantees it; for another AeroModel the model evaluates it
+/// three times and assumes it) the 2 × 2 linear system that couples them to the
+/// translational equations is solved exactly, so C_Lα̇ in a force coefficient is as
+/// exact as C_mα̇.
+///
+/// Outputs are what flight-test instrumentation measures: at the vane (r_v relative to the
+/// CG) v_a + ω × r_v gives V, α and β; the accelerometer at r_a measures the specific force
+/// (F_a + F_T)/m + ω̇ × r_a + ω × (ω × r_a) [m/s²]; plus p q r, φ θ ψ, h and ṗ q̇ ṙ.
+///
+/// Signatures (names as CSV channels of `mlid estimate` read them, SI units):
+///
+///   kFull:               x = u v w p q r phi theta psi x y h thrust
+///                        y = V alpha beta p q r phi theta psi ax ay az h pdot qdot rdot
+///   kLongitudinal:       x = V alpha q theta [h];  y = V alpha q theta ax az qdot [h]
+///   kLateralDirectional: x = beta p r phi [psi];  y = beta p r phi ay pdot rdot [psi]
+///   u = the AeroModel's inputs, then "throttle" [0–1], then ug vg wg with gust inputs;
+///   θ = the DerivativeSetModel's constant terms by derivative name (none otherwise).
+///
+/// Jacobians are exact (forward-mode AD through the derivative set, the atmosphere and the
+/// equations) for a DerivativeSetModel, and central differences for any other AeroModel
+/// (JSBSim or DAVE-ML databases) — jacobian_method() says which. A null aero model flies
+/// without aerodynamic loads (for the free-fall and torque-free checks).
+class AircraftModel final : public Model {
+ public:
+  static constexpr int kNumFullStates = 13;
+  enum FullState { kU = 0, kV, kW, kP, kQ, kR, kPhi, kTheta, kPsi, kX, kY, kH, kThrust };
+
+  /// Throws InputError naming the option when `options` is invalid or no mass is known.
+  AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftModelOptions options);
+  ~AircraftModel() override;
+
+  const ModelSignature& signature() const override { return signature_; }
+  std::unique_ptr<ModelEvaluator> NewEvaluator() const override;
+  JacobianMethod jacobian_method() const override;
+
+  const AircraftModelOptions& options() const { return options_; }
+  const MassProperties& mass() const { return mass_; }
+  const AeroModel* aero() const { return aero_.get(); }
+  /// The aerodynamic derivative set when the aero model is one, else null.
+  const DerivativeSetModel* derivative_set_model() const { return set_model_; }
+  /// θ of the set (parameter order of the signature); empty without a derivative set.
+  Eigen::VectorXd nominal_parameters() const;
+  /// Index of the throttle input and of the first gust input (−1 without gusts).
+  int throttle_input() const { return throttle_input_; }
+  int first_gust_input() const { return gust_input_; }
+
+  /// The model's state for a full 13-element state (identity for kFull; V α q θ [h] or
+  /// β p r φ [ψ] of the air-relative velocity otherwise).
+  Eigen::VectorXd ReduceState(const Eigen::VectorXd& full_state) const;
+  /// The full state a model state stands for (the frozen quantities from the reference).
+  Eigen::VectorXd FullState(const Eigen::VectorXd& state) const;
+  /// Commanded thrust T_c [N] at a throttle setting and altitude.
+  double CommandedThrust(double throttle, double altitude_m) const;
+
+  /// The equations for any scalar (double or a ceres::Jet): ẋ (nx) and y (ny) at x, u, θ.
+  /// False when they cannot be evaluated (outside the atmosphere, V = 0, a NaN, aero
+  /// failure). Instantiated for double and the evaluators' jets.
+  template <typename T>
+  bool Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) const;
+
+ private:
+  template <typename T>
+  bool FullEquations(const T* x, const T* u, const T* theta, bool quasi_steady_thrust, T* xdot,
+                     T* y_full, T* air_rates) const;
+  template <typename T>
+  bool AeroAffine(const AeroState<T>& state, const T* theta, AeroLoads<T>* base,
+                  AeroLoads<T>* per_alpha_dot, AeroLoads<T>* per_beta_dot) const;
+
+  std::shared_ptr<const AeroModel> aero_;
+  const DerivativeSetModel* set_model_ = nullptr;
+  AircraftModelOptions options_;
+  MassProperties mass_;
+  Eigen::Matrix3d inertia_, inertia_inverse_;
+  Eigen::Vector3d thrust_direction_;
+  ModelSignature signature_;
+  int num_aero_inputs_ = 0;
+  int throttle_input_ = 0;
+  int gust_input_ = -1;
+};
+
+/// How SimulateFlight flies a model.
+struct FlightSimulationOptions {
+  IntegratorOptions integrator;
+  /// Measurement noise on the outputs (simulation_case.h); empty σ: none.
+  MeasurementNoise noise;
+  /// Adds the states as channels "state:<name>".
+  bool with_states = false;
+  /// An optional control-system layer between pilot inputs and the model's inputs: it
+  /// receives the time axis and the pilot inputs (nu × N, the model's input order) and
+  /// returns the model's inputs (surfaces). It runs open loop before the aircraft (a
+  /// control system without feedback from the aircraft states).
+  std::function<Eigen::MatrixXd(const Eigen::VectorXd& time_s, const Eigen::MatrixXd& pilot)>
+      control_system;
+  /// The record's name.
+  std::string name = "simulated flight";
+};
+
+/// Flies `model` from `initial_state` through the input time histories (nu × N on the
+/// uniform `time_s`) and returns a record with the inputs and the outputs under their
+/// signature names, in SI (the format WriteCsvRecord writes and `mlid estimate` reads).
+/// Throws InputError when sizes disagree, the time axis is not uniform or the flight
+/// cannot be evaluated (naming the time).
+Record SimulateFlight(const AircraftModel& model, const Eigen::VectorXd& initial_state,
+                      const Eigen::VectorXd& time_s, const Eigen::MatrixXd& inputs,
+                      const FlightSimulationOptions& options = {});
+
+}  // namespace mlid::aircraft
+
+#endif  // MLID_AIRCRAFT_AIRCRAFT_MODEL_H_

@@ -1,0 +1,797 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aircraft/aircraft_model.h"
+
+#include <ceres/jet.h>
+
+#include <Eigen/Cholesky>
+#include <Eigen/LU>
+#include <cmath>
+#include <random>
+#include <type_traits>
+#include <utility>
+
+#include "mlid/aircraft/atmosphere.h"
+#include "mlid/error.h"
+#include "mlid/kalman.h"
+#include "mlid/segment.h"
+
+namespace mlid::aircraft {
+namespace {
+
+// Jacobians are carried in chunks of this many directions, so that a set with any
+// number of parameters is differentiated with one fixed-width jet type.
+constexpr int kChunk = 16;
+using ChunkJet = ceres::Jet<double, kChunk>;
+
+bool Fail(std::string* error, const std::string& message) {
+  if (error != nullptr) *error = message;
+  return false;
+}
+
+template <typename T>
+using Vec3 = Eigen::Matrix<T, 3, 1>;
+
+template <typename T>
+Vec3<T> Cross(const Vec3<T>& a, const Vec3<T>& b) {
+  return Vec3<T>(a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]);
+}
+
+template <typename T>
+Vec3<T> Cast(const Eigen::Vector3d& v) {
+  return Vec3<T>(T(v[0]), T(v[1]), T(v[2]));
+}
+
+// Rotation from north-east-down to body axes for Euler angles φ, θ, ψ (3-2-1).
+template <typename T>
+Eigen::Matrix<T, 3, 3> BodyFromNed(const T& phi, const T& theta, const T& psi) {
+  using std::cos;
+  using std::sin;
+  const T cf = cos(phi), sf = sin(phi), ct = cos(theta), st = sin(theta), cp = cos(psi),
+          sp = sin(psi);
+  Eigen::Matrix<T, 3, 3> c;
+  c << ct * cp, ct * sp, -st, sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct,
+      cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct;
+  return c;
+}
+
+// Full-model output indices.
+enum FullOutput {
+  kYV = 0,
+  kYAlpha,
+  kYBeta,
+  kYP,
+  kYQ,
+  kYR,
+  kYPhi,
+  kYTheta,
+  kYPsi,
+  kYAx,
+  kYAy,
+  kYAz,
+  kYH,
+  kYPdot,
+  kYQdot,
+  kYRdot,
+  kNumFullOutputs
+};
+
+}  // namespace
+
+const char* ToString(AircraftReduction reduction) {
+  switch (reduction) {
+    case AircraftReduction::kFull:
+      return "full";
+    case AircraftReduction::kLongitudinal:
+      return "longitudinal";
+    case AircraftReduction::kLateralDirectional:
+      return "lateral-directional";
+  }
+  return "?";
+}
+
+bool DrydenOptions::IsValid(std::string* error) const {
+  if (!(std::isfinite(airspeed_mps) && airspeed_mps > 0.0)) {
+    return Fail(error, "dryden airspeed_mps must be positive");
+  }
+  const double sigmas[] = {sigma_u_mps, sigma_v_mps, sigma_w_mps};
+  const char* sigma_names[] = {"sigma_u_mps", "sigma_v_mps", "sigma_w_mps"};
+  const double lengths[] = {length_u_m, length_v_m, length_w_m};
+  const char* length_names[] = {"length_u_m", "length_v_m", "length_w_m"};
+  for (int i = 0; i < 3; ++i) {
+    if (!(std::isfinite(sigmas[i]) && sigmas[i] >= 0.0)) {
+      return Fail(error, std::string("dryden ") + sigma_names[i] + " must be >= 0");
+    }
+    if (!(std::isfinite(lengths[i]) && lengths[i] > 0.0)) {
+      return Fail(error, std::string("dryden ") + length_names[i] + " must be positive");
+    }
+  }
+  return true;
+}
+
+Eigen::MatrixXd GenerateDrydenGusts(const DrydenOptions& options, const Eigen::VectorXd& time_s) {
+  std::string error;
+  if (!options.IsValid(&error)) throw InputError(error);
+  const int n = static_cast<int>(time_s.size());
+  Eigen::MatrixXd gusts = Eigen::MatrixXd::Zero(3, n);
+  if (n == 0) return gusts;
+  const double dt = n > 1 ? (time_s[n - 1] - time_s[0]) / (n - 1) : 1.0;
+  for (int k = 1; k < n; ++k) {
+    if (!(std::abs(time_s[k] - time_s[k - 1] - dt) <= 1e-6 * dt)) {
+      throw InputError("dryden: the time axis is not uniform at sample " + std::to_string(k));
+    }
+  }
+  std::mt19937_64 rng(options.seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  const double v = options.airspeed_mps;
+  const double sigma[3] = {options.sigma_u_mps, options.sigma_v_mps, options.sigma_w_mps};
+  const double length[3] = {options.length_u_m, options.length_v_m, options.length_w_m};
+  for (int axis = 0; axis < 3; ++axis) {
+    const double tau = length[axis] / v;
+    Eigen::MatrixXd a, f, c;
+    if (axis == 0) {
+      const double gain = sigma[0] * std::sqrt(2.0 * length[0] / (M_PI * v));
+      a = Eigen::MatrixXd::Constant(1, 1, -1.0 / tau);
+      f = Eigen::MatrixXd::Constant(1, 1, std::sqrt(M_PI));
+      c = Eigen::MatrixXd::Constant(1, 1, gain / tau);
+    } else {
+      const double gain = sigma[axis] * std::sqrt(length[axis] / (M_PI * v));
+      a.resize(2, 2);
+      a << 0.0, 1.0, -1.0 / (tau * tau), -2.0 / tau;
+      f = Eigen::MatrixXd::Zero(2, 1);
+      f(1, 0) = std::sqrt(M_PI);
+      c.resize(1, 2);
+      c << gain / (tau * tau), gain * std::sqrt(3.0) / tau;
+    }
+    const int m = static_cast<int>(a.rows());
+    const Eigen::MatrixXd no_input(m, 0);
+    const DiscretizedSystem step = DiscretizeLinearSystem(a, no_input, f, dt);
+    // The stationary covariance: the process noise accumulated over many correlation times.
+    const DiscretizedSystem long_run = DiscretizeLinearSystem(a, no_input, f, 60.0 * tau);
+    Eigen::LLT<Eigen::MatrixXd> step_chol(step.process_noise);
+    Eigen::LLT<Eigen::MatrixXd> stationary_chol(long_run.process_noise);
+    if (step_chol.info() != Eigen::Success || stationary_chol.info() != Eigen::Success) {
+      throw InputError("dryden: the shaping filter's noise covariance is not positive definite");
+    }
+    const Eigen::MatrixXd step_l = step_chol.matrixL();
+    const Eigen::MatrixXd stationary_l = stationary_chol.matrixL();
+    Eigen::VectorXd x(m), w(m);
+    for (int i = 0; i < m; ++i) w[i] = normal(rng);
+    x = stationary_l * w;
+    for (int k = 0; k < n; ++k) {
+      gusts(axis, k) = (c * x)(0, 0);
+      for (int i = 0; i < m; ++i) w[i] = normal(rng);
+      x = step.transition * x + step_l * w;
+    }
+  }
+  return gusts;
+}
+
+bool AircraftModelOptions::IsValid(std::string* error) const {
+  if (mass) {
+    std::string message;
+    if (!mass->IsValid(&message)) return Fail(error, "mass: " + message);
+  }
+  if (!(std::isfinite(engine.max_thrust_n) && engine.max_thrust_n >= 0.0)) {
+    return Fail(error, "engine.max_thrust_n must be >= 0");
+  }
+  if (!(engine.density_exponent >= 0.0 && engine.density_exponent <= 2.0)) {
+    return Fail(error, "engine.density_exponent must lie in [0, 2]");
+  }
+  if (!(std::isfinite(engine.time_constant_s) && engine.time_constant_s > 0.0)) {
+    return Fail(error, "engine.time_constant_s must be positive");
+  }
+  if (!engine.position_m.allFinite()) return Fail(error, "engine.position_m is not finite");
+  if (!engine.direction_body.allFinite() || engine.direction_body.norm() == 0.0) {
+    return Fail(error, "engine.direction_body must be a finite non-zero vector");
+  }
+  if (!vane_position_m.allFinite()) return Fail(error, "vane_position_m is not finite");
+  if (!accelerometer_position_m.allFinite()) {
+    return Fail(error, "accelerometer_position_m is not finite");
+  }
+  if (!wind_ned_mps.allFinite()) return Fail(error, "wind_ned_mps is not finite");
+  if (!(std::isfinite(gravity_mps2) && gravity_mps2 > 0.0)) {
+    return Fail(error, "gravity_mps2 must be positive");
+  }
+  if (!std::isfinite(ground_altitude_m)) return Fail(error, "ground_altitude_m is not finite");
+  if (reduction != AircraftReduction::kFull) {
+    if (reference_state.size() != AircraftModel::kNumFullStates || !reference_state.allFinite()) {
+      return Fail(error, std::string("reference_state must hold 13 finite values (u v w p q r "
+                                     "phi theta psi x y h thrust) for the ") +
+                             ToString(reduction) + " reduction, got " +
+                             std::to_string(reference_state.size()));
+    }
+  }
+  return true;
+}
+
+AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftModelOptions options)
+    : aero_(std::move(aero)), options_(std::move(options)) {
+  std::string error;
+  if (!options_.IsValid(&error)) throw InputError("aircraft model: " + error);
+  set_model_ = dynamic_cast<const DerivativeSetModel*>(aero_.get());
+  if (options_.mass) {
+    mass_ = *options_.mass;
+  } else if (set_model_ != nullptr && set_model_->set().mass) {
+    mass_ = *set_model_->set().mass;
+  } else {
+    throw InputError(
+        "aircraft model: no mass properties (give AircraftModelOptions::mass or a derivative "
+        "set with mass)");
+  }
+  inertia_ << mass_.ixx_kgm2, 0.0, -mass_.ixz_kgm2, 0.0, mass_.iyy_kgm2, 0.0, -mass_.ixz_kgm2, 0.0,
+      mass_.izz_kgm2;
+  inertia_inverse_ = inertia_.inverse();
+  thrust_direction_ = options_.engine.direction_body.normalized();
+
+  std::vector<std::string> inputs;
+  if (aero_) inputs = aero_->input_names();
+  num_aero_inputs_ = static_cast<int>(inputs.size());
+  throttle_input_ = num_aero_inputs_;
+  inputs.push_back("throttle");
+  if (options_.gust_inputs) {
+    gust_input_ = static_cast<int>(inputs.size());
+    inputs.insert(inputs.end(), {"ug", "vg", "wg"});
+  }
+  for (size_t i = 0; i + 1 < inputs.size(); ++i) {
+    for (size_t j = i + 1; j < inputs.size(); ++j) {
+      if (inputs[i] == inputs[j]) {
+        throw InputError("aircraft model: input name '" + inputs[i] +
+                         "' is used twice (the aero model's inputs may not be called throttle, "
+                         "ug, vg or wg)");
+      }
+    }
+  }
+  signature_.inputs = inputs;
+  if (set_model_ != nullptr) signature_.parameters = set_model_->parameter_names();
+  const bool extra = options_.reduced_with_heading_or_altitude;
+  switch (options_.reduction) {
+    case AircraftReduction::kFull:
+      signature_.states = {"u",     "v",   "w", "p", "q", "r",     "phi",
+                           "theta", "psi", "x", "y", "h", "thrust"};
+      signature_.outputs = {"V",   "alpha", "beta", "p",  "q", "r",    "phi",  "theta",
+                            "psi", "ax",    "ay",   "az", "h", "pdot", "qdot", "rdot"};
+      break;
+    case AircraftReduction::kLongitudinal:
+      signature_.states = {"V", "alpha", "q", "theta"};
+      signature_.outputs = {"V", "alpha", "q", "theta", "ax", "az", "qdot"};
+      if (extra) {
+        signature_.states.push_back("h");
+        signature_.outputs.push_back("h");
+      }
+      break;
+    case AircraftReduction::kLateralDirectional:
+      signature_.states = {"beta", "p", "r", "phi"};
+      signature_.outputs = {"beta", "p", "r", "phi", "ay", "pdot", "rdot"};
+      if (extra) {
+        signature_.states.push_back("psi");
+        signature_.outputs.push_back("psi");
+      }
+      break;
+  }
+  if (options_.reduction != AircraftReduction::kFull) {
+    // The reference point must be evaluable (inside the atmosphere, V > 0).
+    const Eigen::VectorXd x = options_.reference_state;
+    Eigen::VectorXd u = Eigen::VectorXd::Zero(signature_.num_inputs());
+    Eigen::VectorXd theta = nominal_parameters();
+    Eigen::VectorXd xdot(kNumFullStates), y(kNumFullOutputs), rates(3);
+    if (!FullEquations<double>(x.data(), u.data(), theta.data(), true, xdot.data(), y.data(),
+                               rates.data())) {
+      throw InputError(std::string("aircraft model: the reference state of the ") +
+                       ToString(options_.reduction) +
+                       " reduction cannot be evaluated (zero airspeed or outside the "
+                       "atmosphere)");
+    }
+  }
+}
+
+AircraftModel::~AircraftModel() = default;
+
+Model::JacobianMethod AircraftModel::jacobian_method() const {
+  if (set_model_ != nullptr && !options_.central_differences) return JacobianMethod::kAutomatic;
+  if (aero_ == nullptr && !options_.central_differences) return JacobianMethod::kAutomatic;
+  return JacobianMethod::kCentralDifference;
+}
+
+Eigen::VectorXd AircraftModel::nominal_parameters() const {
+  if (set_model_ == nullptr) return Eigen::VectorXd();
+  return set_model_->parameter_values();
+}
+
+double AircraftModel::CommandedThrust(double throttle, double altitude_m) const {
+  AtmosphereSample<double> air;
+  if (!IsaAtmosphere(altitude_m, &air)) return 0.0;
+  double lapse = 1.0;
+  if (options_.engine.density_exponent != 0.0) {
+    lapse = std::pow(air.density_kg_m3 / IsaConstants::kSeaLevelDensityKgM3,
+                     options_.engine.density_exponent);
+  }
+  return throttle * options_.engine.max_thrust_n * lapse;
+}
+
+template <typename T>
+bool AircraftModel::AeroAffine(const AeroState<T>& state, const T* theta, AeroLoads<T>* base,
+                               AeroLoads<T>* per_alpha_dot, AeroLoads<T>* per_beta_dot) const {
+  if (aero_ == nullptr) {
+    *base = AeroLoads<T>();
+    *per_alpha_dot = AeroLoads<T>();
+    *per_beta_dot = AeroLoads<T>();
+    return true;
+  }
+  if (set_model_ != nullptr) {
+    return set_model_->AffineLoads(state, theta, base, per_alpha_dot, per_beta_dot);
+  }
+  if constexpr (std::is_same_v<T, double>) {
+    // Any other AeroModel: the affine parts from three evaluations (assumes affinity).
+    AeroState<double> s = state;
+    s.alpha_dot_rad_s = 0.0;
+    s.beta_dot_rad_s = 0.0;
+    if (!aero_->Evaluate(s, base, nullptr)) return false;
+    s.alpha_dot_rad_s = 1.0;
+    if (!aero_->Evaluate(s, per_alpha_dot, nullptr)) return false;
+    s.alpha_dot_rad_s = 0.0;
+    s.beta_dot_rad_s = 1.0;
+    if (!aero_->Evaluate(s, per_beta_dot, nullptr)) return false;
+    per_alpha_dot->force_body_n -= base->force_body_n;
+    per_alpha_dot->moment_body_nm -= base->moment_body_nm;
+    per_beta_dot->force_body_n -= base->force_body_n;
+    per_beta_dot->moment_body_nm -= base->moment_body_nm;
+    return true;
+  } else {
+    return false;  // jets never reach a black-box aero model (central differences)
+  }
+}
+
+template <typename T>
+bool AircraftModel::FullEquations(const T* x, const T* u, const T* theta, bool quasi_steady_thrust,
+                                  T* xdot, T* y, T* air_rates) const {
+  using std::asin;
+  using std::atan2;
+  using std::cos;
+  using std::pow;
+  using std::sin;
+  using std::sqrt;
+  using std::tan;
+  const double m = mass_.mass_kg;
+  const double g = options_.gravity_mps2;
+  const Vec3<T> v(x[kU], x[kV], x[kW]);
+  const Vec3<T> omega(x[kP], x[kQ], x[kR]);
+  const T& phi = x[kPhi];
+  const T& theta_angle = x[kTheta];
+  const T& h = x[kH];
+  const Eigen::Matrix<T, 3, 3> c_bn = BodyFromNed(phi, theta_angle, x[kPsi]);
+  const Vec3<T> wind_body = c_bn * Cast<T>(options_.wind_ned_mps);
+  Vec3<T> v_air = v - wind_body;
+  if (gust_input_ >= 0) v_air -= Vec3<T>(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
+  const T speed_sq = v_air.squaredNorm();
+  if (!(ScalarPart(speed_sq) > 1e-12)) return false;
+  const T speed = sqrt(speed_sq);
+  const T uw_sq = v_air[0] * v_air[0] + v_air[2] * v_air[2];
+  if (!(ScalarPart(uw_sq) > 1e-12)) return false;  // β = ±90°
+  const T alpha = atan2(v_air[2], v_air[0]);
+  const T beta = asin(v_air[1] / speed);
+
+  AtmosphereSample<T> air;
+  if (!IsaAtmosphere(h, &air)) return false;
+  const T qbar = 0.5 * air.density_kg_m3 * speed_sq;
+
+  // Thrust.
+  T thrust_command = u[throttle_input_] * options_.engine.max_thrust_n;
+  if (options_.engine.density_exponent != 0.0) {
+    thrust_command *= pow(air.density_kg_m3 / IsaConstants::kSeaLevelDensityKgM3,
+                          options_.engine.density_exponent);
+  }
+  const T thrust = quasi_steady_thrust ? thrust_command : x[kThrust];
+  const Vec3<T> thrust_force = Cast<T>(thrust_direction_) * thrust;
+  const Vec3<T> thrust_arm = Cast<T>(options_.engine.position_m - mass_.cg_m);
+  const Vec3<T> thrust_moment = Cross(thrust_arm, thrust_force);
+
+  // Aerodynamics, affine in the flow-angle rates.
+  AeroState<T> state;
+  state.alpha_rad = alpha;
+  state.beta_rad = beta;
+  state.p_rad_s = omega[0];
+  state.q_rad_s = omega[1];
+  state.r_rad_s = omega[2];
+  state.true_airspeed_mps = speed;
+  state.mach = speed / air.speed_of_sound_mps;
+  state.dynamic_pressure_pa = qbar;
+  state.density_kg_m3 = air.density_kg_m3;
+  state.altitude_m = h;
+  state.height_above_ground_m = h - options_.ground_altitude_m;
+  state.inputs.resize(num_aero_inputs_);
+  for (int i = 0; i < num_aero_inputs_; ++i) state.inputs[i] = u[i];
+  AeroLoads<T> base, per_alpha_dot, per_beta_dot;
+  if (!AeroAffine(state, theta, &base, &per_alpha_dot, &per_beta_dot)) return false;
+
+  const Vec3<T> gravity_body = c_bn.col(2) * T(g);
+  const Vec3<T> coriolis = Cross(omega, v);
+  const Vec3<T> wind_turn = Cross(omega, wind_body);  // d/dt of −C_bn W in body axes
+  const Vec3<T> v_air_dot0 =
+      (base.force_body_n + thrust_force) / m + gravity_body - coriolis + wind_turn;
+  // Flow-angle rates α̇ = k_α · v̇_a, β̇ = k_β · v̇_a, with v̇_a affine in them.
+  const T cos_beta_speed = sqrt(uw_sq);  // V cos β
+  const Vec3<T> k_alpha = Vec3<T>(-v_air[2], T(0.0), v_air[0]) / uw_sq;
+  const Vec3<T> k_beta =
+      Vec3<T>(-v_air[1] * v_air[0], speed_sq - v_air[1] * v_air[1], -v_air[1] * v_air[2]) /
+      (speed_sq * cos_beta_speed);
+  const Vec3<T> fa = per_alpha_dot.force_body_n / m;
+  const Vec3<T> fb = per_beta_dot.force_body_n / m;
+  const T a11 = 1.0 - k_alpha.dot(fa), a12 = -k_alpha.dot(fb);
+  const T a21 = -k_beta.dot(fa), a22 = 1.0 - k_beta.dot(fb);
+  const T det = a11 * a22 - a12 * a21;
+  if (!(std::abs(ScalarPart(det)) > 1e-9)) return false;
+  const T r1 = k_alpha.dot(v_air_dot0), r2 = k_beta.dot(v_air_dot0);
+  const T alpha_dot = (a22 * r1 - a12 * r2) / det;
+  const T beta_dot = (a11 * r2 - a21 * r1) / det;
+
+  const Vec3<T> aero_force = base.force_body_n + per_alpha_dot.force_body_n * alpha_dot +
+                             per_beta_dot.force_body_n * beta_dot;
+  const Vec3<T> aero_moment_ref = base.moment_body_nm + per_alpha_dot.moment_body_nm * alpha_dot +
+                                  per_beta_dot.moment_body_nm * beta_dot;
+  const Eigen::Vector3d ref = aero_ ? aero_->moment_reference_m() : mass_.cg_m;
+  const Vec3<T> aero_moment = aero_moment_ref + Cross(Cast<T>(ref - mass_.cg_m), aero_force);
+
+  const Vec3<T> specific_force = (aero_force + thrust_force) / m;
+  const Vec3<T> v_dot = specific_force + gravity_body - coriolis;
+  const Eigen::Matrix<T, 3, 3> inertia = inertia_.cast<T>();
+  const Vec3<T> omega_dot = inertia_inverse_.cast<T>() *
+                            (aero_moment + thrust_moment - Cross(omega, Vec3<T>(inertia * omega)));
+
+  const T sf = sin(phi), cf = cos(phi), ct = cos(theta_angle);
+  if (!(std::abs(ScalarPart(ct)) > 1e-9)) return false;  // Euler-angle singularity
+  const T tt = tan(theta_angle);
+  const Vec3<T> v_ned = c_bn.transpose() * v;
+  xdot[kU] = v_dot[0];
+  xdot[kV] = v_dot[1];
+  xdot[kW] = v_dot[2];
+  xdot[kP] = omega_dot[0];
+  xdot[kQ] = omega_dot[1];
+  xdot[kR] = omega_dot[2];
+  xdot[kPhi] = omega[0] + (omega[1] * sf + omega[2] * cf) * tt;
+  xdot[kTheta] = omega[1] * cf - omega[2] * sf;
+  xdot[kPsi] = (omega[1] * sf + omega[2] * cf) / ct;
+  xdot[kX] = v_ned[0];
+  xdot[kY] = v_ned[1];
+  xdot[kH] = -v_ned[2];
+  xdot[kThrust] = quasi_steady_thrust
+                      ? T(0.0)
+                      : (thrust_command - x[kThrust]) / options_.engine.time_constant_s;
+
+  // Instruments.
+  const Vec3<T> vane_arm = Cast<T>(options_.vane_position_m - mass_.cg_m);
+  const Vec3<T> v_vane = v_air + Cross(omega, vane_arm);
+  const T vane_speed = v_vane.norm();
+  const Vec3<T> accel_arm = Cast<T>(options_.accelerometer_position_m - mass_.cg_m);
+  const Vec3<T> f_accel =
+      specific_force + Cross(omega_dot, accel_arm) + Cross(omega, Cross(omega, accel_arm));
+  y[kYV] = vane_speed;
+  y[kYAlpha] = atan2(v_vane[2], v_vane[0]);
+  y[kYBeta] = asin(v_vane[1] / vane_speed);
+  y[kYP] = omega[0];
+  y[kYQ] = omega[1];
+  y[kYR] = omega[2];
+  y[kYPhi] = phi;
+  y[kYTheta] = theta_angle;
+  y[kYPsi] = x[kPsi];
+  y[kYAx] = f_accel[0];
+  y[kYAy] = f_accel[1];
+  y[kYAz] = f_accel[2];
+  y[kYH] = h;
+  y[kYPdot] = omega_dot[0];
+  y[kYQdot] = omega_dot[1];
+  y[kYRdot] = omega_dot[2];
+  if (air_rates != nullptr) {
+    const Vec3<T> v_air_dot = v_dot + wind_turn;
+    air_rates[0] = v_air.dot(v_air_dot) / speed;
+    air_rates[1] = alpha_dot;
+    air_rates[2] = beta_dot;
+  }
+  return true;
+}
+
+template <typename T>
+bool AircraftModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) const {
+  using std::cos;
+  using std::sin;
+  T y_full[kNumFullOutputs];
+  if (options_.reduction == AircraftReduction::kFull) {
+    if (!FullEquations(x, u, theta, false, xdot, y_full, static_cast<T*>(nullptr))) return false;
+    for (int i = 0; i < kNumFullOutputs; ++i) y[i] = y_full[i];
+    return true;
+  }
+  const Eigen::VectorXd& ref = options_.reference_state;
+  T full[kNumFullStates];
+  for (int i = 0; i < kNumFullStates; ++i) full[i] = T(ref[i]);
+  const bool extra = options_.reduced_with_heading_or_altitude;
+  T speed, alpha, beta;
+  if (options_.reduction == AircraftReduction::kLongitudinal) {
+    speed = x[0];
+    alpha = x[1];
+    beta = T(0.0);
+    full[kP] = T(0.0);
+    full[kQ] = x[2];
+    full[kR] = T(0.0);
+    full[kPhi] = T(0.0);
+    full[kTheta] = x[3];
+    if (extra) full[kH] = x[4];
+  } else {
+    // Frozen V and α: those of the reference state's air-relative velocity.
+    const Eigen::Matrix3d c_bn = BodyFromNed(ref[kPhi], ref[kTheta], ref[kPsi]);
+    const Eigen::Vector3d v_air_ref = ref.segment<3>(kU) - c_bn * options_.wind_ned_mps;
+    speed = T(v_air_ref.norm());
+    alpha = T(std::atan2(v_air_ref[2], v_air_ref[0]));
+    beta = x[0];
+    full[kP] = x[1];
+    full[kR] = x[2];
+    full[kPhi] = x[3];
+    if (extra) full[kPsi] = x[4];
+  }
+  // Inertial velocity from the air-relative one at the reduced attitude.
+  const Vec3<T> v_air(speed * cos(alpha) * cos(beta), speed * sin(beta),
+                      speed * sin(alpha) * cos(beta));
+  Vec3<T> v =
+      v_air + BodyFromNed(full[kPhi], full[kTheta], full[kPsi]) * Cast<T>(options_.wind_ned_mps);
+  if (gust_input_ >= 0) v += Vec3<T>(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
+  full[kU] = v[0];
+  full[kV] = v[1];
+  full[kW] = v[2];
+  T xdot_full[kNumFullStates], rates[3];
+  if (!FullEquations(full, u, theta, true, xdot_full, y_full, rates)) return false;
+  if (options_.reduction == AircraftReduction::kLongitudinal) {
+    xdot[0] = rates[0];
+    xdot[1] = rates[1];
+    xdot[2] = xdot_full[kQ];
+    xdot[3] = xdot_full[kTheta];
+    if (extra) xdot[4] = xdot_full[kH];
+    const int pick[] = {kYV, kYAlpha, kYQ, kYTheta, kYAx, kYAz, kYQdot, kYH};
+    for (int i = 0; i < (extra ? 8 : 7); ++i) y[i] = y_full[pick[i]];
+  } else {
+    xdot[0] = rates[2];
+    xdot[1] = xdot_full[kP];
+    xdot[2] = xdot_full[kR];
+    xdot[3] = xdot_full[kPhi];
+    if (extra) xdot[4] = xdot_full[kPsi];
+    const int pick[] = {kYBeta, kYP, kYR, kYPhi, kYAy, kYPdot, kYRdot, kYPsi};
+    for (int i = 0; i < (extra ? 8 : 7); ++i) y[i] = y_full[pick[i]];
+  }
+  return true;
+}
+
+template bool AircraftModel::Evaluate<double>(const double*, const double*, const double*, double*,
+                                              double*) const;
+template bool AircraftModel::Evaluate<ChunkJet>(const ChunkJet*, const ChunkJet*, const ChunkJet*,
+                                                ChunkJet*, ChunkJet*) const;
+
+Eigen::VectorXd AircraftModel::ReduceState(const Eigen::VectorXd& full_state) const {
+  if (full_state.size() != kNumFullStates) {
+    throw InputError("aircraft model: a full state has 13 elements, got " +
+                     std::to_string(full_state.size()));
+  }
+  if (options_.reduction == AircraftReduction::kFull) return full_state;
+  const Eigen::Matrix3d c_bn = BodyFromNed(full_state[kPhi], full_state[kTheta], full_state[kPsi]);
+  const Eigen::Vector3d v_air = full_state.segment<3>(kU) - c_bn * options_.wind_ned_mps;
+  const double speed = v_air.norm();
+  const bool extra = options_.reduced_with_heading_or_altitude;
+  Eigen::VectorXd x(extra ? 5 : 4);
+  if (options_.reduction == AircraftReduction::kLongitudinal) {
+    x[0] = speed;
+    x[1] = std::atan2(v_air[2], v_air[0]);
+    x[2] = full_state[kQ];
+    x[3] = full_state[kTheta];
+    if (extra) x[4] = full_state[kH];
+  } else {
+    x[0] = std::asin(v_air[1] / speed);
+    x[1] = full_state[kP];
+    x[2] = full_state[kR];
+    x[3] = full_state[kPhi];
+    if (extra) x[4] = full_state[kPsi];
+  }
+  return x;
+}
+
+Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state) const {
+  if (state.size() != num_states()) {
+    throw InputError("aircraft model: the state has " + std::to_string(num_states()) +
+                     " elements, got " + std::to_string(state.size()));
+  }
+  if (options_.reduction == AircraftReduction::kFull) return state;
+  Eigen::VectorXd full = options_.reference_state;
+  const bool extra = options_.reduced_with_heading_or_altitude;
+  double speed, alpha, beta;
+  if (options_.reduction == AircraftReduction::kLongitudinal) {
+    speed = state[0];
+    alpha = state[1];
+    beta = 0.0;
+    full[kP] = 0.0;
+    full[kQ] = state[2];
+    full[kR] = 0.0;
+    full[kPhi] = 0.0;
+    full[kTheta] = state[3];
+    if (extra) full[kH] = state[4];
+  } else {
+    const Eigen::Matrix3d c_ref = BodyFromNed(full[kPhi], full[kTheta], full[kPsi]);
+    const Eigen::Vector3d v_air_ref = full.segment<3>(kU) - c_ref * options_.wind_ned_mps;
+    speed = v_air_ref.norm();
+    alpha = std::atan2(v_air_ref[2], v_air_ref[0]);
+    beta = state[0];
+    full[kP] = state[1];
+    full[kR] = state[2];
+    full[kPhi] = state[3];
+    if (extra) full[kPsi] = state[4];
+  }
+  const Eigen::Vector3d v_air(speed * std::cos(alpha) * std::cos(beta), speed * std::sin(beta),
+                              speed * std::sin(alpha) * std::cos(beta));
+  full.segment<3>(kU) =
+      v_air + BodyFromNed(full[kPhi], full[kTheta], full[kPsi]) * options_.wind_ned_mps;
+  return full;
+}
+
+namespace {
+
+// Evaluates an AircraftModel: plain doubles without Jacobians; with them, chunked jets
+// (exact) or central differences (explicit, for black-box aerodynamics).
+class AircraftEvaluator final : public ModelEvaluator {
+ public:
+  explicit AircraftEvaluator(const AircraftModel& model)
+      : model_(model),
+        nx_(model.num_states()),
+        nu_(model.num_inputs()),
+        np_(model.num_parameters()),
+        ny_(model.num_outputs()),
+        central_(model.jacobian_method() == Model::JacobianMethod::kCentralDifference),
+        xdot_(nx_),
+        y_(ny_),
+        xdot2_(nx_),
+        y2_(ny_),
+        variables_(nx_ + nu_ + np_),
+        jx_(nx_),
+        ju_(nu_),
+        jp_(np_),
+        jxdot_(nx_),
+        jy_(ny_) {}
+
+  bool Dynamics(const ModelPoint& point, double* xdot, const ModelJacobians& jac) override {
+    return Run(point, true, xdot, jac);
+  }
+  bool Outputs(const ModelPoint& point, double* y, const ModelJacobians& jac) override {
+    return Run(point, false, y, jac);
+  }
+
+ private:
+  bool Plain(const double* x, const double* u, const double* p, double* xdot, double* y) {
+    if (!model_.Evaluate<double>(x, u, p, xdot, y)) return false;
+    for (int i = 0; i < nx_; ++i) {
+      if (!std::isfinite(xdot[i])) return false;
+    }
+    for (int i = 0; i < ny_; ++i) {
+      if (!std::isfinite(y[i])) return false;
+    }
+    return true;
+  }
+
+  // Column `c` of the stacked Jacobian [∂/∂x ∂/∂u ∂/∂θ] of the rows of f or h.
+  static void Store(const ModelJacobians& jac, int rows, int nx, int nu, int c, int r,
+                    double value) {
+    if (c < nx) {
+      if (jac.wrt_state) jac.wrt_state[r + c * rows] = value;
+    } else if (c < nx + nu) {
+      if (jac.wrt_input) jac.wrt_input[r + (c - nx) * rows] = value;
+    } else if (jac.wrt_parameters) {
+      jac.wrt_parameters[r + (c - nx - nu) * rows] = value;
+    }
+  }
+
+  bool Run(const ModelPoint& point, bool dynamics, double* out, const ModelJacobians& jac) {
+    const double* x = point.state;
+    const double* u = point.input;
+    const double* p = point.parameters;
+    if (!Plain(x, u, p, xdot_.data(), y_.data())) return false;
+    const int rows = dynamics ? nx_ : ny_;
+    const double* value = dynamics ? xdot_.data() : y_.data();
+    for (int r = 0; r < rows; ++r) out[r] = value[r];
+    if (!jac.any()) return true;
+    const int nv = nx_ + nu_ + np_;
+    if (central_) {
+      for (int i = 0; i < nx_; ++i) variables_[i] = x[i];
+      for (int i = 0; i < nu_; ++i) variables_[nx_ + i] = u[i];
+      for (int i = 0; i < np_; ++i) variables_[nx_ + nu_ + i] = p[i];
+      for (int c = 0; c < nv; ++c) {
+        const double v0 = variables_[c];
+        const double h = 1e-6 * std::max(std::abs(v0), 1.0);
+        variables_[c] = v0 + h;
+        if (!PlainFromVariables(xdot_.data(), y_.data())) return false;
+        variables_[c] = v0 - h;
+        if (!PlainFromVariables(xdot2_.data(), y2_.data())) return false;
+        variables_[c] = v0;
+        const double* plus = dynamics ? xdot_.data() : y_.data();
+        const double* minus = dynamics ? xdot2_.data() : y2_.data();
+        for (int r = 0; r < rows; ++r) {
+          Store(jac, rows, nx_, nu_, c, r, (plus[r] - minus[r]) / (2.0 * h));
+        }
+      }
+      return true;
+    }
+    for (int first = 0; first < nv; first += kChunk) {
+      auto seed = [&](ChunkJet* jets, const double* values, int n, int offset) {
+        for (int i = 0; i < n; ++i) {
+          jets[i] = ChunkJet(values[i]);
+          const int c = offset + i - first;
+          if (c >= 0 && c < kChunk) jets[i].v[c] = 1.0;
+        }
+      };
+      seed(jx_.data(), x, nx_, 0);
+      seed(ju_.data(), u, nu_, nx_);
+      seed(jp_.data(), p, np_, nx_ + nu_);
+      if (!model_.Evaluate<ChunkJet>(jx_.data(), ju_.data(), jp_.data(), jxdot_.data(),
+                                     jy_.data())) {
+        return false;
+      }
+      const ChunkJet* result = dynamics ? jxdot_.data() : jy_.data();
+      const int last = std::min(nv, first + kChunk);
+      for (int r = 0; r < rows; ++r) {
+        for (int c = first; c < last; ++c) {
+          const double d = result[r].v[c - first];
+          if (!std::isfinite(d)) return false;
+          Store(jac, rows, nx_, nu_, c, r, d);
+        }
+      }
+    }
+    return true;
+  }
+
+  bool PlainFromVariables(double* xdot, double* y) {
+    return Plain(variables_.data(), variables_.data() + nx_, variables_.data() + nx_ + nu_, xdot,
+                 y);
+  }
+
+  const AircraftModel& model_;
+  const int nx_, nu_, np_, ny_;
+  const bool central_;
+  std::vector<double> xdot_, y_, xdot2_, y2_, variables_;
+  std::vector<ChunkJet> jx_, ju_, jp_, jxdot_, jy_;
+};
+
+}  // namespace
+
+std::unique_ptr<ModelEvaluator> AircraftModel::NewEvaluator() const {
+  return std::make_unique<AircraftEvaluator>(*this);
+}
+
+Record SimulateFlight(const AircraftModel& model, const Eigen::VectorXd& initial_state,
+                      const Eigen::VectorXd& time_s, const Eigen::MatrixXd& inputs,
+                      const FlightSimulationOptions& options) {
+  const int n = static_cast<int>(time_s.size());
+  if (initial_state.size() != model.num_states()) {
+    throw InputError("simulate flight: the initial state has " +
+                     std::to_string(initial_state.size()) + " elements, the model " +
+                     std::to_string(model.num_states()));
+  }
+  if (n < 2) throw InputError("simulate flight: the time axis needs at least two samples");
+  Eigen::MatrixXd surfaces = inputs;
+  if (options.control_system) surfaces = options.control_system(time_s, inputs);
+  if (surfaces.rows() != model.num_inputs() || surfaces.cols() != n) {
+    throw InputError("simulate flight: the inputs are " + std::to_string(surfaces.rows()) + " x " +
+                     std::to_string(surfaces.cols()) + ", the model needs " +
+                     std::to_string(model.num_inputs()) + " x " + std::to_string(n) +
+                     " (inputs in the order of the model's signature)");
+  }
+  Segment segment;
+  segment.name = options.name;
+  segment.sample_time_s = (time_s[n - 1] - time_s[0]) / (n - 1);
+  for (int k = 1; k < n; ++k) {
+    if (!(std::abs(time_s[k] - time_s[k - 1] - segment.sample_time_s) <=
+          1e-6 * segment.sample_time_s)) {
+      throw InputError("simulate flight: the time axis is not uniform at sample " +
+                       std::to_string(k));
+    }
+  }
+  segment.time_s = time_s;
+  segment.inputs = surfaces;
+  segment.measurements = Eigen::MatrixXd::Zero(model.num_outputs(), n);
+  segment.initial_state = initial_state;
+  const ModelSignature& sig = model.signature();
+  return SimulateRecord(model, model.nominal_parameters(), segment, sig.inputs, sig.outputs,
+                        options.integrator, options.noise, options.with_states);
+}
+
+}  // namespace mlid::aircraft
