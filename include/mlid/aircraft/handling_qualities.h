@@ -89,7 +89,7 @@ struct OscillationFitOptions {
 /// Method "damped-sinusoid least squares": fits (1) to y over the window. The start
 /// is Prony's method (a second-order linear prediction y_k = α_1 y_{k−1} + α_2 y_{k−2}
 /// + β solved by least squares; the roots z of z² − α_1 z − α_2 give −σ ± iω_d =
-/// ln z / Δt; Hildebrand 1956, §9.4), exact for noise-free samples of (1). It is
+/// ln z / Δt; Hildebrand 1956, ch. 9), exact for noise-free samples of (1). It is
 /// solved on every d-th sample for d = 1, 2, 4, … (dense noisy samples make the d = 1
 /// prediction ill-conditioned) and the start with the lowest cost, the linear
 /// parameters solved for, is kept. The five (six) parameters (σ, ω_d, a, b, c[, d])
