@@ -54,6 +54,7 @@ add_library(mlid
   src/aircraft/trim.cc
   src/autodiff_model.cc
   src/case_file.cc
+  src/equation_error.cc
   src/error.cc
   src/estimation.cc
   src/expression.cc
@@ -72,6 +73,7 @@ add_library(mlid
   src/model_file.cc
   src/output_error.cc
   src/parameters.cc
+  src/process_noise_shaping.cc
   src/record.cc
   src/residual_statistics.cc
   src/result_json.cc

@@ -16,8 +16,10 @@ set(MLID_TESTS
   daveml_test
   derivative_set_io_test
   derivative_set_model_test
+  equation_error_test
   expression_test
   extended_kalman_test
+  filter_error_monte_carlo_test
   filter_error_test
   gauss_newton_test
   gridded_table_test
@@ -31,6 +33,7 @@ set(MLID_TESTS
   output_error_test
   parameters_test
   prediction_test
+  process_noise_shaping_test
   record_test
   reference_case_test
   record_writer_test

@@ -1,0 +1,323 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/equation_error.h"
+
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <memory>
+#include <sstream>
+
+#include "mlid/error.h"
+#include "mlid/statistics.h"
+
+namespace mlid {
+
+bool EquationErrorOptions::IsValid(std::string* error) const {
+  if (smoothing_half_width < 1 || smoothing_half_width > 100) {
+    *error = "EquationErrorOptions::smoothing_half_width must be in [1, 100]";
+    return false;
+  }
+  if (max_iterations < 1 || max_iterations > 100) {
+    *error = "EquationErrorOptions::max_iterations must be in [1, 100]";
+    return false;
+  }
+  if (!(step_tolerance >= 0.0 && step_tolerance < 1.0)) {
+    *error = "EquationErrorOptions::step_tolerance must be in [0, 1)";
+    return false;
+  }
+  if (!(rank_threshold > 0.0 && rank_threshold < 1.0)) {
+    *error = "EquationErrorOptions::rank_threshold must be in (0, 1)";
+    return false;
+  }
+  return true;
+}
+
+std::string EquationErrorSummary::BriefReport() const {
+  std::ostringstream s;
+  s << "equation error: " << (ok ? "estimate formed" : "no estimate") << ", " << iterations
+    << " iterations";
+  if (!message.empty()) s << " (" << message << ")";
+  s << "\n";
+  for (size_t e = 0; e < equations.size(); ++e) {
+    char line[160];
+    std::snprintf(line, sizeof(line), "  %-16s residual RMS %.4g\n", equations[e].c_str(),
+                  residual_rms[e]);
+    s << line;
+  }
+  for (int j = 0; j < parameters.size(); ++j) {
+    if (!parameters[j].free) continue;
+    char line[160];
+    std::snprintf(line, sizeof(line), "  %-10s %14.6g  ± %.3g\n", parameters[j].name.c_str(),
+                  parameters[j].value, standard_error[j]);
+    s << line;
+  }
+  for (const std::string& u : undetermined) s << "  undetermined: " << u << "\n";
+  return s.str();
+}
+
+namespace {
+
+// Measured states of one segment: smoothed values and derivatives at the usable samples
+// k = m … N − m − 1 (Savitzky-Golay quadratic, centred window of 2m + 1 samples).
+struct Regressors {
+  Eigen::MatrixXd state, state_derivative;  // nx × N (unmeasured rows: x0)
+  int first = 0, last = -1;                 // usable samples [first, last]
+};
+
+Regressors Smooth(const Segment& seg, const std::vector<int>& state_output, int m) {
+  const int nx = static_cast<int>(state_output.size()), n = seg.num_samples();
+  Regressors r;
+  r.state = seg.initial_state.replicate(1, n);
+  r.state_derivative = Eigen::MatrixXd::Zero(nx, n);
+  r.first = m;
+  r.last = n - m - 1;
+  const double denominator = (2.0 * m + 1.0) * (4.0 * m * m + 4.0 * m - 3.0);
+  const double sum_squares = m * (m + 1.0) * (2.0 * m + 1.0) / 3.0;
+  for (int i = 0; i < nx; ++i) {
+    if (state_output[i] < 0) continue;
+    const auto z = seg.measurements.row(state_output[i]);
+    for (int k = r.first; k <= r.last; ++k) {
+      double value = 0.0, slope = 0.0;
+      for (int j = -m; j <= m; ++j) {
+        value += (3.0 * (3.0 * m * m + 3.0 * m - 1.0) - 15.0 * j * j) * z[k + j];
+        slope += j * z[k + j];
+      }
+      r.state(i, k) = value / denominator;
+      r.state_derivative(i, k) = slope / (sum_squares * seg.sample_time_s);
+    }
+  }
+  return r;
+}
+
+}  // namespace
+
+EquationErrorSummary EstimateEquationError(const Model& model, const ParameterSet& parameters,
+                                           const std::vector<Segment>& segments,
+                                           const EquationErrorOptions& options) {
+  const ModelSignature& sig = model.signature();
+  const int nx = sig.num_states(), ny = sig.num_outputs(), np = sig.num_parameters();
+  std::string error;
+  if (!options.IsValid(&error)) throw InputError("equation error: " + error);
+  parameters.CheckAgainst(sig.parameters);
+  if (segments.empty()) throw InputError("equation error: no segments");
+  for (const Segment& seg : segments) {
+    CheckSegment(seg, sig);
+    if (seg.num_samples() < 2 * options.smoothing_half_width + 2) {
+      throw InputError("equation error: segment '" + seg.name + "' has " +
+                       std::to_string(seg.num_samples()) + " samples, fewer than the " +
+                       std::to_string(2 * options.smoothing_half_width + 2) +
+                       " the smoothing window needs");
+    }
+  }
+  // Which output measures each state.
+  std::vector<int> state_output(nx, -1);
+  if (!options.state_outputs.empty()) {
+    if (static_cast<int>(options.state_outputs.size()) != nx) {
+      throw InputError("equation error: state_outputs has " +
+                       std::to_string(options.state_outputs.size()) + " names for " +
+                       std::to_string(nx) + " states");
+    }
+    for (int i = 0; i < nx; ++i) {
+      if (options.state_outputs[i].empty()) continue;
+      state_output[i] = IndexOf(sig.outputs, options.state_outputs[i]);
+      if (state_output[i] < 0) {
+        throw InputError("equation error: state_outputs names output '" + options.state_outputs[i] +
+                         "' for state '" + sig.states[i] + "', which the model does not have");
+      }
+    }
+  } else {
+    for (int i = 0; i < nx; ++i) state_output[i] = IndexOf(sig.outputs, sig.states[i]);
+  }
+
+  EquationErrorSummary summary;
+  summary.parameters = parameters;
+  summary.standard_error = Eigen::VectorXd::Constant(np, std::numeric_limits<double>::quiet_NaN());
+  Eigen::VectorXd theta(np);
+  for (int j = 0; j < np; ++j) theta[j] = parameters[j].value;
+  std::vector<int> free;
+  std::vector<std::string> free_names;
+  for (int j = 0; j < np; ++j) {
+    if (parameters[j].free) {
+      free.push_back(j);
+      free_names.push_back(parameters[j].name);
+    }
+  }
+  const int nf = static_cast<int>(free.size());
+  if (nf == 0) {
+    summary.ok = true;
+    summary.message = "no free parameters";
+    return summary;
+  }
+
+  std::vector<Regressors> regressors;
+  for (const Segment& seg : segments) {
+    regressors.push_back(Smooth(seg, state_output, options.smoothing_half_width));
+  }
+
+  // Jacobians of equation e (0 … nx − 1: state equations, nx … nx + ny − 1: outputs)
+  // at every usable sample, evaluated at θ. Writes residuals and ∂g/∂θ_free.
+  std::unique_ptr<ModelEvaluator> evaluator = model.NewEvaluator();
+  const int ne = nx + ny;
+  Eigen::VectorXd value_f(nx), value_h(ny);
+  Eigen::MatrixXd fx(nx, nx), fp(nx, np), hx(ny, nx), hp(ny, np);
+  auto evaluate = [&](const Segment& seg, const Regressors& r, int k, const Eigen::VectorXd& th,
+                      std::string* message) {
+    ModelPoint point;
+    point.time_s = seg.time_s[k] - seg.time_s[0];
+    point.state = r.state.col(k).data();
+    point.input = seg.inputs.col(k).data();
+    point.parameters = th.data();
+    point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+    const bool ok = evaluator->Dynamics(point, value_f.data(), {fx.data(), nullptr, fp.data()}) &&
+                    evaluator->Outputs(point, value_h.data(), {hx.data(), nullptr, hp.data()}) &&
+                    value_f.allFinite() && value_h.allFinite() && fp.allFinite() &&
+                    hp.allFinite() && fx.allFinite() && hx.allFinite();
+    if (!ok) {
+      std::ostringstream m;
+      m << "segment '" << seg.name
+        << "': the model cannot be evaluated at the measured states, t = " << seg.time_s[k] << " s";
+      *message = m.str();
+    }
+    return ok;
+  };
+
+  // Usable equations: measured state (state equations), some free θ, no unmeasured state.
+  std::vector<bool> depends_on_theta(ne, false), depends_on_unmeasured(ne, false);
+  for (size_t s = 0; s < segments.size(); ++s) {
+    const Regressors& r = regressors[s];
+    for (int k = r.first; k <= r.last; ++k) {
+      if (!evaluate(segments[s], r, k, theta, &summary.message)) return summary;
+      for (int e = 0; e < ne; ++e) {
+        const Eigen::MatrixXd& jx = e < nx ? fx : hx;
+        const Eigen::MatrixXd& jp = e < nx ? fp : hp;
+        const int row = e < nx ? e : e - nx;
+        for (int j : free) depends_on_theta[e] = depends_on_theta[e] || jp(row, j) != 0.0;
+        for (int i = 0; i < nx; ++i) {
+          if (state_output[i] < 0 && jx(row, i) != 0.0) depends_on_unmeasured[e] = true;
+        }
+      }
+    }
+  }
+  std::vector<int> used;
+  for (int e = 0; e < ne; ++e) {
+    if (e < nx && state_output[e] < 0) continue;
+    if (!depends_on_theta[e] || depends_on_unmeasured[e]) continue;
+    used.push_back(e);
+    summary.equations.push_back(e < nx ? "d(" + sig.states[e] + ")/dt"
+                                       : "y:" + sig.outputs[e - nx]);
+  }
+  const int nu_eq = static_cast<int>(used.size());
+  if (nu_eq == 0) {
+    summary.message =
+        "no usable equation: no state equation of a measured state and no output equation "
+        "depends on a free parameter without involving an unmeasured state";
+    for (const std::string& name : free_names) {
+      summary.undetermined.push_back(name + ": enters no usable equation");
+    }
+    return summary;
+  }
+
+  int rows = 0;
+  for (const Regressors& r : regressors) rows += (r.last - r.first + 1) * nu_eq;
+  Eigen::VectorXd residual(rows);
+  Eigen::MatrixXd jacobian(rows, nf);  // ∂g/∂θ_free, residual = d − g(θ)
+  auto assemble = [&](const Eigen::VectorXd& th, std::string* message) {
+    int row = 0;
+    for (size_t s = 0; s < segments.size(); ++s) {
+      const Segment& seg = segments[s];
+      const Regressors& r = regressors[s];
+      for (int k = r.first; k <= r.last; ++k) {
+        if (!evaluate(seg, r, k, th, message)) return false;
+        for (int e : used) {
+          if (e < nx) {
+            residual[row] = r.state_derivative(e, k) - value_f[e];
+            for (int v = 0; v < nf; ++v) jacobian(row, v) = fp(e, free[v]);
+          } else {
+            residual[row] = seg.measurements(e - nx, k) - value_h[e - nx];
+            for (int v = 0; v < nf; ++v) jacobian(row, v) = hp(e - nx, free[v]);
+          }
+          ++row;
+        }
+      }
+    }
+    return true;
+  };
+  auto variances = [&]() {
+    Eigen::VectorXd v = Eigen::VectorXd::Zero(nu_eq);
+    for (int row = 0; row < rows; ++row) v[row % nu_eq] += residual[row] * residual[row];
+    return Eigen::VectorXd(v / (rows / nu_eq));
+  };
+
+  if (!assemble(theta, &summary.message)) return summary;
+  Eigen::VectorXd variance = variances();
+  InformationInverse inverse;
+  for (int it = 0; it < options.max_iterations; ++it) {
+    Eigen::VectorXd weight(rows);
+    for (int row = 0; row < rows; ++row) {
+      const double v = variance[row % nu_eq];
+      weight[row] = v > 0.0 ? 1.0 / v : 0.0;
+    }
+    const Eigen::MatrixXd weighted = weight.asDiagonal() * jacobian;
+    const Eigen::MatrixXd information = jacobian.transpose() * weighted;
+    const Eigen::VectorXd gradient = weighted.transpose() * residual;
+    inverse = InvertInformation(information, options.rank_threshold);
+    if (!inverse.ok) {
+      summary.message = "the regression's normal matrix: " + inverse.message;
+      return summary;
+    }
+    const Eigen::VectorXd step = inverse.covariance * gradient;
+    if (!step.allFinite()) {
+      summary.message = "the regression step is not finite";
+      return summary;
+    }
+    bool small = true;
+    for (int v = 0; v < nf; ++v) {
+      theta[free[v]] += step[v];
+      small = small && std::abs(step[v]) <=
+                           options.step_tolerance * std::max(std::abs(theta[free[v]]), 1e-3);
+    }
+    summary.iterations = it + 1;
+    if (!assemble(theta, &summary.message)) return summary;
+    const Eigen::VectorXd next = variances();
+    const bool weights_settled =
+        ((next - variance).array().abs() <= 1e-6 * variance.array().abs()).all();
+    variance = next;
+    if (small && weights_settled) break;
+  }
+
+  // Undetermined parameters: no information at all, or the dropped directions.
+  std::vector<bool> undetermined(nf, false);
+  for (int v = 0; v < nf; ++v) {
+    if (jacobian.col(v).cwiseAbs().maxCoeff() == 0.0) {
+      undetermined[v] = true;
+      summary.undetermined.push_back(free_names[v] + ": enters no usable equation");
+    }
+  }
+  for (const Eigen::VectorXd& d : inverse.dropped_directions) {
+    Eigen::Index largest = 0;
+    d.cwiseAbs().maxCoeff(&largest);
+    if (undetermined[largest]) continue;
+    undetermined[largest] = true;
+    summary.undetermined.push_back(free_names[largest] +
+                                   ": not separable from the others by the regression (" +
+                                   DescribeDirection(d, free_names) + ")");
+  }
+  for (int v = 0; v < nf; ++v) {
+    Parameter& p = summary.parameters[free[v]];
+    if (undetermined[v]) continue;
+    double value = theta[free[v]];
+    if (value < p.lower || value > p.upper) {
+      value = std::min(std::max(value, p.lower), p.upper);
+      summary.message += (summary.message.empty() ? "" : "; ") + p.name +
+                         " held at a bound (the regression gave " + std::to_string(theta[free[v]]) +
+                         ")";
+    }
+    p.value = value;
+    summary.standard_error[free[v]] = std::sqrt(inverse.covariance(v, v));
+  }
+  summary.residual_rms = variance.cwiseSqrt();
+  summary.ok = true;
+  return summary;
+}
+
+}  // namespace mlid

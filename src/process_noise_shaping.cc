@@ -1,0 +1,220 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/process_noise_shaping.h"
+
+#include <cmath>
+#include <memory>
+#include <random>
+#include <sstream>
+
+#include "mlid/error.h"
+
+namespace mlid {
+
+bool ProcessNoise::IsValid(int num_states, std::string* error) const {
+  if (spectral_density_sqrt.size() != 0 && spectral_density_sqrt.size() != num_states) {
+    *error = "ProcessNoise::spectral_density_sqrt has " +
+             std::to_string(spectral_density_sqrt.size()) + " entries for " +
+             std::to_string(num_states) + " states";
+    return false;
+  }
+  for (Eigen::Index i = 0; i < spectral_density_sqrt.size(); ++i) {
+    if (!std::isfinite(spectral_density_sqrt[i]) || spectral_density_sqrt[i] < 0.0) {
+      *error =
+          "ProcessNoise::spectral_density_sqrt[" + std::to_string(i) + "] must be finite and >= 0";
+      return false;
+    }
+  }
+  if (substeps < 1 || substeps > 10000) {
+    *error = "ProcessNoise::substeps must be in [1, 10000]";
+    return false;
+  }
+  return true;
+}
+
+bool SimulateWithProcessNoise(const Model& model, const Eigen::VectorXd& parameters,
+                              const Segment& segment, const ProcessNoise& process,
+                              const MeasurementNoise& measurement, Eigen::MatrixXd* measurements,
+                              Eigen::MatrixXd* states, std::string* message) {
+  const ModelSignature& sig = model.signature();
+  const int nx = sig.num_states(), ny = sig.num_outputs(), n = segment.num_samples();
+  CheckSegment(segment, sig);
+  std::string error;
+  if (!process.IsValid(nx, &error)) throw InputError("segment '" + segment.name + "': " + error);
+  if (parameters.size() != sig.num_parameters()) {
+    throw InputError("process-noise simulation: " + std::to_string(parameters.size()) +
+                     " parameter values for " + std::to_string(sig.num_parameters()) +
+                     " model parameters");
+  }
+  if (measurement.std_dev.size() != 0 && measurement.std_dev.size() != ny) {
+    throw InputError("process-noise simulation: measurement noise has " +
+                     std::to_string(measurement.std_dev.size()) + " standard deviations for " +
+                     std::to_string(ny) + " outputs");
+  }
+  if (!(measurement.time_constant_s >= 0.0)) {
+    throw InputError("process-noise simulation: measurement noise time constant must be >= 0");
+  }
+
+  std::unique_ptr<ModelEvaluator> evaluator = model.NewEvaluator();
+  std::mt19937_64 process_rng(process.seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  const double h = segment.sample_time_s / process.substeps;
+  const bool noisy = process.spectral_density_sqrt.size() > 0;
+  Eigen::VectorXd x = segment.initial_state, k1(nx), k2(nx), k3(nx), k4(nx), stage(nx),
+                  u(sig.num_inputs());
+  measurements->resize(ny, n);
+  if (states) states->resize(nx, n);
+  const double* constants = segment.constants.size() ? segment.constants.data() : nullptr;
+  auto fail = [&](double t, const std::string& what) {
+    std::ostringstream s;
+    s << "segment '" << segment.name << "', t = " << t << " s: " << what;
+    *message = s.str();
+    return false;
+  };
+  auto dynamics = [&](double t, const Eigen::VectorXd& state, double frac, int k,
+                      Eigen::VectorXd* xdot) {
+    const int next = k + 1 < n ? k + 1 : k;
+    u = (1.0 - frac) * segment.inputs.col(k) + frac * segment.inputs.col(next);
+    ModelPoint p;
+    p.time_s = t;
+    p.state = state.data();
+    p.input = u.data();
+    p.parameters = parameters.data();
+    p.constants = constants;
+    return evaluator->Dynamics(p, xdot->data(), {}) && xdot->allFinite();
+  };
+  for (int k = 0; k < n; ++k) {
+    const double tk = segment.time_s[k] - segment.time_s[0];
+    if (!x.allFinite()) return fail(tk, "the state is not finite (the simulation diverged)");
+    if (states) states->col(k) = x;
+    ModelPoint p;
+    p.time_s = tk;
+    p.state = x.data();
+    p.input = segment.inputs.col(k).data();
+    p.parameters = parameters.data();
+    p.constants = constants;
+    if (!evaluator->Outputs(p, measurements->col(k).data(), {}) ||
+        !measurements->col(k).allFinite()) {
+      return fail(tk, "the model's outputs cannot be evaluated");
+    }
+    if (k + 1 == n) break;
+    for (int j = 0; j < process.substeps; ++j) {
+      const double s0 = double(j) / process.substeps, s1 = double(j + 1) / process.substeps;
+      const double sm = 0.5 * (s0 + s1), t0 = tk + s0 * segment.sample_time_s;
+      bool ok = dynamics(t0, x, s0, k, &k1);
+      stage = x + 0.5 * h * k1;
+      ok = ok && dynamics(t0 + 0.5 * h, stage, sm, k, &k2);
+      stage = x + 0.5 * h * k2;
+      ok = ok && dynamics(t0 + 0.5 * h, stage, sm, k, &k3);
+      stage = x + h * k3;
+      ok = ok && dynamics(t0 + h, stage, s1, k, &k4);
+      if (!ok) return fail(t0, "the model's state equations cannot be evaluated");
+      x += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+      if (noisy) {
+        for (int i = 0; i < nx; ++i) {
+          x[i] += process.spectral_density_sqrt[i] * std::sqrt(h) * normal(process_rng);
+        }
+      }
+    }
+  }
+  if (measurement.std_dev.size() > 0) {
+    std::mt19937_64 rng(measurement.seed);
+    const double a = measurement.time_constant_s > 0.0
+                         ? std::exp(-segment.sample_time_s / measurement.time_constant_s)
+                         : 0.0;
+    const double b = std::sqrt(1.0 - a * a);
+    for (int i = 0; i < ny; ++i) {
+      double state = normal(rng);
+      for (int k = 0; k < n; ++k) {
+        if (k > 0) state = a * state + b * normal(rng);
+        (*measurements)(i, k) += measurement.std_dev[i] * state;
+      }
+    }
+  }
+  return true;
+}
+
+bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& parameters,
+                             const Segment& segment, const Eigen::MatrixXd& gain,
+                             const Eigen::VectorXd& innovation_std_dev,
+                             const IntegratorOptions& integrator, std::uint64_t seed,
+                             Eigen::MatrixXd* measurements, std::string* message) {
+  const ModelSignature& sig = model.signature();
+  const int nx = sig.num_states(), ny = sig.num_outputs(), n = segment.num_samples();
+  CheckSegment(segment, sig);
+  std::string error;
+  if (!integrator.IsValid(&error)) throw InputError("innovations-form simulation: " + error);
+  if (integrator.method != IntegratorOptions::Method::kRungeKutta4) {
+    throw InputError("innovations-form simulation: only the RK4 integrator is supported");
+  }
+  if (parameters.size() != sig.num_parameters() || gain.rows() != nx || gain.cols() != ny ||
+      innovation_std_dev.size() != ny) {
+    throw InputError("innovations-form simulation: expected " +
+                     std::to_string(sig.num_parameters()) + " parameters, a " + std::to_string(nx) +
+                     " x " + std::to_string(ny) + " gain and " + std::to_string(ny) +
+                     " innovation standard deviations");
+  }
+  std::unique_ptr<ModelEvaluator> evaluator = model.NewEvaluator();
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  const int substeps = integrator.substeps;
+  const bool zoh =
+      integrator.input_interpolation == IntegratorOptions::InputInterpolation::kZeroOrderHold;
+  const double h = segment.sample_time_s / substeps;
+  Eigen::VectorXd x = segment.initial_state, k1(nx), k2(nx), k3(nx), k4(nx), stage(nx),
+                  u(sig.num_inputs()), nu(ny);
+  measurements->resize(ny, n);
+  const double* constants = segment.constants.size() ? segment.constants.data() : nullptr;
+  auto fail = [&](double t, const std::string& what) {
+    std::ostringstream s;
+    s << "segment '" << segment.name << "', t = " << t << " s: " << what;
+    *message = s.str();
+    return false;
+  };
+  auto dynamics = [&](double t, const Eigen::VectorXd& state, double frac, int k,
+                      Eigen::VectorXd* xdot) {
+    u = zoh ? Eigen::VectorXd(segment.inputs.col(k))
+            : Eigen::VectorXd((1.0 - frac) * segment.inputs.col(k) +
+                              frac * segment.inputs.col(k + 1));
+    ModelPoint p;
+    p.time_s = t;
+    p.state = state.data();
+    p.input = u.data();
+    p.parameters = parameters.data();
+    p.constants = constants;
+    return evaluator->Dynamics(p, xdot->data(), {}) && xdot->allFinite();
+  };
+  for (int k = 0; k < n; ++k) {
+    const double tk = segment.time_s[k] - segment.time_s[0];
+    if (!x.allFinite()) return fail(tk, "the state is not finite (the simulation diverged)");
+    ModelPoint p;
+    p.time_s = tk;
+    p.state = x.data();
+    p.input = segment.inputs.col(k).data();
+    p.parameters = parameters.data();
+    p.constants = constants;
+    if (!evaluator->Outputs(p, measurements->col(k).data(), {}) ||
+        !measurements->col(k).allFinite()) {
+      return fail(tk, "the model's outputs cannot be evaluated");
+    }
+    for (int i = 0; i < ny; ++i) nu[i] = innovation_std_dev[i] * normal(rng);
+    measurements->col(k) += nu;
+    if (k + 1 == n) break;
+    x += gain * nu;
+    for (int j = 0; j < substeps; ++j) {
+      const double s0 = double(j) / substeps, s1 = double(j + 1) / substeps;
+      const double sm = 0.5 * (s0 + s1), t0 = tk + s0 * segment.sample_time_s;
+      bool ok = dynamics(t0, x, s0, k, &k1);
+      stage = x + 0.5 * h * k1;
+      ok = ok && dynamics(t0 + 0.5 * h, stage, sm, k, &k2);
+      stage = x + 0.5 * h * k2;
+      ok = ok && dynamics(t0 + 0.5 * h, stage, sm, k, &k3);
+      stage = x + h * k3;
+      ok = ok && dynamics(t0 + h, stage, s1, k, &k4);
+      if (!ok) return fail(t0, "the model's state equations cannot be evaluated");
+      x += (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4);
+    }
+  }
+  return true;
+}
+
+}  // namespace mlid

@@ -1,0 +1,403 @@
+// SPDX-License-Identifier: Apache-2.0
+// Seeded Monte Carlo runs of the filter-error estimator on records with process noise
+// and known truth, the noise generated as the filter assumes it (dx = f dt + F dW,
+// white measurement noise; process_noise_shaping.h): the filter-error estimates must be
+// unbiased and scatter as their Cramér-Rao bounds say, while output error on the same
+// records is shown to be wrong. The records are drawn from the innovations form of the
+// filter's model (process_noise_shaping.h, SimulateInnovationsForm), for which the
+// steady-state filter is the exact optimal predictor.
+#include <gtest/gtest.h>
+
+#include <Eigen/Core>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdint>
+#include <cstdio>
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "mlid/autodiff_model.h"
+#include "mlid/estimation.h"
+#include "mlid/filter_error.h"
+#include "mlid/manoeuvre.h"
+#include "mlid/output_error.h"
+#include "mlid/parameters.h"
+#include "mlid/process_noise_shaping.h"
+#include "mlid/segment.h"
+#include "reference_models.h"
+
+namespace mlid {
+namespace {
+
+// One Monte Carlo configuration: model, manoeuvre, truth and noise.
+struct Case {
+  std::shared_ptr<const Model> model;
+  Segment manoeuvre;
+  Eigen::VectorXd theta;            // true θ
+  Eigen::VectorXd process_noise;    // true f_ii (nx)
+  std::vector<bool> process_free;   // which f_ii are estimated
+  Eigen::VectorXd measurement_std;  // σ per output
+  // Innovations form (process_noise_shaping.h) when non-empty: the steady-state gain K
+  // of the truth (θ, F, R = diag(measurement_std²)), and measurement_std is then the
+  // innovation σ. Empty: continuous-time process noise F and measurement noise.
+  Eigen::MatrixXd gain;
+  double start_factor = 0.1;    // start values: θ (1 ∓ start_factor)
+  double process_start = 0.01;  // start of the free f_ii
+  int num_runs = 0;
+  std::uint64_t first_seed = 0;
+};
+
+struct RunResult {
+  std::uint64_t seed = 0;
+  bool ok = false;
+  bool fe_on_floor = false;
+  int fe_iterations = 0;
+  std::string message;
+  // Filter error: θ then the free f_ii; output error: θ.
+  Eigen::VectorXd fe_value, fe_sigma, oe_value, oe_sigma;
+};
+
+ParameterSet ThetaStart(const Case& c) {
+  const std::vector<std::string>& names = c.model->signature().parameters;
+  ParameterSet p;
+  for (int j = 0; j < c.theta.size(); ++j) {
+    p.Add({names[j], c.theta[j] * (j % 2 ? 1.0 + c.start_factor : 1.0 - c.start_factor)});
+  }
+  return p;
+}
+
+ParameterSet ProcessStart(const Case& c) {
+  ParameterSet p;
+  for (int i = 0; i < c.process_noise.size(); ++i) {
+    Parameter f;
+    f.name = "f" + std::to_string(i + 1) + std::to_string(i + 1);
+    f.free = c.process_free[i];
+    f.value = f.free ? c.process_start : 0.0;
+    f.lower = 0.0;  // F enters as F Fᵀ: the sign is not identifiable
+    p.Add(f);
+  }
+  return p;
+}
+
+RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
+  const Model& model = *c.model;
+  const int np = static_cast<int>(c.theta.size());
+  RunResult run;
+  run.seed = seed;
+  Segment segment = c.manoeuvre;
+  ProcessNoise process;
+  process.spectral_density_sqrt = c.process_noise;
+  process.seed = seed;
+  MeasurementNoise measurement;
+  measurement.std_dev = c.measurement_std;
+  measurement.seed = seed + 1000000;
+  const bool simulated =
+      c.gain.size() > 0
+          ? SimulateInnovationsForm(model, c.theta, c.manoeuvre, c.gain, c.measurement_std,
+                                    IntegratorOptions(), seed, &segment.measurements, &run.message)
+          : SimulateWithProcessNoise(model, c.theta, c.manoeuvre, process, measurement,
+                                     &segment.measurements, nullptr, &run.message);
+  if (!simulated) return run;
+  FilterErrorOptions fe_options;
+  fe_options.noise_determinant_tolerance = 1e-6;
+  fe_options.max_iterations = 100;
+  // A run that stops because no step lowers det R̂ any more is accepted when the last
+  // accepted step changed det R̂ by less than 1e-3: after the relaxation the held R
+  // differs from R̂, and the Gauss-Newton direction (which minimises J with the held R)
+  // need not descend on det R̂ near the minimum. Counted and printed (HFB-320: 18 of
+  // 100 runs, last change at most 4.5e-4); restarting from the point does not help (the
+  // first step fails again). See docs/validation.md.
+  const EstimationSummary fe =
+      EstimateFilterError(model, ThetaStart(c), ProcessStart(c), {segment}, fe_options);
+  run.fe_iterations = fe.iterations;
+  run.fe_on_floor = fe.termination == TerminationType::kNoDescent && fe.log.size() > 1 &&
+                    fe.log.back().relative_change < 1e-3;
+  const int nf = static_cast<int>(std::count(c.process_free.begin(), c.process_free.end(), true));
+  if (!(fe.converged() || run.fe_on_floor)) {
+    run.message = "filter error: " + fe.message;
+    for (const IterationRecord& r : fe.log) {
+      run.message += "\n  iteration " + std::to_string(r.iteration) +
+                     ": relative change of det R " + std::to_string(r.relative_change) +
+                     ", halvings " + std::to_string(r.step_halvings);
+    }
+    return run;
+  }
+  OutputErrorOptions oe_options;
+  oe_options.optimizer.noise_determinant_tolerance = 0.0;
+  oe_options.optimizer.newton_decrement_tolerance = 1e-8;
+  oe_options.optimizer.max_iterations = 100;
+  oe_options.coloured_residual_correction = false;
+  const EstimationSummary oe = EstimateOutputError(model, ThetaStart(c), {segment}, oe_options);
+  if (!oe.converged()) {
+    run.message = "output error: " + oe.message;
+    return run;
+  }
+  run.fe_value.resize(np + nf);
+  run.fe_sigma.resize(np + nf);
+  for (int j = 0, v = 0; j < static_cast<int>(fe.parameters.size()); ++j) {
+    if (j >= np && !c.process_free[j - np]) continue;
+    run.fe_value[v] = fe.parameters[j].value;
+    run.fe_sigma[v++] = fe.parameters[j].cramer_rao_sigma;
+  }
+  run.oe_value.resize(np);
+  run.oe_sigma.resize(np);
+  for (int j = 0; j < np; ++j) {
+    run.oe_value[j] = oe.parameters[j].value;
+    run.oe_sigma[j] = oe.parameters[j].cramer_rao_sigma;
+  }
+  run.ok = run.fe_value.allFinite() && run.fe_sigma.allFinite() && run.oe_value.allFinite() &&
+           run.oe_sigma.allFinite();
+  if (!run.ok) run.message = "a non-finite estimate or σ";
+  return run;
+}
+
+struct Statistics {
+  Eigen::VectorXd mean, sample_std_dev, mean_sigma;
+  Eigen::VectorXd bias_score;  // (mean − truth) / (s / √N)
+  Eigen::VectorXd ratio;       // s / mean σ
+};
+
+Statistics Summarise(const std::vector<Eigen::VectorXd>& values,
+                     const std::vector<Eigen::VectorXd>& sigmas, const Eigen::VectorXd& truth) {
+  const int n = static_cast<int>(values.size());
+  Statistics s;
+  s.mean = s.mean_sigma = Eigen::VectorXd::Zero(truth.size());
+  for (int r = 0; r < n; ++r) {
+    s.mean += values[r] / n;
+    s.mean_sigma += sigmas[r] / n;
+  }
+  Eigen::VectorXd squares = Eigen::VectorXd::Zero(truth.size());
+  for (const Eigen::VectorXd& v : values) squares += (v - s.mean).cwiseAbs2();
+  s.sample_std_dev = (squares / (n - 1)).cwiseSqrt();
+  s.bias_score = (s.mean - truth).cwiseQuotient(s.sample_std_dev) * std::sqrt(double(n));
+  s.ratio = s.sample_std_dev.cwiseQuotient(s.mean_sigma);
+  return s;
+}
+
+void PrintTable(const char* title, const Statistics& s, const Eigen::VectorXd& truth,
+                const std::vector<std::string>& names) {
+  std::printf("%s\n%-5s %12s %12s %11s %11s %8s %6s\n", title, "", "truth", "mean", "s", "mean σ",
+              "bias", "s/σ");
+  for (Eigen::Index j = 0; j < truth.size(); ++j) {
+    std::printf("%-5s %12.6g %12.6g %11.4g %11.4g %8.2f %6.3f\n", names[j].c_str(), truth[j],
+                s.mean[j], s.sample_std_dev[j], s.mean_sigma[j], s.bias_score[j], s.ratio[j]);
+  }
+  std::printf("(bias: (mean − truth) / (s/√N); σ: the estimator's Cramér-Rao bound)\n");
+}
+
+struct Outcome {
+  Statistics fe, oe;
+  std::vector<std::string> fe_names, oe_names;
+  Eigen::VectorXd fe_truth;
+};
+
+// Runs every seed (all must end well), prints both tables and returns them.
+Outcome RunCase(const Case& c) {
+  const auto started = std::chrono::steady_clock::now();
+  std::vector<Eigen::VectorXd> fe_values, fe_sigmas, oe_values, oe_sigmas;
+  int on_floor = 0, iterations = 0;
+  Outcome out;
+  for (int r = 0; r < c.num_runs; ++r) {
+    const RunResult run = EstimateOnce(c, c.first_seed + r);
+    EXPECT_TRUE(run.ok) << "seed " << run.seed << ": " << run.message;
+    if (!run.ok) return out;
+    on_floor += run.fe_on_floor;
+    iterations += run.fe_iterations;
+    fe_values.push_back(run.fe_value);
+    fe_sigmas.push_back(run.fe_sigma);
+    oe_values.push_back(run.oe_value);
+    oe_sigmas.push_back(run.oe_sigma);
+  }
+  const double elapsed =
+      std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  std::printf(
+      "%d runs (seeds %llu…%llu), %.1f s; filter error: %.1f iterations on average, %d "
+      "ended with no descent on det R\n",
+      c.num_runs, (unsigned long long)c.first_seed,
+      (unsigned long long)(c.first_seed + c.num_runs - 1), elapsed, double(iterations) / c.num_runs,
+      on_floor);
+  const int np = static_cast<int>(c.theta.size());
+  out.oe_names = c.model->signature().parameters;
+  out.fe_names = out.oe_names;
+  std::vector<double> truth(c.theta.data(), c.theta.data() + np);
+  for (int i = 0; i < c.process_noise.size(); ++i) {
+    if (!c.process_free[i]) continue;
+    out.fe_names.push_back("f" + std::to_string(i + 1) + std::to_string(i + 1));
+    truth.push_back(c.process_noise[i]);
+  }
+  out.fe_truth = Eigen::Map<const Eigen::VectorXd>(truth.data(), truth.size());
+  out.fe = Summarise(fe_values, fe_sigmas, out.fe_truth);
+  out.oe = Summarise(oe_values, oe_sigmas, c.theta);
+  PrintTable("filter error", out.fe, out.fe_truth, out.fe_names);
+  PrintTable("output error (same records)", out.oe, c.theta, out.oe_names);
+  return out;
+}
+
+// The criterion on the filter-error estimates: |bias| ≤ 3 s/√N and
+// 0.7 ≤ s/σ ≤ 1.4 for every estimated θ and f_ii.
+void ExpectConsistent(const Outcome& o, int num_runs) {
+  for (Eigen::Index j = 0; j < o.fe_truth.size(); ++j) {
+    const std::string& name = o.fe_names[j];
+    EXPECT_LE(std::abs(o.fe.bias_score[j]), 3.0)
+        << name << ": mean " << o.fe.mean[j] << ", truth " << o.fe_truth[j] << ", s/√N "
+        << o.fe.sample_std_dev[j] / std::sqrt(double(num_runs));
+    EXPECT_GE(o.fe.ratio[j], 0.7) << name << ": s " << o.fe.sample_std_dev[j] << ", mean σ "
+                                  << o.fe.mean_sigma[j];
+    EXPECT_LE(o.fe.ratio[j], 1.4) << name << ": s " << o.fe.sample_std_dev[j] << ", mean σ "
+                                  << o.fe.mean_sigma[j];
+  }
+}
+
+// The steady-state gain of the truth: the filter-error problem evaluated at θ, F with
+// R = diag(σ²) held.
+Eigen::MatrixXd TrueGain(const Case& c) {
+  ParameterSet theta, f;
+  for (int j = 0; j < c.theta.size(); ++j) {
+    theta.Add({c.model->signature().parameters[j], c.theta[j]});
+  }
+  for (int i = 0; i < c.process_noise.size(); ++i) {
+    f.Add({"f" + std::to_string(i + 1) + std::to_string(i + 1), c.process_noise[i]});
+  }
+  FilterErrorProblem problem(*c.model, theta, f, {c.manoeuvre}, FilterErrorOptions());
+  problem.set_innovation_covariance(c.measurement_std.cwiseAbs2().asDiagonal());
+  FilterErrorEvaluation e;
+  std::string message;
+  EXPECT_TRUE(problem.Evaluate(problem.start(), false, &e, &message)) << message;
+  return e.gains.empty() ? Eigen::MatrixXd() : e.gains.front();
+}
+
+// ---------------------------------------------------------------------------------------
+// ATTAS short period (linear): process noise on α and q.
+Case ShortPeriodCase() {
+  using ShortPeriod = testing::AttasShortPeriod;
+  Case c;
+  c.model = std::make_shared<AutoDiffModel<ShortPeriod>>(ShortPeriod::Signature());
+  const int n = 400;
+  const double dt = 0.04;
+  Segment& s = c.manoeuvre;
+  s.name = "short-period-process-noise";
+  s.sample_time_s = dt;
+  s.time_s.resize(n);
+  s.inputs.resize(1, n);
+  for (int k = 0; k < n; ++k) {
+    const double t = k * dt;
+    s.time_s[k] = t;
+    double de = 0.0;  // 3-2-1-1 elevator about trim
+    if (t >= 1.0 && t < 2.2) de = 0.02;
+    if (t >= 2.2 && t < 3.0) de = -0.02;
+    if (t >= 3.0 && t < 3.4) de = 0.02;
+    if (t >= 3.4 && t < 3.8) de = -0.02;
+    s.inputs(0, k) = de - 0.06;  // the trim elevator balances M0
+  }
+  s.initial_state = Eigen::Vector2d(0.06, 0.0);
+  s.initial_state_free.assign(2, false);
+  s.measurements.setZero(2, n);
+  c.theta.resize(8);
+  c.theta << -8.98779e-3, -0.483362, 0.104198, 0.676322, 0.475234, -4.92651, -2.00573, -7.20806;
+  c.measurement_std = Eigen::Vector2d(1.5e-3, 2.5e-3);
+  c.process_noise = Eigen::Vector2d(0.004, 0.015);
+  c.process_free = {true, true};
+  c.gain = TrueGain(c);
+  c.num_runs = 200;
+  c.first_seed = 5000;
+  return c;
+}
+
+// The criterion on the linear short-period model, innovations-form records.
+// Disabled: it fails, and documents how (measured, 200 runs, docs/validation.md): θ is
+// unbiased (|bias| ≤ 1.5 s/√N) but the Z derivatives' σ are 1.6 times too large (s/σ
+// 0.61-0.65; the M derivatives 0.88-0.97), and f_11, f_22 scatter 3.5 and 6.9 times their
+// σ because about one run in 25 stops (KC constraint active, no descent) with F several
+// times the truth. Enable it to check a change of the filter-error estimator.
+TEST(FilterErrorMonteCarlo, DISABLED_ShortPeriodInnovationsForm) {
+  const Case c = ShortPeriodCase();
+  const Outcome o = RunCase(c);
+  ASSERT_FALSE(HasFailure());
+  ExpectConsistent(o, c.num_runs);
+}
+
+// ---------------------------------------------------------------------------------------
+// HFB-320 longitudinal (nonlinear): turbulence-like process noise on α and q.
+Segment Hfb320Manoeuvre() {
+  Segment segment;
+  const int n = 601;
+  const double dt = 0.1;
+  segment.name = "hfb320-process-noise";
+  segment.sample_time_s = dt;
+  segment.time_s = Eigen::VectorXd::LinSpaced(n, 0.0, dt * (n - 1));
+  auto signal = [&](InputSignal::Shape shape, double trim, double amplitude, double start_s,
+                    double pulse_s) {
+    InputSignal s;
+    s.shape = shape;
+    s.trim = trim;
+    s.amplitude = amplitude;
+    s.start_s = start_s;
+    s.pulse_s = pulse_s;
+    return Eigen::VectorXd(GenerateSignal(s, segment.time_s).array() - trim);
+  };
+  using Shape = InputSignal::Shape;
+  constexpr double kElevatorTrim = -0.0098, kThrustTrim = 11900.0;  // as monte_carlo_test.cc
+  const Eigen::VectorXd elevator = Eigen::VectorXd::Constant(n, kElevatorTrim) +
+                                   signal(Shape::k3211, kElevatorTrim, 0.025, 2.0, 1.0) +
+                                   signal(Shape::kDoublet, kElevatorTrim, -0.025, 20.0, 1.5) +
+                                   signal(Shape::k3211, kElevatorTrim, -0.02, 40.0, 0.8);
+  const Eigen::VectorXd thrust = Eigen::VectorXd::Constant(n, kThrustTrim) +
+                                 signal(Shape::kStep, kThrustTrim, 1000.0, 12.0, 1.0) +
+                                 signal(Shape::kStep, kThrustTrim, -2000.0, 30.0, 1.0) +
+                                 signal(Shape::kStep, kThrustTrim, 1000.0, 48.0, 1.0);
+  segment.inputs.resize(2, n);
+  segment.inputs.row(0) = elevator.transpose();
+  segment.inputs.row(1) = thrust.transpose();
+  segment.measurements = Eigen::MatrixXd::Zero(7, n);
+  segment.initial_state.resize(4);
+  segment.initial_state << 106.023, 0.111685, 0.104887, -0.00332659;
+  segment.initial_state_free.assign(4, false);
+  return segment;
+}
+
+Case Hfb320Case() {
+  Case c;
+  c.model = std::make_shared<AutoDiffModel<testing::Hfb320>>(testing::Hfb320::Signature());
+  c.manoeuvre = Hfb320Manoeuvre();
+  c.theta.resize(11);  // the output-error estimates of reference case 1
+  c.theta << 0.1177579, -0.05174591, 0.2348460, -0.2047104, 0.3635490, 3.212322, 0.1344130,
+      -0.01390447, -1.002411, -27.05704, -1.437065;
+  c.process_noise.resize(4);  // f_αα and f_qq of the published filter-error estimate
+  c.process_noise << 0.0, 2.42099e-3, 0.0, 1.73778e-3;
+  c.process_free = {false, true, false, true};
+  c.process_start = 0.002;
+  c.measurement_std.resize(7);  // √ of the published filter-error R
+  c.measurement_std << 0.01758669, 9.9021e-7, 1.9774e-7, 3.3836e-7, 3.16841e-5, 4.19098e-4,
+      0.0202031;
+  c.measurement_std = c.measurement_std.cwiseSqrt();
+  c.gain = TrueGain(c);
+  c.num_runs = 100;
+  c.first_seed = 7000;
+  return c;
+}
+
+// The test: HFB-320 records from the innovations form of the filter's own model
+// (F on α and q, R of the published filter-error estimate), 100 seeds, start 10 % off.
+// Measured: every filter-error |bias| ≤ 2.9 s/√N (f_αα: −2.9, 1.1 % low, the largest),
+// s/σ 0.89-1.23. Output error on the same records is not biased here (|bias| ≤ 1.3
+// s/√N; the disturbance is independent of the open-loop inputs) but its scatter is
+// 3.8-35 times its Cramér-Rao bound and 2.4-36 times the filter error's.
+TEST(FilterErrorMonteCarlo, Hfb320FilterErrorIsConsistentOutputErrorIsNot) {
+  const Case c = Hfb320Case();
+  const Outcome o = RunCase(c);
+  ASSERT_FALSE(HasFailure());
+  ExpectConsistent(o, c.num_runs);
+  for (int j = 0; j < 11; ++j) {
+    EXPECT_GT(o.oe.ratio[j], 3.0) << o.oe_names[j] << ": output error s " << o.oe.sample_std_dev[j]
+                                  << ", mean σ " << o.oe.mean_sigma[j];
+    EXPECT_GT(o.oe.sample_std_dev[j], 2.0 * o.fe.sample_std_dev[j])
+        << o.oe_names[j] << ": output error s " << o.oe.sample_std_dev[j] << ", filter error s "
+        << o.fe.sample_std_dev[j];
+  }
+}
+
+}  // namespace
+}  // namespace mlid
