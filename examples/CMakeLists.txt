@@ -25,4 +25,21 @@ if(MLID_BUILD_TESTS)
   set_tests_properties(example_estimate_hfb320_cxx example_simulate_hfb320
                        example_shipped_record_is_reproducible example_estimate_hfb320_cli
                        PROPERTIES LABELS example)
+  # Filter error and smoothing of the reference-case flight record (not shipped: run
+  # only where the shared data are).
+  if(EXISTS "${MLID_SHARED_DATA_DIR}/fvsysid-flt_data/hfb320_1_10.asc")
+    add_test(NAME example_estimate_filter_error_cli
+             COMMAND mlid_cli estimate examples/hfb320/estimate_filter_error.toml
+                     --out ${CMAKE_CURRENT_BINARY_DIR}/hfb320_fe.json
+             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+    add_test(NAME example_smooth_cli
+             COMMAND mlid_cli smooth examples/hfb320/estimate_filter_error.toml
+                     --parameters ${CMAKE_CURRENT_BINARY_DIR}/hfb320_fe.json
+                     --out ${CMAKE_CURRENT_BINARY_DIR}/hfb320_smoothed.csv
+             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+    set_tests_properties(example_smooth_cli PROPERTIES DEPENDS example_estimate_filter_error_cli)
+    set_tests_properties(example_estimate_filter_error_cli example_smooth_cli PROPERTIES
+                         LABELS example
+                         ENVIRONMENT "MLID_SHARED_DATA=${MLID_SHARED_DATA_DIR}")
+  endif()
 endif()
