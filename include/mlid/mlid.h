@@ -3,6 +3,9 @@
 #ifndef MLID_MLID_H_
 #define MLID_MLID_H_
 
+#include "mlid/aerodb/aero_database.h"
+#include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/aircraft/froude.h"
 #include "mlid/autodiff_model.h"
 #include "mlid/case_file.h"
 #include "mlid/error.h"
