@@ -1,7 +1,7 @@
 # SPDX-License-Identifier: Apache-2.0
 # Google Benchmark programs; results and the machine they ran on are in docs/performance.md.
 find_package(benchmark REQUIRED)
-foreach(name IN ITEMS output_error_benchmark large_case_benchmark)
+foreach(name IN ITEMS output_error_benchmark large_case_benchmark filter_error_benchmark)
   add_executable(${name} ${name}.cc)
   target_link_libraries(${name} PRIVATE mlid::mlid benchmark::benchmark)
   target_include_directories(${name} PRIVATE "${PROJECT_SOURCE_DIR}/tests")
@@ -9,3 +9,7 @@ foreach(name IN ITEMS output_error_benchmark large_case_benchmark)
     MLID_SHARED_DATA_DIR="${MLID_SHARED_DATA_DIR}"
     MLID_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endforeach()
+
+# mlid aerodb over 50 flight conditions at 1 and 2 threads (docs/performance.md).
+add_executable(aerodb_benchmark aerodb_benchmark.cc)
+target_link_libraries(aerodb_benchmark PRIVATE mlid::mlid benchmark::benchmark)

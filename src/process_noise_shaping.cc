@@ -9,6 +9,21 @@
 #include "mlid/error.h"
 
 namespace mlid {
+namespace {
+
+// CheckSegment without the measurements (which a simulation writes, not reads).
+void CheckSimulationSegment(const Segment& segment, const ModelSignature& signature) {
+  if (segment.measurements.rows() == signature.num_outputs() &&
+      segment.measurements.cols() == segment.num_samples()) {
+    CheckSegment(segment, signature);
+    return;
+  }
+  Segment copy = segment;
+  copy.measurements.setZero(signature.num_outputs(), segment.num_samples());
+  CheckSegment(copy, signature);
+}
+
+}  // namespace
 
 bool ProcessNoise::IsValid(int num_states, std::string* error) const {
   if (spectral_density_sqrt.size() != 0 && spectral_density_sqrt.size() != num_states) {
@@ -37,7 +52,7 @@ bool SimulateWithProcessNoise(const Model& model, const Eigen::VectorXd& paramet
                               Eigen::MatrixXd* states, std::string* message) {
   const ModelSignature& sig = model.signature();
   const int nx = sig.num_states(), ny = sig.num_outputs(), n = segment.num_samples();
-  CheckSegment(segment, sig);
+  CheckSimulationSegment(segment, sig);
   std::string error;
   if (!process.IsValid(nx, &error)) throw InputError("segment '" + segment.name + "': " + error);
   if (parameters.size() != sig.num_parameters()) {
@@ -140,7 +155,7 @@ bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& paramete
                              Eigen::MatrixXd* measurements, std::string* message) {
   const ModelSignature& sig = model.signature();
   const int nx = sig.num_states(), ny = sig.num_outputs(), n = segment.num_samples();
-  CheckSegment(segment, sig);
+  CheckSimulationSegment(segment, sig);
   std::string error;
   if (!integrator.IsValid(&error)) throw InputError("innovations-form simulation: " + error);
   if (integrator.method != IntegratorOptions::Method::kRungeKutta4) {

@@ -42,7 +42,8 @@ struct ProcessNoise {
 ///   z_k = h(t_k, x(t_k), u_k, θ; c) + v_k.
 ///
 /// Writes the measurements z (ny × N) and, if non-null, the states x(t_k) (nx × N).
-/// The segment's initial state is x(t_0) (the process noise starts at t_0). Throws
+/// The segment's initial state is x(t_0) (the process noise starts at t_0); its
+/// measurements are not read (they may be empty). Throws
 /// InputError for inconsistent sizes or options; returns false with *message naming
 /// segment and time when the model cannot be evaluated (a NaN, a diverging state).
 bool SimulateWithProcessNoise(const Model& model, const Eigen::VectorXd& parameters,
