@@ -43,14 +43,15 @@ add_library(mlid
   src/aerodb/aero_database.cc
   src/aerodb/daveml.cc
   src/aerodb/gridded_table.cc
+  src/aerodb/jsbsim.cc
   src/aerodb/xml.cc
   src/aircraft/aircraft_model.cc
   src/aircraft/atmosphere.cc
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/aircraft/derivative_set_io.cc
-  src/aircraft/froude.cc
   src/aircraft/derivative_set_model.cc
+  src/aircraft/froude.cc
   src/aircraft/handling_qualities.cc
   src/aircraft/trim.cc
   src/autodiff_model.cc

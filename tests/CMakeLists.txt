@@ -26,6 +26,7 @@ set(MLID_TESTS
   gridded_table_test
   handling_qualities_test
   integrator_test
+  jsbsim_test
   kalman_test
   manoeuvre_test
   mat_reader_test

@@ -1,0 +1,238 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aerodb/jsbsim.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "mlid/aerodb/xml.h"
+#include "mlid/error.h"
+
+namespace mlid {
+namespace {
+
+using aircraft::AeroLoads;
+using aircraft::AeroState;
+
+const std::string kJsbsim = std::string(MLID_SOURCE_DIR) + "/../shared/schemas/jsbsim";
+constexpr double kPi = 3.14159265358979323846;
+constexpr double kFt = 0.3048, kLbf = 4.4482216152605;
+constexpr double kPsf = kLbf / (kFt * kFt);
+
+JsbsimReadOptions C172Options() {
+  JsbsimReadOptions options;
+  options.inputs = {{"de", "fcs/elevator-pos-rad", 1.0},
+                    {"da", "fcs/effective-aileron-pos", 1.0},
+                    {"dr", "fcs/rudder-pos-rad", 1.0},
+                    {"flap", "fcs/flap-pos-deg", 180.0 / kPi}};
+  options.constants = {{"aero/stall-hyst-norm", 0.0}};
+  return options;
+}
+
+struct C172State {
+  double alpha, beta, p, q, r, alphadot, v_mps, qbar_pa, h_agl_m, de, da, dr, flap_rad;
+};
+
+AeroState<double> ToState(const C172State& c) {
+  AeroState<double> s;
+  s.alpha_rad = c.alpha;
+  s.beta_rad = c.beta;
+  s.p_rad_s = c.p;
+  s.q_rad_s = c.q;
+  s.r_rad_s = c.r;
+  s.alpha_dot_rad_s = c.alphadot;
+  s.true_airspeed_mps = c.v_mps;
+  s.dynamic_pressure_pa = c.qbar_pa;
+  s.height_above_ground_m = c.h_agl_m;
+  s.inputs.resize(4);
+  s.inputs << c.de, c.da, c.dr, c.flap_rad;
+  return s;
+}
+
+double Lerp(double x, double x0, double x1, double y0, double y1) {
+  return y0 + (y1 - y0) * (x - x0) / (x1 - x0);
+}
+
+// The stock c172x aerodynamics at two states, against the loads computed here by hand from
+// the numbers printed in the file's tables (S = 174 ft², b = 36 ft, c̄ = 4.9 ft).
+TEST(JsbsimReader, StockC172xByHand) {
+  auto model = JsbsimAeroModel::ReadFile(kJsbsim + "/example-c172x.xml", C172Options());
+  EXPECT_NEAR(model->reference_area_m2(), 174.0 * kFt * kFt, 1e-12);
+  // AERORP (43.2, 0, 59.4) in: body axes x = −43.2 in, z = −59.4 in.
+  EXPECT_NEAR(model->moment_reference_m().x(), -43.2 * 0.0254, 1e-15);
+  EXPECT_NEAR(model->moment_reference_m().z(), -59.4 * 0.0254, 1e-15);
+
+  const double S = 174.0, b = 36.0, c = 4.9;
+  const C172State states[2] = {
+      // Clean, wings level, out of ground effect (h/b > 1.1).
+      {0.05, 0.0, 0.0, 0.0, 0.0, 0.0, 50.0, 1500.0, 100.0, 0.0, 0.0, 0.0, 0.0},
+      // Flap 10°, sideslip, rates, controls, in ground effect at h/b = 0.5.
+      {0.12, 0.1, 0.2, 0.05, -0.1, 0.02, 40.0, 1000.0, 0.5 * 36.0 * kFt, 0.05, 0.03, -0.02,
+       10.0 * kPi / 180.0},
+  };
+  for (int k = 0; k < 2; ++k) {
+    SCOPED_TRACE(k);
+    const C172State& st = states[k];
+    const double qs = st.qbar_pa / kPsf * S;  // aero/qbar-area [lbf]
+    const double v_fps = st.v_mps / kFt;
+    const double ci = c / (2 * v_fps), bi = b / (2 * v_fps);
+    const double a = st.alpha, beta = st.beta, adeg = a * 180 / kPi, bdeg = beta * 180 / kPi;
+    double ge_lift, ge_drag, clwbh, cldf, cdwbh, cddf, clalpha_table, cmdf, clr_table;
+    if (k == 0) {
+      ge_lift = 1.0;
+      ge_drag = 1.0;
+      clwbh = Lerp(a, 0.0, 0.09, 0.25, 0.73);
+      cldf = 0.0;
+      cddf = 0.0;
+      cdwbh = Lerp(a, 0.0349066, 0.0523599, 0.0162201, 0.0240308);
+      // flap 0 subtable, beta column 0, alpha rows 2 and 3 deg.
+      clalpha_table = Lerp(adeg, 2.0, 3.0, 4.604497, 4.573182);
+      cmdf = 0.0;
+      clr_table = Lerp(a, 0.0, 0.094, 0.08, 0.19);
+    } else {
+      ge_lift = 1.019;  // h/b = 0.5 rows of the ground-effect tables
+      ge_drag = 0.928;
+      clwbh = 0.92;  // alpha 0.12 row, hysteresis column 0
+      cldf = 0.25;
+      cddf = 0.007;
+      cdwbh = Lerp(a, 0.10472, 0.122173, 0.0873971, 0.104517);  // flap column 10
+      // flap 10 subtable: alpha rows 6 and 7 deg, beta columns 5 and 10 deg.
+      const double row6 = Lerp(bdeg, 5.0, 10.0, 4.384321, 4.287594);
+      const double row7 = Lerp(bdeg, 5.0, 10.0, 4.338569, 4.242893);
+      clalpha_table = Lerp(adeg, 6.0, 7.0, row6, row7);
+      cmdf = -0.03;
+      clr_table = 0.19;  // alpha above the last breakpoint 0.094: held
+    }
+    const double lift = qs * (ge_lift * (clwbh + cldf) + 0.347 * st.de + 1.7 * st.alphadot * ci +
+                              3.9 * st.q * ci + a * clalpha_table);
+    const double drag =
+        qs * (0.032 + ge_drag * (cddf + cdwbh) + 0.06 * std::fabs(st.de) + 0.17 * std::fabs(beta));
+    const double side = qs * (Lerp(beta, 0.0, 0.349, 0.0, -0.108) - 0.05 * st.da + 0.098 * st.dr -
+                              0.037 * bi * st.p + 0.21 * bi * st.r);
+    const double roll = qs * b *
+                        (Lerp(beta, 0.0, 0.349, 0.0, -0.0311) - 0.47 * bi * st.p +
+                         clr_table * bi * st.r + 0.23 * st.da + 0.0147 * st.dr);
+    const double pitch =
+        qs * c * (-1.8 * a + cmdf - 12.4 * ci * st.q - 5.2 * ci * st.alphadot + 0.1 - 1.28 * st.de);
+    const double yaw = qs * b *
+                       (Lerp(beta, 0.0, 0.349, 0.0, 0.0227) - 0.03 * bi * st.p - 0.099 * bi * st.r +
+                        0.0053 * st.da - 0.043 * st.dr);
+    // Wind axes (−D, S, −L) to body axes.
+    const double ca = std::cos(a), sa = std::sin(a), cb = std::cos(beta), sb = std::sin(beta);
+    const double fx = -drag * ca * cb - side * ca * sb + lift * sa;
+    const double fy = -drag * sb + side * cb;
+    const double fz = -drag * sa * cb - side * sa * sb - lift * ca;
+
+    AeroLoads<double> loads;
+    std::string message;
+    ASSERT_TRUE(model->Evaluate(ToState(st), &loads, &message)) << message;
+    const double tol_n = 1e-9 * qs * kLbf;
+    EXPECT_NEAR(loads.force_body_n.x(), fx * kLbf, tol_n);
+    EXPECT_NEAR(loads.force_body_n.y(), fy * kLbf, tol_n);
+    EXPECT_NEAR(loads.force_body_n.z(), fz * kLbf, tol_n);
+    const double tol_nm = tol_n * b * kFt;
+    EXPECT_NEAR(loads.moment_body_nm.x(), roll * kLbf * kFt, tol_nm);
+    EXPECT_NEAR(loads.moment_body_nm.y(), pitch * kLbf * kFt, tol_nm);
+    EXPECT_NEAR(loads.moment_body_nm.z(), yaw * kLbf * kFt, tol_nm);
+    // One coefficient by itself, in JSBSim units.
+    double clwbh_lbf = 0.0;
+    ASSERT_TRUE(
+        model->EvaluateProperty(ToState(st), "aero/coefficient/CLwbh", &clwbh_lbf, &message))
+        << message;
+    EXPECT_NEAR(clwbh_lbf, ge_lift * qs * clwbh, 1e-9 * qs);
+  }
+}
+
+const char* kHead =
+    "<?xml version=\"1.0\"?>\n<fdm_config name=\"t\">\n<metrics><wingarea unit=\"FT2\">10"
+    "</wingarea><wingspan unit=\"FT\">5</wingspan><chord unit=\"FT\">2</chord></metrics>\n"
+    "<aerodynamics>\n";
+
+std::string ExpectInputError(const std::string& text) {
+  try {
+    JsbsimAeroModel::ReadString(text, "bad.xml", JsbsimReadOptions());
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  ADD_FAILURE() << "no InputError for:\n" << text;
+  return {};
+}
+
+TEST(JsbsimReader, BadInputNamesFileAndLine) {
+  std::string m = ExpectInputError(std::string(kHead) + "<axis name=\"LIFT\">");
+  EXPECT_NE(m.find("bad.xml:"), std::string::npos) << m;
+
+  m = ExpectInputError(std::string(kHead) +
+                       "<axis name=\"LIFT\">\n<function name=\"a/b\"><product>"
+                       "<property>aero/qbar-area</property>\n<frobnicate/></product></function>"
+                       "</axis></aerodynamics></fdm_config>");
+  EXPECT_NE(m.find("bad.xml:7"), std::string::npos) << m;
+  EXPECT_NE(m.find("frobnicate"), std::string::npos) << m;
+
+  m = ExpectInputError(std::string(kHead) +
+                       "<axis name=\"LIFT\">\n<function name=\"a/b\"><product>\n"
+                       "<property>aero/qbar-aera</property><value>1</value></product>"
+                       "</function></axis></aerodynamics></fdm_config>");
+  EXPECT_NE(m.find("bad.xml:7"), std::string::npos) << m;
+  EXPECT_NE(m.find("aero/qbar-aera"), std::string::npos) << m;
+
+  m = ExpectInputError(std::string(kHead) +
+                       "<axis name=\"LIFT\">\n<function name=\"a/b\"><table>\n"
+                       "<independentVar>aero/alpha-rad</independentVar><tableData>\n"
+                       "0.0 1.0\n0.2 2.0\n0.1 3.0\n</tableData></table>"
+                       "</function></axis></aerodynamics></fdm_config>");
+  EXPECT_NE(m.find("strictly increasing"), std::string::npos) << m;
+  EXPECT_NE(m.find("bad.xml:10"), std::string::npos) << m;
+
+  m = ExpectInputError(std::string(kHead) +
+                       "<axis name=\"LIFT\">\n<function name=\"a/b\"><table>\n"
+                       "<independentVar lookup=\"row\">aero/alpha-rad</independentVar>"
+                       "<independentVar lookup=\"column\">aero/beta-rad</independentVar>"
+                       "<tableData>\n   0.0 1.0\n0.0 1.0 2.0\n0.1 3.0\n</tableData></table>"
+                       "</function></axis></aerodynamics></fdm_config>");
+  EXPECT_NE(m.find("bad.xml:10"), std::string::npos) << m;
+  EXPECT_NE(m.find("found 2 numbers"), std::string::npos) << m;
+
+  m = ExpectInputError(std::string(kHead) +
+                       "<function name=\"x\"><property>y</property></function>\n"
+                       "<function name=\"y\"><property>x</property></function>\n"
+                       "<axis name=\"LIFT\"/></aerodynamics></fdm_config>");
+  EXPECT_NE(m.find("depends on itself"), std::string::npos) << m;
+
+  m = ExpectInputError(std::string(kHead) +
+                       "<axis name=\"PITCH\" frame=\"WIND\"/></aerodynamics></fdm_config>");
+  EXPECT_NE(m.find("bad.xml:5"), std::string::npos) << m;
+  EXPECT_NE(m.find("frame"), std::string::npos) << m;
+}
+
+TEST(JsbsimReader, FunctionLanguageAndStabilityFrame) {
+  // A force of 1 lbf on X and 2 lbf on Z in the stability frame (X aft, Z up) and the
+  // function elements (quotient, pow, abs, sum, difference, sin, cos) against closed form.
+  const std::string text =
+      std::string(kHead) +
+      "<function name=\"aero/t/u\"><sum><pow><value>2</value><value>3</value></pow>"
+      "<quotient><abs><value>-1</value></abs><value>4</value></quotient>"
+      "<difference><sin><value>0.3</value></sin><cos><value>0.3</value></cos></difference>"
+      "</sum></function>\n"
+      "<axis name=\"X\" frame=\"STABILITY\"><function name=\"aero/x\"><value>1</value>"
+      "</function></axis>\n"
+      "<axis name=\"Z\" frame=\"STABILITY\"><function name=\"aero/z\"><value>2</value>"
+      "</function></axis></aerodynamics></fdm_config>";
+  auto model = JsbsimAeroModel::ReadString(text, "t.xml", JsbsimReadOptions());
+  AeroState<double> s;
+  s.alpha_rad = 0.2;
+  double u = 0.0;
+  std::string message;
+  ASSERT_TRUE(model->EvaluateProperty(s, "aero/t/u", &u, &message)) << message;
+  EXPECT_DOUBLE_EQ(u, 8.0 + 0.25 + std::sin(0.3) - std::cos(0.3));
+  AeroLoads<double> loads;
+  ASSERT_TRUE(model->Evaluate(s, &loads, &message)) << message;
+  // Drag-like X = 1 (aft) and lift-like Z = 2 (up) rotated by α into body axes.
+  EXPECT_NEAR(loads.force_body_n.x(), (-1.0 * std::cos(0.2) + 2.0 * std::sin(0.2)) * kLbf, 1e-12);
+  EXPECT_NEAR(loads.force_body_n.z(), (-1.0 * std::sin(0.2) - 2.0 * std::cos(0.2)) * kLbf, 1e-12);
+}
+
+}  // namespace
+}  // namespace mlid
