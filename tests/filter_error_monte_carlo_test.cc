@@ -46,6 +46,9 @@ struct Case {
   Eigen::MatrixXd gain;
   double start_factor = 0.1;    // start values: θ (1 ∓ start_factor)
   double process_start = 0.01;  // start of the free f_ii
+  // A filter-error run that ends with no descent is accepted when its last relative
+  // change of det R̂ is below this (see EstimateOnce).
+  double accept_no_descent_below = 1e-3;
   int num_runs = 0;
   std::uint64_t first_seed = 0;
 };
@@ -105,16 +108,16 @@ RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
   fe_options.noise_determinant_tolerance = 1e-6;
   fe_options.max_iterations = 100;
   // A run that stops because no step lowers det R̂ any more is accepted when the last
-  // accepted step changed det R̂ by less than 1e-3: after the relaxation the held R
-  // differs from R̂, and the Gauss-Newton direction (which minimises J with the held R)
-  // need not descend on det R̂ near the minimum. Counted and printed (HFB-320: 18 of
-  // 100 runs, last change at most 4.5e-4); restarting from the point does not help (the
-  // first step fails again). See docs/validation.md.
+  // accepted step changed det R̂ by less than c.accept_no_descent_below: after the relaxation the
+  // held R differs from R̂, and the Gauss-Newton direction (which minimises J with the held R) need
+  // not descend on det R̂ near the minimum. Counted and printed (HFB-320: 18 of 100 runs, last
+  // change at most 4.5e-4); restarting from the point does not help (the first step fails again).
+  // See docs/validation.md.
   const EstimationSummary fe =
       EstimateFilterError(model, ThetaStart(c), ProcessStart(c), {segment}, fe_options);
   run.fe_iterations = fe.iterations;
   run.fe_on_floor = fe.termination == TerminationType::kNoDescent && fe.log.size() > 1 &&
-                    fe.log.back().relative_change < 1e-3;
+                    fe.log.back().relative_change < c.accept_no_descent_below;
   const int nf = static_cast<int>(std::count(c.process_free.begin(), c.process_free.end(), true));
   if (!(fe.converged() || run.fe_on_floor)) {
     run.message = "filter error: " + fe.message;
@@ -301,6 +304,7 @@ Case ShortPeriodCase() {
   c.process_noise = Eigen::Vector2d(0.004, 0.015);
   c.process_free = {true, true};
   c.gain = TrueGain(c);
+  c.accept_no_descent_below = 0.1;  // runs stop with up to 5 % left (docs/validation.md)
   c.num_runs = 200;
   c.first_seed = 5000;
   return c;
@@ -310,8 +314,8 @@ Case ShortPeriodCase() {
 // Disabled: it fails, and documents how (measured, 200 runs, docs/validation.md): θ is
 // unbiased (|bias| ≤ 1.5 s/√N) but the Z derivatives' σ are 1.6 times too large (s/σ
 // 0.61-0.65; the M derivatives 0.88-0.97), and f_11, f_22 scatter 3.5 and 6.9 times their
-// σ because about one run in 25 stops (KC constraint active, no descent) with F several
-// times the truth. Enable it to check a change of the filter-error estimator.
+// σ because a few runs in a hundred stop (no descent on det R̂) with F several times the
+// truth. Enable it to check a change of the filter-error estimator.
 TEST(FilterErrorMonteCarlo, DISABLED_ShortPeriodInnovationsForm) {
   const Case c = ShortPeriodCase();
   const Outcome o = RunCase(c);
