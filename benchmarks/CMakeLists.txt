@@ -9,3 +9,7 @@ foreach(name IN ITEMS output_error_benchmark large_case_benchmark filter_error_b
     MLID_SHARED_DATA_DIR="${MLID_SHARED_DATA_DIR}"
     MLID_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endforeach()
+
+# mlid aerodb over 50 flight conditions at 1 and 2 threads (docs/performance.md).
+add_executable(aerodb_benchmark aerodb_benchmark.cc)
+target_link_libraries(aerodb_benchmark PRIVATE mlid::mlid benchmark::benchmark)

@@ -7,6 +7,7 @@
 #include <filesystem>
 #include <fstream>
 #include <functional>
+#include <iterator>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -257,6 +258,9 @@ TEST(AeroDatabase, RecoversSmoothTruthWithinCramerRaoBoundsOnEveryThreadCount) {
   EXPECT_TRUE(one.set.IsValid(&error)) << error;
   // The CSV: header and one row per cell, with 17-digit numbers that read back exactly.
   const std::string csv = AeroDatabaseCsv(one);
+  WriteAeroDatabaseCsv((DataDir() / "smooth.csv").string(), one);
+  std::ifstream written(DataDir() / "smooth.csv");
+  EXPECT_EQ(std::string(std::istreambuf_iterator<char>(written), {}), csv);
   EXPECT_EQ(csv.substr(0, csv.find('\n')),
             "mach,altitude_m,status,iterations,CLalpha,CLalpha sigma,Cmalpha,Cmalpha sigma,Cmq,"
             "Cmq sigma,Cmde,Cmde sigma,corr CLalpha/Cmalpha,corr CLalpha/Cmq,corr CLalpha/Cmde,"
@@ -286,6 +290,7 @@ TEST(AeroDatabase, FillsEmptyAndFailedCellsFromNeighboursAndFlagsThem) {
   AeroDatabaseManifest m = LoadAeroDatabaseManifest(path);
   m.options.num_threads = 2;
   const AeroDatabaseSummary s = BuildAeroDatabase(m);
+  WriteAeroDatabaseCsv((DataDir() / "holes.csv").string(), s);
   const AeroDatabaseCell& centre = s.cells[Flat(1, 1)];
   const AeroDatabaseCell& corner = s.cells[Flat(0, 0)];
   EXPECT_EQ(centre.status, CellStatus::kFilled);

@@ -3,6 +3,8 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstdio>
+#include <cstdlib>
 #include <fstream>
 #include <iomanip>
 #include <limits>
@@ -34,11 +36,14 @@ bool IsAngleVariable(const std::string& v, const std::vector<std::string>& input
 }
 
 std::string Number17(double x) {
-  std::ostringstream out;
-  out << std::setprecision(17) << x;
-  std::string s = out.str();
-  // A TOML float needs a '.' or an exponent; an integer-looking value reads back the same
-  // either way, but keep the file's numbers visibly real.
+  // The shortest of 15, 16, 17 significant digits that reads back to the same double.
+  char buf[32];
+  for (int digits = 15; digits <= 17; ++digits) {
+    std::snprintf(buf, sizeof(buf), "%.*g", digits, x);
+    if (std::strtod(buf, nullptr) == x) break;
+  }
+  std::string s = buf;
+  // A TOML float needs a '.' or an exponent; keep the file's numbers visibly real.
   if (s.find_first_of(".eEn") == std::string::npos) s += ".0";
   return s;
 }
