@@ -12,6 +12,9 @@
 namespace mlid {
 namespace aircraft {
 
+/// π, for the default bank changes below.
+inline constexpr double kHandlingPi = 3.14159265358979323846;
+
 /// Handling-quality figures computed from time histories, each by a named method
 /// (docs/manoeuvres-and-handling-qualities.md): frequency and damping of free
 /// oscillations (short period, Dutch roll, phugoid), the roll-mode time constant, time
@@ -171,12 +174,14 @@ struct TimeToBank {
 /// TimeToBankFromBankAngle when the record has φ.
 std::vector<TimeToBank> TimeToBankFromRollRate(
     const Eigen::VectorXd& time_s, const Eigen::VectorXd& roll_rate_rad_s, double start_s,
-    const std::vector<double>& bank_changes_rad = {M_PI / 6.0, M_PI / 2.0, M_PI});
+    const std::vector<double>& bank_changes_rad = {kHandlingPi / 6.0, kHandlingPi / 2.0,
+                                                   kHandlingPi});
 
 /// Method "bank angle": as above from the bank-angle channel φ [rad] itself.
 std::vector<TimeToBank> TimeToBankFromBankAngle(
     const Eigen::VectorXd& time_s, const Eigen::VectorXd& bank_angle_rad, double start_s,
-    const std::vector<double>& bank_changes_rad = {M_PI / 6.0, M_PI / 2.0, M_PI});
+    const std::vector<double>& bank_changes_rad = {kHandlingPi / 6.0, kHandlingPi / 2.0,
+                                                   kHandlingPi});
 
 /// A straight-line gradient y = intercept + slope x by ordinary least squares, with
 /// the slope's standard error σ_slope = s / √Σ(x − x̄)² (s² the residual variance on
