@@ -11,6 +11,7 @@
 #include <string>
 #include <vector>
 
+#include "mlid/aircraft/atmosphere.h"
 #include "mlid/aircraft/derivative_set.h"
 
 namespace mlid::aircraft::testing {
@@ -24,9 +25,14 @@ struct NavionFacts {
   static constexpr double kIxx = 1048.0 * kSlugFt2, kIyy = 3000.0 * kSlugFt2,
                           kIzz = 3530.0 * kSlugFt2, kIxz = 200.0;
   static constexpr double kSpeedMps = 176.0 * 0.3048;
-  static constexpr double kDensity = 1.225;  // ISA sea level
   static constexpr double kGravity = 9.80665;
-  static double Qbar() { return 0.5 * kDensity * kSpeedMps * kSpeedMps; }
+  /// ISA sea-level density (p₀ / (R T₀), 1.2250 to five digits).
+  static double Density() {
+    AtmosphereSample<double> air;
+    IsaAtmosphere(0.0, &air);
+    return air.density_kg_m3;
+  }
+  static double Qbar() { return 0.5 * Density() * kSpeedMps * kSpeedMps; }
   /// C_L of level flight at V0, sea level.
   static double TrimLift() { return kMassKg * kGravity / (Qbar() * kAreaM2); }
 };

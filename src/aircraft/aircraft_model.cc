@@ -120,12 +120,16 @@ Eigen::MatrixXd GenerateDrydenGusts(const DrydenOptions& options, const Eigen::V
       throw InputError("dryden: the time axis is not uniform at sample " + std::to_string(k));
     }
   }
-  std::mt19937_64 rng(options.seed);
-  std::normal_distribution<double> normal(0.0, 1.0);
   const double v = options.airspeed_mps;
   const double sigma[3] = {options.sigma_u_mps, options.sigma_v_mps, options.sigma_w_mps};
   const double length[3] = {options.length_u_m, options.length_v_m, options.length_w_m};
   for (int axis = 0; axis < 3; ++axis) {
+    // One generator per axis, so that a shorter record is a prefix of a longer one.
+    std::seed_seq seq{static_cast<std::uint32_t>(options.seed),
+                      static_cast<std::uint32_t>(options.seed >> 32),
+                      static_cast<std::uint32_t>(axis)};
+    std::mt19937_64 rng(seq);
+    std::normal_distribution<double> normal(0.0, 1.0);
     const double tau = length[axis] / v;
     Eigen::MatrixXd a, f, c;
     if (axis == 0) {

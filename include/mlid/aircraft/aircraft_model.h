@@ -65,7 +65,7 @@ struct DrydenOptions {
   double sigma_u_mps = 1.0, sigma_v_mps = 1.0, sigma_w_mps = 1.0;
   /// Scale lengths L_u, L_v, L_w [m]; > 0 (533.4 m = 1750 ft above 2000 ft).
   double length_u_m = 533.4, length_v_m = 533.4, length_w_m = 533.4;
-  /// Seed of the std::mt19937_64 generator.
+  /// Seed of the std::mt19937_64 generators (one per axis, seeded from {seed, axis}).
   std::uint64_t seed = 1;
   bool IsValid(std::string* error) const;
 };
