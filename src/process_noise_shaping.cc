@@ -5,6 +5,7 @@
 #include <memory>
 #include <random>
 #include <sstream>
+#include <utility>
 
 #include "mlid/error.h"
 
@@ -24,6 +25,169 @@ void CheckSimulationSegment(const Segment& segment, const ModelSignature& signat
 }
 
 }  // namespace
+
+ShapedProcessNoiseModel::ShapedProcessNoiseModel(std::shared_ptr<const Model> base,
+                                                 std::vector<GustChannel> gusts)
+    : base_(std::move(base)), gusts_(std::move(gusts)) {
+  if (!base_) throw InputError("shaped process noise: no base model");
+  const ModelSignature& b = base_->signature();
+  signature_ = b;
+  for (const GustChannel& g : gusts_) {
+    if (g.name.empty()) throw InputError("shaped process noise: a gust has no name");
+    const std::string omega = "omega_" + g.name;
+    if (IndexOf(signature_.states, g.name) >= 0 || IndexOf(signature_.parameters, omega) >= 0) {
+      throw InputError("shaped process noise: gust '" + g.name +
+                       "' repeats or collides with a state or parameter of the model");
+    }
+    const int state = IndexOf(b.states, g.target), input = IndexOf(b.inputs, g.target);
+    if (state >= 0 && input >= 0) {
+      throw InputError("shaped process noise: gust '" + g.name + "' targets '" + g.target +
+                       "', which is both a state and an input of the model");
+    }
+    if (state < 0 && input < 0) {
+      throw InputError("shaped process noise: gust '" + g.name + "' targets '" + g.target +
+                       "', which is neither a state nor an input of the model");
+    }
+    target_index_.push_back(state >= 0 ? state : input);
+    target_is_input_.push_back(input >= 0);
+    signature_.states.push_back(g.name);
+    signature_.parameters.push_back(omega);
+  }
+}
+
+class ShapedProcessNoiseModel::Evaluator : public ModelEvaluator {
+ public:
+  explicit Evaluator(const ShapedProcessNoiseModel& m) : m_(m), base_(m.base_->NewEvaluator()) {
+    const ModelSignature& b = m.base_->signature();
+    nx_ = b.num_states();
+    nu_ = b.num_inputs();
+    ny_ = b.num_outputs();
+    np_ = b.num_parameters();
+    ng_ = static_cast<int>(m.gusts_.size());
+    base_->SetDimensions(nx_, ny_, np_);
+    x_.resize(nx_);
+    u_.resize(nu_);
+    fx_.resize(static_cast<size_t>(nx_) * nx_);
+    fu_.resize(static_cast<size_t>(nx_) * nu_);
+    fp_.resize(static_cast<size_t>(nx_) * np_);
+    hx_.resize(static_cast<size_t>(ny_) * nx_);
+    hu_.resize(static_cast<size_t>(ny_) * nu_);
+    hp_.resize(static_cast<size_t>(ny_) * np_);
+  }
+
+  bool Dynamics(const ModelPoint& point, double* xdot, const ModelJacobians& jac) override {
+    const ModelPoint p = Gusted(point, true);
+    const bool ok = base_->Dynamics(p, xdot, BaseJacobians(jac, true));
+    if (!ok) return false;
+    const int nxa = nx_ + ng_;
+    const double* g = point.state + nx_;
+    const double* omega = point.parameters + np_;
+    for (int i = 0; i < ng_; ++i) xdot[nx_ + i] = -omega[i] * g[i];
+    if (jac.wrt_state) {
+      double* j = jac.wrt_state;  // nxa × nxa, column-major
+      for (int c = 0; c < nxa; ++c) {
+        for (int r = 0; r < nxa; ++r) j[r + c * nxa] = 0.0;
+      }
+      for (int c = 0; c < nx_; ++c) {
+        for (int r = 0; r < nx_; ++r) j[r + c * nxa] = fx_[r + c * nx_];
+      }
+      for (int i = 0; i < ng_; ++i) {
+        const int t = m_.target_index_[i];
+        const std::vector<double>& src = m_.target_is_input_[i] ? fu_ : fx_;
+        for (int r = 0; r < nx_; ++r) j[r + (nx_ + i) * nxa] = src[r + t * nx_];
+        j[(nx_ + i) + (nx_ + i) * nxa] = -omega[i];
+      }
+    }
+    if (jac.wrt_input) {
+      double* j = jac.wrt_input;  // nxa × nu
+      for (int c = 0; c < nu_; ++c) {
+        for (int r = 0; r < nx_; ++r) j[r + c * nxa] = fu_[r + c * nx_];
+        for (int i = 0; i < ng_; ++i) j[nx_ + i + c * nxa] = 0.0;
+      }
+    }
+    if (jac.wrt_parameters) {
+      double* j = jac.wrt_parameters;  // nxa × (np + ng)
+      for (int c = 0; c < np_ + ng_; ++c) {
+        for (int r = 0; r < nxa; ++r) {
+          j[r + c * nxa] = (c < np_ && r < nx_) ? fp_[r + c * nx_] : 0.0;
+        }
+      }
+      for (int i = 0; i < ng_; ++i) j[(nx_ + i) + (np_ + i) * nxa] = -g[i];
+    }
+    return true;
+  }
+
+  bool Outputs(const ModelPoint& point, double* y, const ModelJacobians& jac) override {
+    const ModelPoint p = Gusted(point, false);
+    if (!base_->Outputs(p, y, BaseJacobians(jac, false))) return false;
+    if (jac.wrt_state) {
+      double* j = jac.wrt_state;  // ny × nxa
+      for (int c = 0; c < nx_; ++c) {
+        for (int r = 0; r < ny_; ++r) j[r + c * ny_] = hx_[r + c * ny_];
+      }
+      for (int i = 0; i < ng_; ++i) {
+        const int t = m_.target_index_[i];
+        const std::vector<double>& src = m_.target_is_input_[i] ? hu_ : hx_;
+        const bool enters = m_.gusts_[i].enters_outputs;
+        for (int r = 0; r < ny_; ++r) j[r + (nx_ + i) * ny_] = enters ? src[r + t * ny_] : 0.0;
+      }
+    }
+    if (jac.wrt_input) {
+      for (int c = 0; c < nu_; ++c) {
+        for (int r = 0; r < ny_; ++r) jac.wrt_input[r + c * ny_] = hu_[r + c * ny_];
+      }
+    }
+    if (jac.wrt_parameters) {
+      for (int c = 0; c < np_ + ng_; ++c) {
+        for (int r = 0; r < ny_; ++r) {
+          jac.wrt_parameters[r + c * ny_] = c < np_ ? hp_[r + c * ny_] : 0.0;
+        }
+      }
+    }
+    return true;
+  }
+
+ private:
+  // The base model's point: gusts added to their targets (for the outputs only those
+  // that enter them).
+  ModelPoint Gusted(const ModelPoint& point, bool dynamics) {
+    for (int i = 0; i < nx_; ++i) x_[i] = point.state[i];
+    for (int i = 0; i < nu_; ++i) u_[i] = point.input[i];
+    for (int i = 0; i < ng_; ++i) {
+      if (!dynamics && !m_.gusts_[i].enters_outputs) continue;
+      const double g = point.state[nx_ + i];
+      if (m_.target_is_input_[i]) {
+        u_[m_.target_index_[i]] += g;
+      } else {
+        x_[m_.target_index_[i]] += g;
+      }
+    }
+    ModelPoint p = point;
+    p.state = x_.data();
+    p.input = u_.data();
+    return p;
+  }
+
+  // Base Jacobians are always taken in full when any is wanted (the gust columns need
+  // the state or input Jacobian of the target).
+  ModelJacobians BaseJacobians(const ModelJacobians& jac, bool dynamics) {
+    ModelJacobians b;
+    if (!jac.any()) return b;
+    b.wrt_state = dynamics ? fx_.data() : hx_.data();
+    b.wrt_input = dynamics ? fu_.data() : hu_.data();
+    b.wrt_parameters = dynamics ? fp_.data() : hp_.data();
+    return b;
+  }
+
+  const ShapedProcessNoiseModel& m_;
+  std::unique_ptr<ModelEvaluator> base_;
+  int nx_ = 0, nu_ = 0, ny_ = 0, np_ = 0, ng_ = 0;
+  std::vector<double> x_, u_, fx_, fu_, fp_, hx_, hu_, hp_;
+};
+
+std::unique_ptr<ModelEvaluator> ShapedProcessNoiseModel::NewEvaluator() const {
+  return std::make_unique<Evaluator>(*this);
+}
 
 bool ProcessNoise::IsValid(int num_states, std::string* error) const {
   if (spectral_density_sqrt.size() != 0 && spectral_density_sqrt.size() != num_states) {

@@ -4,7 +4,9 @@
 
 #include <Eigen/Core>
 #include <cstdint>
+#include <memory>
 #include <string>
+#include <vector>
 
 #include "mlid/integrator.h"
 #include "mlid/model.h"
@@ -12,6 +14,72 @@
 #include "mlid/simulation_case.h"
 
 namespace mlid {
+
+/// One first-order shaping filter (a Dryden-like gust of one component): a state x_g
+/// driven by white process noise,
+///
+///   ẋ_g = −ω_g x_g + f_g w,
+///
+/// whose value is added to a state or an input of the base model wherever the base
+/// model's equations read it. x_g is coloured noise with autocorrelation
+/// σ_g² e^{−ω_g |τ|}, σ_g² = f_g² / (2 ω_g), and break frequency ω_g = 1/τ_g [rad/s],
+/// an identified parameter. f_g is the process-noise element of the gust state
+/// (filter_error.h).
+struct GustChannel {
+  /// Name of the gust state, e.g. "alpha_gust"; its break frequency parameter is
+  /// "omega_<name>" [1/s].
+  std::string name;
+  /// The base model's state or input the gust is added to, e.g. "alpha" (air-relative
+  /// angle of attack = inertial + gust). A name that is both a state and an input is
+  /// refused.
+  std::string target;
+  /// Whether the output equations also read the gusted value (true: outputs computed
+  /// from air-relative quantities, such as a vane angle or an accelerometer driven by
+  /// aerodynamic forces, see it; false: h reads the base states and inputs).
+  bool enters_outputs = true;
+};
+
+/// A Model adapter that augments a base model with first-order shaping filters for
+/// coloured process noise (turbulence). With gust states g (ng) and break frequencies
+/// ω (ng),
+///
+///   ẋ = f(t, x + E_x g, u + E_u g, θ; c),   ġ = −diag(ω) g,
+///   y = h(t, x + E_x g, u + E_u g, θ; c)   (E_x, E_u zero for gusts with
+///                                           enters_outputs = false),
+///
+/// where E_x (nx × ng) and E_u (nu × ng) place each gust on its target. The augmented
+/// model has the states x then g, the base inputs and outputs, and the parameters θ then
+/// ω ("omega_<name>"). Its Jacobians are exact when the base model's are:
+///
+///   ∂ẋ/∂[x g] = [f_x, f_x E_x + f_u E_u],  ∂ġ/∂g = −diag(ω),  ∂ġ/∂ω = −diag(g).
+///
+/// The first-order form is that of the Dryden longitudinal gust spectrum (MIL-F-8785C),
+/// Φ(Ω) ∝ 1 / (1 + (Ω/ω)²). The white noise that drives the gusts is the filter-error
+/// method's process noise: estimating with F nonzero only on the gust states identifies
+/// ω (and the gust intensities f_g) with the model parameters. Immutable and shareable
+/// like any Model; holds the base model by shared_ptr.
+class ShapedProcessNoiseModel : public Model {
+ public:
+  /// Throws InputError when a target is not a state or input of the base model (or is
+  /// both), or when a gust name repeats or collides with a base state or parameter.
+  ShapedProcessNoiseModel(std::shared_ptr<const Model> base, std::vector<GustChannel> gusts);
+
+  const ModelSignature& signature() const override { return signature_; }
+  std::unique_ptr<ModelEvaluator> NewEvaluator() const override;
+  JacobianMethod jacobian_method() const override { return base_->jacobian_method(); }
+
+  const Model& base() const { return *base_; }
+  const std::vector<GustChannel>& gusts() const { return gusts_; }
+
+ private:
+  class Evaluator;
+  std::shared_ptr<const Model> base_;
+  std::vector<GustChannel> gusts_;
+  ModelSignature signature_;
+  // Per gust: index of the target state or input in the base model, and which.
+  std::vector<int> target_index_;
+  std::vector<bool> target_is_input_;
+};
 
 /// Seeded process noise for simulated records: the state equation is driven by
 /// continuous white noise of unit spectral density through F = diag(f_11 ... f_nn),
