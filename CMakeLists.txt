@@ -42,6 +42,7 @@ configure_file(include/mlid/version.h.in
 add_library(mlid
   src/aerodb/aero_database.cc
   src/aerodb/daveml.cc
+  src/aerodb/daveml_writer.cc
   src/aerodb/gridded_table.cc
   src/aerodb/jsbsim.cc
   src/aerodb/xml.cc

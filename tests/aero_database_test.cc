@@ -277,6 +277,51 @@ TEST(AeroDatabase, RecoversSmoothTruthWithinCramerRaoBoundsOnEveryThreadCount) {
   EXPECT_EQ(std::stod(fields[7]), one.cells[0].sigmas[1]);
 }
 
+TEST(AeroDatabase, ExportedSetReadsBackAndEvaluatesLikeTheDatabase) {
+  const AeroDatabaseSummary db =
+      BuildAeroDatabase(LoadAeroDatabaseManifest(WriteManifest("export", AllCells)));
+  const fs::path file = DataDir() / "export_set.toml";
+  aircraft::WriteDerivativeSetFile(file.string(), db.set);
+  const aircraft::DerivativeSet back = aircraft::LoadDerivativeSetFile(file.string());
+  // At breakpoints, between them and outside the grid (clamped), value and σ.
+  const std::vector<std::vector<double>> points = {{0.3, 2000.0},  {0.6, 8000.0},  {0.45, 5000.0},
+                                                   {0.37, 3100.0}, {0.52, 7400.0}, {0.2, 5000.0},
+                                                   {0.7, 9000.0},  {0.5, 500.0},   {0.1, 12000.0}};
+  for (int d = 0; d < 4; ++d) {
+    const char* name = kDerivatives[d];
+    const aircraft::AeroTerm* a = db.set.FindTerm(name);
+    const aircraft::AeroTerm* b = back.FindTerm(name);
+    ASSERT_NE(b, nullptr) << name;
+    EXPECT_EQ(b->regressor, a->regressor);
+    for (const std::vector<double>& x : points) {
+      const double va = a->value.Evaluate(x), vb = b->value.Evaluate(x);
+      EXPECT_LE(std::abs(vb - va), 1e-9 * std::abs(va)) << name << " at " << x[0] << ", " << x[1];
+      EXPECT_LE(std::abs(b->sigma.Evaluate(x) - a->sigma.Evaluate(x)), 1e-9 * a->sigma.Evaluate(x));
+    }
+    // Clamped outside: the corner value.
+    EXPECT_EQ(a->value.Evaluate({0.1, 12000.0}), db.cells[Flat(0, 2)].values[d]);
+  }
+}
+
+TEST(AeroDatabase, RateNormalisationConvertsWithEachCellsSpeed) {
+  const AeroDatabaseSummary db =
+      BuildAeroDatabase(LoadAeroDatabaseManifest(WriteManifest("convert", AllCells)));
+  aircraft::AeroConventions v0 = db.set.conventions;
+  v0.rate_normalization = aircraft::RateNormalization::kReferenceSpeed;
+  v0.reference_speed_mps = 150.0;
+  const aircraft::DerivativeSet c = aircraft::ConvertConventions(db.set, v0);
+  for (int i = 0; i < 3; ++i) {
+    for (int j = 0; j < 3; ++j) {
+      // Cmq per q c̄/(2 V0) = Cmq per q c̄/(2V) × V0/V, V = M a(h) of the cell.
+      const double v = kMach[i] * IsaSound(kAltitude[j]);
+      EXPECT_NEAR(c.FindTerm("Cmq")->value.at(Flat(i, j)),
+                  db.cells[Flat(i, j)].values[2] * 150.0 / v,
+                  1e-12 * std::abs(db.cells[Flat(i, j)].values[2]));
+      EXPECT_EQ(c.FindTerm("Cmalpha")->value.at(Flat(i, j)), db.cells[Flat(i, j)].values[1]);
+    }
+  }
+}
+
 TEST(AeroDatabase, FillsEmptyAndFailedCellsFromNeighboursAndFlagsThem) {
   // The centre cell has no case; the corner (0, 0) has one whose record is missing.
   MakeAllCells();
@@ -312,16 +357,20 @@ TEST(AeroDatabase, FillsEmptyAndFailedCellsFromNeighboursAndFlagsThem) {
     EXPECT_LT(std::abs(centre.values[d] - truth), 3.0 * centre.sigmas[d])
         << kDerivatives[d] << ": filled " << centre.values[d] << " ± " << centre.sigmas[d]
         << ", truth " << truth;
-    // Check the fit by hand: with the four neighbours symmetric about the centre the
-    // affine fit's intercept is the σ-weighted mean of each opposite pair combined.
-    double w_sum = 0.0, wx_sum = 0.0;
-    for (int n : {Flat(0, 1), Flat(2, 1), Flat(1, 0), Flat(1, 2)}) {
-      const double w = 1.0 / (s.cells[n].sigmas[d] * s.cells[n].sigmas[d]);
-      w_sum += w;
-      wx_sum += w * s.cells[n].values[d];
-    }
-    EXPECT_GT(centre.sigmas[d], 1.0 / std::sqrt(w_sum) * 0.999);  // slopes cost information
-    (void)wx_sum;
+    // Closed form: with neighbours at ±1 step in both variables and a free slope in
+    // each, each opposite pair fixes its slope and contributes its midpoint
+    // m = (θ₁ + θ₂)/2 with variance v = (σ₁² + σ₂²)/4; the intercept is the
+    // inverse-variance mean of the two midpoints.
+    auto pair = [&](int a, int b, double* m, double* v) {
+      *m = 0.5 * (s.cells[a].values[d] + s.cells[b].values[d]);
+      *v = 0.25 * (std::pow(s.cells[a].sigmas[d], 2) + std::pow(s.cells[b].sigmas[d], 2));
+    };
+    double mx, vx, my, vy;
+    pair(Flat(0, 1), Flat(2, 1), &mx, &vx);
+    pair(Flat(1, 0), Flat(1, 2), &my, &vy);
+    EXPECT_NEAR(centre.values[d], (mx / vx + my / vy) / (1 / vx + 1 / vy),
+                1e-12 * std::abs(centre.values[d]));
+    EXPECT_NEAR(centre.sigmas[d], 1.0 / std::sqrt(1 / vx + 1 / vy), 1e-12 * centre.sigmas[d]);
     EXPECT_TRUE(std::isnan(centre.correlation(0, 1)));
   }
   // The corner's two neighbours lie on one side each: a σ-weighted mean of them.
