@@ -5,10 +5,13 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <memory>
+#include <sstream>
 #include <string>
 #include <vector>
 
 #include "mlid/aerodb/xml.h"
+#include "mlid/aircraft/derivative_set_model.h"
 #include "mlid/error.h"
 
 namespace mlid {
@@ -147,6 +150,234 @@ TEST(DaveMlReader, UnsetInputIsReported) {
   std::string message;
   EXPECT_FALSE(model.Evaluate(&values, &message));
   EXPECT_NE(message.find("ALPHA_TOT_D"), std::string::npos) << message;
+}
+
+// A hand-built derivative set on a 3 × 3 flight-condition grid (Mach × α, and Mach ×
+// altitude), with 1-D, 2-D and 3-D tables, constants, every normalised rate, an input that
+// is not an angle, and σ per grid point.
+aircraft::DerivativeSet MakeSet(aircraft::AngleUnit unit, aircraft::ForceAxes axes,
+                                aircraft::RateNormalization rates) {
+  using aircraft::AeroTerm;
+  using aircraft::Coefficient;
+  const bool deg = unit == aircraft::AngleUnit::kDegree;
+  const double a = deg ? 180.0 / 3.14159265358979323846 : 1.0;  // per rad → set unit
+  aircraft::DerivativeSet set;
+  set.name = "round-trip 3x3";
+  set.provenance = "hand-built in the test";
+  set.conventions.reference_area_m2 = 30.0;
+  set.conventions.span_m = 15.0;
+  set.conventions.chord_m = 2.2;
+  set.conventions.moment_reference_m = Eigen::Vector3d(0.5, 0.0, 0.1);
+  set.conventions.rate_normalization = rates;
+  set.conventions.reference_speed_mps = 80.0;
+  set.conventions.angle_unit = unit;
+  set.conventions.force_axes = axes;
+  set.condition = {{"mach", 0.5}, {"altitude_m", 3000.0}};
+  set.input_names = {"de", "da", "dr", "gear"};
+  const std::vector<double> mach = {0.3, 0.5, 0.7};
+  const std::vector<double> alpha = {-0.05 * a, 0.05 * a, 0.15 * a};
+  const std::vector<double> altitude = {1000.0, 3000.0, 5000.0};
+  const std::vector<double> tas = {50.0, 100.0, 150.0};
+  auto table = [](std::vector<std::string> vars, std::vector<std::vector<double>> bps, double base,
+                  double slope) {
+    size_t n = 1;
+    for (const auto& b : bps) n *= b.size();
+    std::vector<double> v(n);
+    for (size_t i = 0; i < n; ++i) v[i] = base + slope * std::sin(1.0 + 0.7 * i);
+    return GriddedTable(vars, bps, v);
+  };
+  auto sigma_of = [](const GriddedTable& value) {
+    if (value.is_constant()) return GriddedTable(0.01 * std::fabs(value.at(0)) + 1e-4);
+    GriddedTable s = value;
+    for (int i = 0; i < s.size(); ++i) s.set(i, 0.05 * std::fabs(value.at(i)) + 1e-4);
+    return s;
+  };
+  auto term = [&](std::string name, std::vector<std::string> reg, GriddedTable value) {
+    AeroTerm t;
+    t.derivative = std::move(name);
+    t.regressor = std::move(reg);
+    t.sigma = sigma_of(value);
+    t.value = std::move(value);
+    return t;
+  };
+  const bool stab = axes == aircraft::ForceAxes::kStability;
+  aircraft::CoefficientBuildup drag{stab ? Coefficient::kCD : Coefficient::kCX, {}};
+  drag.terms = {
+      term("D0", {}, table({"mach"}, {mach}, stab ? 0.03 : -0.03, 0.005)),
+      term("Dalpha2", {"alpha", "alpha"}, table({"mach"}, {mach}, 0.4 / (a * a), 0.1 / (a * a))),
+      term("Dgear", {"gear"}, GriddedTable(0.015))};
+  aircraft::CoefficientBuildup side{Coefficient::kCY, {}};
+  side.terms = {term("CYbeta", {"beta"}, table({"mach"}, {mach}, -0.6 / a, 0.05 / a)),
+                term("CYdr", {"dr"}, GriddedTable(0.12 / a)),
+                term("CYp", {"phat"}, GriddedTable(-0.05))};
+  aircraft::CoefficientBuildup lift{stab ? Coefficient::kCL : Coefficient::kCZ, {}};
+  const double s = stab ? 1.0 : -1.0;
+  lift.terms = {
+      term("L0", {}, table({"mach"}, {mach}, s * 0.2, 0.02)),
+      term("Lalpha", {"alpha"}, table({"mach", "alpha"}, {mach, alpha}, s * 5.0 / a, 0.3 / a)),
+      term("Lq", {"qhat"}, GriddedTable(s * 6.0)),
+      term("Lalphadot", {"alphadot_hat"}, GriddedTable(s * 1.5)),
+      term("Lde", {"de"}, table({"mach", "altitude_m"}, {mach, altitude}, s * 0.4 / a, 0.05 / a))};
+  aircraft::CoefficientBuildup roll{Coefficient::kCl, {}};
+  roll.terms = {term("Clbeta", {"beta"}, GriddedTable(-0.08 / a)),
+                term("Clp", {"phat"}, GriddedTable(-0.45)),
+                term("Clr", {"rhat"}, table({"alpha"}, {alpha}, 0.1, 0.05)),
+                term("Clda", {"da"}, GriddedTable(0.2 / a)),
+                term("Clbetadot", {"betadot_hat"}, GriddedTable(0.01))};
+  aircraft::CoefficientBuildup pitch{Coefficient::kCm, {}};
+  pitch.terms = {
+      term("Cm0", {}, table({"mach", "alpha", "altitude_m"}, {mach, alpha, altitude}, 0.05, 0.02)),
+      term("Cmalpha", {"alpha"}, table({"mach"}, {mach}, -0.9 / a, 0.1 / a)),
+      term("Cmq", {"qhat"}, GriddedTable(-14.0)), term("Cmde", {"de"}, GriddedTable(-1.3 / a))};
+  aircraft::CoefficientBuildup yaw{Coefficient::kCn, {}};
+  yaw.terms = {term("Cnbeta", {"beta"}, table({"tas_mps"}, {tas}, 0.1 / a, 0.01 / a)),
+               term("Cnr", {"rhat"}, GriddedTable(-0.15)),
+               term("Cndr", {"dr"}, GriddedTable(-0.07 / a)),
+               term("Cnqbar", {"qbar_pa"}, GriddedTable(1e-7))};
+  set.coefficients = {drag, side, lift, roll, pitch, yaw};
+  std::string error;
+  EXPECT_TRUE(set.IsValid(&error)) << error;
+  return set;
+}
+
+// States at grid points, between them, and outside the grid on both sides (clamped).
+std::vector<aircraft::AeroState<double>> RoundTripStates() {
+  struct S {
+    double mach, alpha, altitude, tas;
+  };
+  const S conditions[] = {{0.5, 0.05, 3000.0, 100.0},  // at breakpoints
+                          {0.3, -0.05, 1000.0, 50.0},  // first grid point
+                          {0.42, 0.01, 2200.0, 75.0},  // between
+                          {0.9, 0.3, 8000.0, 200.0},   // above the grid
+                          {0.1, -0.2, 0.0, 20.0}};     // below the grid
+  std::vector<aircraft::AeroState<double>> states;
+  for (const S& c : conditions) {
+    aircraft::AeroState<double> s;
+    s.mach = c.mach;
+    s.alpha_rad = c.alpha;
+    s.beta_rad = 0.04;
+    s.altitude_m = c.altitude;
+    s.true_airspeed_mps = c.tas;
+    s.dynamic_pressure_pa = 0.5 * 0.9 * c.tas * c.tas;
+    s.density_kg_m3 = 0.9;
+    s.p_rad_s = 0.3;
+    s.q_rad_s = -0.1;
+    s.r_rad_s = 0.05;
+    s.alpha_dot_rad_s = 0.04;
+    s.beta_dot_rad_s = -0.03;
+    s.inputs.resize(4);
+    s.inputs << 0.02, -0.03, 0.01, 1.0;
+    states.push_back(s);
+  }
+  return states;
+}
+
+void ExpectSameLoads(const aircraft::AeroLoads<double>& got,
+                     const aircraft::AeroLoads<double>& want) {
+  const double f = want.force_body_n.norm(), m = want.moment_body_nm.norm();
+  for (int k = 0; k < 3; ++k) {
+    EXPECT_NEAR(got.force_body_n[k], want.force_body_n[k], 1e-9 * f) << "force " << k;
+    EXPECT_NEAR(got.moment_body_nm[k], want.moment_body_nm[k], 1e-9 * m) << "moment " << k;
+  }
+}
+
+struct Config {
+  aircraft::AngleUnit unit;
+  aircraft::ForceAxes axes;
+  aircraft::RateNormalization rates;
+};
+const Config kConfigs[] = {
+    {aircraft::AngleUnit::kRadian, aircraft::ForceAxes::kStability,
+     aircraft::RateNormalization::kTrueAirspeed},
+    {aircraft::AngleUnit::kDegree, aircraft::ForceAxes::kBody,
+     aircraft::RateNormalization::kReferenceSpeed},
+};
+
+// Write a 3 × 3 set, validate it against DAVEfunc.dtd, read it back: its own checkData
+// passes, and its loads equal DerivativeSetModel's to 1e-9 at, between and outside the
+// breakpoints.
+TEST(DaveMlWriter, RoundTripReproducesTheSet) {
+  for (const Config& c : kConfigs) {
+    SCOPED_TRACE(aircraft::ToString(c.unit));
+    const aircraft::DerivativeSet set = MakeSet(c.unit, c.axes, c.rates);
+    DaveMlWriteOptions options;
+    options.date = "2026-12-12";
+    const std::string text = DaveMlText(set, options);
+    const xml::ValidationResult valid = xml::ValidateDtd(
+        text, kSchemas + "/DAVEfunc.dtd", kSchemas + "/catalog.xml", true, "written.dml");
+    EXPECT_TRUE(valid.valid) << valid.Message();
+    EXPECT_NE(text.find("<normalPDF numSigmas=\"1\">"), std::string::npos);
+    EXPECT_NE(text.find("extrapolate=\"neither\""), std::string::npos);
+    auto model = std::make_shared<DaveModel>(DaveModel::ReadString(text, "written.dml"));
+    const DaveCheckSummary check = model->RunCheckData();
+    EXPECT_EQ(check.shots, 3);
+    EXPECT_EQ(check.signals, 18);
+    EXPECT_TRUE(check.passed()) << check.Report();
+    DaveAeroOptions aero_options;
+    aero_options.input_names = set.input_names;
+    const DaveAeroModel read(model, aero_options);
+    const aircraft::DerivativeSetModel reference(set);
+    EXPECT_EQ(read.moment_reference_m(), set.conventions.moment_reference_m);
+    for (const aircraft::AeroState<double>& s : RoundTripStates()) {
+      aircraft::AeroLoads<double> got, want;
+      std::string message;
+      ASSERT_TRUE(reference.Evaluate(s, &want, &message)) << message;
+      ASSERT_TRUE(read.Evaluate(s, &got, &message)) << message;
+      ExpectSameLoads(got, want);
+    }
+  }
+}
+
+// A corrupted export is caught by the DTD, with a line number.
+TEST(DaveMlWriter, ValidationCatchesAnInvalidDocument) {
+  const aircraft::DerivativeSet set =
+      MakeSet(aircraft::AngleUnit::kRadian, aircraft::ForceAxes::kStability,
+              aircraft::RateNormalization::kTrueAirspeed);
+  std::string text = DaveMlText(set);
+  const size_t at = text.find("<isInput/>");
+  ASSERT_NE(at, std::string::npos);
+  text.replace(at, 10, "<isInputs/>");
+  const xml::ValidationResult valid = xml::ValidateDtd(
+      text, kSchemas + "/DAVEfunc.dtd", kSchemas + "/catalog.xml", true, "corrupt.dml");
+  EXPECT_FALSE(valid.valid);
+  EXPECT_NE(valid.Message().find("corrupt.dml:"), std::string::npos) << valid.Message();
+}
+
+// The CSV holds every grid point with 17 significant digits: numbers read back exactly.
+TEST(DaveMlWriter, CsvTablesAreExact) {
+  const aircraft::DerivativeSet set =
+      MakeSet(aircraft::AngleUnit::kDegree, aircraft::ForceAxes::kStability,
+              aircraft::RateNormalization::kTrueAirspeed);
+  std::istringstream in(DerivativeTablesCsv(set));
+  std::string line;
+  const aircraft::AeroTerm* term = nullptr;
+  int row = 0, rows_checked = 0;
+  while (std::getline(in, line)) {
+    if (line.rfind("# ", 0) == 0) {
+      const std::string name = line.substr(2, line.find(',') - 2);
+      term = set.FindTerm(name);
+      row = -1;  // the header follows
+      continue;
+    }
+    if (term == nullptr) continue;
+    if (row++ < 0) continue;
+    std::vector<double> numbers;
+    std::stringstream cells(line);
+    std::string cell;
+    while (std::getline(cells, cell, ',')) numbers.push_back(std::strtod(cell.c_str(), nullptr));
+    const int i = row - 1;
+    ASSERT_EQ(static_cast<int>(numbers.size()), term->value.dimensions() + 2) << line;
+    const std::vector<int> index = term->value.GridIndex(i);
+    for (int d = 0; d < term->value.dimensions(); ++d) {
+      EXPECT_EQ(numbers[d], term->value.breakpoints()[d][index[d]]);
+    }
+    EXPECT_EQ(numbers[term->value.dimensions()], term->value.at(i));
+    EXPECT_EQ(numbers.back(), term->sigma.is_constant() ? term->sigma.at(0) : term->sigma.at(i));
+    ++rows_checked;
+  }
+  // Grid points per coefficient: drag 3+3+1, side 3+1+1, lift 3+9+1+1+9, roll 1+1+3+1+1,
+  // pitch 27+3+1+1, yaw 3+1+1+1.
+  EXPECT_EQ(rows_checked, 7 + 5 + 23 + 7 + 32 + 6);
 }
 
 }  // namespace

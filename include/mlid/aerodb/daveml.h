@@ -10,6 +10,7 @@
 
 #include "mlid/aircraft/aero_model.h"
 #include "mlid/aircraft/derivative_set.h"
+#include "mlid/aircraft/derivative_set_model.h"
 
 namespace mlid {
 
@@ -98,26 +99,21 @@ class DaveModel {
   std::unique_ptr<Impl> impl_;
 };
 
-/// The coefficients a DerivativeSet builds up at a state, by mlid's own evaluation:
-/// every term value(table variables) × Π regressors, variables as derivative_set.h defines
-/// them (angles and inputs in the set's angle unit: every input of a degree set is
-/// converted from radians; rates normalised per RateNormalization). Indexed by
-/// Coefficient (kCD ... kCn); coefficients the set does not build are 0. False, with a
-/// message naming the variable, when a variable is NaN or the normalising speed is not
-/// positive while a rate term needs it.
-bool EvaluateSetCoefficients(const aircraft::DerivativeSet& set,
-                             const aircraft::AeroState<double>& state,
-                             std::array<double, 8>* coefficients, std::string* message);
-
-/// Body-axis loads of a set at a state: stability-axis forces rotated by α
-/// (X = −CD cos α + CL sin α, Z = −CD sin α − CL cos α), times q̄S; moments q̄S·(b Cl, c̄ Cm,
-/// b Cn) about the set's moment reference point.
-bool EvaluateSetLoads(const aircraft::DerivativeSet& set, const aircraft::AeroState<double>& state,
-                      aircraft::AeroLoads<double>* loads, std::string* message);
+/// The six coefficients of an AeroModel's loads at a state (q̄ > 0): forces back to the
+/// set's force axes (stability: C_D = −X_s/(q̄S), C_L = −Z_s/(q̄S) with X_s = X cos α +
+/// Z sin α, Z_s = −X sin α + Z cos α; body: C_X = X/(q̄S), C_Z = Z/(q̄S)), C_Y = Y/(q̄S),
+/// moments C_l = L/(q̄Sb), C_m = M/(q̄Sc̄), C_n = N/(q̄Sb). Order: the force coefficients
+/// (CD, CY, CL or CX, CY, CZ), then Cl, Cm, Cn.
+std::array<double, 6> CoefficientsFromLoads(const aircraft::AeroLoads<double>& loads,
+                                            const aircraft::AeroState<double>& state,
+                                            const aircraft::AeroConventions& conventions);
 
 /// Options of WriteDaveMl.
 struct DaveMlWriteOptions {
-  /// States at which checkData static shots are computed with EvaluateSetCoefficients;
+  /// How the set is evaluated (which inputs of a degree set are not angles); the same
+  /// options give the checkData values, computed by aircraft::DerivativeSetModel.
+  aircraft::DerivativeSetModelOptions model_options;
+  /// States at which checkData static shots are computed;
   /// empty → three shots: the first grid point of every table, the grid's midpoint, and a
   /// point beyond the grid (clamped), with small rates and inputs.
   std::vector<aircraft::AeroState<double>> check_states;

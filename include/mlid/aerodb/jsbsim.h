@@ -10,6 +10,7 @@
 
 #include "mlid/aircraft/aero_model.h"
 #include "mlid/aircraft/derivative_set.h"
+#include "mlid/aircraft/derivative_set_model.h"
 
 namespace mlid {
 
@@ -107,6 +108,9 @@ struct JsbsimWriteOptions {
   std::string aircraft_name;
   /// Author written in the fileheader.
   std::string author = "mlid";
+  /// Which inputs are not angles (as aircraft::DerivativeSetModel reads them): written
+  /// as <base>-norm (or fcs/mlid/<name>), never rescaled.
+  aircraft::DerivativeSetModelOptions model_options;
 };
 
 /// The input bindings that read back what JsbsimText writes for `set` (one per input).
