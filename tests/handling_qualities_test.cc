@@ -12,6 +12,7 @@
 #include <unsupported/Eigen/MatrixFunctions>
 #include <vector>
 
+#include "mlid/aircraft/control_system.h"
 #include "mlid/error.h"
 #include "mlid/manoeuvre.h"
 
@@ -300,6 +301,61 @@ TEST(FitFirstOrderStep, RecoversTheRollModeTimeConstant) {
   EXPECT_TRUE(std::isnan(InputStartTime(t, Eigen::VectorXd::Zero(t.size()))));
 }
 
+TEST(FitFirstOrderStep, RecoversTheRollModeBehindAControlSystemDelay) {
+  // The aileron step passes a control channel with a 0.1 s delay (10 samples) before
+  // the roll mode: the fit with a delay recovers θ and τ_R; without, τ_R absorbs it.
+  const double dt = 0.01, tau_r = 0.45;
+  const Eigen::VectorXd t = Time(600, dt);
+  InputSignal step;
+  step.shape = InputSignal::Shape::kStep;
+  step.amplitude = 5.0 * kDeg;
+  const Eigen::VectorXd stick = GenerateSignal(step, t);
+  ControlChannelOptions channel;
+  channel.time_delay_s = 0.1;
+  const Eigen::VectorXd da = ApplyControlChannel(channel, t, stick);
+  Eigen::MatrixXd A(1, 1);
+  A << -1.0 / tau_r;
+  const Eigen::VectorXd p =
+      SimulateLti(A, Eigen::VectorXd::Constant(1, -8.0), Eigen::MatrixXd::Ones(1, 1), da, dt)
+          .row(0)
+          .transpose();
+  FirstOrderFitOptions o;
+  o.fit_time_delay = true;
+  const double start = InputStartTime(t, stick);
+  const FirstOrderFit fit = FitFirstOrderStep(t, p, start, o);
+  ASSERT_TRUE(fit.ok()) << fit.message;
+  EXPECT_NEAR(fit.time_delay_s, 0.1, 1e-6);
+  EXPECT_NEAR(fit.time_constant_s, tau_r, 1e-6);
+  EXPECT_NEAR(fit.rise_63_time_constant_s, tau_r, dt * dt / tau_r);
+  FigureSet figures;
+  figures.AddRollMode(fit);
+  ASSERT_NE(figures.Find("roll_mode.time_delay"), nullptr);
+  const FirstOrderFit no_delay = FitFirstOrderStep(t, p, start);
+  ASSERT_TRUE(no_delay.ok()) << no_delay.message;
+  EXPECT_GT(no_delay.time_constant_s, tau_r + 0.02);
+  EXPECT_EQ(no_delay.time_delay_s, 0.0);
+  // With 3 % noise on the roll rate over 20 seeds: each fit within 5 %, and the mean
+  // within 3 standard errors of the truth.
+  std::mt19937 rng(42);
+  double sum = 0.0, sum_sq = 0.0;
+  std::normal_distribution<double> noise(0.0, 0.03 * p.cwiseAbs().maxCoeff());
+  for (int run = 0; run < 20; ++run) {
+    Eigen::VectorXd noisy = p;
+    for (int k = 0; k < noisy.size(); ++k) noisy[k] += noise(rng);
+    const FirstOrderFit f = FitFirstOrderStep(t, noisy, start, o);
+    ASSERT_TRUE(f.ok()) << f.message;
+    EXPECT_NEAR(f.time_constant_s, tau_r, 0.05 * tau_r) << "run " << run;
+    EXPECT_NEAR(f.time_delay_s, 0.1, 0.02) << "run " << run;
+    sum += f.time_constant_s;
+    sum_sq += f.time_constant_s * f.time_constant_s;
+  }
+  const double mean = sum / 20.0;
+  const double standard_error = std::sqrt((sum_sq / 20.0 - mean * mean) * 20.0 / 19.0 / 20.0);
+  std::cout << "roll mode behind a delay, 3 % noise: tau_R " << mean << " ± " << standard_error
+            << "\n";
+  EXPECT_NEAR(mean, tau_r, 3.0 * standard_error);
+}
+
 TEST(TimeToBank, MatchesTheClosedFormOfARollModeResponse) {
   // p = p_ss (1 − e^{−τ/τ_R}) from the step: φ = p_ss (τ − τ_R (1 − e^{−τ/τ_R})).
   const double dt = 0.01, tau_r = 0.5, p_ss = 40.0 * kDeg, start = 1.0;
@@ -328,7 +384,10 @@ TEST(TimeToBank, MatchesTheClosedFormOfARollModeResponse) {
   EXPECT_NEAR(from_rate[0].bank_change_rad, 30.0 * kDeg, 1e-15);
   EXPECT_NEAR(from_rate[2].bank_change_rad, M_PI, 1e-15);
   // 20 rad is not reached in the record (φ reaches about 6.3 rad by its end).
-  const std::vector<TimeToBank> far = TimeToBankFromRollRate(t, p, start, {20.0});
+  Record record("roll_rate.csv");
+  record.set_time_s(t);
+  record.AddChannel({"p", "rad/s", "rad/s", p});
+  const std::vector<TimeToBank> far = TimeToBankFromRollRate(record, "p", start, {20.0});
   EXPECT_EQ(far[0].status, FitStatus::kNotReached);
   EXPECT_TRUE(std::isnan(far[0].time_s));
   FigureSet figures;
@@ -339,6 +398,7 @@ TEST(TimeToBank, MatchesTheClosedFormOfARollModeResponse) {
   ASSERT_NE(figures.Find("time_to_bank_180"), nullptr);
   EXPECT_EQ(figures.figures().size(), 3u);
   EXPECT_THROW(TimeToBankFromRollRate(t, p, start, {-1.0}), InputError);
+  EXPECT_THROW(TimeToBankFromRollRate(record, "phi_dot", start), InputError);
 }
 
 TEST(FitGradient, ClosedFormsAndStickPerG) {

@@ -406,6 +406,13 @@ OscillationFit LogDecrement(const Eigen::VectorXd& time_s, const Eigen::VectorXd
 
 FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::VectorXd& y,
                                 double step_time_s, const TimeWindow& window) {
+  FirstOrderFitOptions options;
+  options.window = window;
+  return FitFirstOrderStep(time_s, y, step_time_s, options);
+}
+
+FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::VectorXd& y,
+                                double step_time_s, const FirstOrderFitOptions& options) {
   const char* what = "first-order step fit";
   CheckLengths(time_s, y, what);
   if (!std::isfinite(step_time_s) || time_s.size() == 0 || step_time_s < time_s[0] ||
@@ -414,12 +421,14 @@ FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::Vect
     m << what << ": step_time_s = " << step_time_s << " s lies outside the record";
     throw InputError(m.str());
   }
-  TimeWindow w = window;
+  TimeWindow w = options.window;
   w.start_s = std::max(w.start_s, step_time_s);
   const auto [first, last] = WindowIndices(time_s, w, what);
   CheckFinite(time_s, y, first, last, what);
   FirstOrderFit fit;
-  fit.method = "first-order step least squares";
+  const bool delay = options.fit_time_delay;
+  fit.method =
+      delay ? "first-order step with delay least squares" : "first-order step least squares";
   const int n = last - first + 1;
   fit.num_samples = n;
   if (n < 6) {
@@ -432,29 +441,47 @@ FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::Vect
   const double y0 = yw[0];
   const int tail = std::max(1, n / 20);
   const double y_final = yw.tail(tail).mean();
-  const double target = y0 + (1.0 - std::exp(-1.0)) * (y_final - y0);
   const bool rising = y_final > y0;
-  for (int k = 1; k < n; ++k) {
-    if ((rising && yw[k] >= target) || (!rising && yw[k] <= target)) {
-      const double w_k = (target - yw[k - 1]) / (yw[k] - yw[k - 1]);
-      fit.rise_63_time_constant_s = tau[k - 1] + w_k * (tau[k] - tau[k - 1]);
-      break;
+  // The first time after the step at which y has made `fraction` of its final change.
+  auto rise_time = [&](double fraction) {
+    const double target = y0 + fraction * (y_final - y0);
+    for (int k = 1; k < n; ++k) {
+      if ((rising && yw[k] >= target) || (!rising && yw[k] <= target)) {
+        const double w_k = (target - yw[k - 1]) / (yw[k] - yw[k - 1]);
+        return tau[k - 1] + w_k * (tau[k] - tau[k - 1]);
+      }
     }
+    return kNaN;
+  };
+  const double t63 = rise_time(1.0 - std::exp(-1.0));
+  const double t5 = rise_time(0.05);
+  const double f5 = -std::log(0.95);  // 0.0513: a first-order rise reaches 5 % at 0.0513 τ
+  double tau_start = t63, theta_start = 0.0;
+  if (delay && t5 < t63) {
+    tau_start = (t63 - t5) / (1.0 - f5);
+    theta_start = std::max(0.0, t5 - f5 * tau_start);
   }
-  double tau_start = fit.rise_63_time_constant_s;
   if (!(tau_start > 0.0)) tau_start = tau[n - 1] / 3.0;
-  Eigen::VectorXd p(3);
-  p << y0, y_final - y0, tau_start;
+  const int num_parameters = delay ? 4 : 3;
+  Eigen::VectorXd p(num_parameters);
+  p.head(3) << y0, y_final - y0, tau_start;
+  if (delay) p[3] = theta_start;
   auto evaluate = [&](const Eigen::VectorXd& q, Eigen::VectorXd* r, Eigen::MatrixXd* J) {
     if (!(q[2] > 0.0) || !std::isfinite(q.sum())) return false;
+    const double theta = delay ? q[3] : 0.0;
+    if (theta < 0.0) return false;
     r->resize(n);
-    J->resize(n, 3);
+    J->setZero(n, num_parameters);
     for (int k = 0; k < n; ++k) {
-      const double e = std::exp(-tau[k] / q[2]);
+      const double s = tau[k] - theta;
+      const double e = s > 0.0 ? std::exp(-s / q[2]) : 1.0;
       (*r)[k] = yw[k] - (q[0] + q[1] * (1.0 - e));
       (*J)(k, 0) = 1.0;
       (*J)(k, 1) = 1.0 - e;
-      (*J)(k, 2) = -q[1] * e * tau[k] / (q[2] * q[2]);
+      if (s > 0.0) {
+        (*J)(k, 2) = -q[1] * e * s / (q[2] * q[2]);
+        if (delay) (*J)(k, 3) = -q[1] * e / q[2];
+      }
     }
     return std::isfinite(r->squaredNorm());
   };
@@ -463,13 +490,15 @@ FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::Vect
   fit.initial = p[0];
   fit.steady_state = p[0] + p[1];
   fit.time_constant_s = p[2];
+  fit.time_delay_s = delay ? p[3] : 0.0;
+  fit.rise_63_time_constant_s = t63 - fit.time_delay_s;
   fit.rms_residual = std::sqrt(lm.cost / n);
   if (!lm.converged) {
     fit.status = FitStatus::kNotConverged;
     fit.message = "Levenberg-Marquardt did not converge in 100 iterations";
     return fit;
   }
-  if (std::isnan(fit.rise_63_time_constant_s)) {
+  if (std::isnan(t63)) {
     fit.status = FitStatus::kNotReached;
     fit.message = "the response never reaches 63 % of its final change in the window";
     return fit;
@@ -644,6 +673,17 @@ OscillationFit FitDampedOscillation(const Record& record, const std::string& cha
   }
 }
 
+std::vector<TimeToBank> TimeToBankFromRollRate(const Record& record,
+                                               const std::string& roll_rate_channel, double start_s,
+                                               const std::vector<double>& bank_changes_rad) {
+  const Eigen::VectorXd& p = ChannelOf(record, roll_rate_channel, "time to bank");
+  try {
+    return TimeToBankFromRollRate(record.time_s(), p, start_s, bank_changes_rad);
+  } catch (const InputError& e) {
+    throw InputError(record.source() + ": channel '" + roll_rate_channel + "': " + e.what());
+  }
+}
+
 FirstOrderFit FitFirstOrderStep(const Record& record, const std::string& channel,
                                 double step_time_s, const TimeWindow& window) {
   const Eigen::VectorXd& y = ChannelOf(record, channel, "first-order step fit");
@@ -686,6 +726,9 @@ void FigureSet::AddRollMode(const FirstOrderFit& fit) {
   if (!fit.ok()) return;
   Set("roll_mode.time_constant", fit.time_constant_s, "s", fit.method);
   Set("roll_mode.steady_roll_rate", fit.steady_state, "rad/s", fit.method);
+  if (fit.time_delay_s > 0.0) {
+    Set("roll_mode.time_delay", fit.time_delay_s, "s", fit.method);
+  }
 }
 
 void FigureSet::AddTimeToBank(const std::vector<TimeToBank>& times) {

@@ -116,19 +116,22 @@ OscillationFit FitDampedOscillation(const Eigen::VectorXd& time_s, const Eigen::
 OscillationFit LogDecrement(const Eigen::VectorXd& time_s, const Eigen::VectorXd& y,
                             const TimeWindow& window = {}, double min_amplitude_fraction = 0.02);
 
-/// A first-order response to a step at t_0,
+/// A first-order response to a step at t_0, optionally after an equivalent time delay θ,
 ///
-///   y(t) = y_0 + K (1 − e^{−(t − t_0)/τ}),   t ≥ t_0,                     (2)
+///   y(t) = y_0 + K (1 − e^{−(t − t_0 − θ)/τ}) for t ≥ t_0 + θ, y_0 before,   (2)
 ///
 /// the roll rate after an aileron step (roll-mode time constant τ_R, steady roll rate
-/// y_0 + K).
+/// y_0 + K, and θ the delay the control system and actuator add; Hodgkinson 1999,
+/// ch. 3, low-order equivalent systems).
 struct FirstOrderFit {
   FitStatus status = FitStatus::kTooFewSamples;
   std::string message;
   std::string method;
   /// τ of (2) by least squares [s].
   double time_constant_s = std::numeric_limits<double>::quiet_NaN();
-  /// τ by the 63 % rise: the time after t_0 at which y first reaches
+  /// θ of (2) [s]; 0 unless FirstOrderFitOptions::fit_time_delay.
+  double time_delay_s = 0.0;
+  /// τ by the 63 % rise: the time after t_0 (+ the fitted θ) at which y first reaches
   /// y_0 + (1 − e^{−1}) (y_final − y_0), y_final the mean of the window's last 5 %
   /// [s]. Biased low when the response has not settled by the end of the window.
   double rise_63_time_constant_s = std::numeric_limits<double>::quiet_NaN();
@@ -151,6 +154,19 @@ struct FirstOrderFit {
 /// step time outside the record.
 FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::VectorXd& y,
                                 double step_time_s, const TimeWindow& window = {});
+
+/// Options of the first-order fit.
+struct FirstOrderFitOptions {
+  /// Samples used: [max(step_time_s, window.start_s), window.end_s].
+  TimeWindow window;
+  /// Fit the equivalent time delay θ of (2) as a fourth parameter (θ ≥ 0), started
+  /// from the 5 % and 63 % rise times: τ = (t_63 − t_5)/(1 − 0.0513), θ = t_5 − 0.0513 τ.
+  bool fit_time_delay = false;
+};
+
+/// As above, with the options.
+FirstOrderFit FitFirstOrderStep(const Eigen::VectorXd& time_s, const Eigen::VectorXd& y,
+                                double step_time_s, const FirstOrderFitOptions& options);
 
 /// The time of the first sample at which the input differs from its first sample by
 /// more than `fraction` of its largest excursion (the start of a step or pulse) [s on
@@ -175,6 +191,14 @@ struct TimeToBank {
 std::vector<TimeToBank> TimeToBankFromRollRate(
     const Eigen::VectorXd& time_s, const Eigen::VectorXd& roll_rate_rad_s, double start_s,
     const std::vector<double>& bank_changes_rad = {kHandlingPi / 6.0, kHandlingPi / 2.0,
+                                                   kHandlingPi});
+
+/// As above from a record's roll-rate channel; InputError names the record and the
+/// channel when it is missing.
+std::vector<TimeToBank> TimeToBankFromRollRate(const Record& record,
+                                               const std::string& roll_rate_channel, double start_s,
+                                               const std::vector<double>& bank_changes_rad = {
+                                                   kHandlingPi / 6.0, kHandlingPi / 2.0,
                                                    kHandlingPi});
 
 /// Method "bank angle": as above from the bank-angle channel φ [rad] itself.
@@ -240,7 +264,8 @@ class FigureSet {
   /// `<mode>.period` [s] and `<mode>.time_to_half` [s] of a successful fit (mode
   /// "short_period", "dutch_roll", "phugoid"); nothing when the fit failed.
   void AddOscillation(const std::string& mode, const OscillationFit& fit);
-  /// Adds `roll_mode.time_constant` [s] and `roll_mode.steady_roll_rate` [rad/s].
+  /// Adds `roll_mode.time_constant` [s], `roll_mode.steady_roll_rate` [rad/s] and,
+  /// when a delay was fitted, `roll_mode.time_delay` [s].
   void AddRollMode(const FirstOrderFit& fit);
   /// Adds `time_to_bank_<degrees>` [s] for each bank change reached.
   void AddTimeToBank(const std::vector<TimeToBank>& times);
