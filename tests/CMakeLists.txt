@@ -48,6 +48,7 @@ set(MLID_TESTS
   statistics_test
   trim_test
   units_test
+  xml_test
 )
 
 foreach(name IN LISTS MLID_TESTS)

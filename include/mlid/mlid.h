@@ -4,6 +4,9 @@
 #define MLID_MLID_H_
 
 #include "mlid/aerodb/aero_database.h"
+#include "mlid/aerodb/daveml.h"
+#include "mlid/aerodb/jsbsim.h"
+#include "mlid/aerodb/xml.h"
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/froude.h"
 #include "mlid/autodiff_model.h"
