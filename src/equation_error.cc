@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/equation_error.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <limits>
@@ -252,10 +253,13 @@ EquationErrorSummary EstimateEquationError(const Model& model, const ParameterSe
   Eigen::VectorXd variance = variances();
   InformationInverse inverse;
   for (int it = 0; it < options.max_iterations; ++it) {
+    // An equation that fits exactly (noise-free data) must not get an infinite weight:
+    // variances are floored at 1e-12 of the largest (all equal weights if all vanish).
+    const double largest = variance.maxCoeff();
+    const double floor = largest > 0.0 ? 1e-12 * largest : 1.0;
     Eigen::VectorXd weight(rows);
     for (int row = 0; row < rows; ++row) {
-      const double v = variance[row % nu_eq];
-      weight[row] = v > 0.0 ? 1.0 / v : 0.0;
+      weight[row] = 1.0 / std::max(variance[row % nu_eq], floor);
     }
     const Eigen::MatrixXd weighted = weight.asDiagonal() * jacobian;
     const Eigen::MatrixXd information = jacobian.transpose() * weighted;
