@@ -595,7 +595,8 @@ struct JsbsimAeroModel::Impl {
         Slot s;
         s.name = Trim(c.Text());
         s.kind = SlotKind::kConstant;
-        s.constant = std::stod(c.AttributeOr("value", "0"));
+        s.constant =
+            xml::ParseNumber(c.AttributeOr("value", "0"), file, c.line(), "<property value>");
         if (slot_of.count(s.name) == 0) add_slot(s, c.line());
       } else {
         throw InputError(Where(c.line(), "unsupported element <" + n + "> in <aerodynamics>"));
