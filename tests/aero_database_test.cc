@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <Eigen/Dense>
 #include <cmath>
 #include <filesystem>
 #include <fstream>
@@ -180,6 +181,8 @@ void MakeAllCells() {
     for (int i = 0; i < 3; ++i) {
       for (int j = 0; j < 3; ++j) MakeCell(Tag(i, j), kMach[i], kAltitude[j], 0.0, 100 + 3 * i + j);
     }
+    // The (0, 0) condition flown a second time (another noise seed).
+    MakeCell("m0h0b", kMach[0], kAltitude[0], 0.0, 999);
     // The (2, 1) cell once more, with Cmalpha shifted by 0.05 (about 20 σ).
     MakeCell("jump", kMach[2], kAltitude[1], 0.05, 100 + 3 * 2 + 1);
     return true;
@@ -386,6 +389,68 @@ TEST(AeroDatabase, FillsEmptyAndFailedCellsFromNeighboursAndFlagsThem) {
   EXPECT_EQ(s.set.FindTerm("Cmq")->value.Evaluate({0.45, 5000.0}), centre.values[2]);
   EXPECT_NE(s.FullReport().find("filled from cell(s) 1, 3, 5, 7"), std::string::npos)
       << s.FullReport();
+}
+
+TEST(AeroDatabase, CombinesSeveralCaseFilesOfACellByTheirInformation) {
+  MakeAllCells();
+  WriteText(DataDir() / "case_broken.toml",
+            "[case]\nmodel = \"model_m0h0.toml\"\n[[records]]\nfile = \"no_such_record.csv\"\n");
+  // Cell (0, 0) has both records of its condition; (0, 1) and (0, 2) hold each alone so
+  // that the combination can be checked; (1, 0) has one good and one broken case.
+  std::ostringstream m;
+  m << "[aerodb]\nmapping = \"mapping.toml\"\n[[grid]]\nvariable = \"mach\"\n"
+    << "breakpoints = [0.3, 0.45]\n[[grid]]\nvariable = \"altitude_m\"\n"
+    << "breakpoints = [2000.0, 5000.0, 8000.0]\n"
+    << "[[cells]]\ncondition = { mach = 0.3, altitude_m = 2000.0 }\n"
+    << "cases = [\"case_m0h0.toml\", \"case_m0h0b.toml\"]\n"
+    << "[[cells]]\ncondition = { mach = 0.3, altitude_m = 5000.0 }\ncase = \"case_m0h0.toml\"\n"
+    << "[[cells]]\ncondition = { mach = 0.3, altitude_m = 8000.0 }\ncase = \"case_m0h0b.toml\"\n"
+    << "[[cells]]\ncondition = { mach = 0.45, altitude_m = 2000.0 }\n"
+    << "cases = [\"case_m1h0.toml\", \"case_broken.toml\"]\n"
+    << "[[cells]]\ncondition = { mach = 0.45, altitude_m = 5000.0 }\ncase = \"case_m1h0.toml\"\n";
+  const AeroDatabaseSummary s =
+      BuildAeroDatabase(ParseAeroDatabaseManifest(m.str(), "multi.toml", DataDir().string()));
+  const AeroDatabaseCell& both = s.cells[0];
+  const AeroDatabaseCell& a = s.cells[1];
+  const AeroDatabaseCell& b = s.cells[2];
+  ASSERT_EQ(both.status, CellStatus::kEstimated) << both.failure;
+  EXPECT_EQ(both.case_files.size(), 2u);
+  EXPECT_EQ(both.iterations, a.iterations + b.iterations);
+  // θ = (P_a⁻¹ + P_b⁻¹)⁻¹ (P_a⁻¹ θ_a + P_b⁻¹ θ_b), by hand.
+  auto covariance = [](const AeroDatabaseCell& c) {
+    Eigen::MatrixXd p(4, 4);
+    for (int i = 0; i < 4; ++i) {
+      for (int j = 0; j < 4; ++j) p(i, j) = c.sigmas[i] * c.correlation(i, j) * c.sigmas[j];
+    }
+    return p;
+  };
+  auto vec = [](const std::vector<double>& x) {
+    return Eigen::Map<const Eigen::VectorXd>(x.data(), 4);
+  };
+  const Eigen::MatrixXd ia = covariance(a).inverse(), ib = covariance(b).inverse();
+  const Eigen::MatrixXd p = (ia + ib).inverse();
+  const Eigen::VectorXd theta = p * (ia * vec(a.values) + ib * vec(b.values));
+  for (int d = 0; d < 4; ++d) {
+    EXPECT_NEAR(both.values[d], theta(d), 1e-10 * std::abs(theta(d))) << kDerivatives[d];
+    EXPECT_NEAR(both.sigmas[d], std::sqrt(p(d, d)), 1e-10 * std::sqrt(p(d, d))) << kDerivatives[d];
+    EXPECT_LT(both.sigmas[d], std::min(a.sigmas[d], b.sigmas[d]));
+    const double truth = Truth(d, kMach[0], kAltitude[0]);
+    EXPECT_LT(std::abs(both.values[d] - truth), 3.0 * both.sigmas[d]) << kDerivatives[d];
+  }
+  EXPECT_NEAR(both.correlation(1, 2), p(1, 2) / std::sqrt(p(1, 1) * p(2, 2)), 1e-10);
+  // One good and one broken case: estimated from the good one, the failure reported.
+  const AeroDatabaseCell& partly = s.cells[3];
+  EXPECT_EQ(partly.status, CellStatus::kEstimated);
+  EXPECT_EQ(partly.failure.rfind("partly estimated; ", 0), 0u) << partly.failure;
+  EXPECT_NE(partly.failure.find("no_such_record.csv"), std::string::npos) << partly.failure;
+  EXPECT_EQ(partly.values, s.cells[4].values);
+  // cells = [] and case + cases together are refused.
+  EXPECT_THROW(ParseAeroDatabaseManifest(
+                   "[aerodb]\nmapping = \"mapping.toml\"\n[[grid]]\nvariable = \"mach\"\n"
+                   "breakpoints = [0.3]\n[[cells]]\ncondition = { mach = 0.3 }\ncase = \"a\"\n"
+                   "cases = [\"b\"]\n",
+                   "x.toml", DataDir().string()),
+               InputError);
 }
 
 TEST(AeroDatabase, FlagsAnInjectedJump) {

@@ -442,6 +442,11 @@ TEST(FitGradient, ClosedFormsAndStickPerG) {
   // σ_slope = σ_noise / √Σ(n − n̄)² to within the scatter of the residual variance.
   const double expected_sigma = 0.002 / std::sqrt((nz.array() - nz.mean()).square().sum());
   EXPECT_NEAR(g.slope_sigma, expected_sigma, 0.15 * expected_sigma);
+  FigureSet figures;
+  figures.AddGradient("stick_per_g", g, "m/g");
+  ASSERT_NE(figures.Find("stick_per_g"), nullptr);
+  EXPECT_EQ(figures.Find("stick_per_g")->value, g.slope);
+  EXPECT_EQ(figures.Find("stick_per_g")->method, "linear regression");
   // A window of the turn.
   const Gradient half = StickPerG(r, "xe", "nz", {0.0, 14.95});
   EXPECT_EQ(half.num_points, 150);

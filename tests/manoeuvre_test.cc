@@ -385,6 +385,8 @@ TEST(Multisine, InputsAreOrthogonalAndTheirSpectraSitOnTheirHarmonics) {
   }
   // The second cycle repeats the first.
   EXPECT_NEAR((two.col(500 + 1200) - two.col(500)).cwiseAbs().maxCoeff(), 0.0, 1e-12);
+  EXPECT_THROW(GenerateMultisine(d, t, 5.0, 0.0), InputError);
+  EXPECT_THROW(GenerateMultisine(d, t, std::numeric_limits<double>::quiet_NaN()), InputError);
 }
 
 TEST(MultisineOptions, IsValidNamesTheField) {

@@ -180,12 +180,12 @@ AeroDatabaseManifest ManifestReader::Read(const toml::value& root) const {
     }
     m.grid.push_back(gv);
   }
-  m.case_files.assign(m.num_cells(), "");
+  m.case_files.assign(m.num_cells(), {});
   std::vector<bool> listed(m.num_cells(), false);
   if (const toml::value* cells = Find(root, "cells")) {
     if (!cells->is_array()) Fail(*cells, "cells must be [[cells]] tables");
     for (const toml::value& c : cells->as_array()) {
-      AllowKeys(c, {"condition", "case"}, "[[cells]]");
+      AllowKeys(c, {"condition", "case", "cases"}, "[[cells]]");
       const toml::value* cond = Find(c, "condition");
       if (cond == nullptr || !cond->is_table()) {
         Fail(c, "[[cells]] needs condition = { " + m.grid[0].name + " = ..., ... }");
@@ -213,8 +213,17 @@ AeroDatabaseManifest ManifestReader::Read(const toml::value& root) const {
       }
       if (listed[flat]) Fail(c, "this cell's condition is listed twice");
       listed[flat] = true;
-      if (const toml::value* k = Find(c, "case")) {
-        m.case_files[flat] = Path(*k, "cells.case");
+      const toml::value* one = Find(c, "case");
+      const toml::value* many = Find(c, "cases");
+      if (one != nullptr && many != nullptr) Fail(*many, "give case or cases, not both");
+      if (one != nullptr) m.case_files[flat].push_back(Path(*one, "cells.case"));
+      if (many != nullptr) {
+        if (!many->is_array() || many->as_array().empty()) {
+          Fail(*many, "cells.cases must be a non-empty array of case-file paths");
+        }
+        for (const toml::value& k : many->as_array()) {
+          m.case_files[flat].push_back(Path(k, "cells.cases entry"));
+        }
       }
     }
   }
@@ -226,23 +235,25 @@ struct CellWork {
   bool ok = false;
 };
 
-// Estimates one cell; never throws.
-CellWork EstimateCell(const AeroDatabaseManifest& m, int flat,
-                      const std::vector<std::string>& names) {
-  CellWork w;
-  w.cell.condition = m.CellCondition(flat);
-  w.cell.case_file = m.case_files[flat];
+// One case's estimate of the mapped derivatives.
+struct CaseEstimate {
+  bool ok = false;
+  std::string failure;
+  int iterations = 0;
+  Eigen::VectorXd values, sigmas;
+  Eigen::MatrixXd correlation;
+};
+
+// Estimates one case file; never throws.
+CaseEstimate EstimateCase(const AeroDatabaseManifest& m, const std::string& path,
+                          const std::vector<std::string>& names) {
   const int n = static_cast<int>(names.size());
-  w.cell.values.assign(n, kNaN);
-  w.cell.sigmas.assign(n, kNaN);
-  w.cell.correlation = Eigen::MatrixXd::Constant(n, n, kNaN);
-  w.cell.status = CellStatus::kFilled;
-  if (w.cell.case_file.empty()) {
-    w.cell.failure = "no case file";
-    return w;
-  }
+  CaseEstimate e;
+  e.values = Eigen::VectorXd::Constant(n, kNaN);
+  e.sigmas = Eigen::VectorXd::Constant(n, kNaN);
+  e.correlation = Eigen::MatrixXd::Constant(n, n, kNaN);
   try {
-    CaseDefinition c = LoadCaseFile(w.cell.case_file);
+    CaseDefinition c = LoadCaseFile(path);
     const bool fe = c.method == EstimationMethod::kFilterError;
     c.options.optimizer.callback = nullptr;
     c.filter_error_options.callback = nullptr;
@@ -250,20 +261,19 @@ CellWork EstimateCell(const AeroDatabaseManifest& m, int flat,
         fe ? EstimateFilterError(*c.estimation_model, c.parameters, c.process_noise, c.segments,
                                  c.filter_error_options)
            : EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
-    w.cell.iterations = s.iterations;
+    e.iterations = s.iterations;
     if (!s.converged() && m.options.link.require_converged) {
-      w.cell.failure = std::string("estimation did not converge: ") + ToString(s.termination) +
-                       " (" + s.message + ")";
-      return w;
+      e.failure = path + ": estimation did not converge: " + ToString(s.termination) + " (" +
+                  s.message + ")";
+      return e;
     }
-    aircraft::DerivativeSetMapping mapping = m.mapping;
-    const aircraft::DerivativeSet set = aircraft::DerivativeSetFromEstimates(
-        s.parameters, mapping, w.cell.case_file, m.options.link);
+    const aircraft::DerivativeSet set =
+        aircraft::DerivativeSetFromEstimates(s.parameters, m.mapping, path, m.options.link);
     std::vector<int> free_index(n, -1);
     for (int i = 0; i < n; ++i) {
       const aircraft::AeroTerm* t = set.FindTerm(names[i]);
-      w.cell.values[i] = t->value.at(0);
-      w.cell.sigmas[i] = t->sigma.at(0);
+      e.values(i) = t->value.at(0);
+      e.sigmas(i) = t->sigma.at(0);
       const std::string& parameter = m.mapping.terms[i].parameter;
       for (size_t j = 0; j < s.free_labels.size(); ++j) {
         if (s.free_labels[j] == parameter) free_index[i] = static_cast<int>(j);
@@ -274,15 +284,99 @@ CellWork EstimateCell(const AeroDatabaseManifest& m, int flat,
         if (free_index[i] >= 0 && free_index[j] >= 0 && s.correlation.rows() > 0) {
           const double sign =
               (m.mapping.terms[i].scale < 0) != (m.mapping.terms[j].scale < 0) ? -1 : 1;
-          w.cell.correlation(i, j) = sign * s.correlation(free_index[i], free_index[j]);
+          e.correlation(i, j) = sign * s.correlation(free_index[i], free_index[j]);
         }
       }
     }
-    w.cell.status = CellStatus::kEstimated;
-    w.ok = true;
-  } catch (const std::exception& e) {
-    w.cell.failure = e.what();
+    e.ok = true;
+  } catch (const std::exception& ex) {
+    e.failure = ex.what();
   }
+  return e;
+}
+
+// Estimates a cell from its case files: one estimate as it is, several combined by their
+// information, θ = (Σ P_i⁻¹)⁻¹ Σ P_i⁻¹ θ_i with P_i = diag(σ_i) ρ_i diag(σ_i). Never throws.
+CellWork EstimateCell(const AeroDatabaseManifest& m, int flat,
+                      const std::vector<std::string>& names) {
+  CellWork w;
+  w.cell.condition = m.CellCondition(flat);
+  w.cell.case_files = m.case_files[flat];
+  const int n = static_cast<int>(names.size());
+  w.cell.values.assign(n, kNaN);
+  w.cell.sigmas.assign(n, kNaN);
+  w.cell.correlation = Eigen::MatrixXd::Constant(n, n, kNaN);
+  w.cell.status = CellStatus::kFilled;
+  if (w.cell.case_files.empty()) {
+    w.cell.failure = "no case file";
+    return w;
+  }
+  std::vector<CaseEstimate> ok;
+  std::string failures;
+  for (const std::string& path : w.cell.case_files) {
+    CaseEstimate e = EstimateCase(m, path, names);
+    w.cell.iterations += e.iterations;
+    if (e.ok) {
+      ok.push_back(std::move(e));
+    } else {
+      failures += (failures.empty() ? "" : "; ") + e.failure;
+    }
+  }
+  if (ok.empty()) {
+    w.cell.failure = failures;
+    return w;
+  }
+  if (ok.size() == 1) {
+    const CaseEstimate& e = ok[0];
+    for (int i = 0; i < n; ++i) {
+      w.cell.values[i] = e.values(i);
+      w.cell.sigmas[i] = e.sigmas(i);
+    }
+    w.cell.correlation = e.correlation;
+  } else {
+    Eigen::MatrixXd information = Eigen::MatrixXd::Zero(n, n);
+    Eigen::VectorXd weighted = Eigen::VectorXd::Zero(n);
+    for (size_t k = 0; k < ok.size(); ++k) {
+      const CaseEstimate& e = ok[k];
+      if (!(e.sigmas.array() > 0.0).all() || !e.correlation.allFinite()) {
+        w.cell.failure = "case " + w.cell.case_files[k] +
+                         ": a mapped derivative has no σ or correlation (fixed, at a bound or "
+                         "unidentifiable), so the cell's estimates cannot be combined";
+        return w;
+      }
+      const Eigen::MatrixXd covariance =
+          e.sigmas.asDiagonal() * e.correlation * e.sigmas.asDiagonal();
+      Eigen::LDLT<Eigen::MatrixXd> ldlt(covariance);
+      if (ldlt.info() != Eigen::Success || !(ldlt.vectorD().array() > 0.0).all()) {
+        w.cell.failure = "the covariance of the estimates of " + w.cell.case_files[k] +
+                         " is not positive definite; the cell's estimates cannot be combined";
+        return w;
+      }
+      const Eigen::MatrixXd inverse = ldlt.solve(Eigen::MatrixXd::Identity(n, n));
+      information += inverse;
+      weighted += inverse * e.values;
+    }
+    Eigen::LDLT<Eigen::MatrixXd> ldlt(information);
+    if (ldlt.info() != Eigen::Success) {
+      w.cell.failure = "the combined information matrix of the cell is singular";
+      return w;
+    }
+    const Eigen::VectorXd theta = ldlt.solve(weighted);
+    const Eigen::MatrixXd covariance = ldlt.solve(Eigen::MatrixXd::Identity(n, n));
+    for (int i = 0; i < n; ++i) {
+      w.cell.values[i] = theta(i);
+      w.cell.sigmas[i] = std::sqrt(covariance(i, i));
+    }
+    for (int i = 0; i < n; ++i) {
+      for (int j = 0; j < n; ++j) {
+        w.cell.correlation(i, j) = covariance(i, j) / (w.cell.sigmas[i] * w.cell.sigmas[j]);
+      }
+    }
+  }
+  // Cases that failed beside ones that did not are reported, not hidden.
+  if (!failures.empty()) w.cell.failure = "partly estimated; " + failures;
+  w.cell.status = CellStatus::kEstimated;
+  w.ok = true;
   return w;
 }
 

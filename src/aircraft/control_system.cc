@@ -109,9 +109,11 @@ double ControlChannel::Actuator(double command, double dt) {
   double s1 = command;
   if (lag > 0.0) {
     // T ṡ = c − s with c linear from previous_command_ to command over the step.
-    const double e = std::exp(-dt / lag);
+    // expm1 keeps 1 − e accurate when the step is much shorter than the lag.
+    const double one_minus_e = -std::expm1(-dt / lag);
     const double c0 = previous_command_;
-    s1 = e * s0 + (1.0 - e) * c0 + (command - c0) * (1.0 - lag / dt * (1.0 - e));
+    s1 = (1.0 - one_minus_e) * s0 + one_minus_e * c0 +
+         (command - c0) * (1.0 - lag / dt * one_minus_e);
   }
   previous_command_ = command;
   const double max_change = options_.rate_limit * dt;

@@ -731,6 +731,12 @@ void FigureSet::AddRollMode(const FirstOrderFit& fit) {
   }
 }
 
+void FigureSet::AddGradient(const std::string& name, const Gradient& gradient,
+                            const std::string& unit) {
+  if (!gradient.ok()) return;
+  Set(name, gradient.slope, unit, "linear regression");
+}
+
 void FigureSet::AddTimeToBank(const std::vector<TimeToBank>& times) {
   for (const TimeToBank& b : times) {
     if (b.status != FitStatus::kOk) continue;

@@ -42,9 +42,11 @@ struct AeroDatabaseManifest {
   std::string path;
   std::string name;
   std::vector<GridVariable> grid;
-  /// Case file of every grid cell (docs/case-file.md), flat index with the last grid
-  /// variable fastest (as GriddedTable); "" for a cell without records (an empty cell).
-  std::vector<std::string> case_files;
+  /// Case files of every grid cell (docs/case-file.md), flat index with the last grid
+  /// variable fastest (as GriddedTable); none for a cell without records (an empty cell).
+  /// Several records flown at one condition belong in one case file (one likelihood);
+  /// several case files of a cell are estimated apart and combined by their information.
+  std::vector<std::vector<std::string>> case_files;
   /// Parameter → derivative mapping with the conventions the models are written in;
   /// the cells' conditions are the grid points (plus the mapping's other condition values).
   aircraft::DerivativeSetMapping mapping;
@@ -75,11 +77,13 @@ const char* ToString(CellStatus status);
 struct AeroDatabaseCell {
   /// The grid point, one value per grid variable.
   std::vector<double> condition;
-  std::string case_file;
+  std::vector<std::string> case_files;
   CellStatus status = CellStatus::kEstimated;
   /// Why a filled cell has no estimate of its own ("no case file", the estimation's
-  /// termination, or the error message), "" for an estimated cell.
+  /// termination, or the error message); for an estimated cell "" or, when some of its
+  /// case files failed beside others that did not, "partly estimated; <failures>".
   std::string failure;
+  /// Iterations of the cell's estimations, summed over its case files.
   int iterations = 0;
   /// Per derivative (AeroDatabaseSummary::derivatives order): value and σ.
   std::vector<double> values;
@@ -127,8 +131,11 @@ struct AeroDatabaseSummary {
 /// Builds the aero database of a manifest (docs/aero-database.md):
 ///  1. every cell with a case file is estimated (LoadCaseFile, then EstimateOutputError or
 ///     EstimateFilterError by the case's method) on a pool of options.num_threads threads;
-///     a cell whose case cannot be read, or whose estimation does not converge (with
-///     link.require_converged), fails and is kept as failed, never as numbers;
+///     a case that cannot be read, or whose estimation does not converge (with
+///     link.require_converged), fails and gives no numbers; a cell with several case
+///     files combines the estimates of those that did not fail by their information,
+///     θ = (Σ P_i⁻¹)⁻¹ Σ P_i⁻¹ θ_i, P_i = diag(σ_i) ρ_i diag(σ_i) (the correlations of the
+///     mapped derivatives in case i); a cell without any estimate is failed;
 ///  2. its estimates become derivatives through the mapping (DerivativeSetFromEstimates),
 ///     with σ and the correlations of the mapped parameters;
 ///  3. each empty or failed cell is filled, derivative by derivative, by weighted least

@@ -267,6 +267,9 @@ class FigureSet {
   /// Adds `roll_mode.time_constant` [s], `roll_mode.steady_roll_rate` [rad/s] and,
   /// when a delay was fitted, `roll_mode.time_delay` [s].
   void AddRollMode(const FirstOrderFit& fit);
+  /// Adds a regression slope (`stick_per_g`, `gradient.elevator_per_speed`, …) with
+  /// its unit and the method "linear regression"; nothing when the fit failed.
+  void AddGradient(const std::string& name, const Gradient& gradient, const std::string& unit);
   /// Adds `time_to_bank_<degrees>` [s] for each bank change reached.
   void AddTimeToBank(const std::vector<TimeToBank>& times);
 
