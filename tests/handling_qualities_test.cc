@@ -356,6 +356,46 @@ TEST(FitFirstOrderStep, RecoversTheRollModeBehindAControlSystemDelay) {
   EXPECT_NEAR(mean, tau_r, 3.0 * standard_error);
 }
 
+// Flies a stick step through a control channel into a roll mode (τ_R 0.5 s,
+// L_δa 8 1/s²) and returns the times to bank 30° and 90°.
+std::vector<TimeToBank> FlyRoll(const ControlChannelOptions& channel, double stick) {
+  const double dt = 0.01;
+  const Eigen::VectorXd t = Time(800, dt);
+  InputSignal step;
+  step.shape = InputSignal::Shape::kStep;
+  step.amplitude = stick;
+  const Eigen::VectorXd da = ApplyControlChannel(channel, t, GenerateSignal(step, t));
+  Eigen::MatrixXd A(1, 1);
+  A << -2.0;
+  const Eigen::VectorXd p =
+      SimulateLti(A, Eigen::VectorXd::Constant(1, 8.0), Eigen::MatrixXd::Ones(1, 1), da, dt)
+          .row(0)
+          .transpose();
+  return TimeToBankFromRollRate(t, p, 1.0, {30.0 * kDeg, 90.0 * kDeg});
+}
+
+TEST(TimeToBank, ShowsEachControlSystemEffect) {
+  const ControlChannelOptions plain;
+  const std::vector<TimeToBank> base = FlyRoll(plain, 0.1);
+  ASSERT_EQ(base[1].status, FitStatus::kOk);
+  // A delay of whole steps shifts the times to bank by exactly the delay.
+  ControlChannelOptions delayed;
+  delayed.time_delay_s = 0.15;
+  const std::vector<TimeToBank> late = FlyRoll(delayed, 0.1);
+  for (int i = 0; i < 2; ++i) EXPECT_NEAR(late[i].time_s - base[i].time_s, 0.15, 1e-9);
+  // A deadzone larger than the input: no roll at all.
+  ControlChannelOptions dead;
+  dead.deadzone = 0.12;
+  EXPECT_EQ(FlyRoll(dead, 0.1)[0].status, FitStatus::kNotReached);
+  // A rate limit slows the surface: a ramp of 0.1/0.25 s lags the step by about half
+  // the ramp time once the roll is established.
+  ControlChannelOptions slow;
+  slow.rate_limit = 0.4;
+  const std::vector<TimeToBank> limited = FlyRoll(slow, 0.1);
+  EXPECT_NEAR(limited[1].time_s - base[1].time_s, 0.125, 0.01);
+  EXPECT_GT(limited[0].time_s, base[0].time_s);
+}
+
 TEST(TimeToBank, MatchesTheClosedFormOfARollModeResponse) {
   // p = p_ss (1 − e^{−τ/τ_R}) from the step: φ = p_ss (τ − τ_R (1 − e^{−τ/τ_R})).
   const double dt = 0.01, tau_r = 0.5, p_ss = 40.0 * kDeg, start = 1.0;
