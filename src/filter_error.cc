@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/filter_error.h"
 
+#include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
 #include <chrono>
@@ -23,6 +24,7 @@ bool FilterErrorOptions::IsValid(std::string* error) const {
   };
   std::string sub;
   if (!integrator.IsValid(&sub)) return fail(sub);
+  if (filter == Filter::kExtended && !extended.IsValid(&sub)) return fail(sub);
   if (!(linearization_step > 0.0 && linearization_step <= 1.0)) {
     return fail("linearization_step must lie in (0, 1]");
   }
@@ -686,11 +688,958 @@ double RelativeChange(double now, double before) { return std::abs((now - before
 
 }  // namespace
 
+// ---------------------------------------------------------------------------------------
+// Time-varying filter: the extended Kalman filter with R estimated by Gauss-Newton
+// ---------------------------------------------------------------------------------------
+
+bool ExtendedFilterErrorOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& m) {
+    if (error) *error = m;
+    return false;
+  };
+  if (!(curvature_step > 0.0 && curvature_step <= 0.01)) {
+    return fail("extended.curvature_step must lie in (0, 0.01]");
+  }
+  if (!(difference_step > 0.0 && difference_step <= 0.01)) {
+    return fail("extended.difference_step must lie in (0, 0.01]");
+  }
+  for (size_t i = 0; i < measurement_noise_sigma.size(); ++i) {
+    if (!(measurement_noise_sigma[i] > 0.0) || !std::isfinite(measurement_noise_sigma[i])) {
+      return fail("extended.measurement_noise_sigma[" + std::to_string(i) +
+                  "] must be positive and finite, got " +
+                  std::to_string(measurement_noise_sigma[i]));
+    }
+  }
+  if (!(divergence_ratio > 1.0)) return fail("extended.divergence_ratio must lie in (1, ∞]");
+  if (divergence_samples < 1 || divergence_samples > 1000000) {
+    return fail("extended.divergence_samples must lie in [1, 1000000]");
+  }
+  std::string sub;
+  if (!optimizer.IsValid(&sub)) return fail("extended.optimizer: " + sub);
+  return true;
+}
+
+namespace {
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+// x ← Φ(x, u_k, u_{k+1}, θ) with the tangent X ← ∂Φ/∂x X + ∂Φ/∂θ E (columns `direction`
+// as in ModelEvaluator::DynamicsTangent), the integrator's map as simulation.cc runs it.
+class TangentStep {
+ public:
+  TangentStep(ModelEvaluator& evaluator, const IntegratorOptions& options, int nx)
+      : evaluator_(evaluator), options_(options), tab_(TableauFor(options.method)), nx_(nx) {
+    k_.resize(nx, 4);
+    xi_.resize(nx);
+  }
+
+  bool Step(const Segment& seg, int k, const double* theta, const int* direction, int ns,
+            Eigen::VectorXd* x, Eigen::MatrixXd* tangent, double* fail_time) {
+    const int substeps = options_.substeps;
+    const double dt = seg.sample_time_s;
+    const double h = dt / substeps;
+    const bool zoh =
+        options_.input_interpolation == IntegratorOptions::InputInterpolation::kZeroOrderHold;
+    const auto u0 = seg.inputs.col(k);
+    const auto u1 = seg.inputs.col(k + 1);
+    if (static_cast<int>(kt_.size()) != tab_.stages || kt_[0].cols() != ns) {
+      kt_.assign(tab_.stages, Eigen::MatrixXd(nx_, ns));
+      xti_.resize(nx_, ns);
+    }
+    ModelPoint point;
+    point.parameters = theta;
+    point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+    for (int sub = 0; sub < substeps; ++sub) {
+      for (int st = 0; st < tab_.stages; ++st) {
+        xi_ = *x;
+        xti_ = *tangent;
+        for (int j = 0; j < st; ++j) {
+          if (tab_.a[st][j] == 0.0) continue;
+          xi_.noalias() += (h * tab_.a[st][j]) * k_.col(j);
+          xti_.noalias() += (h * tab_.a[st][j]) * kt_[j];
+        }
+        const double frac = (sub + tab_.c[st]) / substeps;
+        if (zoh || seg.inputs.rows() == 0) {
+          ui_ = u0;
+        } else {
+          ui_ = (1.0 - frac) * u0 + frac * u1;
+        }
+        point.time_s = seg.time_s[k] - seg.time_s[0] + frac * dt;
+        point.state = xi_.data();
+        point.input = ui_.data();
+        if (!evaluator_.DynamicsTangent(point, xti_.data(), direction, ns, k_.col(st).data(),
+                                        kt_[st].data())) {
+          *fail_time = seg.time_s[k] + frac * dt;
+          return false;
+        }
+      }
+      for (int st = 0; st < tab_.stages; ++st) {
+        x->noalias() += (h * tab_.b[st]) * k_.col(st);
+        tangent->noalias() += (h * tab_.b[st]) * kt_[st];
+      }
+    }
+    return true;
+  }
+
+ private:
+  ModelEvaluator& evaluator_;
+  IntegratorOptions options_;
+  const Tableau& tab_;
+  int nx_;
+  Eigen::MatrixXd k_, xti_;
+  std::vector<Eigen::MatrixXd> kt_;
+  Eigen::VectorXd xi_, ui_;
+};
+
+// What one segment's filter run leaves behind: the per-sample innovations and their
+// covariances, and (with derivatives) their sensitivities along the segment's directions.
+struct SegmentRun {
+  Eigen::MatrixXd innovations, outputs;          // ny × N
+  std::vector<Eigen::MatrixXd> covariances;      // B_k
+  Eigen::MatrixXd innovation_sensitivities;      // (N · ny) × m
+  std::vector<Eigen::MatrixXd> covariance_sens;  // [k · m + d], ny × ny
+  double cost = 0.0, nis_sum = 0.0;
+  std::vector<int> exceedances;
+};
+
+}  // namespace
+
+struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
+  const Model& model;
+  ParameterSet parameters, process_noise;
+  std::vector<Segment> segments;
+  FilterErrorOptions options;
+  ExtendedFilterErrorOptions ext;
+  std::unique_ptr<ModelEvaluator> evaluator;
+  int nx, nu, ny, np;
+  // Variables: free θ, free f_ii, free ln σ_i, then per segment its free x0 elements.
+  std::vector<int> free_theta, free_f, free_sigma;
+  std::vector<std::vector<int>> free_x0;
+  std::vector<int> x0_offset;
+  int num_global = 0, n = 0;
+  Eigen::VectorXd start, lower, upper;
+  std::vector<std::string> labels;
+  std::vector<VariablePrior> priors;
+  Eigen::MatrixXd p0;
+  // Values at the current point.
+  Eigen::VectorXd theta, f, sigma;
+  std::vector<Eigen::VectorXd> x0;
+  // Scratch.
+  std::vector<SegmentRun> runs;
+  SegmentRun plus, minus;
+
+  Impl(const Model& m, const ParameterSet& p, const ParameterSet& pn, std::vector<Segment> s,
+       const FilterErrorOptions& o)
+      : model(m),
+        parameters(p),
+        process_noise(pn),
+        segments(std::move(s)),
+        options(o),
+        ext(o.extended),
+        evaluator(m.NewEvaluator()),
+        nx(m.num_states()),
+        nu(m.num_inputs()),
+        ny(m.num_outputs()),
+        np(m.num_parameters()) {
+    std::string error;
+    if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
+    if (!ext.IsValid(&error)) throw InputError("filter-error options: " + error);
+    parameters.CheckAgainst(m.signature().parameters);
+    const ModelSignature& sig = m.signature();
+    if (process_noise.size() != nx) {
+      throw InputError("filter error: " + std::to_string(process_noise.size()) +
+                       " process-noise elements given, the model has " + std::to_string(nx) +
+                       " states (one f_ii per state)");
+    }
+    if (!ext.measurement_noise_sigma.empty() &&
+        static_cast<int>(ext.measurement_noise_sigma.size()) != ny) {
+      throw InputError("filter-error options: extended.measurement_noise_sigma has " +
+                       std::to_string(ext.measurement_noise_sigma.size()) +
+                       " entries, the model has " + std::to_string(ny) + " outputs");
+    }
+    if (!ext.measurement_noise_free.empty() &&
+        static_cast<int>(ext.measurement_noise_free.size()) != ny) {
+      throw InputError("filter-error options: extended.measurement_noise_free has " +
+                       std::to_string(ext.measurement_noise_free.size()) +
+                       " entries, the model has " + std::to_string(ny) + " outputs");
+    }
+    p0 = ext.initial_covariance.size() ? ext.initial_covariance : Eigen::MatrixXd::Zero(nx, nx);
+    if (p0.rows() != nx || p0.cols() != nx || !p0.allFinite()) {
+      throw InputError("filter-error options: extended.initial_covariance is " +
+                       std::to_string(p0.rows()) + "x" + std::to_string(p0.cols()) +
+                       ", expected finite " + std::to_string(nx) + "x" + std::to_string(nx));
+    }
+    if (segments.empty()) throw InputError("filter error: no segments given");
+    for (const Segment& seg : segments) {
+      CheckSegment(seg, sig);
+      if (seg.num_samples() < 2) {
+        throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
+      }
+    }
+    evaluator->SetDimensions(nx, ny, np);
+    for (int j = 0; j < np; ++j) {
+      if (parameters[j].free) free_theta.push_back(j);
+    }
+    for (int i = 0; i < nx; ++i) {
+      if (process_noise[i].free) free_f.push_back(i);
+    }
+    for (int i = 0; i < ny; ++i) {
+      if (ext.measurement_noise_free.empty() || ext.measurement_noise_free[i]) {
+        free_sigma.push_back(i);
+      }
+    }
+    num_global = static_cast<int>(free_theta.size() + free_f.size() + free_sigma.size());
+    n = num_global;
+    for (const Segment& seg : segments) {
+      std::vector<int> free;
+      for (int i = 0; i < nx && !seg.initial_state_free.empty(); ++i) {
+        if (seg.initial_state_free[i]) free.push_back(i);
+      }
+      x0_offset.push_back(n);
+      n += static_cast<int>(free.size());
+      free_x0.push_back(free);
+      x0.push_back(seg.initial_state);
+    }
+    theta = parameters.values();
+    f = process_noise.values();
+    sigma = Eigen::VectorXd::Ones(ny);
+    for (int i = 0; i < ny && !ext.measurement_noise_sigma.empty(); ++i) {
+      sigma[i] = ext.measurement_noise_sigma[i];
+    }
+    if (ext.measurement_noise_sigma.empty()) SigmaFromOutputError();
+    start.resize(n);
+    lower.setConstant(n, -std::numeric_limits<double>::infinity());
+    upper.setConstant(n, std::numeric_limits<double>::infinity());
+    labels.resize(n);
+    int v = 0;
+    for (int j : free_theta) {
+      start[v] = parameters[j].value;
+      lower[v] = parameters[j].lower;
+      upper[v] = parameters[j].upper;
+      labels[v++] = parameters[j].name;
+    }
+    for (int i : free_f) {
+      start[v] = process_noise[i].value;
+      lower[v] = process_noise[i].lower;
+      upper[v] = process_noise[i].upper;
+      labels[v++] = process_noise[i].name;
+    }
+    for (int i : free_sigma) {
+      start[v] = std::log(sigma[i]);
+      labels[v++] = "ln_sigma[" + sig.outputs[i] + "]";
+    }
+    for (size_t s = 0; s < segments.size(); ++s) {
+      for (int i : free_x0[s]) {
+        start[v] = segments[s].initial_state[i];
+        labels[v++] = "x0[" + segments[s].name + "]." + sig.states[i];
+      }
+    }
+    MapPriors();
+    runs.resize(segments.size());
+  }
+
+  // σ_i from the RMS of z − y of the start point's output-error simulation (K = 0).
+  void SigmaFromOutputError() {
+    Eigen::VectorXd sum = Eigen::VectorXd::Zero(ny);
+    int count = 0;
+    Eigen::VectorXd f_saved = f;
+    f.setZero();
+    sigma.setOnes();
+    for (size_t s = 0; s < segments.size(); ++s) {
+      std::string message;
+      if (!RunSegment(s, false, &runs.emplace_back(), &message, true)) continue;
+      sum += runs.back().innovations.rowwise().squaredNorm();
+      count += segments[s].num_samples();
+    }
+    runs.clear();
+    f = f_saved;
+    for (int i = 0; i < ny; ++i) {
+      const double rms = count > 0 ? std::sqrt(sum[i] / count) : 0.0;
+      sigma[i] = rms > 0.0 && std::isfinite(rms) ? rms : 1.0;
+    }
+  }
+
+  void MapPriors() {
+    for (const GaussianPrior& prior : parameters.priors()) {
+      std::vector<int> keep, variables;
+      for (size_t a = 0; a < prior.names.size(); ++a) {
+        const int j = parameters.IndexOrThrow(prior.names[a]);
+        for (size_t v = 0; v < free_theta.size(); ++v) {
+          if (free_theta[v] == j) {
+            keep.push_back(static_cast<int>(a));
+            variables.push_back(static_cast<int>(v));
+          }
+        }
+      }
+      if (keep.empty()) continue;
+      const int m = static_cast<int>(keep.size());
+      Eigen::MatrixXd covariance(m, m);
+      Eigen::VectorXd mean(m);
+      for (int a = 0; a < m; ++a) {
+        mean[a] = prior.mean[keep[a]];
+        for (int b = 0; b < m; ++b) covariance(a, b) = prior.covariance(keep[a], keep[b]);
+      }
+      Eigen::LLT<Eigen::MatrixXd> llt(covariance);
+      if (llt.info() != Eigen::Success) {
+        throw InputError("prior on '" + prior.names.front() + "' is not positive definite");
+      }
+      VariablePrior vp;
+      vp.indices = variables;
+      vp.mean = mean;
+      vp.information = llt.solve(Eigen::MatrixXd::Identity(m, m));
+      priors.push_back(vp);
+    }
+  }
+
+  void Unpack(const Eigen::VectorXd& p) {
+    int v = 0;
+    for (int j : free_theta) theta[j] = p[v++];
+    for (int i : free_f) f[i] = p[v++];
+    for (int i : free_sigma) sigma[i] = std::exp(p[v++]);
+    for (size_t s = 0; s < segments.size(); ++s) {
+      for (int i : free_x0[s]) x0[s][i] = p[v++];
+    }
+  }
+
+  // The segment's directions: the global variables, then its own initial states.
+  int NumDirections(size_t s) const { return num_global + static_cast<int>(free_x0[s].size()); }
+  int GlobalIndex(size_t s, int d) const {
+    return d < num_global ? d : x0_offset[s] + (d - num_global);
+  }
+
+  std::string Where(const Segment& seg, int k) const {
+    std::ostringstream os;
+    os << "segment '" << seg.name << "' at t = " << seg.time_s[k] << " s (sample " << k << ")";
+    return os.str();
+  }
+
+  // Runs the EKF on segment s at the current values; with `derivatives` the forward-mode
+  // derivative of every quantity along the segment's directions.
+  bool RunSegment(size_t s, bool derivatives, SegmentRun* run, std::string* message,
+                  bool output_error = false) {
+    const Segment& seg = segments[s];
+    const int count = seg.num_samples();
+    const int m = derivatives ? NumDirections(s) : 0;
+    const int npf = static_cast<int>(free_theta.size());
+    const int nff = static_cast<int>(free_f.size());
+    const int nsf = static_cast<int>(free_sigma.size());
+    const double dt = seg.sample_time_s;
+    const double step = ext.curvature_step;
+    const ModelSignature& sig = model.signature();
+    run->innovations.resize(ny, count);
+    run->outputs.resize(ny, count);
+    run->covariances.resize(count);
+    run->cost = 0.0;
+    run->nis_sum = 0.0;
+    run->exceedances.assign(ny, 0);
+    if (derivatives) {
+      run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
+      run->covariance_sens.resize(static_cast<size_t>(count) * m);
+    }
+    // Parameter directions of the tangent calls: θ_j is column d (outputs) or nx + d
+    // (the stacked [I | X] of the prediction).
+    std::vector<int> dir_out(np, -1), dir_pred(np, -1), none(np, -1);
+    for (int v = 0; v < npf; ++v) {
+      dir_out[free_theta[v]] = v;
+      dir_pred[free_theta[v]] = nx + v;
+    }
+    const Eigen::VectorXd r = sigma.cwiseAbs2();
+    const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(nx, nx);
+    Eigen::VectorXd x = x0[s], y(ny), nu_k(ny), binv_nu(ny), xp(nx), xm(nx), yp(ny), ym(ny);
+    Eigen::MatrixXd p = p0, c(ny, nx), b(ny, ny), w(ny, ny), kg(nx, ny), l(nx, nx), pf(nx, nx);
+    Eigen::MatrixXd cp(ny, nx), cm(ny, nx), big(nx, nx + m), phi(nx, nx), tp(nx, nx), tm(nx, nx);
+    Eigen::MatrixXd xt = Eigen::MatrixXd::Zero(nx, m), yt(ny, m), nut(ny, m);
+    std::vector<Eigen::MatrixXd> dp(m, Eigen::MatrixXd::Zero(nx, nx)), dc(m), dk(m), dpf(m),
+        dphi(m);
+    for (size_t a = 0; a < free_x0[s].size() && derivatives; ++a) {
+      xt(free_x0[s][a], num_global + static_cast<int>(a)) = 1.0;
+    }
+    Eigen::VectorXd theta_p = theta, theta_m = theta;
+    Eigen::LLT<Eigen::MatrixXd> llt(ny);
+    std::vector<int> run_length(ny, 0);
+    TangentStep stepper(*evaluator, options.integrator, nx);
+    TangentStep curvature_stepper(*evaluator, options.integrator, nx);
+    ModelPoint point;
+    point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+    ModelJacobians jac;
+    const double t0 = seg.time_s[0];
+
+    // The relative size of a direction: the perturbation ε (X_d, e_d) has its largest
+    // component change equal to `step` relative to max(|value|, 1).
+    auto epsilon_for = [&](const Eigen::MatrixXd& tangent, int d, const Eigen::VectorXd& at) {
+      double scale = 0.0;
+      for (int i = 0; i < nx; ++i) {
+        scale = std::max(scale, std::abs(tangent(i, d)) / std::max(std::abs(at[i]), 1.0));
+      }
+      if (d < npf) scale = std::max(scale, 1.0 / std::max(std::abs(theta[free_theta[d]]), 1.0));
+      return scale > 0.0 ? step / scale : 0.0;
+    };
+    auto perturb_theta = [&](int d, double eps) {
+      theta_p = theta;
+      theta_m = theta;
+      if (d < npf) {
+        theta_p[free_theta[d]] += eps;
+        theta_m[free_theta[d]] -= eps;
+      }
+    };
+
+    for (int k = 0; k < count; ++k) {
+      point.time_s = seg.time_s[k] - t0;
+      point.input = seg.inputs.col(k).data();
+      point.state = x.data();
+      point.parameters = theta.data();
+      jac.wrt_state = c.data();
+      if (!evaluator->Outputs(point, y.data(), jac) ||
+          (derivatives &&
+           !evaluator->OutputsTangent(point, xt.data(), dir_out.data(), m, y.data(), yt.data()))) {
+        *message = Where(seg, k) + ": the output equations gave a non-finite value";
+        return false;
+      }
+      nu_k = seg.measurements.col(k) - y;
+      run->outputs.col(k) = y;
+      run->innovations.col(k) = nu_k;
+      if (output_error) {
+        b = r.asDiagonal();
+      } else {
+        b.noalias() = c * p * c.transpose();
+        b.diagonal() += r;
+      }
+      llt.compute(b);
+      if (llt.info() != Eigen::Success || !b.allFinite()) {
+        int worst = 0;
+        b.diagonal().minCoeff(&worst);
+        *message = Where(seg, k) +
+                   ": the filter diverged: the innovation covariance is not "
+                   "positive definite (channel '" +
+                   sig.outputs[worst] + "')";
+        return false;
+      }
+      binv_nu = llt.solve(nu_k);
+      const double nis = nu_k.dot(binv_nu);
+      run->cost += 0.5 * (nis + 2.0 * llt.matrixLLT().diagonal().array().log().sum());
+      run->nis_sum += nis;
+      run->covariances[k] = b;
+      for (int i = 0; i < ny; ++i) {
+        const double ratio = nu_k[i] * nu_k[i] / b(i, i);
+        if (ratio > 9.0) ++run->exceedances[i];
+        run_length[i] = ratio > ext.divergence_ratio ? run_length[i] + 1 : 0;
+        if (run_length[i] >= ext.divergence_samples) {
+          std::ostringstream os;
+          os << Where(seg, k) << ": the filter diverged: channel '" << sig.outputs[i]
+             << "' has innovation test ratio nu^2/B = " << ratio << " > " << ext.divergence_ratio
+             << " on " << run_length[i] << " consecutive samples";
+          *message = os.str();
+          return false;
+        }
+      }
+      if (!std::isfinite(run->cost)) {
+        *message = Where(seg, k) + ": the filter diverged: the likelihood is not finite";
+        return false;
+      }
+      if (output_error && k + 1 < count) {
+        double fail_time = kNaN;
+        big.setZero(nx, 0);
+        if (!stepper.Step(seg, k, theta.data(), none.data(), 0, &x, &big, &fail_time)) {
+          *message = Where(seg, k) + ": the state equations gave a non-finite value";
+          return false;
+        }
+        continue;
+      }
+      if (output_error) break;
+
+      // Measurement update and its derivatives.
+      w = llt.solve(Eigen::MatrixXd::Identity(ny, ny));
+      kg.noalias() = p * c.transpose() * w;
+      if (derivatives) {
+        nut = -yt;
+        run->innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny) = nut;
+        for (int d = 0; d < m; ++d) {
+          // ∂C along the direction, by central differences of the exact Jacobian.
+          const double eps = epsilon_for(xt, d, x);
+          if (eps > 0.0) {
+            perturb_theta(d, eps);
+            xp = x + eps * xt.col(d);
+            xm = x - eps * xt.col(d);
+            point.state = xp.data();
+            point.parameters = theta_p.data();
+            jac.wrt_state = cp.data();
+            bool ok = evaluator->Outputs(point, yp.data(), jac);
+            point.state = xm.data();
+            point.parameters = theta_m.data();
+            jac.wrt_state = cm.data();
+            ok = ok && evaluator->Outputs(point, ym.data(), jac);
+            if (!ok) {
+              *message = Where(seg, k) + ": the output Jacobian cannot be evaluated";
+              return false;
+            }
+            dc[d] = (cp - cm) / (2.0 * eps);
+          } else {
+            dc[d].setZero(ny, nx);
+          }
+          Eigen::MatrixXd& db = run->covariance_sens[static_cast<size_t>(k) * m + d];
+          const Eigen::MatrixXd dcpct = dc[d] * p * c.transpose();
+          db.noalias() = c * dp[d] * c.transpose();
+          db += dcpct + dcpct.transpose();
+          const int sigma_d = d - npf - nff;
+          if (sigma_d >= 0 && sigma_d < nsf) {
+            const int i = free_sigma[sigma_d];
+            db(i, i) += 2.0 * r[i];
+          }
+          dk[d].noalias() = (dp[d] * c.transpose() + p * dc[d].transpose() - kg * db) * w;
+        }
+      }
+      x.noalias() += kg * nu_k;
+      l = identity;
+      l.noalias() -= kg * c;
+      pf.noalias() = l * p * l.transpose();
+      pf.noalias() += kg * r.asDiagonal() * kg.transpose();
+      if (derivatives) {
+        for (int d = 0; d < m; ++d) {
+          xt.col(d).noalias() += dk[d] * nu_k + kg * nut.col(d);
+          const Eigen::MatrixXd dl = -(dk[d] * c + kg * dc[d]);
+          Eigen::MatrixXd t = dl * p * l.transpose() + dk[d] * r.asDiagonal() * kg.transpose();
+          dpf[d].noalias() = l * dp[d] * l.transpose();
+          dpf[d] += t + t.transpose();
+          const int sigma_d = d - npf - nff;
+          if (sigma_d >= 0 && sigma_d < nsf) {
+            const int i = free_sigma[sigma_d];
+            dpf[d].noalias() += (2.0 * r[i]) * kg.col(i) * kg.col(i).transpose();
+          }
+        }
+      }
+      if (!x.allFinite() || !pf.allFinite()) {
+        *message = Where(seg, k) + ": the filter diverged: the corrected state is not finite";
+        return false;
+      }
+      if (k + 1 == count) break;
+
+      // Prediction: state, transition and tangents in one stacked RK pass.
+      double fail_time = kNaN;
+      big.resize(nx, nx + m);
+      big.leftCols(nx) = identity;
+      if (m > 0) big.rightCols(m) = xt;
+      const Eigen::VectorXd x_corrected = x;
+      if (!stepper.Step(seg, k, theta.data(), dir_pred.data(), nx + m, &x, &big, &fail_time)) {
+        std::ostringstream os;
+        os << Where(seg, k) << ": the state equations gave a non-finite value at t = " << fail_time
+           << " s";
+        *message = os.str();
+        return false;
+      }
+      phi = big.leftCols(nx);
+      if (derivatives) {
+        for (int d = 0; d < m; ++d) {
+          const double eps = epsilon_for(xt, d, x_corrected);
+          if (eps > 0.0) {
+            perturb_theta(d, eps);
+            xp = x_corrected + eps * xt.col(d);
+            xm = x_corrected - eps * xt.col(d);
+            tp = identity;
+            tm = identity;
+            bool ok = curvature_stepper.Step(seg, k, theta_p.data(), none.data(), nx, &xp, &tp,
+                                             &fail_time);
+            ok = ok && curvature_stepper.Step(seg, k, theta_m.data(), none.data(), nx, &xm, &tm,
+                                              &fail_time);
+            if (!ok) {
+              *message = Where(seg, k) + ": the state Jacobian cannot be evaluated";
+              return false;
+            }
+            dphi[d] = (tp - tm) / (2.0 * eps);
+          } else {
+            dphi[d].setZero(nx, nx);
+          }
+        }
+        xt = big.rightCols(m);
+      }
+      p.noalias() = phi * pf * phi.transpose();
+      for (int i = 0; i < nx; ++i) p(i, i) += f[i] * f[i] * dt;
+      if (derivatives) {
+        for (int d = 0; d < m; ++d) {
+          const Eigen::MatrixXd t = dphi[d] * pf * phi.transpose();
+          dp[d].noalias() = phi * dpf[d] * phi.transpose();
+          dp[d] += t + t.transpose();
+          const int f_d = d - npf;
+          if (f_d >= 0 && f_d < nff) {
+            const int i = free_f[f_d];
+            dp[d](i, i) += 2.0 * f[i] * dt;
+          }
+        }
+      }
+      p = 0.5 * (p + p.transpose());
+      if (!x.allFinite() || !p.allFinite()) {
+        *message = Where(seg, k + 1) + ": the filter diverged: the predicted state is not finite";
+        return false;
+      }
+    }
+    return true;
+  }
+
+  // Central differences of whole runs along each of the segment's directions.
+  bool DifferenceSegment(size_t s, const Eigen::VectorXd& pv, SegmentRun* run,
+                         std::string* message) {
+    const int count = segments[s].num_samples();
+    const int m = NumDirections(s);
+    run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
+    run->covariance_sens.resize(static_cast<size_t>(count) * m);
+    for (int d = 0; d < m; ++d) {
+      const int v = GlobalIndex(s, d);
+      const double h = ext.difference_step * std::max(std::abs(pv[v]), 1e-3);
+      Eigen::VectorXd q = pv;
+      q[v] = pv[v] + h;
+      Unpack(q);
+      if (!RunSegment(s, false, &plus, message)) return false;
+      q[v] = pv[v] - h;
+      Unpack(q);
+      if (!RunSegment(s, false, &minus, message)) return false;
+      const Eigen::MatrixXd dnu = (plus.innovations - minus.innovations) / (2.0 * h);
+      run->innovation_sensitivities.col(d) =
+          Eigen::Map<const Eigen::VectorXd>(dnu.data(), dnu.size());
+      for (int k = 0; k < count; ++k) {
+        run->covariance_sens[static_cast<size_t>(k) * m + d] =
+            (plus.covariances[k] - minus.covariances[k]) / (2.0 * h);
+      }
+    }
+    Unpack(pv);
+    return true;
+  }
+
+  // Adds a segment's gradient and Gauss-Newton information,
+  //   g_a = Σ_k [νᵀ B⁻¹ ∂_a ν − ½ νᵀ B⁻¹ ∂_a B B⁻¹ ν + ½ tr(B⁻¹ ∂_a B)],
+  //   M_ab = Σ_k [∂_a νᵀ B⁻¹ ∂_b ν + ½ tr(B⁻¹ ∂_a B B⁻¹ ∂_b B)].
+  void Accumulate(size_t s, const SegmentRun& run, Eigen::VectorXd* gradient,
+                  Eigen::MatrixXd* information) {
+    const int count = segments[s].num_samples();
+    const int m = NumDirections(s);
+    Eigen::LLT<Eigen::MatrixXd> llt(ny);
+    Eigen::MatrixXd w(ny, ny), wdnu(ny, m), g_local = Eigen::MatrixXd::Zero(m, 1),
+                                            m_local = Eigen::MatrixXd::Zero(m, m);
+    std::vector<Eigen::MatrixXd> wdb(m);
+    Eigen::VectorXd binv_nu(ny);
+    for (int k = 0; k < count; ++k) {
+      llt.compute(run.covariances[k]);
+      w = llt.solve(Eigen::MatrixXd::Identity(ny, ny));
+      binv_nu = w * run.innovations.col(k);
+      const auto dnu =
+          run.innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny);
+      wdnu.noalias() = w * dnu;
+      m_local.noalias() += dnu.transpose() * wdnu;
+      g_local.noalias() += dnu.transpose() * binv_nu;
+      for (int a = 0; a < m; ++a) {
+        const Eigen::MatrixXd& db = run.covariance_sens[static_cast<size_t>(k) * m + a];
+        wdb[a].noalias() = w * db;
+        g_local(a, 0) += 0.5 * (wdb[a].trace() - binv_nu.dot(db * binv_nu));
+      }
+      for (int a = 0; a < m; ++a) {
+        for (int b = 0; b <= a; ++b) {
+          const double t = 0.5 * (wdb[a].array() * wdb[b].transpose().array()).sum();
+          m_local(a, b) += t;
+          if (b != a) m_local(b, a) += t;
+        }
+      }
+    }
+    for (int a = 0; a < m; ++a) {
+      const int ga = GlobalIndex(s, a);
+      (*gradient)[ga] += g_local(a, 0);
+      for (int b = 0; b < m; ++b) (*information)(ga, GlobalIndex(s, b)) += m_local(a, b);
+    }
+  }
+
+  bool Run(const Eigen::VectorXd& pv, bool derivatives, ExtendedFilterErrorEvaluation* out,
+           std::string* message, bool keep_covariance_sensitivities) {
+    Unpack(pv);
+    const bool exact = ext.sensitivities == ExtendedFilterErrorOptions::Sensitivities::kExact;
+    out->cost = 0.0;
+    out->num_samples = 0;
+    out->innovations.resize(segments.size());
+    out->predicted_outputs.resize(segments.size());
+    out->innovation_covariances.resize(segments.size());
+    out->innovation_sensitivities.resize(derivatives ? segments.size() : 0);
+    out->covariance_sensitivities.resize(keep_covariance_sensitivities ? segments.size() : 0);
+    out->innovation_ratio_exceedances.assign(ny, 0);
+    if (derivatives) {
+      out->gradient.setZero(n);
+      out->information.setZero(n, n);
+    }
+    double nis = 0.0;
+    for (size_t s = 0; s < segments.size(); ++s) {
+      SegmentRun& run = runs[s];
+      if (!RunSegment(s, derivatives && exact, &run, message)) return false;
+      if (derivatives && !exact && !DifferenceSegment(s, pv, &run, message)) return false;
+      out->cost += run.cost;
+      nis += run.nis_sum;
+      out->num_samples += segments[s].num_samples();
+      for (int i = 0; i < ny; ++i) out->innovation_ratio_exceedances[i] += run.exceedances[i];
+      out->innovations[s] = run.innovations;
+      out->predicted_outputs[s] = run.outputs;
+      out->innovation_covariances[s] = run.covariances;
+      if (!derivatives) continue;
+      Accumulate(s, run, &out->gradient, &out->information);
+      const int m = NumDirections(s);
+      const int count = segments[s].num_samples();
+      Eigen::MatrixXd& sens = out->innovation_sensitivities[s];
+      sens.setZero(static_cast<Eigen::Index>(count) * ny, n);
+      for (int d = 0; d < m; ++d) sens.col(GlobalIndex(s, d)) = run.innovation_sensitivities.col(d);
+      if (keep_covariance_sensitivities) {
+        std::vector<Eigen::MatrixXd>& cs = out->covariance_sensitivities[s];
+        cs.assign(static_cast<size_t>(count) * n, Eigen::MatrixXd::Zero(ny, ny));
+        for (int k = 0; k < count; ++k) {
+          for (int d = 0; d < m; ++d) {
+            cs[static_cast<size_t>(k) * n + GlobalIndex(s, d)] =
+                run.covariance_sens[static_cast<size_t>(k) * m + d];
+          }
+        }
+      }
+    }
+    out->mean_normalised_innovation_squared = nis / std::max(out->num_samples, 1);
+    if (derivatives && (!out->gradient.allFinite() || !out->information.allFinite())) {
+      *message = "the filter-error derivatives are not finite";
+      return false;
+    }
+    return true;
+  }
+
+  // Likelihood interface for MinimizeGaussNewton.
+  int num_variables() const override { return n; }
+  bool Evaluate(const Eigen::VectorXd& pv, bool derivatives, LikelihoodPoint* out,
+                std::string* message) override {
+    if (!Run(pv, derivatives, &scratch, message, false)) return false;
+    out->cost = scratch.cost;
+    out->noise_determinant = kNaN;
+    if (derivatives) {
+      out->gradient = scratch.gradient;
+      out->information = scratch.information;
+    }
+    return true;
+  }
+  ExtendedFilterErrorEvaluation scratch;
+
+  EstimationSummary Estimate(std::chrono::steady_clock::time_point started);
+};
+
+ExtendedFilterErrorProblem::ExtendedFilterErrorProblem(const Model& model,
+                                                       const ParameterSet& parameters,
+                                                       const ParameterSet& process_noise,
+                                                       std::vector<Segment> segments,
+                                                       const FilterErrorOptions& options)
+    : impl_(
+          std::make_unique<Impl>(model, parameters, process_noise, std::move(segments), options)) {}
+ExtendedFilterErrorProblem::~ExtendedFilterErrorProblem() = default;
+Likelihood& ExtendedFilterErrorProblem::likelihood() { return *impl_; }
+int ExtendedFilterErrorProblem::num_variables() const { return impl_->n; }
+const Eigen::VectorXd& ExtendedFilterErrorProblem::start() const { return impl_->start; }
+const Eigen::VectorXd& ExtendedFilterErrorProblem::lower() const { return impl_->lower; }
+const Eigen::VectorXd& ExtendedFilterErrorProblem::upper() const { return impl_->upper; }
+const std::vector<std::string>& ExtendedFilterErrorProblem::labels() const { return impl_->labels; }
+bool ExtendedFilterErrorProblem::Evaluate(const Eigen::VectorXd& p, bool derivatives,
+                                          ExtendedFilterErrorEvaluation* out, std::string* message,
+                                          bool covariance_sensitivities) {
+  std::string local;
+  return impl_->Run(p, derivatives, out, message ? message : &local, covariance_sensitivities);
+}
+
+EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
+    std::chrono::steady_clock::time_point started) {
+  const ModelSignature& sig = model.signature();
+  GaussNewtonSummary gn = MinimizeGaussNewton(*this, start, lower, upper, priors, ext.optimizer);
+
+  EstimationSummary out;
+  out.method = "filter error";
+  out.termination = gn.termination;
+  out.message = gn.message;
+  out.iterations = gn.iterations;
+  out.initial_cost = gn.initial_cost;
+  out.final_cost = gn.final_cost;
+  out.log = gn.log;
+  out.free_labels = labels;
+  out.output_names = sig.outputs;
+  for (const Segment& s : segments) out.segment_names.push_back(s.name);
+  auto finish = [&] {
+    out.wall_time_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    if (!out.converged()) out.warnings.push_back("the estimator did not converge: " + out.message);
+    return out;
+  };
+
+  // F enters as F Fᵀ: −f_ii is the same point. Report f_ii ≥ 0 where the bounds allow.
+  for (size_t a = 0; a < free_f.size() && gn.solution.size() == n; ++a) {
+    const int var = static_cast<int>(free_theta.size() + a);
+    const double flipped = -gn.solution[var];
+    if (flipped > 0.0 && flipped >= lower[var] && flipped <= upper[var]) {
+      gn.solution[var] = flipped;
+    }
+  }
+  // Re-evaluate at the solution for its innovations, R and information.
+  ExtendedFilterErrorEvaluation e;
+  std::string message;
+  const bool final_ok = gn.termination != TerminationType::kModelFailure &&
+                        Run(gn.solution, true, &e, &message, false);
+  Unpack(gn.solution.size() == n ? gn.solution : start);
+
+  std::vector<int> row_of(n);
+  for (int j = 0; j < np; ++j) {
+    ParameterEstimate pe;
+    pe.name = parameters[j].name;
+    pe.start_value = parameters[j].value;
+    pe.value = theta[j];
+    pe.free = parameters[j].free;
+    pe.lower = parameters[j].lower;
+    pe.upper = parameters[j].upper;
+    out.parameters.push_back(pe);
+  }
+  for (int i = 0; i < nx; ++i) {
+    ParameterEstimate pe;
+    pe.name = process_noise[i].name;
+    pe.start_value = process_noise[i].value;
+    pe.value = f[i];
+    pe.free = process_noise[i].free;
+    pe.lower = process_noise[i].lower;
+    pe.upper = process_noise[i].upper;
+    out.parameters.push_back(pe);
+  }
+  for (int i = 0; i < ny; ++i) {
+    ParameterEstimate pe;
+    pe.name = "ln_sigma[" + sig.outputs[i] + "]";
+    pe.value = std::log(sigma[i]);
+    pe.free = ext.measurement_noise_free.empty() || ext.measurement_noise_free[i];
+    out.parameters.push_back(pe);
+  }
+  int v = 0;
+  for (int j : free_theta) row_of[v++] = j;
+  for (int i : free_f) row_of[v++] = np + i;
+  for (int i : free_sigma) row_of[v++] = np + nx + i;
+  for (int v2 = 0; v2 < num_global; ++v2) {
+    out.parameters[row_of[v2]].start_value = start[v2];
+  }
+  for (size_t s = 0; s < segments.size(); ++s) {
+    for (int i = 0; i < nx; ++i) {
+      ParameterEstimate pe;
+      pe.kind = ParameterEstimate::Kind::kInitialState;
+      pe.name = sig.states[i];
+      pe.segment = segments[s].name;
+      pe.start_value = segments[s].initial_state[i];
+      pe.value = x0[s][i];
+      pe.free = !segments[s].initial_state_free.empty() && segments[s].initial_state_free[i];
+      out.initial_states.push_back(pe);
+    }
+  }
+  auto estimate_for = [&](int var) -> ParameterEstimate& {
+    if (var < num_global) return out.parameters[row_of[var]];
+    for (size_t s = segments.size(); s-- > 0;) {
+      if (var >= x0_offset[s]) {
+        return out.initial_states[s * nx + free_x0[s][var - x0_offset[s]]];
+      }
+    }
+    return out.parameters.front();  // unreachable
+  };
+  if (!final_ok) {
+    if (out.message.empty() || gn.termination != TerminationType::kModelFailure) {
+      out.message += (out.message.empty() ? "" : "; ") + message;
+    }
+    return finish();
+  }
+  LikelihoodPoint final_point;
+  final_point.gradient = e.gradient;
+  final_point.information = e.information;
+  AddPriors(priors, gn.solution, true, &final_point);
+
+  out.noise_covariance = Eigen::MatrixXd(sigma.cwiseAbs2().asDiagonal());
+  out.noise_determinant = sigma.cwiseAbs2().prod();
+  out.model_outputs = e.predicted_outputs;
+  out.num_samples = e.num_samples;
+  out.information = final_point.information;
+
+  std::vector<int> live;
+  for (int a = 0; a < n; ++a) {
+    if (!gn.at_bound[a]) {
+      live.push_back(a);
+    } else {
+      estimate_for(a).at_bound = true;
+      out.warnings.push_back("'" + labels[a] + "' is held at its " +
+                             (gn.solution[a] <= lower[a] ? "lower" : "upper") + " bound " +
+                             std::to_string(gn.solution[a]) + "; its σ is not reported");
+    }
+  }
+  const int ml = static_cast<int>(live.size());
+  out.information_size = ml;
+  Eigen::MatrixXd reduced(ml, ml);
+  for (int a = 0; a < ml; ++a) {
+    for (int b = 0; b < ml; ++b) reduced(a, b) = final_point.information(live[a], live[b]);
+  }
+  const InformationInverse inverse = InvertInformation(reduced, ext.optimizer.rank_threshold);
+  out.covariance = Eigen::MatrixXd::Zero(n, n);
+  std::vector<std::string> live_labels;
+  for (int a : live) live_labels.push_back(labels[a]);
+  if (!inverse.ok) {
+    out.warnings.push_back("information matrix could not be inverted: " + inverse.message);
+  } else {
+    for (int a = 0; a < ml; ++a) {
+      for (int b = 0; b < ml; ++b) out.covariance(live[a], live[b]) = inverse.covariance(a, b);
+    }
+    out.information_rank = inverse.rank;
+    std::vector<bool> unidentifiable(n, false);
+    for (const Eigen::VectorXd& d : inverse.dropped_directions) {
+      const std::string text = DescribeDirection(d, live_labels);
+      out.dropped_directions.push_back(text);
+      out.warnings.push_back("the data cannot determine the direction " + text);
+      for (int a = 0; a < ml; ++a) {
+        if (std::abs(d[a]) >= 0.1) unidentifiable[live[a]] = true;
+      }
+    }
+    for (int a : live) {
+      ParameterEstimate& pe = estimate_for(a);
+      if (unidentifiable[a]) {
+        pe.unidentifiable = true;
+      } else {
+        pe.cramer_rao_sigma = std::sqrt(out.covariance(a, a));
+      }
+    }
+  }
+  for (int a = 0; a < n; ++a) {
+    if (gn.at_bound[a] || estimate_for(a).unidentifiable) {
+      out.covariance.row(a).setZero();
+      out.covariance.col(a).setZero();
+    }
+  }
+  out.correlation = CorrelationFromCovariance(out.covariance);
+  for (int a = 0; a < n; ++a) {
+    for (int b = a + 1; b < n; ++b) {
+      const double rho = out.correlation(a, b);
+      if (std::isfinite(rho) && std::abs(rho) > options.correlation_warning) {
+        estimate_for(a).highly_correlated = true;
+        estimate_for(b).highly_correlated = true;
+        char buffer[32];
+        std::snprintf(buffer, sizeof(buffer), "%.3f", rho);
+        out.high_correlations.push_back(labels[a] + " / " + labels[b] + ": " + buffer);
+      }
+    }
+  }
+  const double mean_nis = e.mean_normalised_innovation_squared;
+  if (mean_nis > 2.0 * ny || mean_nis < 0.5 * ny) {
+    std::ostringstream os;
+    os << "the mean normalised innovation squared is " << mean_nis << " (expected " << ny
+       << " for a consistent filter)";
+    out.warnings.push_back(os.str());
+  }
+  for (int i = 0; i < ny; ++i) {
+    std::vector<Eigen::VectorXd> measured, modelled;
+    for (size_t s = 0; s < segments.size(); ++s) {
+      measured.push_back(segments[s].measurements.row(i).transpose());
+      modelled.push_back(e.predicted_outputs[s].row(i).transpose());
+    }
+    out.fit.push_back(ComputeOutputFit(sig.outputs[i], measured, modelled, options.fit_max_lag));
+  }
+  return finish();
+}
+
 EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& parameters,
                                       const ParameterSet& process_noise,
                                       const std::vector<Segment>& segments,
                                       const FilterErrorOptions& options) {
   const auto started = std::chrono::steady_clock::now();
+  if (options.filter == FilterErrorOptions::Filter::kExtended) {
+    ExtendedFilterErrorProblem problem(model, parameters, process_noise, segments, options);
+    return problem.impl_->Estimate(started);
+  }
   FilterErrorProblem problem(model, parameters, process_noise, segments, options);
   FilterErrorProblem::Impl& impl = *problem.impl_;
   const int n = impl.n;

@@ -17,6 +17,59 @@
 
 namespace mlid {
 
+/// Options of the time-varying filter-error estimator (FilterErrorOptions::filter =
+/// Filter::kExtended): a continuous-discrete extended Kalman filter on every segment
+/// whose measurement-noise covariance R = diag(σ_1² … σ_ny²) is estimated with the other
+/// variables by Gauss-Newton, as ln σ_i (R stays positive definite; no relaxation exists
+/// for B_k = C_k P_k⁻ C_kᵀ + R). See docs/filter-error-ekf.md.
+struct ExtendedFilterErrorOptions {
+  /// How the innovation sensitivities ∂ν_k/∂p and ∂B_k/∂p are obtained.
+  enum class Sensitivities {
+    /// The filter recursion differentiated in forward mode (state, covariance, gain,
+    /// Joseph update and prediction), with Runge-Kutta stage tangents for the state. The
+    /// curvature terms ∂C_k/∂p = ∂²h/∂x² X + ∂²h/∂x∂θ and ∂Φ_k/∂p (model.h exposes first
+    /// derivatives only) are central differences of the model's exact Jacobians along
+    /// each tangent, relative step `curvature_step`: exact for models whose Jacobians
+    /// are linear in x and θ, O(step²) otherwise.
+    kExact,
+    /// Central differences of two whole filter runs per variable, relative step
+    /// `difference_step` (an explicit opt-in; the check of kExact).
+    kCentralDifference,
+  };
+  Sensitivities sensitivities = Sensitivities::kExact;
+  /// Largest relative component change of the curvature differences; range (0, 0.01].
+  double curvature_step = 1e-5;
+  /// Relative step h_j = difference_step · max(|p_j|, 1e-3) of kCentralDifference;
+  /// range (0, 0.01].
+  double difference_step = 1e-6;
+  /// Start values of σ_i = √R_ii [output units], ny entries; empty: the RMS of the
+  /// output-error residuals of the start point (the filter with K = 0).
+  std::vector<double> measurement_noise_sigma;
+  /// Which σ_i are estimated (ny entries; empty: all).
+  std::vector<bool> measurement_noise_free;
+  /// P_0 (nx × nx, symmetric PSD) of every segment's initial state; empty: zero (the
+  /// initial state is known, or estimated as a variable).
+  Eigen::MatrixXd initial_covariance;
+  /// Divergence test of the filter (ExtendedKalmanOptions): a channel whose ν²/B stays
+  /// above `divergence_ratio` for `divergence_samples` samples fails the evaluation;
+  /// ratio range (1, ∞], samples [1, 1000000].
+  double divergence_ratio = 1e4;
+  int divergence_samples = 5;
+  /// The shared optimiser (bounds, priors, step halving, Levenberg-Marquardt fallback,
+  /// rank-deficient solve). Stops when the Newton decrement gᵀ M⁻¹ g falls below 1e-6
+  /// (the next step would lower J by 5e-7) or after 100 iterations. Its callback
+  /// receives every iteration.
+  GaussNewtonOptions optimizer = [] {
+    GaussNewtonOptions o;
+    o.max_iterations = 100;
+    o.newton_decrement_tolerance = 1e-6;
+    return o;
+  }();
+
+  /// False, with a message naming the field, when an option is out of range.
+  bool IsValid(std::string* error) const;
+};
+
 /// Options of the filter-error estimator. The defaults reproduce FVSysID's `ml_fem2`
 /// (Jategaonkar 2015, ch. 5): steady-state gain from the linearisation at the first
 /// sample by central differences of step 1e-4, R held at its output-error value for
@@ -25,6 +78,20 @@ namespace mlid {
 struct FilterErrorOptions {
   /// How the state equations are integrated between samples (the prediction step).
   IntegratorOptions integrator;
+
+  /// Which filter the method runs.
+  enum class Filter {
+    /// The steady-state gain of the linearisation at each segment's first sample, R
+    /// by relaxation (ml_fem2). Every option below except `extended` applies to it.
+    kSteadyState,
+    /// A time-varying extended Kalman filter with R estimated by Gauss-Newton; its
+    /// options are in `extended` (and `integrator`, `correlation_warning`,
+    /// `fit_max_lag`; the others are not used).
+    kExtended,
+  };
+  Filter filter = Filter::kSteadyState;
+  /// Options of Filter::kExtended.
+  ExtendedFilterErrorOptions extended;
 
   /// How A = ∂f/∂x and C = ∂h/∂x of the gain computation are obtained.
   enum class Linearization {
@@ -186,6 +253,70 @@ class FilterErrorProblem {
   std::unique_ptr<Impl> impl_;
 };
 
+/// What the time-varying filter computes at one point p, all segments.
+struct ExtendedFilterErrorEvaluation {
+  /// ν_k = z_k − h(x̂_k⁻), per segment ny × N, and the predicted outputs h(x̂_k⁻).
+  std::vector<Eigen::MatrixXd> innovations, predicted_outputs;
+  /// B_k = C_k P_k⁻ C_kᵀ + R, per segment N matrices ny × ny.
+  std::vector<std::vector<Eigen::MatrixXd>> innovation_covariances;
+  /// ∂ν_k/∂p per segment, (N · ny) × n, sample k in rows [k·ny, (k+1)·ny) (with
+  /// derivatives).
+  std::vector<Eigen::MatrixXd> innovation_sensitivities;
+  /// ∂B_k/∂p_j per segment, sample and variable: [s][k · n + j], ny × ny (only when
+  /// asked for, as it holds n · N · ny² numbers).
+  std::vector<std::vector<Eigen::MatrixXd>> covariance_sensitivities;
+  /// J = ½ Σ (νᵀ B⁻¹ ν + ln det B), its gradient (n) and the Gauss-Newton information
+  /// Σ [∂νᵀ B⁻¹ ∂ν + ½ tr(B⁻¹ ∂_i B B⁻¹ ∂_j B)] (n × n), with derivatives.
+  double cost = 0.0;
+  Eigen::VectorXd gradient;
+  Eigen::MatrixXd information;
+  /// Mean normalised innovation squared νᵀ B⁻¹ ν over all samples (≈ ny when the filter
+  /// is consistent), and per output the samples with ν_i² / B_ii > 9.
+  double mean_normalised_innovation_squared = 0.0;
+  std::vector<int> innovation_ratio_exceedances;
+  int num_samples = 0;
+};
+
+/// The time-varying filter-error problem as an object: a `Likelihood` for
+/// MinimizeGaussNewton. Its variables p are the free model parameters θ, the free
+/// process-noise elements f_ii, the free ln σ_i of R = diag(σ²), then each segment's
+/// free initial states, in that order (labels "CL_alpha", "f22", "ln_sigma[alpha]",
+/// "x0[segment].alpha"). Holds copies of its inputs.
+class ExtendedFilterErrorProblem {
+ public:
+  /// `process_noise` holds the nx diagonal elements f_ii of F [state unit / √s];
+  /// `options.extended` configures R, P_0 and the sensitivities. Throws InputError on
+  /// inconsistent sizes or options.
+  ExtendedFilterErrorProblem(const Model& model, const ParameterSet& parameters,
+                             const ParameterSet& process_noise, std::vector<Segment> segments,
+                             const FilterErrorOptions& options);
+  ~ExtendedFilterErrorProblem();
+  ExtendedFilterErrorProblem(const ExtendedFilterErrorProblem&) = delete;
+  ExtendedFilterErrorProblem& operator=(const ExtendedFilterErrorProblem&) = delete;
+
+  /// J, ∂J/∂p and M at p, for the optimiser.
+  Likelihood& likelihood();
+  int num_variables() const;
+  const Eigen::VectorXd& start() const;
+  const Eigen::VectorXd& lower() const;
+  const Eigen::VectorXd& upper() const;
+  const std::vector<std::string>& labels() const;
+
+  /// Runs the filter on every segment at p; with `derivatives` also the sensitivities,
+  /// gradient and information (and ∂B_k/∂p with `covariance_sensitivities`). False with
+  /// *message naming segment, time and channel when the model fails or the filter
+  /// diverges.
+  bool Evaluate(const Eigen::VectorXd& p, bool derivatives, ExtendedFilterErrorEvaluation* out,
+                std::string* message, bool covariance_sensitivities = false);
+
+ private:
+  friend EstimationSummary EstimateFilterError(const Model&, const ParameterSet&,
+                                               const ParameterSet&, const std::vector<Segment>&,
+                                               const FilterErrorOptions&);
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
 /// Maximum-likelihood filter-error estimation (Maine & Iliff, NASA TP-2735, 1987;
 /// Jategaonkar 2015, ch. 5, program ml_fem2) for
 ///
@@ -219,6 +350,26 @@ class FilterErrorProblem {
 /// estimates (σ within 0.7 %); with Sensitivities::kForwardDifference and
 /// CovariancePoint::kLastStep every estimate equals the table to the six digits it
 /// prints and σ agree to 1e-4.
+/// With FilterErrorOptions::filter = Filter::kExtended the filter is instead the
+/// time-varying continuous-discrete EKF of extended_kalman.h on every segment (Maine &
+/// Iliff 1987; Jategaonkar 2015, §5.6), from x̂_0⁻ = x_0 and P_0:
+///
+///   ν_k = z_k − h(x̂_k⁻),  B_k = C_k P_k⁻ C_kᵀ + R,  K_k = P_k⁻ C_kᵀ B_k⁻¹,
+///   x̂_k = x̂_k⁻ + K_k ν_k,  P_k = (I − K_k C_k) P_k⁻ (I − K_k C_k)ᵀ + K_k R K_kᵀ,
+///   x̂_{k+1}⁻ = Φ(x̂_k),  P_{k+1}⁻ = Φ_k P_k Φ_kᵀ + F Fᵀ Δt,
+///
+/// with the cost J = ½ Σ_k (ν_kᵀ B_k⁻¹ ν_k + ln det B_k), minimised over θ, the f_ii,
+/// ln σ_i of R = diag(σ²) and the segments' free initial states by MinimizeGaussNewton
+/// (bounds, priors on θ, Levenberg-Marquardt fallback, rank-deficient solve) with the
+/// information Σ_k [∂νᵀ B⁻¹ ∂ν + ½ tr(B⁻¹ ∂_i B B⁻¹ ∂_j B)]. The summary's
+/// `parameters` lists θ, the f_ii and the ln_sigma[output] entries; `noise_covariance`
+/// is the measurement-noise R; `model_outputs` are h(x̂_k⁻). With F = 0 (and P_0 = 0) it
+/// is the output-error method with R estimated: the same estimates and σ. A filter that
+/// diverges at the start ends the run with kModelFailure and a message naming the
+/// segment, time and channel; during the run the step that made it diverge is halved.
+/// Measured on reference case 1 (tests/filter_error_test.cc): see there and
+/// docs/filter-error-ekf.md.
+///
 /// Invalid input throws InputError; numerical trouble is reported in the summary.
 EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& parameters,
                                       const ParameterSet& process_noise,
