@@ -380,5 +380,70 @@ TEST(DaveMlWriter, CsvTablesAreExact) {
   EXPECT_EQ(rows_checked, 7 + 5 + 23 + 7 + 32 + 6);
 }
 
+// A file written by others, with its own names and units, flown through the overrides.
+TEST(DaveAeroModel, FliesAForeignFileThroughBindings) {
+  const std::string text =
+      std::string(kHead) +
+      "<variableDef name=\"alpha\" varID=\"ALPHA_D\" units=\"deg\"/>\n"
+      "<variableDef name=\"q\" varID=\"QB\" units=\"rad_s\"/>\n"
+      "<variableDef name=\"V\" varID=\"VT_FPS\" units=\"ft_s\"/>\n"
+      "<variableDef name=\"de\" varID=\"DE_D\" units=\"deg\"/>\n"
+      "<variableDef name=\"CX\" varID=\"CX\" units=\"nd\"><calculation><math><apply><times/>"
+      "<cn>0.01</cn><ci>ALPHA_D</ci></apply></math></calculation></variableDef>\n"
+      "<variableDef name=\"CY\" varID=\"CY\" units=\"nd\" initialValue=\"-0.02\"/>\n"
+      "<variableDef name=\"CZ\" varID=\"CZ\" units=\"nd\"><calculation><math><apply><plus/>"
+      "<apply><times/><cn>-0.08</cn><ci>ALPHA_D</ci></apply><apply><times/><cn>-0.5</cn>"
+      "<ci>DE_D</ci></apply></apply></math></calculation></variableDef>\n"
+      "<variableDef name=\"CL\" varID=\"CLL\" units=\"nd\" initialValue=\"0.001\"/>\n"
+      "<variableDef name=\"CM\" varID=\"CM\" units=\"nd\"><calculation><math><apply><minus/>"
+      "<apply><times/><cn>-0.02</cn><ci>ALPHA_D</ci></apply><apply><divide/><apply><times/>"
+      "<cn>3</cn><ci>QB</ci></apply><ci>VT_FPS</ci></apply></apply></math></calculation>"
+      "</variableDef>\n"
+      "<variableDef name=\"CN\" varID=\"CN\" units=\"nd\" initialValue=\"0.002\"/>\n"
+      "</DAVEfunc>\n";
+  auto model = std::make_shared<DaveModel>(DaveModel::ReadString(text, "foreign.dml"));
+  DaveAeroOptions options;
+  options.input_var_ids = {{"de", "DE_D"}};
+  options.state_bindings = {{"ALPHA_D", "alpha", 180.0 / 3.14159265358979323846},
+                            {"QB", "q", 1.0},
+                            {"VT_FPS", "tas", 1.0 / 0.3048}};
+  options.output_var_ids = {"CX", "CY", "CZ", "CLL", "CM", "CN"};
+  options.body_forces = true;
+  options.reference_area_m2 = 10.0;
+  options.span_m = 8.0;
+  options.chord_m = 1.5;
+  options.moment_reference_m = Eigen::Vector3d(0.2, 0.0, 0.0);
+  const DaveAeroModel aero(model, options);
+  EXPECT_EQ(aero.input_names(), std::vector<std::string>{"de"});
+  aircraft::AeroState<double> s;
+  s.alpha_rad = 0.1;
+  s.q_rad_s = 0.2;
+  s.true_airspeed_mps = 60.0;
+  s.dynamic_pressure_pa = 2000.0;
+  s.inputs.resize(1);
+  s.inputs << 0.05;
+  aircraft::AeroLoads<double> loads;
+  std::string message;
+  ASSERT_TRUE(aero.Evaluate(s, &loads, &message)) << message;
+  const double d = 180.0 / 3.14159265358979323846, qs = 2000.0 * 10.0;
+  const double alpha_d = 0.1 * d, de_d = 0.05 * d, v_fps = 60.0 / 0.3048;
+  EXPECT_NEAR(loads.force_body_n.x(), qs * 0.01 * alpha_d, 1e-9);
+  EXPECT_NEAR(loads.force_body_n.y(), qs * -0.02, 1e-9);
+  EXPECT_NEAR(loads.force_body_n.z(), qs * (-0.08 * alpha_d - 0.5 * de_d), 1e-9);
+  EXPECT_NEAR(loads.moment_body_nm.x(), qs * 8.0 * 0.001, 1e-9);
+  EXPECT_NEAR(loads.moment_body_nm.y(), qs * 1.5 * (-0.02 * alpha_d - 3.0 * 0.2 / v_fps), 1e-9);
+  EXPECT_NEAR(loads.moment_body_nm.z(), qs * 8.0 * 0.002, 1e-9);
+  EXPECT_EQ(aero.moment_reference_m(), Eigen::Vector3d(0.2, 0.0, 0.0));
+  // Without the geometry the file's missing constants are named.
+  try {
+    DaveAeroOptions bare = options;
+    bare.reference_area_m2 = 0.0;
+    DaveAeroModel failing(model, bare);
+    ADD_FAILURE() << "no geometry accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("referenceWingArea_m2"), std::string::npos) << e.what();
+  }
+}
+
 }  // namespace
 }  // namespace mlid

@@ -576,28 +576,70 @@ DaveAeroModel::DaveAeroModel(std::shared_ptr<const DaveModel> model, DaveAeroOpt
   auto require = [&](const char* id) {
     const int i = m.Find(id);
     if (i < 0 || !m.variables()[i].initial_value) {
-      throw InputError(m.file() + ": DAVE-ML aero model needs the constant '" + id + "'");
+      throw InputError(m.file() + ": DAVE-ML aero model needs the constant '" + id +
+                       "' (or the reference geometry in DaveAeroOptions)");
     }
     return *m.variables()[i].initial_value;
   };
-  area_m2_ = require("referenceWingArea_m2");
-  span_m_ = require("referenceWingSpan_m");
-  chord_m_ = require("referenceWingChord_m");
-  moment_reference_m_ =
-      Eigen::Vector3d(require("momentReferencePointX_m"), require("momentReferencePointY_m"),
-                      require("momentReferencePointZ_m"));
+  if (options.reference_area_m2 > 0.0 && options.span_m > 0.0 && options.chord_m > 0.0) {
+    area_m2_ = options.reference_area_m2;
+    span_m_ = options.span_m;
+    chord_m_ = options.chord_m;
+    moment_reference_m_ = options.moment_reference_m;
+  } else {
+    area_m2_ = require("referenceWingArea_m2");
+    span_m_ = require("referenceWingSpan_m");
+    chord_m_ = require("referenceWingChord_m");
+    moment_reference_m_ =
+        Eigen::Vector3d(require("momentReferencePointX_m"), require("momentReferencePointY_m"),
+                        require("momentReferencePointZ_m"));
+  }
   for (const StandardInput& s : StandardInputs()) {
     const int i = m.Find(s.var_id);
     if (i >= 0) state_bindings_.push_back({double(i), double(s.field), s.scale});
   }
-  body_forces_ = m.Find("totalCoefficientOfForceX") >= 0;
-  const std::array<Coefficient, 6> outputs =
-      OutputCoefficients(body_forces_ ? ForceAxes::kBody : ForceAxes::kStability);
+  static const std::map<std::string, StateField> kQuantities = {{"alpha", kAlpha},
+                                                                {"beta", kBeta},
+                                                                {"alphadot", kAlphaDot},
+                                                                {"betadot", kBetaDot},
+                                                                {"p", kP},
+                                                                {"q", kQ},
+                                                                {"r", kR},
+                                                                {"tas", kTas},
+                                                                {"mach", kMach},
+                                                                {"qbar", kQbar},
+                                                                {"altitude", kAltitude}};
+  for (const DaveStateBinding& b : options.state_bindings) {
+    const int i = m.Find(b.var_id);
+    auto q = kQuantities.find(b.quantity);
+    if (i < 0 || q == kQuantities.end()) {
+      throw InputError(m.file() + ": state binding {" + b.var_id + ", " + b.quantity + "}: " +
+                       (i < 0 ? "no variable of that varID"
+                              : "unknown quantity (alpha, beta, alphadot, betadot, p, q, r, "
+                                "tas, mach, qbar, altitude)"));
+    }
+    state_bindings_.push_back({double(i), double(q->second), b.scale});
+  }
+  std::vector<std::string> outputs;
+  if (!options.output_var_ids.empty()) {
+    if (options.output_var_ids.size() != 6) {
+      throw InputError(m.file() +
+                       ": output_var_ids needs six varIDs (force, side, force, "
+                       "roll, pitch, yaw)");
+    }
+    outputs = options.output_var_ids;
+    body_forces_ = options.body_forces;
+  } else {
+    body_forces_ = m.Find("totalCoefficientOfForceX") >= 0;
+    for (Coefficient c :
+         OutputCoefficients(body_forces_ ? ForceAxes::kBody : ForceAxes::kStability)) {
+      outputs.push_back(OutputId(c));
+    }
+  }
   for (int k = 0; k < 6; ++k) {
-    output_[k] = m.Find(OutputId(outputs[k]));
+    output_[k] = m.Find(outputs[k]);
     if (output_[k] < 0) {
-      throw InputError(m.file() + ": DAVE-ML aero model needs the output '" + OutputId(outputs[k]) +
-                       "'");
+      throw InputError(m.file() + ": DAVE-ML aero model needs the output '" + outputs[k] + "'");
     }
   }
   if (options.input_var_ids.empty()) {

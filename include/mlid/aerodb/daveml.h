@@ -147,7 +147,19 @@ void WriteDaveMl(const aircraft::DerivativeSet& set, const std::string& path,
 /// grid point (last variable fastest), numbers with 17 significant digits.
 std::string DerivativeTablesCsv(const aircraft::DerivativeSet& set);
 
-/// Options of DaveAeroModel: how AeroState reaches the file's input variables.
+/// One state quantity of AeroState set into a variable of the file: value = scale × SI
+/// quantity. Quantities: "alpha", "beta", "alphadot", "betadot", "p", "q", "r" [rad,
+/// rad/s], "tas" [m/s], "mach", "qbar" [Pa], "altitude" [m]; e.g. {"ALPHA_D", "alpha",
+/// 180/π} or {"VT_FPS", "tas", 1/0.3048}.
+struct DaveStateBinding {
+  std::string var_id;
+  std::string quantity;
+  double scale = 1.0;
+};
+
+/// Options of DaveAeroModel: how AeroState reaches the file's variables and which
+/// variables are the coefficients. The defaults read what DaveMlText writes; the
+/// overrides fly a file written by others with its own names.
 struct DaveAeroOptions {
   /// The AeroState inputs (by name) and the varID each one sets; an input whose varID
   /// unit is deg is converted from radians. Empty → the file's variables named like the
@@ -156,17 +168,31 @@ struct DaveAeroOptions {
   /// Names of the inputs the model carries (AeroModel::input_names()); empty → taken
   /// from input_var_ids.
   std::vector<std::string> input_names;
+  /// State quantities to set, in addition to the AIAA names DaveMlText uses (each of
+  /// those the file defines is set).
+  std::vector<DaveStateBinding> state_bindings;
+  /// The six coefficient outputs — force (C_D or C_X), side force, (C_L or C_Z), then
+  /// C_l, C_m, C_n — by varID; empty → DaveMlText's names.
+  std::vector<std::string> output_var_ids;
+  /// With output_var_ids: true when the force coefficients are body axes (C_X forward,
+  /// C_Z down), false for stability axes (C_D aft, C_L up).
+  bool body_forces = false;
+  /// Reference geometry when the file does not carry DaveMlText's constants: all three
+  /// > 0 to be used (SI), and the moment reference point (body axes, from the datum).
+  double reference_area_m2 = 0.0, span_m = 0.0, chord_m = 0.0;
+  Eigen::Vector3d moment_reference_m = Eigen::Vector3d::Zero();
 };
 
-/// An AeroModel over a DAVE-ML file that builds aerodynamic coefficients from the AIAA
-/// state names DaveMlText writes (an input variable missing from the file is simply not
-/// set). The reference geometry comes from the constants referenceWingArea_m2,
-/// referenceWingSpan_m, referenceWingChord_m and momentReferencePoint{X,Y,Z}_m; the
-/// outputs are the six coefficients named as DaveMlText names them.
+/// An AeroModel over a DAVE-ML file that builds aerodynamic coefficients: by default
+/// the AIAA state names DaveMlText writes (an input variable missing from the file is
+/// simply not set), the reference geometry constants referenceWingArea_m2,
+/// referenceWingSpan_m, referenceWingChord_m and momentReferencePoint{X,Y,Z}_m, and the
+/// six coefficients named as DaveMlText names them; DaveAeroOptions overrides each.
 class DaveAeroModel : public aircraft::AeroModel {
  public:
   /// Throws InputError naming the file and the missing variable when the reference
-  /// geometry or the coefficient outputs are absent.
+  /// geometry or the coefficient outputs are absent, or a binding names an unknown varID
+  /// or quantity.
   DaveAeroModel(std::shared_ptr<const DaveModel> model, DaveAeroOptions options = {});
   const std::vector<std::string>& input_names() const override { return input_names_; }
   Eigen::Vector3d moment_reference_m() const override { return moment_reference_m_; }
