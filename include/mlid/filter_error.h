@@ -367,8 +367,12 @@ class ExtendedFilterErrorProblem {
 /// is the output-error method with R estimated: the same estimates and σ. A filter that
 /// diverges at the start ends the run with kModelFailure and a message naming the
 /// segment, time and channel; during the run the step that made it diverge is halved.
-/// Measured on reference case 1 (tests/filter_error_test.cc): see there and
-/// docs/filter-error-ekf.md.
+/// Measured on reference case 1 (tests/filter_error_test.cc, docs/filter-error-ekf.md §9):
+/// the EKF likelihood has at least two local minima there. From the published start
+/// values it converges in 21 iterations (8 s) to J = −18879.2, the drag derivatives within
+/// 0.17 σ of ml_fem2's table and C_mq 11.4 σ off; from the table's values it reaches the
+/// lower J = −18983.6 with C_mq near the output-error answer. Neither is within 0.3 σ of
+/// the table, which is the steady-state answer with KC ≤ 1 active on α.
 ///
 /// Invalid input throws InputError; numerical trouble is reported in the summary.
 EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& parameters,
