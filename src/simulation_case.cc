@@ -240,12 +240,14 @@ class SimReader {
         const std::string w = "inputs." + kv.first;
         AllowKeys(kv.second,
                   {"shape", "trim", "amplitude", "start_s", "pulse_s", "sweep_start_hz",
-                   "sweep_end_hz", "sweep_duration_s", "sweep_exponential"},
+                   "sweep_end_hz", "sweep_duration_s", "sweep_exponential", "sine_frequency_hz",
+                   "sine_cycles", "ramp_s", "hold_s"},
                   "[" + w + "]");
         InputSignal& sgn = sc.signals[i];
         if (auto* v = Find(kv.second, "shape")) {
           if (!ParseShape(String(*v, w + ".shape"), &sgn.shape)) {
-            Fail(*v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep");
+            Fail(*v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep, sine, "
+                         "stick-pumping, ramp-hold");
           }
         }
         if (auto* v = Find(kv.second, "trim")) sgn.trim = Number(*v, w + ".trim");
@@ -258,6 +260,12 @@ class SimReader {
           sgn.sweep_end_hz = Number(*v, w + ".sweep_end_hz");
         if (auto* v = Find(kv.second, "sweep_duration_s"))
           sgn.sweep_duration_s = Number(*v, w + ".sweep_duration_s");
+        if (auto* v = Find(kv.second, "sine_frequency_hz"))
+          sgn.sine_frequency_hz = Number(*v, w + ".sine_frequency_hz");
+        if (auto* v = Find(kv.second, "sine_cycles"))
+          sgn.sine_cycles = Number(*v, w + ".sine_cycles");
+        if (auto* v = Find(kv.second, "ramp_s")) sgn.ramp_s = Number(*v, w + ".ramp_s");
+        if (auto* v = Find(kv.second, "hold_s")) sgn.hold_s = Number(*v, w + ".hold_s");
         if (auto* v = Find(kv.second, "sweep_exponential")) {
           if (!v->is_boolean()) Fail(*v, w + ".sweep_exponential must be true or false");
           sgn.sweep_exponential = v->as_boolean();

@@ -192,6 +192,44 @@ c = -0.75
   EXPECT_EQ(sc.segment.inputs, Eigen::MatrixXd::Zero(2, 11));
 }
 
+TEST(LoadSimulationCase, ReadsTheStickPumpingAndRampHoldKeys) {
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/model.toml", kModel);
+  WriteText(dir + "/sim.toml", R"([simulation]
+model = "model.toml"
+sample_time_s = 0.05
+duration_s = 6.0
+
+[inputs.u]
+shape = "stick-pumping"
+amplitude = 0.1
+start_s = 0.5
+sine_frequency_hz = 0.8
+sine_cycles = 2.5
+
+[inputs.w]
+shape = "ramp-hold"
+amplitude = 0.2
+start_s = 1.0
+ramp_s = 0.5
+hold_s = 2.0
+)");
+  const SimulationCase sc = LoadSimulationCase(dir + "/sim.toml");
+  ASSERT_EQ(sc.signals.size(), 2u);
+  EXPECT_EQ(sc.signals[0].shape, InputSignal::Shape::kSine);
+  EXPECT_EQ(sc.signals[0].sine_frequency_hz, 0.8);
+  EXPECT_EQ(sc.signals[0].sine_cycles, 2.5);
+  EXPECT_EQ(sc.signals[1].shape, InputSignal::Shape::kRampHold);
+  EXPECT_EQ(sc.signals[1].ramp_s, 0.5);
+  EXPECT_EQ(sc.signals[1].hold_s, 2.0);
+  for (int i = 0; i < 2; ++i) {
+    const Eigen::VectorXd expected = GenerateSignal(sc.signals[i], sc.segment.time_s);
+    EXPECT_EQ(Eigen::VectorXd(sc.segment.inputs.row(i).transpose()), expected) << "input " << i;
+  }
+  // Ramp reaches the amplitude at t = 1.5 s and holds it until 3.5 s.
+  EXPECT_NEAR(sc.segment.inputs(1, 40), 0.2, 1e-12);  // t = 2.0
+}
+
 TEST(LoadSimulationCase, ErrorsNameFileLineAndKey) {
   const std::string dir = TestDirectory();
   WriteText(dir + "/model.toml", kModel);
