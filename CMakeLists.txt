@@ -54,6 +54,7 @@ add_library(mlid
   src/aircraft/froude.cc
   src/aircraft/derivative_set_model.cc
   src/aircraft/handling_qualities.cc
+  src/aircraft/rig.cc
   src/aircraft/trim.cc
   src/autodiff_model.cc
   src/case_file.cc

@@ -10,6 +10,7 @@
 #include <type_traits>
 #include <utility>
 
+#include "aircraft/chunked_evaluator.h"
 #include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
 #include "mlid/kalman.h"
@@ -18,10 +19,7 @@
 namespace mlid::aircraft {
 namespace {
 
-// Jacobians are carried in chunks of this many directions, so that a set with any
-// number of parameters is differentiated with one fixed-width jet type.
-constexpr int kChunk = 16;
-using ChunkJet = ceres::Jet<double, kChunk>;
+using internal::ChunkJet;
 
 bool Fail(std::string* error, const std::string& message) {
   if (error != nullptr) *error = message;
@@ -630,135 +628,8 @@ Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state) const {
   return full;
 }
 
-namespace {
-
-// Evaluates an AircraftModel: plain doubles without Jacobians; with them, chunked jets
-// (exact) or central differences (explicit, for black-box aerodynamics).
-class AircraftEvaluator final : public ModelEvaluator {
- public:
-  explicit AircraftEvaluator(const AircraftModel& model)
-      : model_(model),
-        nx_(model.num_states()),
-        nu_(model.num_inputs()),
-        np_(model.num_parameters()),
-        ny_(model.num_outputs()),
-        central_(model.jacobian_method() == Model::JacobianMethod::kCentralDifference),
-        xdot_(nx_),
-        y_(ny_),
-        xdot2_(nx_),
-        y2_(ny_),
-        variables_(nx_ + nu_ + np_),
-        jx_(nx_),
-        ju_(nu_),
-        jp_(np_),
-        jxdot_(nx_),
-        jy_(ny_) {}
-
-  bool Dynamics(const ModelPoint& point, double* xdot, const ModelJacobians& jac) override {
-    return Run(point, true, xdot, jac);
-  }
-  bool Outputs(const ModelPoint& point, double* y, const ModelJacobians& jac) override {
-    return Run(point, false, y, jac);
-  }
-
- private:
-  bool Plain(const double* x, const double* u, const double* p, double* xdot, double* y) {
-    if (!model_.Evaluate<double>(x, u, p, xdot, y)) return false;
-    for (int i = 0; i < nx_; ++i) {
-      if (!std::isfinite(xdot[i])) return false;
-    }
-    for (int i = 0; i < ny_; ++i) {
-      if (!std::isfinite(y[i])) return false;
-    }
-    return true;
-  }
-
-  // Column `c` of the stacked Jacobian [∂/∂x ∂/∂u ∂/∂θ] of the rows of f or h.
-  static void Store(const ModelJacobians& jac, int rows, int nx, int nu, int c, int r,
-                    double value) {
-    if (c < nx) {
-      if (jac.wrt_state) jac.wrt_state[r + c * rows] = value;
-    } else if (c < nx + nu) {
-      if (jac.wrt_input) jac.wrt_input[r + (c - nx) * rows] = value;
-    } else if (jac.wrt_parameters) {
-      jac.wrt_parameters[r + (c - nx - nu) * rows] = value;
-    }
-  }
-
-  bool Run(const ModelPoint& point, bool dynamics, double* out, const ModelJacobians& jac) {
-    const double* x = point.state;
-    const double* u = point.input;
-    const double* p = point.parameters;
-    if (!Plain(x, u, p, xdot_.data(), y_.data())) return false;
-    const int rows = dynamics ? nx_ : ny_;
-    const double* value = dynamics ? xdot_.data() : y_.data();
-    for (int r = 0; r < rows; ++r) out[r] = value[r];
-    if (!jac.any()) return true;
-    const int nv = nx_ + nu_ + np_;
-    if (central_) {
-      for (int i = 0; i < nx_; ++i) variables_[i] = x[i];
-      for (int i = 0; i < nu_; ++i) variables_[nx_ + i] = u[i];
-      for (int i = 0; i < np_; ++i) variables_[nx_ + nu_ + i] = p[i];
-      for (int c = 0; c < nv; ++c) {
-        const double v0 = variables_[c];
-        const double h = 1e-6 * std::max(std::abs(v0), 1.0);
-        variables_[c] = v0 + h;
-        if (!PlainFromVariables(xdot_.data(), y_.data())) return false;
-        variables_[c] = v0 - h;
-        if (!PlainFromVariables(xdot2_.data(), y2_.data())) return false;
-        variables_[c] = v0;
-        const double* plus = dynamics ? xdot_.data() : y_.data();
-        const double* minus = dynamics ? xdot2_.data() : y2_.data();
-        for (int r = 0; r < rows; ++r) {
-          Store(jac, rows, nx_, nu_, c, r, (plus[r] - minus[r]) / (2.0 * h));
-        }
-      }
-      return true;
-    }
-    for (int first = 0; first < nv; first += kChunk) {
-      auto seed = [&](ChunkJet* jets, const double* values, int n, int offset) {
-        for (int i = 0; i < n; ++i) {
-          jets[i] = ChunkJet(values[i]);
-          const int c = offset + i - first;
-          if (c >= 0 && c < kChunk) jets[i].v[c] = 1.0;
-        }
-      };
-      seed(jx_.data(), x, nx_, 0);
-      seed(ju_.data(), u, nu_, nx_);
-      seed(jp_.data(), p, np_, nx_ + nu_);
-      if (!model_.Evaluate<ChunkJet>(jx_.data(), ju_.data(), jp_.data(), jxdot_.data(),
-                                     jy_.data())) {
-        return false;
-      }
-      const ChunkJet* result = dynamics ? jxdot_.data() : jy_.data();
-      const int last = std::min(nv, first + kChunk);
-      for (int r = 0; r < rows; ++r) {
-        for (int c = first; c < last; ++c) {
-          const double d = result[r].v[c - first];
-          if (!std::isfinite(d)) return false;
-          Store(jac, rows, nx_, nu_, c, r, d);
-        }
-      }
-    }
-    return true;
-  }
-
-  bool PlainFromVariables(double* xdot, double* y) {
-    return Plain(variables_.data(), variables_.data() + nx_, variables_.data() + nx_ + nu_, xdot,
-                 y);
-  }
-
-  const AircraftModel& model_;
-  const int nx_, nu_, np_, ny_;
-  const bool central_;
-  std::vector<double> xdot_, y_, xdot2_, y2_, variables_;
-  std::vector<ChunkJet> jx_, ju_, jp_, jxdot_, jy_;
-};
-
-}  // namespace
-
 std::unique_ptr<ModelEvaluator> AircraftModel::NewEvaluator() const {
-  return std::make_unique<AircraftEvaluator>(*this);
+  return std::make_unique<internal::ChunkedEvaluator<AircraftModel>>(*this);
 }
 
 Record SimulateFlight(const AircraftModel& model, const Eigen::VectorXd& initial_state,

@@ -1,0 +1,250 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aircraft/rig.h"
+
+#include <gtest/gtest.h>
+
+#include <Eigen/Eigenvalues>
+#include <cmath>
+#include <memory>
+
+#include "aircraft_test_sets.h"
+#include "mlid/aircraft/aircraft_model.h"
+#include "mlid/aircraft/atmosphere.h"
+#include "mlid/aircraft/froude.h"
+#include "mlid/aircraft/trim.h"
+#include "mlid/error.h"
+#include "mlid/simulation.h"
+
+namespace mlid::aircraft {
+namespace {
+
+using testing::NavionFacts;
+using testing::NavionSet;
+using F = NavionFacts;
+
+RigOptions FullScaleRig(const DerivativeSet& set) {
+  RigOptions rig;
+  rig.mass = *set.mass;
+  rig.tunnel_speed_mps = F::kSpeedMps;
+  rig.density_kg_m3 = F::Density();
+  rig.joint_damping_nms_rad << 40.0, 120.0, 60.0;
+  return rig;
+}
+
+// Simulates a model on a time axis with the given inputs (nu × N) from x0.
+Eigen::MatrixXd Fly(const Model& model, const Eigen::VectorXd& theta, const Eigen::VectorXd& x0,
+                    const Eigen::VectorXd& time, const Eigen::MatrixXd& inputs) {
+  Segment segment;
+  segment.name = "rig";
+  segment.sample_time_s = time[1] - time[0];
+  segment.time_s = time;
+  segment.inputs = inputs;
+  segment.measurements = Eigen::MatrixXd::Zero(model.num_outputs(), time.size());
+  segment.initial_state = x0;
+  Simulator simulator(model, IntegratorOptions());
+  Eigen::MatrixXd y;
+  const SimulationStatus status = simulator.Simulate(segment, theta, x0, &y);
+  EXPECT_TRUE(status.ok) << status.message;
+  return y;
+}
+
+Eigen::MatrixXd Doublets(const Eigen::VectorXd& time, double period_s) {
+  Eigen::MatrixXd u = Eigen::MatrixXd::Zero(3, time.size());
+  for (int k = 0; k < time.size(); ++k) {
+    const double t = time[k];
+    if (t >= 0.5 * period_s && t < period_s) u(0, k) = -0.03;
+    if (t >= period_s && t < 1.5 * period_s) u(0, k) = 0.03;
+    if (t >= 2.0 * period_s && t < 2.5 * period_s) u(1, k) = 0.04;
+    if (t >= 2.5 * period_s && t < 3.0 * period_s) u(1, k) = -0.04;
+    if (t >= 3.0 * period_s && t < 3.5 * period_s) u(2, k) = 0.03;
+  }
+  return u;
+}
+
+TEST(RigModel, AtFullScaleItIsTheAircraftModelsRotationalDynamics) {
+  // Without α̇ and β̇ terms the aerodynamics of the rig and of the free aircraft see the
+  // same state when the aircraft's velocity is the rig's relative wind.
+  DerivativeSet set = NavionSet();
+  for (CoefficientBuildup& c : set.coefficients) {
+    std::vector<AeroTerm> kept;
+    for (const AeroTerm& t : c.terms) {
+      if (t.derivative != "Cmalphadot") kept.push_back(t);
+    }
+    c.terms = kept;
+  }
+  const auto aero = std::make_shared<DerivativeSetModel>(set);
+  RigOptions rig_options = FullScaleRig(set);
+  rig_options.joint_damping_nms_rad.setZero();
+  AtmosphereSample<double> air;
+  ASSERT_TRUE(IsaAtmosphere(0.0, &air));
+  rig_options.speed_of_sound_mps = air.speed_of_sound_mps;
+  const RigModel rig(aero, rig_options);
+  AircraftModelOptions aircraft_options;
+  aircraft_options.engine.max_thrust_n = 0.0;
+  const AircraftModel aircraft(aero, aircraft_options);
+
+  Eigen::VectorXd x_rig(6);
+  x_rig << 0.2, -0.1, 0.3, 0.15, 0.07, -0.05;
+  const double phi = x_rig[3], th = x_rig[4], psi = x_rig[5];
+  const Eigen::Matrix3d c_nb = (Eigen::AngleAxisd(psi, Eigen::Vector3d::UnitZ()) *
+                                Eigen::AngleAxisd(th, Eigen::Vector3d::UnitY()) *
+                                Eigen::AngleAxisd(phi, Eigen::Vector3d::UnitX()))
+                                   .toRotationMatrix();
+  Eigen::VectorXd x_ac = Eigen::VectorXd::Zero(13);
+  x_ac.head<3>() = c_nb.transpose() * Eigen::Vector3d(F::kSpeedMps, 0.0, 0.0);
+  x_ac.segment<3>(3) = x_rig.head<3>();
+  x_ac.segment<3>(6) = x_rig.tail<3>();
+  Eigen::VectorXd u(3), u_ac(4);
+  u << -0.02, 0.01, 0.015;
+  u_ac << u, 0.0;
+  auto rig_eval = rig.NewEvaluator();
+  auto ac_eval = aircraft.NewEvaluator();
+  const Eigen::VectorXd theta_rig = rig.nominal_parameters();
+  const Eigen::VectorXd theta_ac = aircraft.nominal_parameters();
+  Eigen::VectorXd xdot_rig(6), xdot_ac(13), y_rig(11), y_ac(16);
+  ModelPoint p_rig{0.0, x_rig.data(), u.data(), theta_rig.data(), nullptr};
+  ModelPoint p_ac{0.0, x_ac.data(), u_ac.data(), theta_ac.data(), nullptr};
+  ASSERT_TRUE(rig_eval->Dynamics(p_rig, xdot_rig.data(), ModelJacobians()));
+  ASSERT_TRUE(ac_eval->Dynamics(p_ac, xdot_ac.data(), ModelJacobians()));
+  ASSERT_TRUE(rig_eval->Outputs(p_rig, y_rig.data(), ModelJacobians()));
+  ASSERT_TRUE(ac_eval->Outputs(p_ac, y_ac.data(), ModelJacobians()));
+  for (int i = 0; i < 6; ++i) {
+    EXPECT_NEAR(xdot_rig[i], xdot_ac[3 + i], 1e-12 * (1.0 + std::abs(xdot_ac[3 + i]))) << i;
+  }
+  EXPECT_NEAR(y_rig[0], y_ac[1], 1e-14);  // α
+  EXPECT_NEAR(y_rig[1], y_ac[2], 1e-14);  // β
+}
+
+TEST(RigModel, FroudeScaledRigReproducesTheFullScaleAttitudeDynamicsAtScaledTime) {
+  const DerivativeSet full_set = NavionSet();
+  FroudeScale scale;
+  scale.length_ratio = 1.0 / 8.0;
+  scale.density_ratio = 1.0;
+  const DerivativeSet model_set = ScaleDerivativeSet(full_set, scale);
+  const RigOptions full_options = FullScaleRig(full_set);
+  RigOptions model_options = full_options;
+  model_options.mass = ScaleMassProperties(*full_set.mass, scale);
+  model_options.tunnel_speed_mps = full_options.tunnel_speed_mps * scale.speed_ratio();
+  model_options.density_kg_m3 = full_options.density_kg_m3 * scale.density_ratio;
+  // Joint friction is a moment per rate: σ λ⁴ / (1/√λ) = σ λ^4.5.
+  model_options.joint_damping_nms_rad =
+      full_options.joint_damping_nms_rad * scale.moment_ratio() / scale.rate_ratio();
+  // The Mach number is not matched (Froude scaling keeps V²/(g l), not V/a); this set does
+  // not read it.
+  const RigModel full(std::make_shared<DerivativeSetModel>(full_set), full_options);
+  const RigModel model(std::make_shared<DerivativeSetModel>(model_set), model_options);
+
+  const int n = 801;
+  const Eigen::VectorXd t_full = Eigen::VectorXd::LinSpaced(n, 0.0, 16.0);
+  const Eigen::VectorXd t_model = t_full * scale.time_ratio();
+  const Eigen::MatrixXd inputs = Doublets(t_full, 2.0);  // the same deflections, scaled time
+  Eigen::VectorXd x0_full(6), x0_model(6);
+  x0_full << 0.1, 0.05, -0.05, 0.1, 0.02, 0.0;
+  x0_model << x0_full.head<3>() * scale.rate_ratio(), x0_full.tail<3>();
+  const Eigen::MatrixXd y_full = Fly(full, full.nominal_parameters(), x0_full, t_full, inputs);
+  const Eigen::MatrixXd y_model = Fly(model, model.nominal_parameters(), x0_model, t_model, inputs);
+  double worst_angle = 0.0, worst_rate = 0.0;
+  for (int k = 0; k < n; ++k) {
+    for (int i : {0, 1, 5, 6, 7}) {  // α β φ θ ψ: the same at scaled time
+      worst_angle = std::max(worst_angle, std::abs(y_model(i, k) - y_full(i, k)));
+    }
+    for (int i : {2, 3, 4}) {  // p q r scale as 1/√λ
+      worst_rate =
+          std::max(worst_rate, std::abs(y_model(i, k) / scale.rate_ratio() - y_full(i, k)));
+    }
+  }
+  EXPECT_LT(worst_angle, 1e-11);
+  EXPECT_LT(worst_rate, 1e-10);
+  // And it moved: the comparison is not between two resting rigs.
+  EXPECT_GT(y_full.row(5).cwiseAbs().maxCoeff(), 0.05);
+  EXPECT_GT(y_full.row(6).cwiseAbs().maxCoeff(), 0.02);
+  std::cout << "scaled rig vs full scale: angles " << worst_angle << " rad, rates " << worst_rate
+            << " rad/s\n";
+}
+
+TEST(RigModel, PitchModeIsTheClosedFormWeathercockWithFrictionAndNoPhugoid) {
+  const DerivativeSet set = NavionSet();
+  const RigOptions options = FullScaleRig(set);
+  const RigModel rig(std::make_shared<DerivativeSetModel>(set), options);
+  const LinearModel linear =
+      Linearize(rig, Eigen::VectorXd::Zero(6), Eigen::VectorXd::Zero(3), rig.nominal_parameters());
+  // θ̈ = (q̄ S c̄ / Iyy) [C_mα θ + (C_mq + C_mα̇) c̄/(2V) θ̇] − c_θ θ̇ / Iyy  (α = θ on the rig).
+  const double qsc = F::Qbar() * F::kAreaM2 * F::kChordM;
+  const double k = -qsc * -0.683 / F::kIyy;
+  const double c = -(qsc * (-9.96 - 4.36) * F::kChordM / (2.0 * F::kSpeedMps) - 120.0) / F::kIyy;
+  EXPECT_NEAR(linear.a(1, 4), -k, 1e-10 * k);
+  EXPECT_NEAR(linear.a(1, 1), -c, 1e-10 * c);
+  Eigen::Matrix2d pitch;
+  pitch << linear.a(1, 1), linear.a(1, 4), linear.a(4, 1), linear.a(4, 4);
+  const Eigen::Vector2cd e = Eigen::EigenSolver<Eigen::Matrix2d>(pitch).eigenvalues();
+  const double omega_n = std::sqrt(k), zeta = c / (2.0 * omega_n);
+  EXPECT_NEAR(std::abs(e[0]), omega_n, 1e-9 * omega_n);
+  EXPECT_NEAR(-e[0].real() / std::abs(e[0]), zeta, 1e-9);
+  // The full 6 × 6 spectrum: the pitch pair, the lateral modes, and the neutral heading of
+  // a rig whose yaw restoring moment comes from C_nβ alone; nothing near the phugoid's 0.2
+  // rad/s with light damping.
+  const Eigen::VectorXcd all = Eigen::EigenSolver<Eigen::MatrixXd>(linear.a).eigenvalues();
+  for (int i = 0; i < all.size(); ++i) {
+    const bool lightly_damped_slow = std::abs(all[i].imag()) > 0.0 && std::abs(all[i]) < 0.5;
+    EXPECT_FALSE(lightly_damped_slow) << all[i];
+  }
+}
+
+TEST(RigModel, JacobiansMatchCentralDifferencesIncludingTheJointDamping) {
+  const DerivativeSet set = NavionSet();
+  const RigModel rig(std::make_shared<DerivativeSetModel>(set), FullScaleRig(set));
+  EXPECT_EQ(rig.signature().parameters.back(), "rig_damping_yaw");
+  EXPECT_EQ(rig.jacobian_method(), Model::JacobianMethod::kAutomatic);
+  Eigen::VectorXd x(6), u(3);
+  x << 0.3, -0.2, 0.25, 0.4, 0.2, -0.3;
+  u << 0.02, -0.01, 0.03;
+  const Eigen::VectorXd theta = rig.nominal_parameters();
+  auto eval = rig.NewEvaluator();
+  Eigen::MatrixXd a(6, 6), b(6, 3), e(6, theta.size());
+  Eigen::VectorXd xdot(6);
+  ModelPoint point{0.0, x.data(), u.data(), theta.data(), nullptr};
+  ModelJacobians jac{a.data(), b.data(), e.data()};
+  ASSERT_TRUE(eval->Dynamics(point, xdot.data(), jac));
+  auto f = [&](const Eigen::VectorXd& xx, const Eigen::VectorXd& uu, const Eigen::VectorXd& tt) {
+    Eigen::VectorXd out(6);
+    ModelPoint p{0.0, xx.data(), uu.data(), tt.data(), nullptr};
+    EXPECT_TRUE(eval->Dynamics(p, out.data(), ModelJacobians()));
+    return out;
+  };
+  const double h = 1e-6;
+  for (int j = 0; j < 6; ++j) {
+    Eigen::VectorXd xp = x, xm = x;
+    xp[j] += h;
+    xm[j] -= h;
+    const Eigen::VectorXd fd = (f(xp, u, theta) - f(xm, u, theta)) / (2 * h);
+    EXPECT_LT((a.col(j) - fd).cwiseAbs().maxCoeff(), 1e-6 * (1.0 + fd.norm())) << "x" << j;
+  }
+  for (int j = 0; j < theta.size(); ++j) {
+    Eigen::VectorXd tp = theta, tm = theta;
+    tp[j] += h;
+    tm[j] -= h;
+    const Eigen::VectorXd fd = (f(x, u, tp) - f(x, u, tm)) / (2 * h);
+    EXPECT_LT((e.col(j) - fd).cwiseAbs().maxCoeff(), 1e-6 * (1.0 + fd.norm()))
+        << rig.signature().parameters[j];
+  }
+  // The pitch joint's damping moves q̇ by −θ̇ cos φ / Iyy-ish: not zero.
+  EXPECT_NE(e(1, theta.size() - 2), 0.0);
+}
+
+TEST(RigModel, RefusesBadOptions) {
+  const DerivativeSet set = NavionSet();
+  RigOptions options = FullScaleRig(set);
+  options.tunnel_speed_mps = 0.0;
+  try {
+    RigModel rig(std::make_shared<DerivativeSetModel>(set), options);
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("tunnel_speed_mps"), std::string::npos) << e.what();
+  }
+  options = FullScaleRig(set);
+  options.joint_damping_nms_rad[1] = -1.0;
+  EXPECT_THROW(RigModel(std::make_shared<DerivativeSetModel>(set), options), InputError);
+}
+
+}  // namespace
+}  // namespace mlid::aircraft
