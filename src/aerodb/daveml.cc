@@ -455,7 +455,8 @@ struct DaveModel::Impl {
   std::vector<std::optional<Expr>> calculation;  // per variable
   std::vector<int> function_of;                  // per variable: function index or −1
   std::vector<FunctionDef> functions;
-  std::vector<int> order;  // computed variables in evaluation order
+  std::vector<int> order;                    // computed variables in evaluation order
+  std::vector<std::vector<int>> depends_on;  // per variable: the variables it reads
   std::vector<CheckShot> shots;
 
   std::string Where(int line, const std::string& message) const {
@@ -825,6 +826,7 @@ void DaveModel::Impl::Parse(const xml::Document& doc) {
   // Dependency order (depth-first; a cycle is an error naming the variable).
   const int n = static_cast<int>(variables.size());
   std::vector<int> state(n, 0);  // 0 new, 1 visiting, 2 done
+  depends_on.assign(n, {});
   std::function<void(int)> visit = [&](int i) {
     if (state[i] == 2) return;
     if (state[i] == 1) {
@@ -832,7 +834,7 @@ void DaveModel::Impl::Parse(const xml::Document& doc) {
           Where(variables[i].line, "variable '" + variables[i].var_id + "' depends on itself"));
     }
     state[i] = 1;
-    std::vector<int> deps;
+    std::vector<int>& deps = depends_on[i];
     if (calculation[i]) CollectVars(*calculation[i], &deps);
     if (function_of[i] >= 0) deps = functions[function_of[i]].inputs;
     for (int d : deps) visit(d);
@@ -931,12 +933,8 @@ bool DaveModel::Evaluate(std::vector<double>* values, std::string* message) cons
     if (message) *message = m.file + ": Evaluate needs one value per variable";
     return false;
   }
-  std::vector<int> deps;
   for (int i : m.order) {
-    deps.clear();
-    if (m.calculation[i]) CollectVars(*m.calculation[i], &deps);
-    if (m.function_of[i] >= 0) deps = m.functions[m.function_of[i]].inputs;
-    for (int d : deps) {
+    for (int d : m.depends_on[i]) {
       if (std::isnan(v[d])) {
         if (message) {
           *message = m.file + ": '" + m.variables[i].var_id + "' needs '" + m.variables[d].var_id +

@@ -642,6 +642,7 @@ DaveAeroModel::DaveAeroModel(std::shared_ptr<const DaveModel> model, DaveAeroOpt
       throw InputError(m.file() + ": DAVE-ML aero model needs the output '" + outputs[k] + "'");
     }
   }
+  initial_values_ = m.InitialValues();
   if (options.input_var_ids.empty()) {
     for (const std::string& name : options.input_names)
       options.input_var_ids.push_back({name, name});
@@ -660,7 +661,9 @@ DaveAeroModel::DaveAeroModel(std::shared_ptr<const DaveModel> model, DaveAeroOpt
 
 bool DaveAeroModel::Evaluate(const AeroState<double>& state, AeroLoads<double>* loads,
                              std::string* message) const {
-  std::vector<double> values = model_->InitialValues();
+  // Scratch per thread: no allocation per call once warm.
+  thread_local std::vector<double> values;
+  values = initial_values_;
   for (const std::array<double, 3>& b : state_bindings_) {
     values[static_cast<size_t>(b[0])] = b[2] * FieldValue(state, static_cast<StateField>(b[1]));
   }

@@ -252,8 +252,8 @@ enum class AxisName { kDrag, kSide, kLift, kX, kY, kZ, kRoll, kPitch, kYaw };
 
 struct Axis {
   AxisName name;
-  bool stability = false;  // X/Y/Z frame="STABILITY"
-  std::vector<int> functions;
+  bool stability = false;      // X/Y/Z frame="STABILITY"
+  std::vector<int> functions;  // slots of the axis's functions
 };
 
 }  // namespace
@@ -629,7 +629,7 @@ struct JsbsimAeroModel::Impl {
       functions[i].body = ParseExpression(body[0]);
     }
     for (const auto& [node, axis] : axis_functions) {
-      axes[axis].functions.push_back(slots[slot_of[Trim(node.AttributeOr("name", ""))]].function);
+      axes[axis].functions.push_back(slot_of[Trim(node.AttributeOr("name", ""))]);
     }
     // Cycles are found at load time: evaluate the dependency graph once.
     std::vector<int> state(functions.size(), 0);
@@ -950,7 +950,7 @@ bool JsbsimAeroModel::EvaluateProperty(const AeroState<double>& state, const std
     if (message) *message = impl_->file + ": unknown property '" + property + "'";
     return false;
   }
-  Impl::Work w;
+  thread_local Impl::Work w;
   w.state = &state;
   w.value.assign(impl_->slots.size(), kNaN);
   w.done.assign(impl_->slots.size(), 0);
@@ -972,15 +972,17 @@ bool JsbsimAeroModel::Evaluate(const AeroState<double>& state, AeroLoads<double>
     }
     return false;
   }
-  Impl::Work w;
+  // Scratch per thread: assign() reuses the capacity, so a warm call does not allocate.
+  thread_local Impl::Work w;
   w.state = &state;
   w.value.assign(m.slots.size(), kNaN);
   w.done.assign(m.slots.size(), 0);
   double sum[9] = {0, 0, 0, 0, 0, 0, 0, 0, 0};  // by AxisName
   double stability_xyz[3] = {0, 0, 0};
   for (const Axis& axis : m.axes) {
-    for (int f : axis.functions) {
-      const double v = m.SlotValue(m.slot_of.at(m.functions[f].name), &w);
+    for (int slot : axis.functions) {
+      const int f = m.slots[slot].function;
+      const double v = m.SlotValue(slot, &w);
       if (!std::isfinite(v)) {
         if (message) {
           *message = Located(m.file, m.functions[f].line,

@@ -201,6 +201,7 @@ class DaveAeroModel : public aircraft::AeroModel {
 
  private:
   std::shared_ptr<const DaveModel> model_;
+  std::vector<double> initial_values_;
   std::vector<std::string> input_names_;
   std::vector<int> input_index_;  // variable index per input, −1 when absent
   std::vector<double> input_scale_;
