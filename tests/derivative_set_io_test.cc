@@ -502,6 +502,15 @@ TEST(ConvertConventions, RadiansToDegreesAndBack) {
                   d, Coefficient::kCL,
                   {{"alpha", alpha * 180 / kPi}, {"mach", mach}, {"flaps", flaps * 180 / kPi}}),
               1e-14);
+  // An input that is not an angle (gear 0/1) is never rescaled.
+  DerivativeSet geared = set;
+  geared.input_names.push_back("gear");
+  geared.coefficients[0].terms.push_back(
+      {"CDgear", {"gear"}, GriddedTable(0.015), GriddedTable(0.001)});
+  const DerivativeSet g = ConvertConventions(geared, deg);
+  EXPECT_EQ(g.FindTerm("CDgear")->value.at(0), 0.015);
+  EXPECT_DOUBLE_EQ(ConvertConventions(geared, deg, {}).FindTerm("CDgear")->value.at(0),
+                   0.015 * kPi / 180.0);
   const DerivativeSet back = ConvertConventions(d, set.conventions);
   for (const char* name : {"Cmalpha", "Cmde", "CLalpha"}) {
     const GriddedTable& a = set.FindTerm(name)->value;

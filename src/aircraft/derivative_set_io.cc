@@ -31,8 +31,13 @@ bool IsRateVariable(const std::string& v) {
   return v == "phat" || v == "qhat" || v == "rhat" || v == "alphadot_hat" || v == "betadot_hat";
 }
 
-bool IsAngleVariable(const std::string& v, const std::vector<std::string>& inputs) {
-  return v == "alpha" || v == "beta" || std::find(inputs.begin(), inputs.end(), v) != inputs.end();
+bool IsAngleVariable(const std::string& v, const std::vector<std::string>& inputs,
+                     const std::vector<std::string>& non_angle_inputs) {
+  if (v == "alpha" || v == "beta") return true;
+  auto has = [&v](const std::vector<std::string>& list) {
+    return std::find(list.begin(), list.end(), v) != list.end();
+  };
+  return has(inputs) && !has(non_angle_inputs);
 }
 
 std::string Number17(double x) {
@@ -1015,7 +1020,8 @@ double ConditionSpeed(const std::vector<std::pair<std::string, double>>& conditi
                    "which converting the rate normalisation needs");
 }
 
-DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions& target) {
+DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions& target,
+                                 const std::vector<std::string>& non_angle_inputs) {
   const std::string where = "converting derivative set '" + set.name + "'";
   std::string message;
   if (!target.IsValid(&message)) throw InputError(where + ": target conventions: " + message);
@@ -1045,7 +1051,8 @@ DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions
     for (CoefficientBuildup& b : out.coefficients) {
       for (AeroTerm& t : b.terms) {
         int k = 0;
-        for (const std::string& v : t.regressor) k += IsAngleVariable(v, set.input_names) ? 1 : 0;
+        for (const std::string& v : t.regressor)
+          k += IsAngleVariable(v, set.input_names, non_angle_inputs) ? 1 : 0;
         if (k > 0) {
           const double f = std::pow(per_regressor, k);
           ScaleTerm(&t, [f](int) { return f; });
@@ -1054,7 +1061,7 @@ DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions
           std::vector<std::vector<double>> bps = t.value.breakpoints();
           bool changed = false;
           for (int d = 0; d < t.value.dimensions(); ++d) {
-            if (IsAngleVariable(t.value.variables()[d], set.input_names)) {
+            if (IsAngleVariable(t.value.variables()[d], set.input_names, non_angle_inputs)) {
               for (double& x : bps[d]) x *= breakpoint_scale;
               changed = true;
             }
@@ -1070,7 +1077,7 @@ DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions
       }
     }
     for (auto& c : out.condition) {
-      if (IsAngleVariable(c.first, set.input_names)) c.second *= breakpoint_scale;
+      if (IsAngleVariable(c.first, set.input_names, non_angle_inputs)) c.second *= breakpoint_scale;
     }
     out.conventions.angle_unit = target.angle_unit;
   }

@@ -118,7 +118,7 @@ double ConditionSpeed(const std::vector<std::pair<std::string, double>>& conditi
                       const std::string& what);
 
 /// The same set under other conventions (docs/derivative-set.md § conversions):
-///  * angle unit: a term with k angle regressors (alpha, beta, inputs) scales by
+///  * angle unit: a term with k angle regressors (alpha, beta, angle inputs) scales by
 ///    (π/180)^k from rad to deg (C_Lα per deg = C_Lα per rad × π/180), and its tables'
 ///    angle breakpoints by 180/π;
 ///  * rate normalisation: a term with k normalised-rate regressors (phat, qhat, rhat,
@@ -135,7 +135,13 @@ double ConditionSpeed(const std::vector<std::pair<std::string, double>>& conditi
 ///    "<moment>_<force term>" otherwise); σ adds in quadrature (independent errors).
 ///  * reference area, span, chord and force axes must be equal (not converted).
 /// Throws InputError naming the quantity when a conversion is not possible.
-DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions& target);
+///
+/// `non_angle_inputs` are inputs that are not angles (gear 0/1, a throttle fraction): they
+/// are never rescaled. The default is that of aircraft::DerivativeSetModelOptions, so a
+/// converted set flies as the aircraft model reads it.
+DerivativeSet ConvertConventions(const DerivativeSet& set, const AeroConventions& target,
+                                 const std::vector<std::string>& non_angle_inputs = {
+                                     "gear", "throttle", "speedbrake_fraction"});
 
 }  // namespace mlid::aircraft
 
