@@ -445,5 +445,28 @@ TEST(DaveAeroModel, FliesAForeignFileThroughBindings) {
   }
 }
 
+// Ungridded 3-D data: linear on the Delaunay simplex reproduces every data point, and the
+// table by reference and the same table inline agree in between.
+TEST(DaveMlReader, ThreeDimensionalUngriddedTable) {
+  DaveModel model = DaveModel::ReadFile(kSchemas + "/examples/threeD_ungridded.dml");
+  // First data points of the file, exactly.
+  EXPECT_NEAR(model.Evaluate({{"angleOfAttack", -1.8330592},
+                              {"angleOfSideslip", -5.3490387},
+                              {"yawControlDeflection", -4.7258599}},
+                             "aeroBodyYawMomentCoefficient_1"),
+              -0.00350641, 1e-12);
+  EXPECT_NEAR(model.Evaluate({{"angleOfAttack", -1.9302179},
+                              {"angleOfSideslip", -4.9698462},
+                              {"yawControlDeflection", 0.2798654}},
+                             "aeroBodyYawMomentCoefficient_1"),
+              -0.0120538, 1e-12);
+  for (double alpha : {-2.5, 0.37, 4.0}) {
+    const std::vector<std::pair<std::string, double>> in = {
+        {"angleOfAttack", alpha}, {"angleOfSideslip", 2.3}, {"yawControlDeflection", -1.7}};
+    EXPECT_NEAR(model.Evaluate(in, "aeroBodyYawMomentCoefficient_1"),
+                model.Evaluate(in, "aeroBodyYawMomentCoefficient_2"), 1e-15);
+  }
+}
+
 }  // namespace
 }  // namespace mlid
