@@ -5,6 +5,7 @@
 
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
+#include <algorithm>
 #include <cmath>
 #include <memory>
 
@@ -12,6 +13,9 @@
 #include "mlid/aircraft/atmosphere.h"
 #include "mlid/aircraft/trim.h"
 #include "mlid/error.h"
+#include "mlid/output_error.h"
+#include "mlid/parameters.h"
+#include "mlid/segment.h"
 
 namespace mlid::aircraft {
 namespace {
@@ -262,6 +266,64 @@ TEST(AircraftModel, ModesFollowFromTheHandAssembledMatrix) {
   EXPECT_LT(std::abs(modes.spiral.eigenvalue.real()), 0.1);
   EXPECT_TRUE(modes.dutch_roll.oscillatory());
   std::cout << modes.Report();
+}
+
+TEST(AircraftModel, LongitudinalReductionIsAnEstimationModel) {
+  // Fly the longitudinal reduction of the Navion from its trim through a 3-2-1-1 elevator
+  // input with seeded noise, then estimate five derivatives by output error from 20 %
+  // off: each must land within 3 sigma and sum (delta/sigma)^2 below chi2_0.99(5) = 15.09.
+  Eigen::VectorXd x_trim, u_trim;
+  LevelTrim(&x_trim, &u_trim);
+  AircraftModelOptions options = NavionOptions();
+  options.reduction = AircraftReduction::kLongitudinal;
+  options.reference_state = x_trim;
+  const AircraftModel model(NavionAero(), options);
+  const int n = 1001;
+  const Eigen::VectorXd time = Eigen::VectorXd::LinSpaced(n, 0.0, 20.0);
+  Eigen::MatrixXd inputs = u_trim.replicate(1, n);
+  for (int k = 0; k < n; ++k) {
+    const double t = time[k];
+    const double step = 0.6;  // s
+    double de = 0.0;
+    if (t >= 1.0 && t < 1.0 + 3 * step) de = 0.02;
+    if (t >= 1.0 + 3 * step && t < 1.0 + 5 * step) de = -0.02;
+    if (t >= 1.0 + 5 * step && t < 1.0 + 6 * step) de = 0.02;
+    if (t >= 1.0 + 6 * step && t < 1.0 + 7 * step) de = -0.02;
+    inputs(0, k) = de;
+  }
+  FlightSimulationOptions sim;
+  sim.noise.std_dev.resize(7);
+  sim.noise.std_dev << 0.1, 0.002, 0.002, 0.002, 0.05, 0.1, 0.01;
+  sim.noise.seed = 4242;
+  const Eigen::VectorXd x0 = model.ReduceState(x_trim);
+  const Record record = SimulateFlight(model, x0, time, inputs, sim);
+  Segment segment = MakeSegment(record, model.signature(), model.signature().inputs,
+                                model.signature().outputs, Eigen::VectorXd(), x0, {});
+  const Eigen::VectorXd truth = model.nominal_parameters();
+  const std::vector<std::string> free = {"CLalpha", "CLde", "Cmalpha", "Cmq", "Cmde"};
+  std::vector<Parameter> parameters;
+  for (int j = 0; j < model.num_parameters(); ++j) {
+    Parameter p;
+    p.name = model.signature().parameters[j];
+    p.value = truth[j];
+    p.free = std::find(free.begin(), free.end(), p.name) != free.end();
+    if (p.free) p.value *= 1.2;
+    parameters.push_back(p);
+  }
+  const EstimationSummary summary = EstimateOutputError(model, ParameterSet(parameters), {segment});
+  ASSERT_TRUE(summary.converged()) << summary.BriefReport();
+  double chi2 = 0.0;
+  for (const ParameterEstimate& e : summary.parameters) {
+    if (!e.free) continue;
+    const int j = IndexOf(model.signature().parameters, e.name);
+    const double z = (e.value - truth[j]) / e.cramer_rao_sigma;
+    EXPECT_LT(std::abs(z), 3.0) << e.name << " = " << e.value << " +- " << e.cramer_rao_sigma
+                                << ", true " << truth[j];
+    chi2 += z * z;
+    std::cout << e.name << ": " << e.value << " +- " << e.cramer_rao_sigma << " (true " << truth[j]
+              << ", " << z << " sigma)\n";
+  }
+  EXPECT_LT(chi2, 15.09);
 }
 
 // A set with α̇ and β̇ terms in force coefficients too, to check that the implicit
