@@ -2,6 +2,7 @@
 #include "mlid/aerodb/xml.h"
 
 #include <libxml/catalog.h>
+#include <libxml/globals.h>
 #include <libxml/parser.h>
 #include <libxml/tree.h>
 #include <libxml/valid.h>
@@ -27,10 +28,14 @@ xmlNodePtr AsNode(void* p) { return static_cast<xmlNodePtr>(p); }
 // the handler per thread, so concurrent parses on other threads are not disturbed.
 class ErrorCollector {
  public:
-  explicit ErrorCollector(std::string file) : file_(std::move(file)) {
+  explicit ErrorCollector(std::string file)
+      : file_(std::move(file)),
+        previous_(xmlStructuredError),
+        previous_context_(xmlStructuredErrorContext) {
     xmlSetStructuredErrorFunc(this, &ErrorCollector::Handle);
   }
-  ~ErrorCollector() { xmlSetStructuredErrorFunc(nullptr, nullptr); }
+  // Puts back whatever handler the application had installed.
+  ~ErrorCollector() { xmlSetStructuredErrorFunc(previous_context_, previous_); }
   ErrorCollector(const ErrorCollector&) = delete;
   ErrorCollector& operator=(const ErrorCollector&) = delete;
 
@@ -51,6 +56,8 @@ class ErrorCollector {
     collector->errors_.push_back(Located(file, error->line, message));
   }
   std::string file_;
+  xmlStructuredErrorFunc previous_;
+  void* previous_context_;
   std::vector<std::string> errors_;
   int first_line_ = 0;
 };
