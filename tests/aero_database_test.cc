@@ -13,6 +13,9 @@
 #include <string>
 #include <vector>
 
+#include "mlid/aerodb/daveml.h"
+#include "mlid/aerodb/jsbsim.h"
+#include "mlid/aerodb/xml.h"
 #include "mlid/error.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/simulation_case.h"
@@ -304,6 +307,19 @@ TEST(AeroDatabase, ExportedSetReadsBackAndEvaluatesLikeTheDatabase) {
     // Clamped outside: the corner value.
     EXPECT_EQ(a->value.Evaluate({0.1, 12000.0}), db.cells[Flat(0, 2)].values[d]);
   }
+}
+
+TEST(AeroDatabase, ExportsValidJsbsimAndDaveMl) {
+  const AeroDatabaseSummary db =
+      BuildAeroDatabase(LoadAeroDatabaseManifest(WriteManifest("export", AllCells)));
+  const std::string schemas = std::string(MLID_SOURCE_DIR) + "/../shared/schemas";
+  const xml::ValidationResult jsbsim =
+      xml::ValidateSchema(JsbsimText(db.set), schemas + "/jsbsim/JSBSim.xsd", true, "db.xml");
+  EXPECT_TRUE(jsbsim.valid) << jsbsim.Message();
+  const xml::ValidationResult daveml =
+      xml::ValidateDtd(DaveMlText(db.set), schemas + "/daveml/DAVEfunc.dtd",
+                       schemas + "/daveml/catalog.xml", true, "db.dml");
+  EXPECT_TRUE(daveml.valid) << daveml.Message();
 }
 
 TEST(AeroDatabase, RateNormalisationConvertsWithEachCellsSpeed) {
