@@ -138,7 +138,11 @@ class CaseReader {
     return out;
   }
 
-  void ReadFilterErrorOptions(const toml::value& options, FilterErrorOptions* fe) const;
+  void ReadFilterErrorOptions(const toml::value& options, const ModelSignature& sig,
+                              FilterErrorOptions* fe) const;
+  void ReadExtendedOptions(const toml::value& options, const ModelSignature& sig,
+                           FilterErrorOptions* fe) const;
+  void ReadSteadyStateOptions(const toml::value& options, FilterErrorOptions* fe) const;
   void ReadProcessNoise(const toml::value* section, CaseDefinition* def) const;
   void ReadOptions(const toml::value& options, int num_outputs,
                    const std::vector<std::string>& output_names, CaseDefinition* def);
@@ -151,9 +155,109 @@ class CaseReader {
   double central_difference_step_ = 1e-6;
 };
 
+// The keys of the time-varying filter (filter = "extended"): its optimiser, R, P_0,
+// sensitivities and divergence test (ExtendedFilterErrorOptions).
+void CaseReader::ReadExtendedOptions(const toml::value& o, const ModelSignature& sig,
+                                     FilterErrorOptions* fe) const {
+  ExtendedFilterErrorOptions& x = fe->extended;
+  GaussNewtonOptions& gn = x.optimizer;
+  if (auto* v = Find(o, "optimizer")) {
+    gn.method = Choice<GaussNewtonOptions::Method>(
+        *v, "options.optimizer",
+        {{"gauss-newton", GaussNewtonOptions::Method::kGaussNewton},
+         {"levenberg-marquardt", GaussNewtonOptions::Method::kLevenbergMarquardt}});
+  }
+  if (auto* v = Find(o, "levenberg_marquardt_fallback"))
+    gn.levenberg_marquardt_fallback = Bool(*v, "options.levenberg_marquardt_fallback");
+  if (auto* v = Find(o, "max_iterations"))
+    gn.max_iterations = Integer(*v, "options.max_iterations");
+  if (auto* v = Find(o, "max_step_halvings"))
+    gn.max_step_halvings = Integer(*v, "options.max_step_halvings");
+  if (auto* v = Find(o, "relative_cost_tolerance"))
+    gn.relative_cost_tolerance = Number(*v, "options.relative_cost_tolerance");
+  if (auto* v = Find(o, "newton_decrement_tolerance"))
+    gn.newton_decrement_tolerance = Number(*v, "options.newton_decrement_tolerance");
+  if (auto* v = Find(o, "step_tolerance")) gn.step_tolerance = Number(*v, "options.step_tolerance");
+  if (auto* v = Find(o, "rank_threshold")) gn.rank_threshold = Number(*v, "options.rank_threshold");
+  if (auto* v = Find(o, "sensitivities")) {
+    x.sensitivities = Choice<ExtendedFilterErrorOptions::Sensitivities>(
+        *v, "options.sensitivities",
+        {{"exact", ExtendedFilterErrorOptions::Sensitivities::kExact},
+         {"central-difference", ExtendedFilterErrorOptions::Sensitivities::kCentralDifference}});
+  }
+  if (auto* v = Find(o, "sensitivity_step"))
+    x.difference_step = Number(*v, "options.sensitivity_step");
+  if (auto* v = Find(o, "curvature_step")) x.curvature_step = Number(*v, "options.curvature_step");
+  if (auto* v = Find(o, "divergence_ratio"))
+    x.divergence_ratio = Number(*v, "options.divergence_ratio", true);
+  if (auto* v = Find(o, "divergence_samples"))
+    x.divergence_samples = Integer(*v, "options.divergence_samples");
+  const int ny = sig.num_outputs(), nx = sig.num_states();
+  if (auto* v = Find(o, "measurement_noise_std")) {
+    if (!v->is_table())
+      Fail(*v, "options.measurement_noise_std must be a table output = standard deviation");
+    x.measurement_noise_sigma.assign(ny, 0.0);
+    std::vector<bool> seen(ny, false);
+    for (const auto& kv : v->as_table()) {
+      const int i = IndexOf(sig.outputs, kv.first);
+      if (i < 0) {
+        Fail(kv.second, "options.measurement_noise_std: '" + kv.first + "' is not a model output");
+      }
+      const double sd = Number(kv.second, "options.measurement_noise_std." + kv.first);
+      if (!(sd > 0.0))
+        Fail(kv.second, "options.measurement_noise_std." + kv.first + " must be > 0");
+      x.measurement_noise_sigma[i] = sd;
+      seen[i] = true;
+    }
+    for (int i = 0; i < ny; ++i) {
+      if (!seen[i]) {
+        Fail(*v, "options.measurement_noise_std has no entry for output '" + sig.outputs[i] +
+                     "' (give every output, or none for the output-error start)");
+      }
+    }
+  }
+  if (auto* v = Find(o, "measurement_noise_free")) {
+    if (v->is_boolean()) {
+      x.measurement_noise_free.assign(ny, v->as_boolean());
+    } else if (v->is_array()) {
+      x.measurement_noise_free.assign(ny, false);
+      for (const toml::value& n : v->as_array()) {
+        const int i = IndexOf(sig.outputs, String(n, "options.measurement_noise_free"));
+        if (i < 0) {
+          Fail(n,
+               "options.measurement_noise_free: '" + n.as_string().str + "' is not a model output");
+        }
+        x.measurement_noise_free[i] = true;
+      }
+    } else {
+      Fail(*v, "options.measurement_noise_free must be true, false or a list of output names");
+    }
+  }
+  if (auto* v = Find(o, "initial_state_std")) {
+    if (!v->is_table()) Fail(*v, "options.initial_state_std must be a table state = sigma");
+    x.initial_covariance = Eigen::MatrixXd::Zero(nx, nx);
+    for (const auto& kv : v->as_table()) {
+      const int i = IndexOf(sig.states, kv.first);
+      if (i < 0) Fail(kv.second, "options.initial_state_std: '" + kv.first + "' is not a state");
+      const double sd = Number(kv.second, "options.initial_state_std." + kv.first);
+      if (sd < 0.0) Fail(kv.second, "options.initial_state_std." + kv.first + " must be >= 0");
+      x.initial_covariance(i, i) = sd * sd;
+    }
+  }
+}
+
 // The keys [options] shares with output error go to both option sets; those of the
 // filter alone only here. Ranges are checked by FilterErrorOptions::IsValid.
-void CaseReader::ReadFilterErrorOptions(const toml::value& o, FilterErrorOptions* fe) const {
+void CaseReader::ReadFilterErrorOptions(const toml::value& o, const ModelSignature& sig,
+                                        FilterErrorOptions* fe) const {
+  if (auto* v = Find(o, "filter")) {
+    fe->filter = Choice<FilterErrorOptions::Filter>(
+        *v, "options.filter",
+        {{"steady-state", FilterErrorOptions::Filter::kSteadyState},
+         {"extended", FilterErrorOptions::Filter::kExtended}});
+  }
+  const bool extended = fe->filter == FilterErrorOptions::Filter::kExtended;
+  if (extended) ReadExtendedOptions(o, sig, fe);
   if (auto* v = Find(o, "integrator")) {
     fe->integrator.method =
         Choice<IntegratorOptions::Method>(*v, "options.integrator",
@@ -168,6 +272,25 @@ void CaseReader::ReadFilterErrorOptions(const toml::value& o, FilterErrorOptions
         {{"linear", IntegratorOptions::InputInterpolation::kLinear},
          {"zero-order-hold", IntegratorOptions::InputInterpolation::kZeroOrderHold}});
   }
+  if (auto* v = Find(o, "correlation_warning"))
+    fe->correlation_warning = Number(*v, "options.correlation_warning");
+  if (auto* v = Find(o, "fit_max_lag")) fe->fit_max_lag = Integer(*v, "options.fit_max_lag");
+  if (!extended) ReadSteadyStateOptions(o, fe);
+  std::string error;
+  if (!fe->IsValid(&error)) {
+    // Point at the key the message names (extended.difference_step is sensitivity_step).
+    std::string key = error.find("difference_step") != std::string::npos ? "sensitivity_step" : "";
+    for (const auto& kv : o.as_table()) {
+      if (error.find(kv.first) != std::string::npos && kv.first.size() > key.size()) {
+        key = kv.first;
+      }
+    }
+    FailAt(o, key, "[options]: " + error);
+  }
+}
+
+// The keys of the steady-state filter (FVSysID's ml_fem2).
+void CaseReader::ReadSteadyStateOptions(const toml::value& o, FilterErrorOptions* fe) const {
   if (auto* v = Find(o, "max_iterations"))
     fe->max_iterations = Integer(*v, "options.max_iterations");
   if (auto* v = Find(o, "max_step_halvings"))
@@ -176,9 +299,6 @@ void CaseReader::ReadFilterErrorOptions(const toml::value& o, FilterErrorOptions
     fe->noise_determinant_tolerance = Number(*v, "options.noise_determinant_tolerance");
   if (auto* v = Find(o, "rank_threshold"))
     fe->rank_threshold = Number(*v, "options.rank_threshold");
-  if (auto* v = Find(o, "correlation_warning"))
-    fe->correlation_warning = Number(*v, "options.correlation_warning");
-  if (auto* v = Find(o, "fit_max_lag")) fe->fit_max_lag = Integer(*v, "options.fit_max_lag");
   if (auto* v = Find(o, "sensitivities")) {
     fe->sensitivities = Choice<FilterErrorOptions::Sensitivities>(
         *v, "options.sensitivities",
@@ -211,16 +331,6 @@ void CaseReader::ReadFilterErrorOptions(const toml::value& o, FilterErrorOptions
         *v, "options.covariance_point",
         {{"solution", FilterErrorOptions::CovariancePoint::kSolution},
          {"last-step", FilterErrorOptions::CovariancePoint::kLastStep}});
-  }
-  std::string error;
-  if (!fe->IsValid(&error)) {
-    std::string key;
-    for (const auto& kv : o.as_table()) {
-      if (error.find(kv.first) != std::string::npos && kv.first.size() > key.size()) {
-        key = kv.first;
-      }
-    }
-    FailAt(o, key, "[options]: " + error);
   }
 }
 
@@ -323,35 +433,74 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
              "gain_derivative_step",
              "compensation_start_iteration",
              "constrain_gain",
-             "covariance_point"},
+             "covariance_point",
+             "filter",
+             "curvature_step",
+             "measurement_noise_std",
+             "measurement_noise_free",
+             "initial_state_std",
+             "divergence_ratio",
+             "divergence_samples"},
             "[options]");
-  // Keys of the other method are refused, not ignored.
+  // Keys of another method (or filter) are refused, not ignored. Contexts: output
+  // error, filter error with the steady-state filter, filter error with the EKF.
   const bool filter_error = def->method == EstimationMethod::kFilterError;
-  const std::vector<const char*> output_error_only = {"noise",
-                                                      "noise_std",
-                                                      "noise_covariance",
-                                                      "optimizer",
-                                                      "levenberg_marquardt_fallback",
-                                                      "relative_cost_tolerance",
-                                                      "newton_decrement_tolerance",
-                                                      "step_tolerance",
-                                                      "coloured_residual_correction",
-                                                      "start_search",
-                                                      "start_search_evaluations",
-                                                      "start_search_box"};
-  const std::vector<const char*> filter_error_only = {
-      "linearization",        "linearization_step",           "gain_derivative",
-      "gain_derivative_step", "compensation_start_iteration", "constrain_gain",
-      "covariance_point"};
-  for (const char* key : filter_error ? output_error_only : filter_error_only) {
-    if (Find(o, key)) {
+  bool extended = false;
+  if (filter_error && Find(o, "filter")) {
+    extended = Choice<bool>(o.at("filter"), "options.filter",
+                            {{"steady-state", false}, {"extended", true}});
+  }
+  enum { kOe = 1, kSteady = 2, kEkf = 4 };
+  const int context = !filter_error ? kOe : extended ? kEkf : kSteady;
+  const std::vector<std::pair<const char*, int>> restricted = {
+      {"noise", kOe},
+      {"noise_std", kOe},
+      {"noise_covariance", kOe},
+      {"coloured_residual_correction", kOe},
+      {"start_search", kOe},
+      {"start_search_evaluations", kOe},
+      {"start_search_box", kOe},
+      {"optimizer", kOe | kEkf},
+      {"levenberg_marquardt_fallback", kOe | kEkf},
+      {"relative_cost_tolerance", kOe | kEkf},
+      {"newton_decrement_tolerance", kOe | kEkf},
+      {"step_tolerance", kOe | kEkf},
+      {"noise_determinant_tolerance", kOe | kSteady},
+      {"linearization", kSteady},
+      {"linearization_step", kSteady},
+      {"gain_derivative", kSteady},
+      {"gain_derivative_step", kSteady},
+      {"compensation_start_iteration", kSteady},
+      {"constrain_gain", kSteady},
+      {"covariance_point", kSteady},
+      {"filter", kSteady | kEkf},
+      {"curvature_step", kEkf},
+      {"measurement_noise_std", kEkf},
+      {"measurement_noise_free", kEkf},
+      {"initial_state_std", kEkf},
+      {"divergence_ratio", kEkf},
+      {"divergence_samples", kEkf},
+  };
+  auto describe = [](int c) {
+    std::string out;
+    const std::pair<int, const char*> names[] = {
+        {kOe, "method = \"output-error\""},
+        {kSteady, "method = \"filter-error\" with filter = \"steady-state\""},
+        {kEkf, "method = \"filter-error\" with filter = \"extended\""}};
+    for (const auto& n : names) {
+      if (c & n.first) out += (out.empty() ? "" : " or ") + std::string(n.second);
+    }
+    return out;
+  };
+  for (const auto& [key, where] : restricted) {
+    if ((where & context) == 0 && Find(o, key)) {
       FailAt(o, key,
-             std::string("options.") + key + " applies to method = \"" +
-                 (filter_error ? "output-error" : "filter-error") + "\", not to this \"" +
-                 ToString(def->method) + "\" case");
+             std::string("options.") + key + " applies to " + describe(where) +
+                 ", not to this case (" + describe(context) + ")");
     }
   }
-  if (filter_error) ReadFilterErrorOptions(o, &def->filter_error_options);
+  if (filter_error)
+    ReadFilterErrorOptions(o, def->model.model->signature(), &def->filter_error_options);
   OutputErrorOptions& opt = def->options;
   if (auto* v = Find(o, "noise")) {
     opt.noise =
@@ -453,13 +602,14 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
                                           {"on-failure", StartSearchOptions::Mode::kOnFailure},
                                           {"always", StartSearchOptions::Mode::kAlways}});
   }
-  if (auto* v = Find(o, "sensitivities")) {
+  // With filter error the sensitivity keys mean the filter's (ReadFilterErrorOptions).
+  if (auto* v = filter_error ? nullptr : Find(o, "sensitivities")) {
     opt.sensitivities = Choice<OutputErrorOptions::Sensitivities>(
         *v, "options.sensitivities",
         {{"exact", OutputErrorOptions::Sensitivities::kExact},
          {"forward-difference", OutputErrorOptions::Sensitivities::kForwardDifference}});
   }
-  if (auto* v = Find(o, "sensitivity_step"))
+  if (auto* v = filter_error ? nullptr : Find(o, "sensitivity_step"))
     opt.sensitivity_step = Number(*v, "options.sensitivity_step");
   if (auto* v = Find(o, "start_search_evaluations"))
     opt.start_search.max_evaluations = Integer(*v, "options.start_search_evaluations");
@@ -884,13 +1034,16 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   ReadParameters(Find(root, "parameters") ? root.at("parameters") : toml::value(),
                  Find(root, "priors"), &def);
   const bool filter_error = def.method == EstimationMethod::kFilterError;
-  if (filter_error) {
-    ReadProcessNoise(Find(root, "process_noise"), &def);
-    // The filter-error likelihood has no prior term.
+  // The steady-state filter's likelihood has no prior term and holds x0; the
+  // time-varying one (filter = "extended") takes both.
+  const bool steady_state =
+      filter_error && def.filter_error_options.filter == FilterErrorOptions::Filter::kSteadyState;
+  if (filter_error) ReadProcessNoise(Find(root, "process_noise"), &def);
+  if (steady_state) {
     if (auto* v = Find(root, "priors")) {
       Fail(*v,
-           "[[priors]] apply to method = \"output-error\"; the filter-error estimator "
-           "takes no priors");
+           "[[priors]] apply to method = \"output-error\" and to filter = \"extended\"; the "
+           "steady-state filter-error estimator takes no priors");
     }
     if (!def.parameters.priors().empty()) {
       const std::string name = def.parameters.priors().front().names.front();
@@ -904,7 +1057,8 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
              "the model file " + def.model_path + " puts a prior on '" + name +
                  "': the filter-error estimator takes no priors");
     }
-  } else if (auto* v = Find(root, "process_noise")) {
+  }
+  if (auto* v = filter_error ? nullptr : Find(root, "process_noise")) {
     Fail(*v,
          "[process_noise] applies to method = \"filter-error\"; this case is "
          "\"output-error\" ([case] method)");
@@ -917,7 +1071,7 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   for (size_t i = 0; i < records.size(); ++i) {
     const size_t first = def.segments.size();
     ReadRecord(records[i], static_cast<int>(i), &def);
-    if (!filter_error) continue;
+    if (!steady_state) continue;
     // The filter-error estimator holds initial states fixed.
     for (size_t s = first; s < def.segments.size(); ++s) {
       for (size_t k = 0; k < def.segments[s].initial_state_free.size(); ++k) {
@@ -925,7 +1079,8 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
           FailAt(records[i], "estimate_initial_state",
                  "[[records]] #" + std::to_string(i + 1) + ": initial state '" + sig.states[k] +
                      "' is free (estimate_initial_state here or free = true in the model "
-                     "file); the filter-error estimator holds initial states fixed");
+                     "file); the steady-state filter-error estimator holds initial states "
+                     "fixed (filter = \"extended\" estimates them)");
         }
       }
     }

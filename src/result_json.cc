@@ -91,6 +91,37 @@ const char* ToText(FilterErrorOptions::CovariancePoint c) {
 
 json Options(const FilterErrorOptions& o) {
   json j;
+  if (o.filter == FilterErrorOptions::Filter::kExtended) {
+    // The time-varying filter: its own optimiser, R, P_0 and sensitivities.
+    const ExtendedFilterErrorOptions& x = o.extended;
+    const GaussNewtonOptions& gn = x.optimizer;
+    j["filter"] = "extended";
+    j["integrator"] = ToString(o.integrator.method);
+    j["substeps"] = o.integrator.substeps;
+    j["input_interpolation"] = ToString(o.integrator.input_interpolation);
+    j["sensitivities"] = x.sensitivities == ExtendedFilterErrorOptions::Sensitivities::kExact
+                             ? "exact"
+                             : "central-difference";
+    j["sensitivity_step"] = x.difference_step;
+    j["curvature_step"] = x.curvature_step;
+    j["divergence_ratio"] = Number(x.divergence_ratio);
+    j["divergence_samples"] = x.divergence_samples;
+    j["measurement_noise_std"] = x.measurement_noise_sigma;
+    j["measurement_noise_free"] = x.measurement_noise_free;
+    j["initial_covariance"] = Matrix(x.initial_covariance);
+    j["optimizer"] = gn.method == GaussNewtonOptions::Method::kGaussNewton ? "gauss-newton"
+                                                                           : "levenberg-marquardt";
+    j["levenberg_marquardt_fallback"] = gn.levenberg_marquardt_fallback;
+    j["max_iterations"] = gn.max_iterations;
+    j["max_step_halvings"] = gn.max_step_halvings;
+    j["relative_cost_tolerance"] = gn.relative_cost_tolerance;
+    j["newton_decrement_tolerance"] = gn.newton_decrement_tolerance;
+    j["step_tolerance"] = gn.step_tolerance;
+    j["rank_threshold"] = gn.rank_threshold;
+    j["correlation_warning"] = o.correlation_warning;
+    j["fit_max_lag"] = o.fit_max_lag;
+    return j;
+  }
   j["filter"] = "steady-state";
   j["integrator"] = ToString(o.integrator.method);
   j["substeps"] = o.integrator.substeps;
@@ -259,28 +290,38 @@ std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& 
 
 std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& options,
                           const std::vector<std::string>& states, const Provenance& provenance) {
-  const size_t nx = states.size();
-  if (s.parameters.size() < nx) {
+  // The summary's parameters: θ, the nx f_ii and, for the time-varying filter, the
+  // ny ln σ_i of R.
+  const bool extended = options.filter == FilterErrorOptions::Filter::kExtended;
+  const size_t nx = states.size(), nr = extended ? s.output_names.size() : 0;
+  if (s.parameters.size() < nx + nr) {
     throw InputError("result JSON: the summary has " + std::to_string(s.parameters.size()) +
                      " parameters, fewer than the " + std::to_string(nx) +
-                     " process-noise elements");
+                     " process-noise elements" +
+                     (extended ? " and " + std::to_string(nr) + " noise levels" : ""));
   }
   json j = SummaryBody(s, provenance);
-  const size_t np = s.parameters.size() - nx;
-  json parameters = json::array(), process_noise = json::array();
+  const size_t np = s.parameters.size() - nx - nr;
+  json parameters = json::array(), process_noise = json::array(), noise = json::array();
+  auto labelled = [](const char* key, const std::string& value, const json& e) {
+    json out;
+    out[key] = value;
+    for (auto it = e.begin(); it != e.end(); ++it) out[it.key()] = it.value();
+    return out;
+  };
   for (size_t i = 0; i < s.parameters.size(); ++i) {
-    json e = Estimate(s.parameters[i]);
+    const json e = Estimate(s.parameters[i]);
     if (i < np) {
       parameters.push_back(e);
+    } else if (i < np + nx) {
+      process_noise.push_back(labelled("state", states[i - np], e));
     } else {
-      json f;
-      f["state"] = states[i - np];
-      for (auto it = e.begin(); it != e.end(); ++it) f[it.key()] = it.value();
-      process_noise.push_back(f);
+      noise.push_back(labelled("output", s.output_names[i - np - nx], e));
     }
   }
   j["parameters"] = parameters;
   j["process_noise"] = process_noise;
+  if (extended) j["measurement_noise"] = noise;
   j["options"] = Options(options);
   return j.dump(2) + "\n";
 }
@@ -311,11 +352,44 @@ ResultFile ReadResultFile(const std::string& path) {
   const json j = ReadJson(path);
   ResultFile r;
   if (j.contains("method") && j["method"].is_string()) r.method = j["method"].get<std::string>();
+  if (j.contains("options") && j["options"].is_object() && j["options"].contains("filter") &&
+      j["options"]["filter"].is_string()) {
+    r.filter = j["options"]["filter"].get<std::string>();
+  }
   r.parameters = NamedValues(j["parameters"], path, "parameters", "name");
   if (j.contains("process_noise")) {
     if (!j["process_noise"].is_array())
       throw InputError(path + ": \"process_noise\" must be a list");
     r.process_noise = NamedValues(j["process_noise"], path, "process_noise", "state");
+  }
+  if (j.contains("initial_states") && j["initial_states"].is_array()) {
+    for (const json& e : j["initial_states"]) {
+      if (!e.is_object() || !e.contains("segment") || !e["segment"].is_string() ||
+          !e.contains("name") || !e["name"].is_string() || !e.contains("value") ||
+          !e["value"].is_number()) {
+        throw InputError(path +
+                         ": an \"initial_states\" entry lacks a string segment and name or a "
+                         "numeric value");
+      }
+      r.initial_states.push_back({e["segment"].get<std::string>(), e["name"].get<std::string>(),
+                                  e["value"].get<double>()});
+    }
+  }
+  if (r.filter == "extended" && j["options"].contains("initial_covariance")) {
+    const json& rows = j["options"]["initial_covariance"];
+    const int n = rows.is_array() ? static_cast<int>(rows.size()) : -1;
+    if (n < 0) throw InputError(path + ": options.initial_covariance must be a list of rows");
+    r.initial_covariance.resize(n, n);
+    for (int a = 0; a < n; ++a) {
+      for (int b = 0; b < n; ++b) {
+        if (!rows[a].is_array() || static_cast<int>(rows[a].size()) != n ||
+            !rows[a][b].is_number()) {
+          throw InputError(path + ": options.initial_covariance must be " + std::to_string(n) +
+                           " rows of " + std::to_string(n) + " numbers");
+        }
+        r.initial_covariance(a, b) = rows[a][b].get<double>();
+      }
+    }
   }
   if (j.contains("outputs") && j.contains("noise_covariance")) {
     const json& names = j["outputs"];

@@ -917,5 +917,84 @@ TEST(CaseFileFilterErrorErrors, FreeInitialStatesAndPriorsAreRefused) {
       kFilterHead + "\n[[priors]]\nnames = [\"Ma\"]\nmean = [0.0]\nsigma = [1.0]\n" + kFixedRecord,
       "[[priors]]", {"[[priors]]", "no priors"});
 }
+TEST(CaseFileFilterError, ExtendedFilterOptionsMapToTheirFields) {
+  const std::string text = kFilterHead + R"(
+[options]
+filter = "extended"
+optimizer = "levenberg-marquardt"
+levenberg_marquardt_fallback = false
+max_iterations = 40
+max_step_halvings = 6
+newton_decrement_tolerance = 1e-7
+relative_cost_tolerance = 1e-9
+step_tolerance = 1e-8
+rank_threshold = 1e-9
+sensitivities = "central-difference"
+sensitivity_step = 2e-6
+curvature_step = 3e-6
+divergence_ratio = 1e5
+divergence_samples = 8
+measurement_noise_std = { alpha = 0.002, q = 0.003 }
+measurement_noise_free = ["q"]
+initial_state_std = { alpha = 0.01 }
+
+[parameters]
+Ma = { value = -4.0, prior = { mean = -4.0, sigma = 1.0 } }
+
+[process_noise]
+alpha = 0.01
+)" + kRecord;  // q(0) stays free: the EKF estimates initial states
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  const FilterErrorOptions& o = c.filter_error_options;
+  EXPECT_EQ(o.filter, FilterErrorOptions::Filter::kExtended);
+  const ExtendedFilterErrorOptions& x = o.extended;
+  EXPECT_EQ(x.optimizer.method, GaussNewtonOptions::Method::kLevenbergMarquardt);
+  EXPECT_FALSE(x.optimizer.levenberg_marquardt_fallback);
+  EXPECT_EQ(x.optimizer.max_iterations, 40);
+  EXPECT_EQ(x.optimizer.max_step_halvings, 6);
+  EXPECT_EQ(x.optimizer.newton_decrement_tolerance, 1e-7);
+  EXPECT_EQ(x.optimizer.relative_cost_tolerance, 1e-9);
+  EXPECT_EQ(x.optimizer.step_tolerance, 1e-8);
+  EXPECT_EQ(x.optimizer.rank_threshold, 1e-9);
+  EXPECT_EQ(x.sensitivities, ExtendedFilterErrorOptions::Sensitivities::kCentralDifference);
+  EXPECT_EQ(x.difference_step, 2e-6);
+  EXPECT_EQ(x.curvature_step, 3e-6);
+  EXPECT_EQ(x.divergence_ratio, 1e5);
+  EXPECT_EQ(x.divergence_samples, 8);
+  EXPECT_EQ(x.measurement_noise_sigma, (std::vector<double>{0.002, 0.003}));
+  EXPECT_EQ(x.measurement_noise_free, (std::vector<bool>{false, true}));
+  ASSERT_EQ(x.initial_covariance.rows(), 2);
+  EXPECT_DOUBLE_EQ(x.initial_covariance(0, 0), 1e-4);
+  EXPECT_EQ(x.initial_covariance(1, 1), 0.0);
+  // Priors and free initial states are accepted with the EKF.
+  EXPECT_EQ(c.parameters.priors().size(), 1u);
+  EXPECT_EQ(c.segments[0].initial_state_free, (std::vector<bool>{false, true}));
+}
+
+TEST(CaseFileFilterErrorErrors, KeysOfTheOtherFilterAreRefused) {
+  ExpectCaseError(
+      kFilterHead + "\n[options]\nfilter = \"extended\"\nconstrain_gain = true\n" + kRecord,
+      "constrain_gain", {"options.constrain_gain", "steady-state", "\"extended\""});
+  ExpectCaseError(kFilterHead + "\n[options]\ncurvature_step = 1e-6\n" + kFixedRecord,
+                  "curvature_step", {"options.curvature_step", "\"extended\""});
+  ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"ekf\"\n" + kFixedRecord,
+                  "filter =", {"options.filter", "\"steady-state\", \"extended\""});
+  ExpectCaseError(kHead + "\n[options]\nfilter = \"extended\"\n" + kRecord,
+                  "filter =", {"options.filter", "filter-error"});
+  ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"extended\"\n" +
+                      "measurement_noise_std = { alpha = 0.002 }\n" + kRecord,
+                  "measurement_noise_std", {"no entry for output 'q'"});
+  ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"extended\"\n" +
+                      "measurement_noise_std = { alpha = 0.002, q = -1.0 }\n" + kRecord,
+                  "measurement_noise_std", {"measurement_noise_std.q", "> 0"});
+  ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"extended\"\n" +
+                      "initial_state_std = { theta = 0.1 }\n" + kRecord,
+                  "initial_state_std", {"'theta'", "not a state"});
+  ExpectCaseError(
+      kFilterHead + "\n[options]\nfilter = \"extended\"\ncurvature_step = 0.5\n" + kRecord,
+      "curvature_step", {"curvature_step", "(0, 0.01]"});
+}
+
 }  // namespace
 }  // namespace mlid

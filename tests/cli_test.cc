@@ -642,28 +642,49 @@ q = 0.01
 file = "turbulent.csv"
 )";
 
-// Estimate by filter error, then smooth: the reconstructed angle of attack, which no
-// channel measures, must follow the truth within its own σ.
-TEST(CliSmooth, ReconstructsAnUnmeasuredState) {
+// Estimates by filter error (`filter_kind` in [options]), then smooths: the
+// reconstructed angle of attack, which no channel measures, must follow the truth
+// within its own σ. Returns the result JSON.
+// With `true_parameters` the result's θ are replaced by the truth before smoothing (F and
+// R stay as estimated): the smoother's σ is conditional on θ, so this separates its check
+// from the parameters' own error.
+json EstimateAndSmooth(const std::string& filter_kind, bool true_parameters = false) {
   const std::string dir = TestDirectory();
   WriteText(dir + "/model.toml", kUnmeasuredModel);
-  WriteText(dir + "/case.toml", kFilterCase);
+  std::string text = kFilterCase;
+  text.replace(text.find("[options]\n"), 10, "[options]\nfilter = \"" + filter_kind + "\"\n");
+  if (filter_kind == "extended") {
+    // The EKF's optimiser stops on the Newton decrement, not on det R.
+    const std::string from = "noise_determinant_tolerance = 1e-7\n";
+    text.erase(text.find(from), from.size());
+  }
+  WriteText(dir + "/case.toml", text);
   WriteTurbulentRecord(dir + "/turbulent.csv");
   const CliRun e = Mlid({"estimate", "case.toml", "--out", "result.json"}, dir);
   ExpectNoCrash(e);
-  ASSERT_EQ(e.exit_code, 0) << e.Describe();
+  EXPECT_EQ(e.exit_code, 0) << e.Describe();
+  if (e.exit_code != 0) return json();
   const json j = json::parse(ReadText(dir + "/result.json"));
-  ASSERT_EQ(j.at("process_noise").size(), 2u);
-  for (int i = 0; i < 2; ++i) {
+  EXPECT_EQ(j.at("options").at("filter"), filter_kind);
+  EXPECT_EQ(j.at("process_noise").size(), 2u);
+  for (int i = 0; i < 2 && i < static_cast<int>(j.at("process_noise").size()); ++i) {
     const json& f = j.at("process_noise")[i];
     std::printf("%s: %.5g (truth %.5g) sigma %.3g\n", f.at("name").get<std::string>().c_str(),
                 f.at("value").get<double>(), kF[i], f.at("std_dev").get<double>());
   }
 
+  if (true_parameters) {
+    json edited = j;
+    const std::map<std::string, double> truth = {
+        {"Za", kZa}, {"Ma", kMa}, {"Mq", kMq}, {"Mde", kMde}};
+    for (json& p : edited.at("parameters")) p["value"] = truth.at(p.at("name").get<std::string>());
+    WriteText(dir + "/result.json", edited.dump(2));
+  }
   const CliRun s =
       Mlid({"smooth", "case.toml", "--parameters", "result.json", "--out", "states.csv"}, dir);
   ExpectNoCrash(s);
-  ASSERT_EQ(s.exit_code, 0) << s.Describe();
+  EXPECT_EQ(s.exit_code, 0) << s.Describe();
+  if (s.exit_code != 0) return j;
   ExpectContains(s.out, "wrote states.csv: 601 samples", s);
   // The record format mlid estimate reads, with units in the header.
   const std::string header = ReadText(dir + "/states.csv");
@@ -671,7 +692,8 @@ TEST(CliSmooth, ReconstructsAnUnmeasuredState) {
   ExpectContains(header, "state:q [rad/s],state_sigma:q [rad/s]", s);
   const Record smoothed = ReadCsvRecord(dir + "/states.csv");
   const Record truth = ReadCsvRecord(dir + "/turbulent.csv");
-  ASSERT_EQ(smoothed.num_samples(), 601);
+  EXPECT_EQ(smoothed.num_samples(), 601);
+  if (smoothed.num_samples() != 601) return j;
   const Eigen::VectorXd& alpha = smoothed.values("state:alpha");
   const Eigen::VectorXd& sigma = smoothed.values("state_sigma:alpha");
   const Eigen::VectorXd& alpha_true = truth.values("alpha_true");
@@ -680,7 +702,7 @@ TEST(CliSmooth, ReconstructsAnUnmeasuredState) {
   double sum_sq = 0.0, worst = 0.0, error_sq = 0.0, truth_sq = 0.0;
   int counted = 0;
   for (int k = 1; k < 601; ++k) {
-    ASSERT_GT(sigma[k], 0.0) << "k = " << k;
+    EXPECT_GT(sigma[k], 0.0) << "k = " << k;
     const double z = (alpha[k] - alpha_true[k]) / sigma[k];
     sum_sq += z * z;
     worst = std::max(worst, std::abs(z));
@@ -690,12 +712,39 @@ TEST(CliSmooth, ReconstructsAnUnmeasuredState) {
   }
   const double rms_z = std::sqrt(sum_sq / counted);
   const double relative_error = std::sqrt(error_sq / truth_sq);
-  std::printf("alpha: rms of error/sigma %.3f, worst %.2f sigma, rms error / rms alpha %.4f\n",
-              rms_z, worst, relative_error);
+  std::printf("alpha (%s): rms of error/sigma %.3f, worst %.2f sigma, rms error / rms alpha %.4f\n",
+              filter_kind.c_str(), rms_z, worst, relative_error);
   EXPECT_GT(rms_z, 0.5);
   EXPECT_LT(rms_z, 1.6);
   EXPECT_LT(worst, 4.5);
   EXPECT_LT(relative_error, 0.1);
+  return j;
+}
+
+// Measured: rms of error/σ 1.02, worst 3.3 σ, rms error 8.4 % of rms α.
+TEST(CliSmooth, ReconstructsAnUnmeasuredState) { EstimateAndSmooth("steady-state"); }
+
+// The same with the time-varying EKF, whose result holds the measurement noise itself
+// (ln σ_i estimated with the rest): σ_q and σ_q̇ within 4 of their σ of the truth. Its
+// θ land further from the truth on this record (Za −0.63 ± 0.22, Ma −3.62 ± 0.34), and the
+// α smoothed with them is 16 % off (rms error/σ 2.0, worst 8 σ) because the smoother's σ
+// is conditional on θ; so the smoother is checked with the true θ and the estimated F, R.
+// Measured: rms of error/σ 0.98, worst 2.95 σ.
+TEST(CliSmooth, ReconstructsAnUnmeasuredStateWithTheExtendedFilter) {
+  const json j = EstimateAndSmooth("extended", true);
+  ASSERT_TRUE(j.contains("measurement_noise")) << j.dump(1);
+  const json& noise = j.at("measurement_noise");
+  ASSERT_EQ(noise.size(), 2u);
+  const double truth[2] = {kNoiseQ, kNoiseQdot};
+  const char* outputs[2] = {"q", "qdot"};
+  for (int i = 0; i < 2; ++i) {
+    EXPECT_EQ(noise[i].at("output"), outputs[i]);
+    const double ln_sigma = noise[i].at("value"), sd = noise[i].at("std_dev");
+    std::printf("sigma of %s: %.4g (truth %.4g)\n", outputs[i], std::exp(ln_sigma), truth[i]);
+    EXPECT_LT(std::abs(ln_sigma - std::log(truth[i])), 4.0 * sd) << outputs[i];
+    EXPECT_NEAR(j.at("noise_covariance")[i][i].get<double>(), std::exp(2.0 * ln_sigma),
+                1e-12 * std::exp(2.0 * ln_sigma));
+  }
 }
 
 TEST(CliSmooth, RefusesAnOutputErrorResult) {

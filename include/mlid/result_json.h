@@ -51,7 +51,10 @@ std::string SummaryToJson(const EstimationSummary& summary, const OutputErrorOpt
 /// with the nx process-noise elements f_ii of `states` (in the model's state order):
 /// "parameters" then lists the model parameters only, "process_noise" the f_ii as
 /// {state, name, value, std_dev, ...} [state unit / √s], "noise_covariance" is the
-/// innovation covariance R, and "options" the filter-error options.
+/// innovation covariance R, and "options" the filter-error options. With
+/// FilterErrorOptions::Filter::kExtended the summary's parameters end with ny entries
+/// ln σ_i of R = diag(σ²) after the f_ii, written as "measurement_noise"
+/// {output, name, value (ln σ_i), std_dev, ...}, and "noise_covariance" is R itself.
 std::string SummaryToJson(const EstimationSummary& summary, const FilterErrorOptions& options,
                           const std::vector<std::string>& states, const Provenance& provenance);
 
@@ -69,18 +72,30 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
 
 /// What `mlid smooth` needs of a result file.
 struct ResultFile {
-  /// The file's "method": "output error" or "filter error".
+  /// The file's "method": "output error" or "filter error", and for filter error its
+  /// options' "filter": "steady-state" or "extended" (empty otherwise).
   std::string method;
+  std::string filter;
   /// Model parameters (name, value), in file order.
   std::vector<std::pair<std::string, double>> parameters;
   /// Process-noise elements (state name, f_ii) [state unit / √s]; empty for an
   /// output-error result.
   std::vector<std::pair<std::string, double>> process_noise;
   /// Output names and the noise covariance R in their order (ny × ny, SI): the
-  /// measurement-noise covariance of an output-error result, the innovation covariance
-  /// of a filter-error one. Empty when the file has none.
+  /// measurement-noise covariance of an output-error or extended filter-error result,
+  /// the innovation covariance of a steady-state filter-error one. Empty when the file
+  /// has none.
   std::vector<std::string> outputs;
   Eigen::MatrixXd noise_covariance;
+  /// Initial states as (segment name, state name, value), fixed ones too.
+  struct InitialState {
+    std::string segment, state;
+    double value = 0.0;
+  };
+  std::vector<InitialState> initial_states;
+  /// An extended filter-error result's P_0 (options.initial_covariance, nx × nx);
+  /// empty when not given (P_0 = 0).
+  Eigen::MatrixXd initial_covariance;
 };
 
 /// Reads a result file (schema "mlid-result/1"). Throws InputError naming the file for

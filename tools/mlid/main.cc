@@ -74,6 +74,7 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
     };
     c.options.optimizer.callback = print;
     c.filter_error_options.callback = print;
+    c.filter_error_options.extended.optimizer.callback = print;
   }
   const bool filter_error = c.method == mlid::EstimationMethod::kFilterError;
   const mlid::EstimationSummary s =
@@ -236,10 +237,23 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
                            "of the model " +
                            c.model_path);
   }
+  // An extended-filter result holds the measurement-noise R itself; a steady-state one
+  // the innovation covariance.
   const std::vector<Eigen::MatrixXd> measurement_noise =
-      MeasurementNoise(c, f, r.noise_covariance, result);
+      r.filter == "extended" ? std::vector<Eigen::MatrixXd>(c.segments.size(), r.noise_covariance)
+                             : MeasurementNoise(c, f, r.noise_covariance, result);
   const Eigen::MatrixXd process_noise_input = f.values().asDiagonal();
 
+  // The result's initial states (estimated ones, with filter = "extended") by segment
+  // and state name; P_0 as the estimator had it.
+  for (const mlid::ResultFile::InitialState& x0 : r.initial_states) {
+    const int i = mlid::IndexOf(sig.states, x0.state);
+    for (mlid::Segment& seg : c.segments) {
+      if (seg.name == x0.segment && i >= 0) seg.initial_state[i] = x0.value;
+    }
+  }
+  const Eigen::MatrixXd initial_covariance =
+      r.initial_covariance.rows() == nx ? r.initial_covariance : Eigen::MatrixXd::Zero(nx, nx);
   mlid::ExtendedKalmanOptions options;
   options.integrator = c.filter_error_options.integrator;
   options.smooth = true;
@@ -256,10 +270,9 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
     const mlid::Record& source = *records[s];
     const std::string target =
         c.segments.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
-    // x0 is known (as in the estimator): P_0 = 0.
     const mlid::ExtendedKalmanResult k = mlid::RunExtendedKalmanFilter(
         *c.estimation_model, seg, theta, process_noise_input, measurement_noise[s],
-        seg.initial_state, Eigen::MatrixXd::Zero(nx, nx), options);
+        seg.initial_state, initial_covariance, options);
     std::cout << "segment '" << seg.name << "': " << k.BriefReport() << "\n";
     if (!k.ok() || !k.smoothed) {
       std::cerr << "mlid: smoothing segment '" << seg.name
