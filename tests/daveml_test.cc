@@ -313,6 +313,21 @@ TEST(DaveMlWriter, RoundTripReproducesTheSet) {
     EXPECT_EQ(check.shots, 3);
     EXPECT_EQ(check.signals, 18);
     EXPECT_TRUE(check.passed()) << check.Report();
+    // Every table comes back with its σ, number for number.
+    int tables = 0;
+    for (const aircraft::CoefficientBuildup& b : set.coefficients) {
+      for (const aircraft::AeroTerm& t : b.terms) {
+        if (t.value.is_constant()) continue;
+        ++tables;
+        const std::optional<GriddedTable> value = model->Table(t.derivative);
+        const std::optional<GriddedTable> sigma = model->SigmaTable(t.derivative);
+        ASSERT_TRUE(value && sigma) << t.derivative;
+        EXPECT_EQ(value->breakpoints(), t.value.breakpoints()) << t.derivative;
+        EXPECT_EQ(value->values(), t.value.values()) << t.derivative;
+        EXPECT_EQ(sigma->values(), t.sigma.values()) << t.derivative;
+      }
+    }
+    EXPECT_EQ(tables, 10);
     DaveAeroOptions aero_options;
     aero_options.input_names = set.input_names;
     const DaveAeroModel read(model, aero_options);

@@ -918,6 +918,24 @@ int DaveModel::Find(const std::string& var_id) const {
 }
 int DaveModel::check_shot_count() const { return static_cast<int>(impl_->shots.size()); }
 
+std::optional<GriddedTable> DaveModel::Table(const std::string& var_id) const {
+  const int i = Find(var_id);
+  if (i < 0 || impl_->function_of[i] < 0) return std::nullopt;
+  const FunctionDef& f = impl_->functions[impl_->function_of[i]];
+  if (!f.gridded) return std::nullopt;
+  std::vector<std::string> names;
+  for (int v : f.inputs) names.push_back(impl_->variables[v].var_id);
+  return GriddedTable(names, f.gridded->breakpoints, f.gridded->values, var_id);
+}
+
+std::optional<GriddedTable> DaveModel::SigmaTable(const std::string& var_id) const {
+  std::optional<GriddedTable> table = Table(var_id);
+  if (!table) return std::nullopt;
+  const GriddedData& g = *impl_->functions[impl_->function_of[Find(var_id)]].gridded;
+  if (g.sigma.empty()) return std::nullopt;
+  return GriddedTable(table->variables(), g.breakpoints, g.sigma, var_id + " sigma");
+}
+
 std::vector<double> DaveModel::InitialValues() const {
   std::vector<double> values(impl_->variables.size(), kNaN);
   for (size_t i = 0; i < values.size(); ++i) {

@@ -93,6 +93,14 @@ class DaveModel {
   /// Number of static shots in the file.
   int check_shot_count() const;
 
+  /// The gridded table that computes `var_id` (variables named by the independent
+  /// varIDs, last fastest), or nullopt when a calculation or an ungridded table defines
+  /// it, or nothing does.
+  std::optional<GriddedTable> Table(const std::string& var_id) const;
+  /// Its 1σ per grid point (an additive normalPDF uncertainty, bound / numSigmas), or
+  /// nullopt when the table carries none.
+  std::optional<GriddedTable> SigmaTable(const std::string& var_id) const;
+
  private:
   DaveModel();
   struct Impl;
