@@ -420,10 +420,27 @@ TEST(EstimateLink, UsesTheConventionsTheResultCarries) {
   const DerivativeSet set = LoadEstimateResult(path.string(), nullptr);
   EXPECT_EQ(set.name, "carried");
   EXPECT_EQ(set.FindTerm("Cmq")->value.at(0), Estimate("Cmq").value);
+  // A malformed carried object is an input error naming the file.
+  nlohmann::json broken = j;
+  broken["derivative_set"]["terms"][0]["parameter"] = 3;
+  const fs::path broken_path = path.parent_path() / "broken.json";
+  std::ofstream(broken_path) << broken.dump();
+  try {
+    LoadEstimateResult(broken_path.string(), nullptr);
+    ADD_FAILURE() << "no error";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("malformed \"derivative_set\""), std::string::npos)
+        << e.what();
+  }
   // A mapping whose conventions differ from the carried ones is refused.
   DerivativeSetMapping other = ParseDerivativeSetMappingText(kHfb320Mapping, "map.toml");
   other.conventions->chord_m = 2.5;
-  EXPECT_THROW(LoadEstimateResult(path.string(), &other), InputError);
+  try {
+    LoadEstimateResult(path.string(), &other);
+    ADD_FAILURE() << "no error";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("differ from those"), std::string::npos) << e.what();
+  }
 }
 
 TEST(EstimateLink, RefusesANonConvergedResult) {

@@ -950,7 +950,13 @@ DerivativeSet LoadEstimateResult(const std::string& result_path,
     estimates.push_back(e);
   }
   std::optional<DerivativeSetMapping> carried;
-  if (j.contains("derivative_set")) carried = MappingFromJson(j["derivative_set"], result_path);
+  if (j.contains("derivative_set")) {
+    try {
+      carried = MappingFromJson(j["derivative_set"], result_path);
+    } catch (const nlohmann::json::exception& e) {
+      throw InputError(result_path + ": malformed \"derivative_set\" object: " + e.what());
+    }
+  }
   DerivativeSetMapping use;
   if (mapping != nullptr) {
     use = *mapping;
