@@ -13,3 +13,8 @@ endforeach()
 # mlid aerodb over 50 flight conditions at 1 and 2 threads (docs/performance.md).
 add_executable(aerodb_benchmark aerodb_benchmark.cc)
 target_link_libraries(aerodb_benchmark PRIVATE mlid::mlid benchmark::benchmark)
+
+# Simulation speed of the 6-DOF aircraft model (docs/aircraft-model.md).
+add_executable(aircraft_benchmark aircraft_benchmark.cc)
+target_link_libraries(aircraft_benchmark PRIVATE mlid::mlid benchmark::benchmark)
+target_include_directories(aircraft_benchmark PRIVATE "${PROJECT_SOURCE_DIR}/tests")

@@ -414,6 +414,35 @@ TEST(AircraftModel, JetJacobiansMatchCentralDifferences) {
   compare(c1, c2, "dh/dx");
 }
 
+TEST(AircraftModel, TangentPassEqualsTheJacobianProducts) {
+  // Sensitivity propagation seeds the jets with the tangents directly; it must equal
+  // ∂f/∂x X + ∂f/∂θ E formed from the Jacobians.
+  const auto aero = std::make_shared<DerivativeSetModel>(SetWithFlowAngleRatesInForces());
+  const AircraftModel model(aero, NavionOptions());
+  const Eigen::VectorXd x = DisturbedState();
+  Eigen::VectorXd u(4);
+  u << -0.03, 0.01, -0.02, 0.6;
+  const Eigen::VectorXd theta = model.nominal_parameters();
+  Eigen::MatrixXd a, b, e;
+  Dynamics(model, x, u, theta, &a, &b, &e);
+  const int ns = 5;
+  Eigen::MatrixXd tangent = Eigen::MatrixXd::Random(13, ns);
+  std::vector<int> direction(model.num_parameters(), -1);
+  direction[IndexOf(model.signature().parameters, "Cmq")] = 1;
+  direction[IndexOf(model.signature().parameters, "CLalphadot")] = 3;
+  auto evaluator = model.NewEvaluator();
+  ModelPoint point{0.0, x.data(), u.data(), theta.data(), nullptr};
+  Eigen::VectorXd xdot(13);
+  Eigen::MatrixXd xdot_tangent(13, ns);
+  ASSERT_TRUE(evaluator->DynamicsTangent(point, tangent.data(), direction.data(), ns, xdot.data(),
+                                         xdot_tangent.data()));
+  Eigen::MatrixXd expected = a * tangent;
+  expected.col(1) += e.col(IndexOf(model.signature().parameters, "Cmq"));
+  expected.col(3) += e.col(IndexOf(model.signature().parameters, "CLalphadot"));
+  EXPECT_LT((xdot_tangent - expected).cwiseAbs().maxCoeff(),
+            1e-12 * expected.cwiseAbs().maxCoeff());
+}
+
 TEST(AircraftModel, InstrumentsSeeLeverArms) {
   AircraftModelOptions options = NavionOptions();
   const double l = 3.0, za = 0.4;

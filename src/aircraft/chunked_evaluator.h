@@ -49,6 +49,27 @@ class ChunkedEvaluator final : public ModelEvaluator {
   bool Outputs(const ModelPoint& point, double* y, const ModelJacobians& jac) override {
     return Run(point, false, y, jac);
   }
+  // Sensitivity propagation: up to kChunk directions in one jet pass, seeded with the
+  // state tangents and the parameters' unit directions (no Jacobian is formed).
+  bool DynamicsTangent(const ModelPoint& point, const double* state_tangent,
+                       const int* parameter_direction, int num_directions, double* xdot,
+                       double* xdot_tangent) override {
+    if (central_ || num_directions > kChunk) {
+      return ModelEvaluator::DynamicsTangent(point, state_tangent, parameter_direction,
+                                             num_directions, xdot, xdot_tangent);
+    }
+    return Tangent(point, true, state_tangent, parameter_direction, num_directions, xdot,
+                   xdot_tangent);
+  }
+  bool OutputsTangent(const ModelPoint& point, const double* state_tangent,
+                      const int* parameter_direction, int num_directions, double* y,
+                      double* y_tangent) override {
+    if (central_ || num_directions > kChunk) {
+      return ModelEvaluator::OutputsTangent(point, state_tangent, parameter_direction,
+                                            num_directions, y, y_tangent);
+    }
+    return Tangent(point, false, state_tangent, parameter_direction, num_directions, y, y_tangent);
+  }
 
  private:
   bool Plain(const double* x, const double* u, const double* p, double* xdot, double* y) {
@@ -127,6 +148,34 @@ class ChunkedEvaluator final : public ModelEvaluator {
           if (!std::isfinite(d)) return false;
           Store(jac, rows, nx_, nu_, c, r, d);
         }
+      }
+    }
+    return true;
+  }
+
+  bool Tangent(const ModelPoint& point, bool dynamics, const double* state_tangent,
+               const int* parameter_direction, int ns, double* value, double* tangent) {
+    for (int i = 0; i < nx_; ++i) {
+      jx_[i] = ChunkJet(point.state[i]);
+      for (int d = 0; d < ns; ++d) jx_[i].v[d] = state_tangent[i + d * nx_];
+    }
+    for (int i = 0; i < nu_; ++i) ju_[i] = ChunkJet(point.input[i]);
+    for (int j = 0; j < np_; ++j) {
+      jp_[j] = ChunkJet(point.parameters[j]);
+      if (parameter_direction[j] >= 0) jp_[j].v[parameter_direction[j]] = 1.0;
+    }
+    if (!model_.template Evaluate<ChunkJet>(jx_.data(), ju_.data(), jp_.data(), jxdot_.data(),
+                                            jy_.data())) {
+      return false;
+    }
+    const ChunkJet* result = dynamics ? jxdot_.data() : jy_.data();
+    const int rows = dynamics ? nx_ : ny_;
+    for (int r = 0; r < rows; ++r) {
+      value[r] = result[r].a;
+      if (!std::isfinite(value[r])) return false;
+      for (int d = 0; d < ns; ++d) {
+        tangent[r + d * rows] = result[r].v[d];
+        if (!std::isfinite(tangent[r + d * rows])) return false;
       }
     }
     return true;
