@@ -58,10 +58,14 @@ struct CaseDefinition {
   std::vector<Segment> segments;
   /// The records as read, per [[records]] entry.
   std::vector<CaseRecord> records;
-  /// Output-error options (method kOutputError). With kFilterError the shared keys
-  /// (integrator, iteration limits, tolerances, sensitivities) are read into both.
+  /// Output-error options (method kOutputError; with kFilterError only the keys the
+  /// methods share are read into it, and it is not used for estimation).
   OutputErrorOptions options;
-  /// Filter-error options (method kFilterError; defaults otherwise).
+  /// Filter-error options (method kFilterError; defaults otherwise). `[options]`
+  /// `filter` chooses FilterErrorOptions::filter; with Filter::kExtended the optimiser
+  /// keys (max_iterations, tolerances, ...) go to `extended.optimizer` and the EKF's own
+  /// keys to `extended`, with kSteadyState to the fields of ml_fem2's filter. Keys of the
+  /// other method or filter are refused. Callbacks are left empty.
   FilterErrorOptions filter_error_options;
   /// The diagonal of the process-noise matrix F = diag(f_11 ... f_nn) with one entry
   /// per state, in the model's state order [state unit / √s] (method kFilterError;
@@ -75,8 +79,10 @@ struct CaseDefinition {
 /// Reads a case file and everything it names (model, records). Relative paths are
 /// relative to the case file; "${NAME}" in a path is replaced by the environment
 /// variable NAME (an unset variable is an error). Throws InputError naming the file,
-/// line and key for unknown keys, wrong types, out-of-range options, unknown channel
-/// or parameter names, and every error of the record readers and the model compiler.
+/// line and key for unknown keys, wrong types, out-of-range options, unknown channel,
+/// parameter or state names (`[process_noise]`), a negative f_ii, an unknown method, a
+/// key of another method or filter, priors or free initial states with the steady-state
+/// filter, and every error of the record readers and the model compiler.
 CaseDefinition LoadCaseFile(const std::string& path);
 
 /// As LoadCaseFile, from text; relative paths are resolved against `base_directory`.
