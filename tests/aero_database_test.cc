@@ -231,7 +231,7 @@ TEST(AeroDatabase, RecoversSmoothTruthWithinCramerRaoBoundsOnEveryThreadCount) {
   // Bit-identical for any thread count.
   EXPECT_EQ(AeroDatabaseCsv(one), AeroDatabaseCsv(two));
   ASSERT_EQ(one.cells.size(), 9u);
-  double chi2 = 0.0;
+  double chi2 = 0.0, mahalanobis = 0.0;
   for (int i = 0; i < 3; ++i) {
     for (int j = 0; j < 3; ++j) {
       const AeroDatabaseCell& c = one.cells[Flat(i, j)];
@@ -247,11 +247,26 @@ TEST(AeroDatabase, RecoversSmoothTruthWithinCramerRaoBoundsOnEveryThreadCount) {
       }
       EXPECT_DOUBLE_EQ(c.correlation(1, 1), 1.0);
       EXPECT_LE(std::abs(c.correlation(1, 2)), 1.0);
+      // With the cell's correlations: Δᵀ P⁻¹ Δ, P = diag(σ) ρ diag(σ).
+      Eigen::Vector4d delta;
+      Eigen::Matrix4d covariance;
+      for (int a = 0; a < 4; ++a) {
+        delta(a) = c.values[a] - Truth(a, kMach[i], kAltitude[j]);
+        for (int b = 0; b < 4; ++b)
+          covariance(a, b) = c.sigmas[a] * c.correlation(a, b) * c.sigmas[b];
+      }
+      const Eigen::LDLT<Eigen::Matrix4d> ldlt(covariance);
+      ASSERT_EQ(ldlt.info(), Eigen::Success);
+      mahalanobis += delta.dot(ldlt.solve(delta));
     }
   }
-  // 36 estimates: Σ(Δ/σ)² below the χ²(36) 99 % point 58.62.
+  // 36 estimates: Σ(Δ/σ)² and, with the correlations within each cell, Σ Δᵀ P⁻¹ Δ below
+  // the χ²(36) 99 % point 58.62 (the latter is χ²(36) distributed when the bounds hold).
   EXPECT_LT(chi2, 58.62);
-  std::cout << "chi-square of 36 estimates: " << chi2 << "\n" << one.FullReport();
+  EXPECT_LT(mahalanobis, 58.62);
+  std::cout << "sum (delta/sigma)^2 of 36 estimates: " << chi2
+            << ", with the correlations: " << mahalanobis << "\n"
+            << one.FullReport();
   for (const AeroDatabaseFlag& f : one.flags) ADD_FAILURE() << "unexpected flag: " << f.message;
   // The set: table-valued terms over (mach, altitude_m) that reproduce each cell.
   const aircraft::AeroTerm* cma = one.set.FindTerm("Cmalpha");
