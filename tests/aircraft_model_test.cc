@@ -13,6 +13,8 @@
 #include "mlid/aircraft/atmosphere.h"
 #include "mlid/aircraft/trim.h"
 #include "mlid/error.h"
+#include "mlid/io/csv_reader.h"
+#include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
 #include "mlid/parameters.h"
 #include "mlid/segment.h"
@@ -324,6 +326,35 @@ TEST(AircraftModel, LongitudinalReductionIsAnEstimationModel) {
               << ", " << z << " sigma)\n";
   }
   EXPECT_LT(chi2, 15.09);
+}
+
+TEST(AircraftModel, SimulatedRecordRoundTripsThroughTheCsvFormatEstimateReads) {
+  const AircraftModel model(NavionAero(), NavionOptions());
+  Eigen::VectorXd x, u;
+  LevelTrim(&x, &u);
+  const int n = 201;
+  const Eigen::VectorXd time = Eigen::VectorXd::LinSpaced(n, 0.0, 4.0);
+  Eigen::MatrixXd inputs = u.replicate(1, n);
+  inputs.row(1).segment(20, 20).setConstant(0.05);  // an aileron pulse
+  FlightSimulationOptions options;
+  options.control_system = [](const Eigen::VectorXd&, const Eigen::MatrixXd& pilot) {
+    Eigen::MatrixXd surfaces = pilot;
+    surfaces.row(1) *= 0.5;  // a gearing of 0.5 on the aileron channel
+    return surfaces;
+  };
+  const Record record = SimulateFlight(model, x, time, inputs, options);
+  EXPECT_NEAR(record.values("da").maxCoeff(), 0.025, 1e-15);
+  EXPECT_GT(record.values("p").cwiseAbs().maxCoeff(), 0.01);
+  const std::string path = ::testing::TempDir() + "/aircraft_model_test_flight.csv";
+  WriteCsvRecord(record, path);
+  const Record back = ReadCsvRecord(path);
+  for (const std::string& name : model.signature().outputs) {
+    ASSERT_TRUE(back.HasChannel(name)) << name;
+    EXPECT_EQ(back.values(name), record.values(name)) << name;
+  }
+  for (const std::string& name : model.signature().inputs) {
+    ASSERT_TRUE(back.HasChannel(name)) << name;
+  }
 }
 
 // A set with α̇ and β̇ terms in force coefficients too, to check that the implicit

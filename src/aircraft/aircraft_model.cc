@@ -228,6 +228,10 @@ AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftMode
   std::vector<std::string> inputs;
   if (aero_) inputs = aero_->input_names();
   num_aero_inputs_ = static_cast<int>(inputs.size());
+  if (num_aero_inputs_ > 16) {
+    throw InputError("aircraft model: the aero model has " + std::to_string(num_aero_inputs_) +
+                     " inputs, at most 16 are supported");
+  }
   throttle_input_ = num_aero_inputs_;
   inputs.push_back("throttle");
   if (options_.gust_inputs) {

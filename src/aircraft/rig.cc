@@ -59,6 +59,10 @@ RigModel::RigModel(std::shared_ptr<const AeroModel> aero, RigOptions options)
   inertia_inverse_ = inertia_.inverse();
   signature_.states = {"p", "q", "r", "phi", "theta", "psi"};
   if (aero_) signature_.inputs = aero_->input_names();
+  if (signature_.num_inputs() > 16) {
+    throw InputError("rig: the aero model has " + std::to_string(signature_.num_inputs()) +
+                     " inputs, at most 16 are supported");
+  }
   signature_.outputs = {"alpha", "beta", "p",    "q",    "r",   "phi",
                         "theta", "psi",  "pdot", "qdot", "rdot"};
   if (set_model_ != nullptr) {
