@@ -474,6 +474,51 @@ TEST(AircraftModel, TangentPassEqualsTheJacobianProducts) {
             1e-12 * expected.cwiseAbs().maxCoeff());
 }
 
+TEST(AircraftModel, AerodynamicMomentIsMovedFromTheReferencePointToTheCg) {
+  DerivativeSet set = NavionSet();
+  for (CoefficientBuildup& c : set.coefficients) {
+    std::vector<AeroTerm> kept;
+    for (const AeroTerm& t : c.terms) {
+      if (t.derivative != "Cmalphadot") kept.push_back(t);
+    }
+    c.terms = kept;
+  }
+  set.conventions.moment_reference_m << 0.2, 0.0, -0.05;
+  const auto aero = std::make_shared<DerivativeSetModel>(set);
+  AircraftModelOptions options;
+  options.mass = *set.mass;
+  options.mass->cg_m << -0.3, 0.02, 0.1;
+  const AircraftModel model(aero, options);
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(13);
+  x << 50.0, 2.0, 3.0, 0.0, 0.0, 0.0, 0.1, 0.05, 0.0, 0.0, 0.0, 500.0, 0.0;
+  Eigen::VectorXd u(4);
+  u << 0.01, 0.02, -0.01, 0.0;
+  const Eigen::VectorXd xdot = Dynamics(model, x, u, model.nominal_parameters());
+  // The loads at the same air state, by the set alone, moved by hand.
+  AtmosphereSample<double> air;
+  ASSERT_TRUE(IsaAtmosphere(500.0, &air));
+  const Eigen::Vector3d v = x.head<3>();
+  AeroState<double> s;
+  s.alpha_rad = std::atan2(v[2], v[0]);
+  s.beta_rad = std::asin(v[1] / v.norm());
+  s.true_airspeed_mps = v.norm();
+  s.density_kg_m3 = air.density_kg_m3;
+  s.dynamic_pressure_pa = 0.5 * air.density_kg_m3 * v.squaredNorm();
+  s.mach = v.norm() / air.speed_of_sound_mps;
+  s.altitude_m = 500.0;
+  s.inputs = u.head(3);
+  AeroLoads<double> loads;
+  std::string message;
+  ASSERT_TRUE(aero->Evaluate(s, &loads, &message)) << message;
+  const Eigen::Vector3d arm = set.conventions.moment_reference_m - options.mass->cg_m;
+  const Eigen::Vector3d moment = loads.moment_body_nm + arm.cross(loads.force_body_n);
+  Eigen::Matrix3d inertia;
+  inertia << F::kIxx, 0.0, -F::kIxz, 0.0, F::kIyy, 0.0, -F::kIxz, 0.0, F::kIzz;
+  const Eigen::Vector3d omega_dot = inertia.inverse() * moment;
+  EXPECT_LT((xdot.segment<3>(3) - omega_dot).norm(), 1e-12 * omega_dot.norm());
+  EXPECT_GT(arm.cross(loads.force_body_n).norm(), 0.1 * loads.moment_body_nm.norm());
+}
+
 TEST(AircraftModel, InstrumentsSeeLeverArms) {
   AircraftModelOptions options = NavionOptions();
   const double l = 3.0, za = 0.4;
