@@ -1392,7 +1392,15 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     }
     out->mean_normalised_innovation_squared = nis / std::max(out->num_samples, 1);
     if (derivatives && (!out->gradient.allFinite() || !out->information.allFinite())) {
-      *message = "the filter-error derivatives are not finite";
+      int bad = 0;
+      for (int a = 0; a < n; ++a) {
+        if (!std::isfinite(out->gradient[a]) || !out->information.col(a).allFinite()) {
+          bad = a;
+          break;
+        }
+      }
+      *message =
+          "the filter-error derivatives with respect to '" + labels[bad] + "' are not finite";
       return false;
     }
     return true;
