@@ -7,6 +7,7 @@
 #include <Eigen/LU>
 #include <algorithm>
 #include <cmath>
+#include <cstdint>
 #include <memory>
 
 #include "aircraft_test_sets.h"
@@ -326,6 +327,65 @@ TEST(AircraftModel, LongitudinalReductionIsAnEstimationModel) {
               << ", " << z << " sigma)\n";
   }
   EXPECT_LT(chi2, 15.09);
+}
+
+TEST(AircraftModel, LateralDirectionalReductionIsAnEstimationModel) {
+  // Aileron and rudder doublets from the level trim, noise, output error from 20 % off,
+  // six lateral-directional derivatives, over six seeded runs: each estimate within 3.5
+  // sigma and the pooled sum of (delta/sigma)^2 below chi2_0.99(36) = 58.62. (A single run
+  // is a weaker check: seed 777 alone gives 19.2 against chi2_0.99(6) = 16.81, an event of
+  // about 0.4 %, with Cnr and Cndr, which are correlated, at 3.1 and 2.7 sigma.)
+  Eigen::VectorXd x_trim, u_trim;
+  LevelTrim(&x_trim, &u_trim);
+  AircraftModelOptions options = NavionOptions();
+  options.reduction = AircraftReduction::kLateralDirectional;
+  options.reference_state = x_trim;
+  const AircraftModel model(NavionAero(), options);
+  const int n = 1001;
+  const Eigen::VectorXd time = Eigen::VectorXd::LinSpaced(n, 0.0, 20.0);
+  Eigen::MatrixXd inputs = u_trim.replicate(1, n);
+  for (int k = 0; k < n; ++k) {
+    const double t = time[k];
+    if (t >= 1.0 && t < 2.0) inputs(1, k) = 0.03;
+    if (t >= 2.0 && t < 3.0) inputs(1, k) = -0.03;
+    if (t >= 8.0 && t < 9.0) inputs(2, k) = 0.04;
+    if (t >= 9.0 && t < 10.0) inputs(2, k) = -0.04;
+  }
+  const Eigen::VectorXd x0 = model.ReduceState(x_trim);
+  const Eigen::VectorXd truth = model.nominal_parameters();
+  const std::vector<std::string> free = {"Clbeta", "Clp", "Clda", "Cnbeta", "Cnr", "Cndr"};
+  std::vector<Parameter> parameters;
+  for (int j = 0; j < model.num_parameters(); ++j) {
+    Parameter p;
+    p.name = model.signature().parameters[j];
+    p.value = truth[j];
+    p.free = std::find(free.begin(), free.end(), p.name) != free.end();
+    if (p.free) p.value *= 1.2;
+    parameters.push_back(p);
+  }
+  double chi2 = 0.0;
+  for (std::uint64_t seed = 1; seed <= 6; ++seed) {
+    FlightSimulationOptions sim;
+    sim.noise.std_dev.resize(7);
+    sim.noise.std_dev << 0.002, 0.003, 0.002, 0.003, 0.05, 0.02, 0.01;
+    sim.noise.seed = seed;
+    const Record record = SimulateFlight(model, x0, time, inputs, sim);
+    const Segment segment = MakeSegment(record, model.signature(), model.signature().inputs,
+                                        model.signature().outputs, Eigen::VectorXd(), x0, {});
+    const EstimationSummary summary =
+        EstimateOutputError(model, ParameterSet(parameters), {segment});
+    ASSERT_TRUE(summary.converged()) << summary.BriefReport();
+    for (const ParameterEstimate& e : summary.parameters) {
+      if (!e.free) continue;
+      const int j = IndexOf(model.signature().parameters, e.name);
+      const double z = (e.value - truth[j]) / e.cramer_rao_sigma;
+      EXPECT_LT(std::abs(z), 3.5) << "seed " << seed << ": " << e.name << " = " << e.value << " +- "
+                                  << e.cramer_rao_sigma << ", true " << truth[j];
+      chi2 += z * z;
+    }
+  }
+  std::cout << "pooled chi2 over 6 runs x 6 derivatives: " << chi2 << "\n";
+  EXPECT_LT(chi2, 58.62);
 }
 
 TEST(AircraftModel, SimulatedRecordRoundTripsThroughTheCsvFormatEstimateReads) {
