@@ -51,6 +51,7 @@ add_library(mlid
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/aircraft/derivative_set_io.cc
+  src/aircraft/flight_case.cc
   src/aircraft/froude.cc
   src/aircraft/derivative_set_model.cc
   src/aircraft/handling_qualities.cc

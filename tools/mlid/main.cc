@@ -11,6 +11,10 @@
 #include <string>
 #include <vector>
 
+#include "mlid/aerodb/aero_database.h"
+#include "mlid/aerodb/daveml.h"
+#include "mlid/aerodb/jsbsim.h"
+#include "mlid/aircraft/flight_case.h"
 #include "mlid/case_file.h"
 #include "mlid/error.h"
 #include "mlid/extended_kalman.h"
@@ -355,6 +359,28 @@ bool IsSimulationFile(const std::string& path) {
 
 int Simulate(const std::string& path, const std::string& out, const std::string& result,
              long long seed, bool states) {
+  if (mlid::aircraft::IsFlightCaseFile(path)) {
+    // A flight of the 6-DOF aircraft model ([aircraft] table).
+    if (!result.empty()) {
+      throw mlid::InputError("simulate " + path +
+                             ": --parameters is for text models; a flight file takes its "
+                             "aerodynamics from [aircraft] aero (a derivative set: mlid estimate "
+                             "results load through derivative_set_io)");
+    }
+    mlid::aircraft::FlightCase f = mlid::aircraft::LoadFlightCase(path);
+    if (seed >= 0) f.noise_seed = static_cast<std::uint64_t>(seed);
+    f.write_states = f.write_states || states;
+    const std::string target = out.empty() ? f.output_path : out;
+    if (target.empty())
+      throw mlid::InputError(path + ": no output file (simulation.output or --out)");
+    mlid::aircraft::FlightCaseResult r = mlid::aircraft::SimulateFlightCase(f);
+    r.record.SetMetadata("generated_by",
+                         std::string("mlid ") + MLID_VERSION_STRING + " simulate " + path);
+    mlid::WriteCsvRecord(r.record, target);
+    std::cout << r.trim.BriefReport() << "\nwrote " << target << ": " << r.record.num_samples()
+              << " samples, " << r.record.channels().size() << " channels\n";
+    return kExitOk;
+  }
   if (IsSimulationFile(path)) {
     mlid::SimulationCase sc = mlid::LoadSimulationCase(path);
     if (seed >= 0) sc.noise.seed = static_cast<std::uint64_t>(seed);
@@ -404,6 +430,39 @@ int Simulate(const std::string& path, const std::string& out, const std::string&
   return kExitOk;
 }
 
+int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const std::string& daveml,
+           const std::string& csv, int threads, bool quiet) {
+  mlid::AeroDatabaseManifest m = mlid::LoadAeroDatabaseManifest(manifest_path);
+  if (threads < 0) throw mlid::InputError("aerodb: --threads must be >= 0 (0 = all cores)");
+  if (threads > 0) m.options.num_threads = threads;
+  const mlid::AeroDatabaseSummary s = mlid::BuildAeroDatabase(m);
+  if (!quiet) std::cout << s.FullReport() << "\n";
+  // A cell without numbers (failed and not fillable) makes no exportable table.
+  for (size_t c = 0; c < s.cells.size(); ++c) {
+    for (size_t d = 0; d < s.cells[c].values.size(); ++d) {
+      if (!std::isfinite(s.cells[c].values[d]) || !std::isfinite(s.cells[c].sigmas[d])) {
+        std::cerr << "mlid: aerodb " << manifest_path << ": cell " << c << " has no value of '"
+                  << s.derivatives[d] << "' (" << s.cells[c].failure
+                  << ") and could not be filled; nothing exported\n";
+        return kExitNotConverged;
+      }
+    }
+  }
+  if (!jsbsim.empty()) {
+    mlid::WriteJsbsim(s.set, jsbsim);
+    if (!quiet) std::cout << "wrote " << jsbsim << " (JSBSim aerodynamics)\n";
+  }
+  if (!daveml.empty()) {
+    mlid::WriteDaveMl(s.set, daveml);
+    if (!quiet) std::cout << "wrote " << daveml << " (DAVE-ML 2.0)\n";
+  }
+  if (!csv.empty()) {
+    mlid::WriteAeroDatabaseCsv(csv, s);
+    if (!quiet) std::cout << "wrote " << csv << " (cells, sigmas, correlations)\n";
+  }
+  return kExitOk;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -429,7 +488,10 @@ int main(int argc, char** argv) {
   predict->add_option("--time-histories", histories, "write measured and model outputs as CSV");
 
   CLI::App* simulate = app.add_subcommand("simulate", "simulate a model and write a record");
-  simulate->add_option("file", sim_path, "simulation file ([simulation]) or case file")->required();
+  simulate
+      ->add_option("file", sim_path,
+                   "flight file ([aircraft]), simulation file ([simulation]) or case file")
+      ->required();
   simulate->add_option("--out,-o", out, "record to write (CSV)");
   simulate->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
   simulate->add_option("--seed", seed, "noise seed (overrides the file's)");
@@ -441,6 +503,18 @@ int main(int argc, char** argv) {
   smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
   smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
       ->required();
+
+  std::string manifest, jsbsim_out, daveml_out, csv_out;
+  int threads = 0;
+  CLI::App* aerodb = app.add_subcommand(
+      "aerodb", "estimate every flight condition of a manifest and build the aero database");
+  aerodb->add_option("manifest", manifest, "aero-database manifest (TOML, docs/aero-database.md)")
+      ->required();
+  aerodb->add_option("--jsbsim", jsbsim_out, "write JSBSim aerodynamics (fdm_config XML)");
+  aerodb->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
+  aerodb->add_option("--csv", csv_out, "write the cells as CSV (values, sigmas, correlations)");
+  aerodb->add_option("--threads", threads, "worker threads (0 = all cores; same output for any)");
+  aerodb->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   try {
     app.parse(argc, argv);
@@ -455,6 +529,7 @@ int main(int argc, char** argv) {
     if (*predict) return Predict(case_path, result, out, histories, command);
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
     if (*smooth) return Smooth(case_path, result, out, command);
+    if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
   } catch (const mlid::InputError& e) {
     std::cerr << "mlid: error: " << e.what() << "\n";
     return kExitInputError;

@@ -1,0 +1,626 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aircraft/flight_case.h"
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+#include <toml.hpp>
+
+#include "mlid/aerodb/daveml.h"
+#include "mlid/aerodb/jsbsim.h"
+#include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/aircraft/derivative_set_model.h"
+#include "mlid/error.h"
+#include "mlid/model.h"
+
+namespace mlid::aircraft {
+
+const char* ToString(AeroSource source) {
+  switch (source) {
+    case AeroSource::kDerivativeSet:
+      return "derivative-set";
+    case AeroSource::kJsbsim:
+      return "jsbsim";
+    case AeroSource::kDaveMl:
+      return "daveml";
+  }
+  return "?";
+}
+
+namespace {
+
+class FlightReader {
+ public:
+  FlightReader(std::string source, std::string base)
+      : source_(std::move(source)), base_(std::move(base)) {}
+
+  [[noreturn]] void Fail(const toml::value& v, const std::string& m) const {
+    const toml::source_location l = v.location();
+    throw InputError(Located(source_, static_cast<int>(l.line()), m, static_cast<int>(l.column())));
+  }
+  void AllowKeys(const toml::value& t, std::initializer_list<const char*> allowed,
+                 const std::string& where) const {
+    if (!t.is_table()) Fail(t, where + " must be a table");
+    for (const auto& kv : t.as_table()) {
+      bool ok = false;
+      for (const char* a : allowed) ok = ok || kv.first == a;
+      if (!ok) {
+        std::string list;
+        for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
+        Fail(kv.second, "unknown key '" + kv.first + "' in " + where + " (allowed: " + list + ")");
+      }
+    }
+  }
+  const toml::value* Find(const toml::value& t, const std::string& k) const {
+    return t.is_table() && t.contains(k) ? &t.at(k) : nullptr;
+  }
+  double Number(const toml::value& v, const std::string& what) const {
+    double x = 0.0;
+    if (v.is_floating()) {
+      x = v.as_floating();
+    } else if (v.is_integer()) {
+      x = static_cast<double>(v.as_integer());
+    } else {
+      Fail(v, what + " must be a number");
+    }
+    if (!std::isfinite(x)) Fail(v, what + " must be finite");
+    return x;
+  }
+  double Positive(const toml::value& v, const std::string& what) const {
+    const double x = Number(v, what);
+    if (!(x > 0.0)) Fail(v, what + " must be > 0");
+    return x;
+  }
+  std::string String(const toml::value& v, const std::string& what) const {
+    if (!v.is_string()) Fail(v, what + " must be a string");
+    return v.as_string().str;
+  }
+  bool Bool(const toml::value& v, const std::string& what) const {
+    if (!v.is_boolean()) Fail(v, what + " must be true or false");
+    return v.as_boolean();
+  }
+  Eigen::Vector3d Vector3(const toml::value& v, const std::string& what) const {
+    if (!v.is_array() || v.as_array().size() != 3) Fail(v, what + " must be an array of 3 numbers");
+    Eigen::Vector3d out;
+    for (int i = 0; i < 3; ++i) out[i] = Number(v.as_array()[i], what);
+    return out;
+  }
+  std::string Resolve(const std::string& p) const {
+    return p.empty() || p[0] == '/' ? p : base_ + "/" + p;
+  }
+
+  FlightCase Read(const toml::value& root);
+
+ private:
+  void ReadAircraft(const toml::value& a, FlightCase* f) const;
+  void ReadTrim(const toml::value& t, FlightCase* f) const;
+  void ReadSignal(const toml::value& t, const std::string& w, InputSignal* s) const;
+  void ReadProgramme(const toml::value& t, FlightCase* f) const;
+  void ReadTurbulence(const toml::value& t, FlightCase* f) const;
+
+  std::string source_, base_;
+};
+
+void FlightReader::ReadAircraft(const toml::value& a, FlightCase* f) const {
+  AllowKeys(a,
+            {"name", "aero", "aero_format", "inputs", "mass_kg", "cg_m", "ixx_kgm2", "iyy_kgm2",
+             "izz_kgm2", "ixz_kgm2", "vane_position_m", "accelerometer_position_m", "wind_ned_mps",
+             "engine"},
+            "[aircraft]");
+  if (auto* v = Find(a, "name")) f->name = String(*v, "aircraft.name");
+  const toml::value* aero = Find(a, "aero");
+  if (!aero)
+    Fail(a, "[aircraft] needs aero = \"<derivative set .toml, JSBSim .xml or DAVE-ML .dml>\"");
+  f->aero_path = Resolve(String(*aero, "aircraft.aero"));
+  const std::string& p = f->aero_path;
+  auto ends = [&p](const std::string& e) {
+    return p.size() >= e.size() && p.compare(p.size() - e.size(), e.size(), e) == 0;
+  };
+  if (ends(".toml")) {
+    f->aero_source = AeroSource::kDerivativeSet;
+  } else if (ends(".dml")) {
+    f->aero_source = AeroSource::kDaveMl;
+  } else {
+    f->aero_source = AeroSource::kJsbsim;
+  }
+  if (auto* v = Find(a, "aero_format")) {
+    const std::string s = String(*v, "aircraft.aero_format");
+    if (s == "derivative-set") {
+      f->aero_source = AeroSource::kDerivativeSet;
+    } else if (s == "jsbsim") {
+      f->aero_source = AeroSource::kJsbsim;
+    } else if (s == "daveml") {
+      f->aero_source = AeroSource::kDaveMl;
+    } else {
+      Fail(*v, "aircraft.aero_format must be \"derivative-set\", \"jsbsim\" or \"daveml\"");
+    }
+  }
+  // Inputs of a JSBSim or DAVE-ML file: name → property / varID.
+  std::vector<std::pair<std::string, std::string>> inputs;
+  if (auto* v = Find(a, "inputs")) {
+    if (f->aero_source == AeroSource::kDerivativeSet)
+      Fail(*v, "aircraft.inputs is for JSBSim and DAVE-ML files (a derivative set names its own)");
+    if (!v->is_table()) Fail(*v, "aircraft.inputs must be a table: input = \"property or varID\"");
+    for (const auto& kv : v->as_table())
+      inputs.emplace_back(kv.first, String(kv.second, "aircraft.inputs." + kv.first));
+  }
+  switch (f->aero_source) {
+    case AeroSource::kDerivativeSet:
+      f->aero = std::make_shared<DerivativeSetModel>(LoadDerivativeSetFile(f->aero_path));
+      break;
+    case AeroSource::kJsbsim: {
+      JsbsimReadOptions o;
+      if (inputs.empty()) {
+        inputs = {{"de", "fcs/elevator-pos-rad"},
+                  {"da", "fcs/left-aileron-pos-rad"},
+                  {"dr", "fcs/rudder-pos-rad"}};
+      }
+      for (const auto& [name, property] : inputs) {
+        const bool deg =
+            property.size() > 4 && property.compare(property.size() - 4, 4, "-deg") == 0;
+        o.inputs.push_back({name, property, deg ? 180.0 / M_PI : 1.0});
+      }
+      f->aero = JsbsimAeroModel::ReadFile(f->aero_path, o);
+      break;
+    }
+    case AeroSource::kDaveMl: {
+      DaveAeroOptions o;
+      o.input_var_ids = inputs;
+      f->aero = std::make_shared<DaveAeroModel>(
+          std::make_shared<const DaveModel>(DaveModel::ReadFile(f->aero_path)), o);
+      break;
+    }
+  }
+  if (f->name.empty()) f->name = source_;
+  // Mass: all of it or none (then the derivative set's).
+  const char* mass_keys[] = {"mass_kg", "ixx_kgm2", "iyy_kgm2", "izz_kgm2"};
+  int given = 0;
+  for (const char* k : mass_keys) given += Find(a, k) != nullptr;
+  if (given > 0) {
+    if (given < 4) Fail(a, "[aircraft] needs all of mass_kg, ixx_kgm2, iyy_kgm2, izz_kgm2 or none");
+    MassProperties m;
+    m.mass_kg = Positive(a.at("mass_kg"), "aircraft.mass_kg");
+    m.ixx_kgm2 = Positive(a.at("ixx_kgm2"), "aircraft.ixx_kgm2");
+    m.iyy_kgm2 = Positive(a.at("iyy_kgm2"), "aircraft.iyy_kgm2");
+    m.izz_kgm2 = Positive(a.at("izz_kgm2"), "aircraft.izz_kgm2");
+    if (auto* v = Find(a, "ixz_kgm2")) m.ixz_kgm2 = Number(*v, "aircraft.ixz_kgm2");
+    if (auto* v = Find(a, "cg_m")) m.cg_m = Vector3(*v, "aircraft.cg_m");
+    std::string e;
+    if (!m.IsValid(&e)) Fail(a, "[aircraft] mass: " + e);
+    f->model_options.mass = m;
+  } else {
+    for (const char* k : {"ixz_kgm2", "cg_m"}) {
+      if (auto* v = Find(a, k))
+        Fail(*v, std::string("aircraft.") + k + " needs mass_kg and the inertias");
+    }
+    const auto* set = dynamic_cast<const DerivativeSetModel*>(f->aero.get());
+    if (set == nullptr || !set->set().mass) {
+      Fail(a, "[aircraft] needs mass_kg, ixx_kgm2, iyy_kgm2, izz_kgm2: " + f->aero_path +
+                  " carries no mass");
+    }
+  }
+  if (auto* v = Find(a, "vane_position_m"))
+    f->model_options.vane_position_m = Vector3(*v, "aircraft.vane_position_m");
+  if (auto* v = Find(a, "accelerometer_position_m"))
+    f->model_options.accelerometer_position_m = Vector3(*v, "aircraft.accelerometer_position_m");
+  if (auto* v = Find(a, "wind_ned_mps"))
+    f->model_options.wind_ned_mps = Vector3(*v, "aircraft.wind_ned_mps");
+  if (auto* e = Find(a, "engine")) {
+    AllowKeys(
+        *e, {"max_thrust_n", "density_exponent", "time_constant_s", "position_m", "direction_body"},
+        "[aircraft.engine]");
+    EngineOptions& en = f->model_options.engine;
+    if (auto* v = Find(*e, "max_thrust_n")) {
+      en.max_thrust_n = Number(*v, "aircraft.engine.max_thrust_n");
+      if (en.max_thrust_n < 0.0) Fail(*v, "aircraft.engine.max_thrust_n must be >= 0");
+    }
+    if (auto* v = Find(*e, "density_exponent")) {
+      en.density_exponent = Number(*v, "aircraft.engine.density_exponent");
+      if (en.density_exponent < 0.0 || en.density_exponent > 2.0)
+        Fail(*v, "aircraft.engine.density_exponent must lie in [0, 2]");
+    }
+    if (auto* v = Find(*e, "time_constant_s"))
+      en.time_constant_s = Positive(*v, "aircraft.engine.time_constant_s");
+    if (auto* v = Find(*e, "position_m")) en.position_m = Vector3(*v, "aircraft.engine.position_m");
+    if (auto* v = Find(*e, "direction_body")) {
+      en.direction_body = Vector3(*v, "aircraft.engine.direction_body");
+      if (en.direction_body.norm() == 0.0)
+        Fail(*v, "aircraft.engine.direction_body must not be zero");
+    }
+  }
+}
+
+void FlightReader::ReadTrim(const toml::value& t, FlightCase* f) const {
+  AllowKeys(t,
+            {"manoeuvre", "airspeed_mps", "altitude_m", "flight_path_angle_rad", "sideslip_rad",
+             "load_factor", "heading_rad", "fixed_inputs", "elevator", "aileron", "rudder",
+             "max_iterations"},
+            "[trim]");
+  TrimTarget& tt = f->trim;
+  if (auto* v = Find(t, "manoeuvre")) {
+    const std::string m = String(*v, "trim.manoeuvre");
+    if (m == "straight") {
+      tt.manoeuvre = TrimManoeuvre::kStraight;
+    } else if (m == "turn") {
+      tt.manoeuvre = TrimManoeuvre::kTurn;
+    } else if (m == "pull-up") {
+      tt.manoeuvre = TrimManoeuvre::kPullUp;
+    } else {
+      Fail(*v, "trim.manoeuvre must be \"straight\", \"turn\" or \"pull-up\"");
+    }
+  }
+  if (!Find(t, "airspeed_mps") || !Find(t, "altitude_m"))
+    Fail(t, "[trim] needs airspeed_mps and altitude_m");
+  tt.airspeed_mps = Positive(t.at("airspeed_mps"), "trim.airspeed_mps");
+  tt.altitude_m = Number(t.at("altitude_m"), "trim.altitude_m");
+  if (auto* v = Find(t, "flight_path_angle_rad"))
+    tt.flight_path_angle_rad = Number(*v, "trim.flight_path_angle_rad");
+  if (auto* v = Find(t, "sideslip_rad")) tt.sideslip_rad = Number(*v, "trim.sideslip_rad");
+  if (auto* v = Find(t, "load_factor")) tt.load_factor = Number(*v, "trim.load_factor");
+  if (auto* v = Find(t, "heading_rad")) tt.heading_rad = Number(*v, "trim.heading_rad");
+  if (auto* v = Find(t, "fixed_inputs")) {
+    if (!v->is_table()) Fail(*v, "trim.fixed_inputs must be a table: input = value");
+    for (const auto& kv : v->as_table()) {
+      if (IndexOf(f->aero->input_names(), kv.first) < 0)
+        Fail(kv.second, "trim.fixed_inputs: '" + kv.first + "' is not an input of " + f->aero_path);
+      tt.fixed_inputs.emplace_back(kv.first, Number(kv.second, "trim.fixed_inputs." + kv.first));
+    }
+  }
+  if (auto* v = Find(t, "elevator")) f->trim_options.elevator = String(*v, "trim.elevator");
+  if (auto* v = Find(t, "aileron")) f->trim_options.aileron = String(*v, "trim.aileron");
+  if (auto* v = Find(t, "rudder")) f->trim_options.rudder = String(*v, "trim.rudder");
+  if (auto* v = Find(t, "max_iterations")) {
+    if (!v->is_integer()) Fail(*v, "trim.max_iterations must be an integer");
+    f->trim_options.max_iterations = static_cast<int>(v->as_integer());
+  }
+  std::string e;
+  if (!tt.IsValid(&e)) Fail(t, "[trim]: " + e);
+  if (!f->trim_options.IsValid(&e)) Fail(t, "[trim]: " + e);
+}
+
+void FlightReader::ReadSignal(const toml::value& t, const std::string& w, InputSignal* s) const {
+  AllowKeys(t,
+            {"shape", "amplitude", "start_s", "pulse_s", "sweep_start_hz", "sweep_end_hz",
+             "sweep_duration_s", "sweep_exponential", "sine_frequency_hz", "sine_cycles", "ramp_s",
+             "hold_s"},
+            "[" + w + "]");
+  if (auto* v = Find(t, "shape")) {
+    if (!ParseShape(String(*v, w + ".shape"), &s->shape)) {
+      Fail(*v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep, sine, "
+                   "stick-pumping, ramp-hold");
+    }
+  }
+  struct Field {
+    const char* key;
+    double* target;
+  };
+  const Field fields[] = {{"amplitude", &s->amplitude},
+                          {"start_s", &s->start_s},
+                          {"pulse_s", &s->pulse_s},
+                          {"sweep_start_hz", &s->sweep_start_hz},
+                          {"sweep_end_hz", &s->sweep_end_hz},
+                          {"sweep_duration_s", &s->sweep_duration_s},
+                          {"sine_frequency_hz", &s->sine_frequency_hz},
+                          {"sine_cycles", &s->sine_cycles},
+                          {"ramp_s", &s->ramp_s},
+                          {"hold_s", &s->hold_s}};
+  for (const Field& fd : fields) {
+    if (auto* v = Find(t, fd.key)) *fd.target = Number(*v, w + "." + fd.key);
+  }
+  if (auto* v = Find(t, "sweep_exponential"))
+    s->sweep_exponential = Bool(*v, w + ".sweep_exponential");
+  std::string e;
+  if (!s->IsValid(&e)) Fail(t, w + ": " + e);
+}
+
+void FlightReader::ReadProgramme(const toml::value& t, FlightCase* f) const {
+  AllowKeys(t,
+            {"name", "start_s", "elevator_channel", "aileron_channel", "rudder_channel",
+             "throttle_channel", "throttle_change", "throttle_ramp_s", "rudder_amplitude_rad",
+             "aileron_per_rudder", "ramp_s", "hold_s", "aileron_amplitude_rad", "roll_pulse_s",
+             "bank_hold_s", "reversals"},
+            "[programme]");
+  ProgrammeOptions p;
+  if (!Find(t, "name"))
+    Fail(t, "[programme] needs name = \"bank-to-bank\" (or level-acceleration, ...)");
+  if (!ParseProgramme(String(t.at("name"), "programme.name"), &p.programme)) {
+    Fail(t.at("name"),
+         "programme.name must be level-acceleration, level-deceleration, "
+         "steady-heading-sideslip or bank-to-bank");
+  }
+  struct Field {
+    const char* key;
+    double* target;
+  };
+  const Field fields[] = {{"start_s", &p.start_s},
+                          {"throttle_change", &p.throttle_change},
+                          {"throttle_ramp_s", &p.throttle_ramp_s},
+                          {"rudder_amplitude_rad", &p.rudder_amplitude_rad},
+                          {"aileron_per_rudder", &p.aileron_per_rudder},
+                          {"ramp_s", &p.ramp_s},
+                          {"hold_s", &p.hold_s},
+                          {"aileron_amplitude_rad", &p.aileron_amplitude_rad},
+                          {"roll_pulse_s", &p.roll_pulse_s},
+                          {"bank_hold_s", &p.bank_hold_s}};
+  for (const Field& fd : fields) {
+    if (auto* v = Find(t, fd.key)) *fd.target = Number(*v, std::string("programme.") + fd.key);
+  }
+  if (auto* v = Find(t, "reversals")) {
+    if (!v->is_integer()) Fail(*v, "programme.reversals must be an integer");
+    p.reversals = static_cast<int>(v->as_integer());
+  }
+  if (auto* v = Find(t, "elevator_channel"))
+    p.elevator_channel = String(*v, "programme.elevator_channel");
+  if (auto* v = Find(t, "aileron_channel"))
+    p.aileron_channel = String(*v, "programme.aileron_channel");
+  if (auto* v = Find(t, "rudder_channel"))
+    p.rudder_channel = String(*v, "programme.rudder_channel");
+  if (auto* v = Find(t, "throttle_channel"))
+    p.throttle_channel = String(*v, "programme.throttle_channel");
+  std::string e;
+  if (!p.IsValid(&e)) Fail(t, "[programme]: " + e);
+  f->programme = p;
+}
+
+void FlightReader::ReadTurbulence(const toml::value& t, FlightCase* f) const {
+  AllowKeys(t,
+            {"sigma_u_mps", "sigma_v_mps", "sigma_w_mps", "length_u_m", "length_v_m", "length_w_m",
+             "seed"},
+            "[turbulence]");
+  DrydenOptions d;
+  struct Field {
+    const char* key;
+    double* target;
+  };
+  const Field fields[] = {{"sigma_u_mps", &d.sigma_u_mps}, {"sigma_v_mps", &d.sigma_v_mps},
+                          {"sigma_w_mps", &d.sigma_w_mps}, {"length_u_m", &d.length_u_m},
+                          {"length_v_m", &d.length_v_m},   {"length_w_m", &d.length_w_m}};
+  for (const Field& fd : fields) {
+    if (auto* v = Find(t, fd.key)) *fd.target = Number(*v, std::string("turbulence.") + fd.key);
+  }
+  if (auto* v = Find(t, "seed")) {
+    if (!v->is_integer() || v->as_integer() < 0)
+      Fail(*v, "turbulence.seed must be a non-negative integer");
+    d.seed = static_cast<std::uint64_t>(v->as_integer());
+  }
+  d.airspeed_mps = f->trim.airspeed_mps;
+  std::string e;
+  if (!d.IsValid(&e)) Fail(t, "[turbulence]: " + e);
+  f->turbulence = d;
+  f->model_options.gust_inputs = true;
+}
+
+FlightCase FlightReader::Read(const toml::value& root) {
+  AllowKeys(root, {"aircraft", "trim", "simulation", "inputs", "programme", "turbulence", "noise"},
+            "the flight file");
+  FlightCase f;
+  f.path = source_;
+  if (!Find(root, "aircraft")) Fail(root, "a flight file needs an [aircraft] table");
+  ReadAircraft(root.at("aircraft"), &f);
+  if (!Find(root, "trim"))
+    Fail(root, "a flight file needs a [trim] table (airspeed_mps, altitude_m)");
+  ReadTrim(root.at("trim"), &f);
+  std::vector<std::string> inputs = f.aero->input_names();
+  inputs.push_back("throttle");
+  if (auto* s = Find(root, "simulation")) {
+    AllowKeys(
+        *s,
+        {"output", "sample_time_s", "duration_s", "seed", "integrator", "substeps", "write_states"},
+        "[simulation]");
+    if (auto* v = Find(*s, "output")) f.output_path = Resolve(String(*v, "simulation.output"));
+    if (auto* v = Find(*s, "sample_time_s")) {
+      f.sample_time_s = Positive(*v, "simulation.sample_time_s");
+      if (f.sample_time_s >= 10.0) Fail(*v, "simulation.sample_time_s must be < 10 s");
+    }
+    if (auto* v = Find(*s, "duration_s")) f.duration_s = Positive(*v, "simulation.duration_s");
+    if (auto* v = Find(*s, "seed")) {
+      if (!v->is_integer() || v->as_integer() < 0)
+        Fail(*v, "simulation.seed must be a non-negative integer");
+      f.noise_seed = static_cast<std::uint64_t>(v->as_integer());
+    }
+    if (auto* v = Find(*s, "write_states")) f.write_states = Bool(*v, "simulation.write_states");
+    if (auto* v = Find(*s, "integrator")) {
+      const std::string m = String(*v, "simulation.integrator");
+      if (m == "rk4") {
+        f.integrator.method = IntegratorOptions::Method::kRungeKutta4;
+      } else if (m == "heun") {
+        f.integrator.method = IntegratorOptions::Method::kHeun;
+      } else if (m == "euler") {
+        f.integrator.method = IntegratorOptions::Method::kEuler;
+      } else {
+        Fail(*v, "simulation.integrator must be \"rk4\", \"heun\" or \"euler\"");
+      }
+    }
+    if (auto* v = Find(*s, "substeps")) {
+      if (!v->is_integer()) Fail(*v, "simulation.substeps must be an integer");
+      f.integrator.substeps = static_cast<int>(v->as_integer());
+      std::string e;
+      if (!f.integrator.IsValid(&e)) Fail(*v, e);
+    }
+    if (!(f.duration_s >= 2 * f.sample_time_s && f.duration_s / f.sample_time_s < 1e7))
+      Fail(*s, "simulation.duration_s must cover at least 2 samples and fewer than 1e7");
+  }
+  if (auto* t = Find(root, "inputs")) {
+    if (!t->is_table()) Fail(*t, "[inputs] must be a table of input signals");
+    for (const auto& kv : t->as_table()) {
+      if (IndexOf(inputs, kv.first) < 0) {
+        std::string list;
+        for (const auto& n : inputs) list += (list.empty() ? "" : ", ") + n;
+        Fail(kv.second,
+             "[inputs]: '" + kv.first + "' is not an input of the aircraft (inputs: " + list + ")");
+      }
+      InputSignal s;
+      ReadSignal(kv.second, "inputs." + kv.first, &s);
+      f.signals.emplace_back(kv.first, s);
+    }
+  }
+  if (auto* t = Find(root, "programme")) {
+    if (!f.signals.empty()) Fail(*t, "[programme] and [inputs] cannot both be given");
+    ReadProgramme(*t, &f);
+    for (const std::string* c : {&f.programme->elevator_channel, &f.programme->aileron_channel,
+                                 &f.programme->rudder_channel, &f.programme->throttle_channel}) {
+      if (IndexOf(inputs, *c) < 0)
+        Fail(*t, "[programme]: channel '" + *c + "' is not an input of the aircraft");
+    }
+  }
+  if (auto* t = Find(root, "turbulence")) ReadTurbulence(*t, &f);
+  if (auto* t = Find(root, "noise")) {
+    if (!t->is_table()) Fail(*t, "[noise] must be a table: output = sigma");
+    // The outputs of the full model.
+    const AircraftModel probe(f.aero, f.model_options);
+    const std::vector<std::string>& outputs = probe.signature().outputs;
+    for (const auto& kv : t->as_table()) {
+      if (IndexOf(outputs, kv.first) < 0) {
+        std::string list;
+        for (const auto& n : outputs) list += (list.empty() ? "" : ", ") + n;
+        Fail(kv.second, "[noise]: '" + kv.first + "' is not an output (outputs: " + list + ")");
+      }
+      const double sigma = Number(kv.second, "noise." + kv.first);
+      if (sigma < 0.0) Fail(kv.second, "noise." + kv.first + " must be >= 0");
+      f.noise.emplace_back(kv.first, sigma);
+    }
+  }
+  return f;
+}
+
+// The SI unit of a channel of the aircraft model's record.
+std::string ChannelUnit(std::string name, const AeroModel& aero) {
+  if (name.rfind("state:", 0) == 0) name = name.substr(6);
+  if (name == "V" || name == "u" || name == "v" || name == "w" || name == "ug" || name == "vg" ||
+      name == "wg")
+    return "m/s";
+  if (name == "alpha" || name == "beta" || name == "phi" || name == "theta" || name == "psi")
+    return "rad";
+  if (name == "p" || name == "q" || name == "r") return "rad/s";
+  if (name == "pdot" || name == "qdot" || name == "rdot") return "rad/s^2";
+  if (name == "ax" || name == "ay" || name == "az") return "m/s^2";
+  if (name == "h" || name == "x" || name == "y") return "m";
+  if (name == "thrust") return "N";
+  if (name == "throttle") return "1";
+  // Aero inputs: angles in rad, except those a derivative set reads as they are.
+  if (const auto* set = dynamic_cast<const DerivativeSetModel*>(&aero)) {
+    (void)set;
+    for (const char* plain : {"gear", "speedbrake_fraction"}) {
+      if (name == plain) return "1";
+    }
+  }
+  return "rad";
+}
+
+}  // namespace
+
+bool IsFlightCaseFile(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw InputError("cannot open '" + path + "'");
+  std::string line;
+  while (std::getline(in, line)) {
+    const size_t start = line.find_first_not_of(" \t");
+    if (start != std::string::npos && line.compare(start, 10, "[aircraft]") == 0) return true;
+  }
+  return false;
+}
+
+FlightCase ParseFlightCase(const std::string& text, const std::string& source_name,
+                           const std::string& base_directory) {
+  toml::value root;
+  try {
+    std::istringstream in(text);
+    root = toml::parse(in, source_name);
+  } catch (const std::exception& e) {
+    throw InputError(source_name + ": TOML syntax error: " + e.what());
+  }
+  return FlightReader(source_name, base_directory).Read(root);
+}
+
+FlightCase LoadFlightCase(const std::string& path) {
+  std::ifstream in(path);
+  if (!in) throw InputError(path + ": cannot open the flight file");
+  std::ostringstream text;
+  text << in.rdbuf();
+  const size_t slash = path.find_last_of('/');
+  return ParseFlightCase(text.str(), path,
+                         slash == std::string::npos ? std::string(".") : path.substr(0, slash));
+}
+
+std::string FlightCaseResult::BriefReport() const {
+  std::ostringstream o;
+  o << trim.BriefReport() << "\n"
+    << record.num_samples() << " samples, " << record.channels().size() << " channels";
+  return o.str();
+}
+
+FlightCaseResult SimulateFlightCase(const FlightCase& f) {
+  AircraftModelOptions full_options = f.model_options;
+  full_options.reduction = AircraftReduction::kFull;
+  const AircraftModel model(f.aero, full_options);
+  FlightCaseResult result;
+  result.trim = Trim(model, f.trim, f.trim_options);
+  if (!result.trim.converged()) {
+    throw InputError(f.path + ": [trim]: no trim (" + std::string(ToString(result.trim.status)) +
+                     "): " + result.trim.message);
+  }
+  const int n = static_cast<int>(std::floor(f.duration_s / f.sample_time_s + 1e-9)) + 1;
+  Eigen::VectorXd time(n);
+  for (int k = 0; k < n; ++k) time[k] = k * f.sample_time_s;
+  const ModelSignature& sig = model.signature();
+  Eigen::MatrixXd u = result.trim.inputs.replicate(1, n);
+  for (const auto& [name, signal] : f.signals) {
+    const int i = IndexOf(sig.inputs, name);
+    InputSignal s = signal;
+    s.trim = 0.0;
+    u.row(i) += GenerateSignal(s, time).transpose();
+  }
+  if (f.programme) {
+    ProgrammeOptions p = *f.programme;
+    auto trim_of = [&](const std::string& c) {
+      const int i = IndexOf(sig.inputs, c);
+      return i >= 0 ? result.trim.inputs[i] : 0.0;
+    };
+    p.elevator_trim_rad = trim_of(p.elevator_channel);
+    p.aileron_trim_rad = trim_of(p.aileron_channel);
+    p.rudder_trim_rad = trim_of(p.rudder_channel);
+    p.throttle_trim = trim_of(p.throttle_channel);
+    const Record r = GenerateProgramme(p, time);
+    for (const std::string& c :
+         {p.elevator_channel, p.aileron_channel, p.rudder_channel, p.throttle_channel}) {
+      u.row(IndexOf(sig.inputs, c)) = r.channel(c).values.transpose();
+    }
+  }
+  if (f.turbulence) {
+    DrydenOptions d = *f.turbulence;
+    d.airspeed_mps = f.trim.airspeed_mps;
+    u.middleRows(model.first_gust_input(), 3) = GenerateDrydenGusts(d, time);
+  }
+  FlightSimulationOptions o;
+  o.integrator = f.integrator;
+  o.with_states = f.write_states;
+  o.name = f.name;
+  o.noise.seed = f.noise_seed;
+  if (!f.noise.empty()) {
+    o.noise.std_dev = Eigen::VectorXd::Zero(sig.num_outputs());
+    for (const auto& [name, sigma] : f.noise) o.noise.std_dev[IndexOf(sig.outputs, name)] = sigma;
+  }
+  const Record flown = SimulateFlight(model, result.trim.state, time, u, o);
+  // The same record with every channel's SI unit in the header.
+  Record& r = result.record;
+  r = Record(flown.source());
+  r.set_time_s(flown.time_s());
+  for (const auto& [key, value] : flown.metadata()) r.SetMetadata(key, value);
+  for (Channel c : flown.channels()) {
+    if (c.si_unit.empty()) c.si_unit = ChannelUnit(c.name, *f.aero);
+    r.AddChannel(std::move(c));
+  }
+  r.SetMetadata("flight_file", f.path);
+  r.SetMetadata("aero", f.aero_path + " (" + ToString(f.aero_source) + ")");
+  r.SetMetadata("noise_seed", std::to_string(f.noise_seed));
+  std::ostringstream t;
+  t.precision(17);
+  t << "alpha_rad=" << result.trim.alpha_rad << " theta_rad=" << result.trim.theta_rad
+    << " phi_rad=" << result.trim.phi_rad << " throttle=" << result.trim.throttle;
+  for (int i = 0; i < sig.num_inputs(); ++i)
+    t << " " << sig.inputs[i] << "=" << result.trim.inputs[i];
+  r.SetMetadata("trim", t.str());
+  return result;
+}
+
+}  // namespace mlid::aircraft
