@@ -7,6 +7,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <map>
@@ -21,6 +22,7 @@
 #include "mlid/filter_error.h"
 #include "mlid/gauss_newton.h"
 #include "mlid/io/csv_reader.h"
+#include "mlid/record.h"
 #include "mlid/result_json.h"
 #include "mlid/version.h"
 
@@ -790,6 +792,241 @@ TEST(CliFilterError, BadFilterCasesNameFileLineAndKey) {
     ExpectContains(r.err, b.part, r);
     EXPECT_FALSE(fs::exists(dir + "/bad.json"));
   }
+}
+
+// ---------------------------------------------------------------------------------------
+// mlid simulate FLIGHT.toml (the 6-DOF aircraft model) and mlid aerodb
+// ---------------------------------------------------------------------------------------
+
+const std::string kAircraftDir = kSource + "/examples/aircraft";
+
+// A Navion flight file in `dir`, flying `inputs` (TOML tables) from level trim.
+std::string FlightFile(const std::string& dir, const std::string& inputs,
+                       const std::string& extra = "") {
+  const std::string path = dir + "/flight.toml";
+  WriteText(path, "[aircraft]\naero = " + json(kAircraftDir + "/navion.toml").dump() +
+                      "\n\n[aircraft.engine]\nmax_thrust_n = 3000.0\ntime_constant_s = 0.5\n\n"
+                      "[trim]\nairspeed_mps = 53.6448\naltitude_m = 300.0\n\n"
+                      "[simulation]\nsample_time_s = 0.02\nduration_s = 6.0\n\n" +
+                      inputs + extra);
+  return path;
+}
+
+TEST(CliSimulateAircraft, FliesATrimmedThreeTwoOneOneAndWritesARecordEstimateReads) {
+  const std::string dir = TestDirectory();
+  FlightFile(dir,
+             "[inputs.de]\nshape = \"3211\"\namplitude = 0.02\nstart_s = 1.0\npulse_s = 0.5\n");
+  const CliRun r = Mlid({"simulate", "flight.toml", "--out", "rec.csv"}, dir);
+  ExpectNoCrash(r);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  ExpectContains(r.out, "trim converged", r);
+  ExpectContains(r.out, "wrote rec.csv: 301 samples", r);
+  const Record rec = ReadCsvRecord(dir + "/rec.csv");
+  ASSERT_EQ(rec.num_samples(), 301);
+  for (const char* c : {"de", "throttle", "V", "alpha", "q", "theta", "ax", "az", "h"}) {
+    ASSERT_TRUE(rec.HasChannel(c)) << c;
+  }
+  EXPECT_EQ(rec.channel("V").si_unit, "m/s");
+  EXPECT_EQ(rec.channel("q").si_unit, "rad/s");
+  EXPECT_EQ(rec.channel("az").si_unit, "m/s^2");
+  const Eigen::VectorXd& de = rec.values("de");
+  const Eigen::VectorXd& q = rec.values("q");
+  const Eigen::VectorXd& v = rec.values("V");
+  const Eigen::VectorXd& az = rec.values("az");
+  // Before the input (t < 1 s) the trim holds still: no pitch rate, constant speed, and
+  // the accelerometer at the CG reads the specific force −g cos θ along body z.
+  for (int k = 0; k < 50; ++k) {
+    EXPECT_NEAR(q[k], 0.0, 1e-7) << k;
+    EXPECT_NEAR(v[k], 53.6448, 1e-6) << k;
+    EXPECT_NEAR(az[k], -9.80665 * std::cos(rec.values("theta")[k]), 1e-7) << k;
+    EXPECT_DOUBLE_EQ(de[k], de[0]);
+  }
+  // The 3-2-1-1 about the trimmed elevator: +A for 3Δ from 1 s, then −A for 2Δ.
+  EXPECT_NEAR(de[60] - de[0], 0.02, 1e-12);    // t = 1.2 s
+  EXPECT_NEAR(de[130] - de[0], -0.02, 1e-12);  // t = 2.6 s
+  EXPECT_NEAR(de[295] - de[0], 0.0, 1e-12);    // after it
+  // The elevator moves the aircraft: Cmde < 0, so +δe pitches the nose down.
+  EXPECT_LT(q.segment(50, 60).minCoeff(), -0.01);
+  // The trim is in the record's metadata.
+  EXPECT_NE(rec.metadata().at("trim").find("throttle="), std::string::npos);
+}
+
+TEST(CliSimulateAircraft, ExamplesFlyTheBankToBankProgrammeWithTurbulence) {
+  const std::string dir = TestDirectory();
+  const CliRun r =
+      Mlid({"simulate", kAircraftDir + "/flight_bank_to_bank.toml", "--out", "b2b.csv"}, dir);
+  ExpectNoCrash(r);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  const Record rec = ReadCsvRecord(dir + "/b2b.csv");
+  ASSERT_TRUE(rec.HasChannel("vg"));
+  // Bank to the right and to the left (±0.05 rad aileron pulses).
+  EXPECT_GT(rec.values("phi").maxCoeff(), 0.1);
+  EXPECT_LT(rec.values("phi").minCoeff(), -0.1);
+  // The same seed gives the same record; another seed another noise.
+  const CliRun again =
+      Mlid({"simulate", kAircraftDir + "/flight_bank_to_bank.toml", "--out", "b2b_again.csv"}, dir);
+  ASSERT_EQ(again.exit_code, 0) << again.Describe();
+  EXPECT_EQ(ReadText(dir + "/b2b.csv"), ReadText(dir + "/b2b_again.csv"));
+  const CliRun other = Mlid({"simulate", kAircraftDir + "/flight_bank_to_bank.toml", "--out",
+                             "b2b_seed.csv", "--seed", "99"},
+                            dir);
+  ASSERT_EQ(other.exit_code, 0) << other.Describe();
+  EXPECT_NE(ReadCsvRecord(dir + "/b2b_seed.csv").values("p")[0], rec.values("p")[0]);
+}
+
+TEST(CliSimulateAircraft, BadFlightFilesNameFileLineAndKey) {
+  const std::string dir = TestDirectory();
+  struct Bad {
+    std::string inputs, marker, message;
+  };
+  const std::vector<Bad> cases = {
+      {"[inputs.de]\nshape = \"3211\"\namplitud = 0.02\n", "amplitud",
+       "unknown key 'amplitud' in [inputs.de] (allowed: shape, amplitude"},
+      {"[inputs.elevator]\nshape = \"step\"\n", "[inputs.elevator]",
+       "'elevator' is not an input of the aircraft (inputs: de, da, dr, throttle)"},
+      {"[inputs.de]\nshape = \"3212\"\n", "3212", "inputs.de.shape must be one of"},
+      {"[inputs.de]\nshape = \"step\"\namplitude = nan\n", "nan",
+       "inputs.de.amplitude must be finite"},
+      {"[noise]\nalfa = 0.001\n", "alfa", "'alfa' is not an output (outputs: V, alpha"},
+      {"[programme]\nname = \"barrel-roll\"\n", "barrel-roll", "programme.name must be"},
+  };
+  for (const Bad& b : cases) {
+    const std::string path = FlightFile(dir, b.inputs);
+    const CliRun r = Mlid({"simulate", "flight.toml", "--out", "x.csv"}, dir);
+    ExpectNoCrash(r);
+    EXPECT_EQ(r.exit_code, 1) << r.Describe();
+    const int line = LineOf(ReadText(path), b.marker);
+    ExpectContains(r.err, "flight.toml:" + std::to_string(line) + ":", r);
+    ExpectContains(r.err, b.message, r);
+    EXPECT_FALSE(fs::exists(dir + "/x.csv"));
+  }
+  // A trim that does not exist (far too slow for this wing) is refused, not flown.
+  WriteText(dir + "/slow.toml",
+            "[aircraft]\naero = " + json(kAircraftDir + "/navion.toml").dump() +
+                "\n[aircraft.engine]\nmax_thrust_n = 3000.0\n[trim]\nairspeed_mps = 8.0\n"
+                "altitude_m = 300.0\n");
+  const CliRun slow = Mlid({"simulate", "slow.toml", "--out", "x.csv"}, dir);
+  ExpectNoCrash(slow);
+  EXPECT_EQ(slow.exit_code, 1) << slow.Describe();
+  ExpectContains(slow.err, "[trim]: no trim", slow);
+}
+
+// A short-period text model of one aero-database cell, its simulation file and case file.
+void AeroDbCell(const std::string& dir, const std::string& tag, double v, double qbar, double cma,
+                int seed) {
+  std::ostringstream model;
+  model.precision(17);
+  model
+      << "[model]\nname = \"cell\"\n[constants]\nV = " << v << "\nqbar = " << qbar
+      << "\nS = 30.0\nm = 7000.0\ncbar = 2.4\nIy = 90000.0\n[parameters]\nCLa = 4.6\n"
+      << "Cma = " << cma << "\nCmq = -18.0\nCmde = -1.2\n"
+      << "[states]\nalpha = { initial = 0.0, free = false }\nq = { initial = 0.0, free = false }\n"
+      << "[inputs]\nde = { channel = \"de\" }\n[variables]\nCL = \"CLa * alpha\"\n"
+      << "Cm = \"Cma * alpha + Cmq * q * cbar / (2 * V) + Cmde * de\"\n"
+      << "[dynamics]\nalpha = \"q - qbar * S / (m * V) * CL\"\nq = \"qbar * S * cbar / Iy * Cm\"\n"
+      << "[outputs]\nalpha = \"alpha\"\nq = \"q\"\naz = { equation = \"-qbar * S / m * CL\", "
+      << "channel = \"az\" }\n";
+  WriteText(dir + "/model_" + tag + ".toml", model.str());
+  WriteText(dir + "/sim_" + tag + ".toml",
+            "[simulation]\nmodel = \"model_" + tag + ".toml\"\noutput = \"record_" + tag +
+                ".csv\"\nsample_time_s = 0.05\nduration_s = 15.0\nseed = " + std::to_string(seed) +
+                "\n[inputs.de]\nshape = \"3211\"\namplitude = 0.02\npulse_s = 0.7\n"
+                "[noise]\nalpha = 0.001\nq = 0.002\naz = 0.05\n");
+  const CliRun r = Mlid({"simulate", "sim_" + tag + ".toml"}, dir);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  WriteText(dir + "/case_" + tag + ".toml",
+            "[case]\nmodel = \"model_" + tag +
+                ".toml\"\n[options]\nnoise = \"estimated-diagonal\"\nmax_iterations = 30\n"
+                "[[records]]\nfile = \"record_" +
+                tag + ".csv\"\n");
+}
+
+// A 2 × 2 manifest (Mach × altitude); the (1, 1) cell has no record and is filled.
+std::string AeroDbManifest(const std::string& dir, const std::string& extra = "") {
+  const double mach[] = {0.3, 0.5}, altitude[] = {2000.0, 6000.0};
+  std::ostringstream m;
+  m << "[aerodb]\nname = \"cli test\"\nmapping = \"mapping.toml\"\n"
+    << extra << "\n[[grid]]\nvariable = \"mach\"\nbreakpoints = [0.3, 0.5]\n"
+    << "[[grid]]\nvariable = \"altitude_m\"\nbreakpoints = [2000.0, 6000.0]\n";
+  for (int i = 0; i < 2; ++i) {
+    for (int j = 0; j < 2; ++j) {
+      const std::string tag = std::to_string(i) + std::to_string(j);
+      const double t = 288.15 - 0.0065 * altitude[j];
+      const double v = mach[i] * std::sqrt(1.4 * 287.05287 * t);
+      const double rho = 1.225 * std::pow(t / 288.15, 4.255876);
+      if (i + j < 2 && !fs::exists(dir + "/case_" + tag + ".toml"))
+        AeroDbCell(dir, tag, v, 0.5 * rho * v * v, -0.8 - 0.01 * i, 10 + 2 * i + j);
+      m << "[[cells]]\ncondition = { mach = " << mach[i] << ", altitude_m = " << altitude[j]
+        << " }\n";
+      if (i + j < 2) m << "case = \"case_" << tag << ".toml\"\n";
+    }
+  }
+  WriteText(dir + "/mapping.toml",
+            "[derivative_set]\nname = \"short period\"\ninputs = [\"de\"]\n[conventions]\n"
+            "reference_area_m2 = 30.0\nspan_m = 14.0\nchord_m = 2.4\nrate_normalization = "
+            "\"true_airspeed\"\nangle_unit = \"rad\"\nforce_axes = \"stability\"\n"
+            "[[coefficients.CL]]\nderivative = \"CLalpha\"\nparameter = \"CLa\"\nregressor = "
+            "[\"alpha\"]\n[[coefficients.Cm]]\nderivative = \"Cmalpha\"\nparameter = \"Cma\"\n"
+            "regressor = [\"alpha\"]\n[[coefficients.Cm]]\nderivative = \"Cmq\"\nparameter = "
+            "\"Cmq\"\nregressor = [\"qhat\"]\n[[coefficients.Cm]]\nderivative = \"Cmde\"\n"
+            "parameter = \"Cmde\"\nregressor = [\"de\"]\n");
+  WriteText(dir + "/db.toml", m.str());
+  return dir + "/db.toml";
+}
+
+TEST(CliAeroDb, BuildsTheDatabaseAndWritesExportsIdenticalForAnyThreadCount) {
+  const std::string dir = TestDirectory();
+  AeroDbManifest(dir);
+  const CliRun one = Mlid({"aerodb", "db.toml", "--threads", "1", "--csv", "one.csv", "--jsbsim",
+                           "db.xml", "--daveml", "db.dml"},
+                          dir);
+  ExpectNoCrash(one);
+  ASSERT_EQ(one.exit_code, 0) << one.Describe();
+  ExpectContains(one.out, "wrote db.xml", one);
+  ExpectContains(one.out, "wrote db.dml", one);
+  ExpectContains(one.out, "filled", one);
+  const CliRun two = Mlid({"aerodb", "db.toml", "--threads", "2", "--csv", "two.csv", "-q"}, dir);
+  ASSERT_EQ(two.exit_code, 0) << two.Describe();
+  EXPECT_EQ(two.out, "");
+  const std::string csv = ReadText(dir + "/one.csv");
+  ASSERT_FALSE(csv.empty());
+  EXPECT_EQ(csv, ReadText(dir + "/two.csv"));
+  EXPECT_NE(csv.find("Cmalpha sigma"), std::string::npos);
+  // The exports read back: the JSBSim file through the library's reader, and both
+  // validate against the schemas when they are there.
+  EXPECT_NE(ReadText(dir + "/db.xml").find("<aerodynamics>"), std::string::npos);
+  EXPECT_NE(ReadText(dir + "/db.dml").find("griddedTableDef"), std::string::npos);
+  const std::string schemas = kSource + "/../shared/schemas";
+  if (fs::exists(schemas + "/jsbsim/JSBSim.xsd") &&
+      std::system("xmllint --version >/dev/null 2>&1") == 0) {
+    EXPECT_EQ(
+        std::system(("xmllint --noout --nonet --schema " + Quote(schemas + "/jsbsim/JSBSim.xsd") +
+                     " " + Quote(dir + "/db.xml") + " 2>/dev/null")
+                        .c_str()),
+        0);
+    EXPECT_EQ(
+        std::system(("XML_CATALOG_FILES=" + Quote(schemas + "/daveml/catalog.xml") +
+                     " xmllint --noout --nonet --valid " + Quote(dir + "/db.dml") + " 2>/dev/null")
+                        .c_str()),
+        0);
+  }
+}
+
+TEST(CliAeroDb, BadManifestsAndOptionsExitOne) {
+  const std::string dir = TestDirectory();
+  AeroDbManifest(dir, "jump_sigma = 3.0\n");
+  const CliRun r = Mlid({"aerodb", "db.toml"}, dir);
+  ExpectNoCrash(r);
+  EXPECT_EQ(r.exit_code, 1) << r.Describe();
+  ExpectContains(r.err, "db.toml:4:", r);
+  ExpectContains(r.err, "unknown key 'jump_sigma'", r);
+  const CliRun missing = Mlid({"aerodb", "none.toml"}, dir);
+  EXPECT_EQ(missing.exit_code, 1) << missing.Describe();
+  ExpectContains(missing.err, "none.toml", missing);
+  AeroDbManifest(dir);
+  const CliRun threads = Mlid({"aerodb", "db.toml", "--threads", "-2"}, dir);
+  EXPECT_EQ(threads.exit_code, 1) << threads.Describe();
+  ExpectContains(threads.err, "--threads", threads);
 }
 
 }  // namespace
