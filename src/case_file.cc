@@ -10,6 +10,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/autodiff_model.h"
 #include "mlid/error.h"
 #include "mlid/io/ascii_reader.h"
@@ -31,7 +32,41 @@ class CaseReader {
 
   CaseDefinition Read(const toml::value& root);
 
+  // The resolved path of `[case] derivative_set`, or "" when the case has none.
+  std::string DerivativeSetPath(const toml::value& root) const {
+    const toml::value* c = Find(root, "case");
+    if (c == nullptr || !c->is_table()) return "";
+    const toml::value* v = Find(*c, "derivative_set");
+    return v == nullptr ? std::string() : ResolvePath(*v, "case.derivative_set");
+  }
+
  private:
+  // `[case] derivative_set`: the mapping file, loaded, with conventions, naming only
+  // parameters of the model.
+  void ReadDerivativeSet(const toml::value& v, const ModelSignature& sig,
+                         CaseDefinition* def) const {
+    def->derivative_set_path = ResolvePath(v, "case.derivative_set");
+    try {
+      def->derivative_set = aircraft::LoadDerivativeSetMapping(def->derivative_set_path);
+    } catch (const InputError& e) {
+      Fail(v, std::string("case.derivative_set: ") + e.what());
+    }
+    if (!def->derivative_set->conventions) {
+      Fail(v, "case.derivative_set: the mapping file " + def->derivative_set_path +
+                  " has no [conventions]; the result would carry numbers without them");
+    }
+    for (const aircraft::ParameterMapping& t : def->derivative_set->terms) {
+      if (IndexOf(sig.parameters, t.parameter) < 0) {
+        std::string list;
+        for (const std::string& n : sig.parameters) list += (list.empty() ? "" : ", ") + n;
+        Fail(v, "case.derivative_set: the mapping file " + def->derivative_set_path +
+                    " maps parameter '" + t.parameter + "' (derivative '" + t.derivative +
+                    "'), which the model " + def->model_path +
+                    " does not have (parameters: " + list + ")");
+      }
+    }
+  }
+
   [[noreturn]] void Fail(const toml::value& v, const std::string& message) const {
     const toml::source_location l = v.location();
     throw InputError(
@@ -1016,7 +1051,7 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   def.path = source_;
   if (!Find(root, "case")) Fail(root, "the case file needs a [case] table with model = \"...\"");
   const toml::value& c = root.at("case");
-  AllowKeys(c, {"name", "model", "method"}, "[case]");
+  AllowKeys(c, {"name", "model", "method", "derivative_set"}, "[case]");
   if (auto* v = Find(c, "name")) def.name = String(*v, "case.name");
   if (auto* v = Find(c, "method")) {
     def.method = Choice<EstimationMethod>(*v, "case.method",
@@ -1029,6 +1064,7 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   def.model_path = ResolvePath(c.at("model"), "case.model");
   def.model = LoadModelFile(def.model_path);
   const ModelSignature& sig = def.model.model->signature();
+  if (auto* v = Find(c, "derivative_set")) ReadDerivativeSet(*v, sig, &def);
 
   if (auto* v = Find(root, "options")) ReadOptions(*v, sig.num_outputs(), sig.outputs, &def);
   ReadParameters(Find(root, "parameters") ? root.at("parameters") : toml::value(),
@@ -1130,6 +1166,23 @@ CaseDefinition ParseCaseText(const std::string& text, const std::string& source_
     throw InputError(source_name + ": invalid TOML: " + error.what());
   }
   return CaseReader(source_name, base_directory).Read(root);
+}
+
+std::string CaseDerivativeSetPath(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  if (!in) throw InputError("cannot open case file '" + path + "'");
+  std::ostringstream text;
+  text << in.rdbuf();
+  toml::value root;
+  try {
+    std::istringstream is(text.str());
+    root = toml::parse(is, path);
+  } catch (const toml::exception& error) {
+    throw InputError(TomlMessage(error, path));
+  } catch (const std::exception& error) {
+    throw InputError(path + ": invalid TOML: " + error.what());
+  }
+  return CaseReader(path, Directory(path)).DerivativeSetPath(root);
 }
 
 CaseDefinition LoadCaseFile(const std::string& path) {

@@ -6,11 +6,14 @@
 #include <cmath>
 #include <cstdio>
 #include <ctime>
+#include <filesystem>
 #include <fstream>
 #include <iomanip>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
+#include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/case_file.h"
 #include "mlid/error.h"
 #include "mlid/version.h"
 
@@ -208,6 +211,25 @@ json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
   json files = json::array();
   for (const auto& f : provenance.input_files)
     files.push_back({{"path", f.first}, {"sha256", f.second}});
+  // The estimate -> derivative-set link: the case's mapping (given, or named by the
+  // case file's [case] derivative_set) travels with the numbers it maps.
+  std::optional<aircraft::DerivativeSetMapping> mapping = provenance.derivative_set;
+  std::string mapping_path = provenance.derivative_set_path;
+  if (!mapping && !provenance.case_file.empty() &&
+      std::filesystem::is_regular_file(provenance.case_file)) {
+    mapping_path = CaseDerivativeSetPath(provenance.case_file);
+    if (!mapping_path.empty()) mapping = aircraft::LoadDerivativeSetMapping(mapping_path);
+  }
+  if (mapping) {
+    json d = json::parse(aircraft::MappingToJson(*mapping));
+    // The mapping file, beside the object it gave (input_files lists what the
+    // estimation read; the reader of "derivative_set" ignores these two keys).
+    if (!mapping_path.empty()) {
+      d["file"] = mapping_path;
+      d["sha256"] = Sha256OfFile(mapping_path);
+    }
+    j["derivative_set"] = d;
+  }
   p["input_files"] = files;
   p["timestamp_utc"] = provenance.timestamp_utc;
   p["jacobian_method"] = provenance.jacobian_method;

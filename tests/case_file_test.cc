@@ -996,5 +996,106 @@ TEST(CaseFileFilterErrorErrors, KeysOfTheOtherFilterAreRefused) {
       "curvature_step", {"curvature_step", "(0, 0.01]"});
 }
 
+// --- [case] derivative_set: the estimate -> derivative-set mapping ---------------------
+
+// A mapping of the tiny model's pitch derivatives; `extra` is appended (more terms).
+std::string TinyMapping(const std::string& extra = "") {
+  return R"([derivative_set]
+name = "tiny"
+inputs = ["de"]
+
+[conventions]
+reference_area_m2 = 2.0
+span_m = 3.0
+chord_m = 0.5
+rate_normalization = "true_airspeed"
+angle_unit = "rad"
+force_axes = "stability"
+
+[condition]
+tas_mps = 50.0
+
+[[coefficients.Cm]]
+derivative = "Cmalpha"
+parameter = "Ma"
+regressor = ["alpha"]
+scale = 0.25
+[[coefficients.Cm]]
+derivative = "Cmde"
+parameter = "Mde"
+regressor = ["de"]
+)" + extra;
+}
+
+const std::string kMappedHead = R"([case]
+name = "mapped"
+model = "model.toml"
+derivative_set = "maps/tiny.toml"
+)";
+
+TEST(CaseFileDerivativeSet, LoadsTheMappingRelativeToTheCaseFile) {
+  const CaseFiles f = WriteCase(kMappedHead + kRecord);
+  WriteText(f.dir + "/maps/tiny.toml", TinyMapping());
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  EXPECT_EQ(c.derivative_set_path, f.dir + "/maps/tiny.toml");
+  ASSERT_TRUE(c.derivative_set.has_value());
+  ASSERT_TRUE(c.derivative_set->conventions.has_value());
+  EXPECT_EQ(c.derivative_set->conventions->reference_area_m2, 2.0);
+  ASSERT_EQ(c.derivative_set->terms.size(), 2u);
+  EXPECT_EQ(c.derivative_set->terms[0].parameter, "Ma");
+  EXPECT_EQ(c.derivative_set->terms[0].scale, 0.25);
+  EXPECT_EQ(c.derivative_set->terms[1].derivative, "Cmde");
+  EXPECT_EQ(CaseDerivativeSetPath(f.case_file), f.dir + "/maps/tiny.toml");
+
+  // Without the key: none.
+  const CaseFiles g = WriteCase(kHead + kRecord);
+  const CaseDefinition plain = LoadCaseFile(g.case_file);
+  EXPECT_FALSE(plain.derivative_set.has_value());
+  EXPECT_TRUE(plain.derivative_set_path.empty());
+  EXPECT_EQ(CaseDerivativeSetPath(g.case_file), "");
+}
+
+TEST(CaseFileDerivativeSet, AParameterTheModelLacksIsNamedWithTheCaseFileLine) {
+  const std::string text = kMappedHead + kRecord;
+  const CaseFiles f = WriteCase(text);
+  WriteText(f.dir + "/maps/tiny.toml",
+            TinyMapping("[[coefficients.Cm]]\nderivative = \"Cmq\"\nparameter = \"Mqq\"\n"
+                        "regressor = [\"qhat\"]\n"));
+  ExpectLocatedError(
+      f, text, "derivative_set =",
+      {"maps parameter 'Mqq'", "derivative 'Cmq'", "does not have", "Za, Zq, Ma, Mq, Mde"});
+}
+
+TEST(CaseFileDerivativeSet, TheMappingFilesOwnLineIsInTheMessage) {
+  const std::string text = kMappedHead + kRecord;
+  const CaseFiles f = WriteCase(text);
+  // A typo'd key in the mapping file.
+  const std::string mapping = TinyMapping(
+      "[[coefficients.Cm]]\nderivative = \"Cmq\"\nparameter = \"Mq\"\nregresor = [\"qhat\"]\n");
+  WriteText(f.dir + "/maps/tiny.toml", mapping);
+  const std::string message = LoadError(f.case_file);
+  const std::string inner =
+      f.dir + "/maps/tiny.toml:" + std::to_string(LineOf(mapping, "regresor =")) + ":";
+  EXPECT_NE(message.find(inner), std::string::npos) << message;
+  EXPECT_NE(message.find("unknown key 'regresor'"), std::string::npos) << message;
+  ExpectLocatedError(f, text, "derivative_set =", {"case.derivative_set"});
+}
+
+TEST(CaseFileDerivativeSet, AMissingMappingOrOneWithoutConventionsIsRefused) {
+  const std::string text = kMappedHead + kRecord;
+  const CaseFiles f = WriteCase(text);
+  ExpectLocatedError(f, text, "derivative_set =", {"case.derivative_set", "maps/tiny.toml"});
+  std::string bare = TinyMapping();
+  bare.erase(bare.find("[conventions]"), bare.find("[condition]") - bare.find("[conventions]"));
+  WriteText(f.dir + "/maps/tiny.toml", bare);
+  ExpectLocatedError(f, text, "derivative_set =", {"has no [conventions]"});
+  // A non-string value.
+  const std::string number = R"([case]
+model = "model.toml"
+derivative_set = 3
+)" + kRecord;
+  ExpectCaseError(number, "derivative_set = 3", {"case.derivative_set must be a string"});
+}
+
 }  // namespace
 }  // namespace mlid

@@ -610,5 +610,137 @@ TEST(ConvertConventions, MomentReferenceTransferInStabilityAxesAtTheConditionAlp
   EXPECT_THROW(ConvertConventions(set, bigger), InputError);
 }
 
+// --- MappingToJson and the mapping the shipped example's result carries -------------------
+
+void ExpectSameMapping(const DerivativeSetMapping& a, const DerivativeSetMapping& b) {
+  EXPECT_EQ(a.name, b.name);
+  EXPECT_EQ(a.input_names, b.input_names);
+  ASSERT_EQ(a.conventions.has_value(), b.conventions.has_value());
+  if (a.conventions) {
+    EXPECT_EQ(a.conventions->reference_area_m2, b.conventions->reference_area_m2);
+    EXPECT_EQ(a.conventions->span_m, b.conventions->span_m);
+    EXPECT_EQ(a.conventions->chord_m, b.conventions->chord_m);
+    EXPECT_EQ(a.conventions->moment_reference_m, b.conventions->moment_reference_m);
+    EXPECT_EQ(a.conventions->rate_normalization, b.conventions->rate_normalization);
+    EXPECT_EQ(a.conventions->reference_speed_mps, b.conventions->reference_speed_mps);
+    EXPECT_EQ(a.conventions->angle_unit, b.conventions->angle_unit);
+    EXPECT_EQ(a.conventions->force_axes, b.conventions->force_axes);
+  }
+  EXPECT_EQ(a.condition, b.condition);
+  ASSERT_EQ(a.mass.has_value(), b.mass.has_value());
+  if (a.mass) {
+    EXPECT_EQ(a.mass->mass_kg, b.mass->mass_kg);
+    EXPECT_EQ(a.mass->cg_m, b.mass->cg_m);
+    EXPECT_EQ(a.mass->ixx_kgm2, b.mass->ixx_kgm2);
+    EXPECT_EQ(a.mass->iyy_kgm2, b.mass->iyy_kgm2);
+    EXPECT_EQ(a.mass->izz_kgm2, b.mass->izz_kgm2);
+    EXPECT_EQ(a.mass->ixz_kgm2, b.mass->ixz_kgm2);
+  }
+  ASSERT_EQ(a.terms.size(), b.terms.size());
+  for (size_t i = 0; i < a.terms.size(); ++i) {
+    EXPECT_EQ(a.terms[i].parameter, b.terms[i].parameter) << i;
+    EXPECT_EQ(a.terms[i].coefficient, b.terms[i].coefficient) << i;
+    EXPECT_EQ(a.terms[i].derivative, b.terms[i].derivative) << i;
+    EXPECT_EQ(a.terms[i].regressor, b.terms[i].regressor) << i;
+    EXPECT_EQ(a.terms[i].scale, b.terms[i].scale) << i;
+  }
+}
+
+TEST(MappingJson, RoundTripsEveryField) {
+  DerivativeSetMapping m = ParseDerivativeSetMappingText(kHfb320Mapping, "map.toml");
+  // Numbers that need all 17 digits, a moment reference point and mass properties.
+  m.conventions->moment_reference_m = Eigen::Vector3d(0.1 / 3.0, -1e-300, 2.0 / 7.0);
+  m.conventions->reference_area_m2 = 30.0972 + 1e-13;
+  MassProperties mass;
+  mass.mass_kg = 7472.0;
+  mass.cg_m = Eigen::Vector3d(1.0 / 3.0, 0.0, -0.2);
+  mass.ixx_kgm2 = 4.5e4;
+  mass.iyy_kgm2 = 30.0972 * 2.43 / 8.0027e-4;
+  mass.izz_kgm2 = 1.2e5;
+  mass.ixz_kgm2 = -1.5e3;
+  m.mass = mass;
+  m.terms[1].scale = 1.0 / 104.67;
+  const std::string text = MappingToJson(m);
+  const DerivativeSetMapping back = ParseDerivativeSetMappingJson(text, "r.json");
+  ExpectSameMapping(back, m);
+  EXPECT_EQ(back.source, "r.json");
+  EXPECT_EQ(MappingToJson(back), text);
+  // A mapping without conventions, condition or mass stays without them.
+  DerivativeSetMapping bare = m;
+  bare.conventions.reset();
+  bare.mass.reset();
+  bare.condition.clear();
+  ExpectSameMapping(ParseDerivativeSetMappingJson(MappingToJson(bare), "b.json"), bare);
+}
+
+TEST(MappingJson, MalformedObjectsNameTheSource) {
+  auto error = [](const std::string& text) -> std::string {
+    try {
+      ParseDerivativeSetMappingJson(text, "r.json");
+    } catch (const InputError& e) {
+      return e.what();
+    }
+    ADD_FAILURE() << "accepted " << text;
+    return "";
+  };
+  EXPECT_NE(error("{").find("r.json: malformed"), std::string::npos);
+  EXPECT_NE(error("[1]").find("r.json: derivative_set must be an object"), std::string::npos);
+  nlohmann::json j =
+      nlohmann::json::parse(MappingToJson(ParseDerivativeSetMappingText(kHfb320Mapping, "m")));
+  j["conventions"]["angle_unit"] = "grad";
+  EXPECT_NE(error(j.dump()).find("angle_unit is not"), std::string::npos);
+  j = nlohmann::json::parse(MappingToJson(ParseDerivativeSetMappingText(kHfb320Mapping, "m")));
+  j["terms"][0]["coefficient"] = "CQ";
+  EXPECT_NE(error(j.dump()).find("unknown coefficient of 'CD0'"), std::string::npos);
+  j["terms"][0].erase("parameter");
+  EXPECT_NE(error(j.dump()).find("need parameter"), std::string::npos);
+}
+
+TEST(EstimateLink, TheShippedExampleResultCarriesItsMapping) {
+  const std::string case_path = std::string(MLID_SOURCE_DIR) + "/examples/hfb320/estimate.toml";
+  const CaseDefinition c = LoadCaseFile(case_path);
+  ASSERT_TRUE(c.derivative_set.has_value());
+  EXPECT_EQ(c.derivative_set_path,
+            std::string(MLID_SOURCE_DIR) + "/examples/hfb320/hfb320_mapping.toml");
+  // The shipped mapping is the one documented in docs/derivative-set.md § 3 (the test's).
+  DerivativeSetMapping documented = ParseDerivativeSetMappingText(kHfb320Mapping, "m");
+  EXPECT_EQ(c.derivative_set->conventions->reference_area_m2, 30.0972);
+  EXPECT_EQ(c.derivative_set->conventions->chord_m, 2 * 1.215);
+  EXPECT_EQ(c.derivative_set->conventions->reference_speed_mps, 104.67);
+  ASSERT_EQ(c.derivative_set->terms.size(), documented.terms.size());
+  for (size_t i = 0; i < documented.terms.size(); ++i) {
+    EXPECT_EQ(c.derivative_set->terms[i].parameter, documented.terms[i].parameter);
+    EXPECT_EQ(c.derivative_set->terms[i].derivative, documented.terms[i].derivative);
+    EXPECT_EQ(c.derivative_set->terms[i].regressor, documented.terms[i].regressor);
+    EXPECT_EQ(c.derivative_set->terms[i].scale, documented.terms[i].scale);
+  }
+  // As `mlid estimate` writes it: the provenance names the case file.
+  Provenance p;
+  p.command = "mlid estimate examples/hfb320/estimate.toml --out r.json";
+  p.case_file = case_path;
+  const fs::path path = TestDir() / "carried_by_the_case.json";
+  WriteResultJson(path.string(), Hfb320().summary, c.options, p);
+  std::vector<std::string> warnings;
+  const DerivativeSet set = LoadEstimateResult(path.string(), nullptr, {}, &warnings);
+  EXPECT_TRUE(warnings.empty());
+  EXPECT_EQ(set.conventions.rate_normalization, RateNormalization::kReferenceSpeed);
+  int checked = 0;
+  for (const ParameterMapping& t : c.derivative_set->terms) {
+    const AeroTerm* term = set.FindTerm(t.derivative);
+    ASSERT_NE(term, nullptr) << t.derivative;
+    EXPECT_EQ(term->value.at(0), t.scale * Estimate(t.parameter).value) << t.derivative;
+    EXPECT_EQ(term->sigma.at(0), std::abs(t.scale) * Estimate(t.parameter).cramer_rao_sigma)
+        << t.derivative;
+    ++checked;
+  }
+  EXPECT_EQ(checked, 11);
+  // The same set as with the mapping file given explicitly.
+  const DerivativeSet explicit_set = LoadEstimateResult(Hfb320().path, &*c.derivative_set);
+  for (const ParameterMapping& t : c.derivative_set->terms) {
+    EXPECT_EQ(explicit_set.FindTerm(t.derivative)->value.at(0),
+              set.FindTerm(t.derivative)->value.at(0));
+  }
+}
+
 }  // namespace
 }  // namespace mlid::aircraft

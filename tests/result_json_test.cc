@@ -12,8 +12,10 @@
 #include <regex>
 #include <sstream>
 #include <string>
+#include <tuple>
 #include <vector>
 
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/error.h"
 #include "mlid/filter_error.h"
 #include "mlid/manoeuvre.h"
@@ -601,6 +603,148 @@ TEST(WriteTimeHistoriesCsv, FilterErrorColumnsArePredictionsAndInnovations) {
   EXPECT_EQ(std::strtod(fields[3].c_str(), nullptr), f.summary.model_outputs[0](0, 1));
   EXPECT_EQ(std::strtod(fields[4].c_str(), nullptr),
             f.segments[0].measurements(0, 1) - f.summary.model_outputs[0](0, 1));
+}
+
+// --- the case's derivative-set mapping, carried by the result --------------------------
+
+constexpr char kMapping[] = R"([derivative_set]
+name = "short period"
+inputs = ["de"]
+
+[conventions]
+reference_area_m2 = 2.0
+span_m = 3.0
+chord_m = 0.5
+moment_reference_m = [0.25, 0.0, -0.125]
+rate_normalization = "reference_speed"
+reference_speed_mps = 40.0
+angle_unit = "rad"
+force_axes = "stability"
+
+[condition]
+tas_mps = 41.0
+alpha = 0.05
+
+[[coefficients.Cm]]
+derivative = "Cmalpha"
+parameter = "Ma"
+regressor = ["alpha"]
+scale = 0.1
+[[coefficients.Cm]]
+derivative = "Cmde"
+parameter = "Mde"
+regressor = ["de"]
+[[coefficients.Cm]]
+derivative = "Cmq"
+parameter = "Mq"
+regressor = ["qhat"]
+scale = -0.3
+)";
+
+// A case file naming map.toml, and the mapping, in a fresh directory; returns the case file.
+std::string WriteMappedCase(const std::string& dir) {
+  std::ofstream(dir + "/map.toml") << kMapping;
+  std::ofstream(dir + "/case.toml") << "[case]\nmodel = \"model.toml\"\n"
+                                    << "derivative_set = \"map.toml\"\n";
+  return dir + "/case.toml";
+}
+
+// Each mapped derivative of a loaded set equals scale x the summary's estimate, bit for bit.
+void ExpectDerivativesOf(const aircraft::DerivativeSet& set, const EstimationSummary& s) {
+  const std::vector<std::tuple<const char*, const char*, double>> expected = {
+      {"Cmalpha", "Ma", 0.1}, {"Cmde", "Mde", 1.0}, {"Cmq", "Mq", -0.3}};
+  for (const auto& [derivative, parameter, scale] : expected) {
+    const aircraft::AeroTerm* t = set.FindTerm(derivative);
+    ASSERT_NE(t, nullptr) << derivative;
+    const ParameterEstimate* e = nullptr;
+    for (const ParameterEstimate& p : s.parameters) {
+      if (p.name == parameter) e = &p;
+    }
+    ASSERT_NE(e, nullptr) << parameter;
+    EXPECT_EQ(t->value.at(0), scale * e->value) << derivative;
+    EXPECT_EQ(t->sigma.at(0), std::abs(scale) * e->cramer_rao_sigma) << derivative;
+  }
+}
+
+TEST(SummaryToJson, CarriesTheDerivativeSetTheCaseFileNames) {
+  const std::string dir = TestDirectory();
+  const Problem& p = SmallProblem();
+  ASSERT_TRUE(p.summary.converged());
+  Provenance prov = MakeProvenance(WriteMappedCase(dir));
+  prov.case_file = dir + "/case.toml";
+  const std::string path = dir + "/r.json";
+  WriteResultJson(path, p.summary, p.options, prov);
+  json j;
+  std::ifstream(path) >> j;
+  ASSERT_TRUE(j.contains("derivative_set")) << j.dump(1);
+  const aircraft::DerivativeSetMapping m = aircraft::LoadDerivativeSetMapping(dir + "/map.toml");
+  json carried = j.at("derivative_set");
+  // The mapping file is named beside the object, with its hash.
+  EXPECT_EQ(carried.at("file"), dir + "/map.toml");
+  EXPECT_EQ(carried.at("sha256"), Sha256OfFile(dir + "/map.toml"));
+  carried.erase("file");
+  carried.erase("sha256");
+  EXPECT_EQ(carried, json::parse(aircraft::MappingToJson(m)));
+  EXPECT_EQ(carried.at("conventions").at("reference_speed_mps"), 40.0);
+  EXPECT_EQ(carried.at("terms").size(), 3u);
+  // input_files stays what the estimation read.
+  EXPECT_EQ(j.at("provenance").at("input_files").size(), 1u);
+  // No mapping file needed to load it.
+  const aircraft::DerivativeSet set = aircraft::LoadEstimateResult(path, nullptr);
+  EXPECT_EQ(set.conventions.reference_speed_mps, 40.0);
+  EXPECT_EQ(set.conventions.moment_reference_m.z(), -0.125);
+  ExpectDerivativesOf(set, p.summary);
+}
+
+TEST(SummaryToJson, FilterErrorResultsCarryTheMappingToo) {
+  const std::string dir = TestDirectory();
+  const FilterProblem& f = SmallFilterProblem();
+  ASSERT_TRUE(f.summary.converged());
+  Provenance prov;
+  prov.case_file = WriteMappedCase(dir);
+  const std::string path = dir + "/f.json";
+  WriteResultJson(path, f.summary, f.options, f.states, prov);
+  json j;
+  std::ifstream(path) >> j;
+  ASSERT_TRUE(j.contains("derivative_set"));
+  EXPECT_EQ(j.at("derivative_set").at("name"), "short period");
+  // The filter-error summary lists f11, f22 after the model parameters; only these map.
+  const aircraft::DerivativeSet set = aircraft::LoadEstimateResult(path, nullptr);
+  EstimationSummary model_only = f.summary;
+  model_only.parameters.resize(5);
+  ExpectDerivativesOf(set, model_only);
+}
+
+TEST(SummaryToJson, AGivenMappingWinsAndNoneIsWrittenWithoutOne) {
+  const std::string dir = TestDirectory();
+  const Problem& p = SmallProblem();
+  std::ofstream(dir + "/map.toml") << kMapping;
+  Provenance prov;
+  prov.derivative_set = aircraft::LoadDerivativeSetMapping(dir + "/map.toml");
+  prov.derivative_set->name = "given";
+  prov.derivative_set_path = dir + "/map.toml";
+  const json j = json::parse(SummaryToJson(p.summary, p.options, prov));
+  EXPECT_EQ(j.at("derivative_set").at("name"), "given");
+  EXPECT_EQ(j.at("derivative_set").at("file"), dir + "/map.toml");
+  // A case file without [case] derivative_set, a case file that does not exist (as
+  // MakeProvenance's "case.toml") and no case file at all: no object.
+  std::ofstream(dir + "/plain.toml") << "[case]\nmodel = \"model.toml\"\n";
+  Provenance plain;
+  plain.case_file = dir + "/plain.toml";
+  EXPECT_FALSE(json::parse(SummaryToJson(p.summary, p.options, plain)).contains("derivative_set"));
+  EXPECT_FALSE(json::parse(SummaryToJson(p.summary, p.options, MakeProvenance(dir + "/map.toml")))
+                   .contains("derivative_set"));
+  EXPECT_FALSE(
+      json::parse(SummaryToJson(p.summary, p.options, Provenance())).contains("derivative_set"));
+  // A result without it is refused by the link, with the message.
+  const std::string path = dir + "/bare.json";
+  WriteResultJson(path, p.summary, p.options, Provenance());
+  try {
+    aircraft::LoadEstimateResult(path, nullptr);
+    ADD_FAILURE() << "a result without conventions loaded";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("carries no conventions"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace

@@ -3,9 +3,11 @@
 #define MLID_CASE_FILE_H_
 
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/filter_error.h"
 #include "mlid/model.h"
 #include "mlid/model_file.h"
@@ -74,6 +76,13 @@ struct CaseDefinition {
   ParameterSet process_noise;
   /// Path of the model file.
   std::string model_path;
+  /// `[case] derivative_set`: the mapping file (docs/derivative-set.md § 3) that says
+  /// which parameter is which derivative and under which conventions the model is
+  /// written; empty path and no value when the case has none. Loaded at case-load time;
+  /// the result JSON carries it as its "derivative_set" object (result_json.h), so that
+  /// aircraft::LoadEstimateResult needs no mapping file.
+  std::string derivative_set_path;
+  std::optional<aircraft::DerivativeSetMapping> derivative_set;
 };
 
 /// Reads a case file and everything it names (model, records). Relative paths are
@@ -82,8 +91,15 @@ struct CaseDefinition {
 /// line and key for unknown keys, wrong types, out-of-range options, unknown channel,
 /// parameter or state names (`[process_noise]`), a negative f_ii, an unknown method, a
 /// key of another method or filter, priors or free initial states with the steady-state
-/// filter, and every error of the record readers and the model compiler.
+/// filter, a `derivative_set` mapping file that fails to load (its file:line message
+/// follows the case file's), has no conventions or maps a parameter the model lacks, and
+/// every error of the record readers and the model compiler.
 CaseDefinition LoadCaseFile(const std::string& path);
+
+/// The resolved path of a case file's `[case] derivative_set` ("" when it has none),
+/// reading only the case file itself (not the model, records or mapping). Throws
+/// InputError when the file cannot be read or is not valid TOML.
+std::string CaseDerivativeSetPath(const std::string& path);
 
 /// As LoadCaseFile, from text; relative paths are resolved against `base_directory`.
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,

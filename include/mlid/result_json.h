@@ -3,10 +3,12 @@
 #define MLID_RESULT_JSON_H_
 
 #include <Eigen/Core>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/estimation.h"
 #include "mlid/filter_error.h"
 #include "mlid/output_error.h"
@@ -28,6 +30,14 @@ struct Provenance {
   std::string timestamp_utc;
   /// How the model's Jacobians were obtained (Model::jacobian_method, as text).
   std::string jacobian_method;
+  /// The case's derivative-set mapping (CaseDefinition::derivative_set) and its file,
+  /// written as the result's "derivative_set" object (docs/result-json.md) so that
+  /// aircraft::LoadEstimateResult loads the result without a mapping file. When unset
+  /// and `case_file` names an existing case file with `[case] derivative_set`, the
+  /// writer loads that mapping itself. The object also names the mapping file ("file")
+  /// and its SHA-256 ("sha256") when the path is known.
+  std::optional<aircraft::DerivativeSetMapping> derivative_set;
+  std::string derivative_set_path;
 };
 
 /// SHA-256 of a file's bytes as 64 lower-case hex digits; throws InputError when
@@ -42,7 +52,8 @@ std::string UtcTimestamp();
 /// iteration log, parameters as a list of {name, value, std_dev, corrected_std_dev,
 /// start_value, free, at_bound, unidentifiable, ...} (std_dev null where not
 /// reported), initial states, the correlation matrix with its labels, R, fit figures,
-/// dropped directions, warnings and provenance. Numbers are written with 17
+/// dropped directions, warnings, "derivative_set" (the case's mapping, see
+/// Provenance::derivative_set) and provenance. Numbers are written with 17
 /// significant digits so that values round-trip.
 std::string SummaryToJson(const EstimationSummary& summary, const OutputErrorOptions& options,
                           const Provenance& provenance);

@@ -775,6 +775,58 @@ DerivativeSetMapping LoadDerivativeSetMapping(const std::string& path) {
   return ParseDerivativeSetMappingText(ReadWholeFile(path, "derivative-set mapping file"), path);
 }
 
+std::string MappingToJson(const DerivativeSetMapping& mapping) {
+  nlohmann::json d = nlohmann::json::object();
+  d["name"] = mapping.name;
+  d["inputs"] = mapping.input_names;
+  if (mapping.conventions) {
+    const AeroConventions& a = *mapping.conventions;
+    nlohmann::json c;
+    c["reference_area_m2"] = a.reference_area_m2;
+    c["span_m"] = a.span_m;
+    c["chord_m"] = a.chord_m;
+    c["moment_reference_m"] = {a.moment_reference_m.x(), a.moment_reference_m.y(),
+                               a.moment_reference_m.z()};
+    c["rate_normalization"] = ToString(a.rate_normalization);
+    if (a.rate_normalization == RateNormalization::kReferenceSpeed) {
+      c["reference_speed_mps"] = a.reference_speed_mps;
+    }
+    c["angle_unit"] = ToString(a.angle_unit);
+    c["force_axes"] = ToString(a.force_axes);
+    d["conventions"] = c;
+  }
+  if (!mapping.condition.empty()) {
+    nlohmann::json c = nlohmann::json::object();
+    for (const auto& [key, value] : mapping.condition) c[key] = value;
+    d["condition"] = c;
+  }
+  if (mapping.mass) {
+    const MassProperties& p = *mapping.mass;
+    d["mass"] = {{"mass_kg", p.mass_kg},   {"cg_m", {p.cg_m.x(), p.cg_m.y(), p.cg_m.z()}},
+                 {"ixx_kgm2", p.ixx_kgm2}, {"iyy_kgm2", p.iyy_kgm2},
+                 {"izz_kgm2", p.izz_kgm2}, {"ixz_kgm2", p.ixz_kgm2}};
+  }
+  nlohmann::json terms = nlohmann::json::array();
+  for (const ParameterMapping& t : mapping.terms) {
+    terms.push_back({{"parameter", t.parameter},
+                     {"coefficient", ToString(t.coefficient)},
+                     {"derivative", t.derivative},
+                     {"regressor", t.regressor},
+                     {"scale", t.scale}});
+  }
+  d["terms"] = terms;
+  return d.dump();
+}
+
+DerivativeSetMapping ParseDerivativeSetMappingJson(const std::string& json_text,
+                                                   const std::string& source_name) {
+  try {
+    return MappingFromJson(nlohmann::json::parse(json_text), source_name);
+  } catch (const nlohmann::json::exception& e) {
+    throw InputError(source_name + ": malformed \"derivative_set\" object: " + e.what());
+  }
+}
+
 std::string DerivativeSetToToml(const DerivativeSet& set) {
   CheckSet(set, "derivative set '" + set.name + "'");
   std::ostringstream o;

@@ -71,6 +71,18 @@ DerivativeSetMapping LoadDerivativeSetMapping(const std::string& path);
 DerivativeSetMapping ParseDerivativeSetMappingText(const std::string& text,
                                                    const std::string& source_name);
 
+/// The mapping as the JSON object a result file carries under "derivative_set"
+/// (docs/result-json.md): {name, inputs, conventions{...}, condition{...}, mass{...},
+/// terms: [{parameter, coefficient, derivative, regressor, scale}]}, compact, with numbers
+/// that read back to the same doubles. `source` is not written (the reader names the
+/// result file). The inverse of ParseDerivativeSetMappingJson.
+std::string MappingToJson(const DerivativeSetMapping& mapping);
+/// Reads such an object (JSON text); `source_name` becomes the mapping's `source` and
+/// names it in messages. Throws InputError for malformed JSON, a missing or mistyped key,
+/// an unknown coefficient or enumeration value, and conventions that are not valid.
+DerivativeSetMapping ParseDerivativeSetMappingJson(const std::string& json_text,
+                                                   const std::string& source_name);
+
 /// Options of the estimate → derivative-set link.
 struct EstimateLinkOptions {
   /// Use the coloured-residual corrected σ (corrected_std_dev) instead of the
