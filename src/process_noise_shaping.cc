@@ -312,11 +312,53 @@ bool SimulateWithProcessNoise(const Model& model, const Eigen::VectorXd& paramet
   return true;
 }
 
+bool OutputFeedback::IsValid(int num_inputs, int num_outputs, std::string* error) const {
+  if (gain.size() == 0) {
+    if (reference.size() != 0) {
+      *error = "OutputFeedback.reference is given without a gain";
+      return false;
+    }
+    return true;
+  }
+  if (gain.rows() != num_inputs || gain.cols() != num_outputs) {
+    *error = "OutputFeedback.gain must be " + std::to_string(num_inputs) + " x " +
+             std::to_string(num_outputs) + " (inputs x outputs), not " +
+             std::to_string(gain.rows()) + " x " + std::to_string(gain.cols());
+    return false;
+  }
+  if (!gain.allFinite()) {
+    *error = "OutputFeedback.gain has a non-finite entry";
+    return false;
+  }
+  if (reference.size() != 0 && reference.size() != num_outputs) {
+    *error = "OutputFeedback.reference must have " + std::to_string(num_outputs) +
+             " entries (one per output), not " + std::to_string(reference.size());
+    return false;
+  }
+  if (!reference.allFinite()) {
+    *error = "OutputFeedback.reference has a non-finite entry";
+    return false;
+  }
+  return true;
+}
+
 bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& parameters,
                              const Segment& segment, const Eigen::MatrixXd& gain,
                              const Eigen::VectorXd& innovation_std_dev,
                              const IntegratorOptions& integrator, std::uint64_t seed,
                              Eigen::MatrixXd* measurements, std::string* message) {
+  Eigen::MatrixXd inputs;
+  return SimulateInnovationsForm(model, parameters, segment, gain, innovation_std_dev,
+                                 OutputFeedback(), integrator, seed, measurements, &inputs,
+                                 message);
+}
+
+bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& parameters,
+                             const Segment& segment, const Eigen::MatrixXd& gain,
+                             const Eigen::VectorXd& innovation_std_dev,
+                             const OutputFeedback& feedback, const IntegratorOptions& integrator,
+                             std::uint64_t seed, Eigen::MatrixXd* measurements,
+                             Eigen::MatrixXd* inputs, std::string* message) {
   const ModelSignature& sig = model.signature();
   const int nx = sig.num_states(), ny = sig.num_outputs(), n = segment.num_samples();
   CheckSimulationSegment(segment, sig);
@@ -332,6 +374,16 @@ bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& paramete
                      " x " + std::to_string(ny) + " gain and " + std::to_string(ny) +
                      " innovation standard deviations");
   }
+  if (inputs == nullptr) throw InputError("innovations-form simulation: no inputs matrix given");
+  if (!feedback.IsValid(sig.num_inputs(), sig.num_outputs(), &error)) {
+    throw InputError("innovations-form simulation: " + error);
+  }
+  const bool closed_loop = feedback.gain.size() > 0;
+  const Eigen::VectorXd reference =
+      feedback.reference.size() ? feedback.reference : Eigen::VectorXd(Eigen::VectorXd::Zero(ny));
+  // The applied inputs: the commands, plus G (z_{k−1} − z_ref) filled in as each z_k is
+  // drawn (column k + 1 is complete before the step from t_k to t_{k+1} reads it).
+  *inputs = segment.inputs;
   std::unique_ptr<ModelEvaluator> evaluator = model.NewEvaluator();
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> normal(0.0, 1.0);
@@ -351,9 +403,8 @@ bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& paramete
   };
   auto dynamics = [&](double t, const Eigen::VectorXd& state, double frac, int k,
                       Eigen::VectorXd* xdot) {
-    u = zoh ? Eigen::VectorXd(segment.inputs.col(k))
-            : Eigen::VectorXd((1.0 - frac) * segment.inputs.col(k) +
-                              frac * segment.inputs.col(k + 1));
+    u = zoh ? Eigen::VectorXd(inputs->col(k))
+            : Eigen::VectorXd((1.0 - frac) * inputs->col(k) + frac * inputs->col(k + 1));
     ModelPoint p;
     p.time_s = t;
     p.state = state.data();
@@ -368,7 +419,7 @@ bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& paramete
     ModelPoint p;
     p.time_s = tk;
     p.state = x.data();
-    p.input = segment.inputs.col(k).data();
+    p.input = inputs->col(k).data();
     p.parameters = parameters.data();
     p.constants = constants;
     if (!evaluator->Outputs(p, measurements->col(k).data(), {}) ||
@@ -378,6 +429,7 @@ bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& paramete
     for (int i = 0; i < ny; ++i) nu[i] = innovation_std_dev[i] * normal(rng);
     measurements->col(k) += nu;
     if (k + 1 == n) break;
+    if (closed_loop) inputs->col(k + 1) += feedback.gain * (measurements->col(k) - reference);
     x += gain * nu;
     for (int j = 0; j < substeps; ++j) {
       const double s0 = double(j) / substeps, s1 = double(j + 1) / substeps;

@@ -44,11 +44,21 @@ struct Case {
   // of the truth (θ, F, R = diag(measurement_std²)), and measurement_std is then the
   // innovation σ. Empty: continuous-time process noise F and measurement noise.
   Eigen::MatrixXd gain;
+  // Closed loop (innovations form only): the manoeuvre's inputs are the commands and the
+  // applied inputs u_k = u_cmd,k + G (z_{k−1} − z_ref) are the record's inputs.
+  OutputFeedback feedback;
   double start_factor = 0.1;    // start values: θ (1 ∓ start_factor)
   double process_start = 0.01;  // start of the free f_ii
   // A filter-error run that ends with no descent is accepted when its last relative
   // change of det R̂ is below this (see EstimateOnce).
   double accept_no_descent_below = 1e-3;
+  int compensation_start_iteration = FilterErrorOptions().compensation_start_iteration;
+  // Whether a filter-error run that stops with no descent above accept_no_descent_below
+  // is restarted once from where it stopped (counted and printed).
+  bool restart_stalled = false;
+  // Filter-error runs that may fail (no descent above accept_no_descent_below after the
+  // restart) before the case fails; those runs are printed and left out. 0: none.
+  int max_failed_runs = 0;
   int num_runs = 0;
   std::uint64_t first_seed = 0;
 };
@@ -57,6 +67,7 @@ struct RunResult {
   std::uint64_t seed = 0;
   bool ok = false;
   bool fe_on_floor = false;
+  bool fe_restarted = false;
   int fe_iterations = 0;
   std::string message;
   // Filter error: θ then the free f_ii; output error: θ.
@@ -100,24 +111,48 @@ RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
   const bool simulated =
       c.gain.size() > 0
           ? SimulateInnovationsForm(model, c.theta, c.manoeuvre, c.gain, c.measurement_std,
-                                    IntegratorOptions(), seed, &segment.measurements, &run.message)
+                                    c.feedback, IntegratorOptions(), seed, &segment.measurements,
+                                    &segment.inputs, &run.message)
           : SimulateWithProcessNoise(model, c.theta, c.manoeuvre, process, measurement,
                                      &segment.measurements, nullptr, &run.message);
   if (!simulated) return run;
   FilterErrorOptions fe_options;
   fe_options.noise_determinant_tolerance = 1e-6;
   fe_options.max_iterations = 100;
+  fe_options.compensation_start_iteration = c.compensation_start_iteration;
   // A run that stops because no step lowers det R̂ any more is accepted when the last
   // accepted step changed det R̂ by less than c.accept_no_descent_below: after the relaxation the
   // held R differs from R̂, and the Gauss-Newton direction (which minimises J with the held R) need
   // not descend on det R̂ near the minimum. Counted and printed (HFB-320: 18 of 100 runs, last
   // change at most 4.5e-4); restarting from the point does not help (the first step fails again).
   // See docs/validation.md.
-  const EstimationSummary fe =
+  EstimationSummary fe =
       EstimateFilterError(model, ThetaStart(c), ProcessStart(c), {segment}, fe_options);
   run.fe_iterations = fe.iterations;
   run.fe_on_floor = fe.termination == TerminationType::kNoDescent && fe.log.size() > 1 &&
                     fe.log.back().relative_change < c.accept_no_descent_below;
+  if (c.restart_stalled && !(fe.converged() || run.fe_on_floor) &&
+      fe.termination == TerminationType::kNoDescent) {
+    // One restart from the stopped point: R is held again at the output-error value of
+    // that point for the first iterations (compensation_start_iteration) and then relaxed.
+    ParameterSet theta = ThetaStart(c), process = ProcessStart(c);
+    ParameterSet theta2, process2;
+    for (int j = 0; j < theta.size(); ++j) {
+      Parameter p = theta[j];
+      p.value = fe.parameters[j].value;
+      theta2.Add(p);
+    }
+    for (int i = 0; i < process.size(); ++i) {
+      Parameter p = process[i];
+      p.value = fe.parameters[np + i].value;
+      process2.Add(p);
+    }
+    fe = EstimateFilterError(model, theta2, process2, {segment}, fe_options);
+    run.fe_restarted = true;
+    run.fe_iterations += fe.iterations;
+    run.fe_on_floor = fe.termination == TerminationType::kNoDescent && fe.log.size() > 1 &&
+                      fe.log.back().relative_change < c.accept_no_descent_below;
+  }
   const int nf = static_cast<int>(std::count(c.process_free.begin(), c.process_free.end(), true));
   if (!(fe.converged() || run.fe_on_floor)) {
     run.message = "filter error: " + fe.message;
@@ -201,13 +236,21 @@ struct Outcome {
 Outcome RunCase(const Case& c) {
   const auto started = std::chrono::steady_clock::now();
   std::vector<Eigen::VectorXd> fe_values, fe_sigmas, oe_values, oe_sigmas;
-  int on_floor = 0, iterations = 0;
+  int on_floor = 0, iterations = 0, restarted = 0, failed = 0;
   Outcome out;
   for (int r = 0; r < c.num_runs; ++r) {
     const RunResult run = EstimateOnce(c, c.first_seed + r);
+    if (!run.ok && failed < c.max_failed_runs) {
+      // Counted, printed and left out of the statistics (see Case::max_failed_runs).
+      ++failed;
+      std::printf("seed %llu left out: %s\n", (unsigned long long)run.seed,
+                  run.message.substr(0, run.message.find('\n')).c_str());
+      continue;
+    }
     EXPECT_TRUE(run.ok) << "seed " << run.seed << ": " << run.message;
     if (!run.ok) return out;
     on_floor += run.fe_on_floor;
+    restarted += run.fe_restarted;
     iterations += run.fe_iterations;
     fe_values.push_back(run.fe_value);
     fe_sigmas.push_back(run.fe_sigma);
@@ -218,10 +261,10 @@ Outcome RunCase(const Case& c) {
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   std::printf(
       "%d runs (seeds %llu…%llu), %.1f s; filter error: %.1f iterations on average, %d "
-      "ended with no descent on det R\n",
+      "ended with no descent on det R, %d restarted once, %d failed\n",
       c.num_runs, (unsigned long long)c.first_seed,
       (unsigned long long)(c.first_seed + c.num_runs - 1), elapsed, double(iterations) / c.num_runs,
-      on_floor);
+      on_floor, restarted, failed);
   const int np = static_cast<int>(c.theta.size());
   out.oe_names = c.model->signature().parameters;
   out.fe_names = out.oe_names;
@@ -401,6 +444,47 @@ TEST(FilterErrorMonteCarlo, Hfb320FilterErrorIsConsistentOutputErrorIsNot) {
         << o.oe_names[j] << ": output error s " << o.oe.sample_std_dev[j] << ", filter error s "
         << o.fe.sample_std_dev[j];
   }
+}
+
+// ---------------------------------------------------------------------------------------
+// HFB-320 in closed loop: a pitch damper δe = δe_cmd + k_q (q_m − q_trim) + k_α (α_m − α_trim)
+// acting on the measured response, with a one-sample (0.1 s) delay; the surface deflection
+// is the recorded input. See docs/validation.md for the gains and the turbulence level.
+Case Hfb320ClosedLoopCase(double k_q, double k_alpha, double noise_scale) {
+  Case c = Hfb320Case();
+  c.process_noise *= noise_scale;
+  c.process_start *= noise_scale;
+  c.gain = TrueGain(c);
+  c.feedback.gain = Eigen::MatrixXd::Zero(2, 7);
+  c.feedback.gain(0, 1) = k_alpha;  // [rad/rad]
+  c.feedback.gain(0, 3) = k_q;      // [rad/(rad/s)] = [s]
+  c.feedback.reference = Eigen::VectorXd::Zero(7);
+  c.feedback.reference[1] = c.manoeuvre.initial_state[1];  // α_trim; q_trim = 0
+  c.num_runs = 60;
+  c.first_seed = 9000;
+  return c;
+}
+
+// Closed loop: the pitch damper (k_q = 1 s, k_α = 0) on the records of the open-loop
+// test's truth and turbulence, 100 seeds. Filter error started 10 % off, restarted once
+// from where it stops when it stops with no descent on det R̂ above 1e-3; runs that stop so
+// again are counted, printed and left out (measured: 13 of 100, at most 15 allowed).
+// Measured on the 87 others (docs/validation.md): filter error |bias| ≤ 2.9 s/√N, s/σ
+// 0.91-1.12; output error biased on C_mq by −8.4 s/√N (−2.0, 7 % of the truth, 3.6 of its
+// σ), on C_mde by +5.2, C_Dα −6.8, C_Lα −4.6 s/√N.
+TEST(FilterErrorMonteCarlo, Hfb320ClosedLoopOutputErrorIsBiasedFilterErrorIsNot) {
+  Case c = Hfb320ClosedLoopCase(/*k_q=*/1.0, /*k_alpha=*/0.0, /*noise_scale=*/1.0);
+  c.num_runs = 100;
+  c.restart_stalled = true;
+  c.max_failed_runs = 15;
+  const Outcome o = RunCase(c);
+  ASSERT_FALSE(HasFailure());
+  ExpectConsistent(o, c.num_runs);
+  const int cmq = 9;
+  ASSERT_EQ(o.oe_names[cmq], "Cmq");
+  EXPECT_LT(o.oe.bias_score[cmq], -4.0)
+      << "output error C_mq: mean " << o.oe.mean[cmq] << ", truth " << c.theta[cmq] << ", s "
+      << o.oe.sample_std_dev[cmq];
 }
 
 }  // namespace

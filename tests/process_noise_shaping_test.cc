@@ -7,6 +7,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <memory>
@@ -191,6 +192,92 @@ TEST(ProcessNoise, BadInputIsNamed) {
   EXPECT_THROW(SimulateInnovationsForm(model, Eigen::VectorXd::Constant(1, -1.0), s,
                                        Eigen::MatrixXd::Zero(2, 1), Eigen::VectorXd::Ones(1),
                                        IntegratorOptions(), 1, &z, &message),
+               InputError);
+}
+
+// Closed loop: the recorded inputs are the commands plus G (z_{k−1} − z_ref), and the
+// filter run on the recorded inputs returns the drawn innovations (the loop's delay keeps
+// the predictor exact). With G = 0 the record is the open-loop one.
+TEST(ProcessNoise, ClosedLoopInnovationsForm) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = Quiet(300, 0.04, 1, 2, Eigen::Vector2d(0.06, 0.0));
+  for (int k = 0; k < 300; ++k) s.inputs(0, k) = -0.06 + (k / 25 % 2 ? 0.02 : -0.02);
+  Eigen::VectorXd theta(8);
+  theta << -8.98779e-3, -0.483362, 0.104198, 0.676322, 0.475234, -4.92651, -2.00573, -7.20806;
+  ParameterSet p, f;
+  for (int j = 0; j < 8; ++j) p.Add({model.signature().parameters[j], theta[j]});
+  f.Add({"f11", 0.004});
+  f.Add({"f22", 0.015});
+  const Eigen::Vector2d sigma(2e-3, 4e-3);
+  FilterErrorProblem problem(model, p, f, {s}, FilterErrorOptions());
+  problem.set_innovation_covariance(sigma.cwiseAbs2().asDiagonal());
+  FilterErrorEvaluation at_truth;
+  std::string message;
+  ASSERT_TRUE(problem.Evaluate(problem.start(), false, &at_truth, &message)) << message;
+  const Eigen::MatrixXd gain = at_truth.gains.front();
+
+  OutputFeedback feedback;  // a pitch damper on α and q (δe positive trailing edge down)
+  feedback.gain = Eigen::RowVector2d(-0.3, -0.5);
+  feedback.reference = Eigen::Vector2d(0.06, 0.0);
+  Eigen::MatrixXd z, u;
+  ASSERT_TRUE(SimulateInnovationsForm(model, theta, s, gain, sigma, feedback, IntegratorOptions(),
+                                      7, &z, &u, &message))
+      << message;
+  ASSERT_EQ(u.cols(), 300);
+  EXPECT_EQ(u(0, 0), s.inputs(0, 0));
+  double max_feedback = 0.0;
+  for (int k = 1; k < 300; ++k) {
+    const double expected =
+        s.inputs(0, k) + (feedback.gain * (z.col(k - 1) - feedback.reference)).value();
+    EXPECT_NEAR(u(0, k), expected, 1e-15) << "sample " << k;
+    max_feedback = std::max(max_feedback, std::abs(u(0, k) - s.inputs(0, k)));
+  }
+  EXPECT_GT(max_feedback, 1e-3);  // the loop is closed: the surface moves by milliradians
+
+  Segment record = s;
+  record.inputs = u;
+  record.measurements = z;
+  FilterErrorProblem on_record(model, p, f, {record}, FilterErrorOptions());
+  on_record.set_innovation_covariance(sigma.cwiseAbs2().asDiagonal());
+  FilterErrorEvaluation e;
+  ASSERT_TRUE(on_record.Evaluate(on_record.start(), false, &e, &message)) << message;
+  // The same seed draws the same innovations in open loop; the filter recovers them.
+  Eigen::MatrixXd z_open, u_open;
+  ASSERT_TRUE(SimulateInnovationsForm(model, theta, s, gain, sigma, OutputFeedback(),
+                                      IntegratorOptions(), 7, &z_open, &u_open, &message));
+  EXPECT_EQ((u_open - s.inputs).cwiseAbs().maxCoeff(), 0.0);
+  Eigen::MatrixXd z_old;
+  ASSERT_TRUE(SimulateInnovationsForm(model, theta, s, gain, sigma, IntegratorOptions(), 7, &z_old,
+                                      &message));
+  EXPECT_EQ((z_open - z_old).cwiseAbs().maxCoeff(), 0.0);
+  s.measurements = z_open;
+  FilterErrorProblem open(model, p, f, {s}, FilterErrorOptions());
+  open.set_innovation_covariance(sigma.cwiseAbs2().asDiagonal());
+  FilterErrorEvaluation e_open;
+  ASSERT_TRUE(open.Evaluate(open.start(), false, &e_open, &message)) << message;
+  const Eigen::MatrixXd& nu = e.innovations.front();
+  const Eigen::MatrixXd& nu_open = e_open.innovations.front();
+  EXPECT_LT((nu - nu_open).cwiseAbs().maxCoeff(), 1e-12 + 1e-9 * nu_open.cwiseAbs().maxCoeff());
+
+  // Bad feedback is refused with the field named.
+  OutputFeedback bad;
+  bad.gain = Eigen::MatrixXd::Zero(2, 2);
+  try {
+    SimulateInnovationsForm(model, theta, s, gain, sigma, bad, IntegratorOptions(), 7, &z, &u,
+                            &message);
+    ADD_FAILURE() << "a 2 x 2 gain for one input was accepted";
+  } catch (const InputError& error) {
+    EXPECT_NE(std::string(error.what()).find("OutputFeedback.gain"), std::string::npos)
+        << error.what();
+  }
+  bad.gain = Eigen::RowVector2d(std::nan(""), 0.0);
+  EXPECT_THROW(SimulateInnovationsForm(model, theta, s, gain, sigma, bad, IntegratorOptions(), 7,
+                                       &z, &u, &message),
+               InputError);
+  bad.gain = Eigen::RowVector2d(0.1, 0.0);
+  bad.reference = Eigen::Vector3d::Zero();
+  EXPECT_THROW(SimulateInnovationsForm(model, theta, s, gain, sigma, bad, IntegratorOptions(), 7,
+                                       &z, &u, &message),
                InputError);
 }
 

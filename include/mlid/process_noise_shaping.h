@@ -137,6 +137,44 @@ bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& paramete
                              const IntegratorOptions& integrator, std::uint64_t seed,
                              Eigen::MatrixXd* measurements, std::string* message);
 
+/// Output feedback inside the simulation loop, for closed-loop records (a stability
+/// augmentation system or a pilot acting on the measured response): the input applied and
+/// recorded at t_k is
+///
+///   u_k = u_cmd,k + G (z_{k−1} − z_ref),   u_0 = u_cmd,0,
+///
+/// with u_cmd the segment's inputs (the commands), z_{k−1} the previous *measured* output
+/// (noise included, as a sensor feeds it back) and a one-sample transport delay, as in a
+/// digital flight-control computer. The delay keeps the loop causal: u_{k+1} is known once
+/// z_k is drawn, so the predictor Φ(·, u_k, u_{k+1}) of the filter-error method sees the
+/// recorded input exactly, and no output that depends on u (an accelerometer, q̇) creates
+/// an algebraic loop. Because u then carries the response to the process noise, the input
+/// is correlated with the disturbance: output error becomes biased, while a
+/// prediction-error method (filter error) with the right noise model stays consistent
+/// (Ljung 1999, §13.4; Klein & Morelli 2006, ch. 10).
+struct OutputFeedback {
+  /// G (nu × ny) [input unit / output unit]; empty: open loop.
+  Eigen::MatrixXd gain;
+  /// z_ref (ny), e.g. the trim outputs; empty: zero.
+  Eigen::VectorXd reference;
+
+  /// False, with a message naming the field, for sizes that do not match a model with
+  /// `num_inputs` inputs and `num_outputs` outputs or for non-finite entries.
+  bool IsValid(int num_inputs, int num_outputs, std::string* error) const;
+};
+
+/// SimulateInnovationsForm in closed loop: the segment's inputs are the commands u_cmd,
+/// `feedback` closes the loop as OutputFeedback describes, and the applied inputs u_k
+/// are written to `inputs` (nu × N; the record's input channels). With an empty
+/// feedback gain this is SimulateInnovationsForm and `inputs` is the segment's inputs.
+/// Throws InputError for an invalid `feedback`, besides SimulateInnovationsForm's cases.
+bool SimulateInnovationsForm(const Model& model, const Eigen::VectorXd& parameters,
+                             const Segment& segment, const Eigen::MatrixXd& gain,
+                             const Eigen::VectorXd& innovation_std_dev,
+                             const OutputFeedback& feedback, const IntegratorOptions& integrator,
+                             std::uint64_t seed, Eigen::MatrixXd* measurements,
+                             Eigen::MatrixXd* inputs, std::string* message);
+
 }  // namespace mlid
 
 #endif  // MLID_PROCESS_NOISE_SHAPING_H_
