@@ -21,6 +21,7 @@ set(MLID_TESTS
   extended_kalman_test
   filter_error_monte_carlo_test
   filter_error_test
+  flight_case_test
   froude_test
   gauss_newton_test
   gridded_table_test

@@ -1,0 +1,118 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "mlid/aircraft/flight_case.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
+
+#include "mlid/aircraft/derivative_set_model.h"
+#include "mlid/error.h"
+
+namespace mlid::aircraft {
+namespace {
+
+const std::string kDir = std::string(MLID_SOURCE_DIR) + "/examples/aircraft";
+
+std::string Head(const std::string& extra_aircraft = "") {
+  return "[aircraft]\naero = \"navion.toml\"\n" + extra_aircraft +
+         "[aircraft.engine]\nmax_thrust_n = 3000.0\ntime_constant_s = 0.5\n"
+         "[trim]\nairspeed_mps = 53.6448\naltitude_m = 300.0\n";
+}
+
+// The error message of parsing `text`, or "" when it parses.
+std::string ErrorOf(const std::string& text) {
+  try {
+    ParseFlightCase(text, "f.toml", kDir);
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+TEST(FlightCase, ReadsEveryTable) {
+  const FlightCase f = ParseFlightCase(
+      Head("vane_position_m = [2.0, 0.0, -0.1]\naccelerometer_position_m = [0.3, 0.0, 0.1]\n") +
+          "flight_path_angle_rad = 0.02\n[simulation]\nsample_time_s = 0.01\nduration_s = 3.0\n"
+          "seed = 7\nwrite_states = true\n[inputs.de]\nshape = \"doublet\"\namplitude = 0.01\n"
+          "[inputs.throttle]\nshape = \"step\"\namplitude = 0.1\n[turbulence]\nsigma_w_mps = 0.5\n"
+          "[noise]\nalpha = 0.001\n",
+      "f.toml", kDir);
+  EXPECT_EQ(f.aero_source, AeroSource::kDerivativeSet);
+  EXPECT_EQ(f.aero_path, kDir + "/navion.toml");
+  ASSERT_NE(dynamic_cast<const DerivativeSetModel*>(f.aero.get()), nullptr);
+  EXPECT_EQ(f.aero->input_names(), (std::vector<std::string>{"de", "da", "dr"}));
+  EXPECT_FALSE(f.model_options.mass.has_value());  // the set's own
+  EXPECT_EQ(f.model_options.vane_position_m, Eigen::Vector3d(2.0, 0.0, -0.1));
+  EXPECT_EQ(f.model_options.engine.max_thrust_n, 3000.0);
+  EXPECT_DOUBLE_EQ(f.trim.airspeed_mps, 53.6448);
+  EXPECT_DOUBLE_EQ(f.trim.flight_path_angle_rad, 0.02);
+  EXPECT_EQ(f.sample_time_s, 0.01);
+  EXPECT_EQ(f.noise_seed, 7u);
+  EXPECT_TRUE(f.write_states);
+  ASSERT_EQ(f.signals.size(), 2u);
+  // Tables come in key order; find them by input name.
+  const auto& de = f.signals[0].first == "de" ? f.signals[0] : f.signals[1];
+  const auto& th = f.signals[0].first == "de" ? f.signals[1] : f.signals[0];
+  EXPECT_EQ(de.first, "de");
+  EXPECT_EQ(de.second.shape, InputSignal::Shape::kDoublet);
+  EXPECT_EQ(de.second.amplitude, 0.01);
+  EXPECT_EQ(th.first, "throttle");
+  EXPECT_EQ(th.second.shape, InputSignal::Shape::kStep);
+  ASSERT_TRUE(f.turbulence.has_value());
+  EXPECT_EQ(f.turbulence->sigma_w_mps, 0.5);
+  EXPECT_TRUE(f.model_options.gust_inputs);
+  ASSERT_EQ(f.noise.size(), 1u);
+  EXPECT_EQ(f.noise[0], (std::pair<std::string, double>{"alpha", 0.001}));
+}
+
+TEST(FlightCase, ErrorsNameFileLineColumnAndTheAllowedKeys) {
+  EXPECT_EQ(ErrorOf(Head() + "speed = 3.0\n").rfind("f.toml:9:9: unknown key 'speed' in [trim]", 0),
+            0u)
+      << ErrorOf(Head() + "speed = 3.0\n");
+  EXPECT_NE(ErrorOf(Head() + "speed = 3.0\n").find("allowed: manoeuvre, airspeed_mps"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf("[aircraft]\naero = \"none.toml\"\n").find("none.toml"), std::string::npos);
+  EXPECT_NE(ErrorOf("[aircraft]\naero = \"navion.toml\"\n")
+                .find("f.toml:1:1: a flight file needs a [trim]"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf(Head("mass_kg = 1000.0\n")).find("needs all of mass_kg, ixx_kgm2"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf(Head() + "[simulation]\nduration_s = 0.01\n").find("at least 2 samples"),
+            std::string::npos);
+  EXPECT_NE(ErrorOf(Head() + "manoeuvre = \"loop\"\n").find("f.toml:9:13: trim.manoeuvre must be"),
+            std::string::npos)
+      << ErrorOf(Head() + "manoeuvre = \"loop\"\n");
+  EXPECT_NE(
+      ErrorOf(Head() + "[inputs.de]\nshape = \"step\"\n[programme]\nname = \"bank-to-bank\"\n")
+          .find("[programme] and [inputs] cannot both be given"),
+      std::string::npos);
+  EXPECT_NE(ErrorOf(Head() + "[turbulence]\nsigma_u_mps = -1.0\n").find("[turbulence]"),
+            std::string::npos);
+}
+
+TEST(FlightCase, ATrimmedFlightWithoutInputsHoldsStill) {
+  const FlightCase f = ParseFlightCase(
+      Head() + "[simulation]\nsample_time_s = 0.05\nduration_s = 5.0\n", "f.toml", kDir);
+  const FlightCaseResult r = SimulateFlightCase(f);
+  ASSERT_TRUE(r.trim.converged()) << r.trim.message;
+  ASSERT_EQ(r.record.num_samples(), 101);
+  for (const char* c : {"V", "alpha", "q", "theta", "h", "az", "de", "throttle"}) {
+    const Eigen::VectorXd& v = r.record.values(c);
+    EXPECT_LT(v.maxCoeff() - v.minCoeff(), 1e-6 * std::max(1.0, std::abs(v[0]))) << c;
+  }
+  EXPECT_NEAR(r.record.values("V")[0], 53.6448, 1e-9);
+  EXPECT_NEAR(r.record.values("h")[0], 300.0, 1e-9);
+  // Level flight: θ = α, and the vertical force balances the weight.
+  EXPECT_NEAR(r.trim.theta_rad, r.trim.alpha_rad, 1e-8);
+  EXPECT_EQ(r.record.channel("alpha").si_unit, "rad");
+}
+
+TEST(FlightCase, DetectsAircraftFiles) {
+  EXPECT_TRUE(IsFlightCaseFile(kDir + "/flight_3211.toml"));
+  EXPECT_FALSE(IsFlightCaseFile(kDir + "/navion.toml"));
+  EXPECT_THROW(IsFlightCaseFile(kDir + "/none.toml"), InputError);
+}
+
+}  // namespace
+}  // namespace mlid::aircraft
