@@ -25,6 +25,31 @@ if(MLID_BUILD_TESTS)
   set_tests_properties(example_estimate_hfb320_cxx example_simulate_hfb320
                        example_shipped_record_is_reproducible example_estimate_hfb320_cli
                        PROPERTIES LABELS example)
+  # The 6-DOF aircraft model (examples/aircraft): fly a 3-2-1-1 and a bank-to-bank
+  # programme from trim, then estimate the longitudinal derivatives from the 3-2-1-1 record
+  # (the case and its model are copied next to the record the first test writes).
+  set(_aircraft_out ${CMAKE_CURRENT_BINARY_DIR}/aircraft)
+  file(MAKE_DIRECTORY ${_aircraft_out})
+  configure_file(aircraft/estimate_longitudinal.toml ${_aircraft_out}/estimate_longitudinal.toml
+                 COPYONLY)
+  configure_file(aircraft/navion_longitudinal.toml ${_aircraft_out}/navion_longitudinal.toml
+                 COPYONLY)
+  add_test(NAME example_simulate_aircraft_3211
+           COMMAND mlid_cli simulate examples/aircraft/flight_3211.toml
+                   --out ${_aircraft_out}/navion_3211.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_test(NAME example_simulate_aircraft_bank_to_bank
+           COMMAND mlid_cli simulate examples/aircraft/flight_bank_to_bank.toml
+                   --out ${_aircraft_out}/navion_bank_to_bank.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_test(NAME example_estimate_aircraft_longitudinal
+           COMMAND mlid_cli estimate ${_aircraft_out}/estimate_longitudinal.toml
+                   --out ${_aircraft_out}/navion_longitudinal_result.json
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_estimate_aircraft_longitudinal PROPERTIES
+                       DEPENDS example_simulate_aircraft_3211)
+  set_tests_properties(example_simulate_aircraft_3211 example_simulate_aircraft_bank_to_bank
+                       example_estimate_aircraft_longitudinal PROPERTIES LABELS example)
   # Filter error and smoothing of the reference-case flight record (not shipped: run
   # only where the shared data are).
   if(EXISTS "${MLID_SHARED_DATA_DIR}/fvsysid-flt_data/hfb320_1_10.asc")
