@@ -50,6 +50,46 @@ if(MLID_BUILD_TESTS)
                        DEPENDS example_simulate_aircraft_3211)
   set_tests_properties(example_simulate_aircraft_3211 example_simulate_aircraft_bank_to_bank
                        example_estimate_aircraft_longitudinal PROPERTIES LABELS example)
+  # An aero database over a 3 x 3 grid (airspeed x altitude): every cell's record is flown
+  # by `mlid simulate` first, then `mlid aerodb` estimates and exports; the exports are
+  # validated against the schemas when ../shared/schemas is there.
+  set(_aerodb_out ${_aircraft_out}/aerodb)
+  file(MAKE_DIRECTORY ${_aerodb_out})
+  file(GLOB _aerodb_inputs ${CMAKE_CURRENT_SOURCE_DIR}/aircraft/aerodb/*.toml)
+  set(_aerodb_records)
+  foreach(_file IN LISTS _aerodb_inputs)
+    get_filename_component(_name ${_file} NAME)
+    configure_file(${_file} ${_aerodb_out}/${_name} COPYONLY)
+    if(_name MATCHES "^flight_(.*)\\.toml$")
+      set(_cell ${CMAKE_MATCH_1})
+      add_test(NAME example_aerodb_simulate_${_cell}
+               COMMAND mlid_cli simulate examples/aircraft/aerodb/${_name}
+                       --out ${_aerodb_out}/record_${_cell}.csv
+               WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+      set_tests_properties(example_aerodb_simulate_${_cell} PROPERTIES LABELS example)
+      list(APPEND _aerodb_records example_aerodb_simulate_${_cell})
+    endif()
+  endforeach()
+  add_test(NAME example_aerodb
+           COMMAND mlid_cli aerodb ${_aerodb_out}/manifest.toml
+                   --jsbsim ${_aerodb_out}/navion.xml --daveml ${_aerodb_out}/navion.dml
+                   --csv ${_aerodb_out}/navion.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_aerodb PROPERTIES LABELS example DEPENDS "${_aerodb_records}")
+  set(_schemas ${PROJECT_SOURCE_DIR}/../shared/schemas)
+  find_program(MLID_XMLLINT xmllint)
+  if(EXISTS ${_schemas}/jsbsim/JSBSim.xsd AND MLID_XMLLINT)
+    add_test(NAME example_aerodb_jsbsim_validates
+             COMMAND ${MLID_XMLLINT} --noout --nonet --schema ${_schemas}/jsbsim/JSBSim.xsd
+                     ${_aerodb_out}/navion.xml)
+    add_test(NAME example_aerodb_daveml_validates
+             COMMAND ${CMAKE_COMMAND} -E env XML_CATALOG_FILES=${_schemas}/daveml/catalog.xml
+                     ${MLID_XMLLINT} --noout --nonet --valid ${_aerodb_out}/navion.dml)
+    set_tests_properties(example_aerodb_jsbsim_validates example_aerodb_daveml_validates
+                         PROPERTIES LABELS example DEPENDS example_aerodb)
+  elseif(MLID_REQUIRE_REFERENCE_DATA)
+    message(FATAL_ERROR "MLID_REQUIRE_REFERENCE_DATA: ${_schemas} or xmllint is missing")
+  endif()
   # Filter error and smoothing of the reference-case flight record (not shipped: run
   # only where the shared data are).
   if(EXISTS "${MLID_SHARED_DATA_DIR}/fvsysid-flt_data/hfb320_1_10.asc")
