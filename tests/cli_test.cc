@@ -1012,6 +1012,53 @@ TEST(CliAeroDb, BuildsTheDatabaseAndWritesExportsIdenticalForAnyThreadCount) {
   }
 }
 
+// The example database (examples/aircraft/aerodb): records flown by `mlid simulate`,
+// estimated by `mlid aerodb`, exported to JSBSim and DAVE-ML; both exports then fly in
+// `mlid simulate` and give the same flight.
+TEST(CliAeroDb, ExampleDatabaseExportsFlyTheSameInJsbsimAndDaveMl) {
+  const std::string dir = TestDirectory();
+  const std::string src = kAircraftDir + "/aerodb";
+  for (const auto& e : fs::directory_iterator(src)) {
+    const std::string name = e.path().filename().string();
+    if (name.rfind("flight_", 0) == 0) {
+      const std::string cell = name.substr(7, 2);
+      const CliRun r =
+          Mlid({"simulate", e.path().string(), "--out", "record_" + cell + ".csv"}, dir);
+      ASSERT_EQ(r.exit_code, 0) << r.Describe();
+    } else {
+      fs::copy_file(e.path(), dir + "/" + name);
+    }
+  }
+  const CliRun db =
+      Mlid({"aerodb", "manifest.toml", "--jsbsim", "db.xml", "--daveml", "db.dml"}, dir);
+  ExpectNoCrash(db);
+  ASSERT_EQ(db.exit_code, 0) << db.Describe();
+  ExpectContains(db.out, "9 estimated", db);
+  std::vector<Record> flown;
+  for (const std::string file : {"db.xml", "db.dml"}) {
+    WriteText(dir + "/fly.toml",
+              "[aircraft]\naero = \"" + file + "\"\ninputs = { de = \"" +
+                  (file == "db.xml" ? "fcs/elevator-pos-rad" : "de") +
+                  "\" }\nmass_kg = 1247.379018\nixx_kgm2 = 1420.897\niyy_kgm2 = 4067.453845\n"
+                  "izz_kgm2 = 4786.037\n[aircraft.engine]\nmax_thrust_n = 3000.0\n"
+                  "[trim]\nairspeed_mps = 50.0\naltitude_m = 1500.0\naileron = \"\"\n"
+                  "rudder = \"\"\n[simulation]\nduration_s = 5.0\n"
+                  "[inputs.de]\nshape = \"doublet\"\namplitude = 0.02\n");
+    const CliRun r = Mlid({"simulate", "fly.toml", "--out", file + ".csv"}, dir);
+    ExpectNoCrash(r);
+    ASSERT_EQ(r.exit_code, 0) << r.Describe();
+    flown.push_back(ReadCsvRecord(dir + "/" + file + ".csv"));
+  }
+  for (const char* c : {"de", "throttle", "V", "alpha", "q", "theta", "az"}) {
+    const Eigen::VectorXd& a = flown[0].values(c);
+    const Eigen::VectorXd& b = flown[1].values(c);
+    ASSERT_EQ(a.size(), b.size());
+    EXPECT_LT((a - b).cwiseAbs().maxCoeff(), 1e-7 * std::max(1.0, a.cwiseAbs().maxCoeff())) << c;
+  }
+  // The doublet moves the aircraft (the two are not trivially equal).
+  EXPECT_GT(flown[0].values("q").cwiseAbs().maxCoeff(), 0.01);
+}
+
 TEST(CliAeroDb, BadManifestsAndOptionsExitOne) {
   const std::string dir = TestDirectory();
   AeroDbManifest(dir, "jump_sigma = 3.0\n");
