@@ -108,6 +108,35 @@ TEST(FlightCase, ATrimmedFlightWithoutInputsHoldsStill) {
   EXPECT_EQ(r.record.channel("alpha").si_unit, "rad");
 }
 
+TEST(FlightCase, TheControlLayerDelaysAndRateLimitsTheTestInput) {
+  const std::string base = Head() +
+                           "[simulation]\nsample_time_s = 0.01\nduration_s = 3.0\n"
+                           "[inputs.de]\nshape = \"step\"\namplitude = 0.02\nstart_s = 1.0\n";
+  const FlightCaseResult plain = SimulateFlightCase(ParseFlightCase(base, "f.toml", kDir));
+  const FlightCaseResult layered = SimulateFlightCase(ParseFlightCase(
+      base + "[control.de]\ntime_delay_s = 0.1\nrate_limit = 0.1\n", "f.toml", kDir));
+  const Eigen::VectorXd& a = plain.record.values("de");
+  const Eigen::VectorXd& b = layered.record.values("de");
+  const double trim = a[0];
+  EXPECT_EQ(b[0], trim);
+  EXPECT_NEAR(a[100] - trim, 0.02, 1e-12);  // the step at 1 s
+  // Delayed by 0.1 s (the sampled step rises between 0.99 s and 1 s), then at most
+  // 0.1 rad/s: 0.001 rad per sample, so 0.02 rad takes 0.2 s.
+  EXPECT_NEAR(b[109] - trim, 0.0, 1e-12);
+  EXPECT_NEAR(b[110] - trim, 0.001, 1e-9);
+  EXPECT_NEAR(b[120] - trim, 0.011, 1e-9);
+  EXPECT_NEAR(b[130] - trim, 0.02, 1e-9);
+  EXPECT_NEAR(b[200] - trim, 0.02, 1e-9);
+  for (int k = 1; k < b.size(); ++k) EXPECT_LE(std::abs(b[k] - b[k - 1]), 0.1 * 0.01 + 1e-12);
+  EXPECT_NE(ErrorOf(Head() + "[control.de]\ngearing = 0.0\n")
+                .find("f.toml:9:1: control.de: control channel 'de': gearing"),
+            std::string::npos)
+      << ErrorOf(Head() + "[control.de]\ngearing = 0.0\n");
+  EXPECT_NE(
+      ErrorOf(Head() + "[control.de]\nsurface_offset = 0.1\n").find("unknown key 'surface_offset'"),
+      std::string::npos);
+}
+
 TEST(FlightCase, DetectsAircraftFiles) {
   EXPECT_TRUE(IsFlightCaseFile(kDir + "/flight_3211.toml"));
   EXPECT_FALSE(IsFlightCaseFile(kDir + "/navion.toml"));

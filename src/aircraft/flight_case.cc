@@ -391,8 +391,10 @@ void FlightReader::ReadTurbulence(const toml::value& t, FlightCase* f) const {
 }
 
 FlightCase FlightReader::Read(const toml::value& root) {
-  AllowKeys(root, {"aircraft", "trim", "simulation", "inputs", "programme", "turbulence", "noise"},
-            "the flight file");
+  AllowKeys(
+      root,
+      {"aircraft", "trim", "simulation", "inputs", "programme", "control", "turbulence", "noise"},
+      "the flight file");
   FlightCase f;
   f.path = source_;
   if (!Find(root, "aircraft")) Fail(root, "a flight file needs an [aircraft] table");
@@ -461,6 +463,40 @@ FlightCase FlightReader::Read(const toml::value& root) {
                                  &f.programme->rudder_channel, &f.programme->throttle_channel}) {
       if (IndexOf(inputs, *c) < 0)
         Fail(*t, "[programme]: channel '" + *c + "' is not an input of the aircraft");
+    }
+  }
+  if (auto* t = Find(root, "control")) {
+    if (!t->is_table()) Fail(*t, "[control] must be a table of channels: [control.<input>]");
+    for (const auto& kv : t->as_table()) {
+      if (IndexOf(inputs, kv.first) < 0)
+        Fail(kv.second, "[control]: '" + kv.first + "' is not an input of the aircraft");
+      const std::string w = "control." + kv.first;
+      AllowKeys(kv.second,
+                {"breakout", "friction", "stiction", "deadzone", "gearing", "time_delay_s",
+                 "actuator_time_constant_s", "rate_limit", "position_min", "position_max"},
+                "[" + w + "]");
+      ControlChannelOptions c;
+      c.name = kv.first;
+      struct Field {
+        const char* key;
+        double* target;
+      };
+      const Field fields[] = {{"breakout", &c.breakout},
+                              {"friction", &c.friction},
+                              {"stiction", &c.stiction},
+                              {"deadzone", &c.deadzone},
+                              {"gearing", &c.gearing},
+                              {"time_delay_s", &c.time_delay_s},
+                              {"actuator_time_constant_s", &c.actuator_time_constant_s},
+                              {"rate_limit", &c.rate_limit},
+                              {"position_min", &c.position_min},
+                              {"position_max", &c.position_max}};
+      for (const Field& fd : fields) {
+        if (auto* v = Find(kv.second, fd.key)) *fd.target = Number(*v, w + "." + fd.key);
+      }
+      std::string e;
+      if (!c.IsValid(&e)) Fail(kv.second, w + ": " + e);
+      f.control.emplace_back(kv.first, c);
     }
   }
   if (auto* t = Find(root, "turbulence")) ReadTurbulence(*t, &f);
@@ -585,6 +621,12 @@ FlightCaseResult SimulateFlightCase(const FlightCase& f) {
          {p.elevator_channel, p.aileron_channel, p.rudder_channel, p.throttle_channel}) {
       u.row(IndexOf(sig.inputs, c)) = r.channel(c).values.transpose();
     }
+  }
+  for (const auto& [name, channel] : f.control) {
+    const int i = IndexOf(sig.inputs, name);
+    const double trim = result.trim.inputs[i];
+    const Eigen::VectorXd test = u.row(i).transpose().array() - trim;
+    u.row(i) = (ApplyControlChannel(channel, time, test).array() + trim).transpose();
   }
   if (f.turbulence) {
     DrydenOptions d = *f.turbulence;

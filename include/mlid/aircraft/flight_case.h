@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "mlid/aircraft/aircraft_model.h"
+#include "mlid/aircraft/control_system.h"
 #include "mlid/aircraft/trim.h"
 #include "mlid/integrator.h"
 #include "mlid/manoeuvre.h"
@@ -45,6 +46,11 @@ struct FlightCase {
   /// A named programme (manoeuvre.h) about the trim, when set; its channel names must
   /// be inputs of the model.
   std::optional<ProgrammeOptions> programme;
+  /// Control-system layer per model input ([control.<input>], ControlChannelOptions keys):
+  /// the test input about the trim (signal or programme, in pilot units) passes through
+  /// the channel, u = u_trim + channel(u_test − u_trim); the trimmed surface itself is
+  /// held (a trim tab), so surface_offset is not a key.
+  std::vector<std::pair<std::string, ControlChannelOptions>> control;
   /// Dryden turbulence (gust inputs ug vg wg), when set; its airspeed is the trim's.
   std::optional<DrydenOptions> turbulence;
   /// Measurement noise σ per output name (SI); seed in `noise_seed`.
