@@ -88,11 +88,27 @@ std::string EstimationSummary::EstimateTable() const {
   return out.str();
 }
 
+namespace {
+
+// What noise_covariance holds. The steady-state filter-error estimator (filter_error.h,
+// FilterErrorOptions::Filter::kSteadyState) reports the innovation covariance
+// R = C P Cᵀ + R_measurement of its filter, not the measurement noise; it is the one filter-error
+// result without the ln_sigma[output] entries the time-varying filter always lists.
+const char* NoiseCovarianceLabel(const EstimationSummary& s) {
+  if (s.method != "filter error") return "measurement-noise covariance R";
+  for (const ParameterEstimate& e : s.parameters) {
+    if (e.name.rfind("ln_sigma[", 0) == 0) return "measurement-noise covariance R";
+  }
+  return "innovation covariance R of the steady-state filter";
+}
+
+}  // namespace
+
 std::string EstimationSummary::FullReport() const {
   std::ostringstream out;
   out << IterationTable() << "\n" << BriefReport() << "\n\n" << EstimateTable();
   if (noise_covariance.size() > 0) {
-    out << "\nmeasurement-noise covariance R, diagonal elements:\n";
+    out << "\n" << NoiseCovarianceLabel(*this) << ", diagonal elements:\n";
     for (size_t i = 0; i < output_names.size(); ++i) {
       char line[128];
       std::snprintf(line, sizeof(line), "  %-16s %.6e\n", output_names[i].c_str(),

@@ -10,6 +10,7 @@
 #include <cstdio>
 #include <limits>
 #include <sstream>
+#include <utility>
 
 #include "mlid/error.h"
 #include "mlid/kalman.h"
@@ -163,6 +164,24 @@ struct FilterErrorProblem::Impl {
   Eigen::MatrixXd r;  // held innovation covariance
   // Scratch.
   Eigen::VectorXd theta, f;
+  // The innovation sensitivities ((N · ny) × n per segment, 0.5 MB on HFB-320) are
+  // recycled instead of reallocated: an evaluation without derivatives parks the
+  // buffers it holds here, one with derivatives takes them back (docs/performance.md).
+  std::vector<Eigen::MatrixXd> spare_sensitivities;
+  Eigen::MatrixXd white;       // whitened sensitivities of one segment
+  Eigen::VectorXd root_tiled;  // √(1/R_ii) repeated for every sample of a segment
+
+  void ParkSensitivities(FilterErrorEvaluation* out) {
+    if (out->innovation_sensitivities.empty()) return;
+    if (spare_sensitivities.empty()) spare_sensitivities.swap(out->innovation_sensitivities);
+    out->innovation_sensitivities.clear();
+  }
+  void TakeSensitivities(FilterErrorEvaluation* out) {
+    if (out->innovation_sensitivities.empty()) {
+      out->innovation_sensitivities.swap(spare_sensitivities);
+    }
+    out->innovation_sensitivities.resize(segments.size());
+  }
 
   Impl(const Model& m, const ParameterSet& p, const ParameterSet& pn, std::vector<Segment> s,
        const FilterErrorOptions& o)
@@ -379,7 +398,7 @@ struct FilterErrorProblem::Impl {
     // Forward differences of whole filter runs (FVSysID's gradFG), gain recomputed.
     if (!EvaluateExact(pv, false, out, message, nullptr)) return false;
     const size_t ns_seg = segments.size();
-    out->innovation_sensitivities.resize(ns_seg);
+    TakeSensitivities(out);
     out->gain_sensitivities.assign(ns_seg, std::vector<Eigen::MatrixXd>(n));
     out->kc_diagonal_gradient.resize(ns_seg);
     for (size_t s = 0; s < ns_seg; ++s) {
@@ -432,7 +451,11 @@ struct FilterErrorProblem::Impl {
     out->gains.resize(ns_seg);
     out->output_matrices.resize(ns_seg);
     out->kc_diagonal.resize(ns_seg);
-    out->innovation_sensitivities.resize(derivatives ? ns_seg : 0);
+    if (derivatives) {
+      TakeSensitivities(out);
+    } else {
+      ParkSensitivities(out);
+    }
     out->gain_sensitivities.resize(derivatives ? ns_seg : 0);
     out->kc_diagonal_gradient.resize(derivatives ? ns_seg : 0);
     const Eigen::VectorXd weight = r.diagonal().cwiseInverse();
@@ -575,13 +598,11 @@ struct FilterErrorProblem::Impl {
       total += count;
       if (sens) {
         // Whitened sensitivities give M = S̃ᵀ S̃ and g = S̃ᵀ ν̃ in one product each.
-        Eigen::MatrixXd white = *sens;
-        const Eigen::VectorXd root = weight.cwiseSqrt();
-        for (int i = 0; i < count; ++i) {
-          white.middleRows(static_cast<Eigen::Index>(i) * ny, ny).array().colwise() *= root.array();
-        }
-        Eigen::MatrixXd white_nu = root.asDiagonal() * nu_k;
-        const Eigen::Map<const Eigen::VectorXd> vnu(white_nu.data(), white_nu.size());
+        // The scaled copy goes into a buffer kept between evaluations.
+        root_tiled = weight.cwiseSqrt().replicate(count, 1);
+        white = sens->array().colwise() * root_tiled.array();
+        const Eigen::Map<const Eigen::VectorXd> nu_column(nu_k.data(), nu_k.size());
+        const Eigen::VectorXd vnu = nu_column.cwiseProduct(root_tiled);
         out->gradient.noalias() += white.transpose() * vnu;
         out->information.noalias() += white.transpose() * white;
       }
@@ -1718,7 +1739,9 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
       break;
     }
     const Eigen::VectorXd p_old = p;
-    const FilterErrorEvaluation e_old = e;
+    // The current evaluation is kept (moved, not copied) to restore it on failure.
+    FilterErrorEvaluation e_old;
+    std::swap(e_old, e);
     p = p_old + step;
     clamp(&p);
     ++iteration;
@@ -1733,13 +1756,14 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
     }
     if (!ok || e.innovation_determinant > previous) {
       p = p_old;
-      e = e_old;
+      e = std::move(e_old);
       --iteration;
       out.termination = TerminationType::kNoDescent;
       out.message = "no improvement of det R after " + std::to_string(halvings) + " step halvings" +
                     (ok ? "" : ": " + message);
       break;
     }
+    impl.ParkSensitivities(&e_old);  // its buffers serve the next evaluation
     double relative_step = 0.0;
     for (int v = 0; v < n; ++v) {
       relative_step =
@@ -1855,6 +1879,7 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
     e.information = last_step_information;
   }
   out.information = e.information;
+  out.information_size = n;
   const InformationInverse inverse = InvertInformation(e.information, options.rank_threshold);
   out.covariance = Eigen::MatrixXd::Zero(n, n);
   if (!inverse.ok) {

@@ -6,6 +6,7 @@
 #include <gtest/gtest.h>
 #include <sys/stat.h>
 
+#include <Eigen/LU>
 #include <cmath>
 #include <cstdio>
 #include <random>
@@ -143,6 +144,14 @@ TEST(FilterError, ZeroProcessNoiseIsOutputError) {
   for (int i = 0; i < 2; ++i) {
     EXPECT_NEAR(fe.noise_covariance(i, i) / oe.noise_covariance(i, i), 1.0, 1e-9);
   }
+  // The report names what R is here and the size of the inverted information (8 θ).
+  EXPECT_EQ(fe.information_rank, 8);
+  EXPECT_EQ(fe.information_size, 8);
+  const std::string report = fe.FullReport();
+  EXPECT_NE(report.find("information rank 8 of 8"), std::string::npos) << report;
+  EXPECT_NE(report.find("innovation covariance R of the steady-state filter"), std::string::npos)
+      << report;
+  EXPECT_EQ(report.find("measurement-noise covariance"), std::string::npos) << report;
 }
 
 // Known truth: a short-period record simulated with process noise (Euler-Maruyama on
@@ -652,6 +661,119 @@ TEST(FilterErrorExtended, ReferenceCase1Hfb320) {
                 1e-4 * s.parameters[j].cramer_rao_sigma)
         << s.parameters[j].name;
     EXPECT_NEAR(t.parameters[j].cramer_rao_sigma / s.parameters[j].cramer_rao_sigma, 1.0, 1e-4)
+        << s.parameters[j].name;
+  }
+}
+
+// Reference case 1 with the EKF in the configuration consistent with ml_fem2's model
+// (SCIDNT's "measurement noise given"): R held at the steady-state solution's measurement
+// noise R_meas = diag((I − C K) B), with B the published innovation covariance and K, C
+// the steady-state gain and linearisation at the published estimate; θ and F free from
+// the published start. Optionally P_0 = the steady-state predicted covariance
+// P = K B C (CᵀC)⁻¹ (from K = P Cᵀ B⁻¹).
+struct GivenNoise {
+  std::vector<double> sigma;
+  Eigen::MatrixXd p0;
+};
+
+GivenNoise SteadyStateMeasurementNoise(const Model& model) {
+  ParameterSet theta = Hfb320Start(model.signature());
+  for (int j = 0; j < 11; ++j) theta[j].value = kFilterError.value[j];
+  const std::vector<double> f_table(kFilterError.value.begin() + 11, kFilterError.value.end());
+  FilterErrorProblem problem(model, theta, ProcessNoise(f_table, true),
+                             {Hfb320Segment(model.signature())}, FilterErrorOptions());
+  const Eigen::MatrixXd b = Eigen::Map<const Eigen::VectorXd>(kFilterErrorDiagR, 7).asDiagonal();
+  problem.set_innovation_covariance(b);
+  FilterErrorEvaluation e;
+  std::string message;
+  const Eigen::VectorXd p = Eigen::Map<const Eigen::VectorXd>(kFilterError.value.data(), 15);
+  GivenNoise out;
+  EXPECT_TRUE(problem.Evaluate(p, false, &e, &message)) << message;
+  if (e.gains.empty()) return out;
+  const Eigen::MatrixXd& k = e.gains[0];
+  const Eigen::MatrixXd& c = e.output_matrices[0];
+  const Eigen::MatrixXd r_meas = (Eigen::MatrixXd::Identity(7, 7) - c * k) * b;
+  for (int i = 0; i < 7; ++i) {
+    std::printf("R_meas(%d) = %.6g  (B %.6g, (CK)_ii %.4f)\n", i, r_meas(i, i), b(i, i),
+                (c * k)(i, i));
+    out.sigma.push_back(std::sqrt(r_meas(i, i)));
+  }
+  const Eigen::MatrixXd pp = k * b * c * (c.transpose() * c).inverse();
+  out.p0 = 0.5 * (pp + pp.transpose());
+  std::printf("diag(KC) = %s\n",
+              [&] {
+                std::string t;
+                for (int i = 0; i < 4; ++i) t += std::to_string((k * c)(i, i)) + " ";
+                return t;
+              }()
+                  .c_str());
+  return out;
+}
+
+double WorstOfTable(const EstimationSummary& s) {
+  double worst = 0.0;
+  for (size_t j = 0; j < 15 && j < s.parameters.size(); ++j) {
+    worst = std::max(
+        worst, std::abs(s.parameters[j].value - kFilterError.value[j]) / kFilterError.sigma[j]);
+  }
+  return worst;
+}
+
+// Measured: R_meas = (2.85e-3, 5.02e-7, 1.30e-7, 4.30e-8, 2.60e-5, 3.40e-4, 1.67e-2),
+// 16 % to 87 % of B. Gauss-Newton converges in 12 iterations to J = −18873.94; the drag
+// derivatives lie within 0.23 σ of the table, the lift derivatives within 0.45 σ and the
+// f_ii within 0.91 σ, but the pitching-moment derivatives are 0.7 to 3.06 σ off (C_mq
+// −37.11 against −34.71), so the 0.3 σ asked of the EKF does not hold in this
+// configuration either. P_0 = P_ss moves no estimate by more than 0.015 σ (13 iterations,
+// J = −18871.47). The assertions pin these figures; they are not a tolerance to loosen.
+TEST(FilterErrorExtended, ReferenceCase1Hfb320WithMeasurementNoiseGiven) {
+  REQUIRE_DATA();
+  const AutoDiffModel<testing::Hfb320> model(testing::Hfb320::Signature());
+  const GivenNoise given = SteadyStateMeasurementNoise(model);
+  ASSERT_EQ(given.sigma.size(), 7u);
+  for (int i = 0; i < 7; ++i) {
+    ASSERT_TRUE(given.sigma[i] > 0.0) << "R_meas(" << i << ")";
+    EXPECT_LT(given.sigma[i] * given.sigma[i], kFilterErrorDiagR[i]) << "R_meas(" << i << ")";
+  }
+  FilterErrorOptions o = ExtendedOptions();
+  o.extended.measurement_noise_sigma = given.sigma;
+  o.extended.measurement_noise_free.assign(7, false);
+  const EstimationSummary s = RunReferenceCase1Extended(model, o);
+  ASSERT_TRUE(s.converged()) << s.message;
+  ASSERT_EQ(s.parameters.size(), 22u);
+  EXPECT_NE(s.FullReport().find("measurement-noise covariance R"), std::string::npos);
+  EXPECT_EQ(s.information_size, 15);
+  int worst_index = -1;
+  double worst = 0.0;
+  for (int j = 0; j < 15; ++j) {
+    const double d =
+        std::abs(s.parameters[j].value - kFilterError.value[j]) / kFilterError.sigma[j];
+    if (d > worst) {
+      worst = d;
+      worst_index = j;
+    }
+    if (j < 3) EXPECT_LE(d, 0.3) << s.parameters[j].name;    // C_D: 0.16 to 0.23
+    if (j < 6) EXPECT_LE(d, 0.5) << s.parameters[j].name;    // C_L: 0.32 to 0.45
+    if (j >= 11) EXPECT_LE(d, 1.0) << s.parameters[j].name;  // f_ii: 0.28 to 0.91
+  }
+  for (int i = 0; i < 7; ++i) {
+    EXPECT_NEAR(std::exp(s.parameters[15 + i].value) / given.sigma[i], 1.0, 1e-14);  // held
+  }
+  std::printf("EKF, R given, P0 = 0: max |delta| / sigma = %.3g (%s), J = %.4f, %d iterations\n",
+              worst, s.parameters[worst_index].name.c_str(), s.final_cost, s.iterations);
+  EXPECT_EQ(worst_index, 9);  // C_mq
+  EXPECT_GT(worst, 2.5);
+  EXPECT_LT(worst, 3.5);
+
+  o.extended.initial_covariance = given.p0;
+  const EstimationSummary s2 = RunReferenceCase1Extended(model, o);
+  ASSERT_TRUE(s2.converged()) << s2.message;
+  ASSERT_EQ(s2.parameters.size(), 22u);
+  std::printf("EKF, R given, P0 = P_ss: max |delta| / sigma = %.3g, J = %.4f, %d iterations\n",
+              WorstOfTable(s2), s2.final_cost, s2.iterations);
+  for (int j = 0; j < 15; ++j) {
+    EXPECT_LE(std::abs(s2.parameters[j].value - s.parameters[j].value),
+              0.05 * kFilterError.sigma[j])
         << s.parameters[j].name;
   }
 }

@@ -341,8 +341,8 @@ class ExtendedFilterErrorProblem {
 ///
 /// `process_noise` holds the nx elements f_ii (free or fixed, with bounds). The
 /// summary's `parameters` lists the model parameters and then the f_ii;
-/// `noise_covariance` is the innovation covariance R; `model_outputs` are the
-/// predicted outputs h(x̃_k); σ are √diag of the inverse information at the point
+/// `noise_covariance` is the innovation covariance R (FullReport labels it so); `model_outputs` are
+/// the predicted outputs h(x̃_k); σ are √diag of the inverse information at the point
 /// FilterErrorOptions::covariance_point names.
 ///
 /// Measured on reference case 1 (HFB-320, tests/filter_error_test.cc): the defaults
@@ -373,6 +373,9 @@ class ExtendedFilterErrorProblem {
 /// 0.17 σ of ml_fem2's table and C_mq 11.4 σ off; from the table's values it reaches the
 /// lower J = −18983.6 with C_mq near the output-error answer. Neither is within 0.3 σ of
 /// the table, which is the steady-state answer with KC ≤ 1 active on α.
+/// With R held at the steady-state solution's measurement noise diag((I − C K) B)
+/// (measurement_noise_free all false) it converges in 12 iterations with C_D within
+/// 0.23 σ, C_L within 0.45 σ and the f_ii within 0.91 σ, but C_mq 3.06 σ off.
 ///
 /// Invalid input throws InputError; numerical trouble is reported in the summary.
 EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& parameters,

@@ -56,9 +56,11 @@ mlid::Provenance MakeProvenance(const mlid::CaseDefinition& c, const std::string
 void PrintResult(const mlid::EstimationSummary& s) {
   std::cout << "\n" << s.BriefReport() << "\n\n" << s.EstimateTable();
   std::string full = s.FullReport();
-  // FullReport repeats the log and the table; print only what follows them.
-  const size_t r = full.find("\nmeasurement-noise covariance");
-  if (r != std::string::npos) std::cout << full.substr(r);
+  // FullReport repeats the log and the table; print only what follows them (the noise
+  // covariance, whose label depends on the method, the fit and the correlations).
+  const std::string table = s.EstimateTable();
+  const size_t r = full.find(table);
+  if (r != std::string::npos) std::cout << full.substr(r + table.size());
 }
 
 int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
