@@ -137,6 +137,28 @@ TEST(FlightCase, TheControlLayerDelaysAndRateLimitsTheTestInput) {
       std::string::npos);
 }
 
+TEST(FlightCase, FliesAnOrthogonalMultisineAboutTheTrim) {
+  const FlightCase f = ParseFlightCase(
+      Head() +
+          "[simulation]\nsample_time_s = 0.02\nduration_s = 12.0\n"
+          "[multisine]\ninputs = [\"da\", \"dr\"]\nperiod_s = 10.0\nmin_frequency_hz = 0.2\n"
+          "max_frequency_hz = 1.5\namplitudes = [0.02, 0.01]\nstart_s = 1.0\n",
+      "f.toml", kDir);
+  const FlightCaseResult r = SimulateFlightCase(f);
+  const Eigen::VectorXd da = r.record.values("da").array() - r.record.values("da")[0];
+  const Eigen::VectorXd dr = r.record.values("dr").array() - r.record.values("dr")[0];
+  // Peak amplitudes as asked (on the sample grid, within 2 %), zero before the start, and
+  // orthogonal over the period (disjoint harmonics): |<da, dr>| ≪ |da| |dr|.
+  EXPECT_NEAR(da.cwiseAbs().maxCoeff(), 0.02, 4e-4);
+  EXPECT_NEAR(dr.cwiseAbs().maxCoeff(), 0.01, 2e-4);
+  EXPECT_EQ(da.head(50).cwiseAbs().maxCoeff(), 0.0);
+  const Eigen::VectorXd a = da.segment(50, 500), b = dr.segment(50, 500);
+  EXPECT_LT(std::abs(a.dot(b)), 0.02 * a.norm() * b.norm());
+  EXPECT_GT(r.record.values("p").cwiseAbs().maxCoeff(), 0.01);  // it rolls
+  EXPECT_NE(ErrorOf(Head() + "[multisine]\ninputs = [\"flap\"]\n").find("'flap' is not an input"),
+            std::string::npos);
+}
+
 TEST(FlightCase, DetectsAircraftFiles) {
   EXPECT_TRUE(IsFlightCaseFile(kDir + "/flight_3211.toml"));
   EXPECT_FALSE(IsFlightCaseFile(kDir + "/navion.toml"));

@@ -391,10 +391,10 @@ void FlightReader::ReadTurbulence(const toml::value& t, FlightCase* f) const {
 }
 
 FlightCase FlightReader::Read(const toml::value& root) {
-  AllowKeys(
-      root,
-      {"aircraft", "trim", "simulation", "inputs", "programme", "control", "turbulence", "noise"},
-      "the flight file");
+  AllowKeys(root,
+            {"aircraft", "trim", "simulation", "inputs", "programme", "multisine", "control",
+             "turbulence", "noise"},
+            "the flight file");
   FlightCase f;
   f.path = source_;
   if (!Find(root, "aircraft")) Fail(root, "a flight file needs an [aircraft] table");
@@ -464,6 +464,40 @@ FlightCase FlightReader::Read(const toml::value& root) {
       if (IndexOf(inputs, *c) < 0)
         Fail(*t, "[programme]: channel '" + *c + "' is not an input of the aircraft");
     }
+  }
+  if (auto* t = Find(root, "multisine")) {
+    AllowKeys(*t,
+              {"inputs", "period_s", "min_frequency_hz", "max_frequency_hz", "amplitudes",
+               "optimise_phases", "start_s", "cycles"},
+              "[multisine]");
+    MultisineOptions m;
+    const toml::value* in = Find(*t, "inputs");
+    if (!in || !in->is_array() || in->as_array().empty())
+      Fail(*t, "[multisine] needs inputs = [\"de\", ...] (the inputs it moves)");
+    for (const toml::value& v : in->as_array()) {
+      const std::string name = String(v, "multisine.inputs");
+      if (IndexOf(inputs, name) < 0)
+        Fail(v, "multisine.inputs: '" + name + "' is not an input of the aircraft");
+      f.multisine_inputs.push_back(name);
+    }
+    m.num_inputs = static_cast<int>(f.multisine_inputs.size());
+    if (auto* v = Find(*t, "period_s")) m.period_s = Positive(*v, "multisine.period_s");
+    if (auto* v = Find(*t, "min_frequency_hz"))
+      m.min_frequency_hz = Positive(*v, "multisine.min_frequency_hz");
+    if (auto* v = Find(*t, "max_frequency_hz"))
+      m.max_frequency_hz = Positive(*v, "multisine.max_frequency_hz");
+    if (auto* v = Find(*t, "amplitudes")) {
+      if (!v->is_array()) Fail(*v, "multisine.amplitudes must be an array, one per input");
+      for (const toml::value& a : v->as_array())
+        m.amplitudes.push_back(Positive(a, "multisine.amplitudes"));
+    }
+    if (auto* v = Find(*t, "optimise_phases"))
+      m.optimise_phases = Bool(*v, "multisine.optimise_phases");
+    if (auto* v = Find(*t, "start_s")) f.multisine_start_s = Number(*v, "multisine.start_s");
+    if (auto* v = Find(*t, "cycles")) f.multisine_cycles = Positive(*v, "multisine.cycles");
+    std::string e;
+    if (!m.IsValid(&e)) Fail(*t, "[multisine]: " + e);
+    f.multisine = m;
   }
   if (auto* t = Find(root, "control")) {
     if (!t->is_table()) Fail(*t, "[control] must be a table of channels: [control.<input>]");
@@ -621,6 +655,12 @@ FlightCaseResult SimulateFlightCase(const FlightCase& f) {
          {p.elevator_channel, p.aileron_channel, p.rudder_channel, p.throttle_channel}) {
       u.row(IndexOf(sig.inputs, c)) = r.channel(c).values.transpose();
     }
+  }
+  if (f.multisine) {
+    const Eigen::MatrixXd m = GenerateMultisine(DesignMultisine(*f.multisine), time,
+                                                f.multisine_start_s, f.multisine_cycles);
+    for (size_t j = 0; j < f.multisine_inputs.size(); ++j)
+      u.row(IndexOf(sig.inputs, f.multisine_inputs[j])) += m.row(static_cast<int>(j));
   }
   for (const auto& [name, channel] : f.control) {
     const int i = IndexOf(sig.inputs, name);

@@ -46,6 +46,12 @@ struct FlightCase {
   /// A named programme (manoeuvre.h) about the trim, when set; its channel names must
   /// be inputs of the model.
   std::optional<ProgrammeOptions> programme;
+  /// An orthogonal optimised multisine (manoeuvre.h) on `multisine_inputs`, added to
+  /// their trim from `multisine_start_s` for `multisine_cycles` periods, when set.
+  std::optional<MultisineOptions> multisine;
+  std::vector<std::string> multisine_inputs;
+  double multisine_start_s = 1.0;
+  double multisine_cycles = 1.0;
   /// Control-system layer per model input ([control.<input>], ControlChannelOptions keys):
   /// the test input about the trim (signal or programme, in pilot units) passes through
   /// the channel, u = u_trim + channel(u_test − u_trim); the trimmed surface itself is
