@@ -992,13 +992,15 @@ TEST(CliAeroDb, BuildsTheDatabaseAndWritesExportsIdenticalForAnyThreadCount) {
   ASSERT_FALSE(csv.empty());
   EXPECT_EQ(csv, ReadText(dir + "/two.csv"));
   EXPECT_NE(csv.find("Cmalpha sigma"), std::string::npos);
-  // The exports read back: the JSBSim file through the library's reader, and both
-  // validate against the schemas when they are there.
+  // Both exports validate against the schemas when they are there (required with
+  // MLID_REQUIRE_REFERENCE_DATA); that they fly is checked below.
   EXPECT_NE(ReadText(dir + "/db.xml").find("<aerodynamics>"), std::string::npos);
   EXPECT_NE(ReadText(dir + "/db.dml").find("griddedTableDef"), std::string::npos);
   const std::string schemas = kSource + "/../shared/schemas";
-  if (fs::exists(schemas + "/jsbsim/JSBSim.xsd") &&
-      std::system("xmllint --version >/dev/null 2>&1") == 0) {
+  const bool can_validate = fs::exists(schemas + "/jsbsim/JSBSim.xsd") &&
+                            std::system("xmllint --version >/dev/null 2>&1") == 0;
+  if (MLID_REQUIRE_REFERENCE_DATA) EXPECT_TRUE(can_validate) << schemas << " or xmllint missing";
+  if (can_validate) {
     EXPECT_EQ(
         std::system(("xmllint --noout --nonet --schema " + Quote(schemas + "/jsbsim/JSBSim.xsd") +
                      " " + Quote(dir + "/db.xml") + " 2>/dev/null")
