@@ -50,6 +50,9 @@ mlid::Provenance MakeProvenance(const mlid::CaseDefinition& c, const std::string
   }
   p.timestamp_utc = mlid::UtcTimestamp();
   p.jacobian_method = mlid::ToString(c.estimation_model->jacobian_method());
+  // The mapping validated when the case was loaded, not a second reading of the file.
+  p.derivative_set = c.derivative_set;
+  p.derivative_set_path = c.derivative_set_path;
   return p;
 }
 
