@@ -8,6 +8,7 @@
 
 #include "mlid/aircraft/derivative_set_model.h"
 #include "mlid/error.h"
+#include "mlid/io/record_writer.h"
 
 namespace mlid::aircraft {
 namespace {
@@ -157,6 +158,66 @@ TEST(FlightCase, FliesAnOrthogonalMultisineAboutTheTrim) {
   EXPECT_GT(r.record.values("p").cwiseAbs().maxCoeff(), 0.01);  // it rolls
   EXPECT_NE(ErrorOf(Head() + "[multisine]\ninputs = [\"flap\"]\n").find("'flap' is not an input"),
             std::string::npos);
+}
+
+TEST(FlightCase, FliesTheInputsOfARecordAboutTheTrim) {
+  // A "recorded flight": elevator about its own trim of -0.05 rad, on a 0.02 s axis that
+  // starts at 100 s; the flight samples at 0.05 s, so most samples are interpolated.
+  Record rec("recorded.csv");
+  const int m = 251;
+  Eigen::VectorXd t(m), elev(m);
+  for (int k = 0; k < m; ++k) {
+    t[k] = 100.0 + 0.02 * k;
+    elev[k] = -0.05 + 0.01 * std::sin(1.3 * (t[k] - 100.0));
+  }
+  rec.set_time_s(t);
+  Channel c;
+  c.name = "elev";
+  c.si_unit = "rad";
+  c.source_unit = "rad";
+  c.values = elev;
+  rec.AddChannel(c);
+  const std::string path = ::testing::TempDir() + "/mlid_recorded_inputs.csv";
+  WriteCsvRecord(rec, path);
+
+  const std::string flight = Head() + "[simulation]\nsample_time_s = 0.05\nduration_s = 6.0\n" +
+                             "[record_inputs]\nfile = \"" + path +
+                             "\"\nchannels = { de = \"elev\" }\n";
+  const FlightCaseResult r = SimulateFlightCase(ParseFlightCase(flight, "f.toml", kDir));
+  ASSERT_TRUE(r.trim.converged()) << r.trim.message;
+  const Eigen::VectorXd& de = r.record.values("de");
+  ASSERT_EQ(de.size(), 121);
+  const double trim = de[0];
+  for (int k = 0; k < 101; ++k) {  // inside the record (5 s): the deviation, interpolated
+    const double tk = 0.05 * k;
+    const int j = std::min(static_cast<int>(std::floor(tk / 0.02 + 1e-9)), m - 2);
+    const double w = (tk - 0.02 * j) / 0.02;
+    const double expected = (1.0 - w) * elev[j] + w * elev[j + 1] - elev[0];
+    EXPECT_NEAR(de[k] - trim, expected, 1e-12) << "t = " << tk;
+  }
+  for (int k = 101; k < 121; ++k) EXPECT_NEAR(de[k] - trim, elev[m - 1] - elev[0], 1e-12);
+  // The flight responds: pitch rate moves.
+  const Eigen::VectorXd& q = r.record.values("q");
+  EXPECT_GT(q.maxCoeff() - q.minCoeff(), 1e-3);
+
+  // Absolute: the recorded value itself.
+  const FlightCaseResult a =
+      SimulateFlightCase(ParseFlightCase(flight + "absolute = true\n", "f.toml", kDir));
+  EXPECT_NEAR(a.record.values("de")[20], elev[50], 1e-12);  // t = 1 s
+
+  // Errors name the file, line and what is missing.
+  const std::string base = Head() + "[record_inputs]\nfile = \"" + path + "\"\n";
+  EXPECT_NE(ErrorOf(base + "channels = { de = \"elevator\" }\n").find("has no channel 'elevator'"),
+            std::string::npos)
+      << ErrorOf(base + "channels = { de = \"elevator\" }\n");
+  EXPECT_NE(ErrorOf(base + "channels = { dx = \"elev\" }\n").find("'dx' is not an input"),
+            std::string::npos);
+  EXPECT_NE(
+      ErrorOf(Head() + "[record_inputs]\nfile = \"missing.csv\"\nchannels = { de = \"elev\" }\n")
+          .find("f.toml:10:8: record_inputs.file: " + kDir + "/missing.csv: cannot open"),
+      std::string::npos)
+      << ErrorOf(Head() +
+                 "[record_inputs]\nfile = \"missing.csv\"\nchannels = { de = \"elev\" }\n");
 }
 
 TEST(FlightCase, DetectsAircraftFiles) {

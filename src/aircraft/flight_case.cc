@@ -11,6 +11,7 @@
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/derivative_set_model.h"
 #include "mlid/error.h"
+#include "mlid/io/csv_reader.h"
 #include "mlid/model.h"
 
 namespace mlid::aircraft {
@@ -392,8 +393,8 @@ void FlightReader::ReadTurbulence(const toml::value& t, FlightCase* f) const {
 
 FlightCase FlightReader::Read(const toml::value& root) {
   AllowKeys(root,
-            {"aircraft", "trim", "simulation", "inputs", "programme", "multisine", "control",
-             "turbulence", "noise"},
+            {"aircraft", "trim", "simulation", "inputs", "programme", "multisine", "record_inputs",
+             "control", "turbulence", "noise"},
             "the flight file");
   FlightCase f;
   f.path = source_;
@@ -498,6 +499,33 @@ FlightCase FlightReader::Read(const toml::value& root) {
     std::string e;
     if (!m.IsValid(&e)) Fail(*t, "[multisine]: " + e);
     f.multisine = m;
+  }
+  if (auto* t = Find(root, "record_inputs")) {
+    AllowKeys(*t, {"file", "channels", "absolute"}, "[record_inputs]");
+    if (f.programme) Fail(*t, "[record_inputs] and [programme] cannot both be given");
+    const toml::value* file = Find(*t, "file");
+    if (!file) Fail(*t, "[record_inputs] needs file = \"record.csv\" (the recorded flight)");
+    f.record_inputs_path = Resolve(String(*file, "record_inputs.file"));
+    try {
+      f.record_inputs_record = std::make_shared<const Record>(ReadCsvRecord(f.record_inputs_path));
+    } catch (const InputError& e) {
+      Fail(*file, std::string("record_inputs.file: ") + e.what());
+    }
+    const toml::value* channels = Find(*t, "channels");
+    if (!channels || !channels->is_table() || channels->as_table().empty())
+      Fail(*t, "[record_inputs] needs channels = { de = \"<record channel>\", ... }");
+    for (const auto& kv : channels->as_table()) {
+      if (IndexOf(inputs, kv.first) < 0)
+        Fail(kv.second,
+             "record_inputs.channels: '" + kv.first + "' is not an input of the aircraft");
+      const std::string channel = String(kv.second, "record_inputs.channels." + kv.first);
+      if (!f.record_inputs_record->HasChannel(channel))
+        Fail(kv.second, "record_inputs.channels." + kv.first + ": the record " +
+                            f.record_inputs_path + " has no channel '" + channel + "'");
+      f.record_inputs.emplace_back(kv.first, channel);
+    }
+    if (auto* v = Find(*t, "absolute"))
+      f.record_inputs_absolute = Bool(*v, "record_inputs.absolute");
   }
   if (auto* t = Find(root, "control")) {
     if (!t->is_table()) Fail(*t, "[control] must be a table of channels: [control.<input>]");
@@ -654,6 +682,31 @@ FlightCaseResult SimulateFlightCase(const FlightCase& f) {
     for (const std::string& c :
          {p.elevator_channel, p.aileron_channel, p.rudder_channel, p.throttle_channel}) {
       u.row(IndexOf(sig.inputs, c)) = r.channel(c).values.transpose();
+    }
+  }
+  if (f.record_inputs_record) {
+    const Record& rec = *f.record_inputs_record;
+    const Eigen::VectorXd& rt = rec.time_s();
+    for (const auto& [name, channel] : f.record_inputs) {
+      const int i = IndexOf(sig.inputs, name);
+      const Eigen::VectorXd& v = rec.channel(channel).values;
+      const double base = f.record_inputs_absolute ? 0.0 : v[0];
+      const double trim = f.record_inputs_absolute ? 0.0 : result.trim.inputs[i];
+      int j = 0;
+      for (int k = 0; k < n; ++k) {
+        const double tk = rt[0] + time[k];
+        while (j + 1 < rt.size() - 1 && rt[j + 1] <= tk) ++j;
+        double value;
+        if (rt.size() == 1 || tk <= rt[0]) {
+          value = v[0];
+        } else if (tk >= rt[rt.size() - 1]) {
+          value = v[rt.size() - 1];
+        } else {
+          const double w = (tk - rt[j]) / (rt[j + 1] - rt[j]);
+          value = (1.0 - w) * v[j] + w * v[j + 1];
+        }
+        u(i, k) = trim + (value - base);
+      }
     }
   }
   if (f.multisine) {

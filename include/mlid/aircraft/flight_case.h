@@ -46,6 +46,16 @@ struct FlightCase {
   /// A named programme (manoeuvre.h) about the trim, when set; its channel names must
   /// be inputs of the model.
   std::optional<ProgrammeOptions> programme;
+  /// Inputs of a recorded flight flown about the trim ([record_inputs]): the record
+  /// (CSV, read when the flight file is loaded), and per aircraft input the record channel
+  /// whose deviation from its first sample (or, with `record_inputs_absolute`, its value) is
+  /// added to the trimmed input — how a simulator flies the airplane's recorded inputs. The
+  /// channels are interpolated linearly onto the flight's time axis (time from the record's
+  /// first sample) and held at their last value after the record ends.
+  std::string record_inputs_path;
+  std::shared_ptr<const Record> record_inputs_record;
+  std::vector<std::pair<std::string, std::string>> record_inputs;
+  bool record_inputs_absolute = false;
   /// An orthogonal optimised multisine (manoeuvre.h) on `multisine_inputs`, added to
   /// their trim from `multisine_start_s` for `multisine_cycles` periods, when set.
   std::optional<MultisineOptions> multisine;
