@@ -1729,6 +1729,7 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
   out.termination = TerminationType::kMaxIterations;
   out.message = "the iteration cap was reached";
   Eigen::MatrixXd last_covariance, last_step_information;
+  bool retried_after_stall = false;
   while (!stop) {
     if (iteration >= options.max_iterations) break;
     Eigen::VectorXd step;
@@ -1758,11 +1759,29 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
       p = p_old;
       e = std::move(e_old);
       --iteration;
+      // Once R is being estimated, a stall usually means the held R is no longer the
+      // innovation covariance R̂ of the point (the F compensation moved it). With R = R̂(p)
+      // exactly, any decrease of J is a decrease of det R̂ (min_R J = ½N(n_y + ln det R̂)),
+      // so one fresh Gauss-Newton step from there is tried before the run gives up.
+      const bool estimating_r = options.compensation_start_iteration == 0 ||
+                                iteration + 1 >= options.compensation_start_iteration;
+      if (estimating_r && !retried_after_stall && ok) {
+        retried_after_stall = true;
+        problem.set_innovation_covariance(e.innovation_covariance);
+        if (!problem.Evaluate(p, true, &e, &message)) {
+          out.termination = TerminationType::kNumericalFailure;
+          out.message = message;
+          break;
+        }
+        previous = e.innovation_determinant;
+        continue;
+      }
       out.termination = TerminationType::kNoDescent;
       out.message = "no improvement of det R after " + std::to_string(halvings) + " step halvings" +
                     (ok ? "" : ": " + message);
       break;
     }
+    retried_after_stall = false;
     impl.ParkSensitivities(&e_old);  // its buffers serve the next evaluation
     double relative_step = 0.0;
     for (int v = 0; v < n; ++v) {

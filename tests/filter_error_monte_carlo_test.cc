@@ -368,9 +368,10 @@ TEST(FilterErrorMonteCarlo, DISABLED_ShortPeriodInnovationsForm) {
 
 // ---------------------------------------------------------------------------------------
 // HFB-320 longitudinal (nonlinear): turbulence-like process noise on α and q.
-Segment Hfb320Manoeuvre() {
+// The manoeuvre (60 s) flown `repeats` times in a row.
+Segment Hfb320Manoeuvre(int repeats = 1) {
   Segment segment;
-  const int n = 601;
+  const int n = 600 * repeats + 1;
   const double dt = 0.1;
   segment.name = "hfb320-process-noise";
   segment.sample_time_s = dt;
@@ -387,14 +388,17 @@ Segment Hfb320Manoeuvre() {
   };
   using Shape = InputSignal::Shape;
   constexpr double kElevatorTrim = -0.0098, kThrustTrim = 11900.0;  // as monte_carlo_test.cc
-  const Eigen::VectorXd elevator = Eigen::VectorXd::Constant(n, kElevatorTrim) +
-                                   signal(Shape::k3211, kElevatorTrim, 0.025, 2.0, 1.0) +
-                                   signal(Shape::kDoublet, kElevatorTrim, -0.025, 20.0, 1.5) +
-                                   signal(Shape::k3211, kElevatorTrim, -0.02, 40.0, 0.8);
-  const Eigen::VectorXd thrust = Eigen::VectorXd::Constant(n, kThrustTrim) +
-                                 signal(Shape::kStep, kThrustTrim, 1000.0, 12.0, 1.0) +
-                                 signal(Shape::kStep, kThrustTrim, -2000.0, 30.0, 1.0) +
-                                 signal(Shape::kStep, kThrustTrim, 1000.0, 48.0, 1.0);
+  Eigen::VectorXd elevator = Eigen::VectorXd::Constant(n, kElevatorTrim);
+  Eigen::VectorXd thrust = Eigen::VectorXd::Constant(n, kThrustTrim);
+  for (int r = 0; r < repeats; ++r) {
+    const double t0 = 60.0 * r;
+    elevator += signal(Shape::k3211, kElevatorTrim, 0.025, t0 + 2.0, 1.0) +
+                signal(Shape::kDoublet, kElevatorTrim, -0.025, t0 + 20.0, 1.5) +
+                signal(Shape::k3211, kElevatorTrim, -0.02, t0 + 40.0, 0.8);
+    thrust += signal(Shape::kStep, kThrustTrim, 1000.0, t0 + 12.0, 1.0) +
+              signal(Shape::kStep, kThrustTrim, -2000.0, t0 + 30.0, 1.0) +
+              signal(Shape::kStep, kThrustTrim, 1000.0, t0 + 48.0, 1.0);
+  }
   segment.inputs.resize(2, n);
   segment.inputs.row(0) = elevator.transpose();
   segment.inputs.row(1) = thrust.transpose();
@@ -405,10 +409,10 @@ Segment Hfb320Manoeuvre() {
   return segment;
 }
 
-Case Hfb320Case() {
+Case Hfb320Case(int repeats = 1) {
   Case c;
   c.model = std::make_shared<AutoDiffModel<testing::Hfb320>>(testing::Hfb320::Signature());
-  c.manoeuvre = Hfb320Manoeuvre();
+  c.manoeuvre = Hfb320Manoeuvre(repeats);
   c.theta.resize(11);  // the output-error estimates of reference case 1
   c.theta << 0.1177579, -0.05174591, 0.2348460, -0.2047104, 0.3635490, 3.212322, 0.1344130,
       -0.01390447, -1.002411, -27.05704, -1.437065;
@@ -428,12 +432,14 @@ Case Hfb320Case() {
 
 // The test: HFB-320 records from the innovations form of the filter's own model
 // (F on α and q, R of the published filter-error estimate), 100 seeds, start 10 % off.
-// Measured: every filter-error |bias| ≤ 2.9 s/√N (f_αα: −2.9, 1.1 % low, the largest),
-// s/σ 0.89-1.23. Output error on the same records is not biased here (|bias| ≤ 1.3
-// s/√N; the disturbance is independent of the open-loop inputs) but its scatter is
-// 3.8-35 times its Cramér-Rao bound and 2.4-36 times the filter error's.
+// The manoeuvre is flown twice (1201 samples): ML noise levels carry an O(p/N) small-sample
+// bias (f_αα 1.3 % low, −3.0 to −3.4 s/√N, with one 601-sample pass) that falls as 1/N while
+// the criterion falls as 1/√N. Measured (docs/validation.md): every filter-error |bias| ≤
+// 2.2 s/√N, s/σ 0.90-1.36, no run stalls; output error not biased (|bias| ≤ 2.2 s/√N: the
+// disturbance is independent of the open-loop inputs) but its scatter is 3.8-29 times its
+// Cramér-Rao bound and over twice the filter error's.
 TEST(FilterErrorMonteCarlo, Hfb320FilterErrorIsConsistentOutputErrorIsNot) {
-  const Case c = Hfb320Case();
+  const Case c = Hfb320Case(/*repeats=*/2);
   const Outcome o = RunCase(c);
   ASSERT_FALSE(HasFailure());
   ExpectConsistent(o, c.num_runs);
@@ -451,7 +457,7 @@ TEST(FilterErrorMonteCarlo, Hfb320FilterErrorIsConsistentOutputErrorIsNot) {
 // acting on the measured response, with a one-sample (0.1 s) delay; the surface deflection
 // is the recorded input. See docs/validation.md for the gains and the turbulence level.
 Case Hfb320ClosedLoopCase(double k_q, double k_alpha, double noise_scale) {
-  Case c = Hfb320Case();
+  Case c = Hfb320Case(/*repeats=*/2);
   c.process_noise *= noise_scale;
   c.process_start *= noise_scale;
   c.gain = TrueGain(c);
@@ -466,17 +472,16 @@ Case Hfb320ClosedLoopCase(double k_q, double k_alpha, double noise_scale) {
 }
 
 // Closed loop: the pitch damper (k_q = 1 s, k_α = 0) on the records of the open-loop
-// test's truth and turbulence, 100 seeds. Filter error started 10 % off, restarted once
-// from where it stops when it stops with no descent on det R̂ above 1e-3; runs that stop so
-// again are counted, printed and left out (measured: 13 of 100, at most 15 allowed).
-// Measured on the 87 others (docs/validation.md): filter error |bias| ≤ 2.9 s/√N, s/σ
-// 0.91-1.12; output error biased on C_mq by −8.4 s/√N (−2.0, 7 % of the truth, 3.6 of its
-// σ), on C_mde by +5.2, C_Dα −6.8, C_Lα −4.6 s/√N.
+// test's truth and turbulence, 100 seeds, the manoeuvre flown twice. Filter error started
+// 10 % off; a run that stops with no descent on det R̂ above 1e-3 would be restarted once
+// and, failing again, fail the test (max_failed_runs = 0). Measured (docs/validation.md): no
+// run fails; filter error |bias| ≤ 2.2 s/√N, s/σ 0.94-1.10; output error biased on C_mq by
+// −10.2 s/√N (7.5 % too much damping), on C_mde +9.0, C_Lα −9.7, C_Dα −7.3 s/√N.
 TEST(FilterErrorMonteCarlo, Hfb320ClosedLoopOutputErrorIsBiasedFilterErrorIsNot) {
   Case c = Hfb320ClosedLoopCase(/*k_q=*/1.0, /*k_alpha=*/0.0, /*noise_scale=*/1.0);
   c.num_runs = 100;
   c.restart_stalled = true;
-  c.max_failed_runs = 15;
+  c.max_failed_runs = 0;
   const Outcome o = RunCase(c);
   ASSERT_FALSE(HasFailure());
   ExpectConsistent(o, c.num_runs);
