@@ -29,12 +29,7 @@ constexpr double kLbf = 4.4482216152605;                            // N per lbf
 constexpr double kPsf = kLbf / (kFt * kFt);                         // Pa per lbf/ft²
 constexpr double kSlugFt3 = 14.59390293720636 / (kFt * kFt * kFt);  // kg/m³ per slug/ft³
 
-std::string Trim(const std::string& s) {
-  size_t b = 0, e = s.size();
-  while (b < e && std::isspace(static_cast<unsigned char>(s[b]))) ++b;
-  while (e > b && std::isspace(static_cast<unsigned char>(s[e - 1]))) --e;
-  return s.substr(b, e - b);
-}
+std::string Trim(const std::string& s) { return xml::TrimSpace(s); }
 
 // ------------------------------------------------------------------ state properties
 

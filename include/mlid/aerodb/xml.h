@@ -99,6 +99,9 @@ ValidationResult ValidateDtd(const std::string& xml, const std::string& dtd_path
 /// `text` with &, <, >, " and ' escaped for use in element text and attribute values.
 std::string Escape(const std::string& text);
 
+/// `text` without leading and trailing white space (attribute values, element text).
+std::string TrimSpace(const std::string& text);
+
 /// Parses the whitespace- and/or comma-separated numbers of a text (a JSBSim tableData
 /// line, a DAVE-ML bpVals or dataTable). Throws InputError "file:line: ..." naming the
 /// first token that is not a finite number; `what` names the element in the message.
