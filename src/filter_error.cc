@@ -4,6 +4,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/LU>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <complex>
@@ -25,7 +26,7 @@ bool FilterErrorOptions::IsValid(std::string* error) const {
   };
   std::string sub;
   if (!integrator.IsValid(&sub)) return fail(sub);
-  if (filter == Filter::kExtended && !extended.IsValid(&sub)) return fail(sub);
+  if (EstimatesMeasurementNoise(filter) && !extended.IsValid(&sub)) return fail(sub);
   if (!(linearization_step > 0.0 && linearization_step <= 1.0)) {
     return fail("linearization_step must lie in (0, 1]");
   }
@@ -198,6 +199,12 @@ struct FilterErrorProblem::Impl {
     std::string error;
     if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
     parameters.CheckAgainst(m.signature().parameters);
+    if (IsFullProcessNoise(process_noise.size(), nx)) {
+      throw InputError(
+          "filter error: a full (lower-triangular) F needs filter = extended or "
+          "discrete-steady-state; the steady-state filter of ml_fem2 compensates F for the "
+          "change of R element by element (eq. 5.41), which is defined for a diagonal F");
+    }
     if (process_noise.size() != nx) {
       throw InputError("filter error: " + std::to_string(process_noise.size()) +
                        " process-noise elements given, the model has " + std::to_string(nx) +
@@ -713,6 +720,41 @@ double RelativeChange(double now, double before) { return std::abs((now - before
 // Time-varying filter: the extended Kalman filter with R estimated by Gauss-Newton
 // ---------------------------------------------------------------------------------------
 
+bool EstimatesMeasurementNoise(FilterErrorOptions::Filter filter) {
+  return filter == FilterErrorOptions::Filter::kExtended ||
+         filter == FilterErrorOptions::Filter::kDiscreteSteadyState;
+}
+
+bool IsFullProcessNoise(int count, int nx) { return nx > 1 && count == nx * (nx + 1) / 2; }
+
+std::pair<int, int> ProcessNoiseElement(int e, int count, int nx) {
+  if (!IsFullProcessNoise(count, nx)) return {e, e};
+  int row = 0;
+  while ((row + 1) * (row + 2) / 2 <= e) ++row;
+  return {row, e - row * (row + 1) / 2};
+}
+
+Eigen::MatrixXd ProcessNoiseMatrix(const Eigen::VectorXd& elements, int nx) {
+  const int count = static_cast<int>(elements.size());
+  if (count != nx && !IsFullProcessNoise(count, nx)) {
+    throw InputError("process noise: " + std::to_string(count) + " elements for " +
+                     std::to_string(nx) + " states (expected " + std::to_string(nx) +
+                     " for a diagonal F or " + std::to_string(nx * (nx + 1) / 2) +
+                     " for a lower-triangular one)");
+  }
+  Eigen::MatrixXd fm = Eigen::MatrixXd::Zero(nx, nx);
+  for (int e = 0; e < count; ++e) {
+    const auto [i, j] = ProcessNoiseElement(e, count, nx);
+    fm(i, j) = elements[e];
+  }
+  return fm;
+}
+
+std::string ProcessNoiseElementName(int row, int col, int nx) {
+  const std::string r = std::to_string(row + 1), c = std::to_string(col + 1);
+  return nx < 10 ? "f" + r + c : "f" + r + "_" + c;
+}
+
 bool ExtendedFilterErrorOptions::IsValid(std::string* error) const {
   auto fail = [&](const std::string& m) {
     if (error) *error = m;
@@ -842,8 +884,13 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
   std::vector<std::string> labels;
   std::vector<VariablePrior> priors;
   Eigen::MatrixXd p0;
-  // Values at the current point.
+  // The steady-state gain of the DARE (Filter::kDiscreteSteadyState) instead of the EKF.
+  bool steady = false;
+  // Row and column of each process-noise element in F.
+  std::vector<std::pair<int, int>> f_element;
+  // Values at the current point; fm is F (nx × nx) from f.
   Eigen::VectorXd theta, f, sigma;
+  Eigen::MatrixXd fm;
   std::vector<Eigen::VectorXd> x0;
   // Scratch.
   std::vector<SegmentRun> runs;
@@ -867,11 +914,15 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     if (!ext.IsValid(&error)) throw InputError("filter-error options: " + error);
     parameters.CheckAgainst(m.signature().parameters);
     const ModelSignature& sig = m.signature();
-    if (process_noise.size() != nx) {
-      throw InputError("filter error: " + std::to_string(process_noise.size()) +
+    const int nf = process_noise.size();
+    if (nf != nx && !IsFullProcessNoise(nf, nx)) {
+      throw InputError("filter error: " + std::to_string(nf) +
                        " process-noise elements given, the model has " + std::to_string(nx) +
-                       " states (one f_ii per state)");
+                       " states (one f_ii per state, or " + std::to_string(nx * (nx + 1) / 2) +
+                       " for a full lower-triangular F)");
     }
+    for (int e = 0; e < nf; ++e) f_element.push_back(ProcessNoiseElement(e, nf, nx));
+    steady = options.filter == FilterErrorOptions::Filter::kDiscreteSteadyState;
     if (!ext.measurement_noise_sigma.empty() &&
         static_cast<int>(ext.measurement_noise_sigma.size()) != ny) {
       throw InputError("filter-error options: extended.measurement_noise_sigma has " +
@@ -901,8 +952,8 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     for (int j = 0; j < np; ++j) {
       if (parameters[j].free) free_theta.push_back(j);
     }
-    for (int i = 0; i < nx; ++i) {
-      if (process_noise[i].free) free_f.push_back(i);
+    for (int e = 0; e < nf; ++e) {
+      if (process_noise[e].free) free_f.push_back(e);
     }
     for (int i = 0; i < ny; ++i) {
       if (ext.measurement_noise_free.empty() || ext.measurement_noise_free[i]) {
@@ -923,6 +974,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     }
     theta = parameters.values();
     f = process_noise.values();
+    fm = ProcessNoiseMatrix(f, nx);
     sigma = Eigen::VectorXd::Ones(ny);
     for (int i = 0; i < ny && !ext.measurement_noise_sigma.empty(); ++i) {
       sigma[i] = ext.measurement_noise_sigma[i];
@@ -965,6 +1017,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     int count = 0;
     Eigen::VectorXd f_saved = f;
     f.setZero();
+    fm.setZero(nx, nx);
     sigma.setOnes();
     for (size_t s = 0; s < segments.size(); ++s) {
       std::string message;
@@ -974,6 +1027,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     }
     runs.clear();
     f = f_saved;
+    fm = ProcessNoiseMatrix(f, nx);
     for (int i = 0; i < ny; ++i) {
       const double rms = count > 0 ? std::sqrt(sum[i] / count) : 0.0;
       sigma[i] = rms > 0.0 && std::isfinite(rms) ? rms : 1.0;
@@ -1012,10 +1066,18 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     }
   }
 
+  // ∂(F Fᵀ Δt)/∂f_e = Δt (e_i F_jᵀ + F_j e_iᵀ) for element e = (i, j), added to *m.
+  void AddProcessNoiseDerivative(int e, double dt, Eigen::MatrixXd* m) const {
+    const auto [i, j] = f_element[e];
+    m->row(i) += dt * fm.col(j).transpose();
+    m->col(i) += dt * fm.col(j);
+  }
+
   void Unpack(const Eigen::VectorXd& p) {
     int v = 0;
     for (int j : free_theta) theta[j] = p[v++];
     for (int i : free_f) f[i] = p[v++];
+    fm = ProcessNoiseMatrix(f, nx);
     for (int i : free_sigma) sigma[i] = std::exp(p[v++]);
     for (size_t s = 0; s < segments.size(); ++s) {
       for (int i : free_x0[s]) x0[s][i] = p[v++];
@@ -1273,17 +1335,14 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
         xt = big.rightCols(m);
       }
       p.noalias() = phi * pf * phi.transpose();
-      for (int i = 0; i < nx; ++i) p(i, i) += f[i] * f[i] * dt;
+      p.noalias() += dt * fm * fm.transpose();
       if (derivatives) {
         for (int d = 0; d < m; ++d) {
           const Eigen::MatrixXd t = dphi[d] * pf * phi.transpose();
           dp[d].noalias() = phi * dpf[d] * phi.transpose();
           dp[d] += t + t.transpose();
           const int f_d = d - npf;
-          if (f_d >= 0 && f_d < nff) {
-            const int i = free_f[f_d];
-            dp[d](i, i) += 2.0 * f[i] * dt;
-          }
+          if (f_d >= 0 && f_d < nff) AddProcessNoiseDerivative(free_f[f_d], dt, &dp[d]);
         }
       }
       p = 0.5 * (p + p.transpose());
@@ -1293,6 +1352,224 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
       }
     }
     return true;
+  }
+
+  // The steady-state filter of the exact DARE (Filter::kDiscreteSteadyState) on segment s:
+  // Φ = ∂Φ/∂x and C = ∂h/∂x at the segment's first sample, P the stabilising solution of
+  //   P = Φ P Φᵀ − Φ P Cᵀ (C P Cᵀ + R)⁻¹ C P Φᵀ + F Fᵀ Δt,
+  // B = C P Cᵀ + R and K = P Cᵀ B⁻¹ held over the segment. With `derivatives`, ∂P/∂p
+  // solves the Stein equation ∂P = Φ_c ∂P Φ_cᵀ + S (Φ_c = Φ (I − K C); the terms in ∂K
+  // cancel at the optimal gain), one solve per direction with one Schur factorisation.
+  bool RunSteadySegment(size_t s, bool derivatives, SegmentRun* run, std::string* message) {
+    const Segment& seg = segments[s];
+    const int count = seg.num_samples();
+    const int m = derivatives ? NumDirections(s) : 0;
+    const int npf = static_cast<int>(free_theta.size());
+    const int nff = static_cast<int>(free_f.size());
+    const int nsf = static_cast<int>(free_sigma.size());
+    const double dt = seg.sample_time_s;
+    const ModelSignature& sig = model.signature();
+    run->innovations.resize(ny, count);
+    run->outputs.resize(ny, count);
+    run->covariances.assign(count, Eigen::MatrixXd());
+    run->cost = 0.0;
+    run->nis_sum = 0.0;
+    run->exceedances.assign(ny, 0);
+    if (derivatives) {
+      run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
+      run->covariance_sens.resize(static_cast<size_t>(count) * m);
+    }
+    std::vector<int> dir_out(np, -1), none(np, -1);
+    for (int v = 0; v < npf; ++v) dir_out[free_theta[v]] = v;
+    const Eigen::VectorXd r = sigma.cwiseAbs2();
+    const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(nx, nx);
+    Eigen::VectorXd x = x0[s], y(ny), nu_k(ny), xp(nx), xm(nx), yp(ny), ym(ny);
+    Eigen::MatrixXd c(ny, nx), cp(ny, nx), cm(ny, nx), phi = identity, tp(nx, nx), tm(nx, nx);
+    Eigen::MatrixXd xt = Eigen::MatrixXd::Zero(nx, m), yt(ny, m);
+    for (size_t a = 0; a < free_x0[s].size() && derivatives; ++a) {
+      xt(free_x0[s][a], num_global + static_cast<int>(a)) = 1.0;
+    }
+    TangentStep stepper(*evaluator, options.integrator, nx);
+    ModelPoint point;
+    point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+    point.time_s = 0.0;
+    point.input = seg.inputs.col(0).data();
+    ModelJacobians jac;
+    double fail_time = kNaN;
+
+    // The linearisation at the first sample.
+    auto linearise = [&](const Eigen::VectorXd& at, const Eigen::VectorXd& th, Eigen::MatrixXd* cc,
+                         Eigen::MatrixXd* ph) {
+      point.state = at.data();
+      point.parameters = th.data();
+      jac.wrt_state = cc->data();
+      Eigen::VectorXd yy(ny), xx = at;
+      if (!evaluator->Outputs(point, yy.data(), jac)) return false;
+      *ph = identity;
+      return stepper.Step(seg, 0, th.data(), none.data(), nx, &xx, ph, &fail_time);
+    };
+    if (!linearise(x, theta, &c, &phi)) {
+      *message = Where(seg, 0) + ": the model cannot be linearised for the steady-state gain";
+      return false;
+    }
+    const Eigen::MatrixXd q = dt * fm * fm.transpose();
+    Eigen::MatrixXd p = Eigen::MatrixXd::Zero(nx, nx);
+    if (!q.isZero(0.0)) {
+      const DiscreteRiccatiSolution dare = SolveDiscreteRiccati(phi, c, q, r.asDiagonal());
+      if (!dare.ok()) {
+        std::ostringstream os;
+        os << Where(seg, 0) << ": no steady-state gain: the discrete Riccati equation "
+           << ToString(dare.status) << " (" << dare.message << ")";
+        *message = os.str();
+        return false;
+      }
+      p = dare.covariance;
+    }
+    Eigen::MatrixXd b = c * p * c.transpose();
+    b.diagonal() += r;
+    Eigen::LLT<Eigen::MatrixXd> llt(b);
+    if (llt.info() != Eigen::Success || !b.allFinite()) {
+      *message =
+          Where(seg, 0) + ": the steady-state innovation covariance is not positive definite";
+      return false;
+    }
+    const Eigen::MatrixXd w = llt.solve(Eigen::MatrixXd::Identity(ny, ny));
+    const Eigen::MatrixXd kg = p * c.transpose() * w;
+    const double log_det = 2.0 * llt.matrixLLT().diagonal().array().log().sum();
+
+    // Derivatives of P, B and K along every direction.
+    std::vector<Eigen::MatrixXd> db(m), dk(m);
+    if (derivatives) {
+      const Eigen::MatrixXd l = identity - kg * c;
+      const Eigen::MatrixXd pf = l * p * l.transpose() + kg * r.asDiagonal() * kg.transpose();
+      const Eigen::MatrixXd phic = phi * l;
+      std::unique_ptr<LyapunovSolver> stein;
+      Eigen::VectorXd theta_p(np), theta_m(np);
+      for (int d = 0; d < m; ++d) {
+        // ∂C and ∂Φ: central differences of the exact Jacobians along (X_d, e_d).
+        double scale = 0.0;
+        for (int i = 0; i < nx; ++i) {
+          scale = std::max(scale, std::abs(xt(i, d)) / std::max(std::abs(x[i]), 1.0));
+        }
+        if (d < npf) scale = std::max(scale, 1.0 / std::max(std::abs(theta[free_theta[d]]), 1.0));
+        Eigen::MatrixXd dc = Eigen::MatrixXd::Zero(ny, nx), dphi = Eigen::MatrixXd::Zero(nx, nx);
+        if (scale > 0.0) {
+          const double eps = ext.curvature_step / scale;
+          theta_p = theta;
+          theta_m = theta;
+          if (d < npf) {
+            theta_p[free_theta[d]] += eps;
+            theta_m[free_theta[d]] -= eps;
+          }
+          xp = x + eps * xt.col(d);
+          xm = x - eps * xt.col(d);
+          if (!linearise(xp, theta_p, &cp, &tp) || !linearise(xm, theta_m, &cm, &tm)) {
+            *message = Where(seg, 0) + ": the model's Jacobians cannot be evaluated";
+            return false;
+          }
+          dc = (cp - cm) / (2.0 * eps);
+          dphi = (tp - tm) / (2.0 * eps);
+        }
+        Eigen::MatrixXd dr = Eigen::MatrixXd::Zero(ny, ny);
+        const int sigma_d = d - npf - nff;
+        if (sigma_d >= 0 && sigma_d < nsf) {
+          const int i = free_sigma[sigma_d];
+          dr(i, i) = 2.0 * r[i];
+        }
+        Eigen::MatrixXd rhs = Eigen::MatrixXd::Zero(nx, nx);
+        const int f_d = d - npf;
+        if (f_d >= 0 && f_d < nff) AddProcessNoiseDerivative(free_f[f_d], dt, &rhs);
+        const Eigen::MatrixXd t1 = dphi * pf * phi.transpose();
+        const Eigen::MatrixXd t2 = kg * dc * p * l.transpose();
+        rhs += t1 + t1.transpose() +
+               phi * (kg * dr * kg.transpose() - t2 - t2.transpose()) * phi.transpose();
+        Eigen::MatrixXd dp = Eigen::MatrixXd::Zero(nx, nx);
+        if (!rhs.isZero(0.0)) {
+          if (!stein)
+            stein = std::make_unique<LyapunovSolver>(LyapunovSolver::Kind::kDiscrete, phic);
+          const LyapunovSolution sol = stein->Solve(rhs);
+          if (!sol.ok()) {
+            *message = Where(seg, 0) + ": the derivative of the steady-state covariance along '" +
+                       labels[GlobalIndex(s, d)] + "' cannot be solved for: " + sol.message;
+            return false;
+          }
+          dp = 0.5 * (sol.solution + sol.solution.transpose());
+        }
+        const Eigen::MatrixXd dcpct = dc * p * c.transpose();
+        db[d] = c * dp * c.transpose() + dcpct + dcpct.transpose() + dr;
+        dk[d] = (dp * c.transpose() + p * dc.transpose() - kg * db[d]) * w;
+      }
+    }
+
+    // The filter with the held gain.
+    std::vector<int> run_length(ny, 0);
+    Eigen::MatrixXd nut(ny, m);
+    for (int k = 0; k < count; ++k) {
+      point.time_s = seg.time_s[k] - seg.time_s[0];
+      point.input = seg.inputs.col(k).data();
+      point.state = x.data();
+      point.parameters = theta.data();
+      jac.wrt_state = nullptr;
+      if (!evaluator->Outputs(point, y.data(), jac) ||
+          (derivatives &&
+           !evaluator->OutputsTangent(point, xt.data(), dir_out.data(), m, y.data(), yt.data()))) {
+        *message = Where(seg, k) + ": the output equations gave a non-finite value";
+        return false;
+      }
+      nu_k = seg.measurements.col(k) - y;
+      run->outputs.col(k) = y;
+      run->innovations.col(k) = nu_k;
+      run->covariances[k] = b;
+      const double nis = nu_k.dot(w * nu_k);
+      run->cost += 0.5 * (nis + log_det);
+      run->nis_sum += nis;
+      for (int i = 0; i < ny; ++i) {
+        const double ratio = nu_k[i] * nu_k[i] / b(i, i);
+        if (ratio > 9.0) ++run->exceedances[i];
+        run_length[i] = ratio > ext.divergence_ratio ? run_length[i] + 1 : 0;
+        if (run_length[i] >= ext.divergence_samples) {
+          std::ostringstream os;
+          os << Where(seg, k) << ": the filter diverged: channel '" << sig.outputs[i]
+             << "' has innovation test ratio nu^2/B = " << ratio << " > " << ext.divergence_ratio
+             << " on " << run_length[i] << " consecutive samples";
+          *message = os.str();
+          return false;
+        }
+      }
+      if (!std::isfinite(run->cost)) {
+        *message = Where(seg, k) + ": the filter diverged: the likelihood is not finite";
+        return false;
+      }
+      if (derivatives) {
+        nut = -yt;
+        run->innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny) = nut;
+        for (int d = 0; d < m; ++d) {
+          run->covariance_sens[static_cast<size_t>(k) * m + d] = db[d];
+          xt.col(d).noalias() += dk[d] * nu_k;
+        }
+        xt.noalias() += kg * nut;
+      }
+      x.noalias() += kg * nu_k;
+      if (k + 1 == count) break;
+      if (!stepper.Step(seg, k, theta.data(), derivatives ? dir_out.data() : none.data(), m, &x,
+                        &xt, &fail_time)) {
+        std::ostringstream os;
+        os << Where(seg, k) << ": the state equations gave a non-finite value at t = " << fail_time
+           << " s";
+        *message = os.str();
+        return false;
+      }
+      if (!x.allFinite()) {
+        *message = Where(seg, k + 1) + ": the filter diverged: the predicted state is not finite";
+        return false;
+      }
+    }
+    return true;
+  }
+
+  bool RunAny(size_t s, bool derivatives, SegmentRun* run, std::string* message) {
+    return steady ? RunSteadySegment(s, derivatives, run, message)
+                  : RunSegment(s, derivatives, run, message);
   }
 
   // Central differences of whole runs along each of the segment's directions.
@@ -1308,10 +1585,10 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
       Eigen::VectorXd q = pv;
       q[v] = pv[v] + h;
       Unpack(q);
-      if (!RunSegment(s, false, &plus, message)) return false;
+      if (!RunAny(s, false, &plus, message)) return false;
       q[v] = pv[v] - h;
       Unpack(q);
-      if (!RunSegment(s, false, &minus, message)) return false;
+      if (!RunAny(s, false, &minus, message)) return false;
       const Eigen::MatrixXd dnu = (plus.innovations - minus.innovations) / (2.0 * h);
       run->innovation_sensitivities.col(d) =
           Eigen::Map<const Eigen::VectorXd>(dnu.data(), dnu.size());
@@ -1384,7 +1661,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     double nis = 0.0;
     for (size_t s = 0; s < segments.size(); ++s) {
       SegmentRun& run = runs[s];
-      if (!RunSegment(s, derivatives && exact, &run, message)) return false;
+      if (!RunAny(s, derivatives && exact, &run, message)) return false;
       if (derivatives && !exact && !DifferenceSegment(s, pv, &run, message)) return false;
       out->cost += run.cost;
       nis += run.nis_sum;
@@ -1489,12 +1766,28 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
     return out;
   };
 
-  // F enters as F Fᵀ: −f_ii is the same point. Report f_ii ≥ 0 where the bounds allow.
-  for (size_t a = 0; a < free_f.size() && gn.solution.size() == n; ++a) {
-    const int var = static_cast<int>(free_theta.size() + a);
-    const double flipped = -gn.solution[var];
-    if (flipped > 0.0 && flipped >= lower[var] && flipped <= upper[var]) {
-      gn.solution[var] = flipped;
+  // F enters as F Fᵀ: F with a column's sign changed is the same point. Report f_jj ≥ 0
+  // where every element of the column is free and its bounds allow the flip.
+  const int nf = process_noise.size();
+  for (int col = 0; col < nx && gn.solution.size() == n; ++col) {
+    std::vector<int> vars;
+    bool flippable = true;
+    double diagonal = 0.0;
+    for (int e = 0; e < nf; ++e) {
+      if (f_element[e].second != col) continue;
+      const auto at = std::find(free_f.begin(), free_f.end(), e);
+      const int var = static_cast<int>(free_theta.size() + (at - free_f.begin()));
+      if (at == free_f.end()) {
+        flippable = flippable && process_noise[e].value == 0.0;
+        continue;
+      }
+      if (f_element[e].first == col) diagonal = gn.solution[var];
+      const double flipped = -gn.solution[var];
+      flippable = flippable && flipped >= lower[var] && flipped <= upper[var];
+      vars.push_back(var);
+    }
+    if (diagonal < 0.0 && flippable) {
+      for (int var : vars) gn.solution[var] = -gn.solution[var];
     }
   }
   // Re-evaluate at the solution for its innovations, R and information.
@@ -1515,7 +1808,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
     pe.upper = parameters[j].upper;
     out.parameters.push_back(pe);
   }
-  for (int i = 0; i < nx; ++i) {
+  for (int i = 0; i < nf; ++i) {
     ParameterEstimate pe;
     pe.name = process_noise[i].name;
     pe.start_value = process_noise[i].value;
@@ -1535,7 +1828,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   int v = 0;
   for (int j : free_theta) row_of[v++] = j;
   for (int i : free_f) row_of[v++] = np + i;
-  for (int i : free_sigma) row_of[v++] = np + nx + i;
+  for (int i : free_sigma) row_of[v++] = np + nf + i;
   for (int v2 = 0; v2 < num_global; ++v2) {
     out.parameters[row_of[v2]].start_value = start[v2];
   }
@@ -1665,7 +1958,7 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
                                       const std::vector<Segment>& segments,
                                       const FilterErrorOptions& options) {
   const auto started = std::chrono::steady_clock::now();
-  if (options.filter == FilterErrorOptions::Filter::kExtended) {
+  if (EstimatesMeasurementNoise(options.filter)) {
     ExtendedFilterErrorProblem problem(model, parameters, process_noise, segments, options);
     return problem.impl_->Estimate(started);
   }

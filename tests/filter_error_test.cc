@@ -16,6 +16,7 @@
 #include "mlid/autodiff_model.h"
 #include "mlid/error.h"
 #include "mlid/io/ascii_reader.h"
+#include "mlid/kalman.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
 #include "mlid/simulation.h"
@@ -934,6 +935,267 @@ TEST(FilterErrorExtended, OptionsRejectNonsense) {
   EXPECT_THROW(ExtendedFilterErrorProblem(model, AttasStart(), ProcessNoise({0.01, 0.01}, true),
                                           {AttasRecord(model, 1, 0.0)}, o),
                InputError);
+}
+
+// ---------------------------------------------------------------------------------------
+// Steady-state filter of the exact DARE (Filter::kDiscreteSteadyState) and a full F
+// ---------------------------------------------------------------------------------------
+
+FilterErrorOptions DiscreteOptions() {
+  FilterErrorOptions o;
+  o.filter = FilterErrorOptions::Filter::kDiscreteSteadyState;
+  return o;
+}
+
+// A lower-triangular F as its nx (nx + 1) / 2 elements, row by row.
+ParameterSet FullProcessNoise(const Eigen::MatrixXd& f, bool free) {
+  ParameterSet p;
+  const int nx = static_cast<int>(f.rows());
+  for (int i = 0; i < nx; ++i) {
+    for (int j = 0; j <= i; ++j) {
+      Parameter q;
+      q.name = ProcessNoiseElementName(i, j, nx);
+      q.value = f(i, j);
+      q.free = free;
+      p.Add(q);
+    }
+  }
+  return p;
+}
+
+TEST(FilterErrorDiscrete, ProcessNoiseLayout) {
+  const Eigen::VectorXd e = (Eigen::VectorXd(6) << 1, 2, 3, 4, 5, 6).finished();
+  const Eigen::MatrixXd f = ProcessNoiseMatrix(e, 3);
+  EXPECT_EQ(f(0, 0), 1.0);
+  EXPECT_EQ(f(1, 0), 2.0);
+  EXPECT_EQ(f(1, 1), 3.0);
+  EXPECT_EQ(f(2, 0), 4.0);
+  EXPECT_EQ(f(2, 2), 6.0);
+  EXPECT_EQ(f(0, 2), 0.0);
+  EXPECT_EQ(ProcessNoiseMatrix(e.head(3), 3),
+            Eigen::Vector3d(1, 2, 3).asDiagonal().toDenseMatrix());
+  EXPECT_EQ(ProcessNoiseElement(4, 6, 3), std::make_pair(2, 1));
+  EXPECT_EQ(ProcessNoiseElementName(2, 1, 3), "f32");
+  EXPECT_EQ(ProcessNoiseElementName(9, 0, 12), "f10_1");
+  EXPECT_THROW(ProcessNoiseMatrix(e.head(4), 3), InputError);
+}
+
+TEST(FilterErrorDiscrete, SensitivitiesMatchCentralDifferencesLinearModel) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasRecord(model, 11, 2e-3);
+  s.initial_state_free = {true, false};
+  FilterErrorOptions o = DiscreteOptions();
+  o.extended.measurement_noise_sigma = {2e-3, 3e-3};
+  const Eigen::Matrix2d f = (Eigen::Matrix2d() << 0.01, 0.0, 0.006, 0.03).finished();
+  ExtendedFilterErrorProblem problem(model, AttasStart(), FullProcessNoise(f, true), {s}, o);
+  ASSERT_EQ(problem.num_variables(), 8 + 3 + 2 + 1);
+  EXPECT_EQ(problem.labels()[9], "f21");
+  CheckExtendedSensitivities(problem, problem.start(), 1e-6);
+}
+
+TEST(FilterErrorDiscrete, SensitivitiesMatchCentralDifferencesHfb320) {
+  REQUIRE_DATA();
+  const AutoDiffModel<testing::Hfb320> model(testing::Hfb320::Signature());
+  FilterErrorOptions o = DiscreteOptions();
+  o.extended.measurement_noise_sigma = {0.13, 1e-3, 4e-4, 5e-4, 5e-3, 2e-2, 0.14};
+  ParameterSet theta = Hfb320Start(model.signature());
+  for (int j = 0; j < 11; ++j) theta[j].value = kFilterError.value[j];
+  ExtendedFilterErrorProblem problem(model, theta,
+                                     ProcessNoise({0.36, 2.4e-3, 4.5e-4, 1.7e-3}, true),
+                                     {Hfb320Segment(model.signature())}, o);
+  CheckExtendedSensitivities(problem, problem.start(), 1e-5);
+}
+
+TEST(FilterErrorExtended, FullProcessNoiseSensitivitiesMatchCentralDifferences) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasRecord(model, 11, 2e-3);
+  FilterErrorOptions o = ExtendedOptions();
+  o.extended.measurement_noise_sigma = {2e-3, 3e-3};
+  o.extended.initial_covariance = Eigen::Vector2d(1e-6, 4e-6).asDiagonal();
+  const Eigen::Matrix2d f = (Eigen::Matrix2d() << 0.01, 0.0, -0.008, 0.03).finished();
+  ExtendedFilterErrorProblem problem(model, AttasStart(), FullProcessNoise(f, true), {s}, o);
+  ASSERT_EQ(problem.num_variables(), 8 + 3 + 2);
+  CheckExtendedSensitivities(problem, problem.start(), 1e-6);
+}
+
+// On a model linear in x the time-varying filter started at P_0 = P (the DARE's
+// solution for the same Φ, C, Q and R) never leaves it: both filters are the same
+// filter, sample for sample, and so are their likelihoods and derivatives.
+TEST(FilterErrorDiscrete, EqualsTimeVaryingFilterStartedAtItsSteadyState) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Segment s = AttasRecord(model, 5, 2e-3);
+  const ParameterSet theta = AttasStart();
+  const Eigen::Matrix2d f = (Eigen::Matrix2d() << 0.012, 0.0, 0.005, 0.025).finished();
+  const Eigen::Vector2d sigma(2e-3, 3e-3);
+  // Φ of one classical RK4 step of ẋ = A x + …: I + M + M²/2 + M³/6 + M⁴/24, M = A Δt.
+  Eigen::Matrix2d a;
+  a << theta[1].value, 1.0 + theta[2].value, theta[5].value, theta[6].value;
+  const Eigen::Matrix2d m = a * s.sample_time_s;
+  const Eigen::Matrix2d phi =
+      Eigen::Matrix2d::Identity() + m + m * m / 2.0 + m * m * m / 6.0 + m * m * m * m / 24.0;
+  const DiscreteRiccatiSolution dare =
+      SolveDiscreteRiccati(phi, Eigen::Matrix2d::Identity(), f * f.transpose() * s.sample_time_s,
+                           sigma.cwiseAbs2().asDiagonal());
+  ASSERT_TRUE(dare.ok()) << dare.message;
+
+  FilterErrorOptions od = DiscreteOptions(), oe = ExtendedOptions();
+  od.extended.measurement_noise_sigma = oe.extended.measurement_noise_sigma = {sigma[0], sigma[1]};
+  oe.extended.initial_covariance = dare.covariance;
+  ExtendedFilterErrorProblem discrete(model, theta, FullProcessNoise(f, true), {s}, od);
+  ExtendedFilterErrorProblem extended(model, theta, FullProcessNoise(f, true), {s}, oe);
+  ExtendedFilterErrorEvaluation ed, ee;
+  std::string message;
+  ASSERT_TRUE(discrete.Evaluate(discrete.start(), true, &ed, &message, true)) << message;
+  ASSERT_TRUE(extended.Evaluate(extended.start(), true, &ee, &message, true)) << message;
+  const double nu_scale = ee.innovations[0].cwiseAbs().maxCoeff();
+  EXPECT_LT((ed.innovations[0] - ee.innovations[0]).cwiseAbs().maxCoeff(), 1e-12 * nu_scale);
+  const int last = s.num_samples() - 1;
+  EXPECT_LT((ed.innovation_covariances[0][last] - ee.innovation_covariances[0][last])
+                .cwiseAbs()
+                .maxCoeff(),
+            1e-12 * ee.innovation_covariances[0][last].cwiseAbs().maxCoeff());
+  EXPECT_NEAR(ed.cost, ee.cost, 1e-10 * std::abs(ee.cost));
+  // The EKF's P_0 is given, so its ∂P_k/∂p starts at 0; along the record it settles on
+  // the derivative of the DARE's P (the Stein equation's solution).
+  const int n = discrete.num_variables();
+  for (int v = 0; v < n; ++v) {
+    const Eigen::MatrixXd& dd = ed.covariance_sensitivities[0][static_cast<size_t>(last) * n + v];
+    const Eigen::MatrixXd& de = ee.covariance_sensitivities[0][static_cast<size_t>(last) * n + v];
+    EXPECT_LT((dd - de).cwiseAbs().maxCoeff(), 1e-9 * std::max(de.cwiseAbs().maxCoeff(), 1e-30))
+        << discrete.labels()[v];
+  }
+}
+
+TEST(FilterErrorDiscrete, ZeroProcessNoiseIsOutputError) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Segment s = AttasRecord(model, 7, 0.0);
+  OutputErrorOptions oe_options;
+  oe_options.optimizer.noise_determinant_tolerance = 0.0;
+  oe_options.optimizer.newton_decrement_tolerance = 1e-14;
+  oe_options.coloured_residual_correction = false;
+  const EstimationSummary oe = EstimateOutputError(model, AttasStart(), {s}, oe_options);
+  ASSERT_TRUE(oe.converged()) << oe.message;
+  FilterErrorOptions o = DiscreteOptions();
+  o.extended.optimizer.newton_decrement_tolerance = 1e-14;
+  const EstimationSummary fe =
+      EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, o);
+  ASSERT_TRUE(fe.converged()) << fe.message;
+  for (int j = 0; j < 8; ++j) {
+    EXPECT_NEAR(fe.parameters[j].value, oe.parameters[j].value,
+                1e-6 * oe.parameters[j].cramer_rao_sigma)
+        << oe.parameters[j].name;
+    EXPECT_NEAR(fe.parameters[j].cramer_rao_sigma / oe.parameters[j].cramer_rao_sigma, 1.0, 1e-6)
+        << oe.parameters[j].name;
+  }
+}
+
+// Known truth with correlated process noise (F lower triangular, f21 ≠ 0), 1500 samples:
+// the discrete steady-state filter and the EKF estimate θ, all three elements of F and
+// R; every estimate within 4 of its Cramér-Rao σ of the truth, and the two filters agree
+// (the model is linear and the EKF's P_k settles on the DARE's P within a few seconds).
+TEST(FilterErrorDiscrete, RecoversCorrelatedProcessNoise) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const testing::AttasShortPeriod functor;
+  const Eigen::Matrix2d f_true = (Eigen::Matrix2d() << 0.004, 0.0, 0.012, 0.009).finished();
+  const double sigma_true[2] = {1.5e-3, 2.5e-3};
+  const int n = 1500;
+  Segment s;
+  s.name = "correlated";
+  s.sample_time_s = 0.04;
+  s.time_s.resize(n);
+  s.inputs.resize(1, n);
+  s.measurements.resize(2, n);
+  for (int k = 0; k < n; ++k) {
+    s.time_s[k] = k * s.sample_time_s;
+    const double t = std::fmod(s.time_s[k], 12.0);
+    double de = 0.0;
+    if (t >= 1.0 && t < 2.2) de = 0.02;
+    if (t >= 2.2 && t < 3.0) de = -0.02;
+    if (t >= 3.0 && t < 3.4) de = 0.02;
+    if (t >= 3.4 && t < 3.8) de = -0.02;
+    s.inputs(0, k) = de - 0.06;
+  }
+  s.initial_state = Eigen::Vector2d(0.06, 0.0);
+  s.initial_state_free.assign(2, false);
+  std::mt19937 rng(77);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  const int sub = 20;
+  const double h = s.sample_time_s / sub;
+  Eigen::Vector2d x = s.initial_state;
+  for (int k = 0; k < n; ++k) {
+    for (int i = 0; i < 2; ++i) s.measurements(i, k) = x[i] + sigma_true[i] * noise(rng);
+    if (k + 1 == n) break;
+    for (int j = 0; j < sub; ++j) {
+      const double frac = (j + 0.5) / sub;
+      const double u = (1.0 - frac) * s.inputs(0, k) + frac * s.inputs(0, k + 1);
+      double xdot[2];
+      functor.Dynamics(0.0, x.data(), &u, kAttasTruth, nullptr, xdot);
+      const Eigen::Vector2d xi(noise(rng), noise(rng));
+      x += h * Eigen::Map<Eigen::Vector2d>(xdot) + std::sqrt(h) * f_true * xi;
+    }
+  }
+  const Eigen::Matrix2d f_start = (Eigen::Matrix2d() << 0.01, 0.0, 0.0, 0.01).finished();
+  const EstimationSummary d = EstimateFilterError(
+      model, AttasStart(), FullProcessNoise(f_start, true), {s}, DiscreteOptions());
+  const EstimationSummary e = EstimateFilterError(
+      model, AttasStart(), FullProcessNoise(f_start, true), {s}, ExtendedOptions());
+  std::printf("%s\n%s\n", d.BriefReport().c_str(), e.BriefReport().c_str());
+  ASSERT_TRUE(d.converged()) << d.message;
+  ASSERT_TRUE(e.converged()) << e.message;
+  ASSERT_EQ(d.parameters.size(), 8u + 3u + 2u);
+  EXPECT_EQ(d.parameters[9].name, "f21");
+  const double truth[13] = {kAttasTruth[0],         kAttasTruth[1], kAttasTruth[2],
+                            kAttasTruth[3],         kAttasTruth[4], kAttasTruth[5],
+                            kAttasTruth[6],         kAttasTruth[7], f_true(0, 0),
+                            f_true(1, 0),           f_true(1, 1),   std::log(sigma_true[0]),
+                            std::log(sigma_true[1])};
+  for (int j = 0; j < 13; ++j) {
+    const ParameterEstimate& p = d.parameters[j];
+    ASSERT_TRUE(std::isfinite(p.cramer_rao_sigma)) << p.name;
+    std::printf(
+        "%-16s truth %12.6g  discrete %12.6g (%5.2f sigma)  extended %12.6g (%5.2f sigma)\n",
+        p.name.c_str(), truth[j], p.value, (p.value - truth[j]) / p.cramer_rao_sigma,
+        e.parameters[j].value, (e.parameters[j].value - truth[j]) / p.cramer_rao_sigma);
+    EXPECT_LT(std::abs(p.value - truth[j]), 4.0 * p.cramer_rao_sigma) << p.name;
+    EXPECT_LT(std::abs(e.parameters[j].value - truth[j]), 4.0 * e.parameters[j].cramer_rao_sigma)
+        << p.name;
+    EXPECT_LT(std::abs(p.value - e.parameters[j].value), 0.2 * p.cramer_rao_sigma) << p.name;
+  }
+}
+
+// Reference case 1 with the steady-state filter of the exact DARE (R estimated).
+TEST(FilterErrorDiscrete, ReferenceCase1Hfb320) {
+  REQUIRE_DATA();
+  const AutoDiffModel<testing::Hfb320> model(testing::Hfb320::Signature());
+  const EstimationSummary s = RunReferenceCase1Extended(model, DiscreteOptions());
+  ASSERT_TRUE(s.converged()) << s.message;
+  std::printf("discrete from the published start: worst %.3g sigma, J %.4f\n", WorstOfTable(s),
+              s.final_cost);
+  ParameterSet theta = Hfb320Start(model.signature());
+  for (int j = 0; j < 11; ++j) theta[j].value = kFilterError.value[j];
+  const std::vector<double> f_table(kFilterError.value.begin() + 11, kFilterError.value.end());
+  const EstimationSummary t =
+      EstimateFilterError(model, theta, ProcessNoise(f_table, true),
+                          {Hfb320Segment(model.signature())}, DiscreteOptions());
+  std::printf("%s\n", t.BriefReport().c_str());
+  for (size_t j = 0; j < t.parameters.size(); ++j) {
+    std::printf(
+        "%-16s %14.7g  %8.3f\n", t.parameters[j].name.c_str(), t.parameters[j].value,
+        j < 15 ? (t.parameters[j].value - kFilterError.value[j]) / kFilterError.sigma[j] : 0.0);
+  }
+  std::printf("discrete from the table: worst %.3g sigma, J %.4f\n", WorstOfTable(t), t.final_cost);
+}
+
+TEST(FilterError, FullProcessNoiseNeedsAFilterThatEstimatesR) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Eigen::Matrix2d f = (Eigen::Matrix2d() << 0.01, 0.0, 0.006, 0.03).finished();
+  try {
+    FilterErrorProblem problem(model, AttasStart(), FullProcessNoise(f, true),
+                               {AttasRecord(model, 1, 0.0)}, FilterErrorOptions());
+    ADD_FAILURE() << "a full F was accepted by the steady-state filter of ml_fem2";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("discrete-steady-state"), std::string::npos) << e.what();
+  }
 }
 
 }  // namespace

@@ -6,6 +6,7 @@
 #include <functional>
 #include <memory>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "mlid/estimation.h"
@@ -88,9 +89,15 @@ struct FilterErrorOptions {
     /// options are in `extended` (and `integrator`, `correlation_warning`,
     /// `fit_max_lag`; the others are not used).
     kExtended,
+    /// The steady-state gain of the exact discrete algebraic Riccati equation (DARE) of
+    /// the linearisation at each segment's first sample, with R the measurement noise
+    /// and B = C P Cᵀ + R, R estimated by Gauss-Newton as in kExtended: the
+    /// steady-state limit of the time-varying filter (docs/filter-error-ekf.md §11).
+    /// Its options are those of kExtended (`extended`; P_0 does not apply).
+    kDiscreteSteadyState,
   };
   Filter filter = Filter::kSteadyState;
-  /// Options of Filter::kExtended.
+  /// Options of Filter::kExtended and Filter::kDiscreteSteadyState.
   ExtendedFilterErrorOptions extended;
 
   /// How A = ∂f/∂x and C = ∂h/∂x of the gain computation are obtained.
@@ -252,6 +259,24 @@ class FilterErrorProblem {
   struct Impl;
   std::unique_ptr<Impl> impl_;
 };
+
+/// Whether a filter estimates R by Gauss-Newton (kExtended, kDiscreteSteadyState) and
+/// takes `FilterErrorOptions::extended`, rather than relaxing it (kSteadyState).
+bool EstimatesMeasurementNoise(FilterErrorOptions::Filter filter);
+
+/// The process-noise matrix F (nx × nx) from its elements as a ParameterSet holds them:
+/// nx elements give F = diag(f_11 … f_nn) (the default); nx (nx + 1) / 2 elements give a
+/// lower-triangular F, row by row (f_11; f_21, f_22; f_31, f_32, f_33; …), so that
+/// F Fᵀ can be any positive semi-definite matrix (the full option; filters kExtended and
+/// kDiscreteSteadyState only). Throws InputError for any other count.
+Eigen::MatrixXd ProcessNoiseMatrix(const Eigen::VectorXd& elements, int nx);
+/// Whether `count` elements are a full (lower-triangular) F for nx states (nx > 1).
+bool IsFullProcessNoise(int count, int nx);
+/// Row and column of element e of a process-noise ParameterSet of `count` elements.
+std::pair<int, int> ProcessNoiseElement(int e, int count, int nx);
+/// The name of element (row, col) of F, both 0-based: "f21" below ten states, "f10_2"
+/// from ten on (the case file's names).
+std::string ProcessNoiseElementName(int row, int col, int nx);
 
 /// What the time-varying filter computes at one point p, all segments.
 struct ExtendedFilterErrorEvaluation {
