@@ -1163,27 +1163,62 @@ TEST(FilterErrorDiscrete, RecoversCorrelatedProcessNoise) {
   }
 }
 
-// Reference case 1 with the steady-state filter of the exact DARE (R estimated).
-TEST(FilterErrorDiscrete, ReferenceCase1Hfb320) {
+// Reference case 1 with the steady-state filter of the exact DARE (R estimated as ln σ):
+// the steady-state limit of the time-varying EKF maximises the same exact likelihood,
+// and it finds the same two minima as the EKF (FilterErrorExtended.ReferenceCase1Hfb320),
+// from the published start and from the table's values, neither of them the table.
+// So the table (ml_fem2: continuous-approximation Riccati with the relaxed innovation
+// covariance in place of R, KC ≤ 1 active on α) is not a stationary point of the exact
+// innovations likelihood, whichever gain the filter uses. Measured: see the printout and
+// docs/filter-error-ekf.md §9.
+double WorstBetween(const EstimationSummary& a, const EstimationSummary& b) {
+  double worst = 0.0;
+  for (size_t j = 0; j < 15; ++j) {
+    worst = std::max(worst, std::abs(a.parameters[j].value - b.parameters[j].value) /
+                                b.parameters[j].cramer_rao_sigma);
+  }
+  return worst;
+}
+
+TEST(FilterErrorDiscrete, ReferenceCase1Hfb320HasTheMinimaOfTheExtendedFilter) {
   REQUIRE_DATA();
   const AutoDiffModel<testing::Hfb320> model(testing::Hfb320::Signature());
-  const EstimationSummary s = RunReferenceCase1Extended(model, DiscreteOptions());
-  ASSERT_TRUE(s.converged()) << s.message;
-  std::printf("discrete from the published start: worst %.3g sigma, J %.4f\n", WorstOfTable(s),
-              s.final_cost);
-  ParameterSet theta = Hfb320Start(model.signature());
-  for (int j = 0; j < 11; ++j) theta[j].value = kFilterError.value[j];
+  const Segment seg = Hfb320Segment(model.signature());
+  const ParameterSet published_start = Hfb320Start(model.signature());
+  ParameterSet table = published_start;
+  for (int j = 0; j < 11; ++j) table[j].value = kFilterError.value[j];
   const std::vector<double> f_table(kFilterError.value.begin() + 11, kFilterError.value.end());
-  const EstimationSummary t =
-      EstimateFilterError(model, theta, ProcessNoise(f_table, true),
-                          {Hfb320Segment(model.signature())}, DiscreteOptions());
-  std::printf("%s\n", t.BriefReport().c_str());
-  for (size_t j = 0; j < t.parameters.size(); ++j) {
+  const std::vector<double> f_start = {0.02, 0.002, 0.02, 0.02};
+  struct Start {
+    const char* name;
+    const ParameterSet* theta;
+    const std::vector<double>* f;
+  };
+  const Start starts[2] = {{"published start", &published_start, &f_start},
+                           {"the table", &table, &f_table}};
+  double cost[2][2];
+  for (int a = 0; a < 2; ++a) {
+    const EstimationSummary d = EstimateFilterError(
+        model, *starts[a].theta, ProcessNoise(*starts[a].f, true), {seg}, DiscreteOptions());
+    const EstimationSummary e = EstimateFilterError(
+        model, *starts[a].theta, ProcessNoise(*starts[a].f, true), {seg}, ExtendedOptions());
+    ASSERT_TRUE(d.converged()) << d.message;
+    ASSERT_TRUE(e.converged()) << e.message;
+    cost[a][0] = d.final_cost;
+    cost[a][1] = e.final_cost;
     std::printf(
-        "%-16s %14.7g  %8.3f\n", t.parameters[j].name.c_str(), t.parameters[j].value,
-        j < 15 ? (t.parameters[j].value - kFilterError.value[j]) / kFilterError.sigma[j] : 0.0);
+        "from %s: discrete J %.3f (%d iterations, %.0f ms), extended J %.3f (%d, %.0f ms); "
+        "C_mq %.3f / %.3f; worst of the table %.2f / %.2f sigma; discrete - extended "
+        "within %.3f sigma\n",
+        starts[a].name, d.final_cost, d.iterations, 1e3 * d.wall_time_s, e.final_cost, e.iterations,
+        1e3 * e.wall_time_s, d.parameters[9].value, e.parameters[9].value, WorstOfTable(d),
+        WorstOfTable(e), WorstBetween(d, e));
+    EXPECT_LT(WorstBetween(d, e), 0.5) << starts[a].name;
+    EXPECT_GT(WorstOfTable(d), 5.0) << starts[a].name;
   }
-  std::printf("discrete from the table: worst %.3g sigma, J %.4f\n", WorstOfTable(t), t.final_cost);
+  // The minimum reached from the table's values is the lower one for both filters.
+  EXPECT_LT(cost[1][0], cost[0][0] - 50.0);
+  EXPECT_LT(cost[1][1], cost[0][1] - 50.0);
 }
 
 TEST(FilterError, FullProcessNoiseNeedsAFilterThatEstimatesR) {
