@@ -860,7 +860,9 @@ struct SegmentRun {
   Eigen::MatrixXd innovations, outputs;          // ny × N
   std::vector<Eigen::MatrixXd> covariances;      // B_k
   Eigen::MatrixXd innovation_sensitivities;      // (N · ny) × m
-  std::vector<Eigen::MatrixXd> covariance_sens;  // [k · m + d], ny × ny
+  std::vector<Eigen::MatrixXd> covariance_sens;  // [k · m + d], ny × ny; [d] when steady
+  // B_k and ∂B_k/∂p are the same at every sample (the steady-state filter).
+  bool steady = false;
   double cost = 0.0, nis_sum = 0.0;
   std::vector<int> exceedances;
 };
@@ -1112,6 +1114,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     run->innovations.resize(ny, count);
     run->outputs.resize(ny, count);
     run->covariances.resize(count);
+    run->steady = false;
     run->cost = 0.0;
     run->nis_sum = 0.0;
     run->exceedances.assign(ny, 0);
@@ -1371,13 +1374,14 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     const ModelSignature& sig = model.signature();
     run->innovations.resize(ny, count);
     run->outputs.resize(ny, count);
-    run->covariances.assign(count, Eigen::MatrixXd());
+    run->covariances.resize(count);
+    run->steady = true;
     run->cost = 0.0;
     run->nis_sum = 0.0;
     run->exceedances.assign(ny, 0);
     if (derivatives) {
       run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
-      run->covariance_sens.resize(static_cast<size_t>(count) * m);
+      run->covariance_sens.resize(m);
     }
     std::vector<int> dir_out(np, -1), none(np, -1);
     for (int v = 0; v < npf; ++v) dir_out[free_theta[v]] = v;
@@ -1498,6 +1502,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
         const Eigen::MatrixXd dcpct = dc * p * c.transpose();
         db[d] = c * dp * c.transpose() + dcpct + dcpct.transpose() + dr;
         dk[d] = (dp * c.transpose() + p * dc.transpose() - kg * db[d]) * w;
+        run->covariance_sens[d] = db[d];
       }
     }
 
@@ -1543,10 +1548,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
       if (derivatives) {
         nut = -yt;
         run->innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny) = nut;
-        for (int d = 0; d < m; ++d) {
-          run->covariance_sens[static_cast<size_t>(k) * m + d] = db[d];
-          xt.col(d).noalias() += dk[d] * nu_k;
-        }
+        for (int d = 0; d < m; ++d) xt.col(d).noalias() += dk[d] * nu_k;
         xt.noalias() += kg * nut;
       }
       x.noalias() += kg * nu_k;
@@ -1579,6 +1581,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     const int m = NumDirections(s);
     run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
     run->covariance_sens.resize(static_cast<size_t>(count) * m);
+    run->steady = false;
     for (int d = 0; d < m; ++d) {
       const int v = GlobalIndex(s, d);
       const double h = ext.difference_step * std::max(std::abs(pv[v]), 1e-3);
@@ -1608,6 +1611,10 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
                   Eigen::MatrixXd* information) {
     const int count = segments[s].num_samples();
     const int m = NumDirections(s);
+    if (run.steady) {
+      AccumulateSteady(s, run, gradient, information);
+      return;
+    }
     Eigen::LLT<Eigen::MatrixXd> llt(ny);
     Eigen::MatrixXd w(ny, ny), wdnu(ny, m), g_local = Eigen::MatrixXd::Zero(m, 1),
                                             m_local = Eigen::MatrixXd::Zero(m, m);
@@ -1638,6 +1645,50 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     for (int a = 0; a < m; ++a) {
       const int ga = GlobalIndex(s, a);
       (*gradient)[ga] += g_local(a, 0);
+      for (int b = 0; b < m; ++b) (*information)(ga, GlobalIndex(s, b)) += m_local(a, b);
+    }
+  }
+
+  // Accumulate for a constant B: with S = Σ_k ν_k ν_kᵀ and W = B⁻¹,
+  //   g_a = Σ_k ∂_a ν_kᵀ W ν_k − ½ tr(W ∂_a B W S) + ½ N tr(W ∂_a B),
+  //   M_ab = Σ_k ∂_a ν_kᵀ W ∂_b ν_k + ½ N tr(W ∂_a B W ∂_b B).
+  void AccumulateSteady(size_t s, const SegmentRun& run, Eigen::VectorXd* gradient,
+                        Eigen::MatrixXd* information) {
+    const int count = segments[s].num_samples();
+    const int m = NumDirections(s);
+    Eigen::LLT<Eigen::MatrixXd> llt(run.covariances[0]);
+    const Eigen::MatrixXd w = llt.solve(Eigen::MatrixXd::Identity(ny, ny));
+    const Eigen::MatrixXd wnu = w * run.innovations;
+    Eigen::MatrixXd sum_nu = run.innovations * run.innovations.transpose();
+    Eigen::MatrixXd m_local = Eigen::MatrixXd::Zero(m, m);
+    Eigen::VectorXd g_local = Eigen::VectorXd::Zero(m);
+    // Whitened sensitivities L⁻¹ ∂ν_k, stacked: M = Σ_k (L⁻¹ ∂ν_k)ᵀ (L⁻¹ ∂ν_k).
+    Eigen::MatrixXd white(static_cast<Eigen::Index>(count) * ny, m);
+    for (int k = 0; k < count; ++k) {
+      const auto dnu =
+          run.innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny);
+      g_local.noalias() += dnu.transpose() * wnu.col(k);
+      white.middleRows(static_cast<Eigen::Index>(k) * ny, ny) = llt.matrixL().solve(dnu);
+    }
+    m_local.selfadjointView<Eigen::Lower>().rankUpdate(white.transpose());
+    m_local = m_local.selfadjointView<Eigen::Lower>();
+    std::vector<Eigen::MatrixXd> wdb(m);
+    const Eigen::MatrixXd wsw = w * sum_nu * w;
+    for (int a = 0; a < m; ++a) {
+      wdb[a].noalias() = w * run.covariance_sens[a];
+      g_local[a] +=
+          0.5 * (count * wdb[a].trace() - (run.covariance_sens[a].array() * wsw.array()).sum());
+    }
+    for (int a = 0; a < m; ++a) {
+      for (int b = 0; b <= a; ++b) {
+        const double t = 0.5 * count * (wdb[a].array() * wdb[b].transpose().array()).sum();
+        m_local(a, b) += t;
+        if (b != a) m_local(b, a) += t;
+      }
+    }
+    for (int a = 0; a < m; ++a) {
+      const int ga = GlobalIndex(s, a);
+      (*gradient)[ga] += g_local[a];
       for (int b = 0; b < m; ++b) (*information)(ga, GlobalIndex(s, b)) += m_local(a, b);
     }
   }
@@ -1683,7 +1734,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
         for (int k = 0; k < count; ++k) {
           for (int d = 0; d < m; ++d) {
             cs[static_cast<size_t>(k) * n + GlobalIndex(s, d)] =
-                run.covariance_sens[static_cast<size_t>(k) * m + d];
+                run.covariance_sens[run.steady ? d : static_cast<size_t>(k) * m + d];
           }
         }
       }

@@ -980,6 +980,28 @@ TEST(FilterErrorDiscrete, ProcessNoiseLayout) {
   EXPECT_THROW(ProcessNoiseMatrix(e.head(4), 3), InputError);
 }
 
+// The information Σ_k [∂νᵀ B⁻¹ ∂ν + ½ tr(B⁻¹ ∂_a B B⁻¹ ∂_b B)] assembled sample by sample
+// from an evaluation's per-sample parts (the steady filter sums it in closed form).
+Eigen::MatrixXd InformationFromParts(const ExtendedFilterErrorEvaluation& e, int n) {
+  Eigen::MatrixXd m = Eigen::MatrixXd::Zero(n, n);
+  for (size_t s = 0; s < e.innovations.size(); ++s) {
+    const int ny = static_cast<int>(e.innovations[s].rows());
+    for (int k = 0; k < e.innovations[s].cols(); ++k) {
+      const Eigen::MatrixXd w = e.innovation_covariances[s][k].inverse();
+      const auto dnu = e.innovation_sensitivities[s].middleRows(k * ny, ny);
+      m += dnu.transpose() * w * dnu;
+      for (int a = 0; a < n; ++a) {
+        for (int b = 0; b < n; ++b) {
+          m(a, b) += 0.5 * (w * e.covariance_sensitivities[s][k * n + a] * w *
+                            e.covariance_sensitivities[s][k * n + b])
+                               .trace();
+        }
+      }
+    }
+  }
+  return m;
+}
+
 TEST(FilterErrorDiscrete, SensitivitiesMatchCentralDifferencesLinearModel) {
   const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
   Segment s = AttasRecord(model, 11, 2e-3);
@@ -991,6 +1013,11 @@ TEST(FilterErrorDiscrete, SensitivitiesMatchCentralDifferencesLinearModel) {
   ASSERT_EQ(problem.num_variables(), 8 + 3 + 2 + 1);
   EXPECT_EQ(problem.labels()[9], "f21");
   CheckExtendedSensitivities(problem, problem.start(), 1e-6);
+  ExtendedFilterErrorEvaluation e;
+  std::string message;
+  ASSERT_TRUE(problem.Evaluate(problem.start(), true, &e, &message, true)) << message;
+  const Eigen::MatrixXd m = InformationFromParts(e, problem.num_variables());
+  EXPECT_LT((e.information - m).cwiseAbs().maxCoeff(), 1e-10 * m.cwiseAbs().maxCoeff());
 }
 
 TEST(FilterErrorDiscrete, SensitivitiesMatchCentralDifferencesHfb320) {
