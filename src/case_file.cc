@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/case_file.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdlib>
 #include <fstream>
@@ -179,6 +180,10 @@ class CaseReader {
                            FilterErrorOptions* fe) const;
   void ReadSteadyStateOptions(const toml::value& options, FilterErrorOptions* fe) const;
   void ReadProcessNoise(const toml::value* section, CaseDefinition* def) const;
+  void ReadGusts(const toml::value& gusts, CaseDefinition* def);
+  Parameter ReadGustValue(const toml::value& v, const std::string& what, const std::string& name,
+                          double default_lower, bool positive) const;
+  void ReadEquationErrorOptions(const toml::value& options, CaseDefinition* def) const;
   void ReadOptions(const toml::value& options, int num_outputs,
                    const std::vector<std::string>& output_names, CaseDefinition* def);
   void ReadParameters(const toml::value& section, const toml::value* priors, CaseDefinition* def);
@@ -188,7 +193,15 @@ class CaseReader {
   std::string base_;
   bool central_differences_ = false;
   double central_difference_step_ = 1e-6;
+  // The gusts' intensities f_g (their process-noise elements, named when F is built)
+  // and the `[process_noise.gusts]` table they came from.
+  std::vector<Parameter> gust_intensities_;
+  const toml::value* gusts_table_ = nullptr;
 };
+
+// The lower bound of a break frequency not given one [rad/s]: a correlation time of
+// 1000 s, longer than any manoeuvre.
+constexpr double kDefaultBreakFrequencyLower = 1e-3;
 
 // The keys of the time-varying filter (filter = "extended"): its optimiser, R, P_0,
 // sensitivities and divergence test (ExtendedFilterErrorOptions).
@@ -374,17 +387,22 @@ void CaseReader::ReadSteadyStateOptions(const toml::value& o, FilterErrorOptions
 // bound it. States not listed have f_ii = 0, fixed.
 void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* def) const {
   const ModelSignature& sig = def->model.model->signature();
+  // The model's states, then the gust states (their f_g come from the gust tables).
   const int nx = sig.num_states();
+  const int n_total = nx + static_cast<int>(def->gusts.size());
   std::vector<Parameter> f(nx);
-  for (int i = 0; i < nx; ++i) {
+  for (const Parameter& g : gust_intensities_) f.push_back(g);
+  for (int i = 0; i < n_total; ++i) {
     const std::string n = std::to_string(i + 1);
-    f[i].name = nx < 10 ? "f" + n + n : "f" + n + "_" + n;
+    f[i].name = n_total < 10 ? "f" + n + n : "f" + n + "_" + n;
+    const std::string state = i < nx ? sig.states[i] : def->gusts[i - nx].name;
     if (def->parameters.Find(f[i].name) >= 0) {
       Fail(section != nullptr ? *section : toml::value(),
            "[process_noise]: the model has a parameter named '" + f[i].name +
-               "', the name of the process-noise element of state '" + sig.states[i] +
+               "', the name of the process-noise element of state '" + state +
                "'; rename the parameter");
     }
+    if (i >= nx) continue;
     f[i].value = 0.0;
     f[i].free = false;
     f[i].lower = 0.0;
@@ -392,6 +410,17 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
   if (section != nullptr) {
     if (!section->is_table()) Fail(*section, "[process_noise] must be a table state = f_ii");
     for (const auto& kv : section->as_table()) {
+      // `gusts` as a table is the gust section (ReadGusts); a state of that name takes
+      // its f_ii as a bare number.
+      if (kv.first == "gusts" && kv.second.is_table()) continue;
+      for (const GustChannel& g : def->gusts) {
+        if (kv.first == g.name) {
+          Fail(kv.second, "[process_noise]: '" + kv.first +
+                              "' is a gust state; give its f_g as intensity in "
+                              "[process_noise.gusts." +
+                              kv.first + "]");
+        }
+      }
       const int i = IndexOf(sig.states, kv.first);
       if (i < 0) {
         std::string known;
@@ -431,6 +460,182 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
     def->process_noise = ParameterSet(f);
   } catch (const InputError& e) {
     throw InputError(source_ + ": " + e.what());
+  }
+}
+
+// A break frequency or an intensity: a bare number is a free start value, a table
+// {value, free, lower, upper} may hold or bound it. `positive`: the value and its lower
+// bound must be > 0 (a break frequency), else >= 0 (an intensity).
+Parameter CaseReader::ReadGustValue(const toml::value& v, const std::string& what,
+                                    const std::string& name, double default_lower,
+                                    bool positive) const {
+  Parameter p;
+  p.name = name;
+  p.free = true;
+  p.lower = default_lower;
+  const toml::value* at = &v;
+  if (v.is_table()) {
+    AllowKeys(v, {"value", "free", "lower", "upper"}, what);
+    if (!Find(v, "value")) Fail(v, what + " needs value = ...");
+    at = &v.at("value");
+    p.value = Number(*at, what + ".value");
+    if (auto* b = Find(v, "free")) p.free = Bool(*b, what + ".free");
+    if (auto* b = Find(v, "lower")) {
+      p.lower = Number(*b, what + ".lower");
+      if (positive && !(p.lower > 0.0))
+        Fail(*b, what + ".lower must be > 0 (a break frequency is positive)");
+      if (!positive && p.lower < 0.0) Fail(*b, what + ".lower must be >= 0 (F enters as F F^T)");
+    }
+    if (auto* b = Find(v, "upper")) p.upper = Number(*b, what + ".upper", true);
+  } else {
+    p.value = Number(v, what);
+  }
+  if (positive && !(p.value > 0.0)) {
+    Fail(*at, what + " = " + std::to_string(p.value) +
+                  " must be > 0: the break frequency omega [rad/s] of the shaping filter "
+                  "x_g' = -omega x_g + f_g w");
+  }
+  if (!positive && p.value < 0.0) {
+    Fail(*at, what + " = " + std::to_string(p.value) +
+                  " is negative; the intensity f_g is a standard deviation density [target "
+                  "unit/sqrt(s)], >= 0");
+  }
+  if (!(p.lower <= p.value && p.value <= p.upper)) {
+    Fail(*at, what + ": value " + std::to_string(p.value) + " lies outside [" +
+                  std::to_string(p.lower) + ", " + std::to_string(p.upper) + "]" +
+                  (positive && !v.is_table() ? " (give a table with a smaller lower bound)" : ""));
+  }
+  return p;
+}
+
+// `[process_noise.gusts.<name>]`: one first-order shaping filter per table
+// (process_noise_shaping.h). The names are checked here, with the table's line, before
+// ShapedProcessNoiseModel checks them again.
+void CaseReader::ReadGusts(const toml::value& gusts, CaseDefinition* def) {
+  const ModelSignature& sig = def->model.model->signature();
+  gusts_table_ = &gusts;
+  // In the order of the file (a TOML table is not ordered).
+  std::vector<std::pair<std::string, const toml::value*>> entries;
+  for (const auto& kv : gusts.as_table()) entries.emplace_back(kv.first, &kv.second);
+  std::stable_sort(entries.begin(), entries.end(), [](const auto& a, const auto& b) {
+    const toml::source_location la = a.second->location(), lb = b.second->location();
+    return la.line() != lb.line() ? la.line() < lb.line() : la.column() < lb.column();
+  });
+  for (const auto& entry : entries) {
+    const std::pair<const std::string&, const toml::value&> kv(entry.first, *entry.second);
+    const std::string where = "[process_noise.gusts." + kv.first + "]";
+    const toml::value& g = kv.second;
+    if (!g.is_table()) {
+      Fail(g, "process_noise.gusts." + kv.first +
+                  " must be a table {target, break_frequency, intensity, enters_outputs}");
+    }
+    AllowKeys(g, {"target", "enters_outputs", "break_frequency", "intensity"}, where);
+    GustChannel channel;
+    channel.name = kv.first;
+    auto collides = [&](const std::vector<std::string>& names, const char* kind) {
+      if (IndexOf(names, kv.first) >= 0) {
+        Fail(g, where + ": the gust name '" + kv.first + "' is already " + kind +
+                    " of the model; name the gust state differently (e.g. '" + kv.first +
+                    "_gust')");
+      }
+    };
+    collides(sig.states, "a state");
+    collides(sig.inputs, "an input");
+    collides(sig.parameters, "a parameter");
+    const std::string omega = "omega_" + kv.first;
+    if (IndexOf(sig.parameters, omega) >= 0) {
+      Fail(g, where + ": the model has a parameter named '" + omega +
+                  "', the name of this gust's break frequency; rename one of them");
+    }
+    if (!Find(g, "target")) Fail(g, where + " needs target = \"<state or input>\"");
+    const toml::value& t = g.at("target");
+    channel.target = String(t, "process_noise.gusts." + kv.first + ".target");
+    const bool is_state = IndexOf(sig.states, channel.target) >= 0;
+    const bool is_input = IndexOf(sig.inputs, channel.target) >= 0;
+    if (!is_state && !is_input) {
+      std::string known;
+      for (const std::string& n : sig.states) known += (known.empty() ? "" : ", ") + n;
+      for (const std::string& n : sig.inputs) known += (known.empty() ? "" : ", ") + n;
+      Fail(t, "process_noise.gusts." + kv.first + ".target: '" + channel.target +
+                  "' is neither a state nor an input of the model (" + known + ")");
+    }
+    if (is_state && is_input) {
+      Fail(t, "process_noise.gusts." + kv.first + ".target: '" + channel.target +
+                  "' is both a state and an input of the model; the gust's target is ambiguous");
+    }
+    if (auto* v = Find(g, "enters_outputs"))
+      channel.enters_outputs = Bool(*v, "process_noise.gusts." + kv.first + ".enters_outputs");
+    if (!Find(g, "break_frequency"))
+      Fail(g, where + " needs break_frequency = omega [rad/s] (its start value)");
+    if (!Find(g, "intensity"))
+      Fail(g, where + " needs intensity = f_g [target unit/sqrt(s)] (its start value)");
+    def->parameters.Add(ReadGustValue(g.at("break_frequency"),
+                                      "process_noise.gusts." + kv.first + ".break_frequency", omega,
+                                      kDefaultBreakFrequencyLower, true));
+    gust_intensities_.push_back(ReadGustValue(
+        g.at("intensity"), "process_noise.gusts." + kv.first + ".intensity", "", 0.0, false));
+    def->gusts.push_back(channel);
+  }
+  if (def->gusts.empty()) Fail(gusts, "[process_noise.gusts] names no gust");
+}
+
+// `[options.equation_error]`: EquationErrorOptions, read once the gusts are known
+// (state_outputs has one entry per state of the estimation model).
+void CaseReader::ReadEquationErrorOptions(const toml::value& o, CaseDefinition* def) const {
+  const toml::value* e = Find(o, "equation_error");
+  if (e == nullptr) return;
+  if (def->start != StartMethod::kEquationError) {
+    Fail(*e,
+         "[options.equation_error] applies to start = \"equation-error\", not to this case "
+         "(options.start = \"given\")");
+  }
+  AllowKeys(*e,
+            {"state_outputs", "smoothing_half_width", "max_iterations", "step_tolerance",
+             "rank_threshold"},
+            "[options.equation_error]");
+  EquationErrorOptions& x = def->equation_error_options;
+  const ModelSignature& sig = def->model.model->signature();
+  if (auto* v = Find(*e, "state_outputs")) {
+    if (!v->is_table())
+      Fail(*v, "options.equation_error.state_outputs must be a table state = \"output\"");
+    // Unlisted states: the output of the same name, as the library's default.
+    x.state_outputs.assign(sig.num_states() + def->gusts.size(), "");
+    for (int i = 0; i < sig.num_states(); ++i) {
+      if (IndexOf(sig.outputs, sig.states[i]) >= 0) x.state_outputs[i] = sig.states[i];
+    }
+    for (const auto& kv : v->as_table()) {
+      const std::string what = "options.equation_error.state_outputs." + kv.first;
+      const int i = IndexOf(sig.states, kv.first);
+      if (i < 0) {
+        bool gust = false;
+        for (const GustChannel& g : def->gusts) gust = gust || g.name == kv.first;
+        Fail(kv.second,
+             "options.equation_error.state_outputs: '" + kv.first + "' is " +
+                 (gust ? "a gust state, which is not measured" : "not a state of the model"));
+      }
+      const std::string out = String(kv.second, what);
+      if (!out.empty() && IndexOf(sig.outputs, out) < 0) {
+        Fail(kv.second,
+             what + " = \"" + out + "\" is not an output of the model (\"\": not measured)");
+      }
+      x.state_outputs[i] = out;
+    }
+  }
+  if (auto* v = Find(*e, "smoothing_half_width"))
+    x.smoothing_half_width = Integer(*v, "options.equation_error.smoothing_half_width");
+  if (auto* v = Find(*e, "max_iterations"))
+    x.max_iterations = Integer(*v, "options.equation_error.max_iterations");
+  if (auto* v = Find(*e, "step_tolerance"))
+    x.step_tolerance = Number(*v, "options.equation_error.step_tolerance");
+  if (auto* v = Find(*e, "rank_threshold"))
+    x.rank_threshold = Number(*v, "options.equation_error.rank_threshold");
+  std::string error;
+  if (!x.IsValid(&error)) {
+    std::string key;
+    for (const auto& kv : e->as_table()) {
+      if (error.find(kv.first) != std::string::npos) key = kv.first;
+    }
+    FailAt(*e, key, "[options.equation_error]: " + error);
   }
 }
 
@@ -475,8 +680,15 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
              "measurement_noise_free",
              "initial_state_std",
              "divergence_ratio",
-             "divergence_samples"},
+             "divergence_samples",
+             "start",
+             "equation_error"},
             "[options]");
+  if (auto* v = Find(o, "start")) {
+    def->start = Choice<StartMethod>(
+        *v, "options.start",
+        {{"given", StartMethod::kGiven}, {"equation-error", StartMethod::kEquationError}});
+  }
   // Keys of another method (or filter) are refused, not ignored. Contexts: output
   // error, filter error with the steady-state filter, filter error with the EKF.
   const bool filter_error = def->method == EstimationMethod::kFilterError;
@@ -1074,7 +1286,25 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   // time-varying one (filter = "extended") takes both.
   const bool steady_state =
       filter_error && def.filter_error_options.filter == FilterErrorOptions::Filter::kSteadyState;
-  if (filter_error) ReadProcessNoise(Find(root, "process_noise"), &def);
+  // Coloured process noise: the gusts first, so that F is named over all states.
+  const toml::value* process_noise = Find(root, "process_noise");
+  const toml::value* gusts = process_noise != nullptr && process_noise->is_table()
+                                 ? Find(*process_noise, "gusts")
+                                 : nullptr;
+  if (gusts != nullptr && gusts->is_table()) {
+    if (IndexOf(sig.states, "gusts") >= 0) {
+      Fail(*gusts,
+           "[process_noise]: the model has a state named 'gusts'; give its f_ii as a bare "
+           "number (gusts = 0.1), a table here is the gust section");
+    }
+    if (!filter_error) {
+      Fail(*gusts,
+           "[process_noise.gusts] (coloured process noise) applies to method = "
+           "\"filter-error\"; this case is \"output-error\" ([case] method)");
+    }
+    ReadGusts(*gusts, &def);
+  }
+  if (filter_error) ReadProcessNoise(process_noise, &def);
   if (steady_state) {
     if (auto* v = Find(root, "priors")) {
       Fail(*v,
@@ -1124,6 +1354,28 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   def.estimation_model = central_differences_
                              ? WithCentralDifferences(def.model.model, central_difference_step_)
                              : def.model.model;
+  if (!def.gusts.empty()) {
+    try {
+      def.estimation_model =
+          std::make_shared<ShapedProcessNoiseModel>(def.estimation_model, def.gusts);
+    } catch (const InputError& e) {
+      Fail(*gusts_table_, std::string("[process_noise.gusts]: ") + e.what());
+    }
+    // The gust states start at 0, held; the EKF's P_0 (initial_state_std) is 0 on them.
+    const int nx = sig.num_states(), ng = static_cast<int>(def.gusts.size());
+    for (Segment& s : def.segments) {
+      s.initial_state.conservativeResize(nx + ng);
+      s.initial_state.tail(ng).setZero();
+      s.initial_state_free.resize(nx + ng, false);
+    }
+    Eigen::MatrixXd& p0 = def.filter_error_options.extended.initial_covariance;
+    if (p0.rows() == nx) {
+      Eigen::MatrixXd padded = Eigen::MatrixXd::Zero(nx + ng, nx + ng);
+      padded.topLeftCorner(nx, nx) = p0;
+      p0 = padded;
+    }
+  }
+  if (auto* v = Find(root, "options")) ReadEquationErrorOptions(*v, &def);
   if (def.options.noise == NoiseCovariance::kGiven &&
       def.options.noise_covariance.rows() != sig.num_outputs()) {
     Fail(root, "options.noise_covariance must be " + std::to_string(sig.num_outputs()) + "x" +
@@ -1152,6 +1404,10 @@ const char* ToString(EstimationMethod method) {
       break;
   }
   return "output-error";
+}
+
+const char* ToString(StartMethod start) {
+  return start == StartMethod::kEquationError ? "equation-error" : "given";
 }
 
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,

@@ -9,6 +9,7 @@
 #include <sstream>
 
 #include "mlid/error.h"
+#include "mlid/process_noise_shaping.h"
 #include "mlid/statistics.h"
 
 namespace mlid {
@@ -45,11 +46,19 @@ std::string EquationErrorSummary::BriefReport() const {
                   residual_rms[e]);
     s << line;
   }
+  bool header = false;
   for (int j = 0; j < parameters.size(); ++j) {
     if (!parameters[j].free) continue;
+    if (!header) {
+      s << "  parameter           start       estimate   std. error\n";
+      header = true;
+    }
+    const double start = j < start_values.size() ? start_values[j] : parameters[j].value;
+    const double se =
+        j < standard_error.size() ? standard_error[j] : std::numeric_limits<double>::quiet_NaN();
     char line[160];
-    std::snprintf(line, sizeof(line), "  %-10s %14.6g  ± %.3g\n", parameters[j].name.c_str(),
-                  parameters[j].value, standard_error[j]);
+    std::snprintf(line, sizeof(line), "  %-10s %14.6g %14.6g  ± %.3g\n", parameters[j].name.c_str(),
+                  start, parameters[j].value, se);
     s << line;
   }
   for (const std::string& u : undetermined) s << "  undetermined: " << u << "\n";
@@ -132,6 +141,7 @@ EquationErrorSummary EstimateEquationError(const Model& model, const ParameterSe
 
   EquationErrorSummary summary;
   summary.parameters = parameters;
+  summary.start_values = parameters.values();
   summary.standard_error = Eigen::VectorXd::Constant(np, std::numeric_limits<double>::quiet_NaN());
   Eigen::VectorXd theta(np);
   for (int j = 0; j < np; ++j) theta[j] = parameters[j].value;
@@ -322,6 +332,99 @@ EquationErrorSummary EstimateEquationError(const Model& model, const ParameterSe
   summary.residual_rms = variance.cwiseSqrt();
   summary.ok = true;
   return summary;
+}
+
+namespace {
+
+// The rules a start obeys whatever the regression did: fixed parameters and estimates
+// that are not finite keep their given values, the others lie within their bounds.
+void KeepAStart(const ParameterSet& given, EquationErrorSummary* summary) {
+  if (!summary->ok) {
+    summary->parameters = given;
+    return;
+  }
+  for (int j = 0; j < given.size(); ++j) {
+    Parameter& p = summary->parameters[j];
+    const Parameter& g = given[j];
+    if (!g.free) {
+      p.value = g.value;
+      continue;
+    }
+    if (!std::isfinite(p.value)) {
+      summary->message += (summary->message.empty() ? "" : "; ") + p.name +
+                          " kept at its given value (the regression gave a non-finite value)";
+      p.value = g.value;
+      continue;
+    }
+    if (p.value < g.lower || p.value > g.upper) {
+      const double clamped = std::min(std::max(p.value, g.lower), g.upper);
+      summary->message += (summary->message.empty() ? "" : "; ") + p.name +
+                          " held at a bound (the regression gave " + std::to_string(p.value) + ")";
+      p.value = clamped;
+    }
+  }
+}
+
+}  // namespace
+
+EquationErrorSummary StartFromEquationError(const Model& model, const ParameterSet& parameters,
+                                            const std::vector<Segment>& segments,
+                                            const EquationErrorOptions& options) {
+  const auto* shaped = dynamic_cast<const ShapedProcessNoiseModel*>(&model);
+  if (shaped == nullptr) {
+    EquationErrorSummary s = EstimateEquationError(model, parameters, segments, options);
+    KeepAStart(parameters, &s);
+    return s;
+  }
+  // Coloured process noise: the regression sees the base model only.
+  const ModelSignature& sig = model.signature();
+  parameters.CheckAgainst(sig.parameters);
+  const Model& base = shaped->base();
+  const int nx_base = base.signature().num_states();
+  const int np_base = base.signature().num_parameters();
+  ParameterSet base_parameters;
+  for (int j = 0; j < np_base; ++j) base_parameters.Add(parameters[j]);
+  std::vector<Segment> base_segments = segments;
+  for (Segment& s : base_segments) {
+    CheckSegment(s, sig);
+    s.initial_state.conservativeResize(nx_base);
+    s.initial_state_free.resize(nx_base);
+  }
+  EquationErrorOptions base_options = options;
+  if (!options.state_outputs.empty()) {
+    if (static_cast<int>(options.state_outputs.size()) != sig.num_states()) {
+      throw InputError("equation error: state_outputs has " +
+                       std::to_string(options.state_outputs.size()) + " names for " +
+                       std::to_string(sig.num_states()) + " states");
+    }
+    for (int i = nx_base; i < sig.num_states(); ++i) {
+      if (!options.state_outputs[i].empty()) {
+        throw InputError("equation error: state_outputs names output '" + options.state_outputs[i] +
+                         "' for the gust state '" + sig.states[i] +
+                         "'; a shaping-filter state is not measured");
+      }
+    }
+    base_options.state_outputs.resize(nx_base);
+  }
+  const EquationErrorSummary b =
+      EstimateEquationError(base, base_parameters, base_segments, base_options);
+  EquationErrorSummary s = b;
+  s.parameters = parameters;
+  s.start_values = parameters.values();
+  s.standard_error =
+      Eigen::VectorXd::Constant(parameters.size(), std::numeric_limits<double>::quiet_NaN());
+  for (int j = 0; j < np_base; ++j) {
+    s.parameters[j].value = b.parameters[j].value;
+    if (j < b.standard_error.size()) s.standard_error[j] = b.standard_error[j];
+  }
+  for (int j = np_base; j < parameters.size(); ++j) {
+    if (parameters[j].free) {
+      s.undetermined.push_back(parameters[j].name +
+                               ": a shaping-filter parameter, not in the regression");
+    }
+  }
+  KeepAStart(parameters, &s);
+  return s;
 }
 
 }  // namespace mlid

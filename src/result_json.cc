@@ -9,6 +9,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iomanip>
+#include <limits>
 #include <nlohmann/json.hpp>
 #include <sstream>
 
@@ -21,6 +22,8 @@ namespace mlid {
 namespace {
 
 using nlohmann::json;
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
 json Number(double v) {
   if (!std::isfinite(v)) return nullptr;
@@ -230,6 +233,37 @@ json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
     }
     j["derivative_set"] = d;
   }
+  // Where the start values came from.
+  json start;
+  start["method"] = provenance.start_method;
+  if (provenance.equation_error) {
+    const EquationErrorSummary& e = *provenance.equation_error;
+    start["formed"] = e.ok;
+    start["message"] = e.message;
+    start["iterations"] = e.iterations;
+    json equations = json::array();
+    for (size_t i = 0; i < e.equations.size(); ++i) {
+      equations.push_back(
+          {{"equation", e.equations[i]},
+           {"residual_rms",
+            Number(static_cast<Eigen::Index>(i) < e.residual_rms.size() ? e.residual_rms[i]
+                                                                        : kNaN)}});
+    }
+    start["equations"] = equations;
+    start["undetermined"] = e.undetermined;
+    json values = json::array();
+    for (int i = 0; i < e.parameters.size(); ++i) {
+      const Parameter& q = e.parameters[i];
+      if (!q.free) continue;
+      values.push_back(
+          {{"name", q.name},
+           {"given", Number(i < e.start_values.size() ? e.start_values[i] : kNaN)},
+           {"start", Number(q.value)},
+           {"std_error", Number(i < e.standard_error.size() ? e.standard_error[i] : kNaN)}});
+    }
+    start["parameters"] = values;
+  }
+  j["start"] = start;
   p["input_files"] = files;
   p["timestamp_utc"] = provenance.timestamp_utc;
   p["jacobian_method"] = provenance.jacobian_method;

@@ -12,7 +12,13 @@
 #include <string>
 #include <vector>
 
+#include "mlid/autodiff_model.h"
 #include "mlid/error.h"
+#include "mlid/filter_error.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/output_error.h"
+#include "mlid/process_noise_shaping.h"
+#include "reference_models.h"
 
 namespace mlid {
 namespace {
@@ -1095,6 +1101,362 @@ model = "model.toml"
 derivative_set = 3
 )" + kRecord;
   ExpectCaseError(number, "derivative_set = 3", {"case.derivative_set must be a string"});
+}
+
+// ---------------------------------------------------------------------------------------
+// Coloured process noise: [process_noise.gusts.<name>].
+
+TEST(CaseFileGusts, GustsAugmentTheModelParametersProcessNoiseAndSegments) {
+  const std::string text = kFilterHead + R"(
+[process_noise]
+q = 0.1
+
+[process_noise.gusts.alpha_gust]
+target = "alpha"
+break_frequency = 1.5
+intensity = 0.01
+
+[process_noise.gusts.de_gust]
+target = "de"
+enters_outputs = false
+break_frequency = { value = 4.0, free = false, lower = 0.5, upper = 20.0 }
+intensity = { value = 0.002, upper = 0.1 }
+)" + kFixedRecord;
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  ASSERT_EQ(c.gusts.size(), 2u);
+  EXPECT_EQ(c.gusts[0].name, "alpha_gust");
+  EXPECT_EQ(c.gusts[0].target, "alpha");
+  EXPECT_TRUE(c.gusts[0].enters_outputs);
+  EXPECT_EQ(c.gusts[1].name, "de_gust");
+  EXPECT_EQ(c.gusts[1].target, "de");
+  EXPECT_FALSE(c.gusts[1].enters_outputs);
+  // The estimation model is the augmented one: states alpha, q, then the gusts.
+  const ModelSignature& sig = c.estimation_model->signature();
+  EXPECT_EQ(sig.states, (std::vector<std::string>{"alpha", "q", "alpha_gust", "de_gust"}));
+  EXPECT_NE(dynamic_cast<const ShapedProcessNoiseModel*>(c.estimation_model.get()), nullptr);
+  EXPECT_EQ(sig.parameters, c.parameters.names());
+  // Parameters: the model's five, then the break frequencies.
+  ASSERT_EQ(c.parameters.size(), 7);
+  EXPECT_EQ(c.parameters[5].name, "omega_alpha_gust");
+  EXPECT_EQ(c.parameters[5].value, 1.5);
+  EXPECT_TRUE(c.parameters[5].free);
+  EXPECT_EQ(c.parameters[5].lower, 1e-3);
+  EXPECT_TRUE(std::isinf(c.parameters[5].upper));
+  EXPECT_EQ(c.parameters[6].name, "omega_de_gust");
+  EXPECT_EQ(c.parameters[6].value, 4.0);
+  EXPECT_FALSE(c.parameters[6].free);
+  EXPECT_EQ(c.parameters[6].lower, 0.5);
+  EXPECT_EQ(c.parameters[6].upper, 20.0);
+  // F: f11 (alpha, held at 0), f22 (q), then the gusts' intensities f33, f44.
+  ASSERT_EQ(c.process_noise.size(), 4);
+  EXPECT_EQ(c.process_noise.names(), (std::vector<std::string>{"f11", "f22", "f33", "f44"}));
+  EXPECT_FALSE(c.process_noise[0].free);
+  EXPECT_EQ(c.process_noise[1].value, 0.1);
+  EXPECT_EQ(c.process_noise[2].value, 0.01);
+  EXPECT_TRUE(c.process_noise[2].free);
+  EXPECT_EQ(c.process_noise[2].lower, 0.0);
+  EXPECT_EQ(c.process_noise[3].value, 0.002);
+  EXPECT_EQ(c.process_noise[3].upper, 0.1);
+  // Segments: the model's x0, then zeros, held.
+  ASSERT_EQ(c.segments.size(), 1u);
+  ASSERT_EQ(c.segments[0].initial_state.size(), 4);
+  EXPECT_EQ(c.segments[0].initial_state[0], 0.01);
+  EXPECT_EQ(c.segments[0].initial_state[1], 0.02);
+  EXPECT_EQ(c.segments[0].initial_state[2], 0.0);
+  EXPECT_EQ(c.segments[0].initial_state[3], 0.0);
+  EXPECT_EQ(c.segments[0].initial_state_free, (std::vector<bool>(4, false)));
+  CheckSegment(c.segments[0], sig);
+}
+
+TEST(CaseFileGusts, TenStatesWithTheGustsNameFTheWayPastTheNinth) {
+  std::string gusts;
+  for (int g = 1; g <= 8; ++g) {
+    gusts += "\n[process_noise.gusts.g" + std::to_string(g) +
+             "]\ntarget = \"alpha\"\nbreak_frequency = 1.0\nintensity = 0.0\n";
+  }
+  const CaseFiles f = WriteCase(kFilterHead + gusts + kFixedRecord);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  ASSERT_EQ(c.process_noise.size(), 10);
+  EXPECT_EQ(c.process_noise[0].name, "f1_1");
+  EXPECT_EQ(c.process_noise[9].name, "f10_10");
+  EXPECT_EQ(c.estimation_model->num_states(), 10);
+}
+
+TEST(CaseFileGustsErrors, BadGustsAreNamedWithTheirLine) {
+  auto gust = [](const std::string& body) {
+    return kFilterHead + "\n[process_noise.gusts.alpha_gust]\n" + body + kFixedRecord;
+  };
+  ExpectCaseError(gust("target = \"beta\"\nbreak_frequency = 1.0\nintensity = 0.01\n"), "target =",
+                  {"process_noise.gusts.alpha_gust.target", "'beta'",
+                   "neither a state nor an input", "alpha, q, de"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequency = 1.0\nintensity = -0.01\n"),
+                  "intensity =", {"process_noise.gusts.alpha_gust.intensity", "negative"});
+  ExpectCaseError(
+      gust("target = \"alpha\"\nbreak_frequency = 0.0\nintensity = 0.01\n"),
+      "break_frequency =", {"process_noise.gusts.alpha_gust.break_frequency", "must be > 0"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequency = -2.0\nintensity = 0.01\n"),
+                  "break_frequency =", {"break_frequency", "must be > 0"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequency = { value = 1.0, lower = 0.0 }\n"
+                       "intensity = 0.01\n"),
+                  "break_frequency =", {"break_frequency.lower", "> 0"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequency = 1e-4\nintensity = 0.01\n"),
+                  "break_frequency =", {"outside", "smaller lower bound"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequency = nan\nintensity = 0.01\n"),
+                  "break_frequency =", {"break_frequency", "NaN"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequncy = 1.0\nintensity = 0.01\n"),
+                  "break_frequncy", {"unknown key 'break_frequncy'", "break_frequency"});
+  ExpectCaseError(gust("break_frequency = 1.0\nintensity = 0.01\n"), "[process_noise.gusts",
+                  {"needs target"});
+  ExpectCaseError(gust("target = \"alpha\"\nintensity = 0.01\n"), "[process_noise.gusts",
+                  {"needs break_frequency"});
+  ExpectCaseError(gust("target = \"alpha\"\nbreak_frequency = 1.0\n"), "[process_noise.gusts",
+                  {"needs intensity"});
+  ExpectCaseError(
+      gust("target = \"alpha\"\nbreak_frequency = 1.0\nintensity = 0.01\nenters_outputs = 1\n"),
+      "enters_outputs", {"enters_outputs must be true or false"});
+  // The gust state's f_g belongs in its table, not among the states.
+  ExpectCaseError(kFilterHead + "\n[process_noise]\nalpha_gust = 0.1\n" +
+                      "\n[process_noise.gusts.alpha_gust]\ntarget = \"alpha\"\n" +
+                      "break_frequency = 1.0\nintensity = 0.01\n" + kFixedRecord,
+                  "alpha_gust = 0.1", {"'alpha_gust' is a gust state", "intensity"});
+}
+
+TEST(CaseFileGustsErrors, NamesThatCollideAreRefused) {
+  auto named = [](const std::string& name) {
+    return kFilterHead + "\n[process_noise.gusts." + name +
+           "]\ntarget = \"alpha\"\nbreak_frequency = 1.0\nintensity = 0.01\n" + kFixedRecord;
+  };
+  ExpectCaseError(named("q"), "[process_noise.gusts", {"'q' is already a state"});
+  ExpectCaseError(named("de"), "[process_noise.gusts", {"'de' is already an input"});
+  ExpectCaseError(named("Ma"), "[process_noise.gusts", {"'Ma' is already a parameter"});
+  // A model parameter with the name of the break frequency.
+  const std::string text = kFilterHead +
+                           "\n[process_noise.gusts.a]\ntarget = \"alpha\"\n"
+                           "break_frequency = 1.0\nintensity = 0.01\n" +
+                           kFixedRecord;
+  CaseFiles f = WriteCase(text);
+  std::string model = kModel;
+  model.replace(model.find("Za = -1.0"), 9, "omega_a = -1.0");
+  model.replace(model.find("Za * alpha"), 10, "omega_a * alpha");
+  WriteText(f.model, model);
+  ExpectLocatedError(f, text, "[process_noise.gusts", {"'omega_a'", "break frequency"});
+}
+
+TEST(CaseFileGustsErrors, GustsNeedTheFilterErrorMethod) {
+  ExpectCaseError(kHead +
+                      "\n[process_noise.gusts.alpha_gust]\ntarget = \"alpha\"\n"
+                      "break_frequency = 1.0\nintensity = 0.01\n" +
+                      kRecord,
+                  "[process_noise.gusts",
+                  {"coloured process noise", "filter-error", "output-error"});
+  ExpectCaseError(kFilterHead + "\n[process_noise.gusts]\n" + kFixedRecord, "[process_noise.gusts]",
+                  {"names no gust"});
+  ExpectCaseError(kFilterHead + "\n[process_noise.gusts]\nalpha_gust = 3\n" + kFixedRecord,
+                  "alpha_gust = 3", {"must be a table"});
+}
+
+// ---------------------------------------------------------------------------------------
+// [options] start and [options.equation_error].
+
+TEST(CaseFileStart, StartAndEquationErrorOptionsMapToTheirFields) {
+  const CaseFiles plain = WriteCase(kHead + kRecord);
+  EXPECT_EQ(LoadCaseFile(plain.case_file).start, StartMethod::kGiven);
+  EXPECT_STREQ(ToString(StartMethod::kGiven), "given");
+  EXPECT_STREQ(ToString(StartMethod::kEquationError), "equation-error");
+
+  const std::string text = kHead + R"(
+[options]
+start = "equation-error"
+
+[options.equation_error]
+state_outputs = { q = "" }
+smoothing_half_width = 5
+max_iterations = 3
+step_tolerance = 1e-6
+rank_threshold = 1e-8
+)" + kRecord;
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  EXPECT_EQ(c.start, StartMethod::kEquationError);
+  const EquationErrorOptions& e = c.equation_error_options;
+  // alpha keeps its output of the same name; q is declared unmeasured.
+  EXPECT_EQ(e.state_outputs, (std::vector<std::string>{"alpha", ""}));
+  EXPECT_EQ(e.smoothing_half_width, 5);
+  EXPECT_EQ(e.max_iterations, 3);
+  EXPECT_EQ(e.step_tolerance, 1e-6);
+  EXPECT_EQ(e.rank_threshold, 1e-8);
+
+  // Both methods; with gusts state_outputs covers the gust states with "".
+  const CaseFiles g = WriteCase(kFilterHead + R"(
+[options]
+start = "equation-error"
+[options.equation_error]
+state_outputs = { alpha = "q" }
+[process_noise.gusts.w]
+target = "alpha"
+break_frequency = 1.0
+intensity = 0.01
+)" + kFixedRecord);
+  const CaseDefinition d = LoadCaseFile(g.case_file);
+  EXPECT_EQ(d.start, StartMethod::kEquationError);
+  EXPECT_EQ(d.equation_error_options.state_outputs, (std::vector<std::string>{"q", "q", ""}));
+}
+
+TEST(CaseFileStartErrors, BadStartOptionsAreNamed) {
+  ExpectCaseError(kHead + "\n[options]\nstart = \"regression\"\n" + kRecord, "start =",
+                  {"options.start", "\"regression\"", "\"given\"", "\"equation-error\""});
+  ExpectCaseError(kHead + "\n[options.equation_error]\nmax_iterations = 3\n" + kRecord,
+                  "[options.equation_error]", {"applies to start = \"equation-error\""});
+  const std::string start = kHead + "\n[options]\nstart = \"equation-error\"\n";
+  ExpectCaseError(start + "[options.equation_error]\nsmoothing_width = 3\n" + kRecord,
+                  "smoothing_width", {"unknown key 'smoothing_width'", "smoothing_half_width"});
+  ExpectCaseError(start + "[options.equation_error]\nsmoothing_half_width = 0\n" + kRecord,
+                  "smoothing_half_width", {"smoothing_half_width", "[1, 100]"});
+  ExpectCaseError(start + "[options.equation_error]\nrank_threshold = 1.5\n" + kRecord,
+                  "rank_threshold", {"rank_threshold", "(0, 1)"});
+  ExpectCaseError(start + "[options.equation_error]\nstate_outputs = { theta = \"q\" }\n" + kRecord,
+                  "state_outputs", {"'theta'", "not a state"});
+  ExpectCaseError(start + "[options.equation_error]\nstate_outputs = { q = \"qq\" }\n" + kRecord,
+                  "state_outputs", {"state_outputs.q", "\"qq\"", "not an output"});
+}
+
+// ---------------------------------------------------------------------------------------
+// An estimation through the case-file route: an α gust (ω = 2 rad/s, σ_g = 4e-3 rad)
+// simulated in continuous time on the ATTAS short-period model, written as a CSV record,
+// read by a case file with [process_noise.gusts.alpha_gust], and estimated by the
+// filter-error method from ω = 1 rad/s.
+
+constexpr char kAttasModel[] = R"toml([model]
+name = "ATTAS short period"
+[parameters]
+Z0 = -8.0e-3
+Za = -0.53
+Zq = 0.094
+Zde = 0.74
+M0 = 0.43
+Ma = -5.4
+Mq = -1.8
+Mde = -7.9
+[states]
+alpha = { initial = 0.06, free = false }
+q = { initial = 0.0, free = false }
+[inputs]
+de = {}
+[dynamics]
+alpha = "Z0 + Za * alpha + (1 + Zq) * q + Zde * de"
+q = "M0 + Ma * alpha + Mq * q + Mde * de"
+[outputs]
+alpha = "alpha"
+q = "q"
+)toml";
+
+Eigen::VectorXd AttasTruth() {
+  Eigen::VectorXd p(8);
+  p << -8.98779e-3, -0.483362, 0.104198, 0.676322, 0.475234, -4.92651, -2.00573, -7.20806;
+  return p;
+}
+
+// 40 s at 0.02 s, a 3-2-1-1 elevator every 10 s about −0.06 rad, x0 = (0.06, 0, 0).
+Segment AttasGustSegment() {
+  const int n = 2000;
+  const double dt = 0.02;
+  Segment s;
+  s.name = "gust";
+  s.sample_time_s = dt;
+  s.time_s = Eigen::VectorXd::LinSpaced(n, 0.0, dt * (n - 1));
+  s.inputs.resize(1, n);
+  for (int k = 0; k < n; ++k) {
+    const double t = std::fmod(dt * k, 10.0);
+    double de = 0.0;
+    if (t >= 1.0 && t < 2.2) de = 0.02;
+    if (t >= 2.2 && t < 3.0) de = -0.02;
+    if (t >= 3.0 && t < 3.4) de = 0.02;
+    if (t >= 3.4 && t < 3.8) de = -0.02;
+    s.inputs(0, k) = de - 0.06;
+  }
+  s.constants.resize(0);
+  s.initial_state = Eigen::Vector3d(0.06, 0.0, 0.0);
+  s.initial_state_free.assign(3, false);
+  return s;
+}
+
+TEST(CaseFileGusts, TheCaseFileRouteIdentifiesTheBreakFrequency) {
+  auto base = std::make_shared<AutoDiffModel<testing::AttasShortPeriod>>(
+      testing::AttasShortPeriod::Signature());
+  const ShapedProcessNoiseModel truth_model(base, {{"alpha_gust", "alpha", true}});
+  const double omega = 2.0, sigma_g = 4e-3, f_g = sigma_g * std::sqrt(2.0 * omega);
+  Eigen::VectorXd truth(9);
+  truth << AttasTruth(), omega;
+  Segment s = AttasGustSegment();
+  ProcessNoise process;
+  process.spectral_density_sqrt = Eigen::Vector3d(0.0, 0.0, f_g);
+  process.seed = 300;
+  MeasurementNoise measurement;
+  measurement.std_dev = Eigen::Vector2d(1e-3, 2e-3);
+  measurement.seed = 900;
+  std::string message;
+  ASSERT_TRUE(SimulateWithProcessNoise(truth_model, truth, s, process, measurement, &s.measurements,
+                                       nullptr, &message))
+      << message;
+  const std::string dir = TestDirectory();
+  Record record("gust");
+  record.set_time_s(s.time_s);
+  record.AddChannel({"de", "rad", "rad", s.inputs.row(0).transpose()});
+  record.AddChannel({"alpha", "rad", "rad", s.measurements.row(0).transpose()});
+  record.AddChannel({"q", "rad/s", "rad/s", s.measurements.row(1).transpose()});
+  WriteCsvRecord(record, dir + "/gust.csv");
+  WriteText(dir + "/attas.toml", kAttasModel);
+  const std::string text = R"([case]
+name = "ATTAS with an alpha gust"
+model = "attas.toml"
+method = "filter-error"
+
+[options]
+noise_determinant_tolerance = 1e-6
+max_iterations = 100
+
+[process_noise.gusts.alpha_gust]
+target = "alpha"
+break_frequency = { value = 1.0, lower = 0.05 }
+intensity = 0.01
+
+[[records]]
+file = "gust.csv"
+)";
+  WriteText(dir + "/case.toml", text);
+  const CaseDefinition c = LoadCaseFile(dir + "/case.toml");
+  ASSERT_EQ(c.parameters.size(), 9);
+  ASSERT_EQ(c.process_noise.size(), 3);
+  const EstimationSummary e = EstimateFilterError(
+      *c.estimation_model, c.parameters, c.process_noise, c.segments, c.filter_error_options);
+  std::printf("%s\n%s", e.BriefReport().c_str(), e.EstimateTable().c_str());
+  ASSERT_TRUE(e.converged() ||
+              (e.termination == TerminationType::kNoDescent && e.log.back().relative_change < 1e-3))
+      << e.message;
+  ASSERT_EQ(e.parameters.size(), 12u);
+  const ParameterEstimate& w = e.parameters[8];
+  EXPECT_EQ(w.name, "omega_alpha_gust");
+  ASSERT_TRUE(std::isfinite(w.cramer_rao_sigma));
+  EXPECT_LT(std::abs(w.value - omega), 3.0 * w.cramer_rao_sigma)
+      << "omega " << w.value << " +- " << w.cramer_rao_sigma;
+  const ParameterEstimate& fg = e.parameters[11];
+  EXPECT_EQ(fg.name, "f33");
+  EXPECT_LT(std::abs(fg.value - f_g), 3.0 * fg.cramer_rao_sigma)
+      << "f_g " << fg.value << " +- " << fg.cramer_rao_sigma << " (truth " << f_g << ")";
+
+  // The same numbers as the library route on the segment before it was written.
+  ParameterSet theta, f;
+  for (int j = 0; j < 9; ++j) theta.Add(c.parameters[j]);
+  for (int i = 0; i < 3; ++i) f.Add(c.process_noise[i]);
+  const EstimationSummary direct =
+      EstimateFilterError(truth_model, theta, f, {s}, c.filter_error_options);
+  ASSERT_EQ(direct.parameters.size(), e.parameters.size());
+  for (size_t j = 0; j < e.parameters.size(); ++j) {
+    EXPECT_NEAR(direct.parameters[j].value, e.parameters[j].value,
+                1e-9 * std::max(1.0, std::abs(e.parameters[j].value)))
+        << e.parameters[j].name;
+  }
 }
 
 }  // namespace

@@ -8,11 +8,13 @@
 #include <vector>
 
 #include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/equation_error.h"
 #include "mlid/filter_error.h"
 #include "mlid/model.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
 #include "mlid/parameters.h"
+#include "mlid/process_noise_shaping.h"
 #include "mlid/record.h"
 #include "mlid/segment.h"
 
@@ -39,6 +41,18 @@ enum class EstimationMethod {
 /// "output-error" or "filter-error", as written in a case file.
 const char* ToString(EstimationMethod method);
 
+/// Where the estimator's start values come from (`[options] start`).
+enum class StartMethod {
+  /// The values of the model file with the case's `[parameters]` overrides; the default.
+  kGiven,
+  /// The equation-error regression from those values (StartFromEquationError,
+  /// equation_error.h), run before the estimator with `[options.equation_error]`.
+  kEquationError,
+};
+
+/// "given" or "equation-error", as written in a case file.
+const char* ToString(StartMethod start);
+
 /// Everything an estimation case file defines (format: docs/case-file.md): the model
 /// (a text model file), parameter overrides and priors, the records with their
 /// channel mapping, each segment's initial state and constants, the method, the
@@ -52,17 +66,30 @@ struct CaseDefinition {
   /// The compiled text model with the case's parameter overrides applied.
   ModelDefinition model;
   /// The model the estimator uses: `model.model`, or its central-difference wrapper
-  /// when the case asks for `jacobians = "central-difference"`.
+  /// when the case asks for `jacobians = "central-difference"`; with `gusts`, that model
+  /// wrapped in a ShapedProcessNoiseModel (states x then the gust states, parameters θ
+  /// then the break frequencies "omega_<gust>").
   std::shared_ptr<const Model> estimation_model;
-  /// Parameters (model's, with overrides and priors from the case).
+  /// Parameters (model's, with overrides and priors from the case), followed by one
+  /// break frequency ω_g [rad/s] per gust, in `gusts` order.
   ParameterSet parameters;
-  /// One segment per record (or per piece of a split record), in case-file order.
+  /// `[process_noise.gusts.<name>]` (method kFilterError only): the first-order
+  /// shaping filters ẋ_g = −ω_g x_g + f_g w of coloured process noise
+  /// (process_noise_shaping.h), in the order of the case file. Empty without gusts.
+  std::vector<GustChannel> gusts;
+  /// One segment per record (or per piece of a split record), in case-file order. With
+  /// gusts, each initial state ends with one 0 per gust (held: initial_state_free false).
   std::vector<Segment> segments;
   /// The records as read, per [[records]] entry.
   std::vector<CaseRecord> records;
   /// Output-error options (method kOutputError; with kFilterError only the keys the
   /// methods share are read into it, and it is not used for estimation).
   OutputErrorOptions options;
+  /// `[options] start` and `[options.equation_error]` (both methods): the start-up
+  /// step the CLI runs before the estimator. EquationErrorOptions::state_outputs has
+  /// one entry per state of `estimation_model` when given ("" for a gust state).
+  StartMethod start = StartMethod::kGiven;
+  EquationErrorOptions equation_error_options;
   /// Filter-error options (method kFilterError; defaults otherwise). `[options]`
   /// `filter` chooses FilterErrorOptions::filter; with Filter::kExtended the optimiser
   /// keys (max_iterations, tolerances, ...) go to `extended.optimizer` and the EKF's own
@@ -70,9 +97,11 @@ struct CaseDefinition {
   /// other method or filter are refused. Callbacks are left empty.
   FilterErrorOptions filter_error_options;
   /// The diagonal of the process-noise matrix F = diag(f_11 ... f_nn) with one entry
-  /// per state, in the model's state order [state unit / √s] (method kFilterError;
-  /// empty otherwise). Named "f11", "f22", ... ("f10_10" from the tenth state on);
-  /// states not listed in `[process_noise]` have f_ii = 0, fixed.
+  /// per state of `estimation_model`, in its state order [state unit / √s] (method
+  /// kFilterError; empty otherwise): the model's states, then the gust states, whose
+  /// f_g is the gust's `intensity`. Named "f11", "f22", ... ("f10_10" from the tenth
+  /// state on, counting the gust states); states not listed in `[process_noise]` have
+  /// f_ii = 0, fixed.
   ParameterSet process_noise;
   /// Path of the model file.
   std::string model_path;
@@ -91,9 +120,12 @@ struct CaseDefinition {
 /// line and key for unknown keys, wrong types, out-of-range options, unknown channel,
 /// parameter or state names (`[process_noise]`), a negative f_ii, an unknown method, a
 /// key of another method or filter, priors or free initial states with the steady-state
-/// filter, a `derivative_set` mapping file that fails to load (its file:line message
-/// follows the case file's), has no conventions or maps a parameter the model lacks, and
-/// every error of the record readers and the model compiler.
+/// filter, a gust with an unknown target, a name that collides with a state, input or
+/// parameter, a negative intensity or a break frequency (or its lower bound) that is not
+/// positive, gusts with method "output-error", an unknown `[options] start` or
+/// `[options.equation_error]` key or value, a `derivative_set` mapping file that fails to load (its
+/// file:line message follows the case file's), has no conventions or maps a parameter the model
+/// lacks, and every error of the record readers and the model compiler.
 CaseDefinition LoadCaseFile(const std::string& path);
 
 /// The resolved path of a case file's `[case] derivative_set` ("" when it has none),

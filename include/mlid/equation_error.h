@@ -49,6 +49,9 @@ struct EquationErrorSummary {
   /// output equation; and their residual RMS at the estimate [equation unit].
   std::vector<std::string> equations;
   Eigen::VectorXd residual_rms;
+  /// The free parameters' values before the regression, in the order of `parameters`
+  /// (fixed ones too), for the report.
+  Eigen::VectorXd start_values;
   /// Least-squares standard errors of the determined free parameters (NaN for the
   /// others), in the order of `parameters`. They neglect the errors in the regressors
   /// and the colouring of the residuals, so they are optimistic.
@@ -87,6 +90,30 @@ struct EquationErrorSummary {
 EquationErrorSummary EstimateEquationError(const Model& model, const ParameterSet& parameters,
                                            const std::vector<Segment>& segments,
                                            const EquationErrorOptions& options = {});
+
+/// Start values for EstimateOutputError or EstimateFilterError from the equation-error
+/// regression, in one call: the returned summary's `parameters` are the start, to be
+/// passed on as they are,
+///
+///   EquationErrorSummary ee = StartFromEquationError(model, parameters, segments);
+///   EstimationSummary s = EstimateOutputError(model, ee.parameters, segments, options);
+///
+/// Compared with EstimateEquationError it
+///  - regresses a ShapedProcessNoiseModel (process_noise_shaping.h) on its base model:
+///    the gust states are not measured and would remove every equation they enter, so
+///    the base parameters are estimated from the base model with the segments' first
+///    nx_base initial states, and the break frequencies keep their values and are listed
+///    in `undetermined` ("omega_alpha_gust: a shaping-filter parameter, not in the
+///    regression"); `options.state_outputs`, when given, has one entry per state of
+///    `model` and the gust states' entries must be empty;
+///  - keeps every fixed parameter, and every undetermined or non-finite estimate, at its
+///    given value, and clamps the others into [lower, upper] (noted in `message`);
+///  - returns the given parameters unchanged, with ok = false and the reason in
+///    `message`, when no estimate can be formed (the caller then starts from them).
+/// Priors are kept. Throws InputError as EstimateEquationError does.
+EquationErrorSummary StartFromEquationError(const Model& model, const ParameterSet& parameters,
+                                            const std::vector<Segment>& segments,
+                                            const EquationErrorOptions& options = {});
 
 }  // namespace mlid
 

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/equation_error.h"
 #include "mlid/estimation.h"
 #include "mlid/filter_error.h"
 #include "mlid/output_error.h"
@@ -38,6 +39,14 @@ struct Provenance {
   /// and its SHA-256 ("sha256") when the path is known.
   std::optional<aircraft::DerivativeSetMapping> derivative_set;
   std::string derivative_set_path;
+  /// Where the estimator's start values came from, written as the result's "start"
+  /// object: "given" (the case's values) or "equation-error" (the case file's
+  /// `[options] start`, StartFromEquationError). With "equation-error", the regression's
+  /// summary: whether it formed an estimate, its message, equations with their residual
+  /// RMS, the undetermined parameters, and per free parameter the given value, the start
+  /// it produced and its standard error. The parameters' "start_value" is that start.
+  std::string start_method = "given";
+  std::optional<EquationErrorSummary> equation_error;
 };
 
 /// SHA-256 of a file's bytes as 64 lower-case hex digits; throws InputError when
@@ -53,8 +62,8 @@ std::string UtcTimestamp();
 /// start_value, free, at_bound, unidentifiable, ...} (std_dev null where not
 /// reported), initial states, the correlation matrix with its labels, R, fit figures,
 /// dropped directions, warnings, "derivative_set" (the case's mapping, see
-/// Provenance::derivative_set) and provenance. Numbers are written with 17
-/// significant digits so that values round-trip.
+/// Provenance::derivative_set), "start" (Provenance::start_method) and provenance. Numbers are
+/// written with 17 significant digits so that values round-trip.
 std::string SummaryToJson(const EstimationSummary& summary, const OutputErrorOptions& options,
                           const Provenance& provenance);
 

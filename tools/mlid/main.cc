@@ -7,6 +7,7 @@
 #include <fstream>
 #include <iostream>
 #include <memory>
+#include <optional>
 #include <sstream>
 #include <string>
 #include <vector>
@@ -16,6 +17,7 @@
 #include "mlid/aerodb/jsbsim.h"
 #include "mlid/aircraft/flight_case.h"
 #include "mlid/case_file.h"
+#include "mlid/equation_error.h"
 #include "mlid/error.h"
 #include "mlid/extended_kalman.h"
 #include "mlid/filter_error.h"
@@ -85,6 +87,21 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
     c.filter_error_options.callback = print;
     c.filter_error_options.extended.optimizer.callback = print;
   }
+  // `[options] start = "equation-error"`: the regression's estimate is the start.
+  std::optional<mlid::EquationErrorSummary> equation_error;
+  if (c.start == mlid::StartMethod::kEquationError) {
+    equation_error = mlid::StartFromEquationError(*c.estimation_model, c.parameters, c.segments,
+                                                  c.equation_error_options);
+    if (!quiet) {
+      std::cout << "start values from the equation-error regression ([options] start):\n"
+                << equation_error->BriefReport() << "\n";
+    }
+    if (!equation_error->ok) {
+      std::cerr << "mlid: warning: the equation-error start formed no estimate ("
+                << equation_error->message << "); starting from the given values\n";
+    }
+    c.parameters = equation_error->parameters;
+  }
   const bool filter_error = c.method == mlid::EstimationMethod::kFilterError;
   const mlid::EstimationSummary s =
       filter_error
@@ -93,11 +110,14 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
           : mlid::EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
   if (!quiet) PrintResult(s);
   if (!out.empty()) {
+    mlid::Provenance provenance = MakeProvenance(c, command);
+    provenance.start_method = mlid::ToString(c.start);
+    provenance.equation_error = equation_error;
     if (filter_error) {
       mlid::WriteResultJson(out, s, c.filter_error_options, c.estimation_model->signature().states,
-                            MakeProvenance(c, command));
+                            provenance);
     } else {
-      mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
+      mlid::WriteResultJson(out, s, c.options, provenance);
     }
     if (!quiet) std::cout << "\nresult written to " << out << "\n";
   }
@@ -426,9 +446,12 @@ int Simulate(const std::string& path, const std::string& out, const std::string&
   for (size_t s = 0; s < c.segments.size(); ++s) {
     const std::string target =
         c.segments.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
-    mlid::Record r = mlid::SimulateRecord(*c.model.model, c.parameters.values(), c.segments[s],
-                                          c.model.input_channels, c.model.output_channels,
-                                          c.options.integrator, noise, states);
+    // With gusts the parameters and initial states are those of the augmented model
+    // (its gust states stay at 0 without process noise).
+    const mlid::Model& model = c.gusts.empty() ? *c.model.model : *c.estimation_model;
+    mlid::Record r =
+        mlid::SimulateRecord(model, c.parameters.values(), c.segments[s], c.model.input_channels,
+                             c.model.output_channels, c.options.integrator, noise, states);
     mlid::WriteCsvRecord(r, target);
     std::cout << "wrote " << target << ": " << r.num_samples() << " samples\n";
   }
