@@ -18,13 +18,18 @@
 #include <string>
 #include <vector>
 
+#include "mlid/autodiff_model.h"
 #include "mlid/case_file.h"
 #include "mlid/filter_error.h"
 #include "mlid/gauss_newton.h"
 #include "mlid/io/csv_reader.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/process_noise_shaping.h"
 #include "mlid/record.h"
 #include "mlid/result_json.h"
+#include "mlid/simulation.h"
 #include "mlid/version.h"
+#include "reference_models.h"
 
 namespace mlid {
 namespace {
@@ -1076,6 +1081,272 @@ TEST(CliAeroDb, BadManifestsAndOptionsExitOne) {
   const CliRun threads = Mlid({"aerodb", "db.toml", "--threads", "-2"}, dir);
   EXPECT_EQ(threads.exit_code, 1) << threads.Describe();
   ExpectContains(threads.err, "--threads", threads);
+}
+
+// ---------------------------------------------------------------------------------------
+// Coloured process noise and the equation-error start through the CLI, on the ATTAS
+// short-period model (Jategaonkar 2015, §4.21) with records simulated here.
+
+constexpr char kAttasModel[] = R"toml([model]
+name = "ATTAS short period"
+[parameters]
+Z0 = -8.0e-3
+Za = -0.53
+Zq = 0.094
+Zde = 0.74
+M0 = 0.43
+Ma = -5.4
+Mq = -1.8
+Mde = -7.9
+[states]
+alpha = { initial = 0.06, free = false }
+q = { initial = 0.0, free = false }
+[inputs]
+de = {}
+[dynamics]
+alpha = "Z0 + Za * alpha + (1 + Zq) * q + Zde * de"
+q = "M0 + Ma * alpha + Mq * q + Mde * de"
+[outputs]
+alpha = "alpha"
+q = "q"
+)toml";
+
+const std::vector<std::string> kAttasNames = {"Z0", "Za", "Zq", "Zde", "M0", "Ma", "Mq", "Mde"};
+const double kAttasTruth[8] = {-8.98779e-3, -0.483362, 0.104198, 0.676322,
+                               0.475234,    -4.92651,  -2.00573, -7.20806};
+
+// A segment of `n` samples at 0.02 s with x0 = (0.06, 0) and `extra` zero states.
+Segment AttasSegment(int n, int extra, bool multistep) {
+  const double dt = 0.02;
+  Segment s;
+  s.name = "attas";
+  s.sample_time_s = dt;
+  s.time_s = Eigen::VectorXd::LinSpaced(n, 0.0, dt * (n - 1));
+  s.inputs.resize(1, n);
+  for (int k = 0; k < n; ++k) {
+    const double t = dt * k, r = std::fmod(t, 10.0);
+    double de = 0.0;
+    if (multistep) {  // a 3-2-1-1 every 10 s
+      if (r >= 1.0 && r < 2.2) de = 0.02;
+      if (r >= 2.2 && r < 3.0) de = -0.02;
+      if (r >= 3.0 && r < 3.4) de = 0.02;
+      if (r >= 3.4 && r < 3.8) de = -0.02;
+    } else {  // two sines (smooth, for the numerical derivatives of equation error)
+      de = 0.02 * std::sin(1.1 * t) + 0.01 * std::sin(3.7 * t + 0.5);
+    }
+    s.inputs(0, k) = de - 0.06;
+  }
+  s.initial_state = Eigen::VectorXd::Zero(2 + extra);
+  s.initial_state[0] = 0.06;
+  s.initial_state_free.assign(2 + extra, false);
+  return s;
+}
+
+void WriteAttasRecord(const Segment& s, const std::string& path) {
+  Record record("attas");
+  record.set_time_s(s.time_s);
+  record.AddChannel({"de", "rad", "rad", s.inputs.row(0).transpose()});
+  record.AddChannel({"alpha", "rad", "rad", s.measurements.row(0).transpose()});
+  record.AddChannel({"q", "rad/s", "rad/s", s.measurements.row(1).transpose()});
+  WriteCsvRecord(record, path);
+}
+
+constexpr char kGustCase[] = R"([case]
+name = "ATTAS with an alpha gust"
+model = "attas.toml"
+method = "filter-error"
+
+[options]
+noise_determinant_tolerance = 1e-6
+max_iterations = 100
+
+[process_noise.gusts.alpha_gust]
+target = "alpha"
+break_frequency = { value = 1.0, lower = 0.05 }
+intensity = 0.01
+
+[[records]]
+file = "gust.csv"
+)";
+
+// An α gust with ω = 2 rad/s, σ_g = 4e-3 rad simulated in continuous time: mlid
+// estimate identifies ω, the result carries the gust's f_g under its state name, mlid
+// smooth reconstructs the gust state (which no channel measures) within its σ, and mlid
+// simulate flies the augmented model.
+TEST(CliGusts, EstimateAndSmoothACaseWithAGust) {
+  const std::string dir = TestDirectory();
+  auto base = std::make_shared<AutoDiffModel<testing::AttasShortPeriod>>(
+      testing::AttasShortPeriod::Signature());
+  const ShapedProcessNoiseModel model(base, {{"alpha_gust", "alpha", true}});
+  const double omega = 2.0, f_g = 4e-3 * std::sqrt(2.0 * omega);
+  Eigen::VectorXd truth(9);
+  for (int j = 0; j < 8; ++j) truth[j] = kAttasTruth[j];
+  truth[8] = omega;
+  Segment s = AttasSegment(2000, 1, true);
+  ProcessNoise process;
+  process.spectral_density_sqrt = Eigen::Vector3d(0.0, 0.0, f_g);
+  process.seed = 301;
+  MeasurementNoise measurement;
+  measurement.std_dev = Eigen::Vector2d(1e-3, 2e-3);
+  measurement.seed = 901;
+  Eigen::MatrixXd states;
+  std::string message;
+  ASSERT_TRUE(SimulateWithProcessNoise(model, truth, s, process, measurement, &s.measurements,
+                                       &states, &message))
+      << message;
+  WriteAttasRecord(s, dir + "/gust.csv");
+  WriteText(dir + "/attas.toml", kAttasModel);
+  WriteText(dir + "/case.toml", kGustCase);
+
+  const CliRun e = Mlid({"estimate", "case.toml", "--out", "result.json"}, dir);
+  ExpectNoCrash(e);
+  ASSERT_EQ(e.exit_code, 0) << e.Describe();
+  ExpectContains(e.out, "(3 states, 9 parameters", e);
+  ExpectContains(e.out, "omega_alpha_gust", e);
+  const json j = json::parse(ReadText(dir + "/result.json"));
+  EXPECT_EQ(j.at("start").at("method"), "given");
+  ASSERT_EQ(j.at("parameters").size(), 9u);
+  const json& w = j.at("parameters")[8];
+  EXPECT_EQ(w.at("name"), "omega_alpha_gust");
+  EXPECT_EQ(w.at("start_value"), 1.0);
+  EXPECT_EQ(w.at("lower"), 0.05);
+  const double w_value = w.at("value").get<double>(), w_sigma = w.at("std_dev").get<double>();
+  std::printf("omega_alpha_gust %.4f +- %.4f (truth %.1f)\n", w_value, w_sigma, omega);
+  EXPECT_LT(std::abs(w_value - omega), 3.0 * w_sigma);
+  ASSERT_EQ(j.at("process_noise").size(), 3u);
+  const json& fg = j.at("process_noise")[2];
+  EXPECT_EQ(fg.at("state"), "alpha_gust");
+  EXPECT_EQ(fg.at("name"), "f33");
+  EXPECT_LT(std::abs(fg.at("value").get<double>() - f_g), 3.0 * fg.at("std_dev").get<double>());
+
+  const CliRun sm =
+      Mlid({"smooth", "case.toml", "--parameters", "result.json", "--out", "states.csv"}, dir);
+  ExpectNoCrash(sm);
+  ASSERT_EQ(sm.exit_code, 0) << sm.Describe();
+  const Record smoothed = ReadCsvRecord(dir + "/states.csv");
+  ASSERT_TRUE(smoothed.HasChannel("state:alpha_gust"));
+  ASSERT_TRUE(smoothed.HasChannel("state_sigma:alpha_gust"));
+  const Eigen::VectorXd& g = smoothed.values("state:alpha_gust");
+  const Eigen::VectorXd& g_sigma = smoothed.values("state_sigma:alpha_gust");
+  double sum_z = 0.0, error_sq = 0.0, truth_sq = 0.0;
+  for (int k = 0; k < g.size(); ++k) {
+    const double error = g[k] - states(2, k);
+    if (k > 0) sum_z += std::pow(error / g_sigma[k], 2);
+    error_sq += error * error;
+    truth_sq += states(2, k) * states(2, k);
+  }
+  const double rms_z = std::sqrt(sum_z / (g.size() - 1));
+  const double relative = std::sqrt(error_sq / truth_sq);
+  std::printf("gust state: rms of error/sigma %.3f, rms error / rms gust %.3f\n", rms_z, relative);
+  EXPECT_GT(rms_z, 0.5);
+  EXPECT_LT(rms_z, 1.6);
+  EXPECT_LT(relative, 0.4);
+
+  // mlid simulate flies the augmented model (the gust stays 0 without process noise).
+  const CliRun sim = Mlid({"simulate", "case.toml", "--out", "sim.csv", "--states"}, dir);
+  ExpectNoCrash(sim);
+  EXPECT_EQ(sim.exit_code, 0) << sim.Describe();
+
+  // Gusts with output error: the CLI names the file, line and table.
+  std::string oe = kGustCase;
+  oe.replace(oe.find("method = \"filter-error\"\n"), 24, "");
+  WriteText(dir + "/oe.toml", oe);
+  const CliRun bad = Mlid({"estimate", "oe.toml"}, dir);
+  ExpectNoCrash(bad);
+  EXPECT_EQ(bad.exit_code, 1) << bad.Describe();
+  ExpectContains(bad.err, "oe.toml:" + std::to_string(LineOf(oe, "[process_noise.gusts")) + ":",
+                 bad);
+  ExpectContains(bad.err, "filter-error", bad);
+}
+
+// Start values with every sign wrong: output error from them ends at a far local
+// minimum, while with start = "equation-error" the regression's start converges to the
+// estimate from the true values. The CLI prints the regression's table before the
+// iteration log and the result records where the start came from.
+TEST(CliStart, TheEquationErrorStartRescuesAPoorStart) {
+  const std::string dir = TestDirectory();
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasSegment(500, 0, false);
+  Simulator simulator(model, IntegratorOptions{});
+  ASSERT_TRUE(simulator
+                  .Simulate(s, Eigen::Map<const Eigen::VectorXd>(kAttasTruth, 8), s.initial_state,
+                            &s.measurements)
+                  .ok);
+  std::mt19937_64 rng(17);
+  std::normal_distribution<double> normal;
+  for (int k = 0; k < s.num_samples(); ++k) {
+    s.measurements(0, k) += 1e-3 * normal(rng);
+    s.measurements(1, k) += 2e-3 * normal(rng);
+  }
+  WriteAttasRecord(s, dir + "/smooth.csv");
+  WriteText(dir + "/attas.toml", kAttasModel);
+  auto write_case = [&](const std::string& name, double sign, const std::string& options) {
+    std::ostringstream text;
+    text.precision(17);
+    text << "[case]\nmodel = \"attas.toml\"\n\n[options]\nstart_search = \"off\"\n"
+         << options << "\n[parameters]\n";
+    for (int j = 0; j < 8; ++j) text << kAttasNames[j] << " = " << sign * kAttasTruth[j] << "\n";
+    text << "\n[[records]]\nfile = \"smooth.csv\"\n";
+    WriteText(dir + "/" + name, text.str());
+  };
+  write_case("good.toml", 1.0, "");
+  write_case("poor.toml", -1.0, "");
+  write_case("rescued.toml", -1.0,
+             "start = \"equation-error\"\n\n[options.equation_error]\nsmoothing_half_width = 4\n");
+  auto run = [&](const std::string& name) {
+    const CliRun r = Mlid({"estimate", name, "--out", name + ".json"}, dir);
+    ExpectNoCrash(r);
+    EXPECT_TRUE(r.exit_code == 0 || r.exit_code == 3) << r.Describe();
+    return std::make_pair(r, json::parse(ReadText(dir + "/" + name + ".json")));
+  };
+  const auto [good_run, good] = run("good.toml");
+  const auto [poor_run, poor] = run("poor.toml");
+  const auto [rescued_run, rescued] = run("rescued.toml");
+  ASSERT_TRUE(good.at("converged").get<bool>()) << good_run.Describe();
+  ASSERT_TRUE(rescued.at("converged").get<bool>()) << rescued_run.Describe();
+  double worst_poor = 0.0, worst_rescued = 0.0;
+  for (int j = 0; j < 8; ++j) {
+    const double reference = good.at("parameters")[j].at("value").get<double>();
+    const double sigma = good.at("parameters")[j].at("std_dev").get<double>();
+    worst_poor =
+        std::max(worst_poor,
+                 std::abs(poor.at("parameters")[j].at("value").get<double>() - reference) / sigma);
+    worst_rescued = std::max(
+        worst_rescued,
+        std::abs(rescued.at("parameters")[j].at("value").get<double>() - reference) / sigma);
+  }
+  std::printf(
+      "from the wrong-sign start: %s, worst %.3g sigma from the estimate from the truth; "
+      "from its equation-error start: worst %.3g sigma\n",
+      poor.at("termination").get<std::string>().c_str(), worst_poor, worst_rescued);
+  EXPECT_TRUE(!poor.at("converged").get<bool>() || worst_poor > 10.0);
+  EXPECT_LT(worst_rescued, 0.01);
+  EXPECT_EQ(poor.at("start").at("method"), "given");
+  EXPECT_FALSE(poor.at("start").contains("parameters"));
+
+  // The report: the regression's table, then the iteration log.
+  const size_t table = rescued_run.out.find("start values from the equation-error regression");
+  const size_t log = rescued_run.out.find("iter");
+  ASSERT_NE(table, std::string::npos) << rescued_run.Describe();
+  ASSERT_NE(log, std::string::npos) << rescued_run.Describe();
+  EXPECT_LT(table, log);
+  ExpectContains(rescued_run.out, "d(alpha)/dt", rescued_run);
+  // The result: where the start came from, and the start each parameter began at.
+  const json& start = rescued.at("start");
+  EXPECT_EQ(start.at("method"), "equation-error");
+  EXPECT_TRUE(start.at("formed").get<bool>());
+  EXPECT_EQ(start.at("equations").size(), 2u);
+  EXPECT_TRUE(start.at("undetermined").empty());
+  ASSERT_EQ(start.at("parameters").size(), 8u);
+  for (int j = 0; j < 8; ++j) {
+    const json& p = start.at("parameters")[j];
+    EXPECT_EQ(p.at("name"), kAttasNames[j]);
+    EXPECT_DOUBLE_EQ(p.at("given").get<double>(), -kAttasTruth[j]);
+    EXPECT_EQ(p.at("start").get<double>(),
+              rescued.at("parameters")[j].at("start_value").get<double>());
+    // The regression puts every start on the right side of zero.
+    EXPECT_GT(p.at("start").get<double>() * kAttasTruth[j], 0.0) << kAttasNames[j];
+  }
 }
 
 }  // namespace

@@ -10,6 +10,8 @@
 
 #include <cmath>
 #include <cstdio>
+#include <memory>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -18,6 +20,7 @@
 #include "mlid/filter_error.h"
 #include "mlid/io/ascii_reader.h"
 #include "mlid/output_error.h"
+#include "mlid/process_noise_shaping.h"
 #include "mlid/simulation.h"
 #include "reference_models.h"
 
@@ -314,6 +317,132 @@ TEST(EquationError, Hfb320FromFiftyPercentOffOutputAndFilterErrorConverge) {
     std::printf("%-5s from equation error %12.6g  from the published start %12.6g  (%.2f σ)\n",
                 p.name.c_str(), p.value, fe_readme.parameters[j].value, delta);
   }
+}
+
+// ---------------------------------------------------------------------------------------
+// StartFromEquationError: the start-up step in one call.
+
+// The smooth short-period record with white measurement noise (σ 1e-3 rad, 2e-3 rad/s).
+Segment NoisyShortPeriodRecord(const Model& model, std::uint64_t seed) {
+  Segment s = SmoothShortPeriodRecord(model);
+  std::mt19937_64 generator(seed);
+  std::normal_distribution<double> normal;
+  const double sigma[2] = {1e-3, 2e-3};
+  for (int k = 0; k < s.num_samples(); ++k) {
+    for (int i = 0; i < 2; ++i) s.measurements(i, k) += sigma[i] * normal(generator);
+  }
+  return s;
+}
+
+// Start values with every sign wrong: the start model is unstable (Ma > 0, Mq > 0).
+ParameterSet WrongSignStart() {
+  ParameterSet p;
+  const std::vector<std::string>& names = ShortPeriod::Signature().parameters;
+  for (int j = 0; j < 8; ++j) p.Add({names[j], -AttasTruth()[j]});
+  return p;
+}
+
+TEST(StartFromEquationError, APoorStartFailsButTheRegressionStartConverges) {
+  const AutoDiffModel<ShortPeriod> model(ShortPeriod::Signature());
+  const Segment s = NoisyShortPeriodRecord(model, 7);
+  OutputErrorOptions o;
+  o.start_search.mode = StartSearchOptions::Mode::kOff;
+  // The reference: output error from the truth.
+  ParameterSet good;
+  for (int j = 0; j < 8; ++j) good.Add({ShortPeriod::Signature().parameters[j], AttasTruth()[j]});
+  const EstimationSummary reference = EstimateOutputError(model, good, {s}, o);
+  ASSERT_TRUE(reference.converged()) << reference.message;
+
+  const ParameterSet poor = WrongSignStart();
+  const EstimationSummary from_poor = EstimateOutputError(model, poor, {s}, o);
+  double worst_poor = 0.0;
+  for (int j = 0; j < 8; ++j) {
+    worst_poor = std::max(worst_poor,
+                          std::abs(from_poor.parameters[j].value - reference.parameters[j].value) /
+                              reference.parameters[j].cramer_rao_sigma);
+  }
+  std::printf("output error from the wrong-sign start: %s (%s), worst %.3g σ from the reference\n",
+              ToString(from_poor.termination), from_poor.message.c_str(), worst_poor);
+  EXPECT_TRUE(!from_poor.converged() || worst_poor > 10.0);
+
+  const EquationErrorSummary ee = StartFromEquationError(model, poor, {s});
+  std::printf("%s", ee.BriefReport().c_str());
+  ASSERT_TRUE(ee.ok) << ee.message;
+  EXPECT_TRUE(ee.undetermined.empty());
+  ASSERT_EQ(ee.start_values.size(), 8);
+  for (int j = 0; j < 8; ++j) EXPECT_EQ(ee.start_values[j], poor[j].value);
+  const EstimationSummary from_ee = EstimateOutputError(model, ee.parameters, {s}, o);
+  ASSERT_TRUE(from_ee.converged()) << from_ee.message;
+  for (int j = 0; j < 8; ++j) {
+    const ParameterEstimate& r = reference.parameters[j];
+    EXPECT_NEAR(from_ee.parameters[j].value, r.value, 0.01 * r.cramer_rao_sigma) << r.name;
+    EXPECT_EQ(from_ee.parameters[j].start_value, ee.parameters[j].value);
+  }
+}
+
+TEST(StartFromEquationError, KeepsFixedParametersAndClampsIntoBounds) {
+  const AutoDiffModel<ShortPeriod> model(ShortPeriod::Signature());
+  const Segment s = NoisyShortPeriodRecord(model, 8);
+  ParameterSet start = WrongSignStart();
+  start[6].free = false;  // Mq held at its (wrong) value
+  start[5].upper = -5.5;  // Ma: the regression's −4.9 lies above the bound
+  start[5].value = -6.0;
+  const EquationErrorSummary ee = StartFromEquationError(model, start, {s});
+  std::printf("%s", ee.BriefReport().c_str());
+  ASSERT_TRUE(ee.ok) << ee.message;
+  EXPECT_EQ(ee.parameters[6].value, start[6].value);
+  EXPECT_FALSE(ee.parameters[6].free);
+  EXPECT_EQ(ee.parameters[5].value, -5.5);
+  EXPECT_NE(ee.message.find("Ma held at a bound"), std::string::npos) << ee.message;
+  // The others move from the wrong signs to the right ones.
+  for (int j : {1, 3, 7}) {
+    EXPECT_GT(ee.parameters[j].value * AttasTruth()[j], 0.0) << ee.parameters[j].name;
+  }
+}
+
+TEST(StartFromEquationError, WithoutAnEstimateTheGivenValuesAreReturned) {
+  const AutoDiffModel<ShortPeriod> model(ShortPeriod::Signature());
+  const Segment s = NoisyShortPeriodRecord(model, 9);
+  EquationErrorOptions o;
+  o.state_outputs = {"alpha", ""};
+  const ParameterSet start = WrongSignStart();
+  const EquationErrorSummary ee = StartFromEquationError(model, start, {s}, o);
+  EXPECT_FALSE(ee.ok);
+  EXPECT_NE(ee.message.find("no usable equation"), std::string::npos) << ee.message;
+  for (int j = 0; j < 8; ++j) EXPECT_EQ(ee.parameters[j].value, start[j].value);
+}
+
+// A shaped model (an α gust): the regression runs on the base model, so the gust
+// state, which no output measures, does not remove the α equation; the break frequency
+// keeps its value and is reported.
+TEST(StartFromEquationError, AShapedModelIsRegressedOnItsBaseModel) {
+  auto base = std::make_shared<AutoDiffModel<ShortPeriod>>(ShortPeriod::Signature());
+  const ShapedProcessNoiseModel model(base, {{"alpha_gust", "alpha", true}});
+  Segment s = NoisyShortPeriodRecord(*base, 10);
+  s.initial_state = Eigen::Vector3d(0.06, 0.0, 0.0);
+  s.initial_state_free.assign(3, false);
+  ParameterSet start = WrongSignStart();
+  start.Add({"omega_alpha_gust", 1.0, true, 1e-3});
+  const EquationErrorSummary ee = StartFromEquationError(model, start, {s});
+  std::printf("%s", ee.BriefReport().c_str());
+  ASSERT_TRUE(ee.ok) << ee.message;
+  ASSERT_EQ(ee.parameters.size(), 9);
+  EXPECT_EQ(ee.parameters[8].value, 1.0);
+  ASSERT_EQ(ee.undetermined.size(), 1u);
+  EXPECT_NE(ee.undetermined[0].find("omega_alpha_gust"), std::string::npos);
+  EXPECT_TRUE(std::isnan(ee.standard_error[8]));
+  EXPECT_EQ(ee.equations.size(), 2u);
+  // The same base estimates as the regression on the base model itself.
+  Segment base_segment = s;
+  base_segment.initial_state = Eigen::Vector2d(0.06, 0.0);
+  base_segment.initial_state_free.assign(2, false);
+  const EquationErrorSummary direct =
+      StartFromEquationError(*base, WrongSignStart(), {base_segment});
+  for (int j = 0; j < 8; ++j) EXPECT_EQ(ee.parameters[j].value, direct.parameters[j].value);
+  // A gust state cannot be named as measured.
+  EquationErrorOptions o;
+  o.state_outputs = {"alpha", "q", "alpha"};
+  EXPECT_THROW(StartFromEquationError(model, start, {s}, o), InputError);
 }
 
 }  // namespace
