@@ -127,6 +127,75 @@ void BM_Hfb320FilterErrorIteration(benchmark::State& state) {
 }
 BENCHMARK(BM_Hfb320FilterErrorIteration)->Unit(benchmark::kMicrosecond);
 
+// The filters that estimate R by Gauss-Newton (ln σ_i), from the same start: the
+// steady-state filter of the exact DARE and the time-varying EKF, complete runs to the
+// Newton-decrement rule (they reach the same minimum, tests/filter_error_test.cc).
+mlid::FilterErrorOptions MeasurementNoiseFilter(mlid::FilterErrorOptions::Filter filter) {
+  mlid::FilterErrorOptions o;
+  o.filter = filter;
+  return o;
+}
+
+void RunComplete(benchmark::State& state, mlid::FilterErrorOptions::Filter filter) {
+  const Hfb320Case* p = Hfb320Problem();
+  if (!p) return state.SkipWithError("reference data missing");
+  const mlid::FilterErrorOptions o = MeasurementNoiseFilter(filter);
+  int iterations = 0;
+  for (auto _ : state) {
+    const mlid::EstimationSummary s =
+        mlid::EstimateFilterError(p->model, p->start, p->process_noise, {p->segment}, o);
+    iterations = s.iterations;
+    benchmark::DoNotOptimize(s.final_cost);
+  }
+  state.counters["iterations"] = iterations;
+}
+
+void BM_Hfb320DiscreteSteadyState(benchmark::State& state) {
+  RunComplete(state, mlid::FilterErrorOptions::Filter::kDiscreteSteadyState);
+}
+BENCHMARK(BM_Hfb320DiscreteSteadyState)->Unit(benchmark::kMillisecond);
+
+void BM_Hfb320Extended(benchmark::State& state) {
+  RunComplete(state, mlid::FilterErrorOptions::Filter::kExtended);
+}
+BENCHMARK(BM_Hfb320Extended)->Unit(benchmark::kMillisecond)->Iterations(1);
+
+// One evaluation with derivatives at the published estimate (22 variables: 11 θ, 4 f_ii,
+// 7 ln σ_i), for each of the two filters.
+void RunIteration(benchmark::State& state, mlid::FilterErrorOptions::Filter filter) {
+  const Hfb320Case* p = Hfb320Problem();
+  if (!p) return state.SkipWithError("reference data missing");
+  mlid::FilterErrorOptions o = MeasurementNoiseFilter(filter);
+  o.extended.measurement_noise_sigma = {5.34e-2, 7.09e-4, 3.61e-4, 2.07e-4,
+                                        5.10e-3, 1.84e-2, 0.129};
+  mlid::ParameterSet theta = p->start;
+  const double at[15] = {0.122688, -0.0644969, 0.320055,   -0.0929113, 0.148726,
+                         4.32785,  0.111905,   0.00395154, -0.967854,  -34.7098,
+                         -1.52913, 0.358553,   2.42099e-3, 4.47607e-4, 1.73778e-3};
+  for (int j = 0; j < 11; ++j) theta[j].value = at[j];
+  mlid::ParameterSet f = p->process_noise;
+  for (int i = 0; i < 4; ++i) f[i].value = at[11 + i];
+  mlid::ExtendedFilterErrorProblem problem(p->model, theta, f, {p->segment}, o);
+  mlid::ExtendedFilterErrorEvaluation e;
+  std::string message;
+  for (auto _ : state) {
+    if (!problem.Evaluate(problem.start(), true, &e, &message)) {
+      return state.SkipWithError(message.c_str());
+    }
+    benchmark::DoNotOptimize(e.cost);
+  }
+}
+
+void BM_Hfb320DiscreteSteadyStateIteration(benchmark::State& state) {
+  RunIteration(state, mlid::FilterErrorOptions::Filter::kDiscreteSteadyState);
+}
+BENCHMARK(BM_Hfb320DiscreteSteadyStateIteration)->Unit(benchmark::kMillisecond);
+
+void BM_Hfb320ExtendedIteration(benchmark::State& state) {
+  RunIteration(state, mlid::FilterErrorOptions::Filter::kExtended);
+}
+BENCHMARK(BM_Hfb320ExtendedIteration)->Unit(benchmark::kMillisecond);
+
 // The larger synthetic case (large_case_benchmark.cc's chain of 12 coupled modes with
 // cubic damping, 4 inputs, 12 outputs, 40 parameters), here with process noise on every
 // state and the 12 f_ii estimated too.
@@ -218,6 +287,33 @@ void BM_LargeCaseFilterErrorIteration(benchmark::State& state) {
   state.counters["variables"] = problem.num_variables();
 }
 BENCHMARK(BM_LargeCaseFilterErrorIteration)->Arg(5000)->Arg(20000)->Unit(benchmark::kMillisecond);
+
+// The same problem with the steady-state filter of the exact DARE: 12 f_ii and 12 ln σ_i
+// (64 variables), one evaluation with derivatives.
+void BM_LargeCaseDiscreteSteadyStateIteration(benchmark::State& state) {
+  static const mlid::AutoDiffModel<Chain> model(ChainSignature());
+  const int samples = static_cast<int>(state.range(0));
+  const Eigen::VectorXd truth = ChainTruth();
+  mlid::ParameterSet parameters, f;
+  for (int j = 0; j < 40; ++j) parameters.Add({model.signature().parameters[j], 0.9 * truth[j]});
+  for (int i = 0; i < 12; ++i) f.Add({"f" + std::to_string(i), 0.05});
+  mlid::FilterErrorOptions options;
+  options.filter = mlid::FilterErrorOptions::Filter::kDiscreteSteadyState;
+  options.extended.measurement_noise_sigma.assign(12, 0.01);
+  mlid::ExtendedFilterErrorProblem problem(model, parameters, f, {ChainSegment(model, samples)},
+                                           options);
+  mlid::ExtendedFilterErrorEvaluation e;
+  std::string message;
+  for (auto _ : state) {
+    if (!problem.Evaluate(problem.start(), true, &e, &message)) {
+      return state.SkipWithError(message.c_str());
+    }
+    benchmark::DoNotOptimize(e.cost);
+  }
+  state.counters["samples"] = samples;
+  state.counters["variables"] = problem.num_variables();
+}
+BENCHMARK(BM_LargeCaseDiscreteSteadyStateIteration)->Arg(5000)->Unit(benchmark::kMillisecond);
 
 }  // namespace
 

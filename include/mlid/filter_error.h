@@ -302,14 +302,17 @@ struct ExtendedFilterErrorEvaluation {
   int num_samples = 0;
 };
 
-/// The time-varying filter-error problem as an object: a `Likelihood` for
-/// MinimizeGaussNewton. Its variables p are the free model parameters θ, the free
-/// process-noise elements f_ii, the free ln σ_i of R = diag(σ²), then each segment's
-/// free initial states, in that order (labels "CL_alpha", "f22", "ln_sigma[alpha]",
-/// "x0[segment].alpha"). Holds copies of its inputs.
+/// The filter-error problem with R estimated, as an object: a `Likelihood` for
+/// MinimizeGaussNewton, with the time-varying EKF (Filter::kExtended) or the
+/// steady-state filter of the exact DARE (Filter::kDiscreteSteadyState), per
+/// `options.filter`. Its variables p are the free model parameters θ, the free
+/// process-noise elements (f_ii, or the lower triangle of a full F), the free ln σ_i of
+/// R = diag(σ²), then each segment's free initial states, in that order (labels
+/// "CL_alpha", "f22", "ln_sigma[alpha]", "x0[segment].alpha"). Holds copies of its inputs.
 class ExtendedFilterErrorProblem {
  public:
-  /// `process_noise` holds the nx diagonal elements f_ii of F [state unit / √s];
+  /// `process_noise` holds the nx diagonal elements f_ii of F, or its nx (nx + 1) / 2
+  /// lower-triangular elements (ProcessNoiseMatrix) [state unit / √s];
   /// `options.extended` configures R, P_0 and the sensitivities. Throws InputError on
   /// inconsistent sizes or options.
   ExtendedFilterErrorProblem(const Model& model, const ParameterSet& parameters,
@@ -401,6 +404,21 @@ class ExtendedFilterErrorProblem {
 /// With R held at the steady-state solution's measurement noise diag((I − C K) B)
 /// (measurement_noise_free all false) it converges in 12 iterations with C_D within
 /// 0.23 σ, C_L within 0.45 σ and the f_ii within 0.91 σ, but C_mq 3.06 σ off.
+///
+/// With Filter::kDiscreteSteadyState the gain is the steady-state one of the exact
+/// discrete Riccati equation of the linearisation at each segment's first sample,
+///
+///   P = Φ P Φᵀ − Φ P Cᵀ (C P Cᵀ + R)⁻¹ C P Φᵀ + F Fᵀ Δt,   B = C P Cᵀ + R,   K = P Cᵀ B⁻¹,
+///
+/// held over the segment, with everything else as for kExtended (variables, likelihood,
+/// optimiser, options in `extended` except P_0). ∂P/∂p solves one Stein equation per
+/// variable with the closed loop Φ (I − K C). It is the steady-state limit of the EKF:
+/// on reference case 1 it reaches the EKF's two minima within 0.30 σ, in 29 and 23
+/// iterations at 4.5 ms each (docs/filter-error-ekf.md §11).
+///
+/// A full F (nx (nx + 1) / 2 elements in `process_noise`, F lower triangular) is taken by
+/// kExtended and kDiscreteSteadyState; kSteadyState refuses it (its F compensation is
+/// defined for a diagonal F).
 ///
 /// Invalid input throws InputError; numerical trouble is reported in the summary.
 EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& parameters,
