@@ -16,6 +16,7 @@
 #include <vector>
 
 #include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/equation_error.h"
 #include "mlid/error.h"
 #include "mlid/filter_error.h"
 #include "mlid/manoeuvre.h"
@@ -744,6 +745,49 @@ TEST(SummaryToJson, AGivenMappingWinsAndNoneIsWrittenWithoutOne) {
     ADD_FAILURE() << "a result without conventions loaded";
   } catch (const InputError& e) {
     EXPECT_NE(std::string(e.what()).find("carries no conventions"), std::string::npos) << e.what();
+  }
+}
+
+// "start": given by default; with the equation-error start, the regression's outcome and
+// per free parameter the given value, the start it produced and its standard error, the
+// start being the estimate's start_value.
+TEST(SummaryToJson, TheStartRecordsWhereTheStartValuesCameFrom) {
+  const Problem& p = SmallProblem();
+  const json given = json::parse(SummaryToJson(p.summary, p.options, Provenance()));
+  ASSERT_TRUE(given.contains("start"));
+  EXPECT_EQ(given.at("start"), json({{"method", "given"}}));
+
+  const EquationErrorSummary ee =
+      StartFromEquationError(*p.model.model, p.model.parameters, p.segments);
+  ASSERT_TRUE(ee.ok) << ee.message;
+  const EstimationSummary s =
+      EstimateOutputError(*p.model.model, ee.parameters, p.segments, p.options);
+  Provenance provenance;
+  provenance.start_method = "equation-error";
+  provenance.equation_error = ee;
+  const json j = json::parse(SummaryToJson(s, p.options, provenance));
+  const json& start = j.at("start");
+  EXPECT_EQ(start.at("method"), "equation-error");
+  EXPECT_EQ(start.at("formed"), true);
+  EXPECT_EQ(start.at("iterations"), ee.iterations);
+  ASSERT_EQ(start.at("equations").size(), ee.equations.size());
+  for (size_t e = 0; e < ee.equations.size(); ++e) {
+    EXPECT_EQ(start.at("equations")[e].at("equation"), ee.equations[e]);
+    EXPECT_EQ(start.at("equations")[e].at("residual_rms").get<double>(), ee.residual_rms[e]);
+  }
+  EXPECT_EQ(start.at("undetermined"), json(ee.undetermined));
+  // The four free parameters (Zq is held) in model order.
+  const json& values = start.at("parameters");
+  ASSERT_EQ(values.size(), 4u);
+  const std::vector<std::string> names = {"Za", "Ma", "Mq", "Mde"};
+  const std::vector<int> index = {0, 2, 3, 4};
+  for (int v = 0; v < 4; ++v) {
+    const int i = index[v];
+    EXPECT_EQ(values[v].at("name"), names[v]);
+    EXPECT_EQ(values[v].at("given").get<double>(), p.model.parameters[i].value);
+    EXPECT_EQ(values[v].at("start").get<double>(), ee.parameters[i].value);
+    EXPECT_EQ(values[v].at("std_error").get<double>(), ee.standard_error[i]);
+    EXPECT_EQ(j.at("parameters")[i].at("start_value").get<double>(), ee.parameters[i].value);
   }
 }
 
