@@ -30,6 +30,12 @@ bool FilterErrorOptions::IsValid(std::string* error) const {
   if (!(linearization_step > 0.0 && linearization_step <= 1.0)) {
     return fail("linearization_step must lie in (0, 1]");
   }
+  if (linearization_state.size() == 0 && linearization_input.size() > 0) {
+    return fail("linearization_input is given without linearization_state");
+  }
+  if (!linearization_state.allFinite() || !linearization_input.allFinite()) {
+    return fail("linearization_state and linearization_input must be finite");
+  }
   if (!(gain_derivative_step > 0.0 && gain_derivative_step <= 0.1)) {
     return fail("gain_derivative_step must lie in (0, 0.1]");
   }
@@ -59,6 +65,18 @@ bool FilterErrorOptions::IsValid(std::string* error) const {
 }
 
 namespace {
+
+// A chosen linearisation point must fit the model (FilterErrorOptions::linearization_state).
+void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
+  if (o.linearization_state.size() == 0) return;
+  if (o.linearization_state.size() != nx || o.linearization_input.size() != nu) {
+    throw InputError("filter-error options: the linearisation point has " +
+                     std::to_string(o.linearization_state.size()) + " states and " +
+                     std::to_string(o.linearization_input.size()) + " inputs, the model " +
+                     std::to_string(nx) + " and " + std::to_string(nu) +
+                     " (linearization_state, linearization_input)");
+  }
+}
 
 // Explicit Runge-Kutta tableaux as in simulation.cc (the prediction must be the
 // same discrete map as the output-error simulation).
@@ -199,6 +217,7 @@ struct FilterErrorProblem::Impl {
     std::string error;
     if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
     parameters.CheckAgainst(m.signature().parameters);
+    CheckLinearizationPoint(options, nx, m.num_inputs());
     if (IsFullProcessNoise(process_noise.size(), nx)) {
       throw InputError(
           "filter error: a full (lower-triangular) F needs filter = extended or "
@@ -269,9 +288,10 @@ struct FilterErrorProblem::Impl {
     point.time_s = 0.0;
     point.parameters = th.data();
     point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
-    Eigen::VectorXd u0 = seg.inputs.col(0);
+    const bool chosen = options.linearization_state.size() > 0;
+    Eigen::VectorXd u0 = chosen ? options.linearization_input : Eigen::VectorXd(seg.inputs.col(0));
     point.input = u0.data();
-    Eigen::VectorXd x = seg.initial_state;
+    Eigen::VectorXd x = chosen ? options.linearization_state : seg.initial_state;
     if (options.linearization == FilterErrorOptions::Linearization::kExact) {
       Eigen::VectorXd fx(nx), y(ny);
       point.state = x.data();
@@ -915,6 +935,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
     if (!ext.IsValid(&error)) throw InputError("filter-error options: " + error);
     parameters.CheckAgainst(m.signature().parameters);
+    CheckLinearizationPoint(options, nx, nu);
     const ModelSignature& sig = m.signature();
     const int nf = process_noise.size();
     if (nf != nx && !IsFullProcessNoise(nf, nx)) {
@@ -1397,11 +1418,24 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     ModelPoint point;
     point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
     point.time_s = 0.0;
-    point.input = seg.inputs.col(0).data();
     ModelJacobians jac;
     double fail_time = kNaN;
 
-    // The linearisation at the first sample.
+    // The linearisation point: the first sample (x_0 and the first interval's inputs), or
+    // the chosen (x, u) with the input held over one interval, which does not move with x_0.
+    const bool chosen = options.linearization_state.size() > 0;
+    Segment chosen_point;
+    if (chosen) {
+      chosen_point.name = seg.name;
+      chosen_point.sample_time_s = dt;
+      chosen_point.time_s = Eigen::Vector2d(seg.time_s[0], seg.time_s[0] + dt);
+      chosen_point.inputs = options.linearization_input.replicate(1, 2);
+      chosen_point.constants = seg.constants;
+    }
+    const Segment& at_seg = chosen ? chosen_point : seg;
+    const Eigen::VectorXd x_lin = chosen ? options.linearization_state : x;
+    const Eigen::MatrixXd xt_lin = chosen ? Eigen::MatrixXd::Zero(nx, m) : xt;
+    point.input = at_seg.inputs.col(0).data();
     auto linearise = [&](const Eigen::VectorXd& at, const Eigen::VectorXd& th, Eigen::MatrixXd* cc,
                          Eigen::MatrixXd* ph) {
       point.state = at.data();
@@ -1410,9 +1444,9 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
       Eigen::VectorXd yy(ny), xx = at;
       if (!evaluator->Outputs(point, yy.data(), jac)) return false;
       *ph = identity;
-      return stepper.Step(seg, 0, th.data(), none.data(), nx, &xx, ph, &fail_time);
+      return stepper.Step(at_seg, 0, th.data(), none.data(), nx, &xx, ph, &fail_time);
     };
-    if (!linearise(x, theta, &c, &phi)) {
+    if (!linearise(x_lin, theta, &c, &phi)) {
       *message = Where(seg, 0) + ": the model cannot be linearised for the steady-state gain";
       return false;
     }
@@ -1453,7 +1487,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
         // ∂C and ∂Φ: central differences of the exact Jacobians along (X_d, e_d).
         double scale = 0.0;
         for (int i = 0; i < nx; ++i) {
-          scale = std::max(scale, std::abs(xt(i, d)) / std::max(std::abs(x[i]), 1.0));
+          scale = std::max(scale, std::abs(xt_lin(i, d)) / std::max(std::abs(x_lin[i]), 1.0));
         }
         if (d < npf) scale = std::max(scale, 1.0 / std::max(std::abs(theta[free_theta[d]]), 1.0));
         Eigen::MatrixXd dc = Eigen::MatrixXd::Zero(ny, nx), dphi = Eigen::MatrixXd::Zero(nx, nx);
@@ -1465,8 +1499,8 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
             theta_p[free_theta[d]] += eps;
             theta_m[free_theta[d]] -= eps;
           }
-          xp = x + eps * xt.col(d);
-          xm = x - eps * xt.col(d);
+          xp = x_lin + eps * xt_lin.col(d);
+          xm = x_lin - eps * xt_lin.col(d);
           if (!linearise(xp, theta_p, &cp, &tp) || !linearise(xm, theta_m, &cm, &tm)) {
             *message = Where(seg, 0) + ": the model's Jacobians cannot be evaluated";
             return false;

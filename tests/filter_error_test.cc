@@ -1248,6 +1248,55 @@ TEST(FilterErrorDiscrete, ReferenceCase1Hfb320HasTheMinimaOfTheExtendedFilter) {
   EXPECT_LT(cost[1][1], cost[0][1] - 50.0);
 }
 
+// A chosen linearisation point: at (x_0, u_0) of a record whose input is constant over
+// the first interval it is the default point, for both steady-state filters; elsewhere
+// it gives another gain, whose sensitivities (with a free x_0, which no longer moves the
+// point) still match central differences. A point of the wrong size is refused.
+TEST(FilterErrorDiscrete, ChosenLinearizationPoint) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasRecord(model, 11, 2e-3);
+  ASSERT_EQ(s.inputs(0, 0), s.inputs(0, 1));
+  for (const FilterErrorOptions::Filter filter :
+       {FilterErrorOptions::Filter::kSteadyState,
+        FilterErrorOptions::Filter::kDiscreteSteadyState}) {
+    FilterErrorOptions o;
+    o.filter = filter;
+    o.extended.measurement_noise_sigma = {2e-3, 3e-3};
+    const EstimationSummary a =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.03}, true), {s}, o);
+    o.linearization_state = s.initial_state;
+    o.linearization_input = s.inputs.col(0);
+    const EstimationSummary b =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.03}, true), {s}, o);
+    ASSERT_TRUE(a.converged()) << a.message;
+    ASSERT_TRUE(b.converged()) << b.message;
+    for (size_t j = 0; j < a.parameters.size(); ++j) {
+      EXPECT_NEAR(a.parameters[j].value, b.parameters[j].value,
+                  1e-9 * std::max(std::abs(a.parameters[j].value), 1e-3))
+          << a.parameters[j].name;
+    }
+  }
+  s.initial_state_free = {true, false};
+  FilterErrorOptions o = DiscreteOptions();
+  o.extended.measurement_noise_sigma = {2e-3, 3e-3};
+  o.linearization_state = Eigen::Vector2d(0.1, 0.02);
+  o.linearization_input = Eigen::VectorXd::Constant(1, -0.05);
+  ExtendedFilterErrorProblem moved(model, AttasStart(), ProcessNoise({0.01, 0.03}, true), {s}, o);
+  CheckExtendedSensitivities(moved, moved.start(), 1e-6);
+  o.linearization_input = Eigen::Vector2d(0.0, 0.0);
+  try {
+    ExtendedFilterErrorProblem wrong(model, AttasStart(), ProcessNoise({0.01, 0.03}, true), {s}, o);
+    ADD_FAILURE() << "a two-input linearisation point was accepted for a one-input model";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("linearization_input"), std::string::npos) << e.what();
+  }
+  o = DiscreteOptions();
+  o.linearization_input = Eigen::VectorXd::Constant(1, 0.0);
+  std::string error;
+  EXPECT_FALSE(o.IsValid(&error));
+  EXPECT_NE(error.find("without linearization_state"), std::string::npos) << error;
+}
+
 TEST(FilterError, FullProcessNoiseNeedsAFilterThatEstimatesR) {
   const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
   const Eigen::Matrix2d f = (Eigen::Matrix2d() << 0.01, 0.0, 0.006, 0.03).finished();

@@ -109,6 +109,15 @@ struct FilterErrorOptions {
   /// Absolute state perturbation of the central differences (FVSysID: 1e-4), in the
   /// states' SI units; range (0, 1].
   double linearization_step = 1e-4;
+  /// The point of the steady-state filters' linearisation (kSteadyState and
+  /// kDiscreteSteadyState), the same for every segment: a state (nx entries) and an
+  /// input (nu entries), e.g. the trim point the manoeuvres start from; the one-sample
+  /// map of kDiscreteSteadyState holds the input over the interval. Empty (the default):
+  /// each segment's initial state and first input sample, as FVSysID does. A chosen
+  /// point does not move with a free initial state. Sizes are checked against the model
+  /// when the problem is built (InputError).
+  Eigen::VectorXd linearization_state;
+  Eigen::VectorXd linearization_input;
 
   /// How the gain's derivatives ∂K/∂p enter the innovation sensitivities.
   enum class GainDerivative {
