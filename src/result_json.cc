@@ -350,14 +350,17 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
   // ny ln σ_i of R.
   const bool extended = options.filter == FilterErrorOptions::Filter::kExtended;
   const size_t nx = states.size(), nr = extended ? s.output_names.size() : 0;
-  if (s.parameters.size() < nx + nr) {
+  // A run that failed before its first evaluation (a model failure at the start values)
+  // has no estimates; its result is written with empty lists.
+  const bool failed_at_start = s.parameters.empty();
+  if (!failed_at_start && s.parameters.size() < nx + nr) {
     throw InputError("result JSON: the summary has " + std::to_string(s.parameters.size()) +
                      " parameters, fewer than the " + std::to_string(nx) +
                      " process-noise elements" +
                      (extended ? " and " + std::to_string(nr) + " noise levels" : ""));
   }
   json j = SummaryBody(s, provenance);
-  const size_t np = s.parameters.size() - nx - nr;
+  const size_t np = failed_at_start ? 0 : s.parameters.size() - nx - nr;
   json parameters = json::array(), process_noise = json::array(), noise = json::array();
   auto labelled = [](const char* key, const std::string& value, const json& e) {
     json out;

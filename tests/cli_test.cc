@@ -1349,5 +1349,59 @@ TEST(CliStart, TheEquationErrorStartRescuesAPoorStart) {
   }
 }
 
+// Reference case 1 by filter error from start values 50 % off (every other derivative
+// halved, the rest times 1.5, of the published output-error table): from them the filter's
+// state equations give a non-finite value at t = 31.55 s and the run exits with 3 (its
+// result still written); with start = "equation-error" it converges. It stops at a point
+// with a lower det R than the published one's but not the same (measured: Cmq −32.2
+// against −34.7, 3 σ; f44 5 σ): the check is that it finds the filter-error answer (Cmq
+// nearer the filter-error value than the output-error −27.06), not that it reproduces it.
+TEST(CliStart, Hfb320FilterErrorFromFiftyPercentOff) {
+  REQUIRE_REFERENCE_DATA();
+  const std::string dir = TestDirectory();
+  std::string text = ReadText(kSource + "/tests/data/hfb320_filter_error.toml");
+  text.replace(text.find("../../examples/models/hfb320.toml"), 33,
+               kSource + "/examples/models/hfb320.toml");
+  const char* names[11] = {"CD0", "CDV", "CDa", "CL0", "CLV", "CLa",
+                           "Cm0", "CmV", "Cma", "Cmq", "Cmde"};
+  const double oe[11] = {0.1177579, -0.05174591, 0.2348460, -0.2047104, 0.3635490, 3.212322,
+                         0.1344130, -0.01390447, -1.002411, -27.05704,  -1.437065};
+  std::ostringstream far;
+  far.precision(17);
+  far << "[parameters]\n";
+  for (int j = 0; j < 11; ++j) far << names[j] << " = " << oe[j] * (j % 2 ? 1.5 : 0.5) << "\n";
+  text.replace(text.find("[process_noise]"), 0, far.str() + "\n");
+  WriteText(dir + "/far.toml", text);
+  text.replace(text.find("[options]\n"), 10, "[options]\nstart = \"equation-error\"\n");
+  WriteText(dir + "/rescued.toml", text);
+
+  const CliRun given = Mlid({"estimate", "far.toml", "--out", "far.json"}, dir);
+  ExpectNoCrash(given);
+  EXPECT_EQ(given.exit_code, 3) << given.Describe();
+  ExpectContains(given.err, "model failure", given);
+  const json g = json::parse(ReadText(dir + "/far.json"));
+  EXPECT_EQ(g.at("converged"), false);
+  EXPECT_EQ(g.at("start").at("method"), "given");
+
+  const CliRun r = Mlid({"estimate", "rescued.toml", "--out", "rescued.json"}, dir);
+  ExpectNoCrash(r);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  const json j = json::parse(ReadText(dir + "/rescued.json"));
+  EXPECT_EQ(j.at("start").at("method"), "equation-error");
+  EXPECT_TRUE(j.at("start").at("formed").get<bool>());
+  EXPECT_TRUE(j.at("start").at("undetermined").empty());
+  ASSERT_EQ(j.at("parameters").size(), 11u);
+  for (int k = 0; k < 11; ++k) {
+    const Published& ref = kFilterErrorTable[k];
+    const double value = j.at("parameters")[k].at("value");
+    std::printf("%-5s %14.7g  published %14.7g  (%+.2f sigma)\n", ref.name, value, ref.value,
+                (value - ref.value) / ref.sigma);
+  }
+  const double cmq = j.at("parameters")[9].at("value");
+  EXPECT_LT(std::abs(cmq - kFilterErrorTable[9].value), std::abs(cmq - oe[9]));
+  std::printf("det R %.6g (published start: 3.1255e-31)\n",
+              j.at("noise_determinant").get<double>());
+}
+
 }  // namespace
 }  // namespace mlid

@@ -791,5 +791,29 @@ TEST(SummaryToJson, TheStartRecordsWhereTheStartValuesCameFrom) {
   }
 }
 
+// A filter-error run that fails at its start values (the model gives NaN there) has no
+// estimates; its result is still written, with empty lists, so that the CLI can write it
+// and exit with 3.
+TEST(SummaryToJson, AFilterErrorRunThatFailsAtTheStartIsWritten) {
+  const Problem& p = SmallProblem();
+  std::string text = kModel;
+  text.replace(text.find("Ma * alpha"), 10, "sqrt(Ma) * alpha");
+  const ModelDefinition m = ParseModelText(text, "result_json_test failing model");
+  ParameterSet noise;
+  noise.Add({"f11", 0.002, true, 0.0});
+  noise.Add({"f22", 0.001, false, 0.0});
+  const EstimationSummary s =
+      EstimateFilterError(*m.model, m.parameters, noise, {p.segments[0]}, FilterErrorOptions());
+  ASSERT_FALSE(s.converged());
+  EXPECT_EQ(s.termination, TerminationType::kModelFailure) << s.message;
+  EXPECT_TRUE(s.parameters.empty());
+  const json j = json::parse(SummaryToJson(s, FilterErrorOptions(), {"alpha", "q"}, Provenance()));
+  EXPECT_EQ(j.at("converged"), false);
+  EXPECT_EQ(j.at("termination"), ToString(s.termination));
+  EXPECT_EQ(j.at("message"), s.message);
+  EXPECT_TRUE(j.at("parameters").empty());
+  EXPECT_TRUE(j.at("process_noise").empty());
+}
+
 }  // namespace
 }  // namespace mlid
