@@ -2,6 +2,8 @@
 # Every example is built and run by CTest (label "example"), from the source root.
 add_executable(estimate_hfb320 estimate_hfb320.cc)
 target_link_libraries(estimate_hfb320 PRIVATE mlid::mlid)
+add_executable(simulate_gust gust/simulate_gust.cc)
+target_link_libraries(simulate_gust PRIVATE mlid::mlid)
 
 if(MLID_BUILD_TESTS)
   add_test(NAME example_estimate_hfb320_cxx
@@ -90,6 +92,30 @@ if(MLID_BUILD_TESTS)
   elseif(MLID_REQUIRE_REFERENCE_DATA)
     message(FATAL_ERROR "MLID_REQUIRE_REFERENCE_DATA: ${_schemas} or xmllint is missing")
   endif()
+  # Coloured process noise (examples/gust): simulate a record with an alpha gust, estimate
+  # the derivatives with the gust's break frequency by filter error, smooth the gust state.
+  # The case and the model are copied into the same layout next to the record.
+  set(_gust_out ${CMAKE_CURRENT_BINARY_DIR}/gust)
+  file(MAKE_DIRECTORY ${_gust_out})
+  configure_file(gust/estimate_gust.toml ${_gust_out}/estimate_gust.toml COPYONLY)
+  configure_file(models/attas_short_period.toml
+                 ${CMAKE_CURRENT_BINARY_DIR}/models/attas_short_period.toml COPYONLY)
+  add_test(NAME example_gust_simulate
+           COMMAND simulate_gust examples/models/attas_short_period.toml
+                   ${_gust_out}/attas_gust.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_test(NAME example_gust_estimate
+           COMMAND mlid_cli estimate ${_gust_out}/estimate_gust.toml
+                   --out ${_gust_out}/gust_result.json
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_test(NAME example_gust_smooth
+           COMMAND mlid_cli smooth ${_gust_out}/estimate_gust.toml
+                   --parameters ${_gust_out}/gust_result.json --out ${_gust_out}/gust_states.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_gust_estimate PROPERTIES DEPENDS example_gust_simulate)
+  set_tests_properties(example_gust_smooth PROPERTIES DEPENDS example_gust_estimate)
+  set_tests_properties(example_gust_simulate example_gust_estimate example_gust_smooth
+                       PROPERTIES LABELS example)
   # Filter error and smoothing of the reference-case flight record (not shipped: run
   # only where the shared data are).
   if(EXISTS "${MLID_SHARED_DATA_DIR}/fvsysid-flt_data/hfb320_1_10.asc")
