@@ -27,6 +27,7 @@
 #include "mlid/parameters.h"
 #include "mlid/process_noise_shaping.h"
 #include "mlid/segment.h"
+#include "monte_carlo_support.h"
 #include "reference_models.h"
 
 namespace mlid {
@@ -75,25 +76,11 @@ struct RunResult {
 };
 
 ParameterSet ThetaStart(const Case& c) {
-  const std::vector<std::string>& names = c.model->signature().parameters;
-  ParameterSet p;
-  for (int j = 0; j < c.theta.size(); ++j) {
-    p.Add({names[j], c.theta[j] * (j % 2 ? 1.0 + c.start_factor : 1.0 - c.start_factor)});
-  }
-  return p;
+  return testing::ThetaStart(c.model->signature().parameters, c.theta, c.start_factor);
 }
 
 ParameterSet ProcessStart(const Case& c) {
-  ParameterSet p;
-  for (int i = 0; i < c.process_noise.size(); ++i) {
-    Parameter f;
-    f.name = "f" + std::to_string(i + 1) + std::to_string(i + 1);
-    f.free = c.process_free[i];
-    f.value = f.free ? c.process_start : 0.0;
-    f.lower = 0.0;  // F enters as F Fᵀ: the sign is not identifiable
-    p.Add(f);
-  }
-  return p;
+  return testing::ProcessStart(c.process_free, c.process_start);
 }
 
 RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
@@ -192,39 +179,9 @@ RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
   return run;
 }
 
-struct Statistics {
-  Eigen::VectorXd mean, sample_std_dev, mean_sigma;
-  Eigen::VectorXd bias_score;  // (mean − truth) / (s / √N)
-  Eigen::VectorXd ratio;       // s / mean σ
-};
-
-Statistics Summarise(const std::vector<Eigen::VectorXd>& values,
-                     const std::vector<Eigen::VectorXd>& sigmas, const Eigen::VectorXd& truth) {
-  const int n = static_cast<int>(values.size());
-  Statistics s;
-  s.mean = s.mean_sigma = Eigen::VectorXd::Zero(truth.size());
-  for (int r = 0; r < n; ++r) {
-    s.mean += values[r] / n;
-    s.mean_sigma += sigmas[r] / n;
-  }
-  Eigen::VectorXd squares = Eigen::VectorXd::Zero(truth.size());
-  for (const Eigen::VectorXd& v : values) squares += (v - s.mean).cwiseAbs2();
-  s.sample_std_dev = (squares / (n - 1)).cwiseSqrt();
-  s.bias_score = (s.mean - truth).cwiseQuotient(s.sample_std_dev) * std::sqrt(double(n));
-  s.ratio = s.sample_std_dev.cwiseQuotient(s.mean_sigma);
-  return s;
-}
-
-void PrintTable(const char* title, const Statistics& s, const Eigen::VectorXd& truth,
-                const std::vector<std::string>& names) {
-  std::printf("%s\n%-5s %12s %12s %11s %11s %8s %6s\n", title, "", "truth", "mean", "s", "mean σ",
-              "bias", "s/σ");
-  for (Eigen::Index j = 0; j < truth.size(); ++j) {
-    std::printf("%-5s %12.6g %12.6g %11.4g %11.4g %8.2f %6.3f\n", names[j].c_str(), truth[j],
-                s.mean[j], s.sample_std_dev[j], s.mean_sigma[j], s.bias_score[j], s.ratio[j]);
-  }
-  std::printf("(bias: (mean − truth) / (s/√N); σ: the estimator's Cramér-Rao bound)\n");
-}
+using testing::PrintTable;
+using testing::Statistics;
+using testing::Summarise;
 
 struct Outcome {
   Statistics fe, oe;
@@ -285,16 +242,7 @@ Outcome RunCase(const Case& c) {
 // The criterion on the filter-error estimates: |bias| ≤ 3 s/√N and
 // 0.7 ≤ s/σ ≤ 1.4 for every estimated θ and f_ii.
 void ExpectConsistent(const Outcome& o, int num_runs) {
-  for (Eigen::Index j = 0; j < o.fe_truth.size(); ++j) {
-    const std::string& name = o.fe_names[j];
-    EXPECT_LE(std::abs(o.fe.bias_score[j]), 3.0)
-        << name << ": mean " << o.fe.mean[j] << ", truth " << o.fe_truth[j] << ", s/√N "
-        << o.fe.sample_std_dev[j] / std::sqrt(double(num_runs));
-    EXPECT_GE(o.fe.ratio[j], 0.7) << name << ": s " << o.fe.sample_std_dev[j] << ", mean σ "
-                                  << o.fe.mean_sigma[j];
-    EXPECT_LE(o.fe.ratio[j], 1.4) << name << ": s " << o.fe.sample_std_dev[j] << ", mean σ "
-                                  << o.fe.mean_sigma[j];
-  }
+  testing::ExpectConsistent(o.fe, o.fe_truth, o.fe_names, num_runs);
 }
 
 // The steady-state gain of the truth: the filter-error problem evaluated at θ, F with
@@ -368,46 +316,8 @@ TEST(FilterErrorMonteCarlo, DISABLED_ShortPeriodInnovationsForm) {
 
 // ---------------------------------------------------------------------------------------
 // HFB-320 longitudinal (nonlinear): turbulence-like process noise on α and q.
-// The manoeuvre (60 s) flown `repeats` times in a row.
-Segment Hfb320Manoeuvre(int repeats = 1) {
-  Segment segment;
-  const int n = 600 * repeats + 1;
-  const double dt = 0.1;
-  segment.name = "hfb320-process-noise";
-  segment.sample_time_s = dt;
-  segment.time_s = Eigen::VectorXd::LinSpaced(n, 0.0, dt * (n - 1));
-  auto signal = [&](InputSignal::Shape shape, double trim, double amplitude, double start_s,
-                    double pulse_s) {
-    InputSignal s;
-    s.shape = shape;
-    s.trim = trim;
-    s.amplitude = amplitude;
-    s.start_s = start_s;
-    s.pulse_s = pulse_s;
-    return Eigen::VectorXd(GenerateSignal(s, segment.time_s).array() - trim);
-  };
-  using Shape = InputSignal::Shape;
-  constexpr double kElevatorTrim = -0.0098, kThrustTrim = 11900.0;  // as monte_carlo_test.cc
-  Eigen::VectorXd elevator = Eigen::VectorXd::Constant(n, kElevatorTrim);
-  Eigen::VectorXd thrust = Eigen::VectorXd::Constant(n, kThrustTrim);
-  for (int r = 0; r < repeats; ++r) {
-    const double t0 = 60.0 * r;
-    elevator += signal(Shape::k3211, kElevatorTrim, 0.025, t0 + 2.0, 1.0) +
-                signal(Shape::kDoublet, kElevatorTrim, -0.025, t0 + 20.0, 1.5) +
-                signal(Shape::k3211, kElevatorTrim, -0.02, t0 + 40.0, 0.8);
-    thrust += signal(Shape::kStep, kThrustTrim, 1000.0, t0 + 12.0, 1.0) +
-              signal(Shape::kStep, kThrustTrim, -2000.0, t0 + 30.0, 1.0) +
-              signal(Shape::kStep, kThrustTrim, 1000.0, t0 + 48.0, 1.0);
-  }
-  segment.inputs.resize(2, n);
-  segment.inputs.row(0) = elevator.transpose();
-  segment.inputs.row(1) = thrust.transpose();
-  segment.measurements = Eigen::MatrixXd::Zero(7, n);
-  segment.initial_state.resize(4);
-  segment.initial_state << 106.023, 0.111685, 0.104887, -0.00332659;
-  segment.initial_state_free.assign(4, false);
-  return segment;
-}
+// The manoeuvre (60 s) flown `repeats` times in a row (monte_carlo_support.h).
+using testing::Hfb320Manoeuvre;
 
 Case Hfb320Case(int repeats = 1) {
   Case c;
