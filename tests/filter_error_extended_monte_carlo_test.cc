@@ -387,8 +387,8 @@ void ExpectOutputErrorInefficient(const Outcome& o) {
 // The test: 50 seeds of one 601-sample pass, θ started 10 % off, f_ii at 0.002, σ_i
 // at the estimator's default (the output-error residual RMS of the start point). Measured
 // (docs/validation.md): every θ and f_ii |bias| ≤ 2.4 s/√N, s/σ 0.83–1.15; ln σ_i |bias| ≤
-// 1.0 s/√N, s/σ 0.80–1.16; output error unbiased but 4.6–41 times its bound and 4–60 times
-// the EKF's scatter. About 90 s CPU (1.75 s per EKF estimate, 16 iterations).
+// 1.0 s/√N, s/σ 0.80–1.16; output error unbiased but 4.6–41 times its bound and 4.0–71 times
+// the EKF's scatter. 82 s (1.6 s per EKF estimate, 15.9 iterations on average).
 TEST(FilterErrorExtendedMonteCarlo, Hfb320OpenLoopEkfIsConsistentOutputErrorIsNot) {
   const Case c = Hfb320Case(/*repeats=*/1);
   const Outcome o = RunCase(c);
@@ -398,8 +398,8 @@ TEST(FilterErrorExtendedMonteCarlo, Hfb320OpenLoopEkfIsConsistentOutputErrorIsNo
 }
 
 // Closed loop (pitch damper k_q = 1 s), 50 seeds of 601 samples. Disabled for run time
-// (another 100 s); measured (docs/validation.md): EKF |bias| ≤ 2.4 s/√N, s/σ 0.84–1.16 for
-// θ and f_ii, ln σ_i |bias| ≤ 2.7, s/σ 0.88–1.28; output error's bias on C_mq is not
+// (another 86 s); measured (docs/validation.md): EKF |bias| ≤ 2.4 s/√N, s/σ 0.84–1.16 for
+// θ and f_ii, ln σ_i |bias| ≤ 2.7, s/σ 0.87–1.28; output error's bias on C_mq is not
 // measurable at this size (−0.8 s/√N; its scatter is 8 times the EKF's), C_Dα −3.3 s/√N.
 TEST(FilterErrorExtendedMonteCarlo, DISABLED_Hfb320ClosedLoopEkfIsConsistent) {
   const Case c = Hfb320ClosedLoopCase(/*repeats=*/1, /*k_q=*/1.0);
