@@ -199,6 +199,13 @@ class CaseReader {
   const toml::value* gusts_table_ = nullptr;
 };
 
+// A key's part without surrounding blanks ("q, alpha" names q and alpha).
+std::string TrimKey(const std::string& text) {
+  const size_t first = text.find_first_not_of(" \t");
+  if (first == std::string::npos) return "";
+  return text.substr(first, text.find_last_not_of(" \t") - first + 1);
+}
+
 // The lower bound of a break frequency not given one [rad/s]: a correlation time of
 // 1000 s, longer than any manoeuvre.
 constexpr double kDefaultBreakFrequencyLower = 1e-3;
@@ -302,9 +309,10 @@ void CaseReader::ReadFilterErrorOptions(const toml::value& o, const ModelSignatu
     fe->filter = Choice<FilterErrorOptions::Filter>(
         *v, "options.filter",
         {{"steady-state", FilterErrorOptions::Filter::kSteadyState},
-         {"extended", FilterErrorOptions::Filter::kExtended}});
+         {"extended", FilterErrorOptions::Filter::kExtended},
+         {"discrete-steady-state", FilterErrorOptions::Filter::kDiscreteSteadyState}});
   }
-  const bool extended = fe->filter == FilterErrorOptions::Filter::kExtended;
+  const bool extended = EstimatesMeasurementNoise(fe->filter);
   if (extended) ReadExtendedOptions(o, sig, fe);
   if (auto* v = Find(o, "integrator")) {
     fe->integrator.method =
@@ -323,6 +331,34 @@ void CaseReader::ReadFilterErrorOptions(const toml::value& o, const ModelSignatu
   if (auto* v = Find(o, "correlation_warning"))
     fe->correlation_warning = Number(*v, "options.correlation_warning");
   if (auto* v = Find(o, "fit_max_lag")) fe->fit_max_lag = Integer(*v, "options.fit_max_lag");
+  if (auto* v = Find(o, "linearization_point")) {
+    // Every state and every input of the model, by name [SI units].
+    if (!v->is_table()) {
+      Fail(*v, "options.linearization_point must be a table state-or-input = value");
+    }
+    const int nx = sig.num_states(), nu = sig.num_inputs();
+    fe->linearization_state = Eigen::VectorXd::Constant(nx, std::nan(""));
+    fe->linearization_input = Eigen::VectorXd::Constant(nu, std::nan(""));
+    for (const auto& kv : v->as_table()) {
+      const std::string what = "options.linearization_point." + kv.first;
+      const int i = IndexOf(sig.states, kv.first), j = IndexOf(sig.inputs, kv.first);
+      if (i < 0 && j < 0) Fail(kv.second, what + ": not a state or input of the model");
+      if (i >= 0 && j >= 0) {
+        Fail(kv.second, what + ": the name is both a state and an input of the model");
+      }
+      (i >= 0 ? fe->linearization_state[i] : fe->linearization_input[j]) = Number(kv.second, what);
+    }
+    for (int i = 0; i < nx + nu; ++i) {
+      const bool state = i < nx;
+      const double value = state ? fe->linearization_state[i] : fe->linearization_input[i - nx];
+      if (std::isnan(value)) {
+        Fail(*v, "options.linearization_point has no value for " +
+                     std::string(state ? "state '" : "input '") +
+                     (state ? sig.states[i] : sig.inputs[i - nx]) +
+                     "' (give every state and input of the model)");
+      }
+    }
+  }
   if (!extended) ReadSteadyStateOptions(o, fe);
   std::string error;
   if (!fe->IsValid(&error)) {
@@ -407,12 +443,60 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
     f[i].free = false;
     f[i].lower = 0.0;
   }
+  // Off-diagonal elements "row,column" of a full (lower-triangular) F, by state names.
+  struct OffDiagonal {
+    int row, col;
+    Parameter p;
+  };
+  std::vector<OffDiagonal> off;
+  std::vector<std::string> names = sig.states;
+  for (const GustChannel& g : def->gusts) names.push_back(g.name);
   if (section != nullptr) {
     if (!section->is_table()) Fail(*section, "[process_noise] must be a table state = f_ii");
     for (const auto& kv : section->as_table()) {
       // `gusts` as a table is the gust section (ReadGusts); a state of that name takes
       // its f_ii as a bare number.
       if (kv.first == "gusts" && kv.second.is_table()) continue;
+      const size_t comma = kv.first.find(',');
+      if (comma != std::string::npos) {
+        const std::string what = "process_noise.\"" + kv.first + "\"";
+        const std::string row = TrimKey(kv.first.substr(0, comma));
+        const std::string col = TrimKey(kv.first.substr(comma + 1));
+        const int i = IndexOf(names, row), j = IndexOf(names, col);
+        if (i < 0 || j < 0) {
+          Fail(kv.second, what + ": '" + (i < 0 ? row : col) +
+                              "' is not a state (an off-diagonal element of F is "
+                              "\"row_state,column_state\")");
+        }
+        if (i == j) Fail(kv.second, what + ": a diagonal element is named by its state alone");
+        if (i < j) {
+          Fail(kv.second, what + ": F is lower triangular; write \"" + col + "," + row +
+                              "\" (the row's state after the column's in the state order)");
+        }
+        if (def->filter_error_options.filter == FilterErrorOptions::Filter::kSteadyState) {
+          Fail(kv.second, what +
+                              ": an off-diagonal element of F needs filter = \"extended\" or "
+                              "\"discrete-steady-state\" ([options]); the steady-state filter of "
+                              "ml_fem2 compensates F element by element and takes a diagonal F");
+        }
+        OffDiagonal e{i, j, Parameter()};
+        e.p.free = true;
+        if (kv.second.is_table()) {
+          AllowKeys(kv.second, {"value", "free", "lower", "upper"}, "[process_noise] " + kv.first);
+          if (!Find(kv.second, "value")) Fail(kv.second, what + " needs value = f_ij");
+          e.p.value = Number(kv.second.at("value"), what + ".value");
+          if (auto* v = Find(kv.second, "free")) e.p.free = Bool(*v, what + ".free");
+          if (auto* v = Find(kv.second, "lower")) e.p.lower = Number(*v, what + ".lower", true);
+          if (auto* v = Find(kv.second, "upper")) e.p.upper = Number(*v, what + ".upper", true);
+          if (!(e.p.lower <= e.p.value && e.p.value <= e.p.upper)) {
+            Fail(kv.second.at("value"), what + ": value lies outside its bounds");
+          }
+        } else {
+          e.p.value = Number(kv.second, what);
+        }
+        off.push_back(e);
+        continue;
+      }
       for (const GustChannel& g : def->gusts) {
         if (kv.first == g.name) {
           Fail(kv.second, "[process_noise]: '" + kv.first +
@@ -455,6 +539,33 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
                      std::to_string(p.lower) + ", " + std::to_string(p.upper) + "]");
       }
     }
+  }
+  if (!off.empty()) {
+    // The lower triangle row by row (filter_error.h, ProcessNoiseMatrix); elements not
+    // given are 0, fixed.
+    std::vector<Parameter> full;
+    for (int i = 0; i < n_total; ++i) {
+      for (int j = 0; j < i; ++j) {
+        Parameter p;
+        p.name = ProcessNoiseElementName(i, j, n_total);
+        p.value = 0.0;
+        p.free = false;
+        for (const OffDiagonal& e : off) {
+          if (e.row == i && e.col == j) {
+            p = e.p;
+            p.name = ProcessNoiseElementName(i, j, n_total);
+          }
+        }
+        if (def->parameters.Find(p.name) >= 0) {
+          Fail(*section, "[process_noise]: the model has a parameter named '" + p.name +
+                             "', the name of the element (" + names[i] + ", " + names[j] +
+                             ") of F; rename the parameter");
+        }
+        full.push_back(p);
+      }
+      full.push_back(f[i]);
+    }
+    f = full;
   }
   try {
     def->process_noise = ParameterSet(f);
@@ -669,6 +780,7 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
              "sensitivity_step",
              "linearization",
              "linearization_step",
+             "linearization_point",
              "gain_derivative",
              "gain_derivative_step",
              "compensation_start_iteration",
@@ -692,13 +804,14 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
   // Keys of another method (or filter) are refused, not ignored. Contexts: output
   // error, filter error with the steady-state filter, filter error with the EKF.
   const bool filter_error = def->method == EstimationMethod::kFilterError;
-  bool extended = false;
+  enum { kOe = 1, kSteady = 2, kEkf = 4, kDiscrete = 8 };
+  int context = filter_error ? kSteady : kOe;
   if (filter_error && Find(o, "filter")) {
-    extended = Choice<bool>(o.at("filter"), "options.filter",
-                            {{"steady-state", false}, {"extended", true}});
+    context = Choice<int>(
+        o.at("filter"), "options.filter",
+        {{"steady-state", kSteady}, {"extended", kEkf}, {"discrete-steady-state", kDiscrete}});
   }
-  enum { kOe = 1, kSteady = 2, kEkf = 4 };
-  const int context = !filter_error ? kOe : extended ? kEkf : kSteady;
+  constexpr int kEstimatedR = kEkf | kDiscrete;
   const std::vector<std::pair<const char*, int>> restricted = {
       {"noise", kOe},
       {"noise_std", kOe},
@@ -707,33 +820,35 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
       {"start_search", kOe},
       {"start_search_evaluations", kOe},
       {"start_search_box", kOe},
-      {"optimizer", kOe | kEkf},
-      {"levenberg_marquardt_fallback", kOe | kEkf},
-      {"relative_cost_tolerance", kOe | kEkf},
-      {"newton_decrement_tolerance", kOe | kEkf},
-      {"step_tolerance", kOe | kEkf},
+      {"optimizer", kOe | kEstimatedR},
+      {"levenberg_marquardt_fallback", kOe | kEstimatedR},
+      {"relative_cost_tolerance", kOe | kEstimatedR},
+      {"newton_decrement_tolerance", kOe | kEstimatedR},
+      {"step_tolerance", kOe | kEstimatedR},
       {"noise_determinant_tolerance", kOe | kSteady},
       {"linearization", kSteady},
       {"linearization_step", kSteady},
+      {"linearization_point", kSteady | kDiscrete},
       {"gain_derivative", kSteady},
       {"gain_derivative_step", kSteady},
       {"compensation_start_iteration", kSteady},
       {"constrain_gain", kSteady},
       {"covariance_point", kSteady},
-      {"filter", kSteady | kEkf},
-      {"curvature_step", kEkf},
-      {"measurement_noise_std", kEkf},
-      {"measurement_noise_free", kEkf},
+      {"filter", kSteady | kEstimatedR},
+      {"curvature_step", kEstimatedR},
+      {"measurement_noise_std", kEstimatedR},
+      {"measurement_noise_free", kEstimatedR},
       {"initial_state_std", kEkf},
-      {"divergence_ratio", kEkf},
-      {"divergence_samples", kEkf},
+      {"divergence_ratio", kEstimatedR},
+      {"divergence_samples", kEstimatedR},
   };
   auto describe = [](int c) {
     std::string out;
     const std::pair<int, const char*> names[] = {
         {kOe, "method = \"output-error\""},
         {kSteady, "method = \"filter-error\" with filter = \"steady-state\""},
-        {kEkf, "method = \"filter-error\" with filter = \"extended\""}};
+        {kEkf, "method = \"filter-error\" with filter = \"extended\""},
+        {kDiscrete, "method = \"filter-error\" with filter = \"discrete-steady-state\""}};
     for (const auto& n : names) {
       if (c & n.first) out += (out.empty() ? "" : " or ") + std::string(n.second);
     }
@@ -1308,7 +1423,8 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   if (steady_state) {
     if (auto* v = Find(root, "priors")) {
       Fail(*v,
-           "[[priors]] apply to method = \"output-error\" and to filter = \"extended\"; the "
+           "[[priors]] apply to method = \"output-error\" and to filter = \"extended\" or "
+           "\"discrete-steady-state\"; the "
            "steady-state filter-error estimator takes no priors");
     }
     if (!def.parameters.priors().empty()) {
@@ -1346,7 +1462,7 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
                  "[[records]] #" + std::to_string(i + 1) + ": initial state '" + sig.states[k] +
                      "' is free (estimate_initial_state here or free = true in the model "
                      "file); the steady-state filter-error estimator holds initial states "
-                     "fixed (filter = \"extended\" estimates them)");
+                     "fixed (filter = \"extended\" or \"discrete-steady-state\" estimates them)");
         }
       }
     }
@@ -1367,6 +1483,11 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
       s.initial_state.conservativeResize(nx + ng);
       s.initial_state.tail(ng).setZero();
       s.initial_state_free.resize(nx + ng, false);
+    }
+    Eigen::VectorXd& point = def.filter_error_options.linearization_state;
+    if (point.size() == nx) {
+      point.conservativeResize(nx + ng);
+      point.tail(ng).setZero();
     }
     Eigen::MatrixXd& p0 = def.filter_error_options.extended.initial_covariance;
     if (p0.rows() == nx) {

@@ -97,11 +97,20 @@ const char* ToText(FilterErrorOptions::CovariancePoint c) {
 
 json Options(const FilterErrorOptions& o) {
   json j;
-  if (o.filter == FilterErrorOptions::Filter::kExtended) {
-    // The time-varying filter: its own optimiser, R, P_0 and sensitivities.
+  auto linearization_point = [&] {
+    if (o.linearization_state.size() == 0) return;
+    j["linearization_state"] = std::vector<double>(
+        o.linearization_state.data(), o.linearization_state.data() + o.linearization_state.size());
+    j["linearization_input"] = std::vector<double>(
+        o.linearization_input.data(), o.linearization_input.data() + o.linearization_input.size());
+  };
+  if (EstimatesMeasurementNoise(o.filter)) {
+    // The filters with R estimated: their own optimiser, R, P_0 and sensitivities.
+    const bool extended = o.filter == FilterErrorOptions::Filter::kExtended;
     const ExtendedFilterErrorOptions& x = o.extended;
     const GaussNewtonOptions& gn = x.optimizer;
-    j["filter"] = "extended";
+    j["filter"] = extended ? "extended" : "discrete-steady-state";
+    if (!extended) linearization_point();
     j["integrator"] = ToString(o.integrator.method);
     j["substeps"] = o.integrator.substeps;
     j["input_interpolation"] = ToString(o.integrator.input_interpolation);
@@ -114,7 +123,7 @@ json Options(const FilterErrorOptions& o) {
     j["divergence_samples"] = x.divergence_samples;
     j["measurement_noise_std"] = x.measurement_noise_sigma;
     j["measurement_noise_free"] = x.measurement_noise_free;
-    j["initial_covariance"] = Matrix(x.initial_covariance);
+    if (extended) j["initial_covariance"] = Matrix(x.initial_covariance);
     j["optimizer"] = gn.method == GaussNewtonOptions::Method::kGaussNewton ? "gauss-newton"
                                                                            : "levenberg-marquardt";
     j["levenberg_marquardt_fallback"] = gn.levenberg_marquardt_fallback;
@@ -129,6 +138,7 @@ json Options(const FilterErrorOptions& o) {
     return j;
   }
   j["filter"] = "steady-state";
+  linearization_point();
   j["integrator"] = ToString(o.integrator.method);
   j["substeps"] = o.integrator.substeps;
   j["input_interpolation"] = ToString(o.integrator.input_interpolation);
@@ -345,11 +355,18 @@ std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& 
 }
 
 std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& options,
-                          const std::vector<std::string>& states, const Provenance& provenance) {
-  // The summary's parameters: θ, the nx f_ii and, for the time-varying filter, the
-  // ny ln σ_i of R.
-  const bool extended = options.filter == FilterErrorOptions::Filter::kExtended;
-  const size_t nx = states.size(), nr = extended ? s.output_names.size() : 0;
+                          const std::vector<std::string>& states, const Provenance& provenance,
+                          int process_noise_elements) {
+  // The summary's parameters: θ, the F elements (nx f_ii, or the lower triangle of a
+  // full F) and, for the filters that estimate R, the ny ln σ_i of R.
+  const bool extended = EstimatesMeasurementNoise(options.filter);
+  const int n_states = static_cast<int>(states.size());
+  const int n_f = process_noise_elements < 0 ? n_states : process_noise_elements;
+  if (n_f != n_states && !IsFullProcessNoise(n_f, n_states)) {
+    throw InputError("result JSON: " + std::to_string(n_f) + " process-noise elements for " +
+                     std::to_string(n_states) + " states");
+  }
+  const size_t nx = static_cast<size_t>(n_f), nr = extended ? s.output_names.size() : 0;
   // A run that failed before its first evaluation (a model failure at the start values)
   // has no estimates; its result is written with empty lists.
   const bool failed_at_start = s.parameters.empty();
@@ -373,7 +390,10 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
     if (i < np) {
       parameters.push_back(e);
     } else if (i < np + nx) {
-      process_noise.push_back(labelled("state", states[i - np], e));
+      const auto [row, col] = ProcessNoiseElement(static_cast<int>(i - np), n_f, n_states);
+      json entry = labelled("state", states[row], e);
+      if (col != row) entry["column"] = states[col];
+      process_noise.push_back(entry);
     } else {
       noise.push_back(labelled("output", s.output_names[i - np - nx], e));
     }
@@ -395,8 +415,9 @@ void WriteResultJson(const std::string& path, const EstimationSummary& summary,
 
 void WriteResultJson(const std::string& path, const EstimationSummary& summary,
                      const FilterErrorOptions& options, const std::vector<std::string>& states,
-                     const Provenance& provenance) {
-  const std::string text = SummaryToJson(summary, options, states, provenance);
+                     const Provenance& provenance, int process_noise_elements) {
+  const std::string text =
+      SummaryToJson(summary, options, states, provenance, process_noise_elements);
   std::ofstream out(path);
   if (!out) throw InputError("cannot write result file '" + path + "'");
   out << text;
@@ -419,7 +440,22 @@ ResultFile ReadResultFile(const std::string& path) {
   if (j.contains("process_noise")) {
     if (!j["process_noise"].is_array())
       throw InputError(path + ": \"process_noise\" must be a list");
-    r.process_noise = NamedValues(j["process_noise"], path, "process_noise", "state");
+    for (const json& e : j["process_noise"]) {
+      if (e.is_object() && e.contains("column")) {
+        if (!e["column"].is_string() || !e.contains("state") || !e["state"].is_string() ||
+            !e.contains("value") || !e["value"].is_number()) {
+          throw InputError(path +
+                           ": a \"process_noise\" entry with a column lacks a string state and "
+                           "column or a numeric value");
+        }
+        r.process_noise_off_diagonal.push_back({e["state"].get<std::string>(),
+                                                e["column"].get<std::string>(),
+                                                e["value"].get<double>()});
+      } else {
+        const auto one = NamedValues(json::array({e}), path, "process_noise", "state");
+        r.process_noise.push_back(one.front());
+      }
+    }
   }
   if (j.contains("initial_states") && j["initial_states"].is_array()) {
     for (const json& e : j["initial_states"]) {

@@ -1002,6 +1002,80 @@ TEST(CaseFileFilterErrorErrors, KeysOfTheOtherFilterAreRefused) {
       "curvature_step", {"curvature_step", "(0, 0.01]"});
 }
 
+// filter = "discrete-steady-state": the steady-state filter of the exact DARE, with the
+// options of the filters that estimate R, priors and free initial states; P_0 is not one
+// of its options. A linearisation point names every state and input.
+TEST(CaseFileFilterError, DiscreteSteadyStateFilterAndLinearizationPoint) {
+  const std::string text = kFilterHead + R"(
+[options]
+filter = "discrete-steady-state"
+max_iterations = 40
+measurement_noise_std = { alpha = 0.002, q = 0.003 }
+linearization_point = { alpha = 0.05, q = 0.0, de = -0.01 }
+
+[process_noise]
+q = 0.1
+)" + kRecord;
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  const FilterErrorOptions& o = c.filter_error_options;
+  EXPECT_EQ(o.filter, FilterErrorOptions::Filter::kDiscreteSteadyState);
+  EXPECT_EQ(o.extended.optimizer.max_iterations, 40);
+  EXPECT_EQ(o.extended.measurement_noise_sigma, (std::vector<double>{0.002, 0.003}));
+  EXPECT_EQ(o.linearization_state, Eigen::Vector2d(0.05, 0.0));
+  EXPECT_EQ(o.linearization_input, Eigen::VectorXd::Constant(1, -0.01));
+  EXPECT_EQ(c.segments[0].initial_state_free, (std::vector<bool>{false, true}));
+
+  ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"discrete-steady-state\"\n" +
+                      "initial_state_std = { alpha = 0.1 }\n" + kRecord,
+                  "initial_state_std",
+                  {"options.initial_state_std", "\"extended\"", "\"discrete-steady-state\""});
+  ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"extended\"\n" +
+                      "linearization_point = { alpha = 0.05, q = 0.0, de = 0.0 }\n" + kRecord,
+                  "linearization_point", {"options.linearization_point", "\"extended\""});
+  ExpectCaseError(
+      kFilterHead + "\n[options]\nlinearization_point = { alpha = 0.05, q = 0.0 }\n" + kFixedRecord,
+      "linearization_point", {"no value for input 'de'"});
+  ExpectCaseError(
+      kFilterHead + "\n[options]\nlinearization_point = { alpha = 0.05, r = 0.0 }\n" + kFixedRecord,
+      "r = 0.0", {"linearization_point.r", "not a state or input"});
+}
+
+// A full (lower-triangular) F: an off-diagonal element is "row_state,column_state"; the
+// elements not given are 0, fixed; named f11, f21, f22 in the lower triangle's order.
+TEST(CaseFileFilterError, FullProcessNoise) {
+  const std::string text = kFilterHead + R"(
+[options]
+filter = "extended"
+
+[process_noise]
+alpha = 0.02
+q = 0.1
+"q,alpha" = { value = -0.01, lower = -1.0, upper = 1.0 }
+)" + kRecord;
+  const CaseFiles f = WriteCase(text);
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  ASSERT_EQ(c.process_noise.size(), 3);
+  EXPECT_EQ(c.process_noise[0].name, "f11");
+  EXPECT_EQ(c.process_noise[1].name, "f21");
+  EXPECT_EQ(c.process_noise[1].value, -0.01);
+  EXPECT_TRUE(c.process_noise[1].free);
+  EXPECT_EQ(c.process_noise[1].lower, -1.0);
+  EXPECT_EQ(c.process_noise[2].name, "f22");
+  EXPECT_EQ(c.process_noise[2].value, 0.1);
+  const Eigen::MatrixXd fm = ProcessNoiseMatrix(c.process_noise.values(), 2);
+  EXPECT_EQ(fm(1, 0), -0.01);
+  EXPECT_EQ(fm(0, 1), 0.0);
+
+  const std::string ekf = kFilterHead + "\n[options]\nfilter = \"extended\"\n[process_noise]\n";
+  ExpectCaseError(ekf + "\"alpha,q\" = 0.01\n" + kRecord, "\"alpha,q\"",
+                  {"lower triangular", "\"q,alpha\""});
+  ExpectCaseError(ekf + "\"q,beta\" = 0.01\n" + kRecord, "\"q,beta\"", {"'beta' is not a state"});
+  ExpectCaseError(ekf + "\"q,q\" = 0.01\n" + kRecord, "\"q,q\"", {"diagonal element"});
+  ExpectCaseError(kFilterHead + "\n[process_noise]\n\"q,alpha\" = 0.01\n" + kFixedRecord,
+                  "\"q,alpha\"", {"filter = \"extended\" or \"discrete-steady-state\"", "ml_fem2"});
+}
+
 // --- [case] derivative_set: the estimate -> derivative-set mapping ---------------------
 
 // A mapping of the tiny model's pitch derivatives; `extra` is appended (more terms).

@@ -655,12 +655,15 @@ file = "turbulent.csv"
 // With `true_parameters` the result's θ are replaced by the truth before smoothing (F and
 // R stay as estimated): the smoother's σ is conditional on θ, so this separates its check
 // from the parameters' own error.
-json EstimateAndSmooth(const std::string& filter_kind, bool true_parameters = false) {
+// With `full_f` F is lower triangular, its element (q, alpha) free from 0.
+json EstimateAndSmooth(const std::string& filter_kind, bool true_parameters = false,
+                       bool full_f = false) {
   const std::string dir = TestDirectory();
   WriteText(dir + "/model.toml", kUnmeasuredModel);
   std::string text = kFilterCase;
   text.replace(text.find("[options]\n"), 10, "[options]\nfilter = \"" + filter_kind + "\"\n");
-  if (filter_kind == "extended") {
+  if (full_f) text.replace(text.find("q = 0.01\n"), 9, "q = 0.01\n\"q,alpha\" = 0.0\n");
+  if (filter_kind != "steady-state") {
     // The EKF's optimiser stops on the Newton decrement, not on det R.
     const std::string from = "noise_determinant_tolerance = 1e-7\n";
     text.erase(text.find(from), from.size());
@@ -673,12 +676,18 @@ json EstimateAndSmooth(const std::string& filter_kind, bool true_parameters = fa
   if (e.exit_code != 0) return json();
   const json j = json::parse(ReadText(dir + "/result.json"));
   EXPECT_EQ(j.at("options").at("filter"), filter_kind);
-  EXPECT_EQ(j.at("process_noise").size(), 2u);
-  for (int i = 0; i < 2 && i < static_cast<int>(j.at("process_noise").size()); ++i) {
-    const json& f = j.at("process_noise")[i];
-    std::printf("%s: %.5g (truth %.5g) sigma %.3g\n", f.at("name").get<std::string>().c_str(),
-                f.at("value").get<double>(), kF[i], f.at("std_dev").get<double>());
+  EXPECT_EQ(j.at("process_noise").size(), full_f ? 3u : 2u);
+  int diagonal = 0;
+  for (const json& f : j.at("process_noise")) {
+    const bool off = f.contains("column");
+    std::printf("%s (%s%s): %.5g (truth %.5g) sigma %.3g\n",
+                f.at("name").get<std::string>().c_str(), f.at("state").get<std::string>().c_str(),
+                off ? (", " + f.at("column").get<std::string>()).c_str() : "",
+                f.at("value").get<double>(), off ? 0.0 : kF[std::min(diagonal, 1)],
+                f.at("std_dev").get<double>());
+    if (!off) ++diagonal;
   }
+  EXPECT_EQ(diagonal, 2);
 
   if (true_parameters) {
     json edited = j;
@@ -752,6 +761,21 @@ TEST(CliSmooth, ReconstructsAnUnmeasuredStateWithTheExtendedFilter) {
     EXPECT_NEAR(j.at("noise_covariance")[i][i].get<double>(), std::exp(2.0 * ln_sigma),
                 1e-12 * std::exp(2.0 * ln_sigma));
   }
+}
+
+// The steady-state filter of the exact DARE with a full F (its (q, alpha) element free,
+// truth 0): the result lists the off-diagonal element with its row and column states and
+// holds the measurement noise R; mlid smooth runs the EKF on it. The smoother is checked
+// with the true θ, as for the extended filter above.
+TEST(CliSmooth, ReconstructsAnUnmeasuredStateWithTheDiscreteFilterAndAFullF) {
+  const json j = EstimateAndSmooth("discrete-steady-state", true, true);
+  ASSERT_TRUE(j.contains("measurement_noise")) << j.dump(1);
+  ASSERT_EQ(j.at("process_noise").size(), 3u);
+  const json& off = j.at("process_noise")[1];
+  EXPECT_EQ(off.at("name"), "f21");
+  EXPECT_EQ(off.at("state"), "q");
+  EXPECT_EQ(off.at("column"), "alpha");
+  EXPECT_LT(std::abs(off.at("value").get<double>()), 4.0 * off.at("std_dev").get<double>());
 }
 
 TEST(CliSmooth, RefusesAnOutputErrorResult) {

@@ -71,19 +71,24 @@ std::string SummaryToJson(const EstimationSummary& summary, const OutputErrorOpt
 /// with the nx process-noise elements f_ii of `states` (in the model's state order):
 /// "parameters" then lists the model parameters only, "process_noise" the f_ii as
 /// {state, name, value, std_dev, ...} [state unit / √s], "noise_covariance" is the
-/// innovation covariance R, and "options" the filter-error options. With
-/// FilterErrorOptions::Filter::kExtended the summary's parameters end with ny entries
-/// ln σ_i of R = diag(σ²) after the f_ii, written as "measurement_noise"
-/// {output, name, value (ln σ_i), std_dev, ...}, and "noise_covariance" is R itself.
+/// innovation covariance R, and "options" the filter-error options. With the filters
+/// that estimate R (Filter::kExtended, kDiscreteSteadyState) the summary's parameters
+/// end with ny entries ln σ_i of R = diag(σ²) after the F elements, written as
+/// "measurement_noise" {output, name, value (ln σ_i), std_dev, ...}, and
+/// "noise_covariance" is R itself. `process_noise_elements` is the number of F elements
+/// in the summary: nx (−1, the default: a diagonal F) or nx (nx + 1) / 2 for a full F
+/// (ProcessNoiseMatrix), whose off-diagonal entries carry "column" besides "state" (the
+/// row's state).
 std::string SummaryToJson(const EstimationSummary& summary, const FilterErrorOptions& options,
-                          const std::vector<std::string>& states, const Provenance& provenance);
+                          const std::vector<std::string>& states, const Provenance& provenance,
+                          int process_noise_elements = -1);
 
 /// Writes SummaryToJson to a file; throws InputError when it cannot be written.
 void WriteResultJson(const std::string& path, const EstimationSummary& summary,
                      const OutputErrorOptions& options, const Provenance& provenance);
 void WriteResultJson(const std::string& path, const EstimationSummary& summary,
                      const FilterErrorOptions& options, const std::vector<std::string>& states,
-                     const Provenance& provenance);
+                     const Provenance& provenance, int process_noise_elements = -1);
 
 /// Parameter values of a result file: (name, value) pairs in file order (model
 /// parameters only; a filter-error result's f_ii are in ResultFile::process_noise).
@@ -93,7 +98,8 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
 /// What `mlid smooth` needs of a result file.
 struct ResultFile {
   /// The file's "method": "output error" or "filter error", and for filter error its
-  /// options' "filter": "steady-state" or "extended" (empty otherwise).
+  /// options' "filter": "steady-state", "extended" or "discrete-steady-state" (empty
+  /// otherwise).
   std::string method;
   std::string filter;
   /// Model parameters (name, value), in file order.
@@ -101,6 +107,12 @@ struct ResultFile {
   /// Process-noise elements (state name, f_ii) [state unit / √s]; empty for an
   /// output-error result.
   std::vector<std::pair<std::string, double>> process_noise;
+  /// Off-diagonal elements of a full F: (row state, column state, f_ij).
+  struct ProcessNoiseElement {
+    std::string row, column;
+    double value = 0.0;
+  };
+  std::vector<ProcessNoiseElement> process_noise_off_diagonal;
   /// Output names and the noise covariance R in their order (ny × ny, SI): the
   /// measurement-noise covariance of an output-error or extended filter-error result,
   /// the innovation covariance of a steady-state filter-error one. Empty when the file

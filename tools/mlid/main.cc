@@ -115,7 +115,7 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
     provenance.equation_error = equation_error;
     if (filter_error) {
       mlid::WriteResultJson(out, s, c.filter_error_options, c.estimation_model->signature().states,
-                            provenance);
+                            provenance, c.process_noise.size());
     } else {
       mlid::WriteResultJson(out, s, c.options, provenance);
     }
@@ -234,7 +234,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   const int nx = sig.num_states(), ny = sig.num_outputs();
   // F and R by name, checked against the model.
   mlid::ParameterSet f = c.process_noise;
-  if (f.size() != nx) {
+  if (f.size() != nx && !mlid::IsFullProcessNoise(f.size(), nx)) {
     // An output-error case file: F takes the case's names for the result's values.
     f = mlid::ParameterSet();
     for (int i = 0; i < nx; ++i) {
@@ -253,8 +253,21 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
       throw mlid::InputError(result + ": process noise of '" + state + "' is " +
                              std::to_string(value) + "; f_ii must be finite and >= 0");
     }
-    f[i].value = value;
+    f[f.size() == nx ? i : i * (i + 1) / 2 + i].value = value;
     seen[i] = true;
+  }
+  for (const mlid::ResultFile::ProcessNoiseElement& e : r.process_noise_off_diagonal) {
+    const int i = mlid::IndexOf(sig.states, e.row), j = mlid::IndexOf(sig.states, e.column);
+    if (i < 0 || j < 0 || j >= i || !std::isfinite(e.value)) {
+      throw mlid::InputError(result + ": process-noise element (" + e.row + ", " + e.column +
+                             ") is not below the diagonal of F over the states of the model " +
+                             c.model_path + ", or not finite");
+    }
+    if (f.size() == nx) {
+      throw mlid::InputError(result + ": the result has a full F (element (" + e.row + ", " +
+                             e.column + ")); the case file " + case_path + " gives a diagonal one");
+    }
+    f[i * (i + 1) / 2 + j].value = e.value;
   }
   for (int i = 0; i < nx; ++i) {
     if (!seen[i])
@@ -268,10 +281,11 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   }
   // An extended-filter result holds the measurement-noise R itself; a steady-state one
   // the innovation covariance.
+  const bool measurement_r = r.filter == "extended" || r.filter == "discrete-steady-state";
   const std::vector<Eigen::MatrixXd> measurement_noise =
-      r.filter == "extended" ? std::vector<Eigen::MatrixXd>(c.segments.size(), r.noise_covariance)
-                             : MeasurementNoise(c, f, r.noise_covariance, result);
-  const Eigen::MatrixXd process_noise_input = f.values().asDiagonal();
+      measurement_r ? std::vector<Eigen::MatrixXd>(c.segments.size(), r.noise_covariance)
+                    : MeasurementNoise(c, f, r.noise_covariance, result);
+  const Eigen::MatrixXd process_noise_input = mlid::ProcessNoiseMatrix(f.values(), nx);
 
   // The result's initial states (estimated ones, with filter = "extended") by segment
   // and state name; P_0 as the estimator had it.
