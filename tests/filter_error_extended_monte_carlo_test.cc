@@ -413,8 +413,9 @@ TEST(FilterErrorExtendedMonteCarlo, DISABLED_Hfb320ClosedLoopEkfIsConsistent) {
 // and documents how (docs/validation.md): seed 11000 does not converge in 100 iterations
 // (J falls by 2.1e3 · 2^−halvings per iteration from 2.06e6); σ started at 10 times the
 // truth it "converges" in 47 iterations to J = −18578.9 with f22 stuck at its bound 0
-// (∂J/∂f22 = 0 there, Q = f² Δt), against J = −19732.17 from the default start. Enable it
-// to check a change of the estimator's σ update.
+// (∂J/∂f22 = 0 there, Q = f² Δt; without the bound it reaches J = −19732.17 in 34), against
+// J = −19732.17 from the default start. Enable it to check a change of the estimator's σ
+// update.
 TEST(FilterErrorExtendedMonteCarlo, DISABLED_Hfb320SigmaStartedAtTheTruth) {
   Case c = Hfb320Case(/*repeats=*/1);
   c.sigma_start = Case::SigmaStart::kTruth;
