@@ -112,10 +112,17 @@ if(MLID_BUILD_TESTS)
            COMMAND mlid_cli smooth ${_gust_out}/estimate_gust.toml
                    --parameters ${_gust_out}/gust_result.json --out ${_gust_out}/gust_states.csv
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
-  set_tests_properties(example_gust_estimate PROPERTIES DEPENDS example_gust_simulate)
+  configure_file(gust/estimate_gust_discrete.toml ${_gust_out}/estimate_gust_discrete.toml
+                 COPYONLY)
+  add_test(NAME example_gust_estimate_discrete
+           COMMAND mlid_cli estimate ${_gust_out}/estimate_gust_discrete.toml
+                   --out ${_gust_out}/gust_discrete_result.json
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_gust_estimate example_gust_estimate_discrete PROPERTIES
+                       DEPENDS example_gust_simulate)
   set_tests_properties(example_gust_smooth PROPERTIES DEPENDS example_gust_estimate)
   set_tests_properties(example_gust_simulate example_gust_estimate example_gust_smooth
-                       PROPERTIES LABELS example)
+                       example_gust_estimate_discrete PROPERTIES LABELS example)
   # Filter error and smoothing of the reference-case flight record (not shipped: run
   # only where the shared data are).
   if(EXISTS "${MLID_SHARED_DATA_DIR}/fvsysid-flt_data/hfb320_1_10.asc")
