@@ -247,6 +247,8 @@ void CaseReader::ReadExtendedOptions(const toml::value& o, const ModelSignature&
     x.divergence_ratio = Number(*v, "options.divergence_ratio", true);
   if (auto* v = Find(o, "divergence_samples"))
     x.divergence_samples = Integer(*v, "options.divergence_samples");
+  if (auto* v = Find(o, "start_relaxation_passes"))
+    x.start_relaxation_passes = Integer(*v, "options.start_relaxation_passes");
   const int ny = sig.num_outputs(), nx = sig.num_states();
   if (auto* v = Find(o, "measurement_noise_std")) {
     if (!v->is_table())
@@ -793,6 +795,7 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
              "initial_state_std",
              "divergence_ratio",
              "divergence_samples",
+             "start_relaxation_passes",
              "start",
              "equation_error"},
             "[options]");
@@ -841,6 +844,7 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
       {"initial_state_std", kEkf},
       {"divergence_ratio", kEstimatedR},
       {"divergence_samples", kEstimatedR},
+      {"start_relaxation_passes", kEstimatedR},
   };
   auto describe = [](int c) {
     std::string out;

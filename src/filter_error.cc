@@ -786,6 +786,9 @@ bool ExtendedFilterErrorOptions::IsValid(std::string* error) const {
   if (!(difference_step > 0.0 && difference_step <= 0.01)) {
     return fail("extended.difference_step must lie in (0, 0.01]");
   }
+  if (start_relaxation_passes < 0 || start_relaxation_passes > 1000) {
+    return fail("extended.start_relaxation_passes must lie in [0, 1000]");
+  }
   for (size_t i = 0; i < measurement_noise_sigma.size(); ++i) {
     if (!(measurement_noise_sigma[i] > 0.0) || !std::isfinite(measurement_noise_sigma[i])) {
       return fail("extended.measurement_noise_sigma[" + std::to_string(i) +
@@ -1018,6 +1021,11 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
       start[v] = process_noise[i].value;
       lower[v] = process_noise[i].lower;
       upper[v] = process_noise[i].upper;
+      // A lower bound of 0 on a diagonal element is the sign convention, not a
+      // constraint: F enters as F Fᵀ, so ∂J/∂f_ii = 0 at f_ii = 0 and a variable held
+      // there by its bound could never leave it. The optimiser sees ±upper instead; the
+      // summary reports |f_ii| (the column's sign flipped, see Estimate).
+      if (f_element[i].first == f_element[i].second && lower[v] == 0.0) lower[v] = -upper[v];
       labels[v++] = process_noise[i].name;
     }
     for (int i : free_sigma) {
@@ -1145,8 +1153,10 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     }
     // Parameter directions of the tangent calls: θ_j is column d (outputs) or nx + d
     // (the stacked [I | X] of the prediction).
+    // Without derivatives (m = 0) no parameter has a column: a direction ≥ the tangent's
+    // width would be written past its end.
     std::vector<int> dir_out(np, -1), dir_pred(np, -1), none(np, -1);
-    for (int v = 0; v < npf; ++v) {
+    for (int v = 0; v < npf && derivatives; ++v) {
       dir_out[free_theta[v]] = v;
       dir_pred[free_theta[v]] = nx + v;
     }
@@ -1795,6 +1805,8 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
                 std::string* message) override {
     if (!Run(pv, derivatives, &scratch, message, false)) return false;
     out->cost = scratch.cost;
+    // NaN: the optimiser's det R stopping rule is FVSysID's for a relaxed R; here R is a
+    // variable (held or estimated), and the run stops on the Newton decrement.
     out->noise_determinant = kNaN;
     if (derivatives) {
       out->gradient = scratch.gradient;
@@ -1803,6 +1815,50 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     return true;
   }
   ExtendedFilterErrorEvaluation scratch;
+
+  // Start-up relaxation of the free σ_i at the start values of the other variables, by
+  // moment matching: the innovation variance of a consistent filter is
+  // E[ν_i²] = (C P⁻ Cᵀ)_ii + R_ii, so R_ii ← mean_k ν_ik² − mean_k (B_k − R)_ii, only
+  // upwards (at most 10² per pass), repeated until ln σ moves by less than 10⁻³.
+  // Gauss-Newton on ln σ takes steps ½(s²/σ² − 1): from a σ far below the innovations'
+  // spread it overshoots by orders of magnitude, which this prevents. Downwards the step is
+  // at least −½ and safe; there moment matching would be wrong where the filter's own
+  // C P⁻ Cᵀ already exceeds the spread (too much process noise at the start), driving R
+  // to 0, so Gauss-Newton, which moves F and R together, is left to it. Returns the
+  // passes taken.
+  int RelaxStartNoise() {
+    if (free_sigma.empty() || ext.start_relaxation_passes == 0) return 0;
+    const int nt = static_cast<int>(free_theta.size() + free_f.size());
+    ExtendedFilterErrorEvaluation e;
+    std::string message;
+    int pass = 0;
+    for (; pass < ext.start_relaxation_passes; ++pass) {
+      if (!Run(start, false, &e, &message, false)) break;
+      Eigen::VectorXd nu2 = Eigen::VectorXd::Zero(ny), cpc = Eigen::VectorXd::Zero(ny);
+      for (size_t s = 0; s < e.innovations.size(); ++s) {
+        nu2 += e.innovations[s].rowwise().squaredNorm();
+        for (const Eigen::MatrixXd& b : e.innovation_covariances[s]) cpc += b.diagonal();
+      }
+      const double count = std::max(e.num_samples, 1);
+      double moved = 0.0;
+      for (size_t a = 0; a < free_sigma.size(); ++a) {
+        const int i = free_sigma[a];
+        const double r = sigma[i] * sigma[i];
+        const double mean_nu2 = nu2[i] / count, mean_cpc = cpc[i] / count - r;
+        const double r_new = std::min(std::max(mean_nu2 - mean_cpc, r), 1e2 * r);
+        if (!(r_new > 0.0) || !std::isfinite(r_new)) continue;
+        const double rho = 0.5 * std::log(r_new);
+        moved = std::max(moved, std::abs(rho - start[nt + static_cast<int>(a)]));
+        start[nt + static_cast<int>(a)] = rho;
+      }
+      if (moved < 1e-3) {
+        ++pass;
+        break;
+      }
+    }
+    Unpack(start);
+    return pass;
+  }
 
   EstimationSummary Estimate(std::chrono::steady_clock::time_point started);
 };
@@ -1831,6 +1887,7 @@ bool ExtendedFilterErrorProblem::Evaluate(const Eigen::VectorXd& p, bool derivat
 EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
     std::chrono::steady_clock::time_point started) {
   const ModelSignature& sig = model.signature();
+  RelaxStartNoise();
   GaussNewtonSummary gn = MinimizeGaussNewton(*this, start, lower, upper, priors, ext.optimizer);
 
   EstimationSummary out;

@@ -121,6 +121,7 @@ json Options(const FilterErrorOptions& o) {
     j["curvature_step"] = x.curvature_step;
     j["divergence_ratio"] = Number(x.divergence_ratio);
     j["divergence_samples"] = x.divergence_samples;
+    j["start_relaxation_passes"] = x.start_relaxation_passes;
     j["measurement_noise_std"] = x.measurement_noise_sigma;
     j["measurement_noise_free"] = x.measurement_noise_free;
     if (extended) j["initial_covariance"] = Matrix(x.initial_covariance);

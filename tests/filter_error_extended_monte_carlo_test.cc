@@ -13,6 +13,7 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Core>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
@@ -56,6 +57,7 @@ struct Case {
     kOutputErrorResiduals,  // the RMS of the output-error residuals at its solution
                             // (seed 11000: not converged after 100 iterations)
     kTruth,
+    kTenTimesTruth,
   };
   SigmaStart sigma_start = SigmaStart::kEstimatorDefault;
   int num_runs = 0;
@@ -66,7 +68,7 @@ struct RunResult {
   bool ok = false;
   std::string message;
   int fe_iterations = 0;
-  double fe_seconds = 0.0, oe_seconds = 0.0;
+  double fe_seconds = 0.0, oe_seconds = 0.0, fe_cost = 0.0;
   // Extended filter error: θ, the free f_ii, ln σ_i; output error: θ.
   Eigen::VectorXd fe_value, fe_sigma, oe_value, oe_sigma;
 };
@@ -169,6 +171,9 @@ RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
       case Case::SigmaStart::kTruth:
         fe_options.extended.measurement_noise_sigma.push_back(c.measurement_std[i]);
         break;
+      case Case::SigmaStart::kTenTimesTruth:
+        fe_options.extended.measurement_noise_sigma.push_back(10.0 * c.measurement_std[i]);
+        break;
     }
   }
   started = std::chrono::steady_clock::now();
@@ -178,6 +183,7 @@ RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
   run.fe_seconds =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
   run.fe_iterations = fe.iterations;
+  run.fe_cost = fe.final_cost;
   if (!fe.converged()) {
     run.message = "extended filter error: " + fe.message;
     return run;
@@ -409,20 +415,40 @@ TEST(FilterErrorExtendedMonteCarlo, DISABLED_Hfb320ClosedLoopEkfIsConsistent) {
   ExpectOutputErrorInefficient(o);
 }
 
-// The same records with σ_i started at the truth (θ still 10 % off). Disabled: it fails,
-// and documents how (docs/validation.md): seed 11000 does not converge in 100 iterations
-// (J falls by 2.1e3 · 2^−halvings per iteration from 2.06e6); σ started at 10 times the
-// truth it "converges" in 47 iterations to J = −18578.9 with f22 stuck at its bound 0
-// (∂J/∂f22 = 0 there, Q = f² Δt; without the bound it reaches J = −19732.17 in 34), against
-// J = −19732.17 from the default start. Enable it to check a change of the estimator's σ
-// update.
-TEST(FilterErrorExtendedMonteCarlo, DISABLED_Hfb320SigmaStartedAtTheTruth) {
+// The start of σ_i does not decide the answer. Started at the truth or at ten times it (θ
+// still 10 % off), the estimator used to fail: Gauss-Newton on ln σ steps by
+// ½(s²/σ² − 1), which from a σ below the innovations' spread (θ off) overshoots by orders
+// of magnitude (seed 11000: not converged in 100 iterations), and from ten times the
+// truth f22 reached its lower bound 0, where ∂J/∂f22 = 0 (Q = f² Δt) held it (J −18578.9
+// against −19732.17). With the start-up relaxation of σ (ExtendedFilterErrorOptions::
+// start_relaxation_passes, upwards only) and the bound 0 of a diagonal f_ii taken as the
+// sign convention, every start reaches the default start's minimum. Two seeds, three
+// starts each.
+TEST(FilterErrorExtendedMonteCarlo, TheStartOfSigmaDoesNotDecideTheAnswer) {
   Case c = Hfb320Case(/*repeats=*/1);
-  c.sigma_start = Case::SigmaStart::kTruth;
-  c.num_runs = 5;
-  const Outcome o = RunCase(c);
-  ASSERT_FALSE(HasFailure());
-  ExpectThetaAndProcessNoiseConsistent(o, c.num_runs);
+  for (std::uint64_t seed = c.first_seed; seed < c.first_seed + 2; ++seed) {
+    c.sigma_start = Case::SigmaStart::kEstimatorDefault;
+    const RunResult base = EstimateOnce(c, seed);
+    ASSERT_TRUE(base.ok) << "seed " << seed << ": " << base.message;
+    for (const Case::SigmaStart start :
+         {Case::SigmaStart::kTruth, Case::SigmaStart::kTenTimesTruth}) {
+      c.sigma_start = start;
+      const RunResult r = EstimateOnce(c, seed);
+      ASSERT_TRUE(r.ok) << "seed " << seed << ": " << r.message;
+      double worst = 0.0;
+      for (int j = 0; j < base.fe_value.size(); ++j) {
+        worst = std::max(worst, std::abs(r.fe_value[j] - base.fe_value[j]) / base.fe_sigma[j]);
+      }
+      std::printf(
+          "seed %llu, sigma start %s: J %.4f (default start %.4f), %d iterations (%d), "
+          "worst difference %.2e sigma\n",
+          static_cast<unsigned long long>(seed),
+          start == Case::SigmaStart::kTruth ? "truth" : "10 x truth", r.fe_cost, base.fe_cost,
+          r.fe_iterations, base.fe_iterations, worst);
+      EXPECT_NEAR(r.fe_cost, base.fe_cost, 1e-3) << "seed " << seed;
+      EXPECT_LT(worst, 0.01) << "seed " << seed;
+    }
+  }
 }
 
 }  // namespace

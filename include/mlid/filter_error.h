@@ -48,6 +48,13 @@ struct ExtendedFilterErrorOptions {
   std::vector<double> measurement_noise_sigma;
   /// Which σ_i are estimated (ny entries; empty: all).
   std::vector<bool> measurement_noise_free;
+  /// Passes of the start-up relaxation of the free σ_i before the first Gauss-Newton
+  /// step (moment matching R_ii ← mean ν_i² − mean (C P⁻ Cᵀ)_ii at the start values, only
+  /// upwards, until ln σ moves by less than 1e-3; docs/filter-error-ekf.md §4): a σ
+  /// started below the innovations' spread would make the first ln σ step overshoot by
+  /// orders of magnitude. 0: start from `measurement_noise_sigma` (or the output-error
+  /// RMS) as given. Range [0, 1000].
+  int start_relaxation_passes = 30;
   /// P_0 (nx × nx, symmetric PSD) of every segment's initial state; empty: zero (the
   /// initial state is known, or estimated as a variable).
   Eigen::MatrixXd initial_covariance;
