@@ -1127,6 +1127,51 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     return os.str();
   }
 
+  // Sizes a segment's run for `count` samples and m directions; a steady run keeps one
+  // ∂B per direction instead of one per sample and direction.
+  void StartRun(int count, int m, bool steady_run, SegmentRun* run) const {
+    run->innovations.resize(ny, count);
+    run->outputs.resize(ny, count);
+    run->covariances.resize(count);
+    run->steady = steady_run;
+    run->cost = 0.0;
+    run->nis_sum = 0.0;
+    run->exceedances.assign(ny, 0);
+    if (m > 0) {
+      run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
+      run->covariance_sens.resize(steady_run ? m : static_cast<size_t>(count) * m);
+    }
+  }
+
+  // Adds sample k's term ½ (νᵀ B⁻¹ ν + ln det B) to the run and applies the innovation
+  // tests: per channel the count of ν_i²/B_ii > 9, and divergence when a channel stays
+  // above `divergence_ratio` for `divergence_samples` samples (`run_length` counts them).
+  bool ScoreSample(const Segment& seg, int k, const Eigen::VectorXd& nu, const Eigen::MatrixXd& b,
+                   double nis, double log_det, std::vector<int>* run_length, SegmentRun* run,
+                   std::string* message) const {
+    run->cost += 0.5 * (nis + log_det);
+    run->nis_sum += nis;
+    run->covariances[k] = b;
+    for (int i = 0; i < ny; ++i) {
+      const double ratio = nu[i] * nu[i] / b(i, i);
+      if (ratio > 9.0) ++run->exceedances[i];
+      (*run_length)[i] = ratio > ext.divergence_ratio ? (*run_length)[i] + 1 : 0;
+      if ((*run_length)[i] >= ext.divergence_samples) {
+        std::ostringstream os;
+        os << Where(seg, k) << ": the filter diverged: channel '" << model.signature().outputs[i]
+           << "' has innovation test ratio nu^2/B = " << ratio << " > " << ext.divergence_ratio
+           << " on " << (*run_length)[i] << " consecutive samples";
+        *message = os.str();
+        return false;
+      }
+    }
+    if (!std::isfinite(run->cost)) {
+      *message = Where(seg, k) + ": the filter diverged: the likelihood is not finite";
+      return false;
+    }
+    return true;
+  }
+
   // Runs the EKF on segment s at the current values; with `derivatives` the forward-mode
   // derivative of every quantity along the segment's directions.
   bool RunSegment(size_t s, bool derivatives, SegmentRun* run, std::string* message,
@@ -1140,17 +1185,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     const double dt = seg.sample_time_s;
     const double step = ext.curvature_step;
     const ModelSignature& sig = model.signature();
-    run->innovations.resize(ny, count);
-    run->outputs.resize(ny, count);
-    run->covariances.resize(count);
-    run->steady = false;
-    run->cost = 0.0;
-    run->nis_sum = 0.0;
-    run->exceedances.assign(ny, 0);
-    if (derivatives) {
-      run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
-      run->covariance_sens.resize(static_cast<size_t>(count) * m);
-    }
+    StartRun(count, m, false, run);
     // Parameter directions of the tangent calls: θ_j is column d (outputs) or nx + d
     // (the stacked [I | X] of the prediction).
     // Without derivatives (m = 0) no parameter has a column: a direction ≥ the tangent's
@@ -1232,25 +1267,9 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
         return false;
       }
       binv_nu = llt.solve(nu_k);
-      const double nis = nu_k.dot(binv_nu);
-      run->cost += 0.5 * (nis + 2.0 * llt.matrixLLT().diagonal().array().log().sum());
-      run->nis_sum += nis;
-      run->covariances[k] = b;
-      for (int i = 0; i < ny; ++i) {
-        const double ratio = nu_k[i] * nu_k[i] / b(i, i);
-        if (ratio > 9.0) ++run->exceedances[i];
-        run_length[i] = ratio > ext.divergence_ratio ? run_length[i] + 1 : 0;
-        if (run_length[i] >= ext.divergence_samples) {
-          std::ostringstream os;
-          os << Where(seg, k) << ": the filter diverged: channel '" << sig.outputs[i]
-             << "' has innovation test ratio nu^2/B = " << ratio << " > " << ext.divergence_ratio
-             << " on " << run_length[i] << " consecutive samples";
-          *message = os.str();
-          return false;
-        }
-      }
-      if (!std::isfinite(run->cost)) {
-        *message = Where(seg, k) + ": the filter diverged: the likelihood is not finite";
+      if (!ScoreSample(seg, k, nu_k, b, nu_k.dot(binv_nu),
+                       2.0 * llt.matrixLLT().diagonal().array().log().sum(), &run_length, run,
+                       message)) {
         return false;
       }
       if (output_error && k + 1 < count) {
@@ -1402,18 +1421,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     const int nff = static_cast<int>(free_f.size());
     const int nsf = static_cast<int>(free_sigma.size());
     const double dt = seg.sample_time_s;
-    const ModelSignature& sig = model.signature();
-    run->innovations.resize(ny, count);
-    run->outputs.resize(ny, count);
-    run->covariances.resize(count);
-    run->steady = true;
-    run->cost = 0.0;
-    run->nis_sum = 0.0;
-    run->exceedances.assign(ny, 0);
-    if (derivatives) {
-      run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
-      run->covariance_sens.resize(m);
-    }
+    StartRun(count, m, true, run);
     std::vector<int> dir_out(np, -1), none(np, -1);
     for (int v = 0; v < npf; ++v) dir_out[free_theta[v]] = v;
     const Eigen::VectorXd r = sigma.cwiseAbs2();
@@ -1568,25 +1576,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
       nu_k = seg.measurements.col(k) - y;
       run->outputs.col(k) = y;
       run->innovations.col(k) = nu_k;
-      run->covariances[k] = b;
-      const double nis = nu_k.dot(w * nu_k);
-      run->cost += 0.5 * (nis + log_det);
-      run->nis_sum += nis;
-      for (int i = 0; i < ny; ++i) {
-        const double ratio = nu_k[i] * nu_k[i] / b(i, i);
-        if (ratio > 9.0) ++run->exceedances[i];
-        run_length[i] = ratio > ext.divergence_ratio ? run_length[i] + 1 : 0;
-        if (run_length[i] >= ext.divergence_samples) {
-          std::ostringstream os;
-          os << Where(seg, k) << ": the filter diverged: channel '" << sig.outputs[i]
-             << "' has innovation test ratio nu^2/B = " << ratio << " > " << ext.divergence_ratio
-             << " on " << run_length[i] << " consecutive samples";
-          *message = os.str();
-          return false;
-        }
-      }
-      if (!std::isfinite(run->cost)) {
-        *message = Where(seg, k) + ": the filter diverged: the likelihood is not finite";
+      if (!ScoreSample(seg, k, nu_k, b, nu_k.dot(w * nu_k), log_det, &run_length, run, message)) {
         return false;
       }
       if (derivatives) {
