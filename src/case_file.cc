@@ -243,6 +243,14 @@ void CaseReader::ReadExtendedOptions(const toml::value& o, const ModelSignature&
   if (auto* v = Find(o, "sensitivity_step"))
     x.difference_step = Number(*v, "options.sensitivity_step");
   if (auto* v = Find(o, "curvature_step")) x.curvature_step = Number(*v, "options.curvature_step");
+  if (auto* v = Find(o, "forward_curvature_step"))
+    x.forward_curvature_step = Number(*v, "options.forward_curvature_step");
+  if (auto* v = Find(o, "curvature_difference")) {
+    x.curvature_difference = Choice<ExtendedFilterErrorOptions::CurvatureDifference>(
+        *v, "options.curvature_difference",
+        {{"forward", ExtendedFilterErrorOptions::CurvatureDifference::kForward},
+         {"central", ExtendedFilterErrorOptions::CurvatureDifference::kCentral}});
+  }
   if (auto* v = Find(o, "divergence_ratio"))
     x.divergence_ratio = Number(*v, "options.divergence_ratio", true);
   if (auto* v = Find(o, "divergence_samples"))
@@ -790,6 +798,8 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
              "covariance_point",
              "filter",
              "curvature_step",
+             "forward_curvature_step",
+             "curvature_difference",
              "measurement_noise_std",
              "measurement_noise_free",
              "initial_state_std",
@@ -839,6 +849,8 @@ void CaseReader::ReadOptions(const toml::value& o, int ny,
       {"covariance_point", kSteady},
       {"filter", kSteady | kEstimatedR},
       {"curvature_step", kEstimatedR},
+      {"forward_curvature_step", kEkf},
+      {"curvature_difference", kEkf},
       {"measurement_noise_std", kEstimatedR},
       {"measurement_noise_free", kEstimatedR},
       {"initial_state_std", kEkf},

@@ -786,6 +786,9 @@ bool ExtendedFilterErrorOptions::IsValid(std::string* error) const {
   if (!(difference_step > 0.0 && difference_step <= 0.01)) {
     return fail("extended.difference_step must lie in (0, 0.01]");
   }
+  if (!(forward_curvature_step > 0.0 && forward_curvature_step <= 1e-3)) {
+    return fail("extended.forward_curvature_step must lie in (0, 0.001]");
+  }
   if (start_relaxation_passes < 0 || start_relaxation_passes > 1000) {
     return fail("extended.start_relaxation_passes must lie in [0, 1000]");
   }
@@ -1183,7 +1186,10 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     const int nff = static_cast<int>(free_f.size());
     const int nsf = static_cast<int>(free_sigma.size());
     const double dt = seg.sample_time_s;
-    const double step = ext.curvature_step;
+    // Forward differences reuse the Jacobians at the point (C_k and Φ_k, computed anyway).
+    const bool forward =
+        ext.curvature_difference == ExtendedFilterErrorOptions::CurvatureDifference::kForward;
+    const double step = forward ? ext.forward_curvature_step : ext.curvature_step;
     const ModelSignature& sig = model.signature();
     StartRun(count, m, false, run);
     // Parameter directions of the tangent calls: θ_j is column d (outputs) or nx + d
@@ -1290,25 +1296,28 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
         nut = -yt;
         run->innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny) = nut;
         for (int d = 0; d < m; ++d) {
-          // ∂C along the direction, by central differences of the exact Jacobian.
+          // ∂C along the direction, by differences of the exact Jacobian.
           const double eps = epsilon_for(xt, d, x);
           if (eps > 0.0) {
             perturb_theta(d, eps);
             xp = x + eps * xt.col(d);
-            xm = x - eps * xt.col(d);
             point.state = xp.data();
             point.parameters = theta_p.data();
             jac.wrt_state = cp.data();
             bool ok = evaluator->Outputs(point, yp.data(), jac);
-            point.state = xm.data();
-            point.parameters = theta_m.data();
-            jac.wrt_state = cm.data();
-            ok = ok && evaluator->Outputs(point, ym.data(), jac);
+            if (!forward) {
+              xm = x - eps * xt.col(d);
+              point.state = xm.data();
+              point.parameters = theta_m.data();
+              jac.wrt_state = cm.data();
+              ok = ok && evaluator->Outputs(point, ym.data(), jac);
+            }
             if (!ok) {
               *message = Where(seg, k) + ": the output Jacobian cannot be evaluated";
               return false;
             }
-            dc[d] = (cp - cm) / (2.0 * eps);
+            dc[d] = forward ? Eigen::MatrixXd((cp - c) / eps)
+                            : Eigen::MatrixXd((cp - cm) / (2.0 * eps));
           } else {
             dc[d].setZero(ny, nx);
           }
@@ -1369,18 +1378,21 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
           if (eps > 0.0) {
             perturb_theta(d, eps);
             xp = x_corrected + eps * xt.col(d);
-            xm = x_corrected - eps * xt.col(d);
             tp = identity;
-            tm = identity;
             bool ok = curvature_stepper.Step(seg, k, theta_p.data(), none.data(), nx, &xp, &tp,
                                              &fail_time);
-            ok = ok && curvature_stepper.Step(seg, k, theta_m.data(), none.data(), nx, &xm, &tm,
-                                              &fail_time);
+            if (!forward) {
+              xm = x_corrected - eps * xt.col(d);
+              tm = identity;
+              ok = ok && curvature_stepper.Step(seg, k, theta_m.data(), none.data(), nx, &xm, &tm,
+                                                &fail_time);
+            }
             if (!ok) {
               *message = Where(seg, k) + ": the state Jacobian cannot be evaluated";
               return false;
             }
-            dphi[d] = (tp - tm) / (2.0 * eps);
+            dphi[d] = forward ? Eigen::MatrixXd((tp - phi) / eps)
+                              : Eigen::MatrixXd((tp - tm) / (2.0 * eps));
           } else {
             dphi[d].setZero(nx, nx);
           }

@@ -119,6 +119,13 @@ json Options(const FilterErrorOptions& o) {
                              : "central-difference";
     j["sensitivity_step"] = x.difference_step;
     j["curvature_step"] = x.curvature_step;
+    if (extended) {
+      j["curvature_difference"] =
+          x.curvature_difference == ExtendedFilterErrorOptions::CurvatureDifference::kForward
+              ? "forward"
+              : "central";
+      j["forward_curvature_step"] = x.forward_curvature_step;
+    }
     j["divergence_ratio"] = Number(x.divergence_ratio);
     j["divergence_samples"] = x.divergence_samples;
     j["start_relaxation_passes"] = x.start_relaxation_passes;

@@ -941,6 +941,8 @@ curvature_step = 3e-6
 divergence_ratio = 1e5
 divergence_samples = 8
 start_relaxation_passes = 4
+curvature_difference = "central"
+forward_curvature_step = 2e-7
 measurement_noise_std = { alpha = 0.002, q = 0.003 }
 measurement_noise_free = ["q"]
 initial_state_std = { alpha = 0.01 }
@@ -970,6 +972,8 @@ alpha = 0.01
   EXPECT_EQ(x.divergence_ratio, 1e5);
   EXPECT_EQ(x.divergence_samples, 8);
   EXPECT_EQ(x.start_relaxation_passes, 4);
+  EXPECT_EQ(x.curvature_difference, ExtendedFilterErrorOptions::CurvatureDifference::kCentral);
+  EXPECT_EQ(x.forward_curvature_step, 2e-7);
   EXPECT_EQ(x.measurement_noise_sigma, (std::vector<double>{0.002, 0.003}));
   EXPECT_EQ(x.measurement_noise_free, (std::vector<bool>{false, true}));
   ASSERT_EQ(x.initial_covariance.rows(), 2);

@@ -1068,6 +1068,8 @@ TEST(FilterErrorDiscrete, EqualsTimeVaryingFilterStartedAtItsSteadyState) {
   FilterErrorOptions od = DiscreteOptions(), oe = ExtendedOptions();
   od.extended.measurement_noise_sigma = oe.extended.measurement_noise_sigma = {sigma[0], sigma[1]};
   oe.extended.initial_covariance = dare.covariance;
+  // Φ is a polynomial in θ: central curvature differences (O(ε²)) for a 1e-9 comparison.
+  oe.extended.curvature_difference = ExtendedFilterErrorOptions::CurvatureDifference::kCentral;
   ExtendedFilterErrorProblem discrete(model, theta, FullProcessNoise(f, true), {s}, od);
   ExtendedFilterErrorProblem extended(model, theta, FullProcessNoise(f, true), {s}, oe);
   ExtendedFilterErrorEvaluation ed, ee;

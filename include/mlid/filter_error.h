@@ -38,8 +38,19 @@ struct ExtendedFilterErrorOptions {
     kCentralDifference,
   };
   Sensitivities sensitivities = Sensitivities::kExact;
-  /// Largest relative component change of the curvature differences; range (0, 0.01].
+  /// How the EKF's per-sample curvature terms ∂C_k/∂p and ∂Φ_k/∂p of kExact are
+  /// differenced. kForward (the default) reuses C_k and Φ_k, which the filter computes
+  /// anyway, and costs one perturbed Jacobian per direction and sample: about half the
+  /// EKF's time; its error is O(forward_curvature_step), about 1e-7 relative. kCentral
+  /// costs two, with error O(curvature_step²). The steady-state filter takes its
+  /// curvature once per segment, by central differences.
+  enum class CurvatureDifference { kForward, kCentral };
+  CurvatureDifference curvature_difference = CurvatureDifference::kForward;
+  /// Largest relative component change of the central curvature differences (and of the
+  /// steady-state filter's); range (0, 0.01].
   double curvature_step = 1e-5;
+  /// The same for the forward differences; range (0, 0.001].
+  double forward_curvature_step = 1e-7;
   /// Relative step h_j = difference_step · max(|p_j|, 1e-3) of kCentralDifference;
   /// range (0, 0.01].
   double difference_step = 1e-6;
