@@ -29,9 +29,9 @@ struct ExtendedFilterErrorOptions {
     /// The filter recursion differentiated in forward mode (state, covariance, gain,
     /// Joseph update and prediction), with Runge-Kutta stage tangents for the state. The
     /// curvature terms ∂C_k/∂p = ∂²h/∂x² X + ∂²h/∂x∂θ and ∂Φ_k/∂p (model.h exposes first
-    /// derivatives only) are central differences of the model's exact Jacobians along
-    /// each tangent, relative step `curvature_step`: exact for models whose Jacobians
-    /// are linear in x and θ, O(step²) otherwise.
+    /// derivatives only) are differences of the model's exact Jacobians along each
+    /// tangent (`curvature_difference`): exact for models whose Jacobians are linear in x
+    /// and θ, O(step) (forward) or O(step²) (central) otherwise.
     kExact,
     /// Central differences of two whole filter runs per variable, relative step
     /// `difference_step` (an explicit opt-in; the check of kExact).
@@ -424,7 +424,7 @@ class ExtendedFilterErrorProblem {
 /// segment, time and channel; during the run the step that made it diverge is halved.
 /// Measured on reference case 1 (tests/filter_error_test.cc, docs/filter-error-ekf.md §9):
 /// the EKF likelihood has at least two local minima there. From the published start
-/// values it converges in 21 iterations (8 s) to J = −18879.2, the drag derivatives within
+/// values it converges in 21 iterations (1.5 s) to J = −18879.2, the drag derivatives within
 /// 0.17 σ of ml_fem2's table and C_mq 11.4 σ off; from the table's values it reaches the
 /// lower J = −18983.6 with C_mq near the output-error answer. Neither is within 0.3 σ of
 /// the table, which is the steady-state answer with KC ≤ 1 active on α.
