@@ -60,6 +60,9 @@ struct Case {
     kTenTimesTruth,
   };
   SigmaStart sigma_start = SigmaStart::kEstimatorDefault;
+  // The filter-error estimator: the EKF, or the steady-state filter of the exact DARE
+  // (the same variables, likelihood and optimiser, a constant gain).
+  FilterErrorOptions::Filter filter = FilterErrorOptions::Filter::kExtended;
   int num_runs = 0;
   std::uint64_t first_seed = 0;
 };
@@ -160,7 +163,7 @@ RunResult EstimateOnce(const Case& c, std::uint64_t seed) {
     return run;
   }
   FilterErrorOptions fe_options;
-  fe_options.filter = FilterErrorOptions::Filter::kExtended;
+  fe_options.filter = c.filter;
   for (int i = 0; i < ny; ++i) {
     switch (c.sigma_start) {
       case Case::SigmaStart::kEstimatorDefault:
@@ -237,12 +240,14 @@ Outcome RunCase(const Case& c) {
   }
   const double elapsed =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  const bool ekf = c.filter == FilterErrorOptions::Filter::kExtended;
   std::printf(
-      "%d runs (seeds %llu…%llu), %.1f s (EKF %.2f s, output error %.2f s per run); extended "
-      "filter error: %.1f iterations on average\n",
+      "%d runs (seeds %llu…%llu), %.1f s (%s %.2f s, output error %.2f s per run); filter "
+      "error: %.1f iterations on average\n",
       c.num_runs, (unsigned long long)c.first_seed,
-      (unsigned long long)(c.first_seed + c.num_runs - 1), elapsed, fe_seconds / c.num_runs,
-      oe_seconds / c.num_runs, double(iterations) / c.num_runs);
+      (unsigned long long)(c.first_seed + c.num_runs - 1), elapsed,
+      ekf ? "EKF" : "exact steady state", fe_seconds / c.num_runs, oe_seconds / c.num_runs,
+      double(iterations) / c.num_runs);
   out.oe_names = sig.parameters;
   out.fe_names = out.oe_names;
   std::vector<double> truth(c.theta.data(), c.theta.data() + c.theta.size());
@@ -260,8 +265,9 @@ Outcome RunCase(const Case& c) {
   out.fe_truth = Eigen::Map<const Eigen::VectorXd>(truth.data(), truth.size());
   out.fe = testing::Summarise(fe_values, fe_sigmas, out.fe_truth);
   out.oe = testing::Summarise(oe_values, oe_sigmas, c.theta);
-  testing::PrintTable("extended filter error (EKF, R estimated)", out.fe, out.fe_truth,
-                      out.fe_names);
+  testing::PrintTable(ekf ? "extended filter error (EKF, R estimated)"
+                          : "exact steady-state filter error (DARE, R estimated)",
+                      out.fe, out.fe_truth, out.fe_names);
   testing::PrintTable("output error (same records)", out.oe, c.theta, out.oe_names);
   return out;
 }
@@ -401,6 +407,19 @@ TEST(FilterErrorExtendedMonteCarlo, Hfb320OpenLoopEkfIsConsistentOutputErrorIsNo
   ASSERT_FALSE(HasFailure());
   ExpectThetaAndProcessNoiseConsistent(o, c.num_runs);
   ExpectOutputErrorInefficient(o);
+}
+
+// The same 50 records with the steady-state filter of the exact discrete Riccati equation
+// (FilterErrorOptions::Filter::kDiscreteSteadyState): a constant gain from the
+// linearisation at x_0, where the records' own optimal filter is the EKF from P_0 = 0, so
+// it is slightly suboptimal over the first samples and along the manoeuvre; it must still
+// meet the criterion. Measured (docs/validation.md): see the printout.
+TEST(FilterErrorExtendedMonteCarlo, Hfb320OpenLoopExactSteadyStateIsConsistent) {
+  Case c = Hfb320Case(/*repeats=*/1);
+  c.filter = FilterErrorOptions::Filter::kDiscreteSteadyState;
+  const Outcome o = RunCase(c);
+  ASSERT_FALSE(HasFailure());
+  ExpectThetaAndProcessNoiseConsistent(o, c.num_runs);
 }
 
 // Closed loop (pitch damper k_q = 1 s), 50 seeds of 601 samples. Disabled for run time
