@@ -782,7 +782,8 @@ TEST(FilterErrorExtended, ReferenceCase1Hfb320WithMeasurementNoiseGiven) {
 // With F = 0 held (and P_0 = 0) the EKF has K = 0 and B = R: the filter-error method is
 // output error with R estimated, and both fully converged land on the same estimates, σ
 // and R.
-TEST(FilterErrorExtended, ZeroProcessNoiseIsOutputError) {
+// Also the exact steady-state filter's limit: F = 0 gives P = 0 and K = 0.
+void ExpectZeroProcessNoiseIsOutputError(FilterErrorOptions::Filter filter) {
   const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
   const Segment s = AttasRecord(model, 7, 0.0);
   OutputErrorOptions oe_options;
@@ -792,7 +793,8 @@ TEST(FilterErrorExtended, ZeroProcessNoiseIsOutputError) {
   const EstimationSummary oe = EstimateOutputError(model, AttasStart(), {s}, oe_options);
   ASSERT_TRUE(oe.converged()) << oe.message;
 
-  FilterErrorOptions o = ExtendedOptions();
+  FilterErrorOptions o;
+  o.filter = filter;
   o.extended.optimizer.newton_decrement_tolerance = 1e-14;
   const EstimationSummary fe =
       EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, o);
@@ -814,6 +816,10 @@ TEST(FilterErrorExtended, ZeroProcessNoiseIsOutputError) {
     EXPECT_NEAR(fe.parameters[10 + i].cramer_rao_sigma, 1.0 / std::sqrt(2.0 * s.num_samples()),
                 1e-9);
   }
+}
+
+TEST(FilterErrorExtended, ZeroProcessNoiseIsOutputError) {
+  ExpectZeroProcessNoiseIsOutputError(FilterErrorOptions::Filter::kExtended);
 }
 
 // Known truth, two segments: records simulated with process noise (Euler-Maruyama on 20
@@ -1096,26 +1102,7 @@ TEST(FilterErrorDiscrete, EqualsTimeVaryingFilterStartedAtItsSteadyState) {
 }
 
 TEST(FilterErrorDiscrete, ZeroProcessNoiseIsOutputError) {
-  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
-  const Segment s = AttasRecord(model, 7, 0.0);
-  OutputErrorOptions oe_options;
-  oe_options.optimizer.noise_determinant_tolerance = 0.0;
-  oe_options.optimizer.newton_decrement_tolerance = 1e-14;
-  oe_options.coloured_residual_correction = false;
-  const EstimationSummary oe = EstimateOutputError(model, AttasStart(), {s}, oe_options);
-  ASSERT_TRUE(oe.converged()) << oe.message;
-  FilterErrorOptions o = DiscreteOptions();
-  o.extended.optimizer.newton_decrement_tolerance = 1e-14;
-  const EstimationSummary fe =
-      EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, o);
-  ASSERT_TRUE(fe.converged()) << fe.message;
-  for (int j = 0; j < 8; ++j) {
-    EXPECT_NEAR(fe.parameters[j].value, oe.parameters[j].value,
-                1e-6 * oe.parameters[j].cramer_rao_sigma)
-        << oe.parameters[j].name;
-    EXPECT_NEAR(fe.parameters[j].cramer_rao_sigma / oe.parameters[j].cramer_rao_sigma, 1.0, 1e-6)
-        << oe.parameters[j].name;
-  }
+  ExpectZeroProcessNoiseIsOutputError(FilterErrorOptions::Filter::kDiscreteSteadyState);
 }
 
 // Known truth with correlated process noise (F lower triangular, f21 ≠ 0), 1500 samples:
