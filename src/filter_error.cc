@@ -66,6 +66,20 @@ bool FilterErrorOptions::IsValid(std::string* error) const {
 
 namespace {
 
+// Writes the start values, bounds and labels of the free entries `free` of `set` into the
+// variables from index v on; returns the index after them.
+int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
+                  Eigen::VectorXd* start, Eigen::VectorXd* lower, Eigen::VectorXd* upper,
+                  std::vector<std::string>* labels) {
+  for (int j : free) {
+    (*start)[v] = set[j].value;
+    (*lower)[v] = set[j].lower;
+    (*upper)[v] = set[j].upper;
+    (*labels)[v++] = set[j].name;
+  }
+  return v;
+}
+
 // A chosen linearisation point must fit the model (FilterErrorOptions::linearization_state).
 void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
   if (o.linearization_state.size() == 0) return;
@@ -255,19 +269,8 @@ struct FilterErrorProblem::Impl {
     lower.resize(n);
     upper.resize(n);
     labels.resize(n);
-    int v = 0;
-    for (int j : free_theta) {
-      start[v] = parameters[j].value;
-      lower[v] = parameters[j].lower;
-      upper[v] = parameters[j].upper;
-      labels[v++] = parameters[j].name;
-    }
-    for (int i : free_f) {
-      start[v] = process_noise[i].value;
-      lower[v] = process_noise[i].lower;
-      upper[v] = process_noise[i].upper;
-      labels[v++] = process_noise[i].name;
-    }
+    int v = PackVariables(parameters, free_theta, 0, &start, &lower, &upper, &labels);
+    PackVariables(process_noise, free_f, v, &start, &lower, &upper, &labels);
     r = Eigen::MatrixXd::Identity(ny, ny);
     theta = parameters.values();
     f = process_noise.values();
@@ -1013,23 +1016,19 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
     lower.setConstant(n, -std::numeric_limits<double>::infinity());
     upper.setConstant(n, std::numeric_limits<double>::infinity());
     labels.resize(n);
-    int v = 0;
-    for (int j : free_theta) {
-      start[v] = parameters[j].value;
-      lower[v] = parameters[j].lower;
-      upper[v] = parameters[j].upper;
-      labels[v++] = parameters[j].name;
-    }
-    for (int i : free_f) {
-      start[v] = process_noise[i].value;
-      lower[v] = process_noise[i].lower;
-      upper[v] = process_noise[i].upper;
+    int v = PackVariables(parameters, free_theta, 0, &start, &lower, &upper, &labels);
+    const int first_f = v;
+    v = PackVariables(process_noise, free_f, v, &start, &lower, &upper, &labels);
+    for (int a = 0; a < static_cast<int>(free_f.size()); ++a) {
+      const int i = free_f[a];
       // A lower bound of 0 on a diagonal element is the sign convention, not a
       // constraint: F enters as F Fᵀ, so ∂J/∂f_ii = 0 at f_ii = 0 and a variable held
       // there by its bound could never leave it. The optimiser sees ±upper instead; the
       // summary reports |f_ii| (the column's sign flipped, see Estimate).
-      if (f_element[i].first == f_element[i].second && lower[v] == 0.0) lower[v] = -upper[v];
-      labels[v++] = process_noise[i].name;
+      const int var = first_f + a;
+      if (f_element[i].first == f_element[i].second && lower[var] == 0.0) {
+        lower[var] = -upper[var];
+      }
     }
     for (int i : free_sigma) {
       start[v] = std::log(sigma[i]);
