@@ -248,6 +248,273 @@ std::string KalmanFilterResult::BriefReport() const {
   return os.str();
 }
 
+namespace {
+
+// One run of the linear filter: the system, its data, the result being written and the
+// scratch memory, allocated once. Each step returns false after recording the failure.
+class LinearFilterRun {
+ public:
+  LinearFilterRun(const DiscreteLinearSystem& system, const Eigen::MatrixXd& measurements,
+                  const Eigen::MatrixXd& inputs, const KalmanFilterOptions& options)
+      : system_(system),
+        measurements_(measurements),
+        inputs_(inputs),
+        options_(options),
+        n_(static_cast<int>(measurements.cols())),
+        nu_(inputs.size() == 0 ? 0 : static_cast<int>(inputs.rows())),
+        nx_(system.num_states()),
+        ny_(system.num_outputs()),
+        has_input_(nu_ > 0 && !system.input.empty()),
+        has_feedthrough_(nu_ > 0 && !system.feedthrough.empty()),
+        store_(options.store_covariances),
+        tolerance_(options.semidefinite_tolerance),
+        mean_pred_(system.initial_mean),
+        mean_(nx_),
+        innovation_(ny_),
+        white_(ny_),
+        cov_pred_(system.initial_covariance),
+        cov_(nx_, nx_),
+        ph_(nx_, ny_),
+        b_(ny_, ny_),
+        gain_(nx_, ny_),
+        gain_t_(ny_, nx_),
+        ikh_(nx_, nx_),
+        tmp_(nx_, nx_),
+        kr_(nx_, ny_),
+        llt_(ny_),
+        eig_x_(nx_),
+        eig_y_(ny_),
+        identity_(Eigen::MatrixXd::Identity(nx_, nx_)) {
+    r_.num_samples = n_;
+    r_.predicted_means.setConstant(nx_, n_, kNaN);
+    r_.filtered_means.setConstant(nx_, n_, kNaN);
+    r_.innovations.setConstant(ny_, n_, kNaN);
+    r_.innovation_ratios.setConstant(ny_, n_, kNaN);
+    r_.normalised_innovation_squared.setConstant(n_, kNaN);
+    r_.innovation_ratio_exceedances.assign(static_cast<size_t>(ny_), 0);
+    if (store_) {
+      r_.predicted_covariances.assign(n_, Eigen::MatrixXd::Constant(nx_, nx_, kNaN));
+      r_.filtered_covariances.assign(n_, Eigen::MatrixXd::Constant(nx_, nx_, kNaN));
+      r_.innovation_covariances.assign(n_, Eigen::MatrixXd::Constant(ny_, ny_, kNaN));
+      r_.gains.assign(n_, Eigen::MatrixXd::Constant(nx_, ny_, kNaN));
+    }
+  }
+
+  KalmanFilterResult Run() {
+    std::string why;
+    if (!system_.initial_mean.allFinite()) {
+      Fail(0, KalmanStatus::kNonFinite, "initial_mean m_0 is not finite");
+      return r_;
+    }
+    if (!IsSemidefinite(system_.initial_covariance, tolerance_, eig_x_, &why)) {
+      Fail(0, KalmanStatus::kInvalidCovariance, "initial_covariance P_0 " + why);
+      return r_;
+    }
+    for (int k = 0; k < n_; ++k) {
+      if (!CheckSample(k) || !MeasurementUpdate(k)) return r_;
+      if (k == n_ - 1) break;
+      if (!TimeUpdate(k)) return r_;
+    }
+    return r_;
+  }
+
+ private:
+  // The measurements, inputs, H, D and R of sample k are usable.
+  bool CheckSample(int k) {
+    for (int i = 0; i < ny_; ++i) {
+      if (!std::isfinite(measurements_(i, k))) {
+        std::ostringstream os;
+        os << "measurement z[" << i << "] is " << measurements_(i, k);
+        Fail(k, KalmanStatus::kNonFinite, os.str());
+        return false;
+      }
+    }
+    for (int i = 0; i < nu_; ++i) {
+      if (!std::isfinite(inputs_(i, k))) {
+        std::ostringstream os;
+        os << "input u[" << i << "] is " << inputs_(i, k);
+        Fail(k, KalmanStatus::kNonFinite, os.str());
+        return false;
+      }
+    }
+    if (system_.output.size() > 1 || k == 0) {
+      if (!system_.Output(k).allFinite()) {
+        Fail(k, KalmanStatus::kNonFinite,
+             Name("output", "H", system_.output.size(), k) + " is not finite");
+        return false;
+      }
+    }
+    if (has_feedthrough_ && (system_.feedthrough.size() > 1 || k == 0) &&
+        !system_.Feedthrough(k).allFinite()) {
+      Fail(k, KalmanStatus::kNonFinite,
+           Name("feedthrough", "D", system_.feedthrough.size(), k) + " is not finite");
+      return false;
+    }
+    if (system_.measurement_noise.size() > 1 || k == 0) {
+      std::string why;
+      if (!IsSemidefinite(system_.MeasurementNoise(k), tolerance_, eig_y_, &why)) {
+        Fail(k, KalmanStatus::kInvalidCovariance,
+             Name("measurement_noise", "R", system_.measurement_noise.size(), k) + " " + why);
+        return false;
+      }
+    }
+    return true;
+  }
+
+  // The update with z_k, its likelihood term and what the result keeps of sample k.
+  bool MeasurementUpdate(int k) {
+    const Eigen::MatrixXd& h = system_.Output(k);
+    const Eigen::MatrixXd& noise = system_.MeasurementNoise(k);
+    innovation_ = measurements_.col(k);
+    innovation_.noalias() -= h * mean_pred_;
+    if (has_feedthrough_) innovation_.noalias() -= system_.Feedthrough(k) * inputs_.col(k);
+    ph_.noalias() = cov_pred_ * h.transpose();
+    b_ = noise;
+    b_.noalias() += h * ph_;
+    Symmetrize(b_);
+    llt_.compute(b_);
+    if (llt_.info() != Eigen::Success || !b_.allFinite()) {
+      std::ostringstream os;
+      os << "innovation covariance B = H P⁻ Hᵀ + R is not positive definite (smallest diagonal "
+         << b_.diagonal().minCoeff()
+         << "): the filter has diverged, or a channel without noise observes a state that is "
+            "known exactly";
+      Fail(k, KalmanStatus::kInnovationCovarianceNotPositiveDefinite, os.str());
+      return false;
+    }
+    double log_det = 0.0;
+    for (int i = 0; i < ny_; ++i) log_det += 2.0 * std::log(llt_.matrixLLT()(i, i));
+    white_ = innovation_;
+    llt_.matrixL().solveInPlace(white_);  // L⁻¹ ν: νᵀ B⁻¹ ν = |L⁻¹ ν|²
+    const double nis = white_.squaredNorm();
+    gain_t_ = ph_.transpose();
+    llt_.solveInPlace(gain_t_);  // B⁻¹ H P⁻ = Kᵀ
+    gain_ = gain_t_.transpose();
+    mean_ = mean_pred_;
+    mean_.noalias() += gain_ * innovation_;
+    if (options_.joseph_form) {
+      ikh_ = identity_;
+      ikh_.noalias() -= gain_ * h;
+      tmp_.noalias() = ikh_ * cov_pred_;
+      cov_.noalias() = tmp_ * ikh_.transpose();
+      kr_.noalias() = gain_ * noise;
+      cov_.noalias() += kr_ * gain_.transpose();
+    } else {
+      cov_ = cov_pred_;
+      cov_.noalias() -= gain_ * ph_.transpose();
+    }
+    Symmetrize(cov_);
+    if (!mean_.allFinite() || !cov_.allFinite() || !std::isfinite(nis) ||
+        !std::isfinite(log_det)) {
+      Fail(k, KalmanStatus::kNonFinite, "the filtered state or its covariance is not finite");
+      return false;
+    }
+
+    r_.predicted_means.col(k) = mean_pred_;
+    r_.filtered_means.col(k) = mean_;
+    r_.innovations.col(k) = innovation_;
+    for (int i = 0; i < ny_; ++i) {
+      const double ratio = innovation_[i] * innovation_[i] / b_(i, i);
+      r_.innovation_ratios(i, k) = ratio;
+      if (ratio > options_.innovation_ratio_threshold) ++r_.innovation_ratio_exceedances[i];
+    }
+    r_.normalised_innovation_squared[k] = nis;
+    nis_sum_ += nis;
+    r_.cost += 0.5 * (nis + log_det);
+    if (store_) {
+      r_.predicted_covariances[k] = cov_pred_;
+      r_.filtered_covariances[k] = cov_;
+      r_.innovation_covariances[k] = b_;
+      r_.gains[k] = gain_;
+    }
+    r_.mean_normalised_innovation_squared = nis_sum_ / (k + 1);
+    r_.log_likelihood = -r_.cost - 0.5 * (k + 1) * ny_ * std::log(kTwoPi);
+    return true;
+  }
+
+  // The prediction from sample k to k + 1.
+  bool TimeUpdate(int k) {
+    const Eigen::MatrixXd& phi = system_.Transition(k);
+    const Eigen::MatrixXd& q = system_.ProcessNoise(k);
+    if (system_.transition.size() > 1 || k == 0) {
+      if (!phi.allFinite()) {
+        Fail(k + 1, KalmanStatus::kNonFinite,
+             Name("transition", "Φ", system_.transition.size(), k) + " is not finite");
+        return false;
+      }
+    }
+    if (has_input_ && (system_.input.size() > 1 || k == 0) && !system_.Input(k).allFinite()) {
+      Fail(k + 1, KalmanStatus::kNonFinite,
+           Name("input", "Γ", system_.input.size(), k) + " is not finite");
+      return false;
+    }
+    if (system_.process_noise.size() > 1 || k == 0) {
+      std::string why;
+      if (!IsSemidefinite(q, tolerance_, eig_x_, &why)) {
+        Fail(k + 1, KalmanStatus::kInvalidCovariance,
+             Name("process_noise", "Q", system_.process_noise.size(), k) + " " + why);
+        return false;
+      }
+    }
+    mean_pred_.noalias() = phi * mean_;
+    if (has_input_) mean_pred_.noalias() += system_.Input(k) * inputs_.col(k);
+    tmp_.noalias() = phi * cov_;
+    cov_pred_ = q;
+    cov_pred_.noalias() += tmp_ * phi.transpose();
+    Symmetrize(cov_pred_);
+    if (!mean_pred_.allFinite() || !cov_pred_.allFinite()) {
+      Fail(k + 1, KalmanStatus::kNonFinite,
+           "the predicted state or its covariance is not finite");
+      return false;
+    }
+    return true;
+  }
+
+  void Fail(int k, KalmanStatus status, const std::string& why) {
+    r_.status = status;
+    r_.failed_sample = k;
+    r_.message = Sample(k) + why;
+    // Leave the columns from k on as NaN; keep what was computed before.
+    r_.predicted_means.col(k).setConstant(kNaN);
+    r_.filtered_means.col(k).setConstant(kNaN);
+    r_.innovations.col(k).setConstant(kNaN);
+    r_.innovation_ratios.col(k).setConstant(kNaN);
+    r_.normalised_innovation_squared[k] = kNaN;
+    if (store_) {
+      r_.predicted_covariances[k].setConstant(kNaN);
+      r_.filtered_covariances[k].setConstant(kNaN);
+      r_.innovation_covariances[k].setConstant(kNaN);
+      r_.gains[k].setConstant(kNaN);
+    }
+  }
+
+  // "measurement_noise R_3" or "measurement_noise R" (constant).
+  static std::string Name(const char* list, const char* symbol, size_t count, int k) {
+    std::string s = std::string(list) + " " + symbol;
+    if (count > 1) s += "_" + std::to_string(k);
+    return s;
+  }
+
+  const DiscreteLinearSystem& system_;
+  const Eigen::MatrixXd& measurements_;
+  const Eigen::MatrixXd& inputs_;
+  const KalmanFilterOptions& options_;
+  const int n_, nu_, nx_, ny_;
+  const bool has_input_, has_feedthrough_, store_;
+  const double tolerance_;
+  KalmanFilterResult r_;
+  double nis_sum_ = 0.0;
+  Eigen::VectorXd mean_pred_, mean_, innovation_, white_;
+  Eigen::MatrixXd cov_pred_, cov_;
+  Eigen::MatrixXd ph_, b_, gain_, gain_t_;
+  Eigen::MatrixXd ikh_, tmp_, kr_;
+  Eigen::LLT<Eigen::MatrixXd> llt_;
+  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig_x_, eig_y_;
+  const Eigen::MatrixXd identity_;
+};
+
+}  // namespace
+
 KalmanFilterResult RunKalmanFilter(const DiscreteLinearSystem& system,
                                    const Eigen::MatrixXd& measurements,
                                    const Eigen::MatrixXd& inputs,
@@ -262,217 +529,12 @@ KalmanFilterResult RunKalmanFilter(const DiscreteLinearSystem& system,
                      " (the columns of measurements)");
   }
   if (!system.IsValid(n, nu, &error)) throw InputError("DiscreteLinearSystem: " + error);
-  const int nx = system.num_states();
-  const int ny = system.num_outputs();
-  if (measurements.rows() != ny) {
+  if (measurements.rows() != system.num_outputs()) {
     throw InputError("RunKalmanFilter: measurements are " + SizeOf(measurements) +
-                     ", expected ny × N with ny = " + std::to_string(ny) + " (rows of output[0])");
+                     ", expected ny × N with ny = " + std::to_string(system.num_outputs()) +
+                     " (rows of output[0])");
   }
-  const bool has_input = nu > 0 && !system.input.empty();
-  const bool has_feedthrough = nu > 0 && !system.feedthrough.empty();
-  const bool store = options.store_covariances;
-  const double tolerance = options.semidefinite_tolerance;
-
-  KalmanFilterResult r;
-  r.num_samples = n;
-  r.predicted_means.setConstant(nx, n, kNaN);
-  r.filtered_means.setConstant(nx, n, kNaN);
-  r.innovations.setConstant(ny, n, kNaN);
-  r.innovation_ratios.setConstant(ny, n, kNaN);
-  r.normalised_innovation_squared.setConstant(n, kNaN);
-  r.innovation_ratio_exceedances.assign(static_cast<size_t>(ny), 0);
-  if (store) {
-    r.predicted_covariances.assign(n, Eigen::MatrixXd::Constant(nx, nx, kNaN));
-    r.filtered_covariances.assign(n, Eigen::MatrixXd::Constant(nx, nx, kNaN));
-    r.innovation_covariances.assign(n, Eigen::MatrixXd::Constant(ny, ny, kNaN));
-    r.gains.assign(n, Eigen::MatrixXd::Constant(nx, ny, kNaN));
-  }
-
-  // Scratch, allocated once.
-  Eigen::VectorXd mean_pred = system.initial_mean, mean(nx), innovation(ny), white(ny);
-  Eigen::MatrixXd cov_pred = system.initial_covariance, cov(nx, nx);
-  Eigen::MatrixXd ph(nx, ny), b(ny, ny), gain(nx, ny), gain_t(ny, nx);
-  Eigen::MatrixXd ikh(nx, nx), tmp(nx, nx), kr(nx, ny);
-  Eigen::LLT<Eigen::MatrixXd> llt(ny);
-  Eigen::SelfAdjointEigenSolver<Eigen::MatrixXd> eig_x(nx), eig_y(ny);
-  const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(nx, nx);
-
-  auto fail = [&](int k, KalmanStatus status, const std::string& why) {
-    r.status = status;
-    r.failed_sample = k;
-    r.message = Sample(k) + why;
-    // Leave the columns from k on as NaN; keep what was computed before.
-    r.predicted_means.col(k).setConstant(kNaN);
-    r.filtered_means.col(k).setConstant(kNaN);
-    r.innovations.col(k).setConstant(kNaN);
-    r.innovation_ratios.col(k).setConstant(kNaN);
-    r.normalised_innovation_squared[k] = kNaN;
-    if (store) {
-      r.predicted_covariances[k].setConstant(kNaN);
-      r.filtered_covariances[k].setConstant(kNaN);
-      r.innovation_covariances[k].setConstant(kNaN);
-      r.gains[k].setConstant(kNaN);
-    }
-  };
-  // "measurement_noise R_3" or "measurement_noise R" (constant).
-  auto name = [](const char* list, const char* symbol, size_t count, int k) {
-    std::string s = std::string(list) + " " + symbol;
-    if (count > 1) s += "_" + std::to_string(k);
-    return s;
-  };
-
-  std::string why;
-  if (!system.initial_mean.allFinite()) {
-    fail(0, KalmanStatus::kNonFinite, "initial_mean m_0 is not finite");
-    return r;
-  }
-  if (!IsSemidefinite(system.initial_covariance, tolerance, eig_x, &why)) {
-    fail(0, KalmanStatus::kInvalidCovariance, "initial_covariance P_0 " + why);
-    return r;
-  }
-
-  double nis_sum = 0.0;
-  for (int k = 0; k < n; ++k) {
-    const Eigen::MatrixXd& h = system.Output(k);
-    const Eigen::MatrixXd& noise = system.MeasurementNoise(k);
-    // Inputs and values of this sample.
-    for (int i = 0; i < ny; ++i) {
-      if (!std::isfinite(measurements(i, k))) {
-        std::ostringstream os;
-        os << "measurement z[" << i << "] is " << measurements(i, k);
-        fail(k, KalmanStatus::kNonFinite, os.str());
-        return r;
-      }
-    }
-    for (int i = 0; i < nu; ++i) {
-      if (!std::isfinite(inputs(i, k))) {
-        std::ostringstream os;
-        os << "input u[" << i << "] is " << inputs(i, k);
-        fail(k, KalmanStatus::kNonFinite, os.str());
-        return r;
-      }
-    }
-    if (system.output.size() > 1 || k == 0) {
-      if (!h.allFinite()) {
-        fail(k, KalmanStatus::kNonFinite,
-             name("output", "H", system.output.size(), k) + " is not finite");
-        return r;
-      }
-    }
-    if (has_feedthrough && (system.feedthrough.size() > 1 || k == 0) &&
-        !system.Feedthrough(k).allFinite()) {
-      fail(k, KalmanStatus::kNonFinite,
-           name("feedthrough", "D", system.feedthrough.size(), k) + " is not finite");
-      return r;
-    }
-    if (system.measurement_noise.size() > 1 || k == 0) {
-      if (!IsSemidefinite(noise, tolerance, eig_y, &why)) {
-        fail(k, KalmanStatus::kInvalidCovariance,
-             name("measurement_noise", "R", system.measurement_noise.size(), k) + " " + why);
-        return r;
-      }
-    }
-
-    // Measurement update.
-    innovation = measurements.col(k);
-    innovation.noalias() -= h * mean_pred;
-    if (has_feedthrough) innovation.noalias() -= system.Feedthrough(k) * inputs.col(k);
-    ph.noalias() = cov_pred * h.transpose();
-    b = noise;
-    b.noalias() += h * ph;
-    Symmetrize(b);
-    llt.compute(b);
-    if (llt.info() != Eigen::Success || !b.allFinite()) {
-      std::ostringstream os;
-      os << "innovation covariance B = H P⁻ Hᵀ + R is not positive definite (smallest diagonal "
-         << b.diagonal().minCoeff()
-         << "): the filter has diverged, or a channel without noise observes a state that is "
-            "known exactly";
-      fail(k, KalmanStatus::kInnovationCovarianceNotPositiveDefinite, os.str());
-      return r;
-    }
-    double log_det = 0.0;
-    for (int i = 0; i < ny; ++i) log_det += 2.0 * std::log(llt.matrixLLT()(i, i));
-    white = innovation;
-    llt.matrixL().solveInPlace(white);  // L⁻¹ ν: νᵀ B⁻¹ ν = |L⁻¹ ν|²
-    const double nis = white.squaredNorm();
-    gain_t = ph.transpose();
-    llt.solveInPlace(gain_t);  // B⁻¹ H P⁻ = Kᵀ
-    gain = gain_t.transpose();
-    mean = mean_pred;
-    mean.noalias() += gain * innovation;
-    if (options.joseph_form) {
-      ikh = identity;
-      ikh.noalias() -= gain * h;
-      tmp.noalias() = ikh * cov_pred;
-      cov.noalias() = tmp * ikh.transpose();
-      kr.noalias() = gain * noise;
-      cov.noalias() += kr * gain.transpose();
-    } else {
-      cov = cov_pred;
-      cov.noalias() -= gain * ph.transpose();
-    }
-    Symmetrize(cov);
-    if (!mean.allFinite() || !cov.allFinite() || !std::isfinite(nis) || !std::isfinite(log_det)) {
-      fail(k, KalmanStatus::kNonFinite, "the filtered state or its covariance is not finite");
-      return r;
-    }
-
-    r.predicted_means.col(k) = mean_pred;
-    r.filtered_means.col(k) = mean;
-    r.innovations.col(k) = innovation;
-    for (int i = 0; i < ny; ++i) {
-      const double ratio = innovation[i] * innovation[i] / b(i, i);
-      r.innovation_ratios(i, k) = ratio;
-      if (ratio > options.innovation_ratio_threshold) ++r.innovation_ratio_exceedances[i];
-    }
-    r.normalised_innovation_squared[k] = nis;
-    nis_sum += nis;
-    r.cost += 0.5 * (nis + log_det);
-    if (store) {
-      r.predicted_covariances[k] = cov_pred;
-      r.filtered_covariances[k] = cov;
-      r.innovation_covariances[k] = b;
-      r.gains[k] = gain;
-    }
-    r.mean_normalised_innovation_squared = nis_sum / (k + 1);
-    r.log_likelihood = -r.cost - 0.5 * (k + 1) * ny * std::log(kTwoPi);
-    if (k == n - 1) break;
-
-    // Time update to sample k + 1.
-    const Eigen::MatrixXd& phi = system.Transition(k);
-    const Eigen::MatrixXd& q = system.ProcessNoise(k);
-    if (system.transition.size() > 1 || k == 0) {
-      if (!phi.allFinite()) {
-        fail(k + 1, KalmanStatus::kNonFinite,
-             name("transition", "Φ", system.transition.size(), k) + " is not finite");
-        return r;
-      }
-    }
-    if (has_input && (system.input.size() > 1 || k == 0) && !system.Input(k).allFinite()) {
-      fail(k + 1, KalmanStatus::kNonFinite,
-           name("input", "Γ", system.input.size(), k) + " is not finite");
-      return r;
-    }
-    if (system.process_noise.size() > 1 || k == 0) {
-      if (!IsSemidefinite(q, tolerance, eig_x, &why)) {
-        fail(k + 1, KalmanStatus::kInvalidCovariance,
-             name("process_noise", "Q", system.process_noise.size(), k) + " " + why);
-        return r;
-      }
-    }
-    mean_pred.noalias() = phi * mean;
-    if (has_input) mean_pred.noalias() += system.Input(k) * inputs.col(k);
-    tmp.noalias() = phi * cov;
-    cov_pred = q;
-    cov_pred.noalias() += tmp * phi.transpose();
-    Symmetrize(cov_pred);
-    if (!mean_pred.allFinite() || !cov_pred.allFinite()) {
-      fail(k + 1, KalmanStatus::kNonFinite, "the predicted state or its covariance is not finite");
-      return r;
-    }
-  }
-  return r;
+  return LinearFilterRun(system, measurements, inputs, options).Run();
 }
 
 // ---------------------------------------------------------------------------------------

@@ -443,32 +443,21 @@ const char* ToString(CellStatus status) {
   return status == CellStatus::kEstimated ? "estimated" : "filled";
 }
 
-AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
-  const auto start = std::chrono::steady_clock::now();
-  std::string message;
-  if (!m.options.IsValid(&message)) throw InputError(m.path + ": options: " + message);
-  if (m.grid.empty()) throw InputError(m.path + ": no grid variables");
-  if (!m.mapping.conventions) throw InputError(m.path + ": the mapping has no conventions");
-  const int num_cells = m.num_cells();
-  if (static_cast<int>(m.case_files.size()) != num_cells) {
-    throw InputError(m.path + ": " + std::to_string(m.case_files.size()) + " case entries for " +
-                     std::to_string(num_cells) + " cells");
-  }
-  AeroDatabaseSummary out;
-  out.grid = m.grid;
-  for (const aircraft::ParameterMapping& p : m.mapping.terms)
-    out.derivatives.push_back(p.derivative);
-  const int nd = static_cast<int>(out.derivatives.size());
+namespace {
 
-  // 1-2. Estimations on a pool of threads; each result has its own slot.
+// 1-2. The estimations on a pool of threads; each result has its own slot.
+std::vector<CellWork> EstimateCells(const AeroDatabaseManifest& m,
+                                    const std::vector<std::string>& derivatives,
+                                    int* num_threads) {
+  const int num_cells = m.num_cells();
   int threads = m.options.num_threads;
   if (threads == 0) threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
   threads = std::min(threads, num_cells);
-  out.num_threads = threads;
+  *num_threads = threads;
   std::vector<CellWork> work(num_cells);
   std::atomic<int> next{0};
   auto worker = [&]() {
-    for (int i = next++; i < num_cells; i = next++) work[i] = EstimateCell(m, i, out.derivatives);
+    for (int i = next++; i < num_cells; i = next++) work[i] = EstimateCell(m, i, derivatives);
   };
   if (threads <= 1) {
     worker();
@@ -477,118 +466,137 @@ AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
     for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
     for (std::thread& t : pool) t.join();
   }
-  int estimated = 0;
-  for (const CellWork& w : work) estimated += w.ok ? 1 : 0;
-  if (estimated == 0) {
-    std::string why;
-    for (int i = 0; i < num_cells && i < 3; ++i)
-      why += "\n  cell " + std::to_string(i) + ": " + work[i].cell.failure;
-    throw InputError(m.path +
-                     ": no cell could be estimated, so there is nothing to build the "
-                     "database from:" +
-                     why);
-  }
+  return work;
+}
 
-  // Grid indices and normalised coordinates of the cells.
+// Where the cells lie on the grid: the breakpoint index of each cell along each variable
+// (the last variable runs fastest) and each variable's breakpoint range.
+struct GridLayout {
+  std::vector<std::vector<int>> index;
+  std::vector<double> range;
+};
+
+GridLayout LayOut(const AeroDatabaseManifest& m) {
+  const int num_cells = m.num_cells();
   const int dims = static_cast<int>(m.grid.size());
-  std::vector<std::vector<int>> index(num_cells, std::vector<int>(dims));
+  GridLayout g;
+  g.index.assign(num_cells, std::vector<int>(dims));
   for (int c = 0; c < num_cells; ++c) {
     int rest = c;
     for (int k = dims - 1; k >= 0; --k) {
       const int nk = static_cast<int>(m.grid[k].breakpoints.size());
-      index[c][k] = rest % nk;
+      g.index[c][k] = rest % nk;
       rest /= nk;
     }
   }
-  std::vector<double> range(dims, 1.0);
+  g.range.assign(dims, 1.0);
   for (int k = 0; k < dims; ++k) {
     const std::vector<double>& b = m.grid[k].breakpoints;
-    if (b.size() > 1) range[k] = b.back() - b.front();
+    if (b.size() > 1) g.range[k] = b.back() - b.front();
   }
+  return g;
+}
 
-  // 3. Fill the cells without an estimate of their own.
-  for (int c = 0; c < num_cells; ++c) {
-    if (work[c].ok) continue;
-    int best = std::numeric_limits<int>::max();
-    for (int o = 0; o < num_cells; ++o) {
-      if (!work[o].ok) continue;
-      int d = 0;
-      for (int k = 0; k < dims; ++k) d += std::abs(index[o][k] - index[c][k]);
-      best = std::min(best, d);
-    }
-    std::vector<int> near;
-    for (int o = 0; o < num_cells; ++o) {
-      if (!work[o].ok) continue;
-      int d = 0;
-      for (int k = 0; k < dims; ++k) d += std::abs(index[o][k] - index[c][k]);
-      if (d == best) near.push_back(o);
-    }
-    std::vector<int> slopes;
-    for (int k = 0; k < dims; ++k) {
-      bool below = false, above = false;
-      for (int o : near) {
-        below = below || index[o][k] < index[c][k];
-        above = above || index[o][k] > index[c][k];
-      }
-      if (below && above) slopes.push_back(k);
-    }
-    AeroDatabaseCell& cell = work[c].cell;
-    for (int i = 0; i < nd; ++i) {
-      bool all_sigma = true;
-      for (int o : near) all_sigma = all_sigma && work[o].cell.sigmas[i] > 0.0;
-      std::vector<int> use_slopes = slopes;
-      for (int attempt = 0; attempt < 2; ++attempt) {
-        const int p = 1 + static_cast<int>(use_slopes.size());
-        Eigen::MatrixXd normal = Eigen::MatrixXd::Zero(p, p);
-        Eigen::VectorXd rhs = Eigen::VectorXd::Zero(p);
-        for (int o : near) {
-          Eigen::VectorXd a(p);
-          a(0) = 1.0;
-          for (size_t s = 0; s < use_slopes.size(); ++s) {
-            const int k = use_slopes[s];
-            a(1 + s) = (m.grid[k].breakpoints[index[o][k]] - m.grid[k].breakpoints[index[c][k]]) /
-                       range[k];
-          }
-          const double sigma = work[o].cell.sigmas[i];
-          const double weight = all_sigma ? 1.0 / (sigma * sigma) : 1.0;
-          normal += weight * a * a.transpose();
-          rhs += weight * a * work[o].cell.values[i];
-        }
-        Eigen::FullPivLU<Eigen::MatrixXd> lu(normal);
-        if (lu.rank() < p) {
-          use_slopes.clear();  // fall back to the weighted mean
-          continue;
-        }
-        const Eigen::VectorXd coef = lu.solve(rhs);
-        const Eigen::MatrixXd inverse = lu.inverse();
-        cell.values[i] = coef(0);
-        cell.sigmas[i] = all_sigma ? std::sqrt(std::max(0.0, inverse(0, 0))) : 0.0;
-        break;
-      }
-    }
-    cell.status = CellStatus::kFilled;
-    std::string from;
+// The estimated cells nearest to cell c (grid steps, city-block), all at the same distance.
+std::vector<int> NearestEstimated(const std::vector<CellWork>& work, const GridLayout& g, int c) {
+  const int num_cells = static_cast<int>(work.size());
+  const int dims = static_cast<int>(g.range.size());
+  int best = std::numeric_limits<int>::max();
+  for (int o = 0; o < num_cells; ++o) {
+    if (!work[o].ok) continue;
+    int d = 0;
+    for (int k = 0; k < dims; ++k) d += std::abs(g.index[o][k] - g.index[c][k]);
+    best = std::min(best, d);
+  }
+  std::vector<int> near;
+  for (int o = 0; o < num_cells; ++o) {
+    if (!work[o].ok) continue;
+    int d = 0;
+    for (int k = 0; k < dims; ++k) d += std::abs(g.index[o][k] - g.index[c][k]);
+    if (d == best) near.push_back(o);
+  }
+  return near;
+}
+
+// 3. Cell c, which has no estimate of its own, filled from its nearest estimated
+// neighbours by a σ-weighted fit (a slope along each variable on which they lie on both
+// sides, else their weighted mean); the flag that says so goes to `flags`.
+void FillCell(const AeroDatabaseManifest& m, const GridLayout& g, int c,
+              std::vector<CellWork>& work, std::vector<AeroDatabaseFlag>* flags) {
+  const int dims = static_cast<int>(g.range.size());
+  const std::vector<int> near = NearestEstimated(work, g, c);
+  std::vector<int> slopes;
+  for (int k = 0; k < dims; ++k) {
+    bool below = false, above = false;
     for (int o : near) {
-      from += (from.empty() ? "" : ", ") + std::to_string(o);
+      below = below || g.index[o][k] < g.index[c][k];
+      above = above || g.index[o][k] > g.index[c][k];
     }
-    AeroDatabaseFlag f;
-    f.kind = AeroDatabaseFlag::Kind::kFilled;
-    f.cell = c;
-    std::string where;
-    for (int k = 0; k < dims; ++k) {
-      where += (k ? ", " : "") + m.grid[k].name + " = " + Short(cell.condition[k]);
-    }
-    f.message = "cell " + std::to_string(c) + " (" + where + ") filled from cell(s) " + from +
-                " by a σ-weighted fit: " + cell.failure;
-    out.flags.push_back(f);
+    if (below && above) slopes.push_back(k);
   }
+  AeroDatabaseCell& cell = work[c].cell;
+  const int nd = static_cast<int>(cell.values.size());
+  for (int i = 0; i < nd; ++i) {
+    bool all_sigma = true;
+    for (int o : near) all_sigma = all_sigma && work[o].cell.sigmas[i] > 0.0;
+    std::vector<int> use_slopes = slopes;
+    for (int attempt = 0; attempt < 2; ++attempt) {
+      const int p = 1 + static_cast<int>(use_slopes.size());
+      Eigen::MatrixXd normal = Eigen::MatrixXd::Zero(p, p);
+      Eigen::VectorXd rhs = Eigen::VectorXd::Zero(p);
+      for (int o : near) {
+        Eigen::VectorXd a(p);
+        a(0) = 1.0;
+        for (size_t s = 0; s < use_slopes.size(); ++s) {
+          const int k = use_slopes[s];
+          a(1 + s) =
+              (m.grid[k].breakpoints[g.index[o][k]] - m.grid[k].breakpoints[g.index[c][k]]) /
+              g.range[k];
+        }
+        const double sigma = work[o].cell.sigmas[i];
+        const double weight = all_sigma ? 1.0 / (sigma * sigma) : 1.0;
+        normal += weight * a * a.transpose();
+        rhs += weight * a * work[o].cell.values[i];
+      }
+      Eigen::FullPivLU<Eigen::MatrixXd> lu(normal);
+      if (lu.rank() < p) {
+        use_slopes.clear();  // fall back to the weighted mean
+        continue;
+      }
+      const Eigen::VectorXd coef = lu.solve(rhs);
+      const Eigen::MatrixXd inverse = lu.inverse();
+      cell.values[i] = coef(0);
+      cell.sigmas[i] = all_sigma ? std::sqrt(std::max(0.0, inverse(0, 0))) : 0.0;
+      break;
+    }
+  }
+  cell.status = CellStatus::kFilled;
+  std::string from;
+  for (int o : near) {
+    from += (from.empty() ? "" : ", ") + std::to_string(o);
+  }
+  AeroDatabaseFlag f;
+  f.kind = AeroDatabaseFlag::Kind::kFilled;
+  f.cell = c;
+  std::string where;
+  for (int k = 0; k < dims; ++k) {
+    where += (k ? ", " : "") + m.grid[k].name + " = " + Short(cell.condition[k]);
+  }
+  f.message = "cell " + std::to_string(c) + " (" + where + ") filled from cell(s) " + from +
+              " by a σ-weighted fit: " + cell.failure;
+  flags->push_back(f);
+}
 
-  // 4. Jumps between estimated neighbours.
+// 4. Jumps between estimated face neighbours beyond k √(σ₁² + σ₂²).
+void FlagJumps(const AeroDatabaseManifest& m, const GridLayout& g,
+               const std::vector<CellWork>& work, AeroDatabaseSummary* out) {
+  const int num_cells = static_cast<int>(work.size());
+  const int nd = static_cast<int>(out->derivatives.size());
   const double k = m.options.jump_sigma_multiple;
   for (int i = 0; i < nd; ++i) {
     for (int a = 0; a < num_cells; ++a) {
       for (int b = a + 1; b < num_cells; ++b) {
-        if (!work[a].ok || !work[b].ok || !FaceNeighbours(index[a], index[b])) continue;
+        if (!work[a].ok || !work[b].ok || !FaceNeighbours(g.index[a], g.index[b])) continue;
         const AeroDatabaseCell& ca = work[a].cell;
         const AeroDatabaseCell& cb = work[b].cell;
         const double diff = cb.values[i] - ca.values[i];
@@ -596,22 +604,26 @@ AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
         if (std::abs(diff) > bound) {
           AeroDatabaseFlag f;
           f.kind = AeroDatabaseFlag::Kind::kJump;
-          f.derivative = out.derivatives[i];
+          f.derivative = out->derivatives[i];
           f.cell = a;
           f.other_cell = b;
           f.difference = diff;
           f.bound = bound;
-          f.message = out.derivatives[i] + " jumps by " + Short(diff) + " from cell " +
+          f.message = out->derivatives[i] + " jumps by " + Short(diff) + " from cell " +
                       std::to_string(a) + " to cell " + std::to_string(b) + " (bound " + Short(k) +
                       " √(σ₁² + σ₂²) = " + Short(bound) + ")";
-          out.flags.push_back(f);
+          out->flags.push_back(f);
         }
       }
     }
   }
+}
 
-  // The database as a derivative set of tables over the grid.
-  aircraft::DerivativeSet& set = out.set;
+// The database as a derivative set of tables over the grid.
+aircraft::DerivativeSet AssembleSet(const AeroDatabaseManifest& m,
+                                    const std::vector<CellWork>& work) {
+  const int num_cells = static_cast<int>(work.size());
+  aircraft::DerivativeSet set;
   set.name = m.name.empty() ? m.mapping.name : m.name;
   set.conventions = *m.mapping.conventions;
   set.condition = m.mapping.condition;
@@ -624,7 +636,7 @@ AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
     variables.push_back(g.name);
     breakpoints.push_back(g.breakpoints);
   }
-  for (int i = 0; i < nd; ++i) {
+  for (size_t i = 0; i < m.mapping.terms.size(); ++i) {
     const aircraft::ParameterMapping& p = m.mapping.terms[i];
     std::vector<double> values(num_cells), sigmas(num_cells);
     for (int c = 0; c < num_cells; ++c) {
@@ -650,7 +662,46 @@ AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
             [](const aircraft::CoefficientBuildup& a, const aircraft::CoefficientBuildup& b) {
               return static_cast<int>(a.coefficient) < static_cast<int>(b.coefficient);
             });
-  if (!set.IsValid(&message)) throw InputError(m.path + ": " + message);
+  return set;
+}
+
+}  // namespace
+
+AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
+  const auto start = std::chrono::steady_clock::now();
+  std::string message;
+  if (!m.options.IsValid(&message)) throw InputError(m.path + ": options: " + message);
+  if (m.grid.empty()) throw InputError(m.path + ": no grid variables");
+  if (!m.mapping.conventions) throw InputError(m.path + ": the mapping has no conventions");
+  const int num_cells = m.num_cells();
+  if (static_cast<int>(m.case_files.size()) != num_cells) {
+    throw InputError(m.path + ": " + std::to_string(m.case_files.size()) + " case entries for " +
+                     std::to_string(num_cells) + " cells");
+  }
+  AeroDatabaseSummary out;
+  out.grid = m.grid;
+  for (const aircraft::ParameterMapping& p : m.mapping.terms)
+    out.derivatives.push_back(p.derivative);
+
+  std::vector<CellWork> work = EstimateCells(m, out.derivatives, &out.num_threads);
+  int estimated = 0;
+  for (const CellWork& w : work) estimated += w.ok ? 1 : 0;
+  if (estimated == 0) {
+    std::string why;
+    for (int i = 0; i < num_cells && i < 3; ++i)
+      why += "\n  cell " + std::to_string(i) + ": " + work[i].cell.failure;
+    throw InputError(m.path +
+                     ": no cell could be estimated, so there is nothing to build the "
+                     "database from:" +
+                     why);
+  }
+  const GridLayout layout = LayOut(m);
+  for (int c = 0; c < num_cells; ++c) {
+    if (!work[c].ok) FillCell(m, layout, c, work, &out.flags);
+  }
+  FlagJumps(m, layout, work, &out);
+  out.set = AssembleSet(m, work);
+  if (!out.set.IsValid(&message)) throw InputError(m.path + ": " + message);
   for (CellWork& w : work) out.cells.push_back(std::move(w.cell));
   out.wall_time_s = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return out;
