@@ -19,6 +19,23 @@ set(MLID_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data/real"
     CACHE PATH "Folder of the published reference flight records")
 option(MLID_REQUIRE_REFERENCE_DATA
        "Fail (not skip) reference-case tests when the data folder is missing" OFF)
+option(MLID_WERROR "Treat compiler warnings as errors (CI turns it on)" OFF)
+
+# One warning set for every target the project builds: the library, the CLI, the tests, the
+# examples and the benchmarks.
+set(MLID_WARNING_FLAGS -Wall -Wextra)
+if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  # GCC 12's -Wmaybe-uninitialized misfires at -O3 on copies of a disengaged std::optional
+  # (GCC bug 80635) and on destructors of Eigen temporaries bound to default arguments; every
+  # instance in this tree is one of those two, so it is off rather than silenced case by case.
+  list(APPEND MLID_WARNING_FLAGS -Wno-maybe-uninitialized)
+endif()
+if(MLID_WERROR)
+  list(APPEND MLID_WARNING_FLAGS -Werror)
+endif()
+function(mlid_target_warnings target)
+  target_compile_options(${target} PRIVATE ${MLID_WARNING_FLAGS})
+endfunction()
 
 include(GNUInstallDirs)
 include(CMakePackageConfigHelpers)
@@ -101,7 +118,7 @@ target_link_libraries(mlid
   PRIVATE NLopt::nlopt toml11::toml11 nlohmann_json::nlohmann_json
           Matio::Matio MlidCholmod::Cholmod OpenSSL::Crypto Threads::Threads
           LibXml2::LibXml2)
-target_compile_options(mlid PRIVATE -Wall -Wextra -Wno-unused-parameter)
+mlid_target_warnings(mlid)
 if(MLID_NATIVE_ARCH)
   # PUBLIC: the AD functors of users' models are compiled in their translation units.
   target_compile_options(mlid PUBLIC -march=native)
@@ -111,6 +128,7 @@ set_target_properties(mlid PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION 0)
 add_executable(mlid_cli tools/mlid/main.cc)
 target_link_libraries(mlid_cli PRIVATE mlid::mlid CLI11::CLI11 nlohmann_json::nlohmann_json)
 set_target_properties(mlid_cli PROPERTIES OUTPUT_NAME mlid)
+mlid_target_warnings(mlid_cli)
 
 # --- install and package config -------------------------------------------------------
 install(TARGETS mlid mlid_cli EXPORT mlidTargets

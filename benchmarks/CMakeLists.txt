@@ -4,6 +4,7 @@ find_package(benchmark REQUIRED)
 foreach(name IN ITEMS output_error_benchmark large_case_benchmark filter_error_benchmark)
   add_executable(${name} ${name}.cc)
   target_link_libraries(${name} PRIVATE mlid::mlid benchmark::benchmark)
+  mlid_target_warnings(${name})
   target_include_directories(${name} PRIVATE "${PROJECT_SOURCE_DIR}/tests")
   target_compile_definitions(${name} PRIVATE
     MLID_SHARED_DATA_DIR="${MLID_SHARED_DATA_DIR}"
@@ -13,8 +14,10 @@ endforeach()
 # mlid aerodb over 50 flight conditions at 1 and 2 threads (docs/performance.md).
 add_executable(aerodb_benchmark aerodb_benchmark.cc)
 target_link_libraries(aerodb_benchmark PRIVATE mlid::mlid benchmark::benchmark)
+mlid_target_warnings(aerodb_benchmark)
 
 # Simulation speed of the 6-DOF aircraft model (docs/aircraft-model.md).
 add_executable(aircraft_benchmark aircraft_benchmark.cc)
 target_link_libraries(aircraft_benchmark PRIVATE mlid::mlid benchmark::benchmark)
+mlid_target_warnings(aircraft_benchmark)
 target_include_directories(aircraft_benchmark PRIVATE "${PROJECT_SOURCE_DIR}/tests")

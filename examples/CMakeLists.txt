@@ -2,8 +2,10 @@
 # Every example is built and run by CTest (label "example"), from the source root.
 add_executable(estimate_hfb320 estimate_hfb320.cc)
 target_link_libraries(estimate_hfb320 PRIVATE mlid::mlid)
+mlid_target_warnings(estimate_hfb320)
 add_executable(simulate_gust gust/simulate_gust.cc)
 target_link_libraries(simulate_gust PRIVATE mlid::mlid)
+mlid_target_warnings(simulate_gust)
 
 if(MLID_BUILD_TESTS)
   add_test(NAME example_estimate_hfb320_cxx

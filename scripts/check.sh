@@ -7,16 +7,20 @@
 # Run from the repository root, as root on a fresh Debian 12 machine:
 #   sh scripts/check.sh
 # Environment: MLID_REQUIRE_REFERENCE_DATA=1 turns a missing ../shared/data/real into a
-# failure instead of skipped tests (CI sets it); BUILD_DIR (default build); JOBS.
+# failure instead of skipped tests (CI sets it); MLID_WERROR=1 makes every compiler warning
+# an error (CI sets it); BUILD_DIR (default build); JOBS.
 set -eu
 cd "$(dirname "$0")/.."
 BUILD_DIR=${BUILD_DIR:-build}
 JOBS=${JOBS:-$(nproc)}
 REQUIRE=OFF
 if [ "${MLID_REQUIRE_REFERENCE_DATA:-0}" = "1" ]; then REQUIRE=ON; fi
+WERROR=OFF
+if [ "${MLID_WERROR:-0}" = "1" ]; then WERROR=ON; fi
 
 sh scripts/install-deps.sh
-cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release -DMLID_REQUIRE_REFERENCE_DATA=$REQUIRE
+cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release -DMLID_REQUIRE_REFERENCE_DATA=$REQUIRE \
+      -DMLID_WERROR=$WERROR
 cmake --build "$BUILD_DIR" -j "$JOBS"
 ctest --test-dir "$BUILD_DIR" --output-on-failure -j "$JOBS"
 

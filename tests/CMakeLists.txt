@@ -59,6 +59,7 @@ foreach(name IN LISTS MLID_TESTS)
     target_link_libraries(${name} PRIVATE mlid::mlid GTest::gtest GTest::gtest_main
                           nlohmann_json::nlohmann_json)
     target_include_directories(${name} PRIVATE "${CMAKE_CURRENT_SOURCE_DIR}")
+    mlid_target_warnings(${name})
     target_compile_definitions(${name} PRIVATE
       MLID_SHARED_DATA_DIR="${MLID_SHARED_DATA_DIR}"
       MLID_REQUIRE_REFERENCE_DATA=$<BOOL:${MLID_REQUIRE_REFERENCE_DATA}>
