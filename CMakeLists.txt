@@ -69,6 +69,7 @@ add_library(mlid
   src/integrator.cc
   src/io/ascii_reader.cc
   src/io/csv_reader.cc
+  src/io/hash.cc
   src/io/mat_reader.cc
   src/io/record_writer.cc
   src/io/text_input.cc
@@ -83,6 +84,7 @@ add_library(mlid
   src/residual_statistics.cc
   src/result_json.cc
   src/segment.cc
+  src/simulate_record.cc
   src/simulation.cc
   src/simulation_case.cc
   src/sparse_solve.cc

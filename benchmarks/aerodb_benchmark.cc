@@ -14,6 +14,7 @@
 
 #include "mlid/aerodb/aero_database.h"
 #include "mlid/io/record_writer.h"
+#include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
 
 namespace {

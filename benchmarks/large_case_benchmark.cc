@@ -8,7 +8,7 @@
 
 #include "mlid/autodiff_model.h"
 #include "mlid/output_error.h"
-#include "mlid/simulation_case.h"
+#include "mlid/simulation.h"
 
 namespace {
 

@@ -1,21 +1,16 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/result_json.h"
 
-#include <openssl/evp.h>
-
 #include <cmath>
 #include <cstdio>
 #include <ctime>
-#include <filesystem>
 #include <fstream>
-#include <iomanip>
 #include <limits>
 #include <nlohmann/json.hpp>
-#include <sstream>
 
 #include "mlid/aircraft/derivative_set_io.h"
-#include "mlid/case_file.h"
 #include "mlid/error.h"
+#include "mlid/io/hash.h"
 #include "mlid/version.h"
 
 namespace mlid {
@@ -234,13 +229,8 @@ json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
     files.push_back({{"path", f.first}, {"sha256", f.second}});
   // The estimate -> derivative-set link: the case's mapping (given, or named by the
   // case file's [case] derivative_set) travels with the numbers it maps.
-  std::optional<aircraft::DerivativeSetMapping> mapping = provenance.derivative_set;
-  std::string mapping_path = provenance.derivative_set_path;
-  if (!mapping && !provenance.case_file.empty() &&
-      std::filesystem::is_regular_file(provenance.case_file)) {
-    mapping_path = CaseDerivativeSetPath(provenance.case_file);
-    if (!mapping_path.empty()) mapping = aircraft::LoadDerivativeSetMapping(mapping_path);
-  }
+  const std::optional<aircraft::DerivativeSetMapping>& mapping = provenance.derivative_set;
+  const std::string& mapping_path = provenance.derivative_set_path;
   if (mapping) {
     json d = json::parse(aircraft::MappingToJson(*mapping));
     // The mapping file, beside the object it gave (input_files lists what the
@@ -320,30 +310,6 @@ std::vector<std::pair<std::string, double>> NamedValues(const json& list, const 
 }
 
 }  // namespace
-
-std::string Sha256OfFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw InputError("cannot read '" + path + "' to hash it");
-  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
-  if (ctx == nullptr || EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr) != 1) {
-    if (ctx) EVP_MD_CTX_free(ctx);
-    throw InputError("SHA-256 is not available");
-  }
-  char buffer[1 << 16];
-  while (in) {
-    in.read(buffer, sizeof(buffer));
-    if (in.gcount() > 0) EVP_DigestUpdate(ctx, buffer, static_cast<size_t>(in.gcount()));
-  }
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int length = 0;
-  EVP_DigestFinal_ex(ctx, digest, &length);
-  EVP_MD_CTX_free(ctx);
-  std::ostringstream hex;
-  for (unsigned int i = 0; i < length; ++i) {
-    hex << std::hex << std::setw(2) << std::setfill('0') << static_cast<int>(digest[i]);
-  }
-  return hex.str();
-}
 
 std::string UtcTimestamp() {
   const std::time_t now = std::time(nullptr);

@@ -27,6 +27,7 @@ set(MLID_TESTS
   gauss_newton_test
   gridded_table_test
   handling_qualities_test
+  hash_test
   integrator_test
   jsbsim_test
   kalman_test

@@ -18,6 +18,7 @@
 #include "mlid/aerodb/xml.h"
 #include "mlid/error.h"
 #include "mlid/io/record_writer.h"
+#include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
 
 namespace mlid {

@@ -23,6 +23,7 @@
 #include "mlid/filter_error.h"
 #include "mlid/gauss_newton.h"
 #include "mlid/io/csv_reader.h"
+#include "mlid/io/hash.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/process_noise_shaping.h"
 #include "mlid/record.h"

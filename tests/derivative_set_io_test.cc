@@ -714,10 +714,12 @@ TEST(EstimateLink, TheShippedExampleResultCarriesItsMapping) {
     EXPECT_EQ(c.derivative_set->terms[i].regressor, documented.terms[i].regressor);
     EXPECT_EQ(c.derivative_set->terms[i].scale, documented.terms[i].scale);
   }
-  // As `mlid estimate` writes it: the provenance names the case file.
+  // As `mlid estimate` writes it: the provenance carries the mapping the case reader loaded.
   Provenance p;
   p.command = "mlid estimate examples/hfb320/estimate.toml --out r.json";
   p.case_file = case_path;
+  p.derivative_set = c.derivative_set;
+  p.derivative_set_path = c.derivative_set_path;
   const fs::path path = TestDir() / "carried_by_the_case.json";
   WriteResultJson(path.string(), Hfb320().summary, c.options, p);
   std::vector<std::string> warnings;

@@ -25,7 +25,6 @@
 #include "mlid/record.h"
 #include "mlid/segment.h"
 #include "mlid/simulation.h"
-#include "mlid/simulation_case.h"
 #include "reference_models.h"
 
 namespace mlid {

@@ -19,10 +19,11 @@
 #include "mlid/equation_error.h"
 #include "mlid/error.h"
 #include "mlid/filter_error.h"
+#include "mlid/io/hash.h"
 #include "mlid/manoeuvre.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
-#include "mlid/simulation_case.h"
+#include "mlid/simulation.h"
 #include "mlid/version.h"
 
 namespace mlid {
@@ -162,31 +163,6 @@ Provenance MakeProvenance(const std::string& hashed_file) {
   p.input_files.emplace_back(hashed_file, Sha256OfFile(hashed_file));
   p.timestamp_utc = "2026-12-12T08:30:00Z";
   return p;
-}
-
-TEST(Sha256OfFile, KnownVectors) {
-  const std::string dir = TestDirectory();
-  // FIPS 180-2 appendix B.1 and B.3, and the empty message.
-  WriteText(dir + "/abc", "abc");
-  EXPECT_EQ(Sha256OfFile(dir + "/abc"),
-            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
-  WriteText(dir + "/empty", "");
-  EXPECT_EQ(Sha256OfFile(dir + "/empty"),
-            "e3b0c44298fc1c149afbf4c8996fb92427ae41e4649b934ca495991b7852b855");
-  // A million 'a': longer than the reader's 64 KiB buffer.
-  WriteText(dir + "/million", std::string(1000000, 'a'));
-  EXPECT_EQ(Sha256OfFile(dir + "/million"),
-            "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
-}
-
-TEST(Sha256OfFile, AMissingFileIsAnInputErrorNamingIt) {
-  const std::string path = TestDirectory() + "/absent.csv";
-  try {
-    Sha256OfFile(path);
-    ADD_FAILURE() << "no InputError for " << path;
-  } catch (const InputError& e) {
-    EXPECT_NE(std::string(e.what()).find(path), std::string::npos) << e.what();
-  }
 }
 
 TEST(UtcTimestamp, IsIso8601Utc) {
@@ -667,12 +643,19 @@ void ExpectDerivativesOf(const aircraft::DerivativeSet& set, const EstimationSum
   }
 }
 
-TEST(SummaryToJson, CarriesTheDerivativeSetTheCaseFileNames) {
+// The mapping as the case reader hands it over (CaseDefinition::derivative_set and its path).
+void GiveMapping(const std::string& dir, Provenance* prov) {
+  prov->derivative_set = aircraft::LoadDerivativeSetMapping(dir + "/map.toml");
+  prov->derivative_set_path = dir + "/map.toml";
+}
+
+TEST(SummaryToJson, CarriesTheDerivativeSetItIsGiven) {
   const std::string dir = TestDirectory();
   const Problem& p = SmallProblem();
   ASSERT_TRUE(p.summary.converged());
   Provenance prov = MakeProvenance(WriteMappedCase(dir));
   prov.case_file = dir + "/case.toml";
+  GiveMapping(dir, &prov);
   const std::string path = dir + "/r.json";
   WriteResultJson(path, p.summary, p.options, prov);
   json j;
@@ -703,6 +686,7 @@ TEST(SummaryToJson, FilterErrorResultsCarryTheMappingToo) {
   ASSERT_TRUE(f.summary.converged());
   Provenance prov;
   prov.case_file = WriteMappedCase(dir);
+  GiveMapping(dir, &prov);
   const std::string path = dir + "/f.json";
   WriteResultJson(path, f.summary, f.options, f.states, prov);
   json j;
@@ -716,7 +700,7 @@ TEST(SummaryToJson, FilterErrorResultsCarryTheMappingToo) {
   ExpectDerivativesOf(set, model_only);
 }
 
-TEST(SummaryToJson, AGivenMappingWinsAndNoneIsWrittenWithoutOne) {
+TEST(SummaryToJson, WritesAGivenMappingAndNoneWithoutOne) {
   const std::string dir = TestDirectory();
   const Problem& p = SmallProblem();
   std::ofstream(dir + "/map.toml") << kMapping;
@@ -727,12 +711,12 @@ TEST(SummaryToJson, AGivenMappingWinsAndNoneIsWrittenWithoutOne) {
   const json j = json::parse(SummaryToJson(p.summary, p.options, prov));
   EXPECT_EQ(j.at("derivative_set").at("name"), "given");
   EXPECT_EQ(j.at("derivative_set").at("file"), dir + "/map.toml");
-  // A case file without [case] derivative_set, a case file that does not exist (as
-  // MakeProvenance's "case.toml") and no case file at all: no object.
-  std::ofstream(dir + "/plain.toml") << "[case]\nmodel = \"model.toml\"\n";
-  Provenance plain;
-  plain.case_file = dir + "/plain.toml";
-  EXPECT_FALSE(json::parse(SummaryToJson(p.summary, p.options, plain)).contains("derivative_set"));
+  // Without a given mapping there is no object, even when the provenance names a case
+  // file with [case] derivative_set: the writer records what it is given and reads no
+  // case file.
+  Provenance named;
+  named.case_file = WriteMappedCase(dir);
+  EXPECT_FALSE(json::parse(SummaryToJson(p.summary, p.options, named)).contains("derivative_set"));
   EXPECT_FALSE(json::parse(SummaryToJson(p.summary, p.options, MakeProvenance(dir + "/map.toml")))
                    .contains("derivative_set"));
   EXPECT_FALSE(

@@ -13,6 +13,7 @@
 #include "mlid/error.h"
 #include "mlid/io/csv_reader.h"
 #include "mlid/model_file.h"
+#include "mlid/simulation.h"
 
 namespace mlid {
 namespace {

@@ -9,7 +9,7 @@
 #include "mlid/autodiff_model.h"
 #include "mlid/manoeuvre.h"
 #include "mlid/output_error.h"
-#include "mlid/simulation_case.h"
+#include "mlid/simulation.h"
 #include "reference_models.h"
 
 namespace mlid {

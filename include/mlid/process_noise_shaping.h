@@ -11,7 +11,7 @@
 #include "mlid/integrator.h"
 #include "mlid/model.h"
 #include "mlid/segment.h"
-#include "mlid/simulation_case.h"
+#include "mlid/simulation.h"
 
 namespace mlid {
 
@@ -105,7 +105,7 @@ struct ProcessNoise {
 };
 
 /// Simulates a segment's inputs through the model with process noise (`process`)
-/// and adds white or coloured measurement noise (`measurement`, simulation_case.h),
+/// and adds white or coloured measurement noise (`measurement`, simulation.h),
 ///
 ///   z_k = h(t_k, x(t_k), u_k, θ; c) + v_k.
 ///

@@ -33,10 +33,11 @@ struct Provenance {
   std::string jacobian_method;
   /// The case's derivative-set mapping (CaseDefinition::derivative_set) and its file,
   /// written as the result's "derivative_set" object (docs/result-json.md) so that
-  /// aircraft::LoadEstimateResult loads the result without a mapping file. When unset
-  /// and `case_file` names an existing case file with `[case] derivative_set`, the
-  /// writer loads that mapping itself. The object also names the mapping file ("file")
-  /// and its SHA-256 ("sha256") when the path is known.
+  /// aircraft::LoadEstimateResult loads the result without a mapping file. The writer
+  /// records what it is given and reads no case file: the caller passes the mapping it
+  /// loaded with the case (CaseDefinition::derivative_set, derivative_set_path). The
+  /// object also names the mapping file ("file") and its SHA-256 ("sha256") when the
+  /// path is known.
   std::optional<aircraft::DerivativeSetMapping> derivative_set;
   std::string derivative_set_path;
   /// Where the estimator's start values came from, written as the result's "start"
@@ -48,10 +49,6 @@ struct Provenance {
   std::string start_method = "given";
   std::optional<EquationErrorSummary> equation_error;
 };
-
-/// SHA-256 of a file's bytes as 64 lower-case hex digits; throws InputError when
-/// the file cannot be read.
-std::string Sha256OfFile(const std::string& path);
 
 /// The current UTC time as "2026-12-12T08:30:00Z".
 std::string UtcTimestamp();

@@ -3,12 +3,14 @@
 #define MLID_SIMULATION_H_
 
 #include <Eigen/Core>
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
 
 #include "mlid/integrator.h"
 #include "mlid/model.h"
+#include "mlid/record.h"
 #include "mlid/segment.h"
 
 namespace mlid {
@@ -73,6 +75,29 @@ class Simulator {
   std::unique_ptr<ModelEvaluator> evaluator_;
   std::unique_ptr<Workspace> work_;
 };
+
+/// Seeded measurement noise added to simulated outputs: zero-mean Gaussian with the
+/// given standard deviation per output, optionally coloured by a first-order filter
+/// n_k = a n_{k−1} + √(1 − a²) w_k, a = exp(−Δt/τ), which keeps the variance σ².
+struct MeasurementNoise {
+  /// σ per output [SI]; empty or zeros: no noise.
+  Eigen::VectorXd std_dev;
+  /// τ [s] of the colouring filter; 0 = white.
+  double time_constant_s = 0.0;
+  /// Seed of the std::mt19937_64 generator.
+  std::uint64_t seed = 1;
+};
+
+/// Simulates a model on a segment's inputs and returns a record with the time axis,
+/// the inputs (named by `input_channels`), the outputs with noise (named by
+/// `output_channels`) and, when `with_states`, the states (named "state:<name>").
+/// Throws InputError when a channel name appears twice, and when the simulation
+/// fails (naming segment and time).
+Record SimulateRecord(const Model& model, const Eigen::VectorXd& parameters, const Segment& segment,
+                      const std::vector<std::string>& input_channels,
+                      const std::vector<std::string>& output_channels,
+                      const IntegratorOptions& integrator, const MeasurementNoise& noise,
+                      bool with_states = false);
 
 }  // namespace mlid
 

@@ -15,7 +15,7 @@
 #include <toml.hpp>
 
 #include "mlid/error.h"
-#include "mlid/result_json.h"
+#include "mlid/io/hash.h"
 
 namespace mlid::aircraft {
 namespace {

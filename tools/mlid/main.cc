@@ -21,9 +21,11 @@
 #include "mlid/error.h"
 #include "mlid/extended_kalman.h"
 #include "mlid/filter_error.h"
+#include "mlid/io/hash.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
 #include "mlid/result_json.h"
+#include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
 #include "mlid/version.h"
 

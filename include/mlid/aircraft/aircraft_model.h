@@ -16,7 +16,7 @@
 #include "mlid/integrator.h"
 #include "mlid/model.h"
 #include "mlid/record.h"
-#include "mlid/simulation_case.h"
+#include "mlid/simulation.h"
 
 namespace mlid::aircraft {
 
@@ -206,7 +206,7 @@ class AircraftModel final : public Model {
 /// How SimulateFlight flies a model.
 struct FlightSimulationOptions {
   IntegratorOptions integrator;
-  /// Measurement noise on the outputs (simulation_case.h); empty σ: none.
+  /// Measurement noise on the outputs (simulation.h); empty σ: none.
   MeasurementNoise noise;
   /// Adds the states as channels "state:<name>".
   bool with_states = false;
