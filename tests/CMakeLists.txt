@@ -31,6 +31,7 @@ set(MLID_TESTS
   integrator_test
   jsbsim_test
   kalman_test
+  layering_test
   manoeuvre_test
   mat_reader_test
   model_file_test
