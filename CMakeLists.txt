@@ -79,6 +79,7 @@ add_library(mlid
   src/model_file.cc
   src/output_error.cc
   src/parameters.cc
+  src/process_noise_layout.cc
   src/process_noise_shaping.cc
   src/record.cc
   src/residual_statistics.cc

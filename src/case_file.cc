@@ -17,6 +17,7 @@
 #include "mlid/io/ascii_reader.h"
 #include "mlid/io/csv_reader.h"
 #include "mlid/io/mat_reader.h"
+#include "mlid/process_noise_layout.h"
 
 namespace mlid {
 namespace {
@@ -439,8 +440,7 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
   std::vector<Parameter> f(nx);
   for (const Parameter& g : gust_intensities_) f.push_back(g);
   for (int i = 0; i < n_total; ++i) {
-    const std::string n = std::to_string(i + 1);
-    f[i].name = n_total < 10 ? "f" + n + n : "f" + n + "_" + n;
+    f[i].name = ProcessNoiseLayout::Diagonal(n_total).Name(i, i);
     const std::string state = i < nx ? sig.states[i] : def->gusts[i - nx].name;
     if (def->parameters.Find(f[i].name) >= 0) {
       Fail(section != nullptr ? *section : toml::value(),
@@ -551,19 +551,19 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
     }
   }
   if (!off.empty()) {
-    // The lower triangle row by row (filter_error.h, ProcessNoiseMatrix); elements not
+    // The lower triangle row by row (process_noise_layout.h); elements not
     // given are 0, fixed.
     std::vector<Parameter> full;
     for (int i = 0; i < n_total; ++i) {
       for (int j = 0; j < i; ++j) {
         Parameter p;
-        p.name = ProcessNoiseElementName(i, j, n_total);
+        p.name = ProcessNoiseLayout::Full(n_total).Name(i, j);
         p.value = 0.0;
         p.free = false;
         for (const OffDiagonal& e : off) {
           if (e.row == i && e.col == j) {
             p = e.p;
-            p.name = ProcessNoiseElementName(i, j, n_total);
+            p.name = ProcessNoiseLayout::Full(n_total).Name(i, j);
           }
         }
         if (def->parameters.Find(p.name) >= 0) {

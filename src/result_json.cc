@@ -11,6 +11,7 @@
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/error.h"
 #include "mlid/io/hash.h"
+#include "mlid/process_noise_layout.h"
 #include "mlid/version.h"
 
 namespace mlid {
@@ -336,10 +337,11 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
   const bool extended = EstimatesMeasurementNoise(options.filter);
   const int n_states = static_cast<int>(states.size());
   const int n_f = process_noise_elements < 0 ? n_states : process_noise_elements;
-  if (n_f != n_states && !IsFullProcessNoise(n_f, n_states)) {
+  if (!ProcessNoiseLayout::IsLayout(n_f, n_states)) {
     throw InputError("result JSON: " + std::to_string(n_f) + " process-noise elements for " +
                      std::to_string(n_states) + " states");
   }
+  const ProcessNoiseLayout layout(n_f, n_states);
   const size_t nx = static_cast<size_t>(n_f), nr = extended ? s.output_names.size() : 0;
   // A run that failed before its first evaluation (a model failure at the start values)
   // has no estimates; its result is written with empty lists.
@@ -364,7 +366,7 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
     if (i < np) {
       parameters.push_back(e);
     } else if (i < np + nx) {
-      const auto [row, col] = ProcessNoiseElement(static_cast<int>(i - np), n_f, n_states);
+      const auto [row, col] = layout.Element(static_cast<int>(i - np));
       json entry = labelled("state", states[row], e);
       if (col != row) entry["column"] = states[col];
       process_noise.push_back(entry);

@@ -39,6 +39,7 @@ set(MLID_TESTS
   output_error_test
   parameters_test
   prediction_test
+  process_noise_layout_test
   process_noise_shaping_test
   record_test
   reference_case_test

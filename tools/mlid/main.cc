@@ -24,6 +24,7 @@
 #include "mlid/io/hash.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
+#include "mlid/process_noise_layout.h"
 #include "mlid/result_json.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
@@ -236,14 +237,13 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   const int nx = sig.num_states(), ny = sig.num_outputs();
   // F and R by name, checked against the model.
   mlid::ParameterSet f = c.process_noise;
-  if (f.size() != nx && !mlid::IsFullProcessNoise(f.size(), nx)) {
+  if (!mlid::ProcessNoiseLayout::IsLayout(f.size(), nx)) {
     // An output-error case file: F takes the case's names for the result's values.
     f = mlid::ParameterSet();
-    for (int i = 0; i < nx; ++i) {
-      const std::string n = std::to_string(i + 1);
-      f.Add({nx < 10 ? "f" + n + n : "f" + n + "_" + n, 0.0, false, 0.0});
-    }
+    const mlid::ProcessNoiseLayout diagonal = mlid::ProcessNoiseLayout::Diagonal(nx);
+    for (int i = 0; i < nx; ++i) f.Add({diagonal.Name(i, i), 0.0, false, 0.0});
   }
+  const mlid::ProcessNoiseLayout layout(f.size(), nx);
   std::vector<bool> seen(nx, false);
   for (const auto& [state, value] : r.process_noise) {
     const int i = mlid::IndexOf(sig.states, state);
@@ -255,7 +255,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
       throw mlid::InputError(result + ": process noise of '" + state + "' is " +
                              std::to_string(value) + "; f_ii must be finite and >= 0");
     }
-    f[f.size() == nx ? i : i * (i + 1) / 2 + i].value = value;
+    f[layout.Index(i, i)].value = value;
     seen[i] = true;
   }
   for (const mlid::ResultFile::ProcessNoiseElement& e : r.process_noise_off_diagonal) {
@@ -265,11 +265,11 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
                              ") is not below the diagonal of F over the states of the model " +
                              c.model_path + ", or not finite");
     }
-    if (f.size() == nx) {
+    if (!layout.full()) {
       throw mlid::InputError(result + ": the result has a full F (element (" + e.row + ", " +
                              e.column + ")); the case file " + case_path + " gives a diagonal one");
     }
-    f[i * (i + 1) / 2 + j].value = e.value;
+    f[layout.Index(i, j)].value = e.value;
   }
   for (int i = 0; i < nx; ++i) {
     if (!seen[i])
