@@ -3,9 +3,42 @@
 
 #include <cmath>
 #include <cstdio>
+#include <ostream>
 #include <sstream>
+#include <stdexcept>
 
 namespace mlid {
+
+const char* ToString(EstimationKind kind) {
+  switch (kind) {
+    case EstimationKind::kOutputError:
+      return "output error";
+    case EstimationKind::kFilterError:
+      return "filter error";
+    case EstimationKind::kPrediction:
+      return "prediction";
+  }
+  return "?";
+}
+
+std::optional<EstimationKind> ParseEstimationKind(const std::string& text) {
+  for (EstimationKind k :
+       {EstimationKind::kOutputError, EstimationKind::kFilterError, EstimationKind::kPrediction}) {
+    if (text == ToString(k)) return k;
+  }
+  return std::nullopt;
+}
+
+SummaryMethod::SummaryMethod(const char* text) {
+  const std::optional<EstimationKind> kind = ParseEstimationKind(text);
+  if (!kind) throw std::invalid_argument(std::string("no estimation method '") + text + "'");
+  kind_ = *kind;
+}
+
+std::ostream& operator<<(std::ostream& out, SummaryMethod method) {
+  return out << ToString(method.kind());
+}
+
 namespace {
 
 std::string Format(const char* format, double value) {
@@ -61,8 +94,8 @@ std::string FormatIteration(const IterationRecord& r, bool header) {
 
 std::string EstimationSummary::BriefReport() const {
   std::ostringstream out;
-  out << method << ": " << ToString(termination) << " (" << message << ") after " << iterations
-      << " iterations; cost " << initial_cost << " -> " << final_cost << "; det R "
+  out << ToString(method) << ": " << ToString(termination) << " (" << message << ") after "
+      << iterations << " iterations; cost " << initial_cost << " -> " << final_cost << "; det R "
       << noise_determinant << "; information rank " << information_rank << " of "
       << information_size << "; " << num_samples << " samples in " << segment_names.size()
       << " segment(s); " << wall_time_s * 1e3 << " ms";
@@ -95,7 +128,7 @@ namespace {
 // R = C P Cᵀ + R_measurement of its filter, not the measurement noise; it is the one filter-error
 // result without the ln_sigma[output] entries the time-varying filter always lists.
 const char* NoiseCovarianceLabel(const EstimationSummary& s) {
-  if (s.method != "filter error") return "measurement-noise covariance R";
+  if (s.method != EstimationKind::kFilterError) return "measurement-noise covariance R";
   for (const ParameterEstimate& e : s.parameters) {
     if (e.name.rfind("ln_sigma[", 0) == 0) return "measurement-noise covariance R";
   }

@@ -81,6 +81,19 @@ json Options(const OutputErrorOptions& o) {
   return j;
 }
 
+// The options' "filter", written and read back by this one spelling.
+const char* ToText(FilterErrorOptions::Filter f) {
+  switch (f) {
+    case FilterErrorOptions::Filter::kSteadyState:
+      return "steady-state";
+    case FilterErrorOptions::Filter::kExtended:
+      return "extended";
+    case FilterErrorOptions::Filter::kDiscreteSteadyState:
+      return "discrete-steady-state";
+  }
+  return "?";
+}
+
 const char* ToText(FilterErrorOptions::Linearization l) {
   return l == FilterErrorOptions::Linearization::kExact ? "exact" : "central-difference";
 }
@@ -105,7 +118,7 @@ json Options(const FilterErrorOptions& o) {
     const bool extended = o.filter == FilterErrorOptions::Filter::kExtended;
     const ExtendedFilterErrorOptions& x = o.extended;
     const GaussNewtonOptions& gn = x.optimizer;
-    j["filter"] = extended ? "extended" : "discrete-steady-state";
+    j["filter"] = ToText(o.filter);
     if (!extended) linearization_point();
     j["integrator"] = ToString(o.integrator.method);
     j["substeps"] = o.integrator.substeps;
@@ -141,7 +154,7 @@ json Options(const FilterErrorOptions& o) {
     j["fit_max_lag"] = o.fit_max_lag;
     return j;
   }
-  j["filter"] = "steady-state";
+  j["filter"] = ToText(o.filter);
   linearization_point();
   j["integrator"] = ToString(o.integrator.method);
   j["substeps"] = o.integrator.substeps;
@@ -169,7 +182,7 @@ json Options(const FilterErrorOptions& o) {
 json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
   json j;
   j["schema"] = "mlid-result/1";
-  j["method"] = s.method;
+  j["method"] = ToString(s.method);
   j["converged"] = s.converged();
   j["termination"] = ToString(s.termination);
   j["message"] = s.message;
@@ -407,10 +420,20 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
 ResultFile ReadResultFile(const std::string& path) {
   const json j = ReadJson(path);
   ResultFile r;
-  if (j.contains("method") && j["method"].is_string()) r.method = j["method"].get<std::string>();
+  if (j.contains("method") && j["method"].is_string()) {
+    const std::string text = j["method"].get<std::string>();
+    r.method = ParseEstimationKind(text);
+    if (!r.method) throw InputError(path + ": unknown \"method\" \"" + text + "\"");
+  }
   if (j.contains("options") && j["options"].is_object() && j["options"].contains("filter") &&
       j["options"]["filter"].is_string()) {
-    r.filter = j["options"]["filter"].get<std::string>();
+    const std::string text = j["options"]["filter"].get<std::string>();
+    for (FilterErrorOptions::Filter f :
+         {FilterErrorOptions::Filter::kSteadyState, FilterErrorOptions::Filter::kExtended,
+          FilterErrorOptions::Filter::kDiscreteSteadyState}) {
+      if (text == ToText(f)) r.filter = f;
+    }
+    if (!r.filter) throw InputError(path + ": unknown options.filter \"" + text + "\"");
   }
   r.parameters = NamedValues(j["parameters"], path, "parameters", "name");
   if (j.contains("process_noise")) {
@@ -446,7 +469,8 @@ ResultFile ReadResultFile(const std::string& path) {
                                   e["value"].get<double>()});
     }
   }
-  if (r.filter == "extended" && j["options"].contains("initial_covariance")) {
+  if (r.filter == FilterErrorOptions::Filter::kExtended &&
+      j["options"].contains("initial_covariance")) {
     const json& rows = j["options"]["initial_covariance"];
     const int n = rows.is_array() ? static_cast<int>(rows.size()) : -1;
     if (n < 0) throw InputError(path + ": options.initial_covariance must be a list of rows");
@@ -503,7 +527,7 @@ void WriteTimeHistoriesCsv(const std::string& path, const EstimationSummary& sum
   if (!out) throw InputError("cannot write time histories to '" + path + "'");
   // A filter's model outputs are its one-step predictions, and the residuals its
   // innovations.
-  const bool filter = summary.method == "filter error";
+  const bool filter = summary.method == EstimationKind::kFilterError;
   const char* model = filter ? " predicted," : " model,";
   const char* residual = filter ? " innovation" : " residual";
   out << "segment,time [s]";

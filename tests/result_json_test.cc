@@ -310,7 +310,7 @@ TEST(SummaryToJson, GivenNoiseCovarianceIsWrittenWithTheOptions) {
 
 TEST(SummaryToJson, NonFiniteNumbersBecomeNull) {
   EstimationSummary s;
-  s.method = "output error";
+  s.method = EstimationKind::kOutputError;
   s.initial_cost = std::numeric_limits<double>::quiet_NaN();
   s.final_cost = std::numeric_limits<double>::infinity();
   ParameterEstimate e;
@@ -512,7 +512,8 @@ TEST(ReadResultFile, RoundTripsAFilterErrorResult) {
   const std::string path = TestDirectory() + "/filter.json";
   WriteResultJson(path, f.summary, f.options, f.states, Provenance());
   const ResultFile r = ReadResultFile(path);
-  EXPECT_EQ(r.method, "filter error");
+  EXPECT_EQ(r.method, EstimationKind::kFilterError);
+  EXPECT_EQ(r.filter, FilterErrorOptions::Filter::kSteadyState);
   ASSERT_EQ(r.parameters.size(), 5u);
   EXPECT_EQ(r.parameters[4].first, "Mde");
   EXPECT_EQ(r.parameters[4].second, f.summary.parameters[4].value);
@@ -530,9 +531,40 @@ TEST(ReadResultFile, RoundTripsAFilterErrorResult) {
   const std::string oe = TestDirectory() + "/oe.json";
   WriteResultJson(oe, p.summary, p.options, Provenance());
   const ResultFile o = ReadResultFile(oe);
-  EXPECT_EQ(o.method, "output error");
+  EXPECT_EQ(o.method, EstimationKind::kOutputError);
+  EXPECT_FALSE(o.filter.has_value());
   EXPECT_TRUE(o.process_noise.empty());
   EXPECT_EQ(o.noise_covariance, p.summary.noise_covariance);
+}
+
+TEST(ReadResultFile, TheMethodAndFilterAreReadByTheirOneSpelling) {
+  // The writer's "method" is ToString, which ParseEstimationKind inverts.
+  for (EstimationKind k :
+       {EstimationKind::kOutputError, EstimationKind::kFilterError, EstimationKind::kPrediction}) {
+    EXPECT_EQ(ParseEstimationKind(ToString(k)), k) << ToString(k);
+  }
+  EXPECT_FALSE(ParseEstimationKind("filter-error").has_value());
+  const std::string dir = TestDirectory();
+  const std::string head = R"({"parameters": [{"name": "a", "value": 1.0}], )";
+  WriteText(dir + "/ekf.json",
+            head + R"("method": "filter error", "options": {"filter": "extended"}})");
+  const ResultFile r = ReadResultFile(dir + "/ekf.json");
+  EXPECT_EQ(r.method, EstimationKind::kFilterError);
+  EXPECT_EQ(r.filter, FilterErrorOptions::Filter::kExtended);
+  const std::vector<std::pair<std::string, std::string>> bad = {
+      {R"("method": "least squares"})", "unknown \"method\" \"least squares\""},
+      {R"("method": "filter error", "options": {"filter": "unscented"}})",
+       "unknown options.filter \"unscented\""}};
+  for (const auto& [tail, message] : bad) {
+    WriteText(dir + "/bad.json", head + tail);
+    try {
+      ReadResultFile(dir + "/bad.json");
+      ADD_FAILURE() << "accepted " << tail;
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find(dir + "/bad.json: " + message), std::string::npos)
+          << e.what();
+    }
+  }
 }
 
 TEST(ReadResultFile, MalformedProcessNoiseAndCovarianceNameTheFile) {

@@ -3,7 +3,9 @@
 #define MLID_ESTIMATION_H_
 
 #include <Eigen/Core>
+#include <iosfwd>
 #include <limits>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -43,12 +45,52 @@ struct ParameterEstimate {
   std::string label() const;
 };
 
+/// The estimator behind a summary. Code compares it as this enumeration; its text is
+/// written only by ToString, at the edges (reports, the result file's "method").
+enum class EstimationKind {
+  kOutputError,  ///< EstimateOutputError (output_error.h)
+  kFilterError,  ///< EstimateFilterError, every filter (filter_error.h)
+  kPrediction,   ///< PredictOutputError: no estimation, the model at given values
+};
+/// "output error", "filter error", "prediction".
+const char* ToString(EstimationKind kind);
+/// The kind whose ToString is `text`; nullopt for any other text.
+std::optional<EstimationKind> ParseEstimationKind(const std::string& text);
+
+/// EstimationSummary::method: an EstimationKind, compared as one (`s.method ==
+/// EstimationKind::kFilterError`, `switch (s.method)`). It can also be built from the
+/// kind's ToString text, which is how the estimators still assign it; that constructor
+/// is transitional (to go once they assign the enumeration) and throws
+/// std::invalid_argument for any other text.
+class SummaryMethod {
+ public:
+  SummaryMethod() = default;
+  SummaryMethod(EstimationKind kind) : kind_(kind) {}  // NOLINT(google-explicit-constructor)
+  SummaryMethod(const char* text);                     // NOLINT(google-explicit-constructor)
+  SummaryMethod(const std::string& text)               // NOLINT(google-explicit-constructor)
+      : SummaryMethod(text.c_str()) {}
+  operator EstimationKind() const { return kind_; }  // NOLINT(google-explicit-constructor)
+  EstimationKind kind() const { return kind_; }
+
+  friend bool operator==(SummaryMethod a, SummaryMethod b) { return a.kind_ == b.kind_; }
+  friend bool operator!=(SummaryMethod a, SummaryMethod b) { return a.kind_ != b.kind_; }
+  friend bool operator==(SummaryMethod a, EstimationKind b) { return a.kind_ == b; }
+  friend bool operator!=(SummaryMethod a, EstimationKind b) { return a.kind_ != b; }
+  friend bool operator==(EstimationKind a, SummaryMethod b) { return a == b.kind_; }
+  friend bool operator!=(EstimationKind a, SummaryMethod b) { return a != b.kind_; }
+
+ private:
+  EstimationKind kind_ = EstimationKind::kOutputError;
+};
+/// Writes ToString(method) (test failures print it).
+std::ostream& operator<<(std::ostream& out, SummaryMethod method);
+
 /// The result of an estimation run (output error now, filter error later): why it
 /// stopped, the iterations, the estimates with Cramér-Rao bounds, correlations, the
 /// noise covariance, fit figures and the model's time histories.
 struct EstimationSummary {
-  /// "output error" or "filter error".
-  std::string method;
+  /// Which estimator produced it (its text: ToString(EstimationKind)).
+  SummaryMethod method;
   TerminationType termination = TerminationType::kMaxIterations;
   /// Why it stopped, in words.
   std::string message;

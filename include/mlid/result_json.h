@@ -94,11 +94,11 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
 
 /// What `mlid smooth` needs of a result file.
 struct ResultFile {
-  /// The file's "method": "output error" or "filter error", and for filter error its
-  /// options' "filter": "steady-state", "extended" or "discrete-steady-state" (empty
-  /// otherwise).
-  std::string method;
-  std::string filter;
+  /// The file's "method" (ToString(EstimationKind)); nullopt when the file has none.
+  std::optional<EstimationKind> method;
+  /// A filter-error result's options' "filter" ("steady-state", "extended",
+  /// "discrete-steady-state"); nullopt when the file has none.
+  std::optional<FilterErrorOptions::Filter> filter;
   /// Model parameters (name, value), in file order.
   std::vector<std::pair<std::string, double>> parameters;
   /// Process-noise elements (state name, f_ii) [state unit / √s]; empty for an
@@ -128,7 +128,8 @@ struct ResultFile {
 };
 
 /// Reads a result file (schema "mlid-result/1"). Throws InputError naming the file for
-/// malformed JSON, a missing "parameters" list or a malformed entry.
+/// malformed JSON, a missing "parameters" list, a malformed entry, and a "method" or
+/// options.filter other than those mlid writes.
 ResultFile ReadResultFile(const std::string& path);
 
 /// Writes measured and modelled time histories of every segment as one CSV file:

@@ -228,7 +228,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   if (out.empty()) throw mlid::InputError("smooth " + case_path + ": --out FILE.csv is required");
   const mlid::ResultFile r = mlid::ReadResultFile(result);
   if (r.process_noise.empty()) {
-    throw mlid::InputError(result + ": an \"" + r.method +
+    throw mlid::InputError(result + ": an \"" + (r.method ? mlid::ToString(*r.method) : "") +
                            "\" result has no process noise F; mlid smooth needs a filter-error "
                            "result (method = \"filter-error\" in the case file)");
   }
@@ -283,7 +283,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   }
   // An extended-filter result holds the measurement-noise R itself; a steady-state one
   // the innovation covariance.
-  const bool measurement_r = r.filter == "extended" || r.filter == "discrete-steady-state";
+  const bool measurement_r = r.filter && mlid::EstimatesMeasurementNoise(*r.filter);
   const std::vector<Eigen::MatrixXd> measurement_noise =
       measurement_r ? std::vector<Eigen::MatrixXd>(c.segments.size(), r.noise_covariance)
                     : MeasurementNoise(c, f, r.noise_covariance, result);
