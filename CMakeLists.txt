@@ -86,6 +86,7 @@ add_library(mlid
   src/integrator.cc
   src/io/ascii_reader.cc
   src/io/csv_reader.cc
+  src/io/hash.cc
   src/io/mat_reader.cc
   src/io/record_writer.cc
   src/io/text_input.cc
@@ -95,11 +96,13 @@ add_library(mlid
   src/model_file.cc
   src/output_error.cc
   src/parameters.cc
+  src/process_noise_layout.cc
   src/process_noise_shaping.cc
   src/record.cc
   src/residual_statistics.cc
   src/result_json.cc
   src/segment.cc
+  src/simulate_record.cc
   src/simulation.cc
   src/simulation_case.cc
   src/sparse_solve.cc

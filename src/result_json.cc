@@ -1,21 +1,17 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/result_json.h"
 
-#include <openssl/evp.h>
-
 #include <cmath>
 #include <cstdio>
 #include <ctime>
-#include <filesystem>
 #include <fstream>
-#include <iomanip>
 #include <limits>
 #include <nlohmann/json.hpp>
-#include <sstream>
 
 #include "mlid/aircraft/derivative_set_io.h"
-#include "mlid/case_file.h"
 #include "mlid/error.h"
+#include "mlid/io/hash.h"
+#include "mlid/process_noise_layout.h"
 #include "mlid/version.h"
 
 namespace mlid {
@@ -85,6 +81,19 @@ json Options(const OutputErrorOptions& o) {
   return j;
 }
 
+// The options' "filter", written and read back by this one spelling.
+const char* ToText(FilterErrorOptions::Filter f) {
+  switch (f) {
+    case FilterErrorOptions::Filter::kSteadyState:
+      return "steady-state";
+    case FilterErrorOptions::Filter::kExtended:
+      return "extended";
+    case FilterErrorOptions::Filter::kDiscreteSteadyState:
+      return "discrete-steady-state";
+  }
+  return "?";
+}
+
 const char* ToText(FilterErrorOptions::Linearization l) {
   return l == FilterErrorOptions::Linearization::kExact ? "exact" : "central-difference";
 }
@@ -109,7 +118,7 @@ json Options(const FilterErrorOptions& o) {
     const bool extended = o.filter == FilterErrorOptions::Filter::kExtended;
     const ExtendedFilterErrorOptions& x = o.extended;
     const GaussNewtonOptions& gn = x.optimizer;
-    j["filter"] = extended ? "extended" : "discrete-steady-state";
+    j["filter"] = ToText(o.filter);
     if (!extended) linearization_point();
     j["integrator"] = ToString(o.integrator.method);
     j["substeps"] = o.integrator.substeps;
@@ -145,7 +154,7 @@ json Options(const FilterErrorOptions& o) {
     j["fit_max_lag"] = o.fit_max_lag;
     return j;
   }
-  j["filter"] = "steady-state";
+  j["filter"] = ToText(o.filter);
   linearization_point();
   j["integrator"] = ToString(o.integrator.method);
   j["substeps"] = o.integrator.substeps;
@@ -173,7 +182,7 @@ json Options(const FilterErrorOptions& o) {
 json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
   json j;
   j["schema"] = "mlid-result/1";
-  j["method"] = s.method;
+  j["method"] = ToString(s.method);
   j["converged"] = s.converged();
   j["termination"] = ToString(s.termination);
   j["message"] = s.message;
@@ -234,13 +243,8 @@ json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
     files.push_back({{"path", f.first}, {"sha256", f.second}});
   // The estimate -> derivative-set link: the case's mapping (given, or named by the
   // case file's [case] derivative_set) travels with the numbers it maps.
-  std::optional<aircraft::DerivativeSetMapping> mapping = provenance.derivative_set;
-  std::string mapping_path = provenance.derivative_set_path;
-  if (!mapping && !provenance.case_file.empty() &&
-      std::filesystem::is_regular_file(provenance.case_file)) {
-    mapping_path = CaseDerivativeSetPath(provenance.case_file);
-    if (!mapping_path.empty()) mapping = aircraft::LoadDerivativeSetMapping(mapping_path);
-  }
+  const std::optional<aircraft::DerivativeSetMapping>& mapping = provenance.derivative_set;
+  const std::string& mapping_path = provenance.derivative_set_path;
   if (mapping) {
     json d = json::parse(aircraft::MappingToJson(*mapping));
     // The mapping file, beside the object it gave (input_files lists what the
@@ -321,30 +325,6 @@ std::vector<std::pair<std::string, double>> NamedValues(const json& list, const 
 
 }  // namespace
 
-std::string Sha256OfFile(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  if (!in) throw InputError("cannot read '" + path + "' to hash it");
-  EVP_MD_CTX* ctx = EVP_MD_CTX_new();
-  if (ctx == nullptr || EVP_DigestInit_ex(ctx, EVP_sha256(), nullptr) != 1) {
-    if (ctx) EVP_MD_CTX_free(ctx);
-    throw InputError("SHA-256 is not available");
-  }
-  char buffer[1 << 16];
-  while (in) {
-    in.read(buffer, sizeof(buffer));
-    if (in.gcount() > 0) EVP_DigestUpdate(ctx, buffer, static_cast<size_t>(in.gcount()));
-  }
-  unsigned char digest[EVP_MAX_MD_SIZE];
-  unsigned int length = 0;
-  EVP_DigestFinal_ex(ctx, digest, &length);
-  EVP_MD_CTX_free(ctx);
-  std::ostringstream hex;
-  for (unsigned int i = 0; i < length; ++i) {
-    hex << std::hex << std::setw(2) << std::setfill('0') << static_cast<int>(digest[i]);
-  }
-  return hex.str();
-}
-
 std::string UtcTimestamp() {
   const std::time_t now = std::time(nullptr);
   std::tm utc{};
@@ -370,10 +350,11 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
   const bool extended = EstimatesMeasurementNoise(options.filter);
   const int n_states = static_cast<int>(states.size());
   const int n_f = process_noise_elements < 0 ? n_states : process_noise_elements;
-  if (n_f != n_states && !IsFullProcessNoise(n_f, n_states)) {
+  if (!ProcessNoiseLayout::IsLayout(n_f, n_states)) {
     throw InputError("result JSON: " + std::to_string(n_f) + " process-noise elements for " +
                      std::to_string(n_states) + " states");
   }
+  const ProcessNoiseLayout layout(n_f, n_states);
   const size_t nx = static_cast<size_t>(n_f), nr = extended ? s.output_names.size() : 0;
   // A run that failed before its first evaluation (a model failure at the start values)
   // has no estimates; its result is written with empty lists.
@@ -398,7 +379,7 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
     if (i < np) {
       parameters.push_back(e);
     } else if (i < np + nx) {
-      const auto [row, col] = ProcessNoiseElement(static_cast<int>(i - np), n_f, n_states);
+      const auto [row, col] = layout.Element(static_cast<int>(i - np));
       json entry = labelled("state", states[row], e);
       if (col != row) entry["column"] = states[col];
       process_noise.push_back(entry);
@@ -439,10 +420,20 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
 ResultFile ReadResultFile(const std::string& path) {
   const json j = ReadJson(path);
   ResultFile r;
-  if (j.contains("method") && j["method"].is_string()) r.method = j["method"].get<std::string>();
+  if (j.contains("method") && j["method"].is_string()) {
+    const std::string text = j["method"].get<std::string>();
+    r.method = ParseEstimationKind(text);
+    if (!r.method) throw InputError(path + ": unknown \"method\" \"" + text + "\"");
+  }
   if (j.contains("options") && j["options"].is_object() && j["options"].contains("filter") &&
       j["options"]["filter"].is_string()) {
-    r.filter = j["options"]["filter"].get<std::string>();
+    const std::string text = j["options"]["filter"].get<std::string>();
+    for (FilterErrorOptions::Filter f :
+         {FilterErrorOptions::Filter::kSteadyState, FilterErrorOptions::Filter::kExtended,
+          FilterErrorOptions::Filter::kDiscreteSteadyState}) {
+      if (text == ToText(f)) r.filter = f;
+    }
+    if (!r.filter) throw InputError(path + ": unknown options.filter \"" + text + "\"");
   }
   r.parameters = NamedValues(j["parameters"], path, "parameters", "name");
   if (j.contains("process_noise")) {
@@ -478,7 +469,8 @@ ResultFile ReadResultFile(const std::string& path) {
                                   e["value"].get<double>()});
     }
   }
-  if (r.filter == "extended" && j["options"].contains("initial_covariance")) {
+  if (r.filter == FilterErrorOptions::Filter::kExtended &&
+      j["options"].contains("initial_covariance")) {
     const json& rows = j["options"]["initial_covariance"];
     const int n = rows.is_array() ? static_cast<int>(rows.size()) : -1;
     if (n < 0) throw InputError(path + ": options.initial_covariance must be a list of rows");
@@ -535,7 +527,7 @@ void WriteTimeHistoriesCsv(const std::string& path, const EstimationSummary& sum
   if (!out) throw InputError("cannot write time histories to '" + path + "'");
   // A filter's model outputs are its one-step predictions, and the residuals its
   // innovations.
-  const bool filter = summary.method == "filter error";
+  const bool filter = summary.method == EstimationKind::kFilterError;
   const char* model = filter ? " predicted," : " model,";
   const char* residual = filter ? " innovation" : " residual";
   out << "segment,time [s]";

@@ -27,9 +27,11 @@ set(MLID_TESTS
   gauss_newton_test
   gridded_table_test
   handling_qualities_test
+  hash_test
   integrator_test
   jsbsim_test
   kalman_test
+  layering_test
   manoeuvre_test
   mat_reader_test
   model_file_test
@@ -37,6 +39,7 @@ set(MLID_TESTS
   output_error_test
   parameters_test
   prediction_test
+  process_noise_layout_test
   process_noise_shaping_test
   record_test
   reference_case_test

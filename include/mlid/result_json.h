@@ -33,10 +33,11 @@ struct Provenance {
   std::string jacobian_method;
   /// The case's derivative-set mapping (CaseDefinition::derivative_set) and its file,
   /// written as the result's "derivative_set" object (docs/result-json.md) so that
-  /// aircraft::LoadEstimateResult loads the result without a mapping file. When unset
-  /// and `case_file` names an existing case file with `[case] derivative_set`, the
-  /// writer loads that mapping itself. The object also names the mapping file ("file")
-  /// and its SHA-256 ("sha256") when the path is known.
+  /// aircraft::LoadEstimateResult loads the result without a mapping file. The writer
+  /// records what it is given and reads no case file: the caller passes the mapping it
+  /// loaded with the case (CaseDefinition::derivative_set, derivative_set_path). The
+  /// object also names the mapping file ("file") and its SHA-256 ("sha256") when the
+  /// path is known.
   std::optional<aircraft::DerivativeSetMapping> derivative_set;
   std::string derivative_set_path;
   /// Where the estimator's start values came from, written as the result's "start"
@@ -48,10 +49,6 @@ struct Provenance {
   std::string start_method = "given";
   std::optional<EquationErrorSummary> equation_error;
 };
-
-/// SHA-256 of a file's bytes as 64 lower-case hex digits; throws InputError when
-/// the file cannot be read.
-std::string Sha256OfFile(const std::string& path);
 
 /// The current UTC time as "2026-12-12T08:30:00Z".
 std::string UtcTimestamp();
@@ -97,11 +94,11 @@ std::vector<std::pair<std::string, double>> ReadResultParameters(const std::stri
 
 /// What `mlid smooth` needs of a result file.
 struct ResultFile {
-  /// The file's "method": "output error" or "filter error", and for filter error its
-  /// options' "filter": "steady-state", "extended" or "discrete-steady-state" (empty
-  /// otherwise).
-  std::string method;
-  std::string filter;
+  /// The file's "method" (ToString(EstimationKind)); nullopt when the file has none.
+  std::optional<EstimationKind> method;
+  /// A filter-error result's options' "filter" ("steady-state", "extended",
+  /// "discrete-steady-state"); nullopt when the file has none.
+  std::optional<FilterErrorOptions::Filter> filter;
   /// Model parameters (name, value), in file order.
   std::vector<std::pair<std::string, double>> parameters;
   /// Process-noise elements (state name, f_ii) [state unit / √s]; empty for an
@@ -131,7 +128,8 @@ struct ResultFile {
 };
 
 /// Reads a result file (schema "mlid-result/1"). Throws InputError naming the file for
-/// malformed JSON, a missing "parameters" list or a malformed entry.
+/// malformed JSON, a missing "parameters" list, a malformed entry, and a "method" or
+/// options.filter other than those mlid writes.
 ResultFile ReadResultFile(const std::string& path);
 
 /// Writes measured and modelled time histories of every segment as one CSV file:
