@@ -72,6 +72,7 @@ add_library(mlid
   src/io/mat_reader.cc
   src/io/record_writer.cc
   src/io/text_input.cc
+  src/io/toml_reader.cc
   src/kalman.cc
   src/manoeuvre.cc
   src/model.cc

@@ -11,6 +11,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/toml_reader.h"
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/autodiff_model.h"
 #include "mlid/error.h"
@@ -21,27 +22,26 @@
 namespace mlid {
 namespace {
 
-std::string Directory(const std::string& path) {
-  const size_t slash = path.find_last_of('/');
-  return slash == std::string::npos ? std::string(".") : path.substr(0, slash);
-}
+using internal::NumberRange;
 
-class CaseReader {
+class CaseReader : private internal::TomlReader {
  public:
-  CaseReader(std::string source, std::string base)
-      : source_(std::move(source)), base_(std::move(base)) {}
+  CaseReader(const std::string& text, const std::string& source, const std::string& base)
+      : TomlReader(text, source, base) {}
 
-  CaseDefinition Read(const toml::value& root);
+  CaseDefinition Read() { return Read(root()); }
 
   // The resolved path of `[case] derivative_set`, or "" when the case has none.
-  std::string DerivativeSetPath(const toml::value& root) const {
-    const toml::value* c = Find(root, "case");
+  std::string DerivativeSetPath() const {
+    const toml::value* c = Find(root(), "case");
     if (c == nullptr || !c->is_table()) return "";
     const toml::value* v = Find(*c, "derivative_set");
     return v == nullptr ? std::string() : ResolvePath(*v, "case.derivative_set");
   }
 
  private:
+  CaseDefinition Read(const toml::value& root);
+
   // `[case] derivative_set`: the mapping file, loaded, with conventions, naming only
   // parameters of the model.
   void ReadDerivativeSet(const toml::value& v, const ModelSignature& sig,
@@ -68,31 +68,6 @@ class CaseReader {
     }
   }
 
-  [[noreturn]] void Fail(const toml::value& v, const std::string& message) const {
-    const toml::source_location l = v.location();
-    throw InputError(
-        Located(source_, static_cast<int>(l.line()), message, static_cast<int>(l.column())));
-  }
-  [[noreturn]] void FailAt(const toml::value& table, const std::string& key,
-                           const std::string& message) const {
-    if (table.is_table() && table.contains(key)) Fail(table.at(key), message);
-    Fail(table, message);
-  }
-
-  void AllowKeys(const toml::value& table, std::initializer_list<const char*> allowed,
-                 const std::string& where) const {
-    if (!table.is_table()) Fail(table, where + " must be a table");
-    for (const auto& kv : table.as_table()) {
-      bool ok = false;
-      for (const char* a : allowed) ok = ok || kv.first == a;
-      if (!ok) {
-        std::string list;
-        for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
-        Fail(kv.second, "unknown key '" + kv.first + "' in " + where + " (allowed: " + list + ")");
-      }
-    }
-  }
-
   // Runs `read`, which reads or uses a record; its InputError (naming the record
   // file) is rethrown at the [[records]] entry's `file`, so that the message names
   // the case file and line too.
@@ -103,75 +78,6 @@ class CaseReader {
     } catch (const InputError& e) {
       FailAt(entry, "file", where + ": " + e.what());
     }
-  }
-
-  const toml::value* Find(const toml::value& table, const std::string& key) const {
-    if (!table.is_table() || !table.contains(key)) return nullptr;
-    return &table.at(key);
-  }
-
-  // A finite number; bounds (lower/upper) may also be ±inf.
-  double Number(const toml::value& v, const std::string& what, bool allow_infinite = false) const {
-    if (v.is_floating()) {
-      const double x = v.as_floating();
-      if (std::isnan(x)) Fail(v, what + " is NaN");
-      if (std::isinf(x) && !allow_infinite)
-        Fail(v, what + " must be finite, got " + (x > 0 ? "inf" : "-inf"));
-      return x;
-    }
-    if (v.is_integer()) return static_cast<double>(v.as_integer());
-    Fail(v, what + " must be a number");
-  }
-  int Integer(const toml::value& v, const std::string& what) const {
-    if (!v.is_integer()) Fail(v, what + " must be an integer");
-    // Not silently wrapped: 4294967297 must not become 1.
-    if (v.as_integer() < std::numeric_limits<int>::min() ||
-        v.as_integer() > std::numeric_limits<int>::max()) {
-      Fail(v, what + " = " + std::to_string(v.as_integer()) + " is out of range");
-    }
-    return static_cast<int>(v.as_integer());
-  }
-  bool Bool(const toml::value& v, const std::string& what) const {
-    if (!v.is_boolean()) Fail(v, what + " must be true or false");
-    return v.as_boolean();
-  }
-  std::string String(const toml::value& v, const std::string& what) const {
-    if (!v.is_string()) Fail(v, what + " must be a string");
-    return v.as_string().str;
-  }
-  template <typename E>
-  E Choice(const toml::value& v, const std::string& what,
-           const std::vector<std::pair<const char*, E>>& choices) const {
-    const std::string s = String(v, what);
-    std::string list;
-    for (const auto& c : choices) {
-      if (s == c.first) return c.second;
-      list += (list.empty() ? "" : ", ") + std::string("\"") + c.first + "\"";
-    }
-    Fail(v, what + " = \"" + s + "\" is not one of " + list);
-  }
-
-  std::string ResolvePath(const toml::value& v, const std::string& what) const {
-    std::string raw = String(v, what);
-    std::string out;
-    for (size_t i = 0; i < raw.size(); ++i) {
-      if (raw[i] == '$' && i + 1 < raw.size() && raw[i + 1] == '{') {
-        const size_t end = raw.find('}', i);
-        if (end == std::string::npos) Fail(v, what + ": unterminated ${...} in '" + raw + "'");
-        const std::string name = raw.substr(i + 2, end - i - 2);
-        const char* value = std::getenv(name.c_str());
-        if (value == nullptr) {
-          Fail(v,
-               what + ": environment variable '" + name + "' is not set (used in '" + raw + "')");
-        }
-        out += value;
-        i = end;
-      } else {
-        out += raw[i];
-      }
-    }
-    if (!out.empty() && out[0] != '/') out = base_ + "/" + out;
-    return out;
   }
 
   void ReadFilterErrorOptions(const toml::value& options, const ModelSignature& sig,
@@ -189,8 +95,6 @@ class CaseReader {
   void ReadParameters(const toml::value& section, const toml::value* priors, CaseDefinition* def);
   void ReadRecord(const toml::value& entry, int index, CaseDefinition* def);
 
-  std::string source_;
-  std::string base_;
   bool central_differences_ = false;
   double central_difference_step_ = 1e-6;
   // The gusts' intensities f_g (their process-noise elements, named when F is built)
@@ -580,7 +484,7 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
   try {
     def->process_noise = ParameterSet(f);
   } catch (const InputError& e) {
-    throw InputError(source_ + ": " + e.what());
+    throw InputError(source() + ": " + e.what());
   }
 }
 
@@ -1117,7 +1021,7 @@ void CaseReader::ReadParameters(const toml::value& section, const toml::value* p
     for (const auto& kv : single_priors) set.AddPrior(kv.second);
     for (const GaussianPrior& g : all) set.AddPrior(g);
   } catch (const InputError& e) {
-    throw InputError(source_ + ": " + e.what());
+    throw InputError(source() + ": " + e.what());
   }
   def->parameters = set;
 }
@@ -1391,7 +1295,7 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   AllowKeys(root, {"case", "options", "parameters", "priors", "process_noise", "records"},
             "the case file");
   CaseDefinition def;
-  def.path = source_;
+  def.path = source();
   if (!Find(root, "case")) Fail(root, "the case file needs a [case] table with model = \"...\"");
   const toml::value& c = root.at("case");
   AllowKeys(c, {"name", "model", "method", "derivative_set"}, "[case]");
@@ -1521,16 +1425,6 @@ CaseDefinition CaseReader::Read(const toml::value& root) {
   return def;
 }
 
-std::string TomlMessage(const toml::exception& error, const std::string& source) {
-  std::string what = error.what();
-  const size_t newline = what.find('\n');
-  const std::string first = what.substr(0, newline);
-  const toml::source_location l = error.location();
-  return Located(source, static_cast<int>(l.line()), "invalid TOML: " + first,
-                 static_cast<int>(l.column())) +
-         (newline == std::string::npos ? "" : what.substr(newline));
-}
-
 }  // namespace
 
 const char* ToString(EstimationMethod method) {
@@ -1549,16 +1443,7 @@ const char* ToString(StartMethod start) {
 
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory) {
-  toml::value root;
-  try {
-    std::istringstream in(text);
-    root = toml::parse(in, source_name);
-  } catch (const toml::exception& error) {
-    throw InputError(TomlMessage(error, source_name));
-  } catch (const std::exception& error) {
-    throw InputError(source_name + ": invalid TOML: " + error.what());
-  }
-  return CaseReader(source_name, base_directory).Read(root);
+  return CaseReader(text, source_name, base_directory).Read();
 }
 
 std::string CaseDerivativeSetPath(const std::string& path) {
@@ -1566,16 +1451,7 @@ std::string CaseDerivativeSetPath(const std::string& path) {
   if (!in) throw InputError("cannot open case file '" + path + "'");
   std::ostringstream text;
   text << in.rdbuf();
-  toml::value root;
-  try {
-    std::istringstream is(text.str());
-    root = toml::parse(is, path);
-  } catch (const toml::exception& error) {
-    throw InputError(TomlMessage(error, path));
-  } catch (const std::exception& error) {
-    throw InputError(path + ": invalid TOML: " + error.what());
-  }
-  return CaseReader(path, Directory(path)).DerivativeSetPath(root);
+  return CaseReader(text.str(), path, internal::DirectoryOf(path)).DerivativeSetPath();
 }
 
 CaseDefinition LoadCaseFile(const std::string& path) {
@@ -1583,7 +1459,7 @@ CaseDefinition LoadCaseFile(const std::string& path) {
   if (!in) throw InputError("cannot open case file '" + path + "'");
   std::ostringstream text;
   text << in.rdbuf();
-  return ParseCaseText(text.str(), path, Directory(path));
+  return ParseCaseText(text.str(), path, internal::DirectoryOf(path));
 }
 
 }  // namespace mlid

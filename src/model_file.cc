@@ -11,6 +11,7 @@
 #include <toml.hpp>
 #include <tuple>
 
+#include "io/toml_reader.h"
 #include "mlid/error.h"
 #include "mlid/expression.h"
 
@@ -23,27 +24,6 @@ struct Where {
 };
 
 using Entry = std::pair<std::string, const toml::value*>;
-
-const char* TypeName(const toml::value& v) {
-  switch (v.type()) {
-    case toml::value_t::boolean:
-      return "a boolean";
-    case toml::value_t::integer:
-      return "an integer";
-    case toml::value_t::floating:
-      return "a float";
-    case toml::value_t::string:
-      return "a string";
-    case toml::value_t::array:
-      return "an array";
-    case toml::value_t::table:
-      return "a table";
-    case toml::value_t::empty:
-      return "nothing";
-    default:
-      return "a date or time";
-  }
-}
 
 std::string Join(const std::vector<std::string>& names) {
   std::string out;
@@ -71,20 +51,15 @@ void AppendUtf8(unsigned long code, std::string* out) {
 }
 
 // Reads one model file (format: docs/model-file.md) into a ModelDefinition.
-class Reader {
+class Reader : private internal::TomlReader {
  public:
-  Reader(const std::string& text, std::string source) : source_(std::move(source)) {
-    std::istringstream in(text);
-    std::string line;
-    while (std::getline(in, line)) {
-      if (!line.empty() && line.back() == '\r') line.pop_back();
-      lines_.push_back(line);
-    }
-  }
+  Reader(const std::string& text, const std::string& source) : TomlReader(text, source, "") {}
 
-  ModelDefinition Read(const toml::value& root);
+  ModelDefinition Read() { return Read(root()); }
 
  private:
+  ModelDefinition Read(const toml::value& root);
+
   struct VariableEntry {
     std::string name;
     ExpressionText text;
@@ -102,39 +77,19 @@ class Reader {
     return {static_cast<int>(l.line()), static_cast<int>(l.column())};
   }
 
-  // Where `key` is written on the line of its value `v` (toml11 locates values,
-  // not keys); the value's location when the key cannot be found.
   Where KeyAt(const toml::value& v, const std::string& key) const {
-    const Where w = At(v);
-    if (w.line < 1 || w.line > static_cast<int>(lines_.size())) return w;
-    const std::string& line = lines_[w.line - 1];
-    auto is_name = [](char c) { return std::isalnum(static_cast<unsigned char>(c)) || c == '_'; };
-    auto find_in = [&](size_t limit) -> int {
-      int found = -1;
-      for (size_t pos = line.find(key); pos != std::string::npos && pos < limit;
-           pos = line.find(key, pos + 1)) {
-        const bool left = pos == 0 || !is_name(line[pos - 1]);
-        const bool right = pos + key.size() >= line.size() || !is_name(line[pos + key.size()]);
-        if (left && right) found = static_cast<int>(pos);
-      }
-      return found;
-    };
-    int pos = find_in(w.column > 0 ? static_cast<size_t>(w.column - 1) : line.size());
-    if (pos < 0) pos = find_in(line.size());
-    if (pos < 0) return w;
-    return {w.line, pos + 1};
+    const auto [line, column] = KeyPosition(v, key);
+    return {line, column};
   }
 
+  using TomlReader::Fail;
   [[noreturn]] void Fail(Where where, const std::string& message) const {
-    throw InputError(Located(source_, where.line, message, where.column));
-  }
-  [[noreturn]] void Fail(const toml::value& v, const std::string& message) const {
-    Fail(At(v), message);
+    FailAtPosition(where.line, where.column, message);
   }
 
   ExpressionSource SourceAt(Where where, const std::string& context) const {
     ExpressionSource s;
-    s.file = source_;
+    s.file = source();
     s.line = where.line;
     s.column = where.column;
     s.context = context;
@@ -162,19 +117,20 @@ class Reader {
   std::vector<std::pair<int, int>> StringPositions(const toml::value& v) const {
     const std::string& expected = v.as_string().str;
     const Where w = At(v);
-    const int nlines = static_cast<int>(lines_.size());
+    const std::vector<std::string>& text = lines();
+    const int nlines = static_cast<int>(text.size());
     int line = w.line - 1;
     int col = w.column - 1;
     if (line < 0 || line >= nlines || col < 0) return {};
     auto peek = [&](int ahead) -> char {
       int l = line, c = col + ahead;
-      const int len = static_cast<int>(lines_[l].size());
-      if (c < len) return lines_[l][c];
+      const int len = static_cast<int>(text[l].size());
+      if (c < len) return text[l][c];
       if (c == len && l + 1 < nlines) return '\n';
       return '\0';
     };
     auto advance = [&]() {
-      if (col < static_cast<int>(lines_[line].size())) {
+      if (col < static_cast<int>(text[line].size())) {
         ++col;
       } else {
         ++line;
@@ -241,70 +197,6 @@ class Reader {
     return positions;
   }
 
-  // --- typed access ----------------------------------------------------------------
-
-  // The entries of a table in file order (toml11 keeps them in a hash map).
-  static std::vector<Entry> Entries(const toml::value& table) {
-    std::vector<Entry> entries;
-    for (const auto& [key, value] : table.as_table()) entries.emplace_back(key, &value);
-    std::sort(entries.begin(), entries.end(), [](const Entry& a, const Entry& b) {
-      const Where wa = At(*a.second), wb = At(*b.second);
-      return std::tie(wa.line, wa.column, a.first) < std::tie(wb.line, wb.column, b.first);
-    });
-    return entries;
-  }
-
-  const toml::value& Table(const toml::value& v, const std::string& what) const {
-    if (!v.is_table()) Fail(v, "expected a table for " + what + ", found " + TypeName(v));
-    return v;
-  }
-
-  double Number(const toml::value& v, const std::string& what, bool allow_infinite = false) const {
-    double x;
-    if (v.is_integer()) {
-      x = static_cast<double>(v.as_integer());
-    } else if (v.is_floating()) {
-      x = v.as_floating();
-    } else {
-      Fail(v, "expected a number for " + what + ", found " + TypeName(v));
-    }
-    if (std::isnan(x) || (!allow_infinite && std::isinf(x))) {
-      Fail(v, what + " must be a finite number");
-    }
-    return x;
-  }
-
-  bool Bool(const toml::value& v, const std::string& what) const {
-    if (!v.is_boolean()) {
-      Fail(v, "expected true or false for " + what + ", found " + TypeName(v));
-    }
-    return v.as_boolean();
-  }
-
-  const std::string& String(const toml::value& v, const std::string& what) const {
-    if (!v.is_string()) Fail(v, "expected a string for " + what + ", found " + TypeName(v));
-    return v.as_string().str;
-  }
-
-  std::vector<double> Numbers(const toml::value& v, const std::string& what) const {
-    if (!v.is_array())
-      Fail(v, "expected an array of numbers for " + what + ", found " + TypeName(v));
-    std::vector<double> out;
-    for (const toml::value& x : v.as_array()) out.push_back(Number(x, "an element of " + what));
-    return out;
-  }
-
-  // Rejects keys of `table` other than `allowed`.
-  void AllowKeys(const toml::value& table, std::initializer_list<const char*> allowed,
-                 const std::string& what) const {
-    std::vector<std::string> names(allowed.begin(), allowed.end());
-    for (const Entry& e : Entries(table)) {
-      if (std::find(names.begin(), names.end(), e.first) != names.end()) continue;
-      Fail(KeyAt(*e.second, e.first),
-           "unknown key '" + e.first + "' in " + what + " (expected " + Join(names) + ")");
-    }
-  }
-
   // --- names -----------------------------------------------------------------------
 
   // Declares `name` as `kind` ("a state", "an input", ...) in the single namespace of
@@ -339,8 +231,6 @@ class Reader {
   std::vector<ExpressionText> ReadOutputs(const toml::value& section, ModelSignature* sig,
                                           ModelDefinition* def);
 
-  std::string source_;
-  std::vector<std::string> lines_;
   std::map<std::string, Declared> declared_;
   std::map<std::string, Where> state_where_;
 };
@@ -662,7 +552,7 @@ std::vector<ExpressionText> Reader::ReadOutputs(const toml::value& section, Mode
 
 ModelDefinition Reader::Read(const toml::value& root) {
   ModelDefinition def;
-  def.source = source_;
+  def.source = source();
   if (!root.is_table()) Fail(root, "a model file must be a TOML table");
   AllowKeys(root,
             {"model", "constants", "parameters", "states", "inputs", "tables", "variables",
@@ -706,35 +596,10 @@ ModelDefinition Reader::Read(const toml::value& root) {
   return def;
 }
 
-// "file:line:column: message" from a toml11 error, keeping toml11's excerpt of the
-// offending line below it.
-std::string TomlMessage(const toml::exception& error, const std::string& source) {
-  std::string what = error.what();
-  std::string first = what.substr(0, what.find('\n'));
-  std::string rest = what.size() > first.size() ? what.substr(first.size()) : "";
-  const std::string tag = "[error] ";
-  if (first.compare(0, tag.size(), tag) == 0) first = first.substr(tag.size());
-  if (first.compare(0, 6, "toml::") == 0) {
-    const size_t colon = first.find(": ");
-    if (colon != std::string::npos) first = first.substr(colon + 2);
-  }
-  const toml::source_location l = error.location();
-  return Located(source, static_cast<int>(l.line()), "invalid TOML: " + first,
-                 static_cast<int>(l.column())) +
-         rest;
-}
-
 }  // namespace
 
 ModelDefinition ParseModelText(const std::string& text, const std::string& source_name) {
-  toml::value root;
-  try {
-    std::istringstream in(text);
-    root = toml::parse(in, source_name);
-  } catch (const toml::exception& error) {
-    throw InputError(TomlMessage(error, source_name));
-  }
-  return Reader(text, source_name).Read(root);
+  return Reader(text, source_name).Read();
 }
 
 ModelDefinition LoadModelFile(const std::string& path) {

@@ -8,6 +8,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/toml_reader.h"
 #include "mlid/error.h"
 #include "mlid/result_json.h"
 #include "mlid/simulation.h"
@@ -85,57 +86,19 @@ Record SimulateRecord(const Model& model, const Eigen::VectorXd& parameters, con
 
 namespace {
 
-std::string Directory(const std::string& path) {
-  const size_t slash = path.find_last_of('/');
-  return slash == std::string::npos ? std::string(".") : path.substr(0, slash);
-}
-
-class SimReader {
+class SimReader : private internal::TomlReader {
  public:
-  explicit SimReader(std::string source) : source_(std::move(source)) {}
+  SimReader(const std::string& text, const std::string& source)
+      : TomlReader(text, source, internal::DirectoryOf(source)) {}
 
-  [[noreturn]] void Fail(const toml::value& v, const std::string& m) const {
-    const toml::source_location l = v.location();
-    throw InputError(Located(source_, static_cast<int>(l.line()), m, static_cast<int>(l.column())));
-  }
-  void AllowKeys(const toml::value& t, std::initializer_list<const char*> allowed,
-                 const std::string& where) const {
-    if (!t.is_table()) Fail(t, where + " must be a table");
-    for (const auto& kv : t.as_table()) {
-      bool ok = false;
-      for (const char* a : allowed) ok = ok || kv.first == a;
-      if (!ok) {
-        std::string list;
-        for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
-        Fail(kv.second, "unknown key '" + kv.first + "' in " + where + " (allowed: " + list + ")");
-      }
-    }
-  }
-  const toml::value* Find(const toml::value& t, const std::string& k) const {
-    return t.is_table() && t.contains(k) ? &t.at(k) : nullptr;
-  }
-  double Number(const toml::value& v, const std::string& what) const {
-    if (v.is_floating()) {
-      if (std::isnan(v.as_floating())) Fail(v, what + " is NaN");
-      return v.as_floating();
-    }
-    if (v.is_integer()) return static_cast<double>(v.as_integer());
-    Fail(v, what + " must be a number");
-  }
-  std::string String(const toml::value& v, const std::string& what) const {
-    if (!v.is_string()) Fail(v, what + " must be a string");
-    return v.as_string().str;
-  }
+  SimulationCase Read() { return Read(root()); }
 
+ private:
   SimulationCase Read(const toml::value& root) {
     AllowKeys(root, {"simulation", "parameters", "initial_state", "constants", "inputs", "noise"},
               "the simulation file");
     SimulationCase sc;
-    sc.path = source_;
-    const std::string base = Directory(source_);
-    auto resolve = [&](const std::string& p) {
-      return p.empty() || p[0] == '/' ? p : base + "/" + p;
-    };
+    sc.path = source();
     if (!Find(root, "simulation")) Fail(root, "a simulation file needs a [simulation] table");
     const toml::value& s = root.at("simulation");
     AllowKeys(s,
@@ -143,43 +106,34 @@ class SimReader {
                "integrator", "substeps", "write_states"},
               "[simulation]");
     if (!Find(s, "model")) Fail(s, "[simulation] needs model = \"...\"");
-    sc.model = LoadModelFile(resolve(String(s.at("model"), "simulation.model")));
+    sc.model = LoadModelFile(ResolvePath(s.at("model"), "simulation.model"));
     const ModelSignature& sig = sc.model.model->signature();
-    sc.name = Find(s, "name") ? String(s.at("name"), "simulation.name") : source_;
-    if (auto* v = Find(s, "output")) sc.output_path = resolve(String(*v, "simulation.output"));
+    sc.name = Find(s, "name") ? String(s.at("name"), "simulation.name") : source();
+    if (auto* v = Find(s, "output")) sc.output_path = ResolvePath(*v, "simulation.output");
     if (auto* v = Find(s, "seed")) {
-      if (!v->is_integer() || v->as_integer() < 0)
-        Fail(*v, "simulation.seed must be a non-negative integer");
-      sc.noise.seed = static_cast<std::uint64_t>(v->as_integer());
+      sc.noise.seed = static_cast<std::uint64_t>(Integer64(*v, "simulation.seed", 0));
     }
     if (auto* v = Find(s, "write_states")) {
-      if (!v->is_boolean()) Fail(*v, "simulation.write_states must be true or false");
-      sc.write_states = v->as_boolean();
+      sc.write_states = Bool(*v, "simulation.write_states");
     }
     if (auto* v = Find(s, "integrator")) {
-      const std::string m = String(*v, "simulation.integrator");
-      if (m == "rk4")
-        sc.integrator.method = IntegratorOptions::Method::kRungeKutta4;
-      else if (m == "heun")
-        sc.integrator.method = IntegratorOptions::Method::kHeun;
-      else if (m == "euler")
-        sc.integrator.method = IntegratorOptions::Method::kEuler;
-      else
-        Fail(*v, "simulation.integrator must be \"rk4\", \"heun\" or \"euler\"");
+      sc.integrator.method =
+          Choice<IntegratorOptions::Method>(*v, "simulation.integrator",
+                                            {{"rk4", IntegratorOptions::Method::kRungeKutta4},
+                                             {"heun", IntegratorOptions::Method::kHeun},
+                                             {"euler", IntegratorOptions::Method::kEuler}});
     }
     if (auto* v = Find(s, "substeps")) {
-      if (!v->is_integer()) Fail(*v, "simulation.substeps must be an integer");
-      sc.integrator.substeps = static_cast<int>(v->as_integer());
+      sc.integrator.substeps = Integer(*v, "simulation.substeps");
       std::string e;
       if (!sc.integrator.IsValid(&e)) Fail(*v, e);
     }
     if (!Find(s, "sample_time_s") || !Find(s, "duration_s")) {
       Fail(s, "[simulation] needs sample_time_s and duration_s");
     }
-    const double dt = Number(s.at("sample_time_s"), "simulation.sample_time_s");
+    const double dt = Number(s.at("sample_time_s"), "simulation.sample_time_s",
+                             internal::NumberRange::Open(0.0, 1e3));
     const double duration = Number(s.at("duration_s"), "simulation.duration_s");
-    if (!(dt > 0.0 && dt < 1e3))
-      Fail(s.at("sample_time_s"), "simulation.sample_time_s must lie in (0, 1000)");
     if (!(duration >= 2 * dt && duration / dt < 1e8))
       Fail(s.at("duration_s"),
            "simulation.duration_s must cover at least 2 samples and fewer than 1e8");
@@ -187,14 +141,14 @@ class SimReader {
     // Parameters: model values, a result file, then overrides.
     ParameterSet ps = sc.model.parameters;
     if (auto* v = Find(s, "parameters")) {
-      for (const auto& p : ReadResultParameters(resolve(String(*v, "simulation.parameters")))) {
+      for (const auto& p : ReadResultParameters(ResolvePath(*v, "simulation.parameters"))) {
         if (ps.Find(p.first) < 0)
           Fail(*v, "result file parameter '" + p.first + "' is not in the model");
         ps.SetValue(p.first, p.second);
       }
     }
     if (auto* t = Find(root, "parameters")) {
-      if (!t->is_table()) Fail(*t, "[parameters] must be a table");
+      Table(*t, "[parameters]");
       for (const auto& kv : t->as_table()) {
         if (ps.Find(kv.first) < 0)
           Fail(kv.second, "[parameters]: '" + kv.first + "' is not a parameter of the model");
@@ -214,7 +168,7 @@ class SimReader {
     seg.measurements = Eigen::MatrixXd::Zero(sig.num_outputs(), n);
     seg.inputs.resize(sig.num_inputs(), n);
     if (auto* t = Find(root, "initial_state")) {
-      if (!t->is_table()) Fail(*t, "[initial_state] must be a table");
+      Table(*t, "[initial_state]");
       for (const auto& kv : t->as_table()) {
         const int i = IndexOf(sig.states, kv.first);
         if (i < 0)
@@ -223,7 +177,7 @@ class SimReader {
       }
     }
     if (auto* t = Find(root, "constants")) {
-      if (!t->is_table()) Fail(*t, "[constants] must be a table");
+      Table(*t, "[constants]");
       for (const auto& kv : t->as_table()) {
         const int i = IndexOf(sig.constants, kv.first);
         if (i < 0)
@@ -233,7 +187,7 @@ class SimReader {
     }
     sc.signals.assign(sig.num_inputs(), InputSignal());
     if (auto* t = Find(root, "inputs")) {
-      if (!t->is_table()) Fail(*t, "[inputs] must be a table of input signals");
+      Table(*t, "[inputs] (a table of input signals)");
       for (const auto& kv : t->as_table()) {
         const int i = IndexOf(sig.inputs, kv.first);
         if (i < 0) Fail(kv.second, "[inputs]: '" + kv.first + "' is not an input of the model");
@@ -267,8 +221,7 @@ class SimReader {
         if (auto* v = Find(kv.second, "ramp_s")) sgn.ramp_s = Number(*v, w + ".ramp_s");
         if (auto* v = Find(kv.second, "hold_s")) sgn.hold_s = Number(*v, w + ".hold_s");
         if (auto* v = Find(kv.second, "sweep_exponential")) {
-          if (!v->is_boolean()) Fail(*v, w + ".sweep_exponential must be true or false");
-          sgn.sweep_exponential = v->as_boolean();
+          sgn.sweep_exponential = Bool(*v, w + ".sweep_exponential");
         }
         std::string e;
         if (!sgn.IsValid(&e)) {
@@ -290,27 +243,21 @@ class SimReader {
     }
     sc.noise.std_dev = Eigen::VectorXd::Zero(sig.num_outputs());
     if (auto* t = Find(root, "noise")) {
-      if (!t->is_table()) Fail(*t, "[noise] must be a table output = standard deviation");
+      Table(*t, "[noise] (output = standard deviation)");
       for (const auto& kv : t->as_table()) {
         if (kv.first == "time_constant_s") {
-          sc.noise.time_constant_s = Number(kv.second, "noise.time_constant_s");
-          if (!(sc.noise.time_constant_s >= 0.0))
-            Fail(kv.second, "noise.time_constant_s must be >= 0");
+          sc.noise.time_constant_s =
+              Number(kv.second, "noise.time_constant_s", internal::NumberRange::NonNegative());
           continue;
         }
         const int i = IndexOf(sig.outputs, kv.first);
         if (i < 0) Fail(kv.second, "[noise]: '" + kv.first + "' is not an output of the model");
-        const double sd = Number(kv.second, "noise." + kv.first);
-        if (!(sd >= 0.0) || !std::isfinite(sd))
-          Fail(kv.second, "noise." + kv.first + " must be a finite number >= 0");
-        sc.noise.std_dev[i] = sd;
+        sc.noise.std_dev[i] =
+            Number(kv.second, "noise." + kv.first, internal::NumberRange::NonNegative());
       }
     }
     return sc;
   }
-
- private:
-  std::string source_;
 };
 
 }  // namespace
@@ -320,18 +267,7 @@ SimulationCase LoadSimulationCase(const std::string& path) {
   if (!in) throw InputError("cannot open simulation file '" + path + "'");
   std::ostringstream text;
   text << in.rdbuf();
-  toml::value root;
-  try {
-    std::istringstream is(text.str());
-    root = toml::parse(is, path);
-  } catch (const toml::exception& e) {
-    const toml::source_location l = e.location();
-    std::string what = e.what();
-    throw InputError(Located(path, static_cast<int>(l.line()),
-                             "invalid TOML: " + what.substr(0, what.find('\n')),
-                             static_cast<int>(l.column())));
-  }
-  return SimReader(path).Read(root);
+  return SimReader(text.str(), path).Read();
 }
 
 }  // namespace mlid

@@ -48,6 +48,7 @@ set(MLID_TESTS
   sparse_solve_test
   start_search_test
   statistics_test
+  toml_reader_test
   trim_test
   units_test
   xml_test
@@ -69,3 +70,9 @@ foreach(name IN LISTS MLID_TESTS)
     set_tests_properties(${name} PROPERTIES TIMEOUT 600)
   endif()
 endforeach()
+
+# The internal TOML reader is tested through its private header.
+if(TARGET toml_reader_test)
+  target_include_directories(toml_reader_test PRIVATE "${PROJECT_SOURCE_DIR}/src")
+  target_link_libraries(toml_reader_test PRIVATE toml11::toml11)
+endif()

@@ -521,7 +521,7 @@ TEST(AeroDatabaseManifest, BadInputIsLocated) {
   const std::string head = "[aerodb]\nmapping = \"mapping.toml\"\n";
   const std::string grid = "[[grid]]\nvariable = \"mach\"\nbreakpoints = [0.3, 0.45, 0.6]\n";
   expect_error(head + "jump_sigma = 3\n" + grid,
-               "db.toml:3:14: unknown key 'jump_sigma' in [aerodb]");
+               "db.toml:3:1: unknown key 'jump_sigma' in [aerodb]");
   expect_error(head + "jump_sigma_multiple = -1\n" + grid, "jump_sigma_multiple must be positive");
   expect_error(head + "[[grid]]\nvariable = \"mahc\"\nbreakpoints = [0.3]\n",
                "db.toml:4:12: grid variable 'mahc' is neither a state variable");

@@ -910,12 +910,12 @@ TEST(CliSimulateAircraft, BadFlightFilesNameFileLineAndKey) {
   };
   const std::vector<Bad> cases = {
       {"[inputs.de]\nshape = \"3211\"\namplitud = 0.02\n", "amplitud",
-       "unknown key 'amplitud' in [inputs.de] (allowed: shape, amplitude"},
+       "unknown key 'amplitud' in [inputs.de] (did you mean 'amplitude'? allowed: shape, "
+       "amplitude"},
       {"[inputs.elevator]\nshape = \"step\"\n", "[inputs.elevator]",
        "'elevator' is not an input of the aircraft (inputs: de, da, dr, throttle)"},
       {"[inputs.de]\nshape = \"3212\"\n", "3212", "inputs.de.shape must be one of"},
-      {"[inputs.de]\nshape = \"step\"\namplitude = nan\n", "nan",
-       "inputs.de.amplitude must be finite"},
+      {"[inputs.de]\nshape = \"step\"\namplitude = nan\n", "nan", "inputs.de.amplitude is NaN"},
       {"[noise]\nalfa = 0.001\n", "alfa", "'alfa' is not an output (outputs: V, alpha"},
       {"[programme]\nname = \"barrel-roll\"\n", "barrel-roll", "programme.name must be"},
   };

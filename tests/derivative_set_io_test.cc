@@ -181,7 +181,8 @@ TEST(DerivativeSetFile, MinimalReads) {
 }
 
 TEST(DerivativeSetFile, BadInputIsLocated) {
-  ExpectError(Edited("span_m", "spam_m"), "set.toml:7:10: unknown key 'spam_m' in [conventions]");
+  ExpectError(Edited("span_m", "spam_m"),
+              "set.toml:7:1: unknown key 'spam_m' in [conventions] (did you mean 'span_m'?");
   ExpectError(Edited("regressor = [\"alpha\"]", "regressor = [\"alfa\"]"),
               "set.toml:15:13: term 'Cmalpha' of Cm: unknown regressor variable 'alfa'");
   ExpectError(Edited("coefficients.Cm", "coefficients.CM"), "unknown coefficient 'CM'");
@@ -189,7 +190,7 @@ TEST(DerivativeSetFile, BadInputIsLocated) {
               "conventions.angle_unit = \"grad\" is not one of");
   ExpectError(Edited("chord_m = 2.4", "chord_m = -2.4"), "chord_m must be positive");
   ExpectError(Edited("value = -1.0", "value = nan"),
-              "set.toml:16:9: term 'Cmalpha' of Cm value must be a finite number");
+              "set.toml:16:9: term 'Cmalpha' of Cm value is NaN");
   ExpectError(Edited("sigma = 0.01", "sigma = -0.01"), "sigma must not be negative");
   ExpectError(Edited("value = -1.0", "parameter = \"Cma\""), "this is a mapping file");
   ExpectError(Edited("[conventions]", "[convention]"), "unknown key 'convention'");
@@ -203,7 +204,8 @@ TEST(DerivativeSetFile, BadInputIsLocated) {
                   "[[coefficients.CL]]\nderivative = \"CLa\"\nvalue = [1.0, 2.0]\n"
                   "variables = [\"mach\"]\nbreakpoints = [[0.4, 0.5, 0.6]]\n",
               "2 values for a grid of 3 points");
-  ExpectError("[conventions\n", "TOML syntax error");
+  ExpectError("[conventions\n", "set.toml:1:");
+  ExpectError("[conventions\n", "invalid TOML");
 }
 
 TEST(DerivativeSetFile, ForceCoefficientMustMatchAxes) {

@@ -68,7 +68,7 @@ TEST(FlightCase, ReadsEveryTable) {
 }
 
 TEST(FlightCase, ErrorsNameFileLineColumnAndTheAllowedKeys) {
-  EXPECT_EQ(ErrorOf(Head() + "speed = 3.0\n").rfind("f.toml:9:9: unknown key 'speed' in [trim]", 0),
+  EXPECT_EQ(ErrorOf(Head() + "speed = 3.0\n").rfind("f.toml:9:1: unknown key 'speed' in [trim]", 0),
             0u)
       << ErrorOf(Head() + "speed = 3.0\n");
   EXPECT_NE(ErrorOf(Head() + "speed = 3.0\n").find("allowed: manoeuvre, airspeed_mps"),
@@ -81,8 +81,11 @@ TEST(FlightCase, ErrorsNameFileLineColumnAndTheAllowedKeys) {
             std::string::npos);
   EXPECT_NE(ErrorOf(Head() + "[simulation]\nduration_s = 0.01\n").find("at least 2 samples"),
             std::string::npos);
-  EXPECT_NE(ErrorOf(Head() + "manoeuvre = \"loop\"\n").find("f.toml:9:13: trim.manoeuvre must be"),
-            std::string::npos)
+  EXPECT_NE(
+      ErrorOf(Head() + "manoeuvre = \"loop\"\n")
+          .find("f.toml:9:13: trim.manoeuvre = \"loop\" is not one of \"straight\", \"turn\", "
+                "\"pull-up\""),
+      std::string::npos)
       << ErrorOf(Head() + "manoeuvre = \"loop\"\n");
   EXPECT_NE(
       ErrorOf(Head() + "[inputs.de]\nshape = \"step\"\n[programme]\nname = \"bank-to-bank\"\n")

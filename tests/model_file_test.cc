@@ -456,17 +456,19 @@ TEST(ModelFileTest, NameAndStructureErrors) {
                    "m.toml:5:1: ", "[dynamics] has an equation for 'w', which is not a state");
   ExpectModelError("[states]\nsin = 0\n[dynamics]\nsin = \"0\"\n[outputs]\ny = \"1\"\n",
                    "m.toml:2:1: ", "state name 'sin' is reserved");
-  ExpectModelError("[states]\nx = { intial = 1 }\n[dynamics]\nx = \"0\"\n[outputs]\ny = \"x\"\n",
-                   "m.toml:2:7: ", "unknown key 'intial' in state 'x' (expected initial, free)");
+  ExpectModelError(
+      "[states]\nx = { intial = 1 }\n[dynamics]\nx = \"0\"\n[outputs]\ny = \"x\"\n", "m.toml:2:7: ",
+      "unknown key 'intial' in state 'x' (did you mean 'initial'? allowed: initial, free)");
   ExpectModelError("[parameters]\na = \"1\"\n[outputs]\ny = \"a\"\n", "m.toml:2:5: ",
-                   "expected a number for the start value of parameter 'a', found a string");
+                   "the start value of parameter 'a' must be a number, found a string");
   ExpectModelError("[parameters]\na = { value = 2, upper = 1 }\n[outputs]\ny = \"a\"\n",
                    "m.toml:2:1: ", "lies outside its bounds");
   ExpectModelError(
       "[parameters]\na = { value = 2, prior = { mean = 1, sigma = 0 } }\n[outputs]\n"
       "y = \"a\"\n",
       "m.toml:2:46: ", "sigma of parameter 'a' must be > 0");
-  ExpectModelError("[outputs]\ny = 2\n", "m.toml:2:5: ", "expected a string for the equation");
+  ExpectModelError("[outputs]\ny = 2\n",
+                   "m.toml:2:5: ", "the equation of output 'y' must be a string, found an integer");
   ExpectModelError("[outputs]\n", "m.toml:1:1: ", "[outputs] is empty");
   ExpectModelError("[states]\nx = 0\n", "m.toml: ", "no [outputs] section");
   ExpectModelError("[state]\nx = 0\n[outputs]\ny = \"1\"\n",

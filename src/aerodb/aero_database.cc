@@ -16,6 +16,7 @@
 #include <thread>
 #include <toml.hpp>
 
+#include "io/toml_reader.h"
 #include "mlid/case_file.h"
 #include "mlid/error.h"
 #include "mlid/filter_error.h"
@@ -43,67 +44,21 @@ std::string Short(double x) {
   return out.str();
 }
 
-std::string Directory(const std::string& path) {
-  const size_t slash = path.find_last_of('/');
-  return slash == std::string::npos ? std::string(".") : path.substr(0, slash);
-}
-
-class ManifestReader {
+class ManifestReader : private internal::TomlReader {
  public:
-  ManifestReader(std::string source, std::string base)
-      : source_(std::move(source)), base_(std::move(base)) {}
+  ManifestReader(const std::string& text, const std::string& source, const std::string& base)
+      : TomlReader(text, source, base) {}
 
-  [[noreturn]] void Fail(const toml::value& v, const std::string& message) const {
-    const toml::source_location l = v.location();
-    throw InputError(
-        Located(source_, static_cast<int>(l.line()), message, static_cast<int>(l.column())));
-  }
-  void AllowKeys(const toml::value& table, std::initializer_list<const char*> allowed,
-                 const std::string& where) const {
-    if (!table.is_table()) Fail(table, where + " must be a table");
-    for (const auto& kv : table.as_table()) {
-      bool ok = false;
-      for (const char* a : allowed) ok = ok || kv.first == a;
-      if (!ok) {
-        std::string list;
-        for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
-        Fail(kv.second, "unknown key '" + kv.first + "' in " + where + " (allowed: " + list + ")");
-      }
-    }
-  }
-  const toml::value* Find(const toml::value& t, const std::string& key) const {
-    if (!t.is_table() || !t.contains(key)) return nullptr;
-    return &t.at(key);
-  }
-  double Number(const toml::value& v, const std::string& what) const {
-    if (v.is_floating()) {
-      if (!std::isfinite(v.as_floating())) Fail(v, what + " must be finite");
-      return v.as_floating();
-    }
-    if (v.is_integer()) return static_cast<double>(v.as_integer());
-    Fail(v, what + " must be a number");
-  }
-  std::string String(const toml::value& v, const std::string& what) const {
-    if (!v.is_string()) Fail(v, what + " must be a string");
-    return v.as_string().str;
-  }
-  std::string Path(const toml::value& v, const std::string& what) const {
-    const std::string p = String(v, what);
-    if (p.empty()) Fail(v, what + " is empty");
-    return p[0] == '/' ? p : base_ + "/" + p;
-  }
-
-  AeroDatabaseManifest Read(const toml::value& root) const;
+  AeroDatabaseManifest Read() const { return Read(root()); }
 
  private:
-  std::string source_;
-  std::string base_;
+  AeroDatabaseManifest Read(const toml::value& root) const;
 };
 
 AeroDatabaseManifest ManifestReader::Read(const toml::value& root) const {
   AllowKeys(root, {"aerodb", "grid", "cells"}, "the manifest's top level");
   AeroDatabaseManifest m;
-  m.path = source_;
+  m.path = source();
   const toml::value* a = Find(root, "aerodb");
   if (a == nullptr) Fail(root, "the manifest needs an [aerodb] table with mapping = \"...\"");
   AllowKeys(*a, {"name", "mapping", "jump_sigma_multiple", "threads", "use_corrected_sigma"},
@@ -113,7 +68,7 @@ AeroDatabaseManifest ManifestReader::Read(const toml::value& root) const {
   if (mapping == nullptr)
     Fail(*a, "[aerodb] needs mapping = \"mapping.toml\" (docs/derivative-set.md)");
   try {
-    m.mapping = aircraft::LoadDerivativeSetMapping(Path(*mapping, "aerodb.mapping"));
+    m.mapping = aircraft::LoadDerivativeSetMapping(ResolvePath(*mapping, "aerodb.mapping"));
   } catch (const InputError& e) {
     Fail(*mapping, std::string("aerodb.mapping: ") + e.what());
   }
@@ -124,14 +79,14 @@ AeroDatabaseManifest ManifestReader::Read(const toml::value& root) const {
     m.options.jump_sigma_multiple = Number(*v, "aerodb.jump_sigma_multiple");
   }
   if (auto* v = Find(*a, "threads")) {
-    if (!v->is_integer() || v->as_integer() < 0 || v->as_integer() > 4096) {
-      Fail(*v, "aerodb.threads must be an integer in [0, 4096] (0 = all cores)");
+    m.options.num_threads = Integer(*v, "aerodb.threads");
+    if (m.options.num_threads < 0 || m.options.num_threads > 4096) {
+      Fail(*v, "aerodb.threads must lie in [0, 4096] (0 = all cores), got " +
+                   std::to_string(m.options.num_threads));
     }
-    m.options.num_threads = static_cast<int>(v->as_integer());
   }
   if (auto* v = Find(*a, "use_corrected_sigma")) {
-    if (!v->is_boolean()) Fail(*v, "aerodb.use_corrected_sigma must be true or false");
-    m.options.link.use_corrected_sigma = v->as_boolean();
+    m.options.link.use_corrected_sigma = Bool(*v, "aerodb.use_corrected_sigma");
   }
   std::string message;
   if (!m.options.IsValid(&message)) Fail(*a, "[aerodb]: " + message);
@@ -216,13 +171,13 @@ AeroDatabaseManifest ManifestReader::Read(const toml::value& root) const {
       const toml::value* one = Find(c, "case");
       const toml::value* many = Find(c, "cases");
       if (one != nullptr && many != nullptr) Fail(*many, "give case or cases, not both");
-      if (one != nullptr) m.case_files[flat].push_back(Path(*one, "cells.case"));
+      if (one != nullptr) m.case_files[flat].push_back(ResolvePath(*one, "cells.case"));
       if (many != nullptr) {
         if (!many->is_array() || many->as_array().empty()) {
           Fail(*many, "cells.cases must be a non-empty array of case-file paths");
         }
         for (const toml::value& k : many->as_array()) {
-          m.case_files[flat].push_back(Path(k, "cells.cases entry"));
+          m.case_files[flat].push_back(ResolvePath(k, "cells.cases entry"));
         }
       }
     }
@@ -421,14 +376,7 @@ std::vector<double> AeroDatabaseManifest::CellCondition(int cell) const {
 AeroDatabaseManifest ParseAeroDatabaseManifest(const std::string& text,
                                                const std::string& source_name,
                                                const std::string& base_directory) {
-  std::istringstream in(text);
-  toml::value root;
-  try {
-    root = toml::parse(in, source_name);
-  } catch (const toml::syntax_error& e) {
-    throw InputError(source_name + ": TOML syntax error: " + e.what());
-  }
-  return ManifestReader(source_name, base_directory).Read(root);
+  return ManifestReader(text, source_name, base_directory).Read();
 }
 
 AeroDatabaseManifest LoadAeroDatabaseManifest(const std::string& path) {
@@ -436,7 +384,7 @@ AeroDatabaseManifest LoadAeroDatabaseManifest(const std::string& path) {
   if (!in) throw InputError(path + ": cannot open the aero-database manifest");
   std::ostringstream s;
   s << in.rdbuf();
-  return ParseAeroDatabaseManifest(s.str(), path, Directory(path));
+  return ParseAeroDatabaseManifest(s.str(), path, internal::DirectoryOf(path));
 }
 
 const char* ToString(CellStatus status) {

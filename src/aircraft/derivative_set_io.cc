@@ -14,6 +14,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/toml_reader.h"
 #include "mlid/error.h"
 #include "mlid/result_json.h"
 
@@ -103,66 +104,15 @@ struct ReadFile {
   std::vector<ReadTerm> terms;
 };
 
-class SetReader {
+class SetReader : private internal::TomlReader {
  public:
-  explicit SetReader(std::string source) : source_(std::move(source)) {}
+  SetReader(const std::string& text, const std::string& source) : TomlReader(text, source, "") {}
 
-  ReadFile Read(const toml::value& root, bool mapping);
+  ReadFile Read(bool mapping) { return Read(root(), mapping); }
 
  private:
-  [[noreturn]] void Fail(const toml::value& v, const std::string& message) const {
-    const toml::source_location l = v.location();
-    throw InputError(
-        Located(source_, static_cast<int>(l.line()), message, static_cast<int>(l.column())));
-  }
-  void AllowKeys(const toml::value& table, std::initializer_list<const char*> allowed,
-                 const std::string& where) const {
-    if (!table.is_table()) Fail(table, where + " must be a table");
-    for (const auto& kv : table.as_table()) {
-      bool ok = false;
-      for (const char* a : allowed) ok = ok || kv.first == a;
-      if (!ok) {
-        std::string list;
-        for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
-        Fail(kv.second, "unknown key '" + kv.first + "' in " + where + " (allowed: " + list + ")");
-      }
-    }
-  }
-  const toml::value* Find(const toml::value& table, const std::string& key) const {
-    if (!table.is_table() || !table.contains(key)) return nullptr;
-    return &table.at(key);
-  }
-  const toml::value& Require(const toml::value& table, const std::string& key,
-                             const std::string& where) const {
-    const toml::value* v = Find(table, key);
-    if (v == nullptr) Fail(table, where + " needs " + key);
-    return *v;
-  }
-  double Number(const toml::value& v, const std::string& what) const {
-    if (v.is_floating()) {
-      const double x = v.as_floating();
-      if (!std::isfinite(x)) Fail(v, what + " must be a finite number");
-      return x;
-    }
-    if (v.is_integer()) return static_cast<double>(v.as_integer());
-    Fail(v, what + " must be a number");
-  }
-  std::string String(const toml::value& v, const std::string& what) const {
-    if (!v.is_string()) Fail(v, what + " must be a string");
-    return v.as_string().str;
-  }
-  std::vector<std::string> Strings(const toml::value& v, const std::string& what) const {
-    if (!v.is_array()) Fail(v, what + " must be an array of strings");
-    std::vector<std::string> out;
-    for (const toml::value& e : v.as_array()) out.push_back(String(e, what + " entry"));
-    return out;
-  }
-  std::vector<double> Numbers(const toml::value& v, const std::string& what) const {
-    if (!v.is_array()) Fail(v, what + " must be an array of numbers");
-    std::vector<double> out;
-    for (const toml::value& e : v.as_array()) out.push_back(Number(e, what + " entry"));
-    return out;
-  }
+  ReadFile Read(const toml::value& root, bool mapping);
+
   Eigen::Vector3d Vector3(const toml::value& v, const std::string& what) const {
     const std::vector<double> x = Numbers(v, what);
     if (x.size() != 3)
@@ -174,8 +124,6 @@ class SetReader {
   MassProperties ReadMass(const toml::value& m) const;
   ReadTerm ReadOneTerm(const toml::value& t, Coefficient coefficient, bool mapping,
                        const std::set<std::string>& known) const;
-
-  std::string source_;
 };
 
 AeroConventions SetReader::ReadConventions(const toml::value& c) const {
@@ -400,15 +348,6 @@ ReadFile SetReader::Read(const toml::value& root, bool mapping) {
   }
   if (out.terms.empty()) Fail(root, "no [[coefficients.<C>]] terms");
   return out;
-}
-
-toml::value ParseToml(const std::string& text, const std::string& source_name) {
-  std::istringstream in(text);
-  try {
-    return toml::parse(in, source_name);
-  } catch (const toml::syntax_error& e) {
-    throw InputError(source_name + ": TOML syntax error: " + e.what());
-  }
 }
 
 std::string ReadWholeFile(const std::string& path, const std::string& what) {
@@ -728,8 +667,7 @@ bool SameConventions(const AeroConventions& a, const AeroConventions& b) {
 // ---------------------------------------------------------------------------------------
 
 DerivativeSet ParseDerivativeSetText(const std::string& text, const std::string& source_name) {
-  const toml::value root = ParseToml(text, source_name);
-  ReadFile f = SetReader(source_name).Read(root, /*mapping=*/false);
+  ReadFile f = SetReader(text, source_name).Read(/*mapping=*/false);
   DerivativeSet set;
   set.name = f.name;
   set.provenance = f.provenance;
@@ -750,8 +688,7 @@ DerivativeSet LoadDerivativeSetFile(const std::string& path) {
 
 DerivativeSetMapping ParseDerivativeSetMappingText(const std::string& text,
                                                    const std::string& source_name) {
-  const toml::value root = ParseToml(text, source_name);
-  ReadFile f = SetReader(source_name).Read(root, /*mapping=*/true);
+  ReadFile f = SetReader(text, source_name).Read(/*mapping=*/true);
   DerivativeSetMapping m;
   m.name = f.name;
   m.conventions = f.conventions;

@@ -6,6 +6,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/toml_reader.h"
 #include "mlid/aerodb/daveml.h"
 #include "mlid/aerodb/jsbsim.h"
 #include "mlid/aircraft/derivative_set_io.h"
@@ -30,55 +31,16 @@ const char* ToString(AeroSource source) {
 
 namespace {
 
-class FlightReader {
+class FlightReader : private internal::TomlReader {
  public:
-  FlightReader(std::string source, std::string base)
-      : source_(std::move(source)), base_(std::move(base)) {}
+  FlightReader(const std::string& text, const std::string& source, const std::string& base)
+      : TomlReader(text, source, base) {}
 
-  [[noreturn]] void Fail(const toml::value& v, const std::string& m) const {
-    const toml::source_location l = v.location();
-    throw InputError(Located(source_, static_cast<int>(l.line()), m, static_cast<int>(l.column())));
-  }
-  void AllowKeys(const toml::value& t, std::initializer_list<const char*> allowed,
-                 const std::string& where) const {
-    if (!t.is_table()) Fail(t, where + " must be a table");
-    for (const auto& kv : t.as_table()) {
-      bool ok = false;
-      for (const char* a : allowed) ok = ok || kv.first == a;
-      if (!ok) {
-        std::string list;
-        for (const char* a : allowed) list += (list.empty() ? "" : ", ") + std::string(a);
-        Fail(kv.second, "unknown key '" + kv.first + "' in " + where + " (allowed: " + list + ")");
-      }
-    }
-  }
-  const toml::value* Find(const toml::value& t, const std::string& k) const {
-    return t.is_table() && t.contains(k) ? &t.at(k) : nullptr;
-  }
-  double Number(const toml::value& v, const std::string& what) const {
-    double x = 0.0;
-    if (v.is_floating()) {
-      x = v.as_floating();
-    } else if (v.is_integer()) {
-      x = static_cast<double>(v.as_integer());
-    } else {
-      Fail(v, what + " must be a number");
-    }
-    if (!std::isfinite(x)) Fail(v, what + " must be finite");
-    return x;
-  }
+  FlightCase Read() { return Read(root()); }
+
+ private:
   double Positive(const toml::value& v, const std::string& what) const {
-    const double x = Number(v, what);
-    if (!(x > 0.0)) Fail(v, what + " must be > 0");
-    return x;
-  }
-  std::string String(const toml::value& v, const std::string& what) const {
-    if (!v.is_string()) Fail(v, what + " must be a string");
-    return v.as_string().str;
-  }
-  bool Bool(const toml::value& v, const std::string& what) const {
-    if (!v.is_boolean()) Fail(v, what + " must be true or false");
-    return v.as_boolean();
+    return Number(v, what, internal::NumberRange::Positive());
   }
   Eigen::Vector3d Vector3(const toml::value& v, const std::string& what) const {
     if (!v.is_array() || v.as_array().size() != 3) Fail(v, what + " must be an array of 3 numbers");
@@ -86,20 +48,13 @@ class FlightReader {
     for (int i = 0; i < 3; ++i) out[i] = Number(v.as_array()[i], what);
     return out;
   }
-  std::string Resolve(const std::string& p) const {
-    return p.empty() || p[0] == '/' ? p : base_ + "/" + p;
-  }
 
   FlightCase Read(const toml::value& root);
-
- private:
   void ReadAircraft(const toml::value& a, FlightCase* f) const;
   void ReadTrim(const toml::value& t, FlightCase* f) const;
   void ReadSignal(const toml::value& t, const std::string& w, InputSignal* s) const;
   void ReadProgramme(const toml::value& t, FlightCase* f) const;
   void ReadTurbulence(const toml::value& t, FlightCase* f) const;
-
-  std::string source_, base_;
 };
 
 void FlightReader::ReadAircraft(const toml::value& a, FlightCase* f) const {
@@ -112,7 +67,7 @@ void FlightReader::ReadAircraft(const toml::value& a, FlightCase* f) const {
   const toml::value* aero = Find(a, "aero");
   if (!aero)
     Fail(a, "[aircraft] needs aero = \"<derivative set .toml, JSBSim .xml or DAVE-ML .dml>\"");
-  f->aero_path = Resolve(String(*aero, "aircraft.aero"));
+  f->aero_path = ResolvePath(*aero, "aircraft.aero");
   const std::string& p = f->aero_path;
   auto ends = [&p](const std::string& e) {
     return p.size() >= e.size() && p.compare(p.size() - e.size(), e.size(), e) == 0;
@@ -125,16 +80,10 @@ void FlightReader::ReadAircraft(const toml::value& a, FlightCase* f) const {
     f->aero_source = AeroSource::kJsbsim;
   }
   if (auto* v = Find(a, "aero_format")) {
-    const std::string s = String(*v, "aircraft.aero_format");
-    if (s == "derivative-set") {
-      f->aero_source = AeroSource::kDerivativeSet;
-    } else if (s == "jsbsim") {
-      f->aero_source = AeroSource::kJsbsim;
-    } else if (s == "daveml") {
-      f->aero_source = AeroSource::kDaveMl;
-    } else {
-      Fail(*v, "aircraft.aero_format must be \"derivative-set\", \"jsbsim\" or \"daveml\"");
-    }
+    f->aero_source = Choice<AeroSource>(*v, "aircraft.aero_format",
+                                        {{"derivative-set", AeroSource::kDerivativeSet},
+                                         {"jsbsim", AeroSource::kJsbsim},
+                                         {"daveml", AeroSource::kDaveMl}});
   }
   // Inputs of a JSBSim or DAVE-ML file: name → property / varID.
   std::vector<std::pair<std::string, std::string>> inputs;
@@ -172,7 +121,7 @@ void FlightReader::ReadAircraft(const toml::value& a, FlightCase* f) const {
       break;
     }
   }
-  if (f->name.empty()) f->name = source_;
+  if (f->name.empty()) f->name = source();
   // Mass: all of it or none (then the derivative set's).
   const char* mass_keys[] = {"mass_kg", "ixx_kgm2", "iyy_kgm2", "izz_kgm2"};
   int given = 0;
@@ -239,16 +188,10 @@ void FlightReader::ReadTrim(const toml::value& t, FlightCase* f) const {
             "[trim]");
   TrimTarget& tt = f->trim;
   if (auto* v = Find(t, "manoeuvre")) {
-    const std::string m = String(*v, "trim.manoeuvre");
-    if (m == "straight") {
-      tt.manoeuvre = TrimManoeuvre::kStraight;
-    } else if (m == "turn") {
-      tt.manoeuvre = TrimManoeuvre::kTurn;
-    } else if (m == "pull-up") {
-      tt.manoeuvre = TrimManoeuvre::kPullUp;
-    } else {
-      Fail(*v, "trim.manoeuvre must be \"straight\", \"turn\" or \"pull-up\"");
-    }
+    tt.manoeuvre = Choice<TrimManoeuvre>(*v, "trim.manoeuvre",
+                                         {{"straight", TrimManoeuvre::kStraight},
+                                          {"turn", TrimManoeuvre::kTurn},
+                                          {"pull-up", TrimManoeuvre::kPullUp}});
   }
   if (!Find(t, "airspeed_mps") || !Find(t, "altitude_m"))
     Fail(t, "[trim] needs airspeed_mps and altitude_m");
@@ -260,7 +203,7 @@ void FlightReader::ReadTrim(const toml::value& t, FlightCase* f) const {
   if (auto* v = Find(t, "load_factor")) tt.load_factor = Number(*v, "trim.load_factor");
   if (auto* v = Find(t, "heading_rad")) tt.heading_rad = Number(*v, "trim.heading_rad");
   if (auto* v = Find(t, "fixed_inputs")) {
-    if (!v->is_table()) Fail(*v, "trim.fixed_inputs must be a table: input = value");
+    Table(*v, "trim.fixed_inputs (input = value)");
     for (const auto& kv : v->as_table()) {
       if (IndexOf(f->aero->input_names(), kv.first) < 0)
         Fail(kv.second, "trim.fixed_inputs: '" + kv.first + "' is not an input of " + f->aero_path);
@@ -271,8 +214,7 @@ void FlightReader::ReadTrim(const toml::value& t, FlightCase* f) const {
   if (auto* v = Find(t, "aileron")) f->trim_options.aileron = String(*v, "trim.aileron");
   if (auto* v = Find(t, "rudder")) f->trim_options.rudder = String(*v, "trim.rudder");
   if (auto* v = Find(t, "max_iterations")) {
-    if (!v->is_integer()) Fail(*v, "trim.max_iterations must be an integer");
-    f->trim_options.max_iterations = static_cast<int>(v->as_integer());
+    f->trim_options.max_iterations = Integer(*v, "trim.max_iterations");
   }
   std::string e;
   if (!tt.IsValid(&e)) Fail(t, "[trim]: " + e);
@@ -347,8 +289,7 @@ void FlightReader::ReadProgramme(const toml::value& t, FlightCase* f) const {
     if (auto* v = Find(t, fd.key)) *fd.target = Number(*v, std::string("programme.") + fd.key);
   }
   if (auto* v = Find(t, "reversals")) {
-    if (!v->is_integer()) Fail(*v, "programme.reversals must be an integer");
-    p.reversals = static_cast<int>(v->as_integer());
+    p.reversals = Integer(*v, "programme.reversals");
   }
   if (auto* v = Find(t, "elevator_channel"))
     p.elevator_channel = String(*v, "programme.elevator_channel");
@@ -380,9 +321,7 @@ void FlightReader::ReadTurbulence(const toml::value& t, FlightCase* f) const {
     if (auto* v = Find(t, fd.key)) *fd.target = Number(*v, std::string("turbulence.") + fd.key);
   }
   if (auto* v = Find(t, "seed")) {
-    if (!v->is_integer() || v->as_integer() < 0)
-      Fail(*v, "turbulence.seed must be a non-negative integer");
-    d.seed = static_cast<std::uint64_t>(v->as_integer());
+    d.seed = static_cast<std::uint64_t>(Integer64(*v, "turbulence.seed", 0));
   }
   d.airspeed_mps = f->trim.airspeed_mps;
   std::string e;
@@ -397,7 +336,7 @@ FlightCase FlightReader::Read(const toml::value& root) {
              "control", "turbulence", "noise"},
             "the flight file");
   FlightCase f;
-  f.path = source_;
+  f.path = source();
   if (!Find(root, "aircraft")) Fail(root, "a flight file needs an [aircraft] table");
   ReadAircraft(root.at("aircraft"), &f);
   if (!Find(root, "trim"))
@@ -410,33 +349,25 @@ FlightCase FlightReader::Read(const toml::value& root) {
         *s,
         {"output", "sample_time_s", "duration_s", "seed", "integrator", "substeps", "write_states"},
         "[simulation]");
-    if (auto* v = Find(*s, "output")) f.output_path = Resolve(String(*v, "simulation.output"));
+    if (auto* v = Find(*s, "output")) f.output_path = ResolvePath(*v, "simulation.output");
     if (auto* v = Find(*s, "sample_time_s")) {
-      f.sample_time_s = Positive(*v, "simulation.sample_time_s");
-      if (f.sample_time_s >= 10.0) Fail(*v, "simulation.sample_time_s must be < 10 s");
+      f.sample_time_s =
+          Number(*v, "simulation.sample_time_s", internal::NumberRange::Open(0.0, 10.0));
     }
     if (auto* v = Find(*s, "duration_s")) f.duration_s = Positive(*v, "simulation.duration_s");
     if (auto* v = Find(*s, "seed")) {
-      if (!v->is_integer() || v->as_integer() < 0)
-        Fail(*v, "simulation.seed must be a non-negative integer");
-      f.noise_seed = static_cast<std::uint64_t>(v->as_integer());
+      f.noise_seed = static_cast<std::uint64_t>(Integer64(*v, "simulation.seed", 0));
     }
     if (auto* v = Find(*s, "write_states")) f.write_states = Bool(*v, "simulation.write_states");
     if (auto* v = Find(*s, "integrator")) {
-      const std::string m = String(*v, "simulation.integrator");
-      if (m == "rk4") {
-        f.integrator.method = IntegratorOptions::Method::kRungeKutta4;
-      } else if (m == "heun") {
-        f.integrator.method = IntegratorOptions::Method::kHeun;
-      } else if (m == "euler") {
-        f.integrator.method = IntegratorOptions::Method::kEuler;
-      } else {
-        Fail(*v, "simulation.integrator must be \"rk4\", \"heun\" or \"euler\"");
-      }
+      f.integrator.method =
+          Choice<IntegratorOptions::Method>(*v, "simulation.integrator",
+                                            {{"rk4", IntegratorOptions::Method::kRungeKutta4},
+                                             {"heun", IntegratorOptions::Method::kHeun},
+                                             {"euler", IntegratorOptions::Method::kEuler}});
     }
     if (auto* v = Find(*s, "substeps")) {
-      if (!v->is_integer()) Fail(*v, "simulation.substeps must be an integer");
-      f.integrator.substeps = static_cast<int>(v->as_integer());
+      f.integrator.substeps = Integer(*v, "simulation.substeps");
       std::string e;
       if (!f.integrator.IsValid(&e)) Fail(*v, e);
     }
@@ -488,8 +419,7 @@ FlightCase FlightReader::Read(const toml::value& root) {
     if (auto* v = Find(*t, "max_frequency_hz"))
       m.max_frequency_hz = Positive(*v, "multisine.max_frequency_hz");
     if (auto* v = Find(*t, "amplitudes")) {
-      if (!v->is_array()) Fail(*v, "multisine.amplitudes must be an array, one per input");
-      for (const toml::value& a : v->as_array())
+      for (const toml::value& a : Array(*v, "multisine.amplitudes (one per input)"))
         m.amplitudes.push_back(Positive(a, "multisine.amplitudes"));
     }
     if (auto* v = Find(*t, "optimise_phases"))
@@ -505,7 +435,7 @@ FlightCase FlightReader::Read(const toml::value& root) {
     if (f.programme) Fail(*t, "[record_inputs] and [programme] cannot both be given");
     const toml::value* file = Find(*t, "file");
     if (!file) Fail(*t, "[record_inputs] needs file = \"record.csv\" (the recorded flight)");
-    f.record_inputs_path = Resolve(String(*file, "record_inputs.file"));
+    f.record_inputs_path = ResolvePath(*file, "record_inputs.file");
     try {
       f.record_inputs_record = std::make_shared<const Record>(ReadCsvRecord(f.record_inputs_path));
     } catch (const InputError& e) {
@@ -620,14 +550,7 @@ bool IsFlightCaseFile(const std::string& path) {
 
 FlightCase ParseFlightCase(const std::string& text, const std::string& source_name,
                            const std::string& base_directory) {
-  toml::value root;
-  try {
-    std::istringstream in(text);
-    root = toml::parse(in, source_name);
-  } catch (const std::exception& e) {
-    throw InputError(source_name + ": TOML syntax error: " + e.what());
-  }
-  return FlightReader(source_name, base_directory).Read(root);
+  return FlightReader(text, source_name, base_directory).Read();
 }
 
 FlightCase LoadFlightCase(const std::string& path) {
@@ -635,9 +558,7 @@ FlightCase LoadFlightCase(const std::string& path) {
   if (!in) throw InputError(path + ": cannot open the flight file");
   std::ostringstream text;
   text << in.rdbuf();
-  const size_t slash = path.find_last_of('/');
-  return ParseFlightCase(text.str(), path,
-                         slash == std::string::npos ? std::string(".") : path.substr(0, slash));
+  return ParseFlightCase(text.str(), path, internal::DirectoryOf(path));
 }
 
 std::string FlightCaseResult::BriefReport() const {
