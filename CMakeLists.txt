@@ -59,6 +59,9 @@ add_library(mlid
   src/aircraft/trim.cc
   src/autodiff_model.cc
   src/case_file.cc
+  src/case_options.cc
+  src/case_process_noise.cc
+  src/case_records.cc
   src/equation_error.cc
   src/error.cc
   src/estimation.cc

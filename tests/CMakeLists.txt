@@ -10,6 +10,7 @@ set(MLID_TESTS
   atmosphere_test
   autodiff_model_test
   case_file_test
+  case_options_test
   cli_test
   control_system_test
   csv_reader_test
@@ -71,8 +72,11 @@ foreach(name IN LISTS MLID_TESTS)
   endif()
 endforeach()
 
-# The internal TOML reader is tested through its private header.
-if(TARGET toml_reader_test)
-  target_include_directories(toml_reader_test PRIVATE "${PROJECT_SOURCE_DIR}/src")
-  target_link_libraries(toml_reader_test PRIVATE toml11::toml11)
-endif()
+# The internal TOML reader and the case reader's option table are tested through their
+# private headers.
+foreach(name IN ITEMS case_options_test toml_reader_test)
+  if(TARGET ${name})
+    target_include_directories(${name} PRIVATE "${PROJECT_SOURCE_DIR}/src")
+    target_link_libraries(${name} PRIVATE toml11::toml11)
+  endif()
+endforeach()

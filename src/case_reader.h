@@ -1,0 +1,124 @@
+// SPDX-License-Identifier: Apache-2.0
+// The case-file reader (include/mlid/case_file.h), one class in four rooms:
+//   case_file.cc           [case], [parameters], [[priors]], the whole file's order
+//   case_options.cc        [options] and [options.equation_error] (the option table)
+//   case_records.cc        [[records]]: the record files, windows and segments
+//   case_process_noise.cc  [process_noise], its gusts, and the estimation model
+// Internal: not installed.
+#ifndef MLID_SRC_CASE_READER_H_
+#define MLID_SRC_CASE_READER_H_
+
+#include <string>
+#include <vector>
+
+#include "io/toml_reader.h"
+#include "mlid/case_file.h"
+#include "mlid/error.h"
+
+namespace mlid::internal {
+
+/// Which estimator (and filter) an [options] key applies to.
+enum OptionContext : int {
+  kOutputErrorContext = 1,
+  kSteadyStateContext = 2,  // filter error, filter = "steady-state" (ml_fem2)
+  kExtendedContext = 4,     // filter error, filter = "extended" (EKF)
+  kDiscreteContext = 8,     // filter error, filter = "discrete-steady-state"
+  kEstimatedRContext = kExtendedContext | kDiscreteContext,
+  kFilterErrorContext = kSteadyStateContext | kEstimatedRContext,
+  kAnyContext = kOutputErrorContext | kFilterErrorContext,
+};
+
+/// "method = "output-error"" or "... or ..." for the contexts in `contexts`.
+std::string DescribeContexts(int contexts);
+
+/// What [options] fills: both option sets (a filter-error case also gives the keys it
+/// shares with output error to OutputErrorOptions, for its output-error start) and the
+/// case's own choices.
+struct CaseOptionState {
+  int context = kOutputErrorContext;  // of this case: exactly one bit
+  const ModelSignature* signature = nullptr;
+  OutputErrorOptions output_error;
+  FilterErrorOptions filter_error;
+  StartMethod start = StartMethod::kGiven;
+  bool central_differences = false;
+  double central_difference_step = 1e-6;
+
+  bool filter_error_case() const { return (context & kFilterErrorContext) != 0; }
+  bool estimates_r() const { return (context & kEstimatedRContext) != 0; }
+};
+
+/// One key of [options]: its name, the contexts it applies to, its one-line meaning,
+/// and how it is read (type and range) into the state of the context.
+struct CaseOptionRow {
+  const char* key;
+  int contexts;
+  const char* doc;
+  void (*read)(const TomlReader& reader, const toml::value& value, const std::string& what,
+               CaseOptionState* state);
+};
+
+/// The keys of [options] in the order they are applied (docs/case-file.md lists the
+/// same keys; tests/case_file_test.cc checks that).
+const std::vector<CaseOptionRow>& CaseOptionTable();
+
+class CaseReader : private TomlReader {
+ public:
+  CaseReader(const std::string& text, const std::string& source, const std::string& base)
+      : TomlReader(text, source, base) {}
+
+  CaseDefinition Read();
+
+  /// The resolved path of `[case] derivative_set`, or "" when the case has none.
+  std::string DerivativeSetPath() const;
+
+ private:
+  // case_file.cc
+  void ReadCase(const toml::value& c, CaseDefinition* def);
+  void ReadDerivativeSet(const toml::value& v, const ModelSignature& sig,
+                         CaseDefinition* def) const;
+  void ReadParameters(const toml::value& section, const toml::value* priors, CaseDefinition* def);
+  std::vector<GaussianPrior> ReadPriors(const toml::value& priors,
+                                        const ParameterSet& original) const;
+  void CheckSteadyStateRules(const toml::value& root, const CaseDefinition& def) const;
+
+  // case_options.cc
+  void ReadOptions(const toml::value& options, CaseDefinition* def);
+  void ApplyOptions(const toml::value& options, size_t count, CaseOptionState* state) const;
+  void ReadEquationErrorOptions(const toml::value& options, CaseDefinition* def) const;
+
+  // case_records.cc
+  void ReadRecord(const toml::value& entry, int index, CaseDefinition* def);
+  void ReadRecordFile(const toml::value& entry, const std::string& where, CaseRecord* cr) const;
+  void SelectSamples(const toml::value& entry, const std::string& where, CaseRecord* cr) const;
+  void MakeSegments(const toml::value& entry, const std::string& where, CaseRecord* cr,
+                    CaseDefinition* def) const;
+  // Runs `read`, which reads or uses a record; its InputError (naming the record
+  // file) is rethrown at the [[records]] entry's `file`, so that the message names
+  // the case file and line too.
+  template <typename F>
+  void InRecord(const toml::value& entry, const std::string& where, F&& read) const {
+    try {
+      read();
+    } catch (const InputError& e) {
+      FailAt(entry, "file", where + ": " + e.what());
+    }
+  }
+
+  // case_process_noise.cc
+  void ReadProcessNoise(const toml::value* section, CaseDefinition* def) const;
+  void ReadGusts(const toml::value& gusts, CaseDefinition* def);
+  Parameter ReadGustValue(const toml::value& v, const std::string& what, const std::string& name,
+                          double default_lower, bool positive) const;
+  void AssembleEstimationModel(CaseDefinition* def) const;
+
+  bool central_differences_ = false;
+  double central_difference_step_ = 1e-6;
+  // The gusts' intensities f_g (their process-noise elements, named when F is built)
+  // and the `[process_noise.gusts]` table they came from.
+  std::vector<Parameter> gust_intensities_;
+  const toml::value* gusts_table_ = nullptr;
+};
+
+}  // namespace mlid::internal
+
+#endif  // MLID_SRC_CASE_READER_H_
