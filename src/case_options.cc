@@ -531,56 +531,46 @@ void CaseReader::ReadEquationErrorOptions(const toml::value& o, CaseDefinition* 
             "[options.equation_error]");
   const ModelSignature& sig = def->model.model->signature();
   const std::string w = "options.equation_error.";
-  // Applies the entries in file order, up to `count` of them.
-  const auto entries = Entries(*e);
-  auto apply = [&](size_t count, EquationErrorOptions* x) {
-    for (size_t k = 0; k < count && k < entries.size(); ++k) {
-      const std::string& key = entries[k].first;
-      const toml::value& v = *entries[k].second;
-      if (key == "smoothing_half_width") x->smoothing_half_width = Integer(v, w + key);
-      if (key == "max_iterations") x->max_iterations = Integer(v, w + key);
-      if (key == "step_tolerance") x->step_tolerance = Number(v, w + key);
-      if (key == "rank_threshold") x->rank_threshold = Number(v, w + key);
-      if (key != "state_outputs") continue;
-      if (!v.is_table()) Fail(v, w + "state_outputs must be a table state = \"output\"");
-      // Unlisted states: the output of the same name, as the library's default.
-      x->state_outputs.assign(sig.num_states() + def->gusts.size(), "");
-      for (int i = 0; i < sig.num_states(); ++i) {
-        if (IndexOf(sig.outputs, sig.states[i]) >= 0) x->state_outputs[i] = sig.states[i];
+  auto apply = [&](const std::string& key, const toml::value& v, EquationErrorOptions* x) {
+    if (key == "smoothing_half_width") x->smoothing_half_width = Integer(v, w + key);
+    if (key == "max_iterations") x->max_iterations = Integer(v, w + key);
+    if (key == "step_tolerance") x->step_tolerance = Number(v, w + key);
+    if (key == "rank_threshold") x->rank_threshold = Number(v, w + key);
+    if (key != "state_outputs") return;
+    if (!v.is_table()) Fail(v, w + "state_outputs must be a table state = \"output\"");
+    // Unlisted states: the output of the same name, as the library's default.
+    x->state_outputs.assign(sig.num_states() + def->gusts.size(), "");
+    for (int i = 0; i < sig.num_states(); ++i) {
+      if (IndexOf(sig.outputs, sig.states[i]) >= 0) x->state_outputs[i] = sig.states[i];
+    }
+    for (const auto& [state, value] : Entries(v)) {
+      const std::string what = w + "state_outputs." + state;
+      const int i = IndexOf(sig.states, state);
+      if (i < 0) {
+        bool gust = false;
+        for (const GustChannel& g : def->gusts) gust = gust || g.name == state;
+        Fail(*value,
+             w + "state_outputs: '" + state + "' is " +
+                 (gust ? "a gust state, which is not measured" : "not a state of the model"));
       }
-      for (const auto& [state, value] : Entries(v)) {
-        const std::string what = w + "state_outputs." + state;
-        const int i = IndexOf(sig.states, state);
-        if (i < 0) {
-          bool gust = false;
-          for (const GustChannel& g : def->gusts) gust = gust || g.name == state;
-          Fail(*value,
-               w + "state_outputs: '" + state + "' is " +
-                   (gust ? "a gust state, which is not measured" : "not a state of the model"));
-        }
-        const std::string out = String(*value, what);
-        if (!out.empty() && IndexOf(sig.outputs, out) < 0) {
-          Fail(*value,
-               what + " = \"" + out + "\" is not an output of the model (\"\": not measured)");
-        }
-        x->state_outputs[i] = out;
+      const std::string out = String(*value, what);
+      if (!out.empty() && IndexOf(sig.outputs, out) < 0) {
+        Fail(*value,
+             what + " = \"" + out + "\" is not an output of the model (\"\": not measured)");
       }
+      x->state_outputs[i] = out;
     }
   };
   const EquationErrorOptions initial = def->equation_error_options;
   EquationErrorOptions& x = def->equation_error_options;
-  apply(entries.size(), &x);
-  std::string error;
-  if (!x.IsValid(&error)) {
-    for (size_t k = 1; k <= entries.size(); ++k) {
-      EquationErrorOptions partial = initial;
-      apply(k, &partial);
-      std::string partial_error;
-      if (!partial.IsValid(&partial_error) && partial_error == error) {
-        Fail(*entries[k - 1].second, "[options.equation_error]: " + error);
-      }
-    }
-    Fail(*e, "[options.equation_error]: " + error);
+  for (const auto& [key, v] : Entries(*e)) apply(key, *v, &x);
+  auto check = [](const EquationErrorOptions& options) {
+    std::string error;
+    return options.IsValid(&error) ? std::string() : error;
+  };
+  const std::string error = check(x);
+  if (!error.empty()) {
+    Fail(OffendingEntry(*e, initial, apply, check, error), "[options.equation_error]: " + error);
   }
 }
 

@@ -86,6 +86,27 @@ Record SimulateRecord(const Model& model, const Eigen::VectorXd& parameters, con
 
 namespace {
 
+// The number field of an [inputs.<name>] key (every allowed key but shape and
+// sweep_exponential).
+double InputSignal::*SignalNumber(const std::string& key) {
+  static const std::pair<const char*, double InputSignal::*> kFields[] = {
+      {"trim", &InputSignal::trim},
+      {"amplitude", &InputSignal::amplitude},
+      {"start_s", &InputSignal::start_s},
+      {"pulse_s", &InputSignal::pulse_s},
+      {"sweep_start_hz", &InputSignal::sweep_start_hz},
+      {"sweep_end_hz", &InputSignal::sweep_end_hz},
+      {"sweep_duration_s", &InputSignal::sweep_duration_s},
+      {"sine_frequency_hz", &InputSignal::sine_frequency_hz},
+      {"sine_cycles", &InputSignal::sine_cycles},
+      {"ramp_s", &InputSignal::ramp_s},
+      {"hold_s", &InputSignal::hold_s}};
+  for (const auto& [name, field] : kFields) {
+    if (key == name) return field;
+  }
+  throw std::logic_error("SignalNumber: no field " + key);
+}
+
 class SimReader : private internal::TomlReader {
  public:
   SimReader(const std::string& text, const std::string& source)
@@ -198,44 +219,26 @@ class SimReader : private internal::TomlReader {
                    "sine_cycles", "ramp_s", "hold_s"},
                   "[" + w + "]");
         InputSignal& sgn = sc.signals[i];
-        if (auto* v = Find(kv.second, "shape")) {
-          if (!ParseShape(String(*v, w + ".shape"), &sgn.shape)) {
-            Fail(*v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep, sine, "
-                         "stick-pumping, ramp-hold");
-          }
-        }
-        if (auto* v = Find(kv.second, "trim")) sgn.trim = Number(*v, w + ".trim");
-        if (auto* v = Find(kv.second, "amplitude")) sgn.amplitude = Number(*v, w + ".amplitude");
-        if (auto* v = Find(kv.second, "start_s")) sgn.start_s = Number(*v, w + ".start_s");
-        if (auto* v = Find(kv.second, "pulse_s")) sgn.pulse_s = Number(*v, w + ".pulse_s");
-        if (auto* v = Find(kv.second, "sweep_start_hz"))
-          sgn.sweep_start_hz = Number(*v, w + ".sweep_start_hz");
-        if (auto* v = Find(kv.second, "sweep_end_hz"))
-          sgn.sweep_end_hz = Number(*v, w + ".sweep_end_hz");
-        if (auto* v = Find(kv.second, "sweep_duration_s"))
-          sgn.sweep_duration_s = Number(*v, w + ".sweep_duration_s");
-        if (auto* v = Find(kv.second, "sine_frequency_hz"))
-          sgn.sine_frequency_hz = Number(*v, w + ".sine_frequency_hz");
-        if (auto* v = Find(kv.second, "sine_cycles"))
-          sgn.sine_cycles = Number(*v, w + ".sine_cycles");
-        if (auto* v = Find(kv.second, "ramp_s")) sgn.ramp_s = Number(*v, w + ".ramp_s");
-        if (auto* v = Find(kv.second, "hold_s")) sgn.hold_s = Number(*v, w + ".hold_s");
-        if (auto* v = Find(kv.second, "sweep_exponential")) {
-          sgn.sweep_exponential = Bool(*v, w + ".sweep_exponential");
-        }
-        std::string e;
-        if (!sgn.IsValid(&e)) {
-          // At the key the message names (the longest match), else at the table.
-          const toml::value* at = &kv.second;
-          size_t length = 0;
-          for (const auto& field : kv.second.as_table()) {
-            if (e.find(field.first) != std::string::npos && field.first.size() > length) {
-              at = &field.second;
-              length = field.first.size();
+        const InputSignal initial = sgn;
+        auto apply = [&](const std::string& key, const toml::value& v, InputSignal* signal) {
+          if (key == "shape") {
+            if (!ParseShape(String(v, w + ".shape"), &signal->shape)) {
+              Fail(v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep, "
+                          "sine, stick-pumping, ramp-hold");
             }
+          } else if (key == "sweep_exponential") {
+            signal->sweep_exponential = Bool(v, w + ".sweep_exponential");
+          } else {
+            signal->*SignalNumber(key) = Number(v, w + "." + key);
           }
-          Fail(*at, w + ": " + e);
-        }
+        };
+        for (const auto& [key, v] : Entries(kv.second)) apply(key, *v, &sgn);
+        auto check = [](const InputSignal& signal) {
+          std::string e;
+          return signal.IsValid(&e) ? std::string() : e;
+        };
+        const std::string e = check(sgn);
+        if (!e.empty()) Fail(OffendingEntry(kv.second, initial, apply, check, e), w + ": " + e);
       }
     }
     for (int i = 0; i < sig.num_inputs(); ++i) {

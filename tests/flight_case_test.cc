@@ -67,6 +67,15 @@ TEST(FlightCase, ReadsEveryTable) {
   EXPECT_EQ(f.noise[0], (std::pair<std::string, double>{"alpha", 0.001}));
 }
 
+// An InputSignal that IsValid refuses is located at the key that made it invalid (line 12,
+// after the 8 lines of Head() and three of [inputs.de]).
+TEST(FlightCase, AnInvalidSignalIsLocatedAtItsKey) {
+  const std::string m =
+      ErrorOf(Head() + "[inputs.de]\nshape = \"pulse\"\namplitude = 0.1\npulse_s = 0.0\n");
+  EXPECT_EQ(m.rfind("f.toml:12:11: ", 0), 0u) << m;
+  EXPECT_NE(m.find("pulse_s must be > 0"), std::string::npos) << m;
+}
+
 TEST(FlightCase, ErrorsNameFileLineColumnAndTheAllowedKeys) {
   EXPECT_EQ(ErrorOf(Head() + "speed = 3.0\n").rfind("f.toml:9:1: unknown key 'speed' in [trim]", 0),
             0u)

@@ -217,5 +217,36 @@ TEST(TomlReader, EntriesComeInFileOrderAndFailAtPointsAtTheKeyOrTheTable) {
   EXPECT_EQ(TomlReader::Find(t.at("mid"), "x"), nullptr);
 }
 
+// The key an Options message is about: the entry after whose application (in file order)
+// the check first gives the message, without searching the message for key names.
+TEST(TomlReader, OffendingEntryIsTheKeyAfterWhichTheOptionsFirstGiveTheMessage) {
+  struct Options {
+    double a = 0.0, b = 0.0, c = 0.0;
+  };
+  auto check = [](const Options& o) {
+    if (o.b < 0.0) return std::string("b must be >= 0");
+    if (o.a + o.c > 3.0) return std::string("a + c must be <= 3");
+    return std::string();
+  };
+  const TomlReader r("[o]\nbb = 1\na = 1\nb = -2\nc = 3\n", "o.toml", ".");
+  auto apply = [&](const std::string& key, const toml::value& v, Options* o) {
+    const double x = r.Number(v, key);
+    if (key == "a") o->a = x;
+    if (key == "b") o->b = x;
+    if (key == "c") o->c = x;
+  };
+  const toml::value& t = r.root().at("o");
+  // "b" is part of "bb", which comes first: the entry is b's all the same.
+  EXPECT_EQ(&r.OffendingEntry(t, Options(), apply, check, "b must be >= 0"), &t.at("b"));
+  // A rule on two keys points at the later of them in the file.
+  const TomlReader r2("[o]\nc = 2\na = 2\n", "o2.toml", ".");
+  const toml::value& t2 = r2.root().at("o");
+  EXPECT_EQ(&r2.OffendingEntry(t2, Options(), apply, check, "a + c must be <= 3"), &t2.at("a"));
+  // A message no entry produces (the start is already invalid): the table.
+  Options bad;
+  bad.b = -1.0;
+  EXPECT_EQ(&r2.OffendingEntry(t2, bad, apply, check, "a + c must be <= 3"), &t2);
+}
+
 }  // namespace
 }  // namespace mlid::internal

@@ -227,33 +227,42 @@ void FlightReader::ReadSignal(const toml::value& t, const std::string& w, InputS
              "sweep_duration_s", "sweep_exponential", "sine_frequency_hz", "sine_cycles", "ramp_s",
              "hold_s"},
             "[" + w + "]");
-  if (auto* v = Find(t, "shape")) {
-    if (!ParseShape(String(*v, w + ".shape"), &s->shape)) {
-      Fail(*v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep, sine, "
-                   "stick-pumping, ramp-hold");
-    }
-  }
   struct Field {
     const char* key;
-    double* target;
+    double InputSignal::*target;
   };
-  const Field fields[] = {{"amplitude", &s->amplitude},
-                          {"start_s", &s->start_s},
-                          {"pulse_s", &s->pulse_s},
-                          {"sweep_start_hz", &s->sweep_start_hz},
-                          {"sweep_end_hz", &s->sweep_end_hz},
-                          {"sweep_duration_s", &s->sweep_duration_s},
-                          {"sine_frequency_hz", &s->sine_frequency_hz},
-                          {"sine_cycles", &s->sine_cycles},
-                          {"ramp_s", &s->ramp_s},
-                          {"hold_s", &s->hold_s}};
-  for (const Field& fd : fields) {
-    if (auto* v = Find(t, fd.key)) *fd.target = Number(*v, w + "." + fd.key);
-  }
-  if (auto* v = Find(t, "sweep_exponential"))
-    s->sweep_exponential = Bool(*v, w + ".sweep_exponential");
-  std::string e;
-  if (!s->IsValid(&e)) Fail(t, w + ": " + e);
+  static const Field kFields[] = {{"amplitude", &InputSignal::amplitude},
+                                  {"start_s", &InputSignal::start_s},
+                                  {"pulse_s", &InputSignal::pulse_s},
+                                  {"sweep_start_hz", &InputSignal::sweep_start_hz},
+                                  {"sweep_end_hz", &InputSignal::sweep_end_hz},
+                                  {"sweep_duration_s", &InputSignal::sweep_duration_s},
+                                  {"sine_frequency_hz", &InputSignal::sine_frequency_hz},
+                                  {"sine_cycles", &InputSignal::sine_cycles},
+                                  {"ramp_s", &InputSignal::ramp_s},
+                                  {"hold_s", &InputSignal::hold_s}};
+  auto apply = [&](const std::string& key, const toml::value& v, InputSignal* signal) {
+    if (key == "shape") {
+      if (!ParseShape(String(v, w + ".shape"), &signal->shape)) {
+        Fail(v, w + ".shape must be one of constant, step, pulse, doublet, 3211, sweep, sine, "
+                    "stick-pumping, ramp-hold");
+      }
+    } else if (key == "sweep_exponential") {
+      signal->sweep_exponential = Bool(v, w + ".sweep_exponential");
+    } else {
+      for (const Field& fd : kFields) {
+        if (key == fd.key) signal->*fd.target = Number(v, w + "." + key);
+      }
+    }
+  };
+  const InputSignal initial = *s;
+  for (const auto& [key, v] : Entries(t)) apply(key, *v, s);
+  auto check = [](const InputSignal& signal) {
+    std::string e;
+    return signal.IsValid(&e) ? std::string() : e;
+  };
+  const std::string e = check(*s);
+  if (!e.empty()) Fail(OffendingEntry(t, initial, apply, check, e), w + ": " + e);
 }
 
 void FlightReader::ReadProgramme(const toml::value& t, FlightCase* f) const {

@@ -137,6 +137,24 @@ class TomlReader {
   std::vector<double> Numbers(const toml::value& v, const std::string& what) const;
   std::vector<std::string> Strings(const toml::value& v, const std::string& what) const;
 
+  // --- the key an Options message is about -----------------------------------------
+
+  /// The value, among the entries of `table` in file order, after whose application
+  /// (`apply(key, value, &options)`, entry by entry, to a copy of `initial`) `check`
+  /// (the Options' IsValid message, "" when valid) first returns `error`: the key a
+  /// message is about, found without searching the message for key names. The table
+  /// itself when no entry does.
+  template <typename Options, typename Apply, typename Check>
+  const toml::value& OffendingEntry(const toml::value& table, const Options& initial, Apply&& apply,
+                                    Check&& check, const std::string& error) const {
+    Options partial = initial;
+    for (const auto& [key, value] : Entries(table)) {
+      apply(key, *value, &partial);
+      if (check(partial) == error) return *value;
+    }
+    return table;
+  }
+
   // --- paths ----------------------------------------------------------------------
 
   /// A file path: ${NAME} replaced by the environment variable NAME (an unset one
