@@ -76,6 +76,9 @@ add_library(mlid
   src/aircraft/trim.cc
   src/autodiff_model.cc
   src/case_file.cc
+  src/case_options.cc
+  src/case_process_noise.cc
+  src/case_records.cc
   src/equation_error.cc
   src/error.cc
   src/estimation.cc
@@ -90,6 +93,7 @@ add_library(mlid
   src/io/mat_reader.cc
   src/io/record_writer.cc
   src/io/text_input.cc
+  src/io/toml_reader.cc
   src/kalman.cc
   src/manoeuvre.cc
   src/model.cc

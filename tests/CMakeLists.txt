@@ -10,6 +10,7 @@ set(MLID_TESTS
   atmosphere_test
   autodiff_model_test
   case_file_test
+  case_options_test
   cli_test
   control_system_test
   csv_reader_test
@@ -51,6 +52,7 @@ set(MLID_TESTS
   sparse_solve_test
   start_search_test
   statistics_test
+  toml_reader_test
   trim_test
   units_test
   xml_test
@@ -71,5 +73,14 @@ foreach(name IN LISTS MLID_TESTS)
     add_dependencies(${name} mlid_cli)
     add_test(NAME ${name} COMMAND ${name})
     set_tests_properties(${name} PROPERTIES TIMEOUT 600)
+  endif()
+endforeach()
+
+# The internal TOML reader and the case reader's option table are tested through their
+# private headers.
+foreach(name IN ITEMS case_options_test toml_reader_test)
+  if(TARGET ${name})
+    target_include_directories(${name} PRIVATE "${PROJECT_SOURCE_DIR}/src")
+    target_link_libraries(${name} PRIVATE toml11::toml11)
   endif()
 endforeach()
