@@ -63,6 +63,8 @@ add_library(mlid
   src/error.cc
   src/estimation.cc
   src/expression.cc
+  src/expression_compiler.cc
+  src/expression_parser.cc
   src/extended_kalman.cc
   src/filter_error.cc
   src/gauss_newton.cc
