@@ -44,7 +44,8 @@ add_library(mlid
   src/aerodb/daveml.cc
   src/aerodb/daveml_writer.cc
   src/aerodb/gridded_table.cc
-  src/aerodb/jsbsim.cc
+  src/aerodb/jsbsim_reader.cc
+  src/aerodb/jsbsim_writer.cc
   src/aerodb/xml.cc
   src/aircraft/aircraft_model.cc
   src/aircraft/atmosphere.cc

@@ -1,6 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-#include "mlid/aerodb/jsbsim.h"
-
+// JsbsimAeroModel: reads and evaluates the aerodynamics of a JSBSim fdm_config.
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -10,7 +9,9 @@
 #include <set>
 #include <sstream>
 
+#include "aerodb/jsbsim_units.h"
 #include "mlid/aerodb/gridded_table.h"
+#include "mlid/aerodb/jsbsim.h"
 #include "mlid/aerodb/xml.h"
 #include "mlid/error.h"
 
@@ -20,14 +21,15 @@ namespace {
 using aircraft::AeroLoads;
 using aircraft::AeroState;
 
+using internal::jsbsim::kDegPerRad;
+using internal::jsbsim::kFt;
+using internal::jsbsim::kIn;
+using internal::jsbsim::kLbf;
+using internal::jsbsim::kPi;
+using internal::jsbsim::kPsf;
+using internal::jsbsim::kSlugFt3;
+
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-constexpr double kPi = 3.14159265358979323846;
-constexpr double kDegPerRad = 180.0 / kPi;
-constexpr double kFt = 0.3048;                                      // m per ft (exact)
-constexpr double kIn = 0.0254;                                      // m per in (exact)
-constexpr double kLbf = 4.4482216152605;                            // N per lbf (exact)
-constexpr double kPsf = kLbf / (kFt * kFt);                         // Pa per lbf/ft²
-constexpr double kSlugFt3 = 14.59390293720636 / (kFt * kFt * kFt);  // kg/m³ per slug/ft³
 
 std::string Trim(const std::string& s) { return xml::TrimSpace(s); }
 
@@ -1005,301 +1007,6 @@ bool JsbsimAeroModel::Evaluate(const AeroState<double>& state, AeroLoads<double>
   loads->force_body_n = f * kLbf;
   loads->moment_body_nm = Eigen::Vector3d(sum[6], sum[7], sum[8]) * (kLbf * kFt);
   return true;
-}
-
-}  // namespace mlid
-
-// ==================================================================== writer
-
-namespace mlid {
-namespace {
-
-using aircraft::AeroConventions;
-using aircraft::AeroTerm;
-using aircraft::AngleUnit;
-using aircraft::Coefficient;
-using aircraft::CoefficientBuildup;
-using aircraft::DerivativeSet;
-using aircraft::ForceAxes;
-using aircraft::RateNormalization;
-
-constexpr double kSlugFt2 = 14.59390293720636 * kFt * kFt;  // kg·m² per slug·ft²
-constexpr double kLbm = 0.45359237;                         // kg per lbm
-
-std::string Num(double v) { return xml::FormatExact(v); }
-
-// A JSBSim property name piece: letters, digits, '_', '-', '.'.
-std::string PropertyPiece(const std::string& name) {
-  std::string out;
-  for (char c : name) {
-    out +=
-        (std::isalnum(static_cast<unsigned char>(c)) || c == '_' || c == '-' || c == '.') ? c : '_';
-  }
-  return out.empty() ? "_" : out;
-}
-
-std::string InputBase(const std::string& input, const JsbsimWriteOptions& options) {
-  for (const auto& [name, property] : options.input_properties) {
-    if (name == input) return property;
-  }
-  static const std::map<std::string, std::string> defaults = {
-      {"de", "fcs/elevator-pos"},    {"da", "fcs/left-aileron-pos"},
-      {"dr", "fcs/rudder-pos"},      {"df", "fcs/flap-pos"},
-      {"flap", "fcs/flap-pos"},      {"flaps", "fcs/flap-pos"},
-      {"dsb", "fcs/speedbrake-pos"}, {"speedbrake", "fcs/speedbrake-pos"},
-  };
-  auto it = defaults.find(input);
-  return it != defaults.end() ? it->second : "fcs/mlid/" + PropertyPiece(input) + "-pos";
-}
-
-// The property that carries an mlid variable, and the factor from the property's value to
-// the variable's value (variable = factor × property).
-struct PropertyOf {
-  std::string property;
-  double factor = 1.0;
-};
-
-PropertyOf VariableProperty(const std::string& variable, const DerivativeSet& set,
-                            const JsbsimWriteOptions& options) {
-  const bool deg = set.conventions.angle_unit == AngleUnit::kDegree;
-  if (variable == "alpha") return {deg ? "aero/alpha-deg" : "aero/alpha-rad", 1.0};
-  if (variable == "beta") return {deg ? "aero/beta-deg" : "aero/beta-rad", 1.0};
-  if (variable == "mach") return {"velocities/mach", 1.0};
-  if (variable == "altitude_m") return {"position/h-sl-meters", 1.0};
-  if (variable == "qbar_pa") return {"aero/qbar-psf", kPsf};
-  if (variable == "tas_mps") return {"velocities/vt-fps", kFt};
-  if (variable == "phat" || variable == "qhat" || variable == "rhat" ||
-      variable == "alphadot_hat" || variable == "betadot_hat") {
-    return {"aero/mlid/" + variable, 1.0};
-  }
-  for (const JsbsimInputBinding& b : JsbsimInputBindings(set, options)) {
-    if (b.input == variable) return {b.property, 1.0};
-  }
-  throw InputError("JSBSim export of '" + set.name + "': unknown variable '" + variable + "'");
-}
-
-}  // namespace
-
-std::vector<JsbsimInputBinding> JsbsimInputBindings(const DerivativeSet& set,
-                                                    const JsbsimWriteOptions& options) {
-  const bool deg = set.conventions.angle_unit == AngleUnit::kDegree;
-  std::vector<JsbsimInputBinding> bindings;
-  for (const std::string& input : set.input_names) {
-    const bool angle = std::find(options.model_options.non_angle_inputs.begin(),
-                                 options.model_options.non_angle_inputs.end(),
-                                 input) == options.model_options.non_angle_inputs.end();
-    const std::string base = InputBase(input, options);
-    if (!angle) {
-      bindings.push_back({input,
-                          base == "fcs/mlid/" + PropertyPiece(input) + "-pos"
-                              ? "fcs/mlid/" + PropertyPiece(input)
-                              : base + "-norm",
-                          1.0});
-    } else {
-      bindings.push_back({input, base + (deg ? "-deg" : "-rad"), deg ? kDegPerRad : 1.0});
-    }
-  }
-  return bindings;
-}
-
-std::string JsbsimText(const DerivativeSet& set, const JsbsimWriteOptions& options) {
-  std::string error;
-  if (!set.IsValid(&error)) throw InputError("JSBSim export of '" + set.name + "': " + error);
-  const AeroConventions& conv = set.conventions;
-  std::ostringstream out;
-  const std::string name = options.aircraft_name.empty() ? set.name : options.aircraft_name;
-  out << "<?xml version=\"1.0\"?>\n"
-      << "<fdm_config name=\"" << xml::Escape(name) << "\" version=\"2.0\" release=\"BETA\">\n"
-      << "  <fileheader>\n    <author>" << xml::Escape(options.author) << "</author>\n"
-      << "    <description>" << xml::Escape(set.name)
-      << ": aerodynamics written by mlid from a derivative set. Provenance: "
-      << xml::Escape(set.provenance.empty() ? "not stated" : set.provenance)
-      << "</description>\n  </fileheader>\n";
-  const Eigen::Vector3d& mrp = conv.moment_reference_m;
-  out << "  <metrics>\n"
-      << "    <wingarea unit=\"FT2\">" << Num(conv.reference_area_m2 / (kFt * kFt))
-      << "</wingarea>\n"
-      << "    <wingspan unit=\"FT\">" << Num(conv.span_m / kFt) << "</wingspan>\n"
-      << "    <chord unit=\"FT\">" << Num(conv.chord_m / kFt) << "</chord>\n"
-      << "    <location name=\"AERORP\" unit=\"IN\">\n"
-      << "      <x>" << Num(-mrp.x() / kIn) << "</x>\n      <y>" << Num(mrp.y() / kIn)
-      << "</y>\n      <z>" << Num(-mrp.z() / kIn) << "</z>\n    </location>\n  </metrics>\n";
-  if (set.mass) {
-    const aircraft::MassProperties& m = *set.mass;
-    out << "  <mass_balance>\n"
-        << "    <ixx unit=\"SLUG*FT2\">" << Num(m.ixx_kgm2 / kSlugFt2) << "</ixx>\n"
-        << "    <iyy unit=\"SLUG*FT2\">" << Num(m.iyy_kgm2 / kSlugFt2) << "</iyy>\n"
-        << "    <izz unit=\"SLUG*FT2\">" << Num(m.izz_kgm2 / kSlugFt2) << "</izz>\n"
-        << "    <ixz unit=\"SLUG*FT2\">" << Num(m.ixz_kgm2 / kSlugFt2) << "</ixz>\n"
-        << "    <emptywt unit=\"LBS\">" << Num(m.mass_kg / kLbm) << "</emptywt>\n"
-        << "    <location name=\"CG\" unit=\"IN\">\n      <x>" << Num(-m.cg_m.x() / kIn)
-        << "</x>\n      <y>" << Num(m.cg_m.y() / kIn) << "</y>\n      <z>" << Num(-m.cg_m.z() / kIn)
-        << "</z>\n    </location>\n  </mass_balance>\n";
-  } else {
-    out << "  <mass_balance/>\n";
-  }
-  out << "  <aerodynamics>\n";
-
-  // Helper functions: the normalised rates the set reads.
-  std::set<std::string> used;
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      used.insert(t.regressor.begin(), t.regressor.end());
-      used.insert(t.value.variables().begin(), t.value.variables().end());
-    }
-  }
-  const bool reference = conv.rate_normalization == RateNormalization::kReferenceSpeed;
-  struct Rate {
-    const char* name;
-    const char* rate;
-    bool longitudinal;
-  };
-  const Rate rates[] = {{"phat", "velocities/p-aero-rad_sec", false},
-                        {"qhat", "velocities/q-aero-rad_sec", true},
-                        {"rhat", "velocities/r-aero-rad_sec", false},
-                        {"alphadot_hat", "aero/alphadot-rad_sec", true},
-                        {"betadot_hat", "aero/betadot-rad_sec", false}};
-  for (const Rate& r : rates) {
-    if (used.count(r.name) == 0) continue;
-    const double length = r.longitudinal ? conv.chord_m : conv.span_m;
-    out << "    <function name=\"aero/mlid/" << r.name << "\">\n      <description>" << r.name
-        << " = rate × " << (r.longitudinal ? "c" : "b") << " / (2 " << (reference ? "V0" : "V")
-        << ")</description>\n      <product>\n        <property>" << r.rate << "</property>\n";
-    if (reference) {
-      out << "        <value>" << Num(length / (2.0 * conv.reference_speed_mps)) << "</value>\n";
-    } else {
-      out << "        <property>" << (r.longitudinal ? "aero/ci2vel" : "aero/bi2vel")
-          << "</property>\n";
-    }
-    out << "      </product>\n    </function>\n";
-  }
-
-  // One axis per coefficient, one dimensional function per term.
-  struct AxisOut {
-    Coefficient coefficient;
-    const char* axis;
-    const char* frame;
-    const char* length;  // moment arm property, or nullptr
-  };
-  std::vector<AxisOut> axes;
-  if (conv.force_axes == ForceAxes::kStability) {
-    axes = {{Coefficient::kCD, "X", "STABILITY", nullptr},
-            {Coefficient::kCY, "Y", "STABILITY", nullptr},
-            {Coefficient::kCL, "Z", "STABILITY", nullptr}};
-  } else {
-    axes = {{Coefficient::kCX, "X", nullptr, nullptr},
-            {Coefficient::kCY, "Y", nullptr, nullptr},
-            {Coefficient::kCZ, "Z", nullptr, nullptr}};
-  }
-  axes.push_back({Coefficient::kCl, "ROLL", nullptr, "metrics/bw-ft"});
-  axes.push_back({Coefficient::kCm, "PITCH", nullptr, "metrics/cbarw-ft"});
-  axes.push_back({Coefficient::kCn, "YAW", nullptr, "metrics/bw-ft"});
-  for (const AxisOut& a : axes) {
-    const CoefficientBuildup* b = set.FindCoefficient(a.coefficient);
-    if (b == nullptr || b->terms.empty()) continue;
-    out << "    <axis name=\"" << a.axis << "\"" << (a.frame ? " frame=\"" : "")
-        << (a.frame ? a.frame : "") << (a.frame ? "\"" : "") << ">\n";
-    for (const AeroTerm& t : b->terms) {
-      std::string regressor;
-      for (const std::string& r : t.regressor) regressor += (regressor.empty() ? "" : " ") + r;
-      out << "      <function name=\"aero/coefficient/" << PropertyPiece(t.derivative)
-          << "\">\n        <description>" << xml::Escape(t.derivative) << ": "
-          << aircraft::ToString(a.coefficient) << " term"
-          << (regressor.empty() ? "" : " × " + xml::Escape(regressor));
-      if (a.coefficient == Coefficient::kCD || a.coefficient == Coefficient::kCL) {
-        out << " (stability axes: X positive aft, Z positive up)";
-      }
-      out << "</description>\n        <product>\n"
-          << "          <property>aero/qbar-area</property>\n";
-      if (a.length) out << "          <property>" << a.length << "</property>\n";
-      double factor = 1.0;
-      for (const std::string& r : t.regressor) {
-        const PropertyOf p = VariableProperty(r, set, options);
-        out << "          <property>" << p.property << "</property>\n";
-        factor *= p.factor;
-      }
-      if (factor != 1.0) out << "          <value>" << Num(factor) << "</value>\n";
-      // The value: a constant, or a table over the variables with more than one breakpoint.
-      const GriddedTable& g = t.value;
-      std::vector<int> kept;
-      for (int d = 0; d < g.dimensions(); ++d) {
-        if (g.breakpoints()[d].size() > 1) kept.push_back(d);
-      }
-      if (kept.size() > 3) {
-        throw InputError("JSBSim export of '" + set.name + "': the table of " + t.derivative +
-                         " has " + std::to_string(kept.size()) +
-                         " variables; JSBSim tables hold at most three");
-      }
-      if (kept.empty()) {
-        out << "          <value>" << Num(g.at(0)) << "</value>\n";
-      } else {
-        // JSBSim roles: 1-D row; 2-D row, column; 3-D table, row, column (last fastest).
-        const int n = static_cast<int>(kept.size());
-        std::vector<PropertyOf> props;
-        for (int d : kept) props.push_back(VariableProperty(g.variables()[d], set, options));
-        const char* roles1[] = {"row"};
-        const char* roles2[] = {"row", "column"};
-        const char* roles3[] = {"table", "row", "column"};
-        const char** roles = n == 1 ? roles1 : n == 2 ? roles2 : roles3;
-        out << "          <table>\n";
-        // JSBSim lists row, column, table.
-        const int order3[] = {1, 2, 0};
-        for (int i = 0; i < n; ++i) {
-          const int k = n == 3 ? order3[i] : i;
-          out << "            <independentVar lookup=\"" << roles[k] << "\">" << props[k].property
-              << "</independentVar>\n";
-        }
-        auto bp = [&](int k, int i) { return g.breakpoints()[kept[k]][i] / props[k].factor; };
-        auto value = [&](const std::vector<int>& kept_index) {
-          std::vector<int> index(g.dimensions(), 0);
-          for (int k = 0; k < n; ++k) index[kept[k]] = kept_index[k];
-          return g.at(g.FlatIndex(index));
-        };
-        auto size = [&](int k) { return static_cast<int>(g.breakpoints()[kept[k]].size()); };
-        auto table_2d = [&](int row_k, int col_k, std::vector<int> index, const char* attr) {
-          out << "            <tableData" << attr << ">\n              ";
-          for (int j = 0; j < size(col_k); ++j) out << "  " << Num(bp(col_k, j));
-          out << "\n";
-          for (int i = 0; i < size(row_k); ++i) {
-            index[row_k] = i;
-            out << "              " << Num(bp(row_k, i));
-            for (int j = 0; j < size(col_k); ++j) {
-              index[col_k] = j;
-              out << "  " << Num(value(index));
-            }
-            out << "\n";
-          }
-          out << "            </tableData>\n";
-        };
-        if (n == 1) {
-          out << "            <tableData>\n";
-          for (int i = 0; i < size(0); ++i) {
-            out << "              " << Num(bp(0, i)) << "  " << Num(value({i})) << "\n";
-          }
-          out << "            </tableData>\n";
-        } else if (n == 2) {
-          table_2d(0, 1, {0, 0}, "");
-        } else {
-          for (int k = 0; k < size(0); ++k) {
-            table_2d(1, 2, {k, 0, 0}, (" breakPoint=\"" + Num(bp(0, k)) + "\"").c_str());
-          }
-        }
-        out << "          </table>\n";
-      }
-      out << "        </product>\n      </function>\n";
-    }
-    out << "    </axis>\n";
-  }
-  out << "  </aerodynamics>\n</fdm_config>\n";
-  return out.str();
-}
-
-void WriteJsbsim(const DerivativeSet& set, const std::string& path,
-                 const JsbsimWriteOptions& options) {
-  const std::string text = JsbsimText(set, options);
-  std::ofstream file(path, std::ios::binary);
-  file << text;
-  if (!file) throw InputError(Located(path, 0, "cannot write the JSBSim file"));
 }
 
 }  // namespace mlid
