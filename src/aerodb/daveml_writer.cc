@@ -185,269 +185,316 @@ std::array<double, 6> CoefficientsFromLoads(const AeroLoads<double>& loads,
   return c;
 }
 
-std::string DaveMlText(const DerivativeSet& set, const DaveMlWriteOptions& options) {
-  std::string error;
-  if (!set.IsValid(&error)) throw InputError("DAVE-ML export of '" + set.name + "': " + error);
-  const AeroConventions& conv = set.conventions;
-  const bool degrees = conv.angle_unit == AngleUnit::kDegree;
-  const bool reference_speed = conv.rate_normalization == RateNormalization::kReferenceSpeed;
-  const std::string angle_units = degrees ? "deg" : "rad";
+namespace {
 
-  // Which mlid variables the set reads (regressors and table variables).
-  std::set<std::string> used;
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      used.insert(t.regressor.begin(), t.regressor.end());
-      used.insert(t.value.variables().begin(), t.value.variables().end());
+// DaveMlText's steps, in the order the file is written. The ids are assigned first
+// (AssignIds) and grow as breakpoint and table definitions are added.
+class DaveMlWriter {
+ public:
+  DaveMlWriter(const DerivativeSet& set, const DaveMlWriteOptions& options)
+      : set_(set),
+        options_(options),
+        conv_(set.conventions),
+        degrees_(conv_.angle_unit == AngleUnit::kDegree),
+        reference_speed_(conv_.rate_normalization == RateNormalization::kReferenceSpeed),
+        angle_units_(degrees_ ? "deg" : "rad") {}
+
+  std::string Text() {
+    AssignIds();
+    WriteFileHeader();
+    WriteInputs();
+    WriteReferenceGeometry();
+    WriteNormalizedRates();
+    WriteDerivatives();
+    WriteBuildups();
+    WriteBreakpoints();
+    WriteTablesAndFunctions();
+    WriteCheckData();
+    return out_.str();
+  }
+
+ private:
+  // Which mlid variables the set reads (regressors and table variables), and the varID
+  // of each variable and term.
+  void AssignIds() {
+    for (const CoefficientBuildup& b : set_.coefficients) {
+      for (const AeroTerm& t : b.terms) {
+        used_.insert(t.regressor.begin(), t.regressor.end());
+        used_.insert(t.value.variables().begin(), t.value.variables().end());
+      }
+    }
+    var_id_ = {
+        {"alpha", degrees_ ? "angleOfAttack_d" : "angleOfAttack_r"},
+        {"beta", degrees_ ? "angleOfSideslip_d" : "angleOfSideslip_r"},
+        {"mach", "mach"},
+        {"altitude_m", "altitudeMSL_m"},
+        {"qbar_pa", "dynamicPressure_Pa"},
+        {"tas_mps", "trueAirspeed_m_s"},
+        {"phat", "normalizedRollRate"},
+        {"qhat", "normalizedPitchRate"},
+        {"rhat", "normalizedYawRate"},
+        {"alphadot_hat", "normalizedAngleOfAttackRate"},
+        {"betadot_hat", "normalizedAngleOfSideslipRate"},
+    };
+    for (const StandardInput& s : StandardInputs()) ids_.insert(s.var_id);
+    for (const std::string& input : set_.input_names) {
+      std::string id = XmlId(input);
+      if (ids_.count(id) > 0) id = "input_" + id;
+      var_id_[input] = id;
+      ids_.insert(id);
+    }
+    for (const CoefficientBuildup& b : set_.coefficients) {
+      for (const AeroTerm& t : b.terms) {
+        std::string id = XmlId(t.derivative);
+        while (ids_.count(id) > 0) id += "_";
+        term_id_[&t] = id;
+        ids_.insert(id);
+      }
     }
   }
-  // varID of each mlid variable.
-  std::map<std::string, std::string> var_id = {
-      {"alpha", degrees ? "angleOfAttack_d" : "angleOfAttack_r"},
-      {"beta", degrees ? "angleOfSideslip_d" : "angleOfSideslip_r"},
-      {"mach", "mach"},
-      {"altitude_m", "altitudeMSL_m"},
-      {"qbar_pa", "dynamicPressure_Pa"},
-      {"tas_mps", "trueAirspeed_m_s"},
-      {"phat", "normalizedRollRate"},
-      {"qhat", "normalizedPitchRate"},
-      {"rhat", "normalizedYawRate"},
-      {"alphadot_hat", "normalizedAngleOfAttackRate"},
-      {"betadot_hat", "normalizedAngleOfSideslipRate"},
-  };
-  std::set<std::string> ids;
-  for (const StandardInput& s : StandardInputs()) ids.insert(s.var_id);
-  for (const std::string& input : set.input_names) {
-    std::string id = XmlId(input);
-    if (ids.count(id) > 0) id = "input_" + id;
-    var_id[input] = id;
-    ids.insert(id);
-  }
-  std::map<const AeroTerm*, std::string> term_id;
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      std::string id = XmlId(t.derivative);
-      while (ids.count(id) > 0) id += "_";
-      term_id[&t] = id;
-      ids.insert(id);
-    }
+
+  void WriteFileHeader() {
+    out_ << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
+            "<!DOCTYPE DAVEfunc PUBLIC \"-//AIAA//DTD for Flight Dynamic Models - Functions "
+            "2.0//EN\" \"http://daveml.org/DTDs/2p0/DAVEfunc.dtd\">\n"
+            "<DAVEfunc xmlns=\"http://daveml.org/2010/DAVEML\">\n";
+    out_ << "  <fileHeader name=\"" << xml::Escape(set_.name) << "\">\n"
+         << "    <author name=\"" << xml::Escape(options_.author) << "\" org=\"mlid\"/>\n"
+         << "    <creationDate date=\"" << (options_.date.empty() ? Today() : options_.date)
+         << "\"/>\n"
+         << "    <description>" << xml::Escape(set_.name)
+         << ": aerodynamic coefficients written by mlid. Provenance: "
+         << xml::Escape(set_.provenance.empty() ? "not stated" : set_.provenance)
+         << ". Conventions: force axes " << aircraft::ToString(conv_.force_axes)
+         << ", rate normalisation " << aircraft::ToString(conv_.rate_normalization)
+         << ", angles in " << angle_units_
+         << "; moments in body axes about the moment reference point. Flight condition:";
+    for (const auto& [name, value] : set_.condition)
+      out_ << " " << xml::Escape(name) << " = " << Num(value);
+    if (set_.condition.empty()) out_ << " not stated";
+    out_ << ".</description>\n  </fileHeader>\n";
   }
 
-  std::ostringstream out;
-  out << "<?xml version=\"1.0\" encoding=\"UTF-8\"?>\n"
-         "<!DOCTYPE DAVEfunc PUBLIC \"-//AIAA//DTD for Flight Dynamic Models - Functions "
-         "2.0//EN\" \"http://daveml.org/DTDs/2p0/DAVEfunc.dtd\">\n"
-         "<DAVEfunc xmlns=\"http://daveml.org/2010/DAVEML\">\n";
-  out << "  <fileHeader name=\"" << xml::Escape(set.name) << "\">\n"
-      << "    <author name=\"" << xml::Escape(options.author) << "\" org=\"mlid\"/>\n"
-      << "    <creationDate date=\"" << (options.date.empty() ? Today() : options.date) << "\"/>\n"
-      << "    <description>" << xml::Escape(set.name)
-      << ": aerodynamic coefficients written by mlid. Provenance: "
-      << xml::Escape(set.provenance.empty() ? "not stated" : set.provenance)
-      << ". Conventions: force axes " << aircraft::ToString(conv.force_axes)
-      << ", rate normalisation " << aircraft::ToString(conv.rate_normalization) << ", angles in "
-      << angle_units
-      << "; moments in body axes about the moment reference point. Flight condition:";
-  for (const auto& [name, value] : set.condition)
-    out << " " << xml::Escape(name) << " = " << Num(value);
-  if (set.condition.empty()) out << " not stated";
-  out << ".</description>\n  </fileHeader>\n";
-
-  auto variable = [&](const std::string& id, const std::string& name, const std::string& units,
-                      const std::string& attributes, const std::string& description,
-                      const std::string& body) {
-    out << "  <variableDef name=\"" << xml::Escape(name) << "\" varID=\"" << id << "\" units=\""
-        << units << "\"" << attributes << ">\n";
+  void WriteVariableDef(const std::string& id, const std::string& name, const std::string& units,
+                        const std::string& attributes, const std::string& description,
+                        const std::string& body) {
+    out_ << "  <variableDef name=\"" << xml::Escape(name) << "\" varID=\"" << id << "\" units=\""
+         << units << "\"" << attributes << ">\n";
     if (!description.empty()) {
-      out << "    <description>" << xml::Escape(description) << "</description>\n";
+      out_ << "    <description>" << xml::Escape(description) << "</description>\n";
     }
-    out << body << "  </variableDef>\n";
-  };
+    out_ << body << "  </variableDef>\n";
+  }
+
   // Inputs: the standard state variables and the set's inputs.
-  for (const StandardInput& s : StandardInputs()) {
-    const std::string id = s.var_id;
-    const bool angle = s.field == kAlpha || s.field == kBeta;
-    if (angle && (std::string(s.units) == "deg") != degrees) continue;
-    variable(id, id, s.units, "", s.description, "    <isInput/>\n    <isStdAIAA/>\n");
+  void WriteInputs() {
+    for (const StandardInput& s : StandardInputs()) {
+      const std::string id = s.var_id;
+      const bool angle = s.field == kAlpha || s.field == kBeta;
+      if (angle && (std::string(s.units) == "deg") != degrees_) continue;
+      WriteVariableDef(id, id, s.units, "", s.description, "    <isInput/>\n    <isStdAIAA/>\n");
+    }
+    for (const std::string& input : set_.input_names) {
+      const bool angle = IsAngleInput(input, options_.model_options);
+      WriteVariableDef(
+          var_id_[input], input, angle ? angle_units_ : "nd", "",
+          std::string("input ") + input + (angle ? " (deflection)" : " (not an angle)"),
+          "    <isInput/>\n");
+    }
   }
-  for (const std::string& input : set.input_names) {
-    const bool angle = IsAngleInput(input, options.model_options);
-    variable(var_id[input], input, angle ? angle_units : "nd", "",
-             std::string("input ") + input + (angle ? " (deflection)" : " (not an angle)"),
-             "    <isInput/>\n");
+
+  // Reference geometry, and the reference speed when it normalises the rates.
+  void WriteReferenceGeometry() {
+    const Eigen::Vector3d& mrp = conv_.moment_reference_m;
+    const std::pair<const char*, double> constants[] = {
+        {"referenceWingArea_m2", conv_.reference_area_m2},
+        {"referenceWingSpan_m", conv_.span_m},
+        {"referenceWingChord_m", conv_.chord_m},
+        {"momentReferencePointX_m", mrp.x()},
+        {"momentReferencePointY_m", mrp.y()},
+        {"momentReferencePointZ_m", mrp.z()},
+    };
+    for (const auto& [id, value] : constants) {
+      const bool length = std::string(id).find("Area") == std::string::npos;
+      WriteVariableDef(id, id, length ? "m" : "m2", " initialValue=\"" + Num(value) + "\"",
+                       std::string(id).rfind("moment", 0) == 0
+                           ? "moment reference point, body axes (x forward, y right, z down), "
+                             "from the reference datum"
+                           : "reference geometry",
+                       "");
+    }
+    speed_id_ = "trueAirspeed_m_s";
+    if (reference_speed_) {
+      speed_id_ = "referenceSpeed_m_s";
+      WriteVariableDef(speed_id_, speed_id_, "m_s",
+                       " initialValue=\"" + Num(conv_.reference_speed_mps) + "\"",
+                       "the speed V0 that normalises the rates", "");
+    }
   }
-  // Reference geometry.
-  const Eigen::Vector3d& mrp = conv.moment_reference_m;
-  const std::pair<const char*, double> constants[] = {
-      {"referenceWingArea_m2", conv.reference_area_m2},
-      {"referenceWingSpan_m", conv.span_m},
-      {"referenceWingChord_m", conv.chord_m},
-      {"momentReferencePointX_m", mrp.x()},
-      {"momentReferencePointY_m", mrp.y()},
-      {"momentReferencePointZ_m", mrp.z()},
-  };
-  for (const auto& [id, value] : constants) {
-    const bool length = std::string(id).find("Area") == std::string::npos;
-    variable(id, id, length ? "m" : "m2", " initialValue=\"" + Num(value) + "\"",
-             std::string(id).rfind("moment", 0) == 0
-                 ? "moment reference point, body axes (x forward, y right, z down), from the "
-                   "reference datum"
-                 : "reference geometry",
-             "");
-  }
-  std::string speed_id = "trueAirspeed_m_s";
-  if (reference_speed) {
-    speed_id = "referenceSpeed_m_s";
-    variable(speed_id, speed_id, "m_s", " initialValue=\"" + Num(conv.reference_speed_mps) + "\"",
-             "the speed V0 that normalises the rates", "");
-  }
+
   // Normalised rates: rate × length / (2 V).
-  struct Rate {
-    const char* name;
-    const char* rate;
-    const char* length;
-  };
-  const Rate rates[] = {
-      {"phat", "bodyRollRate_r_s", "referenceWingSpan_m"},
-      {"qhat", "bodyPitchRate_r_s", "referenceWingChord_m"},
-      {"rhat", "bodyYawRate_r_s", "referenceWingSpan_m"},
-      {"alphadot_hat", "angleOfAttackRate_r_s", "referenceWingChord_m"},
-      {"betadot_hat", "angleOfSideslipRate_r_s", "referenceWingSpan_m"},
-  };
-  for (const Rate& r : rates) {
-    if (used.count(r.name) == 0) continue;
-    std::ostringstream math;
-    math << "    <calculation>\n      <math xmlns=\"http://www.w3.org/1998/Math/MathML\">\n"
-         << "        <apply><divide/><apply><times/><ci>" << r.rate << "</ci><ci>" << r.length
-         << "</ci></apply><apply><times/><cn>2</cn><ci>" << speed_id
-         << "</ci></apply></apply>\n      </math>\n    </calculation>\n";
-    variable(var_id[r.name], var_id[r.name], "nd", "",
-             std::string(r.name) + " = " + r.rate + " " + r.length + " / (2 " + speed_id + ")",
-             math.str());
+  void WriteNormalizedRates() {
+    struct Rate {
+      const char* name;
+      const char* rate;
+      const char* length;
+    };
+    const Rate rates[] = {
+        {"phat", "bodyRollRate_r_s", "referenceWingSpan_m"},
+        {"qhat", "bodyPitchRate_r_s", "referenceWingChord_m"},
+        {"rhat", "bodyYawRate_r_s", "referenceWingSpan_m"},
+        {"alphadot_hat", "angleOfAttackRate_r_s", "referenceWingChord_m"},
+        {"betadot_hat", "angleOfSideslipRate_r_s", "referenceWingSpan_m"},
+    };
+    for (const Rate& r : rates) {
+      if (used_.count(r.name) == 0) continue;
+      std::ostringstream math;
+      math << "    <calculation>\n      <math xmlns=\"http://www.w3.org/1998/Math/MathML\">\n"
+           << "        <apply><divide/><apply><times/><ci>" << r.rate << "</ci><ci>" << r.length
+           << "</ci></apply><apply><times/><cn>2</cn><ci>" << speed_id_
+           << "</ci></apply></apply>\n      </math>\n    </calculation>\n";
+      WriteVariableDef(
+          var_id_[r.name], var_id_[r.name], "nd", "",
+          std::string(r.name) + " = " + r.rate + " " + r.length + " / (2 " + speed_id_ + ")",
+          math.str());
+    }
   }
+
   // Derivatives: constants carry their value; tables are the outputs of functions.
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      std::string body;
-      const bool has_sigma = !(t.sigma.is_constant() && t.sigma.at(0) == 0.0);
-      if (t.value.is_constant() && has_sigma) {
-        body =
-            "    <uncertainty effect=\"additive\">\n      <normalPDF numSigmas=\"1\">\n"
-            "        <bounds>" +
-            Num(t.sigma.at(0)) + "</bounds>\n      </normalPDF>\n    </uncertainty>\n";
+  void WriteDerivatives() {
+    for (const CoefficientBuildup& b : set_.coefficients) {
+      for (const AeroTerm& t : b.terms) {
+        std::string body;
+        const bool has_sigma = !(t.sigma.is_constant() && t.sigma.at(0) == 0.0);
+        if (t.value.is_constant() && has_sigma) {
+          body =
+              "    <uncertainty effect=\"additive\">\n      <normalPDF numSigmas=\"1\">\n"
+              "        <bounds>" +
+              Num(t.sigma.at(0)) + "</bounds>\n      </normalPDF>\n    </uncertainty>\n";
+        }
+        std::string regressor;
+        for (const std::string& r : t.regressor) regressor += (regressor.empty() ? "" : " ") + r;
+        WriteVariableDef(
+            term_id_[&t], t.derivative, "nd",
+            t.value.is_constant() ? " initialValue=\"" + Num(t.value.at(0)) + "\"" : "",
+            std::string(aircraft::ToString(b.coefficient)) + " term " + t.derivative +
+                (regressor.empty() ? "" : " × " + regressor),
+            body);
       }
-      std::string regressor;
-      for (const std::string& r : t.regressor) regressor += (regressor.empty() ? "" : " ") + r;
-      variable(term_id[&t], t.derivative, "nd",
-               t.value.is_constant() ? " initialValue=\"" + Num(t.value.at(0)) + "\"" : "",
-               std::string(aircraft::ToString(b.coefficient)) + " term " + t.derivative +
-                   (regressor.empty() ? "" : " × " + regressor),
-               body);
     }
   }
+
   // Coefficient build-ups: C = Σ derivative × Π regressors.
-  const std::array<Coefficient, 6> outputs = OutputCoefficients(conv.force_axes);
-  for (Coefficient c : outputs) {
-    const CoefficientBuildup* b = set.FindCoefficient(c);
-    std::ostringstream math;
-    math << "    <calculation>\n      <math xmlns=\"http://www.w3.org/1998/Math/MathML\">\n";
-    if (b == nullptr || b->terms.empty()) {
-      math << "        <cn>0</cn>\n";
-    } else {
-      math << "        <apply><plus/>\n";
-      for (const AeroTerm& t : b->terms) {
-        if (t.regressor.empty()) {
-          math << "          <ci>" << term_id[&t] << "</ci>\n";
-        } else {
-          math << "          <apply><times/><ci>" << term_id[&t] << "</ci>";
-          for (const std::string& r : t.regressor) math << "<ci>" << var_id[r] << "</ci>";
-          math << "</apply>\n";
+  void WriteBuildups() {
+    for (Coefficient c : OutputCoefficients(conv_.force_axes)) {
+      const CoefficientBuildup* b = set_.FindCoefficient(c);
+      std::ostringstream math;
+      math << "    <calculation>\n      <math xmlns=\"http://www.w3.org/1998/Math/MathML\">\n";
+      if (b == nullptr || b->terms.empty()) {
+        math << "        <cn>0</cn>\n";
+      } else {
+        math << "        <apply><plus/>\n";
+        for (const AeroTerm& t : b->terms) {
+          if (t.regressor.empty()) {
+            math << "          <ci>" << term_id_[&t] << "</ci>\n";
+          } else {
+            math << "          <apply><times/><ci>" << term_id_[&t] << "</ci>";
+            for (const std::string& r : t.regressor) math << "<ci>" << var_id_[r] << "</ci>";
+            math << "</apply>\n";
+          }
         }
+        math << "        </apply>\n";
       }
-      math << "        </apply>\n";
+      math << "      </math>\n    </calculation>\n    <isOutput/>\n";
+      const bool standard = c != Coefficient::kCX && c != Coefficient::kCZ;
+      WriteVariableDef(
+          OutputId(c), OutputId(c), "nd", "",
+          std::string(aircraft::ToString(c)) +
+              (c == Coefficient::kCD || c == Coefficient::kCL ? ", stability axes" : ", body axes"),
+          math.str() + (standard ? "    <isStdAIAA/>\n" : ""));
     }
-    math << "      </math>\n    </calculation>\n    <isOutput/>\n";
-    const bool standard = c != Coefficient::kCX && c != Coefficient::kCZ;
-    variable(
-        OutputId(c), OutputId(c), "nd", "",
-        std::string(aircraft::ToString(c)) +
-            (c == Coefficient::kCD || c == Coefficient::kCL ? ", stability axes" : ", body axes"),
-        math.str() + (standard ? "    <isStdAIAA/>\n" : ""));
   }
 
   // Breakpoints, one definition per distinct (variable, values).
-  std::map<std::pair<std::string, std::vector<double>>, std::string> bp_id;
-  std::ostringstream bps;
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      for (int d = 0; d < t.value.dimensions(); ++d) {
-        auto key = std::make_pair(t.value.variables()[d], t.value.breakpoints()[d]);
-        if (bp_id.count(key) > 0) continue;
-        std::string id = XmlId(key.first) + "_bp";
-        int k = 1;
-        while (ids.count(id) > 0) id = XmlId(key.first) + "_bp" + std::to_string(++k);
-        ids.insert(id);
-        bp_id[key] = id;
-        bps << "  <breakpointDef name=\"" << xml::Escape(key.first) << "\" bpID=\"" << id
-            << "\">\n    <bpVals>";
-        for (size_t i = 0; i < key.second.size(); ++i) bps << (i ? ", " : "") << Num(key.second[i]);
-        bps << "</bpVals>\n  </breakpointDef>\n";
-      }
-    }
-  }
-  out << bps.str();
-  // Tables with their σ, and the functions that tie them to the variables.
-  std::ostringstream functions;
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      if (t.value.is_constant()) continue;
-      const std::string table_id = term_id[&t] + "_table";
-      ids.insert(table_id);
-      out << "  <griddedTableDef name=\"" << xml::Escape(t.derivative) << "\" gtID=\"" << table_id
-          << "\">\n    <breakpointRefs>\n";
-      for (int d = 0; d < t.value.dimensions(); ++d) {
-        out << "      <bpRef bpID=\"" << bp_id[{t.value.variables()[d], t.value.breakpoints()[d]}]
-            << "\"/>\n";
-      }
-      out << "    </breakpointRefs>\n";
-      const bool has_sigma = !(t.sigma.is_constant() && t.sigma.at(0) == 0.0);
-      auto data = [&](const GriddedTable& g, bool broadcast) {
-        std::ostringstream d;
-        const int n = t.value.size();
-        const int last = static_cast<int>(t.value.breakpoints().back().size());
-        for (int i = 0; i < n; ++i) {
-          d << Num(broadcast ? g.at(0) : g.at(i)) << (i + 1 < n ? "," : "")
-            << ((i + 1) % last == 0 ? "\n" : " ");
+  void WriteBreakpoints() {
+    for (const CoefficientBuildup& b : set_.coefficients) {
+      for (const AeroTerm& t : b.terms) {
+        for (int d = 0; d < t.value.dimensions(); ++d) {
+          auto key = std::make_pair(t.value.variables()[d], t.value.breakpoints()[d]);
+          if (bp_id_.count(key) > 0) continue;
+          std::string id = XmlId(key.first) + "_bp";
+          int k = 1;
+          while (ids_.count(id) > 0) id = XmlId(key.first) + "_bp" + std::to_string(++k);
+          ids_.insert(id);
+          bp_id_[key] = id;
+          out_ << "  <breakpointDef name=\"" << xml::Escape(key.first) << "\" bpID=\"" << id
+               << "\">\n    <bpVals>";
+          for (size_t i = 0; i < key.second.size(); ++i) {
+            out_ << (i ? ", " : "") << Num(key.second[i]);
+          }
+          out_ << "</bpVals>\n  </breakpointDef>\n";
         }
-        return d.str();
-      };
-      if (has_sigma) {
-        out << "    <uncertainty effect=\"additive\">\n      <normalPDF numSigmas=\"1\">\n"
-               "        <bounds>\n          <dataTable>\n"
-            << data(t.sigma, t.sigma.is_constant())
-            << "          </dataTable>\n        </bounds>\n      </normalPDF>\n"
-               "    </uncertainty>\n";
       }
-      out << "    <dataTable>\n" << data(t.value, false) << "    </dataTable>\n";
-      out << "  </griddedTableDef>\n";
-      functions << "  <function name=\"" << xml::Escape(t.derivative) << "\">\n";
-      for (const std::string& v : t.value.variables()) {
-        functions << "    <independentVarRef varID=\"" << var_id[v]
-                  << "\" extrapolate=\"neither\"/>\n";
-      }
-      functions << "    <dependentVarRef varID=\"" << term_id[&t] << "\"/>\n"
-                << "    <functionDefn name=\"" << table_id << "_fn\">\n"
-                << "      <griddedTableRef gtID=\"" << table_id << "\"/>\n"
-                << "    </functionDefn>\n  </function>\n";
     }
   }
-  out << functions.str();
 
-  // checkData: coefficients computed by DerivativeSetModel.
-  std::vector<AeroState<double>> states = options.check_states;
-  if (states.empty()) {
+  // The values of `g` (the table of term `t`, or its σ) in the layout of t's table.
+  static std::string TableData(const AeroTerm& t, const GriddedTable& g, bool broadcast) {
+    std::ostringstream d;
+    const int n = t.value.size();
+    const int last = static_cast<int>(t.value.breakpoints().back().size());
+    for (int i = 0; i < n; ++i) {
+      d << Num(broadcast ? g.at(0) : g.at(i)) << (i + 1 < n ? "," : "")
+        << ((i + 1) % last == 0 ? "\n" : " ");
+    }
+    return d.str();
+  }
+
+  // Tables with their σ, and (after all tables) the functions that tie them to the
+  // variables.
+  void WriteTablesAndFunctions() {
+    std::ostringstream functions;
+    for (const CoefficientBuildup& b : set_.coefficients) {
+      for (const AeroTerm& t : b.terms) {
+        if (t.value.is_constant()) continue;
+        const std::string table_id = term_id_[&t] + "_table";
+        ids_.insert(table_id);
+        out_ << "  <griddedTableDef name=\"" << xml::Escape(t.derivative) << "\" gtID=\""
+             << table_id << "\">\n    <breakpointRefs>\n";
+        for (int d = 0; d < t.value.dimensions(); ++d) {
+          out_ << "      <bpRef bpID=\""
+               << bp_id_[{t.value.variables()[d], t.value.breakpoints()[d]}] << "\"/>\n";
+        }
+        out_ << "    </breakpointRefs>\n";
+        const bool has_sigma = !(t.sigma.is_constant() && t.sigma.at(0) == 0.0);
+        if (has_sigma) {
+          out_ << "    <uncertainty effect=\"additive\">\n      <normalPDF numSigmas=\"1\">\n"
+                  "        <bounds>\n          <dataTable>\n"
+               << TableData(t, t.sigma, t.sigma.is_constant())
+               << "          </dataTable>\n        </bounds>\n      </normalPDF>\n"
+                  "    </uncertainty>\n";
+        }
+        out_ << "    <dataTable>\n" << TableData(t, t.value, false) << "    </dataTable>\n";
+        out_ << "  </griddedTableDef>\n";
+        functions << "  <function name=\"" << xml::Escape(t.derivative) << "\">\n";
+        for (const std::string& v : t.value.variables()) {
+          functions << "    <independentVarRef varID=\"" << var_id_[v]
+                    << "\" extrapolate=\"neither\"/>\n";
+        }
+        functions << "    <dependentVarRef varID=\"" << term_id_[&t] << "\"/>\n"
+                  << "    <functionDefn name=\"" << table_id << "_fn\">\n"
+                  << "      <griddedTableRef gtID=\"" << table_id << "\"/>\n"
+                  << "    </functionDefn>\n  </function>\n";
+      }
+    }
+    out_ << functions.str();
+  }
+
+  // The check states when the options give none: three shots at the low end, the middle
+  // and beyond the high end of every variable's breakpoints.
+  std::vector<AeroState<double>> DefaultCheckStates() const {
     std::map<std::string, std::pair<double, double>> range;
-    for (const CoefficientBuildup& b : set.coefficients) {
+    for (const CoefficientBuildup& b : set_.coefficients) {
       for (const AeroTerm& t : b.terms) {
         for (int d = 0; d < t.value.dimensions(); ++d) {
           const std::vector<double>& bp = t.value.breakpoints()[d];
@@ -461,7 +508,8 @@ std::string DaveMlText(const DerivativeSet& set, const DaveMlWriteOptions& optio
         }
       }
     }
-    const double to_rad = degrees ? 1.0 / kDegPerRad : 1.0;
+    std::vector<AeroState<double>> states;
+    const double to_rad = degrees_ ? 1.0 / kDegPerRad : 1.0;
     for (int shot = 0; shot < 3; ++shot) {
       auto pick = [&](const std::string& name, double fallback) {
         auto it = range.find(name);
@@ -482,52 +530,81 @@ std::string DaveMlText(const DerivativeSet& set, const DaveMlWriteOptions& optio
       s.altitude_m = pick("altitude_m", 1000.0);
       s.dynamic_pressure_pa = pick("qbar_pa", 5000.0);
       s.density_kg_m3 = 1.0;
-      s.inputs.resize(static_cast<Eigen::Index>(set.input_names.size()));
-      for (size_t i = 0; i < set.input_names.size(); ++i) {
-        const bool angle = IsAngleInput(set.input_names[i], options.model_options);
-        s.inputs[i] = pick(set.input_names[i],
+      s.inputs.resize(static_cast<Eigen::Index>(set_.input_names.size()));
+      for (size_t i = 0; i < set_.input_names.size(); ++i) {
+        const bool angle = IsAngleInput(set_.input_names[i], options_.model_options);
+        s.inputs[i] = pick(set_.input_names[i],
                            (angle ? 0.01 / to_rad : 0.5) * (1.0 + 0.5 * static_cast<double>(i))) *
                       (angle ? to_rad : 1.0);
       }
       states.push_back(s);
     }
+    return states;
   }
-  aircraft::DerivativeSetModel model(set, options.model_options);
-  out << "  <checkData>\n";
-  for (size_t k = 0; k < states.size(); ++k) {
-    const AeroState<double>& s = states[k];
-    AeroLoads<double> loads;
-    std::string message;
-    if (!model.Evaluate(s, &loads, &message) || !(s.dynamic_pressure_pa > 0.0)) {
-      throw InputError(
-          "DAVE-ML export of '" + set.name + "': check state " + std::to_string(k + 1) +
-          " cannot be evaluated: " + (message.empty() ? "dynamic pressure must be > 0" : message));
+
+  // checkData: coefficients computed by DerivativeSetModel.
+  void WriteCheckData() {
+    std::vector<AeroState<double>> states = options_.check_states;
+    if (states.empty()) states = DefaultCheckStates();
+    const std::array<Coefficient, 6> outputs = OutputCoefficients(conv_.force_axes);
+    aircraft::DerivativeSetModel model(set_, options_.model_options);
+    out_ << "  <checkData>\n";
+    for (size_t k = 0; k < states.size(); ++k) {
+      const AeroState<double>& s = states[k];
+      AeroLoads<double> loads;
+      std::string message;
+      if (!model.Evaluate(s, &loads, &message) || !(s.dynamic_pressure_pa > 0.0)) {
+        throw InputError("DAVE-ML export of '" + set_.name + "': check state " +
+                         std::to_string(k + 1) + " cannot be evaluated: " +
+                         (message.empty() ? "dynamic pressure must be > 0" : message));
+      }
+      const std::array<double, 6> c = CoefficientsFromLoads(loads, s, conv_);
+      out_ << "    <staticShot name=\"mlid check " << k + 1 << "\">\n      <checkInputs>\n";
+      auto signal = [&](const std::string& id, double value) {
+        out_ << "        <signal><varID>" << id << "</varID><signalValue>" << Num(value)
+             << "</signalValue></signal>\n";
+      };
+      for (const StandardInput& si : StandardInputs()) {
+        const bool angle = si.field == kAlpha || si.field == kBeta;
+        if (angle && (std::string(si.units) == "deg") != degrees_) continue;
+        signal(si.var_id, si.scale * FieldValue(s, si.field));
+      }
+      for (size_t i = 0; i < set_.input_names.size(); ++i) {
+        const bool angle = IsAngleInput(set_.input_names[i], options_.model_options);
+        signal(var_id_[set_.input_names[i]], s.inputs[i] * (angle && degrees_ ? kDegPerRad : 1.0));
+      }
+      out_ << "      </checkInputs>\n      <checkOutputs>\n";
+      for (int i = 0; i < 6; ++i) {
+        out_ << "        <signal><varID>" << OutputId(outputs[i]) << "</varID><signalValue>"
+             << Num(c[i]) << "</signalValue><tol>" << Num(options_.check_tolerance)
+             << "</tol></signal>\n";
+      }
+      out_ << "      </checkOutputs>\n    </staticShot>\n";
     }
-    const std::array<double, 6> c = CoefficientsFromLoads(loads, s, conv);
-    out << "    <staticShot name=\"mlid check " << k + 1 << "\">\n      <checkInputs>\n";
-    auto signal = [&](const std::string& id, double value) {
-      out << "        <signal><varID>" << id << "</varID><signalValue>" << Num(value)
-          << "</signalValue></signal>\n";
-    };
-    for (const StandardInput& si : StandardInputs()) {
-      const bool angle = si.field == kAlpha || si.field == kBeta;
-      if (angle && (std::string(si.units) == "deg") != degrees) continue;
-      signal(si.var_id, si.scale * FieldValue(s, si.field));
-    }
-    for (size_t i = 0; i < set.input_names.size(); ++i) {
-      const bool angle = IsAngleInput(set.input_names[i], options.model_options);
-      signal(var_id[set.input_names[i]], s.inputs[i] * (angle && degrees ? kDegPerRad : 1.0));
-    }
-    out << "      </checkInputs>\n      <checkOutputs>\n";
-    for (int i = 0; i < 6; ++i) {
-      out << "        <signal><varID>" << OutputId(outputs[i]) << "</varID><signalValue>"
-          << Num(c[i]) << "</signalValue><tol>" << Num(options.check_tolerance)
-          << "</tol></signal>\n";
-    }
-    out << "      </checkOutputs>\n    </staticShot>\n";
+    out_ << "  </checkData>\n</DAVEfunc>\n";
   }
-  out << "  </checkData>\n</DAVEfunc>\n";
-  return out.str();
+
+  const DerivativeSet& set_;
+  const DaveMlWriteOptions& options_;
+  const AeroConventions& conv_;
+  const bool degrees_;
+  const bool reference_speed_;
+  const std::string angle_units_;
+  std::ostringstream out_;
+  std::set<std::string> used_;                      // the variables the set reads
+  std::map<std::string, std::string> var_id_;       // mlid variable → varID
+  std::set<std::string> ids_;                       // every id taken so far
+  std::map<const AeroTerm*, std::string> term_id_;  // term → varID
+  std::string speed_id_;                            // the speed of the rates
+  std::map<std::pair<std::string, std::vector<double>>, std::string> bp_id_;  // → bpID
+};
+
+}  // namespace
+
+std::string DaveMlText(const DerivativeSet& set, const DaveMlWriteOptions& options) {
+  std::string error;
+  if (!set.IsValid(&error)) throw InputError("DAVE-ML export of '" + set.name + "': " + error);
+  return DaveMlWriter(set, options).Text();
 }
 
 void WriteDaveMl(const DerivativeSet& set, const std::string& path,

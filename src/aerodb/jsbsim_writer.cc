@@ -1,7 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
 // JsbsimText / WriteJsbsim: a derivative set as the aerodynamics of a JSBSim fdm_config.
-#include "mlid/aerodb/jsbsim.h"
-
 #include <algorithm>
 #include <cctype>
 #include <fstream>
@@ -13,6 +11,7 @@
 
 #include "aerodb/jsbsim_units.h"
 #include "mlid/aerodb/gridded_table.h"
+#include "mlid/aerodb/jsbsim.h"
 #include "mlid/aerodb/xml.h"
 #include "mlid/error.h"
 
@@ -110,196 +109,245 @@ std::vector<JsbsimInputBinding> JsbsimInputBindings(const DerivativeSet& set,
   return bindings;
 }
 
-std::string JsbsimText(const DerivativeSet& set, const JsbsimWriteOptions& options) {
-  std::string error;
-  if (!set.IsValid(&error)) throw InputError("JSBSim export of '" + set.name + "': " + error);
-  const AeroConventions& conv = set.conventions;
-  std::ostringstream out;
-  const std::string name = options.aircraft_name.empty() ? set.name : options.aircraft_name;
-  out << "<?xml version=\"1.0\"?>\n"
-      << "<fdm_config name=\"" << xml::Escape(name) << "\" version=\"2.0\" release=\"BETA\">\n"
-      << "  <fileheader>\n    <author>" << xml::Escape(options.author) << "</author>\n"
-      << "    <description>" << xml::Escape(set.name)
-      << ": aerodynamics written by mlid from a derivative set. Provenance: "
-      << xml::Escape(set.provenance.empty() ? "not stated" : set.provenance)
-      << "</description>\n  </fileheader>\n";
-  const Eigen::Vector3d& mrp = conv.moment_reference_m;
-  out << "  <metrics>\n"
-      << "    <wingarea unit=\"FT2\">" << Num(conv.reference_area_m2 / (kFt * kFt))
-      << "</wingarea>\n"
-      << "    <wingspan unit=\"FT\">" << Num(conv.span_m / kFt) << "</wingspan>\n"
-      << "    <chord unit=\"FT\">" << Num(conv.chord_m / kFt) << "</chord>\n"
-      << "    <location name=\"AERORP\" unit=\"IN\">\n"
-      << "      <x>" << Num(-mrp.x() / kIn) << "</x>\n      <y>" << Num(mrp.y() / kIn)
-      << "</y>\n      <z>" << Num(-mrp.z() / kIn) << "</z>\n    </location>\n  </metrics>\n";
-  if (set.mass) {
-    const aircraft::MassProperties& m = *set.mass;
-    out << "  <mass_balance>\n"
-        << "    <ixx unit=\"SLUG*FT2\">" << Num(m.ixx_kgm2 / kSlugFt2) << "</ixx>\n"
-        << "    <iyy unit=\"SLUG*FT2\">" << Num(m.iyy_kgm2 / kSlugFt2) << "</iyy>\n"
-        << "    <izz unit=\"SLUG*FT2\">" << Num(m.izz_kgm2 / kSlugFt2) << "</izz>\n"
-        << "    <ixz unit=\"SLUG*FT2\">" << Num(m.ixz_kgm2 / kSlugFt2) << "</ixz>\n"
-        << "    <emptywt unit=\"LBS\">" << Num(m.mass_kg / kLbm) << "</emptywt>\n"
-        << "    <location name=\"CG\" unit=\"IN\">\n      <x>" << Num(-m.cg_m.x() / kIn)
-        << "</x>\n      <y>" << Num(m.cg_m.y() / kIn) << "</y>\n      <z>" << Num(-m.cg_m.z() / kIn)
-        << "</z>\n    </location>\n  </mass_balance>\n";
-  } else {
-    out << "  <mass_balance/>\n";
+namespace {
+
+// JsbsimText's steps, in the order the file is written.
+class JsbsimWriter {
+ public:
+  JsbsimWriter(const DerivativeSet& set, const JsbsimWriteOptions& options)
+      : set_(set), options_(options), conv_(set.conventions) {}
+
+  std::string Text() {
+    WriteHeader();
+    WriteMetrics();
+    WriteMassBalance();
+    out_ << "  <aerodynamics>\n";
+    WriteRateFunctions();
+    WriteAxes();
+    out_ << "  </aerodynamics>\n</fdm_config>\n";
+    return out_.str();
   }
-  out << "  <aerodynamics>\n";
+
+ private:
+  // One axis of the aerodynamics: the coefficient it sums, its frame (or none: body axes)
+  // and the moment arm property (or none: a force).
+  struct AxisOut {
+    Coefficient coefficient;
+    std::string axis;
+    std::string frame;
+    std::string length;
+  };
+
+  void WriteHeader() {
+    const std::string name = options_.aircraft_name.empty() ? set_.name : options_.aircraft_name;
+    out_ << "<?xml version=\"1.0\"?>\n"
+         << "<fdm_config name=\"" << xml::Escape(name) << "\" version=\"2.0\" release=\"BETA\">\n"
+         << "  <fileheader>\n    <author>" << xml::Escape(options_.author) << "</author>\n"
+         << "    <description>" << xml::Escape(set_.name)
+         << ": aerodynamics written by mlid from a derivative set. Provenance: "
+         << xml::Escape(set_.provenance.empty() ? "not stated" : set_.provenance)
+         << "</description>\n  </fileheader>\n";
+  }
+
+  void WriteMetrics() {
+    const Eigen::Vector3d& mrp = conv_.moment_reference_m;
+    out_ << "  <metrics>\n"
+         << "    <wingarea unit=\"FT2\">" << Num(conv_.reference_area_m2 / (kFt * kFt))
+         << "</wingarea>\n"
+         << "    <wingspan unit=\"FT\">" << Num(conv_.span_m / kFt) << "</wingspan>\n"
+         << "    <chord unit=\"FT\">" << Num(conv_.chord_m / kFt) << "</chord>\n"
+         << "    <location name=\"AERORP\" unit=\"IN\">\n"
+         << "      <x>" << Num(-mrp.x() / kIn) << "</x>\n      <y>" << Num(mrp.y() / kIn)
+         << "</y>\n      <z>" << Num(-mrp.z() / kIn) << "</z>\n    </location>\n  </metrics>\n";
+  }
+
+  void WriteMassBalance() {
+    if (!set_.mass) {
+      out_ << "  <mass_balance/>\n";
+      return;
+    }
+    const aircraft::MassProperties& m = *set_.mass;
+    out_ << "  <mass_balance>\n"
+         << "    <ixx unit=\"SLUG*FT2\">" << Num(m.ixx_kgm2 / kSlugFt2) << "</ixx>\n"
+         << "    <iyy unit=\"SLUG*FT2\">" << Num(m.iyy_kgm2 / kSlugFt2) << "</iyy>\n"
+         << "    <izz unit=\"SLUG*FT2\">" << Num(m.izz_kgm2 / kSlugFt2) << "</izz>\n"
+         << "    <ixz unit=\"SLUG*FT2\">" << Num(m.ixz_kgm2 / kSlugFt2) << "</ixz>\n"
+         << "    <emptywt unit=\"LBS\">" << Num(m.mass_kg / kLbm) << "</emptywt>\n"
+         << "    <location name=\"CG\" unit=\"IN\">\n      <x>" << Num(-m.cg_m.x() / kIn)
+         << "</x>\n      <y>" << Num(m.cg_m.y() / kIn) << "</y>\n      <z>"
+         << Num(-m.cg_m.z() / kIn) << "</z>\n    </location>\n  </mass_balance>\n";
+  }
 
   // Helper functions: the normalised rates the set reads.
-  std::set<std::string> used;
-  for (const CoefficientBuildup& b : set.coefficients) {
-    for (const AeroTerm& t : b.terms) {
-      used.insert(t.regressor.begin(), t.regressor.end());
-      used.insert(t.value.variables().begin(), t.value.variables().end());
+  void WriteRateFunctions() {
+    std::set<std::string> used;
+    for (const CoefficientBuildup& b : set_.coefficients) {
+      for (const AeroTerm& t : b.terms) {
+        used.insert(t.regressor.begin(), t.regressor.end());
+        used.insert(t.value.variables().begin(), t.value.variables().end());
+      }
     }
-  }
-  const bool reference = conv.rate_normalization == RateNormalization::kReferenceSpeed;
-  struct Rate {
-    const char* name;
-    const char* rate;
-    bool longitudinal;
-  };
-  const Rate rates[] = {{"phat", "velocities/p-aero-rad_sec", false},
-                        {"qhat", "velocities/q-aero-rad_sec", true},
-                        {"rhat", "velocities/r-aero-rad_sec", false},
-                        {"alphadot_hat", "aero/alphadot-rad_sec", true},
-                        {"betadot_hat", "aero/betadot-rad_sec", false}};
-  for (const Rate& r : rates) {
-    if (used.count(r.name) == 0) continue;
-    const double length = r.longitudinal ? conv.chord_m : conv.span_m;
-    out << "    <function name=\"aero/mlid/" << r.name << "\">\n      <description>" << r.name
-        << " = rate × " << (r.longitudinal ? "c" : "b") << " / (2 " << (reference ? "V0" : "V")
-        << ")</description>\n      <product>\n        <property>" << r.rate << "</property>\n";
-    if (reference) {
-      out << "        <value>" << Num(length / (2.0 * conv.reference_speed_mps)) << "</value>\n";
-    } else {
-      out << "        <property>" << (r.longitudinal ? "aero/ci2vel" : "aero/bi2vel")
-          << "</property>\n";
+    const bool reference = conv_.rate_normalization == RateNormalization::kReferenceSpeed;
+    struct Rate {
+      const char* name;
+      const char* rate;
+      bool longitudinal;
+    };
+    const Rate rates[] = {{"phat", "velocities/p-aero-rad_sec", false},
+                          {"qhat", "velocities/q-aero-rad_sec", true},
+                          {"rhat", "velocities/r-aero-rad_sec", false},
+                          {"alphadot_hat", "aero/alphadot-rad_sec", true},
+                          {"betadot_hat", "aero/betadot-rad_sec", false}};
+    for (const Rate& r : rates) {
+      if (used.count(r.name) == 0) continue;
+      const double length = r.longitudinal ? conv_.chord_m : conv_.span_m;
+      out_ << "    <function name=\"aero/mlid/" << r.name << "\">\n      <description>" << r.name
+           << " = rate × " << (r.longitudinal ? "c" : "b") << " / (2 " << (reference ? "V0" : "V")
+           << ")</description>\n      <product>\n        <property>" << r.rate << "</property>\n";
+      if (reference) {
+        out_ << "        <value>" << Num(length / (2.0 * conv_.reference_speed_mps))
+             << "</value>\n";
+      } else {
+        out_ << "        <property>" << (r.longitudinal ? "aero/ci2vel" : "aero/bi2vel")
+             << "</property>\n";
+      }
+      out_ << "      </product>\n    </function>\n";
     }
-    out << "      </product>\n    </function>\n";
   }
 
   // One axis per coefficient, one dimensional function per term.
-  struct AxisOut {
-    Coefficient coefficient;
-    const char* axis;
-    const char* frame;
-    const char* length;  // moment arm property, or nullptr
-  };
-  std::vector<AxisOut> axes;
-  if (conv.force_axes == ForceAxes::kStability) {
-    axes = {{Coefficient::kCD, "X", "STABILITY", nullptr},
-            {Coefficient::kCY, "Y", "STABILITY", nullptr},
-            {Coefficient::kCL, "Z", "STABILITY", nullptr}};
-  } else {
-    axes = {{Coefficient::kCX, "X", nullptr, nullptr},
-            {Coefficient::kCY, "Y", nullptr, nullptr},
-            {Coefficient::kCZ, "Z", nullptr, nullptr}};
-  }
-  axes.push_back({Coefficient::kCl, "ROLL", nullptr, "metrics/bw-ft"});
-  axes.push_back({Coefficient::kCm, "PITCH", nullptr, "metrics/cbarw-ft"});
-  axes.push_back({Coefficient::kCn, "YAW", nullptr, "metrics/bw-ft"});
-  for (const AxisOut& a : axes) {
-    const CoefficientBuildup* b = set.FindCoefficient(a.coefficient);
-    if (b == nullptr || b->terms.empty()) continue;
-    out << "    <axis name=\"" << a.axis << "\"" << (a.frame ? " frame=\"" : "")
-        << (a.frame ? a.frame : "") << (a.frame ? "\"" : "") << ">\n";
-    for (const AeroTerm& t : b->terms) {
-      std::string regressor;
-      for (const std::string& r : t.regressor) regressor += (regressor.empty() ? "" : " ") + r;
-      out << "      <function name=\"aero/coefficient/" << PropertyPiece(t.derivative)
-          << "\">\n        <description>" << xml::Escape(t.derivative) << ": "
-          << aircraft::ToString(a.coefficient) << " term"
-          << (regressor.empty() ? "" : " × " + xml::Escape(regressor));
-      if (a.coefficient == Coefficient::kCD || a.coefficient == Coefficient::kCL) {
-        out << " (stability axes: X positive aft, Z positive up)";
-      }
-      out << "</description>\n        <product>\n"
-          << "          <property>aero/qbar-area</property>\n";
-      if (a.length) out << "          <property>" << a.length << "</property>\n";
-      double factor = 1.0;
-      for (const std::string& r : t.regressor) {
-        const PropertyOf p = VariableProperty(r, set, options);
-        out << "          <property>" << p.property << "</property>\n";
-        factor *= p.factor;
-      }
-      if (factor != 1.0) out << "          <value>" << Num(factor) << "</value>\n";
-      // The value: a constant, or a table over the variables with more than one breakpoint.
-      const GriddedTable& g = t.value;
-      std::vector<int> kept;
-      for (int d = 0; d < g.dimensions(); ++d) {
-        if (g.breakpoints()[d].size() > 1) kept.push_back(d);
-      }
-      if (kept.size() > 3) {
-        throw InputError("JSBSim export of '" + set.name + "': the table of " + t.derivative +
-                         " has " + std::to_string(kept.size()) +
-                         " variables; JSBSim tables hold at most three");
-      }
-      if (kept.empty()) {
-        out << "          <value>" << Num(g.at(0)) << "</value>\n";
-      } else {
-        // JSBSim roles: 1-D row; 2-D row, column; 3-D table, row, column (last fastest).
-        const int n = static_cast<int>(kept.size());
-        std::vector<PropertyOf> props;
-        for (int d : kept) props.push_back(VariableProperty(g.variables()[d], set, options));
-        const char* roles1[] = {"row"};
-        const char* roles2[] = {"row", "column"};
-        const char* roles3[] = {"table", "row", "column"};
-        const char** roles = n == 1 ? roles1 : n == 2 ? roles2 : roles3;
-        out << "          <table>\n";
-        // JSBSim lists row, column, table.
-        const int order3[] = {1, 2, 0};
-        for (int i = 0; i < n; ++i) {
-          const int k = n == 3 ? order3[i] : i;
-          out << "            <independentVar lookup=\"" << roles[k] << "\">" << props[k].property
-              << "</independentVar>\n";
-        }
-        auto bp = [&](int k, int i) { return g.breakpoints()[kept[k]][i] / props[k].factor; };
-        auto value = [&](const std::vector<int>& kept_index) {
-          std::vector<int> index(g.dimensions(), 0);
-          for (int k = 0; k < n; ++k) index[kept[k]] = kept_index[k];
-          return g.at(g.FlatIndex(index));
-        };
-        auto size = [&](int k) { return static_cast<int>(g.breakpoints()[kept[k]].size()); };
-        auto table_2d = [&](int row_k, int col_k, std::vector<int> index, const char* attr) {
-          out << "            <tableData" << attr << ">\n              ";
-          for (int j = 0; j < size(col_k); ++j) out << "  " << Num(bp(col_k, j));
-          out << "\n";
-          for (int i = 0; i < size(row_k); ++i) {
-            index[row_k] = i;
-            out << "              " << Num(bp(row_k, i));
-            for (int j = 0; j < size(col_k); ++j) {
-              index[col_k] = j;
-              out << "  " << Num(value(index));
-            }
-            out << "\n";
-          }
-          out << "            </tableData>\n";
-        };
-        if (n == 1) {
-          out << "            <tableData>\n";
-          for (int i = 0; i < size(0); ++i) {
-            out << "              " << Num(bp(0, i)) << "  " << Num(value({i})) << "\n";
-          }
-          out << "            </tableData>\n";
-        } else if (n == 2) {
-          table_2d(0, 1, {0, 0}, "");
-        } else {
-          for (int k = 0; k < size(0); ++k) {
-            table_2d(1, 2, {k, 0, 0}, (" breakPoint=\"" + Num(bp(0, k)) + "\"").c_str());
-          }
-        }
-        out << "          </table>\n";
-      }
-      out << "        </product>\n      </function>\n";
+  void WriteAxes() {
+    std::vector<AxisOut> axes;
+    if (conv_.force_axes == ForceAxes::kStability) {
+      axes = {{Coefficient::kCD, "X", "STABILITY", ""},
+              {Coefficient::kCY, "Y", "STABILITY", ""},
+              {Coefficient::kCL, "Z", "STABILITY", ""}};
+    } else {
+      axes = {{Coefficient::kCX, "X", "", ""},
+              {Coefficient::kCY, "Y", "", ""},
+              {Coefficient::kCZ, "Z", "", ""}};
     }
-    out << "    </axis>\n";
+    axes.push_back({Coefficient::kCl, "ROLL", "", "metrics/bw-ft"});
+    axes.push_back({Coefficient::kCm, "PITCH", "", "metrics/cbarw-ft"});
+    axes.push_back({Coefficient::kCn, "YAW", "", "metrics/bw-ft"});
+    for (const AxisOut& a : axes) {
+      const CoefficientBuildup* b = set_.FindCoefficient(a.coefficient);
+      if (b == nullptr || b->terms.empty()) continue;
+      out_ << "    <axis name=\"" << a.axis << "\"";
+      if (!a.frame.empty()) out_ << " frame=\"" << a.frame << "\"";
+      out_ << ">\n";
+      for (const AeroTerm& t : b->terms) WriteTerm(a, t);
+      out_ << "    </axis>\n";
+    }
   }
-  out << "  </aerodynamics>\n</fdm_config>\n";
-  return out.str();
+
+  // A term: q̄ S [arm] × its regressors' properties × its value.
+  void WriteTerm(const AxisOut& a, const AeroTerm& t) {
+    std::string regressor;
+    for (const std::string& r : t.regressor) regressor += (regressor.empty() ? "" : " ") + r;
+    out_ << "      <function name=\"aero/coefficient/" << PropertyPiece(t.derivative)
+         << "\">\n        <description>" << xml::Escape(t.derivative) << ": "
+         << aircraft::ToString(a.coefficient) << " term"
+         << (regressor.empty() ? "" : " × " + xml::Escape(regressor));
+    if (a.coefficient == Coefficient::kCD || a.coefficient == Coefficient::kCL) {
+      out_ << " (stability axes: X positive aft, Z positive up)";
+    }
+    out_ << "</description>\n        <product>\n"
+         << "          <property>aero/qbar-area</property>\n";
+    if (!a.length.empty()) out_ << "          <property>" << a.length << "</property>\n";
+    double factor = 1.0;
+    for (const std::string& r : t.regressor) {
+      const PropertyOf p = VariableProperty(r, set_, options_);
+      out_ << "          <property>" << p.property << "</property>\n";
+      factor *= p.factor;
+    }
+    if (factor != 1.0) out_ << "          <value>" << Num(factor) << "</value>\n";
+    WriteTermValue(t);
+    out_ << "        </product>\n      </function>\n";
+  }
+
+  // The value: a constant, or a table over the variables with more than one breakpoint.
+  void WriteTermValue(const AeroTerm& t) {
+    const GriddedTable& g = t.value;
+    std::vector<int> kept;
+    for (int d = 0; d < g.dimensions(); ++d) {
+      if (g.breakpoints()[d].size() > 1) kept.push_back(d);
+    }
+    if (kept.size() > 3) {
+      throw InputError("JSBSim export of '" + set_.name + "': the table of " + t.derivative +
+                       " has " + std::to_string(kept.size()) +
+                       " variables; JSBSim tables hold at most three");
+    }
+    if (kept.empty()) {
+      out_ << "          <value>" << Num(g.at(0)) << "</value>\n";
+      return;
+    }
+    // JSBSim roles: 1-D row; 2-D row, column; 3-D table, row, column (last fastest).
+    const int n = static_cast<int>(kept.size());
+    std::vector<PropertyOf> props;
+    for (int d : kept) props.push_back(VariableProperty(g.variables()[d], set_, options_));
+    const char* roles1[] = {"row"};
+    const char* roles2[] = {"row", "column"};
+    const char* roles3[] = {"table", "row", "column"};
+    const char** roles = n == 1 ? roles1 : n == 2 ? roles2 : roles3;
+    out_ << "          <table>\n";
+    // JSBSim lists row, column, table.
+    const int order3[] = {1, 2, 0};
+    for (int i = 0; i < n; ++i) {
+      const int k = n == 3 ? order3[i] : i;
+      out_ << "            <independentVar lookup=\"" << roles[k] << "\">" << props[k].property
+           << "</independentVar>\n";
+    }
+    auto bp = [&](int k, int i) { return g.breakpoints()[kept[k]][i] / props[k].factor; };
+    auto value = [&](const std::vector<int>& kept_index) {
+      std::vector<int> index(g.dimensions(), 0);
+      for (int k = 0; k < n; ++k) index[kept[k]] = kept_index[k];
+      return g.at(g.FlatIndex(index));
+    };
+    auto size = [&](int k) { return static_cast<int>(g.breakpoints()[kept[k]].size()); };
+    auto table_2d = [&](int row_k, int col_k, std::vector<int> index, const std::string& attr) {
+      out_ << "            <tableData" << attr << ">\n              ";
+      for (int j = 0; j < size(col_k); ++j) out_ << "  " << Num(bp(col_k, j));
+      out_ << "\n";
+      for (int i = 0; i < size(row_k); ++i) {
+        index[row_k] = i;
+        out_ << "              " << Num(bp(row_k, i));
+        for (int j = 0; j < size(col_k); ++j) {
+          index[col_k] = j;
+          out_ << "  " << Num(value(index));
+        }
+        out_ << "\n";
+      }
+      out_ << "            </tableData>\n";
+    };
+    if (n == 1) {
+      out_ << "            <tableData>\n";
+      for (int i = 0; i < size(0); ++i) {
+        out_ << "              " << Num(bp(0, i)) << "  " << Num(value({i})) << "\n";
+      }
+      out_ << "            </tableData>\n";
+    } else if (n == 2) {
+      table_2d(0, 1, {0, 0}, "");
+    } else {
+      for (int k = 0; k < size(0); ++k) {
+        table_2d(1, 2, {k, 0, 0}, " breakPoint=\"" + Num(bp(0, k)) + "\"");
+      }
+    }
+    out_ << "          </table>\n";
+  }
+
+  const DerivativeSet& set_;
+  const JsbsimWriteOptions& options_;
+  const AeroConventions& conv_;
+  std::ostringstream out_;
+};
+
+}  // namespace
+
+std::string JsbsimText(const DerivativeSet& set, const JsbsimWriteOptions& options) {
+  std::string error;
+  if (!set.IsValid(&error)) throw InputError("JSBSim export of '" + set.name + "': " + error);
+  return JsbsimWriter(set, options).Text();
 }
 
 void WriteJsbsim(const DerivativeSet& set, const std::string& path,
