@@ -58,6 +58,7 @@ add_library(mlid
   src/aircraft/handling_qualities.cc
   src/aircraft/rig.cc
   src/aircraft/trim.cc
+  src/aircraft/turbulence.cc
   src/autodiff_model.cc
   src/case_file.cc
   src/equation_error.cc

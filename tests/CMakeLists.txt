@@ -49,6 +49,7 @@ set(MLID_TESTS
   start_search_test
   statistics_test
   trim_test
+  turbulence_test
   units_test
   xml_test
 )
