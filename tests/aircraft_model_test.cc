@@ -674,10 +674,10 @@ TEST(AircraftModel, ReductionsAgreeWithTheFullModel) {
   x_ref << 53.0, 0.0, 2.0, 0.0, 0.05, 0.0, 0.0, 0.04, 0.3, 0.0, 0.0, 800.0, 300.0;
   AircraftModelOptions lon_options = NavionOptions(), lat_options = NavionOptions();
   lon_options.reduction = AircraftReduction::kLongitudinal;
-  lon_options.reduced_with_heading_or_altitude = true;
+  lon_options.longitudinal_with_altitude = true;
   lon_options.reference_state = x_ref;
   lat_options.reduction = AircraftReduction::kLateralDirectional;
-  lat_options.reduced_with_heading_or_altitude = true;
+  lat_options.lateral_with_heading = true;
   lat_options.reference_state = x_ref;
   const AircraftModel full(aero, NavionOptions()), lon(aero, lon_options), lat(aero, lat_options);
   EXPECT_EQ(lon.signature().states, (std::vector<std::string>{"V", "alpha", "q", "theta", "h"}));
@@ -767,6 +767,17 @@ TEST(AircraftModel, BadInputIsRefusedWithAMessage) {
     FAIL();
   } catch (const InputError& e) {
     EXPECT_NE(std::string(e.what()).find("reference_state"), std::string::npos) << e.what();
+  }
+  // The added fifth state belongs to one reduction each.
+  options = NavionOptions();
+  options.reduction = AircraftReduction::kLongitudinal;
+  options.reference_state = Eigen::VectorXd::Zero(AircraftModel::kNumFullStates);
+  options.lateral_with_heading = true;
+  try {
+    AircraftModel model(NavionAero(), options);
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("lateral_with_heading"), std::string::npos) << e.what();
   }
   DerivativeSet no_mass = NavionSet();
   no_mass.mass.reset();

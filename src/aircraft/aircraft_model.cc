@@ -70,6 +70,65 @@ enum FullOutput {
   kNumFullOutputs
 };
 
+// The full state the reduction adds as its fifth state (h longitudinal, ψ
+// lateral-directional), or -1 when it adds none or the model is not reduced.
+int AddedFullState(const AircraftModelOptions& o) {
+  if (o.reduction == AircraftReduction::kLongitudinal && o.longitudinal_with_altitude) {
+    return AircraftModel::kH;
+  }
+  if (o.reduction == AircraftReduction::kLateralDirectional && o.lateral_with_heading) {
+    return AircraftModel::kPsi;
+  }
+  return -1;
+}
+
+// The full state (u v w p q r φ θ ψ x y h T) of a reduced model at its state x: the
+// reduced states from x, the frozen ones from the reference state (V and α of its
+// air-relative velocity for the lateral-directional reduction), and the inertial velocity
+// from the air-relative one at the reduced attitude plus the wind and `gust` (body axes;
+// null without gusts). The one map from reduced to full states: AircraftModel::Evaluate
+// and AircraftModel::FullState both use it, ReduceState inverts it.
+template <typename T>
+void FullFromReduced(const AircraftModelOptions& o, const T* x, const Vec3<T>* gust, T* full) {
+  using std::cos;
+  using std::sin;
+  using M = AircraftModel;
+  const Eigen::VectorXd& ref = o.reference_state;
+  for (int i = 0; i < M::kNumFullStates; ++i) full[i] = T(ref[i]);
+  const int added = AddedFullState(o);
+  T speed, alpha, beta;
+  if (o.reduction == AircraftReduction::kLongitudinal) {
+    speed = x[0];
+    alpha = x[1];
+    beta = T(0.0);
+    full[M::kP] = T(0.0);
+    full[M::kQ] = x[2];
+    full[M::kR] = T(0.0);
+    full[M::kPhi] = T(0.0);
+    full[M::kTheta] = x[3];
+  } else {
+    // Frozen V and α: those of the reference state's air-relative velocity.
+    const Eigen::Matrix3d c_bn = BodyFromNed(ref[M::kPhi], ref[M::kTheta], ref[M::kPsi]);
+    const Eigen::Vector3d v_air_ref = ref.segment<3>(M::kU) - c_bn * o.wind_ned_mps;
+    speed = T(v_air_ref.norm());
+    alpha = T(std::atan2(v_air_ref[2], v_air_ref[0]));
+    beta = x[0];
+    full[M::kP] = x[1];
+    full[M::kR] = x[2];
+    full[M::kPhi] = x[3];
+  }
+  if (added >= 0) full[added] = x[4];
+  // Inertial velocity from the air-relative one at the reduced attitude.
+  const Vec3<T> v_air(speed * cos(alpha) * cos(beta), speed * sin(beta),
+                      speed * sin(alpha) * cos(beta));
+  Vec3<T> v =
+      v_air + BodyFromNed(full[M::kPhi], full[M::kTheta], full[M::kPsi]) * Cast<T>(o.wind_ned_mps);
+  if (gust != nullptr) v += *gust;
+  full[M::kU] = v[0];
+  full[M::kV] = v[1];
+  full[M::kW] = v[2];
+}
+
 }  // namespace
 
 const char* ToString(AircraftReduction reduction) {
@@ -111,6 +170,16 @@ bool AircraftModelOptions::IsValid(std::string* error) const {
     return Fail(error, "gravity_mps2 must be positive");
   }
   if (!std::isfinite(ground_altitude_m)) return Fail(error, "ground_altitude_m is not finite");
+  if (longitudinal_with_altitude && reduction != AircraftReduction::kLongitudinal) {
+    return Fail(error, std::string("longitudinal_with_altitude needs the longitudinal reduction, "
+                                   "not the ") +
+                           ToString(reduction) + " one");
+  }
+  if (lateral_with_heading && reduction != AircraftReduction::kLateralDirectional) {
+    return Fail(error, std::string("lateral_with_heading needs the lateral-directional "
+                                   "reduction, not the ") +
+                           ToString(reduction) + " one");
+  }
   if (reduction != AircraftReduction::kFull) {
     if (reference_state.size() != AircraftModel::kNumFullStates || !reference_state.allFinite()) {
       return Fail(error, std::string("reference_state must hold 13 finite values (u v w p q r "
@@ -165,7 +234,7 @@ AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftMode
   }
   signature_.inputs = inputs;
   if (set_model_ != nullptr) signature_.parameters = set_model_->parameter_names();
-  const bool extra = options_.reduced_with_heading_or_altitude;
+  const bool extra = AddedFullState(options_) >= 0;
   switch (options_.reduction) {
     case AircraftReduction::kFull:
       signature_.states = {"u",     "v",   "w", "p", "q", "r",     "phi",
@@ -413,50 +482,20 @@ bool AircraftModel::FullEquations(const T* x, const T* u, const T* theta, bool q
 
 template <typename T>
 bool AircraftModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) const {
-  using std::cos;
-  using std::sin;
   T y_full[kNumFullOutputs];
   if (options_.reduction == AircraftReduction::kFull) {
     if (!FullEquations(x, u, theta, false, xdot, y_full, static_cast<T*>(nullptr))) return false;
     for (int i = 0; i < kNumFullOutputs; ++i) y[i] = y_full[i];
     return true;
   }
-  const Eigen::VectorXd& ref = options_.reference_state;
   T full[kNumFullStates];
-  for (int i = 0; i < kNumFullStates; ++i) full[i] = T(ref[i]);
-  const bool extra = options_.reduced_with_heading_or_altitude;
-  T speed, alpha, beta;
-  if (options_.reduction == AircraftReduction::kLongitudinal) {
-    speed = x[0];
-    alpha = x[1];
-    beta = T(0.0);
-    full[kP] = T(0.0);
-    full[kQ] = x[2];
-    full[kR] = T(0.0);
-    full[kPhi] = T(0.0);
-    full[kTheta] = x[3];
-    if (extra) full[kH] = x[4];
+  if (gust_input_ >= 0) {
+    const Vec3<T> gust(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
+    FullFromReduced(options_, x, &gust, full);
   } else {
-    // Frozen V and α: those of the reference state's air-relative velocity.
-    const Eigen::Matrix3d c_bn = BodyFromNed(ref[kPhi], ref[kTheta], ref[kPsi]);
-    const Eigen::Vector3d v_air_ref = ref.segment<3>(kU) - c_bn * options_.wind_ned_mps;
-    speed = T(v_air_ref.norm());
-    alpha = T(std::atan2(v_air_ref[2], v_air_ref[0]));
-    beta = x[0];
-    full[kP] = x[1];
-    full[kR] = x[2];
-    full[kPhi] = x[3];
-    if (extra) full[kPsi] = x[4];
+    FullFromReduced(options_, x, static_cast<const Vec3<T>*>(nullptr), full);
   }
-  // Inertial velocity from the air-relative one at the reduced attitude.
-  const Vec3<T> v_air(speed * cos(alpha) * cos(beta), speed * sin(beta),
-                      speed * sin(alpha) * cos(beta));
-  Vec3<T> v =
-      v_air + BodyFromNed(full[kPhi], full[kTheta], full[kPsi]) * Cast<T>(options_.wind_ned_mps);
-  if (gust_input_ >= 0) v += Vec3<T>(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
-  full[kU] = v[0];
-  full[kV] = v[1];
-  full[kW] = v[2];
+  const bool extra = AddedFullState(options_) >= 0;
   T xdot_full[kNumFullStates], rates[3];
   if (!FullEquations(full, u, theta, true, xdot_full, y_full, rates)) return false;
   if (options_.reduction == AircraftReduction::kLongitudinal) {
@@ -493,21 +532,20 @@ Eigen::VectorXd AircraftModel::ReduceState(const Eigen::VectorXd& full_state) co
   const Eigen::Matrix3d c_bn = BodyFromNed(full_state[kPhi], full_state[kTheta], full_state[kPsi]);
   const Eigen::Vector3d v_air = full_state.segment<3>(kU) - c_bn * options_.wind_ned_mps;
   const double speed = v_air.norm();
-  const bool extra = options_.reduced_with_heading_or_altitude;
-  Eigen::VectorXd x(extra ? 5 : 4);
+  const int added = AddedFullState(options_);
+  Eigen::VectorXd x(added >= 0 ? 5 : 4);
   if (options_.reduction == AircraftReduction::kLongitudinal) {
     x[0] = speed;
     x[1] = std::atan2(v_air[2], v_air[0]);
     x[2] = full_state[kQ];
     x[3] = full_state[kTheta];
-    if (extra) x[4] = full_state[kH];
   } else {
     x[0] = std::asin(v_air[1] / speed);
     x[1] = full_state[kP];
     x[2] = full_state[kR];
     x[3] = full_state[kPhi];
-    if (extra) x[4] = full_state[kPsi];
   }
+  if (added >= 0) x[4] = full_state[added];
   return x;
 }
 
@@ -517,34 +555,8 @@ Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state) const {
                      " elements, got " + std::to_string(state.size()));
   }
   if (options_.reduction == AircraftReduction::kFull) return state;
-  Eigen::VectorXd full = options_.reference_state;
-  const bool extra = options_.reduced_with_heading_or_altitude;
-  double speed, alpha, beta;
-  if (options_.reduction == AircraftReduction::kLongitudinal) {
-    speed = state[0];
-    alpha = state[1];
-    beta = 0.0;
-    full[kP] = 0.0;
-    full[kQ] = state[2];
-    full[kR] = 0.0;
-    full[kPhi] = 0.0;
-    full[kTheta] = state[3];
-    if (extra) full[kH] = state[4];
-  } else {
-    const Eigen::Matrix3d c_ref = BodyFromNed(full[kPhi], full[kTheta], full[kPsi]);
-    const Eigen::Vector3d v_air_ref = full.segment<3>(kU) - c_ref * options_.wind_ned_mps;
-    speed = v_air_ref.norm();
-    alpha = std::atan2(v_air_ref[2], v_air_ref[0]);
-    beta = state[0];
-    full[kP] = state[1];
-    full[kR] = state[2];
-    full[kPhi] = state[3];
-    if (extra) full[kPsi] = state[4];
-  }
-  const Eigen::Vector3d v_air(speed * std::cos(alpha) * std::cos(beta), speed * std::sin(beta),
-                              speed * std::sin(alpha) * std::cos(beta));
-  full.segment<3>(kU) =
-      v_air + BodyFromNed(full[kPhi], full[kTheta], full[kPsi]) * options_.wind_ned_mps;
+  Eigen::VectorXd full(kNumFullStates);
+  FullFromReduced(options_, state.data(), static_cast<const Vec3<double>*>(nullptr), full.data());
   return full;
 }
 

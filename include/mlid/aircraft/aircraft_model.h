@@ -71,8 +71,12 @@ struct AircraftModelOptions {
   /// Altitude of the ground [m] (the aerodynamics see h − ground as height above ground).
   double ground_altitude_m = 0.0;
   AircraftReduction reduction = AircraftReduction::kFull;
-  /// Reductions: adds h (longitudinal) or ψ (lateral-directional) as a state and output.
-  bool reduced_with_heading_or_altitude = false;
+  /// Longitudinal reduction only: adds the altitude h as the fifth state and the eighth
+  /// output (the density then follows the climb instead of the reference state's h).
+  bool longitudinal_with_altitude = false;
+  /// Lateral-directional reduction only: adds the heading ψ as the fifth state and the
+  /// eighth output.
+  bool lateral_with_heading = false;
   /// Reductions: the full 13-element state (u v w p q r φ θ ψ x y h T) that frozen
   /// quantities are taken from (a trim point, trim.h). Required for the reductions.
   Eigen::VectorXd reference_state;
