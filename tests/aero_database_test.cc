@@ -10,12 +10,14 @@
 #include <functional>
 #include <iterator>
 #include <sstream>
+#include <stdexcept>
 #include <string>
 #include <vector>
 
 #include "mlid/aerodb/daveml.h"
 #include "mlid/aerodb/jsbsim.h"
 #include "mlid/aerodb/xml.h"
+#include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/simulation_case.h"
@@ -49,8 +51,14 @@ double Truth(int i, double mach, double altitude_m) {
   }
 }
 
-double IsaDensity(double h) { return 1.225 * std::pow(1.0 - 0.0065 * h / 288.15, 4.255876); }
-double IsaSound(double h) { return std::sqrt(1.4 * 287.05287 * (288.15 - 0.0065 * h)); }
+// The cells fly in the atmosphere the library converts their speeds with (atmosphere.h).
+aircraft::AtmosphereSample<double> Isa(double h) {
+  aircraft::AtmosphereSample<double> air;
+  if (!aircraft::IsaAtmosphere(h, &air)) throw std::invalid_argument("altitude outside the ISA");
+  return air;
+}
+double IsaDensity(double h) { return Isa(h).density_kg_m3; }
+double IsaSound(double h) { return Isa(h).speed_of_sound_mps; }
 
 constexpr char kModelTemplate[] = R"([model]
 name = "short period cell"

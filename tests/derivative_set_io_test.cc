@@ -491,9 +491,11 @@ TEST(ConvertConventions, ReferenceSpeedToTrueAirspeedAtTheConditionSpeed) {
   DerivativeSet no_speed = set;
   no_speed.condition = {{"alpha", 0.11}};
   EXPECT_THROW(ConvertConventions(no_speed, target), InputError);
-  // Mach and ISA altitude give the speed: a(6000 m) = 316.43 m/s.
-  EXPECT_NEAR(IsaSpeedOfSound(6000.0), 316.428, 1e-3);
+  // Mach and ISA altitude give the speed: a(6000 m geometric, 5994.3 m geopotential) =
+  // 316.452 m/s (U.S. Standard Atmosphere 1976 tables: 316.45).
+  EXPECT_NEAR(IsaSpeedOfSound(6000.0), 316.452, 1e-3);
   EXPECT_NEAR(IsaSpeedOfSound(0.0), 340.294, 1e-3);
+  EXPECT_THROW(IsaSpeedOfSound(50000.0), InputError);
   no_speed.condition = {{"alpha", 0.11}, {"altitude_m", 6000.0}, {"mach", 0.335}};
   const DerivativeSet m = ConvertConventions(no_speed, target);
   EXPECT_DOUBLE_EQ(m.FindTerm("Cmq")->value.at(0),

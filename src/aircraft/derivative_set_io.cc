@@ -14,6 +14,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
 #include "mlid/result_json.h"
 
@@ -1045,12 +1046,12 @@ DerivativeSet LoadEstimateResult(const std::string& result_path,
 }
 
 double IsaSpeedOfSound(double altitude_m) {
-  if (!std::isfinite(altitude_m) || altitude_m < -1000.0 || altitude_m > 20000.0) {
+  AtmosphereSample<double> air;
+  if (!IsaAtmosphere(altitude_m, &air)) {
     throw InputError("altitude_m = " + Number17(altitude_m) +
-                     " is outside the ISA range used (-1000 m to 20000 m)");
+                     " is outside the ISA range used (-5000 m to 47000 m)");
   }
-  const double t = altitude_m < 11000.0 ? 288.15 - 0.0065 * altitude_m : 216.65;
-  return std::sqrt(1.4 * 287.05287 * t);
+  return air.speed_of_sound_mps;
 }
 
 double ConditionSpeed(const std::vector<std::pair<std::string, double>>& condition,

@@ -118,9 +118,10 @@ DerivativeSet LoadEstimateResult(const std::string& result_path,
                                  const EstimateLinkOptions& options = {},
                                  std::vector<std::string>* warnings = nullptr);
 
-/// The speed of sound of the ISA troposphere and lower stratosphere at geopotential
-/// altitude h [m] (0 ≤ h ≤ 20 000 m): a = √(γ R T), T = 288.15 K − 0.0065 K/m · h up to
-/// 11 000 m and 216.65 K above (ICAO Doc 7488, γ = 1.4, R = 287.05287 J/(kg K)) [m/s].
+/// The speed of sound a = √(γ R T) of the ISA 1976 (atmosphere.h, IsaAtmosphere) at
+/// geometric altitude h [m] above mean sea level (−5 000 m ≤ h ≤ 47 000 m), the altitude
+/// `altitude_m` of a flight condition and of the aircraft model [m/s]. Throws InputError
+/// outside that range.
 double IsaSpeedOfSound(double altitude_m);
 
 /// The true airspeed of a flight condition [m/s]: its "tas_mps", else "mach" × the ISA
