@@ -61,7 +61,8 @@ add_library(mlid
   src/aerodb/daveml.cc
   src/aerodb/daveml_writer.cc
   src/aerodb/gridded_table.cc
-  src/aerodb/jsbsim.cc
+  src/aerodb/jsbsim_reader.cc
+  src/aerodb/jsbsim_writer.cc
   src/aerodb/xml.cc
   src/aircraft/aircraft_model.cc
   src/aircraft/atmosphere.cc
@@ -74,6 +75,7 @@ add_library(mlid
   src/aircraft/handling_qualities.cc
   src/aircraft/rig.cc
   src/aircraft/trim.cc
+  src/aircraft/turbulence.cc
   src/autodiff_model.cc
   src/case_file.cc
   src/case_options.cc
@@ -83,6 +85,8 @@ add_library(mlid
   src/error.cc
   src/estimation.cc
   src/expression.cc
+  src/expression_compiler.cc
+  src/expression_parser.cc
   src/extended_kalman.cc
   src/filter_error.cc
   src/gauss_newton.cc

@@ -54,6 +54,7 @@ set(MLID_TESTS
   statistics_test
   toml_reader_test
   trim_test
+  turbulence_test
   units_test
   xml_test
 )

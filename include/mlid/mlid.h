@@ -19,6 +19,7 @@
 #include "mlid/aircraft/handling_qualities.h"
 #include "mlid/aircraft/rig.h"
 #include "mlid/aircraft/trim.h"
+#include "mlid/aircraft/turbulence.h"
 #include "mlid/autodiff_model.h"
 #include "mlid/case_file.h"
 #include "mlid/equation_error.h"

@@ -3,17 +3,14 @@
 
 #include <ceres/jet.h>
 
-#include <Eigen/Cholesky>
 #include <Eigen/LU>
 #include <cmath>
-#include <random>
 #include <type_traits>
 #include <utility>
 
 #include "aircraft/chunked_evaluator.h"
 #include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
-#include "mlid/kalman.h"
 #include "mlid/segment.h"
 
 namespace mlid::aircraft {
@@ -73,6 +70,65 @@ enum FullOutput {
   kNumFullOutputs
 };
 
+// The full state the reduction adds as its fifth state (h longitudinal, ψ
+// lateral-directional), or -1 when it adds none or the model is not reduced.
+int AddedFullState(const AircraftModelOptions& o) {
+  if (o.reduction == AircraftReduction::kLongitudinal && o.longitudinal_with_altitude) {
+    return AircraftModel::kH;
+  }
+  if (o.reduction == AircraftReduction::kLateralDirectional && o.lateral_with_heading) {
+    return AircraftModel::kPsi;
+  }
+  return -1;
+}
+
+// The full state (u v w p q r φ θ ψ x y h T) of a reduced model at its state x: the
+// reduced states from x, the frozen ones from the reference state (V and α of its
+// air-relative velocity for the lateral-directional reduction), and the inertial velocity
+// from the air-relative one at the reduced attitude plus the wind and `gust` (body axes;
+// null without gusts). The one map from reduced to full states: AircraftModel::Evaluate
+// and AircraftModel::FullState both use it, ReduceState inverts it.
+template <typename T>
+void FullFromReduced(const AircraftModelOptions& o, const T* x, const Vec3<T>* gust, T* full) {
+  using std::cos;
+  using std::sin;
+  using M = AircraftModel;
+  const Eigen::VectorXd& ref = o.reference_state;
+  for (int i = 0; i < M::kNumFullStates; ++i) full[i] = T(ref[i]);
+  const int added = AddedFullState(o);
+  T speed, alpha, beta;
+  if (o.reduction == AircraftReduction::kLongitudinal) {
+    speed = x[0];
+    alpha = x[1];
+    beta = T(0.0);
+    full[M::kP] = T(0.0);
+    full[M::kQ] = x[2];
+    full[M::kR] = T(0.0);
+    full[M::kPhi] = T(0.0);
+    full[M::kTheta] = x[3];
+  } else {
+    // Frozen V and α: those of the reference state's air-relative velocity.
+    const Eigen::Matrix3d c_bn = BodyFromNed(ref[M::kPhi], ref[M::kTheta], ref[M::kPsi]);
+    const Eigen::Vector3d v_air_ref = ref.segment<3>(M::kU) - c_bn * o.wind_ned_mps;
+    speed = T(v_air_ref.norm());
+    alpha = T(std::atan2(v_air_ref[2], v_air_ref[0]));
+    beta = x[0];
+    full[M::kP] = x[1];
+    full[M::kR] = x[2];
+    full[M::kPhi] = x[3];
+  }
+  if (added >= 0) full[added] = x[4];
+  // Inertial velocity from the air-relative one at the reduced attitude.
+  const Vec3<T> v_air(speed * cos(alpha) * cos(beta), speed * sin(beta),
+                      speed * sin(alpha) * cos(beta));
+  Vec3<T> v =
+      v_air + BodyFromNed(full[M::kPhi], full[M::kTheta], full[M::kPsi]) * Cast<T>(o.wind_ned_mps);
+  if (gust != nullptr) v += *gust;
+  full[M::kU] = v[0];
+  full[M::kV] = v[1];
+  full[M::kW] = v[2];
+}
+
 }  // namespace
 
 const char* ToString(AircraftReduction reduction) {
@@ -85,87 +141,6 @@ const char* ToString(AircraftReduction reduction) {
       return "lateral-directional";
   }
   return "?";
-}
-
-bool DrydenOptions::IsValid(std::string* error) const {
-  if (!(std::isfinite(airspeed_mps) && airspeed_mps > 0.0)) {
-    return Fail(error, "dryden airspeed_mps must be positive");
-  }
-  const double sigmas[] = {sigma_u_mps, sigma_v_mps, sigma_w_mps};
-  const char* sigma_names[] = {"sigma_u_mps", "sigma_v_mps", "sigma_w_mps"};
-  const double lengths[] = {length_u_m, length_v_m, length_w_m};
-  const char* length_names[] = {"length_u_m", "length_v_m", "length_w_m"};
-  for (int i = 0; i < 3; ++i) {
-    if (!(std::isfinite(sigmas[i]) && sigmas[i] >= 0.0)) {
-      return Fail(error, std::string("dryden ") + sigma_names[i] + " must be >= 0");
-    }
-    if (!(std::isfinite(lengths[i]) && lengths[i] > 0.0)) {
-      return Fail(error, std::string("dryden ") + length_names[i] + " must be positive");
-    }
-  }
-  return true;
-}
-
-Eigen::MatrixXd GenerateDrydenGusts(const DrydenOptions& options, const Eigen::VectorXd& time_s) {
-  std::string error;
-  if (!options.IsValid(&error)) throw InputError(error);
-  const int n = static_cast<int>(time_s.size());
-  Eigen::MatrixXd gusts = Eigen::MatrixXd::Zero(3, n);
-  if (n == 0) return gusts;
-  const double dt = n > 1 ? (time_s[n - 1] - time_s[0]) / (n - 1) : 1.0;
-  for (int k = 1; k < n; ++k) {
-    if (!(std::abs(time_s[k] - time_s[k - 1] - dt) <= 1e-6 * dt)) {
-      throw InputError("dryden: the time axis is not uniform at sample " + std::to_string(k));
-    }
-  }
-  const double v = options.airspeed_mps;
-  const double sigma[3] = {options.sigma_u_mps, options.sigma_v_mps, options.sigma_w_mps};
-  const double length[3] = {options.length_u_m, options.length_v_m, options.length_w_m};
-  for (int axis = 0; axis < 3; ++axis) {
-    // One generator per axis, so that a shorter record is a prefix of a longer one.
-    std::seed_seq seq{static_cast<std::uint32_t>(options.seed),
-                      static_cast<std::uint32_t>(options.seed >> 32),
-                      static_cast<std::uint32_t>(axis)};
-    std::mt19937_64 rng(seq);
-    std::normal_distribution<double> normal(0.0, 1.0);
-    const double tau = length[axis] / v;
-    Eigen::MatrixXd a, f, c;
-    if (axis == 0) {
-      const double gain = sigma[0] * std::sqrt(2.0 * length[0] / (M_PI * v));
-      a = Eigen::MatrixXd::Constant(1, 1, -1.0 / tau);
-      f = Eigen::MatrixXd::Constant(1, 1, std::sqrt(M_PI));
-      c = Eigen::MatrixXd::Constant(1, 1, gain / tau);
-    } else {
-      const double gain = sigma[axis] * std::sqrt(length[axis] / (M_PI * v));
-      a.resize(2, 2);
-      a << 0.0, 1.0, -1.0 / (tau * tau), -2.0 / tau;
-      f = Eigen::MatrixXd::Zero(2, 1);
-      f(1, 0) = std::sqrt(M_PI);
-      c.resize(1, 2);
-      c << gain / (tau * tau), gain * std::sqrt(3.0) / tau;
-    }
-    const int m = static_cast<int>(a.rows());
-    const Eigen::MatrixXd no_input(m, 0);
-    const DiscretizedSystem step = DiscretizeLinearSystem(a, no_input, f, dt);
-    // The stationary covariance: the process noise accumulated over many correlation times.
-    const DiscretizedSystem long_run = DiscretizeLinearSystem(a, no_input, f, 60.0 * tau);
-    Eigen::LLT<Eigen::MatrixXd> step_chol(step.process_noise);
-    Eigen::LLT<Eigen::MatrixXd> stationary_chol(long_run.process_noise);
-    if (step_chol.info() != Eigen::Success || stationary_chol.info() != Eigen::Success) {
-      throw InputError("dryden: the shaping filter's noise covariance is not positive definite");
-    }
-    const Eigen::MatrixXd step_l = step_chol.matrixL();
-    const Eigen::MatrixXd stationary_l = stationary_chol.matrixL();
-    Eigen::VectorXd x(m), w(m);
-    for (int i = 0; i < m; ++i) w[i] = normal(rng);
-    x = stationary_l * w;
-    for (int k = 0; k < n; ++k) {
-      gusts(axis, k) = (c * x)(0, 0);
-      for (int i = 0; i < m; ++i) w[i] = normal(rng);
-      x = step.transition * x + step_l * w;
-    }
-  }
-  return gusts;
 }
 
 bool AircraftModelOptions::IsValid(std::string* error) const {
@@ -195,6 +170,16 @@ bool AircraftModelOptions::IsValid(std::string* error) const {
     return Fail(error, "gravity_mps2 must be positive");
   }
   if (!std::isfinite(ground_altitude_m)) return Fail(error, "ground_altitude_m is not finite");
+  if (longitudinal_with_altitude && reduction != AircraftReduction::kLongitudinal) {
+    return Fail(error, std::string("longitudinal_with_altitude needs the longitudinal reduction, "
+                                   "not the ") +
+                           ToString(reduction) + " one");
+  }
+  if (lateral_with_heading && reduction != AircraftReduction::kLateralDirectional) {
+    return Fail(error, std::string("lateral_with_heading needs the lateral-directional "
+                                   "reduction, not the ") +
+                           ToString(reduction) + " one");
+  }
   if (reduction != AircraftReduction::kFull) {
     if (reference_state.size() != AircraftModel::kNumFullStates || !reference_state.allFinite()) {
       return Fail(error, std::string("reference_state must hold 13 finite values (u v w p q r "
@@ -249,7 +234,7 @@ AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftMode
   }
   signature_.inputs = inputs;
   if (set_model_ != nullptr) signature_.parameters = set_model_->parameter_names();
-  const bool extra = options_.reduced_with_heading_or_altitude;
+  const bool extra = AddedFullState(options_) >= 0;
   switch (options_.reduction) {
     case AircraftReduction::kFull:
       signature_.states = {"u",     "v",   "w", "p", "q", "r",     "phi",
@@ -497,50 +482,20 @@ bool AircraftModel::FullEquations(const T* x, const T* u, const T* theta, bool q
 
 template <typename T>
 bool AircraftModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) const {
-  using std::cos;
-  using std::sin;
   T y_full[kNumFullOutputs];
   if (options_.reduction == AircraftReduction::kFull) {
     if (!FullEquations(x, u, theta, false, xdot, y_full, static_cast<T*>(nullptr))) return false;
     for (int i = 0; i < kNumFullOutputs; ++i) y[i] = y_full[i];
     return true;
   }
-  const Eigen::VectorXd& ref = options_.reference_state;
   T full[kNumFullStates];
-  for (int i = 0; i < kNumFullStates; ++i) full[i] = T(ref[i]);
-  const bool extra = options_.reduced_with_heading_or_altitude;
-  T speed, alpha, beta;
-  if (options_.reduction == AircraftReduction::kLongitudinal) {
-    speed = x[0];
-    alpha = x[1];
-    beta = T(0.0);
-    full[kP] = T(0.0);
-    full[kQ] = x[2];
-    full[kR] = T(0.0);
-    full[kPhi] = T(0.0);
-    full[kTheta] = x[3];
-    if (extra) full[kH] = x[4];
+  if (gust_input_ >= 0) {
+    const Vec3<T> gust(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
+    FullFromReduced(options_, x, &gust, full);
   } else {
-    // Frozen V and α: those of the reference state's air-relative velocity.
-    const Eigen::Matrix3d c_bn = BodyFromNed(ref[kPhi], ref[kTheta], ref[kPsi]);
-    const Eigen::Vector3d v_air_ref = ref.segment<3>(kU) - c_bn * options_.wind_ned_mps;
-    speed = T(v_air_ref.norm());
-    alpha = T(std::atan2(v_air_ref[2], v_air_ref[0]));
-    beta = x[0];
-    full[kP] = x[1];
-    full[kR] = x[2];
-    full[kPhi] = x[3];
-    if (extra) full[kPsi] = x[4];
+    FullFromReduced(options_, x, static_cast<const Vec3<T>*>(nullptr), full);
   }
-  // Inertial velocity from the air-relative one at the reduced attitude.
-  const Vec3<T> v_air(speed * cos(alpha) * cos(beta), speed * sin(beta),
-                      speed * sin(alpha) * cos(beta));
-  Vec3<T> v =
-      v_air + BodyFromNed(full[kPhi], full[kTheta], full[kPsi]) * Cast<T>(options_.wind_ned_mps);
-  if (gust_input_ >= 0) v += Vec3<T>(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
-  full[kU] = v[0];
-  full[kV] = v[1];
-  full[kW] = v[2];
+  const bool extra = AddedFullState(options_) >= 0;
   T xdot_full[kNumFullStates], rates[3];
   if (!FullEquations(full, u, theta, true, xdot_full, y_full, rates)) return false;
   if (options_.reduction == AircraftReduction::kLongitudinal) {
@@ -577,21 +532,20 @@ Eigen::VectorXd AircraftModel::ReduceState(const Eigen::VectorXd& full_state) co
   const Eigen::Matrix3d c_bn = BodyFromNed(full_state[kPhi], full_state[kTheta], full_state[kPsi]);
   const Eigen::Vector3d v_air = full_state.segment<3>(kU) - c_bn * options_.wind_ned_mps;
   const double speed = v_air.norm();
-  const bool extra = options_.reduced_with_heading_or_altitude;
-  Eigen::VectorXd x(extra ? 5 : 4);
+  const int added = AddedFullState(options_);
+  Eigen::VectorXd x(added >= 0 ? 5 : 4);
   if (options_.reduction == AircraftReduction::kLongitudinal) {
     x[0] = speed;
     x[1] = std::atan2(v_air[2], v_air[0]);
     x[2] = full_state[kQ];
     x[3] = full_state[kTheta];
-    if (extra) x[4] = full_state[kH];
   } else {
     x[0] = std::asin(v_air[1] / speed);
     x[1] = full_state[kP];
     x[2] = full_state[kR];
     x[3] = full_state[kPhi];
-    if (extra) x[4] = full_state[kPsi];
   }
+  if (added >= 0) x[4] = full_state[added];
   return x;
 }
 
@@ -601,34 +555,8 @@ Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state) const {
                      " elements, got " + std::to_string(state.size()));
   }
   if (options_.reduction == AircraftReduction::kFull) return state;
-  Eigen::VectorXd full = options_.reference_state;
-  const bool extra = options_.reduced_with_heading_or_altitude;
-  double speed, alpha, beta;
-  if (options_.reduction == AircraftReduction::kLongitudinal) {
-    speed = state[0];
-    alpha = state[1];
-    beta = 0.0;
-    full[kP] = 0.0;
-    full[kQ] = state[2];
-    full[kR] = 0.0;
-    full[kPhi] = 0.0;
-    full[kTheta] = state[3];
-    if (extra) full[kH] = state[4];
-  } else {
-    const Eigen::Matrix3d c_ref = BodyFromNed(full[kPhi], full[kTheta], full[kPsi]);
-    const Eigen::Vector3d v_air_ref = full.segment<3>(kU) - c_ref * options_.wind_ned_mps;
-    speed = v_air_ref.norm();
-    alpha = std::atan2(v_air_ref[2], v_air_ref[0]);
-    beta = state[0];
-    full[kP] = state[1];
-    full[kR] = state[2];
-    full[kPhi] = state[3];
-    if (extra) full[kPsi] = state[4];
-  }
-  const Eigen::Vector3d v_air(speed * std::cos(alpha) * std::cos(beta), speed * std::sin(beta),
-                              speed * std::sin(alpha) * std::cos(beta));
-  full.segment<3>(kU) =
-      v_air + BodyFromNed(full[kPhi], full[kTheta], full[kPsi]) * options_.wind_ned_mps;
+  Eigen::VectorXd full(kNumFullStates);
+  FullFromReduced(options_, state.data(), static_cast<const Vec3<double>*>(nullptr), full.data());
   return full;
 }
 
