@@ -64,7 +64,13 @@ add_library(mlid
   src/estimation.cc
   src/expression.cc
   src/extended_kalman.cc
-  src/filter_error.cc
+  src/filter_error/common.cc
+  src/filter_error/discrete_steady_state.cc
+  src/filter_error/extended.cc
+  src/filter_error/filter_error.cc
+  src/filter_error/problem.cc
+  src/filter_error/steady_state.cc
+  src/filter_error/steady_state_estimate.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc

@@ -1,0 +1,50 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "filter_error/common.h"
+
+namespace mlid::filter_error {
+
+// Writes the start values, bounds and labels of the free entries `free` of `set` into the
+// variables from index v on; returns the index after them.
+int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
+                  Eigen::VectorXd* start, Eigen::VectorXd* lower, Eigen::VectorXd* upper,
+                  std::vector<std::string>* labels) {
+  for (int j : free) {
+    (*start)[v] = set[j].value;
+    (*lower)[v] = set[j].lower;
+    (*upper)[v] = set[j].upper;
+    (*labels)[v++] = set[j].name;
+  }
+  return v;
+}
+
+// A chosen linearisation point must fit the model (FilterErrorOptions::linearization_state).
+void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
+  if (o.linearization_state.size() == 0) return;
+  if (o.linearization_state.size() != nx || o.linearization_input.size() != nu) {
+    throw InputError("filter-error options: the linearisation point has " +
+                     std::to_string(o.linearization_state.size()) + " states and " +
+                     std::to_string(o.linearization_input.size()) + " inputs, the model " +
+                     std::to_string(nx) + " and " + std::to_string(nu) +
+                     " (linearization_state, linearization_input)");
+  }
+}
+
+const Tableau& TableauFor(IntegratorOptions::Method method) {
+  static const Tableau kRk4 = {4,
+                               {{0, 0, 0, 0}, {0.5, 0, 0, 0}, {0, 0.5, 0, 0}, {0, 0, 1, 0}},
+                               {1.0 / 6, 1.0 / 3, 1.0 / 3, 1.0 / 6},
+                               {0, 0.5, 0.5, 1}};
+  static const Tableau kHeun = {2, {{0, 0, 0, 0}, {1, 0, 0, 0}, {0}, {0}}, {0.5, 0.5}, {0, 1}};
+  static const Tableau kEuler = {1, {{0}}, {1}, {0}};
+  switch (method) {
+    case IntegratorOptions::Method::kHeun:
+      return kHeun;
+    case IntegratorOptions::Method::kEuler:
+      return kEuler;
+    case IntegratorOptions::Method::kRungeKutta4:
+      break;
+  }
+  return kRk4;
+}
+
+}  // namespace mlid::filter_error

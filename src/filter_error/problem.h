@@ -1,0 +1,101 @@
+// SPDX-License-Identifier: Apache-2.0
+// The filter-error problem with R estimated (FilterErrorOptions::Filter::kExtended and
+// kDiscreteSteadyState): variables, the per-segment runs and their scoring.
+#ifndef MLID_FILTER_ERROR_PROBLEM_H_
+#define MLID_FILTER_ERROR_PROBLEM_H_
+
+#include "filter_error/common.h"
+
+namespace mlid {
+
+struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
+  using SegmentRun = filter_error::SegmentRun;
+  using TangentStep = filter_error::TangentStep;
+  static constexpr double kNaN = filter_error::kNaN;
+
+  const Model& model;
+  ParameterSet parameters, process_noise;
+  std::vector<Segment> segments;
+  FilterErrorOptions options;
+  ExtendedFilterErrorOptions ext;
+  std::unique_ptr<ModelEvaluator> evaluator;
+  int nx, nu, ny, np;
+  // Variables: free θ, free f_ii, free ln σ_i, then per segment its free x0 elements.
+  std::vector<int> free_theta, free_f, free_sigma;
+  std::vector<std::vector<int>> free_x0;
+  std::vector<int> x0_offset;
+  int num_global = 0, n = 0;
+  Eigen::VectorXd start, lower, upper;
+  std::vector<std::string> labels;
+  std::vector<VariablePrior> priors;
+  Eigen::MatrixXd p0;
+  // The steady-state gain of the DARE (Filter::kDiscreteSteadyState) instead of the EKF.
+  bool steady = false;
+  // Row and column of each process-noise element in F.
+  std::vector<std::pair<int, int>> f_element;
+  // Values at the current point; fm is F (nx × nx) from f.
+  Eigen::VectorXd theta, f, sigma;
+  Eigen::MatrixXd fm;
+  std::vector<Eigen::VectorXd> x0;
+  // Scratch.
+  std::vector<SegmentRun> runs;
+  SegmentRun plus, minus;
+
+  Impl(const Model& m, const ParameterSet& p, const ParameterSet& pn, std::vector<Segment> s,
+       const FilterErrorOptions& o);
+
+  void SigmaFromOutputError();
+
+  void MapPriors();
+
+  void AddProcessNoiseDerivative(int e, double dt, Eigen::MatrixXd* m) const;
+
+  void Unpack(const Eigen::VectorXd& p);
+
+  // The segment's directions: the global variables, then its own initial states.
+  int NumDirections(size_t s) const { return num_global + static_cast<int>(free_x0[s].size()); }
+  int GlobalIndex(size_t s, int d) const {
+    return d < num_global ? d : x0_offset[s] + (d - num_global);
+  }
+
+  std::string Where(const Segment& seg, int k) const;
+
+  void StartRun(int count, int m, bool steady_run, SegmentRun* run) const;
+
+  bool ScoreSample(const Segment& seg, int k, const Eigen::VectorXd& nu, const Eigen::MatrixXd& b,
+                   double nis, double log_det, std::vector<int>* run_length, SegmentRun* run,
+                   std::string* message) const;
+
+  bool RunSegment(size_t s, bool derivatives, SegmentRun* run, std::string* message,
+                  bool output_error = false);
+
+  bool RunSteadySegment(size_t s, bool derivatives, SegmentRun* run, std::string* message);
+
+  bool RunAny(size_t s, bool derivatives, SegmentRun* run, std::string* message);
+
+  bool DifferenceSegment(size_t s, const Eigen::VectorXd& pv, SegmentRun* run,
+                         std::string* message);
+
+  void Accumulate(size_t s, const SegmentRun& run, Eigen::VectorXd* gradient,
+                  Eigen::MatrixXd* information);
+
+  void AccumulateSteady(size_t s, const SegmentRun& run, Eigen::VectorXd* gradient,
+                        Eigen::MatrixXd* information);
+
+  bool Run(const Eigen::VectorXd& pv, bool derivatives, ExtendedFilterErrorEvaluation* out,
+           std::string* message, bool keep_covariance_sensitivities);
+
+  // Likelihood interface for MinimizeGaussNewton.
+  int num_variables() const override { return n; }
+  bool Evaluate(const Eigen::VectorXd& pv, bool derivatives, LikelihoodPoint* out,
+                std::string* message) override;
+  ExtendedFilterErrorEvaluation scratch;
+
+  int RelaxStartNoise();
+
+  EstimationSummary Estimate(std::chrono::steady_clock::time_point started);
+};
+
+}  // namespace mlid
+
+#endif  // MLID_FILTER_ERROR_PROBLEM_H_

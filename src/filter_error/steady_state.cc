@@ -1,0 +1,548 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "filter_error/steady_state.h"
+
+namespace mlid {
+namespace {
+
+// Stabilising solution of A P + P Aᵀ − P G P + Q = 0 (G = Cᵀ R⁻¹ C / Δt, Q = F Fᵀ) by
+// Potter's method: P = U₂ U₁⁻¹ from the eigenvectors [U₁; U₂] of the Hamiltonian
+// [Aᵀ −G; −Q −A] that belong to its n stable eigenvalues (Jategaonkar 2015, eqs.
+// 5.15–5.17 use the mirrored form). For Q = 0 the answer is P = 0 (the output-error
+// limit; stabilising when A is stable).
+bool SolveFilterRiccati(const Eigen::MatrixXd& a, const Eigen::MatrixXd& g,
+                        const Eigen::MatrixXd& q, Eigen::MatrixXd* p, std::string* message) {
+  const int n = static_cast<int>(a.rows());
+  if (q.cwiseAbs().maxCoeff() == 0.0) {
+    p->setZero(n, n);
+    return true;
+  }
+  Eigen::MatrixXd h(2 * n, 2 * n);
+  h << a.transpose(), -g, -q, -a;
+  Eigen::EigenSolver<Eigen::MatrixXd> eig(h, true);
+  if (eig.info() != Eigen::Success) {
+    *message = "the Hamiltonian eigenvalue problem of the Riccati equation did not converge";
+    return false;
+  }
+  Eigen::MatrixXcd u(2 * n, n);
+  int m = 0;
+  for (int i = 0; i < 2 * n; ++i) {
+    if (eig.eigenvalues()[i].real() < 0.0) {
+      if (m == n) break;
+      u.col(m++) = eig.eigenvectors().col(i);
+    }
+  }
+  if (m != n) {
+    *message = "the Riccati equation has no stabilising solution (the Hamiltonian has " +
+               std::to_string(m) + " stable eigenvalues, " + std::to_string(n) + " needed)";
+    return false;
+  }
+  const Eigen::MatrixXcd u1 = u.topRows(n), u2 = u.bottomRows(n);
+  Eigen::PartialPivLU<Eigen::MatrixXcd> lu(u1.transpose());
+  const Eigen::MatrixXcd pc = lu.solve(u2.transpose()).transpose();  // U₂ U₁⁻¹
+  *p = pc.real();
+  *p = 0.5 * (*p + p->transpose());
+  // Newton (Kleinman) refinement, (A − P G) P⁺ + P⁺ (A − P G)ᵀ + Q + P G P = 0: the
+  // eigenvector solution carries the eigensolver's error, and the gain derivatives
+  // (and their check against differences) need P to working precision.
+  auto residual = [&](const Eigen::MatrixXd& x) {
+    return (a * x + x * a.transpose() - x * g * x + q).norm();
+  };
+  double res = residual(*p);
+  for (int it = 0; it < 3 && p->allFinite(); ++it) {
+    const LyapunovSolver lyapunov(LyapunovSolver::Kind::kContinuous, a - (*p) * g);
+    const LyapunovSolution solved = lyapunov.Solve(q + (*p) * g * (*p));
+    if (!solved.ok()) break;
+    const Eigen::MatrixXd next = 0.5 * (solved.solution + solved.solution.transpose());
+    const double next_res = residual(next);
+    if (!(next_res < res)) break;
+    *p = next;
+    res = next_res;
+  }
+  if (!p->allFinite()) {
+    *message = "the Riccati solution is not finite";
+    return false;
+  }
+  return true;
+}
+
+}  // namespace
+
+FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const ParameterSet& pn,
+                               std::vector<Segment> s, const FilterErrorOptions& o)
+    : model(m),
+      parameters(p),
+      process_noise(pn),
+      segments(std::move(s)),
+      options(o),
+      evaluator(m.NewEvaluator()),
+      nx(m.num_states()),
+      nu(m.num_inputs()),
+      ny(m.num_outputs()),
+      np(m.num_parameters()) {
+  std::string error;
+  if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
+  parameters.CheckAgainst(m.signature().parameters);
+  filter_error::CheckLinearizationPoint(options, nx, m.num_inputs());
+  if (IsFullProcessNoise(process_noise.size(), nx)) {
+    throw InputError(
+        "filter error: a full (lower-triangular) F needs filter = extended or "
+        "discrete-steady-state; the steady-state filter of ml_fem2 compensates F for the "
+        "change of R element by element (eq. 5.41), which is defined for a diagonal F");
+  }
+  if (process_noise.size() != nx) {
+    throw InputError("filter error: " + std::to_string(process_noise.size()) +
+                     " process-noise elements given, the model has " + std::to_string(nx) +
+                     " states (one f_ii per state)");
+  }
+  if (segments.empty()) throw InputError("filter error: no segments given");
+  for (const Segment& seg : segments) {
+    CheckSegment(seg, m.signature());
+    for (bool b : seg.initial_state_free) {
+      if (b) {
+        throw InputError("filter error: segment '" + seg.name +
+                         "' has a free initial state; the filter-error estimator holds "
+                         "initial states fixed");
+      }
+    }
+    if (seg.num_samples() < 2) {
+      throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
+    }
+  }
+  evaluator->SetDimensions(nx, ny, np);
+  for (int j = 0; j < np; ++j) {
+    if (parameters[j].free) free_theta.push_back(j);
+  }
+  for (int i = 0; i < nx; ++i) {
+    if (process_noise[i].free) free_f.push_back(i);
+  }
+  n = static_cast<int>(free_theta.size() + free_f.size());
+  start.resize(n);
+  lower.resize(n);
+  upper.resize(n);
+  labels.resize(n);
+  int v = filter_error::PackVariables(parameters, free_theta, 0, &start, &lower, &upper, &labels);
+  filter_error::PackVariables(process_noise, free_f, v, &start, &lower, &upper, &labels);
+  r = Eigen::MatrixXd::Identity(ny, ny);
+  theta = parameters.values();
+  f = process_noise.values();
+}
+
+// A = ∂f/∂x and C = ∂h/∂x at (x0, u0) of a segment for parameters th.
+bool FilterErrorProblem::Impl::Linearize(const Segment& seg, const Eigen::VectorXd& th,
+                                         Eigen::MatrixXd* a, Eigen::MatrixXd* c) {
+  a->resize(nx, nx);
+  c->resize(ny, nx);
+  ModelPoint point;
+  point.time_s = 0.0;
+  point.parameters = th.data();
+  point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+  const bool chosen = options.linearization_state.size() > 0;
+  Eigen::VectorXd u0 = chosen ? options.linearization_input : Eigen::VectorXd(seg.inputs.col(0));
+  point.input = u0.data();
+  Eigen::VectorXd x = chosen ? options.linearization_state : seg.initial_state;
+  if (options.linearization == FilterErrorOptions::Linearization::kExact) {
+    Eigen::VectorXd fx(nx), y(ny);
+    point.state = x.data();
+    ModelJacobians ja, jc;
+    ja.wrt_state = a->data();
+    jc.wrt_state = c->data();
+    return evaluator->Dynamics(point, fx.data(), ja) && evaluator->Outputs(point, y.data(), jc);
+  }
+  const double d = options.linearization_step;
+  Eigen::VectorXd fp(nx), fm(nx), yp(ny), ym(ny);
+  for (int i = 0; i < nx; ++i) {
+    Eigen::VectorXd xp = x, xm = x;
+    xp[i] += d;
+    xm[i] -= d;
+    point.state = xp.data();
+    if (!evaluator->Dynamics(point, fp.data(), {}) || !evaluator->Outputs(point, yp.data(), {})) {
+      return false;
+    }
+    point.state = xm.data();
+    if (!evaluator->Dynamics(point, fm.data(), {}) || !evaluator->Outputs(point, ym.data(), {})) {
+      return false;
+    }
+    a->col(i) = (fp - fm) / (2.0 * d);
+    c->col(i) = (yp - ym) / (2.0 * d);
+  }
+  return true;
+}
+
+// Steady-state gain of a segment at (th, fv) with the held R.
+bool FilterErrorProblem::Impl::Gain(const Segment& seg, const Eigen::VectorXd& th,
+                                    const Eigen::VectorXd& fv, Eigen::MatrixXd* k,
+                                    Eigen::MatrixXd* p, Eigen::MatrixXd* a, Eigen::MatrixXd* c,
+                                    std::string* message) {
+  if (!Linearize(seg, th, a, c)) {
+    *message = "segment '" + seg.name + "': the model cannot be linearised at the first sample";
+    return false;
+  }
+  const Eigen::VectorXd r_inverse = r.diagonal().cwiseInverse();
+  const Eigen::MatrixXd g = c->transpose() * r_inverse.asDiagonal() * (*c) / seg.sample_time_s;
+  const Eigen::VectorXd q_diagonal = fv.cwiseAbs2();
+  const Eigen::MatrixXd q = q_diagonal.asDiagonal();
+  if (!SolveFilterRiccati(*a, g, q, p, message)) {
+    *message = "segment '" + seg.name + "': " + *message;
+    return false;
+  }
+  *k = (*p) * c->transpose() * r_inverse.asDiagonal();
+  return true;
+}
+
+// ∂K/∂p_v for every variable.
+bool FilterErrorProblem::Impl::GainDerivatives(const Segment& seg, const Eigen::MatrixXd& k,
+                                               const Eigen::MatrixXd& p, const Eigen::MatrixXd& a,
+                                               const Eigen::MatrixXd& c,
+                                               std::vector<Eigen::MatrixXd>* dk,
+                                               std::vector<Eigen::MatrixXd>* dc,
+                                               std::string* message) {
+  dk->assign(n, Eigen::MatrixXd::Zero(nx, ny));
+  dc->assign(n, Eigen::MatrixXd::Zero(ny, nx));
+  const double step = options.gain_derivative_step;
+  const int npf = static_cast<int>(free_theta.size());
+  Eigen::MatrixXd kp, km, pp, pm, ap, am, cp, cm;
+  if (options.gain_derivative == FilterErrorOptions::GainDerivative::kCentralDifference) {
+    for (int v = 0; v < n; ++v) {
+      Eigen::VectorXd th = theta, fv = f;
+      double* x = v < npf ? &th[free_theta[v]] : &fv[free_f[v - npf]];
+      const double x0 = *x, h = step * std::max(std::abs(x0), 1.0);
+      *x = x0 + h;
+      if (!Gain(seg, th, fv, &kp, &pp, &ap, &cp, message)) return false;
+      *x = x0 - h;
+      if (!Gain(seg, th, fv, &km, &pm, &am, &cm, message)) return false;
+      (*dk)[v] = (kp - km) / (2.0 * h);
+      (*dc)[v] = (cp - cm) / (2.0 * h);
+    }
+    return true;
+  }
+  // Differentiated Riccati equation: with A_cl = A − P G,
+  //   A_cl dP + dP A_clᵀ + dA P + P dAᵀ − P dG P + dQ = 0,
+  //   dK = dP Cᵀ R⁻¹ + P dCᵀ R⁻¹.
+  const Eigen::VectorXd r_inverse = r.diagonal().cwiseInverse();
+  const double dt = seg.sample_time_s;
+  const Eigen::MatrixXd g = c.transpose() * r_inverse.asDiagonal() * c / dt;
+  const Eigen::MatrixXd closed = a - p * g;
+  const LyapunovSolver lyapunov(LyapunovSolver::Kind::kContinuous, closed);
+  if (!lyapunov.factorised()) {
+    *message = "segment '" + seg.name + "': " + lyapunov.factorisation_message();
+    return false;
+  }
+  for (int v = 0; v < n; ++v) {
+    Eigen::MatrixXd w;
+    Eigen::MatrixXd dcv = Eigen::MatrixXd::Zero(ny, nx);
+    if (v < npf) {
+      Eigen::VectorXd th = theta;
+      const int j = free_theta[v];
+      const double h = step * std::max(std::abs(th[j]), 1.0);
+      th[j] = theta[j] + h;
+      if (!Linearize(seg, th, &ap, &cp)) {
+        *message = "segment '" + seg.name + "': the model cannot be linearised";
+        return false;
+      }
+      th[j] = theta[j] - h;
+      if (!Linearize(seg, th, &am, &cm)) {
+        *message = "segment '" + seg.name + "': the model cannot be linearised";
+        return false;
+      }
+      const Eigen::MatrixXd da = (ap - am) / (2.0 * h);
+      dcv = (cp - cm) / (2.0 * h);
+      const Eigen::MatrixXd ct_ri_dc = c.transpose() * r_inverse.asDiagonal() * dcv / dt;
+      const Eigen::MatrixXd dg = ct_ri_dc + ct_ri_dc.transpose();
+      w = da * p + p * da.transpose() - p * dg * p;
+    } else {
+      const int i = free_f[v - npf];
+      w = Eigen::MatrixXd::Zero(nx, nx);
+      w(i, i) = 2.0 * f[i];
+    }
+    const LyapunovSolution solved = lyapunov.Solve(w);
+    if (!solved.ok()) {
+      *message = "segment '" + seg.name +
+                 "': the gain-derivative Lyapunov equation failed: " + solved.message;
+      return false;
+    }
+    const Eigen::MatrixXd dp = 0.5 * (solved.solution + solved.solution.transpose());
+    (*dk)[v] = (dp * c.transpose() + p * dcv.transpose()) * r_inverse.asDiagonal();
+    (*dc)[v] = dcv;
+  }
+  return true;
+}
+
+bool FilterErrorProblem::Impl::Evaluate(const Eigen::VectorXd& pv, bool derivatives,
+                                        FilterErrorEvaluation* out, std::string* message,
+                                        const std::vector<Eigen::MatrixXd>* gain_override) {
+  if (!derivatives || gain_override ||
+      options.sensitivities == FilterErrorOptions::Sensitivities::kExact) {
+    return EvaluateExact(pv, derivatives, out, message, gain_override);
+  }
+  // Forward differences of whole filter runs (FVSysID's gradFG), gain recomputed.
+  if (!EvaluateExact(pv, false, out, message, nullptr)) return false;
+  const size_t ns_seg = segments.size();
+  TakeSensitivities(out);
+  out->gain_sensitivities.assign(ns_seg, std::vector<Eigen::MatrixXd>(n));
+  out->kc_diagonal_gradient.resize(ns_seg);
+  for (size_t s = 0; s < ns_seg; ++s) {
+    out->innovation_sensitivities[s].resize(out->innovations[s].size(), n);
+    out->kc_diagonal_gradient[s].resize(nx, n);
+  }
+  FilterErrorEvaluation perturbed;
+  for (int v = 0; v < n; ++v) {
+    Eigen::VectorXd pp = pv;
+    const double delta = pv[v] == 0.0 ? options.sensitivity_step : options.sensitivity_step * pv[v];
+    pp[v] += delta;
+    if (!EvaluateExact(pp, false, &perturbed, message, nullptr)) return false;
+    for (size_t s = 0; s < ns_seg; ++s) {
+      const Eigen::MatrixXd d = (perturbed.innovations[s] - out->innovations[s]) / delta;
+      out->innovation_sensitivities[s].col(v) =
+          Eigen::Map<const Eigen::VectorXd>(d.data(), d.size());
+      out->gain_sensitivities[s][v] = (perturbed.gains[s] - out->gains[s]) / delta;
+      out->kc_diagonal_gradient[s].col(v) =
+          (perturbed.kc_diagonal[s] - out->kc_diagonal[s]) / delta;
+    }
+  }
+  Unpack(pv);
+  const Eigen::VectorXd weight = r.diagonal().cwiseInverse();
+  out->gradient.setZero(n);
+  out->information.setZero(n, n);
+  for (size_t s = 0; s < ns_seg; ++s) {
+    const Eigen::MatrixXd& sens = out->innovation_sensitivities[s];
+    const int count = static_cast<int>(out->innovations[s].cols());
+    for (int i = 0; i < count; ++i) {
+      const auto block = sens.middleRows(static_cast<Eigen::Index>(i) * ny, ny);
+      out->gradient.noalias() +=
+          block.transpose() * weight.asDiagonal() * out->innovations[s].col(i);
+      out->information.noalias() += block.transpose() * weight.asDiagonal() * block;
+    }
+  }
+  if (!out->gradient.allFinite() || !out->information.allFinite()) {
+    *message = "the filter-error derivatives are not finite";
+    return false;
+  }
+  return true;
+}
+
+bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool derivatives,
+                                             FilterErrorEvaluation* out, std::string* message,
+                                             const std::vector<Eigen::MatrixXd>* gain_override) {
+  Unpack(pv);
+  const size_t ns_seg = segments.size();
+  out->innovations.resize(ns_seg);
+  out->predicted_outputs.resize(ns_seg);
+  out->gains.resize(ns_seg);
+  out->output_matrices.resize(ns_seg);
+  out->kc_diagonal.resize(ns_seg);
+  if (derivatives) {
+    TakeSensitivities(out);
+  } else {
+    ParkSensitivities(out);
+  }
+  out->gain_sensitivities.resize(derivatives ? ns_seg : 0);
+  out->kc_diagonal_gradient.resize(derivatives ? ns_seg : 0);
+  const Eigen::VectorXd weight = r.diagonal().cwiseInverse();
+  const int npf = static_cast<int>(free_theta.size());
+  std::vector<int> direction(np, -1);
+  for (int v = 0; v < npf; ++v) direction[free_theta[v]] = v;
+  const Tableau& tab = filter_error::TableauFor(options.integrator.method);
+  const int substeps = options.integrator.substeps;
+  const bool zoh = options.integrator.input_interpolation ==
+                   IntegratorOptions::InputInterpolation::kZeroOrderHold;
+
+  Eigen::VectorXd residual_sum = Eigen::VectorXd::Zero(ny);
+  double weighted = 0.0;
+  int total = 0;
+  if (derivatives) {
+    out->gradient.setZero(n);
+    out->information.setZero(n, n);
+  }
+  for (size_t s = 0; s < ns_seg; ++s) {
+    const Segment& seg = segments[s];
+    const int count = seg.num_samples();
+    Eigen::MatrixXd k, p, a, c;
+    if (gain_override) {
+      if (!Linearize(seg, theta, &a, &c)) {
+        *message = "segment '" + seg.name + "': the model cannot be linearised";
+        return false;
+      }
+      k = (*gain_override)[s];
+    } else if (!Gain(seg, theta, f, &k, &p, &a, &c, message)) {
+      return false;
+    }
+    std::vector<Eigen::MatrixXd> dk, dc;
+    if (derivatives) {
+      if (gain_override) {
+        dk.assign(n, Eigen::MatrixXd::Zero(nx, ny));
+        dc.assign(n, Eigen::MatrixXd::Zero(ny, nx));
+      } else if (!GainDerivatives(seg, k, p, a, c, &dk, &dc, message)) {
+        return false;
+      }
+      Eigen::MatrixXd grad_kc(nx, n);
+      for (int v = 0; v < n; ++v) grad_kc.col(v) = (dk[v] * c + k * dc[v]).diagonal();
+      out->kc_diagonal_gradient[s] = grad_kc;
+      out->gain_sensitivities[s] = dk;
+    }
+    out->gains[s] = k;
+    out->output_matrices[s] = c;
+    out->kc_diagonal[s] = (k * c).diagonal();
+
+    Eigen::MatrixXd& nu_k = out->innovations[s];
+    Eigen::MatrixXd& y_k = out->predicted_outputs[s];
+    nu_k.resize(ny, count);
+    y_k.resize(ny, count);
+    Eigen::MatrixXd* sens = derivatives ? &out->innovation_sensitivities[s] : nullptr;
+    if (sens) sens->resize(static_cast<Eigen::Index>(count) * ny, n);
+
+    Eigen::VectorXd x = seg.initial_state, xi(nx), ui(nu), nu_now(ny);
+    Eigen::MatrixXd xs = Eigen::MatrixXd::Zero(nx, n), xsi(nx, n), ys(ny, n);
+    Eigen::MatrixXd kst(nx, tab.stages);
+    std::vector<Eigen::MatrixXd> kt(tab.stages, Eigen::MatrixXd(nx, n));
+    ModelPoint point;
+    point.parameters = theta.data();
+    point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+    const double t0 = seg.time_s[0];
+    const double dt = seg.sample_time_s;
+    const double h = dt / substeps;
+    for (int i = 0; i < count; ++i) {
+      point.time_s = seg.time_s[i] - t0;
+      point.state = x.data();
+      point.input = seg.inputs.col(i).data();
+      const bool ok = derivatives ? evaluator->OutputsTangent(point, xs.data(), direction.data(), n,
+                                                              y_k.col(i).data(), ys.data())
+                                  : evaluator->Outputs(point, y_k.col(i).data(), {});
+      if (!ok) {
+        std::ostringstream m;
+        m << "segment '" << seg.name
+          << "': the output equations gave a non-finite value at t = " << seg.time_s[i]
+          << " s (sample " << i << ")";
+        *message = m.str();
+        return false;
+      }
+      nu_now = seg.measurements.col(i) - y_k.col(i);
+      nu_k.col(i) = nu_now;
+      if (sens) sens->middleRows(static_cast<Eigen::Index>(i) * ny, ny) = -ys;
+      if (i + 1 == count) break;
+      // Correction x̂ = x̃ + K ν and its tangent X̂ = X̃ − K Y + Σ_v (∂K/∂p_v ν) e_vᵀ.
+      x.noalias() += k * nu_now;
+      if (derivatives) {
+        xs.noalias() -= k * ys;
+        for (int v = 0; v < n; ++v) xs.col(v).noalias() += dk[v] * nu_now;
+      }
+      // Prediction by the integrator from the corrected state.
+      const auto u0 = seg.inputs.col(i);
+      const auto u1 = seg.inputs.col(i + 1);
+      for (int sub = 0; sub < substeps; ++sub) {
+        for (int st = 0; st < tab.stages; ++st) {
+          xi = x;
+          if (derivatives) xsi = xs;
+          for (int j = 0; j < st; ++j) {
+            if (tab.a[st][j] == 0.0) continue;
+            xi.noalias() += (h * tab.a[st][j]) * kst.col(j);
+            if (derivatives) xsi.noalias() += (h * tab.a[st][j]) * kt[j];
+          }
+          const double frac = (sub + tab.c[st]) / substeps;
+          if (zoh || nu == 0) {
+            ui = u0;
+          } else {
+            ui = (1.0 - frac) * u0 + frac * u1;
+          }
+          point.time_s = seg.time_s[i] - t0 + frac * dt;
+          point.state = xi.data();
+          point.input = ui.data();
+          const bool sok = derivatives
+                               ? evaluator->DynamicsTangent(point, xsi.data(), direction.data(), n,
+                                                            kst.col(st).data(), kt[st].data())
+                               : evaluator->Dynamics(point, kst.col(st).data(), {});
+          if (!sok) {
+            std::ostringstream m;
+            m << "segment '" << seg.name << "': the state equations gave a non-finite value at t = "
+              << seg.time_s[i] + frac * dt << " s (sample " << i << ")";
+            *message = m.str();
+            return false;
+          }
+        }
+        for (int st = 0; st < tab.stages; ++st) {
+          x.noalias() += (h * tab.b[st]) * kst.col(st);
+          if (derivatives) xs.noalias() += (h * tab.b[st]) * kt[st];
+        }
+      }
+      if (!x.allFinite()) {
+        std::ostringstream m;
+        m << "segment '" << seg.name
+          << "': the filter diverged (non-finite state) at t = " << seg.time_s[i + 1] << " s";
+        *message = m.str();
+        return false;
+      }
+    }
+    residual_sum += nu_k.rowwise().squaredNorm();
+    weighted += (weight.asDiagonal() * nu_k.cwiseAbs2()).sum();
+    total += count;
+    if (sens) {
+      // Whitened sensitivities give M = S̃ᵀ S̃ and g = S̃ᵀ ν̃ in one product each.
+      // The scaled copy goes into a buffer kept between evaluations.
+      root_tiled = weight.cwiseSqrt().replicate(count, 1);
+      white = sens->array().colwise() * root_tiled.array();
+      const Eigen::Map<const Eigen::VectorXd> nu_column(nu_k.data(), nu_k.size());
+      const Eigen::VectorXd vnu = nu_column.cwiseProduct(root_tiled);
+      out->gradient.noalias() += white.transpose() * vnu;
+      out->information.noalias() += white.transpose() * white;
+    }
+  }
+  out->num_samples = total;
+  const Eigen::VectorXd r_hat = residual_sum / total;
+  out->innovation_covariance = r_hat.asDiagonal();
+  out->innovation_determinant = out->innovation_covariance.diagonal().prod();
+  out->cost = 0.5 * weighted + 0.5 * total * r.diagonal().array().log().sum();
+  if (!std::isfinite(out->cost) ||
+      (derivatives && (!out->gradient.allFinite() || !out->information.allFinite()))) {
+    *message = "the filter-error cost or its derivatives are not finite";
+    return false;
+  }
+  return true;
+}
+
+// F compensation for the change of R (Jategaonkar 2015, eq. 5.41), on the free f_ii.
+void FilterErrorProblem::Impl::CompensateProcessNoise(Eigen::VectorXd* p, const Eigen::MatrixXd& c,
+                                                      const Eigen::MatrixXd& r_old,
+                                                      const Eigen::MatrixXd& r_new) const {
+  const int npf = static_cast<int>(free_theta.size());
+  const Eigen::VectorXd ri_old = r_old.diagonal().cwiseInverse();
+  const Eigen::VectorXd ratio = (r_new.diagonal().array() / r_old.diagonal().array()).sqrt();
+  const Eigen::MatrixXd c2 = c.cwiseAbs2();
+  const Eigen::VectorXd num = c2.transpose() * ri_old.cwiseProduct(ratio);
+  const Eigen::VectorXd den = c2.transpose() * ri_old;
+  for (size_t v = 0; v < free_f.size(); ++v) {
+    const int i = free_f[v];
+    if (den[i] > 0.0) (*p)[npf + static_cast<int>(v)] *= num[i] / den[i];
+  }
+}
+
+FilterErrorProblem::FilterErrorProblem(const Model& model, const ParameterSet& parameters,
+                                       const ParameterSet& process_noise,
+                                       std::vector<Segment> segments,
+                                       const FilterErrorOptions& options)
+    : impl_(
+          std::make_unique<Impl>(model, parameters, process_noise, std::move(segments), options)) {}
+FilterErrorProblem::~FilterErrorProblem() = default;
+int FilterErrorProblem::num_variables() const { return impl_->n; }
+const Eigen::VectorXd& FilterErrorProblem::start() const { return impl_->start; }
+const Eigen::VectorXd& FilterErrorProblem::lower() const { return impl_->lower; }
+const Eigen::VectorXd& FilterErrorProblem::upper() const { return impl_->upper; }
+const std::vector<std::string>& FilterErrorProblem::labels() const { return impl_->labels; }
+int FilterErrorProblem::num_free_model_parameters() const {
+  return static_cast<int>(impl_->free_theta.size());
+}
+void FilterErrorProblem::set_innovation_covariance(const Eigen::MatrixXd& r) {
+  if (r.rows() != impl_->ny || r.cols() != impl_->ny || !(r.diagonal().array() > 0.0).all()) {
+    throw InputError("filter error: the innovation covariance must be " +
+                     std::to_string(impl_->ny) + "x" + std::to_string(impl_->ny) +
+                     " with a positive diagonal");
+  }
+  impl_->r = Eigen::MatrixXd(r.diagonal().asDiagonal());
+}
+const Eigen::MatrixXd& FilterErrorProblem::innovation_covariance() const { return impl_->r; }
+bool FilterErrorProblem::Evaluate(const Eigen::VectorXd& p, bool derivatives,
+                                  FilterErrorEvaluation* out, std::string* message,
+                                  const std::vector<Eigen::MatrixXd>* gain_override) {
+  std::string local;
+  return impl_->Evaluate(p, derivatives, out, message ? message : &local, gain_override);
+}
+
+}  // namespace mlid

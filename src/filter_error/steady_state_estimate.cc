@@ -1,0 +1,341 @@
+// SPDX-License-Identifier: Apache-2.0
+#include "filter_error/steady_state.h"
+
+namespace mlid {
+
+namespace {
+
+// Gauss-Newton step M Δ = −g (rank-truncated) with FVSysID's linearised KC ≤ 1
+// constraint: active rows S_i = diag(KC)_i + ∇KC_i Δ − 1 > 0 are projected out by
+// Δ ← Δ − M⁻¹ Nᵀ (N M⁻¹ Nᵀ)⁻¹ S (Jategaonkar 2015, eq. 5.39).
+bool SolveStep(const FilterErrorEvaluation& e, const FilterErrorOptions& options,
+               Eigen::VectorXd* step, Eigen::MatrixXd* covariance, std::string* message) {
+  const InformationInverse inverse = InvertInformation(e.information, options.rank_threshold);
+  if (!inverse.ok) {
+    *message = "information matrix could not be inverted: " + inverse.message;
+    return false;
+  }
+  *covariance = inverse.covariance;
+  *step = -(inverse.covariance * e.gradient);
+  if (!options.constrain_gain) return true;
+  for (size_t s = 0; s < e.kc_diagonal.size(); ++s) {
+    const Eigen::VectorXd ineq = e.kc_diagonal[s] + e.kc_diagonal_gradient[s] * (*step) -
+                                 Eigen::VectorXd::Ones(e.kc_diagonal[s].size());
+    std::vector<int> active;
+    for (int i = 0; i < ineq.size(); ++i) {
+      if (ineq[i] > 0.0) active.push_back(i);
+    }
+    if (active.empty()) continue;
+    const int m = static_cast<int>(active.size());
+    Eigen::MatrixXd nrows(m, step->size());
+    Eigen::VectorXd sv(m);
+    for (int a = 0; a < m; ++a) {
+      nrows.row(a) = e.kc_diagonal_gradient[s].row(active[a]);
+      sv[a] = ineq[active[a]];
+    }
+    const Eigen::MatrixXd nm = nrows * inverse.covariance * nrows.transpose();
+    Eigen::FullPivLU<Eigen::MatrixXd> lu(nm);
+    if (!lu.isInvertible()) continue;
+    *step -= inverse.covariance * nrows.transpose() * lu.solve(sv);
+  }
+  return true;
+}
+
+double RelativeChange(double now, double before) { return std::abs((now - before) / now); }
+
+}  // namespace
+
+EstimationSummary FilterErrorProblem::Impl::Estimate(
+    FilterErrorProblem& problem, std::chrono::steady_clock::time_point started) {
+  Impl& impl = *this;
+  const int n = impl.n;
+  const int ny = impl.ny;
+  const ModelSignature& sig = model.signature();
+
+  EstimationSummary out;
+  out.method = "filter error";
+  out.free_labels = impl.labels;
+  out.output_names = sig.outputs;
+  for (const Segment& s : segments) out.segment_names.push_back(s.name);
+
+  auto finish_time = [&] {
+    out.wall_time_s =
+        std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+  };
+  auto clamp = [&](Eigen::VectorXd* p) { *p = p->cwiseMax(impl.lower).cwiseMin(impl.upper); };
+
+  // Initial R: the output-error innovations of the start point (K = 0), FVSysID's default.
+  Eigen::VectorXd p = impl.start;
+  FilterErrorEvaluation e;
+  std::string message;
+  std::vector<Eigen::MatrixXd> zero_gains(segments.size(), Eigen::MatrixXd::Zero(impl.nx, ny));
+  if (!problem.Evaluate(p, false, &e, &message, &zero_gains) ||
+      !(e.innovation_covariance.diagonal().array() > 0.0).all()) {
+    out.termination = TerminationType::kModelFailure;
+    out.message = message.empty() ? "the output-error innovation covariance is singular" : message;
+    finish_time();
+    return out;
+  }
+  problem.set_innovation_covariance(e.innovation_covariance);
+
+  bool stop = false;
+  auto record = [&](int iteration, const FilterErrorEvaluation& at, double relative, int halvings,
+                    double relative_step) {
+    IterationRecord r;
+    r.iteration = iteration;
+    r.cost = at.cost;
+    r.noise_determinant = at.innovation_determinant;
+    r.relative_change = relative;
+    r.step_halvings = halvings;
+    r.relative_step = relative_step;
+    out.log.push_back(r);
+    if (options.callback && !options.callback(r)) stop = true;
+  };
+
+  // The point's filter with its held R; the start point's cost is det R̂ of it.
+  if (!problem.Evaluate(p, true, &e, &message)) {
+    out.termination = TerminationType::kModelFailure;
+    out.message = message;
+    finish_time();
+    return out;
+  }
+  out.initial_cost = e.cost;
+  record(0, e, std::nan(""), 0, 0.0);
+  double previous = e.innovation_determinant;
+  int iteration = 0;
+  out.termination = TerminationType::kMaxIterations;
+  out.message = "the iteration cap was reached";
+  Eigen::MatrixXd last_covariance, last_step_information;
+  bool retried_after_stall = false;
+  while (!stop) {
+    if (iteration >= options.max_iterations) break;
+    Eigen::VectorXd step;
+    last_step_information = e.information;
+    if (!SolveStep(e, options, &step, &last_covariance, &message)) {
+      out.termination = TerminationType::kNumericalFailure;
+      out.message = message;
+      break;
+    }
+    const Eigen::VectorXd p_old = p;
+    // The current evaluation is kept (moved, not copied) to restore it on failure.
+    FilterErrorEvaluation e_old;
+    std::swap(e_old, e);
+    p = p_old + step;
+    clamp(&p);
+    ++iteration;
+    // Step halving on det R̂ with the held R.
+    int halvings = 0;
+    bool ok = problem.Evaluate(p, false, &e, &message);
+    while (!ok || e.innovation_determinant > previous) {
+      if (halvings == options.max_step_halvings) break;
+      p = 0.5 * (p + p_old);
+      ++halvings;
+      ok = problem.Evaluate(p, false, &e, &message);
+    }
+    if (!ok || e.innovation_determinant > previous) {
+      p = p_old;
+      e = std::move(e_old);
+      --iteration;
+      // Once R is being estimated, a stall usually means the held R is no longer the
+      // innovation covariance R̂ of the point (the F compensation moved it). With R = R̂(p)
+      // exactly, any decrease of J is a decrease of det R̂ (min_R J = ½N(n_y + ln det R̂)),
+      // so one fresh Gauss-Newton step from there is tried before the run gives up.
+      const bool estimating_r = options.compensation_start_iteration == 0 ||
+                                iteration + 1 >= options.compensation_start_iteration;
+      if (estimating_r && !retried_after_stall && ok) {
+        retried_after_stall = true;
+        problem.set_innovation_covariance(e.innovation_covariance);
+        if (!problem.Evaluate(p, true, &e, &message)) {
+          out.termination = TerminationType::kNumericalFailure;
+          out.message = message;
+          break;
+        }
+        previous = e.innovation_determinant;
+        continue;
+      }
+      out.termination = TerminationType::kNoDescent;
+      out.message = "no improvement of det R after " + std::to_string(halvings) + " step halvings" +
+                    (ok ? "" : ": " + message);
+      break;
+    }
+    retried_after_stall = false;
+    impl.ParkSensitivities(&e_old);  // its buffers serve the next evaluation
+    double relative_step = 0.0;
+    for (int v = 0; v < n; ++v) {
+      relative_step =
+          std::max(relative_step, std::abs(p[v] - p_old[v]) / std::max(std::abs(p_old[v]), 1e-8));
+    }
+    const double relative = RelativeChange(e.innovation_determinant, previous);
+    const int start_r = options.compensation_start_iteration;
+    const bool relaxing = start_r == 0 || iteration >= start_r;
+    if (relaxing && relative < options.noise_determinant_tolerance) {
+      if (!problem.Evaluate(p, true, &e, &message)) {
+        out.termination = TerminationType::kNumericalFailure;
+        out.message = message;
+        break;
+      }
+      record(iteration, e, relative, halvings, relative_step);
+      out.termination = TerminationType::kConverged;
+      out.message = "relative change of det R below the tolerance";
+      break;
+    }
+    previous = e.innovation_determinant;
+    if (relaxing) {
+      // R ← R̂ and, with compensation, F adjusted for the new R; up to two halvings of
+      // the F change and then a restore when det R̂ rises (FVSysID's ml_fem2).
+      const Eigen::MatrixXd r_old = problem.innovation_covariance();
+      const Eigen::MatrixXd r_new = e.innovation_covariance;
+      const Eigen::VectorXd p_before = p;
+      if (start_r > 0) impl.CompensateProcessNoise(&p, e.output_matrices.front(), r_old, r_new);
+      clamp(&p);
+      problem.set_innovation_covariance(r_new);
+      ok = problem.Evaluate(p, true, &e, &message);
+      int f_halvings = 0;
+      while (!ok || e.innovation_determinant > previous) {
+        ++f_halvings;
+        if (f_halvings < 3) {
+          p = 0.5 * (p + p_before);
+        } else if (f_halvings == 3) {
+          p = p_before;
+          problem.set_innovation_covariance(r_old);
+        } else {
+          break;
+        }
+        ok = problem.Evaluate(p, true, &e, &message);
+      }
+      if (!ok) {
+        out.termination = TerminationType::kNumericalFailure;
+        out.message = message;
+        break;
+      }
+    } else if (!problem.Evaluate(p, true, &e, &message)) {
+      out.termination = TerminationType::kNumericalFailure;
+      out.message = message;
+      break;
+    }
+    // The next step is judged against the point as it stands now (after the F
+    // compensation, with the new R), as in ml_fem2.
+    previous = e.innovation_determinant;
+    record(iteration, e, relative, halvings, relative_step);
+    if (stop) {
+      out.termination = TerminationType::kUserStopped;
+      out.message = "stopped by the iteration callback";
+    }
+  }
+  out.iterations = iteration;
+  out.final_cost = e.cost;
+
+  // Estimates table: model parameters, then the process-noise elements.
+  impl.Unpack(p);
+  const int npf = static_cast<int>(impl.free_theta.size());
+  std::vector<int> row_of(n);
+  for (int j = 0; j < impl.np; ++j) {
+    ParameterEstimate pe;
+    pe.name = parameters[j].name;
+    pe.start_value = parameters[j].value;
+    pe.value = impl.theta[j];
+    pe.free = parameters[j].free;
+    pe.lower = parameters[j].lower;
+    pe.upper = parameters[j].upper;
+    out.parameters.push_back(pe);
+  }
+  for (int i = 0; i < impl.nx; ++i) {
+    ParameterEstimate pe;
+    pe.name = process_noise[i].name;
+    pe.start_value = process_noise[i].value;
+    pe.value = impl.f[i];
+    pe.free = process_noise[i].free;
+    pe.lower = process_noise[i].lower;
+    pe.upper = process_noise[i].upper;
+    out.parameters.push_back(pe);
+  }
+  for (int v = 0; v < n; ++v) {
+    row_of[v] = v < npf ? impl.free_theta[v] : impl.np + impl.free_f[v - npf];
+  }
+  for (size_t s = 0; s < segments.size(); ++s) {
+    for (int i = 0; i < impl.nx; ++i) {
+      ParameterEstimate pe;
+      pe.kind = ParameterEstimate::Kind::kInitialState;
+      pe.name = sig.states[i];
+      pe.segment = segments[s].name;
+      pe.start_value = pe.value = segments[s].initial_state[i];
+      out.initial_states.push_back(pe);
+    }
+  }
+  if (out.termination == TerminationType::kModelFailure || e.information.rows() != n) {
+    finish_time();
+    return out;
+  }
+  out.noise_covariance = e.innovation_covariance;
+  out.noise_determinant = e.innovation_determinant;
+  out.model_outputs = e.predicted_outputs;
+  out.num_samples = e.num_samples;
+  if (options.covariance_point == FilterErrorOptions::CovariancePoint::kLastStep &&
+      last_step_information.rows() == n) {
+    e.information = last_step_information;
+  }
+  out.information = e.information;
+  out.information_size = n;
+  const InformationInverse inverse = InvertInformation(e.information, options.rank_threshold);
+  out.covariance = Eigen::MatrixXd::Zero(n, n);
+  if (!inverse.ok) {
+    out.warnings.push_back("information matrix could not be inverted: " + inverse.message);
+  } else {
+    out.covariance = inverse.covariance;
+    out.information_rank = inverse.rank;
+    std::vector<bool> unidentifiable(n, false);
+    for (const Eigen::VectorXd& d : inverse.dropped_directions) {
+      const std::string text = DescribeDirection(d, impl.labels);
+      out.dropped_directions.push_back(text);
+      out.warnings.push_back("the data cannot determine the direction " + text);
+      for (int a = 0; a < n; ++a) {
+        if (std::abs(d[a]) >= 0.1) unidentifiable[a] = true;
+      }
+    }
+    for (int v = 0; v < n; ++v) {
+      ParameterEstimate& pe = out.parameters[row_of[v]];
+      if (unidentifiable[v]) {
+        pe.unidentifiable = true;
+        out.covariance.row(v).setZero();
+        out.covariance.col(v).setZero();
+      } else {
+        pe.cramer_rao_sigma = std::sqrt(out.covariance(v, v));
+      }
+    }
+  }
+  out.correlation = CorrelationFromCovariance(out.covariance);
+  for (int a = 0; a < n; ++a) {
+    for (int b = a + 1; b < n; ++b) {
+      const double rho = out.correlation(a, b);
+      if (std::isfinite(rho) && std::abs(rho) > options.correlation_warning) {
+        out.parameters[row_of[a]].highly_correlated = true;
+        out.parameters[row_of[b]].highly_correlated = true;
+        char buffer[32];
+        std::snprintf(buffer, sizeof(buffer), "%.3f", rho);
+        out.high_correlations.push_back(impl.labels[a] + " / " + impl.labels[b] + ": " + buffer);
+      }
+    }
+  }
+  for (size_t s = 0; s < segments.size(); ++s) {
+    for (int i = 0; i < impl.nx; ++i) {
+      if (e.kc_diagonal[s][i] > 1.0 + 1e-9) {
+        out.warnings.push_back("segment '" + segments[s].name + "': diag(KC) of state '" +
+                               sig.states[i] + "' is " + std::to_string(e.kc_diagonal[s][i]) +
+                               " > 1");
+      }
+    }
+  }
+  for (int i = 0; i < ny; ++i) {
+    std::vector<Eigen::VectorXd> measured, modelled;
+    for (size_t s = 0; s < segments.size(); ++s) {
+      measured.push_back(segments[s].measurements.row(i).transpose());
+      modelled.push_back(e.predicted_outputs[s].row(i).transpose());
+    }
+    out.fit.push_back(ComputeOutputFit(sig.outputs[i], measured, modelled, options.fit_max_lag));
+  }
+  if (!out.converged()) out.warnings.push_back("the estimator did not converge: " + out.message);
+  finish_time();
+  return out;
+}
+
+}  // namespace mlid
