@@ -405,9 +405,11 @@ class ExtendedFilterErrorProblem {
 /// estimates (σ within 0.7 %); with Sensitivities::kForwardDifference and
 /// CovariancePoint::kLastStep every estimate equals the table to the six digits it
 /// prints and σ agree to 1e-4.
-/// With FilterErrorOptions::filter = Filter::kExtended the filter is instead the
-/// time-varying continuous-discrete EKF of extended_kalman.h on every segment (Maine &
-/// Iliff 1987; Jategaonkar 2015, §5.6), from x̂_0⁻ = x_0 and P_0:
+/// With FilterErrorOptions::filter = Filter::kExtended the filter is instead a
+/// time-varying continuous-discrete EKF on every segment (Maine & Iliff 1987; Jategaonkar
+/// 2015, §5.6): the recursion of extended_kalman.h's RunExtendedKalmanFilter (which has no
+/// derivatives), written again with its forward-mode derivatives along every variable,
+/// from x̂_0⁻ = x_0 and P_0:
 ///
 ///   ν_k = z_k − h(x̂_k⁻),  B_k = C_k P_k⁻ C_kᵀ + R,  K_k = P_k⁻ C_kᵀ B_k⁻¹,
 ///   x̂_k = x̂_k⁻ + K_k ν_k,  P_k = (I − K_k C_k) P_k⁻ (I − K_k C_k)ᵀ + K_k R K_kᵀ,

@@ -121,9 +121,11 @@ struct SegmentRun {
   Eigen::MatrixXd innovations, outputs;          // ny × N
   std::vector<Eigen::MatrixXd> covariances;      // B_k
   Eigen::MatrixXd innovation_sensitivities;      // (N · ny) × m
-  std::vector<Eigen::MatrixXd> covariance_sens;  // [k · m + d], ny × ny; [d] when steady
-  // B_k and ∂B_k/∂p are the same at every sample (the steady-state filter).
-  bool steady = false;
+  std::vector<Eigen::MatrixXd> covariance_sens;  // [k · m + d], ny × ny; [d] when constant
+  // How B_k and ∂B_k/∂p are held: one per sample (the EKF), or one for the whole
+  // segment (the steady-state filter).
+  enum class Covariance { kPerSample, kConstant };
+  Covariance covariance = Covariance::kPerSample;
   double cost = 0.0, nis_sum = 0.0;
   std::vector<int> exceedances;
 };

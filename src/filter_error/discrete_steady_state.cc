@@ -9,8 +9,9 @@ namespace mlid {
 // B = C P Cᵀ + R and K = P Cᵀ B⁻¹ held over the segment. With `derivatives`, ∂P/∂p
 // solves the Stein equation ∂P = Φ_c ∂P Φ_cᵀ + S (Φ_c = Φ (I − K C); the terms in ∂K
 // cancel at the optimal gain), one solve per direction with one Schur factorisation.
-bool ExtendedFilterErrorProblem::Impl::RunSteadySegment(size_t s, bool derivatives, SegmentRun* run,
-                                                        std::string* message) {
+bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, bool derivatives,
+                                                                     SegmentRun* run,
+                                                                     std::string* message) {
   const Segment& seg = segments[s];
   const int count = seg.num_samples();
   const int m = derivatives ? NumDirections(s) : 0;
@@ -18,7 +19,7 @@ bool ExtendedFilterErrorProblem::Impl::RunSteadySegment(size_t s, bool derivativ
   const int nff = static_cast<int>(free_f.size());
   const int nsf = static_cast<int>(free_sigma.size());
   const double dt = seg.sample_time_s;
-  StartRun(count, m, true, run);
+  StartRun(count, m, SegmentRun::Covariance::kConstant, run);
   std::vector<int> dir_out(np, -1), none(np, -1);
   for (int v = 0; v < npf; ++v) dir_out[free_theta[v]] = v;
   const Eigen::VectorXd r = sigma.cwiseAbs2();

@@ -31,7 +31,6 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
                      " for a full lower-triangular F)");
   }
   for (int e = 0; e < nf; ++e) f_element.push_back(ProcessNoiseElement(e, nf, nx));
-  steady = options.filter == FilterErrorOptions::Filter::kDiscreteSteadyState;
   if (!ext.measurement_noise_sigma.empty() &&
       static_cast<int>(ext.measurement_noise_sigma.size()) != ny) {
     throw InputError("filter-error options: extended.measurement_noise_sigma has " +
@@ -131,7 +130,7 @@ void ExtendedFilterErrorProblem::Impl::SigmaFromOutputError() {
   sigma.setOnes();
   for (size_t s = 0; s < segments.size(); ++s) {
     std::string message;
-    if (!RunSegment(s, false, &runs.emplace_back(), &message, true)) continue;
+    if (!RunOpenLoopSegment(s, &runs.emplace_back(), &message)) continue;
     sum += runs.back().innovations.rowwise().squaredNorm();
     count += segments[s].num_samples();
   }
@@ -201,20 +200,21 @@ std::string ExtendedFilterErrorProblem::Impl::Where(const Segment& seg, int k) c
   return os.str();
 }
 
-// Sizes a segment's run for `count` samples and m directions; a steady run keeps one
-// ∂B per direction instead of one per sample and direction.
-void ExtendedFilterErrorProblem::Impl::StartRun(int count, int m, bool steady_run,
+// Sizes a segment's run for `count` samples and m directions; a run with a constant
+// covariance keeps one ∂B per direction instead of one per sample and direction.
+void ExtendedFilterErrorProblem::Impl::StartRun(int count, int m, SegmentRun::Covariance covariance,
                                                 SegmentRun* run) const {
+  const bool constant = covariance == SegmentRun::Covariance::kConstant;
   run->innovations.resize(ny, count);
   run->outputs.resize(ny, count);
   run->covariances.resize(count);
-  run->steady = steady_run;
+  run->covariance = covariance;
   run->cost = 0.0;
   run->nis_sum = 0.0;
   run->exceedances.assign(ny, 0);
   if (m > 0) {
     run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
-    run->covariance_sens.resize(steady_run ? m : static_cast<size_t>(count) * m);
+    run->covariance_sens.resize(constant ? m : static_cast<size_t>(count) * m);
   }
 }
 
@@ -249,10 +249,16 @@ bool ExtendedFilterErrorProblem::Impl::ScoreSample(const Segment& seg, int k,
   return true;
 }
 
-bool ExtendedFilterErrorProblem::Impl::RunAny(size_t s, bool derivatives, SegmentRun* run,
-                                              std::string* message) {
-  return steady ? RunSteadySegment(s, derivatives, run, message)
-                : RunSegment(s, derivatives, run, message);
+bool ExtendedFilterErrorProblem::Impl::RunFilter(size_t s, bool derivatives, SegmentRun* run,
+                                                 std::string* message) {
+  switch (options.filter) {
+    case FilterErrorOptions::Filter::kDiscreteSteadyState:
+      return RunDiscreteSteadyStateSegment(s, derivatives, run, message);
+    case FilterErrorOptions::Filter::kExtended:
+    case FilterErrorOptions::Filter::kSteadyState:  // not this problem's (FilterErrorProblem)
+      break;
+  }
+  return RunExtendedSegment(s, derivatives, run, message);
 }
 
 // Central differences of whole runs along each of the segment's directions.
@@ -262,17 +268,17 @@ bool ExtendedFilterErrorProblem::Impl::DifferenceSegment(size_t s, const Eigen::
   const int m = NumDirections(s);
   run->innovation_sensitivities.resize(static_cast<Eigen::Index>(count) * ny, m);
   run->covariance_sens.resize(static_cast<size_t>(count) * m);
-  run->steady = false;
+  run->covariance = SegmentRun::Covariance::kPerSample;
   for (int d = 0; d < m; ++d) {
     const int v = GlobalIndex(s, d);
     const double h = ext.difference_step * std::max(std::abs(pv[v]), 1e-3);
     Eigen::VectorXd q = pv;
     q[v] = pv[v] + h;
     Unpack(q);
-    if (!RunAny(s, false, &plus, message)) return false;
+    if (!RunFilter(s, false, &plus, message)) return false;
     q[v] = pv[v] - h;
     Unpack(q);
-    if (!RunAny(s, false, &minus, message)) return false;
+    if (!RunFilter(s, false, &minus, message)) return false;
     const Eigen::MatrixXd dnu = (plus.innovations - minus.innovations) / (2.0 * h);
     run->innovation_sensitivities.col(d) =
         Eigen::Map<const Eigen::VectorXd>(dnu.data(), dnu.size());
@@ -293,7 +299,7 @@ void ExtendedFilterErrorProblem::Impl::Accumulate(size_t s, const SegmentRun& ru
                                                   Eigen::MatrixXd* information) {
   const int count = segments[s].num_samples();
   const int m = NumDirections(s);
-  if (run.steady) {
+  if (run.covariance == SegmentRun::Covariance::kConstant) {
     AccumulateSteady(s, run, gradient, information);
     return;
   }
@@ -394,7 +400,7 @@ bool ExtendedFilterErrorProblem::Impl::Run(const Eigen::VectorXd& pv, bool deriv
   double nis = 0.0;
   for (size_t s = 0; s < segments.size(); ++s) {
     SegmentRun& run = runs[s];
-    if (!RunAny(s, derivatives && exact, &run, message)) return false;
+    if (!RunFilter(s, derivatives && exact, &run, message)) return false;
     if (derivatives && !exact && !DifferenceSegment(s, pv, &run, message)) return false;
     out->cost += run.cost;
     nis += run.nis_sum;
@@ -416,7 +422,9 @@ bool ExtendedFilterErrorProblem::Impl::Run(const Eigen::VectorXd& pv, bool deriv
       for (int k = 0; k < count; ++k) {
         for (int d = 0; d < m; ++d) {
           cs[static_cast<size_t>(k) * n + GlobalIndex(s, d)] =
-              run.covariance_sens[run.steady ? d : static_cast<size_t>(k) * m + d];
+              run.covariance_sens[run.covariance == SegmentRun::Covariance::kConstant
+                                      ? d
+                                      : static_cast<size_t>(k) * m + d];
         }
       }
     }

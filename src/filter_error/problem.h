@@ -29,8 +29,6 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
   std::vector<std::string> labels;
   std::vector<VariablePrior> priors;
   Eigen::MatrixXd p0;
-  // The steady-state gain of the DARE (Filter::kDiscreteSteadyState) instead of the EKF.
-  bool steady = false;
   // Row and column of each process-noise element in F.
   std::vector<std::pair<int, int>> f_element;
   // Values at the current point; fm is F (nx × nx) from f.
@@ -60,18 +58,21 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
 
   std::string Where(const Segment& seg, int k) const;
 
-  void StartRun(int count, int m, bool steady_run, SegmentRun* run) const;
+  void StartRun(int count, int m, SegmentRun::Covariance covariance, SegmentRun* run) const;
 
   bool ScoreSample(const Segment& seg, int k, const Eigen::VectorXd& nu, const Eigen::MatrixXd& b,
                    double nis, double log_det, std::vector<int>* run_length, SegmentRun* run,
                    std::string* message) const;
 
-  bool RunSegment(size_t s, bool derivatives, SegmentRun* run, std::string* message,
-                  bool output_error = false);
-
-  bool RunSteadySegment(size_t s, bool derivatives, SegmentRun* run, std::string* message);
-
-  bool RunAny(size_t s, bool derivatives, SegmentRun* run, std::string* message);
+  // One segment's filter at the current values, per options.filter: the EKF
+  // (extended.cc) or the steady-state filter of the DARE (discrete_steady_state.cc).
+  bool RunFilter(size_t s, bool derivatives, SegmentRun* run, std::string* message);
+  bool RunExtendedSegment(size_t s, bool derivatives, SegmentRun* run, std::string* message);
+  bool RunDiscreteSteadyStateSegment(size_t s, bool derivatives, SegmentRun* run,
+                                     std::string* message);
+  // The recursion with K = 0 and B = R (output error), for the start values of σ.
+  bool RunOpenLoopSegment(size_t s, SegmentRun* run, std::string* message);
+  struct EkfRun;
 
   bool DifferenceSegment(size_t s, const Eigen::VectorXd& pv, SegmentRun* run,
                          std::string* message);

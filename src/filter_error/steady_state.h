@@ -76,6 +76,8 @@ struct FilterErrorProblem::Impl {
   void CompensateProcessNoise(Eigen::VectorXd* p, const Eigen::MatrixXd& c,
                               const Eigen::MatrixXd& r_old, const Eigen::MatrixXd& r_new) const;
 
+  // ml_fem2's iteration (steady_state_estimate.cc).
+  struct Iteration;
   EstimationSummary Estimate(FilterErrorProblem& problem,
                              std::chrono::steady_clock::time_point started);
 };
