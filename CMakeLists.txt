@@ -94,6 +94,7 @@ add_library(mlid
   src/sparse_solve.cc
   src/start_search.cc
   src/statistics.cc
+  src/summary_builder.cc
   src/units.cc
 )
 add_library(mlid::mlid ALIAS mlid)

@@ -9,6 +9,7 @@
 
 #include "mlid/error.h"
 #include "mlid/simulation.h"
+#include "summary_builder.h"
 
 namespace mlid {
 
@@ -446,17 +447,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   likelihood.Unpack(gn.solution);
 
   // Estimates table.
-  for (int j = 0; j < parameters.size(); ++j) {
-    ParameterEstimate e;
-    e.kind = ParameterEstimate::Kind::kParameter;
-    e.name = parameters[j].name;
-    e.start_value = parameters[j].value;
-    e.value = likelihood.theta()[j];
-    e.free = parameters[j].free;
-    e.lower = parameters[j].lower;
-    e.upper = parameters[j].upper;
-    out.parameters.push_back(e);
-  }
+  AppendParameterRows(parameters, likelihood.theta(), &out.parameters);
   for (size_t s = 0; s < segments.size(); ++s) {
     for (int i = 0; i < sig.num_states(); ++i) {
       ParameterEstimate e;
@@ -495,78 +486,21 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   out.num_samples = likelihood.total_samples();
   out.information = final_point.information;
 
-  // Cramér-Rao bounds: variables at an active bound are held; the rest inverted
-  // with rank truncation in the scaled space.
-  std::vector<int> live;
-  for (int v = 0; v < n; ++v) {
-    if (!gn.at_bound[v]) {
-      live.push_back(v);
-    } else {
-      estimate_for(v).at_bound = true;
-      out.warnings.push_back("'" + labels[v] + "' is held at its " +
-                             (gn.solution[v] <= lower[v] ? "lower" : "upper") + " bound " +
-                             std::to_string(gn.solution[v]) + "; its σ is not reported");
-    }
-  }
-  const int m = static_cast<int>(live.size());
-  out.information_size = m;
-  Eigen::MatrixXd reduced(m, m);
-  for (int a = 0; a < m; ++a) {
-    for (int b = 0; b < m; ++b) reduced(a, b) = final_point.information(live[a], live[b]);
-  }
-  const InformationInverse inverse = InvertInformation(reduced, options.optimizer.rank_threshold);
-  out.covariance = Eigen::MatrixXd::Zero(n, n);
-  std::vector<std::string> live_labels;
-  for (int v : live) live_labels.push_back(labels[v]);
-  if (!inverse.ok) {
-    out.warnings.push_back("information matrix could not be inverted: " + inverse.message);
-  } else {
-    for (int a = 0; a < m; ++a) {
-      for (int b = 0; b < m; ++b) out.covariance(live[a], live[b]) = inverse.covariance(a, b);
-    }
-    out.information_rank = inverse.rank;
-    std::vector<bool> unidentifiable(n, false);
-    for (const Eigen::VectorXd& d : inverse.dropped_directions) {
-      const std::string text = DescribeDirection(d, live_labels);
-      out.dropped_directions.push_back(text);
-      out.warnings.push_back("the data cannot determine the direction " + text +
-                             " (information matrix rank " + std::to_string(inverse.rank) + " of " +
-                             std::to_string(m) + ")");
-      for (int a = 0; a < m; ++a) {
-        if (std::abs(d[a]) >= 0.1) unidentifiable[live[a]] = true;
-      }
-    }
-    for (int v : live) {
-      ParameterEstimate& e = estimate_for(v);
-      if (unidentifiable[v]) {
-        e.unidentifiable = true;
-      } else {
-        e.cramer_rao_sigma = std::sqrt(out.covariance(v, v));
-      }
-    }
-  }
-  for (int v = 0; v < n; ++v) {
-    if (gn.at_bound[v] || estimate_for(v).unidentifiable) {
-      out.covariance.row(v).setZero();
-      out.covariance.col(v).setZero();
-    }
-  }
-  out.correlation = CorrelationFromCovariance(out.covariance);
-  for (int a = 0; a < n; ++a) {
-    for (int b = a + 1; b < n; ++b) {
-      const double rho = out.correlation(a, b);
-      if (std::isfinite(rho) && std::abs(rho) > options.correlation_warning) {
-        estimate_for(a).highly_correlated = true;
-        estimate_for(b).highly_correlated = true;
-        char buffer[32];
-        std::snprintf(buffer, sizeof(buffer), "%.3f", rho);
-        out.high_correlations.push_back(labels[a] + " / " + labels[b] + ": " + buffer);
-      }
-    }
-  }
+  CramerRaoInputs bounds;
+  bounds.information = &final_point.information;
+  bounds.solution = &gn.solution;
+  bounds.lower = &lower;
+  bounds.upper = &upper;
+  bounds.at_bound = &gn.at_bound;
+  bounds.labels = &labels;
+  bounds.rank_threshold = options.optimizer.rank_threshold;
+  bounds.correlation_warning = options.correlation_warning;
+  bounds.rank_in_direction_warning = true;
+  bounds.estimate_for = estimate_for;
+  const bool inverted = AddCramerRaoBounds(bounds, &out);
 
   // Coloured-residual correction (Morelli & Klein) over the reported variables.
-  if (options.coloured_residual_correction && inverse.ok && n > 0) {
+  if (options.coloured_residual_correction && inverted && n > 0) {
     std::vector<Eigen::MatrixXd> blocks(segments.size());
     std::vector<ResidualSequence> sequences(segments.size());
     for (size_t s = 0; s < segments.size(); ++s) {
@@ -602,15 +536,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
     }
   }
 
-  // Fit figures per output over all segments.
-  for (int i = 0; i < sig.num_outputs(); ++i) {
-    std::vector<Eigen::VectorXd> measured, modelled;
-    for (size_t s = 0; s < segments.size(); ++s) {
-      measured.push_back(segments[s].measurements.row(i).transpose());
-      modelled.push_back(likelihood.outputs()[s].row(i).transpose());
-    }
-    out.fit.push_back(ComputeOutputFit(sig.outputs[i], measured, modelled, options.fit_max_lag));
-  }
+  AddOutputFit(segments, likelihood.outputs(), sig.outputs, options.fit_max_lag, &out);
   if (!out.converged()) {
     out.warnings.push_back("the estimator did not converge: " + out.message);
   }

@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "filter_error/problem.h"
 
+#include "summary_builder.h"
+
 namespace mlid {
 
 ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
@@ -579,26 +581,8 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   Unpack(gn.solution.size() == n ? gn.solution : start);
 
   std::vector<int> row_of(n);
-  for (int j = 0; j < np; ++j) {
-    ParameterEstimate pe;
-    pe.name = parameters[j].name;
-    pe.start_value = parameters[j].value;
-    pe.value = theta[j];
-    pe.free = parameters[j].free;
-    pe.lower = parameters[j].lower;
-    pe.upper = parameters[j].upper;
-    out.parameters.push_back(pe);
-  }
-  for (int i = 0; i < nf; ++i) {
-    ParameterEstimate pe;
-    pe.name = process_noise[i].name;
-    pe.start_value = process_noise[i].value;
-    pe.value = f[i];
-    pe.free = process_noise[i].free;
-    pe.lower = process_noise[i].lower;
-    pe.upper = process_noise[i].upper;
-    out.parameters.push_back(pe);
-  }
+  AppendParameterRows(parameters, theta, &out.parameters);
+  AppendParameterRows(process_noise, f, &out.parameters);
   for (int i = 0; i < ny; ++i) {
     ParameterEstimate pe;
     pe.name = "ln_sigma[" + sig.outputs[i] + "]";
@@ -651,71 +635,17 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   out.num_samples = e.num_samples;
   out.information = final_point.information;
 
-  std::vector<int> live;
-  for (int a = 0; a < n; ++a) {
-    if (!gn.at_bound[a]) {
-      live.push_back(a);
-    } else {
-      estimate_for(a).at_bound = true;
-      out.warnings.push_back("'" + labels[a] + "' is held at its " +
-                             (gn.solution[a] <= lower[a] ? "lower" : "upper") + " bound " +
-                             std::to_string(gn.solution[a]) + "; its σ is not reported");
-    }
-  }
-  const int ml = static_cast<int>(live.size());
-  out.information_size = ml;
-  Eigen::MatrixXd reduced(ml, ml);
-  for (int a = 0; a < ml; ++a) {
-    for (int b = 0; b < ml; ++b) reduced(a, b) = final_point.information(live[a], live[b]);
-  }
-  const InformationInverse inverse = InvertInformation(reduced, ext.optimizer.rank_threshold);
-  out.covariance = Eigen::MatrixXd::Zero(n, n);
-  std::vector<std::string> live_labels;
-  for (int a : live) live_labels.push_back(labels[a]);
-  if (!inverse.ok) {
-    out.warnings.push_back("information matrix could not be inverted: " + inverse.message);
-  } else {
-    for (int a = 0; a < ml; ++a) {
-      for (int b = 0; b < ml; ++b) out.covariance(live[a], live[b]) = inverse.covariance(a, b);
-    }
-    out.information_rank = inverse.rank;
-    std::vector<bool> unidentifiable(n, false);
-    for (const Eigen::VectorXd& d : inverse.dropped_directions) {
-      const std::string text = DescribeDirection(d, live_labels);
-      out.dropped_directions.push_back(text);
-      out.warnings.push_back("the data cannot determine the direction " + text);
-      for (int a = 0; a < ml; ++a) {
-        if (std::abs(d[a]) >= 0.1) unidentifiable[live[a]] = true;
-      }
-    }
-    for (int a : live) {
-      ParameterEstimate& pe = estimate_for(a);
-      if (unidentifiable[a]) {
-        pe.unidentifiable = true;
-      } else {
-        pe.cramer_rao_sigma = std::sqrt(out.covariance(a, a));
-      }
-    }
-  }
-  for (int a = 0; a < n; ++a) {
-    if (gn.at_bound[a] || estimate_for(a).unidentifiable) {
-      out.covariance.row(a).setZero();
-      out.covariance.col(a).setZero();
-    }
-  }
-  out.correlation = CorrelationFromCovariance(out.covariance);
-  for (int a = 0; a < n; ++a) {
-    for (int b = a + 1; b < n; ++b) {
-      const double rho = out.correlation(a, b);
-      if (std::isfinite(rho) && std::abs(rho) > options.correlation_warning) {
-        estimate_for(a).highly_correlated = true;
-        estimate_for(b).highly_correlated = true;
-        char buffer[32];
-        std::snprintf(buffer, sizeof(buffer), "%.3f", rho);
-        out.high_correlations.push_back(labels[a] + " / " + labels[b] + ": " + buffer);
-      }
-    }
-  }
+  CramerRaoInputs bounds;
+  bounds.information = &final_point.information;
+  bounds.solution = &gn.solution;
+  bounds.lower = &lower;
+  bounds.upper = &upper;
+  bounds.at_bound = &gn.at_bound;
+  bounds.labels = &labels;
+  bounds.rank_threshold = ext.optimizer.rank_threshold;
+  bounds.correlation_warning = options.correlation_warning;
+  bounds.estimate_for = estimate_for;
+  AddCramerRaoBounds(bounds, &out);
   const double mean_nis = e.mean_normalised_innovation_squared;
   if (mean_nis > 2.0 * ny || mean_nis < 0.5 * ny) {
     std::ostringstream os;
@@ -723,14 +653,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
        << " for a consistent filter)";
     out.warnings.push_back(os.str());
   }
-  for (int i = 0; i < ny; ++i) {
-    std::vector<Eigen::VectorXd> measured, modelled;
-    for (size_t s = 0; s < segments.size(); ++s) {
-      measured.push_back(segments[s].measurements.row(i).transpose());
-      modelled.push_back(e.predicted_outputs[s].row(i).transpose());
-    }
-    out.fit.push_back(ComputeOutputFit(sig.outputs[i], measured, modelled, options.fit_max_lag));
-  }
+  AddOutputFit(segments, e.predicted_outputs, sig.outputs, options.fit_max_lag, &out);
   return finish();
 }
 

@@ -1,5 +1,6 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "filter_error/steady_state.h"
+#include "summary_builder.h"
 
 namespace mlid {
 
@@ -272,7 +273,6 @@ EstimationSummary FilterErrorProblem::Impl::Estimate(
 // point FilterErrorOptions::covariance_point names, and the warnings.
 void FilterErrorProblem::Impl::Iteration::Summarize() {
   const int n = impl.n;
-  const int ny = impl.ny;
   const ModelSignature& sig = impl.model.signature();
   const std::vector<Segment>& segments = impl.segments;
   const ParameterSet& parameters = impl.parameters;
@@ -281,26 +281,8 @@ void FilterErrorProblem::Impl::Iteration::Summarize() {
   impl.Unpack(p);
   const int npf = static_cast<int>(impl.free_theta.size());
   std::vector<int> row_of(n);
-  for (int j = 0; j < impl.np; ++j) {
-    ParameterEstimate pe;
-    pe.name = parameters[j].name;
-    pe.start_value = parameters[j].value;
-    pe.value = impl.theta[j];
-    pe.free = parameters[j].free;
-    pe.lower = parameters[j].lower;
-    pe.upper = parameters[j].upper;
-    out.parameters.push_back(pe);
-  }
-  for (int i = 0; i < impl.nx; ++i) {
-    ParameterEstimate pe;
-    pe.name = process_noise[i].name;
-    pe.start_value = process_noise[i].value;
-    pe.value = impl.f[i];
-    pe.free = process_noise[i].free;
-    pe.lower = process_noise[i].lower;
-    pe.upper = process_noise[i].upper;
-    out.parameters.push_back(pe);
-  }
+  AppendParameterRows(parameters, impl.theta, &out.parameters);
+  AppendParameterRows(process_noise, impl.f, &out.parameters);
   for (int v = 0; v < n; ++v) {
     row_of[v] = v < npf ? impl.free_theta[v] : impl.np + impl.free_f[v - npf];
   }
@@ -324,47 +306,18 @@ void FilterErrorProblem::Impl::Iteration::Summarize() {
     e.information = last_step_information;
   }
   out.information = e.information;
-  out.information_size = n;
-  const InformationInverse inverse = InvertInformation(e.information, options.rank_threshold);
-  out.covariance = Eigen::MatrixXd::Zero(n, n);
-  if (!inverse.ok) {
-    out.warnings.push_back("information matrix could not be inverted: " + inverse.message);
-  } else {
-    out.covariance = inverse.covariance;
-    out.information_rank = inverse.rank;
-    std::vector<bool> unidentifiable(n, false);
-    for (const Eigen::VectorXd& d : inverse.dropped_directions) {
-      const std::string text = DescribeDirection(d, impl.labels);
-      out.dropped_directions.push_back(text);
-      out.warnings.push_back("the data cannot determine the direction " + text);
-      for (int a = 0; a < n; ++a) {
-        if (std::abs(d[a]) >= 0.1) unidentifiable[a] = true;
-      }
-    }
-    for (int v = 0; v < n; ++v) {
-      ParameterEstimate& pe = out.parameters[row_of[v]];
-      if (unidentifiable[v]) {
-        pe.unidentifiable = true;
-        out.covariance.row(v).setZero();
-        out.covariance.col(v).setZero();
-      } else {
-        pe.cramer_rao_sigma = std::sqrt(out.covariance(v, v));
-      }
-    }
-  }
-  out.correlation = CorrelationFromCovariance(out.covariance);
-  for (int a = 0; a < n; ++a) {
-    for (int b = a + 1; b < n; ++b) {
-      const double rho = out.correlation(a, b);
-      if (std::isfinite(rho) && std::abs(rho) > options.correlation_warning) {
-        out.parameters[row_of[a]].highly_correlated = true;
-        out.parameters[row_of[b]].highly_correlated = true;
-        char buffer[32];
-        std::snprintf(buffer, sizeof(buffer), "%.3f", rho);
-        out.high_correlations.push_back(impl.labels[a] + " / " + impl.labels[b] + ": " + buffer);
-      }
-    }
-  }
+  const std::vector<bool> held(n, false);
+  CramerRaoInputs bounds;
+  bounds.information = &e.information;
+  bounds.solution = &p;
+  bounds.lower = &impl.lower;
+  bounds.upper = &impl.upper;
+  bounds.at_bound = &held;
+  bounds.labels = &impl.labels;
+  bounds.rank_threshold = options.rank_threshold;
+  bounds.correlation_warning = options.correlation_warning;
+  bounds.estimate_for = [&](int v) -> ParameterEstimate& { return out.parameters[row_of[v]]; };
+  AddCramerRaoBounds(bounds, &out);
   for (size_t s = 0; s < segments.size(); ++s) {
     for (int i = 0; i < impl.nx; ++i) {
       if (e.kc_diagonal[s][i] > 1.0 + 1e-9) {
@@ -374,14 +327,7 @@ void FilterErrorProblem::Impl::Iteration::Summarize() {
       }
     }
   }
-  for (int i = 0; i < ny; ++i) {
-    std::vector<Eigen::VectorXd> measured, modelled;
-    for (size_t s = 0; s < segments.size(); ++s) {
-      measured.push_back(segments[s].measurements.row(i).transpose());
-      modelled.push_back(e.predicted_outputs[s].row(i).transpose());
-    }
-    out.fit.push_back(ComputeOutputFit(sig.outputs[i], measured, modelled, options.fit_max_lag));
-  }
+  AddOutputFit(segments, e.predicted_outputs, sig.outputs, options.fit_max_lag, &out);
   if (!out.converged()) out.warnings.push_back("the estimator did not converge: " + out.message);
 }
 
