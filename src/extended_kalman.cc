@@ -60,104 +60,34 @@ bool IsSemidefinite(const Eigen::MatrixXd& m, double tolerance, std::string* why
   return true;
 }
 
-// One sample of the integrator's map x_{k+1} = Φ(x_k, u_k, u_{k+1}) with the tangent
-// X_{k+1} = ∂Φ/∂x X_k through every Runge-Kutta stage (the same arithmetic as
-// simulation.cc, which the prediction must equal).
+// The integrator's map x_{k+1} = Φ(x_k, u_k, u_{k+1}) and its transition ∂Φ/∂x
+// (integrator.h's StepMap, which the simulation and the filters share), with its own
+// evaluator.
 class OneStepMap {
  public:
   OneStepMap(const Model& model, const IntegratorOptions& options)
-      : evaluator_(model.NewEvaluator()), options_(options), nx_(model.num_states()) {
+      : evaluator_(model.NewEvaluator()),
+        map_(options, model.num_states()),
+        nx_(model.num_states()) {
     evaluator_->SetDimensions(model.num_states(), model.num_outputs(), model.num_parameters());
     no_direction_.assign(model.num_parameters(), -1);
-    switch (options.method) {
-      case IntegratorOptions::Method::kRungeKutta4:
-        stages_ = 4;
-        a_ = {{{0, 0, 0, 0}, {0.5, 0, 0, 0}, {0, 0.5, 0, 0}, {0, 0, 1, 0}}};
-        b_ = {1.0 / 6, 1.0 / 3, 1.0 / 3, 1.0 / 6};
-        c_ = {0, 0.5, 0.5, 1};
-        break;
-      case IntegratorOptions::Method::kHeun:
-        stages_ = 2;
-        a_ = {{{0, 0, 0, 0}, {1, 0, 0, 0}, {0, 0, 0, 0}, {0, 0, 0, 0}}};
-        b_ = {0.5, 0.5, 0, 0};
-        c_ = {0, 1, 0, 0};
-        break;
-      case IntegratorOptions::Method::kEuler:
-        stages_ = 1;
-        a_ = {};
-        b_ = {1, 0, 0, 0};
-        c_ = {0, 0, 0, 0};
-        break;
-    }
-    k_.resize(nx_, 4);
-    tangents_.assign(4, Eigen::MatrixXd(nx_, nx_));
   }
 
   ModelEvaluator& evaluator() { return *evaluator_; }
 
-  // Advances x (nx) over [t_k, t_k + dt] (t relative to the segment start) and, when
-  // `jacobian` is given, writes ∂Φ/∂x (nx × nx) there. False when f fails; *fail_time
-  // is then the stage time.
+  // Advances x (nx) over [t_k, t_k + dt] and, when `jacobian` is given, writes ∂Φ/∂x
+  // (nx × nx) there. False when f fails; *fail_time is then the stage time.
   bool Step(const Segment& segment, int k, const double* parameters, Eigen::VectorXd* x,
             Eigen::MatrixXd* jacobian, double* fail_time) {
-    const int substeps = options_.substeps;
-    const double dt = segment.sample_time_s;
-    const double h = dt / substeps;
-    const double t0 = segment.time_s[0];
-    const bool zoh =
-        options_.input_interpolation == IntegratorOptions::InputInterpolation::kZeroOrderHold;
-    const int nu = static_cast<int>(segment.inputs.rows());
-    const auto u0 = segment.inputs.col(k);
-    const auto u1 = segment.inputs.col(k + 1);
-    ModelPoint point;
-    point.parameters = parameters;
-    point.constants = segment.constants.size() ? segment.constants.data() : nullptr;
     if (jacobian) jacobian->setIdentity(nx_, nx_);
-    for (int sub = 0; sub < substeps; ++sub) {
-      for (int s = 0; s < stages_; ++s) {
-        xi_ = *x;
-        if (jacobian) xt_ = *jacobian;
-        for (int j = 0; j < s; ++j) {
-          if (a_[s][j] == 0.0) continue;
-          xi_.noalias() += (h * a_[s][j]) * k_.col(j);
-          if (jacobian) xt_.noalias() += (h * a_[s][j]) * tangents_[j];
-        }
-        const double frac = (sub + c_[s]) / substeps;
-        if (zoh || nu == 0) {
-          ui_ = u0;
-        } else {
-          ui_ = (1.0 - frac) * u0 + frac * u1;
-        }
-        point.time_s = segment.time_s[k] - t0 + frac * dt;
-        point.state = xi_.data();
-        point.input = ui_.data();
-        const bool ok =
-            jacobian ? evaluator_->DynamicsTangent(point, xt_.data(), no_direction_.data(), nx_,
-                                                   k_.col(s).data(), tangents_[s].data())
-                     : evaluator_->Dynamics(point, k_.col(s).data(), {});
-        if (!ok) {
-          *fail_time = segment.time_s[k] + frac * dt;
-          return false;
-        }
-      }
-      for (int s = 0; s < stages_; ++s) {
-        x->noalias() += (h * b_[s]) * k_.col(s);
-        if (jacobian) jacobian->noalias() += (h * b_[s]) * tangents_[s];
-      }
-    }
-    return true;
+    return map_.Step(*evaluator_, segment, k, parameters, no_direction_.data(), x, jacobian,
+                     fail_time);
   }
 
  private:
   std::unique_ptr<ModelEvaluator> evaluator_;
-  IntegratorOptions options_;
+  StepMap map_;
   int nx_;
-  int stages_ = 4;
-  std::array<std::array<double, 4>, 4> a_{};
-  std::array<double, 4> b_{}, c_{};
-  Eigen::MatrixXd k_, xt_;
-  std::vector<Eigen::MatrixXd> tangents_;
-  Eigen::VectorXd xi_, ui_;
   std::vector<int> no_direction_;
 };
 

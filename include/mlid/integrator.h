@@ -2,7 +2,12 @@
 #ifndef MLID_INTEGRATOR_H_
 #define MLID_INTEGRATOR_H_
 
+#include <Eigen/Core>
 #include <string>
+#include <vector>
+
+#include "mlid/model.h"
+#include "mlid/segment.h"
 
 namespace mlid {
 
@@ -32,6 +37,41 @@ struct IntegratorOptions {
 
 const char* ToString(IntegratorOptions::Method method);
 const char* ToString(IntegratorOptions::InputInterpolation interpolation);
+
+/// The integrator's one-sample map with its tangents, the one discrete model that the
+/// simulator (simulation.h), the filters (filter_error.h) and the EKF (extended_kalman.h)
+/// share:
+///
+///   x_{k+1} = Φ(x_k, u_k, u_{k+1}, θ),   X_{k+1} = ∂Φ/∂x · X_k + ∂Φ/∂θ · E,
+///
+/// by the explicit Runge-Kutta method of IntegratorOptions in `substeps` equal steps,
+/// the tangent carried through every stage (the forward-mode derivative of the discrete
+/// map itself, exact to round-off). With X_k = I and no parameter directions the tangent
+/// is the transition matrix Φ_k = ∂Φ/∂x. Owns scratch memory: one per thread.
+class StepMap {
+ public:
+  /// `options` must be valid (IntegratorOptions::IsValid); nx states.
+  StepMap(const IntegratorOptions& options, int num_states);
+
+  /// Advances *x (nx) from sample k to k + 1 of `segment` (k + 1 < N; model time
+  /// relative to the segment's first sample, inputs interpolated as the options say)
+  /// with `evaluator` at `parameters` (np). With `tangent` (nx × ns) it advances X as
+  /// well through ModelEvaluator::DynamicsTangent, whose `parameter_direction` (np
+  /// entries: the column of X that θ_j seeds, or −1) gives E; without, only
+  /// ModelEvaluator::Dynamics is called. False when f fails; *fail_time is then the
+  /// failing stage's time [s] on the segment's time axis.
+  bool Step(ModelEvaluator& evaluator, const Segment& segment, int k, const double* parameters,
+            const int* parameter_direction, Eigen::VectorXd* x, Eigen::MatrixXd* tangent,
+            double* fail_time);
+
+ private:
+  IntegratorOptions options_;
+  int nx_;
+  Eigen::MatrixXd k_;                       // nx × stages: the stage derivatives
+  std::vector<Eigen::MatrixXd> k_tangent_;  // per stage nx × ns
+  Eigen::VectorXd x_stage_, u_stage_;
+  Eigen::MatrixXd x_stage_tangent_;
+};
 
 }  // namespace mlid
 

@@ -29,22 +29,4 @@ void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
   }
 }
 
-const Tableau& TableauFor(IntegratorOptions::Method method) {
-  static const Tableau kRk4 = {4,
-                               {{0, 0, 0, 0}, {0.5, 0, 0, 0}, {0, 0.5, 0, 0}, {0, 0, 1, 0}},
-                               {1.0 / 6, 1.0 / 3, 1.0 / 3, 1.0 / 6},
-                               {0, 0.5, 0.5, 1}};
-  static const Tableau kHeun = {2, {{0, 0, 0, 0}, {1, 0, 0, 0}, {0}, {0}}, {0.5, 0.5}, {0, 1}};
-  static const Tableau kEuler = {1, {{0}}, {1}, {0}};
-  switch (method) {
-    case IntegratorOptions::Method::kHeun:
-      return kHeun;
-    case IntegratorOptions::Method::kEuler:
-      return kEuler;
-    case IntegratorOptions::Method::kRungeKutta4:
-      break;
-  }
-  return kRk4;
-}
-
 }  // namespace mlid::filter_error

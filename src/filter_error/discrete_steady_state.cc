@@ -30,7 +30,7 @@ bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, b
   for (size_t a = 0; a < free_x0[s].size() && derivatives; ++a) {
     xt(free_x0[s][a], num_global + static_cast<int>(a)) = 1.0;
   }
-  TangentStep stepper(*evaluator, options.integrator, nx);
+  StepMap stepper(options.integrator, nx);
   ModelPoint point;
   point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
   point.time_s = 0.0;
@@ -60,7 +60,7 @@ bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, b
     Eigen::VectorXd yy(ny), xx = at;
     if (!evaluator->Outputs(point, yy.data(), jac)) return false;
     *ph = identity;
-    return stepper.Step(at_seg, 0, th.data(), none.data(), nx, &xx, ph, &fail_time);
+    return stepper.Step(*evaluator, at_seg, 0, th.data(), none.data(), &xx, ph, &fail_time);
   };
   if (!linearise(x_lin, theta, &c, &phi)) {
     *message = Where(seg, 0) + ": the model cannot be linearised for the steady-state gain";
@@ -183,8 +183,8 @@ bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, b
     }
     x.noalias() += kg * nu_k;
     if (k + 1 == count) break;
-    if (!stepper.Step(seg, k, theta.data(), derivatives ? dir_out.data() : none.data(), m, &x, &xt,
-                      &fail_time)) {
+    if (!stepper.Step(*evaluator, seg, k, theta.data(), derivatives ? dir_out.data() : none.data(),
+                      &x, &xt, &fail_time)) {
       std::ostringstream os;
       os << Where(seg, k) << ": the state equations gave a non-finite value at t = " << fail_time
          << " s";

@@ -45,7 +45,7 @@ struct ExtendedFilterErrorProblem::Impl::EkfRun {
   Eigen::VectorXd theta_p, theta_m;
   Eigen::LLT<Eigen::MatrixXd> llt;
   std::vector<int> run_length;
-  TangentStep stepper, curvature_stepper;
+  StepMap stepper, curvature_stepper;
   ModelPoint point;
   ModelJacobians jac;
   const double t0;
@@ -106,8 +106,8 @@ ExtendedFilterErrorProblem::Impl::EkfRun::EkfRun(Impl& im, size_t s, bool with_d
       theta_m(im.theta),
       llt(ny),
       run_length(ny, 0),
-      stepper(*im.evaluator, im.options.integrator, nx),
-      curvature_stepper(*im.evaluator, im.options.integrator, nx),
+      stepper(im.options.integrator, nx),
+      curvature_stepper(im.options.integrator, nx),
       t0(seg.time_s[0]) {
   impl.StartRun(count, m, SegmentRun::Covariance::kPerSample, run);
   for (int v = 0; v < npf && derivatives; ++v) {
@@ -272,7 +272,8 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::Predict(int k, std::string* messa
   big.leftCols(nx) = identity;
   if (m > 0) big.rightCols(m) = xt;
   const Eigen::VectorXd x_corrected = x;
-  if (!stepper.Step(seg, k, impl.theta.data(), dir_pred.data(), nx + m, &x, &big, &fail_time)) {
+  if (!stepper.Step(*impl.evaluator, seg, k, impl.theta.data(), dir_pred.data(), &x, &big,
+                    &fail_time)) {
     std::ostringstream os;
     os << impl.Where(seg, k) << ": the state equations gave a non-finite value at t = " << fail_time
        << " s";
@@ -313,13 +314,13 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::TransitionDerivatives(
       PerturbTheta(d, eps);
       xp = x_corrected + eps * xt.col(d);
       tp = identity;
-      bool ok =
-          curvature_stepper.Step(seg, k, theta_p.data(), none.data(), nx, &xp, &tp, &fail_time);
+      bool ok = curvature_stepper.Step(*impl.evaluator, seg, k, theta_p.data(), none.data(), &xp,
+                                       &tp, &fail_time);
       if (!forward) {
         xm = x_corrected - eps * xt.col(d);
         tm = identity;
-        ok = ok &&
-             curvature_stepper.Step(seg, k, theta_m.data(), none.data(), nx, &xm, &tm, &fail_time);
+        ok = ok && curvature_stepper.Step(*impl.evaluator, seg, k, theta_m.data(), none.data(), &xm,
+                                          &tm, &fail_time);
       }
       if (!ok) {
         *message = impl.Where(seg, k) + ": the state Jacobian cannot be evaluated";
@@ -355,7 +356,7 @@ bool ExtendedFilterErrorProblem::Impl::RunOpenLoopSegment(size_t s, SegmentRun* 
   Eigen::MatrixXd c(ny, nx), b(ny, ny), big(nx, nx);
   Eigen::LLT<Eigen::MatrixXd> llt(ny);
   std::vector<int> run_length(ny, 0);
-  TangentStep stepper(*evaluator, options.integrator, nx);
+  StepMap stepper(options.integrator, nx);
   ModelPoint point;
   point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
   ModelJacobians jac;
@@ -393,7 +394,7 @@ bool ExtendedFilterErrorProblem::Impl::RunOpenLoopSegment(size_t s, SegmentRun* 
     if (k + 1 == count) break;
     double fail_time = kNaN;
     big.setZero(nx, 0);
-    if (!stepper.Step(seg, k, theta.data(), none.data(), 0, &x, &big, &fail_time)) {
+    if (!stepper.Step(*evaluator, seg, k, theta.data(), none.data(), &x, &big, &fail_time)) {
       *message = Where(seg, k) + ": the state equations gave a non-finite value";
       return false;
     }

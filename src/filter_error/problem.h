@@ -10,7 +10,6 @@ namespace mlid {
 
 struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
   using SegmentRun = filter_error::SegmentRun;
-  using TangentStep = filter_error::TangentStep;
   static constexpr double kNaN = filter_error::kNaN;
 
   const Model& model;

@@ -341,10 +341,7 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
   const int npf = static_cast<int>(free_theta.size());
   std::vector<int> direction(np, -1);
   for (int v = 0; v < npf; ++v) direction[free_theta[v]] = v;
-  const Tableau& tab = filter_error::TableauFor(options.integrator.method);
-  const int substeps = options.integrator.substeps;
-  const bool zoh = options.integrator.input_interpolation ==
-                   IntegratorOptions::InputInterpolation::kZeroOrderHold;
+  StepMap stepper(options.integrator, nx);
 
   Eigen::VectorXd residual_sum = Eigen::VectorXd::Zero(ny);
   double weighted = 0.0;
@@ -390,16 +387,12 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
     Eigen::MatrixXd* sens = derivatives ? &out->innovation_sensitivities[s] : nullptr;
     if (sens) sens->resize(static_cast<Eigen::Index>(count) * ny, n);
 
-    Eigen::VectorXd x = seg.initial_state, xi(nx), ui(nu), nu_now(ny);
-    Eigen::MatrixXd xs = Eigen::MatrixXd::Zero(nx, n), xsi(nx, n), ys(ny, n);
-    Eigen::MatrixXd kst(nx, tab.stages);
-    std::vector<Eigen::MatrixXd> kt(tab.stages, Eigen::MatrixXd(nx, n));
+    Eigen::VectorXd x = seg.initial_state, nu_now(ny);
+    Eigen::MatrixXd xs = Eigen::MatrixXd::Zero(nx, n), ys(ny, n);
     ModelPoint point;
     point.parameters = theta.data();
     point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
     const double t0 = seg.time_s[0];
-    const double dt = seg.sample_time_s;
-    const double h = dt / substeps;
     for (int i = 0; i < count; ++i) {
       point.time_s = seg.time_s[i] - t0;
       point.state = x.data();
@@ -426,42 +419,15 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
         for (int v = 0; v < n; ++v) xs.col(v).noalias() += dk[v] * nu_now;
       }
       // Prediction by the integrator from the corrected state.
-      const auto u0 = seg.inputs.col(i);
-      const auto u1 = seg.inputs.col(i + 1);
-      for (int sub = 0; sub < substeps; ++sub) {
-        for (int st = 0; st < tab.stages; ++st) {
-          xi = x;
-          if (derivatives) xsi = xs;
-          for (int j = 0; j < st; ++j) {
-            if (tab.a[st][j] == 0.0) continue;
-            xi.noalias() += (h * tab.a[st][j]) * kst.col(j);
-            if (derivatives) xsi.noalias() += (h * tab.a[st][j]) * kt[j];
-          }
-          const double frac = (sub + tab.c[st]) / substeps;
-          if (zoh || nu == 0) {
-            ui = u0;
-          } else {
-            ui = (1.0 - frac) * u0 + frac * u1;
-          }
-          point.time_s = seg.time_s[i] - t0 + frac * dt;
-          point.state = xi.data();
-          point.input = ui.data();
-          const bool sok = derivatives
-                               ? evaluator->DynamicsTangent(point, xsi.data(), direction.data(), n,
-                                                            kst.col(st).data(), kt[st].data())
-                               : evaluator->Dynamics(point, kst.col(st).data(), {});
-          if (!sok) {
-            std::ostringstream m;
-            m << "segment '" << seg.name << "': the state equations gave a non-finite value at t = "
-              << seg.time_s[i] + frac * dt << " s (sample " << i << ")";
-            *message = m.str();
-            return false;
-          }
-        }
-        for (int st = 0; st < tab.stages; ++st) {
-          x.noalias() += (h * tab.b[st]) * kst.col(st);
-          if (derivatives) xs.noalias() += (h * tab.b[st]) * kt[st];
-        }
+      double fail_time = kNaN;
+      if (!stepper.Step(*evaluator, seg, i, theta.data(), direction.data(), &x,
+                        derivatives ? &xs : nullptr, &fail_time)) {
+        std::ostringstream m;
+        m << "segment '" << seg.name
+          << "': the state equations gave a non-finite value at t = " << fail_time << " s (sample "
+          << i << ")";
+        *message = m.str();
+        return false;
       }
       if (!x.allFinite()) {
         std::ostringstream m;

@@ -9,8 +9,6 @@ namespace mlid {
 
 struct FilterErrorProblem::Impl {
   using SegmentRun = filter_error::SegmentRun;
-  using TangentStep = filter_error::TangentStep;
-  using Tableau = filter_error::Tableau;
   static constexpr double kNaN = filter_error::kNaN;
 
   const Model& model;
