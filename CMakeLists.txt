@@ -88,7 +88,13 @@ add_library(mlid
   src/expression_compiler.cc
   src/expression_parser.cc
   src/extended_kalman.cc
-  src/filter_error.cc
+  src/filter_error/common.cc
+  src/filter_error/discrete_steady_state.cc
+  src/filter_error/extended.cc
+  src/filter_error/filter_error.cc
+  src/filter_error/problem.cc
+  src/filter_error/steady_state.cc
+  src/filter_error/steady_state_estimate.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc
@@ -116,6 +122,7 @@ add_library(mlid
   src/sparse_solve.cc
   src/start_search.cc
   src/statistics.cc
+  src/summary_builder.cc
   src/units.cc
 )
 add_library(mlid::mlid ALIAS mlid)

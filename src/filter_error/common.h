@@ -1,0 +1,56 @@
+// SPDX-License-Identifier: Apache-2.0
+// What the filter-error estimators share: variable packing, the linearisation-point
+// check and the per-segment run record (the Runge-Kutta step is integrator.h's StepMap).
+#ifndef MLID_FILTER_ERROR_COMMON_H_
+#define MLID_FILTER_ERROR_COMMON_H_
+
+#include <Eigen/Cholesky>
+#include <Eigen/Eigenvalues>
+#include <Eigen/LU>
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <complex>
+#include <cstdio>
+#include <limits>
+#include <sstream>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "mlid/error.h"
+#include "mlid/filter_error.h"
+#include "mlid/kalman.h"
+#include "mlid/statistics.h"
+
+namespace mlid::filter_error {
+
+// Writes the start values, bounds and labels of the free entries `free` of `set` into the
+// variables from index v on; returns the index after them.
+int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
+                  Eigen::VectorXd* start, Eigen::VectorXd* lower, Eigen::VectorXd* upper,
+                  std::vector<std::string>* labels);
+
+// A chosen linearisation point must fit the model (FilterErrorOptions::linearization_state).
+void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
+
+constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
+
+// What one segment's filter run leaves behind: the per-sample innovations and their
+// covariances, and (with derivatives) their sensitivities along the segment's directions.
+struct SegmentRun {
+  Eigen::MatrixXd innovations, outputs;          // ny × N
+  std::vector<Eigen::MatrixXd> covariances;      // B_k
+  Eigen::MatrixXd innovation_sensitivities;      // (N · ny) × m
+  std::vector<Eigen::MatrixXd> covariance_sens;  // [k · m + d], ny × ny; [d] when constant
+  // How B_k and ∂B_k/∂p are held: one per sample (the EKF), or one for the whole
+  // segment (the steady-state filter).
+  enum class Covariance { kPerSample, kConstant };
+  Covariance covariance = Covariance::kPerSample;
+  double cost = 0.0, nis_sum = 0.0;
+  std::vector<int> exceedances;
+};
+
+}  // namespace mlid::filter_error
+
+#endif  // MLID_FILTER_ERROR_COMMON_H_
