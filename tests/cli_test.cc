@@ -1029,7 +1029,9 @@ TEST(CliAeroDb, BuildsTheDatabaseAndWritesExportsIdenticalForAnyThreadCount) {
   const std::string schemas = kSource + "/../shared/schemas";
   const bool can_validate = fs::exists(schemas + "/jsbsim/JSBSim.xsd") &&
                             std::system("xmllint --version >/dev/null 2>&1") == 0;
-  if (MLID_REQUIRE_REFERENCE_DATA) EXPECT_TRUE(can_validate) << schemas << " or xmllint missing";
+  if (MLID_REQUIRE_REFERENCE_DATA) {
+    EXPECT_TRUE(can_validate) << schemas << " or xmllint missing";
+  }
   if (can_validate) {
     EXPECT_EQ(
         std::system(("xmllint --noout --nonet --schema " + Quote(schemas + "/jsbsim/JSBSim.xsd") +

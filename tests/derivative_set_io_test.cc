@@ -31,11 +31,6 @@ fs::path TestDir() {
   return dir;
 }
 
-void WriteText(const fs::path& path, const std::string& text) {
-  std::ofstream out(path);
-  out << text;
-}
-
 // Σ value(variables) × Π regressors of a build-up, with every variable from `at`.
 double EvaluateCoefficient(const DerivativeSet& set, Coefficient c,
                            const std::map<std::string, double>& at) {

@@ -20,6 +20,12 @@ namespace {
 std::atomic<long> g_allocations{0};
 }  // namespace
 
+// The replaced global operator new and delete count allocations with malloc and free;
+// GCC's -Wmismatched-new-delete sees the free() of memory from (this) operator new through
+// inlining and warns wherever a delete is inlined in this file.
+#if defined(__GNUC__) && !defined(__clang__)
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+#endif
 void* operator new(std::size_t size) {
   ++g_allocations;
   if (void* p = std::malloc(size == 0 ? 1 : size)) return p;
@@ -252,7 +258,7 @@ TEST(ExpressionTest, ConstantsAndTimeComeFromThePoint) {
 
 TEST(ExpressionTest, EveryOperationsDerivativeMatchesCentralDifferences) {
   Point pt;
-  for (const std::string& e : {"x + y * u - p",
+  for (const std::string e : {"x + y * u - p",
                                "x * y / (u + p)",
                                "p ^ (u * y)",
                                "(x + 2) ^ 2.5",
@@ -464,7 +470,7 @@ TEST(ExpressionTest, TablesAreValidated) {
 
 TEST(ExpressionTest, DomainErrorsAndNonFiniteResultsFailTheEvaluation) {
   Point pt;  // x = 0.3, y = -0.7
-  for (const std::string& e :
+  for (const std::string e :
        {"sqrt(y)", "log(y)", "log(x - x)", "asin(y - 1)", "acos(2 + x)", "x / (y - y)",
         "pow(y, 0.5)", "y ^ p", "exp(3000 * x)", "1 + sqrt(y) * 0", "(sqrt(y) > 0) + 1"}) {
     EXPECT_TRUE(std::isnan(Value(Compile({e}), pt))) << e;

@@ -608,8 +608,12 @@ TEST(FilterErrorExtended, ReferenceCase1Hfb320) {
     const double d =
         std::abs(s.parameters[j].value - kFilterError.value[j]) / kFilterError.sigma[j];
     worst = std::max(worst, d);
-    if (j < 3) EXPECT_LE(d, 0.3) << s.parameters[j].name << ": " << s.parameters[j].value;
-    if (j >= 11) EXPECT_GE(s.parameters[j].value, 0.0) << s.parameters[j].name;
+    if (j < 3) {
+      EXPECT_LE(d, 0.3) << s.parameters[j].name << ": " << s.parameters[j].value;
+    }
+    if (j >= 11) {
+      EXPECT_GE(s.parameters[j].value, 0.0) << s.parameters[j].name;
+    }
   }
   std::printf("EKF from the published start: max |delta| / sigma = %.3g\n", worst);
   EXPECT_GT(worst, 5.0);  // a local minimum away from the table (C_mq)
@@ -753,9 +757,15 @@ TEST(FilterErrorExtended, ReferenceCase1Hfb320WithMeasurementNoiseGiven) {
       worst = d;
       worst_index = j;
     }
-    if (j < 3) EXPECT_LE(d, 0.3) << s.parameters[j].name;    // C_D: 0.16 to 0.23
-    if (j < 6) EXPECT_LE(d, 0.5) << s.parameters[j].name;    // C_L: 0.32 to 0.45
-    if (j >= 11) EXPECT_LE(d, 1.0) << s.parameters[j].name;  // f_ii: 0.28 to 0.91
+    if (j < 3) {
+      EXPECT_LE(d, 0.3) << s.parameters[j].name;  // C_D: 0.16 to 0.23
+    }
+    if (j < 6) {
+      EXPECT_LE(d, 0.5) << s.parameters[j].name;  // C_L: 0.32 to 0.45
+    }
+    if (j >= 11) {
+      EXPECT_LE(d, 1.0) << s.parameters[j].name;  // f_ii: 0.28 to 0.91
+    }
   }
   for (int i = 0; i < 7; ++i) {
     EXPECT_NEAR(std::exp(s.parameters[15 + i].value) / given.sigma[i], 1.0, 1e-14);  // held

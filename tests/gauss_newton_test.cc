@@ -710,7 +710,9 @@ TEST(GaussNewtonCallbackTest, ReturningFalseStopsTheRun) {
     for (int i = 0; i <= stop_at; ++i) expected.push_back(i);
     EXPECT_EQ(seen, expected);
     EXPECT_EQ(s.log.size(), static_cast<size_t>(stop_at + 1));
-    if (stop_at == 0) EXPECT_EQ(s.solution, Eigen::VectorXd(start));
+    if (stop_at == 0) {
+      EXPECT_EQ(s.solution, Eigen::VectorXd(start));
+    }
   }
   // A callback that always continues does not change the answer.
   ResidualLikelihood like = Rosenbrock();

@@ -135,16 +135,6 @@ class OutputErrorTest : public ::testing::Test {
   AutoDiffModel<AttasShortPeriod> model_;
 };
 
-// (θ̂_j − θ_j) / σ_j of the free parameters.
-std::vector<double> NormalisedErrors(const EstimationSummary& s) {
-  std::vector<double> z;
-  for (int j = 0; j < 8; ++j) {
-    if (!s.parameters[j].free) continue;
-    z.push_back((s.parameters[j].value - TrueTheta()[j]) / s.parameters[j].cramer_rao_sigma);
-  }
-  return z;
-}
-
 TEST_F(OutputErrorTest, MonteCarloErrorsAreConsistentWithCramerRaoBounds) {
   const std::vector<Segment> clean = TwoSegments();
   const int runs = 20;

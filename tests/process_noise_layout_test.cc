@@ -72,7 +72,9 @@ TEST(ProcessNoiseLayout, AgreesWithProcessNoiseMatrix) {
         for (int j = 0; j < nx; ++j) {
           const int e = f.Index(i, j);
           EXPECT_EQ(m(i, j), e < 0 ? 0.0 : elements[e]) << nx << " " << i << " " << j;
-          if (e >= 0) EXPECT_EQ(f.Element(e), std::make_pair(i, j));
+          if (e >= 0) {
+            EXPECT_EQ(f.Element(e), std::make_pair(i, j));
+          }
         }
       }
     }

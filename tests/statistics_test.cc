@@ -189,7 +189,9 @@ TEST(CorrelationFromCovariance, DegenerateVariancesGiveNanOffDiagonal) {
   for (int i = 0; i < 3; ++i) {
     EXPECT_EQ(rho(i, i), 1.0) << i;
     for (int j = 0; j < 3; ++j) {
-      if (i != j) EXPECT_TRUE(std::isnan(rho(i, j))) << i << "," << j << ": " << rho(i, j);
+      if (i != j) {
+        EXPECT_TRUE(std::isnan(rho(i, j))) << i << "," << j << ": " << rho(i, j);
+      }
     }
   }
 }

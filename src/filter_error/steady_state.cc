@@ -190,7 +190,7 @@ bool FilterErrorProblem::Impl::Gain(const Segment& seg, const Eigen::VectorXd& t
 }
 
 // ∂K/∂p_v for every variable.
-bool FilterErrorProblem::Impl::GainDerivatives(const Segment& seg, const Eigen::MatrixXd& k,
+bool FilterErrorProblem::Impl::GainDerivatives(const Segment& seg, const Eigen::MatrixXd& /*k*/,
                                                const Eigen::MatrixXd& p, const Eigen::MatrixXd& a,
                                                const Eigen::MatrixXd& c,
                                                std::vector<Eigen::MatrixXd>* dk,
