@@ -466,7 +466,28 @@ struct DaveModel::Impl {
     return it->second;
   }
   Expr ParseMath(const xml::Node& node) const;
+
+  // The tables of a file by id (bpID, gtID, utID), while it is read.
+  struct TableDefs {
+    std::map<std::string, std::vector<double>> breakpoints;
+    std::map<std::string, std::shared_ptr<const GriddedData>> gridded;
+    std::map<std::string, std::shared_ptr<const UngriddedData>> ungridded;
+  };
+  // Reading, in the order of the steps of Parse.
   void Parse(const xml::Document& doc);
+  void ParseVariableDefs(const std::vector<xml::Node>& defs);
+  void ParseCalculations(const std::vector<xml::Node>& defs);
+  void ParseBreakpointDefs(const xml::Node& root, TableDefs* tables) const;
+  void ParseTableDefs(const xml::Node& root, TableDefs* tables) const;
+  std::shared_ptr<const GriddedData> ParseGriddedTable(const xml::Node& table,
+                                                       const TableDefs& tables) const;
+  std::shared_ptr<const UngriddedData> ParseUngriddedTable(const xml::Node& table) const;
+  void ParseFunction(const xml::Node& fn, const TableDefs& tables);
+  void AddFunctionInput(const xml::Node& ref, FunctionDef* f) const;
+  // The two forms of a function's table; each returns the dependent-variable element.
+  xml::Node ParseSimpleFunction(const xml::Node& fn, FunctionDef* f) const;
+  xml::Node ParseTableFunction(const xml::Node& fn, const TableDefs& tables, FunctionDef* f) const;
+  void OrderByDependency();
   void ParseCheckData(const xml::Node& check);
   int MatchSignal(const xml::Node& signal, bool is_input) const;
 };
@@ -629,7 +650,18 @@ void DaveModel::Impl::Parse(const xml::Document& doc) {
     throw InputError(
         Where(root.line(), "expected a <DAVEfunc> document, found <" + root.name() + ">"));
   }
-  std::vector<xml::Node> defs = root.Children("variableDef");
+  const std::vector<xml::Node> defs = root.Children("variableDef");
+  ParseVariableDefs(defs);
+  ParseCalculations(defs);
+  TableDefs tables;
+  ParseBreakpointDefs(root, &tables);
+  ParseTableDefs(root, &tables);
+  for (const xml::Node& fn : root.Children("function")) ParseFunction(fn, tables);
+  OrderByDependency();
+  if (xml::Node check = root.Child("checkData")) ParseCheckData(check);
+}
+
+void DaveModel::Impl::ParseVariableDefs(const std::vector<xml::Node>& defs) {
   for (const xml::Node& v : defs) {
     DaveVariable var;
     var.line = v.line();
@@ -653,6 +685,9 @@ void DaveModel::Impl::Parse(const xml::Document& doc) {
   }
   calculation.resize(variables.size());
   function_of.assign(variables.size(), -1);
+}
+
+void DaveModel::Impl::ParseCalculations(const std::vector<xml::Node>& defs) {
   for (size_t i = 0; i < defs.size(); ++i) {
     xml::Node calc = defs[i].Child("calculation");
     if (!calc) continue;
@@ -665,160 +700,175 @@ void DaveModel::Impl::Parse(const xml::Document& doc) {
     calculation[i] = ParseMath(content[0]);
     variables[i].is_computed = true;
   }
+}
 
-  std::map<std::string, std::vector<double>> breakpoints;
+void DaveModel::Impl::ParseBreakpointDefs(const xml::Node& root, TableDefs* tables) const {
   for (const xml::Node& b : root.Children("breakpointDef")) {
     const std::string id = Trim(b.AttributeOr("bpID", ""));
     xml::Node vals = b.Child("bpVals");
     if (!vals) throw InputError(Where(b.line(), "breakpointDef '" + id + "' without <bpVals>"));
-    breakpoints[id] = IncreasingOrThrow(vals, file, "breakpointDef '" + id + "'");
+    tables->breakpoints[id] = IncreasingOrThrow(vals, file, "breakpointDef '" + id + "'");
   }
-  std::map<std::string, std::shared_ptr<const GriddedData>> gridded;
-  std::map<std::string, std::shared_ptr<const UngriddedData>> ungridded;
-  auto parse_gridded = [&](const xml::Node& t) {
-    auto g = std::make_shared<GriddedData>();
-    g->line = t.line();
-    const std::string id = Trim(t.AttributeOr("gtID", ""));
-    size_t count = 1;
-    for (const xml::Node& r : t.Child("breakpointRefs").Children("bpRef")) {
-      const std::string bp = Trim(r.AttributeOr("bpID", ""));
-      auto it = breakpoints.find(bp);
-      if (it == breakpoints.end()) {
-        throw InputError(
-            Where(r.line(), "bpRef refers to bpID '" + bp + "', which no breakpointDef defines"));
-      }
-      g->breakpoints.push_back(it->second);
-      count *= it->second.size();
-    }
-    xml::Node data = t.Child("dataTable");
-    if (!data)
-      throw InputError(Where(t.line(), "griddedTableDef '" + id + "' without <dataTable>"));
-    g->values = xml::ParseNumberList(data.Text(), file, data.line(), "dataTable");
-    if (g->values.size() != count) {
-      throw InputError(Where(data.line(), "griddedTableDef '" + id + "': expected " +
-                                              std::to_string(count) +
-                                              " values (the product of the breakpoint counts), "
-                                              "found " +
-                                              std::to_string(g->values.size())));
-    }
-    g->sigma = ParseSigma(t, count, file);
-    return std::shared_ptr<const GriddedData>(g);
-  };
-  auto parse_ungridded = [&](const xml::Node& t) {
-    auto u = std::make_shared<UngriddedData>();
-    u->line = t.line();
-    for (const xml::Node& p : t.Children("dataPoint")) {
-      std::vector<double> row = xml::ParseNumberList(p.Text(), file, p.line(), "dataPoint");
-      if (row.size() < 2) throw InputError(Where(p.line(), "dataPoint needs inputs and a value"));
-      if (u->dims == 0) u->dims = static_cast<int>(row.size()) - 1;
-      if (static_cast<int>(row.size()) != u->dims + 1) {
-        throw InputError(Where(p.line(), "dataPoint has " + std::to_string(row.size()) +
-                                             " numbers, the first had " +
-                                             std::to_string(u->dims + 1)));
-      }
-      u->points.push_back(Eigen::Map<Eigen::VectorXd>(row.data(), u->dims));
-      u->values.push_back(row.back());
-    }
-    if (static_cast<int>(u->points.size()) < u->dims + 1) {
-      throw InputError(Where(t.line(), "ungriddedTableDef needs at least dims + 1 dataPoints"));
-    }
-    u->lower = u->points[0];
-    u->upper = u->points[0];
-    for (const Eigen::VectorXd& p : u->points) {
-      u->lower = u->lower.cwiseMin(p);
-      u->upper = u->upper.cwiseMax(p);
-    }
-    return std::shared_ptr<const UngriddedData>(u);
-  };
+}
+
+void DaveModel::Impl::ParseTableDefs(const xml::Node& root, TableDefs* tables) const {
   for (const xml::Node& t : root.Children("griddedTableDef")) {
-    gridded[Trim(t.AttributeOr("gtID", ""))] = parse_gridded(t);
+    tables->gridded[Trim(t.AttributeOr("gtID", ""))] = ParseGriddedTable(t, *tables);
   }
   for (const xml::Node& t : root.Children("ungriddedTableDef")) {
-    ungridded[Trim(t.AttributeOr("utID", ""))] = parse_ungridded(t);
+    tables->ungridded[Trim(t.AttributeOr("utID", ""))] = ParseUngriddedTable(t);
   }
+}
 
-  for (const xml::Node& fn : root.Children("function")) {
-    FunctionDef f;
-    f.name = fn.AttributeOr("name", "");
-    auto add_input = [&](const xml::Node& ref) {
-      f.inputs.push_back(VarOrThrow(ref.AttributeOr("varID", ""), ref.line(), "independent var"));
-      std::optional<double> lo = OptionalNumber(ref, "min", file);
-      std::optional<double> hi = OptionalNumber(ref, "max", file);
-      f.min.push_back(lo ? *lo : kNaN);
-      f.max.push_back(hi ? *hi : kNaN);
-      f.extrapolate.push_back(
-          ParseExtrapolate(ref.AttributeOr("extrapolate", "neither"), file, ref.line()));
-      f.interpolate.push_back(
-          ParseInterpolate(ref.AttributeOr("interpolate", "linear"), file, ref.line()));
-    };
-    xml::Node dep;
-    if (xml::Node pts = fn.Child("independentVarPts")) {
-      add_input(pts);
-      dep = fn.Child("dependentVarPts");
-      if (!dep) throw InputError(Where(fn.line(), "function without <dependentVarPts>"));
-      auto g = std::make_shared<GriddedData>();
-      g->line = pts.line();
-      g->breakpoints.push_back(IncreasingOrThrow(pts, file, "independentVarPts"));
-      g->values = xml::ParseNumberList(dep.Text(), file, dep.line(), "dependentVarPts");
-      if (g->values.size() != g->breakpoints[0].size()) {
+std::shared_ptr<const GriddedData> DaveModel::Impl::ParseGriddedTable(
+    const xml::Node& t, const TableDefs& tables) const {
+  auto g = std::make_shared<GriddedData>();
+  g->line = t.line();
+  const std::string id = Trim(t.AttributeOr("gtID", ""));
+  size_t count = 1;
+  for (const xml::Node& r : t.Child("breakpointRefs").Children("bpRef")) {
+    const std::string bp = Trim(r.AttributeOr("bpID", ""));
+    auto it = tables.breakpoints.find(bp);
+    if (it == tables.breakpoints.end()) {
+      throw InputError(
+          Where(r.line(), "bpRef refers to bpID '" + bp + "', which no breakpointDef defines"));
+    }
+    g->breakpoints.push_back(it->second);
+    count *= it->second.size();
+  }
+  xml::Node data = t.Child("dataTable");
+  if (!data) throw InputError(Where(t.line(), "griddedTableDef '" + id + "' without <dataTable>"));
+  g->values = xml::ParseNumberList(data.Text(), file, data.line(), "dataTable");
+  if (g->values.size() != count) {
+    throw InputError(Where(data.line(), "griddedTableDef '" + id + "': expected " +
+                                            std::to_string(count) +
+                                            " values (the product of the breakpoint counts), "
+                                            "found " +
+                                            std::to_string(g->values.size())));
+  }
+  g->sigma = ParseSigma(t, count, file);
+  return std::shared_ptr<const GriddedData>(g);
+}
+
+std::shared_ptr<const UngriddedData> DaveModel::Impl::ParseUngriddedTable(
+    const xml::Node& t) const {
+  auto u = std::make_shared<UngriddedData>();
+  u->line = t.line();
+  for (const xml::Node& p : t.Children("dataPoint")) {
+    std::vector<double> row = xml::ParseNumberList(p.Text(), file, p.line(), "dataPoint");
+    if (row.size() < 2) throw InputError(Where(p.line(), "dataPoint needs inputs and a value"));
+    if (u->dims == 0) u->dims = static_cast<int>(row.size()) - 1;
+    if (static_cast<int>(row.size()) != u->dims + 1) {
+      throw InputError(Where(p.line(), "dataPoint has " + std::to_string(row.size()) +
+                                           " numbers, the first had " +
+                                           std::to_string(u->dims + 1)));
+    }
+    u->points.push_back(Eigen::Map<Eigen::VectorXd>(row.data(), u->dims));
+    u->values.push_back(row.back());
+  }
+  if (static_cast<int>(u->points.size()) < u->dims + 1) {
+    throw InputError(Where(t.line(), "ungriddedTableDef needs at least dims + 1 dataPoints"));
+  }
+  u->lower = u->points[0];
+  u->upper = u->points[0];
+  for (const Eigen::VectorXd& p : u->points) {
+    u->lower = u->lower.cwiseMin(p);
+    u->upper = u->upper.cwiseMax(p);
+  }
+  return std::shared_ptr<const UngriddedData>(u);
+}
+
+void DaveModel::Impl::ParseFunction(const xml::Node& fn, const TableDefs& tables) {
+  FunctionDef f;
+  f.name = fn.AttributeOr("name", "");
+  const xml::Node dep = fn.Child("independentVarPts") ? ParseSimpleFunction(fn, &f)
+                                                      : ParseTableFunction(fn, tables, &f);
+  f.output = VarOrThrow(dep.AttributeOr("varID", ""), dep.line(), "dependent var");
+  if (variables[f.output].is_computed) {
+    throw InputError(Where(fn.line(), "variable '" + variables[f.output].var_id +
+                                          "' is computed twice (calculation or function)"));
+  }
+  variables[f.output].is_computed = true;
+  function_of[f.output] = static_cast<int>(functions.size());
+  functions.push_back(std::move(f));
+}
+
+void DaveModel::Impl::AddFunctionInput(const xml::Node& ref, FunctionDef* f) const {
+  f->inputs.push_back(VarOrThrow(ref.AttributeOr("varID", ""), ref.line(), "independent var"));
+  std::optional<double> lo = OptionalNumber(ref, "min", file);
+  std::optional<double> hi = OptionalNumber(ref, "max", file);
+  f->min.push_back(lo ? *lo : kNaN);
+  f->max.push_back(hi ? *hi : kNaN);
+  f->extrapolate.push_back(
+      ParseExtrapolate(ref.AttributeOr("extrapolate", "neither"), file, ref.line()));
+  f->interpolate.push_back(
+      ParseInterpolate(ref.AttributeOr("interpolate", "linear"), file, ref.line()));
+}
+
+xml::Node DaveModel::Impl::ParseSimpleFunction(const xml::Node& fn, FunctionDef* f) const {
+  const xml::Node pts = fn.Child("independentVarPts");
+  AddFunctionInput(pts, f);
+  xml::Node dep = fn.Child("dependentVarPts");
+  if (!dep) throw InputError(Where(fn.line(), "function without <dependentVarPts>"));
+  auto g = std::make_shared<GriddedData>();
+  g->line = pts.line();
+  g->breakpoints.push_back(IncreasingOrThrow(pts, file, "independentVarPts"));
+  g->values = xml::ParseNumberList(dep.Text(), file, dep.line(), "dependentVarPts");
+  if (g->values.size() != g->breakpoints[0].size()) {
+    throw InputError(Where(
+        dep.line(), "dependentVarPts has " + std::to_string(g->values.size()) + " values for " +
+                        std::to_string(g->breakpoints[0].size()) + " independentVarPts"));
+  }
+  f->gridded = g;
+  return dep;
+}
+
+xml::Node DaveModel::Impl::ParseTableFunction(const xml::Node& fn, const TableDefs& tables,
+                                              FunctionDef* f) const {
+  for (const xml::Node& ref : fn.Children("independentVarRef")) AddFunctionInput(ref, f);
+  xml::Node dep = fn.Child("dependentVarRef");
+  if (!dep) throw InputError(Where(fn.line(), "function without <dependentVarRef>"));
+  xml::Node defn = fn.Child("functionDefn");
+  if (!defn) throw InputError(Where(fn.line(), "function without <functionDefn>"));
+  for (const xml::Node& c : defn.Children()) {
+    const std::string n = c.name();
+    // griddedTable / ungriddedTable: the DAVE-ML 1.x names, still in published files.
+    if (n == "griddedTableDef" || n == "griddedTable") {
+      f->gridded = ParseGriddedTable(c, tables);
+    } else if (n == "ungriddedTableDef" || n == "ungriddedTable") {
+      f->ungridded = ParseUngriddedTable(c);
+    } else if (n == "griddedTableRef" || n == "ungriddedTableRef") {
+      // Some published files point a griddedTableRef at an ungridded table: accept
+      // either reference for either kind.
+      const std::string id = Trim(c.AttributeOr(n == "griddedTableRef" ? "gtID" : "utID", ""));
+      if (tables.gridded.count(id) > 0) {
+        f->gridded = tables.gridded.at(id);
+      } else if (tables.ungridded.count(id) > 0) {
+        f->ungridded = tables.ungridded.at(id);
+      } else {
         throw InputError(Where(
-            dep.line(), "dependentVarPts has " + std::to_string(g->values.size()) + " values for " +
-                            std::to_string(g->breakpoints[0].size()) + " independentVarPts"));
+            c.line(), n + " refers to table '" + id + "', which no table definition defines"));
       }
-      f.gridded = g;
-    } else {
-      for (const xml::Node& ref : fn.Children("independentVarRef")) add_input(ref);
-      dep = fn.Child("dependentVarRef");
-      if (!dep) throw InputError(Where(fn.line(), "function without <dependentVarRef>"));
-      xml::Node defn = fn.Child("functionDefn");
-      if (!defn) throw InputError(Where(fn.line(), "function without <functionDefn>"));
-      std::vector<xml::Node> body = defn.Children();
-      for (const xml::Node& c : body) {
-        const std::string n = c.name();
-        // griddedTable / ungriddedTable: the DAVE-ML 1.x names, still in published files.
-        if (n == "griddedTableDef" || n == "griddedTable") {
-          f.gridded = parse_gridded(c);
-        } else if (n == "ungriddedTableDef" || n == "ungriddedTable") {
-          f.ungridded = parse_ungridded(c);
-        } else if (n == "griddedTableRef" || n == "ungriddedTableRef") {
-          // Some published files point a griddedTableRef at an ungridded table: accept
-          // either reference for either kind.
-          const std::string id = Trim(c.AttributeOr(n == "griddedTableRef" ? "gtID" : "utID", ""));
-          if (gridded.count(id) > 0) {
-            f.gridded = gridded[id];
-          } else if (ungridded.count(id) > 0) {
-            f.ungridded = ungridded[id];
-          } else {
-            throw InputError(Where(
-                c.line(), n + " refers to table '" + id + "', which no table definition defines"));
-          }
-        } else if (n != "description" && n != "provenance" && n != "provenanceRef") {
-          throw InputError(Where(c.line(), "unsupported <" + n + "> in <functionDefn>"));
-        }
-      }
-      if (!f.gridded && !f.ungridded) {
-        throw InputError(Where(defn.line(), "functionDefn without a table"));
-      }
-      const size_t dims =
-          f.gridded ? f.gridded->breakpoints.size() : static_cast<size_t>(f.ungridded->dims);
-      if (dims != f.inputs.size()) {
-        throw InputError(Where(fn.line(), "function '" + f.name + "' has " +
-                                              std::to_string(f.inputs.size()) +
-                                              " independent variables for a " +
-                                              std::to_string(dims) + "-dimensional table"));
-      }
+    } else if (n != "description" && n != "provenance" && n != "provenanceRef") {
+      throw InputError(Where(c.line(), "unsupported <" + n + "> in <functionDefn>"));
     }
-    f.output = VarOrThrow(dep.AttributeOr("varID", ""), dep.line(), "dependent var");
-    if (variables[f.output].is_computed) {
-      throw InputError(Where(fn.line(), "variable '" + variables[f.output].var_id +
-                                            "' is computed twice (calculation or function)"));
-    }
-    variables[f.output].is_computed = true;
-    function_of[f.output] = static_cast<int>(functions.size());
-    functions.push_back(std::move(f));
   }
+  if (!f->gridded && !f->ungridded) {
+    throw InputError(Where(defn.line(), "functionDefn without a table"));
+  }
+  const size_t dims =
+      f->gridded ? f->gridded->breakpoints.size() : static_cast<size_t>(f->ungridded->dims);
+  if (dims != f->inputs.size()) {
+    throw InputError(Where(fn.line(), "function '" + f->name + "' has " +
+                                          std::to_string(f->inputs.size()) +
+                                          " independent variables for a " + std::to_string(dims) +
+                                          "-dimensional table"));
+  }
+  return dep;
+}
 
-  // Dependency order (depth-first; a cycle is an error naming the variable).
+// Dependency order (depth-first; a cycle is an error naming the variable).
+void DaveModel::Impl::OrderByDependency() {
   const int n = static_cast<int>(variables.size());
   std::vector<int> state(n, 0);  // 0 new, 1 visiting, 2 done
   depends_on.assign(n, {});
@@ -837,8 +887,6 @@ void DaveModel::Impl::Parse(const xml::Document& doc) {
     if (variables[i].is_computed) order.push_back(i);
   };
   for (int i = 0; i < n; ++i) visit(i);
-
-  if (xml::Node check = root.Child("checkData")) ParseCheckData(check);
 }
 
 int DaveModel::Impl::MatchSignal(const xml::Node& signal, bool is_input) const {
