@@ -452,39 +452,38 @@ struct JsbsimAeroModel::Impl {
     return static_cast<int>(tables.size()) - 1;
   }
 
+  // The <function> elements of <aerodynamics> in document order (axis functions where their
+  // axis stands), and the axis each axis function adds to.
+  struct FunctionNodes {
+    std::vector<xml::Node> all;
+    std::vector<std::pair<xml::Node, int>> of_axis;  // (node, axis index)
+  };
+
   void Parse(const xml::Document& doc, const JsbsimReadOptions& options) {
     const xml::Node root = doc.root();
     if (root.name() != "fdm_config") {
       throw InputError(Where(root.line(), "expected a JSBSim <fdm_config> aircraft file, found <" +
                                               root.name() + ">"));
     }
+    ParseMetrics(root);
+    const xml::Node aero = AerodynamicsOrThrow(root);
+    // Slots: state properties, inputs, constants, then the file's functions.
+    AddStateAndOptionSlots(options);
+    const FunctionNodes function_nodes = ScanAerodynamics(aero);
+    ParseFunctions(function_nodes.all);
+    for (const auto& [node, axis] : function_nodes.of_axis) {
+      axes[axis].functions.push_back(slot_of[Trim(node.AttributeOr("name", ""))]);
+    }
+    CheckFunctionCycles();
+  }
+
+  // <metrics>: wing area, span, chord and the AERORP location.
+  void ParseMetrics(const xml::Node& root) {
     const xml::Node metrics = root.Child("metrics");
     if (!metrics) throw InputError(Where(root.line(), "no <metrics>: the reference geometry"));
-    auto length = [&](const char* element, double* feet) {
-      xml::Node n = metrics.Child(element);
-      if (!n)
-        throw InputError(Where(metrics.line(), std::string("<metrics> without <") + element + ">"));
-      const std::string unit = n.AttributeOr("unit", "FT");
-      double v = xml::ParseNumber(n.Text(), file, n.line(), element);
-      if (unit == "FT") {
-      } else if (unit == "M") {
-        v /= kFt;
-      } else if (unit == "IN") {
-        v *= kIn / kFt;
-      } else if (unit == "FT2") {
-      } else if (unit == "M2") {
-        v /= kFt * kFt;
-      } else {
-        throw InputError(Where(n.line(), std::string("<") + element + "> unit=\"" + unit +
-                                             "\" is not supported (FT, M, IN; FT2, M2)"));
-      }
-      if (!(v > 0.0))
-        throw InputError(Where(n.line(), std::string("<") + element + "> must be > 0"));
-      *feet = v;
-    };
-    length("wingarea", &area_sqft);
-    length("wingspan", &span_ft);
-    length("chord", &chord_ft);
+    ParseLength(metrics, "wingarea", &area_sqft);
+    ParseLength(metrics, "wingspan", &span_ft);
+    ParseLength(metrics, "chord", &chord_ft);
     for (const xml::Node& loc : metrics.Children("location")) {
       if (loc.AttributeOr("name", "") != "AERORP") continue;
       const std::string unit = loc.AttributeOr("unit", "IN");
@@ -500,6 +499,32 @@ struct JsbsimAeroModel::Impl {
       }
       aerorp_m = Eigen::Vector3d(-xyz[0], xyz[1], -xyz[2]);
     }
+  }
+
+  // A length (or, for wingarea, an area) of <metrics> in feet (square feet).
+  void ParseLength(const xml::Node& metrics, const char* element, double* feet) const {
+    xml::Node n = metrics.Child(element);
+    if (!n)
+      throw InputError(Where(metrics.line(), std::string("<metrics> without <") + element + ">"));
+    const std::string unit = n.AttributeOr("unit", "FT");
+    double v = xml::ParseNumber(n.Text(), file, n.line(), element);
+    if (unit == "FT") {
+    } else if (unit == "M") {
+      v /= kFt;
+    } else if (unit == "IN") {
+      v *= kIn / kFt;
+    } else if (unit == "FT2") {
+    } else if (unit == "M2") {
+      v /= kFt * kFt;
+    } else {
+      throw InputError(Where(n.line(), std::string("<") + element + "> unit=\"" + unit +
+                                           "\" is not supported (FT, M, IN; FT2, M2)"));
+    }
+    if (!(v > 0.0)) throw InputError(Where(n.line(), std::string("<") + element + "> must be > 0"));
+    *feet = v;
+  }
+
+  xml::Node AerodynamicsOrThrow(const xml::Node& root) const {
     const xml::Node aero = root.Child("aerodynamics");
     if (!aero) throw InputError(Where(root.line(), "no <aerodynamics> section"));
     if (aero.Attribute("file")) {
@@ -510,21 +535,26 @@ struct JsbsimAeroModel::Impl {
     if (xml::Node shift = aero.Child("aero_ref_pt_shift_x")) {
       throw InputError(Where(shift.line(), "<aero_ref_pt_shift_x> is not supported"));
     }
+    return aero;
+  }
 
-    // Slots: state properties, inputs, constants, then the file's functions.
-    auto add_slot = [&](Slot s, int line) {
-      if (slot_of.count(s.name) > 0) {
-        throw InputError(Where(line, "property '" + s.name + "' is defined twice"));
-      }
-      slot_of[s.name] = static_cast<int>(slots.size());
-      slots.push_back(std::move(s));
-    };
+  void AddSlot(Slot s, int line) {
+    if (slot_of.count(s.name) > 0) {
+      throw InputError(Where(line, "property '" + s.name + "' is defined twice"));
+    }
+    slot_of[s.name] = static_cast<int>(slots.size());
+    slots.push_back(std::move(s));
+  }
+
+  // The state properties, the options' input bindings (with fcs/mag- for fcs/ inputs) and
+  // the options' constants.
+  void AddStateAndOptionSlots(const JsbsimReadOptions& options) {
     for (const auto& [name, id] : StateProperties()) {
       Slot s;
       s.name = name;
       s.kind = SlotKind::kState;
       s.state = id;
-      add_slot(s, 0);
+      AddSlot(s, 0);
     }
     for (size_t i = 0; i < options.inputs.size(); ++i) {
       const JsbsimInputBinding& b = options.inputs[i];
@@ -534,12 +564,12 @@ struct JsbsimAeroModel::Impl {
       s.kind = SlotKind::kInput;
       s.input = static_cast<int>(i);
       s.scale = b.scale;
-      add_slot(s, 0);
+      AddSlot(s, 0);
       if (b.property.rfind("fcs/", 0) == 0) {
         Slot m = s;
         m.name = "fcs/mag-" + b.property.substr(4);
         m.kind = SlotKind::kInputMagnitude;
-        if (slot_of.count(m.name) == 0) add_slot(m, 0);
+        if (slot_of.count(m.name) == 0) AddSlot(m, 0);
       }
     }
     for (const auto& [name, value] : options.constants) {
@@ -547,41 +577,23 @@ struct JsbsimAeroModel::Impl {
       s.name = name;
       s.kind = SlotKind::kConstant;
       s.constant = value;
-      add_slot(s, 0);
+      AddSlot(s, 0);
     }
-    std::vector<xml::Node> function_nodes;
-    std::vector<std::pair<xml::Node, int>> axis_functions;  // (node, axis index)
+  }
+
+  // The children of <aerodynamics>: functions and axes are collected, <property>
+  // constants become slots, the rest is skipped or refused.
+  FunctionNodes ScanAerodynamics(const xml::Node& aero) {
+    FunctionNodes found;
     for (const xml::Node& c : aero.Children()) {
       const std::string n = c.name();
       if (n == "function") {
-        function_nodes.push_back(c);
+        found.all.push_back(c);
       } else if (n == "axis") {
-        Axis axis;
-        const std::string name = c.AttributeOr("name", "");
-        const std::string frame = c.AttributeOr("frame", "BODY");
-        static const std::map<std::string, AxisName> kAxes = {
-            {"DRAG", AxisName::kDrag}, {"SIDE", AxisName::kSide},   {"LIFT", AxisName::kLift},
-            {"X", AxisName::kX},       {"Y", AxisName::kY},         {"Z", AxisName::kZ},
-            {"ROLL", AxisName::kRoll}, {"PITCH", AxisName::kPitch}, {"YAW", AxisName::kYaw}};
-        auto it = kAxes.find(name);
-        if (it == kAxes.end()) {
-          throw InputError(Where(c.line(), "unknown axis name=\"" + name + "\""));
-        }
-        axis.name = it->second;
-        const bool force_xyz =
-            axis.name == AxisName::kX || axis.name == AxisName::kY || axis.name == AxisName::kZ;
-        if (frame == "STABILITY" && force_xyz) {
-          axis.stability = true;
-        } else if (frame != "BODY" &&
-                   !(frame == "WIND" && !force_xyz && axis.name != AxisName::kRoll &&
-                     axis.name != AxisName::kPitch && axis.name != AxisName::kYaw)) {
-          throw InputError(Where(c.line(), "axis " + name + " with frame=\"" + frame +
-                                               "\" is not supported (forces X/Y/Z: BODY or "
-                                               "STABILITY; moments: BODY)"));
-        }
+        const Axis axis = ParseAxis(c);
         for (const xml::Node& f : c.Children("function")) {
-          function_nodes.push_back(f);
-          axis_functions.push_back({f, static_cast<int>(axes.size())});
+          found.all.push_back(f);
+          found.of_axis.push_back({f, static_cast<int>(axes.size())});
         }
         axes.push_back(axis);
       } else if (n == "alphalimits" || n == "hysteresis_limits" || n == "description" ||
@@ -594,11 +606,44 @@ struct JsbsimAeroModel::Impl {
         s.kind = SlotKind::kConstant;
         s.constant =
             xml::ParseNumber(c.AttributeOr("value", "0"), file, c.line(), "<property value>");
-        if (slot_of.count(s.name) == 0) add_slot(s, c.line());
+        if (slot_of.count(s.name) == 0) AddSlot(s, c.line());
       } else {
         throw InputError(Where(c.line(), "unsupported element <" + n + "> in <aerodynamics>"));
       }
     }
+    return found;
+  }
+
+  // An <axis>'s name and frame (its functions are collected by ScanAerodynamics).
+  Axis ParseAxis(const xml::Node& c) const {
+    Axis axis;
+    const std::string name = c.AttributeOr("name", "");
+    const std::string frame = c.AttributeOr("frame", "BODY");
+    static const std::map<std::string, AxisName> kAxes = {
+        {"DRAG", AxisName::kDrag}, {"SIDE", AxisName::kSide},   {"LIFT", AxisName::kLift},
+        {"X", AxisName::kX},       {"Y", AxisName::kY},         {"Z", AxisName::kZ},
+        {"ROLL", AxisName::kRoll}, {"PITCH", AxisName::kPitch}, {"YAW", AxisName::kYaw}};
+    auto it = kAxes.find(name);
+    if (it == kAxes.end()) {
+      throw InputError(Where(c.line(), "unknown axis name=\"" + name + "\""));
+    }
+    axis.name = it->second;
+    const bool force_xyz =
+        axis.name == AxisName::kX || axis.name == AxisName::kY || axis.name == AxisName::kZ;
+    if (frame == "STABILITY" && force_xyz) {
+      axis.stability = true;
+    } else if (frame != "BODY" && !(frame == "WIND" && !force_xyz && axis.name != AxisName::kRoll &&
+                                    axis.name != AxisName::kPitch && axis.name != AxisName::kYaw)) {
+      throw InputError(Where(c.line(), "axis " + name + " with frame=\"" + frame +
+                                           "\" is not supported (forces X/Y/Z: BODY or "
+                                           "STABILITY; moments: BODY)"));
+    }
+    return axis;
+  }
+
+  // Every function gets its slot first (so that functions may name each other in any
+  // order), then its body is parsed.
+  void ParseFunctions(const std::vector<xml::Node>& function_nodes) {
     for (const xml::Node& f : function_nodes) {
       const std::string name = Trim(f.AttributeOr("name", ""));
       if (name.empty()) throw InputError(Where(f.line(), "<function> without a name"));
@@ -606,7 +651,7 @@ struct JsbsimAeroModel::Impl {
       s.name = name;
       s.kind = SlotKind::kFunction;
       s.function = static_cast<int>(functions.size());
-      add_slot(s, f.line());
+      AddSlot(s, f.line());
       JFunction jf;
       jf.name = name;
       jf.line = f.line();
@@ -625,10 +670,10 @@ struct JsbsimAeroModel::Impl {
       }
       functions[i].body = ParseExpression(body[0]);
     }
-    for (const auto& [node, axis] : axis_functions) {
-      axes[axis].functions.push_back(slot_of[Trim(node.AttributeOr("name", ""))]);
-    }
-    // Cycles are found at load time: evaluate the dependency graph once.
+  }
+
+  // Cycles are found at load time: evaluate the dependency graph once.
+  void CheckFunctionCycles() const {
     std::vector<int> state(functions.size(), 0);
     std::function<void(const FNode&, int)> visit_node;
     std::function<void(int)> visit = [&](int f) {
