@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <cstdlib>
+#include <limits>
 #include <string>
 
 #include "mlid/error.h"
@@ -85,6 +86,54 @@ TEST(Xml, NumbersAndEscapes) {
   }
   EXPECT_EQ(FormatExact(0.1), "0.1");
   EXPECT_EQ(Escape("a<b & \"c\" 'd'>"), "a&lt;b &amp; &quot;c&quot; &apos;d&apos;&gt;");
+}
+
+// The message of the InputError `f` throws ("" when it throws none).
+template <typename F>
+std::string ErrorOf(F f) {
+  try {
+    f();
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+TEST(Xml, IncreasingBreakpoints) {
+  EXPECT_EQ(ErrorOf([] { CheckIncreasing({1.0, 2.0, 3.5}, "f", {4}, "bpVals"); }), "");
+  EXPECT_EQ(ErrorOf([] { CheckIncreasing({}, "f", {4}, "bpVals"); }), "");
+  // One line for all values, and one line per value.
+  EXPECT_EQ(ErrorOf([] {
+              CheckIncreasing({1.0, 2.0, 2.0}, "f", {4}, "bpVals");
+            }),
+            "f:4: bpVals: breakpoints must be strictly increasing; 2 follows 2");
+  EXPECT_EQ(ErrorOf([] {
+              CheckIncreasing({0.0, 0.1, -1.0}, "f", {7, 8, 9}, "tableData");
+            }),
+            "f:9: tableData: breakpoints must be strictly increasing; -1 follows 0.1");
+  EXPECT_NE(ErrorOf([] {
+              CheckIncreasing({1.0, std::numeric_limits<double>::quiet_NaN()}, "f", {1}, "b");
+            }),
+            "");
+}
+
+TEST(Xml, ArgumentCounts) {
+  EXPECT_EQ(ErrorOf([] { CheckArgumentCount("sin", 1, 1, 1, "f", 3); }), "");
+  EXPECT_EQ(ErrorOf([] { CheckArgumentCount("plus", 1, -1, 9, "f", 3); }), "");
+  EXPECT_EQ(ErrorOf([] { CheckArgumentCount("sin", 1, 1, 2, "f", 3); }),
+            "f:3: <sin> takes 1 arguments, found 2");
+  EXPECT_EQ(ErrorOf([] { CheckArgumentCount("minus", 1, 2, 3, "f", 3); }),
+            "f:3: <minus> takes 1 or more arguments, found 3");
+  EXPECT_EQ(ErrorOf([] { CheckArgumentCount("sum", 1, -1, 0, "f", 5); }),
+            "f:5: <sum> takes 1 or more arguments, found 0");
+}
+
+TEST(Xml, RequiredChild) {
+  const Document doc = Document::ParseString("<a>\n  <b>x</b>\n  <c/>\n</a>", "t.xml");
+  EXPECT_EQ(RequiredChild(doc.root(), "b", "t.xml", "<a>").Text(), "x");
+  EXPECT_EQ(RequiredChild(doc.root(), "c", "t.xml", "<a>").line(), 3);
+  EXPECT_EQ(ErrorOf([&] { RequiredChild(doc.root(), "d", "t.xml", "<a>"); }),
+            "t.xml:1: <a> without <d>");
 }
 
 }  // namespace

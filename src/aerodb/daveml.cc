@@ -562,11 +562,7 @@ Expr DaveModel::Impl::ParseMath(const xml::Node& node) const {
         throw InputError(Where(children[1].line(), "<log> with a <logbase> is not supported"));
       }
     }
-    if (nargs < info.min_args || (info.max_args >= 0 && nargs > info.max_args)) {
-      throw InputError(Where(node.line(), "<" + op + "> takes " + std::to_string(info.min_args) +
-                                              (info.max_args == info.min_args ? "" : " or more") +
-                                              " arguments, found " + std::to_string(nargs)));
-    }
+    xml::CheckArgumentCount(op, info.min_args, info.max_args, nargs, file, node.line());
     e.op = info.op;
     for (int i = 1; i <= nargs; ++i) e.args.push_back(ParseMath(children[i]));
     return e;
@@ -580,14 +576,7 @@ std::vector<double> IncreasingOrThrow(const xml::Node& node, const std::string& 
                                       const std::string& what) {
   std::vector<double> b = xml::ParseNumberList(node.Text(), file, node.line(), what);
   if (b.empty()) throw InputError(Located(file, node.line(), what + " is empty"));
-  for (size_t i = 1; i < b.size(); ++i) {
-    if (!(b[i] > b[i - 1])) {
-      throw InputError(Located(file, node.line(),
-                               what + ": breakpoints must be strictly increasing; " +
-                                   xml::FormatExact(b[i]) + " follows " +
-                                   xml::FormatExact(b[i - 1])));
-    }
-  }
+  xml::CheckIncreasing(b, file, {node.line()}, what);
   return b;
 }
 
@@ -705,8 +694,7 @@ void DaveModel::Impl::ParseCalculations(const std::vector<xml::Node>& defs) {
 void DaveModel::Impl::ParseBreakpointDefs(const xml::Node& root, TableDefs* tables) const {
   for (const xml::Node& b : root.Children("breakpointDef")) {
     const std::string id = Trim(b.AttributeOr("bpID", ""));
-    xml::Node vals = b.Child("bpVals");
-    if (!vals) throw InputError(Where(b.line(), "breakpointDef '" + id + "' without <bpVals>"));
+    xml::Node vals = xml::RequiredChild(b, "bpVals", file, "breakpointDef '" + id + "'");
     tables->breakpoints[id] = IncreasingOrThrow(vals, file, "breakpointDef '" + id + "'");
   }
 }
@@ -736,8 +724,7 @@ std::shared_ptr<const GriddedData> DaveModel::Impl::ParseGriddedTable(
     g->breakpoints.push_back(it->second);
     count *= it->second.size();
   }
-  xml::Node data = t.Child("dataTable");
-  if (!data) throw InputError(Where(t.line(), "griddedTableDef '" + id + "' without <dataTable>"));
+  xml::Node data = xml::RequiredChild(t, "dataTable", file, "griddedTableDef '" + id + "'");
   g->values = xml::ParseNumberList(data.Text(), file, data.line(), "dataTable");
   if (g->values.size() != count) {
     throw InputError(Where(data.line(), "griddedTableDef '" + id + "': expected " +
@@ -808,8 +795,7 @@ void DaveModel::Impl::AddFunctionInput(const xml::Node& ref, FunctionDef* f) con
 xml::Node DaveModel::Impl::ParseSimpleFunction(const xml::Node& fn, FunctionDef* f) const {
   const xml::Node pts = fn.Child("independentVarPts");
   AddFunctionInput(pts, f);
-  xml::Node dep = fn.Child("dependentVarPts");
-  if (!dep) throw InputError(Where(fn.line(), "function without <dependentVarPts>"));
+  xml::Node dep = xml::RequiredChild(fn, "dependentVarPts", file, "function");
   auto g = std::make_shared<GriddedData>();
   g->line = pts.line();
   g->breakpoints.push_back(IncreasingOrThrow(pts, file, "independentVarPts"));
@@ -826,10 +812,8 @@ xml::Node DaveModel::Impl::ParseSimpleFunction(const xml::Node& fn, FunctionDef*
 xml::Node DaveModel::Impl::ParseTableFunction(const xml::Node& fn, const TableDefs& tables,
                                               FunctionDef* f) const {
   for (const xml::Node& ref : fn.Children("independentVarRef")) AddFunctionInput(ref, f);
-  xml::Node dep = fn.Child("dependentVarRef");
-  if (!dep) throw InputError(Where(fn.line(), "function without <dependentVarRef>"));
-  xml::Node defn = fn.Child("functionDefn");
-  if (!defn) throw InputError(Where(fn.line(), "function without <functionDefn>"));
+  xml::Node dep = xml::RequiredChild(fn, "dependentVarRef", file, "function");
+  xml::Node defn = xml::RequiredChild(fn, "functionDefn", file, "function");
   for (const xml::Node& c : defn.Children()) {
     const std::string n = c.name();
     // griddedTable / ungriddedTable: the DAVE-ML 1.x names, still in published files.
@@ -920,8 +904,7 @@ void DaveModel::Impl::ParseCheckData(const xml::Node& check) {
       for (const xml::Node& signal : shot.Child(part).Children("signal")) {
         CheckSignal cs;
         cs.var = MatchSignal(signal, is_input);
-        xml::Node value = signal.Child("signalValue");
-        if (!value) throw InputError(Where(signal.line(), "signal without <signalValue>"));
+        xml::Node value = xml::RequiredChild(signal, "signalValue", file, "signal");
         cs.value = xml::ParseNumber(value.Text(), file, value.line(), "signalValue");
         if (xml::Node tol = signal.Child("tol")) {
           cs.tolerance = xml::ParseNumber(tol.Text(), file, tol.line(), "tol");

@@ -323,12 +323,8 @@ struct JsbsimAeroModel::Impl {
       n.args.push_back(ParseExpression(c));
     }
     const int count = static_cast<int>(n.args.size());
-    if (count < it->second.min_args || (it->second.max_args >= 0 && count > it->second.max_args)) {
-      throw InputError(
-          Where(node.line(), "<" + name + "> takes " + std::to_string(it->second.min_args) +
-                                 (it->second.max_args == it->second.min_args ? "" : " or more") +
-                                 " arguments, found " + std::to_string(count)));
-    }
+    xml::CheckArgumentCount(name, it->second.min_args, it->second.max_args, count, file,
+                            node.line());
     if (n.op == FOp::kInterpolate1d && count % 2 != 1) {
       throw InputError(Where(node.line(), "<interpolate1d> takes an argument and (x, y) pairs"));
     }
@@ -356,16 +352,6 @@ struct JsbsimAeroModel::Impl {
       ++line;
       start = end + 1;
     }
-    // `at[i]` is the line of breakpoint i.
-    auto increasing = [&](const std::vector<double>& b, const std::vector<int>& at) {
-      for (size_t i = 1; i < b.size(); ++i) {
-        if (!(b[i] > b[i - 1])) {
-          throw InputError(Where(at[i], what + ": breakpoints must be strictly increasing; " +
-                                            xml::FormatExact(b[i]) + " follows " +
-                                            xml::FormatExact(b[i - 1])));
-        }
-      }
-    };
     std::vector<double> row_bp, values, column_bp;
     if (dims == 1) {
       for (size_t r = 0; r < rows.size(); ++r) {
@@ -377,12 +363,12 @@ struct JsbsimAeroModel::Impl {
         values.push_back(rows[r][1]);
       }
       if (row_bp.empty()) throw InputError(Where(data.line(), what + ": no rows"));
-      increasing(row_bp, lines);
+      xml::CheckIncreasing(row_bp, file, lines, what);
       return GriddedTable(vars, {row_bp}, values, what);
     }
     if (rows.size() < 2) throw InputError(Where(data.line(), what + ": no rows"));
     column_bp = rows[0];
-    increasing(column_bp, std::vector<int>(column_bp.size(), lines[0]));
+    xml::CheckIncreasing(column_bp, file, {lines[0]}, what);
     for (size_t r = 1; r < rows.size(); ++r) {
       if (rows[r].size() != column_bp.size() + 1) {
         throw InputError(Where(lines[r], what + ": a row holds its breakpoint and " +
@@ -392,7 +378,7 @@ struct JsbsimAeroModel::Impl {
       row_bp.push_back(rows[r][0]);
       values.insert(values.end(), rows[r].begin() + 1, rows[r].end());
     }
-    increasing(row_bp, std::vector<int>(lines.begin() + 1, lines.end()));
+    xml::CheckIncreasing(row_bp, file, std::vector<int>(lines.begin() + 1, lines.end()), what);
     return GriddedTable(vars, {row_bp, column_bp}, values, what);
   }
 
@@ -503,9 +489,7 @@ struct JsbsimAeroModel::Impl {
 
   // A length (or, for wingarea, an area) of <metrics> in feet (square feet).
   void ParseLength(const xml::Node& metrics, const char* element, double* feet) const {
-    xml::Node n = metrics.Child(element);
-    if (!n)
-      throw InputError(Where(metrics.line(), std::string("<metrics> without <") + element + ">"));
+    xml::Node n = xml::RequiredChild(metrics, element, file, "<metrics>");
     const std::string unit = n.AttributeOr("unit", "FT");
     double v = xml::ParseNumber(n.Text(), file, n.line(), element);
     if (unit == "FT") {

@@ -356,6 +356,35 @@ double ParseNumber(const std::string& text, const std::string& file, int line,
   return values[0];
 }
 
+void CheckIncreasing(const std::vector<double>& values, const std::string& file,
+                     const std::vector<int>& lines, const std::string& what) {
+  for (size_t i = 1; i < values.size(); ++i) {
+    if (!(values[i] > values[i - 1])) {
+      throw InputError(Located(file, lines.size() == 1 ? lines[0] : lines[i],
+                               what + ": breakpoints must be strictly increasing; " +
+                                   FormatExact(values[i]) + " follows " +
+                                   FormatExact(values[i - 1])));
+    }
+  }
+}
+
+void CheckArgumentCount(const std::string& element, int min_args, int max_args, int found,
+                        const std::string& file, int line) {
+  if (found < min_args || (max_args >= 0 && found > max_args)) {
+    throw InputError(Located(file, line,
+                             "<" + element + "> takes " + std::to_string(min_args) +
+                                 (max_args == min_args ? "" : " or more") + " arguments, found " +
+                                 std::to_string(found)));
+  }
+}
+
+Node RequiredChild(const Node& parent, const char* name, const std::string& file,
+                   const std::string& what) {
+  Node child = parent.Child(name);
+  if (!child) throw InputError(Located(file, parent.line(), what + " without <" + name + ">"));
+  return child;
+}
+
 std::string FormatExact(double value) {
   char buffer[40];
   for (int digits = 15; digits <= 17; ++digits) {

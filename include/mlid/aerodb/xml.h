@@ -112,6 +112,24 @@ std::vector<double> ParseNumberList(const std::string& text, const std::string& 
 double ParseNumber(const std::string& text, const std::string& file, int line,
                    const std::string& what);
 
+/// Throws InputError "file:line: <what>: breakpoints must be strictly increasing; b
+/// follows a" at the first value of `values` that is not above the one before it (NaN
+/// included). `lines[i]` is the line of values[i]; a single entry is the line of all.
+void CheckIncreasing(const std::vector<double>& values, const std::string& file,
+                     const std::vector<int>& lines, const std::string& what);
+
+/// Throws InputError "file:line: <element> takes min[ or more] arguments, found n" unless
+/// min_args <= found and, when max_args >= 0, found <= max_args (an operator element of
+/// MathML or of JSBSim's function language; "or more" whenever max_args differs from
+/// min_args).
+void CheckArgumentCount(const std::string& element, int min_args, int max_args, int found,
+                        const std::string& file, int line);
+
+/// The first element child of `parent` called `name`; throws InputError
+/// "file:line: <what> without <name>" at the parent's line when there is none.
+Node RequiredChild(const Node& parent, const char* name, const std::string& file,
+                   const std::string& what);
+
 /// Formats a double with 17 significant digits (round-trip exact), e.g. "0.10000000000000001".
 std::string FormatExact(double value);
 
