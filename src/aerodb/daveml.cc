@@ -12,6 +12,7 @@
 #include <mutex>
 #include <sstream>
 
+#include "aerodb/dependency_order.h"
 #include "mlid/aerodb/xml.h"
 #include "mlid/error.h"
 
@@ -853,24 +854,21 @@ xml::Node DaveModel::Impl::ParseTableFunction(const xml::Node& fn, const TableDe
 
 // Dependency order (depth-first; a cycle is an error naming the variable).
 void DaveModel::Impl::OrderByDependency() {
-  const int n = static_cast<int>(variables.size());
-  std::vector<int> state(n, 0);  // 0 new, 1 visiting, 2 done
-  depends_on.assign(n, {});
-  std::function<void(int)> visit = [&](int i) {
-    if (state[i] == 2) return;
-    if (state[i] == 1) {
-      throw InputError(
-          Where(variables[i].line, "variable '" + variables[i].var_id + "' depends on itself"));
-    }
-    state[i] = 1;
-    std::vector<int>& deps = depends_on[i];
-    if (calculation[i]) CollectVars(*calculation[i], &deps);
-    if (function_of[i] >= 0) deps = functions[function_of[i]].inputs;
-    for (int d : deps) visit(d);
-    state[i] = 2;
-    if (variables[i].is_computed) order.push_back(i);
-  };
-  for (int i = 0; i < n; ++i) visit(i);
+  depends_on.assign(variables.size(), {});
+  internal::VisitInDependencyOrder(
+      static_cast<int>(variables.size()),
+      [&](int i, const std::function<void(int)>& visit) {
+        std::vector<int>& deps = depends_on[i];
+        if (calculation[i]) CollectVars(*calculation[i], &deps);
+        if (function_of[i] >= 0) deps = functions[function_of[i]].inputs;
+        for (int d : deps) visit(d);
+      },
+      [&](int i) {
+        if (variables[i].is_computed) order.push_back(i);
+      },
+      [&](int i) {
+        return Where(variables[i].line, "variable '" + variables[i].var_id + "' depends on itself");
+      });
 }
 
 int DaveModel::Impl::MatchSignal(const xml::Node& signal, bool is_input) const {

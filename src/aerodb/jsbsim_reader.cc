@@ -9,6 +9,7 @@
 #include <set>
 #include <sstream>
 
+#include "aerodb/dependency_order.h"
 #include "aerodb/jsbsim_units.h"
 #include "mlid/aerodb/gridded_table.h"
 #include "mlid/aerodb/jsbsim.h"
@@ -656,32 +657,31 @@ struct JsbsimAeroModel::Impl {
     }
   }
 
-  // Cycles are found at load time: evaluate the dependency graph once.
+  // Cycles are found at load time: walk the dependency graph once.
   void CheckFunctionCycles() const {
-    std::vector<int> state(functions.size(), 0);
-    std::function<void(const FNode&, int)> visit_node;
-    std::function<void(int)> visit = [&](int f) {
-      if (state[f] == 2) return;
-      if (state[f] == 1) {
-        throw InputError(
-            Where(functions[f].line, "function '" + functions[f].name + "' depends on itself"));
+    internal::VisitInDependencyOrder(
+        static_cast<int>(functions.size()),
+        [&](int f, const std::function<void(int)>& visit) {
+          VisitFunctionsUsed(functions[f].body, visit);
+        },
+        [](int) {},
+        [&](int f) {
+          return Where(functions[f].line, "function '" + functions[f].name + "' depends on itself");
+        });
+  }
+
+  // Calls visit(function) for each function an expression reads, directly or as a table's
+  // independent variable, in the order the expression names them.
+  void VisitFunctionsUsed(const FNode& n, const std::function<void(int)>& visit) const {
+    if (n.op == FOp::kSlot && slots[n.index].kind == SlotKind::kFunction) {
+      visit(slots[n.index].function);
+    }
+    if (n.op == FOp::kTable) {
+      for (int s : tables[n.index].slots) {
+        if (slots[s].kind == SlotKind::kFunction) visit(slots[s].function);
       }
-      state[f] = 1;
-      visit_node(functions[f].body, f);
-      state[f] = 2;
-    };
-    visit_node = [&](const FNode& n, int f) {
-      if (n.op == FOp::kSlot && slots[n.index].kind == SlotKind::kFunction) {
-        visit(slots[n.index].function);
-      }
-      if (n.op == FOp::kTable) {
-        for (int s : tables[n.index].slots) {
-          if (slots[s].kind == SlotKind::kFunction) visit(slots[s].function);
-        }
-      }
-      for (const FNode& c : n.args) visit_node(c, f);
-    };
-    for (size_t f = 0; f < functions.size(); ++f) visit(static_cast<int>(f));
+    }
+    for (const FNode& c : n.args) VisitFunctionsUsed(c, visit);
   }
 
   // ------------------------------------------------------------ evaluation
