@@ -105,7 +105,7 @@ struct ReadFile {
   std::vector<ReadTerm> terms;
 };
 
-class SetReader : private internal::TomlReader {
+class SetReader : private mlid::internal::TomlReader {
  public:
   SetReader(const std::string& text, const std::string& source) : TomlReader(text, source, "") {}
 
