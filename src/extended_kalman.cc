@@ -162,18 +162,14 @@ std::string ExtendedKalmanResult::BriefReport() const {
   return os.str();
 }
 
-ExtendedKalmanResult RunExtendedKalmanFilter(const Model& model, const Segment& segment,
-                                             const Eigen::VectorXd& parameters,
-                                             const Eigen::MatrixXd& process_noise_input,
-                                             const Eigen::MatrixXd& measurement_noise,
-                                             const Eigen::VectorXd& initial_state,
-                                             const Eigen::MatrixXd& initial_covariance,
-                                             const ExtendedKalmanOptions& options) {
-  std::string error;
-  if (!options.IsValid(&error)) throw InputError("ExtendedKalmanOptions: " + error);
-  CheckSegment(segment, model.signature());
+namespace {
+
+// The sizes of the inputs against the model's; throws InputError naming the input.
+void CheckSizes(const Model& model, const Segment& segment, const Eigen::VectorXd& parameters,
+                const Eigen::MatrixXd& process_noise_input,
+                const Eigen::MatrixXd& measurement_noise, const Eigen::VectorXd& initial_state,
+                const Eigen::MatrixXd& initial_covariance) {
   const int nx = model.num_states(), ny = model.num_outputs(), np = model.num_parameters();
-  const int n = segment.num_samples();
   auto size_error = [&](const char* what, const Eigen::MatrixXd& m, const std::string& expected) {
     throw InputError("RunExtendedKalmanFilter (segment '" + segment.name + "'): " + what + " is " +
                      SizeOf(m) + ", expected " + expected);
@@ -194,11 +190,14 @@ ExtendedKalmanResult RunExtendedKalmanFilter(const Model& model, const Segment& 
     size_error("initial_covariance P0", initial_covariance,
                std::to_string(nx) + " × " + std::to_string(nx));
   }
-  if (n > 1 && !(segment.sample_time_s > 0.0)) {
+  if (segment.num_samples() > 1 && !(segment.sample_time_s > 0.0)) {
     throw InputError("RunExtendedKalmanFilter: segment '" + segment.name +
                      "' has sample_time_s = " + std::to_string(segment.sample_time_s));
   }
+}
 
+// A result of n samples with every history NaN (filled as the filter reaches them).
+ExtendedKalmanResult EmptyResult(int nx, int ny, int n) {
   ExtendedKalmanResult r;
   r.num_samples = n;
   r.predicted_states.setConstant(nx, n, kNaN);
@@ -213,159 +212,256 @@ ExtendedKalmanResult RunExtendedKalmanFilter(const Model& model, const Segment& 
   r.innovation_covariances.reserve(n);
   r.gains.reserve(n);
   r.transitions.reserve(n > 0 ? n - 1 : 0);
+  return r;
+}
 
-  auto stop = [&](ExtendedKalmanStatus status, int k, int channel, const std::string& what) {
-    r.status = status;
-    r.failed_sample = k;
-    r.failed_time_s = (k >= 0 && k < n) ? segment.time_s[k] : kNaN;
-    r.failed_channel = channel;
-    r.message = At(segment, k) + what;
-    return r;
-  };
+// Marks *r as stopped at sample k (−1: before the first) and channel (−1: none); false.
+bool Stop(const Segment& segment, ExtendedKalmanStatus status, int k, int channel,
+          const std::string& what, ExtendedKalmanResult* r) {
+  const int n = segment.num_samples();
+  r->status = status;
+  r->failed_sample = k;
+  r->failed_time_s = (k >= 0 && k < n) ? segment.time_s[k] : kNaN;
+  r->failed_channel = channel;
+  r->message = At(segment, k) + what;
+  return false;
+}
+
+// R and P0 positive semi-definite, F, θ and x0 finite; false (and *r stopped) otherwise.
+bool CheckValues(const Segment& segment, const Eigen::VectorXd& parameters,
+                 const Eigen::MatrixXd& process_noise_input,
+                 const Eigen::MatrixXd& measurement_noise, const Eigen::VectorXd& initial_state,
+                 const Eigen::MatrixXd& initial_covariance, double semidefinite_tolerance,
+                 ExtendedKalmanResult* r) {
   std::string why;
-  if (!IsSemidefinite(measurement_noise, options.semidefinite_tolerance, &why)) {
-    return stop(ExtendedKalmanStatus::kInvalidCovariance, -1, -1, "measurement_noise R " + why);
+  if (!IsSemidefinite(measurement_noise, semidefinite_tolerance, &why)) {
+    return Stop(segment, ExtendedKalmanStatus::kInvalidCovariance, -1, -1,
+                "measurement_noise R " + why, r);
   }
-  if (!IsSemidefinite(initial_covariance, options.semidefinite_tolerance, &why)) {
-    return stop(ExtendedKalmanStatus::kInvalidCovariance, -1, -1, "initial_covariance P0 " + why);
+  if (!IsSemidefinite(initial_covariance, semidefinite_tolerance, &why)) {
+    return Stop(segment, ExtendedKalmanStatus::kInvalidCovariance, -1, -1,
+                "initial_covariance P0 " + why, r);
   }
   if (!process_noise_input.allFinite()) {
-    return stop(ExtendedKalmanStatus::kInvalidCovariance, -1, -1,
-                "process_noise_input F is not finite");
+    return Stop(segment, ExtendedKalmanStatus::kInvalidCovariance, -1, -1,
+                "process_noise_input F is not finite", r);
   }
   if (!parameters.allFinite() || !initial_state.allFinite()) {
-    return stop(ExtendedKalmanStatus::kModelFailure, -1, -1,
-                "the parameters or the initial state are not finite");
+    return Stop(segment, ExtendedKalmanStatus::kModelFailure, -1, -1,
+                "the parameters or the initial state are not finite", r);
+  }
+  return true;
+}
+
+// The forward pass: at each sample the measurement update (innovation, its covariance B,
+// the gain and the filtered state), then the prediction to the next sample. It fills
+// the histories, the cost and the exceedance counts of the result it is given.
+class ForwardPass {
+ public:
+  ForwardPass(const Model& model, const Segment& segment, const Eigen::VectorXd& parameters,
+              const Eigen::MatrixXd& process_noise_input, const Eigen::MatrixXd& measurement_noise,
+              const ExtendedKalmanOptions& options, ExtendedKalmanResult* result)
+      : model_(model),
+        segment_(segment),
+        parameters_(parameters),
+        process_noise_input_(process_noise_input),
+        measurement_noise_(measurement_noise),
+        options_(options),
+        r_(*result),
+        nx_(model.num_states()),
+        ny_(model.num_outputs()),
+        n_(segment.num_samples()),
+        map_(model, options.integrator),
+        evaluator_(map_.evaluator()),
+        ffT_(process_noise_input * process_noise_input.transpose()),
+        q_first_order_(ffT_ * segment.sample_time_s),
+        identity_(Eigen::MatrixXd::Identity(nx_, nx_)),
+        y_(ny_),
+        nu_(ny_),
+        white_(ny_),
+        p_(nx_, nx_),
+        c_(ny_, nx_),
+        b_(ny_, ny_),
+        k_gain_(nx_, ny_),
+        i_kc_(nx_, nx_),
+        phi_(nx_, nx_),
+        a_(nx_, nx_),
+        pct_(nx_, ny_),
+        llt_(ny_),
+        run_(ny_, 0),
+        t0_(n_ > 0 ? segment.time_s[0] : 0.0) {
+    point_.parameters = parameters.data();
+    point_.constants = segment.constants.size() ? segment.constants.data() : nullptr;
+    jac_h_.wrt_state = c_.data();
   }
 
-  OneStepMap map(model, options.integrator);
-  ModelEvaluator& evaluator = map.evaluator();
-  const Eigen::MatrixXd ffT = process_noise_input * process_noise_input.transpose();
-  const Eigen::MatrixXd q_first_order = ffT * segment.sample_time_s;
-  const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(nx, nx);
-  Eigen::VectorXd x = initial_state, y(ny), nu(ny), white(ny);
-  Eigen::MatrixXd p_pred = initial_covariance, p(nx, nx), c(ny, nx), b(ny, ny), k_gain(nx, ny),
-                  i_kc(nx, nx), phi(nx, nx), a(nx, nx), pct(nx, ny);
-  Eigen::LLT<Eigen::MatrixXd> llt(ny);
-  std::vector<int> run(ny, 0);
-  ModelPoint point;
-  point.parameters = parameters.data();
-  point.constants = segment.constants.size() ? segment.constants.data() : nullptr;
-  ModelJacobians jac_h;
-  jac_h.wrt_state = c.data();
-  const double t0 = n > 0 ? segment.time_s[0] : 0.0;
-  double nis_sum = 0.0;
+  // Filters every sample from x0 and P0 (the prediction at the first sample); false
+  // when the model fails or the filter diverges (the result then says where).
+  bool Run(const Eigen::VectorXd& initial_state, const Eigen::MatrixXd& initial_covariance) {
+    x_ = initial_state;
+    p_pred_ = initial_covariance;
+    for (int k = 0; k < n_; ++k) {
+      if (!Update(k)) return false;
+      if (k + 1 == n_) break;
+      if (!Predict(k)) return false;
+    }
+    r_.mean_normalised_innovation_squared = n_ > 0 ? nis_sum_ / n_ : 0.0;
+    r_.log_likelihood = -r_.cost - 0.5 * n_ * ny_ * std::log(kTwoPi);
+    return true;
+  }
 
-  for (int k = 0; k < n; ++k) {
-    r.predicted_states.col(k) = x;
-    r.predicted_covariances.push_back(p_pred);
-    const auto z = segment.measurements.col(k);
-    if (!z.allFinite() || (segment.inputs.rows() > 0 && !segment.inputs.col(k).allFinite())) {
-      return stop(ExtendedKalmanStatus::kModelFailure, k, -1,
+ private:
+  bool Stop(ExtendedKalmanStatus status, int k, int channel, const std::string& what) {
+    return mlid::Stop(segment_, status, k, channel, what, &r_);
+  }
+
+  // The measurement update at sample k: x̂_k⁻ and P_k⁻ in x_ and p_pred_ become x̂_k and
+  // P_k (x_ and p_).
+  bool Update(int k) {
+    r_.predicted_states.col(k) = x_;
+    r_.predicted_covariances.push_back(p_pred_);
+    const auto z = segment_.measurements.col(k);
+    if (!z.allFinite() || (segment_.inputs.rows() > 0 && !segment_.inputs.col(k).allFinite())) {
+      return Stop(ExtendedKalmanStatus::kModelFailure, k, -1,
                   "a measurement or input is not finite");
     }
-    point.time_s = segment.time_s[k] - t0;
-    point.state = x.data();
-    point.input = segment.inputs.col(k).data();
-    if (!evaluator.Outputs(point, y.data(), jac_h) || !y.allFinite() || !c.allFinite()) {
-      return stop(ExtendedKalmanStatus::kModelFailure, k, -1,
+    point_.time_s = segment_.time_s[k] - t0_;
+    point_.state = x_.data();
+    point_.input = segment_.inputs.col(k).data();
+    if (!evaluator_.Outputs(point_, y_.data(), jac_h_) || !y_.allFinite() || !c_.allFinite()) {
+      return Stop(ExtendedKalmanStatus::kModelFailure, k, -1,
                   "the output equations gave a non-finite value");
     }
-    r.predicted_outputs.col(k) = y;
-    nu = z - y;
-    pct.noalias() = p_pred * c.transpose();
-    b.noalias() = c * pct;
-    b += measurement_noise;
-    Symmetrize(b);
-    llt.compute(b);
-    if (llt.info() != Eigen::Success || !(llt.rcond() > kEpsilon)) {
+    r_.predicted_outputs.col(k) = y_;
+    nu_ = z - y_;
+    pct_.noalias() = p_pred_ * c_.transpose();
+    b_.noalias() = c_ * pct_;
+    b_ += measurement_noise_;
+    Symmetrize(b_);
+    llt_.compute(b_);
+    if (llt_.info() != Eigen::Success || !(llt_.rcond() > kEpsilon)) {
       int worst = 0;
-      b.diagonal().minCoeff(&worst);
-      return stop(ExtendedKalmanStatus::kDiverged, k, worst,
+      b_.diagonal().minCoeff(&worst);
+      return Stop(ExtendedKalmanStatus::kDiverged, k, worst,
                   "the innovation covariance B = C P⁻ Cᵀ + R is not positive definite (smallest "
                   "diagonal in channel '" +
-                      model.signature().outputs[worst] + "')");
+                      model_.signature().outputs[worst] + "')");
     }
-    white = llt.matrixL().solve(nu);
-    const double nis = white.squaredNorm();
-    const double log_det = 2.0 * llt.matrixLLT().diagonal().array().log().sum();
-    r.cost += 0.5 * (nis + log_det);
-    nis_sum += nis;
-    r.innovations.col(k) = nu;
-    r.normalised_innovation_squared[k] = nis;
-    for (int i = 0; i < ny; ++i) {
-      const double normalised = nu[i] / std::sqrt(b(i, i));
-      r.normalised_innovations(i, k) = normalised;
-      const double ratio = normalised * normalised;
-      if (ratio > options.innovation_ratio_threshold) ++r.innovation_ratio_exceedances[i];
-      run[i] = ratio > options.divergence_ratio ? run[i] + 1 : 0;
-      if (run[i] >= options.divergence_samples) {
-        std::ostringstream os;
-        os << "the filter diverged: channel '" << model.signature().outputs[i]
-           << "' has innovation test ratio ν²/B = " << ratio << " > " << options.divergence_ratio
-           << " on " << run[i] << " consecutive samples";
-        return stop(ExtendedKalmanStatus::kDiverged, k, i, os.str());
-      }
-    }
-    r.innovation_covariances.push_back(b);
-    k_gain = llt.solve(pct.transpose()).transpose();  // P⁻ Cᵀ B⁻¹
-    r.gains.push_back(k_gain);
-    x.noalias() += k_gain * nu;
-    i_kc = identity;
-    i_kc.noalias() -= k_gain * c;
-    if (options.joseph_form) {
-      a.noalias() = i_kc * p_pred;
-      p.noalias() = a * i_kc.transpose();
-      pct.noalias() = k_gain * measurement_noise;
-      p.noalias() += pct * k_gain.transpose();
+    if (!ScoreInnovation(k)) return false;
+    r_.innovation_covariances.push_back(b_);
+    k_gain_ = llt_.solve(pct_.transpose()).transpose();  // P⁻ Cᵀ B⁻¹
+    r_.gains.push_back(k_gain_);
+    x_.noalias() += k_gain_ * nu_;
+    i_kc_ = identity_;
+    i_kc_.noalias() -= k_gain_ * c_;
+    if (options_.joseph_form) {
+      a_.noalias() = i_kc_ * p_pred_;
+      p_.noalias() = a_ * i_kc_.transpose();
+      pct_.noalias() = k_gain_ * measurement_noise_;
+      p_.noalias() += pct_ * k_gain_.transpose();
     } else {
-      p.noalias() = i_kc * p_pred;
+      p_.noalias() = i_kc_ * p_pred_;
     }
-    Symmetrize(p);
-    if (!x.allFinite() || !p.allFinite()) {
-      return stop(ExtendedKalmanStatus::kDiverged, k, -1,
+    Symmetrize(p_);
+    if (!x_.allFinite() || !p_.allFinite()) {
+      return Stop(ExtendedKalmanStatus::kDiverged, k, -1,
                   "the filtered state or its covariance is not finite");
     }
-    r.filtered_states.col(k) = x;
-    r.filtered_covariances.push_back(p);
-    if (k + 1 == n) break;
+    r_.filtered_states.col(k) = x_;
+    r_.filtered_covariances.push_back(p_);
+    return true;
+  }
 
-    // Prediction to sample k + 1.
-    Eigen::MatrixXd q = q_first_order;
-    if (options.process_noise_discretization == ProcessNoiseDiscretization::kVanLoan &&
-        process_noise_input.cols() > 0) {
+  // The cost, NIS and normalised innovations of ν_k (B factored in llt_), the exceedance
+  // counts and the divergence test.
+  bool ScoreInnovation(int k) {
+    white_ = llt_.matrixL().solve(nu_);
+    const double nis = white_.squaredNorm();
+    const double log_det = 2.0 * llt_.matrixLLT().diagonal().array().log().sum();
+    r_.cost += 0.5 * (nis + log_det);
+    nis_sum_ += nis;
+    r_.innovations.col(k) = nu_;
+    r_.normalised_innovation_squared[k] = nis;
+    for (int i = 0; i < ny_; ++i) {
+      const double normalised = nu_[i] / std::sqrt(b_(i, i));
+      r_.normalised_innovations(i, k) = normalised;
+      const double ratio = normalised * normalised;
+      if (ratio > options_.innovation_ratio_threshold) ++r_.innovation_ratio_exceedances[i];
+      run_[i] = ratio > options_.divergence_ratio ? run_[i] + 1 : 0;
+      if (run_[i] >= options_.divergence_samples) {
+        std::ostringstream os;
+        os << "the filter diverged: channel '" << model_.signature().outputs[i]
+           << "' has innovation test ratio ν²/B = " << ratio << " > " << options_.divergence_ratio
+           << " on " << run_[i] << " consecutive samples";
+        return Stop(ExtendedKalmanStatus::kDiverged, k, i, os.str());
+      }
+    }
+    return true;
+  }
+
+  // The prediction from sample k to k + 1: x̂_k, P_k (x_, p_) become x̂_{k+1}⁻, P_{k+1}⁻.
+  bool Predict(int k) {
+    Eigen::MatrixXd q = q_first_order_;
+    if (options_.process_noise_discretization == ProcessNoiseDiscretization::kVanLoan &&
+        process_noise_input_.cols() > 0) {
       ModelJacobians jac_f;
-      jac_f.wrt_state = a.data();
-      Eigen::VectorXd xdot(nx);
-      if (!evaluator.Dynamics(point, xdot.data(), jac_f) || !a.allFinite()) {
-        return stop(ExtendedKalmanStatus::kModelFailure, k, -1,
+      jac_f.wrt_state = a_.data();
+      Eigen::VectorXd xdot(nx_);
+      if (!evaluator_.Dynamics(point_, xdot.data(), jac_f) || !a_.allFinite()) {
+        return Stop(ExtendedKalmanStatus::kModelFailure, k, -1,
                     "the state equations gave a non-finite value");
       }
-      q = DiscretizeLinearSystem(a, Eigen::MatrixXd(nx, 0), process_noise_input,
-                                 segment.sample_time_s)
+      q = DiscretizeLinearSystem(a_, Eigen::MatrixXd(nx_, 0), process_noise_input_,
+                                 segment_.sample_time_s)
               .process_noise;
     }
     double fail_time = kNaN;
-    if (!map.Step(segment, k, parameters.data(), &x, &phi, &fail_time)) {
+    if (!map_.Step(segment_, k, parameters_.data(), &x_, &phi_, &fail_time)) {
       std::ostringstream os;
       os << "the state equations gave a non-finite value at t = " << fail_time << " s";
-      return stop(ExtendedKalmanStatus::kModelFailure, k, -1, os.str());
+      return Stop(ExtendedKalmanStatus::kModelFailure, k, -1, os.str());
     }
-    r.transitions.push_back(phi);
-    a.noalias() = phi * p;
-    p_pred.noalias() = a * phi.transpose();
-    p_pred += q;
-    Symmetrize(p_pred);
-    if (!x.allFinite() || !p_pred.allFinite()) {
-      return stop(ExtendedKalmanStatus::kDiverged, k + 1, -1,
+    r_.transitions.push_back(phi_);
+    a_.noalias() = phi_ * p_;
+    p_pred_.noalias() = a_ * phi_.transpose();
+    p_pred_ += q;
+    Symmetrize(p_pred_);
+    if (!x_.allFinite() || !p_pred_.allFinite()) {
+      return Stop(ExtendedKalmanStatus::kDiverged, k + 1, -1,
                   "the predicted state or its covariance is not finite");
     }
+    return true;
   }
-  r.mean_normalised_innovation_squared = n > 0 ? nis_sum / n : 0.0;
-  r.log_likelihood = -r.cost - 0.5 * n * ny * std::log(kTwoPi);
-  if (!options.smooth || n == 0) return r;
 
-  // Rauch-Tung-Striebel backward pass.
+  const Model& model_;
+  const Segment& segment_;
+  const Eigen::VectorXd& parameters_;
+  const Eigen::MatrixXd& process_noise_input_;
+  const Eigen::MatrixXd& measurement_noise_;
+  const ExtendedKalmanOptions& options_;
+  ExtendedKalmanResult& r_;
+  const int nx_, ny_, n_;
+  OneStepMap map_;
+  ModelEvaluator& evaluator_;
+  const Eigen::MatrixXd ffT_;
+  const Eigen::MatrixXd q_first_order_;
+  const Eigen::MatrixXd identity_;
+  Eigen::VectorXd x_, y_, nu_, white_;
+  Eigen::MatrixXd p_pred_, p_, c_, b_, k_gain_, i_kc_, phi_, a_, pct_;
+  Eigen::LLT<Eigen::MatrixXd> llt_;
+  std::vector<int> run_;
+  ModelPoint point_;
+  ModelJacobians jac_h_;
+  const double t0_;
+  double nis_sum_ = 0.0;
+};
+
+// The Rauch-Tung-Striebel backward pass over the filtered result *r (n ≥ 1 samples);
+// false (and *r stopped) when a smoothed value is not finite.
+bool SmoothBackward(const Segment& segment, ExtendedKalmanResult* result) {
+  ExtendedKalmanResult& r = *result;
+  const int n = r.num_samples;
+  const Eigen::Index nx = r.filtered_states.rows();
   r.smoothed_states = r.filtered_states;
   r.smoothed_covariances.assign(n, Eigen::MatrixXd());
   r.smoothed_covariances[n - 1] = r.filtered_covariances[n - 1];
@@ -391,11 +487,39 @@ ExtendedKalmanResult RunExtendedKalmanFilter(const Model& model, const Segment& 
     r.smoothed_covariances[k].noalias() += tmp * gain.transpose();
     Symmetrize(r.smoothed_covariances[k]);
     if (!r.smoothed_states.col(k).allFinite() || !r.smoothed_covariances[k].allFinite()) {
-      return stop(ExtendedKalmanStatus::kDiverged, k, -1,
-                  "the smoothed state or its covariance is not finite");
+      return Stop(segment, ExtendedKalmanStatus::kDiverged, k, -1,
+                  "the smoothed state or its covariance is not finite", result);
     }
   }
   r.smoothed = true;
+  return true;
+}
+
+}  // namespace
+
+ExtendedKalmanResult RunExtendedKalmanFilter(const Model& model, const Segment& segment,
+                                             const Eigen::VectorXd& parameters,
+                                             const Eigen::MatrixXd& process_noise_input,
+                                             const Eigen::MatrixXd& measurement_noise,
+                                             const Eigen::VectorXd& initial_state,
+                                             const Eigen::MatrixXd& initial_covariance,
+                                             const ExtendedKalmanOptions& options) {
+  std::string error;
+  if (!options.IsValid(&error)) throw InputError("ExtendedKalmanOptions: " + error);
+  CheckSegment(segment, model.signature());
+  CheckSizes(model, segment, parameters, process_noise_input, measurement_noise, initial_state,
+             initial_covariance);
+  ExtendedKalmanResult r =
+      EmptyResult(model.num_states(), model.num_outputs(), segment.num_samples());
+  if (!CheckValues(segment, parameters, process_noise_input, measurement_noise, initial_state,
+                   initial_covariance, options.semidefinite_tolerance, &r)) {
+    return r;
+  }
+  ForwardPass forward(model, segment, parameters, process_noise_input, measurement_noise, options,
+                      &r);
+  if (!forward.Run(initial_state, initial_covariance)) return r;
+  if (!options.smooth || r.num_samples == 0) return r;
+  SmoothBackward(segment, &r);
   return r;
 }
 
