@@ -19,6 +19,7 @@
 #include "mlid/kalman.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
+#include "mlid/process_noise_layout.h"
 #include "mlid/simulation.h"
 #include "reference_models.h"
 
@@ -960,7 +961,7 @@ ParameterSet FullProcessNoise(const Eigen::MatrixXd& f, bool free) {
   for (int i = 0; i < nx; ++i) {
     for (int j = 0; j <= i; ++j) {
       Parameter q;
-      q.name = ProcessNoiseElementName(i, j, nx);
+      q.name = ProcessNoiseLayout::Full(nx).Name(i, j);
       q.value = f(i, j);
       q.free = free;
       p.Add(q);
@@ -980,9 +981,9 @@ TEST(FilterErrorDiscrete, ProcessNoiseLayout) {
   EXPECT_EQ(f(0, 2), 0.0);
   EXPECT_EQ(ProcessNoiseMatrix(e.head(3), 3),
             Eigen::Vector3d(1, 2, 3).asDiagonal().toDenseMatrix());
-  EXPECT_EQ(ProcessNoiseElement(4, 6, 3), std::make_pair(2, 1));
-  EXPECT_EQ(ProcessNoiseElementName(2, 1, 3), "f32");
-  EXPECT_EQ(ProcessNoiseElementName(9, 0, 12), "f10_1");
+  // Element 4 of the full layout is (2, 1): ProcessNoiseMatrix places it there.
+  EXPECT_EQ(ProcessNoiseLayout::Full(3).Element(4), std::make_pair(2, 1));
+  EXPECT_EQ(f(2, 1), 5.0);
   EXPECT_THROW(ProcessNoiseMatrix(e.head(4), 3), InputError);
 }
 

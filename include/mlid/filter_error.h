@@ -295,15 +295,9 @@ bool EstimatesMeasurementNoise(FilterErrorOptions::Filter filter);
 /// nx elements give F = diag(f_11 … f_nn) (the default); nx (nx + 1) / 2 elements give a
 /// lower-triangular F, row by row (f_11; f_21, f_22; f_31, f_32, f_33; …), so that
 /// F Fᵀ can be any positive semi-definite matrix (the full option; filters kExtended and
-/// kDiscreteSteadyState only). Throws InputError for any other count.
+/// kDiscreteSteadyState only); the layout, and the elements' names, are
+/// ProcessNoiseLayout's (process_noise_layout.h). Throws InputError for any other count.
 Eigen::MatrixXd ProcessNoiseMatrix(const Eigen::VectorXd& elements, int nx);
-/// Whether `count` elements are a full (lower-triangular) F for nx states (nx > 1).
-bool IsFullProcessNoise(int count, int nx);
-/// Row and column of element e of a process-noise ParameterSet of `count` elements.
-std::pair<int, int> ProcessNoiseElement(int e, int count, int nx);
-/// The name of element (row, col) of F, both 0-based: "f21" below ten states, "f10_2"
-/// from ten on (the case file's names).
-std::string ProcessNoiseElementName(int row, int col, int nx);
 
 /// What the time-varying filter computes at one point p, all segments.
 struct ExtendedFilterErrorEvaluation {

@@ -9,7 +9,8 @@ namespace mlid {
 
 /// Where the elements of the process-noise matrix F (nx × nx, [state unit / √s]) sit in
 /// a process-noise ParameterSet, and what they are called: the one statement of that
-/// layout, shared by the case reader, the result writer and `mlid smooth`.
+/// layout, shared by the case reader, the filter-error estimators (ProcessNoiseMatrix,
+/// filter_error.h), the result writer and `mlid smooth`.
 ///
 /// A diagonal F has nx elements f_ii in state order. A full F is lower triangular
 /// (F Fᵀ any positive semi-definite matrix; filter_error.h, ProcessNoiseMatrix) and has

@@ -7,6 +7,7 @@
 #include "filter_error/problem.h"
 #include "filter_error/steady_state.h"
 #include "mlid/error.h"
+#include "mlid/process_noise_layout.h"
 
 namespace mlid {
 
@@ -60,34 +61,14 @@ bool EstimatesMeasurementNoise(FilterErrorOptions::Filter filter) {
          filter == FilterErrorOptions::Filter::kDiscreteSteadyState;
 }
 
-bool IsFullProcessNoise(int count, int nx) { return nx > 1 && count == nx * (nx + 1) / 2; }
-
-std::pair<int, int> ProcessNoiseElement(int e, int count, int nx) {
-  if (!IsFullProcessNoise(count, nx)) return {e, e};
-  int row = 0;
-  while ((row + 1) * (row + 2) / 2 <= e) ++row;
-  return {row, e - row * (row + 1) / 2};
-}
-
 Eigen::MatrixXd ProcessNoiseMatrix(const Eigen::VectorXd& elements, int nx) {
-  const int count = static_cast<int>(elements.size());
-  if (count != nx && !IsFullProcessNoise(count, nx)) {
-    throw InputError("process noise: " + std::to_string(count) + " elements for " +
-                     std::to_string(nx) + " states (expected " + std::to_string(nx) +
-                     " for a diagonal F or " + std::to_string(nx * (nx + 1) / 2) +
-                     " for a lower-triangular one)");
-  }
+  const ProcessNoiseLayout layout(static_cast<int>(elements.size()), nx);
   Eigen::MatrixXd fm = Eigen::MatrixXd::Zero(nx, nx);
-  for (int e = 0; e < count; ++e) {
-    const auto [i, j] = ProcessNoiseElement(e, count, nx);
+  for (int e = 0; e < layout.num_elements(); ++e) {
+    const auto [i, j] = layout.Element(e);
     fm(i, j) = elements[e];
   }
   return fm;
-}
-
-std::string ProcessNoiseElementName(int row, int col, int nx) {
-  const std::string r = std::to_string(row + 1), c = std::to_string(col + 1);
-  return nx < 10 ? "f" + r + c : "f" + r + "_" + c;
 }
 
 bool ExtendedFilterErrorOptions::IsValid(std::string* error) const {

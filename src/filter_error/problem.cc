@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "filter_error/problem.h"
 
+#include "mlid/process_noise_layout.h"
 #include "summary_builder.h"
 
 namespace mlid {
@@ -26,13 +27,14 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
   filter_error::CheckLinearizationPoint(options, nx, nu);
   const ModelSignature& sig = m.signature();
   const int nf = process_noise.size();
-  if (nf != nx && !IsFullProcessNoise(nf, nx)) {
+  if (!ProcessNoiseLayout::IsLayout(nf, nx)) {
     throw InputError("filter error: " + std::to_string(nf) +
                      " process-noise elements given, the model has " + std::to_string(nx) +
                      " states (one f_ii per state, or " + std::to_string(nx * (nx + 1) / 2) +
                      " for a full lower-triangular F)");
   }
-  for (int e = 0; e < nf; ++e) f_element.push_back(ProcessNoiseElement(e, nf, nx));
+  const ProcessNoiseLayout layout(nf, nx);
+  for (int e = 0; e < nf; ++e) f_element.push_back(layout.Element(e));
   if (!ext.measurement_noise_sigma.empty() &&
       static_cast<int>(ext.measurement_noise_sigma.size()) != ny) {
     throw InputError("filter-error options: extended.measurement_noise_sigma has " +

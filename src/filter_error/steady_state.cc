@@ -1,6 +1,8 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "filter_error/steady_state.h"
 
+#include "mlid/process_noise_layout.h"
+
 namespace mlid {
 namespace {
 
@@ -83,7 +85,8 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
   if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
   parameters.CheckAgainst(m.signature().parameters);
   filter_error::CheckLinearizationPoint(options, nx, m.num_inputs());
-  if (IsFullProcessNoise(process_noise.size(), nx)) {
+  const int nf = process_noise.size();
+  if (ProcessNoiseLayout::IsLayout(nf, nx) && ProcessNoiseLayout(nf, nx).full()) {
     throw InputError(
         "filter error: a full (lower-triangular) F needs filter = extended or "
         "discrete-steady-state; the steady-state filter of ml_fem2 compensates F for the "
