@@ -5,7 +5,6 @@
 #include <cstdio>
 #include <ostream>
 #include <sstream>
-#include <stdexcept>
 
 namespace mlid {
 
@@ -29,15 +28,7 @@ std::optional<EstimationKind> ParseEstimationKind(const std::string& text) {
   return std::nullopt;
 }
 
-SummaryMethod::SummaryMethod(const char* text) {
-  const std::optional<EstimationKind> kind = ParseEstimationKind(text);
-  if (!kind) throw std::invalid_argument(std::string("no estimation method '") + text + "'");
-  kind_ = *kind;
-}
-
-std::ostream& operator<<(std::ostream& out, SummaryMethod method) {
-  return out << ToString(method.kind());
-}
+std::ostream& operator<<(std::ostream& out, EstimationKind kind) { return out << ToString(kind); }
 
 namespace {
 
@@ -123,16 +114,19 @@ std::string EstimationSummary::EstimateTable() const {
 
 namespace {
 
-// What noise_covariance holds. The steady-state filter-error estimator (filter_error.h,
-// FilterErrorOptions::Filter::kSteadyState) reports the innovation covariance
-// R = C P Cᵀ + R_measurement of its filter, not the measurement noise; it is the one filter-error
-// result without the ln_sigma[output] entries the time-varying filter always lists.
+// What noise_covariance holds: the steady-state filter-error estimator (filter_error.h,
+// FilterErrorOptions::Filter::kSteadyState) reports the innovation covariance of its filter,
+// not the measurement noise.
 const char* NoiseCovarianceLabel(const EstimationSummary& s) {
-  if (s.method != EstimationKind::kFilterError) return "measurement-noise covariance R";
-  for (const ParameterEstimate& e : s.parameters) {
-    if (e.name.rfind("ln_sigma[", 0) == 0) return "measurement-noise covariance R";
+  switch (s.noise_covariance_source) {
+    case NoiseCovarianceSource::kRelaxed:
+    case NoiseCovarianceSource::kGiven:
+    case NoiseCovarianceSource::kEstimatedLogSigma:
+      return "measurement-noise covariance R";
+    case NoiseCovarianceSource::kRelaxedInnovation:
+      return "innovation covariance R of the steady-state filter";
   }
-  return "innovation covariance R of the steady-state filter";
+  return "noise covariance R";
 }
 
 }  // namespace

@@ -369,7 +369,7 @@ std::vector<VariablePrior> MapPriors(const ParameterSet& parameters, const Varia
 
 EstimationSummary Run(const Model& model, const ParameterSet& parameters,
                       const std::vector<Segment>& segments, const OutputErrorOptions& options,
-                      const char* method) {
+                      EstimationKind method) {
   const auto started = std::chrono::steady_clock::now();
   CheckInputs(model, parameters, segments, options);
   const VariableMap map = MapVariables(parameters, segments);
@@ -424,6 +424,9 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
 
   EstimationSummary out;
   out.method = method;
+  out.noise_covariance_source = options.noise == NoiseCovariance::kGiven
+                                    ? NoiseCovarianceSource::kGiven
+                                    : NoiseCovarianceSource::kRelaxed;
   out.termination = gn.termination;
   out.message = gn.message;
   out.iterations = gn.iterations;
@@ -602,7 +605,7 @@ const std::vector<std::string>& OutputErrorProblem::labels() const { return impl
 EstimationSummary EstimateOutputError(const Model& model, const ParameterSet& parameters,
                                       const std::vector<Segment>& segments,
                                       const OutputErrorOptions& options) {
-  return Run(model, parameters, segments, options, "output error");
+  return Run(model, parameters, segments, options, EstimationKind::kOutputError);
 }
 
 EstimationSummary PredictOutputError(const Model& model, const ParameterSet& parameters,
@@ -613,7 +616,7 @@ EstimationSummary PredictOutputError(const Model& model, const ParameterSet& par
     p.free = false;
     held.Add(p);
   }
-  return Run(model, held, segments, options, "prediction");
+  return Run(model, held, segments, options, EstimationKind::kPrediction);
 }
 
 }  // namespace mlid

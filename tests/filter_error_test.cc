@@ -132,7 +132,7 @@ TEST(FilterError, ZeroProcessNoiseIsOutputError) {
   const EstimationSummary fe =
       EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, fe_options);
   ASSERT_TRUE(fe.converged()) << fe.message;
-  EXPECT_EQ(fe.method, "filter error");
+  EXPECT_EQ(fe.method, EstimationKind::kFilterError);
   ASSERT_EQ(fe.parameters.size(), 10u);
   for (int j = 0; j < 8; ++j) {
     EXPECT_NEAR(fe.parameters[j].value, oe.parameters[j].value,
@@ -154,6 +154,7 @@ TEST(FilterError, ZeroProcessNoiseIsOutputError) {
   EXPECT_NE(report.find("innovation covariance R of the steady-state filter"), std::string::npos)
       << report;
   EXPECT_EQ(report.find("measurement-noise covariance"), std::string::npos) << report;
+  EXPECT_EQ(fe.noise_covariance_source, NoiseCovarianceSource::kRelaxedInnovation);
 }
 
 // Known truth: a short-period record simulated with process noise (Euler-Maruyama on
@@ -744,6 +745,7 @@ TEST(FilterErrorExtended, ReferenceCase1Hfb320WithMeasurementNoiseGiven) {
   ASSERT_TRUE(s.converged()) << s.message;
   ASSERT_EQ(s.parameters.size(), 22u);
   EXPECT_NE(s.FullReport().find("measurement-noise covariance R"), std::string::npos);
+  EXPECT_EQ(s.noise_covariance_source, NoiseCovarianceSource::kEstimatedLogSigma);
   EXPECT_EQ(s.information_size, 15);
   int worst_index = -1;
   double worst = 0.0;
@@ -800,7 +802,7 @@ void ExpectZeroProcessNoiseIsOutputError(FilterErrorOptions::Filter filter) {
   const EstimationSummary fe =
       EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, o);
   ASSERT_TRUE(fe.converged()) << fe.message;
-  EXPECT_EQ(fe.method, "filter error");
+  EXPECT_EQ(fe.method, EstimationKind::kFilterError);
   ASSERT_EQ(fe.parameters.size(), 12u);
   EXPECT_EQ(fe.free_labels.size(), 10u);
   for (int j = 0; j < 8; ++j) {

@@ -243,6 +243,10 @@ TEST_F(OutputErrorTest, NoiseCovarianceModes) {
   ASSERT_TRUE(g.converged()) << g.message;
   EXPECT_LE(g.iterations, 12) << g.message;
   EXPECT_EQ(g.noise_covariance, Eigen::MatrixXd(TrueNoise(0.6)));
+  // The summaries say how their R was obtained.
+  EXPECT_EQ(d.noise_covariance_source, NoiseCovarianceSource::kRelaxed);
+  EXPECT_EQ(f.noise_covariance_source, NoiseCovarianceSource::kRelaxed);
+  EXPECT_EQ(g.noise_covariance_source, NoiseCovarianceSource::kGiven);
   EXPECT_NEAR(g.final_cost, CostFromSummary(g, data), 1e-9 * std::abs(g.final_cost));
   // Given the true R, ½ Σ vᵀR⁻¹v ≈ ½ N ny (χ² with ≈ 1600 degrees of freedom).
   const double n = 800.0;
@@ -547,7 +551,7 @@ TEST_F(OutputErrorTest, PredictionOnASecondRecordHoldsTheParameters) {
   check[0].initial_state_free = {true, true};
   check[0].initial_state = X0a();  // start value off the truth
   const EstimationSummary p = PredictOutputError(model_, estimated, check);
-  EXPECT_EQ(p.method, "prediction");
+  EXPECT_EQ(p.method, EstimationKind::kPrediction);
   ASSERT_TRUE(p.converged()) << p.message;
   for (int j = 0; j < 8; ++j) {
     EXPECT_FALSE(p.parameters[j].free) << p.parameters[j].name;

@@ -57,40 +57,32 @@ const char* ToString(EstimationKind kind);
 /// The kind whose ToString is `text`; nullopt for any other text.
 std::optional<EstimationKind> ParseEstimationKind(const std::string& text);
 
-/// EstimationSummary::method: an EstimationKind, compared as one (`s.method ==
-/// EstimationKind::kFilterError`, `switch (s.method)`). It can also be built from the
-/// kind's ToString text, which is how the estimators still assign it; that constructor
-/// is transitional (to go once they assign the enumeration) and throws
-/// std::invalid_argument for any other text.
-class SummaryMethod {
- public:
-  SummaryMethod() = default;
-  SummaryMethod(EstimationKind kind) : kind_(kind) {}  // NOLINT(google-explicit-constructor)
-  SummaryMethod(const char* text);                     // NOLINT(google-explicit-constructor)
-  SummaryMethod(const std::string& text)               // NOLINT(google-explicit-constructor)
-      : SummaryMethod(text.c_str()) {}
-  operator EstimationKind() const { return kind_; }  // NOLINT(google-explicit-constructor)
-  EstimationKind kind() const { return kind_; }
+/// Writes ToString(kind) (test failures print it).
+std::ostream& operator<<(std::ostream& out, EstimationKind kind);
 
-  friend bool operator==(SummaryMethod a, SummaryMethod b) { return a.kind_ == b.kind_; }
-  friend bool operator!=(SummaryMethod a, SummaryMethod b) { return a.kind_ != b.kind_; }
-  friend bool operator==(SummaryMethod a, EstimationKind b) { return a.kind_ == b; }
-  friend bool operator!=(SummaryMethod a, EstimationKind b) { return a.kind_ != b; }
-  friend bool operator==(EstimationKind a, SummaryMethod b) { return a == b.kind_; }
-  friend bool operator!=(EstimationKind a, SummaryMethod b) { return a != b.kind_; }
-
- private:
-  EstimationKind kind_ = EstimationKind::kOutputError;
+/// How EstimationSummary::noise_covariance was obtained, which also says what it is: the
+/// measurement-noise covariance, or the steady-state filter's innovation covariance.
+enum class NoiseCovarianceSource {
+  /// Output error (and prediction) with R re-estimated from the residuals at the
+  /// solution, diagonal or full (OutputErrorOptions::noise, relaxation).
+  kRelaxed,
+  /// Output error (and prediction) with R held at OutputErrorOptions::noise_covariance
+  /// (NoiseCovariance::kGiven).
+  kGiven,
+  /// Filter error with the extended or the discrete steady-state filter: R = diag(σ_i²)
+  /// with the σ_i estimated (or held) beside the parameters as the ln_sigma[output] rows.
+  kEstimatedLogSigma,
+  /// Filter error with the steady-state filter of ml_fem2: the innovation covariance
+  /// R = C P Cᵀ + R_measurement of the filter, relaxed from the innovations.
+  kRelaxedInnovation,
 };
-/// Writes ToString(method) (test failures print it).
-std::ostream& operator<<(std::ostream& out, SummaryMethod method);
 
-/// The result of an estimation run (output error now, filter error later): why it
+/// The result of an estimation run (output error, filter error or a prediction): why it
 /// stopped, the iterations, the estimates with Cramér-Rao bounds, correlations, the
 /// noise covariance, fit figures and the model's time histories.
 struct EstimationSummary {
   /// Which estimator produced it (its text: ToString(EstimationKind)).
-  SummaryMethod method;
+  EstimationKind method = EstimationKind::kOutputError;
   TerminationType termination = TerminationType::kMaxIterations;
   /// Why it stopped, in words.
   std::string message;
@@ -125,10 +117,13 @@ struct EstimationSummary {
   /// Pairs with |ρ| > 0.9, "CL0 / CL_V: -0.93".
   std::vector<std::string> high_correlations;
 
-  /// Output names, and the measurement-noise covariance R (ny × ny) at the solution
-  /// (estimated or given), and its determinant.
+  /// Output names, and the noise covariance R (ny × ny) at the solution and its
+  /// determinant: the measurement-noise covariance (relaxed, given or estimated), or the
+  /// steady-state filter's innovation covariance, as noise_covariance_source says.
   std::vector<std::string> output_names;
   Eigen::MatrixXd noise_covariance;
+  /// How noise_covariance was obtained (and whether it is R or the innovation covariance).
+  NoiseCovarianceSource noise_covariance_source = NoiseCovarianceSource::kRelaxed;
   double noise_determinant = 0.0;
   /// Fit per output, over all segments.
   std::vector<OutputFit> fit;

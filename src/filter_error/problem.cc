@@ -534,7 +534,8 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   GaussNewtonSummary gn = MinimizeGaussNewton(*this, start, lower, upper, priors, ext.optimizer);
 
   EstimationSummary out;
-  out.method = "filter error";
+  out.method = EstimationKind::kFilterError;
+  out.noise_covariance_source = NoiseCovarianceSource::kEstimatedLogSigma;
   out.termination = gn.termination;
   out.message = gn.message;
   out.iterations = gn.iterations;

@@ -253,7 +253,8 @@ bool FilterErrorProblem::Impl::Iteration::Relax() {
 EstimationSummary FilterErrorProblem::Impl::Estimate(
     FilterErrorProblem& problem, std::chrono::steady_clock::time_point started) {
   EstimationSummary out;
-  out.method = "filter error";
+  out.method = EstimationKind::kFilterError;
+  out.noise_covariance_source = NoiseCovarianceSource::kRelaxedInnovation;
   out.free_labels = labels;
   out.output_names = model.signature().outputs;
   for (const Segment& s : segments) out.segment_names.push_back(s.name);

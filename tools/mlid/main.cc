@@ -65,7 +65,7 @@ void PrintResult(const mlid::EstimationSummary& s) {
   std::cout << "\n" << s.BriefReport() << "\n\n" << s.EstimateTable();
   std::string full = s.FullReport();
   // FullReport repeats the log and the table; print only what follows them (the noise
-  // covariance, whose label depends on the method, the fit and the correlations).
+  // covariance, whose label says how it was obtained, the fit and the correlations).
   const std::string table = s.EstimateTable();
   const size_t r = full.find(table);
   if (r != std::string::npos) std::cout << full.substr(r + table.size());
