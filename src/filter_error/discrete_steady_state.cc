@@ -9,170 +9,262 @@ namespace mlid {
 // B = C P Cᵀ + R and K = P Cᵀ B⁻¹ held over the segment. With `derivatives`, ∂P/∂p
 // solves the Stein equation ∂P = Φ_c ∂P Φ_cᵀ + S (Φ_c = Φ (I − K C); the terms in ∂K
 // cancel at the optimal gain), one solve per direction with one Schur factorisation.
-bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, bool derivatives,
-                                                                     SegmentRun* run,
-                                                                     std::string* message) {
-  const Segment& seg = segments[s];
-  const int count = seg.num_samples();
-  const int m = derivatives ? NumDirections(s) : 0;
-  const int npf = static_cast<int>(free_theta.size());
-  const int nff = static_cast<int>(free_f.size());
-  const int nsf = static_cast<int>(free_sigma.size());
-  const double dt = seg.sample_time_s;
-  StartRun(count, m, SegmentRun::Covariance::kConstant, run);
-  std::vector<int> dir_out(np, -1), none(np, -1);
-  for (int v = 0; v < npf; ++v) dir_out[free_theta[v]] = v;
-  const Eigen::VectorXd r = sigma.cwiseAbs2();
-  const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(nx, nx);
-  Eigen::VectorXd x = x0[s], y(ny), nu_k(ny), xp(nx), xm(nx), yp(ny), ym(ny);
-  Eigen::MatrixXd c(ny, nx), cp(ny, nx), cm(ny, nx), phi = identity, tp(nx, nx), tm(nx, nx);
-  Eigen::MatrixXd xt = Eigen::MatrixXd::Zero(nx, m), yt(ny, m);
-  for (size_t a = 0; a < free_x0[s].size() && derivatives; ++a) {
-    xt(free_x0[s][a], num_global + static_cast<int>(a)) = 1.0;
-  }
-  StepMap stepper(options.integrator, nx);
+// The run goes SteadyGain → GainDerivatives (one Direction each) → Filter.
+struct ExtendedFilterErrorProblem::Impl::DiscreteRun {
+  DiscreteRun(Impl& impl, size_t s, bool derivatives, SegmentRun* run);
+  // The linearisation (C at `at`, Φ over the first interval) at state `at` and θ `th`.
+  bool Linearise(const Eigen::VectorXd& at, const Eigen::VectorXd& th, Eigen::MatrixXd* cc,
+                 Eigen::MatrixXd* ph);
+  // P of the DARE, B = C P Cᵀ + R, B⁻¹, K and ln det B.
+  bool SteadyGain(std::string* message);
+  // ∂B and ∂K along every direction (the Stein equation for ∂P).
+  bool GainDerivatives(std::string* message);
+  bool Direction(int d, const Eigen::MatrixXd& l, const Eigen::MatrixXd& pf,
+                 const Eigen::MatrixXd& phic, std::unique_ptr<LyapunovSolver>* stein,
+                 std::string* message);
+  // ∂C and ∂Φ along direction d: central differences of the exact Jacobians along
+  // (X_d, e_d).
+  bool JacobianDerivatives(int d, Eigen::MatrixXd* dc, Eigen::MatrixXd* dphi, std::string* message);
+  // The filter with the held gain over the segment's samples.
+  bool Filter(std::string* message);
+
+  Impl& impl;
+  const size_t s;
+  const Segment& seg;
+  SegmentRun* run;
+  const bool derivatives;
+  const int nx, ny, count, m, npf, nff, nsf;
+  const double dt;
+  std::vector<int> dir_out, none;
+  const Eigen::VectorXd r;
+  const Eigen::MatrixXd identity;
+  Eigen::VectorXd x, y, nu_k, xp, xm;
+  Eigen::MatrixXd c, cp, cm, phi, tp, tm;
+  Eigen::MatrixXd xt, yt;
+  StepMap stepper;
   ModelPoint point;
-  point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
-  point.time_s = 0.0;
   ModelJacobians jac;
   double fail_time = kNaN;
-
   // The linearisation point: the first sample (x_0 and the first interval's inputs), or
   // the chosen (x, u) with the input held over one interval, which does not move with x_0.
-  const bool chosen = options.linearization_state.size() > 0;
+  const bool chosen;
   Segment chosen_point;
+  const Segment& at_seg;
+  Eigen::VectorXd x_lin;
+  Eigen::MatrixXd xt_lin;
+  // The held filter: P, B (factored in llt), B⁻¹ = w, K = kg, ln det B; ∂B and ∂K.
+  Eigen::MatrixXd p, b, w, kg;
+  Eigen::LLT<Eigen::MatrixXd> llt;
+  double log_det = 0.0;
+  std::vector<Eigen::MatrixXd> db, dk;
+  Eigen::VectorXd theta_p, theta_m;
+};
+
+ExtendedFilterErrorProblem::Impl::DiscreteRun::DiscreteRun(Impl& im, size_t segment,
+                                                           bool with_derivatives,
+                                                           SegmentRun* segment_run)
+    : impl(im),
+      s(segment),
+      seg(im.segments[segment]),
+      run(segment_run),
+      derivatives(with_derivatives),
+      nx(im.nx),
+      ny(im.ny),
+      count(seg.num_samples()),
+      m(with_derivatives ? im.NumDirections(segment) : 0),
+      npf(static_cast<int>(im.free_theta.size())),
+      nff(static_cast<int>(im.free_f.size())),
+      nsf(static_cast<int>(im.free_sigma.size())),
+      dt(seg.sample_time_s),
+      dir_out(im.np, -1),
+      none(im.np, -1),
+      r(im.sigma.cwiseAbs2()),
+      identity(Eigen::MatrixXd::Identity(nx, nx)),
+      x(im.x0[segment]),
+      y(ny),
+      nu_k(ny),
+      xp(nx),
+      xm(nx),
+      c(ny, nx),
+      cp(ny, nx),
+      cm(ny, nx),
+      phi(identity),
+      tp(nx, nx),
+      tm(nx, nx),
+      xt(Eigen::MatrixXd::Zero(nx, m)),
+      yt(ny, m),
+      stepper(im.options.integrator, nx),
+      chosen(im.options.linearization_state.size() > 0),
+      at_seg(chosen ? chosen_point : seg),
+      db(m),
+      dk(m),
+      theta_p(im.np),
+      theta_m(im.np) {
+  im.StartRun(count, m, SegmentRun::Covariance::kConstant, run);
+  for (int v = 0; v < npf; ++v) dir_out[im.free_theta[v]] = v;
+  for (size_t a = 0; a < im.free_x0[s].size() && derivatives; ++a) {
+    xt(im.free_x0[s][a], im.num_global + static_cast<int>(a)) = 1.0;
+  }
+  point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
+  point.time_s = 0.0;
   if (chosen) {
     chosen_point.name = seg.name;
     chosen_point.sample_time_s = dt;
     chosen_point.time_s = Eigen::Vector2d(seg.time_s[0], seg.time_s[0] + dt);
-    chosen_point.inputs = options.linearization_input.replicate(1, 2);
+    chosen_point.inputs = im.options.linearization_input.replicate(1, 2);
     chosen_point.constants = seg.constants;
   }
-  const Segment& at_seg = chosen ? chosen_point : seg;
-  const Eigen::VectorXd x_lin = chosen ? options.linearization_state : x;
-  const Eigen::MatrixXd xt_lin = chosen ? Eigen::MatrixXd::Zero(nx, m) : xt;
+  x_lin = chosen ? im.options.linearization_state : x;
+  xt_lin = chosen ? Eigen::MatrixXd::Zero(nx, m) : xt;
   point.input = at_seg.inputs.col(0).data();
-  auto linearise = [&](const Eigen::VectorXd& at, const Eigen::VectorXd& th, Eigen::MatrixXd* cc,
-                       Eigen::MatrixXd* ph) {
-    point.state = at.data();
-    point.parameters = th.data();
-    jac.wrt_state = cc->data();
-    Eigen::VectorXd yy(ny), xx = at;
-    if (!evaluator->Outputs(point, yy.data(), jac)) return false;
-    *ph = identity;
-    return stepper.Step(*evaluator, at_seg, 0, th.data(), none.data(), &xx, ph, &fail_time);
-  };
-  if (!linearise(x_lin, theta, &c, &phi)) {
-    *message = Where(seg, 0) + ": the model cannot be linearised for the steady-state gain";
+}
+
+bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Linearise(const Eigen::VectorXd& at,
+                                                              const Eigen::VectorXd& th,
+                                                              Eigen::MatrixXd* cc,
+                                                              Eigen::MatrixXd* ph) {
+  point.state = at.data();
+  point.parameters = th.data();
+  jac.wrt_state = cc->data();
+  Eigen::VectorXd yy(ny), xx = at;
+  if (!impl.evaluator->Outputs(point, yy.data(), jac)) return false;
+  *ph = identity;
+  return stepper.Step(*impl.evaluator, at_seg, 0, th.data(), none.data(), &xx, ph, &fail_time);
+}
+
+bool ExtendedFilterErrorProblem::Impl::DiscreteRun::SteadyGain(std::string* message) {
+  if (!Linearise(x_lin, impl.theta, &c, &phi)) {
+    *message = impl.Where(seg, 0) + ": the model cannot be linearised for the steady-state gain";
     return false;
   }
-  const Eigen::MatrixXd q = dt * fm * fm.transpose();
-  Eigen::MatrixXd p = Eigen::MatrixXd::Zero(nx, nx);
+  const Eigen::MatrixXd q = dt * impl.fm * impl.fm.transpose();
+  p = Eigen::MatrixXd::Zero(nx, nx);
   if (!q.isZero(0.0)) {
     const DiscreteRiccatiSolution dare = SolveDiscreteRiccati(phi, c, q, r.asDiagonal());
     if (!dare.ok()) {
       std::ostringstream os;
-      os << Where(seg, 0) << ": no steady-state gain: the discrete Riccati equation "
+      os << impl.Where(seg, 0) << ": no steady-state gain: the discrete Riccati equation "
          << ToString(dare.status) << " (" << dare.message << ")";
       *message = os.str();
       return false;
     }
     p = dare.covariance;
   }
-  Eigen::MatrixXd b = c * p * c.transpose();
+  b = c * p * c.transpose();
   b.diagonal() += r;
-  Eigen::LLT<Eigen::MatrixXd> llt(b);
+  llt.compute(b);
   if (llt.info() != Eigen::Success || !b.allFinite()) {
-    *message = Where(seg, 0) + ": the steady-state innovation covariance is not positive definite";
+    *message =
+        impl.Where(seg, 0) + ": the steady-state innovation covariance is not positive definite";
     return false;
   }
-  const Eigen::MatrixXd w = llt.solve(Eigen::MatrixXd::Identity(ny, ny));
-  const Eigen::MatrixXd kg = p * c.transpose() * w;
-  const double log_det = 2.0 * llt.matrixLLT().diagonal().array().log().sum();
+  w = llt.solve(Eigen::MatrixXd::Identity(ny, ny));
+  kg = p * c.transpose() * w;
+  log_det = 2.0 * llt.matrixLLT().diagonal().array().log().sum();
+  return true;
+}
 
-  // Derivatives of P, B and K along every direction.
-  std::vector<Eigen::MatrixXd> db(m), dk(m);
-  if (derivatives) {
-    const Eigen::MatrixXd l = identity - kg * c;
-    const Eigen::MatrixXd pf = l * p * l.transpose() + kg * r.asDiagonal() * kg.transpose();
-    const Eigen::MatrixXd phic = phi * l;
-    std::unique_ptr<LyapunovSolver> stein;
-    Eigen::VectorXd theta_p(np), theta_m(np);
-    for (int d = 0; d < m; ++d) {
-      // ∂C and ∂Φ: central differences of the exact Jacobians along (X_d, e_d).
-      double scale = 0.0;
-      for (int i = 0; i < nx; ++i) {
-        scale = std::max(scale, std::abs(xt_lin(i, d)) / std::max(std::abs(x_lin[i]), 1.0));
-      }
-      if (d < npf) scale = std::max(scale, 1.0 / std::max(std::abs(theta[free_theta[d]]), 1.0));
-      Eigen::MatrixXd dc = Eigen::MatrixXd::Zero(ny, nx), dphi = Eigen::MatrixXd::Zero(nx, nx);
-      if (scale > 0.0) {
-        const double eps = ext.curvature_step / scale;
-        theta_p = theta;
-        theta_m = theta;
-        if (d < npf) {
-          theta_p[free_theta[d]] += eps;
-          theta_m[free_theta[d]] -= eps;
-        }
-        xp = x_lin + eps * xt_lin.col(d);
-        xm = x_lin - eps * xt_lin.col(d);
-        if (!linearise(xp, theta_p, &cp, &tp) || !linearise(xm, theta_m, &cm, &tm)) {
-          *message = Where(seg, 0) + ": the model's Jacobians cannot be evaluated";
-          return false;
-        }
-        dc = (cp - cm) / (2.0 * eps);
-        dphi = (tp - tm) / (2.0 * eps);
-      }
-      Eigen::MatrixXd dr = Eigen::MatrixXd::Zero(ny, ny);
-      const int sigma_d = d - npf - nff;
-      if (sigma_d >= 0 && sigma_d < nsf) {
-        const int i = free_sigma[sigma_d];
-        dr(i, i) = 2.0 * r[i];
-      }
-      Eigen::MatrixXd rhs = Eigen::MatrixXd::Zero(nx, nx);
-      const int f_d = d - npf;
-      if (f_d >= 0 && f_d < nff) AddProcessNoiseDerivative(free_f[f_d], dt, &rhs);
-      const Eigen::MatrixXd t1 = dphi * pf * phi.transpose();
-      const Eigen::MatrixXd t2 = kg * dc * p * l.transpose();
-      rhs += t1 + t1.transpose() +
-             phi * (kg * dr * kg.transpose() - t2 - t2.transpose()) * phi.transpose();
-      Eigen::MatrixXd dp = Eigen::MatrixXd::Zero(nx, nx);
-      if (!rhs.isZero(0.0)) {
-        if (!stein) stein = std::make_unique<LyapunovSolver>(LyapunovSolver::Kind::kDiscrete, phic);
-        const LyapunovSolution sol = stein->Solve(rhs);
-        if (!sol.ok()) {
-          *message = Where(seg, 0) + ": the derivative of the steady-state covariance along '" +
-                     labels[GlobalIndex(s, d)] + "' cannot be solved for: " + sol.message;
-          return false;
-        }
-        dp = 0.5 * (sol.solution + sol.solution.transpose());
-      }
-      const Eigen::MatrixXd dcpct = dc * p * c.transpose();
-      db[d] = c * dp * c.transpose() + dcpct + dcpct.transpose() + dr;
-      dk[d] = (dp * c.transpose() + p * dc.transpose() - kg * db[d]) * w;
-      run->covariance_sens[d] = db[d];
-    }
+bool ExtendedFilterErrorProblem::Impl::DiscreteRun::GainDerivatives(std::string* message) {
+  if (!derivatives) return true;
+  const Eigen::MatrixXd l = identity - kg * c;
+  const Eigen::MatrixXd pf = l * p * l.transpose() + kg * r.asDiagonal() * kg.transpose();
+  const Eigen::MatrixXd phic = phi * l;
+  std::unique_ptr<LyapunovSolver> stein;
+  for (int d = 0; d < m; ++d) {
+    if (!Direction(d, l, pf, phic, &stein, message)) return false;
   }
+  return true;
+}
 
-  // The filter with the held gain.
+bool ExtendedFilterErrorProblem::Impl::DiscreteRun::JacobianDerivatives(int d, Eigen::MatrixXd* dc,
+                                                                        Eigen::MatrixXd* dphi,
+                                                                        std::string* message) {
+  double scale = 0.0;
+  for (int i = 0; i < nx; ++i) {
+    scale = std::max(scale, std::abs(xt_lin(i, d)) / std::max(std::abs(x_lin[i]), 1.0));
+  }
+  const Eigen::VectorXd& theta = impl.theta;
+  const std::vector<int>& free_theta = impl.free_theta;
+  if (d < npf) scale = std::max(scale, 1.0 / std::max(std::abs(theta[free_theta[d]]), 1.0));
+  *dc = Eigen::MatrixXd::Zero(ny, nx);
+  *dphi = Eigen::MatrixXd::Zero(nx, nx);
+  if (scale > 0.0) {
+    const double eps = impl.ext.curvature_step / scale;
+    theta_p = theta;
+    theta_m = theta;
+    if (d < npf) {
+      theta_p[free_theta[d]] += eps;
+      theta_m[free_theta[d]] -= eps;
+    }
+    xp = x_lin + eps * xt_lin.col(d);
+    xm = x_lin - eps * xt_lin.col(d);
+    if (!Linearise(xp, theta_p, &cp, &tp) || !Linearise(xm, theta_m, &cm, &tm)) {
+      *message = impl.Where(seg, 0) + ": the model's Jacobians cannot be evaluated";
+      return false;
+    }
+    *dc = (cp - cm) / (2.0 * eps);
+    *dphi = (tp - tm) / (2.0 * eps);
+  }
+  return true;
+}
+
+// ∂P along direction d from the Stein equation, then ∂B and ∂K.
+bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Direction(
+    int d, const Eigen::MatrixXd& l, const Eigen::MatrixXd& pf, const Eigen::MatrixXd& phic,
+    std::unique_ptr<LyapunovSolver>* stein, std::string* message) {
+  Eigen::MatrixXd dc, dphi;
+  if (!JacobianDerivatives(d, &dc, &dphi, message)) return false;
+  Eigen::MatrixXd dr = Eigen::MatrixXd::Zero(ny, ny);
+  const int sigma_d = d - npf - nff;
+  if (sigma_d >= 0 && sigma_d < nsf) {
+    const int i = impl.free_sigma[sigma_d];
+    dr(i, i) = 2.0 * r[i];
+  }
+  Eigen::MatrixXd rhs = Eigen::MatrixXd::Zero(nx, nx);
+  const int f_d = d - npf;
+  if (f_d >= 0 && f_d < nff) impl.AddProcessNoiseDerivative(impl.free_f[f_d], dt, &rhs);
+  const Eigen::MatrixXd t1 = dphi * pf * phi.transpose();
+  const Eigen::MatrixXd t2 = kg * dc * p * l.transpose();
+  rhs += t1 + t1.transpose() +
+         phi * (kg * dr * kg.transpose() - t2 - t2.transpose()) * phi.transpose();
+  Eigen::MatrixXd dp = Eigen::MatrixXd::Zero(nx, nx);
+  if (!rhs.isZero(0.0)) {
+    if (!*stein) *stein = std::make_unique<LyapunovSolver>(LyapunovSolver::Kind::kDiscrete, phic);
+    const LyapunovSolution sol = (*stein)->Solve(rhs);
+    if (!sol.ok()) {
+      *message = impl.Where(seg, 0) + ": the derivative of the steady-state covariance along '" +
+                 impl.labels[impl.GlobalIndex(s, d)] + "' cannot be solved for: " + sol.message;
+      return false;
+    }
+    dp = 0.5 * (sol.solution + sol.solution.transpose());
+  }
+  const Eigen::MatrixXd dcpct = dc * p * c.transpose();
+  db[d] = c * dp * c.transpose() + dcpct + dcpct.transpose() + dr;
+  dk[d] = (dp * c.transpose() + p * dc.transpose() - kg * db[d]) * w;
+  run->covariance_sens[d] = db[d];
+  return true;
+}
+
+bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Filter(std::string* message) {
   std::vector<int> run_length(ny, 0);
   Eigen::MatrixXd nut(ny, m);
   for (int k = 0; k < count; ++k) {
     point.time_s = seg.time_s[k] - seg.time_s[0];
     point.input = seg.inputs.col(k).data();
     point.state = x.data();
-    point.parameters = theta.data();
+    point.parameters = impl.theta.data();
     jac.wrt_state = nullptr;
-    if (!evaluator->Outputs(point, y.data(), jac) ||
-        (derivatives &&
-         !evaluator->OutputsTangent(point, xt.data(), dir_out.data(), m, y.data(), yt.data()))) {
-      *message = Where(seg, k) + ": the output equations gave a non-finite value";
+    if (!impl.evaluator->Outputs(point, y.data(), jac) ||
+        (derivatives && !impl.evaluator->OutputsTangent(point, xt.data(), dir_out.data(), m,
+                                                        y.data(), yt.data()))) {
+      *message = impl.Where(seg, k) + ": the output equations gave a non-finite value";
       return false;
     }
     nu_k = seg.measurements.col(k) - y;
     run->outputs.col(k) = y;
     run->innovations.col(k) = nu_k;
-    if (!ScoreSample(seg, k, nu_k, b, nu_k.dot(w * nu_k), log_det, &run_length, run, message)) {
+    if (!impl.ScoreSample(seg, k, nu_k, b, nu_k.dot(w * nu_k), log_det, &run_length, run,
+                          message)) {
       return false;
     }
     if (derivatives) {
@@ -183,20 +275,29 @@ bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, b
     }
     x.noalias() += kg * nu_k;
     if (k + 1 == count) break;
-    if (!stepper.Step(*evaluator, seg, k, theta.data(), derivatives ? dir_out.data() : none.data(),
-                      &x, &xt, &fail_time)) {
+    if (!stepper.Step(*impl.evaluator, seg, k, impl.theta.data(),
+                      derivatives ? dir_out.data() : none.data(), &x, &xt, &fail_time)) {
       std::ostringstream os;
-      os << Where(seg, k) << ": the state equations gave a non-finite value at t = " << fail_time
-         << " s";
+      os << impl.Where(seg, k)
+         << ": the state equations gave a non-finite value at t = " << fail_time << " s";
       *message = os.str();
       return false;
     }
     if (!x.allFinite()) {
-      *message = Where(seg, k + 1) + ": the filter diverged: the predicted state is not finite";
+      *message =
+          impl.Where(seg, k + 1) + ": the filter diverged: the predicted state is not finite";
       return false;
     }
   }
   return true;
+}
+
+bool ExtendedFilterErrorProblem::Impl::RunDiscreteSteadyStateSegment(size_t s, bool derivatives,
+                                                                     SegmentRun* run,
+                                                                     std::string* message) {
+  DiscreteRun discrete(*this, s, derivatives, run);
+  return discrete.SteadyGain(message) && discrete.GainDerivatives(message) &&
+         discrete.Filter(message);
 }
 
 }  // namespace mlid

@@ -72,6 +72,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
   // The recursion with K = 0 and B = R (output error), for the start values of σ.
   bool RunOpenLoopSegment(size_t s, SegmentRun* run, std::string* message);
   struct EkfRun;
+  struct DiscreteRun;
 
   bool DifferenceSegment(size_t s, const Eigen::VectorXd& pv, SegmentRun* run,
                          std::string* message);
