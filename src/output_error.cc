@@ -5,6 +5,8 @@
 #include <Eigen/LU>
 #include <chrono>
 #include <cmath>
+#include <functional>
+#include <limits>
 #include <sstream>
 
 #include "mlid/error.h"
@@ -367,6 +369,132 @@ std::vector<VariablePrior> MapPriors(const ParameterSet& parameters, const Varia
   return out;
 }
 
+// The free variables' start values, bounds and labels: the free parameters, then each
+// segment's free initial states.
+struct StartPoint {
+  Eigen::VectorXd start, lower, upper;
+  std::vector<std::string> labels;
+};
+
+StartPoint FreeVariables(const Model& model, const ParameterSet& parameters,
+                         const std::vector<Segment>& segments, const VariableMap& map) {
+  const int n = map.size;
+  StartPoint sp;
+  sp.start.resize(n);
+  sp.lower.resize(n);
+  sp.upper.resize(n);
+  sp.labels.resize(n);
+  const ModelSignature& sig = model.signature();
+  for (size_t v = 0; v < map.free_parameters.size(); ++v) {
+    const Parameter& p = parameters[map.free_parameters[v]];
+    sp.start[v] = p.value;
+    sp.lower[v] = p.lower;
+    sp.upper[v] = p.upper;
+    sp.labels[v] = p.name;
+  }
+  for (size_t s = 0; s < segments.size(); ++s) {
+    for (size_t i = 0; i < map.free_states[s].size(); ++i) {
+      const int v = map.state_offset[s] + static_cast<int>(i);
+      const int state = map.free_states[s][i];
+      sp.start[v] = segments[s].initial_state[state];
+      sp.lower[v] = -std::numeric_limits<double>::infinity();
+      sp.upper[v] = std::numeric_limits<double>::infinity();
+      sp.labels[v] = "x0[" + segments[s].name + "]." + sig.states[state];
+    }
+  }
+  return sp;
+}
+
+// The NLopt start search when options.start_search asks for it (always, or when the
+// likelihood fails at the given start); replaces sp->start when it finds one and returns
+// what it did, for the summary's warnings.
+std::vector<std::string> SearchStartIfAsked(Likelihood& likelihood,
+                                            const std::vector<VariablePrior>& priors,
+                                            const OutputErrorOptions& options, StartPoint* sp) {
+  std::vector<std::string> search_notes;
+  if (options.start_search.mode != StartSearchOptions::Mode::kOff && sp->start.size() > 0) {
+    bool search = options.start_search.mode == StartSearchOptions::Mode::kAlways;
+    std::string why;
+    if (!search) {
+      LikelihoodPoint at_start;
+      search = !likelihood.Evaluate(sp->start, false, &at_start, &why);
+    }
+    if (search) {
+      const StartSearchResult found =
+          SearchStart(likelihood, sp->start, sp->lower, sp->upper, priors, options.start_search);
+      if (found.found) {
+        sp->start = found.point;
+        search_notes.push_back("start values replaced by the NLopt start search (" + found.message +
+                               ")" + (why.empty() ? "" : "; at the given start values " + why));
+      } else {
+        search_notes.push_back("the NLopt start search found no usable start: " + found.message);
+      }
+    }
+  }
+  return search_notes;
+}
+
+// Every initial-state element of every segment, at the values the likelihood holds.
+void AppendInitialStateRows(const ModelSignature& sig, const std::vector<Segment>& segments,
+                            const std::vector<Eigen::VectorXd>& initial_states,
+                            std::vector<ParameterEstimate>* rows) {
+  for (size_t s = 0; s < segments.size(); ++s) {
+    for (int i = 0; i < sig.num_states(); ++i) {
+      ParameterEstimate e;
+      e.kind = ParameterEstimate::Kind::kInitialState;
+      e.name = sig.states[i];
+      e.segment = segments[s].name;
+      e.start_value = segments[s].initial_state[i];
+      e.value = initial_states[s][i];
+      e.free = !segments[s].initial_state_free.empty() && segments[s].initial_state_free[i];
+      rows->push_back(e);
+    }
+  }
+}
+
+// The coloured-residual correction (Morelli & Klein) of the covariance over the reported
+// variables, and the corrected σ of those with a Cramér-Rao σ.
+void AddColouredResidualCorrection(const OutputErrorLikelihood& likelihood,
+                                   const std::vector<Segment>& segments, const VariableMap& map,
+                                   const ModelSignature& sig,
+                                   const std::function<ParameterEstimate&(int)>& estimate_for,
+                                   EstimationSummary* out) {
+  const int n = map.size;
+  std::vector<Eigen::MatrixXd> blocks(segments.size());
+  std::vector<ResidualSequence> sequences(segments.size());
+  for (size_t s = 0; s < segments.size(); ++s) {
+    blocks[s] = likelihood.SensitivityBlocks(s);
+    // The sensitivity columns of a segment are the free parameters and its own
+    // initial states; expand them to the full variable space.
+    const int ns = static_cast<int>(blocks[s].cols() / std::max(1, segments[s].num_samples()));
+    const int npf = static_cast<int>(map.free_parameters.size());
+    if (segments.size() > 1 || ns != n) {
+      const int count = segments[s].num_samples();
+      Eigen::MatrixXd full =
+          Eigen::MatrixXd::Zero(sig.num_outputs(), static_cast<Eigen::Index>(count) * n);
+      for (int k = 0; k < count; ++k) {
+        for (int j = 0; j < ns; ++j) {
+          const int v = j < npf ? j : map.state_offset[s] + (j - npf);
+          full.col(static_cast<Eigen::Index>(k) * n + v) =
+              blocks[s].col(static_cast<Eigen::Index>(k) * ns + j);
+        }
+      }
+      blocks[s] = std::move(full);
+    }
+    sequences[s].residuals = &likelihood.residuals()[s];
+    sequences[s].sensitivities = &blocks[s];
+  }
+  const Eigen::MatrixXd r_inverse = out->noise_covariance.llt().solve(
+      Eigen::MatrixXd::Identity(sig.num_outputs(), sig.num_outputs()));
+  out->corrected_covariance = ColouredResidualCovariance(sequences, r_inverse, out->covariance);
+  for (int v = 0; v < n; ++v) {
+    ParameterEstimate& e = estimate_for(v);
+    if (std::isfinite(e.cramer_rao_sigma) && out->corrected_covariance(v, v) >= 0.0) {
+      e.corrected_sigma = std::sqrt(out->corrected_covariance(v, v));
+    }
+  }
+}
+
 EstimationSummary Run(const Model& model, const ParameterSet& parameters,
                       const std::vector<Segment>& segments, const OutputErrorOptions& options,
                       EstimationKind method) {
@@ -376,51 +504,18 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   OutputErrorLikelihood likelihood(model, parameters, segments, map, options);
 
   const int n = map.size;
-  Eigen::VectorXd start(n), lower(n), upper(n);
-  std::vector<std::string> labels(n);
+  StartPoint sp = FreeVariables(model, parameters, segments, map);
   const ModelSignature& sig = model.signature();
-  for (size_t v = 0; v < map.free_parameters.size(); ++v) {
-    const Parameter& p = parameters[map.free_parameters[v]];
-    start[v] = p.value;
-    lower[v] = p.lower;
-    upper[v] = p.upper;
-    labels[v] = p.name;
-  }
-  for (size_t s = 0; s < segments.size(); ++s) {
-    for (size_t i = 0; i < map.free_states[s].size(); ++i) {
-      const int v = map.state_offset[s] + static_cast<int>(i);
-      const int state = map.free_states[s][i];
-      start[v] = segments[s].initial_state[state];
-      lower[v] = -std::numeric_limits<double>::infinity();
-      upper[v] = std::numeric_limits<double>::infinity();
-      labels[v] = "x0[" + segments[s].name + "]." + sig.states[state];
-    }
-  }
   const std::vector<VariablePrior> priors = MapPriors(parameters, map);
 
-  std::vector<std::string> search_notes;
-  if (options.start_search.mode != StartSearchOptions::Mode::kOff && n > 0) {
-    bool search = options.start_search.mode == StartSearchOptions::Mode::kAlways;
-    std::string why;
-    if (!search) {
-      LikelihoodPoint at_start;
-      search = !likelihood.Evaluate(start, false, &at_start, &why);
-    }
-    if (search) {
-      const StartSearchResult found =
-          SearchStart(likelihood, start, lower, upper, priors, options.start_search);
-      if (found.found) {
-        start = found.point;
-        search_notes.push_back("start values replaced by the NLopt start search (" + found.message +
-                               ")" + (why.empty() ? "" : "; at the given start values " + why));
-      } else {
-        search_notes.push_back("the NLopt start search found no usable start: " + found.message);
-      }
-    }
-  }
+  const std::vector<std::string> search_notes =
+      SearchStartIfAsked(likelihood, priors, options, &sp);
+  const Eigen::VectorXd& lower = sp.lower;
+  const Eigen::VectorXd& upper = sp.upper;
+  const std::vector<std::string>& labels = sp.labels;
 
   GaussNewtonSummary gn =
-      MinimizeGaussNewton(likelihood, start, lower, upper, priors, options.optimizer);
+      MinimizeGaussNewton(likelihood, sp.start, lower, upper, priors, options.optimizer);
 
   EstimationSummary out;
   out.method = method;
@@ -451,18 +546,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
 
   // Estimates table.
   AppendParameterRows(parameters, likelihood.theta(), &out.parameters);
-  for (size_t s = 0; s < segments.size(); ++s) {
-    for (int i = 0; i < sig.num_states(); ++i) {
-      ParameterEstimate e;
-      e.kind = ParameterEstimate::Kind::kInitialState;
-      e.name = sig.states[i];
-      e.segment = segments[s].name;
-      e.start_value = segments[s].initial_state[i];
-      e.value = likelihood.initial_states()[s][i];
-      e.free = !segments[s].initial_state_free.empty() && segments[s].initial_state_free[i];
-      out.initial_states.push_back(e);
-    }
-  }
+  AppendInitialStateRows(sig, segments, likelihood.initial_states(), &out.initial_states);
   auto estimate_for = [&](int v) -> ParameterEstimate& {
     if (v < static_cast<int>(map.free_parameters.size())) {
       return out.parameters[map.free_parameters[v]];
@@ -502,41 +586,8 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   bounds.estimate_for = estimate_for;
   const bool inverted = AddCramerRaoBounds(bounds, &out);
 
-  // Coloured-residual correction (Morelli & Klein) over the reported variables.
   if (options.coloured_residual_correction && inverted && n > 0) {
-    std::vector<Eigen::MatrixXd> blocks(segments.size());
-    std::vector<ResidualSequence> sequences(segments.size());
-    for (size_t s = 0; s < segments.size(); ++s) {
-      blocks[s] = likelihood.SensitivityBlocks(s);
-      // The sensitivity columns of a segment are the free parameters and its own
-      // initial states; expand them to the full variable space.
-      const int ns = static_cast<int>(blocks[s].cols() / std::max(1, segments[s].num_samples()));
-      const int npf = static_cast<int>(map.free_parameters.size());
-      if (segments.size() > 1 || ns != n) {
-        const int count = segments[s].num_samples();
-        Eigen::MatrixXd full =
-            Eigen::MatrixXd::Zero(sig.num_outputs(), static_cast<Eigen::Index>(count) * n);
-        for (int k = 0; k < count; ++k) {
-          for (int j = 0; j < ns; ++j) {
-            const int v = j < npf ? j : map.state_offset[s] + (j - npf);
-            full.col(static_cast<Eigen::Index>(k) * n + v) =
-                blocks[s].col(static_cast<Eigen::Index>(k) * ns + j);
-          }
-        }
-        blocks[s] = std::move(full);
-      }
-      sequences[s].residuals = &likelihood.residuals()[s];
-      sequences[s].sensitivities = &blocks[s];
-    }
-    const Eigen::MatrixXd r_inverse = out.noise_covariance.llt().solve(
-        Eigen::MatrixXd::Identity(sig.num_outputs(), sig.num_outputs()));
-    out.corrected_covariance = ColouredResidualCovariance(sequences, r_inverse, out.covariance);
-    for (int v = 0; v < n; ++v) {
-      ParameterEstimate& e = estimate_for(v);
-      if (std::isfinite(e.cramer_rao_sigma) && out.corrected_covariance(v, v) >= 0.0) {
-        e.corrected_sigma = std::sqrt(out.corrected_covariance(v, v));
-      }
-    }
+    AddColouredResidualCorrection(likelihood, segments, map, sig, estimate_for, &out);
   }
 
   AddOutputFit(segments, likelihood.outputs(), sig.outputs, options.fit_max_lag, &out);
