@@ -19,6 +19,7 @@
 #include "mlid/kalman.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
+#include "mlid/process_noise_layout.h"
 #include "mlid/simulation.h"
 #include "reference_models.h"
 
@@ -131,7 +132,7 @@ TEST(FilterError, ZeroProcessNoiseIsOutputError) {
   const EstimationSummary fe =
       EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, fe_options);
   ASSERT_TRUE(fe.converged()) << fe.message;
-  EXPECT_EQ(fe.method, "filter error");
+  EXPECT_EQ(fe.method, EstimationKind::kFilterError);
   ASSERT_EQ(fe.parameters.size(), 10u);
   for (int j = 0; j < 8; ++j) {
     EXPECT_NEAR(fe.parameters[j].value, oe.parameters[j].value,
@@ -153,6 +154,7 @@ TEST(FilterError, ZeroProcessNoiseIsOutputError) {
   EXPECT_NE(report.find("innovation covariance R of the steady-state filter"), std::string::npos)
       << report;
   EXPECT_EQ(report.find("measurement-noise covariance"), std::string::npos) << report;
+  EXPECT_EQ(fe.noise_covariance_source, NoiseCovarianceSource::kRelaxedInnovation);
 }
 
 // Known truth: a short-period record simulated with process noise (Euler-Maruyama on
@@ -747,6 +749,7 @@ TEST(FilterErrorExtended, ReferenceCase1Hfb320WithMeasurementNoiseGiven) {
   ASSERT_TRUE(s.converged()) << s.message;
   ASSERT_EQ(s.parameters.size(), 22u);
   EXPECT_NE(s.FullReport().find("measurement-noise covariance R"), std::string::npos);
+  EXPECT_EQ(s.noise_covariance_source, NoiseCovarianceSource::kEstimatedLogSigma);
   EXPECT_EQ(s.information_size, 15);
   int worst_index = -1;
   double worst = 0.0;
@@ -809,7 +812,7 @@ void ExpectZeroProcessNoiseIsOutputError(FilterErrorOptions::Filter filter) {
   const EstimationSummary fe =
       EstimateFilterError(model, AttasStart(), ProcessNoise({0.0, 0.0}, false), {s}, o);
   ASSERT_TRUE(fe.converged()) << fe.message;
-  EXPECT_EQ(fe.method, "filter error");
+  EXPECT_EQ(fe.method, EstimationKind::kFilterError);
   ASSERT_EQ(fe.parameters.size(), 12u);
   EXPECT_EQ(fe.free_labels.size(), 10u);
   for (int j = 0; j < 8; ++j) {
@@ -970,7 +973,7 @@ ParameterSet FullProcessNoise(const Eigen::MatrixXd& f, bool free) {
   for (int i = 0; i < nx; ++i) {
     for (int j = 0; j <= i; ++j) {
       Parameter q;
-      q.name = ProcessNoiseElementName(i, j, nx);
+      q.name = ProcessNoiseLayout::Full(nx).Name(i, j);
       q.value = f(i, j);
       q.free = free;
       p.Add(q);
@@ -990,9 +993,9 @@ TEST(FilterErrorDiscrete, ProcessNoiseLayout) {
   EXPECT_EQ(f(0, 2), 0.0);
   EXPECT_EQ(ProcessNoiseMatrix(e.head(3), 3),
             Eigen::Vector3d(1, 2, 3).asDiagonal().toDenseMatrix());
-  EXPECT_EQ(ProcessNoiseElement(4, 6, 3), std::make_pair(2, 1));
-  EXPECT_EQ(ProcessNoiseElementName(2, 1, 3), "f32");
-  EXPECT_EQ(ProcessNoiseElementName(9, 0, 12), "f10_1");
+  // Element 4 of the full layout is (2, 1): ProcessNoiseMatrix places it there.
+  EXPECT_EQ(ProcessNoiseLayout::Full(3).Element(4), std::make_pair(2, 1));
+  EXPECT_EQ(f(2, 1), 5.0);
   EXPECT_THROW(ProcessNoiseMatrix(e.head(4), 3), InputError);
 }
 
