@@ -404,8 +404,7 @@ class LinearFilterRun {
       cov_.noalias() -= gain_ * ph_.transpose();
     }
     Symmetrize(cov_);
-    if (!mean_.allFinite() || !cov_.allFinite() || !std::isfinite(nis) ||
-        !std::isfinite(log_det)) {
+    if (!mean_.allFinite() || !cov_.allFinite() || !std::isfinite(nis) || !std::isfinite(log_det)) {
       Fail(k, KalmanStatus::kNonFinite, "the filtered state or its covariance is not finite");
       return false;
     }
@@ -463,8 +462,7 @@ class LinearFilterRun {
     cov_pred_.noalias() += tmp_ * phi.transpose();
     Symmetrize(cov_pred_);
     if (!mean_pred_.allFinite() || !cov_pred_.allFinite()) {
-      Fail(k + 1, KalmanStatus::kNonFinite,
-           "the predicted state or its covariance is not finite");
+      Fail(k + 1, KalmanStatus::kNonFinite, "the predicted state or its covariance is not finite");
       return false;
     }
     return true;

@@ -395,8 +395,7 @@ namespace {
 
 // 1-2. The estimations on a pool of threads; each result has its own slot.
 std::vector<CellWork> EstimateCells(const AeroDatabaseManifest& m,
-                                    const std::vector<std::string>& derivatives,
-                                    int* num_threads) {
+                                    const std::vector<std::string>& derivatives, int* num_threads) {
   const int num_cells = m.num_cells();
   int threads = m.options.num_threads;
   if (threads == 0) threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
@@ -497,9 +496,8 @@ void FillCell(const AeroDatabaseManifest& m, const GridLayout& g, int c,
         a(0) = 1.0;
         for (size_t s = 0; s < use_slopes.size(); ++s) {
           const int k = use_slopes[s];
-          a(1 + s) =
-              (m.grid[k].breakpoints[g.index[o][k]] - m.grid[k].breakpoints[g.index[c][k]]) /
-              g.range[k];
+          a(1 + s) = (m.grid[k].breakpoints[g.index[o][k]] - m.grid[k].breakpoints[g.index[c][k]]) /
+                     g.range[k];
         }
         const double sigma = work[o].cell.sigmas[i];
         const double weight = all_sigma ? 1.0 / (sigma * sigma) : 1.0;
