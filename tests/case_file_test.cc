@@ -19,6 +19,7 @@
 #include "mlid/output_error.h"
 #include "mlid/process_noise_shaping.h"
 #include "reference_models.h"
+#include "test_files.h"
 
 namespace mlid {
 namespace {
@@ -63,21 +64,8 @@ double Alpha(int k) { return 0.1 + 0.001 * k; }
 double Q(int k) { return -0.02 + 0.002 * k; }
 
 // A fresh directory per test under ::testing::TempDir().
-std::string TestDirectory() {
-  const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::path(::testing::TempDir()) / "mlid_case_file_test" /
-                       (std::string(info->test_suite_name()) + "." + info->name());
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
-
-void WriteText(const std::string& path, const std::string& text) {
-  fs::create_directories(fs::path(path).parent_path());
-  std::ofstream out(path, std::ios::binary);
-  ASSERT_TRUE(out) << "cannot write " << path;
-  out << text;
-}
+std::string TestDirectory() { return testing_files::TestDirectory("mlid_case_file_test"); }
+using testing_files::WriteText;
 
 // A CSV record of `n` samples at 0.1 s, with a 5 s gap after sample `jump_after`
 // (none when negative). `names` are the header names of de, alpha, q.

@@ -31,6 +31,7 @@
 #include "mlid/simulation.h"
 #include "mlid/version.h"
 #include "reference_models.h"
+#include "test_files.h"
 
 namespace mlid {
 namespace {
@@ -41,20 +42,8 @@ using nlohmann::json;
 const std::string kSource = MLID_SOURCE_DIR;
 const std::string kEstimateCase = kSource + "/examples/hfb320/estimate.toml";
 
-std::string TestDirectory() {
-  const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::path(::testing::TempDir()) / "mlid_cli_test" /
-                       (std::string(info->test_suite_name()) + "." + info->name());
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
-
-void WriteText(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary);
-  ASSERT_TRUE(out) << "cannot write " << path;
-  out << text;
-}
+std::string TestDirectory() { return testing_files::TestDirectory("mlid_cli_test"); }
+using testing_files::WriteText;
 
 std::string ReadText(const std::string& path) {
   std::ifstream in(path, std::ios::binary);

@@ -8,26 +8,15 @@
 #include <string>
 
 #include "mlid/error.h"
+#include "test_files.h"
 
 namespace mlid {
 namespace {
 
 namespace fs = std::filesystem;
 
-std::string TestDirectory() {
-  const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::path(::testing::TempDir()) / "mlid_hash_test" /
-                       (std::string(info->test_suite_name()) + "." + info->name());
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
-
-void WriteText(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary);
-  ASSERT_TRUE(out) << "cannot write " << path;
-  out << text;
-}
+std::string TestDirectory() { return testing_files::TestDirectory("mlid_hash_test"); }
+using testing_files::WriteText;
 
 TEST(Sha256OfFile, KnownVectors) {
   const std::string dir = TestDirectory();

@@ -25,6 +25,7 @@
 #include "mlid/output_error.h"
 #include "mlid/simulation.h"
 #include "mlid/version.h"
+#include "test_files.h"
 
 namespace mlid {
 namespace {
@@ -82,20 +83,8 @@ alpha = "alpha"
 q = "q"
 )";
 
-std::string TestDirectory() {
-  const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::path(::testing::TempDir()) / "mlid_result_json_test" /
-                       (std::string(info->test_suite_name()) + "." + info->name());
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
-
-void WriteText(const std::string& path, const std::string& text) {
-  std::ofstream out(path, std::ios::binary);
-  ASSERT_TRUE(out) << "cannot write " << path;
-  out << text;
-}
+std::string TestDirectory() { return testing_files::TestDirectory("mlid_result_json_test"); }
+using testing_files::WriteText;
 
 std::string ReadText(const std::string& path) {
   std::ifstream in(path, std::ios::binary);

@@ -14,6 +14,7 @@
 #include "mlid/io/csv_reader.h"
 #include "mlid/model_file.h"
 #include "mlid/simulation.h"
+#include "test_files.h"
 
 namespace mlid {
 namespace {
@@ -47,21 +48,8 @@ y1 = "x1"
 y2 = { equation = "x1 + x2", channel = "y2_measured" }
 )";
 
-std::string TestDirectory() {
-  const ::testing::TestInfo* info = ::testing::UnitTest::GetInstance()->current_test_info();
-  const fs::path dir = fs::path(::testing::TempDir()) / "mlid_simulation_case_test" /
-                       (std::string(info->test_suite_name()) + "." + info->name());
-  fs::remove_all(dir);
-  fs::create_directories(dir);
-  return dir.string();
-}
-
-void WriteText(const std::string& path, const std::string& text) {
-  fs::create_directories(fs::path(path).parent_path());
-  std::ofstream out(path, std::ios::binary);
-  ASSERT_TRUE(out) << "cannot write " << path;
-  out << text;
-}
+std::string TestDirectory() { return testing_files::TestDirectory("mlid_simulation_case_test"); }
+using testing_files::WriteText;
 
 int LineOf(const std::string& text, const std::string& marker) {
   std::istringstream in(text);
