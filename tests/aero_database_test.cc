@@ -22,6 +22,7 @@
 #include "mlid/io/record_writer.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
+#include "shared_schemas.h"
 
 namespace mlid {
 namespace {
@@ -334,6 +335,7 @@ TEST(AeroDatabase, ExportedSetReadsBackAndEvaluatesLikeTheDatabase) {
 }
 
 TEST(AeroDatabase, ExportsValidJsbsimAndDaveMl) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   const AeroDatabaseSummary db =
       BuildAeroDatabase(LoadAeroDatabaseManifest(WriteManifest("export", AllCells)));
   const std::string schemas = std::string(MLID_SOURCE_DIR) + "/../shared/schemas";

@@ -13,6 +13,7 @@
 #include "mlid/aerodb/xml.h"
 #include "mlid/aircraft/derivative_set_model.h"
 #include "mlid/error.h"
+#include "shared_schemas.h"
 
 namespace mlid {
 namespace {
@@ -50,6 +51,7 @@ const char* kHead =
 
 // Every published example with checkData passes it; the others load.
 TEST(DaveMlReader, PublishedExamplesPassTheirCheckData) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   const std::vector<std::string> files = Examples();
   ASSERT_GE(files.size(), 20u) << "examples missing under " << kSchemas;
   int with_checks = 0, shots = 0, signals = 0;
@@ -84,6 +86,7 @@ TEST(DaveMlReader, PublishedExamplesPassTheirCheckData) {
 
 // A hand-computed value of a table example, independently of its checkData.
 TEST(DaveMlReader, GriddedTableByHand) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   DaveModel model = DaveModel::ReadFile(kSchemas + "/examples/aero_cm.dml");
   // MACH 0.6 (between 0.5 and 0.7), alpha 7.5 (between 5 and 10):
   // row 0.5: -0.043944 + 0.5(-0.112497 + 0.043944); row 0.7 likewise; then average.
@@ -144,6 +147,7 @@ TEST(DaveMlReader, BadInputNamesFileAndLine) {
 
 // An input left unset is reported, never silently used.
 TEST(DaveMlReader, UnsetInputIsReported) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   DaveModel model = DaveModel::ReadFile(kSchemas + "/examples/aero_cm.dml");
   std::vector<double> values = model.InitialValues();
   values[model.Find("MACH")] = 0.6;
@@ -297,6 +301,7 @@ const Config kConfigs[] = {
 // passes, and its loads equal DerivativeSetModel's to 1e-9 at, between and outside the
 // breakpoints.
 TEST(DaveMlWriter, RoundTripReproducesTheSet) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   for (const Config& c : kConfigs) {
     SCOPED_TRACE(aircraft::ToString(c.unit));
     const aircraft::DerivativeSet set = MakeSet(c.unit, c.axes, c.rates);
@@ -345,6 +350,7 @@ TEST(DaveMlWriter, RoundTripReproducesTheSet) {
 
 // A corrupted export is caught by the DTD, with a line number.
 TEST(DaveMlWriter, ValidationCatchesAnInvalidDocument) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   const aircraft::DerivativeSet set =
       MakeSet(aircraft::AngleUnit::kRadian, aircraft::ForceAxes::kStability,
               aircraft::RateNormalization::kTrueAirspeed);
@@ -463,6 +469,7 @@ TEST(DaveAeroModel, FliesAForeignFileThroughBindings) {
 // Ungridded 3-D data: linear on the Delaunay simplex reproduces every data point, and the
 // table by reference and the same table inline agree in between.
 TEST(DaveMlReader, ThreeDimensionalUngriddedTable) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   DaveModel model = DaveModel::ReadFile(kSchemas + "/examples/threeD_ungridded.dml");
   // First data points of the file, exactly.
   EXPECT_NEAR(model.Evaluate({{"angleOfAttack", -1.8330592},

@@ -10,6 +10,7 @@
 #include "mlid/aerodb/xml.h"
 #include "mlid/aircraft/derivative_set_model.h"
 #include "mlid/error.h"
+#include "shared_schemas.h"
 
 namespace mlid {
 namespace {
@@ -59,6 +60,7 @@ double Lerp(double x, double x0, double x1, double y0, double y1) {
 // The stock c172x aerodynamics at two states, against the loads computed here by hand from
 // the numbers printed in the file's tables (S = 174 ft², b = 36 ft, c̄ = 4.9 ft).
 TEST(JsbsimReader, StockC172xByHand) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   auto model = JsbsimAeroModel::ReadFile(kJsbsim + "/example-c172x.xml", C172Options());
   EXPECT_NEAR(model->reference_area_m2(), 174.0 * kFt * kFt, 1e-12);
   // AERORP (43.2, 0, 59.4) in: body axes x = −43.2 in, z = −59.4 in.
@@ -368,6 +370,7 @@ void ExpectSameLoads(const aircraft::AeroLoads<double>& got,
 // its loads equal DerivativeSetModel's to 1e-9 at, between and outside the breakpoints,
 // for a radian stability-axis set and a degree body-axis set with c̄/2V0 rates.
 TEST(JsbsimWriter, RoundTripReproducesTheSet) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   struct Config {
     aircraft::AngleUnit unit;
     aircraft::ForceAxes axes;

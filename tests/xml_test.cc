@@ -8,6 +8,7 @@
 #include <string>
 
 #include "mlid/error.h"
+#include "shared_schemas.h"
 
 namespace mlid::xml {
 namespace {
@@ -49,6 +50,7 @@ TEST(Xml, MalformedXmlNamesFileAndLine) {
 }
 
 TEST(Xml, SchemaAndDtdValidation) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
   const ValidationResult c172 =
       ValidateSchema(kSchemas + "/jsbsim/example-c172x.xml", kSchemas + "/jsbsim/JSBSim.xsd");
   EXPECT_TRUE(c172.valid) << c172.Message();
