@@ -94,10 +94,12 @@ std::vector<bool> ActiveSet(const Eigen::VectorXd& p, const Eigen::VectorXd& g,
 }
 
 // Solves (M + λ diag M) Δ = −g over the inactive variables in the scaled space.
-// Returns false when the system cannot be solved; *decrement = −gᵀΔ.
+// Returns false (with *why) when the system cannot be solved; *decrement = −gᵀΔ.
+// *covariance is the dense inverse when every variable was free and the dense path
+// solved it, empty otherwise.
 bool SolveStep(const Eigen::MatrixXd& m, const Eigen::VectorXd& g, const std::vector<bool>& active,
                double lambda, double rank_threshold, int sparse_threshold, Eigen::VectorXd* step,
-               double* decrement) {
+               double* decrement, Eigen::MatrixXd* covariance, std::string* why) {
   const int n = static_cast<int>(g.size());
   std::vector<int> free;
   for (int j = 0; j < n; ++j) {
@@ -129,12 +131,20 @@ bool SolveStep(const Eigen::MatrixXd& m, const Eigen::VectorXd& g, const std::ve
       }
     }
   }
+  covariance->resize(0, 0);
   if (!solved) {
-    const InformationInverse inv = InvertInformation(reduced, rank_threshold);
-    if (!inv.ok) return false;
+    InformationInverse inv = InvertInformation(reduced, rank_threshold);
+    if (!inv.ok) {
+      *why = "the information matrix could not be inverted: " + inv.message;
+      return false;
+    }
     delta = inv.covariance * rhs;
+    if (k == n) *covariance = std::move(inv.covariance);
   }
-  if (!delta.allFinite()) return false;
+  if (!delta.allFinite()) {
+    *why = "the Gauss-Newton step is not finite";
+    return false;
+  }
   for (int a = 0; a < k; ++a) (*step)[free[a]] = delta[a];
   *decrement = rhs.dot(delta);
   return true;
@@ -168,12 +178,324 @@ std::vector<bool> AtBound(const Eigen::VectorXd& p, const Eigen::VectorXd& lower
   return at;
 }
 
+// A trial point of one step: where it is, what the likelihood said there, and how it
+// was reached.
+struct Trial {
+  Eigen::VectorXd p;
+  LikelihoodPoint point;
+  int halvings = 0;
+  double lambda = 0.0;
+  // Whether the last trial could be evaluated at all.
+  bool evaluated = false;
+  // The smallest rise of the cost among the rejected trials.
+  double smallest_increase = std::numeric_limits<double>::infinity();
+};
+
+// One run of MinimizeGaussNewton: the accepted point, its evaluation and the verdict.
+class GaussNewtonRun {
+ public:
+  GaussNewtonRun(Likelihood& likelihood, const Eigen::VectorXd& lower, const Eigen::VectorXd& upper,
+                 const std::vector<VariablePrior>& priors, const GaussNewtonOptions& options,
+                 IterationHooks* hooks)
+      : likelihood_(likelihood),
+        lower_(lower),
+        upper_(upper),
+        priors_(priors),
+        options_(options),
+        hooks_(hooks != nullptr ? *hooks : plain_),
+        on_determinant_(hooks_.accepts_on_noise_determinant()),
+        trial_derivatives_(!hooks_.trials_without_derivatives()) {}
+
+  GaussNewtonSummary Run(const Eigen::VectorXd& start);
+
+ private:
+  // What one iteration came to.
+  enum class Next { kContinue, kRetry, kStop };
+
+  bool Evaluate(const Eigen::VectorXd& at, bool derivatives, LikelihoodPoint* out);
+  bool Start(const Eigen::VectorXd& start);
+  Next Iterate(int iteration);
+  bool Better(const LikelihoodPoint& trial) const {
+    return on_determinant_ ? trial.noise_determinant <= current_.noise_determinant
+                           : trial.cost <= current_.cost;
+  }
+  bool HalveSteps(const Eigen::VectorXd& step, Trial* trial);
+  bool LevenbergMarquardt(Trial* trial);
+  Next Stalled(int iteration, const Trial& trial);
+  std::string ConvergenceRule(int iteration, const Trial& trial, const IterationRecord& r) const;
+  Next Accept(int iteration, double decrement, Trial* trial);
+  void Stop(TerminationType why, std::string message) {
+    summary_.termination = why;
+    summary_.message = std::move(message);
+  }
+
+  Likelihood& likelihood_;
+  const Eigen::VectorXd& lower_;
+  const Eigen::VectorXd& upper_;
+  const std::vector<VariablePrior>& priors_;
+  const GaussNewtonOptions& options_;
+  IterationHooks plain_;
+  IterationHooks& hooks_;
+  const bool on_determinant_;
+  const bool trial_derivatives_;
+  GaussNewtonSummary summary_;
+  Eigen::VectorXd p_;
+  LikelihoodPoint current_;
+  std::vector<bool> active_;
+  std::string message_;
+  double lambda_ = 1e-3;
+  int refreshed_at_ = 0;  // the step whose stall the hooks last refreshed
+};
+
+bool GaussNewtonRun::Evaluate(const Eigen::VectorXd& at, bool derivatives, LikelihoodPoint* out) {
+  ++summary_.evaluations;
+  if (!likelihood_.Evaluate(at, derivatives, out, &message_)) return false;
+  AddPriors(priors_, at, derivatives, out);
+  return std::isfinite(out->cost);
+}
+
+bool GaussNewtonRun::Start(const Eigen::VectorXd& start) {
+  p_ = Project(start, lower_, upper_);
+  if (!Evaluate(p_, true, &current_)) {
+    Stop(TerminationType::kModelFailure,
+         "cannot evaluate the likelihood at the start values: " + message_);
+    return false;
+  }
+  summary_.initial_cost = current_.cost;
+  IterationRecord r;
+  r.cost = current_.cost;
+  r.noise_determinant = current_.noise_determinant;
+  r.active_bounds = Indices(AtBound(p_, lower_, upper_));
+  summary_.log.push_back(r);
+  if (options_.callback && !options_.callback(r)) {
+    Stop(TerminationType::kUserStopped, "stopped by the callback at the start point");
+    return false;
+  }
+  summary_.termination = TerminationType::kMaxIterations;
+  return true;
+}
+
+// Step halving: p + Δp, then shorter steps until a trial is accepted.
+bool GaussNewtonRun::HalveSteps(const Eigen::VectorXd& step, Trial* trial) {
+  double factor = 1.0;
+  for (trial->halvings = 0; trial->halvings <= options_.max_step_halvings;
+       ++trial->halvings, factor *= 0.5) {
+    if (options_.halving == GaussNewtonOptions::Halving::kMidpoint && trial->halvings > 0) {
+      trial->p = 0.5 * (trial->p + p_);
+    } else {
+      trial->p = Project(p_ + factor * step, lower_, upper_);
+    }
+    trial->evaluated = Evaluate(trial->p, trial_derivatives_, &trial->point);
+    if (!trial->evaluated) continue;
+    if (Better(trial->point)) return true;
+    trial->smallest_increase =
+        std::min(trial->smallest_increase, trial->point.cost - current_.cost);
+  }
+  trial->halvings = options_.max_step_halvings;
+  return false;
+}
+
+// Levenberg-Marquardt steps (M + λ diag M) Δp = −g with λ raised tenfold per failure.
+bool GaussNewtonRun::LevenbergMarquardt(Trial* trial) {
+  for (int attempt = 0; attempt < 12; ++attempt) {
+    Eigen::VectorXd step;
+    Eigen::MatrixXd unused;
+    double decrement;
+    std::string why;
+    if (!SolveStep(current_.information, current_.gradient, active_, lambda_,
+                   options_.rank_threshold, options_.sparse_threshold, &step, &decrement, &unused,
+                   &why)) {
+      return false;
+    }
+    trial->p = Project(p_ + step, lower_, upper_);
+    trial->evaluated = Evaluate(trial->p, trial_derivatives_, &trial->point);
+    if (trial->evaluated && Better(trial->point)) {
+      trial->lambda = lambda_;
+      lambda_ = std::max(lambda_ / 10.0, 1e-12);
+      return true;
+    }
+    if (std::isfinite(trial->point.cost)) {
+      trial->smallest_increase =
+          std::min(trial->smallest_increase, trial->point.cost - current_.cost);
+    }
+    lambda_ *= 10.0;
+  }
+  return false;
+}
+
+// No trial was accepted: the hooks may refresh the likelihood once per step, else the
+// run ends (at round-off level that is convergence).
+GaussNewtonRun::Next GaussNewtonRun::Stalled(int iteration, const Trial& trial) {
+  if (refreshed_at_ != iteration) {
+    refreshed_at_ = iteration;
+    LikelihoodPoint refreshed;
+    const IterationHooks::Outcome o =
+        hooks_.Refresh(iteration, p_, trial.evaluated, &refreshed, &message_);
+    if (o == IterationHooks::Outcome::kDone) {
+      current_ = std::move(refreshed);
+      return Next::kRetry;
+    }
+    if (o == IterationHooks::Outcome::kFailed) {
+      Stop(TerminationType::kNumericalFailure,
+           "no trial of step " + std::to_string(iteration) + " was accepted, and " + message_);
+      return Next::kStop;
+    }
+  }
+  if (on_determinant_) {
+    Stop(TerminationType::kNoDescent, "no improvement of det R after " +
+                                          std::to_string(trial.halvings) + " step halvings" +
+                                          (trial.evaluated ? "" : ": " + message_));
+  } else if (trial.smallest_increase <= 1e-10 * std::max(std::abs(current_.cost), 1.0)) {
+    Stop(TerminationType::kConverged,
+         "no further decrease possible (cost change at round-off level)");
+  } else {
+    const bool lm = options_.levenberg_marquardt_fallback ||
+                    options_.method == GaussNewtonOptions::Method::kLevenbergMarquardt;
+    Stop(TerminationType::kNoDescent, "no step reduced the cost (step halving" +
+                                          std::string(lm ? " and Levenberg-Marquardt" : "") +
+                                          " exhausted)" +
+                                          (message_.empty() ? "" : "; last failure: " + message_));
+  }
+  return Next::kStop;
+}
+
+// The rule that ends the run after the accepted step, or "" when none does.
+std::string GaussNewtonRun::ConvergenceRule(int iteration, const Trial& trial,
+                                            const IterationRecord& r) const {
+  if (!hooks_.MayConverge(iteration)) return "";
+  const LikelihoodPoint& t = trial.point;
+  const bool have_det =
+      std::isfinite(t.noise_determinant) && std::isfinite(current_.noise_determinant);
+  const bool unchanged =
+      on_determinant_ ? t.noise_determinant == current_.noise_determinant : t.cost == current_.cost;
+  const double relative_cost = std::abs(t.cost - current_.cost) / std::max(std::abs(t.cost), 1.0);
+  if (unchanged) {
+    return on_determinant_ ? "no further decrease possible (det R unchanged by the step)"
+                           : "no further decrease possible (cost unchanged by the step)";
+  }
+  if (have_det && options_.noise_determinant_tolerance > 0.0 &&
+      r.relative_change < options_.noise_determinant_tolerance) {
+    return "relative change of det R below tolerance";
+  }
+  if (options_.relative_cost_tolerance > 0.0 && relative_cost < options_.relative_cost_tolerance) {
+    return "relative cost change below tolerance";
+  }
+  if (options_.step_tolerance > 0.0 && r.relative_step < options_.step_tolerance) {
+    return "relative step below tolerance";
+  }
+  return "";
+}
+
+// The accepted trial becomes the point: converged, or relaxed by the hooks, and then
+// evaluated with derivatives when the trial was not.
+GaussNewtonRun::Next GaussNewtonRun::Accept(int iteration, double decrement, Trial* trial) {
+  IterationRecord r;
+  r.iteration = iteration;
+  r.step_halvings = trial->halvings;
+  r.lm_lambda = trial->lambda;
+  r.relative_step = RelativeStep(trial->p - p_, p_);
+  r.newton_decrement = decrement;
+  const LikelihoodPoint& t = trial->point;
+  if (std::isfinite(t.noise_determinant) && std::isfinite(current_.noise_determinant)) {
+    r.relative_change =
+        std::abs(t.noise_determinant - current_.noise_determinant) / std::abs(t.noise_determinant);
+  } else {
+    r.relative_change = std::abs(t.cost - current_.cost) / std::max(std::abs(t.cost), 1.0);
+  }
+  const std::string rule = ConvergenceRule(iteration, *trial, r);
+  IterationHooks::Outcome relaxed = IterationHooks::Outcome::kNone;
+  if (rule.empty()) relaxed = hooks_.Relax(iteration, &trial->p, &trial->point, &message_);
+  if (relaxed == IterationHooks::Outcome::kNone && !trial_derivatives_ &&
+      !Evaluate(trial->p, true, &trial->point)) {
+    relaxed = IterationHooks::Outcome::kFailed;
+  }
+  if (relaxed == IterationHooks::Outcome::kFailed) {
+    // The run ends at the last point that was evaluated in full.
+    Stop(TerminationType::kNumericalFailure,
+         "step " + std::to_string(iteration) + " was accepted, but " + message_);
+    return Next::kStop;
+  }
+  r.cost = trial->point.cost;
+  r.noise_determinant = trial->point.noise_determinant;
+  p_ = std::move(trial->p);
+  current_ = std::move(trial->point);
+  r.active_bounds = Indices(AtBound(p_, lower_, upper_));
+  summary_.iterations = iteration;
+  summary_.log.push_back(r);
+  bool finished = !rule.empty();
+  if (finished) Stop(TerminationType::kConverged, rule);
+  if (options_.callback && !options_.callback(r)) {
+    if (!finished) Stop(TerminationType::kUserStopped, "stopped by the callback");
+    finished = true;
+  }
+  return finished ? Next::kStop : Next::kContinue;
+}
+
+GaussNewtonRun::Next GaussNewtonRun::Iterate(int iteration) {
+  if (!current_.gradient.allFinite() || !current_.information.allFinite()) {
+    Stop(TerminationType::kNumericalFailure, "non-finite gradient or information matrix");
+    return Next::kStop;
+  }
+  active_ = options_.bounds == GaussNewtonOptions::Bounds::kClamp
+                ? std::vector<bool>(p_.size(), false)
+                : ActiveSet(p_, current_.gradient, lower_, upper_);
+  Eigen::VectorXd step;
+  Eigen::MatrixXd covariance;
+  double decrement = 0.0;
+  std::string why;
+  summary_.last_step_information = current_.information;
+  if (!SolveStep(current_.information, current_.gradient, active_, 0.0, options_.rank_threshold,
+                 options_.sparse_threshold, &step, &decrement, &covariance, &why)) {
+    Stop(TerminationType::kNumericalFailure, "the Gauss-Newton system could not be solved: " + why);
+    return Next::kStop;
+  }
+  if (options_.newton_decrement_tolerance > 0.0 &&
+      decrement < options_.newton_decrement_tolerance && hooks_.MayConverge(iteration)) {
+    Stop(TerminationType::kConverged, "Newton decrement below tolerance");
+    return Next::kStop;
+  }
+  hooks_.ConstrainStep(covariance, &step);
+  Trial trial;
+  const bool always_lm = options_.method == GaussNewtonOptions::Method::kLevenbergMarquardt;
+  bool accepted = !always_lm && HalveSteps(step, &trial);
+  if (!accepted && (always_lm || options_.levenberg_marquardt_fallback)) {
+    accepted = LevenbergMarquardt(&trial);
+  }
+  if (!accepted) return Stalled(iteration, trial);
+  return Accept(iteration, decrement, &trial);
+}
+
+GaussNewtonSummary GaussNewtonRun::Run(const Eigen::VectorXd& start) {
+  if (Start(start)) {
+    for (int iteration = 1; iteration <= options_.max_iterations; ++iteration) {
+      const Next next = Iterate(iteration);
+      if (next == Next::kStop) break;
+      if (next == Next::kRetry) --iteration;
+    }
+  }
+  if (summary_.termination == TerminationType::kMaxIterations && summary_.message.empty()) {
+    summary_.message = "reached max_iterations = " + std::to_string(options_.max_iterations) +
+                       " before a convergence rule was met";
+  }
+  summary_.solution = p_;
+  summary_.final_cost = current_.cost;
+  if (options_.bounds == GaussNewtonOptions::Bounds::kClamp) {
+    summary_.at_bound.assign(p_.size(), false);
+  } else if (current_.gradient.size() != p_.size()) {  // the start could not be evaluated
+    summary_.at_bound = AtBound(p_, lower_, upper_);
+  } else {
+    summary_.at_bound = ActiveSet(p_, current_.gradient, lower_, upper_);
+  }
+  summary_.final_point = std::move(current_);
+  return std::move(summary_);
+}
+
 }  // namespace
 
 GaussNewtonSummary MinimizeGaussNewton(Likelihood& likelihood, const Eigen::VectorXd& start,
                                        const Eigen::VectorXd& lower, const Eigen::VectorXd& upper,
                                        const std::vector<VariablePrior>& priors,
-                                       const GaussNewtonOptions& options) {
+                                       const GaussNewtonOptions& options, IterationHooks* hooks) {
   std::string error;
   if (!options.IsValid(&error)) throw InputError("optimizer options: " + error);
   const int n = likelihood.num_variables();
@@ -187,185 +509,8 @@ GaussNewtonSummary MinimizeGaussNewton(Likelihood& likelihood, const Eigen::Vect
                        " has lower bound above its upper bound");
     }
   }
-
-  GaussNewtonSummary summary;
-  Eigen::VectorXd p = Project(start, lower, upper);
-  LikelihoodPoint current;
-  std::string message;
-  auto evaluate = [&](const Eigen::VectorXd& at, LikelihoodPoint* out) {
-    ++summary.evaluations;
-    if (!likelihood.Evaluate(at, true, out, &message)) return false;
-    AddPriors(priors, at, true, out);
-    return std::isfinite(out->cost);
-  };
-
-  if (!evaluate(p, &current)) {
-    summary.termination = TerminationType::kModelFailure;
-    summary.message = "cannot evaluate the likelihood at the start values: " + message;
-    summary.solution = p;
-    summary.final_point = current;
-    summary.at_bound = AtBound(p, lower, upper);
-    return summary;
-  }
-  summary.initial_cost = current.cost;
-  {
-    IterationRecord r;
-    r.cost = current.cost;
-    r.noise_determinant = current.noise_determinant;
-    r.active_bounds = Indices(AtBound(p, lower, upper));
-    summary.log.push_back(r);
-    if (options.callback && !options.callback(r)) {
-      summary.termination = TerminationType::kUserStopped;
-      summary.message = "stopped by the callback at the start point";
-    }
-  }
-
-  const bool always_lm = options.method == GaussNewtonOptions::Method::kLevenbergMarquardt;
-  double lambda = 1e-3;
-  bool stopped = summary.termination == TerminationType::kUserStopped;
-  bool finished = stopped;
-  if (!finished) summary.termination = TerminationType::kMaxIterations;
-
-  for (int iteration = 1; !finished && iteration <= options.max_iterations; ++iteration) {
-    if (!current.gradient.allFinite() || !current.information.allFinite()) {
-      summary.termination = TerminationType::kNumericalFailure;
-      summary.message = "non-finite gradient or information matrix";
-      break;
-    }
-    const std::vector<bool> active = ActiveSet(p, current.gradient, lower, upper);
-    Eigen::VectorXd step;
-    double decrement = 0.0;
-    if (!SolveStep(current.information, current.gradient, active, 0.0, options.rank_threshold,
-                   options.sparse_threshold, &step, &decrement)) {
-      summary.termination = TerminationType::kNumericalFailure;
-      summary.message = "the Gauss-Newton system could not be solved";
-      break;
-    }
-    if (options.newton_decrement_tolerance > 0.0 &&
-        decrement < options.newton_decrement_tolerance) {
-      summary.termination = TerminationType::kConverged;
-      summary.message = "Newton decrement below tolerance";
-      break;
-    }
-
-    LikelihoodPoint trial;
-    Eigen::VectorXd p_trial;
-    bool accepted = false;
-    int halvings = 0;
-    double used_lambda = 0.0;
-    double smallest_increase = std::numeric_limits<double>::infinity();
-    if (!always_lm) {
-      double factor = 1.0;
-      for (halvings = 0; halvings <= options.max_step_halvings; ++halvings, factor *= 0.5) {
-        p_trial = Project(p + factor * step, lower, upper);
-        if (evaluate(p_trial, &trial)) {
-          if (trial.cost <= current.cost) {
-            accepted = true;
-            break;
-          }
-          smallest_increase = std::min(smallest_increase, trial.cost - current.cost);
-        }
-      }
-      if (!accepted) halvings = options.max_step_halvings;
-    }
-    if (!accepted && (always_lm || options.levenberg_marquardt_fallback)) {
-      for (int attempt = 0; attempt < 12; ++attempt) {
-        Eigen::VectorXd lm_step;
-        double lm_decrement;
-        if (!SolveStep(current.information, current.gradient, active, lambda,
-                       options.rank_threshold, options.sparse_threshold, &lm_step, &lm_decrement)) {
-          break;
-        }
-        p_trial = Project(p + lm_step, lower, upper);
-        if (evaluate(p_trial, &trial) && trial.cost <= current.cost) {
-          accepted = true;
-          used_lambda = lambda;
-          lambda = std::max(lambda / 10.0, 1e-12);
-          break;
-        }
-        if (std::isfinite(trial.cost)) {
-          smallest_increase = std::min(smallest_increase, trial.cost - current.cost);
-        }
-        lambda *= 10.0;
-      }
-    }
-    if (!accepted) {
-      // At round-off level no step can lower the cost any further: that is convergence.
-      if (smallest_increase <= 1e-10 * std::max(std::abs(current.cost), 1.0)) {
-        summary.termination = TerminationType::kConverged;
-        summary.message = "no further decrease possible (cost change at round-off level)";
-      } else {
-        summary.termination = TerminationType::kNoDescent;
-        summary.message = "no step reduced the cost (step halving" +
-                          std::string(options.levenberg_marquardt_fallback || always_lm
-                                          ? " and Levenberg-Marquardt"
-                                          : "") +
-                          " exhausted)" + (message.empty() ? "" : "; last failure: " + message);
-      }
-      break;
-    }
-
-    IterationRecord r;
-    r.iteration = iteration;
-    r.cost = trial.cost;
-    r.noise_determinant = trial.noise_determinant;
-    r.step_halvings = halvings;
-    r.lm_lambda = used_lambda;
-    r.relative_step = RelativeStep(p_trial - p, p);
-    r.newton_decrement = decrement;
-    const bool have_det =
-        std::isfinite(trial.noise_determinant) && std::isfinite(current.noise_determinant);
-    if (have_det) {
-      r.relative_change = std::abs(trial.noise_determinant - current.noise_determinant) /
-                          std::abs(trial.noise_determinant);
-    } else {
-      r.relative_change = std::abs(trial.cost - current.cost) / std::max(std::abs(trial.cost), 1.0);
-    }
-    const double relative_cost =
-        std::abs(trial.cost - current.cost) / std::max(std::abs(trial.cost), 1.0);
-    const bool stalled = trial.cost == current.cost;
-    p = p_trial;
-    current = std::move(trial);
-    r.active_bounds = Indices(AtBound(p, lower, upper));
-    summary.iterations = iteration;
-    summary.log.push_back(r);
-
-    if (stalled) {
-      summary.termination = TerminationType::kConverged;
-      summary.message = "no further decrease possible (cost unchanged by the step)";
-      finished = true;
-    } else if (have_det && options.noise_determinant_tolerance > 0.0 &&
-               r.relative_change < options.noise_determinant_tolerance) {
-      summary.termination = TerminationType::kConverged;
-      summary.message = "relative change of det R below tolerance";
-      finished = true;
-    } else if (options.relative_cost_tolerance > 0.0 &&
-               relative_cost < options.relative_cost_tolerance) {
-      summary.termination = TerminationType::kConverged;
-      summary.message = "relative cost change below tolerance";
-      finished = true;
-    } else if (options.step_tolerance > 0.0 && r.relative_step < options.step_tolerance) {
-      summary.termination = TerminationType::kConverged;
-      summary.message = "relative step below tolerance";
-      finished = true;
-    }
-    if (options.callback && !options.callback(r)) {
-      if (!finished) {
-        summary.termination = TerminationType::kUserStopped;
-        summary.message = "stopped by the callback";
-      }
-      finished = true;
-    }
-  }
-  if (summary.termination == TerminationType::kMaxIterations && summary.message.empty()) {
-    summary.message = "reached max_iterations = " + std::to_string(options.max_iterations) +
-                      " before a convergence rule was met";
-  }
-  summary.solution = p;
-  summary.final_cost = current.cost;
-  summary.at_bound = ActiveSet(p, current.gradient, lower, upper);
-  summary.final_point = std::move(current);
-  return summary;
+  GaussNewtonRun run(likelihood, lower, upper, priors, options, hooks);
+  return run.Run(start);
 }
 
 }  // namespace mlid

@@ -45,6 +45,9 @@ InformationInverse InvertInformation(const Eigen::MatrixXd& information,
     }
   }
   const int m = static_cast<int>(live.size());
+  // A zero information matrix (no variable influences the cost): rank 0, M⁺ = 0, every
+  // direction dropped.
+  if (m == 0) return out;
   Eigen::VectorXd scale(m);
   Eigen::MatrixXd scaled(m, m);
   for (int a = 0; a < m; ++a) scale[a] = 1.0 / std::sqrt(d[live[a]]);

@@ -9,11 +9,14 @@
 #include <Eigen/LU>
 #include <cmath>
 #include <cstdio>
+#include <fstream>
 #include <random>
+#include <sstream>
 #include <string>
 #include <vector>
 
 #include "mlid/autodiff_model.h"
+#include "mlid/case_file.h"
 #include "mlid/error.h"
 #include "mlid/io/ascii_reader.h"
 #include "mlid/kalman.h"
@@ -22,6 +25,7 @@
 #include "mlid/process_noise_layout.h"
 #include "mlid/simulation.h"
 #include "reference_models.h"
+#include "test_files.h"
 
 namespace mlid {
 namespace {
@@ -274,12 +278,13 @@ TEST(FilterError, RiccatiGainDerivativeMatchesCentralDifferences) {
 }
 
 // Reference case 1 (README): HFB-320 longitudinal.
-Segment Hfb320Segment(const ModelSignature& sig) {
+Segment Hfb320Segment(const ModelSignature& sig,
+                      const std::string& file = kData + "/fvsysid-flt_data/hfb320_1_10.asc") {
   AsciiReadOptions o;
   o.time_column = 1;
   o.columns = {{2, "de", ""}, {4, "Fe", ""},   {5, "V", ""},   {6, "alpha", ""}, {7, "theta", ""},
                {8, "q", ""},  {9, "qdot", ""}, {10, "ax", ""}, {11, "az", ""}};
-  const Record r = ReadAsciiRecord(kData + "/fvsysid-flt_data/hfb320_1_10.asc", o);
+  const Record r = ReadAsciiRecord(file, o);
   Eigen::VectorXd x0(4);
   x0 << 106.023, 0.111685, 0.104887, -0.00332659;
   Segment s = MakeSegment(r, sig, {"de", "Fe"}, sig.outputs, Eigen::VectorXd(), x0,
@@ -464,6 +469,51 @@ TEST(FilterError, ReferenceCase1Hfb320ForwardDifferences) {
     EXPECT_LE(std::abs(s.parameters[j].value - kFilterError.value[j]),
               TableRounding(kFilterError.value[j]))
         << kFilterError.names[j] << ": mlid " << s.parameters[j].value;
+  }
+}
+
+// ../shared/data/repro/hfb320_process_noise_crash.asc: the HFB-320 flown at the published
+// estimates with process and measurement noise, same columns, run through the shipped
+// example case (examples/hfb320/estimate_filter_error.toml, text model) with the record
+// swapped. The ml_fem2 configuration crashed on it: no trial of step 4 lowers det R, the
+// retry with R set to R̂ of iteration 3's point diverges at sample 7, and that failed
+// evaluation's zero information matrix was inverted (a 0 × 0 eigen-decomposition). The
+// run must end at iteration 3's point, say so, and keep its σ.
+TEST(FilterError, DivergingRetryEndsAtTheLastFullyEvaluatedPoint) {
+  REQUIRE_DATA();
+  std::ifstream in(std::string(MLID_SOURCE_DIR) + "/examples/hfb320/estimate_filter_error.toml");
+  std::stringstream text;
+  text << in.rdbuf();
+  std::string c = text.str();
+  auto swap = [&](const std::string& from, const std::string& to) {
+    const size_t at = c.find(from);
+    ASSERT_NE(at, std::string::npos) << from;
+    c.replace(at, from.size(), to);
+  };
+  swap("${MLID_SHARED_DATA}/fvsysid-flt_data/hfb320_1_10.asc",
+       kData + "/../repro/hfb320_process_noise_crash.asc");
+  swap("\"../models/hfb320.toml\"", "\"" + std::string(MLID_SOURCE_DIR) +
+                                        "/examples/models/hfb320.toml\"");
+  const std::string dir = testing_files::TestDirectory("filter_error_test");
+  testing_files::WriteText(dir + "/case.toml", c);
+  const CaseDefinition cd = LoadCaseFile(dir + "/case.toml");
+  const EstimationSummary s = EstimateFilterError(
+      *cd.estimation_model, cd.parameters, cd.process_noise, cd.segments, cd.filter_error_options);
+  EXPECT_FALSE(s.converged());
+  EXPECT_EQ(s.termination, TerminationType::kNumericalFailure) << s.message;
+  EXPECT_NE(s.message.find("no trial of step 4 was accepted"), std::string::npos) << s.message;
+  EXPECT_NE(s.message.find("sample 7"), std::string::npos) << s.message;
+  EXPECT_EQ(s.iterations, 3);
+  ASSERT_EQ(s.log.size(), 4u);
+  ASSERT_EQ(s.parameters.size(), 15u);
+  EXPECT_DOUBLE_EQ(s.final_cost, s.log.back().cost);
+  ASSERT_EQ(s.information.rows(), 15);
+  EXPECT_EQ(s.information_rank, 14);  // f11 sits at its bound 0 and has no information
+  for (const ParameterEstimate& e : s.parameters) {
+    EXPECT_TRUE(std::isfinite(e.value)) << e.name;
+    if (e.name != "f11") {
+      EXPECT_GT(e.cramer_rao_sigma, 0.0) << e.name;
+    }
   }
 }
 

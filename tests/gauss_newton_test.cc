@@ -727,5 +727,252 @@ TEST(GaussNewtonCallbackTest, ReturningFalseStopsTheRun) {
   EXPECT_NEAR(s.solution[0], 1.0, 1e-8);
 }
 
+// --- iteration hooks ---------------------------------------------------------------------
+
+// y_i = a x_i + b + e_i with the noise variance v held between steps: J = ½ Σ r²/v +
+// ½ N ln v, and noise_determinant = v̂(p) = Σ r² / N, the relaxation update. The hooks
+// relax v after every accepted step, the way ml_fem2 relaxes R, and count what the
+// optimiser asked of them.
+class RelaxedVariance final : public Likelihood, public IterationHooks {
+ public:
+  RelaxedVariance() {
+    std::mt19937 rng(3);
+    std::normal_distribution<double> normal;
+    for (int i = 0; i < 50; ++i) {
+      x_.push_back(0.1 * i);
+      y_.push_back(2.0 * x_.back() - 1.0 + 0.3 * normal(rng));
+    }
+  }
+  int num_variables() const override { return 2; }
+  bool Evaluate(const Eigen::VectorXd& p, bool derivatives, LikelihoodPoint* out,
+                std::string* message) override {
+    if (fail_with_derivatives && derivatives) {
+      *message = "refused";
+      return false;
+    }
+    (derivatives ? with_derivatives : without_derivatives) += 1;
+    const int n = static_cast<int>(x_.size());
+    Eigen::VectorXd r(n);
+    Eigen::MatrixXd jac(n, 2);
+    for (int i = 0; i < n; ++i) {
+      r[i] = y_[i] - p[0] * x_[i] - p[1];
+      jac(i, 0) = -x_[i];
+      jac(i, 1) = -1.0;
+    }
+    last_estimate = r.squaredNorm() / n;
+    out->cost = 0.5 * r.squaredNorm() / held + 0.5 * n * std::log(held);
+    out->noise_determinant = last_estimate;
+    if (derivatives) {
+      out->gradient = jac.transpose() * r / held;
+      out->information = jac.transpose() * jac / held;
+    }
+    return true;
+  }
+  bool accepts_on_noise_determinant() const override { return true; }
+  bool trials_without_derivatives() const override { return true; }
+  bool MayConverge(int iteration) const override { return iteration >= first_convergence; }
+  void ConstrainStep(const Eigen::MatrixXd& covariance, Eigen::VectorXd* step) override {
+    covariance_rows = static_cast<int>(covariance.rows());
+    if (freeze_intercept) (*step)[1] = 0.0;
+  }
+  Outcome Relax(int, Eigen::VectorXd* p, LikelihoodPoint* point, std::string* message) override {
+    ++relaxations;
+    const double before = held;
+    held = last_estimate;
+    if (Evaluate(*p, true, point, message)) return Outcome::kDone;
+    held = before;
+    return Outcome::kFailed;
+  }
+  Outcome Refresh(int, const Eigen::VectorXd&, bool, LikelihoodPoint*, std::string*) override {
+    ++refreshes;
+    return Outcome::kNone;
+  }
+  Eigen::Vector2d LeastSquares() const {
+    Eigen::MatrixXd a(x_.size(), 2);
+    Eigen::VectorXd b(x_.size());
+    for (size_t i = 0; i < x_.size(); ++i) {
+      a(i, 0) = x_[i];
+      a(i, 1) = 1.0;
+      b[i] = y_[i];
+    }
+    return a.colPivHouseholderQr().solve(b);
+  }
+
+  double held = 1.0, last_estimate = 0.0;
+  int with_derivatives = 0, without_derivatives = 0, relaxations = 0, refreshes = 0;
+  int covariance_rows = -1, first_convergence = 1;
+  bool freeze_intercept = false, fail_with_derivatives = false;
+
+ private:
+  std::vector<double> x_, y_;
+};
+
+GaussNewtonOptions RelaxationOptions() {
+  GaussNewtonOptions o;
+  o.levenberg_marquardt_fallback = false;
+  o.noise_determinant_tolerance = 1e-10;
+  o.sparse_threshold = 0;
+  o.bounds = GaussNewtonOptions::Bounds::kClamp;
+  o.halving = GaussNewtonOptions::Halving::kMidpoint;
+  return o;
+}
+
+TEST(GaussNewtonHooksTest, RelaxationBetweenStepsReachesTheJointOptimum) {
+  RelaxedVariance like;
+  const GaussNewtonSummary s = MinimizeGaussNewton(
+      like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {}, RelaxationOptions(),
+      &like);
+  ASSERT_EQ(s.termination, TerminationType::kConverged) << s.message;
+  EXPECT_THAT(s.message, HasSubstr("det R"));
+  ExpectRelativelyNear(s.solution, like.LeastSquares(), 1e-9, "a, b");
+  // The held variance is the relaxation update at the solution: v = Σ r² / N.
+  EXPECT_NEAR(like.held / like.last_estimate, 1.0, 1e-9);
+  // Trials without derivatives; the start, and every relaxed or converged point with them.
+  EXPECT_EQ(like.relaxations, s.iterations - 1);
+  EXPECT_EQ(like.with_derivatives, 1 + s.iterations);
+  EXPECT_GE(like.without_derivatives, s.iterations);
+  // Dense M⁻¹ over both variables reached the step constraint, and the information of
+  // the last step solved is kept.
+  EXPECT_EQ(like.covariance_rows, 2);
+  EXPECT_EQ(s.last_step_information.rows(), 2);
+  // The log records the point after relaxation: its det R is the held R's estimate.
+  for (const IterationRecord& r : s.log) EXPECT_TRUE(std::isfinite(r.noise_determinant));
+}
+
+TEST(GaussNewtonHooksTest, ConstrainedStepsHoldWhatTheHookHolds) {
+  RelaxedVariance like;
+  like.freeze_intercept = true;
+  const GaussNewtonSummary s = MinimizeGaussNewton(
+      like, Eigen::Vector2d(0.0, 0.5), Unbounded(2, -1), Unbounded(2, 1), {}, RelaxationOptions(),
+      &like);
+  ASSERT_EQ(s.termination, TerminationType::kConverged) << s.message;
+  EXPECT_EQ(s.solution[1], 0.5);
+  EXPECT_GT(std::abs(s.solution[0]), 0.5);  // the slope moved
+}
+
+TEST(GaussNewtonHooksTest, NoConvergenceBeforeTheHooksAllowIt) {
+  RelaxedVariance like;
+  like.first_convergence = 6;
+  GaussNewtonOptions o = RelaxationOptions();
+  o.noise_determinant_tolerance = 0.5;  // met after the first step already
+  const GaussNewtonSummary s =
+      MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
+                          o, &like);
+  EXPECT_EQ(s.termination, TerminationType::kConverged) << s.message;
+  EXPECT_EQ(s.iterations, 6);
+}
+
+TEST(GaussNewtonHooksTest, AFailedRelaxationEndsAtThePreviousPoint) {
+  RelaxedVariance like;
+  GaussNewtonOptions o = RelaxationOptions();
+  std::vector<Eigen::VectorXd> points;
+  const GaussNewtonSummary first =
+      MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
+                          o, &like);
+  ASSERT_GE(first.iterations, 2);
+  RelaxedVariance again;
+  int step = 0;
+  o.callback = [&](const IterationRecord& r) {
+    step = r.iteration;
+    if (r.iteration == 1) again.fail_with_derivatives = true;
+    return true;
+  };
+  const GaussNewtonSummary s =
+      MinimizeGaussNewton(again, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
+                          o, &again);
+  EXPECT_EQ(s.termination, TerminationType::kNumericalFailure);
+  EXPECT_THAT(s.message, HasSubstr("step 2 was accepted, but refused"));
+  EXPECT_EQ(s.iterations, 1);
+  EXPECT_EQ(step, 1);
+  ASSERT_EQ(s.log.size(), 2u);
+  EXPECT_EQ(s.final_cost, s.log.back().cost);
+  EXPECT_EQ(s.final_point.gradient.size(), 2);
+}
+
+TEST(GaussNewtonHooksTest, MidpointHalvingAndClampedBounds) {
+  // J = ½ (p − 3)², start 0, upper bound 1: the full step lands on the bound and is
+  // accepted; with kClamp nothing is held, and with kMidpoint a halving moves half-way back.
+  std::vector<double> visited;
+  ResidualLikelihood like(
+      1,
+      [&](const Eigen::VectorXd& p) {
+        visited.push_back(p[0]);
+        return Eigen::VectorXd::Constant(1, p[0] - 3.0);
+      },
+      [](const Eigen::VectorXd&) { return Eigen::MatrixXd::Identity(1, 1); });
+  GaussNewtonOptions o;
+  o.bounds = GaussNewtonOptions::Bounds::kClamp;
+  o.halving = GaussNewtonOptions::Halving::kMidpoint;
+  o.max_iterations = 3;
+  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::VectorXd::Zero(1),
+                                                   Unbounded(1, -1), Eigen::VectorXd::Ones(1), {}, o);
+  EXPECT_EQ(s.solution[0], 1.0);
+  ASSERT_EQ(s.at_bound.size(), 1u);
+  EXPECT_FALSE(s.at_bound[0]);
+  ASSERT_GE(visited.size(), 2u);
+  EXPECT_EQ(visited[1], 1.0);
+
+  // An overshoot that is rejected: J = ½ (10 (p − 0.1))² near p = 0 with a too long step
+  // from a wrong information; the trials are 4, then midpoints 2, 1, 0.5 ...
+  visited.clear();
+  ResidualLikelihood wide(
+      1,
+      [&](const Eigen::VectorXd& p) {
+        visited.push_back(p[0]);
+        return Eigen::VectorXd::Constant(1, 10.0 * (p[0] - 0.1));
+      },
+      [](const Eigen::VectorXd&) { return Eigen::MatrixXd::Constant(1, 1, 0.25); });
+  GaussNewtonOptions m;
+  m.halving = GaussNewtonOptions::Halving::kMidpoint;
+  m.levenberg_marquardt_fallback = false;
+  m.max_iterations = 1;
+  MinimizeGaussNewton(wide, Eigen::VectorXd::Zero(1), Unbounded(1, -1), Unbounded(1, 1), {}, m);
+  ASSERT_GE(visited.size(), 4u);
+  EXPECT_DOUBLE_EQ(visited[2], 0.5 * visited[1]);
+  EXPECT_DOUBLE_EQ(visited[3], 0.5 * visited[2]);
+}
+
+// det R rises away from the start in every direction while the gradient points away:
+// no trial is accepted. The hooks are offered the stall once per step; after their
+// refresh the step stalls again and the run ends, saying why.
+class Stalling final : public Likelihood, public IterationHooks {
+ public:
+  int num_variables() const override { return 1; }
+  bool Evaluate(const Eigen::VectorXd& p, bool derivatives, LikelihoodPoint* out,
+                std::string*) override {
+    out->cost = -p[0];
+    out->noise_determinant = 1.0 + p[0] * p[0];
+    if (derivatives) {
+      out->gradient = Eigen::VectorXd::Constant(1, -1.0);
+      out->information = Eigen::MatrixXd::Identity(1, 1);
+    }
+    return true;
+  }
+  bool accepts_on_noise_determinant() const override { return true; }
+  Outcome Refresh(int iteration, const Eigen::VectorXd& p, bool trial_evaluated,
+                  LikelihoodPoint* point, std::string* message) override {
+    ++refreshes;
+    refreshed_step = iteration;
+    EXPECT_TRUE(trial_evaluated);
+    return Evaluate(p, true, point, message) ? Outcome::kDone : Outcome::kFailed;
+  }
+  int refreshes = 0, refreshed_step = 0;
+};
+
+TEST(GaussNewtonHooksTest, AStallIsOfferedToTheHooksOncePerStep) {
+  Stalling like;
+  GaussNewtonOptions o;
+  o.levenberg_marquardt_fallback = false;
+  o.max_step_halvings = 3;
+  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::VectorXd::Zero(1),
+                                                   Unbounded(1, -1), Unbounded(1, 1), {}, o, &like);
+  EXPECT_EQ(s.termination, TerminationType::kNoDescent);
+  EXPECT_THAT(s.message, HasSubstr("no improvement of det R after 3 step halvings"));
+  EXPECT_EQ(like.refreshes, 1);
+  EXPECT_EQ(like.refreshed_step, 1);
+  EXPECT_EQ(s.iterations, 0);
+  EXPECT_EQ(s.solution[0], 0.0);
+}
+
 }  // namespace
 }  // namespace mlid

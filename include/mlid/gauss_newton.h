@@ -110,6 +110,23 @@ struct GaussNewtonOptions {
   /// Eigenvalues of the scaled information matrix below this fraction of the largest
   /// are dropped (rank-deficient solve and covariance); range (0, 1).
   double rank_threshold = 1e-10;
+  /// How bounds act on a step.
+  enum class Bounds {
+    /// Bounded-variable Gauss-Newton: a variable at a bound whose negative gradient
+    /// points outward is held there, the others take the reduced step, and a trial
+    /// point is projected onto the bounds.
+    kActiveSet,
+    /// Every variable takes the full step and the trial point is clamped to the
+    /// bounds (FVSysID's ml_fem2); nothing is held.
+    kClamp,
+  };
+  Bounds bounds = Bounds::kActiveSet;
+  /// How a trial point that is not accepted is shortened.
+  enum class Halving {
+    kStep,      ///< p + Δp/2ᵏ, projected onto the bounds
+    kMidpoint,  ///< half-way back to the accepted point each time (FVSysID's ml_fem2)
+  };
+  Halving halving = Halving::kStep;
   /// With at least this many free variables, steps are solved by sparse Cholesky
   /// (sparse_solve.h) when the scaled information matrix is well enough conditioned
   /// (reciprocal condition ≥ rank_threshold), else by the dense rank-truncating
@@ -122,6 +139,50 @@ struct GaussNewtonOptions {
 
   /// False, with a message naming the field, when an option is out of range.
   bool IsValid(std::string* error) const;
+};
+
+/// What one estimator adds to the optimiser's iteration. Every hook's default is plain
+/// Gauss-Newton; FVSysID's ml_fem2 configuration of filter error (R relaxed between
+/// steps, F compensated, KC ≤ 1) is expressed through them (Jategaonkar 2015, §5.5).
+class IterationHooks {
+ public:
+  virtual ~IterationHooks() = default;
+  /// What a hook that can act came to.
+  enum class Outcome {
+    kNone,    ///< the hook did nothing; the optimiser goes on as without it
+    kDone,    ///< done: the point it was handed is evaluated with derivatives
+    kFailed,  ///< the likelihood could not be evaluated (*message says why)
+  };
+  /// True when trials are judged by det R at the held R instead of by J. With R
+  /// relaxed between steps, min_R J = ½N(n_y + ln det R̂), so det R̂ is what a step
+  /// lowers.
+  virtual bool accepts_on_noise_determinant() const { return false; }
+  /// True when trial points are evaluated without derivatives; the accepted one is
+  /// evaluated with them afterwards (by Relax, or by the optimiser).
+  virtual bool trials_without_derivatives() const { return false; }
+  /// Whether the convergence rules may end the run after step `iteration` (ml_fem2
+  /// waits until it relaxes R).
+  virtual bool MayConverge(int /*iteration*/) const { return true; }
+  /// Adjusts the Gauss-Newton step Δp at the accepted point (e.g. the linearised
+  /// KC ≤ 1 constraint). `covariance` is the M⁻¹ the step was solved with when it
+  /// was solved over every variable by the dense inverse; empty otherwise.
+  virtual void ConstrainStep(const Eigen::MatrixXd& /*covariance*/, Eigen::VectorXd* /*step*/) {}
+  /// After step `iteration` is accepted at *p (not converged): the likelihood's own
+  /// relaxation (R ← R̂, F compensation). It may move *p; kDone leaves *point
+  /// evaluated with derivatives at *p. On kFailed the likelihood is left as it was
+  /// before the step and the run ends at the previous point.
+  virtual Outcome Relax(int /*iteration*/, Eigen::VectorXd* /*p*/, LikelihoodPoint* /*point*/,
+                        std::string* /*message*/) {
+    return Outcome::kNone;
+  }
+  /// When no trial of step `iteration` was accepted: a chance to refresh the
+  /// likelihood at the accepted point p (R ← R̂(p)) and try once more. kDone leaves
+  /// *point evaluated with derivatives at p; `trial_evaluated` says whether the last
+  /// trial could be evaluated at all.
+  virtual Outcome Refresh(int /*iteration*/, const Eigen::VectorXd& /*p*/, bool /*trial_evaluated*/,
+                          LikelihoodPoint* /*point*/, std::string* /*message*/) {
+    return Outcome::kNone;
+  }
 };
 
 /// The result of an optimisation.
@@ -139,7 +200,10 @@ struct GaussNewtonSummary {
   LikelihoodPoint final_point;
   /// Variables held at a bound at the solution.
   std::vector<bool> at_bound;
-  /// Number of model evaluations with derivatives.
+  /// The information matrix the last Gauss-Newton step was solved with (FVSysID takes
+  /// its Cramér-Rao bounds there); empty when no step was solved.
+  Eigen::MatrixXd last_step_information;
+  /// Number of likelihood evaluations.
   int evaluations = 0;
 };
 
@@ -153,11 +217,13 @@ struct GaussNewtonSummary {
 /// bound whose negative gradient points outward is held there, the others take the
 /// reduced step, and a step that would cross a bound is projected onto it. A step
 /// that increases J is halved up to max_step_halvings times, then Levenberg-Marquardt
-/// steps (M + λ diag M) Δp = −g are tried if enabled.
+/// steps (M + λ diag M) Δp = −g are tried if enabled. `hooks`, when given, adds an
+/// estimator's own steps (IterationHooks).
 GaussNewtonSummary MinimizeGaussNewton(Likelihood& likelihood, const Eigen::VectorXd& start,
                                        const Eigen::VectorXd& lower, const Eigen::VectorXd& upper,
                                        const std::vector<VariablePrior>& priors,
-                                       const GaussNewtonOptions& options);
+                                       const GaussNewtonOptions& options,
+                                       IterationHooks* hooks = nullptr);
 
 /// Adds the priors' cost, gradient and information to a likelihood point (used by the
 /// optimiser; public so that tests and other likelihoods can check consistency).

@@ -4,6 +4,7 @@
 #define MLID_FILTER_ERROR_STEADY_STATE_H_
 
 #include "filter_error/common.h"
+#include "mlid/gauss_newton.h"
 
 namespace mlid {
 
@@ -74,10 +75,12 @@ struct FilterErrorProblem::Impl {
   void CompensateProcessNoise(Eigen::VectorXd* p, const Eigen::MatrixXd& c,
                               const Eigen::MatrixXd& r_old, const Eigen::MatrixXd& r_new) const;
 
-  // ml_fem2's iteration (steady_state_estimate.cc).
-  struct Iteration;
+  // ml_fem2's estimation on MinimizeGaussNewton (steady_state_estimate.cc).
+  class SteadyStateLikelihood;
   EstimationSummary Estimate(FilterErrorProblem& problem,
                              std::chrono::steady_clock::time_point started);
+  void Summarize(const GaussNewtonSummary& run, const FilterErrorEvaluation* at,
+                 EstimationSummary* summary);
 };
 
 }  // namespace mlid

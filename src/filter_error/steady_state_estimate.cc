@@ -1,27 +1,129 @@
 // SPDX-License-Identifier: Apache-2.0
+// ml_fem2's estimation (FilterErrorOptions::Filter::kSteadyState) on the one optimiser:
+// the steady-state filter is its likelihood, and the R relaxation, the F compensation
+// and the KC ≤ 1 step constraint of FVSysID are its hooks (gauss_newton.h).
 #include "filter_error/steady_state.h"
+#include "mlid/gauss_newton.h"
 #include "summary_builder.h"
 
 namespace mlid {
 
 namespace {
 
-// Gauss-Newton step M Δ = −g (rank-truncated) with FVSysID's linearised KC ≤ 1
-// constraint: active rows S_i = diag(KC)_i + ∇KC_i Δ − 1 > 0 are projected out by
-// Δ ← Δ − M⁻¹ Nᵀ (N M⁻¹ Nᵀ)⁻¹ S (Jategaonkar 2015, eq. 5.39).
-bool SolveStep(const FilterErrorEvaluation& e, const FilterErrorOptions& options,
-               Eigen::VectorXd* step, Eigen::MatrixXd* covariance, std::string* message) {
-  const InformationInverse inverse = InvertInformation(e.information, options.rank_threshold);
-  if (!inverse.ok) {
-    *message = "information matrix could not be inverted: " + inverse.message;
+// The first output whose innovation variance is not positive, or -1.
+int FirstSingularOutput(const Eigen::MatrixXd& r) {
+  for (int i = 0; i < r.rows(); ++i) {
+    if (!(r(i, i) > 0.0) || !std::isfinite(r(i, i))) return i;
+  }
+  return -1;
+}
+
+}  // namespace
+
+// The steady-state filter with the held R as a likelihood, and ml_fem2's own steps.
+// It keeps the last evaluation without derivatives (the accepted trial, whose R̂ the
+// relaxation takes) and the last one with them (the accepted point, whose diag(KC)
+// gradient the step constraint uses).
+class FilterErrorProblem::Impl::SteadyStateLikelihood final : public Likelihood,
+                                                              public IterationHooks {
+ public:
+  SteadyStateLikelihood(Impl& impl, FilterErrorProblem& problem)
+      : impl_(impl), problem_(problem), options_(impl.options) {}
+
+  int num_variables() const override { return impl_.n; }
+  bool Evaluate(const Eigen::VectorXd& p, bool derivatives, LikelihoodPoint* out,
+                std::string* message) override;
+
+  bool accepts_on_noise_determinant() const override { return true; }
+  bool trials_without_derivatives() const override { return true; }
+  bool MayConverge(int iteration) const override { return EstimatesR(iteration); }
+  void ConstrainStep(const Eigen::MatrixXd& covariance, Eigen::VectorXd* step) override;
+  Outcome Relax(int iteration, Eigen::VectorXd* p, LikelihoodPoint* point,
+                std::string* message) override;
+  Outcome Refresh(int iteration, const Eigen::VectorXd& p, bool trial_evaluated,
+                  LikelihoodPoint* point, std::string* message) override;
+
+  // Initial R: the output-error innovations of the start point (K = 0), FVSysID's
+  // default.
+  bool StartNoise(std::string* message);
+  // The evaluation with derivatives at p with the held R; run again unless the last
+  // one was there. Null (with *message) when it fails.
+  const FilterErrorEvaluation* At(const Eigen::VectorXd& p, std::string* message);
+
+ private:
+  // R is relaxed from step compensation_start_iteration on (from the first when 0).
+  bool EstimatesR(int iteration) const {
+    const int start = options_.compensation_start_iteration;
+    return start == 0 || iteration >= start;
+  }
+  // Holds r, or says which output's innovation variance is not positive.
+  bool HoldNoise(const Eigen::MatrixXd& r, std::string* message);
+
+  Impl& impl_;
+  FilterErrorProblem& problem_;
+  const FilterErrorOptions& options_;
+  FilterErrorEvaluation trial_, full_;
+  Eigen::VectorXd full_p_;
+  Eigen::MatrixXd full_r_;
+  bool full_ok_ = false;
+};
+
+bool FilterErrorProblem::Impl::SteadyStateLikelihood::Evaluate(const Eigen::VectorXd& p,
+                                                               bool derivatives,
+                                                               LikelihoodPoint* out,
+                                                               std::string* message) {
+  FilterErrorEvaluation& e = derivatives ? full_ : trial_;
+  if (derivatives) full_ok_ = false;
+  if (!problem_.Evaluate(p, derivatives, &e, message)) return false;
+  out->cost = e.cost;
+  out->noise_determinant = e.innovation_determinant;
+  if (derivatives) {
+    out->gradient = e.gradient;
+    out->information = e.information;
+    full_p_ = p;
+    full_r_ = problem_.innovation_covariance();
+    full_ok_ = true;
+  }
+  return true;
+}
+
+bool FilterErrorProblem::Impl::SteadyStateLikelihood::HoldNoise(const Eigen::MatrixXd& r,
+                                                                std::string* message) {
+  const int i = FirstSingularOutput(r);
+  if (i >= 0) {
+    *message = "the innovation variance of output '" + impl_.model.signature().outputs[i] +
+               "' is " + std::to_string(r(i, i)) +
+               ", not positive: the channel is reproduced exactly (a noise-free or constant "
+               "record?), so R cannot be relaxed";
     return false;
   }
-  *covariance = inverse.covariance;
-  *step = -(inverse.covariance * e.gradient);
-  if (!options.constrain_gain) return true;
-  for (size_t s = 0; s < e.kc_diagonal.size(); ++s) {
-    const Eigen::VectorXd ineq = e.kc_diagonal[s] + e.kc_diagonal_gradient[s] * (*step) -
-                                 Eigen::VectorXd::Ones(e.kc_diagonal[s].size());
+  problem_.set_innovation_covariance(r);
+  return true;
+}
+
+bool FilterErrorProblem::Impl::SteadyStateLikelihood::StartNoise(std::string* message) {
+  const std::vector<Eigen::MatrixXd> zero_gains(impl_.segments.size(),
+                                                Eigen::MatrixXd::Zero(impl_.nx, impl_.ny));
+  if (!problem_.Evaluate(impl_.start, false, &trial_, message, &zero_gains)) return false;
+  return HoldNoise(trial_.innovation_covariance, message);
+}
+
+const FilterErrorEvaluation* FilterErrorProblem::Impl::SteadyStateLikelihood::At(
+    const Eigen::VectorXd& p, std::string* message) {
+  if (full_ok_ && full_p_ == p && full_r_ == problem_.innovation_covariance()) return &full_;
+  LikelihoodPoint unused;
+  return Evaluate(p, true, &unused, message) ? &full_ : nullptr;
+}
+
+// FVSysID's linearised KC ≤ 1 constraint on the Gauss-Newton step: active rows
+// S_i = diag(KC)_i + ∇KC_i Δ − 1 > 0 are projected out by
+// Δ ← Δ − M⁻¹ Nᵀ (N M⁻¹ Nᵀ)⁻¹ S (Jategaonkar 2015, eq. 5.39).
+void FilterErrorProblem::Impl::SteadyStateLikelihood::ConstrainStep(
+    const Eigen::MatrixXd& covariance, Eigen::VectorXd* step) {
+  if (!options_.constrain_gain || covariance.rows() != step->size()) return;
+  for (size_t s = 0; s < full_.kc_diagonal.size(); ++s) {
+    const Eigen::VectorXd ineq = full_.kc_diagonal[s] + full_.kc_diagonal_gradient[s] * (*step) -
+                                 Eigen::VectorXd::Ones(full_.kc_diagonal[s].size());
     std::vector<int> active;
     for (int i = 0; i < ineq.size(); ++i) {
       if (ineq[i] > 0.0) active.push_back(i);
@@ -31,223 +133,65 @@ bool SolveStep(const FilterErrorEvaluation& e, const FilterErrorOptions& options
     Eigen::MatrixXd nrows(m, step->size());
     Eigen::VectorXd sv(m);
     for (int a = 0; a < m; ++a) {
-      nrows.row(a) = e.kc_diagonal_gradient[s].row(active[a]);
+      nrows.row(a) = full_.kc_diagonal_gradient[s].row(active[a]);
       sv[a] = ineq[active[a]];
     }
-    const Eigen::MatrixXd nm = nrows * inverse.covariance * nrows.transpose();
+    const Eigen::MatrixXd nm = nrows * covariance * nrows.transpose();
     Eigen::FullPivLU<Eigen::MatrixXd> lu(nm);
     if (!lu.isInvertible()) continue;
-    *step -= inverse.covariance * nrows.transpose() * lu.solve(sv);
-  }
-  return true;
-}
-
-double RelativeChange(double now, double before) { return std::abs((now - before) / now); }
-
-}  // namespace
-
-// One run of ml_fem2's Gauss-Newton iteration with R relaxed: the current point, its
-// evaluation and the stopping state.
-struct FilterErrorProblem::Impl::Iteration {
-  // What a Gauss-Newton step with halving came to.
-  enum class Step { kTaken, kRetry, kStop };
-
-  Iteration(Impl& im, FilterErrorProblem& pr, EstimationSummary* summary)
-      : impl(im), problem(pr), options(im.options), out(*summary) {}
-  bool Start();
-  void Run();
-  Step TakeStep(int* halvings, double* relative_step);
-  bool Relax();
-  void Summarize();
-  void Record(double relative, int halvings, double relative_step);
-  void Clamp(Eigen::VectorXd* x) const { *x = x->cwiseMax(impl.lower).cwiseMin(impl.upper); }
-  void Fail(TerminationType why) {
-    out.termination = why;
-    out.message = message;
-  }
-
-  Impl& impl;
-  FilterErrorProblem& problem;
-  const FilterErrorOptions& options;
-  EstimationSummary& out;
-  Eigen::VectorXd p;
-  FilterErrorEvaluation e;
-  std::string message;
-  bool stop = false;
-  double previous = 0.0;
-  int iteration = 0;
-  Eigen::MatrixXd last_covariance, last_step_information;
-  bool retried_after_stall = false;
-};
-
-void FilterErrorProblem::Impl::Iteration::Record(double relative, int halvings,
-                                                 double relative_step) {
-  IterationRecord r;
-  r.iteration = iteration;
-  r.cost = e.cost;
-  r.noise_determinant = e.innovation_determinant;
-  r.relative_change = relative;
-  r.step_halvings = halvings;
-  r.relative_step = relative_step;
-  out.log.push_back(r);
-  if (options.callback && !options.callback(r)) stop = true;
-}
-
-// Initial R: the output-error innovations of the start point (K = 0), FVSysID's default;
-// then the start point's filter with that R held, whose det R̂ the first step must lower.
-bool FilterErrorProblem::Impl::Iteration::Start() {
-  p = impl.start;
-  std::vector<Eigen::MatrixXd> zero_gains(impl.segments.size(),
-                                          Eigen::MatrixXd::Zero(impl.nx, impl.ny));
-  if (!problem.Evaluate(p, false, &e, &message, &zero_gains) ||
-      !(e.innovation_covariance.diagonal().array() > 0.0).all()) {
-    out.termination = TerminationType::kModelFailure;
-    out.message = message.empty() ? "the output-error innovation covariance is singular" : message;
-    return false;
-  }
-  problem.set_innovation_covariance(e.innovation_covariance);
-  if (!problem.Evaluate(p, true, &e, &message)) {
-    Fail(TerminationType::kModelFailure);
-    return false;
-  }
-  out.initial_cost = e.cost;
-  Record(std::nan(""), 0, 0.0);
-  previous = e.innovation_determinant;
-  out.termination = TerminationType::kMaxIterations;
-  out.message = "the iteration cap was reached";
-  return true;
-}
-
-void FilterErrorProblem::Impl::Iteration::Run() {
-  while (!stop) {
-    if (iteration >= options.max_iterations) break;
-    int halvings = 0;
-    double relative_step = 0.0;
-    const Step taken = TakeStep(&halvings, &relative_step);
-    if (taken == Step::kRetry) continue;
-    if (taken == Step::kStop) break;
-    const double relative = RelativeChange(e.innovation_determinant, previous);
-    const int start_r = options.compensation_start_iteration;
-    const bool relaxing = start_r == 0 || iteration >= start_r;
-    if (relaxing && relative < options.noise_determinant_tolerance) {
-      if (!problem.Evaluate(p, true, &e, &message)) {
-        Fail(TerminationType::kNumericalFailure);
-        break;
-      }
-      Record(relative, halvings, relative_step);
-      out.termination = TerminationType::kConverged;
-      out.message = "relative change of det R below the tolerance";
-      break;
-    }
-    previous = e.innovation_determinant;
-    if (relaxing) {
-      if (!Relax()) break;
-    } else if (!problem.Evaluate(p, true, &e, &message)) {
-      Fail(TerminationType::kNumericalFailure);
-      break;
-    }
-    // The next step is judged against the point as it stands now (after the F
-    // compensation, with the new R), as in ml_fem2.
-    previous = e.innovation_determinant;
-    Record(relative, halvings, relative_step);
-    if (stop) {
-      out.termination = TerminationType::kUserStopped;
-      out.message = "stopped by the iteration callback";
-    }
+    *step -= covariance * nrows.transpose() * lu.solve(sv);
   }
 }
 
-// A Gauss-Newton step from p with step halving on det R̂ with the held R.
-FilterErrorProblem::Impl::Iteration::Step FilterErrorProblem::Impl::Iteration::TakeStep(
-    int* halvings_taken, double* relative_step_taken) {
-  Eigen::VectorXd step;
-  last_step_information = e.information;
-  if (!SolveStep(e, options, &step, &last_covariance, &message)) {
-    Fail(TerminationType::kNumericalFailure);
-    return Step::kStop;
+// R ← R̂ of the accepted trial and, with compensation, F adjusted for the new R; up to
+// two halvings of the F change and then a restore when det R̂ rises (ml_fem2).
+IterationHooks::Outcome FilterErrorProblem::Impl::SteadyStateLikelihood::Relax(
+    int iteration, Eigen::VectorXd* p, LikelihoodPoint* point, std::string* message) {
+  if (!EstimatesR(iteration)) return Outcome::kNone;
+  const Eigen::MatrixXd r_old = problem_.innovation_covariance();
+  const Eigen::MatrixXd r_new = trial_.innovation_covariance;
+  const double accepted = trial_.innovation_determinant;
+  const Eigen::VectorXd p_before = *p;
+  if (options_.compensation_start_iteration > 0) {
+    impl_.CompensateProcessNoise(p, trial_.output_matrices.front(), r_old, r_new);
   }
-  const Eigen::VectorXd p_old = p;
-  // The current evaluation is kept (moved, not copied) to restore it on failure.
-  FilterErrorEvaluation e_old;
-  std::swap(e_old, e);
-  p = p_old + step;
-  Clamp(&p);
-  ++iteration;
-  int halvings = 0;
-  bool ok = problem.Evaluate(p, false, &e, &message);
-  while (!ok || e.innovation_determinant > previous) {
-    if (halvings == options.max_step_halvings) break;
-    p = 0.5 * (p + p_old);
-    ++halvings;
-    ok = problem.Evaluate(p, false, &e, &message);
-  }
-  if (!ok || e.innovation_determinant > previous) {
-    p = p_old;
-    e = std::move(e_old);
-    --iteration;
-    // Once R is being estimated, a stall usually means the held R is no longer the
-    // innovation covariance R̂ of the point (the F compensation moved it). With R = R̂(p)
-    // exactly, any decrease of J is a decrease of det R̂ (min_R J = ½N(n_y + ln det R̂)),
-    // so one fresh Gauss-Newton step from there is tried before the run gives up.
-    const bool estimating_r = options.compensation_start_iteration == 0 ||
-                              iteration + 1 >= options.compensation_start_iteration;
-    if (estimating_r && !retried_after_stall && ok) {
-      retried_after_stall = true;
-      problem.set_innovation_covariance(e.innovation_covariance);
-      if (!problem.Evaluate(p, true, &e, &message)) {
-        Fail(TerminationType::kNumericalFailure);
-        return Step::kStop;
-      }
-      previous = e.innovation_determinant;
-      return Step::kRetry;
-    }
-    out.termination = TerminationType::kNoDescent;
-    out.message = "no improvement of det R after " + std::to_string(halvings) + " step halvings" +
-                  (ok ? "" : ": " + message);
-    return Step::kStop;
-  }
-  retried_after_stall = false;
-  impl.ParkSensitivities(&e_old);  // its buffers serve the next evaluation
-  double relative_step = 0.0;
-  for (int v = 0; v < impl.n; ++v) {
-    relative_step =
-        std::max(relative_step, std::abs(p[v] - p_old[v]) / std::max(std::abs(p_old[v]), 1e-8));
-  }
-  *halvings_taken = halvings;
-  *relative_step_taken = relative_step;
-  return Step::kTaken;
-}
-
-// R ← R̂ and, with compensation, F adjusted for the new R; up to two halvings of the F
-// change and then a restore when det R̂ rises (FVSysID's ml_fem2).
-bool FilterErrorProblem::Impl::Iteration::Relax() {
-  const Eigen::MatrixXd r_old = problem.innovation_covariance();
-  const Eigen::MatrixXd r_new = e.innovation_covariance;
-  const Eigen::VectorXd p_before = p;
-  if (options.compensation_start_iteration > 0) {
-    impl.CompensateProcessNoise(&p, e.output_matrices.front(), r_old, r_new);
-  }
-  Clamp(&p);
-  problem.set_innovation_covariance(r_new);
-  bool ok = problem.Evaluate(p, true, &e, &message);
+  *p = p->cwiseMax(impl_.lower).cwiseMin(impl_.upper);
+  if (!HoldNoise(r_new, message)) return Outcome::kFailed;
+  bool ok = Evaluate(*p, true, point, message);
   int f_halvings = 0;
-  while (!ok || e.innovation_determinant > previous) {
+  while (!ok || point->noise_determinant > accepted) {
     ++f_halvings;
     if (f_halvings < 3) {
-      p = 0.5 * (p + p_before);
+      *p = 0.5 * (*p + p_before);
     } else if (f_halvings == 3) {
-      p = p_before;
-      problem.set_innovation_covariance(r_old);
+      *p = p_before;
+      problem_.set_innovation_covariance(r_old);
     } else {
       break;
     }
-    ok = problem.Evaluate(p, true, &e, &message);
+    ok = Evaluate(*p, true, point, message);
   }
-  if (!ok) {
-    Fail(TerminationType::kNumericalFailure);
-    return false;
-  }
-  return true;
+  if (ok) return Outcome::kDone;
+  problem_.set_innovation_covariance(r_old);
+  *message = "the filter with R relaxed could not be evaluated: " + *message;
+  return Outcome::kFailed;
+}
+
+// Once R is being estimated, a stall usually means the held R is no longer the
+// innovation covariance R̂ of the point (the F compensation moved it). With R = R̂(p)
+// exactly, any decrease of J is a decrease of det R̂ (min_R J = ½N(n_y + ln det R̂)), so
+// one fresh Gauss-Newton step from there is tried before the run gives up.
+IterationHooks::Outcome FilterErrorProblem::Impl::SteadyStateLikelihood::Refresh(
+    int iteration, const Eigen::VectorXd& p, bool trial_evaluated, LikelihoodPoint* point,
+    std::string* message) {
+  if (!EstimatesR(iteration) || !trial_evaluated) return Outcome::kNone;
+  const Eigen::MatrixXd r_old = problem_.innovation_covariance();
+  if (!HoldNoise(full_.innovation_covariance, message)) return Outcome::kFailed;
+  if (Evaluate(p, true, point, message)) return Outcome::kDone;
+  problem_.set_innovation_covariance(r_old);
+  *message = "the filter with R set to the point's innovation covariance could not be evaluated: " +
+             *message;
+  return Outcome::kFailed;
 }
 
 EstimationSummary FilterErrorProblem::Impl::Estimate(
@@ -258,12 +202,40 @@ EstimationSummary FilterErrorProblem::Impl::Estimate(
   out.free_labels = labels;
   out.output_names = model.signature().outputs;
   for (const Segment& s : segments) out.segment_names.push_back(s.name);
-  Iteration iteration(*this, problem, &out);
-  if (iteration.Start()) {
-    iteration.Run();
-    out.iterations = iteration.iteration;
-    out.final_cost = iteration.e.cost;
-    iteration.Summarize();
+  SteadyStateLikelihood likelihood(*this, problem);
+  std::string message;
+  GaussNewtonSummary run;
+  run.solution = start;
+  if (!likelihood.StartNoise(&message)) {
+    run.termination = TerminationType::kModelFailure;
+    run.message = "the output-error innovations at the start values give no R: " + message;
+  } else {
+    GaussNewtonOptions gn;
+    gn.levenberg_marquardt_fallback = false;
+    gn.max_iterations = options.max_iterations;
+    gn.max_step_halvings = options.max_step_halvings;
+    gn.noise_determinant_tolerance = options.noise_determinant_tolerance;
+    gn.rank_threshold = options.rank_threshold;
+    gn.sparse_threshold = 0;  // the KC ≤ 1 projection takes the dense M⁻¹
+    gn.bounds = GaussNewtonOptions::Bounds::kClamp;
+    gn.halving = GaussNewtonOptions::Halving::kMidpoint;
+    gn.callback = options.callback;
+    run = MinimizeGaussNewton(likelihood, start, lower, upper, {}, gn, &likelihood);
+  }
+  out.termination = run.termination;
+  out.message = run.message;
+  out.iterations = run.iterations;
+  out.initial_cost = run.initial_cost;
+  out.final_cost = run.final_cost;
+  out.log = run.log;
+  // A run that fails at its start values has no estimates table.
+  if (run.termination != TerminationType::kModelFailure) {
+    const FilterErrorEvaluation* at = likelihood.At(run.solution, &message);
+    if (at == nullptr) {
+      out.termination = TerminationType::kNumericalFailure;
+      out.message = "the filter cannot be evaluated again at the final point: " + message;
+    }
+    Summarize(run, at, &out);
   }
   out.wall_time_s =
       std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
@@ -272,23 +244,20 @@ EstimationSummary FilterErrorProblem::Impl::Estimate(
 
 // The estimates table (model parameters, then the process-noise elements), σ at the
 // point FilterErrorOptions::covariance_point names, and the warnings.
-void FilterErrorProblem::Impl::Iteration::Summarize() {
-  const int n = impl.n;
-  const ModelSignature& sig = impl.model.signature();
-  const std::vector<Segment>& segments = impl.segments;
-  const ParameterSet& parameters = impl.parameters;
-  const ParameterSet& process_noise = impl.process_noise;
-  // Estimates table: model parameters, then the process-noise elements.
-  impl.Unpack(p);
-  const int npf = static_cast<int>(impl.free_theta.size());
+void FilterErrorProblem::Impl::Summarize(const GaussNewtonSummary& run,
+                                         const FilterErrorEvaluation* at,
+                                         EstimationSummary* summary) {
+  EstimationSummary& out = *summary;
+  const ModelSignature& sig = model.signature();
+  const Eigen::VectorXd& p = run.solution;
+  Unpack(p);
+  const int npf = static_cast<int>(free_theta.size());
   std::vector<int> row_of(n);
-  AppendParameterRows(parameters, impl.theta, &out.parameters);
-  AppendParameterRows(process_noise, impl.f, &out.parameters);
-  for (int v = 0; v < n; ++v) {
-    row_of[v] = v < npf ? impl.free_theta[v] : impl.np + impl.free_f[v - npf];
-  }
+  AppendParameterRows(parameters, theta, &out.parameters);
+  AppendParameterRows(process_noise, f, &out.parameters);
+  for (int v = 0; v < n; ++v) row_of[v] = v < npf ? free_theta[v] : np + free_f[v - npf];
   for (size_t s = 0; s < segments.size(); ++s) {
-    for (int i = 0; i < impl.nx; ++i) {
+    for (int i = 0; i < nx; ++i) {
       ParameterEstimate pe;
       pe.kind = ParameterEstimate::Kind::kInitialState;
       pe.name = sig.states[i];
@@ -297,30 +266,33 @@ void FilterErrorProblem::Impl::Iteration::Summarize() {
       out.initial_states.push_back(pe);
     }
   }
-  if (out.termination == TerminationType::kModelFailure || e.information.rows() != n) return;
+  if (at == nullptr || at->information.rows() != n) {
+    if (!out.converged()) out.warnings.push_back("the estimator did not converge: " + out.message);
+    return;
+  }
+  const FilterErrorEvaluation& e = *at;
   out.noise_covariance = e.innovation_covariance;
   out.noise_determinant = e.innovation_determinant;
   out.model_outputs = e.predicted_outputs;
   out.num_samples = e.num_samples;
-  if (options.covariance_point == FilterErrorOptions::CovariancePoint::kLastStep &&
-      last_step_information.rows() == n) {
-    e.information = last_step_information;
-  }
-  out.information = e.information;
+  out.information = options.covariance_point == FilterErrorOptions::CovariancePoint::kLastStep &&
+                            run.last_step_information.rows() == n
+                        ? run.last_step_information
+                        : e.information;
   const std::vector<bool> held(n, false);
   CramerRaoInputs bounds;
-  bounds.information = &e.information;
+  bounds.information = &out.information;
   bounds.solution = &p;
-  bounds.lower = &impl.lower;
-  bounds.upper = &impl.upper;
+  bounds.lower = &lower;
+  bounds.upper = &upper;
   bounds.at_bound = &held;
-  bounds.labels = &impl.labels;
+  bounds.labels = &labels;
   bounds.rank_threshold = options.rank_threshold;
   bounds.correlation_warning = options.correlation_warning;
   bounds.estimate_for = [&](int v) -> ParameterEstimate& { return out.parameters[row_of[v]]; };
   AddCramerRaoBounds(bounds, &out);
   for (size_t s = 0; s < segments.size(); ++s) {
-    for (int i = 0; i < impl.nx; ++i) {
+    for (int i = 0; i < nx; ++i) {
       if (e.kc_diagonal[s][i] > 1.0 + 1e-9) {
         out.warnings.push_back("segment '" + segments[s].name + "': diag(KC) of state '" +
                                sig.states[i] + "' is " + std::to_string(e.kc_diagonal[s][i]) +
