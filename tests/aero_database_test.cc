@@ -339,8 +339,20 @@ TEST(AeroDatabase, ExportsValidJsbsimAndDaveMl) {
   const AeroDatabaseSummary db =
       BuildAeroDatabase(LoadAeroDatabaseManifest(WriteManifest("export", AllCells)));
   const std::string schemas = std::string(MLID_SOURCE_DIR) + "/../shared/schemas";
-  const xml::ValidationResult jsbsim =
-      xml::ValidateSchema(JsbsimText(db.set), schemas + "/jsbsim/JSBSim.xsd", true, "db.xml");
+  // The mapping has no [mass]: JSBSim cannot fly the database without weight and inertia
+  // (an empty <mass_balance/> stopped it with SIGFPE), so the export is refused by name.
+  ASSERT_FALSE(db.set.mass.has_value());
+  try {
+    JsbsimText(db.set);
+    ADD_FAILURE() << "a database without mass was exported to JSBSim";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("no mass properties"), std::string::npos) << e.what();
+  }
+  AeroDatabaseSummary with_mass = db;
+  with_mass.set.mass =
+      aircraft::MassProperties{9000.0, Eigen::Vector3d::Zero(), 3.0e4, 8.0e4, 1.0e5, 2.0e3};
+  const xml::ValidationResult jsbsim = xml::ValidateSchema(
+      JsbsimText(with_mass.set), schemas + "/jsbsim/JSBSim.xsd", true, "db.xml");
   EXPECT_TRUE(jsbsim.valid) << jsbsim.Message();
   const xml::ValidationResult daveml =
       xml::ValidateDtd(DaveMlText(db.set), schemas + "/daveml/DAVEfunc.dtd",

@@ -984,6 +984,8 @@ std::string AeroDbManifest(const std::string& dir, const std::string& extra = ""
             "[derivative_set]\nname = \"short period\"\ninputs = [\"de\"]\n[conventions]\n"
             "reference_area_m2 = 30.0\nspan_m = 14.0\nchord_m = 2.4\nrate_normalization = "
             "\"true_airspeed\"\nangle_unit = \"rad\"\nforce_axes = \"stability\"\n"
+            "[mass]\nmass_kg = 7000.0\nixx_kgm2 = 30000.0\niyy_kgm2 = 90000.0\n"
+            "izz_kgm2 = 110000.0\n"
             "[[coefficients.CL]]\nderivative = \"CLalpha\"\nparameter = \"CLa\"\nregressor = "
             "[\"alpha\"]\n[[coefficients.Cm]]\nderivative = \"Cmalpha\"\nparameter = \"Cma\"\n"
             "regressor = [\"alpha\"]\n[[coefficients.Cm]]\nderivative = \"Cmq\"\nparameter = "
@@ -1080,6 +1082,65 @@ TEST(CliAeroDb, ExampleDatabaseExportsFlyTheSameInJsbsimAndDaveMl) {
   }
   // The doublet moves the aircraft (the two are not trivially equal).
   EXPECT_GT(flown[0].values("q").cwiseAbs().maxCoeff(), 0.01);
+}
+
+// mlid export: a derivative-set file, a flight file (with its engine) and an estimate
+// result to JSBSim and DAVE-ML; what JSBSim's loader needs is in the file, the release is
+// selectable, and a result without mass is refused for JSBSim by name.
+TEST(CliExport, WritesJsbsimAndDaveMlFromASetAFlightAndAResult) {
+  const std::string dir = TestDirectory();
+  const CliRun set = Mlid({"export", kAircraftDir + "/navion.toml", "--jsbsim", "navion.xml",
+                           "--daveml", "navion.dml", "--release", "production"},
+                          dir);
+  ExpectNoCrash(set);
+  ASSERT_EQ(set.exit_code, 0) << set.Describe();
+  ExpectContains(set.out, "wrote navion.xml (JSBSim aircraft, release PRODUCTION)", set);
+  ExpectContains(set.out, "wrote navion.dml", set);
+  const std::string xml = ReadText(dir + "/navion.xml");
+  for (const char* part :
+       {"release=\"PRODUCTION\"", "<ground_reactions/>", "negated_crossproduct_inertia=\"false\"",
+        "<flight_control", "<input>fcs/pitch-trim-cmd-norm</input>", "<emptywt unit=\"LBS\">"}) {
+    EXPECT_NE(xml.find(part), std::string::npos) << part;
+  }
+  EXPECT_EQ(xml.find("<propulsion>"), std::string::npos);  // a set has no engine
+  EXPECT_NE(ReadText(dir + "/navion.dml").find("DAVEfunc"), std::string::npos);
+
+  // A flight file: its set, mass and engine; the engine files beside the aircraft file.
+  fs::create_directories(dir + "/aircraft/navion");
+  const CliRun flight = Mlid({"export", kAircraftDir + "/flight_3211.toml", "--jsbsim",
+                              "aircraft/navion/navion.xml", "-q"},
+                             dir);
+  ASSERT_EQ(flight.exit_code, 0) << flight.Describe();
+  EXPECT_EQ(flight.out, "");
+  EXPECT_NE(ReadText(dir + "/aircraft/navion/navion.xml").find("<engine file=\"mlid_thrust\">"),
+            std::string::npos);
+  EXPECT_NE(ReadText(dir + "/aircraft/navion/Engines/mlid_thrust.xml").find("electric_engine"),
+            std::string::npos);
+  EXPECT_TRUE(fs::exists(dir + "/aircraft/navion/Engines/mlid_direct.xml"));
+
+  // An estimate result carrying its mapping (HFB-320, no [mass]): DAVE-ML is written,
+  // JSBSim is refused with the reason and exit 1.
+  const CliRun e = Mlid({"estimate", "-q", kEstimateCase, "--out", "result.json"}, dir);
+  ASSERT_EQ(e.exit_code, 0) << e.Describe();
+  const CliRun dml = Mlid({"export", "result.json", "--daveml", "hfb.dml"}, dir);
+  ASSERT_EQ(dml.exit_code, 0) << dml.Describe();
+  EXPECT_NE(ReadText(dir + "/hfb.dml").find("CD0"), std::string::npos);
+  const CliRun refused = Mlid({"export", "result.json", "--jsbsim", "hfb.xml"}, dir);
+  ExpectNoCrash(refused);
+  EXPECT_EQ(refused.exit_code, 1) << refused.Describe();
+  ExpectContains(refused.err, "no mass properties", refused);
+  EXPECT_FALSE(fs::exists(dir + "/hfb.xml"));
+
+  const CliRun nothing = Mlid({"export", kAircraftDir + "/navion.toml"}, dir);
+  EXPECT_EQ(nothing.exit_code, 1) << nothing.Describe();
+  ExpectContains(nothing.err, "nothing to write", nothing);
+  const CliRun release = Mlid(
+      {"export", kAircraftDir + "/navion.toml", "--jsbsim", "x.xml", "--release", "final"}, dir);
+  EXPECT_EQ(release.exit_code, 1) << release.Describe();
+  ExpectContains(release.err, "--release", release);
+  const CliRun help = Mlid({"export", "--help"}, dir);
+  EXPECT_EQ(help.exit_code, 0) << help.Describe();
+  ExpectContains(help.out, "--release", help);
 }
 
 TEST(CliAeroDb, BadManifestsAndOptionsExitOne) {

@@ -4,11 +4,16 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <memory>
+#include <sstream>
 #include <string>
 #include <vector>
 
+#include "aircraft_test_sets.h"
 #include "mlid/aerodb/xml.h"
+#include "mlid/aircraft/aircraft_model.h"
 #include "mlid/aircraft/derivative_set_model.h"
+#include "mlid/aircraft/trim.h"
 #include "mlid/error.h"
 #include "shared_schemas.h"
 
@@ -421,6 +426,7 @@ TEST(JsbsimWriter, RefusesTablesOverFourVariables) {
       {"mach", "alpha", "altitude_m", "beta"}, {{0.3, 0.5}, {0.0, 0.1}, {0.0, 1000.0}, {-0.1, 0.1}},
       std::vector<double>(16, 0.01));
   set.coefficients[4].terms[0].sigma = GriddedTable(0.0);
+  set.mass = aircraft::testing::NavionSet().mass;
   try {
     JsbsimText(set);
     ADD_FAILURE() << "a 4-D table was written";
@@ -428,6 +434,297 @@ TEST(JsbsimWriter, RefusesTablesOverFourVariables) {
     EXPECT_NE(std::string(e.what()).find("Cm0"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("at most three"), std::string::npos) << e.what();
   }
+}
+
+// ------------------------------------------------------------------ loadable in JSBSim
+
+// The Navion with its mass, as the examples fly it.
+aircraft::DerivativeSet Navion() { return aircraft::testing::NavionSet(); }
+
+xml::Node OnlyChild(const xml::Node& parent, const char* name) {
+  const std::vector<xml::Node> c = parent.Children(name);
+  EXPECT_EQ(c.size(), 1u) << "<" << name << "> under <" << parent.name() << ">";
+  return c.empty() ? xml::Node() : c[0];
+}
+
+double NumberOf(const xml::Node& n) { return std::stod(n.Text()); }
+
+// JSBSim's loader stops on a missing <ground_reactions> ("No ground_reactions element was
+// found"), on a zero weight (SIGFPE) and warns on release="BETA"; the written file has the
+// element, a positive weight and inertia, and the release asked for.
+TEST(JsbsimWriter, WritesWhatJsbsimsLoaderRequires) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
+  const aircraft::DerivativeSet set = Navion();
+  for (JsbsimRelease release : {JsbsimRelease::kBeta, JsbsimRelease::kProduction}) {
+    JsbsimWriteOptions options;
+    options.release = release;
+    const std::string text = JsbsimText(set, options);
+    const xml::ValidationResult valid =
+        xml::ValidateSchema(text, kJsbsim + "/JSBSim.xsd", true, "navion.xml");
+    EXPECT_TRUE(valid.valid) << valid.Message();
+    const xml::Document doc = xml::Document::ParseString(text, "navion.xml");
+    EXPECT_EQ(doc.root().AttributeOr("release", ""), ToString(release));
+    EXPECT_TRUE(OnlyChild(doc.root(), "ground_reactions"));
+    const xml::Node mb = OnlyChild(doc.root(), "mass_balance");
+    EXPECT_NEAR(NumberOf(OnlyChild(mb, "emptywt")), set.mass->mass_kg / 0.45359237, 1e-9);
+    for (const char* i : {"ixx", "iyy", "izz"}) EXPECT_GT(NumberOf(OnlyChild(mb, i)), 0.0) << i;
+    EXPECT_TRUE(OnlyChild(doc.root(), "flight_control"));
+  }
+  JsbsimRelease parsed = JsbsimRelease::kBeta;
+  EXPECT_TRUE(ParseJsbsimRelease("Production", &parsed));
+  EXPECT_EQ(parsed, JsbsimRelease::kProduction);
+  EXPECT_FALSE(ParseJsbsimRelease("gamma", &parsed));
+}
+
+TEST(JsbsimWriter, RefusesASetWithoutMass) {
+  aircraft::DerivativeSet set = Navion();
+  set.mass.reset();
+  try {
+    JsbsimText(set);
+    ADD_FAILURE() << "a set without mass was written";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("no mass properties"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find(set.name), std::string::npos) << e.what();
+  }
+  // The options' mass stands in for the set's.
+  JsbsimWriteOptions options;
+  options.mass = Navion().mass;
+  EXPECT_NE(JsbsimText(set, options).find("<emptywt unit=\"LBS\">"), std::string::npos);
+}
+
+// JSBSim builds its tensor with +ixz unless negated_crossproduct_inertia="false"
+// (FGMassBalance): the writer says "false" and writes ∫xz dm, and the reader applies the
+// same rule, so Ixz survives the round trip with its sign; a file without the attribute
+// means the opposite sign.
+TEST(JsbsimMassBalance, IxzSignRoundTripsUnderJsbsimsRule) {
+  aircraft::DerivativeSet set = Navion();
+  set.mass->ixz_kgm2 = 200.0;
+  set.mass->cg_m = Eigen::Vector3d(0.3, 0.0, -0.1);
+  const std::string text = JsbsimText(set);
+  const xml::Document doc = xml::Document::ParseString(text, "navion.xml");
+  EXPECT_EQ(doc.root().Child("mass_balance").AttributeOr("negated_crossproduct_inertia", ""),
+            "false");
+  const aircraft::MassProperties back = ReadJsbsimMassBalanceString(text, "navion.xml");
+  EXPECT_NEAR(back.ixz_kgm2, 200.0, 1e-9);
+  EXPECT_NEAR(back.ixx_kgm2, set.mass->ixx_kgm2, 1e-9);
+  EXPECT_NEAR(back.iyy_kgm2, set.mass->iyy_kgm2, 1e-9);
+  EXPECT_NEAR(back.izz_kgm2, set.mass->izz_kgm2, 1e-9);
+  EXPECT_NEAR(back.mass_kg, set.mass->mass_kg, 1e-9);
+  EXPECT_NEAR((back.cg_m - set.mass->cg_m).norm(), 0.0, 1e-12);
+
+  const std::string head = "<?xml version=\"1.0\"?>\n<fdm_config name=\"t\">\n<mass_balance";
+  const std::string body =
+      ">\n<ixx unit=\"SLUG*FT2\">1000</ixx><iyy unit=\"SLUG*FT2\">3000</iyy>\n"
+      "<izz unit=\"SLUG*FT2\">3500</izz><ixz unit=\"SLUG*FT2\">100</ixz>\n"
+      "<emptywt unit=\"LBS\">2750</emptywt></mass_balance></fdm_config>\n";
+  const double slug_ft2 = 14.59390293720636 * 0.3048 * 0.3048;
+  EXPECT_NEAR(ReadJsbsimMassBalanceString(head + body, "a.xml").ixz_kgm2, -100.0 * slug_ft2, 1e-9);
+  EXPECT_NEAR(
+      ReadJsbsimMassBalanceString(head + " negated_crossproduct_inertia=\"true\"" + body, "a.xml")
+          .ixz_kgm2,
+      -100.0 * slug_ft2, 1e-9);
+  EXPECT_NEAR(
+      ReadJsbsimMassBalanceString(head + " negated_crossproduct_inertia=\"false\"" + body, "a.xml")
+          .ixz_kgm2,
+      100.0 * slug_ft2, 1e-9);
+}
+
+TEST(JsbsimMassBalance, BadInputNamesFileAndLine) {
+  auto error = [](const std::string& text) -> std::string {
+    try {
+      ReadJsbsimMassBalanceString(text, "m.xml");
+    } catch (const InputError& e) {
+      return e.what();
+    }
+    ADD_FAILURE() << "no InputError for:\n" << text;
+    return {};
+  };
+  std::string m = error("<fdm_config name=\"t\">\n<metrics/></fdm_config>");
+  EXPECT_NE(m.find("m.xml:1"), std::string::npos) << m;
+  EXPECT_NE(m.find("no <mass_balance>"), std::string::npos) << m;
+  m = error(
+      "<fdm_config name=\"t\">\n<mass_balance negated_crossproduct_inertia=\"0\">"
+      "</mass_balance></fdm_config>");
+  EXPECT_NE(m.find("m.xml:2"), std::string::npos) << m;
+  m = error(
+      "<fdm_config name=\"t\">\n<mass_balance>\n<ixx>1</ixx><iyy>1</iyy><izz>1</izz>\n"
+      "<emptywt>0</emptywt></mass_balance></fdm_config>");
+  EXPECT_NE(m.find("m.xml:2"), std::string::npos) << m;
+  EXPECT_NE(m.find("mass_kg"), std::string::npos) << m;
+  MLID_REQUIRE_SHARED_SCHEMAS();
+  try {
+    ReadJsbsimMassBalanceFile(kJsbsim + "/example-c172x.xml");
+    ADD_FAILURE() << "the c172x's point masses were left out silently";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("example-c172x.xml:"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("pointmass"), std::string::npos) << e.what();
+  }
+}
+
+// The value JSBSim's FCS gives a channel written by the writer: summer (sum of inputs,
+// clipped), then aerosurface_scale (zero-centred, domain ±1) with its gain.
+struct ChannelOut {
+  std::vector<std::string> summed;
+  double min = 0.0, max = 0.0, gain = 1.0;
+  std::string output;
+  double Value(double sum) const {
+    sum = std::max(-1.0, std::min(1.0, sum));
+    return gain * (sum > 0 ? sum * max : -sum * min);
+  }
+};
+
+ChannelOut ReadChannel(const xml::Node& fcs, const std::string& input) {
+  ChannelOut out;
+  for (const xml::Node& ch : fcs.Children("channel")) {
+    if (ch.AttributeOr("name", "") != input) continue;
+    const xml::Node sum = OnlyChild(ch, "summer");
+    for (const xml::Node& i : sum.Children("input")) out.summed.push_back(xml::TrimSpace(i.Text()));
+    const xml::Node clip = OnlyChild(sum, "clipto");
+    EXPECT_EQ(NumberOf(OnlyChild(clip, "min")), -1.0);
+    EXPECT_EQ(NumberOf(OnlyChild(clip, "max")), 1.0);
+    const xml::Node scale = OnlyChild(ch, "aerosurface_scale");
+    EXPECT_EQ(xml::TrimSpace(OnlyChild(scale, "input").Text()), sum.AttributeOr("name", "?"));
+    const xml::Node range = OnlyChild(scale, "range");
+    out.min = NumberOf(OnlyChild(range, "min"));
+    out.max = NumberOf(OnlyChild(range, "max"));
+    if (xml::Node g = scale.Child("gain")) out.gain = NumberOf(g);
+    out.output = xml::TrimSpace(OnlyChild(scale, "output").Text());
+    return out;
+  }
+  ADD_FAILURE() << "no channel " << input;
+  return out;
+}
+
+// JSBSim trims by moving fcs/pitch-trim-cmd-norm (and the aileron, rudder and throttle
+// commands); the written channels carry them to the surfaces the aerodynamics read with
+// the gearing asked for. Flown by the project's own models: the JSBSim file's
+// aerodynamics trim at the same point as the derivative set, and the command JSBSim's
+// trim would have to find maps back to mlid's trimmed elevator through the chain.
+TEST(JsbsimWriter, FlightControlTrimsWhereMlidTrims) {
+  const aircraft::DerivativeSet set = Navion();
+  JsbsimWriteOptions options;
+  options.surfaces = {{"de", -25.0 * kPi / 180, 20.0 * kPi / 180, 1.0}, {"da", -0.3, 0.3, -1.0}};
+  const std::string text = JsbsimText(set, options);
+  const xml::Document doc = xml::Document::ParseString(text, "navion.xml");
+  const xml::Node fcs = OnlyChild(doc.root(), "flight_control");
+  const ChannelOut de = ReadChannel(fcs, "de"), da = ReadChannel(fcs, "da"),
+                   dr = ReadChannel(fcs, "dr");
+  EXPECT_EQ(de.summed,
+            (std::vector<std::string>{"fcs/elevator-cmd-norm", "fcs/pitch-trim-cmd-norm"}));
+  EXPECT_EQ(da.summed,
+            (std::vector<std::string>{"fcs/aileron-cmd-norm", "fcs/roll-trim-cmd-norm"}));
+  EXPECT_EQ(dr.summed, (std::vector<std::string>{"fcs/rudder-cmd-norm", "fcs/yaw-trim-cmd-norm"}));
+  const std::vector<JsbsimInputBinding> bindings = JsbsimInputBindings(set);
+  EXPECT_EQ(de.output, bindings[0].property);
+  EXPECT_EQ(da.output, bindings[1].property);
+  EXPECT_EQ(dr.output, bindings[2].property);
+  EXPECT_NEAR(de.min, -25.0 * kPi / 180, 1e-15);
+  EXPECT_NEAR(de.max, 20.0 * kPi / 180, 1e-15);
+  EXPECT_EQ(da.gain, -1.0);
+  EXPECT_NEAR(dr.max, 30.0 * kPi / 180, 1e-15);  // the default gearing
+  EXPECT_NEAR(da.Value(0.5), -0.15, 1e-15);
+  EXPECT_NEAR(de.Value(-0.5), -12.5 * kPi / 180, 1e-15);
+  EXPECT_NEAR(de.Value(3.0), 20.0 * kPi / 180, 1e-15);  // clipped at +1
+
+  aircraft::AircraftModelOptions model_options;
+  model_options.engine.max_thrust_n = 3000.0;
+  aircraft::TrimTarget target;
+  target.airspeed_mps = aircraft::testing::NavionFacts::kSpeedMps;
+  const aircraft::AircraftModel mlid_model(std::make_shared<aircraft::DerivativeSetModel>(set),
+                                           model_options);
+  const aircraft::TrimSummary mlid = aircraft::Trim(mlid_model, target);
+  ASSERT_EQ(mlid.status, aircraft::TrimStatus::kConverged) << mlid.message;
+  JsbsimReadOptions read;
+  read.inputs = bindings;
+  model_options.mass = set.mass;
+  const aircraft::AircraftModel jsbsim_model(JsbsimAeroModel::ReadString(text, "navion.xml", read),
+                                             model_options);
+  const aircraft::TrimSummary jsbsim = aircraft::Trim(jsbsim_model, target);
+  ASSERT_EQ(jsbsim.status, aircraft::TrimStatus::kConverged) << jsbsim.message;
+  EXPECT_NEAR(jsbsim.alpha_rad, mlid.alpha_rad, 1e-8);
+  EXPECT_NEAR(jsbsim.throttle, mlid.throttle, 1e-8);
+  EXPECT_NEAR(jsbsim.inputs[0], mlid.inputs[0], 1e-8);
+  // The pitch-trim command that gives mlid's elevator, inside JSBSim's ±1.
+  const double e = mlid.inputs[0];
+  const double command = e > 0 ? e / de.max : -e / de.min;
+  EXPECT_LT(std::abs(command), 1.0);
+  EXPECT_NEAR(de.Value(0.0 + command), e, 1e-15);
+}
+
+// With an engine, <propulsion> names an electric engine with a direct thruster whose
+// thrust at full throttle is T_max, and the density lapse is the throttle channel.
+TEST(JsbsimWriter, WritesPropulsionFromTheEngine) {
+  MLID_REQUIRE_SHARED_SCHEMAS();
+  const aircraft::DerivativeSet set = Navion();
+  JsbsimWriteOptions options;
+  EXPECT_TRUE(JsbsimEngineFiles(set, options).empty());
+  EXPECT_EQ(JsbsimText(set, options).find("<propulsion>"), std::string::npos);
+  aircraft::EngineOptions engine;
+  engine.max_thrust_n = 3000.0;
+  engine.density_exponent = 0.7;
+  engine.position_m = Eigen::Vector3d(1.5, 0.0, 0.2);
+  engine.direction_body = Eigen::Vector3d(std::cos(0.05), 0.0, -std::sin(0.05));
+  options.engine = engine;
+  const std::string text = JsbsimText(set, options);
+  const xml::ValidationResult valid =
+      xml::ValidateSchema(text, kJsbsim + "/JSBSim.xsd", true, "navion.xml");
+  EXPECT_TRUE(valid.valid) << valid.Message();
+  const xml::Document doc = xml::Document::ParseString(text, "navion.xml");
+  const xml::Node e = OnlyChild(OnlyChild(doc.root(), "propulsion"), "engine");
+  EXPECT_EQ(e.AttributeOr("file", ""), "mlid_thrust");
+  const xml::Node thruster = OnlyChild(e, "thruster");
+  EXPECT_EQ(thruster.AttributeOr("file", ""), "mlid_direct");
+  EXPECT_NEAR(NumberOf(OnlyChild(OnlyChild(thruster, "location"), "x")), -1.5 / 0.0254, 1e-9);
+  EXPECT_NEAR(NumberOf(OnlyChild(OnlyChild(thruster, "location"), "z")), -0.2 / 0.0254, 1e-9);
+  EXPECT_NEAR(NumberOf(OnlyChild(OnlyChild(thruster, "orient"), "pitch")), 0.05 * 180 / kPi, 1e-9);
+  const auto files = JsbsimEngineFiles(set, options);
+  ASSERT_EQ(files.size(), 2u);
+  EXPECT_EQ(files[0].first, "Engines/mlid_thrust.xml");
+  const xml::Document engine_doc = xml::Document::ParseString(files[0].second, "engine.xml");
+  EXPECT_EQ(engine_doc.root().name(), "electric_engine");
+  // JSBSim: HP = P · throttle / 745.7, thrust = HP · 550 lbf.
+  const double watts = NumberOf(OnlyChild(engine_doc.root(), "power"));
+  EXPECT_NEAR(watts / 745.7 * 550.0 * kLbf, 3000.0, 1e-9);
+  EXPECT_EQ(xml::Document::ParseString(files[1].second, "t.xml").root().name(), "direct");
+  EXPECT_NE(text.find("<output>fcs/throttle-pos-norm</output>"), std::string::npos);
+  EXPECT_NE(text.find("<value>0.7</value>"), std::string::npos);
+  options.surfaces = {{"de", 0.1, 0.3, 1.0}};
+  EXPECT_THROW(JsbsimText(set, options), InputError);
+}
+
+// A chain of 10,000 functions, each the one before plus 1: evaluated and checked for
+// cycles without recursion from one function to the next (it overflowed the stack), and
+// the same chain closed into a cycle is refused.
+TEST(JsbsimReader, LongFunctionChainsDoNotOverflowTheStack) {
+  const int n = 10000;
+  auto chain = [&](bool cycle) {
+    std::ostringstream t;
+    t << kHead;
+    for (int i = n - 1; i >= 0; --i) {  // last first: order does not matter
+      t << "<function name=\"c/f" << i << "\"><sum><value>1</value><property>"
+        << (i == 0 ? (cycle ? "c/f" + std::to_string(n - 1) : std::string("aero/alpha-rad"))
+                   : "c/f" + std::to_string(i - 1))
+        << "</property></sum></function>\n";
+    }
+    t << "<axis name=\"LIFT\"><function name=\"c/lift\"><product><property>c/f" << n - 1
+      << "</property><value>2</value></product></function></axis>\n"
+      << "</aerodynamics></fdm_config>\n";
+    return t.str();
+  };
+  auto model = JsbsimAeroModel::ReadString(chain(false), "chain.xml", JsbsimReadOptions());
+  AeroState<double> s;
+  s.alpha_rad = 0.25;
+  s.true_airspeed_mps = 50.0;
+  double value = 0.0;
+  std::string message;
+  ASSERT_TRUE(model->EvaluateProperty(s, "c/f9999", &value, &message)) << message;
+  EXPECT_EQ(value, 0.25 + n);
+  AeroLoads<double> loads;
+  ASSERT_TRUE(model->Evaluate(s, &loads, &message)) << message;
+  EXPECT_NEAR(loads.force_body_n.z(), -2.0 * (0.25 + n) * std::cos(0.25) * kLbf, 1e-6);
+  const std::string m = ExpectInputError(chain(true));
+  EXPECT_NE(m.find("depends on itself"), std::string::npos) << m;
+  EXPECT_NE(m.find("bad.xml:"), std::string::npos) << m;
 }
 
 }  // namespace

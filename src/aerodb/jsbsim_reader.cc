@@ -9,7 +9,6 @@
 #include <set>
 #include <sstream>
 
-#include "aerodb/dependency_order.h"
 #include "aerodb/jsbsim_units.h"
 #include "mlid/aerodb/gridded_table.h"
 #include "mlid/aerodb/jsbsim.h"
@@ -26,8 +25,10 @@ using internal::jsbsim::kDegPerRad;
 using internal::jsbsim::kFt;
 using internal::jsbsim::kIn;
 using internal::jsbsim::kLbf;
+using internal::jsbsim::kLbm;
 using internal::jsbsim::kPi;
 using internal::jsbsim::kPsf;
+using internal::jsbsim::kSlugFt2;
 using internal::jsbsim::kSlugFt3;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
@@ -244,6 +245,11 @@ struct JFunction {
   std::string name;
   FNode body;
   int line = 0;
+  int slot = -1;
+  // The functions the body reads (directly or as a table's independent variable), each
+  // once: the edges of the walks that order evaluation and find cycles without recursion
+  // (a chain of thousands of functions must not overflow the stack).
+  std::vector<int> uses;
 };
 
 enum class AxisName { kDrag, kSide, kLift, kX, kY, kZ, kRoll, kPitch, kYaw };
@@ -640,6 +646,7 @@ struct JsbsimAeroModel::Impl {
       JFunction jf;
       jf.name = name;
       jf.line = f.line();
+      jf.slot = slot_of[name];
       functions.push_back(jf);
     }
     for (size_t i = 0; i < function_nodes.size(); ++i) {
@@ -654,20 +661,43 @@ struct JsbsimAeroModel::Impl {
                                                 std::to_string(body.size())));
       }
       functions[i].body = ParseExpression(body[0]);
+      std::set<int> seen;
+      VisitFunctionsUsed(functions[i].body, [&](int g) {
+        if (seen.insert(g).second) functions[i].uses.push_back(g);
+      });
     }
   }
 
-  // Cycles are found at load time: walk the dependency graph once.
+  // Cycles are found at load time: one depth-first walk of the dependency graph with an
+  // explicit stack (its depth is the length of the longest chain of functions).
   void CheckFunctionCycles() const {
-    internal::VisitInDependencyOrder(
-        static_cast<int>(functions.size()),
-        [&](int f, const std::function<void(int)>& visit) {
-          VisitFunctionsUsed(functions[f].body, visit);
-        },
-        [](int) {},
-        [&](int f) {
-          return Where(functions[f].line, "function '" + functions[f].name + "' depends on itself");
-        });
+    const int n = static_cast<int>(functions.size());
+    std::vector<char> state(n, 0);              // 0 new, 1 on the stack, 2 finished
+    std::vector<std::pair<int, size_t>> stack;  // (function, next use)
+    for (int root = 0; root < n; ++root) {
+      if (state[root] != 0) continue;
+      state[root] = 1;
+      stack.push_back({root, 0});
+      while (!stack.empty()) {
+        const int f = stack.back().first;
+        const size_t k = stack.back().second;
+        if (k == functions[f].uses.size()) {
+          state[f] = 2;
+          stack.pop_back();
+          continue;
+        }
+        ++stack.back().second;
+        const int g = functions[f].uses[k];
+        if (state[g] == 1) {
+          throw InputError(
+              Where(functions[g].line, "function '" + functions[g].name + "' depends on itself"));
+        }
+        if (state[g] == 0) {
+          state[g] = 1;
+          stack.push_back({g, 0});
+        }
+      }
+    }
   }
 
   // Calls visit(function) for each function an expression reads, directly or as a table's
@@ -689,6 +719,7 @@ struct JsbsimAeroModel::Impl {
     const AeroState<double>* state = nullptr;
     std::vector<double> value;
     std::vector<char> done;
+    std::vector<std::pair<int, size_t>> stack;  // FunctionValue's walk (capacity reused)
   };
 
   double StateValue(StateProperty p, const AeroState<double>& s) const {
@@ -777,12 +808,38 @@ struct JsbsimAeroModel::Impl {
         v = s.constant;
         break;
       case SlotKind::kFunction:
-        v = Eval(functions[s.function].body, w);
+        v = FunctionValue(s.function, w);
         break;
     }
     w->value[i] = v;
     w->done[i] = 1;
     return v;
+  }
+
+  // A function's value, its uses evaluated first by an explicit walk, so that Eval of a
+  // body only meets functions already done (no recursion from one function to the next).
+  // The load-time cycle check guarantees the walk ends.
+  double FunctionValue(int function, Work* w) const {
+    std::vector<std::pair<int, size_t>>& stack = w->stack;
+    const size_t base = stack.size();
+    stack.push_back({function, 0});
+    while (stack.size() > base) {
+      const int f = stack.back().first;
+      const size_t k = stack.back().second;
+      if (k < functions[f].uses.size()) {
+        ++stack.back().second;
+        const int g = functions[f].uses[k];
+        if (!w->done[functions[g].slot]) stack.push_back({g, 0});
+        continue;
+      }
+      stack.pop_back();
+      const int slot = functions[f].slot;
+      if (f != function && !w->done[slot]) {
+        w->value[slot] = Eval(functions[f].body, w);
+        w->done[slot] = 1;
+      }
+    }
+    return Eval(functions[function].body, w);
   }
 
   double Lookup(const JTable& t, Work* w) const {
@@ -1036,6 +1093,105 @@ bool JsbsimAeroModel::Evaluate(const AeroState<double>& state, AeroLoads<double>
   loads->force_body_n = f * kLbf;
   loads->moment_body_nm = Eigen::Vector3d(sum[6], sum[7], sum[8]) * (kLbf * kFt);
   return true;
+}
+
+namespace {
+
+// <mass_balance> of an fdm_config (docs/jsbsim.md, "Mass and inertia").
+aircraft::MassProperties ParseMassBalance(const xml::Document& doc) {
+  const std::string& file = doc.file();
+  const xml::Node root = doc.root();
+  auto where = [&](int line, const std::string& m) { return Located(file, line, m); };
+  if (root.name() != "fdm_config") {
+    throw InputError(where(
+        root.line(), "expected a JSBSim <fdm_config> aircraft file, found <" + root.name() + ">"));
+  }
+  const xml::Node mb = root.Child("mass_balance");
+  if (!mb) throw InputError(where(root.line(), "no <mass_balance>"));
+  if (mb.Attribute("file")) {
+    throw InputError(where(mb.line(), "<mass_balance file=...> is not supported"));
+  }
+  if (xml::Node p = mb.Child("pointmass")) {
+    throw InputError(where(p.line(),
+                           "<pointmass> is not supported: the mass properties would leave it "
+                           "out (fold it into emptywt, the CG and the inertias)"));
+  }
+  // JSBSim reads only the literal "false" as false (FGMassBalance); other spellings of an
+  // XSD boolean would mean "true" to it and are refused rather than guessed.
+  const std::string negated = mb.AttributeOr("negated_crossproduct_inertia", "true");
+  if (negated != "true" && negated != "false") {
+    throw InputError(where(mb.line(), "negated_crossproduct_inertia=\"" + negated +
+                                          "\": expected \"true\" or \"false\" (JSBSim "
+                                          "reads anything but \"false\" as true)"));
+  }
+  auto inertia = [&](const char* name, bool required) {
+    const xml::Node n = mb.Child(name);
+    if (!n) {
+      if (required)
+        throw InputError(where(mb.line(), std::string("<mass_balance> without <") + name + ">"));
+      return 0.0;
+    }
+    const std::string unit = n.AttributeOr("unit", "SLUG*FT2");
+    const double v = xml::ParseNumber(n.Text(), file, n.line(), std::string("<") + name + ">");
+    if (unit == "SLUG*FT2") return v * kSlugFt2;
+    if (unit == "KG*M2") return v;
+    throw InputError(where(n.line(), std::string("<") + name + "> unit=\"" + unit +
+                                         "\" is not supported (SLUG*FT2, KG*M2)"));
+  };
+  aircraft::MassProperties m;
+  m.ixx_kgm2 = inertia("ixx", true);
+  m.iyy_kgm2 = inertia("iyy", true);
+  m.izz_kgm2 = inertia("izz", true);
+  const double ixz_file = inertia("ixz", false);
+  m.ixz_kgm2 = negated == "false" ? ixz_file : -ixz_file;
+  for (const char* name : {"ixy", "iyz"}) {
+    if (inertia(name, false) != 0.0) {
+      throw InputError(where(mb.Child(name).line(),
+                             std::string("<") + name +
+                                 "> is not zero: mlid's aircraft is symmetric about its x-z "
+                                 "plane (Ixy = Iyz = 0)"));
+    }
+  }
+  const xml::Node w = xml::RequiredChild(mb, "emptywt", file, "<mass_balance>");
+  const std::string wunit = w.AttributeOr("unit", "LBS");
+  const double weight = xml::ParseNumber(w.Text(), file, w.line(), "<emptywt>");
+  if (wunit == "LBS") {
+    m.mass_kg = weight * kLbm;
+  } else if (wunit == "KG") {
+    m.mass_kg = weight;
+  } else {
+    throw InputError(
+        where(w.line(), "<emptywt> unit=\"" + wunit + "\" is not supported (LBS, KG)"));
+  }
+  for (const xml::Node& loc : mb.Children("location")) {
+    if (loc.AttributeOr("name", "") != "CG") continue;
+    const std::string unit = loc.AttributeOr("unit", "IN");
+    const double to_m = unit == "IN" ? kIn : unit == "FT" ? kFt : unit == "M" ? 1.0 : kNaN;
+    if (std::isnan(to_m)) {
+      throw InputError(where(loc.line(), "location unit=\"" + unit + "\" is not supported"));
+    }
+    double xyz[3];
+    const char* names[3] = {"x", "y", "z"};
+    for (int k = 0; k < 3; ++k) {
+      xml::Node c = loc.Child(names[k]);
+      xyz[k] = c ? xml::ParseNumber(c.Text(), file, c.line(), names[k]) * to_m : 0.0;
+    }
+    m.cg_m = Eigen::Vector3d(-xyz[0], xyz[1], -xyz[2]);
+  }
+  std::string error;
+  if (!m.IsValid(&error)) throw InputError(where(mb.line(), "<mass_balance>: " + error));
+  return m;
+}
+
+}  // namespace
+
+aircraft::MassProperties ReadJsbsimMassBalanceFile(const std::string& path) {
+  return ParseMassBalance(xml::Document::ParseFile(path));
+}
+
+aircraft::MassProperties ReadJsbsimMassBalanceString(const std::string& text,
+                                                     const std::string& name) {
+  return ParseMassBalance(xml::Document::ParseString(text, name));
 }
 
 }  // namespace mlid

@@ -2,6 +2,8 @@
 // JsbsimText / WriteJsbsim: a derivative set as the aerodynamics of a JSBSim fdm_config.
 #include <algorithm>
 #include <cctype>
+#include <cmath>
+#include <filesystem>
 #include <fstream>
 #include <map>
 #include <set>
@@ -13,6 +15,7 @@
 #include "mlid/aerodb/gridded_table.h"
 #include "mlid/aerodb/jsbsim.h"
 #include "mlid/aerodb/xml.h"
+#include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
 
 namespace mlid {
@@ -32,6 +35,12 @@ using internal::jsbsim::kIn;
 using internal::jsbsim::kLbm;
 using internal::jsbsim::kPsf;
 using internal::jsbsim::kSlugFt2;
+using internal::jsbsim::kSlugFt3;
+
+// JSBSim's electric engine: HP = P_W · throttle / 745.7, thrust of a direct thruster
+// = HP · 550 [lbf] (FGElectric, FGThruster).
+constexpr double kWattsPerHp = 745.7;
+constexpr double kFtLbfPerSecPerHp = 550.0;
 
 std::string Num(double v) { return xml::FormatExact(v); }
 
@@ -85,6 +94,40 @@ PropertyOf VariableProperty(const std::string& variable, const DerivativeSet& se
   throw InputError("JSBSim export of '" + set.name + "': unknown variable '" + variable + "'");
 }
 
+bool IsAngleInput(const std::string& input, const JsbsimWriteOptions& options) {
+  const std::vector<std::string>& non = options.model_options.non_angle_inputs;
+  return std::find(non.begin(), non.end(), input) == non.end();
+}
+
+// JSBSim's pilot command and trim command of a surface property base ("" when JSBSim
+// has no trim command for it); surfaces JSBSim does not know get a command property of
+// their own, fcs/mlid/<input>-cmd-norm, declared in <flight_control>.
+struct SurfaceCommand {
+  std::string command;
+  std::string trim;
+  bool declared = false;
+};
+
+SurfaceCommand CommandOf(const std::string& input, const std::string& base) {
+  if (base == "fcs/elevator-pos") return {"fcs/elevator-cmd-norm", "fcs/pitch-trim-cmd-norm"};
+  if (base == "fcs/left-aileron-pos" || base == "fcs/aileron-pos") {
+    return {"fcs/aileron-cmd-norm", "fcs/roll-trim-cmd-norm"};
+  }
+  if (base == "fcs/rudder-pos") return {"fcs/rudder-cmd-norm", "fcs/yaw-trim-cmd-norm"};
+  if (base == "fcs/flap-pos") return {"fcs/flap-cmd-norm", ""};
+  if (base == "fcs/speedbrake-pos") return {"fcs/speedbrake-cmd-norm", ""};
+  return {"fcs/mlid/" + PropertyPiece(input) + "-cmd-norm", "", true};
+}
+
+JsbsimSurfaceGearing GearingOf(const std::string& input, const JsbsimWriteOptions& options) {
+  for (const JsbsimSurfaceGearing& g : options.surfaces) {
+    if (g.input == input) return g;
+  }
+  JsbsimSurfaceGearing g;
+  g.input = input;
+  return g;
+}
+
 }  // namespace
 
 std::vector<JsbsimInputBinding> JsbsimInputBindings(const DerivativeSet& set,
@@ -109,6 +152,60 @@ std::vector<JsbsimInputBinding> JsbsimInputBindings(const DerivativeSet& set,
   return bindings;
 }
 
+const char* ToString(JsbsimRelease release) {
+  switch (release) {
+    case JsbsimRelease::kAlpha:
+      return "ALPHA";
+    case JsbsimRelease::kBeta:
+      return "BETA";
+    case JsbsimRelease::kProduction:
+      return "PRODUCTION";
+  }
+  return "BETA";
+}
+
+bool ParseJsbsimRelease(const std::string& text, JsbsimRelease* release) {
+  std::string lower;
+  for (char c : text) lower += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  if (lower == "alpha") {
+    *release = JsbsimRelease::kAlpha;
+  } else if (lower == "beta") {
+    *release = JsbsimRelease::kBeta;
+  } else if (lower == "production") {
+    *release = JsbsimRelease::kProduction;
+  } else {
+    return false;
+  }
+  return true;
+}
+
+bool JsbsimWriteOptions::IsValid(std::string* error) const {
+  auto fail = [&](const std::string& m) {
+    if (error) *error = m;
+    return false;
+  };
+  for (const JsbsimSurfaceGearing& g : surfaces) {
+    const std::string f = "surfaces['" + g.input + "']";
+    if (!IsAngleInput(g.input, *this)) {
+      return fail(f + ": '" + g.input + "' is not an angle input (model_options.non_angle_inputs)");
+    }
+    if (!(std::isfinite(g.min_rad) && g.min_rad < 0.0)) return fail(f + ".min_rad must be < 0");
+    if (!(std::isfinite(g.max_rad) && g.max_rad > 0.0)) return fail(f + ".max_rad must be > 0");
+    if (!(std::isfinite(g.gain) && g.gain != 0.0)) return fail(f + ".gain must be finite and != 0");
+  }
+  if (mass) {
+    std::string m;
+    if (!mass->IsValid(&m)) return fail("mass: " + m);
+  }
+  if (engine) {
+    aircraft::AircraftModelOptions o;
+    o.engine = *engine;
+    std::string m;
+    if (!o.IsValid(&m)) return fail(m);
+  }
+  return true;
+}
+
 namespace {
 
 // JsbsimText's steps, in the order the file is written.
@@ -121,6 +218,11 @@ class JsbsimWriter {
     WriteHeader();
     WriteMetrics();
     WriteMassBalance();
+    // JSBSim's loader requires the element (JSBSim.xsd does not): "No ground_reactions
+    // element was found in the aircraft config file."
+    out_ << "  <ground_reactions/>\n";
+    WritePropulsion();
+    WriteFlightControl();
     out_ << "  <aerodynamics>\n";
     WriteRateFunctions();
     WriteAxes();
@@ -141,7 +243,8 @@ class JsbsimWriter {
   void WriteHeader() {
     const std::string name = options_.aircraft_name.empty() ? set_.name : options_.aircraft_name;
     out_ << "<?xml version=\"1.0\"?>\n"
-         << "<fdm_config name=\"" << xml::Escape(name) << "\" version=\"2.0\" release=\"BETA\">\n"
+         << "<fdm_config name=\"" << xml::Escape(name) << "\" version=\"2.0\" release=\""
+         << ToString(options_.release) << "\">\n"
          << "  <fileheader>\n    <author>" << xml::Escape(options_.author) << "</author>\n"
          << "    <description>" << xml::Escape(set_.name)
          << ": aerodynamics written by mlid from a derivative set. Provenance: "
@@ -161,13 +264,17 @@ class JsbsimWriter {
          << "</y>\n      <z>" << Num(-mrp.z() / kIn) << "</z>\n    </location>\n  </metrics>\n";
   }
 
+  // JSBSim builds the tensor [[Ixx, ., −ixz], ., [−ixz, ., Izz]] from the file's ixz when
+  // negated_crossproduct_inertia="false" and [[Ixx, ., +ixz], ...] when it is absent or
+  // "true" (FGMassBalance::ReadInertiaMatrix). mlid's tensor has −Ixz with Ixz = ∫xz dm
+  // (which is the same in the structural frame: x and z both flip), so the attribute is
+  // written "false" and ixz = ∫xz dm.
   void WriteMassBalance() {
-    if (!set_.mass) {
-      out_ << "  <mass_balance/>\n";
-      return;
-    }
-    const aircraft::MassProperties& m = *set_.mass;
-    out_ << "  <mass_balance>\n"
+    const aircraft::MassProperties& m = options_.mass ? *options_.mass : *set_.mass;
+    out_ << "  <mass_balance negated_crossproduct_inertia=\"false\">\n"
+         << "    <documentation>Inertias about the CG in body axes; ixz = +integral of x z dm "
+            "(negated_crossproduct_inertia=\"false\": JSBSim enters it as -ixz in the "
+            "tensor)</documentation>\n"
          << "    <ixx unit=\"SLUG*FT2\">" << Num(m.ixx_kgm2 / kSlugFt2) << "</ixx>\n"
          << "    <iyy unit=\"SLUG*FT2\">" << Num(m.iyy_kgm2 / kSlugFt2) << "</iyy>\n"
          << "    <izz unit=\"SLUG*FT2\">" << Num(m.izz_kgm2 / kSlugFt2) << "</izz>\n"
@@ -176,6 +283,87 @@ class JsbsimWriter {
          << "    <location name=\"CG\" unit=\"IN\">\n      <x>" << Num(-m.cg_m.x() / kIn)
          << "</x>\n      <y>" << Num(m.cg_m.y() / kIn) << "</y>\n      <z>"
          << Num(-m.cg_m.z() / kIn) << "</z>\n    </location>\n  </mass_balance>\n";
+  }
+
+  bool HasEngine() const { return options_.engine && options_.engine->max_thrust_n > 0.0; }
+
+  // One electric engine with a direct thruster at the engine's position, pointing along
+  // its thrust line: pitch = asin(−d_z) (nose up positive), yaw = atan2(d_y, d_x), as
+  // JSBSim's FGForce rotates the thruster's x axis.
+  void WritePropulsion() {
+    if (!HasEngine()) return;
+    const aircraft::EngineOptions& e = *options_.engine;
+    const Eigen::Vector3d d = e.direction_body.normalized();
+    out_ << "  <propulsion>\n"
+         << "    <engine file=\"mlid_thrust\">\n"
+         << "      <description>thrust = throttle-pos-norm x " << Num(e.max_thrust_n)
+         << " N (Engines/mlid_thrust.xml, Engines/mlid_direct.xml)</description>\n"
+         << "      <thruster file=\"mlid_direct\">\n"
+         << "        <location unit=\"IN\">\n          <x>" << Num(-e.position_m.x() / kIn)
+         << "</x>\n          <y>" << Num(e.position_m.y() / kIn) << "</y>\n          <z>"
+         << Num(-e.position_m.z() / kIn) << "</z>\n        </location>\n"
+         << "        <orient unit=\"DEG\">\n          <roll>0</roll>\n          <pitch>"
+         << Num(std::asin(std::clamp(-d.z(), -1.0, 1.0)) * kDegPerRad)
+         << "</pitch>\n          <yaw>" << Num(std::atan2(d.y(), d.x()) * kDegPerRad)
+         << "</yaw>\n        </orient>\n      </thruster>\n    </engine>\n  </propulsion>\n";
+  }
+
+  // Pilot and trim commands to the surfaces the aerodynamics read: per angle input a
+  // summer (command + trim, clipped to ±1) and an aerosurface_scale to the surface
+  // property; with a density lapse, the throttle position (ρ/ρ0)^k × command.
+  void WriteFlightControl() {
+    const bool deg = conv_.angle_unit == AngleUnit::kDegree;
+    const double unit = deg ? kDegPerRad : 1.0;
+    out_ << "  <flight_control name=\"mlid\">\n";
+    const std::vector<JsbsimInputBinding> bindings = JsbsimInputBindings(set_, options_);
+    // Properties JSBSim does not define: declared so that the aerodynamics can read them.
+    for (size_t i = 0; i < set_.input_names.size(); ++i) {
+      const std::string& input = set_.input_names[i];
+      if (IsAngleInput(input, options_)) {
+        const SurfaceCommand c = CommandOf(input, InputBase(input, options_));
+        if (c.declared) out_ << "    <property value=\"0\">" << c.command << "</property>\n";
+      } else if (bindings[i].property.rfind("fcs/mlid/", 0) == 0) {
+        out_ << "    <property value=\"0\">" << bindings[i].property << "</property>\n";
+      }
+    }
+    for (size_t i = 0; i < set_.input_names.size(); ++i) {
+      const std::string& input = set_.input_names[i];
+      if (!IsAngleInput(input, options_)) continue;
+      const SurfaceCommand c = CommandOf(input, InputBase(input, options_));
+      const JsbsimSurfaceGearing g = GearingOf(input, options_);
+      const std::string piece = PropertyPiece(input);
+      out_ << "    <channel name=\"" << xml::Escape(input) << "\">\n"
+           << "      <summer name=\"fcs/mlid/" << piece << "-cmd-sum\">\n"
+           << "        <input>" << c.command << "</input>\n";
+      if (!c.trim.empty()) out_ << "        <input>" << c.trim << "</input>\n";
+      out_ << "        <clipto>\n          <min>-1</min>\n          <max>1</max>\n"
+           << "        </clipto>\n      </summer>\n"
+           << "      <aerosurface_scale name=\"fcs/mlid/" << piece << "-scale\">\n"
+           << "        <input>fcs/mlid/" << piece << "-cmd-sum</input>\n"
+           << "        <domain>\n          <min>-1</min>\n          <max>1</max>\n"
+           << "        </domain>\n        <range>\n          <min>" << Num(g.min_rad * unit)
+           << "</min>\n          <max>" << Num(g.max_rad * unit) << "</max>\n        </range>\n";
+      if (g.gain != 1.0) out_ << "        <gain>" << Num(g.gain) << "</gain>\n";
+      out_ << "        <output>" << bindings[i].property << "</output>\n"
+           << "      </aerosurface_scale>\n    </channel>\n";
+    }
+    if (HasEngine() && options_.engine->density_exponent != 0.0) {
+      const double rho0 = aircraft::IsaConstants::kSeaLevelDensityKgM3 / kSlugFt3;
+      out_ << "    <channel name=\"throttle\">\n"
+           << "      <fcs_function name=\"fcs/mlid/throttle-lapse\">\n"
+           << "        <description>throttle position = command x (rho/rho0)^k</description>\n"
+           << "        <function>\n          <product>\n"
+           << "            <property>fcs/throttle-cmd-norm</property>\n"
+           << "            <pow>\n              <quotient>\n"
+           << "                <property>atmosphere/rho-slugs_ft3</property>\n"
+           << "                <value>" << Num(rho0) << "</value>\n"
+           << "              </quotient>\n              <value>"
+           << Num(options_.engine->density_exponent) << "</value>\n            </pow>\n"
+           << "          </product>\n        </function>\n"
+           << "        <output>fcs/throttle-pos-norm</output>\n"
+           << "      </fcs_function>\n    </channel>\n";
+    }
+    out_ << "  </flight_control>\n";
   }
 
   // Helper functions: the normalised rates the set reads.
@@ -347,7 +535,44 @@ class JsbsimWriter {
 std::string JsbsimText(const DerivativeSet& set, const JsbsimWriteOptions& options) {
   std::string error;
   if (!set.IsValid(&error)) throw InputError("JSBSim export of '" + set.name + "': " + error);
+  if (!options.IsValid(&error)) {
+    throw InputError("JSBSim export of '" + set.name + "': options: " + error);
+  }
+  for (const JsbsimSurfaceGearing& g : options.surfaces) {
+    if (std::find(set.input_names.begin(), set.input_names.end(), g.input) ==
+        set.input_names.end()) {
+      throw InputError("JSBSim export of '" + set.name + "': options: surfaces['" + g.input +
+                       "']: the set has no input '" + g.input + "'");
+    }
+  }
+  if (!options.mass && !set.mass) {
+    throw InputError("JSBSim export of '" + set.name +
+                     "': no mass properties (a [mass] table in the derivative set or its "
+                     "mapping, or the flight file's mass); JSBSim needs the weight and "
+                     "inertia (an empty <mass_balance/> stops it with SIGFPE)");
+  }
   return JsbsimWriter(set, options).Text();
+}
+
+std::vector<std::pair<std::string, std::string>> JsbsimEngineFiles(
+    const DerivativeSet& set, const JsbsimWriteOptions& options) {
+  if (!options.engine || !(options.engine->max_thrust_n > 0.0)) return {};
+  std::string error;
+  if (!options.IsValid(&error)) {
+    throw InputError("JSBSim export of '" + set.name + "': options: " + error);
+  }
+  const double thrust_lbf = options.engine->max_thrust_n / internal::jsbsim::kLbf;
+  const double power_w = thrust_lbf * kWattsPerHp / kFtLbfPerSecPerHp;
+  std::ostringstream engine;
+  engine << "<?xml version=\"1.0\"?>\n<!-- written by mlid for '" << xml::Escape(set.name)
+         << "': with the direct thruster of mlid_direct.xml, thrust [lbf] = power [ft lbf/s] = "
+         << Num(thrust_lbf) << " lbf (" << Num(options.engine->max_thrust_n)
+         << " N) x throttle -->\n<electric_engine name=\"mlid_thrust\">\n"
+         << "  <power unit=\"WATTS\">" << Num(power_w) << "</power>\n</electric_engine>\n";
+  const std::string thruster =
+      "<?xml version=\"1.0\"?>\n<!-- written by mlid: thrust equals the engine's output -->\n"
+      "<direct name=\"mlid_direct\">\n</direct>\n";
+  return {{"Engines/mlid_thrust.xml", engine.str()}, {"Engines/mlid_direct.xml", thruster}};
 }
 
 void WriteJsbsim(const DerivativeSet& set, const std::string& path,
@@ -356,6 +581,15 @@ void WriteJsbsim(const DerivativeSet& set, const std::string& path,
   std::ofstream file(path, std::ios::binary);
   file << text;
   if (!file) throw InputError(Located(path, 0, "cannot write the JSBSim file"));
+  const std::filesystem::path folder = std::filesystem::path(path).parent_path();
+  for (const auto& [relative, content] : JsbsimEngineFiles(set, options)) {
+    const std::filesystem::path target = folder / relative;
+    std::error_code ec;
+    std::filesystem::create_directories(target.parent_path(), ec);
+    std::ofstream out(target, std::ios::binary);
+    out << content;
+    if (!out) throw InputError(Located(target.string(), 0, "cannot write the JSBSim engine file"));
+  }
 }
 
 }  // namespace mlid

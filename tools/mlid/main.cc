@@ -15,6 +15,7 @@
 #include "mlid/aerodb/aero_database.h"
 #include "mlid/aerodb/daveml.h"
 #include "mlid/aerodb/jsbsim.h"
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/flight_case.h"
 #include "mlid/case_file.h"
 #include "mlid/equation_error.h"
@@ -479,6 +480,12 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
   mlid::AeroDatabaseManifest m = mlid::LoadAeroDatabaseManifest(manifest_path);
   if (threads < 0) throw mlid::InputError("aerodb: --threads must be >= 0 (0 = all cores)");
   if (threads > 0) m.options.num_threads = threads;
+  if (!jsbsim.empty() && !m.mapping.mass) {
+    throw mlid::InputError(manifest_path +
+                           ": --jsbsim needs the aircraft's mass and inertia: "
+                           "add a [mass] table to the mapping " +
+                           m.mapping.source);
+  }
   const mlid::AeroDatabaseSummary s = mlid::BuildAeroDatabase(m);
   if (!quiet) std::cout << s.FullReport() << "\n";
   // A cell without numbers (failed and not fillable) makes no exportable table.
@@ -503,6 +510,61 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
   if (!csv.empty()) {
     mlid::WriteAeroDatabaseCsv(csv, s);
     if (!quiet) std::cout << "wrote " << csv << " (cells, sigmas, correlations)\n";
+  }
+  return kExitOk;
+}
+
+// mlid export: one derivative set (a derivative-set file, an estimate result, or the
+// aerodynamics, mass, engine and surface limits of a flight file) to JSBSim / DAVE-ML.
+int Export(const std::string& input, const std::string& mapping_path, const std::string& jsbsim,
+           const std::string& daveml, const std::string& release, bool quiet) {
+  if (jsbsim.empty() && daveml.empty()) {
+    throw mlid::InputError("export " + input + ": nothing to write (--jsbsim and/or --daveml)");
+  }
+  mlid::JsbsimWriteOptions options;
+  if (!mlid::ParseJsbsimRelease(release, &options.release)) {
+    throw mlid::InputError("export: --release must be alpha, beta or production, not '" + release +
+                           "'");
+  }
+  std::optional<mlid::aircraft::DerivativeSetMapping> mapping;
+  if (!mapping_path.empty()) mapping = mlid::aircraft::LoadDerivativeSetMapping(mapping_path);
+  mlid::aircraft::DerivativeSet set;
+  const bool is_json = input.size() > 5 && input.compare(input.size() - 5, 5, ".json") == 0;
+  if (is_json) {
+    std::vector<std::string> warnings;
+    set = mlid::aircraft::LoadEstimateResult(input, mapping ? &*mapping : nullptr, {}, &warnings);
+    for (const std::string& w : warnings) std::cerr << "mlid: warning: " << w << "\n";
+  } else if (mlid::aircraft::IsFlightCaseFile(input)) {
+    const mlid::aircraft::FlightCase f = mlid::aircraft::LoadFlightCase(input);
+    if (f.aero_source != mlid::aircraft::AeroSource::kDerivativeSet) {
+      throw mlid::InputError("export " + input + ": its aerodynamics (" + f.aero_path +
+                             ") are not a derivative set; only a derivative set is exported");
+    }
+    set = mlid::aircraft::LoadDerivativeSetFile(f.aero_path);
+    options.mass = f.model_options.mass;
+    if (f.model_options.engine.max_thrust_n > 0.0) options.engine = f.model_options.engine;
+    for (const auto& [name, channel] : f.control) {
+      if (std::isfinite(channel.position_min) && std::isfinite(channel.position_max) &&
+          channel.position_min < 0.0 && channel.position_max > 0.0) {
+        options.surfaces.push_back({name, channel.position_min, channel.position_max, 1.0});
+      }
+    }
+  } else {
+    set = mlid::aircraft::LoadDerivativeSetFile(input);
+  }
+  if (!jsbsim.empty()) {
+    mlid::WriteJsbsim(set, jsbsim, options);
+    if (!quiet) {
+      std::cout << "wrote " << jsbsim << " (JSBSim aircraft, release "
+                << mlid::ToString(options.release) << ")\n";
+      for (const auto& f : mlid::JsbsimEngineFiles(set, options)) {
+        std::cout << "wrote " << f.first << " beside it (JSBSim engine)\n";
+      }
+    }
+  }
+  if (!daveml.empty()) {
+    mlid::WriteDaveMl(set, daveml);
+    if (!quiet) std::cout << "wrote " << daveml << " (DAVE-ML 2.0)\n";
   }
   return kExitOk;
 }
@@ -560,6 +622,21 @@ int main(int argc, char** argv) {
   aerodb->add_option("--threads", threads, "worker threads (0 = all cores; same output for any)");
   aerodb->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
+  std::string export_input, mapping_path, release = "beta";
+  CLI::App* export_cmd = app.add_subcommand(
+      "export", "write one derivative set (file, result JSON or flight file) as JSBSim/DAVE-ML");
+  export_cmd
+      ->add_option("input", export_input,
+                   "derivative-set TOML, estimate result JSON, or flight file ([aircraft])")
+      ->required();
+  export_cmd->add_option("--jsbsim", jsbsim_out, "write a JSBSim aircraft (fdm_config XML)");
+  export_cmd->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
+  export_cmd->add_option("--mapping", mapping_path,
+                         "parameter-to-derivative mapping for a result JSON without one");
+  export_cmd->add_option("--release", release,
+                         "JSBSim release status: alpha, beta (default) or production");
+  export_cmd->add_flag("--quiet,-q", quiet, "print nothing but errors");
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -574,6 +651,9 @@ int main(int argc, char** argv) {
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
     if (*smooth) return Smooth(case_path, result, out, command);
     if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
+    if (*export_cmd) {
+      return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
+    }
   } catch (const mlid::InputError& e) {
     std::cerr << "mlid: error: " << e.what() << "\n";
     return kExitInputError;

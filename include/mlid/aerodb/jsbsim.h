@@ -4,11 +4,13 @@
 
 #include <Eigen/Core>
 #include <memory>
+#include <optional>
 #include <string>
 #include <utility>
 #include <vector>
 
 #include "mlid/aircraft/aero_model.h"
+#include "mlid/aircraft/aircraft_model.h"
 #include "mlid/aircraft/derivative_set.h"
 #include "mlid/aircraft/derivative_set_model.h"
 
@@ -97,7 +99,33 @@ class JsbsimAeroModel : public aircraft::AeroModel {
   std::unique_ptr<Impl> impl_;
 };
 
-/// Options of writing a DerivativeSet as JSBSim aerodynamics.
+/// How the exported `<flight_control>` moves one angle input's surface: JSBSim's pilot
+/// command c (fcs/<surface>-cmd-norm plus its trim command), summed and clipped to
+/// [−1, 1], goes through an `aerosurface_scale` to the surface position the aerodynamics
+/// read: δ = gain · (c > 0 ? c · max : −c · min) — min at c = −1, 0 at c = 0, max at
+/// c = +1 (docs/jsbsim.md, "Flight control").
+struct JsbsimSurfaceGearing {
+  /// The set's input name ("de", "da", ...).
+  std::string input;
+  /// Surface position at c = −1 and c = +1 [rad] (written in degrees for a degree set);
+  /// min < 0 < max.
+  double min_rad = -0.5235987755982988;
+  double max_rad = 0.5235987755982988;
+  /// Sign (or scale) between JSBSim's command and the set's input: −1 when the set's
+  /// positive deflection is the opposite of JSBSim's positive command (see docs/jsbsim.md
+  /// for the stock aircraft's conventions); finite, ≠ 0.
+  double gain = 1.0;
+};
+
+/// JSBSim's aircraft-file release status (`fdm_config release`): ALPHA and BETA make
+/// JSBSim print a warning that the model is pre-production; PRODUCTION does not.
+enum class JsbsimRelease { kAlpha, kBeta, kProduction };
+/// "ALPHA", "BETA", "PRODUCTION".
+const char* ToString(JsbsimRelease release);
+/// Case-insensitive "alpha", "beta", "production".
+bool ParseJsbsimRelease(const std::string& text, JsbsimRelease* release);
+
+/// Options of writing a DerivativeSet as a JSBSim aircraft.
 struct JsbsimWriteOptions {
   /// Property (without unit suffix) per input name; inputs not listed use the defaults
   /// de → fcs/elevator-pos, da → fcs/left-aileron-pos, dr → fcs/rudder-pos, df/flap/flaps →
@@ -111,28 +139,77 @@ struct JsbsimWriteOptions {
   /// Which inputs are not angles (as aircraft::DerivativeSetModel reads them): written
   /// as <base>-norm (or fcs/mlid/<name>), never rescaled.
   aircraft::DerivativeSetModelOptions model_options;
+  /// The file's release status; BETA by default, as the numbers come from identification
+  /// and have not been qualified by the person who flies them.
+  JsbsimRelease release = JsbsimRelease::kBeta;
+  /// Mass properties written to `<mass_balance>`; empty: the set's. One of them is
+  /// required (JSBSim divides by the weight: an empty mass_balance stops it with SIGFPE).
+  std::optional<aircraft::MassProperties> mass;
+  /// Gearing of the angle inputs that `<flight_control>` drives; an angle input not
+  /// listed gets JsbsimSurfaceGearing's defaults (±30°, gain 1).
+  std::vector<JsbsimSurfaceGearing> surfaces;
+  /// The engine to write as `<propulsion>` (docs/jsbsim.md, "Propulsion"): a JSBSim
+  /// electric engine with a direct thruster (thrust [lbf] = power [ft·lbf/s]), so that
+  /// thrust = throttle · T_max at sea level; the density lapse (ρ/ρ₀)^k is applied to
+  /// the throttle position in `<flight_control>`. The engine lag τ is not written (JSBSim's
+  /// electric engine responds at once). Empty or T_max = 0: no propulsion (JSBSim then
+  /// cannot trim level flight: its udot axis moves the throttle). The engine and thruster
+  /// definitions are separate files (JsbsimEngineFiles; JSBSim.xsd does not allow them
+  /// inline).
+  std::optional<aircraft::EngineOptions> engine;
+
+  /// False, with a message naming the field, for a gearing with min ≥ 0, max ≤ 0 or a
+  /// zero or non-finite gain, a gearing of an unknown or non-angle input, or an engine
+  /// that EngineOptions would refuse.
+  bool IsValid(std::string* error) const;
 };
 
 /// The input bindings that read back what JsbsimText writes for `set` (one per input).
 std::vector<JsbsimInputBinding> JsbsimInputBindings(const aircraft::DerivativeSet& set,
                                                     const JsbsimWriteOptions& options = {});
 
-/// The set as a JSBSim fdm_config (fileheader, metrics with AERORP, mass_balance,
-/// aerodynamics) that validates against JSBSim.xsd. Each term becomes one dimensional
-/// `<function name="aero/coefficient/<derivative>">` = q̄S [× b or c̄ for moments] × its
-/// regressor properties × its value (a `<value>` or a `<table>` over at most three
-/// independent variables; variables with one breakpoint are dropped). Normalised rates
-/// are written as helper functions aero/mlid/{phat,qhat,rhat,alphadot_hat,betadot_hat}
-/// (rate × ci2vel or bi2vel, or × c̄/(2V0), b/(2V0) for reference-speed sets). Stability
-/// sets write X/Y/Z with frame="STABILITY" (CD on X, CY on Y, CL on Z: positive aft and
-/// up, as JSBSim defines that frame); body sets write X/Y/Z in body axes. Angles of a
-/// degree set read -deg properties, so no derivative is rescaled. Throws InputError when
-/// the set is invalid or a table has more than three variables.
+/// The set as a JSBSim fdm_config that validates against JSBSim.xsd and loads, trims and
+/// flies in JSBSim unchanged (docs/jsbsim.md): fileheader, metrics with AERORP,
+/// mass_balance (with negated_crossproduct_inertia="false" and Ixz = ∫xz dm, as mlid's
+/// MassProperties), an empty ground_reactions (the loader requires the element),
+/// propulsion when options.engine has thrust, flight_control routing JSBSim's pilot and
+/// trim commands to the surfaces (JsbsimSurfaceGearing), and aerodynamics. Each term
+/// becomes one dimensional `<function name="aero/coefficient/<derivative>">` = q̄S [× b
+/// or c̄ for moments] × its regressor properties × its value (a `<value>` or a `<table>`
+/// over at most three independent variables; variables with one breakpoint are dropped).
+/// Normalised rates are written as helper functions
+/// aero/mlid/{phat,qhat,rhat,alphadot_hat,betadot_hat} (rate × ci2vel or bi2vel, or ×
+/// c̄/(2V0), b/(2V0) for reference-speed sets). Stability sets write X/Y/Z with
+/// frame="STABILITY" (CD on X, CY on Y, CL on Z: positive aft and up, as JSBSim defines
+/// that frame); body sets write X/Y/Z in body axes. Angles of a degree set read -deg
+/// properties, so no derivative is rescaled. Throws InputError when the set or the
+/// options are invalid, neither has mass properties, or a table has more than three
+/// variables.
 std::string JsbsimText(const aircraft::DerivativeSet& set,
                        const JsbsimWriteOptions& options = JsbsimWriteOptions());
-/// Writes JsbsimText to `path`; throws InputError naming the path when it cannot be written.
+/// The engine and thruster files the aircraft file's `<propulsion>` names, as (path
+/// relative to the aircraft file's folder, text): "Engines/mlid_thrust.xml" (an
+/// electric_engine) and "Engines/mlid_direct.xml" (a direct thruster). Empty without an
+/// engine. JSBSim looks for them in the aircraft's Engines/ folder first.
+std::vector<std::pair<std::string, std::string>> JsbsimEngineFiles(
+    const aircraft::DerivativeSet& set, const JsbsimWriteOptions& options = JsbsimWriteOptions());
+/// Writes JsbsimText to `path` and JsbsimEngineFiles beside it (creating Engines/);
+/// throws InputError naming the path when a file cannot be written.
 void WriteJsbsim(const aircraft::DerivativeSet& set, const std::string& path,
                  const JsbsimWriteOptions& options = JsbsimWriteOptions());
+
+/// The `<mass_balance>` of a JSBSim aircraft file as mlid mass properties (SI, body axes,
+/// docs/jsbsim.md "Mass and inertia"): emptywt, the CG location and the inertias of the
+/// empty aircraft. The product of inertia follows JSBSim's rule (FGMassBalance): with
+/// negated_crossproduct_inertia absent or "true" the file's ixz is −∫xz dm, with "false"
+/// it is +∫xz dm; the result's ixz_kgm2 is ∫xz dm either way. Point masses and tank
+/// contents are not added (an aircraft file's `<pointmass>` elements are refused with
+/// their line, so that a partial mass is never returned silently). Throws InputError
+/// "file:line: ..." for malformed XML, no `<mass_balance>`, a missing or non-positive
+/// emptywt or inertia, an unsupported unit, or a tensor that is not positive definite.
+aircraft::MassProperties ReadJsbsimMassBalanceFile(const std::string& path);
+aircraft::MassProperties ReadJsbsimMassBalanceString(const std::string& text,
+                                                     const std::string& name);
 
 }  // namespace mlid
 
