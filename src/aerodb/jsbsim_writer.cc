@@ -42,7 +42,8 @@ using internal::jsbsim::kSlugFt3;
 constexpr double kWattsPerHp = 745.7;
 constexpr double kFtLbfPerSecPerHp = 550.0;
 
-std::string Num(double v) { return xml::FormatExact(v); }
+// Shortest round-trip decimal; −0 is written as 0.
+std::string Num(double v) { return xml::FormatExact(v == 0.0 ? 0.0 : v); }
 
 // A JSBSim property name piece: letters, digits, '_', '-', '.'.
 std::string PropertyPiece(const std::string& name) {
