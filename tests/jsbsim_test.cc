@@ -2,8 +2,10 @@
 #include "mlid/aerodb/jsbsim.h"
 
 #include <gtest/gtest.h>
+#include <pthread.h>
 
 #include <cmath>
+#include <functional>
 #include <memory>
 #include <sstream>
 #include <string>
@@ -692,9 +694,26 @@ TEST(JsbsimWriter, WritesPropulsionFromTheEngine) {
   EXPECT_THROW(JsbsimText(set, options), InputError);
 }
 
-// A chain of 10,000 functions, each the one before plus 1: evaluated and checked for
-// cycles without recursion from one function to the next (it overflowed the stack), and
-// the same chain closed into a cycle is refused.
+// Runs `body` on a thread with a stack of `bytes` (POSIX), as a reader may run on a worker
+// thread: 512 KB is the default of secondary threads on macOS, 128 KB on musl.
+void RunOnStack(size_t bytes, const std::function<void()>& body) {
+  pthread_attr_t attr;
+  ASSERT_EQ(pthread_attr_init(&attr), 0);
+  ASSERT_EQ(pthread_attr_setstacksize(&attr, bytes), 0);
+  pthread_t thread;
+  auto run = [](void* f) -> void* {
+    (*static_cast<const std::function<void()>*>(f))();
+    return nullptr;
+  };
+  ASSERT_EQ(pthread_create(&thread, &attr, run, const_cast<std::function<void()>*>(&body)), 0);
+  pthread_join(thread, nullptr);
+  pthread_attr_destroy(&attr);
+}
+
+// A chain of 10,000 functions, each the one before plus 1, read, checked for cycles and
+// evaluated on a 512 KB stack: without recursion from one function to the next (the
+// recursive walk needed between 4 and 8 MB for it and overflowed the stack, a SIGSEGV,
+// on anything smaller), and the same chain closed into a cycle is refused by name.
 TEST(JsbsimReader, LongFunctionChainsDoNotOverflowTheStack) {
   const int n = 10000;
   auto chain = [&](bool cycle) {
@@ -711,20 +730,30 @@ TEST(JsbsimReader, LongFunctionChainsDoNotOverflowTheStack) {
       << "</aerodynamics></fdm_config>\n";
     return t.str();
   };
-  auto model = JsbsimAeroModel::ReadString(chain(false), "chain.xml", JsbsimReadOptions());
-  AeroState<double> s;
-  s.alpha_rad = 0.25;
-  s.true_airspeed_mps = 50.0;
-  double value = 0.0;
-  std::string message;
-  ASSERT_TRUE(model->EvaluateProperty(s, "c/f9999", &value, &message)) << message;
+  const std::string open = chain(false), closed = chain(true);
+  double value = 0.0, lift_z = 0.0;
+  bool evaluated = false;
+  std::string message, cycle_message;
+  RunOnStack(512 * 1024, [&] {
+    auto model = JsbsimAeroModel::ReadString(open, "chain.xml", JsbsimReadOptions());
+    AeroState<double> s;
+    s.alpha_rad = 0.25;
+    s.true_airspeed_mps = 50.0;
+    AeroLoads<double> loads;
+    evaluated = model->EvaluateProperty(s, "c/f9999", &value, &message) &&
+                model->Evaluate(s, &loads, &message);
+    lift_z = loads.force_body_n.z();
+    try {
+      JsbsimAeroModel::ReadString(closed, "cycle.xml", JsbsimReadOptions());
+    } catch (const InputError& e) {
+      cycle_message = e.what();
+    }
+  });
+  ASSERT_TRUE(evaluated) << message;
   EXPECT_EQ(value, 0.25 + n);
-  AeroLoads<double> loads;
-  ASSERT_TRUE(model->Evaluate(s, &loads, &message)) << message;
-  EXPECT_NEAR(loads.force_body_n.z(), -2.0 * (0.25 + n) * std::cos(0.25) * kLbf, 1e-6);
-  const std::string m = ExpectInputError(chain(true));
-  EXPECT_NE(m.find("depends on itself"), std::string::npos) << m;
-  EXPECT_NE(m.find("bad.xml:"), std::string::npos) << m;
+  EXPECT_NEAR(lift_z, -2.0 * (0.25 + n) * std::cos(0.25) * kLbf, 1e-6);
+  EXPECT_NE(cycle_message.find("depends on itself"), std::string::npos) << cycle_message;
+  EXPECT_NE(cycle_message.find("cycle.xml:"), std::string::npos) << cycle_message;
 }
 
 }  // namespace
