@@ -1158,6 +1158,17 @@ TEST(CliAeroDb, BadManifestsAndOptionsExitOne) {
   const CliRun threads = Mlid({"aerodb", "db.toml", "--threads", "-2"}, dir);
   EXPECT_EQ(threads.exit_code, 1) << threads.Describe();
   ExpectContains(threads.err, "--threads", threads);
+  // --jsbsim needs the mapping's [mass] (JSBSim divides by the weight): refused before
+  // any cell is estimated.
+  std::string mapping = ReadText(dir + "/mapping.toml");
+  const size_t mass = mapping.find("[mass]");
+  ASSERT_NE(mass, std::string::npos);
+  mapping.erase(mass, mapping.find("[[coefficients", mass) - mass);
+  WriteText(dir + "/mapping.toml", mapping);
+  const CliRun no_mass = Mlid({"aerodb", "db.toml", "--jsbsim", "db.xml"}, dir);
+  EXPECT_EQ(no_mass.exit_code, 1) << no_mass.Describe();
+  ExpectContains(no_mass.err, "[mass]", no_mass);
+  EXPECT_EQ(no_mass.out, "") << "estimated before refusing";
 }
 
 // ---------------------------------------------------------------------------------------

@@ -159,8 +159,9 @@ struct JsbsimWriteOptions {
   std::optional<aircraft::EngineOptions> engine;
 
   /// False, with a message naming the field, for a gearing with min ≥ 0, max ≤ 0 or a
-  /// zero or non-finite gain, a gearing of an unknown or non-angle input, or an engine
-  /// that EngineOptions would refuse.
+  /// zero or non-finite gain, a gearing of a non-angle input, invalid mass properties, or
+  /// an engine that AircraftModelOptions would refuse. (A gearing of an input the set does
+  /// not have is refused by JsbsimText, which knows the set.)
   bool IsValid(std::string* error) const;
 };
 
