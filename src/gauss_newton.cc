@@ -24,6 +24,8 @@ const char* ToString(TerminationType type) {
       return "numerical failure";
     case TerminationType::kUserStopped:
       return "stopped by the callback";
+    case TerminationType::kFalseConvergence:
+      return "false convergence";
   }
   return "unknown";
 }

@@ -434,6 +434,41 @@ std::vector<std::string> SearchStartIfAsked(Likelihood& likelihood,
   return search_notes;
 }
 
+// The default start rescue (start_search = "on-failure"): when the fit from the given
+// start values stops where the point is not an estimate (FalseConvergenceReason), the
+// NLopt start search runs and the fit is repeated from what it finds; the repeat is kept
+// when it reaches a lower cost. Returns the notes for the summary.
+std::vector<std::string> RescueFalseConvergence(Likelihood& likelihood,
+                                                const std::vector<VariablePrior>& priors,
+                                                const OutputErrorOptions& options, StartPoint* sp,
+                                                GaussNewtonSummary* gn) {
+  if (options.start_search.mode != StartSearchOptions::Mode::kOnFailure || sp->start.size() == 0 ||
+      (gn->termination != TerminationType::kConverged &&
+       gn->termination != TerminationType::kNoDescent)) {
+    return {};
+  }
+  const InformationInverse inverse =
+      InvertInformation(gn->final_point.information, options.optimizer.rank_threshold);
+  const std::string why =
+      FalseConvergenceReason(inverse.ok ? inverse.rank : 0, static_cast<int>(sp->start.size()),
+                             gn->final_cost, gn->final_point.noise_determinant);
+  if (why.empty()) return {};
+  const std::string first = "the fit from the given start values stopped where " + why;
+  const StartSearchResult found =
+      SearchStart(likelihood, sp->start, sp->lower, sp->upper, priors, options.start_search);
+  if (!found.found)
+    return {first + "; the NLopt start search found no usable start: " + found.message};
+  GaussNewtonSummary again =
+      MinimizeGaussNewton(likelihood, found.point, sp->lower, sp->upper, priors, options.optimizer);
+  if (again.termination == TerminationType::kModelFailure || !(again.final_cost < gn->final_cost)) {
+    return {first + "; the fit from the NLopt start search (" + found.message +
+            ") reached no lower cost and is not kept"};
+  }
+  *gn = std::move(again);
+  sp->start = found.point;
+  return {first + "; it was repeated from the NLopt start search (" + found.message + ")"};
+}
+
 // Every initial-state element of every segment, at the values the likelihood holds.
 void AppendInitialStateRows(const ModelSignature& sig, const std::vector<Segment>& segments,
                             const std::vector<Eigen::VectorXd>& initial_states,
@@ -516,6 +551,8 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
 
   GaussNewtonSummary gn =
       MinimizeGaussNewton(likelihood, sp.start, lower, upper, priors, options.optimizer);
+  const std::vector<std::string> rescue_notes =
+      RescueFalseConvergence(likelihood, priors, options, &sp, &gn);
 
   EstimationSummary out;
   out.method = method;
@@ -531,6 +568,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   out.free_labels = labels;
   out.output_names = sig.outputs;
   out.warnings = search_notes;
+  out.warnings.insert(out.warnings.end(), rescue_notes.begin(), rescue_notes.end());
   for (const Segment& s : segments) out.segment_names.push_back(s.name);
 
   // Re-evaluate at the solution so that the likelihood's buffers (outputs,
@@ -591,6 +629,8 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   }
 
   AddOutputFit(segments, likelihood.outputs(), sig.outputs, options.fit_max_lag, &out);
+  AddColouredResidualWarnings(&out);
+  JudgeConvergence(&out);
   if (!out.converged()) {
     out.warnings.push_back("the estimator did not converge: " + out.message);
   }

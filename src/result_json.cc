@@ -1,12 +1,16 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/result_json.h"
 
+#include <unistd.h>
+
 #include <cmath>
 #include <cstdio>
 #include <ctime>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <nlohmann/json.hpp>
+#include <sstream>
 
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/error.h"
@@ -16,6 +20,32 @@
 
 namespace mlid {
 namespace {
+
+// Writes a file whole or not at all: the text goes to a temporary file beside the target,
+// which is renamed over it once complete, so that a failed write leaves neither half a
+// result nor a destroyed earlier one.
+void WriteWhole(const std::string& path, const std::string& text, const std::string& what) {
+  CheckWritableOutput(path, what);
+  const std::string temporary = path + ".tmp-" + std::to_string(::getpid());
+  {
+    std::ofstream out(temporary, std::ios::binary);
+    if (!out) throw InputError("cannot write " + what + " '" + path + "'");
+    out << text;
+    out.close();
+    if (!out) {
+      std::error_code ignored;
+      std::filesystem::remove(temporary, ignored);
+      throw InputError("error while writing " + what + " '" + path + "'");
+    }
+  }
+  std::error_code error;
+  std::filesystem::rename(temporary, path, error);
+  if (error) {
+    std::error_code ignored;
+    std::filesystem::remove(temporary, ignored);
+    throw InputError("cannot write " + what + " '" + path + "': " + error.message());
+  }
+}
 
 using nlohmann::json;
 
@@ -394,23 +424,34 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
   return j.dump(2) + "\n";
 }
 
+void CheckWritableOutput(const std::string& path, const std::string& what) {
+  namespace fs = std::filesystem;
+  std::error_code error;
+  if (fs::is_directory(path, error)) {
+    throw InputError("cannot write " + what + " '" + path + "': it is a directory");
+  }
+  const fs::path parent = fs::path(path).parent_path();
+  const std::string folder = parent.empty() ? "." : parent.string();
+  if (!fs::is_directory(folder, error)) {
+    throw InputError("cannot write " + what + " '" + path + "': the folder '" + folder +
+                     "' does not exist");
+  }
+  if (::access(folder.c_str(), W_OK) != 0) {
+    throw InputError("cannot write " + what + " '" + path + "': the folder '" + folder +
+                     "' is not writable");
+  }
+}
+
 void WriteResultJson(const std::string& path, const EstimationSummary& summary,
                      const OutputErrorOptions& options, const Provenance& provenance) {
-  std::ofstream out(path);
-  if (!out) throw InputError("cannot write result file '" + path + "'");
-  out << SummaryToJson(summary, options, provenance);
-  if (!out) throw InputError("error while writing result file '" + path + "'");
+  WriteWhole(path, SummaryToJson(summary, options, provenance), "result file");
 }
 
 void WriteResultJson(const std::string& path, const EstimationSummary& summary,
                      const FilterErrorOptions& options, const std::vector<std::string>& states,
                      const Provenance& provenance, int process_noise_elements) {
-  const std::string text =
-      SummaryToJson(summary, options, states, provenance, process_noise_elements);
-  std::ofstream out(path);
-  if (!out) throw InputError("cannot write result file '" + path + "'");
-  out << text;
-  if (!out) throw InputError("error while writing result file '" + path + "'");
+  WriteWhole(path, SummaryToJson(summary, options, states, provenance, process_noise_elements),
+             "result file");
 }
 
 std::vector<std::pair<std::string, double>> ReadResultParameters(const std::string& path) {
@@ -523,8 +564,8 @@ ResultFile ReadResultFile(const std::string& path) {
 
 void WriteTimeHistoriesCsv(const std::string& path, const EstimationSummary& summary,
                            const std::vector<Segment>& segments) {
-  std::ofstream out(path);
-  if (!out) throw InputError("cannot write time histories to '" + path + "'");
+  CheckWritableOutput(path, "time histories");
+  std::ostringstream out;
   // A filter's model outputs are its one-step predictions, and the residuals its
   // innovations.
   const bool filter = summary.method == EstimationKind::kFilterError;
@@ -555,7 +596,7 @@ void WriteTimeHistoriesCsv(const std::string& path, const EstimationSummary& sum
       out << "\n";
     }
   }
-  if (!out) throw InputError("error while writing '" + path + "'");
+  WriteWhole(path, out.str(), "time histories");
 }
 
 }  // namespace mlid

@@ -116,4 +116,68 @@ void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen:
   }
 }
 
+void AddColouredResidualWarnings(EstimationSummary* out) {
+  constexpr double kColoured = 0.9;  // lag-1 autocorrelation: 0 white, 1 a random walk
+  constexpr double kRatio = 2.0;     // corrected σ over Cramér-Rao σ
+  std::string outputs;
+  char buffer[160];
+  for (const OutputFit& f : out->fit) {
+    if (!(f.autocorrelation_lag1 > kColoured)) continue;
+    std::snprintf(buffer, sizeof(buffer), "%s%s (%.3f)", outputs.empty() ? "" : ", ",
+                  f.name.c_str(), f.autocorrelation_lag1);
+    outputs += buffer;
+  }
+  if (!outputs.empty()) {
+    out->warnings.push_back(
+        "the residuals are strongly coloured, lag-1 autocorrelation " + outputs +
+        ": the model misses dynamics the record holds (turbulence, an unstable mode, an "
+        "unmodelled effect), so the Cramer-Rao sigma are too small; filter error (method = "
+        "\"filter-error\") fits such a record");
+  }
+  double worst = 0.0;
+  std::string worst_name;
+  for (const ParameterEstimate& e : out->parameters) {
+    if (!(e.cramer_rao_sigma > 0.0) || !std::isfinite(e.corrected_sigma)) continue;
+    const double ratio = e.corrected_sigma / e.cramer_rao_sigma;
+    if (ratio > worst) {
+      worst = ratio;
+      worst_name = e.name;
+    }
+  }
+  if (worst > kRatio) {
+    std::snprintf(buffer, sizeof(buffer), "%.3g", worst);
+    out->warnings.push_back(
+        "the corrected sigma (Morelli-Klein, for coloured residuals) is up to " +
+        std::string(buffer) + " times the Cramer-Rao sigma (" + worst_name +
+        "): quote the corrected sigma; the Cramer-Rao sigma assume white residuals");
+  }
+}
+
+std::string FalseConvergenceReason(int rank, int n, double cost, double noise_determinant) {
+  if (!std::isfinite(cost)) return "the cost is not finite";
+  if (std::isinf(noise_determinant)) return "det R is not finite";
+  if (n > 0 && rank < n && 2 * rank <= n) {
+    return "the information matrix has rank " + std::to_string(rank) + " of " + std::to_string(n) +
+           ": the data determine almost nothing at this point";
+  }
+  return "";
+}
+
+void JudgeConvergence(EstimationSummary* out) {
+  if (!out->converged()) return;
+  std::string why = FalseConvergenceReason(out->information_rank, out->information_size,
+                                           out->final_cost, out->noise_determinant);
+  if (why.empty() && !out->fit.empty()) {
+    bool none_fitted = true;
+    for (const OutputFit& f : out->fit)
+      none_fitted = none_fitted && f.coefficient_of_determination < 0.0;
+    if (none_fitted) why = "no output is fitted better than by its mean (R^2 < 0 on every output)";
+  }
+  if (why.empty()) return;
+  out->termination = TerminationType::kFalseConvergence;
+  out->message = out->message + ", but " + why +
+                 "; try start = \"equation-error\" or start_search = \"always\" from other "
+                 "start values, or filter error if the aircraft is unstable";
+}
+
 }  // namespace mlid

@@ -54,6 +54,24 @@ void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen:
                   const std::vector<std::string>& output_names, int max_lag,
                   EstimationSummary* out);
 
+// Output error's warnings on coloured residuals: the outputs whose residual lag-1
+// autocorrelation exceeds 0.9 (white residuals give about 0), with what it means and what
+// fits such a record; and, when a corrected σ (Morelli-Klein) exceeds twice its
+// Cramér-Rao σ, which of the two to quote. Call after AddOutputFit.
+void AddColouredResidualWarnings(EstimationSummary* out);
+
+// Why a point where a convergence rule was met is not an estimate, or "": the
+// information has rank at most half of the n free variables (the data determine almost
+// nothing there, e.g. a simulation diverged from unstable start values), or the cost or
+// det R (NaN when R is not estimated) is not finite.
+std::string FalseConvergenceReason(int rank, int n, double cost, double noise_determinant);
+
+// The verdict on a summary whose optimiser met a convergence rule: with a
+// FalseConvergenceReason, or when no output is fitted better than by its mean (R² < 0 on
+// every output), the termination becomes TerminationType::kFalseConvergence and the
+// message says why and what to try. Call after AddCramerRaoBounds and AddOutputFit.
+void JudgeConvergence(EstimationSummary* out);
+
 }  // namespace mlid
 
 #endif  // MLID_SUMMARY_BUILDER_H_

@@ -190,10 +190,35 @@ TEST(Cli, EstimateTheHfb320Example) {
 
 TEST(Cli, QuietPrintsNothing) {
   const std::string dir = TestDirectory();
-  const CliRun r = Mlid({"estimate", "--quiet", kEstimateCase}, dir);
+  const CliRun r = Mlid({"estimate", "--quiet", kEstimateCase, "--out", "r.json"}, dir);
   ExpectNoCrash(r);
   EXPECT_EQ(r.exit_code, 0) << r.Describe();
   EXPECT_TRUE(r.out.empty()) << r.Describe();
+  // Every subcommand takes -q.
+  for (const std::vector<std::string>& args : std::vector<std::vector<std::string>>{
+           {"predict", "-q", kEstimateCase, "--parameters", "r.json"},
+           {"simulate", "-q", kEstimateCase, "--parameters", "r.json", "--out", "sim"}}) {
+    const CliRun q = Mlid(args, dir);
+    ExpectNoCrash(q);
+    EXPECT_EQ(q.exit_code, 0) << q.Describe();
+    EXPECT_TRUE(q.out.empty()) << q.Describe();
+  }
+  for (const char* sub : {"estimate", "predict", "simulate", "smooth", "aerodb", "export"}) {
+    const CliRun h = Mlid({sub, "--help"}, dir);
+    ExpectContains(h.out, "--quiet", h);
+  }
+}
+
+TEST(Cli, HelpGivesTheExitCodesAndABadSubcommandIsNamed) {
+  const std::string dir = TestDirectory();
+  const CliRun h = Mlid({"--help"}, dir);
+  EXPECT_EQ(h.exit_code, 0) << h.Describe();
+  ExpectContains(h.out, "Exit status: 0", h);
+  ExpectContains(h.out, "3 the estimate did not converge", h);
+  const CliRun r = Mlid({"frobnicate"}, dir);
+  EXPECT_EQ(r.exit_code, 1) << r.Describe();
+  ExpectContains(r.err, "unknown subcommand 'frobnicate'", r);
+  ExpectContains(r.err, "estimate, predict, simulate", r);
 }
 
 TEST(Cli, PredictWithParametersFromAResult) {
@@ -419,6 +444,29 @@ TEST(Cli, ANonConvergingRunExitsWithThree) {
   const json j = json::parse(ReadText(dir + "/result.json"));
   EXPECT_EQ(j.at("converged"), false);
   EXPECT_EQ(j.at("iterations"), 1);
+}
+
+// An --out or --time-histories path that cannot be written is refused before the run
+// (a typo in a folder used to lose the whole run's result), and a result is written whole:
+// no temporary file is left beside it.
+TEST(Cli, UnwritableOutputsAreRefusedBeforeTheRun) {
+  const std::string dir = TestDirectory();
+  for (const std::vector<std::string>& args :
+       {std::vector<std::string>{"estimate", kEstimateCase, "--out", "missing/result.json"},
+        std::vector<std::string>{"estimate", kEstimateCase, "--time-histories", "missing/h.csv"},
+        std::vector<std::string>{"estimate", kEstimateCase, "--out", "."}}) {
+    const CliRun r = Mlid(args, dir);
+    ExpectNoCrash(r);
+    EXPECT_EQ(r.exit_code, 1) << r.Describe();
+    EXPECT_EQ(r.out.find(" iter "), std::string::npos) << "estimated first:\n" << r.Describe();
+    ExpectContains(r.err, args.back(), r);
+  }
+  const CliRun r = Mlid({"estimate", kEstimateCase, "--out", "result.json", "-q"}, dir);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  EXPECT_TRUE(std::filesystem::exists(dir + "/result.json"));
+  for (const auto& entry : std::filesystem::directory_iterator(dir)) {
+    EXPECT_EQ(entry.path().filename().string().find(".tmp-"), std::string::npos) << entry.path();
+  }
 }
 
 TEST(Cli, BadCommandLinesAreRefusedWithoutACrash) {
@@ -867,7 +915,9 @@ TEST(CliSimulateAircraft, FliesATrimmedThreeTwoOneOneAndWritesARecordEstimateRea
   // The elevator moves the aircraft: Cmde < 0, so +δe pitches the nose down.
   EXPECT_LT(q.segment(50, 60).minCoeff(), -0.01);
   // The trim is in the record's metadata.
-  EXPECT_NE(rec.metadata().at("trim").find("throttle="), std::string::npos);
+  const std::string trim = rec.metadata().at("trim");
+  EXPECT_NE(trim.find("throttle="), std::string::npos);
+  EXPECT_EQ(trim.find("throttle="), trim.rfind("throttle=")) << "throttle twice: " << trim;
 }
 
 TEST(CliSimulateAircraft, ExamplesFlyTheBankToBankProgrammeWithTurbulence) {

@@ -4,10 +4,12 @@
 // the case file, and the command-line tool.
 #include <gtest/gtest.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -271,6 +273,90 @@ TEST(ReferenceCase2, TextModelAndCommandLine) {
       RunCli("estimate " + kSource + "/tests/data/attas_short_period.toml --out " + out, &status);
   ASSERT_EQ(status, 0) << log;
   ScoreJson(out, kAttas, std::vector<double>(8, 5.0));
+}
+
+// Issue 10: from unstable start values the simulation diverges and Gauss-Newton stops
+// where det R no longer changes, with the parameters near their starts, the information
+// matrix of rank 2 of 8 and R² < 0. That is a false convergence, not an estimate; the
+// default start_search = "on-failure" then runs the NLopt start search and repeats the
+// fit, which reaches the reference case's estimate.
+TEST(ReferenceCase2, UnstableStartIsAFalseConvergenceThatTheStartSearchRescues) {
+  REQUIRE_DATA();
+  const CaseDefinition c = LoadCaseFile(kSource + "/tests/data/attas_short_period.toml");
+  const std::vector<std::pair<const char*, std::vector<std::pair<const char*, double>>>> starts = {
+      {"Ma = +5", {{"Ma", 5.0}}},
+      {"Ma = +20, Mq = +2", {{"Ma", 20.0}, {"Mq", 2.0}}},
+      {"Ma = +200", {{"Ma", 200.0}}}};
+  for (const auto& [label, values] : starts) {
+    ParameterSet p = c.parameters;
+    for (const auto& [name, value] : values) p.SetValue(name, value);
+    OutputErrorOptions off = c.options;
+    off.start_search.mode = StartSearchOptions::Mode::kOff;
+    const EstimationSummary bad = EstimateOutputError(*c.estimation_model, p, c.segments, off);
+    EXPECT_EQ(bad.termination, TerminationType::kFalseConvergence) << label << ": " << bad.message;
+    EXPECT_FALSE(bad.converged()) << label;
+    EXPECT_NE(bad.message.find("start = \"equation-error\""), std::string::npos) << bad.message;
+
+    const EstimationSummary rescued =
+        EstimateOutputError(*c.estimation_model, p, c.segments, c.options);
+    ASSERT_TRUE(rescued.converged()) << label << ": " << rescued.message;
+    bool noted = false;
+    for (const std::string& w : rescued.warnings) {
+      noted = noted || w.find("it was repeated from the NLopt start search") != std::string::npos;
+    }
+    EXPECT_TRUE(noted) << label;
+    // The repeat starts elsewhere than the table's run, so it stops on the det R rule at
+    // another iterate: within 0.05 σ of the table, 3 digits.
+    Score(rescued, kAttas, std::vector<double>(8, 3.0), 0.05, 0.01);
+  }
+  // The CLI says it and exits 3 without the rescue.
+  const std::string dir = ::testing::TempDir() + "/attas_false_convergence";
+  std::filesystem::create_directories(dir);
+  std::ifstream in(kSource + "/tests/data/attas_short_period.toml");
+  std::stringstream text;
+  text << in.rdbuf();
+  std::string t = text.str();
+  t.replace(t.find("\"../../examples/"), 16, "\"" + kSource + "/examples/");
+  t += "\n[options]\nstart_search = \"off\"\n\n[parameters]\nMa = 5.0\n";
+  std::ofstream(dir + "/case.toml") << t;
+  int status = 0;
+  const std::string log =
+      RunCli("estimate " + dir + "/case.toml --out " + dir + "/r.json", &status);
+  EXPECT_EQ(WEXITSTATUS(status), 3) << log;
+  EXPECT_NE(log.find("false convergence"), std::string::npos) << log;
+  std::ifstream result(dir + "/r.json");
+  nlohmann::json j;
+  result >> j;
+  EXPECT_EQ(j["converged"], false);
+  EXPECT_EQ(j["termination"], "false convergence");
+}
+
+// Issue 10: reference case 1's record holds turbulence (the book fits it by filter error).
+// Output error still converges to the table, but its residuals are nearly random walks
+// (lag-1 autocorrelation 0.93 to 0.998 on V, alpha, theta, q) and the corrected σ are 3 to
+// 5 times the Cramér-Rao σ: both are said, with what to do.
+TEST(ReferenceCase1, ColouredResidualsAreSaid) {
+  REQUIRE_DATA();
+  const CaseDefinition c = LoadCaseFile(kSource + "/tests/data/hfb320_output_error.toml");
+  const EstimationSummary s =
+      EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
+  ASSERT_TRUE(s.converged()) << s.message;
+  std::string coloured, corrected;
+  for (const std::string& w : s.warnings) {
+    if (w.find("strongly coloured") != std::string::npos) coloured = w;
+    if (w.find("quote the corrected sigma") != std::string::npos) corrected = w;
+  }
+  EXPECT_NE(coloured.find("theta (0.998)"), std::string::npos) << coloured;
+  EXPECT_NE(coloured.find("filter-error"), std::string::npos) << coloured;
+  EXPECT_EQ(coloured.find("qdot"), std::string::npos) << coloured;  // 0.475
+  EXPECT_FALSE(corrected.empty());
+  // A record with white measurement noise (the simulated example) gives neither.
+  const CaseDefinition white = LoadCaseFile(kSource + "/examples/hfb320/estimate.toml");
+  const EstimationSummary w =
+      EstimateOutputError(*white.estimation_model, white.parameters, white.segments, white.options);
+  for (const std::string& text : w.warnings) {
+    EXPECT_EQ(text.find("coloured"), std::string::npos) << text;
+  }
 }
 
 }  // namespace

@@ -56,6 +56,10 @@ enum class TerminationType {
   kModelFailure,      ///< the model could not be evaluated at the start values
   kNumericalFailure,  ///< a non-finite gradient or information matrix
   kUserStopped,       ///< the iteration callback asked to stop
+  /// A convergence rule was met at a point that is not an estimate: the information
+  /// matrix has rank at most half the free variables, J or det R is not finite, or no
+  /// output is fitted better than by its mean (set by the estimators' summaries).
+  kFalseConvergence,
 };
 const char* ToString(TerminationType type);
 

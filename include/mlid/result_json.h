@@ -132,6 +132,12 @@ struct ResultFile {
 /// options.filter other than those mlid writes.
 ResultFile ReadResultFile(const std::string& path);
 
+/// Throws InputError naming `path` and why when a file cannot be written there (the
+/// folder is missing or not writable, or the path is a folder); `what` names the file
+/// ("result file"). The CLI checks its outputs with it before a run, and the writers
+/// above write whole files through a temporary beside the target.
+void CheckWritableOutput(const std::string& path, const std::string& what);
+
 /// Writes measured and modelled time histories of every segment as one CSV file:
 /// columns "segment" (1-based index), "time [s]", then for each output
 /// "<name> measured", "<name> model", "<name> residual" (SI units; the model's outputs

@@ -19,7 +19,8 @@ namespace mlid {
 struct StartSearchOptions {
   enum class Mode {
     kOff,        ///< never search
-    kOnFailure,  ///< search only when the likelihood cannot be evaluated at the start
+    kOnFailure,  ///< search when the likelihood cannot be evaluated at the start, or when
+                 ///< the fit from it stops at a false convergence (output error)
     kAlways,     ///< always search, then start Gauss-Newton from the best point found
   };
   Mode mode = Mode::kOnFailure;

@@ -682,8 +682,10 @@ FlightCaseResult SimulateFlightCase(const FlightCase& f) {
   t.precision(17);
   t << "alpha_rad=" << result.trim.alpha_rad << " theta_rad=" << result.trim.theta_rad
     << " phi_rad=" << result.trim.phi_rad << " throttle=" << result.trim.throttle;
-  for (int i = 0; i < sig.num_inputs(); ++i)
+  for (int i = 0; i < sig.num_inputs(); ++i) {
+    if (sig.inputs[i] == "throttle") continue;  // written above
     t << " " << sig.inputs[i] << "=" << result.trim.inputs[i];
+  }
   r.SetMetadata("trim", t.str());
   return result;
 }

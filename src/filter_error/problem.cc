@@ -657,6 +657,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
     out.warnings.push_back(os.str());
   }
   AddOutputFit(segments, e.predicted_outputs, sig.outputs, options.fit_max_lag, &out);
+  JudgeConvergence(&out);
   return finish();
 }
 

@@ -301,6 +301,7 @@ void FilterErrorProblem::Impl::Summarize(const GaussNewtonSummary& run,
     }
   }
   AddOutputFit(segments, e.predicted_outputs, sig.outputs, options.fit_max_lag, &out);
+  JudgeConvergence(&out);
   if (!out.converged()) out.warnings.push_back("the estimator did not converge: " + out.message);
 }
 

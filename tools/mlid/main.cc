@@ -34,6 +34,12 @@
 namespace {
 
 // Exit codes (docs/cli.md).
+// A stream buffer that drops what it is given (-q).
+class NullBuffer final : public std::streambuf {
+ protected:
+  int overflow(int c) override { return traits_type::not_eof(c); }
+};
+
 constexpr int kExitOk = 0;
 constexpr int kExitInputError = 1;
 constexpr int kExitNotConverged = 3;
@@ -75,6 +81,9 @@ void PrintResult(const mlid::EstimationSummary& s) {
 int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
              bool quiet, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  // Before the run, so that a typo in a folder does not lose its result.
+  if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
+  if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
   bool first = true;  // outlives the run, which the callbacks below print
   if (!quiet) {
     std::cout << "mlid " << MLID_VERSION_STRING << ": " << (c.name.empty() ? c.path : c.name)
@@ -150,6 +159,8 @@ void ApplyResult(const std::string& result, mlid::CaseDefinition* c) {
 int Predict(const std::string& case_path, const std::string& result, const std::string& out,
             const std::string& histories, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
+  if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
   if (!result.empty()) ApplyResult(result, &c);
   const mlid::EstimationSummary s =
       mlid::PredictOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
@@ -592,6 +603,7 @@ int main(int argc, char** argv) {
   predict->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
   predict->add_option("--out,-o", out, "write the prediction result as JSON");
   predict->add_option("--time-histories", histories, "write measured and model outputs as CSV");
+  predict->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* simulate = app.add_subcommand("simulate", "simulate a model and write a record");
   simulate
@@ -602,6 +614,7 @@ int main(int argc, char** argv) {
   simulate->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
   simulate->add_option("--seed", seed, "noise seed (overrides the file's)");
   simulate->add_flag("--states", states, "also write the states");
+  simulate->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* smooth = app.add_subcommand(
       "smooth", "reconstruct the states with the EKF and RTS smoother of a filter-error result");
@@ -609,6 +622,7 @@ int main(int argc, char** argv) {
   smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
   smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
       ->required();
+  smooth->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   std::string manifest, jsbsim_out, daveml_out, csv_out;
   int threads = 0;
@@ -637,6 +651,24 @@ int main(int argc, char** argv) {
                          "JSBSim release status: alpha, beta (default) or production");
   export_cmd->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
+  app.footer(
+      "Exit status: 0 done (an estimate converged); 1 bad input (a file, an option or the "
+      "command line, named in the message); 2 internal error; 3 the estimate did not converge "
+      "or converged falsely (the result is still written).");
+  if (argc > 1 && argv[1][0] != '-') {
+    const std::string name = argv[1];
+    bool known = false;
+    std::string names;
+    for (const CLI::App* sub : app.get_subcommands([](CLI::App*) { return true; })) {
+      known = known || sub->get_name() == name;
+      names += (names.empty() ? "" : ", ") + sub->get_name();
+    }
+    if (!known) {
+      std::cerr << "mlid: error: unknown subcommand '" << name << "' (the subcommands are " << names
+                << "; mlid --help)\n";
+      return kExitInputError;
+    }
+  }
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -644,6 +676,9 @@ int main(int argc, char** argv) {
     // other input error (CLI11's own codes are not part of mlid's interface).
     return app.exit(e) == 0 ? kExitOk : kExitInputError;
   }
+  // -q: what the subcommands print goes nowhere; errors still go to stderr.
+  static NullBuffer discard;  // outlives main: std::cout is flushed after it returns
+  if (quiet) std::cout.rdbuf(&discard);
   try {
     const std::string command = CommandLine(argc, argv);
     if (*estimate) return Estimate(case_path, out, histories, quiet, command);
