@@ -221,6 +221,29 @@ TEST(Cli, HelpGivesTheExitCodesAndABadSubcommandIsNamed) {
   ExpectContains(r.err, "estimate, predict, simulate", r);
 }
 
+// Issue 10: simulate CASE --parameters RESULT started from the case's x0 (the noisy first
+// sample) while the estimate had moved it; it now starts from the result's initial state.
+TEST(Cli, SimulateWithAResultStartsFromItsInitialState) {
+  const std::string dir = TestDirectory();
+  const CliRun e = Mlid({"estimate", "-q", kEstimateCase, "--out", "result.json"}, dir);
+  ASSERT_EQ(e.exit_code, 0) << e.Describe();
+  const CliRun r =
+      Mlid({"simulate", kEstimateCase, "--parameters", "result.json", "--out", "sim.csv"}, dir);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  const ResultFile result = ReadResultFile(dir + "/result.json");
+  const Record sim = ReadCsvRecord(dir + "/sim.csv");
+  const Record measured = ReadCsvRecord(kSource + "/examples/hfb320/hfb320_3211.csv");
+  int checked = 0;
+  for (const ResultFile::InitialState& x : result.initial_states) {
+    if (x.state != "V" && x.state != "alpha") continue;
+    const double first = sim.channel(x.state).values[0];
+    EXPECT_NEAR(first, x.value, 1e-9 * std::max(1.0, std::abs(x.value))) << x.state;
+    EXPECT_NE(first, measured.channel(x.state).values[0]) << x.state;
+    ++checked;
+  }
+  EXPECT_EQ(checked, 2);
+}
+
 TEST(Cli, PredictWithParametersFromAResult) {
   const std::string dir = TestDirectory();
   const CliRun e = Mlid({"estimate", "-q", kEstimateCase, "--out", "result.json"}, dir);

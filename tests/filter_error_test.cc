@@ -118,6 +118,31 @@ TEST(FilterError, OptionsRejectNonsense) {
   EXPECT_NE(error.find("max_step_halvings"), std::string::npos);
 }
 
+// Issue 15: on a noise-free record the innovations vanish as the estimate reaches the
+// truth. A relaxation to an innovation variance that is not positive threw an InputError
+// mid-run ("the innovation covariance must be 2x2 with a positive diagonal") and lost the
+// result; it is now a status naming the output. On this record the variances stay
+// positive (det R 3.6e-66) and the run ends when no halving lowers det R any further: a
+// status and the estimates, never an exception.
+TEST(FilterError, ANoiseFreeRecordEndsWithAStatusNotAnException) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasRecord(model, 7, 0.0);
+  Simulator sim(model, IntegratorOptions{});
+  Eigen::MatrixXd y;
+  ASSERT_TRUE(
+      sim.Simulate(s, Eigen::Map<const Eigen::VectorXd>(kAttasTruth, 8), s.initial_state, &y).ok);
+  s.measurements = y;
+  EstimationSummary r;
+  ASSERT_NO_THROW(r = EstimateFilterError(model, AttasStart(), ProcessNoise({1e-3, 1e-3}, true),
+                                          {s}, FilterErrorOptions()));
+  std::printf("noise-free record: %s\n", r.BriefReport().c_str());
+  EXPECT_FALSE(r.message.empty());
+  ASSERT_EQ(r.parameters.size(), 10u);
+  for (int j = 0; j < 8; ++j) {
+    EXPECT_TRUE(std::isfinite(r.parameters[j].value)) << r.parameters[j].name;
+  }
+}
+
 // With F = 0 held, K = 0 and the filter-error method is the output-error method: both
 // fully converged must land on the same estimates, σ and R.
 TEST(FilterError, ZeroProcessNoiseIsOutputError) {
@@ -492,8 +517,8 @@ TEST(FilterError, DivergingRetryEndsAtTheLastFullyEvaluatedPoint) {
   };
   swap("${MLID_SHARED_DATA}/fvsysid-flt_data/hfb320_1_10.asc",
        kData + "/../repro/hfb320_process_noise_crash.asc");
-  swap("\"../models/hfb320.toml\"", "\"" + std::string(MLID_SOURCE_DIR) +
-                                        "/examples/models/hfb320.toml\"");
+  swap("\"../models/hfb320.toml\"",
+       "\"" + std::string(MLID_SOURCE_DIR) + "/examples/models/hfb320.toml\"");
   const std::string dir = testing_files::TestDirectory("filter_error_test");
   testing_files::WriteText(dir + "/case.toml", c);
   const CaseDefinition cd = LoadCaseFile(dir + "/case.toml");

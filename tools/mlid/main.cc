@@ -156,6 +156,27 @@ void ApplyResult(const std::string& result, mlid::CaseDefinition* c) {
   }
 }
 
+// The result's initial states of the segments it shares by name with the case (the
+// estimated x0 where it was free), so that simulate starts where the estimate did.
+void ApplyInitialStates(const std::string& result, mlid::CaseDefinition* c) {
+  const mlid::ResultFile r = mlid::ReadResultFile(result);
+  const std::vector<std::string>& states = c->model.model->signature().states;
+  for (mlid::Segment& seg : c->segments) {
+    bool found = false;
+    for (const mlid::ResultFile::InitialState& x : r.initial_states) {
+      if (x.segment != seg.name) continue;
+      const auto at = std::find(states.begin(), states.end(), x.state);
+      if (at == states.end() || at - states.begin() >= seg.initial_state.size()) continue;
+      seg.initial_state[at - states.begin()] = x.value;
+      found = true;
+    }
+    if (!found) {
+      std::cout << "segment '" << seg.name << "': " << result
+                << " has no initial state for it; the case file's is used\n";
+    }
+  }
+}
+
 int Predict(const std::string& case_path, const std::string& result, const std::string& out,
             const std::string& histories, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
@@ -466,7 +487,10 @@ int Simulate(const std::string& path, const std::string& out, const std::string&
   }
   // A case file: simulate every segment on its recorded inputs.
   mlid::CaseDefinition c = mlid::LoadCaseFile(path);
-  if (!result.empty()) ApplyResult(result, &c);
+  if (!result.empty()) {
+    ApplyResult(result, &c);
+    ApplyInitialStates(result, &c);
+  }
   if (out.empty())
     throw mlid::InputError("simulate " + path + ": --out PREFIX is required for a case file");
   mlid::MeasurementNoise noise;
