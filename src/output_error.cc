@@ -569,6 +569,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   out.output_names = sig.outputs;
   out.warnings = search_notes;
   out.warnings.insert(out.warnings.end(), rescue_notes.begin(), rescue_notes.end());
+  AddRecordPlausibilityWarnings(segments, sig, &out);
   for (const Segment& s : segments) out.segment_names.push_back(s.name);
 
   // Re-evaluate at the solution so that the likelihood's buffers (outputs,

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "summary_builder.h"
 
+#include <cctype>
 #include <cmath>
 #include <cstdio>
 
@@ -113,6 +114,61 @@ void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen:
       modelled.push_back(outputs[s].row(row).transpose());
     }
     out->fit.push_back(ComputeOutputFit(output_names[i], measured, modelled, max_lag));
+  }
+}
+
+namespace {
+
+bool IsAngleOfFlow(const std::string& name) {
+  std::string lower;
+  for (char c : name) lower += static_cast<char>(std::tolower(static_cast<unsigned char>(c)));
+  return lower == "alpha" || lower == "beta" || lower == "aoa" || lower == "aos";
+}
+
+// Warnings on one channel of a segment: constant to the last digit, or an angle of flow
+// above 1 rad throughout.
+void CheckChannel(const Segment& seg, const std::string& kind, const std::string& name,
+                  const Eigen::RowVectorXd& values, std::vector<std::string>* warnings) {
+  if (values.size() < 2 || !values.allFinite()) return;
+  if (values.maxCoeff() == values.minCoeff()) {
+    warnings->push_back("segment '" + seg.name + "': " + kind + " '" + name +
+                        "' is constant to the last digit over the whole segment (a dead "
+                        "channel?)");
+  }
+  if (IsAngleOfFlow(name) && values.cwiseAbs().minCoeff() > 1.0) {
+    char buffer[64];
+    std::snprintf(buffer, sizeof(buffer), "%.3g", values.cwiseAbs().minCoeff());
+    warnings->push_back("segment '" + seg.name + "': " + kind + " '" + name +
+                        "' exceeds 1 rad in magnitude over the whole segment (at least " + buffer +
+                        " rad): degrees labelled as radians?");
+  }
+}
+
+}  // namespace
+
+void AddRecordPlausibilityWarnings(const std::vector<Segment>& segments,
+                                   const ModelSignature& signature, EstimationSummary* out) {
+  for (const Segment& seg : segments) {
+    const int n = seg.num_samples();
+    if (n >= 2) {
+      const double dt = (seg.time_s[n - 1] - seg.time_s[0]) / (n - 1);
+      if (dt > 10.0 || dt < 1e-5) {
+        char buffer[64];
+        std::snprintf(buffer, sizeof(buffer), "%.4g s", dt);
+        out->warnings.push_back("segment '" + seg.name + "': the time step is " +
+                                std::string(buffer) +
+                                ", implausible for a flight record (a time column in "
+                                "milliseconds read as seconds, or the reverse?)");
+      }
+    }
+    for (int i = 0; i < seg.measurements.rows() && i < signature.num_outputs(); ++i) {
+      CheckChannel(seg, "output", signature.outputs[i], seg.measurements.row(i), &out->warnings);
+    }
+    for (int j = 0; j < seg.inputs.rows() && j < signature.num_inputs(); ++j) {
+      if (IsAngleOfFlow(signature.inputs[j])) {
+        CheckChannel(seg, "input", signature.inputs[j], seg.inputs.row(j), &out->warnings);
+      }
+    }
   }
 }
 

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "mlid/estimation.h"
+#include "mlid/model.h"
 #include "mlid/parameters.h"
 #include "mlid/segment.h"
 
@@ -53,6 +54,15 @@ bool AddCramerRaoBounds(const CramerRaoInputs& in, EstimationSummary* out);
 void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen::MatrixXd>& outputs,
                   const std::vector<std::string>& output_names, int max_lag,
                   EstimationSummary* out);
+
+// Named warnings on records that are implausible as flight records: a time step above
+// 10 s or below 10 µs (a time column in milliseconds read as seconds), a measured output
+// or input constant to the last digit over a whole segment (a dead channel), an angle of
+// attack or sideslip channel ("alpha", "beta", "aoa", "aos") above 1 rad in magnitude over
+// a whole segment (degrees labelled as radians). Estimators call it first, so that the
+// warnings stand beside whatever the run comes to.
+void AddRecordPlausibilityWarnings(const std::vector<Segment>& segments,
+                                   const ModelSignature& signature, EstimationSummary* out);
 
 // Output error's warnings on coloured residuals: the outputs whose residual lag-1
 // autocorrelation exceeds 0.9 (white residuals give about 0), with what it means and what

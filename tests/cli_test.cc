@@ -244,6 +244,36 @@ TEST(Cli, SimulateWithAResultStartsFromItsInitialState) {
   EXPECT_EQ(checked, 2);
 }
 
+// Issue 10: a time column in milliseconds under [s] (dt = 100 s) and a dead channel were
+// blamed on the model or went unsaid; the run now names them.
+TEST(Cli, ImplausibleRecordsAreNamed) {
+  const std::string dir = TestDirectory();
+  std::ifstream in(kSource + "/examples/hfb320/hfb320_3211.csv");
+  std::string line, text;
+  bool header = false;
+  while (std::getline(in, line)) {
+    if (line.empty() || line[0] == '#' || !header) {
+      header = header || (!line.empty() && line[0] != '#');
+      text += line + "\n";
+      continue;
+    }
+    const size_t comma = line.find(',');
+    const double t = std::stod(line.substr(0, comma));
+    std::ostringstream row;
+    row.precision(17);
+    row << 1000.0 * t << line.substr(comma);
+    text += row.str() + "\n";
+  }
+  WriteText(dir + "/ms.csv", text);
+  WriteText(dir + "/case.toml", "[case]\nmodel = \"" + kSource +
+                                    "/examples/models/hfb320.toml\"\n[[records]]\nfile = "
+                                    "\"ms.csv\"\ninitial_state = \"measured\"\n");
+  const CliRun r = Mlid({"estimate", "case.toml"}, dir);
+  ExpectNoCrash(r);
+  EXPECT_NE(r.exit_code, 0) << r.Describe();
+  ExpectContains(r.out + r.err, "the time step is 100 s, implausible for a flight record", r);
+}
+
 TEST(Cli, PredictWithParametersFromAResult) {
   const std::string dir = TestDirectory();
   const CliRun e = Mlid({"estimate", "-q", kEstimateCase, "--out", "result.json"}, dir);

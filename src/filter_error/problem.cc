@@ -545,6 +545,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   out.free_labels = labels;
   out.output_names = sig.outputs;
   for (const Segment& s : segments) out.segment_names.push_back(s.name);
+  AddRecordPlausibilityWarnings(segments, sig, &out);
   auto finish = [&] {
     out.wall_time_s =
         std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();

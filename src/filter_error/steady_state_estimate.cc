@@ -202,6 +202,7 @@ EstimationSummary FilterErrorProblem::Impl::Estimate(
   out.free_labels = labels;
   out.output_names = model.signature().outputs;
   for (const Segment& s : segments) out.segment_names.push_back(s.name);
+  AddRecordPlausibilityWarnings(segments, model.signature(), &out);
   SteadyStateLikelihood likelihood(*this, problem);
   std::string message;
   GaussNewtonSummary run;
