@@ -70,9 +70,9 @@ void CaseReader::ReadParameters(const toml::value& section, const toml::value* p
       if (!kv.second.is_table()) {
         p.value = Number(kv.second, what);
         if (!(p.lower <= p.value && p.value <= p.upper)) {
-          Fail(kv.second, what + " = " + std::to_string(p.value) +
-                              " lies outside the model's bounds [" + std::to_string(p.lower) +
-                              ", " + std::to_string(p.upper) + "]");
+          Fail(kv.second, what + " = " + FormatNumber(p.value) +
+                              " lies outside the model's bounds [" + FormatNumber(p.lower) + ", " +
+                              FormatNumber(p.upper) + "]");
         }
         continue;
       }
@@ -82,9 +82,13 @@ void CaseReader::ReadParameters(const toml::value& section, const toml::value* p
       if (auto* v = Find(kv.second, "free")) p.free = Bool(*v, what + ".free");
       if (auto* v = Find(kv.second, "lower")) p.lower = Number(*v, what + ".lower", true);
       if (auto* v = Find(kv.second, "upper")) p.upper = Number(*v, what + ".upper", true);
+      if (p.lower > p.upper) {
+        Fail(kv.second, what + ": the lower bound " + FormatNumber(p.lower) +
+                            " is above the upper bound " + FormatNumber(p.upper));
+      }
       if (!(p.lower <= p.value && p.value <= p.upper)) {
-        Fail(kv.second, what + ": value " + std::to_string(p.value) + " lies outside [" +
-                            std::to_string(p.lower) + ", " + std::to_string(p.upper) + "]");
+        Fail(kv.second, what + ": value " + FormatNumber(p.value) + " lies outside [" +
+                            FormatNumber(p.lower) + ", " + FormatNumber(p.upper) + "]");
       }
       if (auto* v = Find(kv.second, "prior")) {
         AllowKeys(*v, {"mean", "sigma"}, what + ".prior");

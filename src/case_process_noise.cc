@@ -140,13 +140,17 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
       }
       const toml::value& at = kv.second.is_table() ? kv.second.at("value") : kv.second;
       if (p.value < 0.0) {
-        Fail(at, what + " = " + std::to_string(p.value) +
+        Fail(at, what + " = " + FormatNumber(p.value) +
                      " is negative; f_ii is a standard deviation density [state unit/sqrt(s)], "
                      ">= 0");
       }
+      if (p.lower > p.upper) {
+        Fail(kv.second, what + ": the lower bound " + FormatNumber(p.lower) +
+                            " is above the upper bound " + FormatNumber(p.upper));
+      }
       if (!(p.lower <= p.value && p.value <= p.upper)) {
-        Fail(at, what + ": value " + std::to_string(p.value) + " lies outside [" +
-                     std::to_string(p.lower) + ", " + std::to_string(p.upper) + "]");
+        Fail(at, what + ": value " + FormatNumber(p.value) + " lies outside [" +
+                     FormatNumber(p.lower) + ", " + FormatNumber(p.upper) + "]");
       }
     }
   }
@@ -212,18 +216,22 @@ Parameter CaseReader::ReadGustValue(const toml::value& v, const std::string& wha
     p.value = Number(v, what);
   }
   if (positive && !(p.value > 0.0)) {
-    Fail(*at, what + " = " + std::to_string(p.value) +
+    Fail(*at, what + " = " + FormatNumber(p.value) +
                   " must be > 0: the break frequency omega [rad/s] of the shaping filter "
                   "x_g' = -omega x_g + f_g w");
   }
   if (!positive && p.value < 0.0) {
-    Fail(*at, what + " = " + std::to_string(p.value) +
+    Fail(*at, what + " = " + FormatNumber(p.value) +
                   " is negative; the intensity f_g is a standard deviation density [target "
                   "unit/sqrt(s)], >= 0");
   }
+  if (p.lower > p.upper) {
+    Fail(v, what + ": the lower bound " + FormatNumber(p.lower) + " is above the upper bound " +
+                FormatNumber(p.upper));
+  }
   if (!(p.lower <= p.value && p.value <= p.upper)) {
-    Fail(*at, what + ": value " + std::to_string(p.value) + " lies outside [" +
-                  std::to_string(p.lower) + ", " + std::to_string(p.upper) + "]" +
+    Fail(*at, what + ": value " + FormatNumber(p.value) + " lies outside [" +
+                  FormatNumber(p.lower) + ", " + FormatNumber(p.upper) + "]" +
                   (positive && !v.is_table() ? " (give a table with a smaller lower bound)" : ""));
   }
   return p;

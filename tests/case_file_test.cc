@@ -630,6 +630,13 @@ TEST(CaseFileErrors, WrongTypes) {
                   "Mq =", {"parameters.Mq", "outside"});
   ExpectCaseError(kHead + "\n[parameters]\nMa = { value = 1.0, upper = 0.5 }\n" + kRecord,
                   "Ma =", {"parameters.Ma", "outside"});
+  // Numbers as they were written (not "-0.000000"), and crossed bounds said outright.
+  ExpectCaseError(
+      kHead + "\n[parameters]\nMa = { value = 1.0, lower = -1e-7, upper = 1e-7 }\n" + kRecord,
+      "Ma =", {"value 1 lies outside [-1e-07, 1e-07]"});
+  ExpectCaseError(
+      kHead + "\n[parameters]\nMa = { value = 0.0, lower = 1e-7, upper = -1e-7 }\n" + kRecord,
+      "Ma =", {"the lower bound 1e-07 is above the upper bound -1e-07"});
 }
 
 TEST(CaseFileErrors, OutOfRangeOptionsNameTheirKey) {
