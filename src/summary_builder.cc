@@ -221,8 +221,16 @@ std::string FalseConvergenceReason(int rank, int n, double cost, double noise_de
 
 void JudgeConvergence(EstimationSummary* out) {
   if (!out->converged()) return;
-  std::string why = FalseConvergenceReason(out->information_rank, out->information_size,
-                                           out->final_cost, out->noise_determinant);
+  std::string why;
+  const long long data =
+      static_cast<long long>(out->num_samples) * static_cast<long long>(out->output_names.size());
+  if (out->num_samples > 0 && data <= out->information_size) {
+    why = "there are " + std::to_string(data) + " data (samples × outputs) for " +
+          std::to_string(out->information_size) + " free variables";
+  } else {
+    why = FalseConvergenceReason(out->information_rank, out->information_size, out->final_cost,
+                                 out->noise_determinant);
+  }
   if (why.empty() && !out->fit.empty()) {
     bool none_fitted = true;
     for (const OutputFit& f : out->fit)

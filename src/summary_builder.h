@@ -77,8 +77,8 @@ void AddColouredResidualWarnings(EstimationSummary* out);
 std::string FalseConvergenceReason(int rank, int n, double cost, double noise_determinant);
 
 // The verdict on a summary whose optimiser met a convergence rule: with a
-// FalseConvergenceReason, or when no output is fitted better than by its mean (R² < 0 on
-// every output), the termination becomes TerminationType::kFalseConvergence and the
+// FalseConvergenceReason, when there are no more data (samples × outputs) than free
+// variables, or when no output is fitted better than by its mean (R² < 0 on every output), the termination becomes TerminationType::kFalseConvergence and the
 // message says why and what to try. Call after AddCramerRaoBounds and AddOutputFit.
 void JudgeConvergence(EstimationSummary* out);
 

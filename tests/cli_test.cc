@@ -274,6 +274,24 @@ TEST(Cli, ImplausibleRecordsAreNamed) {
   ExpectContains(r.out + r.err, "the time step is 100 s, implausible for a flight record", r);
 }
 
+// Issue 15: a fit with no more data than free variables (2 samples × 7 outputs for 11
+// derivatives and 4 initial states) ended "converged" with σ of 1e-13; it is a false
+// convergence that says why.
+TEST(Cli, FewerDataThanUnknownsIsAFalseConvergence) {
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/case.toml", "[case]\nmodel = \"" + kSource +
+                                    "/examples/models/hfb320.toml\"\n[options]\nstart_search = "
+                                    "\"off\"\n[[records]]\nfile = \"" +
+                                    kSource +
+                                    "/examples/hfb320/hfb320_3211.csv\"\nnum_samples = 2\n"
+                                    "initial_state = \"measured\"\nestimate_initial_state = "
+                                    "true\n");
+  const CliRun r = Mlid({"estimate", "case.toml", "--out", "r.json"}, dir);
+  ExpectNoCrash(r);
+  EXPECT_EQ(r.exit_code, 3) << r.Describe();
+  ExpectContains(r.out + r.err, "14 data (samples × outputs) for 15 free variables", r);
+}
+
 TEST(Cli, PredictWithParametersFromAResult) {
   const std::string dir = TestDirectory();
   const CliRun e = Mlid({"estimate", "-q", kEstimateCase, "--out", "result.json"}, dir);
