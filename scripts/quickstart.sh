@@ -10,3 +10,8 @@ sh scripts/install-deps.sh
 cmake -S . -B "$BUILD_DIR" -DCMAKE_BUILD_TYPE=Release
 cmake --build "$BUILD_DIR" -j "$(nproc)" --target mlid_cli
 "$BUILD_DIR/mlid" estimate examples/hfb320/estimate.toml --out "$BUILD_DIR/hfb320_result.json"
+echo
+echo "mlid is built: $(pwd)/$BUILD_DIR/mlid (put $BUILD_DIR on PATH, or call it by that path)"
+echo "the result:    $(pwd)/$BUILD_DIR/hfb320_result.json (docs/result-json.md)"
+echo "next: check it on the record: $BUILD_DIR/mlid predict examples/hfb320/estimate.toml --parameters $BUILD_DIR/hfb320_result.json"
+echo "      filter error on a real flight record: docs/cli.md, 'Filter error'; all commands: $BUILD_DIR/mlid --help"
