@@ -108,6 +108,7 @@ add_library(mlid
   src/manoeuvre.cc
   src/model.cc
   src/model_file.cc
+  src/option_fields.cc
   src/output_error.cc
   src/parameters.cc
   src/process_noise_layout.cc

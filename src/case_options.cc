@@ -1,8 +1,10 @@
 // SPDX-License-Identifier: Apache-2.0
 // [options] of a case file: one table row per key (its contexts, meaning, type and
 // range), which drives the allowed keys, the refusal of another method's keys and the
-// reading; a key that makes an Options struct invalid is found by applying the keys
-// one by one, not by searching the message for key names.
+// reading. The rows of OutputErrorOptions' fields come from its VisitFields
+// (option_fields.h): their types, ranges and meanings are declared there once, and
+// its IsValid names the offending key. A key that makes FilterErrorOptions invalid is
+// still found by applying the keys one by one.
 #include <cmath>
 #include <set>
 #include <string>
@@ -10,22 +12,12 @@
 
 #include "case_reader.h"
 #include "mlid/error.h"
+#include "mlid/option_fields.h"
 
 namespace mlid::internal {
 namespace {
 
 using Reader = TomlReader;
-
-const std::vector<std::pair<const char*, IntegratorOptions::Method>> kIntegrators = {
-    {"rk4", IntegratorOptions::Method::kRungeKutta4},
-    {"heun", IntegratorOptions::Method::kHeun},
-    {"euler", IntegratorOptions::Method::kEuler}};
-const std::vector<std::pair<const char*, IntegratorOptions::InputInterpolation>> kInterpolations = {
-    {"linear", IntegratorOptions::InputInterpolation::kLinear},
-    {"zero-order-hold", IntegratorOptions::InputInterpolation::kZeroOrderHold}};
-const std::vector<std::pair<const char*, GaussNewtonOptions::Method>> kOptimizers = {
-    {"gauss-newton", GaussNewtonOptions::Method::kGaussNewton},
-    {"levenberg-marquardt", GaussNewtonOptions::Method::kLevenbergMarquardt}};
 
 // The Gauss-Newton options of the context's estimator, besides output error's own:
 // the extended and discrete filters' optimizer, or none (the steady-state filter has
@@ -142,10 +134,10 @@ constexpr int kR = kEstimatedRContext;
 constexpr int kFe = kFilterErrorContext;
 constexpr int kAll = kAnyContext;
 
-// Rows in the order of application: the filter first, noise_covariance after noise_std (so
-// that it wins).
+// The keys read by hand, in the order of application: the filter first (before the
+// declared rows), noise_covariance after noise_std (so that it wins).
 // Ranges the Options structs check themselves (IsValid) are not repeated here.
-const std::vector<CaseOptionRow> kOptionTable = {
+const std::vector<CaseOptionRow> kHandRows = {
     // The filter first: the other keys are read for the filter it names.
     {"filter", kFe, "the filter: steady-state (ml_fem2), extended (EKF) or discrete-steady-state",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
@@ -157,15 +149,6 @@ const std::vector<CaseOptionRow> kOptionTable = {
                {"discrete-steady-state", FilterErrorOptions::Filter::kDiscreteSteadyState}});
      }},
     // --- output error alone ---
-    {"noise", kOe, "how R is obtained: estimated (diagonal or full) or given",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.noise =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, NoiseCovariance>>{
-                        {"estimated-diagonal", NoiseCovariance::kEstimatedDiagonal},
-                        {"estimated-full", NoiseCovariance::kEstimatedFull},
-                        {"given", NoiseCovariance::kGiven}});
-     }},
     {"noise_std", kOe, "R = diag(sigma^2) by output, for noise = \"given\"",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        const std::vector<double> sd = ReadOutputSigmas(r, v, w, *s->signature, "");
@@ -174,115 +157,6 @@ const std::vector<CaseOptionRow> kOptionTable = {
        for (int i = 0; i < ny; ++i) s->output_error.noise_covariance(i, i) = sd[i] * sd[i];
      }},
     {"noise_covariance", kOe, "R itself, for noise = \"given\"", ReadNoiseCovariance},
-    {"coloured_residual_correction", kOe, "compute the Morelli-Klein corrected sigma",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.coloured_residual_correction = r.Bool(v, w);
-     }},
-    {"start_search", kOe, "derivative-free start-value search: off, on failure or always",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.start_search.mode =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, StartSearchOptions::Mode>>{
-                        {"off", StartSearchOptions::Mode::kOff},
-                        {"on-failure", StartSearchOptions::Mode::kOnFailure},
-                        {"always", StartSearchOptions::Mode::kAlways}});
-     }},
-    {"start_search_evaluations", kOe, "cost evaluations per start-search stage",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.start_search.max_evaluations = r.Integer(v, w);
-     }},
-    {"start_search_box", kOe, "start-search box half-width, times max(|start|, 1)",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.start_search.box_half_width = r.Number(v, w);
-     }},
-    // --- every estimator ---
-    {"integrator", kAll, "integration method: rk4, heun or euler",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const auto m = r.Choice(v, w, kIntegrators);
-       s->output_error.integrator.method = m;
-       if (s->filter_error_case()) s->filter_error.integrator.method = m;
-     }},
-    {"substeps", kAll, "integration steps per sample interval",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.integrator.substeps = n;
-       if (s->filter_error_case()) s->filter_error.integrator.substeps = n;
-     }},
-    {"input_interpolation", kAll, "inputs between samples: linear or zero-order hold",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const auto m = r.Choice(v, w, kInterpolations);
-       s->output_error.integrator.input_interpolation = m;
-       if (s->filter_error_case()) s->filter_error.integrator.input_interpolation = m;
-     }},
-    {"optimizer", kOe | kR, "step halving (Gauss-Newton) or Levenberg-Marquardt",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const auto m = r.Choice(v, w, kOptimizers);
-       s->output_error.optimizer.method = m;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->method = m;
-     }},
-    {"levenberg_marquardt_fallback", kOe | kR, "try LM steps when step halving fails",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const bool b = r.Bool(v, w);
-       s->output_error.optimizer.levenberg_marquardt_fallback = b;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->levenberg_marquardt_fallback = b;
-     }},
-    {"max_iterations", kAll, "iteration cap; 0 evaluates the start only",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.optimizer.max_iterations = n;
-       if (s->context == kSteady) s->filter_error.max_iterations = n;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_iterations = n;
-     }},
-    {"max_step_halvings", kAll, "halvings before a step is declared failed",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.optimizer.max_step_halvings = n;
-       if (s->context == kSteady) s->filter_error.max_step_halvings = n;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_step_halvings = n;
-     }},
-    {"noise_determinant_tolerance", kOe | kSteady, "converged when det R changes less than this",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.noise_determinant_tolerance = x;
-       if (s->context == kSteady) s->filter_error.noise_determinant_tolerance = x;
-     }},
-    {"relative_cost_tolerance", kOe | kR, "stopping rule on the relative cost change",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.relative_cost_tolerance = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->relative_cost_tolerance = x;
-     }},
-    {"newton_decrement_tolerance", kOe | kR, "stopping rule on g^T M^-1 g",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.newton_decrement_tolerance = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->newton_decrement_tolerance = x;
-     }},
-    {"step_tolerance", kOe | kR, "stopping rule on the relative step",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.step_tolerance = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->step_tolerance = x;
-     }},
-    {"rank_threshold", kAll, "relative eigenvalue cut of the scaled information matrix",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.rank_threshold = x;
-       if (s->context == kSteady) s->filter_error.rank_threshold = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->rank_threshold = x;
-     }},
-    {"correlation_warning", kAll, "|rho| above which a pair of estimates is flagged",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.correlation_warning = x;
-       if (s->filter_error_case()) s->filter_error.correlation_warning = x;
-     }},
-    {"fit_max_lag", kAll, "lags of the whiteness figure",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.fit_max_lag = n;
-       if (s->filter_error_case()) s->filter_error.fit_max_lag = n;
-     }},
     {"jacobians", kAll, "model Jacobians: exact (AD) or central differences",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        s->central_differences = r.Choice(v, w,
@@ -292,35 +166,6 @@ const std::vector<CaseOptionRow> kOptionTable = {
     {"central_difference_step", kAll, "relative step of jacobians = \"central-difference\"",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        s->central_difference_step = r.Number(v, w, NumberRange::Open(0.0, 0.1));
-     }},
-    {"sensitivities", kAll, "output or innovation sensitivities: exact, or by differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       if (s->context == kOe) {
-         s->output_error.sensitivities = r.Choice(
-             v, w,
-             std::vector<std::pair<const char*, OutputErrorOptions::Sensitivities>>{
-                 {"exact", OutputErrorOptions::Sensitivities::kExact},
-                 {"forward-difference", OutputErrorOptions::Sensitivities::kForwardDifference}});
-       } else if (s->context == kSteady) {
-         s->filter_error.sensitivities = r.Choice(
-             v, w,
-             std::vector<std::pair<const char*, FilterErrorOptions::Sensitivities>>{
-                 {"exact", FilterErrorOptions::Sensitivities::kExact},
-                 {"forward-difference", FilterErrorOptions::Sensitivities::kForwardDifference}});
-       } else {
-         using S = ExtendedFilterErrorOptions::Sensitivities;
-         s->filter_error.extended.sensitivities =
-             r.Choice(v, w,
-                      std::vector<std::pair<const char*, S>>{
-                          {"exact", S::kExact}, {"central-difference", S::kCentralDifference}});
-       }
-     }},
-    {"sensitivity_step", kAll, "relative step of the sensitivity differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       if (s->context == kOe) s->output_error.sensitivity_step = x;
-       if (s->context == kSteady) s->filter_error.sensitivity_step = x;
-       if (s->estimates_r()) s->filter_error.extended.difference_step = x;
      }},
     {"start", kAll, "start values: as given, or from the equation-error regression",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
@@ -416,17 +261,221 @@ const std::vector<CaseOptionRow> kOptionTable = {
      }},
 };
 
-// The first complaint of the Options structs the state fills, or "".
-std::string Invalid(const CaseOptionState& s) {
+// The context rules of the declared keys that a filter-error case reads too: the
+// contexts besides output error, and how the value reaches the filter's options. A
+// filter-error case reads them into OutputErrorOptions as well, for its output-error
+// start, except those the filter reads itself (`own`: other choices or another range).
+struct FilterErrorUse {
+  const char* key;
+  int contexts;
+  void (*share)(CaseOptionState* s) = nullptr;
+  CaseOptionRow::Read own = nullptr;
+};
+
+// The steady-state filter's own fields, or nullptr in another context.
+FilterErrorOptions* Steady(CaseOptionState* s) {
+  return s->context == kSteady ? &s->filter_error : nullptr;
+}
+
+const FilterErrorUse kFilterErrorUses[] = {
+    {"integrator", kFe,
+     [](auto* s) { s->filter_error.integrator.method = s->output_error.integrator.method; }},
+    {"substeps", kFe,
+     [](auto* s) { s->filter_error.integrator.substeps = s->output_error.integrator.substeps; }},
+    {"input_interpolation", kFe,
+     [](auto* s) {
+       s->filter_error.integrator.input_interpolation =
+           s->output_error.integrator.input_interpolation;
+     }},
+    {"optimizer", kR,
+     [](auto* s) { FilterOptimizer(s)->method = s->output_error.optimizer.method; }},
+    {"levenberg_marquardt_fallback", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->levenberg_marquardt_fallback =
+           s->output_error.optimizer.levenberg_marquardt_fallback;
+     }},
+    {"max_iterations", kFe,
+     [](auto* s) {
+       const int n = s->output_error.optimizer.max_iterations;
+       if (FilterErrorOptions* f = Steady(s)) f->max_iterations = n;
+       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_iterations = n;
+     }},
+    {"max_step_halvings", kFe,
+     [](auto* s) {
+       const int n = s->output_error.optimizer.max_step_halvings;
+       if (FilterErrorOptions* f = Steady(s)) f->max_step_halvings = n;
+       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_step_halvings = n;
+     }},
+    {"noise_determinant_tolerance", kSteady,
+     [](auto* s) {
+       s->filter_error.noise_determinant_tolerance =
+           s->output_error.optimizer.noise_determinant_tolerance;
+     }},
+    {"relative_cost_tolerance", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->relative_cost_tolerance =
+           s->output_error.optimizer.relative_cost_tolerance;
+     }},
+    {"newton_decrement_tolerance", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->newton_decrement_tolerance =
+           s->output_error.optimizer.newton_decrement_tolerance;
+     }},
+    {"step_tolerance", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->step_tolerance = s->output_error.optimizer.step_tolerance;
+     }},
+    {"rank_threshold", kFe,
+     [](auto* s) {
+       const double x = s->output_error.optimizer.rank_threshold;
+       if (FilterErrorOptions* f = Steady(s)) f->rank_threshold = x;
+       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->rank_threshold = x;
+     }},
+    {"correlation_warning", kFe,
+     [](auto* s) { s->filter_error.correlation_warning = s->output_error.correlation_warning; }},
+    {"fit_max_lag", kFe,
+     [](auto* s) { s->filter_error.fit_max_lag = s->output_error.fit_max_lag; }},
+    {"sensitivities", kFe, nullptr,
+     [](const auto& r, const auto& v, const auto& w, auto* s) {
+       if (FilterErrorOptions* f = Steady(s)) {
+         f->sensitivities = r.Choice(
+             v, w,
+             std::vector<std::pair<const char*, FilterErrorOptions::Sensitivities>>{
+                 {"exact", FilterErrorOptions::Sensitivities::kExact},
+                 {"forward-difference", FilterErrorOptions::Sensitivities::kForwardDifference}});
+         return;
+       }
+       using S = ExtendedFilterErrorOptions::Sensitivities;
+       s->filter_error.extended.sensitivities =
+           r.Choice(v, w,
+                    std::vector<std::pair<const char*, S>>{
+                        {"exact", S::kExact}, {"central-difference", S::kCentralDifference}});
+     }},
+    {"sensitivity_step", kFe, nullptr,
+     [](const auto& r, const auto& v, const auto& w, auto* s) {
+       const double x = r.Number(v, w);
+       if (FilterErrorOptions* f = Steady(s)) f->sensitivity_step = x;
+       if (s->estimates_r()) s->filter_error.extended.difference_step = x;
+     }},
+};
+
+// The visitor (option_fields.h) that makes one table row of each case-file field.
+class RowMaker {
+ public:
+  explicit RowMaker(std::vector<CaseOptionRow>* rows) : rows_(rows) {}
+  template <class E>
+  void Choice(const OptionName& name, const E& value, OptionChoices<E> choices, const char* doc) {
+    std::string valid, default_value;
+    for (const auto& c : choices) {
+      valid += (valid.empty() ? "\"" : ", \"") + std::string(c.first) + "\"";
+      if (c.second == value) default_value = "\"" + std::string(c.first) + "\"";
+    }
+    Add(name, doc, "string", valid, default_value);
+  }
+  void Integer(const OptionName& name, int value, int lower, int upper, const char* doc) {
+    Add(name, doc, "integer", "[" + std::to_string(lower) + ", " + std::to_string(upper) + "]",
+        std::to_string(value));
+  }
+  void Number(const OptionName& name, double value, const OptionRange& range, const char* doc) {
+    Add(name, doc, "number", range.Describe(), FormatOptionNumber(value));
+  }
+  void Bool(const OptionName& name, bool value, const char* doc) {
+    Add(name, doc, "bool", "", value ? "true" : "false");
+  }
+  template <class S>
+  void Nested(const char*, const S& sub) {
+    S::VisitFields(sub, *this);
+  }
+
+ private:
+  void Add(const OptionName& name, const char* doc, const char* type, std::string valid,
+           std::string default_value) {
+    if (!name.case_file) return;
+    CaseOptionRow row{name.key, kOe, doc};
+    row.declared = true;
+    row.type = type;
+    row.valid = std::move(valid);
+    row.default_value = std::move(default_value);
+    for (const FilterErrorUse& use : kFilterErrorUses) {
+      if (std::string(use.key) != name.key) continue;
+      row.contexts |= use.contexts;
+      row.share = use.share;
+      row.read = use.own;
+    }
+    rows_->push_back(std::move(row));
+  }
+  std::vector<CaseOptionRow>* rows_;
+};
+
+std::vector<CaseOptionRow> MakeOptionTable() {
+  std::vector<CaseOptionRow> rows = {kHandRows.front()};  // the filter
+  RowMaker maker(&rows);
+  const OutputErrorOptions defaults;
+  OutputErrorOptions::VisitFields(defaults, maker);
+  rows.insert(rows.end(), kHandRows.begin() + 1, kHandRows.end());
+  return rows;
+}
+
+// The visitor that reads the one field whose key is `key` by its declared type and
+// range: "options.max_iterations must lie in [0, 10000], got -1" at the value.
+class FieldReader {
+ public:
+  FieldReader(const TomlReader& reader, const toml::value& value, const char* key, std::string what)
+      : r_(reader), v_(value), key_(key), what_(std::move(what)) {}
+  template <class E>
+  void Choice(const OptionName& name, E& value, OptionChoices<E> choices, const char*) {
+    if (Is(name)) value = r_.Choice(v_, what_, std::vector<std::pair<const char*, E>>(choices));
+  }
+  void Integer(const OptionName& name, int& value, int lower, int upper, const char*) {
+    if (Is(name)) value = r_.Integer(v_, what_, lower, upper);
+  }
+  void Number(const OptionName& name, double& value, const OptionRange& range, const char*) {
+    if (Is(name)) {
+      value = r_.Number(v_, what_,
+                        NumberRange{range.lower, range.upper, range.lower_open, range.upper_open});
+    }
+  }
+  void Bool(const OptionName& name, bool& value, const char*) {
+    if (Is(name)) value = r_.Bool(v_, what_);
+  }
+  template <class S>
+  void Nested(const char*, S& sub) {
+    S::VisitFields(sub, *this);
+  }
+
+ private:
+  bool Is(const OptionName& name) const { return name.case_file && std::string(name.key) == key_; }
+  const TomlReader& r_;
+  const toml::value& v_;
+  const char* key_;
+  std::string what_;
+};
+
+void ReadRow(const TomlReader& r, const CaseOptionRow& row, const toml::value& v,
+             CaseOptionState* s) {
+  const std::string what = std::string("options.") + row.key;
+  if (row.declared && (s->context == kOe || row.read == nullptr)) {
+    FieldReader reader(r, v, row.key, what);
+    OutputErrorOptions::VisitFields(s->output_error, reader);
+    if (s->context != kOe && row.share != nullptr) row.share(s);
+    return;
+  }
+  row.read(r, v, what, s);
+}
+
+// The first complaint of FilterErrorOptions in a filter-error case, or "".
+std::string FilterErrorInvalid(const CaseOptionState& s) {
   std::string error;
   if (s.filter_error_case() && !s.filter_error.IsValid(&error)) return error;
-  if (!s.output_error.IsValid(&error)) return error;
   return "";
 }
 
 }  // namespace
 
-const std::vector<CaseOptionRow>& CaseOptionTable() { return kOptionTable; }
+const std::vector<CaseOptionRow>& CaseOptionTable() {
+  static const std::vector<CaseOptionRow> table = MakeOptionTable();
+  return table;
+}
 
 std::string DescribeContexts(int contexts) {
   const std::pair<int, const char*> names[] = {
@@ -445,18 +494,18 @@ std::string DescribeContexts(int contexts) {
 void CaseReader::ApplyOptions(const toml::value& options, size_t count,
                               CaseOptionState* state) const {
   size_t applied = 0;
-  for (const CaseOptionRow& row : kOptionTable) {
+  for (const CaseOptionRow& row : CaseOptionTable()) {
     if (applied == count) return;
     const toml::value* v = Find(options, row.key);
     if (v == nullptr) continue;
-    row.read(*this, *v, std::string("options.") + row.key, state);
+    ReadRow(*this, row, *v, state);
     ++applied;
   }
 }
 
 void CaseReader::ReadOptions(const toml::value& o, CaseDefinition* def) {
   std::vector<std::string> keys;
-  for (const CaseOptionRow& row : kOptionTable) keys.push_back(row.key);
+  for (const CaseOptionRow& row : CaseOptionTable()) keys.push_back(row.key);
   AllowKeys(o, keys, "[options]");
 
   CaseOptionState state;
@@ -477,7 +526,7 @@ void CaseReader::ReadOptions(const toml::value& o, CaseDefinition* def) {
   }
   // Keys of another method (or filter) are refused, not ignored.
   size_t present = 0;
-  for (const CaseOptionRow& row : kOptionTable) {
+  for (const CaseOptionRow& row : CaseOptionTable()) {
     if (!Find(o, row.key)) continue;
     ++present;
     if ((row.contexts & state.context) == 0) {
@@ -494,20 +543,23 @@ void CaseReader::ReadOptions(const toml::value& o, CaseDefinition* def) {
     FailAt(o, "noise",
            "options.noise = \"given\" needs options.noise_std or options.noise_covariance");
   }
-  const std::string error = Invalid(state);
+  // FilterErrorOptions does not name its keys yet: the key after whose application
+  // the options first give its complaint.
+  const std::string error = FilterErrorInvalid(state);
   if (!error.empty()) {
-    // The key after whose application the options first give this complaint.
     for (size_t k = 1; k <= present; ++k) {
       CaseOptionState partial = initial;
       ApplyOptions(o, k, &partial);
-      if (Invalid(partial) != error) continue;
+      if (FilterErrorInvalid(partial) != error) continue;
       size_t seen = 0;
-      for (const CaseOptionRow& row : kOptionTable) {
+      for (const CaseOptionRow& row : CaseOptionTable()) {
         if (Find(o, row.key) && ++seen == k) FailAt(o, row.key, "[options]: " + error);
       }
     }
     Fail(o, "[options]: " + error);
   }
+  std::string message, key;
+  if (!state.output_error.IsValid(&message, &key)) FailAt(o, key, "[options]: " + message);
   def->options = state.output_error;
   def->filter_error_options = state.filter_error;
   def->start = state.start;

@@ -48,17 +48,31 @@ struct CaseOptionState {
 };
 
 /// One key of [options]: its name, the contexts it applies to, its one-line meaning,
-/// and how it is read (type and range) into the state of the context.
+/// and how it is read into the state of the context.
 struct CaseOptionRow {
+  using Read = void (*)(const TomlReader& reader, const toml::value& value, const std::string& what,
+                        CaseOptionState* state);
   const char* key;
   int contexts;
   const char* doc;
-  void (*read)(const TomlReader& reader, const toml::value& value, const std::string& what,
-               CaseOptionState* state);
+  /// How the value is read. Null for a field OutputErrorOptions::VisitFields declares
+  /// (`declared`), which is read by its declared type and range into output_error, and
+  /// in a filter-error case handed on to the filter's options by `share`. A declared
+  /// row with `read` is read by it in a filter-error case instead (its own choices or
+  /// range).
+  Read read = nullptr;
+  void (*share)(CaseOptionState* state) = nullptr;
+  bool declared = false;
+  /// Declared rows: "string", "integer", "number" or "bool"; the admissible values
+  /// ("\"rk4\", \"heun\"", "[1, 1000]", ">= 0", "" for a bool); the default as the
+  /// case file writes it ("\"rk4\"", "50", "0.0001", "true").
+  std::string type{}, valid{}, default_value{};
 };
 
-/// The keys of [options] in the order they are applied (docs/case-file.md lists the
-/// same keys; tests/case_file_test.cc checks that).
+/// The keys of [options] in the order they are applied: the filter, the fields of
+/// OutputErrorOptions::VisitFields, then the keys read by hand (docs/case-file.md lists
+/// the same keys, with the declared rows' types, defaults and ranges;
+/// tests/case_options_test.cc checks that).
 const std::vector<CaseOptionRow>& CaseOptionTable();
 
 class CaseReader : private TomlReader {

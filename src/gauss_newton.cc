@@ -28,39 +28,8 @@ const char* ToString(TerminationType type) {
   return "unknown";
 }
 
-bool GaussNewtonOptions::IsValid(std::string* error) const {
-  auto fail = [&](const std::string& m) {
-    if (error) *error = m;
-    return false;
-  };
-  if (max_iterations < 0 || max_iterations > 10000) {
-    return fail("max_iterations must lie in [0, 10000], got " + std::to_string(max_iterations));
-  }
-  if (max_step_halvings < 0 || max_step_halvings > 60) {
-    return fail("max_step_halvings must lie in [0, 60], got " + std::to_string(max_step_halvings));
-  }
-  if (!(noise_determinant_tolerance >= 0.0 && noise_determinant_tolerance < 1.0)) {
-    return fail("noise_determinant_tolerance must lie in [0, 1), got " +
-                std::to_string(noise_determinant_tolerance));
-  }
-  if (!(relative_cost_tolerance >= 0.0 && relative_cost_tolerance < 1.0)) {
-    return fail("relative_cost_tolerance must lie in [0, 1), got " +
-                std::to_string(relative_cost_tolerance));
-  }
-  if (!(newton_decrement_tolerance >= 0.0) || !std::isfinite(newton_decrement_tolerance)) {
-    return fail("newton_decrement_tolerance must be >= 0, got " +
-                std::to_string(newton_decrement_tolerance));
-  }
-  if (!(step_tolerance >= 0.0) || !std::isfinite(step_tolerance)) {
-    return fail("step_tolerance must be >= 0, got " + std::to_string(step_tolerance));
-  }
-  if (!(rank_threshold > 0.0 && rank_threshold < 1.0)) {
-    return fail("rank_threshold must lie in (0, 1), got " + std::to_string(rank_threshold));
-  }
-  if (sparse_threshold < 0 || sparse_threshold > 1000000) {
-    return fail("sparse_threshold must lie in [0, 1e6], got " + std::to_string(sparse_threshold));
-  }
-  return true;
+bool GaussNewtonOptions::IsValid(std::string* error, std::string* key) const {
+  return ValidateFields(*this, error, key);
 }
 
 void AddPriors(const std::vector<VariablePrior>& priors, const Eigen::VectorXd& p, bool derivatives,

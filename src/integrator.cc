@@ -33,13 +33,8 @@ const Tableau& TableauFor(IntegratorOptions::Method method) {
 
 }  // namespace
 
-bool IntegratorOptions::IsValid(std::string* error) const {
-  if (substeps < 1 || substeps > 1000) {
-    if (error)
-      *error = "integrator.substeps must lie in [1, 1000], got " + std::to_string(substeps);
-    return false;
-  }
-  return true;
+bool IntegratorOptions::IsValid(std::string* error, std::string* key) const {
+  return ValidateFields(*this, error, key, "integrator.");
 }
 
 const char* ToString(IntegratorOptions::Method method) {

@@ -27,45 +27,20 @@ const char* ToString(NoiseCovariance noise) {
   return "unknown";
 }
 
-bool OutputErrorOptions::IsValid(std::string* error) const {
-  std::string sub;
-  if (!integrator.IsValid(&sub)) {
-    if (error) *error = sub;
-    return false;
-  }
-  if (!optimizer.IsValid(&sub)) {
-    if (error) *error = "optimizer." + sub;
-    return false;
-  }
-  if (!(sensitivity_step > 0.0 && sensitivity_step <= 0.1)) {
-    if (error)
-      *error = "sensitivity_step must lie in (0, 0.1], got " + std::to_string(sensitivity_step);
-    return false;
-  }
-  if (!start_search.IsValid(&sub)) {
-    if (error) *error = sub;
-    return false;
-  }
-  if (!(correlation_warning > 0.0 && correlation_warning < 1.0)) {
-    if (error) *error = "correlation_warning must lie in (0, 1)";
-    return false;
-  }
-  if (fit_max_lag < 1 || fit_max_lag > 10000) {
-    if (error) *error = "fit_max_lag must lie in [1, 10000]";
-    return false;
-  }
+bool OutputErrorOptions::IsValid(std::string* error, std::string* key) const {
+  OptionValidator v;
+  VisitFields(*this, v);
   if (noise == NoiseCovariance::kGiven) {
-    if (noise_covariance.rows() == 0 || noise_covariance.rows() != noise_covariance.cols()) {
-      if (error) *error = "noise = given needs a square noise_covariance";
-      return false;
-    }
-    Eigen::LLT<Eigen::MatrixXd> llt(noise_covariance);
-    if (!noise_covariance.allFinite() || llt.info() != Eigen::Success) {
-      if (error) *error = "noise_covariance must be symmetric positive definite";
-      return false;
+    const bool square =
+        noise_covariance.rows() > 0 && noise_covariance.rows() == noise_covariance.cols();
+    v.Require(square, "noise_covariance", "noise = given needs a square noise_covariance");
+    if (square) {
+      Eigen::LLT<Eigen::MatrixXd> llt(noise_covariance);
+      v.Require(noise_covariance.allFinite() && llt.info() == Eigen::Success, "noise_covariance",
+                "noise_covariance must be symmetric positive definite");
     }
   }
-  return true;
+  return v.Report(error, key);
 }
 
 namespace {

@@ -53,30 +53,38 @@ json Estimate(const ParameterEstimate& e) {
   return j;
 }
 
-json Options(const OutputErrorOptions& o) {
-  json j;
-  j["noise"] = ToString(o.noise);
-  j["integrator"] = ToString(o.integrator.method);
-  j["substeps"] = o.integrator.substeps;
-  j["input_interpolation"] = ToString(o.integrator.input_interpolation);
-  j["optimizer"] = o.optimizer.method == GaussNewtonOptions::Method::kGaussNewton
-                       ? "gauss-newton"
-                       : "levenberg-marquardt";
-  j["levenberg_marquardt_fallback"] = o.optimizer.levenberg_marquardt_fallback;
-  j["max_iterations"] = o.optimizer.max_iterations;
-  j["max_step_halvings"] = o.optimizer.max_step_halvings;
-  j["noise_determinant_tolerance"] = o.optimizer.noise_determinant_tolerance;
-  j["relative_cost_tolerance"] = o.optimizer.relative_cost_tolerance;
-  j["newton_decrement_tolerance"] = o.optimizer.newton_decrement_tolerance;
-  j["step_tolerance"] = o.optimizer.step_tolerance;
-  j["rank_threshold"] = o.optimizer.rank_threshold;
-  j["coloured_residual_correction"] = o.coloured_residual_correction;
-  j["start_search"] = ToString(o.start_search.mode);
-  j["sensitivities"] =
-      o.sensitivities == OutputErrorOptions::Sensitivities::kExact ? "exact" : "forward-difference";
-  if (o.sensitivities != OutputErrorOptions::Sensitivities::kExact) {
-    j["sensitivity_step"] = o.sensitivity_step;
+// The visitor of option_fields.h that writes every case-file option of a struct by its
+// key and case-file spelling.
+class OptionWriter {
+ public:
+  explicit OptionWriter(json* j) : j_(j) {}
+  template <class E>
+  void Choice(const OptionName& name, const E& value, OptionChoices<E> choices, const char*) {
+    for (const auto& c : choices) {
+      if (name.case_file && c.second == value) (*j_)[name.key] = c.first;
+    }
   }
+  void Integer(const OptionName& name, int value, int, int, const char*) { Write(name, value); }
+  void Number(const OptionName& name, double value, const OptionRange&, const char*) {
+    Write(name, mlid::Number(value));
+  }
+  void Bool(const OptionName& name, bool value, const char*) { Write(name, value); }
+  template <class S>
+  void Nested(const char*, const S& sub) {
+    S::VisitFields(sub, *this);
+  }
+
+ private:
+  void Write(const OptionName& name, json value) {
+    if (name.case_file) (*j_)[name.key] = std::move(value);
+  }
+  json* j_;
+};
+
+json Options(const OutputErrorOptions& o) {
+  json j = json::object();
+  OptionWriter writer(&j);
+  OutputErrorOptions::VisitFields(o, writer);
   if (o.noise == NoiseCovariance::kGiven) j["noise_covariance"] = Matrix(o.noise_covariance);
   return j;
 }
@@ -106,6 +114,7 @@ const char* ToText(FilterErrorOptions::CovariancePoint c) {
 
 json Options(const FilterErrorOptions& o) {
   json j;
+  OptionWriter writer(&j);
   auto linearization_point = [&] {
     if (o.linearization_state.size() == 0) return;
     j["linearization_state"] = std::vector<double>(
@@ -120,9 +129,7 @@ json Options(const FilterErrorOptions& o) {
     const GaussNewtonOptions& gn = x.optimizer;
     j["filter"] = ToText(o.filter);
     if (!extended) linearization_point();
-    j["integrator"] = ToString(o.integrator.method);
-    j["substeps"] = o.integrator.substeps;
-    j["input_interpolation"] = ToString(o.integrator.input_interpolation);
+    IntegratorOptions::VisitFields(o.integrator, writer);
     j["sensitivities"] = x.sensitivities == ExtendedFilterErrorOptions::Sensitivities::kExact
                              ? "exact"
                              : "central-difference";
@@ -156,9 +163,7 @@ json Options(const FilterErrorOptions& o) {
   }
   j["filter"] = ToText(o.filter);
   linearization_point();
-  j["integrator"] = ToString(o.integrator.method);
-  j["substeps"] = o.integrator.substeps;
-  j["input_interpolation"] = ToString(o.integrator.input_interpolation);
+  IntegratorOptions::VisitFields(o.integrator, writer);
   j["linearization"] = ToText(o.linearization);
   j["linearization_step"] = o.linearization_step;
   j["gain_derivative"] = ToText(o.gain_derivative);

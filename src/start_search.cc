@@ -7,18 +7,8 @@
 
 namespace mlid {
 
-bool StartSearchOptions::IsValid(std::string* error) const {
-  if (max_evaluations < 10 || max_evaluations > 1000000) {
-    if (error)
-      *error = "start_search.max_evaluations must lie in [10, 1e6], got " +
-               std::to_string(max_evaluations);
-    return false;
-  }
-  if (!(box_half_width > 0.0 && box_half_width <= 1e6)) {
-    if (error) *error = "start_search.box_half_width must lie in (0, 1e6]";
-    return false;
-  }
-  return true;
+bool StartSearchOptions::IsValid(std::string* error, std::string* key) const {
+  return ValidateFields(*this, error, key, "start_search.");
 }
 
 const char* ToString(StartSearchOptions::Mode mode) {

@@ -37,6 +37,7 @@ set(MLID_TESTS
   mat_reader_test
   model_file_test
   monte_carlo_test
+  option_fields_test
   output_error_test
   parameters_test
   prediction_test

@@ -640,7 +640,7 @@ TEST(CaseFileErrors, OutOfRangeOptionsNameTheirKey) {
   ExpectCaseError(kHead + "\n[options]\nsubsteps = 1\nmax_iterations = -1\n" + kRecord,
                   "max_iterations", {"max_iterations"});
   ExpectCaseError(kHead + "\n[options]\nmax_iterations = 4294967297\n" + kRecord, "max_iterations",
-                  {"max_iterations", "4294967297", "out of range"});
+                  {"max_iterations", "4294967297", "[0, 10000]"});
   ExpectCaseError(kHead + "\n[options]\ncorrelation_warning = 1.5\n" + kRecord,
                   "correlation_warning", {"correlation_warning"});
   ExpectCaseError(kHead + "\n[options]\ncentral_difference_step = 0.5\n" + kRecord,

@@ -8,6 +8,8 @@
 #include <string>
 #include <vector>
 
+#include "mlid/option_fields.h"
+
 namespace mlid {
 
 /// What a likelihood hands the optimiser at a point p of the variables it moves.
@@ -137,8 +139,38 @@ struct GaussNewtonOptions {
   /// to stop the run (TerminationType::kUserStopped).
   std::function<bool(const IterationRecord&)> callback;
 
-  /// False, with a message naming the field, when an option is out of range.
-  bool IsValid(std::string* error) const;
+  /// False, with a message naming the field, when an option is out of range; *key is
+  /// then the option's key (OptionName::key, e.g. "max_iterations").
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+
+  /// The fields, their case-file keys, ranges and meanings (option_fields.h). bounds,
+  /// halving and callback are set by the estimators, not by options.
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Choice({"method", "optimizer"}, o.method,
+             {{"gauss-newton", Method::kGaussNewton},
+              {"levenberg-marquardt", Method::kLevenbergMarquardt}},
+             "step halving (Gauss-Newton) or Levenberg-Marquardt");
+    v.Bool("levenberg_marquardt_fallback", o.levenberg_marquardt_fallback,
+           "try LM steps when step halving fails");
+    v.Integer("max_iterations", o.max_iterations, 0, 10000,
+              "iteration cap; 0 evaluates the start only");
+    v.Integer("max_step_halvings", o.max_step_halvings, 0, 60,
+              "halvings before a step is declared failed");
+    v.Number("noise_determinant_tolerance", o.noise_determinant_tolerance,
+             OptionRange::ClosedOpen(0.0, 1.0), "converged when det R changes less than this");
+    v.Number("relative_cost_tolerance", o.relative_cost_tolerance,
+             OptionRange::ClosedOpen(0.0, 1.0), "stopping rule on the relative cost change");
+    v.Number("newton_decrement_tolerance", o.newton_decrement_tolerance, OptionRange::AtLeast(0.0),
+             "stopping rule on g^T M^-1 g");
+    v.Number("step_tolerance", o.step_tolerance, OptionRange::AtLeast(0.0),
+             "stopping rule on the relative step");
+    v.Number("rank_threshold", o.rank_threshold, OptionRange::Open(0.0, 1.0),
+             "relative eigenvalue cut of the scaled information matrix");
+    v.Integer(OptionName::LibraryOnly("sparse_threshold"), o.sparse_threshold, 0, 1000000,
+              "free variables from which steps are solved by sparse Cholesky");
+  }
 };
 
 /// What one estimator adds to the optimiser's iteration. Every hook's default is plain

@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "mlid/model.h"
+#include "mlid/option_fields.h"
 #include "mlid/segment.h"
 
 namespace mlid {
@@ -31,8 +32,23 @@ struct IntegratorOptions {
   /// Integration steps per sample interval; range [1, 1000].
   int substeps = 1;
 
-  /// False (with a message naming the field) when an option is out of range.
-  bool IsValid(std::string* error) const;
+  /// False (with a message naming the field, "integrator.substeps ...") when an option
+  /// is out of range; *key is then the option's key ("substeps").
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+
+  /// The fields, their case-file keys, ranges and meanings (option_fields.h).
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Choice({"method", "integrator"}, o.method,
+             {{"rk4", Method::kRungeKutta4}, {"heun", Method::kHeun}, {"euler", Method::kEuler}},
+             "integration method: rk4, heun or euler");
+    v.Integer("substeps", o.substeps, 1, 1000, "integration steps per sample interval");
+    v.Choice("input_interpolation", o.input_interpolation,
+             {{"linear", InputInterpolation::kLinear},
+              {"zero-order-hold", InputInterpolation::kZeroOrderHold}},
+             "inputs between samples: linear or zero-order hold");
+  }
 };
 
 const char* ToString(IntegratorOptions::Method method);

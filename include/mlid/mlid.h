@@ -39,6 +39,7 @@
 #include "mlid/manoeuvre.h"
 #include "mlid/model.h"
 #include "mlid/model_file.h"
+#include "mlid/option_fields.h"
 #include "mlid/output_error.h"
 #include "mlid/parameters.h"
 #include "mlid/process_noise_layout.h"

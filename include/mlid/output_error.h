@@ -62,8 +62,36 @@ struct OutputErrorOptions {
   /// Lags for the residual-whiteness figure of the fit statistics; [1, 10000].
   int fit_max_lag = 20;
 
-  /// False, with a message naming the field, when an option is out of range.
-  bool IsValid(std::string* error) const;
+  /// False, with a message naming the field ("optimizer.max_iterations must lie in
+  /// [0, 10000], got -1"), when an option is out of range or noise = kGiven lacks a
+  /// valid noise_covariance; *key is then the option's key ("max_iterations").
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+
+  /// The fields, their case-file keys, ranges and meanings (option_fields.h);
+  /// noise_covariance, a matrix, is checked by IsValid alone.
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Choice("noise", o.noise,
+             {{"estimated-diagonal", NoiseCovariance::kEstimatedDiagonal},
+              {"estimated-full", NoiseCovariance::kEstimatedFull},
+              {"given", NoiseCovariance::kGiven}},
+             "how R is obtained: estimated (diagonal or full) or given");
+    v.Nested("integrator", o.integrator);
+    v.Nested("optimizer", o.optimizer);
+    v.Choice("sensitivities", o.sensitivities,
+             {{"exact", Sensitivities::kExact},
+              {"forward-difference", Sensitivities::kForwardDifference}},
+             "output sensitivities: exact, or by forward differences");
+    v.Number("sensitivity_step", o.sensitivity_step, OptionRange::OpenClosed(0.0, 0.1),
+             "relative step of the sensitivity differences");
+    v.Nested("start_search", o.start_search);
+    v.Bool("coloured_residual_correction", o.coloured_residual_correction,
+           "compute the Morelli-Klein corrected sigma");
+    v.Number("correlation_warning", o.correlation_warning, OptionRange::Open(0.0, 1.0),
+             "|rho| above which a pair of estimates is flagged");
+    v.Integer("fit_max_lag", o.fit_max_lag, 1, 10000, "lags of the whiteness figure");
+  }
 };
 
 /// The output-error likelihood of a problem as a standalone object, for composing it

@@ -29,7 +29,23 @@ struct StartSearchOptions {
   /// start ± box_half_width · max(|start|, 1) on that side; range (0, 1e6].
   double box_half_width = 1.0;
 
-  bool IsValid(std::string* error) const;
+  /// False (with a message naming the field, "start_search.max_evaluations ...") when
+  /// an option is out of range; *key is then the option's key.
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+
+  /// The fields, their case-file keys, ranges and meanings (option_fields.h).
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Choice({"mode", "start_search"}, o.mode,
+             {{"off", Mode::kOff}, {"on-failure", Mode::kOnFailure}, {"always", Mode::kAlways}},
+             "derivative-free start-value search: off, on failure or always");
+    v.Integer({"max_evaluations", "start_search_evaluations"}, o.max_evaluations, 10, 1000000,
+              "cost evaluations per start-search stage");
+    v.Number({"box_half_width", "start_search_box"}, o.box_half_width,
+             OptionRange::OpenClosed(0.0, 1e6),
+             "start-search box half-width, times max(|start|, 1)");
+  }
 };
 const char* ToString(StartSearchOptions::Mode mode);
 
