@@ -3,8 +3,7 @@
 // range), which drives the allowed keys, the refusal of another method's keys and the
 // reading. The rows of OutputErrorOptions' fields come from its VisitFields
 // (option_fields.h): their types, ranges and meanings are declared there once, and
-// its IsValid names the offending key. A key that makes FilterErrorOptions invalid is
-// still found by applying the keys one by one.
+// its IsValid names the offending key; FilterErrorOptions' IsValid names its key too.
 #include <cmath>
 #include <set>
 #include <string>
@@ -362,7 +361,8 @@ const FilterErrorUse kFilterErrorUses[] = {
 // The visitor (option_fields.h) that makes one table row of each case-file field.
 class RowMaker {
  public:
-  explicit RowMaker(std::vector<CaseOptionRow>* rows) : rows_(rows) {}
+  // `options`: rows of [options] (with the filter-error uses); else of a sub-table.
+  RowMaker(std::vector<CaseOptionRow>* rows, bool options) : rows_(rows), options_(options) {}
   template <class E>
   void Choice(const OptionName& name, const E& value, OptionChoices<E> choices, const char* doc) {
     std::string valid, default_value;
@@ -397,7 +397,7 @@ class RowMaker {
     row.valid = std::move(valid);
     row.default_value = std::move(default_value);
     for (const FilterErrorUse& use : kFilterErrorUses) {
-      if (std::string(use.key) != name.key) continue;
+      if (!options_ || std::string(use.key) != name.key) continue;
       row.contexts |= use.contexts;
       row.share = use.share;
       row.read = use.own;
@@ -405,11 +405,12 @@ class RowMaker {
     rows_->push_back(std::move(row));
   }
   std::vector<CaseOptionRow>* rows_;
+  bool options_;
 };
 
 std::vector<CaseOptionRow> MakeOptionTable() {
   std::vector<CaseOptionRow> rows = {kHandRows.front()};  // the filter
-  RowMaker maker(&rows);
+  RowMaker maker(&rows, /*options=*/true);
   const OutputErrorOptions defaults;
   OutputErrorOptions::VisitFields(defaults, maker);
   rows.insert(rows.end(), kHandRows.begin() + 1, kHandRows.end());
@@ -463,14 +464,18 @@ void ReadRow(const TomlReader& r, const CaseOptionRow& row, const toml::value& v
   row.read(r, v, what, s);
 }
 
-// The first complaint of FilterErrorOptions in a filter-error case, or "".
-std::string FilterErrorInvalid(const CaseOptionState& s) {
-  std::string error;
-  if (s.filter_error_case() && !s.filter_error.IsValid(&error)) return error;
-  return "";
-}
-
 }  // namespace
+
+const std::vector<CaseOptionRow>& EquationErrorOptionTable() {
+  static const std::vector<CaseOptionRow> table = [] {
+    std::vector<CaseOptionRow> rows;
+    RowMaker maker(&rows, /*options=*/false);
+    const EquationErrorOptions defaults;
+    EquationErrorOptions::VisitFields(defaults, maker);
+    return rows;
+  }();
+  return table;
+}
 
 const std::vector<CaseOptionRow>& CaseOptionTable() {
   static const std::vector<CaseOptionRow> table = MakeOptionTable();
@@ -490,16 +495,10 @@ std::string DescribeContexts(int contexts) {
   return out;
 }
 
-// Applies the first `count` keys of `options` present in the table, in table order.
-void CaseReader::ApplyOptions(const toml::value& options, size_t count,
-                              CaseOptionState* state) const {
-  size_t applied = 0;
+// Reads the keys of `options` in table order.
+void CaseReader::ApplyOptions(const toml::value& options, CaseOptionState* state) const {
   for (const CaseOptionRow& row : CaseOptionTable()) {
-    if (applied == count) return;
-    const toml::value* v = Find(options, row.key);
-    if (v == nullptr) continue;
-    ReadRow(*this, row, *v, state);
-    ++applied;
+    if (const toml::value* v = Find(options, row.key)) ReadRow(*this, row, *v, state);
   }
 }
 
@@ -525,40 +524,26 @@ void CaseReader::ReadOptions(const toml::value& o, CaseDefinition* def) {
     }
   }
   // Keys of another method (or filter) are refused, not ignored.
-  size_t present = 0;
   for (const CaseOptionRow& row : CaseOptionTable()) {
     if (!Find(o, row.key)) continue;
-    ++present;
     if ((row.contexts & state.context) == 0) {
       FailAt(o, row.key,
              std::string("options.") + row.key + " applies to " + DescribeContexts(row.contexts) +
                  ", not to this case (" + DescribeContexts(state.context) + ")");
     }
   }
-  const CaseOptionState initial = state;
-  ApplyOptions(o, present, &state);
+  ApplyOptions(o, &state);
   // Before OutputErrorOptions::IsValid, whose message names noise_covariance alone.
   if (state.output_error.noise == NoiseCovariance::kGiven &&
       state.output_error.noise_covariance.size() == 0) {
     FailAt(o, "noise",
            "options.noise = \"given\" needs options.noise_std or options.noise_covariance");
   }
-  // FilterErrorOptions does not name its keys yet: the key after whose application
-  // the options first give its complaint.
-  const std::string error = FilterErrorInvalid(state);
-  if (!error.empty()) {
-    for (size_t k = 1; k <= present; ++k) {
-      CaseOptionState partial = initial;
-      ApplyOptions(o, k, &partial);
-      if (FilterErrorInvalid(partial) != error) continue;
-      size_t seen = 0;
-      for (const CaseOptionRow& row : CaseOptionTable()) {
-        if (Find(o, row.key) && ++seen == k) FailAt(o, row.key, "[options]: " + error);
-      }
-    }
-    Fail(o, "[options]: " + error);
-  }
+  // The Options structs name the key of their first offending option.
   std::string message, key;
+  if (state.filter_error_case() && !state.filter_error.IsValid(&message, &key)) {
+    FailAt(o, key, "[options]: " + message);
+  }
   if (!state.output_error.IsValid(&message, &key)) FailAt(o, key, "[options]: " + message);
   def->options = state.output_error;
   def->filter_error_options = state.filter_error;
@@ -577,18 +562,17 @@ void CaseReader::ReadEquationErrorOptions(const toml::value& o, CaseDefinition* 
          "[options.equation_error] applies to start = \"equation-error\", not to this case "
          "(options.start = \"given\")");
   }
-  AllowKeys(*e,
-            {"state_outputs", "smoothing_half_width", "max_iterations", "step_tolerance",
-             "rank_threshold"},
-            "[options.equation_error]");
+  std::vector<std::string> keys = {"state_outputs"};
+  for (const CaseOptionRow& row : EquationErrorOptionTable()) keys.push_back(row.key);
+  AllowKeys(*e, keys, "[options.equation_error]");
   const ModelSignature& sig = def->model.model->signature();
   const std::string w = "options.equation_error.";
   auto apply = [&](const std::string& key, const toml::value& v, EquationErrorOptions* x) {
-    if (key == "smoothing_half_width") x->smoothing_half_width = Integer(v, w + key);
-    if (key == "max_iterations") x->max_iterations = Integer(v, w + key);
-    if (key == "step_tolerance") x->step_tolerance = Number(v, w + key);
-    if (key == "rank_threshold") x->rank_threshold = Number(v, w + key);
-    if (key != "state_outputs") return;
+    if (key != "state_outputs") {
+      FieldReader reader(*this, v, key.c_str(), w + key);  // by its declared type and range
+      EquationErrorOptions::VisitFields(*x, reader);
+      return;
+    }
     if (!v.is_table()) Fail(v, w + "state_outputs must be a table state = \"output\"");
     // Unlisted states: the output of the same name, as the library's default.
     x->state_outputs.assign(sig.num_states() + def->gusts.size(), "");
@@ -613,16 +597,11 @@ void CaseReader::ReadEquationErrorOptions(const toml::value& o, CaseDefinition* 
       x->state_outputs[i] = out;
     }
   };
-  const EquationErrorOptions initial = def->equation_error_options;
   EquationErrorOptions& x = def->equation_error_options;
   for (const auto& [key, v] : Entries(*e)) apply(key, *v, &x);
-  auto check = [](const EquationErrorOptions& options) {
-    std::string error;
-    return options.IsValid(&error) ? std::string() : error;
-  };
-  const std::string error = check(x);
-  if (!error.empty()) {
-    Fail(OffendingEntry(*e, initial, apply, check, error), "[options.equation_error]: " + error);
+  std::string message, bad_key;
+  if (!x.IsValid(&message, &bad_key)) {
+    FailAt(*e, bad_key, "[options.equation_error]: " + message);
   }
 }
 

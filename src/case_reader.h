@@ -74,6 +74,9 @@ struct CaseOptionRow {
 /// the same keys, with the declared rows' types, defaults and ranges;
 /// tests/case_options_test.cc checks that).
 const std::vector<CaseOptionRow>& CaseOptionTable();
+/// The scalar keys of [options.equation_error], from EquationErrorOptions::VisitFields
+/// (declared rows; state_outputs is read by hand).
+const std::vector<CaseOptionRow>& EquationErrorOptionTable();
 
 class CaseReader : private TomlReader {
  public:
@@ -97,7 +100,7 @@ class CaseReader : private TomlReader {
 
   // case_options.cc
   void ReadOptions(const toml::value& options, CaseDefinition* def);
-  void ApplyOptions(const toml::value& options, size_t count, CaseOptionState* state) const;
+  void ApplyOptions(const toml::value& options, CaseOptionState* state) const;
   void ReadEquationErrorOptions(const toml::value& options, CaseDefinition* def) const;
 
   // case_records.cc

@@ -15,24 +15,8 @@
 
 namespace mlid {
 
-bool EquationErrorOptions::IsValid(std::string* error) const {
-  if (smoothing_half_width < 1 || smoothing_half_width > 100) {
-    *error = "EquationErrorOptions::smoothing_half_width must be in [1, 100]";
-    return false;
-  }
-  if (max_iterations < 1 || max_iterations > 100) {
-    *error = "EquationErrorOptions::max_iterations must be in [1, 100]";
-    return false;
-  }
-  if (!(step_tolerance >= 0.0 && step_tolerance < 1.0)) {
-    *error = "EquationErrorOptions::step_tolerance must be in [0, 1)";
-    return false;
-  }
-  if (!(rank_threshold > 0.0 && rank_threshold < 1.0)) {
-    *error = "EquationErrorOptions::rank_threshold must be in (0, 1)";
-    return false;
-  }
-  return true;
+bool EquationErrorOptions::IsValid(std::string* error, std::string* key) const {
+  return ValidateFields(*this, error, key, "EquationErrorOptions::");
 }
 
 std::string EquationErrorSummary::BriefReport() const {

@@ -56,9 +56,10 @@ std::vector<KeySet> DocumentedOptionTables() {
   return tables;
 }
 
-// The cells of the first "| key | ..." table of "## `[options]`" (output error's keys), by
-// key: type, default, valid, meaning, as written (backticks kept).
-std::map<std::string, std::vector<std::string>> DocumentedOutputErrorRows() {
+// The cells of the first table of "## `[options]`" whose header starts with `header`
+// ("| key |": output error's keys), by key: type, default, valid, meaning, as written
+// (backticks kept).
+std::map<std::string, std::vector<std::string>> DocumentedRows(const std::string& header) {
   std::ifstream in(std::string(MLID_SOURCE_DIR) + "/docs/case-file.md");
   std::map<std::string, std::vector<std::string>> rows;
   bool in_section = false, in_table = false;
@@ -66,8 +67,8 @@ std::map<std::string, std::vector<std::string>> DocumentedOutputErrorRows() {
   while (std::getline(in, line)) {
     if (line.rfind("## ", 0) == 0) in_section = line.rfind("## `[options]`", 0) == 0;
     if (!in_section) continue;
-    if (line.rfind("| key |", 0) == 0) in_table = true;
-    if (!in_table || line.rfind("| key |", 0) == 0 || line.rfind("| ---", 0) == 0) continue;
+    if (line.rfind(header, 0) == 0) in_table = true;
+    if (!in_table || line.rfind(header, 0) == 0 || line.rfind("| ---", 0) == 0) continue;
     if (line.rfind("|", 0) != 0) break;  // the end of the first table
     std::vector<std::string> cells;
     std::istringstream row(line.substr(1));
@@ -140,16 +141,18 @@ TEST(CaseOptionTable, TheDocumentedOptionTablesListExactlyTheReadersKeys) {
   EXPECT_EQ(Union({doc[0], doc[1], doc[2], doc[3], sub_table}), RowsFor(kAnyContext));
 }
 
-// Each option OutputErrorOptions::VisitFields declares is documented with its declared
-// type, default and range (docs/case-file.md cannot drift from the struct).
-TEST(CaseOptionTable, TheDocumentedTypeDefaultAndRangeOfEachDeclaredKeyAreTheDeclaredOnes) {
-  const auto doc = DocumentedOutputErrorRows();
+// Each declared row agrees with its documented row: type, default and range.
+int ExpectDocumented(const std::vector<CaseOptionRow>& rows, const std::string& header) {
+  const auto doc = DocumentedRows(header);
   int declared = 0;
-  for (const CaseOptionRow& row : CaseOptionTable()) {
+  for (const CaseOptionRow& row : rows) {
     if (!row.declared) continue;
     ++declared;
     const auto it = doc.find(row.key);
-    ASSERT_NE(it, doc.end()) << row.key << " is not in the output-error table";
+    if (it == doc.end()) {
+      ADD_FAILURE() << row.key << " is not in the table " << header;
+      continue;
+    }
     const std::vector<std::string>& cells = it->second;
     EXPECT_EQ(cells[0], row.type) << row.key;
     const std::string written = StripBackticks(cells[1]);
@@ -164,9 +167,17 @@ TEST(CaseOptionTable, TheDocumentedTypeDefaultAndRangeOfEachDeclaredKeyAreTheDec
       EXPECT_EQ(StripBackticks(cells[2]), row.valid) << row.key;
     }
   }
+  return declared;
+}
+
+// Each option OutputErrorOptions::VisitFields (and EquationErrorOptions::VisitFields)
+// declares is documented with its declared type, default and range: docs/case-file.md
+// cannot drift from the structs.
+TEST(CaseOptionTable, TheDocumentedTypeDefaultAndRangeOfEachDeclaredKeyAreTheDeclaredOnes) {
   // noise, the integrator's 3, the optimizer's 9, sensitivities and their step, the
   // start search's 3, coloured_residual_correction, correlation_warning, fit_max_lag.
-  EXPECT_EQ(declared, 21);
+  EXPECT_EQ(ExpectDocumented(CaseOptionTable(), "| key |"), 21);
+  EXPECT_EQ(ExpectDocumented(EquationErrorOptionTable(), "| `[options.equation_error]` key |"), 4);
 }
 
 TEST(CaseOptionTable, EveryRowHasAContextADocAndAReader) {

@@ -11,6 +11,8 @@
 #include <string>
 #include <vector>
 
+#include "mlid/equation_error.h"
+#include "mlid/filter_error.h"
 #include "mlid/gauss_newton.h"
 #include "mlid/integrator.h"
 #include "mlid/output_error.h"
@@ -161,6 +163,42 @@ TEST(OptionFields, TheEstimatorOptionsNameTheKeyOfTheirFirstOffendingOption) {
   std::string error;
   EXPECT_FALSE(search.IsValid(&error));
   EXPECT_EQ(error, v.message);
+}
+
+TEST(OptionFields, TheFilterErrorAndEquationErrorOptionsNameTheirKeysToo) {
+  FilterErrorOptions fe;
+  EXPECT_TRUE(Check(fe).valid);
+  fe.linearization_step = 2.0;
+  Verdict v = Check(fe);
+  EXPECT_EQ(v.key, "linearization_step");
+  EXPECT_EQ(v.message, "linearization_step must lie in (0, 1], got 2");
+  fe = {};
+  fe.linearization_input = Eigen::VectorXd::Zero(1);  // a rule between fields
+  EXPECT_EQ(Check(fe).key, "linearization_point");
+  fe = {};
+  // `extended` is checked for the filters that use it, by its case-file keys.
+  fe.extended.difference_step = 0.5;
+  EXPECT_TRUE(Check(fe).valid);
+  fe.filter = FilterErrorOptions::Filter::kExtended;
+  v = Check(fe);
+  EXPECT_EQ(v.key, "sensitivity_step");
+  EXPECT_EQ(v.message, "extended.difference_step must lie in (0, 0.01], got 0.5");
+  fe.extended.difference_step = 1e-6;
+  fe.extended.optimizer.max_step_halvings = 61;
+  v = Check(fe);
+  EXPECT_EQ(v.key, "max_step_halvings");
+  EXPECT_EQ(v.message, "extended.optimizer.max_step_halvings must lie in [0, 60], got 61");
+  fe.extended.optimizer.max_step_halvings = 10;
+  fe.extended.measurement_noise_sigma = {0.1, -1.0};
+  EXPECT_EQ(Check(fe).key, "measurement_noise_std");
+  EXPECT_EQ(Check(fe.extended).key, "measurement_noise_std");
+
+  EquationErrorOptions ee;
+  EXPECT_TRUE(Check(ee).valid);
+  ee.max_iterations = 0;
+  v = Check(ee);
+  EXPECT_EQ(v.key, "max_iterations");
+  EXPECT_EQ(v.message, "EquationErrorOptions::max_iterations must lie in [1, 100], got 0");
 }
 
 }  // namespace

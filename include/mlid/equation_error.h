@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "mlid/model.h"
+#include "mlid/option_fields.h"
 #include "mlid/parameters.h"
 #include "mlid/segment.h"
 
@@ -32,8 +33,23 @@ struct EquationErrorOptions {
   /// this fraction of the largest are dropped; the parameters that dominate the
   /// dropped directions are reported as undetermined. Range (0, 1).
   double rank_threshold = 1e-10;
-  /// False, with a message naming the field, when an option is out of range.
-  bool IsValid(std::string* error) const;
+  /// False, with a message naming the field, when an option is out of range; *key is
+  /// then the option's key in [options.equation_error].
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+
+  /// The scalar fields, their keys, ranges and meanings (option_fields.h);
+  /// state_outputs is read by the case reader against the model.
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Integer("smoothing_half_width", o.smoothing_half_width, 1, 100,
+              "half-width m of the Savitzky-Golay smoothing window [samples]");
+    v.Integer("max_iterations", o.max_iterations, 1, 100, "Gauss-Newton steps of the regression");
+    v.Number("step_tolerance", o.step_tolerance, OptionRange::ClosedOpen(0.0, 1.0),
+             "stop when every step is below this fraction of max(|theta_j|, 1e-3)");
+    v.Number("rank_threshold", o.rank_threshold, OptionRange::Open(0.0, 1.0),
+             "relative eigenvalue cut of the regression's normal matrix");
+  }
 };
 
 /// What the equation-error estimate found.

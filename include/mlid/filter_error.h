@@ -85,8 +85,41 @@ struct ExtendedFilterErrorOptions {
     return o;
   }();
 
-  /// False, with a message naming the field, when an option is out of range.
-  bool IsValid(std::string* error) const;
+  /// False, with a message naming the field ("extended.curvature_step ..."), when an
+  /// option is out of range; *key is then the option's case-file key.
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+  /// The rule IsValid adds: every σ_i of measurement_noise_sigma positive and finite
+  /// (key "measurement_noise_std"; `prefix` before the member name in the message).
+  void CheckNoiseSigma(OptionValidator* v, const std::string& prefix) const;
+
+  /// The fields, their case-file keys, ranges and meanings (option_fields.h); the
+  /// vectors and P_0 are checked by IsValid and the case reader.
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Choice("sensitivities", o.sensitivities,
+             {{"exact", Sensitivities::kExact},
+              {"central-difference", Sensitivities::kCentralDifference}},
+             "innovation sensitivities: exact, or by central differences");
+    v.Choice(
+        "curvature_difference", o.curvature_difference,
+        {{"forward", CurvatureDifference::kForward}, {"central", CurvatureDifference::kCentral}},
+        "the EKF's curvature differences: forward or central");
+    v.Number("curvature_step", o.curvature_step, OptionRange::OpenClosed(0.0, 0.01),
+             "relative step of the central curvature differences");
+    v.Number("forward_curvature_step", o.forward_curvature_step, OptionRange::OpenClosed(0.0, 1e-3),
+             "relative step of the forward curvature differences");
+    v.Number({"difference_step", "sensitivity_step"}, o.difference_step,
+             OptionRange::OpenClosed(0.0, 0.01), "relative step of the sensitivity differences");
+    v.Integer("start_relaxation_passes", o.start_relaxation_passes, 0, 1000,
+              "passes of the start-up relaxation of the free sigma_i");
+    v.Number("divergence_ratio", o.divergence_ratio,
+             OptionRange{1.0, std::numeric_limits<double>::infinity(), true, false},
+             "nu^2/B above which a channel counts towards divergence");
+    v.Integer("divergence_samples", o.divergence_samples, 1, 1000000,
+              "samples above divergence_ratio that make the filter diverge");
+    v.Nested("optimizer", o.optimizer);
+  }
 };
 
 /// Options of the filter-error estimator. The defaults reproduce FVSysID's `ml_fem2`
@@ -208,8 +241,58 @@ struct FilterErrorOptions {
   /// Called after every iteration (and once for the start point); false stops the run.
   std::function<bool(const IterationRecord&)> callback;
 
-  /// False, with a message naming the field, when an option is out of range.
-  bool IsValid(std::string* error) const;
+  /// False, with a message naming the field, when an option is out of range (of
+  /// `extended` too, for the filters that use it); *key is then the option's case-file
+  /// key ("linearization_step"; "linearization_point" for the linearisation point).
+  bool IsValid(std::string* error, std::string* key) const;
+  bool IsValid(std::string* error) const { return IsValid(error, nullptr); }
+
+  /// The fields of the steady-state filter and those every filter shares, their
+  /// case-file keys, ranges and meanings (option_fields.h); `extended` has its own.
+  template <class Self, class V>
+  static void VisitFields(Self& o, V& v) {
+    v.Choice("filter", o.filter,
+             {{"steady-state", Filter::kSteadyState},
+              {"extended", Filter::kExtended},
+              {"discrete-steady-state", Filter::kDiscreteSteadyState}},
+             "the filter: steady-state (ml_fem2), extended (EKF) or discrete-steady-state");
+    v.Nested("integrator", o.integrator);
+    v.Choice("linearization", o.linearization,
+             {{"central-difference", Linearization::kCentralDifference},
+              {"exact", Linearization::kExact}},
+             "A and C of the gain: central differences or exact Jacobians");
+    v.Number("linearization_step", o.linearization_step, OptionRange::OpenClosed(0.0, 1.0),
+             "absolute state step of those central differences");
+    v.Choice("gain_derivative", o.gain_derivative,
+             {{"riccati", GainDerivative::kRiccati},
+              {"central-difference", GainDerivative::kCentralDifference}},
+             "dK/dp: differentiated Riccati equation or central differences");
+    v.Number("gain_derivative_step", o.gain_derivative_step, OptionRange::OpenClosed(0.0, 0.1),
+             "relative step of the gain-derivative differences");
+    v.Choice("sensitivities", o.sensitivities,
+             {{"exact", Sensitivities::kExact},
+              {"forward-difference", Sensitivities::kForwardDifference}},
+             "innovation sensitivities: exact, or by forward differences");
+    v.Number("sensitivity_step", o.sensitivity_step, OptionRange::OpenClosed(0.0, 0.1),
+             "relative step of the sensitivity differences");
+    v.Integer("max_iterations", o.max_iterations, 0, 10000,
+              "iteration cap; 0 evaluates the start only");
+    v.Number("noise_determinant_tolerance", o.noise_determinant_tolerance,
+             OptionRange::ClosedOpen(0.0, 1.0), "converged when det R changes less than this");
+    v.Integer("max_step_halvings", o.max_step_halvings, 0, 60,
+              "halvings before a step is declared failed");
+    v.Integer("compensation_start_iteration", o.compensation_start_iteration, 0, 10000,
+              "iteration from which R is re-estimated and F compensated");
+    v.Bool("constrain_gain", o.constrain_gain, "keep diag(KC) <= 1 in every step");
+    v.Choice("covariance_point", o.covariance_point,
+             {{"solution", CovariancePoint::kSolution}, {"last-step", CovariancePoint::kLastStep}},
+             "sigma from the information at the solution or the last step");
+    v.Number("rank_threshold", o.rank_threshold, OptionRange::Open(0.0, 1.0),
+             "relative eigenvalue cut of the scaled information matrix");
+    v.Number("correlation_warning", o.correlation_warning, OptionRange::Open(0.0, 1.0),
+             "|rho| above which a pair of estimates is flagged");
+    v.Integer("fit_max_lag", o.fit_max_lag, 1, 10000, "lags of the whiteness figure");
+  }
 };
 
 /// Everything the filter computes at one point p of the variables, with the
