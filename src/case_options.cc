@@ -133,20 +133,21 @@ constexpr int kR = kEstimatedRContext;
 constexpr int kFe = kFilterErrorContext;
 constexpr int kAll = kAnyContext;
 
+// A key of FilterErrorOptions::VisitFields or ExtendedFilterErrorOptions::VisitFields,
+// read by its declared type and range into the filter's options.
+CaseOptionRow FilterField(const char* key, int contexts, const char* doc) {
+  CaseOptionRow row{key, contexts, doc};
+  row.filter_declared = true;
+  return row;
+}
+
 // The keys read by hand, in the order of application: the filter first (before the
 // declared rows), noise_covariance after noise_std (so that it wins).
 // Ranges the Options structs check themselves (IsValid) are not repeated here.
 const std::vector<CaseOptionRow> kHandRows = {
     // The filter first: the other keys are read for the filter it names.
-    {"filter", kFe, "the filter: steady-state (ml_fem2), extended (EKF) or discrete-steady-state",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.filter = r.Choice(
-           v, w,
-           std::vector<std::pair<const char*, FilterErrorOptions::Filter>>{
-               {"steady-state", FilterErrorOptions::Filter::kSteadyState},
-               {"extended", FilterErrorOptions::Filter::kExtended},
-               {"discrete-steady-state", FilterErrorOptions::Filter::kDiscreteSteadyState}});
-     }},
+    FilterField("filter", kFe,
+                "the filter: steady-state (ml_fem2), extended (EKF) or discrete-steady-state"),
     // --- output error alone ---
     {"noise_std", kOe, "R = diag(sigma^2) by output, for noise = \"given\"",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
@@ -180,64 +181,24 @@ const std::vector<CaseOptionRow> kHandRows = {
     // --- filter error ---
     {"linearization_point", kSteady | kDiscrete, "the steady-state filters' linearisation point",
      ReadLinearizationPoint},
-    {"linearization", kSteady, "A and C of the gain: central differences or exact Jacobians",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.linearization = r.Choice(
-           v, w,
-           std::vector<std::pair<const char*, FilterErrorOptions::Linearization>>{
-               {"central-difference", FilterErrorOptions::Linearization::kCentralDifference},
-               {"exact", FilterErrorOptions::Linearization::kExact}});
-     }},
-    {"linearization_step", kSteady, "absolute state step of those central differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.linearization_step = r.Number(v, w);
-     }},
-    {"gain_derivative", kSteady, "dK/dp: differentiated Riccati equation or central differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.gain_derivative = r.Choice(
-           v, w,
-           std::vector<std::pair<const char*, FilterErrorOptions::GainDerivative>>{
-               {"riccati", FilterErrorOptions::GainDerivative::kRiccati},
-               {"central-difference", FilterErrorOptions::GainDerivative::kCentralDifference}});
-     }},
-    {"gain_derivative_step", kSteady, "relative step of the gain-derivative differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.gain_derivative_step = r.Number(v, w);
-     }},
-    {"compensation_start_iteration", kSteady,
-     "iteration from which R is re-estimated and F compensated",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.compensation_start_iteration = r.Integer(v, w);
-     }},
-    {"constrain_gain", kSteady, "keep diag(KC) <= 1 in every step",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.constrain_gain = r.Bool(v, w);
-     }},
-    {"covariance_point", kSteady, "sigma from the information at the solution or the last step",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.covariance_point =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, FilterErrorOptions::CovariancePoint>>{
-                        {"solution", FilterErrorOptions::CovariancePoint::kSolution},
-                        {"last-step", FilterErrorOptions::CovariancePoint::kLastStep}});
-     }},
+    FilterField("linearization", kSteady,
+                "A and C of the gain: central differences or exact Jacobians"),
+    FilterField("linearization_step", kSteady, "absolute state step of those central differences"),
+    FilterField("gain_derivative", kSteady,
+                "dK/dp: differentiated Riccati equation or central differences"),
+    FilterField("gain_derivative_step", kSteady,
+                "relative step of the gain-derivative differences"),
+    FilterField("compensation_start_iteration", kSteady,
+                "iteration from which R is re-estimated and F compensated"),
+    FilterField("constrain_gain", kSteady, "keep diag(KC) <= 1 in every step"),
+    FilterField("covariance_point", kSteady,
+                "sigma from the information at the solution or the last step"),
     // --- the filters that estimate R ---
-    {"curvature_step", kR, "relative step of the central curvature differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.curvature_step = r.Number(v, w);
-     }},
-    {"forward_curvature_step", kEkf, "relative step of the forward curvature differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.forward_curvature_step = r.Number(v, w);
-     }},
-    {"curvature_difference", kEkf, "the EKF's curvature differences: forward or central",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       using C = ExtendedFilterErrorOptions::CurvatureDifference;
-       s->filter_error.extended.curvature_difference =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, C>>{{"forward", C::kForward},
-                                                           {"central", C::kCentral}});
-     }},
+    FilterField("curvature_step", kR, "relative step of the central curvature differences"),
+    FilterField("forward_curvature_step", kEkf,
+                "relative step of the forward curvature differences"),
+    FilterField("curvature_difference", kEkf,
+                "the EKF's curvature differences: forward or central"),
     {"measurement_noise_std", kR, "start values of sigma_i by output",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        s->filter_error.extended.measurement_noise_sigma = ReadOutputSigmas(
@@ -246,18 +207,11 @@ const std::vector<CaseOptionRow> kHandRows = {
     {"measurement_noise_free", kR, "which sigma_i are estimated", ReadMeasurementNoiseFree},
     {"initial_state_std", kEkf, "P_0 = diag(sigma^2) of every segment's initial state",
      ReadInitialStateStd},
-    {"divergence_ratio", kR, "nu^2/B above which a channel counts towards divergence",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.divergence_ratio = r.Number(v, w, /*allow_infinite=*/true);
-     }},
-    {"divergence_samples", kR, "samples above divergence_ratio that make the filter diverge",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.divergence_samples = r.Integer(v, w);
-     }},
-    {"start_relaxation_passes", kR, "passes of the start-up relaxation of the free sigma_i",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.start_relaxation_passes = r.Integer(v, w);
-     }},
+    FilterField("divergence_ratio", kR, "nu^2/B above which a channel counts towards divergence"),
+    FilterField("divergence_samples", kR,
+                "samples above divergence_ratio that make the filter diverge"),
+    FilterField("start_relaxation_passes", kR,
+                "passes of the start-up relaxation of the free sigma_i"),
 };
 
 // The context rules of the declared keys that a filter-error case reads too: the
@@ -431,9 +385,15 @@ class FieldReader {
     if (Is(name)) value = r_.Integer(v_, what_, lower, upper);
   }
   void Number(const OptionName& name, double& value, const OptionRange& range, const char*) {
-    if (Is(name)) {
-      value = r_.Number(v_, what_,
-                        NumberRange{range.lower, range.upper, range.lower_open, range.upper_open});
+    if (!Is(name)) return;
+    // ±inf only where the range closes on it (divergence_ratio's (1, inf]).
+    const bool infinite = (std::isinf(range.upper) && !range.upper_open) ||
+                          (std::isinf(range.lower) && !range.lower_open);
+    value = r_.Number(v_, what_, infinite);
+    if (!range.Contains(value)) {
+      const std::string d = range.Describe();
+      r_.Fail(v_, what_ + " must " + (d[0] == '(' || d[0] == '[' ? "lie in " : "be ") + d +
+                      ", got " + FormatOptionNumber(value));
     }
   }
   void Bool(const OptionName& name, bool& value, const char*) {
@@ -461,6 +421,12 @@ void ReadRow(const TomlReader& r, const CaseOptionRow& row, const toml::value& v
     if (s->context != kOe && row.share != nullptr) row.share(s);
     return;
   }
+  if (row.filter_declared) {
+    FieldReader reader(r, v, row.key, what);
+    FilterErrorOptions::VisitFields(s->filter_error, reader);
+    if (s->estimates_r()) ExtendedFilterErrorOptions::VisitFields(s->filter_error.extended, reader);
+    return;
+  }
   row.read(r, v, what, s);
 }
 
@@ -475,6 +441,18 @@ const std::vector<CaseOptionRow>& EquationErrorOptionTable() {
     return rows;
   }();
   return table;
+}
+
+std::vector<CaseOptionRow> FilterOptionRows(bool extended) {
+  std::vector<CaseOptionRow> rows;
+  RowMaker maker(&rows, /*options=*/false);
+  const FilterErrorOptions defaults;
+  if (extended) {
+    ExtendedFilterErrorOptions::VisitFields(defaults.extended, maker);
+  } else {
+    FilterErrorOptions::VisitFields(defaults, maker);
+  }
+  return rows;
 }
 
 const std::vector<CaseOptionRow>& CaseOptionTable() {

@@ -67,6 +67,9 @@ struct CaseOptionRow {
   /// ("\"rk4\", \"heun\"", "[1, 1000]", ">= 0", "" for a bool); the default as the
   /// case file writes it ("\"rk4\"", "50", "0.0001", "true").
   std::string type{}, valid{}, default_value{};
+  /// A field of FilterErrorOptions::VisitFields (or of its `extended`), read by its
+  /// declared type and range into filter_error.
+  bool filter_declared = false;
 };
 
 /// The keys of [options] in the order they are applied: the filter, the fields of
@@ -77,6 +80,9 @@ const std::vector<CaseOptionRow>& CaseOptionTable();
 /// The scalar keys of [options.equation_error], from EquationErrorOptions::VisitFields
 /// (declared rows; state_outputs is read by hand).
 const std::vector<CaseOptionRow>& EquationErrorOptionTable();
+/// The declared rows of FilterErrorOptions::VisitFields (or, with `extended`, of
+/// ExtendedFilterErrorOptions::VisitFields) with their defaults, for the docs check.
+std::vector<CaseOptionRow> FilterOptionRows(bool extended);
 
 class CaseReader : private TomlReader {
  public:

@@ -996,16 +996,17 @@ TEST(CaseFileFilterErrorErrors, KeysOfTheOtherFilterAreRefused) {
       "curvature_step", {"curvature_step", "(0, 0.01]"});
 }
 
-// The key an Options message is about is found by applying the keys one by one: the
-// EKF's sensitivity_step is the C++ field extended.difference_step, and with several
-// keys given the line is that of the key that made the options invalid.
+// The key an Options message is about is the key its IsValid names (or the key read
+// out of its declared range): the EKF's sensitivity_step is the C++ field
+// extended.difference_step, and with several keys given the line is that of the key that
+// made the options invalid.
 TEST(CaseFileFilterErrorErrors, AnInvalidOptionIsLocatedAtItsKeyWhateverItsFieldName) {
   ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"extended\"\nmax_iterations = 20\n" +
                       "sensitivity_step = 0.5\ndivergence_samples = 3\n" + kRecord,
                   "sensitivity_step", {"[options]: ", "difference_step", "(0, 0.01]"});
   ExpectCaseError(kFilterHead + "\n[options]\nfilter = \"extended\"\ndivergence_samples = 0\n" +
                       "sensitivity_step = 1e-5\n" + kRecord,
-                  "divergence_samples", {"[options]: ", "divergence_samples"});
+                  "divergence_samples", {"options.divergence_samples", "[1, 1000000]"});
   // "noise" is part of "noise_determinant_tolerance": the latter's line.
   ExpectCaseError(kHead + "\n[options]\nnoise = \"estimated-full\"\n" +
                       "noise_determinant_tolerance = 2.0\n" + kRecord,

@@ -56,20 +56,34 @@ std::vector<KeySet> DocumentedOptionTables() {
   return tables;
 }
 
-// The cells of the first table of "## `[options]`" whose header starts with `header`
-// ("| key |": output error's keys), by key: type, default, valid, meaning, as written
-// (backticks kept).
-std::map<std::string, std::vector<std::string>> DocumentedRows(const std::string& header) {
+using DocumentedTable = std::map<std::string, std::vector<std::string>>;
+
+// The tables of docs/case-file.md from the heading that starts with `heading` to the next
+// heading of its level or above, each by key: type, default, valid, meaning as written
+// (backticks kept; a row whose first cell names several keys is left out).
+std::vector<DocumentedTable> DocumentedTables(const std::string& heading) {
   std::ifstream in(std::string(MLID_SOURCE_DIR) + "/docs/case-file.md");
-  std::map<std::string, std::vector<std::string>> rows;
+  const std::string level = heading.substr(0, heading.find(' ') + 1);  // "## " or "### "
+  std::vector<DocumentedTable> tables;
   bool in_section = false, in_table = false;
   std::string line;
   while (std::getline(in, line)) {
-    if (line.rfind("## ", 0) == 0) in_section = line.rfind("## `[options]`", 0) == 0;
+    if (line.rfind(heading, 0) == 0) {
+      in_section = true;
+      continue;
+    }
+    if (in_section && line[0] == '#' && line.find(' ') <= level.size() - 1) break;
     if (!in_section) continue;
-    if (line.rfind(header, 0) == 0) in_table = true;
-    if (!in_table || line.rfind(header, 0) == 0 || line.rfind("| ---", 0) == 0) continue;
-    if (line.rfind("|", 0) != 0) break;  // the end of the first table
+    if (line.rfind("|", 0) != 0) {
+      in_table = false;
+      continue;
+    }
+    if (line.find(" key |") != std::string::npos && !in_table) {
+      tables.emplace_back();
+      in_table = true;
+      continue;
+    }
+    if (line.rfind("| ---", 0) == 0) continue;
     std::vector<std::string> cells;
     std::istringstream row(line.substr(1));
     std::string cell;
@@ -78,11 +92,12 @@ std::map<std::string, std::vector<std::string>> DocumentedRows(const std::string
       cell.erase(cell.find_last_not_of(' ') + 1);
       cells.push_back(cell);
     }
-    if (cells.size() == 5 && cells[0].size() > 2) {
-      rows[cells[0].substr(1, cells[0].size() - 2)] = {cells.begin() + 1, cells.end()};
+    const std::string& keys = cells[0];
+    if (cells.size() == 5 && keys.size() > 2 && keys.find(',') == std::string::npos) {
+      tables.back()[keys.substr(1, keys.size() - 2)] = {cells.begin() + 1, cells.end()};
     }
   }
-  return rows;
+  return tables;
 }
 
 std::string StripBackticks(std::string s) {
@@ -141,20 +156,22 @@ TEST(CaseOptionTable, TheDocumentedOptionTablesListExactlyTheReadersKeys) {
   EXPECT_EQ(Union({doc[0], doc[1], doc[2], doc[3], sub_table}), RowsFor(kAnyContext));
 }
 
-// Each declared row agrees with its documented row: type, default and range.
-int ExpectDocumented(const std::vector<CaseOptionRow>& rows, const std::string& header) {
-  const auto doc = DocumentedRows(header);
-  int declared = 0;
+// Each declared row agrees with its documented row: type, default and range. With
+// `all`, every declared row must be documented; else rows the table leaves out or gives
+// no type ("as output error") are skipped. Returns the number of rows compared.
+int ExpectDocumented(const std::vector<CaseOptionRow>& rows, const DocumentedTable& doc, bool all) {
+  int compared = 0;
   for (const CaseOptionRow& row : rows) {
     if (!row.declared) continue;
-    ++declared;
     const auto it = doc.find(row.key);
-    if (it == doc.end()) {
-      ADD_FAILURE() << row.key << " is not in the table " << header;
+    if (it == doc.end() || (!all && it->second[0].empty())) {
+      if (all) ADD_FAILURE() << row.key << " is not documented";
       continue;
     }
+    ++compared;
     const std::vector<std::string>& cells = it->second;
-    EXPECT_EQ(cells[0], row.type) << row.key;
+    EXPECT_EQ(cells[0].rfind(row.type, 0), 0u)
+        << row.key << ": " << cells[0];  // "number (`inf` allowed)"
     const std::string written = StripBackticks(cells[1]);
     if (row.type == "number" || row.type == "integer") {
       EXPECT_EQ(std::strtod(written.c_str(), nullptr),
@@ -167,17 +184,34 @@ int ExpectDocumented(const std::vector<CaseOptionRow>& rows, const std::string& 
       EXPECT_EQ(StripBackticks(cells[2]), row.valid) << row.key;
     }
   }
-  return declared;
+  return compared;
 }
 
 // Each option OutputErrorOptions::VisitFields (and EquationErrorOptions::VisitFields)
 // declares is documented with its declared type, default and range: docs/case-file.md
 // cannot drift from the structs.
 TEST(CaseOptionTable, TheDocumentedTypeDefaultAndRangeOfEachDeclaredKeyAreTheDeclaredOnes) {
+  const std::vector<DocumentedTable> doc = DocumentedTables("## `[options]`");
+  ASSERT_EQ(doc.size(), 2u);  // output error, [options.equation_error]
   // noise, the integrator's 3, the optimizer's 9, sensitivities and their step, the
   // start search's 3, coloured_residual_correction, correlation_warning, fit_max_lag.
-  EXPECT_EQ(ExpectDocumented(CaseOptionTable(), "| key |"), 21);
-  EXPECT_EQ(ExpectDocumented(EquationErrorOptionTable(), "| `[options.equation_error]` key |"), 4);
+  EXPECT_EQ(ExpectDocumented(CaseOptionTable(), doc[0], true), 21);
+  EXPECT_EQ(ExpectDocumented(EquationErrorOptionTable(), doc[1], true), 4);
+}
+
+// The same for the filters' own defaults and ranges (FilterErrorOptions and
+// ExtendedFilterErrorOptions::VisitFields), where their tables give them.
+TEST(CaseOptionTable, TheFilterTablesDocumentTheDeclaredTypesDefaultsAndRanges) {
+  const std::vector<DocumentedTable> steady = DocumentedTables("### Filter-error options");
+  ASSERT_EQ(steady.size(), 2u);  // the filter and its point; the steady-state filter
+  DocumentedTable both = steady[0];
+  both.insert(steady[1].begin(), steady[1].end());
+  // filter, the steady-state filter's 15 (not the integrator's: "as output error").
+  EXPECT_EQ(ExpectDocumented(FilterOptionRows(/*extended=*/false), both, false), 16);
+  const std::vector<DocumentedTable> extended = DocumentedTables("### The extended filter");
+  ASSERT_EQ(extended.size(), 1u);
+  // Its 8 and the optimizer's 6 it lists on their own (max_iterations = 100).
+  EXPECT_EQ(ExpectDocumented(FilterOptionRows(/*extended=*/true), extended[0], false), 14);
 }
 
 TEST(CaseOptionTable, EveryRowHasAContextADocAndAReader) {
@@ -186,7 +220,7 @@ TEST(CaseOptionTable, EveryRowHasAContextADocAndAReader) {
     EXPECT_TRUE(seen.insert(row.key).second) << row.key << " is listed twice";
     EXPECT_NE(row.contexts & kAnyContext, 0) << row.key;
     EXPECT_GT(std::string(row.doc).size(), 10u) << row.key;
-    EXPECT_TRUE(row.read != nullptr || row.declared) << row.key;
+    EXPECT_TRUE(row.read != nullptr || row.declared || row.filter_declared) << row.key;
   }
   EXPECT_EQ(CaseOptionTable().front().key, std::string("filter"))
       << "the filter is applied first: the other keys are read for it";
