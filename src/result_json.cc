@@ -102,82 +102,34 @@ const char* ToText(FilterErrorOptions::Filter f) {
   return "?";
 }
 
-const char* ToText(FilterErrorOptions::Linearization l) {
-  return l == FilterErrorOptions::Linearization::kExact ? "exact" : "central-difference";
-}
-const char* ToText(FilterErrorOptions::GainDerivative g) {
-  return g == FilterErrorOptions::GainDerivative::kRiccati ? "riccati" : "central-difference";
-}
-const char* ToText(FilterErrorOptions::CovariancePoint c) {
-  return c == FilterErrorOptions::CovariancePoint::kSolution ? "solution" : "last-step";
-}
-
 json Options(const FilterErrorOptions& o) {
-  json j;
+  json j = json::object();
   OptionWriter writer(&j);
-  auto linearization_point = [&] {
-    if (o.linearization_state.size() == 0) return;
+  const bool extended = o.filter == FilterErrorOptions::Filter::kExtended;
+  if (!extended && o.linearization_state.size() > 0) {
     j["linearization_state"] = std::vector<double>(
         o.linearization_state.data(), o.linearization_state.data() + o.linearization_state.size());
     j["linearization_input"] = std::vector<double>(
         o.linearization_input.data(), o.linearization_input.data() + o.linearization_input.size());
-  };
-  if (EstimatesMeasurementNoise(o.filter)) {
-    // The filters with R estimated: their own optimiser, R, P_0 and sensitivities.
-    const bool extended = o.filter == FilterErrorOptions::Filter::kExtended;
-    const ExtendedFilterErrorOptions& x = o.extended;
-    const GaussNewtonOptions& gn = x.optimizer;
-    j["filter"] = ToText(o.filter);
-    if (!extended) linearization_point();
-    IntegratorOptions::VisitFields(o.integrator, writer);
-    j["sensitivities"] = x.sensitivities == ExtendedFilterErrorOptions::Sensitivities::kExact
-                             ? "exact"
-                             : "central-difference";
-    j["sensitivity_step"] = x.difference_step;
-    j["curvature_step"] = x.curvature_step;
-    if (extended) {
-      j["curvature_difference"] =
-          x.curvature_difference == ExtendedFilterErrorOptions::CurvatureDifference::kForward
-              ? "forward"
-              : "central";
-      j["forward_curvature_step"] = x.forward_curvature_step;
-    }
-    j["divergence_ratio"] = Number(x.divergence_ratio);
-    j["divergence_samples"] = x.divergence_samples;
-    j["start_relaxation_passes"] = x.start_relaxation_passes;
-    j["measurement_noise_std"] = x.measurement_noise_sigma;
-    j["measurement_noise_free"] = x.measurement_noise_free;
-    if (extended) j["initial_covariance"] = Matrix(x.initial_covariance);
-    j["optimizer"] = gn.method == GaussNewtonOptions::Method::kGaussNewton ? "gauss-newton"
-                                                                           : "levenberg-marquardt";
-    j["levenberg_marquardt_fallback"] = gn.levenberg_marquardt_fallback;
-    j["max_iterations"] = gn.max_iterations;
-    j["max_step_halvings"] = gn.max_step_halvings;
-    j["relative_cost_tolerance"] = gn.relative_cost_tolerance;
-    j["newton_decrement_tolerance"] = gn.newton_decrement_tolerance;
-    j["step_tolerance"] = gn.step_tolerance;
-    j["rank_threshold"] = gn.rank_threshold;
-    j["correlation_warning"] = o.correlation_warning;
-    j["fit_max_lag"] = o.fit_max_lag;
+  }
+  if (!EstimatesMeasurementNoise(o.filter)) {
+    FilterErrorOptions::VisitFields(o, writer);  // the steady-state filter's and the shared ones
     return j;
   }
+  // The filters with R estimated: the shared options, then their own optimiser, R, P_0 and
+  // sensitivities.
+  const ExtendedFilterErrorOptions& x = o.extended;
   j["filter"] = ToText(o.filter);
-  linearization_point();
   IntegratorOptions::VisitFields(o.integrator, writer);
-  j["linearization"] = ToText(o.linearization);
-  j["linearization_step"] = o.linearization_step;
-  j["gain_derivative"] = ToText(o.gain_derivative);
-  j["gain_derivative_step"] = o.gain_derivative_step;
-  j["sensitivities"] =
-      o.sensitivities == FilterErrorOptions::Sensitivities::kExact ? "exact" : "forward-difference";
-  j["sensitivity_step"] = o.sensitivity_step;
-  j["max_iterations"] = o.max_iterations;
-  j["noise_determinant_tolerance"] = o.noise_determinant_tolerance;
-  j["max_step_halvings"] = o.max_step_halvings;
-  j["compensation_start_iteration"] = o.compensation_start_iteration;
-  j["constrain_gain"] = o.constrain_gain;
-  j["covariance_point"] = ToText(o.covariance_point);
-  j["rank_threshold"] = o.rank_threshold;
+  ExtendedFilterErrorOptions::VisitFields(x, writer);
+  j.erase("noise_determinant_tolerance");  // of the optimiser, but not a key of these filters
+  if (!extended) {                         // the EKF's alone
+    j.erase("curvature_difference");
+    j.erase("forward_curvature_step");
+  }
+  j["measurement_noise_std"] = x.measurement_noise_sigma;
+  j["measurement_noise_free"] = x.measurement_noise_free;
+  if (extended) j["initial_covariance"] = Matrix(x.initial_covariance);
   j["correlation_warning"] = o.correlation_warning;
   j["fit_max_lag"] = o.fit_max_lag;
   return j;
