@@ -1,8 +1,9 @@
 // SPDX-License-Identifier: Apache-2.0
 // [options] of a case file: one table row per key (its contexts, meaning, type and
 // range), which drives the allowed keys, the refusal of another method's keys and the
-// reading; a key that makes an Options struct invalid is found by applying the keys
-// one by one, not by searching the message for key names.
+// reading. The rows of OutputErrorOptions' fields come from its VisitFields
+// (option_fields.h): their types, ranges and meanings are declared there once, and
+// its IsValid names the offending key; FilterErrorOptions' IsValid names its key too.
 #include <cmath>
 #include <set>
 #include <string>
@@ -10,22 +11,12 @@
 
 #include "case_reader.h"
 #include "mlid/error.h"
+#include "mlid/option_fields.h"
 
 namespace mlid::internal {
 namespace {
 
 using Reader = TomlReader;
-
-const std::vector<std::pair<const char*, IntegratorOptions::Method>> kIntegrators = {
-    {"rk4", IntegratorOptions::Method::kRungeKutta4},
-    {"heun", IntegratorOptions::Method::kHeun},
-    {"euler", IntegratorOptions::Method::kEuler}};
-const std::vector<std::pair<const char*, IntegratorOptions::InputInterpolation>> kInterpolations = {
-    {"linear", IntegratorOptions::InputInterpolation::kLinear},
-    {"zero-order-hold", IntegratorOptions::InputInterpolation::kZeroOrderHold}};
-const std::vector<std::pair<const char*, GaussNewtonOptions::Method>> kOptimizers = {
-    {"gauss-newton", GaussNewtonOptions::Method::kGaussNewton},
-    {"levenberg-marquardt", GaussNewtonOptions::Method::kLevenbergMarquardt}};
 
 // The Gauss-Newton options of the context's estimator, besides output error's own:
 // the extended and discrete filters' optimizer, or none (the steady-state filter has
@@ -142,30 +133,22 @@ constexpr int kR = kEstimatedRContext;
 constexpr int kFe = kFilterErrorContext;
 constexpr int kAll = kAnyContext;
 
-// Rows in the order of application: the filter first, noise_covariance after noise_std (so
-// that it wins).
+// A key of FilterErrorOptions::VisitFields or ExtendedFilterErrorOptions::VisitFields,
+// read by its declared type and range into the filter's options.
+CaseOptionRow FilterField(const char* key, int contexts, const char* doc) {
+  CaseOptionRow row{key, contexts, doc};
+  row.filter_declared = true;
+  return row;
+}
+
+// The keys read by hand, in the order of application: the filter first (before the
+// declared rows), noise_covariance after noise_std (so that it wins).
 // Ranges the Options structs check themselves (IsValid) are not repeated here.
-const std::vector<CaseOptionRow> kOptionTable = {
+const std::vector<CaseOptionRow> kHandRows = {
     // The filter first: the other keys are read for the filter it names.
-    {"filter", kFe, "the filter: steady-state (ml_fem2), extended (EKF) or discrete-steady-state",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.filter = r.Choice(
-           v, w,
-           std::vector<std::pair<const char*, FilterErrorOptions::Filter>>{
-               {"steady-state", FilterErrorOptions::Filter::kSteadyState},
-               {"extended", FilterErrorOptions::Filter::kExtended},
-               {"discrete-steady-state", FilterErrorOptions::Filter::kDiscreteSteadyState}});
-     }},
+    FilterField("filter", kFe,
+                "the filter: steady-state (ml_fem2), extended (EKF) or discrete-steady-state"),
     // --- output error alone ---
-    {"noise", kOe, "how R is obtained: estimated (diagonal or full) or given",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.noise =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, NoiseCovariance>>{
-                        {"estimated-diagonal", NoiseCovariance::kEstimatedDiagonal},
-                        {"estimated-full", NoiseCovariance::kEstimatedFull},
-                        {"given", NoiseCovariance::kGiven}});
-     }},
     {"noise_std", kOe, "R = diag(sigma^2) by output, for noise = \"given\"",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        const std::vector<double> sd = ReadOutputSigmas(r, v, w, *s->signature, "");
@@ -174,115 +157,6 @@ const std::vector<CaseOptionRow> kOptionTable = {
        for (int i = 0; i < ny; ++i) s->output_error.noise_covariance(i, i) = sd[i] * sd[i];
      }},
     {"noise_covariance", kOe, "R itself, for noise = \"given\"", ReadNoiseCovariance},
-    {"coloured_residual_correction", kOe, "compute the Morelli-Klein corrected sigma",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.coloured_residual_correction = r.Bool(v, w);
-     }},
-    {"start_search", kOe, "derivative-free start-value search: off, on failure or always",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.start_search.mode =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, StartSearchOptions::Mode>>{
-                        {"off", StartSearchOptions::Mode::kOff},
-                        {"on-failure", StartSearchOptions::Mode::kOnFailure},
-                        {"always", StartSearchOptions::Mode::kAlways}});
-     }},
-    {"start_search_evaluations", kOe, "cost evaluations per start-search stage",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.start_search.max_evaluations = r.Integer(v, w);
-     }},
-    {"start_search_box", kOe, "start-search box half-width, times max(|start|, 1)",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->output_error.start_search.box_half_width = r.Number(v, w);
-     }},
-    // --- every estimator ---
-    {"integrator", kAll, "integration method: rk4, heun or euler",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const auto m = r.Choice(v, w, kIntegrators);
-       s->output_error.integrator.method = m;
-       if (s->filter_error_case()) s->filter_error.integrator.method = m;
-     }},
-    {"substeps", kAll, "integration steps per sample interval",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.integrator.substeps = n;
-       if (s->filter_error_case()) s->filter_error.integrator.substeps = n;
-     }},
-    {"input_interpolation", kAll, "inputs between samples: linear or zero-order hold",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const auto m = r.Choice(v, w, kInterpolations);
-       s->output_error.integrator.input_interpolation = m;
-       if (s->filter_error_case()) s->filter_error.integrator.input_interpolation = m;
-     }},
-    {"optimizer", kOe | kR, "step halving (Gauss-Newton) or Levenberg-Marquardt",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const auto m = r.Choice(v, w, kOptimizers);
-       s->output_error.optimizer.method = m;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->method = m;
-     }},
-    {"levenberg_marquardt_fallback", kOe | kR, "try LM steps when step halving fails",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const bool b = r.Bool(v, w);
-       s->output_error.optimizer.levenberg_marquardt_fallback = b;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->levenberg_marquardt_fallback = b;
-     }},
-    {"max_iterations", kAll, "iteration cap; 0 evaluates the start only",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.optimizer.max_iterations = n;
-       if (s->context == kSteady) s->filter_error.max_iterations = n;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_iterations = n;
-     }},
-    {"max_step_halvings", kAll, "halvings before a step is declared failed",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.optimizer.max_step_halvings = n;
-       if (s->context == kSteady) s->filter_error.max_step_halvings = n;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_step_halvings = n;
-     }},
-    {"noise_determinant_tolerance", kOe | kSteady, "converged when det R changes less than this",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.noise_determinant_tolerance = x;
-       if (s->context == kSteady) s->filter_error.noise_determinant_tolerance = x;
-     }},
-    {"relative_cost_tolerance", kOe | kR, "stopping rule on the relative cost change",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.relative_cost_tolerance = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->relative_cost_tolerance = x;
-     }},
-    {"newton_decrement_tolerance", kOe | kR, "stopping rule on g^T M^-1 g",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.newton_decrement_tolerance = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->newton_decrement_tolerance = x;
-     }},
-    {"step_tolerance", kOe | kR, "stopping rule on the relative step",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.step_tolerance = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->step_tolerance = x;
-     }},
-    {"rank_threshold", kAll, "relative eigenvalue cut of the scaled information matrix",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.optimizer.rank_threshold = x;
-       if (s->context == kSteady) s->filter_error.rank_threshold = x;
-       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->rank_threshold = x;
-     }},
-    {"correlation_warning", kAll, "|rho| above which a pair of estimates is flagged",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       s->output_error.correlation_warning = x;
-       if (s->filter_error_case()) s->filter_error.correlation_warning = x;
-     }},
-    {"fit_max_lag", kAll, "lags of the whiteness figure",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const int n = r.Integer(v, w);
-       s->output_error.fit_max_lag = n;
-       if (s->filter_error_case()) s->filter_error.fit_max_lag = n;
-     }},
     {"jacobians", kAll, "model Jacobians: exact (AD) or central differences",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        s->central_differences = r.Choice(v, w,
@@ -292,35 +166,6 @@ const std::vector<CaseOptionRow> kOptionTable = {
     {"central_difference_step", kAll, "relative step of jacobians = \"central-difference\"",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        s->central_difference_step = r.Number(v, w, NumberRange::Open(0.0, 0.1));
-     }},
-    {"sensitivities", kAll, "output or innovation sensitivities: exact, or by differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       if (s->context == kOe) {
-         s->output_error.sensitivities = r.Choice(
-             v, w,
-             std::vector<std::pair<const char*, OutputErrorOptions::Sensitivities>>{
-                 {"exact", OutputErrorOptions::Sensitivities::kExact},
-                 {"forward-difference", OutputErrorOptions::Sensitivities::kForwardDifference}});
-       } else if (s->context == kSteady) {
-         s->filter_error.sensitivities = r.Choice(
-             v, w,
-             std::vector<std::pair<const char*, FilterErrorOptions::Sensitivities>>{
-                 {"exact", FilterErrorOptions::Sensitivities::kExact},
-                 {"forward-difference", FilterErrorOptions::Sensitivities::kForwardDifference}});
-       } else {
-         using S = ExtendedFilterErrorOptions::Sensitivities;
-         s->filter_error.extended.sensitivities =
-             r.Choice(v, w,
-                      std::vector<std::pair<const char*, S>>{
-                          {"exact", S::kExact}, {"central-difference", S::kCentralDifference}});
-       }
-     }},
-    {"sensitivity_step", kAll, "relative step of the sensitivity differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       const double x = r.Number(v, w);
-       if (s->context == kOe) s->output_error.sensitivity_step = x;
-       if (s->context == kSteady) s->filter_error.sensitivity_step = x;
-       if (s->estimates_r()) s->filter_error.extended.difference_step = x;
      }},
     {"start", kAll, "start values: as given, or from the equation-error regression",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
@@ -336,64 +181,24 @@ const std::vector<CaseOptionRow> kOptionTable = {
     // --- filter error ---
     {"linearization_point", kSteady | kDiscrete, "the steady-state filters' linearisation point",
      ReadLinearizationPoint},
-    {"linearization", kSteady, "A and C of the gain: central differences or exact Jacobians",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.linearization = r.Choice(
-           v, w,
-           std::vector<std::pair<const char*, FilterErrorOptions::Linearization>>{
-               {"central-difference", FilterErrorOptions::Linearization::kCentralDifference},
-               {"exact", FilterErrorOptions::Linearization::kExact}});
-     }},
-    {"linearization_step", kSteady, "absolute state step of those central differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.linearization_step = r.Number(v, w);
-     }},
-    {"gain_derivative", kSteady, "dK/dp: differentiated Riccati equation or central differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.gain_derivative = r.Choice(
-           v, w,
-           std::vector<std::pair<const char*, FilterErrorOptions::GainDerivative>>{
-               {"riccati", FilterErrorOptions::GainDerivative::kRiccati},
-               {"central-difference", FilterErrorOptions::GainDerivative::kCentralDifference}});
-     }},
-    {"gain_derivative_step", kSteady, "relative step of the gain-derivative differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.gain_derivative_step = r.Number(v, w);
-     }},
-    {"compensation_start_iteration", kSteady,
-     "iteration from which R is re-estimated and F compensated",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.compensation_start_iteration = r.Integer(v, w);
-     }},
-    {"constrain_gain", kSteady, "keep diag(KC) <= 1 in every step",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.constrain_gain = r.Bool(v, w);
-     }},
-    {"covariance_point", kSteady, "sigma from the information at the solution or the last step",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.covariance_point =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, FilterErrorOptions::CovariancePoint>>{
-                        {"solution", FilterErrorOptions::CovariancePoint::kSolution},
-                        {"last-step", FilterErrorOptions::CovariancePoint::kLastStep}});
-     }},
+    FilterField("linearization", kSteady,
+                "A and C of the gain: central differences or exact Jacobians"),
+    FilterField("linearization_step", kSteady, "absolute state step of those central differences"),
+    FilterField("gain_derivative", kSteady,
+                "dK/dp: differentiated Riccati equation or central differences"),
+    FilterField("gain_derivative_step", kSteady,
+                "relative step of the gain-derivative differences"),
+    FilterField("compensation_start_iteration", kSteady,
+                "iteration from which R is re-estimated and F compensated"),
+    FilterField("constrain_gain", kSteady, "keep diag(KC) <= 1 in every step"),
+    FilterField("covariance_point", kSteady,
+                "sigma from the information at the solution or the last step"),
     // --- the filters that estimate R ---
-    {"curvature_step", kR, "relative step of the central curvature differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.curvature_step = r.Number(v, w);
-     }},
-    {"forward_curvature_step", kEkf, "relative step of the forward curvature differences",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.forward_curvature_step = r.Number(v, w);
-     }},
-    {"curvature_difference", kEkf, "the EKF's curvature differences: forward or central",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       using C = ExtendedFilterErrorOptions::CurvatureDifference;
-       s->filter_error.extended.curvature_difference =
-           r.Choice(v, w,
-                    std::vector<std::pair<const char*, C>>{{"forward", C::kForward},
-                                                           {"central", C::kCentral}});
-     }},
+    FilterField("curvature_step", kR, "relative step of the central curvature differences"),
+    FilterField("forward_curvature_step", kEkf,
+                "relative step of the forward curvature differences"),
+    FilterField("curvature_difference", kEkf,
+                "the EKF's curvature differences: forward or central"),
     {"measurement_noise_std", kR, "start values of sigma_i by output",
      [](const auto& r, const auto& v, const auto& w, auto* s) {
        s->filter_error.extended.measurement_noise_sigma = ReadOutputSigmas(
@@ -402,31 +207,258 @@ const std::vector<CaseOptionRow> kOptionTable = {
     {"measurement_noise_free", kR, "which sigma_i are estimated", ReadMeasurementNoiseFree},
     {"initial_state_std", kEkf, "P_0 = diag(sigma^2) of every segment's initial state",
      ReadInitialStateStd},
-    {"divergence_ratio", kR, "nu^2/B above which a channel counts towards divergence",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.divergence_ratio = r.Number(v, w, /*allow_infinite=*/true);
+    FilterField("divergence_ratio", kR, "nu^2/B above which a channel counts towards divergence"),
+    FilterField("divergence_samples", kR,
+                "samples above divergence_ratio that make the filter diverge"),
+    FilterField("start_relaxation_passes", kR,
+                "passes of the start-up relaxation of the free sigma_i"),
+};
+
+// The context rules of the declared keys that a filter-error case reads too: the
+// contexts besides output error, and how the value reaches the filter's options. A
+// filter-error case reads them into OutputErrorOptions as well, for its output-error
+// start, except those the filter reads itself (`own`: other choices or another range).
+struct FilterErrorUse {
+  const char* key;
+  int contexts;
+  void (*share)(CaseOptionState* s) = nullptr;
+  CaseOptionRow::Read own = nullptr;
+};
+
+// The steady-state filter's own fields, or nullptr in another context.
+FilterErrorOptions* Steady(CaseOptionState* s) {
+  return s->context == kSteady ? &s->filter_error : nullptr;
+}
+
+const FilterErrorUse kFilterErrorUses[] = {
+    {"integrator", kFe,
+     [](auto* s) { s->filter_error.integrator.method = s->output_error.integrator.method; }},
+    {"substeps", kFe,
+     [](auto* s) { s->filter_error.integrator.substeps = s->output_error.integrator.substeps; }},
+    {"input_interpolation", kFe,
+     [](auto* s) {
+       s->filter_error.integrator.input_interpolation =
+           s->output_error.integrator.input_interpolation;
      }},
-    {"divergence_samples", kR, "samples above divergence_ratio that make the filter diverge",
-     [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.divergence_samples = r.Integer(v, w);
+    {"optimizer", kR,
+     [](auto* s) { FilterOptimizer(s)->method = s->output_error.optimizer.method; }},
+    {"levenberg_marquardt_fallback", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->levenberg_marquardt_fallback =
+           s->output_error.optimizer.levenberg_marquardt_fallback;
      }},
-    {"start_relaxation_passes", kR, "passes of the start-up relaxation of the free sigma_i",
+    {"max_iterations", kFe,
+     [](auto* s) {
+       const int n = s->output_error.optimizer.max_iterations;
+       if (FilterErrorOptions* f = Steady(s)) f->max_iterations = n;
+       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_iterations = n;
+     }},
+    {"max_step_halvings", kFe,
+     [](auto* s) {
+       const int n = s->output_error.optimizer.max_step_halvings;
+       if (FilterErrorOptions* f = Steady(s)) f->max_step_halvings = n;
+       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->max_step_halvings = n;
+     }},
+    {"noise_determinant_tolerance", kSteady,
+     [](auto* s) {
+       s->filter_error.noise_determinant_tolerance =
+           s->output_error.optimizer.noise_determinant_tolerance;
+     }},
+    {"relative_cost_tolerance", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->relative_cost_tolerance =
+           s->output_error.optimizer.relative_cost_tolerance;
+     }},
+    {"newton_decrement_tolerance", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->newton_decrement_tolerance =
+           s->output_error.optimizer.newton_decrement_tolerance;
+     }},
+    {"step_tolerance", kR,
+     [](auto* s) {
+       FilterOptimizer(s)->step_tolerance = s->output_error.optimizer.step_tolerance;
+     }},
+    {"rank_threshold", kFe,
+     [](auto* s) {
+       const double x = s->output_error.optimizer.rank_threshold;
+       if (FilterErrorOptions* f = Steady(s)) f->rank_threshold = x;
+       if (GaussNewtonOptions* gn = FilterOptimizer(s)) gn->rank_threshold = x;
+     }},
+    {"correlation_warning", kFe,
+     [](auto* s) { s->filter_error.correlation_warning = s->output_error.correlation_warning; }},
+    {"fit_max_lag", kFe,
+     [](auto* s) { s->filter_error.fit_max_lag = s->output_error.fit_max_lag; }},
+    {"sensitivities", kFe, nullptr,
      [](const auto& r, const auto& v, const auto& w, auto* s) {
-       s->filter_error.extended.start_relaxation_passes = r.Integer(v, w);
+       if (FilterErrorOptions* f = Steady(s)) {
+         f->sensitivities = r.Choice(
+             v, w,
+             std::vector<std::pair<const char*, FilterErrorOptions::Sensitivities>>{
+                 {"exact", FilterErrorOptions::Sensitivities::kExact},
+                 {"forward-difference", FilterErrorOptions::Sensitivities::kForwardDifference}});
+         return;
+       }
+       using S = ExtendedFilterErrorOptions::Sensitivities;
+       s->filter_error.extended.sensitivities =
+           r.Choice(v, w,
+                    std::vector<std::pair<const char*, S>>{
+                        {"exact", S::kExact}, {"central-difference", S::kCentralDifference}});
+     }},
+    {"sensitivity_step", kFe, nullptr,
+     [](const auto& r, const auto& v, const auto& w, auto* s) {
+       const double x = r.Number(v, w);
+       if (FilterErrorOptions* f = Steady(s)) f->sensitivity_step = x;
+       if (s->estimates_r()) s->filter_error.extended.difference_step = x;
      }},
 };
 
-// The first complaint of the Options structs the state fills, or "".
-std::string Invalid(const CaseOptionState& s) {
-  std::string error;
-  if (s.filter_error_case() && !s.filter_error.IsValid(&error)) return error;
-  if (!s.output_error.IsValid(&error)) return error;
-  return "";
+// The visitor (option_fields.h) that makes one table row of each case-file field.
+class RowMaker {
+ public:
+  // `options`: rows of [options] (with the filter-error uses); else of a sub-table.
+  RowMaker(std::vector<CaseOptionRow>* rows, bool options) : rows_(rows), options_(options) {}
+  template <class E>
+  void Choice(const OptionName& name, const E& value, OptionChoices<E> choices, const char* doc) {
+    std::string valid, default_value;
+    for (const auto& c : choices) {
+      valid += (valid.empty() ? "\"" : ", \"") + std::string(c.first) + "\"";
+      if (c.second == value) default_value = "\"" + std::string(c.first) + "\"";
+    }
+    Add(name, doc, "string", valid, default_value);
+  }
+  void Integer(const OptionName& name, int value, int lower, int upper, const char* doc) {
+    Add(name, doc, "integer", "[" + std::to_string(lower) + ", " + std::to_string(upper) + "]",
+        std::to_string(value));
+  }
+  void Number(const OptionName& name, double value, const OptionRange& range, const char* doc) {
+    Add(name, doc, "number", range.Describe(), FormatOptionNumber(value));
+  }
+  void Bool(const OptionName& name, bool value, const char* doc) {
+    Add(name, doc, "bool", "", value ? "true" : "false");
+  }
+  template <class S>
+  void Nested(const char*, const S& sub) {
+    S::VisitFields(sub, *this);
+  }
+
+ private:
+  void Add(const OptionName& name, const char* doc, const char* type, std::string valid,
+           std::string default_value) {
+    if (!name.case_file) return;
+    CaseOptionRow row{name.key, kOe, doc};
+    row.declared = true;
+    row.type = type;
+    row.valid = std::move(valid);
+    row.default_value = std::move(default_value);
+    for (const FilterErrorUse& use : kFilterErrorUses) {
+      if (!options_ || std::string(use.key) != name.key) continue;
+      row.contexts |= use.contexts;
+      row.share = use.share;
+      row.read = use.own;
+    }
+    rows_->push_back(std::move(row));
+  }
+  std::vector<CaseOptionRow>* rows_;
+  bool options_;
+};
+
+std::vector<CaseOptionRow> MakeOptionTable() {
+  std::vector<CaseOptionRow> rows = {kHandRows.front()};  // the filter
+  RowMaker maker(&rows, /*options=*/true);
+  const OutputErrorOptions defaults;
+  OutputErrorOptions::VisitFields(defaults, maker);
+  rows.insert(rows.end(), kHandRows.begin() + 1, kHandRows.end());
+  return rows;
+}
+
+// The visitor that reads the one field whose key is `key` by its declared type and
+// range: "options.max_iterations must lie in [0, 10000], got -1" at the value.
+class FieldReader {
+ public:
+  FieldReader(const TomlReader& reader, const toml::value& value, const char* key, std::string what)
+      : r_(reader), v_(value), key_(key), what_(std::move(what)) {}
+  template <class E>
+  void Choice(const OptionName& name, E& value, OptionChoices<E> choices, const char*) {
+    if (Is(name)) value = r_.Choice(v_, what_, std::vector<std::pair<const char*, E>>(choices));
+  }
+  void Integer(const OptionName& name, int& value, int lower, int upper, const char*) {
+    if (Is(name)) value = r_.Integer(v_, what_, lower, upper);
+  }
+  void Number(const OptionName& name, double& value, const OptionRange& range, const char*) {
+    if (!Is(name)) return;
+    // ±inf only where the range closes on it (divergence_ratio's (1, inf]).
+    const bool infinite = (std::isinf(range.upper) && !range.upper_open) ||
+                          (std::isinf(range.lower) && !range.lower_open);
+    value = r_.Number(v_, what_, infinite);
+    if (!range.Contains(value)) {
+      const std::string d = range.Describe();
+      r_.Fail(v_, what_ + " must " + (d[0] == '(' || d[0] == '[' ? "lie in " : "be ") + d +
+                      ", got " + FormatOptionNumber(value));
+    }
+  }
+  void Bool(const OptionName& name, bool& value, const char*) {
+    if (Is(name)) value = r_.Bool(v_, what_);
+  }
+  template <class S>
+  void Nested(const char*, S& sub) {
+    S::VisitFields(sub, *this);
+  }
+
+ private:
+  bool Is(const OptionName& name) const { return name.case_file && std::string(name.key) == key_; }
+  const TomlReader& r_;
+  const toml::value& v_;
+  const char* key_;
+  std::string what_;
+};
+
+void ReadRow(const TomlReader& r, const CaseOptionRow& row, const toml::value& v,
+             CaseOptionState* s) {
+  const std::string what = std::string("options.") + row.key;
+  if (row.declared && (s->context == kOe || row.read == nullptr)) {
+    FieldReader reader(r, v, row.key, what);
+    OutputErrorOptions::VisitFields(s->output_error, reader);
+    if (s->context != kOe && row.share != nullptr) row.share(s);
+    return;
+  }
+  if (row.filter_declared) {
+    FieldReader reader(r, v, row.key, what);
+    FilterErrorOptions::VisitFields(s->filter_error, reader);
+    if (s->estimates_r()) ExtendedFilterErrorOptions::VisitFields(s->filter_error.extended, reader);
+    return;
+  }
+  row.read(r, v, what, s);
 }
 
 }  // namespace
 
-const std::vector<CaseOptionRow>& CaseOptionTable() { return kOptionTable; }
+const std::vector<CaseOptionRow>& EquationErrorOptionTable() {
+  static const std::vector<CaseOptionRow> table = [] {
+    std::vector<CaseOptionRow> rows;
+    RowMaker maker(&rows, /*options=*/false);
+    const EquationErrorOptions defaults;
+    EquationErrorOptions::VisitFields(defaults, maker);
+    return rows;
+  }();
+  return table;
+}
+
+std::vector<CaseOptionRow> FilterOptionRows(bool extended) {
+  std::vector<CaseOptionRow> rows;
+  RowMaker maker(&rows, /*options=*/false);
+  const FilterErrorOptions defaults;
+  if (extended) {
+    ExtendedFilterErrorOptions::VisitFields(defaults.extended, maker);
+  } else {
+    FilterErrorOptions::VisitFields(defaults, maker);
+  }
+  return rows;
+}
+
+const std::vector<CaseOptionRow>& CaseOptionTable() {
+  static const std::vector<CaseOptionRow> table = MakeOptionTable();
+  return table;
+}
 
 std::string DescribeContexts(int contexts) {
   const std::pair<int, const char*> names[] = {
@@ -441,22 +473,16 @@ std::string DescribeContexts(int contexts) {
   return out;
 }
 
-// Applies the first `count` keys of `options` present in the table, in table order.
-void CaseReader::ApplyOptions(const toml::value& options, size_t count,
-                              CaseOptionState* state) const {
-  size_t applied = 0;
-  for (const CaseOptionRow& row : kOptionTable) {
-    if (applied == count) return;
-    const toml::value* v = Find(options, row.key);
-    if (v == nullptr) continue;
-    row.read(*this, *v, std::string("options.") + row.key, state);
-    ++applied;
+// Reads the keys of `options` in table order.
+void CaseReader::ApplyOptions(const toml::value& options, CaseOptionState* state) const {
+  for (const CaseOptionRow& row : CaseOptionTable()) {
+    if (const toml::value* v = Find(options, row.key)) ReadRow(*this, row, *v, state);
   }
 }
 
 void CaseReader::ReadOptions(const toml::value& o, CaseDefinition* def) {
   std::vector<std::string> keys;
-  for (const CaseOptionRow& row : kOptionTable) keys.push_back(row.key);
+  for (const CaseOptionRow& row : CaseOptionTable()) keys.push_back(row.key);
   AllowKeys(o, keys, "[options]");
 
   CaseOptionState state;
@@ -476,38 +502,27 @@ void CaseReader::ReadOptions(const toml::value& o, CaseDefinition* def) {
     }
   }
   // Keys of another method (or filter) are refused, not ignored.
-  size_t present = 0;
-  for (const CaseOptionRow& row : kOptionTable) {
+  for (const CaseOptionRow& row : CaseOptionTable()) {
     if (!Find(o, row.key)) continue;
-    ++present;
     if ((row.contexts & state.context) == 0) {
       FailAt(o, row.key,
              std::string("options.") + row.key + " applies to " + DescribeContexts(row.contexts) +
                  ", not to this case (" + DescribeContexts(state.context) + ")");
     }
   }
-  const CaseOptionState initial = state;
-  ApplyOptions(o, present, &state);
+  ApplyOptions(o, &state);
   // Before OutputErrorOptions::IsValid, whose message names noise_covariance alone.
   if (state.output_error.noise == NoiseCovariance::kGiven &&
       state.output_error.noise_covariance.size() == 0) {
     FailAt(o, "noise",
            "options.noise = \"given\" needs options.noise_std or options.noise_covariance");
   }
-  const std::string error = Invalid(state);
-  if (!error.empty()) {
-    // The key after whose application the options first give this complaint.
-    for (size_t k = 1; k <= present; ++k) {
-      CaseOptionState partial = initial;
-      ApplyOptions(o, k, &partial);
-      if (Invalid(partial) != error) continue;
-      size_t seen = 0;
-      for (const CaseOptionRow& row : kOptionTable) {
-        if (Find(o, row.key) && ++seen == k) FailAt(o, row.key, "[options]: " + error);
-      }
-    }
-    Fail(o, "[options]: " + error);
+  // The Options structs name the key of their first offending option.
+  std::string message, key;
+  if (state.filter_error_case() && !state.filter_error.IsValid(&message, &key)) {
+    FailAt(o, key, "[options]: " + message);
   }
+  if (!state.output_error.IsValid(&message, &key)) FailAt(o, key, "[options]: " + message);
   def->options = state.output_error;
   def->filter_error_options = state.filter_error;
   def->start = state.start;
@@ -525,18 +540,17 @@ void CaseReader::ReadEquationErrorOptions(const toml::value& o, CaseDefinition* 
          "[options.equation_error] applies to start = \"equation-error\", not to this case "
          "(options.start = \"given\")");
   }
-  AllowKeys(*e,
-            {"state_outputs", "smoothing_half_width", "max_iterations", "step_tolerance",
-             "rank_threshold"},
-            "[options.equation_error]");
+  std::vector<std::string> keys = {"state_outputs"};
+  for (const CaseOptionRow& row : EquationErrorOptionTable()) keys.push_back(row.key);
+  AllowKeys(*e, keys, "[options.equation_error]");
   const ModelSignature& sig = def->model.model->signature();
   const std::string w = "options.equation_error.";
   auto apply = [&](const std::string& key, const toml::value& v, EquationErrorOptions* x) {
-    if (key == "smoothing_half_width") x->smoothing_half_width = Integer(v, w + key);
-    if (key == "max_iterations") x->max_iterations = Integer(v, w + key);
-    if (key == "step_tolerance") x->step_tolerance = Number(v, w + key);
-    if (key == "rank_threshold") x->rank_threshold = Number(v, w + key);
-    if (key != "state_outputs") return;
+    if (key != "state_outputs") {
+      FieldReader reader(*this, v, key.c_str(), w + key);  // by its declared type and range
+      EquationErrorOptions::VisitFields(*x, reader);
+      return;
+    }
     if (!v.is_table()) Fail(v, w + "state_outputs must be a table state = \"output\"");
     // Unlisted states: the output of the same name, as the library's default.
     x->state_outputs.assign(sig.num_states() + def->gusts.size(), "");
@@ -561,16 +575,11 @@ void CaseReader::ReadEquationErrorOptions(const toml::value& o, CaseDefinition* 
       x->state_outputs[i] = out;
     }
   };
-  const EquationErrorOptions initial = def->equation_error_options;
   EquationErrorOptions& x = def->equation_error_options;
   for (const auto& [key, v] : Entries(*e)) apply(key, *v, &x);
-  auto check = [](const EquationErrorOptions& options) {
-    std::string error;
-    return options.IsValid(&error) ? std::string() : error;
-  };
-  const std::string error = check(x);
-  if (!error.empty()) {
-    Fail(OffendingEntry(*e, initial, apply, check, error), "[options.equation_error]: " + error);
+  std::string message, bad_key;
+  if (!x.IsValid(&message, &bad_key)) {
+    FailAt(*e, bad_key, "[options.equation_error]: " + message);
   }
 }
 

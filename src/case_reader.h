@@ -48,18 +48,41 @@ struct CaseOptionState {
 };
 
 /// One key of [options]: its name, the contexts it applies to, its one-line meaning,
-/// and how it is read (type and range) into the state of the context.
+/// and how it is read into the state of the context.
 struct CaseOptionRow {
+  using Read = void (*)(const TomlReader& reader, const toml::value& value, const std::string& what,
+                        CaseOptionState* state);
   const char* key;
   int contexts;
   const char* doc;
-  void (*read)(const TomlReader& reader, const toml::value& value, const std::string& what,
-               CaseOptionState* state);
+  /// How the value is read. Null for a field OutputErrorOptions::VisitFields declares
+  /// (`declared`), which is read by its declared type and range into output_error, and
+  /// in a filter-error case handed on to the filter's options by `share`. A declared
+  /// row with `read` is read by it in a filter-error case instead (its own choices or
+  /// range).
+  Read read = nullptr;
+  void (*share)(CaseOptionState* state) = nullptr;
+  bool declared = false;
+  /// Declared rows: "string", "integer", "number" or "bool"; the admissible values
+  /// ("\"rk4\", \"heun\"", "[1, 1000]", ">= 0", "" for a bool); the default as the
+  /// case file writes it ("\"rk4\"", "50", "0.0001", "true").
+  std::string type{}, valid{}, default_value{};
+  /// A field of FilterErrorOptions::VisitFields (or of its `extended`), read by its
+  /// declared type and range into filter_error.
+  bool filter_declared = false;
 };
 
-/// The keys of [options] in the order they are applied (docs/case-file.md lists the
-/// same keys; tests/case_file_test.cc checks that).
+/// The keys of [options] in the order they are applied: the filter, the fields of
+/// OutputErrorOptions::VisitFields, then the keys read by hand (docs/case-file.md lists
+/// the same keys, with the declared rows' types, defaults and ranges;
+/// tests/case_options_test.cc checks that).
 const std::vector<CaseOptionRow>& CaseOptionTable();
+/// The scalar keys of [options.equation_error], from EquationErrorOptions::VisitFields
+/// (declared rows; state_outputs is read by hand).
+const std::vector<CaseOptionRow>& EquationErrorOptionTable();
+/// The declared rows of FilterErrorOptions::VisitFields (or, with `extended`, of
+/// ExtendedFilterErrorOptions::VisitFields) with their defaults, for the docs check.
+std::vector<CaseOptionRow> FilterOptionRows(bool extended);
 
 class CaseReader : private TomlReader {
  public:
@@ -83,7 +106,7 @@ class CaseReader : private TomlReader {
 
   // case_options.cc
   void ReadOptions(const toml::value& options, CaseDefinition* def);
-  void ApplyOptions(const toml::value& options, size_t count, CaseOptionState* state) const;
+  void ApplyOptions(const toml::value& options, CaseOptionState* state) const;
   void ReadEquationErrorOptions(const toml::value& options, CaseDefinition* def) const;
 
   // case_records.cc
