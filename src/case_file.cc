@@ -200,24 +200,46 @@ void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
 
 // The steady-state filter's likelihood has no prior term (the time-varying and the
 // discrete filters take priors): refused where the prior is written.
-void CaseReader::CheckSteadyStateRules(const toml::value& root, const CaseDefinition& def) const {
-  if (auto* v = Find(root, "priors")) {
-    Fail(*v,
-         "[[priors]] apply to method = \"output-error\" and to filter = \"extended\" or "
-         "\"discrete-steady-state\"; the "
-         "steady-state filter-error estimator takes no priors");
+// The steady-state filter's refusal (RefuseForSteadyState, the estimator's own rule),
+// said where the case file gives what it refuses. record_of[s] is the [[records]] entry
+// segment s came from.
+void CaseReader::CheckSteadyStateRules(const toml::value& root, const CaseDefinition& def,
+                                       const std::vector<int>& record_of) const {
+  using Rule = SteadyStateRefusal::Rule;
+  const SteadyStateRefusal r = RefuseForSteadyState(
+      def.estimation_model->signature(), def.parameters, def.process_noise, def.segments);
+  switch (r.rule) {
+    case Rule::kNone:
+      return;
+    case Rule::kPrior: {
+      if (auto* v = Find(root, "priors")) Fail(*v, "[[priors]]: " + r.message);
+      const toml::value* p = Find(root, "parameters");
+      const toml::value* entry = p != nullptr ? Find(*p, r.parameter) : nullptr;
+      if (entry != nullptr && Find(*entry, "prior")) {
+        Fail(entry->at("prior"), "parameters." + r.parameter + ".prior: " + r.message);
+      }
+      FailAt(root.at("case"), "model", "the model file " + def.model_path + " puts " + r.message);
+    }
+    case Rule::kFreeInitialState:
+      for (size_t s = 0; s < def.segments.size(); ++s) {
+        if (def.segments[s].name != r.segment) continue;
+        const int i = record_of[s];
+        FailAt(root.at("records").as_array()[i], "estimate_initial_state",
+               "[[records]] #" + std::to_string(i + 1) + ": " + r.message +
+                   " (estimate_initial_state here or free = true in the model file)");
+      }
+      break;
+    case Rule::kFullProcessNoise: {
+      const toml::value& noise = root.at("process_noise");
+      for (const auto& [key, value] : Entries(noise)) {
+        if (key.find(',') != std::string::npos) {
+          Fail(*value, "process_noise." + key + ": " + r.message + " ([options] filter)");
+        }
+      }
+      break;
+    }
   }
-  if (def.parameters.priors().empty()) return;
-  const std::string name = def.parameters.priors().front().names.front();
-  const toml::value* p = Find(root, "parameters");
-  const toml::value* entry = p != nullptr ? Find(*p, name) : nullptr;
-  if (entry != nullptr && Find(*entry, "prior")) {
-    Fail(entry->at("prior"),
-         "parameters." + name + ".prior: the filter-error estimator takes no priors");
-  }
-  FailAt(root.at("case"), "model",
-         "the model file " + def.model_path + " puts a prior on '" + name +
-             "': the filter-error estimator takes no priors");
+  Fail(root, r.message);
 }
 
 CaseDefinition CaseReader::Read() {
@@ -257,7 +279,6 @@ CaseDefinition CaseReader::Read() {
     ReadGusts(*gusts, &def);
   }
   if (filter_error) ReadProcessNoise(process_noise, &def);
-  if (steady_state) CheckSteadyStateRules(root, def);
   if (auto* v = filter_error ? nullptr : Find(root, "process_noise")) {
     Fail(*v,
          "[process_noise] applies to method = \"filter-error\"; this case is "
@@ -268,24 +289,13 @@ CaseDefinition CaseReader::Read() {
     Fail(root, "the case file needs at least one [[records]] entry");
   }
   const toml::array& records = root.at("records").as_array();
+  std::vector<int> record_of;  // the [[records]] entry of every segment
   for (size_t i = 0; i < records.size(); ++i) {
-    const size_t first = def.segments.size();
     ReadRecord(records[i], static_cast<int>(i), &def);
-    if (!steady_state) continue;
-    // The filter-error estimator holds initial states fixed.
-    for (size_t s = first; s < def.segments.size(); ++s) {
-      for (size_t k = 0; k < def.segments[s].initial_state_free.size(); ++k) {
-        if (def.segments[s].initial_state_free[k]) {
-          FailAt(records[i], "estimate_initial_state",
-                 "[[records]] #" + std::to_string(i + 1) + ": initial state '" + sig.states[k] +
-                     "' is free (estimate_initial_state here or free = true in the model "
-                     "file); the steady-state filter-error estimator holds initial states "
-                     "fixed (filter = \"extended\" or \"discrete-steady-state\" estimates them)");
-        }
-      }
-    }
+    record_of.resize(def.segments.size(), static_cast<int>(i));
   }
   AssembleEstimationModel(&def);
+  if (steady_state) CheckSteadyStateRules(root, def, record_of);
   if (auto* v = Find(root, "options")) ReadEquationErrorOptions(*v, &def);
   return def;
 }

@@ -83,12 +83,6 @@ void CaseReader::ReadProcessNoise(const toml::value* section, CaseDefinition* de
           Fail(kv.second, what + ": F is lower triangular; write \"" + col + "," + row +
                               "\" (the row's state after the column's in the state order)");
         }
-        if (def->filter_error_options.filter == FilterErrorOptions::Filter::kSteadyState) {
-          Fail(kv.second, what +
-                              ": an off-diagonal element of F needs filter = \"extended\" or "
-                              "\"discrete-steady-state\" ([options]); the steady-state filter of "
-                              "ml_fem2 compensates F element by element and takes a diagonal F");
-        }
         OffDiagonal e{i, j, Parameter()};
         e.p.free = true;
         if (kv.second.is_table()) {

@@ -102,7 +102,8 @@ class CaseReader : private TomlReader {
   void ReadParameters(const toml::value& section, const toml::value* priors, CaseDefinition* def);
   std::vector<GaussianPrior> ReadPriors(const toml::value& priors,
                                         const ParameterSet& original) const;
-  void CheckSteadyStateRules(const toml::value& root, const CaseDefinition& def) const;
+  void CheckSteadyStateRules(const toml::value& root, const CaseDefinition& def,
+                             const std::vector<int>& record_of) const;
 
   // case_options.cc
   void ReadOptions(const toml::value& options, CaseDefinition* def);

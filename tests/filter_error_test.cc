@@ -143,6 +143,38 @@ TEST(FilterError, ANoiseFreeRecordEndsWithAStatusNotAnException) {
   }
 }
 
+// The steady-state filter of ml_fem2 has no prior term: it used to ignore a prior given
+// through the library without a word (only the case reader refused it). Its rules are
+// now the estimator's own (RefuseForSteadyState), which the case reader reports with
+// their place in the file.
+TEST(FilterError, TheSteadyStateFilterRefusesWhatItCannotUse) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Segment s = AttasRecord(model, 11, 2e-3);
+  ParameterSet theta = AttasStart();
+  GaussianPrior prior;
+  prior.names = {"Ma"};
+  prior.mean = Eigen::VectorXd::Constant(1, -4.5);
+  prior.covariance = Eigen::MatrixXd::Constant(1, 1, 0.01);
+  theta.AddPrior(prior);
+  try {
+    EstimateFilterError(model, theta, ProcessNoise({0.01, 0.01}, true), {s}, FilterErrorOptions());
+    ADD_FAILURE() << "a prior was accepted by the steady-state filter";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("prior on 'Ma'"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("takes no priors"), std::string::npos) << e.what();
+  }
+  Segment free = s;
+  free.initial_state_free = {false, true};
+  try {
+    EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {free},
+                        FilterErrorOptions());
+    ADD_FAILURE() << "a free initial state was accepted by the steady-state filter";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("initial state 'q' is free"), std::string::npos)
+        << e.what();
+  }
+}
+
 // With F = 0 held, K = 0 and the filter-error method is the output-error method: both
 // fully converged must land on the same estimates, σ and R.
 TEST(FilterError, ZeroProcessNoiseIsOutputError) {

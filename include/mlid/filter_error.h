@@ -370,6 +370,28 @@ class FilterErrorProblem {
   std::unique_ptr<Impl> impl_;
 };
 
+/// What the steady-state filter of ml_fem2 (Filter::kSteadyState) cannot take. Its
+/// likelihood has no prior term, it holds initial states fixed, and its F compensation
+/// (Jategaonkar 2015, eq. 5.41) is defined element by element, for a diagonal F. The
+/// estimator refuses such inputs with `message`; the case reader, which finds the same
+/// refusal, says where in the file.
+struct SteadyStateRefusal {
+  enum class Rule {
+    kNone,              ///< the inputs are fine
+    kPrior,             ///< `parameter` has a prior
+    kFreeInitialState,  ///< state `state` of segment `segment` is free
+    kFullProcessNoise,  ///< F is lower-triangular (off-diagonal elements)
+  };
+  Rule rule = Rule::kNone;
+  std::string parameter, segment, state;
+  std::string message;
+};
+/// The first rule the inputs break, in the order of SteadyStateRefusal::Rule.
+SteadyStateRefusal RefuseForSteadyState(const ModelSignature& signature,
+                                        const ParameterSet& parameters,
+                                        const ParameterSet& process_noise,
+                                        const std::vector<Segment>& segments);
+
 /// Whether a filter estimates R by Gauss-Newton (kExtended, kDiscreteSteadyState) and
 /// takes `FilterErrorOptions::extended`, rather than relaxing it (kSteadyState).
 bool EstimatesMeasurementNoise(FilterErrorOptions::Filter filter);

@@ -23,6 +23,43 @@ bool FilterErrorOptions::IsValid(std::string* error, std::string* key) const {
   return v.Report(error, key);
 }
 
+SteadyStateRefusal RefuseForSteadyState(const ModelSignature& signature,
+                                        const ParameterSet& parameters,
+                                        const ParameterSet& process_noise,
+                                        const std::vector<Segment>& segments) {
+  using Rule = SteadyStateRefusal::Rule;
+  SteadyStateRefusal r;
+  if (!parameters.priors().empty()) {
+    r.rule = Rule::kPrior;
+    r.parameter = parameters.priors().front().names.front();
+    r.message = "the prior on '" + r.parameter +
+                "': the steady-state filter-error estimator (ml_fem2) takes no priors "
+                "(filter = \"extended\" or \"discrete-steady-state\" does)";
+    return r;
+  }
+  for (const Segment& seg : segments) {
+    for (size_t k = 0; k < seg.initial_state_free.size(); ++k) {
+      if (!seg.initial_state_free[k]) continue;
+      r.rule = Rule::kFreeInitialState;
+      r.segment = seg.name;
+      r.state = k < signature.states.size() ? signature.states[k] : std::to_string(k);
+      r.message = "segment '" + r.segment + "': initial state '" + r.state +
+                  "' is free; the steady-state filter-error estimator holds initial states "
+                  "fixed (filter = \"extended\" or \"discrete-steady-state\" estimates them)";
+      return r;
+    }
+  }
+  const int nx = signature.num_states(), nf = process_noise.size();
+  if (ProcessNoiseLayout::IsLayout(nf, nx) && ProcessNoiseLayout(nf, nx).full()) {
+    r.rule = Rule::kFullProcessNoise;
+    r.message =
+        "an off-diagonal element of F needs filter = \"extended\" or \"discrete-steady-state\"; "
+        "the steady-state filter of ml_fem2 compensates F for the change of R element by "
+        "element (eq. 5.41) and takes a diagonal F";
+  }
+  return r;
+}
+
 bool EstimatesMeasurementNoise(FilterErrorOptions::Filter filter) {
   return filter == FilterErrorOptions::Filter::kExtended ||
          filter == FilterErrorOptions::Filter::kDiscreteSteadyState;

@@ -85,12 +85,10 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
   if (!options.IsValid(&error)) throw InputError("filter-error options: " + error);
   parameters.CheckAgainst(m.signature().parameters);
   filter_error::CheckLinearizationPoint(options, nx, m.num_inputs());
-  const int nf = process_noise.size();
-  if (ProcessNoiseLayout::IsLayout(nf, nx) && ProcessNoiseLayout(nf, nx).full()) {
-    throw InputError(
-        "filter error: a full (lower-triangular) F needs filter = extended or "
-        "discrete-steady-state; the steady-state filter of ml_fem2 compensates F for the "
-        "change of R element by element (eq. 5.41), which is defined for a diagonal F");
+  const SteadyStateRefusal refusal =
+      RefuseForSteadyState(m.signature(), parameters, process_noise, segments);
+  if (refusal.rule != SteadyStateRefusal::Rule::kNone) {
+    throw InputError("filter error: " + refusal.message);
   }
   if (process_noise.size() != nx) {
     throw InputError("filter error: " + std::to_string(process_noise.size()) +
@@ -100,13 +98,6 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
   if (segments.empty()) throw InputError("filter error: no segments given");
   for (const Segment& seg : segments) {
     CheckSegment(seg, m.signature());
-    for (bool b : seg.initial_state_free) {
-      if (b) {
-        throw InputError("filter error: segment '" + seg.name +
-                         "' has a free initial state; the filter-error estimator holds "
-                         "initial states fixed");
-      }
-    }
     if (seg.num_samples() < 2) {
       throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
     }
