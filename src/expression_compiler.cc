@@ -149,13 +149,24 @@ struct CompilerData {
   }
 
   // Checks the names, calls and argument counts of `ast`; variables with index >=
-  // `limit` are not yet defined. Appends the variables it uses to `uses`.
-  void Resolve(const Ast& ast, int node, const ExpressionSource& source, int limit,
+  // `limit` are not yet defined. Appends the variables it uses to `uses`. The walk keeps
+  // its own stack (a 15,000-term sum is a tree 15,000 deep) and visits the nodes in the
+  // order they are written, so the first error in the text is the one reported.
+  void Resolve(const Ast& ast, int root, const ExpressionSource& source, int limit,
                std::vector<int>* uses) const {
-    const Node& n = ast.nodes[node];
+    std::vector<int> pending = {root};
+    while (!pending.empty()) {
+      const Node& n = ast.nodes[pending.back()];
+      pending.pop_back();
+      ResolveNode(n, source, limit, uses);
+      pending.insert(pending.end(), n.args.rbegin(), n.args.rend());
+    }
+  }
+
+  // The checks of one node, without its arguments.
+  void ResolveNode(const Node& n, const ExpressionSource& source, int limit,
+                   std::vector<int>* uses) const {
     switch (n.kind) {
-      case NodeKind::kNumber:
-        return;
       case NodeKind::kName: {
         if (n.name == "t" || n.name == "pi") return;
         if (FindBuiltin(n.name)) {
@@ -196,29 +207,27 @@ struct CompilerData {
                      (b->min_args == 1 && b->max_args == 1 ? "" : "s") + ", found " +
                      std::to_string(count));
           }
-        } else {
-          const auto it = symbols.find(n.name);
-          if (it == symbols.end()) {
-            Fail(source, n.offset, "unknown function '" + n.name + "'",
-                 Suggest(n.name, AllNames(true)));
-          }
-          if (it->second.kind != Symbol::Kind::kTable) {
-            Fail(source, n.offset,
-                 "'" + n.name + "' is " + KindName(it->second.kind) + ", not a function or table");
-          }
-          const int dims = tables[it->second.index].num_dimensions();
-          if (count != dims) {
-            Fail(source, n.offset,
-                 "table '" + n.name + "' has " + std::to_string(dims) + " ax" +
-                     (dims == 1 ? "is" : "es") + " and expects " + std::to_string(dims) +
-                     " argument" + (dims == 1 ? "" : "s") + ", found " + std::to_string(count));
-          }
+          return;
         }
-        for (int arg : n.args) Resolve(ast, arg, source, limit, uses);
+        const auto it = symbols.find(n.name);
+        if (it == symbols.end()) {
+          Fail(source, n.offset, "unknown function '" + n.name + "'",
+               Suggest(n.name, AllNames(true)));
+        }
+        if (it->second.kind != Symbol::Kind::kTable) {
+          Fail(source, n.offset,
+               "'" + n.name + "' is " + KindName(it->second.kind) + ", not a function or table");
+        }
+        const int dims = tables[it->second.index].num_dimensions();
+        if (count != dims) {
+          Fail(source, n.offset,
+               "table '" + n.name + "' has " + std::to_string(dims) + " ax" +
+                   (dims == 1 ? "is" : "es") + " and expects " + std::to_string(dims) +
+                   " argument" + (dims == 1 ? "" : "s") + ", found " + std::to_string(count));
+        }
         return;
       }
       default:
-        for (int arg : n.args) Resolve(ast, arg, source, limit, uses);
         return;
     }
   }
@@ -256,57 +265,23 @@ class Codegen {
     variable_register_[index] = Emit(var.ast, var.ast.root);
   }
 
+  // The operations of the subtree at `node`. A chain of binary operators (a + b + c ...,
+  // a && b && c ...) is a left-deep tree as deep as the chain is long: its left spine is
+  // walked in a loop, and only the right operands, whose depth the parser bounds, are
+  // emitted recursively. The operations come out in the order of the recursive walk.
   int Emit(const Ast& ast, int node) {
-    const Node& n = ast.nodes[node];
-    switch (n.kind) {
-      case NodeKind::kNumber:
-        return Literal(n.number);
-      case NodeKind::kName:
-        return NameRegister(n.name);
-      case NodeKind::kUnary: {
-        const int a = Emit(ast, n.args[0]);
-        return EmitOp(n.op == Tok::kMinus ? OpCode::kNeg : OpCode::kNot, a);
-      }
-      case NodeKind::kBinary: {
-        const int a = Emit(ast, n.args[0]);
-        const int b = Emit(ast, n.args[1]);
-        switch (n.op) {
-          case Tok::kPlus:
-            return EmitOp(OpCode::kAdd, a, b);
-          case Tok::kMinus:
-            return EmitOp(OpCode::kSub, a, b);
-          case Tok::kStar:
-            return EmitOp(OpCode::kMul, a, b);
-          case Tok::kSlash:
-            return EmitOp(OpCode::kDiv, a, b);
-          case Tok::kCaret:
-            return EmitPower(a, b);
-          case Tok::kLess:
-            return EmitOp(OpCode::kLess, a, b);
-          case Tok::kLessEqual:
-            return EmitOp(OpCode::kLessEqual, a, b);
-          case Tok::kGreater:
-            return EmitOp(OpCode::kGreater, a, b);
-          case Tok::kGreaterEqual:
-            return EmitOp(OpCode::kGreaterEqual, a, b);
-          case Tok::kEqual:
-            return EmitOp(OpCode::kEqual, a, b);
-          case Tok::kNotEqual:
-            return EmitOp(OpCode::kNotEqual, a, b);
-          default:
-            break;
-        }
-        throw std::logic_error("expression compiler: unexpected binary operator");
-      }
-      case NodeKind::kConditional:
-        return EmitConditional(ast, n.args[0], n.args[1], n.args[2]);
-      case NodeKind::kAnd:
-      case NodeKind::kOr:
-        return EmitLogical(ast, n.kind == NodeKind::kAnd, n.args[0], n.args[1]);
-      case NodeKind::kCall:
-        return EmitCall(ast, n);
+    std::vector<const Node*> spine;
+    while (IsChainLink(ast.nodes[node])) {
+      spine.push_back(&ast.nodes[node]);
+      node = ast.nodes[node].args[0];
     }
-    throw std::logic_error("expression compiler: unexpected node");
+    int r = EmitLeaf(ast, ast.nodes[node]);
+    for (auto link = spine.rbegin(); link != spine.rend(); ++link) {
+      const Node& n = **link;
+      r = n.kind == NodeKind::kBinary ? EmitBinary(n.op, r, Emit(ast, n.args[1]))
+                                      : EmitLogical(ast, n.kind == NodeKind::kAnd, r, n.args[1]);
+    }
+    return r;
   }
 
   // Fixes which registers carry derivative rows, and the columns of z = (x, u, θ)
@@ -347,6 +322,61 @@ class Codegen {
   }
 
  private:
+  static bool IsChainLink(const Node& n) {
+    return n.kind == NodeKind::kBinary || n.kind == NodeKind::kAnd || n.kind == NodeKind::kOr;
+  }
+
+  // A node that is not a chain link.
+  int EmitLeaf(const Ast& ast, const Node& n) {
+    switch (n.kind) {
+      case NodeKind::kNumber:
+        return Literal(n.number);
+      case NodeKind::kName:
+        return NameRegister(n.name);
+      case NodeKind::kUnary: {
+        const int a = Emit(ast, n.args[0]);
+        return EmitOp(n.op == Tok::kMinus ? OpCode::kNeg : OpCode::kNot, a);
+      }
+      case NodeKind::kConditional:
+        return EmitConditional(ast, n.args[0], n.args[1], n.args[2]);
+      case NodeKind::kCall:
+        return EmitCall(ast, n);
+      default:
+        break;
+    }
+    throw std::logic_error("expression compiler: unexpected node");
+  }
+
+  int EmitBinary(Tok op, int a, int b) {
+    switch (op) {
+      case Tok::kPlus:
+        return EmitOp(OpCode::kAdd, a, b);
+      case Tok::kMinus:
+        return EmitOp(OpCode::kSub, a, b);
+      case Tok::kStar:
+        return EmitOp(OpCode::kMul, a, b);
+      case Tok::kSlash:
+        return EmitOp(OpCode::kDiv, a, b);
+      case Tok::kCaret:
+        return EmitPower(a, b);
+      case Tok::kLess:
+        return EmitOp(OpCode::kLess, a, b);
+      case Tok::kLessEqual:
+        return EmitOp(OpCode::kLessEqual, a, b);
+      case Tok::kGreater:
+        return EmitOp(OpCode::kGreater, a, b);
+      case Tok::kGreaterEqual:
+        return EmitOp(OpCode::kGreaterEqual, a, b);
+      case Tok::kEqual:
+        return EmitOp(OpCode::kEqual, a, b);
+      case Tok::kNotEqual:
+        return EmitOp(OpCode::kNotEqual, a, b);
+      default:
+        break;
+    }
+    throw std::logic_error("expression compiler: unexpected binary operator");
+  }
+
   int NewRegister() {
     is_literal_.push_back(0);
     literal_.push_back(0.0);
@@ -465,9 +495,9 @@ class Codegen {
     return dst;
   }
 
-  // a && b, a || b with short-circuit evaluation; the result is 1 or 0.
-  int EmitLogical(const Ast& ast, bool is_and, int lhs, int rhs) {
-    const int a = Emit(ast, lhs);
+  // a && b, a || b with short-circuit evaluation, `a` already emitted; the result is 1
+  // or 0.
+  int EmitLogical(const Ast& ast, bool is_and, int a, int rhs) {
     if (is_literal_[a]) {
       const bool decided = is_and ? literal_[a] == 0.0 : literal_[a] != 0.0;
       if (decided) return Literal(is_and ? 0.0 : 1.0);

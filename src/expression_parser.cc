@@ -117,7 +117,17 @@ class Parser {
   }
 
  private:
+  // Parentheses, unary operators, '?' branches and '^' (right-associative) each nest one
+  // level; a chain of '+', '*', '&&', ... does not (it is parsed, and compiled, as a loop).
   static constexpr int kMaxDepth = 200;
+
+  void Enter() {
+    if (++depth_ > kMaxDepth) {
+      Fail(source_, token_.begin,
+           "expression nested too deeply (more than " + std::to_string(kMaxDepth) +
+               " levels of parentheses, unary operators, '?' and '^')");
+    }
+  }
 
   std::string Describe(const Token& t) const {
     if (t.kind == Tok::kEnd) return "end of expression";
@@ -264,7 +274,7 @@ class Parser {
   }
 
   int ParseExpression() {
-    if (++depth_ > kMaxDepth) Fail(source_, token_.begin, "expression nested too deeply");
+    Enter();
     const int condition = ParseOr();
     int result = condition;
     if (token_.kind == Tok::kQuestion) {
@@ -361,7 +371,7 @@ class Parser {
 
   int ParseUnary() {
     if (token_.kind == Tok::kMinus || token_.kind == Tok::kPlus || token_.kind == Tok::kNot) {
-      if (++depth_ > kMaxDepth) Fail(source_, token_.begin, "expression nested too deeply");
+      Enter();
       const Token op = token_;
       Next();
       const int operand = ParseUnary();
@@ -376,8 +386,11 @@ class Parser {
     const int base = ParsePrimary();
     if (token_.kind != Tok::kCaret) return base;
     const int offset = token_.begin;
+    Enter();
     Next();
-    return AddBinary(NodeKind::kBinary, Tok::kCaret, offset, base, ParseUnary());
+    const int exponent = ParseUnary();
+    --depth_;
+    return AddBinary(NodeKind::kBinary, Tok::kCaret, offset, base, exponent);
   }
 
   int ParsePrimary() {

@@ -145,6 +145,23 @@ TEST(DaveMlReader, BadInputNamesFileAndLine) {
   EXPECT_NE(m.find("bad.dml:6"), std::string::npos) << m;
 }
 
+// 50,000 variable definitions, each using the one defined after it: the dependency walk
+// is as deep as the file is long. It overflowed the stack when it recursed.
+TEST(DaveMlReader, LongChainInReverseOrderLoads) {
+  const int n = 50000;
+  std::string text = kHead;
+  for (int i = 0; i + 1 < n; ++i) {
+    const std::string v = "v" + std::to_string(i), next = "v" + std::to_string(i + 1);
+    text += "<variableDef name=\"" + v + "\" varID=\"" + v +
+            "\" units=\"\"><calculation><math><apply><plus/><ci>" + next +
+            "</ci><cn>1</cn></apply></math></calculation></variableDef>\n";
+  }
+  text += "<variableDef name=\"v" + std::to_string(n - 1) + "\" varID=\"v" + std::to_string(n - 1) +
+          "\" units=\"\"/>\n</DAVEfunc>";
+  const DaveModel model = DaveModel::ReadString(text, "chain.dml");
+  EXPECT_EQ(model.Evaluate({{"v" + std::to_string(n - 1), 0.5}}, "v0"), n - 1 + 0.5);
+}
+
 // An input left unset is reported, never silently used.
 TEST(DaveMlReader, UnsetInputIsReported) {
   MLID_REQUIRE_SHARED_SCHEMAS();

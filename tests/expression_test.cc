@@ -556,6 +556,46 @@ TEST(ExpressionTest, ErrorsNameTheOffenderAndItsLineAndColumn) {
                      "test.toml:7:", "nested too deeply");
 }
 
+// A chain of n operands joined by `op` (a left-deep tree n deep), e.g. "x + p + p".
+std::string Chain(const std::string& first, const std::string& op, const std::string& next, int n) {
+  std::string text = first;
+  for (int i = 1; i < n; ++i) text += op + next;
+  return text;
+}
+
+// Sums, products and logical chains are loops in the parser and the compiler: 15,000
+// terms (the model file of issue 15 had 14,700 and overflowed the stack) compile and
+// evaluate exactly, with their derivatives.
+TEST(ExpressionTest, LongFlatChainsCompile) {
+  const int n = 15000;
+  Point pt;
+  const Tape sum = Compile({Chain("x", " + ", "p", n)});
+  const Derivatives d = Differentiate(sum, pt);
+  ASSERT_TRUE(d.ok);
+  EXPECT_NEAR(d.values[0], pt.x[0] + (n - 1) * pt.p[0], 1e-9 * n);
+  EXPECT_EQ(d.dz[0], 1.0);
+  EXPECT_EQ(d.dz[3], n - 1.0);
+  EXPECT_NEAR(Value(Compile({Chain("x", " - ", "y", n)}), pt), pt.x[0] - (n - 1) * pt.x[1],
+              1e-9 * n);
+  EXPECT_EQ(Value(Compile({Chain("p", " * ", "1", n)}), pt), pt.p[0]);
+  EXPECT_EQ(Value(Compile({Chain("x > 0", " && ", "u > 0", n)}), pt), 1.0);
+  EXPECT_EQ(Value(Compile({Chain("x < 0", " || ", "u < 0", n)}), pt), 0.0);
+  // A left-deep chain whose right operands are themselves chains.
+  EXPECT_NEAR(Value(Compile({Chain("x", " + ", "2 * p * 1", n)}), pt),
+              pt.x[0] + 2.0 * (n - 1) * pt.p[0], 1e-9 * n);
+}
+
+// A '^' chain is right-associative, so it nests: it counts against the nesting limit and
+// a deep one is refused by name instead of overflowing the stack.
+TEST(ExpressionTest, DeepPowerChainIsRefusedByName) {
+  Point pt;
+  EXPECT_EQ(Value(Compile({Chain("p", " ^ ", "1", 150)}), pt), pt.p[0]);
+  ExpectCompileError(Chain("x", "^", "x", 15000), "test.toml:7:",
+                     "expression nested too deeply (more than 200 levels of parentheses, unary "
+                     "operators, '?' and '^') in the test expression");
+  ExpectCompileError(Chain("x", "^", "-x", 300), "test.toml:7:", "nested too deeply");
+}
+
 TEST(ExpressionTest, PositionsMapCharactersOfMultiLineText) {
   ExpressionText e = Text("x +\n zz");
   e.source.positions = {{3, 5}, {3, 6}, {3, 7}, {3, 8}, {4, 1}, {4, 2}, {4, 3}};

@@ -396,6 +396,21 @@ y = """
   EXPECT_EQ(y, 7.0);
 }
 
+// The model file of issue 15: an output that is a sum of 14,700 terms (29 KB) crashed
+// the CLI with a stack overflow in the compiler; a flat sum is legal and compiles.
+TEST(ModelFileTest, LongSumCompiles) {
+  std::string sum = "q";
+  for (int i = 1; i < 14700; ++i) sum += "+0";
+  const ModelDefinition def = ParseModelText(
+      "[states]\nq = 0\n[dynamics]\nq = \"-q\"\n[outputs]\ntheta = \"" + sum + "\"\n", "m.toml");
+  const double q = 0.25;
+  double theta = 0.0;
+  ModelPoint point;
+  point.state = &q;
+  ASSERT_TRUE(def.model->NewEvaluator()->Outputs(point, &theta, {}));
+  EXPECT_EQ(theta, q);
+}
+
 // --- errors -------------------------------------------------------------------------
 
 TEST(ModelFileTest, ExpressionErrorsPointIntoTheFile) {
