@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 // [[records]] of a case file: the record file in its format and time axis, the window of
 // samples, and the segments with their channels, constants and initial states.
+#include <cstdint>
 #include <string>
 #include <vector>
 
@@ -159,16 +160,25 @@ void CaseReader::SelectSamples(const toml::value& entry, const std::string& wher
                           ? Integer(entry.at("first_sample"), where + ".first_sample")
                           : 1;
     const int total = cr->records[0].num_samples();
-    const int count = Find(entry, "num_samples")
-                          ? Integer(entry.at("num_samples"), where + ".num_samples")
-                          : total - first + 1;
-    if (first < 1 || count < 2 || first - 1 + count > total) {
-      FailAt(entry, Find(entry, "first_sample") ? "first_sample" : "num_samples",
-             where + ": samples " + std::to_string(first) + ".." +
-                 std::to_string(first + count - 1) + " are not within the record's 1.." +
-                 std::to_string(total));
+    // In 64 bits: first_sample and num_samples may each be anything an int holds.
+    const std::int64_t count = Find(entry, "num_samples")
+                                   ? Integer(entry.at("num_samples"), where + ".num_samples")
+                                   : std::int64_t{total} - first + 1;
+    const std::int64_t last = std::int64_t{first} - 1 + count;
+    std::string why;
+    if (first < 1) {
+      why = "first_sample must be at least 1";
+    } else if (count < 2) {
+      why = "at least 2 samples are needed";
+    } else if (last > total) {
+      why = "the window ends after the record's last sample";
     }
-    cr->records[0] = cr->records[0].Slice(first - 1, count);
+    if (!why.empty()) {
+      FailAt(entry, Find(entry, "first_sample") ? "first_sample" : "num_samples",
+             where + ": samples " + std::to_string(first) + ".." + std::to_string(last) +
+                 " are not within the record's 1.." + std::to_string(total) + " (" + why + ")");
+    }
+    cr->records[0] = cr->records[0].Slice(first - 1, static_cast<int>(count));
   }
 }
 

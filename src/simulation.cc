@@ -96,7 +96,11 @@ SimulationStatus Simulator::Simulate(const Segment& segment, const Eigen::Vector
       return fail(k, segment.time_s[k], "the output equations gave a non-finite value");
     }
     if (states) states->col(k) = w.x;
-    if (sens) output_sensitivities->middleRows(static_cast<Eigen::Index>(k) * ny, ny) = w.Y;
+    // With no free parameter or initial state the matrix has no columns and no storage:
+    // a block of it would offset a null pointer.
+    if (sens && ns > 0) {
+      output_sensitivities->middleRows(static_cast<Eigen::Index>(k) * ny, ny) = w.Y;
+    }
     if (k + 1 == n) break;
 
     // Integrate from sample k to k + 1.

@@ -648,7 +648,18 @@ TEST(CaseFileErrors, OutOfRangeOptionsNameTheirKey) {
   ExpectCaseError(
       kHead + "\n[options]\nnoise = \"given\"\nnoise_std = { alpha = 0.1, q = 0 }\n" + kRecord,
       "noise_std", {"noise_std.q", "> 0"});
-  ExpectCaseError(kHead + kRecord + "num_samples = 100\n", "num_samples", {"1..50"});
+  ExpectCaseError(kHead + kRecord + "num_samples = 100\n", "num_samples",
+                  {"1..50", "ends after the record's last sample"});
+  ExpectCaseError(kHead + kRecord + "num_samples = 1\n", "num_samples",
+                  {"samples 1..1", "at least 2 samples are needed"});
+  ExpectCaseError(kHead + kRecord + "first_sample = 0\n", "first_sample",
+                  {"first_sample must be at least 1"});
+  // first_sample - 1 + num_samples overflowed an int: UBSan's signed overflow, then the
+  // CLI's "internal error".
+  ExpectCaseError(kHead + kRecord + "first_sample = 2\nnum_samples = 2147483647\n", "first_sample",
+                  {"samples 2..2147483648", "1..50", "ends after"});
+  ExpectCaseError(kHead + kRecord + "first_sample = -2147483648\n", "first_sample",
+                  {"first_sample must be at least 1"});
 }
 
 TEST(CaseFileErrors, UnknownNames) {

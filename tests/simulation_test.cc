@@ -453,6 +453,24 @@ TEST(SimulationSensitivityTest, InitialOutputSensitivityIsTheOutputJacobian) {
   EXPECT_LE((y.col(0) - y0).cwiseAbs().maxCoeff(), 1e-12 * y0.norm());
 }
 
+// Nothing free (PredictOutputError asks for sensitivities of an empty pattern): the
+// sensitivity matrix is N·ny × 0, and the outputs are those of the plain simulation.
+// UBSan reported "applying non-zero offset to null pointer" here before the block
+// assignment was skipped for zero columns.
+TEST(SimulationSensitivityTest, EmptyPatternGivesAnEmptySensitivityMatrix) {
+  const AutoDiffModel<Hfb320> model(Hfb320::Signature());
+  const Segment seg = Hfb320Segment(5);
+  Simulator sim(model, Integrator(Method::kRungeKutta4, 1));
+  const SensitivityPattern pattern;
+  Eigen::MatrixXd y, y_plain, sens;
+  ASSERT_TRUE(sim.Simulate(seg, Hfb320Theta(), Hfb320X0(), &y, &pattern, &sens).ok);
+  ASSERT_TRUE(sim.Simulate(seg, Hfb320Theta(), Hfb320X0(), &y_plain).ok);
+  EXPECT_EQ(sens.rows(), 5 * 7);
+  EXPECT_EQ(sens.cols(), 0);
+  // The tangent path evaluates h with AD jets: the same values to rounding.
+  EXPECT_LE((y - y_plain).cwiseAbs().maxCoeff(), 1e-12 * y_plain.norm());
+}
+
 TEST(SimulationSensitivityTest, PatternOutOfRangeThrowsInputError) {
   const AutoDiffModel<Hfb320> model(Hfb320::Signature());
   const Segment seg = Hfb320Segment(5);
