@@ -100,6 +100,7 @@ add_library(mlid
   src/io/ascii_reader.cc
   src/io/csv_reader.cc
   src/io/hash.cc
+  src/io/input_file.cc
   src/io/mat_reader.cc
   src/io/record_writer.cc
   src/io/text_input.cc

@@ -11,6 +11,7 @@
 #include <sstream>
 
 #include "case_reader.h"
+#include "io/input_file.h"
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/error.h"
 
@@ -308,6 +309,7 @@ CaseDefinition ParseCaseText(const std::string& text, const std::string& source_
 }
 
 std::string CaseDerivativeSetPath(const std::string& path) {
+  internal::RequireRegularFile(path, "case file");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError("cannot open case file '" + path + "'");
   std::ostringstream text;
@@ -316,6 +318,7 @@ std::string CaseDerivativeSetPath(const std::string& path) {
 }
 
 CaseDefinition LoadCaseFile(const std::string& path) {
+  internal::RequireRegularFile(path, "case file");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError("cannot open case file '" + path + "'");
   std::ostringstream text;

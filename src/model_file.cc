@@ -11,6 +11,7 @@
 #include <toml.hpp>
 #include <tuple>
 
+#include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/error.h"
 #include "mlid/expression.h"
@@ -603,6 +604,7 @@ ModelDefinition ParseModelText(const std::string& text, const std::string& sourc
 }
 
 ModelDefinition LoadModelFile(const std::string& path) {
+  internal::RequireRegularFile(path, "model file");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError("cannot open model file '" + path + "'");
   std::ostringstream text;

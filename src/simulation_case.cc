@@ -8,6 +8,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/error.h"
 #include "mlid/result_json.h"
@@ -197,6 +198,7 @@ class SimReader : private internal::TomlReader {
 }  // namespace
 
 SimulationCase LoadSimulationCase(const std::string& path) {
+  internal::RequireRegularFile(path, "simulation file");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError("cannot open simulation file '" + path + "'");
   std::ostringstream text;

@@ -16,6 +16,7 @@
 #include <thread>
 #include <toml.hpp>
 
+#include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/case_file.h"
 #include "mlid/error.h"
@@ -380,6 +381,7 @@ AeroDatabaseManifest ParseAeroDatabaseManifest(const std::string& text,
 }
 
 AeroDatabaseManifest LoadAeroDatabaseManifest(const std::string& path) {
+  internal::RequireRegularFile(path, "aero-database manifest");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError(path + ": cannot open the aero-database manifest");
   std::ostringstream s;

@@ -18,6 +18,7 @@
 #include <mutex>
 #include <set>
 
+#include "io/input_file.h"
 #include "mlid/error.h"
 
 namespace mlid::xml {
@@ -175,6 +176,7 @@ Document Document::ParseFile(const std::string& path) {
   document.file_ = path;
   document.impl_ = std::make_unique<Impl>();
   {
+    mlid::internal::RequireRegularFile(path, "XML file");
     FILE* probe = std::fopen(path.c_str(), "rb");
     if (probe == nullptr) {
       throw InputError(Located(path, 0, std::string("cannot open: ") + std::strerror(errno)));

@@ -14,6 +14,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
@@ -352,6 +353,7 @@ ReadFile SetReader::Read(const toml::value& root, bool mapping) {
 }
 
 std::string ReadWholeFile(const std::string& path, const std::string& what) {
+  mlid::internal::RequireRegularFile(path, what);
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError(path + ": cannot open " + what);
   std::ostringstream s;

@@ -6,6 +6,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aerodb/daveml.h"
 #include "mlid/aerodb/jsbsim.h"
@@ -547,6 +548,7 @@ std::string ChannelUnit(std::string name, const AeroModel& aero) {
 }  // namespace
 
 bool IsFlightCaseFile(const std::string& path) {
+  mlid::internal::RequireRegularFile(path, "file");
   std::ifstream in(path);
   if (!in) throw InputError("cannot open '" + path + "'");
   std::string line;
@@ -563,6 +565,7 @@ FlightCase ParseFlightCase(const std::string& text, const std::string& source_na
 }
 
 FlightCase LoadFlightCase(const std::string& path) {
+  mlid::internal::RequireRegularFile(path, "flight file");
   std::ifstream in(path);
   if (!in) throw InputError(path + ": cannot open the flight file");
   std::ostringstream text;

@@ -7,11 +7,13 @@
 #include <iomanip>
 #include <sstream>
 
+#include "io/input_file.h"
 #include "mlid/error.h"
 
 namespace mlid {
 
 std::string Sha256OfFile(const std::string& path) {
+  internal::RequireRegularFile(path, "file to hash");
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError("cannot read '" + path + "' to hash it");
   EVP_MD_CTX* ctx = EVP_MD_CTX_new();

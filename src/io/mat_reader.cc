@@ -11,6 +11,7 @@
 #include <memory>
 #include <utility>
 
+#include "io/input_file.h"
 #include "mlid/error.h"
 #include "mlid/units.h"
 
@@ -206,6 +207,7 @@ ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
     columns.push_back(std::move(c));
   }
 
+  internal::RequireRegularFile(path, "record");
   if (std::FILE* probe = std::fopen(path.c_str(), "rb")) {
     std::fclose(probe);
   } else {

@@ -7,27 +7,23 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
-#include <sstream>
+#include <string_view>
 
+#include "io/input_file.h"
 #include "mlid/error.h"
 
 namespace mlid::internal {
 
 // One read of the whole file (streaming through rdbuf() is ten times slower).
 std::string ReadWholeFile(const std::string& path) {
+  RequireRegularFile(path, "record");
   std::ifstream in(path, std::ios::binary | std::ios::ate);
   if (!in) {
     throw InputError(
         Located(path, 0, std::string("cannot open the record: ") + std::strerror(errno)));
   }
   const std::streamoff size = in.tellg();
-  if (size < 0) {  // not a regular file (a pipe): read it as a stream
-    in.clear();
-    in.seekg(0);
-    std::ostringstream buffer;
-    buffer << in.rdbuf();
-    return buffer.str();
-  }
+  if (size < 0) throw InputError(Located(path, 0, "cannot read the record: its size is unknown"));
   std::string text(static_cast<size_t>(size), '\0');
   in.seekg(0);
   in.read(text.data(), size);

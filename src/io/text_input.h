@@ -8,7 +8,8 @@
 
 namespace mlid::internal {
 
-/// The whole file in one read; throws InputError naming the file when it cannot be read.
+/// The whole file in one read; throws InputError naming the file when it is not a regular
+/// file or cannot be read.
 std::string ReadWholeFile(const std::string& path);
 
 /// Parses one whole field as a finite double (a leading '+' allowed). On failure
