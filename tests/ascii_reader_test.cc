@@ -232,6 +232,24 @@ TEST(ReadAsciiRecord, BadColumnMapsAreRefused) {
   ExpectContains(MessageOf([&] { ReadAsciiRecord(path, o); }), {"column 1 (time)", "'deg'"});
 }
 
+TEST(ReadAsciiRecord, ByteOrderMarkIsSkipped) {
+  const Record r = ReadAsciiRecord(WriteFile("\xEF\xBB\xBF"
+                                             "0 1 2\n0.1 1 2\n"),
+                                   ThreeColumns());
+  ASSERT_EQ(r.num_samples(), 2);
+  EXPECT_EQ(r.time_s()[0], 0.0);
+}
+
+// A ';' or ',' separated file reads as one column: say so instead of "column 2 does not
+// exist: the row has only 1 columns".
+TEST(ReadAsciiRecord, CommaOrSemicolonSeparatedFileIsRecognised) {
+  ExpectError(
+      "0;1;2\n0.1;1;2\n", 1,
+      {"the row has only 1 columns", "it holds ';'", "format = \"csv\"", "separator = \";\""});
+  AsciiReadOptions time_only;
+  ExpectError("0,1\n0.1,2\n", 1, {"'0,1' is not a number", "it holds ','"}, time_only);
+}
+
 TEST(ReadAsciiRecord, EmptyAndMissingFilesAreInputErrors) {
   const std::string path = WriteFile("# nothing\n\n");
   ExpectContains(MessageOf([&] { ReadAsciiRecord(path, ThreeColumns()); }),

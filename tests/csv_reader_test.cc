@@ -188,6 +188,36 @@ TEST(ReadCsvRecord, FileWithoutHeaderOrRowsIsRefused) {
   ExpectError("time,x\n# nothing\n", 1, {"no data rows"});
 }
 
+// Notepad and Excel on Windows start a UTF-8 file with a byte-order mark; the time
+// channel was "\ufefftime" and the record had no time channel.
+TEST(ReadCsvRecord, ByteOrderMarkIsSkipped) {
+  const Record r = ReadCsvRecord(WriteFile("\xEF\xBB\xBFtime [s],alpha [deg]\n0,1\n0.1,2\n"));
+  ASSERT_EQ(r.num_samples(), 2);
+  ASSERT_EQ(r.channels().size(), 1u);
+  EXPECT_EQ(r.channels()[0].name, "alpha");
+  EXPECT_EQ(r.time_s()[1], 0.1);
+  const Record with_metadata =
+      ReadCsvRecord(WriteFile("\xEF\xBB\xBF# aircraft: HFB-320\ntime,alpha\n0,1\n0.1,2\n"));
+  EXPECT_EQ(with_metadata.metadata().at("aircraft"), "HFB-320");
+}
+
+// A file in another separator than the one declared: its header is one field. It was
+// "no time channel 'time' in the header (channels: 'time;alpha;q')", or for rows with
+// decimal commas "row has 3 fields but the header (line 1) names 1 channels".
+TEST(ReadCsvRecord, UndeclaredSeparatorIsSuggested) {
+  ExpectError(
+      "time;alpha;q\n0;1;2\n", 1,
+      {"the header is one field when split at ','", "it holds ';'", "set separator = \";\""});
+  ExpectError("time [s]\talpha [deg]\n0\t1\n", 1, {"it holds tab", "set separator = \"\\t\""});
+  CsvReadOptions semicolon;
+  semicolon.separator = ';';
+  ExpectError("time,alpha\n0,1\n", 1, {"split at ';'", "it holds ','", "separator = \",\""},
+              semicolon);
+  ExpectError("time;alpha\n0;1\n0.1,2\n", 3, {"the row is one field", "it holds ','"}, semicolon);
+  // A one-channel file without another separator is not second-guessed.
+  EXPECT_NO_THROW(ReadCsvRecord(WriteFile("time\n0\n0.1\n")));
+}
+
 TEST(ReadCsvRecord, MissingFileIsAnInputError) {
   const std::string path = ::testing::TempDir() + "csv_reader_test_does_not_exist.csv";
   ExpectContains(MessageOf([&] { ReadCsvRecord(path); }), {path, "cannot open"});

@@ -411,6 +411,15 @@ TEST(ModelFileTest, LongSumCompiles) {
   EXPECT_EQ(theta, q);
 }
 
+// A UTF-8 byte-order mark (Notepad writes one) is not part of the first key; errors on
+// the first line keep their columns.
+TEST(ModelFileTest, ByteOrderMarkIsSkipped) {
+  const ModelDefinition def =
+      ParseModelText("\xEF\xBB\xBF[inputs]\nu = {}\n[outputs]\ny = \"2 * u\"\n", "m.toml");
+  EXPECT_EQ(def.model->num_outputs(), 1);
+  ExpectModelError("\xEF\xBB\xBF[outputs]\ny = \"2 * w\"\n", "m.toml:2:10: ", "unknown name 'w'");
+}
+
 // --- errors -------------------------------------------------------------------------
 
 TEST(ModelFileTest, ExpressionErrorsPointIntoTheFile) {

@@ -39,8 +39,18 @@ void SplitWhitespace(std::string_view line, std::vector<std::string_view>* field
   }
 }
 
-// For a fault on the first data row: a hint when the row looks like a text header.
+// For a fault on the first data row: a hint when the row is one field that holds a
+// ';' or ',' (a file with another separator), or looks like a text header.
 std::string HeaderHint(const std::vector<std::string_view>& fields) {
+  if (fields.size() == 1) {
+    if (const char other = internal::FindSeparator(fields[0], ";,")) {
+      return " (the row is one column when split at blanks and tabs, but it holds " +
+             internal::SeparatorName(other) +
+             ": a file separated by it is read as a CSV record, format = \"csv\" with "
+             "separator = \"" +
+             std::string(1, other) + "\" and a header line)";
+    }
+  }
   double value = 0.0;
   std::string why;
   if (ParseNumber(fields[0], &value, &why)) return "";

@@ -69,6 +69,23 @@ bool EqualsIgnoringCase(const std::string& a, const std::string& b) {
   return true;
 }
 
+// A separator other than the one in use that `line` holds, or '\0'.
+char ForeignSeparator(std::string_view line, char separator) {
+  std::string candidates = ";\t,";
+  candidates.erase(std::remove(candidates.begin(), candidates.end(), separator), candidates.end());
+  return internal::FindSeparator(line, candidates);
+}
+
+// "the header is one field when split at ',', but it holds ';': for a ';'-separated
+// file set separator = ";" ..."
+std::string SeparatorMessage(const std::string& what, char other, const CsvReadOptions& options) {
+  const std::string written = other == '\t' ? "\"\\t\"" : "\"" + std::string(1, other) + "\"";
+  return what + " is one field when split at " + internal::SeparatorName(options.separator) +
+         ", but it holds " + internal::SeparatorName(other) + ": for a file separated by " +
+         internal::SeparatorName(other) + " set separator = " + written +
+         " in the case file's [[records]] entry (CsvReadOptions::separator)";
+}
+
 struct HeaderChannel {
   std::string name;
   std::string unit;
@@ -125,6 +142,12 @@ ParsedCsv ParseCsv(const std::string& path, const CsvReadOptions& options) {
     if (header_line == 0) {
       header_line = line_no;
       SplitFields(line, options.separator, &fields);
+      if (fields.size() == 1) {
+        // One field: no time and channels apart, so most likely another separator.
+        if (const char other = ForeignSeparator(line, options.separator)) {
+          throw InputError(Located(path, line_no, SeparatorMessage("the header", other, options)));
+        }
+      }
       for (size_t i = 0; i < fields.size(); ++i) {
         HeaderChannel ch;
         SplitNameAndUnit(std::string(Unquote(fields[i])), &ch.name, &ch.unit);
@@ -162,6 +185,11 @@ ParsedCsv ParseCsv(const std::string& path, const CsvReadOptions& options) {
       } else {
         detail = "field " + std::to_string(header.size() + 1) +
                  " and after have no channel in the header";
+      }
+      if (fields.size() == 1) {
+        if (const char other = ForeignSeparator(line, options.separator)) {
+          throw InputError(Located(path, line_no, SeparatorMessage("the row", other, options)));
+        }
       }
       throw InputError(Located(path, line_no,
                                "row has " + std::to_string(fields.size()) +

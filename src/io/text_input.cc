@@ -28,7 +28,23 @@ std::string ReadWholeFile(const std::string& path) {
   in.seekg(0);
   in.read(text.data(), size);
   if (!in) throw InputError(Located(path, 0, "cannot read the record"));
+  constexpr std::string_view kByteOrderMark = "\xEF\xBB\xBF";
+  if (text.compare(0, kByteOrderMark.size(), kByteOrderMark) == 0) {
+    text.erase(0, kByteOrderMark.size());
+  }
   return text;
+}
+
+char FindSeparator(std::string_view line, std::string_view candidates) {
+  for (char c : candidates) {
+    if (line.find(c) != std::string_view::npos) return c;
+  }
+  return '\0';
+}
+
+std::string SeparatorName(char separator) {
+  if (separator == '\t') return "tab";
+  return std::string("'") + separator + "'";
 }
 
 bool ParseNumber(std::string_view s, double* value, std::string* why) {
