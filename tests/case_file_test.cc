@@ -63,6 +63,14 @@ double De(int k) { return 0.01 * std::sin(0.3 * k); }
 double Alpha(int k) { return 0.1 + 0.001 * k; }
 double Q(int k) { return -0.02 + 0.002 * k; }
 
+// How near a value read back must be to Alpha(k) or Q(k) to be sample k. The record holds
+// 17 digits and reads back exactly, but the compiler may round the expected value
+// differently from the written one (clang contracts 0.1 + 0.001 * 23 into a fused
+// multiply-add: 0.12300000000000001): 1e-12 is far above that rounding and a billion times
+// below the step between samples (0.001 in alpha, 0.002 in q), so it still tells which
+// sample a window or an initial state took.
+constexpr double kSameSample = 1e-12;
+
 // A fresh directory per test under ::testing::TempDir().
 std::string TestDirectory() { return testing_files::TestDirectory("mlid_case_file_test"); }
 using testing_files::WriteText;
@@ -333,8 +341,8 @@ initial_state = "measured"
   const CaseDefinition c = LoadCaseFile(f.case_file);
   const Eigen::VectorXd& x0 = c.segments[0].initial_state;
   // Sample 11 (1-based) is k = 10.
-  EXPECT_EQ(x0[0], Alpha(10)) << x0.transpose();
-  EXPECT_EQ(x0[1], Q(10)) << x0.transpose();
+  EXPECT_NEAR(x0[0], Alpha(10), kSameSample) << x0.transpose();
+  EXPECT_NEAR(x0[1], Q(10), kSameSample) << x0.transpose();
 }
 
 TEST(CaseFile, InitialStateTableMixesNumbersAndMeasured) {
@@ -350,7 +358,7 @@ initial_state = { q = -0.5 }
   const CaseDefinition c = LoadCaseFile(f.case_file);
   ASSERT_EQ(c.segments.size(), 2u);
   EXPECT_EQ(c.segments[0].initial_state[0], 0.3);
-  EXPECT_EQ(c.segments[0].initial_state[1], Q(0));
+  EXPECT_NEAR(c.segments[0].initial_state[1], Q(0), kSameSample);
   EXPECT_EQ(c.segments[1].initial_state[0], 0.01);  // the model's default
   EXPECT_EQ(c.segments[1].initial_state[1], -0.5);
 }
@@ -367,10 +375,10 @@ initial_state_from = 1
 )");
   const CaseDefinition c = LoadCaseFile(f.case_file);
   ASSERT_EQ(c.segments.size(), 2u);
-  EXPECT_EQ(c.segments[1].measurements(0, 0), Alpha(20));
+  EXPECT_NEAR(c.segments[1].measurements(0, 0), Alpha(20), kSameSample);
   // The second segment starts from the first measured sample of the first.
-  EXPECT_EQ(c.segments[1].initial_state[0], Alpha(0));
-  EXPECT_EQ(c.segments[1].initial_state[1], Q(0));
+  EXPECT_NEAR(c.segments[1].initial_state[0], Alpha(0), kSameSample);
+  EXPECT_NEAR(c.segments[1].initial_state[1], Q(0), kSameSample);
 }
 
 TEST(CaseFile, EstimateInitialStateTrueFalseOrAList) {
@@ -417,12 +425,12 @@ num_samples = 3
   ASSERT_EQ(c.segments.size(), 3u);
   EXPECT_EQ(c.segments[0].num_samples(), 20);
   EXPECT_DOUBLE_EQ(c.segments[0].time_s[0], 0.4);
-  EXPECT_EQ(c.segments[0].measurements(0, 0), Alpha(4));
-  EXPECT_EQ(c.segments[0].measurements(0, 19), Alpha(23));
+  EXPECT_NEAR(c.segments[0].measurements(0, 0), Alpha(4), kSameSample);
+  EXPECT_NEAR(c.segments[0].measurements(0, 19), Alpha(23), kSameSample);
   EXPECT_EQ(c.segments[1].num_samples(), 10);  // 41..50
-  EXPECT_EQ(c.segments[1].measurements(1, 9), Q(49));
+  EXPECT_NEAR(c.segments[1].measurements(1, 9), Q(49), kSameSample);
   EXPECT_EQ(c.segments[2].num_samples(), 3);
-  EXPECT_EQ(c.segments[2].measurements(1, 2), Q(2));
+  EXPECT_NEAR(c.segments[2].measurements(1, 2), Q(2), kSameSample);
 }
 
 TEST(CaseFile, SplitAtTimeJumpsGivesOneSegmentPerPiece) {
@@ -444,8 +452,8 @@ initial_state = "measured"
   EXPECT_EQ(c.segments[1].name, "two manoeuvres#2");
   EXPECT_DOUBLE_EQ(c.segments[1].time_s[0], 0.1 * 15 + 5.0);
   // "measured" is per piece.
-  EXPECT_EQ(c.segments[0].initial_state[0], Alpha(0));
-  EXPECT_EQ(c.segments[1].initial_state[0], Alpha(15));
+  EXPECT_NEAR(c.segments[0].initial_state[0], Alpha(0), kSameSample);
+  EXPECT_NEAR(c.segments[1].initial_state[0], Alpha(15), kSameSample);
 }
 
 TEST(CaseFile, WithoutSplittingATimeJumpIsRefused) {

@@ -31,7 +31,6 @@ using aircraft::RateNormalization;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 constexpr double kPi = 3.14159265358979323846;
-constexpr double kDegPerRad = 180.0 / kPi;
 
 std::string Trim(const std::string& s) { return xml::TrimSpace(s); }
 

@@ -508,7 +508,8 @@ void TransferMomentReference(DerivativeSet* set, const Eigen::Vector3d& d,
             std::pair{Coefficient::kCn, to_cn}}) {
         if (f == 0.0) continue;
         AeroTerm scaled = t;
-        ScaleTerm(&scaled, [f](int) { return f; });
+        // An init-capture: C++17 cannot capture a structured binding by name.
+        ScaleTerm(&scaled, [factor = f](int) { return factor; });
         additions.emplace_back(moment, std::move(scaled));
       }
     }
