@@ -102,7 +102,12 @@ class OutputErrorTest : public ::testing::Test {
     const Eigen::Matrix2d l = r.llt().matrixL();
     for (Segment& s : segments) {
       for (int k = 0; k < s.num_samples(); ++k) {
-        const Eigen::Vector2d e(normal(rng), normal(rng));
+        // Two statements: the order in which a constructor's arguments are evaluated is
+        // unspecified (GCC and clang draw them in opposite orders), and the noise must not
+        // depend on the compiler.
+        const double e0 = normal(rng);
+        const double e1 = normal(rng);
+        const Eigen::Vector2d e(e0, e1);
         s.measurements.col(k) += l * e;
       }
     }
@@ -525,8 +530,21 @@ TEST_F(OutputErrorTest, PriorEntersCostAndInformation) {
   Eigen::MatrixXd expected = m_data;
   expected(2, 2) += 1e6;
   ExpectInformationNear(s.information, expected, 1e-6, "with prior");
-  EXPECT_GT(std::abs(s.parameters[2].value - free_run.parameters[2].value),
-            5.0 * free_run.parameters[2].cramer_rao_sigma);
+  // The prior's pull. For a model linear in θ, a prior N(μ, σ_p²) on Zq alone moves its
+  // estimate by Δ = (μ − θ̂) σ² / (σ² + σ_p²), with θ̂ and σ the free run's estimate and
+  // Cramér-Rao σ of Zq (σ ≈ 0.015). Here μ − θ̂ = (μ − θ_true) + (θ_true − θ̂) = 0.096 ± σ,
+  // so Δ/σ is 6 ± 1 from one noise realisation to another (6.0 and 4.76 measured on two):
+  // the former check Δ > 5 σ sat one spread below the expected value and fails for about
+  // one realisation in six.
+  // The formula itself holds to 0.04 % on both, nonlinear as the model is in Zq; within
+  // 1 % it fails for a prior left out (Δ = 0) or taken at the wrong place, whatever the
+  // noise.
+  const double sigma = free_run.parameters[2].cramer_rao_sigma, sigma_prior = 1e-3;
+  const double predicted = (0.2 - free_run.parameters[2].value) * sigma * sigma /
+                           (sigma * sigma + sigma_prior * sigma_prior);
+  EXPECT_NEAR(s.parameters[2].value - free_run.parameters[2].value, predicted,
+              0.01 * std::abs(predicted))
+      << "free run: Zq = " << free_run.parameters[2].value << " ± " << sigma;
 }
 
 TEST_F(OutputErrorTest, PredictionOnASecondRecordHoldsTheParameters) {
