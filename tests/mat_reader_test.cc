@@ -292,5 +292,17 @@ TEST(ReadMatRecord, NonMatAndMissingFilesAreInputErrors) {
                  {missing, "cannot open"});
 }
 
+// A v5 file of 448 bytes whose header declares about 3 GB (found by tests/fuzz/fuzz_mat):
+// matio allocated it before reading, and the fuzzer ran out of memory.
+TEST(ReadMatRecord, HeaderDeclaringMoreThanTheFileHoldsIsRefused) {
+  const std::string path =
+      std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/oversized_header.mat";
+  MatReadOptions options;
+  options.columns = {{2, "alpha", "deg"}};
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, options); }),
+                 {"oversized_header.mat:", "declares", "more than the 448-byte file can hold",
+                  "damaged"});
+}
+
 }  // namespace
 }  // namespace mlid

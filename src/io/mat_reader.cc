@@ -3,12 +3,16 @@
 
 #include <matio.h>
 
+#include <algorithm>
 #include <cerrno>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <cstring>
+#include <filesystem>
 #include <memory>
+#include <string>
+#include <system_error>
 #include <utility>
 
 #include "io/input_file.h"
@@ -152,6 +156,19 @@ double ElementAsDouble(const matvar_t& var, size_t index) {
   }
 }
 
+// "3.2 GB", "512 bytes".
+std::string FormatBytes(double bytes) {
+  const char* units[] = {"bytes", "kB", "MB", "GB", "TB"};
+  int u = 0;
+  while (bytes >= 1000.0 && u < 4) {
+    bytes /= 1000.0;
+    ++u;
+  }
+  char text[32];
+  std::snprintf(text, sizeof text, u == 0 ? "%.0f %s" : "%.3g %s", bytes, units[u]);
+  return text;
+}
+
 struct MappedColumn {
   int column = 0;
   std::string name;
@@ -170,6 +187,34 @@ struct ParsedMat {
   Record record;
   SampleOrigin origin;
 };
+
+// Mat_VarRead allocates what a variable's header declares before it reads the data, so a
+// corrupt header (448 bytes declaring 3 GB, found by fuzzing) exhausts memory. Uncompressed
+// data must be in the file; zlib inflates at most about 1032:1, and a v7.3 (HDF5) file may
+// be compressed too.
+void CheckDeclaredSize(mat_t* mat, const std::string& name, const std::string& path) {
+  MatVar info(Mat_VarReadInfo(mat, name.c_str()));
+  if (!info) return;  // Mat_VarRead says why
+  double declared = static_cast<double>(std::max<size_t>(Mat_SizeOfClass(info->class_type), 1));
+  for (int d = 0; d < info->rank; ++d) declared *= static_cast<double>(info->dims[d]);
+  std::error_code error;
+  const double file_size = static_cast<double>(std::filesystem::file_size(path, error));
+  if (error) return;
+  const bool compressed =
+      info->compression == MAT_COMPRESSION_ZLIB || Mat_GetVersion(mat) == MAT_FT_MAT73;
+  const double limit = compressed ? 1100.0 * file_size : file_size;
+  if (declared > limit) {
+    std::string dims;
+    for (int d = 0; d < info->rank; ++d) {
+      dims += (d == 0 ? "" : " x ") + std::to_string(info->dims[d]);
+    }
+    throw InputError(Located(
+        path + ":" + name, 0,
+        "the variable's header declares " + dims + " elements (" + FormatBytes(declared) +
+            "), more than the " + std::to_string(static_cast<long long>(file_size)) +
+            "-byte file can hold" + (compressed ? " compressed" : "") + ": the file is damaged"));
+  }
+}
 
 ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
   MappedColumn time;
@@ -235,6 +280,7 @@ ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
     }
     name = matrices.front();
   }
+  CheckDeclaredSize(mat.get(), name, path);
   MatVar var(Mat_VarRead(mat.get(), name.c_str()));
   if (!var) {
     throw InputError(Located(path, 0, "no variable '" + name + "'; variables: " + all));
