@@ -20,6 +20,27 @@ set(MLID_SHARED_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data/real"
 option(MLID_REQUIRE_REFERENCE_DATA
        "Fail (not skip) reference-case tests when the data folder is missing" OFF)
 option(MLID_WERROR "Treat compiler warnings as errors (CI turns it on)" OFF)
+set(MLID_SANITIZE "" CACHE STRING
+    "Sanitizers for every target, as -fsanitize takes them (address,undefined); undefined
+     behaviour then aborts, so it fails the tests")
+option(MLID_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang only)" OFF)
+
+# Sanitizers and fuzzing instrument everything built here (the library, the CLI, the
+# tests), not the dependencies.
+if(MLID_SANITIZE)
+  add_compile_options(-fsanitize=${MLID_SANITIZE} -fno-omit-frame-pointer)
+  add_link_options(-fsanitize=${MLID_SANITIZE})
+  if(MLID_SANITIZE MATCHES "undefined")
+    add_compile_options(-fno-sanitize-recover=undefined)
+  endif()
+endif()
+if(MLID_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "MLID_FUZZ needs clang's libFuzzer (CXX=clang++)")
+  endif()
+  # Coverage feedback for the fuzzer from the library's code; the harnesses link libFuzzer.
+  add_compile_options(-fsanitize=fuzzer-no-link)
+endif()
 
 # One warning set for every target the project builds: the library, the CLI, the tests, the
 # examples and the benchmarks.
@@ -180,4 +201,7 @@ if(MLID_BUILD_EXAMPLES)
 endif()
 if(MLID_BUILD_BENCHMARKS)
   add_subdirectory(benchmarks)
+endif()
+if(MLID_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()
