@@ -396,6 +396,30 @@ y = """
   EXPECT_EQ(y, 7.0);
 }
 
+// The model file of issue 15: an output that is a sum of 14,700 terms (29 KB) crashed
+// the CLI with a stack overflow in the compiler; a flat sum is legal and compiles.
+TEST(ModelFileTest, LongSumCompiles) {
+  std::string sum = "q";
+  for (int i = 1; i < 14700; ++i) sum += "+0";
+  const ModelDefinition def = ParseModelText(
+      "[states]\nq = 0\n[dynamics]\nq = \"-q\"\n[outputs]\ntheta = \"" + sum + "\"\n", "m.toml");
+  const double q = 0.25;
+  double theta = 0.0;
+  ModelPoint point;
+  point.state = &q;
+  ASSERT_TRUE(def.model->NewEvaluator()->Outputs(point, &theta, {}));
+  EXPECT_EQ(theta, q);
+}
+
+// A UTF-8 byte-order mark (Notepad writes one) is not part of the first key; errors on
+// the first line keep their columns.
+TEST(ModelFileTest, ByteOrderMarkIsSkipped) {
+  const ModelDefinition def =
+      ParseModelText("\xEF\xBB\xBF[inputs]\nu = {}\n[outputs]\ny = \"2 * u\"\n", "m.toml");
+  EXPECT_EQ(def.model->num_outputs(), 1);
+  ExpectModelError("\xEF\xBB\xBF[outputs]\ny = \"2 * w\"\n", "m.toml:2:10: ", "unknown name 'w'");
+}
+
 // --- errors -------------------------------------------------------------------------
 
 TEST(ModelFileTest, ExpressionErrorsPointIntoTheFile) {

@@ -14,6 +14,7 @@
 #include <sstream>
 #include <toml.hpp>
 
+#include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/atmosphere.h"
 #include "mlid/error.h"
@@ -352,6 +353,7 @@ ReadFile SetReader::Read(const toml::value& root, bool mapping) {
 }
 
 std::string ReadWholeFile(const std::string& path, const std::string& what) {
+  mlid::internal::RequireRegularFile(path, what);
   std::ifstream in(path, std::ios::binary);
   if (!in) throw InputError(path + ": cannot open " + what);
   std::ostringstream s;
@@ -506,7 +508,8 @@ void TransferMomentReference(DerivativeSet* set, const Eigen::Vector3d& d,
             std::pair{Coefficient::kCn, to_cn}}) {
         if (f == 0.0) continue;
         AeroTerm scaled = t;
-        ScaleTerm(&scaled, [f](int) { return f; });
+        // An init-capture: C++17 cannot capture a structured binding by name.
+        ScaleTerm(&scaled, [factor = f](int) { return factor; });
         additions.emplace_back(moment, std::move(scaled));
       }
     }
