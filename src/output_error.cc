@@ -77,8 +77,7 @@ class OutputErrorLikelihood final : public Likelihood {
   OutputErrorLikelihood(const Model& model, const ParameterSet& parameters,
                         const std::vector<Segment>& segments, const VariableMap& map,
                         const OutputErrorOptions& options)
-      : model_(model),
-        segments_(segments),
+      : segments_(segments),
         map_(map),
         options_(options),
         simulator_(model, options.integrator),
@@ -275,7 +274,6 @@ class OutputErrorLikelihood final : public Likelihood {
   }
 
  private:
-  const Model& model_;
   const std::vector<Segment>& segments_;
   const VariableMap& map_;
   const OutputErrorOptions& options_;
