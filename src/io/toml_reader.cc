@@ -10,6 +10,7 @@
 #include <tuple>
 
 #include "mlid/error.h"
+#include "mlid/option_fields.h"
 
 namespace mlid::internal {
 namespace {
@@ -150,16 +151,7 @@ std::string NumberRange::Describe() const {
          (upper_open ? ")" : "]");
 }
 
-std::string FormatNumber(double x) {
-  if (std::isnan(x)) return "nan";
-  if (std::isinf(x)) return x > 0 ? "inf" : "-inf";
-  for (int precision = 6; precision <= 17; ++precision) {
-    char buf[40];
-    std::snprintf(buf, sizeof buf, "%.*g", precision, x);
-    if (std::strtod(buf, nullptr) == x) return buf;
-  }
-  return std::to_string(x);
-}
+std::string FormatNumber(double x) { return FormatOptionNumber(x); }
 
 TomlReader::TomlReader(const std::string& text, std::string source, std::string base_directory)
     : source_(std::move(source)), base_(std::move(base_directory)) {
