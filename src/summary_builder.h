@@ -78,8 +78,9 @@ std::string FalseConvergenceReason(int rank, int n, double cost, double noise_de
 
 // The verdict on a summary whose optimiser met a convergence rule: with a
 // FalseConvergenceReason, when there are no more data (samples × outputs) than free
-// variables, or when no output is fitted better than by its mean (R² < 0 on every output), the termination becomes TerminationType::kFalseConvergence and the
-// message says why and what to try. Call after AddCramerRaoBounds and AddOutputFit.
+// variables, or when no output is fitted better than by its mean (R² < 0 on every output), the
+// termination becomes TerminationType::kFalseConvergence and the message says why and what to try.
+// Call after AddCramerRaoBounds and AddOutputFit.
 void JudgeConvergence(EstimationSummary* out);
 
 }  // namespace mlid

@@ -819,9 +819,9 @@ GaussNewtonOptions RelaxationOptions() {
 
 TEST(GaussNewtonHooksTest, RelaxationBetweenStepsReachesTheJointOptimum) {
   RelaxedVariance like;
-  const GaussNewtonSummary s = MinimizeGaussNewton(
-      like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {}, RelaxationOptions(),
-      &like);
+  const GaussNewtonSummary s =
+      MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
+                          RelaxationOptions(), &like);
   ASSERT_EQ(s.termination, TerminationType::kConverged) << s.message;
   EXPECT_THAT(s.message, HasSubstr("det R"));
   ExpectRelativelyNear(s.solution, like.LeastSquares(), 1e-9, "a, b");
@@ -842,9 +842,9 @@ TEST(GaussNewtonHooksTest, RelaxationBetweenStepsReachesTheJointOptimum) {
 TEST(GaussNewtonHooksTest, ConstrainedStepsHoldWhatTheHookHolds) {
   RelaxedVariance like;
   like.freeze_intercept = true;
-  const GaussNewtonSummary s = MinimizeGaussNewton(
-      like, Eigen::Vector2d(0.0, 0.5), Unbounded(2, -1), Unbounded(2, 1), {}, RelaxationOptions(),
-      &like);
+  const GaussNewtonSummary s =
+      MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.5), Unbounded(2, -1), Unbounded(2, 1), {},
+                          RelaxationOptions(), &like);
   ASSERT_EQ(s.termination, TerminationType::kConverged) << s.message;
   EXPECT_EQ(s.solution[1], 0.5);
   EXPECT_GT(std::abs(s.solution[0]), 0.5);  // the slope moved
@@ -855,9 +855,8 @@ TEST(GaussNewtonHooksTest, NoConvergenceBeforeTheHooksAllowIt) {
   like.first_convergence = 6;
   GaussNewtonOptions o = RelaxationOptions();
   o.noise_determinant_tolerance = 0.5;  // met after the first step already
-  const GaussNewtonSummary s =
-      MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
-                          o, &like);
+  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.0),
+                                                   Unbounded(2, -1), Unbounded(2, 1), {}, o, &like);
   EXPECT_EQ(s.termination, TerminationType::kConverged) << s.message;
   EXPECT_EQ(s.iterations, 6);
 }
@@ -866,9 +865,8 @@ TEST(GaussNewtonHooksTest, AFailedRelaxationEndsAtThePreviousPoint) {
   RelaxedVariance like;
   GaussNewtonOptions o = RelaxationOptions();
   std::vector<Eigen::VectorXd> points;
-  const GaussNewtonSummary first =
-      MinimizeGaussNewton(like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
-                          o, &like);
+  const GaussNewtonSummary first = MinimizeGaussNewton(
+      like, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {}, o, &like);
   ASSERT_GE(first.iterations, 2);
   RelaxedVariance again;
   int step = 0;
@@ -877,9 +875,8 @@ TEST(GaussNewtonHooksTest, AFailedRelaxationEndsAtThePreviousPoint) {
     if (r.iteration == 1) again.fail_with_derivatives = true;
     return true;
   };
-  const GaussNewtonSummary s =
-      MinimizeGaussNewton(again, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {},
-                          o, &again);
+  const GaussNewtonSummary s = MinimizeGaussNewton(
+      again, Eigen::Vector2d(0.0, 0.0), Unbounded(2, -1), Unbounded(2, 1), {}, o, &again);
   EXPECT_EQ(s.termination, TerminationType::kNumericalFailure);
   EXPECT_THAT(s.message, HasSubstr("step 2 was accepted, but refused"));
   EXPECT_EQ(s.iterations, 1);
@@ -904,8 +901,8 @@ TEST(GaussNewtonHooksTest, MidpointHalvingAndClampedBounds) {
   o.bounds = GaussNewtonOptions::Bounds::kClamp;
   o.halving = GaussNewtonOptions::Halving::kMidpoint;
   o.max_iterations = 3;
-  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::VectorXd::Zero(1),
-                                                   Unbounded(1, -1), Eigen::VectorXd::Ones(1), {}, o);
+  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::VectorXd::Zero(1), Unbounded(1, -1),
+                                                   Eigen::VectorXd::Ones(1), {}, o);
   EXPECT_EQ(s.solution[0], 1.0);
   ASSERT_EQ(s.at_bound.size(), 1u);
   EXPECT_FALSE(s.at_bound[0]);
@@ -964,8 +961,8 @@ TEST(GaussNewtonHooksTest, AStallIsOfferedToTheHooksOncePerStep) {
   GaussNewtonOptions o;
   o.levenberg_marquardt_fallback = false;
   o.max_step_halvings = 3;
-  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::VectorXd::Zero(1),
-                                                   Unbounded(1, -1), Unbounded(1, 1), {}, o, &like);
+  const GaussNewtonSummary s = MinimizeGaussNewton(like, Eigen::VectorXd::Zero(1), Unbounded(1, -1),
+                                                   Unbounded(1, 1), {}, o, &like);
   EXPECT_EQ(s.termination, TerminationType::kNoDescent);
   EXPECT_THAT(s.message, HasSubstr("no improvement of det R after 3 step halvings"));
   EXPECT_EQ(like.refreshes, 1);

@@ -299,9 +299,9 @@ TEST(ReadMatRecord, HeaderDeclaringMoreThanTheFileHoldsIsRefused) {
       std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/oversized_header.mat";
   MatReadOptions options;
   options.columns = {{2, "alpha", "deg"}};
-  ExpectContains(MessageOf([&] { ReadMatRecord(path, options); }),
-                 {"oversized_header.mat:", "declares", "more than the 448-byte file can hold",
-                  "damaged"});
+  ExpectContains(
+      MessageOf([&] { ReadMatRecord(path, options); }),
+      {"oversized_header.mat:", "declares", "more than the 448-byte file can hold", "damaged"});
 }
 
 }  // namespace
