@@ -532,12 +532,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   out.noise_covariance_source = options.noise == NoiseCovariance::kGiven
                                     ? NoiseCovarianceSource::kGiven
                                     : NoiseCovarianceSource::kRelaxed;
-  out.termination = gn.termination;
-  out.message = gn.message;
-  out.iterations = gn.iterations;
-  out.initial_cost = gn.initial_cost;
-  out.final_cost = gn.final_cost;
-  out.log = gn.log;
+  RecordOptimizerRun(gn, &out);
   out.free_labels = labels;
   out.output_names = sig.outputs;
   out.warnings = search_notes;

@@ -24,6 +24,15 @@ void AppendParameterRows(const ParameterSet& set, const Eigen::VectorXd& values,
   }
 }
 
+void RecordOptimizerRun(const GaussNewtonSummary& run, EstimationSummary* out) {
+  out->termination = run.termination;
+  out->message = run.message;
+  out->iterations = run.iterations;
+  out->initial_cost = run.initial_cost;
+  out->final_cost = run.final_cost;
+  out->log = run.log;
+}
+
 bool AddCramerRaoBounds(const CramerRaoInputs& in, EstimationSummary* out) {
   const Eigen::MatrixXd& information = *in.information;
   const Eigen::VectorXd& solution = *in.solution;

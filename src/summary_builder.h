@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "mlid/estimation.h"
+#include "mlid/gauss_newton.h"
 #include "mlid/model.h"
 #include "mlid/parameters.h"
 #include "mlid/segment.h"
@@ -39,6 +40,10 @@ struct CramerRaoInputs {
   // The table row of variable v.
   std::function<ParameterEstimate&(int v)> estimate_for;
 };
+
+// The optimiser's verdict in the summary: termination, message, iterations, start and
+// final cost, and the iteration log.
+void RecordOptimizerRun(const GaussNewtonSummary& run, EstimationSummary* out);
 
 // Cramér-Rao bounds: variables at an active bound are held (warned, no σ); the others'
 // information is inverted with rank truncation in the scaled space (statistics.h); a

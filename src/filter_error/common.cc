@@ -29,4 +29,14 @@ void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
   }
 }
 
+void CheckSegments(const std::vector<Segment>& segments, const ModelSignature& signature) {
+  if (segments.empty()) throw InputError("filter error: no segments given");
+  for (const Segment& seg : segments) {
+    CheckSegment(seg, signature);
+    if (seg.num_samples() < 2) {
+      throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
+    }
+  }
+}
+
 }  // namespace mlid::filter_error

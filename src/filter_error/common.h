@@ -33,6 +33,9 @@ int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
 
 // A chosen linearisation point must fit the model (FilterErrorOptions::linearization_state).
 void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
+// Every filter's segments: at least one, each consistent with the model (CheckSegment)
+// and of at least 2 samples; InputError otherwise.
+void CheckSegments(const std::vector<Segment>& segments, const ModelSignature& signature);
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 

@@ -53,13 +53,7 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
                      std::to_string(p0.rows()) + "x" + std::to_string(p0.cols()) +
                      ", expected finite " + std::to_string(nx) + "x" + std::to_string(nx));
   }
-  if (segments.empty()) throw InputError("filter error: no segments given");
-  for (const Segment& seg : segments) {
-    CheckSegment(seg, sig);
-    if (seg.num_samples() < 2) {
-      throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
-    }
-  }
+  filter_error::CheckSegments(segments, sig);
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {
     if (parameters[j].free) free_theta.push_back(j);
@@ -536,12 +530,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   EstimationSummary out;
   out.method = EstimationKind::kFilterError;
   out.noise_covariance_source = NoiseCovarianceSource::kEstimatedLogSigma;
-  out.termination = gn.termination;
-  out.message = gn.message;
-  out.iterations = gn.iterations;
-  out.initial_cost = gn.initial_cost;
-  out.final_cost = gn.final_cost;
-  out.log = gn.log;
+  RecordOptimizerRun(gn, &out);
   out.free_labels = labels;
   out.output_names = sig.outputs;
   for (const Segment& s : segments) out.segment_names.push_back(s.name);

@@ -95,13 +95,7 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
                      " process-noise elements given, the model has " + std::to_string(nx) +
                      " states (one f_ii per state)");
   }
-  if (segments.empty()) throw InputError("filter error: no segments given");
-  for (const Segment& seg : segments) {
-    CheckSegment(seg, m.signature());
-    if (seg.num_samples() < 2) {
-      throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
-    }
-  }
+  filter_error::CheckSegments(segments, m.signature());
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {
     if (parameters[j].free) free_theta.push_back(j);

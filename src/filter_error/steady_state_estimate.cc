@@ -223,12 +223,7 @@ EstimationSummary FilterErrorProblem::Impl::Estimate(
     gn.callback = options.callback;
     run = MinimizeGaussNewton(likelihood, start, lower, upper, {}, gn, &likelihood);
   }
-  out.termination = run.termination;
-  out.message = run.message;
-  out.iterations = run.iterations;
-  out.initial_cost = run.initial_cost;
-  out.final_cost = run.final_cost;
-  out.log = run.log;
+  RecordOptimizerRun(run, &out);
   // A run that fails at its start values has no estimates table.
   if (run.termination != TerminationType::kModelFailure) {
     const FilterErrorEvaluation* at = likelihood.At(run.solution, &message);
