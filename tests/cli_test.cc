@@ -1171,7 +1171,9 @@ TEST(CliAeroDb, ExampleDatabaseExportsFlyTheSameInJsbsimAndDaveMl) {
       const CliRun r =
           Mlid({"simulate", e.path().string(), "--out", "record_" + cell + ".csv"}, dir);
       ASSERT_EQ(r.exit_code, 0) << r.Describe();
-    } else {
+    } else if (name.rfind("record_", 0) != 0) {
+      // record_*.csv in the source tree are a user's own run of the example (the README
+      // flies them there); this test flies its own.
       fs::copy_file(e.path(), dir + "/" + name);
     }
   }
