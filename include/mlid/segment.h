@@ -11,6 +11,21 @@
 
 namespace mlid {
 
+/// A stretch of one measured output that the estimators do not use (failed-channel
+/// deletion): missing (NaN) samples, a stuck or saturated channel, wild points, or a
+/// window the case file deletes.
+struct DeletedSamples {
+  /// The record's channel and the model output it feeds.
+  std::string channel;
+  int output = -1;
+  /// "missing", "stuck", "saturated", "wild" or "deleted by the case file".
+  std::string reason;
+  /// Time of the first and the last deleted sample [s], and how many were deleted.
+  double begin_s = 0.0;
+  double end_s = 0.0;
+  int samples = 0;
+};
+
 /// One manoeuvre as the estimators see it: a uniform time axis, the model's inputs
 /// and the measured outputs on it, the segment's constants (mass, inertia, flight
 /// condition) and its initial state. Several segments share the model parameters;
@@ -40,6 +55,11 @@ struct Segment {
   /// time axis, a channel without a unit where the model declares one); the
   /// estimators' summaries report each among their warnings.
   std::vector<std::string> warnings;
+  /// Which measured samples the estimators use: ny × N, 1 = used, 0 = deleted (the
+  /// measurement there is then 0, never NaN). Empty: every sample is used.
+  Eigen::MatrixXd output_used;
+  /// The deleted stretches, for reports (each one's samples are 0 in output_used).
+  std::vector<DeletedSamples> deleted;
 
   int num_samples() const { return static_cast<int>(time_s.size()); }
 };
