@@ -103,6 +103,7 @@ add_library(mlid
   src/case_process_noise.cc
   src/case_records.cc
   src/case_stabilisation.cc
+  src/case_instruments.cc
   src/equation_error.cc
   src/error.cc
   src/estimation.cc
@@ -140,6 +141,7 @@ add_library(mlid
   src/residual_statistics.cc
   src/result_json.cc
   src/segment.cc
+  src/instruments.cc
   src/simulate_record.cc
   src/simulation.cc
   src/simulation_case.cc

@@ -247,7 +247,8 @@ CaseDefinition CaseReader::Read() {
   const toml::value& root = TomlReader::root();
   AllowKeys(
       root,
-      {"case", "options", "parameters", "priors", "process_noise", "records", "stabilisation"},
+      {"case", "options", "parameters", "priors", "process_noise", "records", "stabilisation",
+       "instruments"},
       "the case file");
   CaseDefinition def;
   def.path = source();
@@ -299,6 +300,10 @@ CaseDefinition CaseReader::Read() {
     record_of.resize(def.segments.size(), static_cast<int>(i));
   }
   AssembleEstimationModel(&def);
+  if (auto* v = Find(root, "instruments")) {
+    ReadInstruments(*v, def);
+    AssembleInstruments(&def);
+  }
   if (steady_state) CheckSteadyStateRules(root, def, record_of);
   if (auto* v = Find(root, "options")) ReadEquationErrorOptions(*v, &def);
   return def;

@@ -15,6 +15,7 @@
 #include "io/toml_reader.h"
 #include "mlid/case_file.h"
 #include "mlid/error.h"
+#include "mlid/instruments.h"
 
 namespace mlid::internal {
 
@@ -139,8 +140,24 @@ class CaseReader : private TomlReader {
                           double default_lower, bool positive) const;
   void AssembleEstimationModel(CaseDefinition* def) const;
 
+  // case_instruments.cc
+  void ReadInstruments(const toml::value& section, const CaseDefinition& def);
+  Parameter ReadInstrumentValue(const toml::value& v, const std::string& what, bool* per_segment,
+                                GaussianPrior* prior) const;
+  void AssembleInstruments(CaseDefinition* def) const;
+
   bool central_differences_ = false;
   double central_difference_step_ = 1e-6;
+  // The instrument terms of [instruments], as read, until the segments are known.
+  struct PendingInstrument {
+    InstrumentTerm term;
+    Parameter parameter;
+    bool per_segment = false;
+    GaussianPrior prior;
+    const toml::value* where = nullptr;
+  };
+  std::vector<PendingInstrument> pending_instruments_;
+  const toml::value* instruments_table_ = nullptr;
   // The gusts' intensities f_g (their process-noise elements, named when F is built)
   // and the `[process_noise.gusts]` table they came from.
   std::vector<Parameter> gust_intensities_;

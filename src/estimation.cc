@@ -59,14 +59,17 @@ std::string UnitColumn(bool with_units, const std::string& unit) {
   return cell;
 }
 
-void EstimateRow(std::ostringstream& out, const ParameterEstimate& e, bool with_units) {
-  char line[320];
+void EstimateRow(std::ostringstream& out, const ParameterEstimate& e, bool with_units,
+                 bool with_deletion) {
+  char line[360];
   const double percent =
       std::abs(e.value) > 0.0 ? 100.0 * e.cramer_rao_sigma / std::abs(e.value) : std::nan("");
-  std::snprintf(line, sizeof(line), "%-32s %15s%s %12s %9s %12s  %s\n", e.label().c_str(),
+  const std::string deletion =
+      with_deletion ? " " + Format("%12.4g", e.sigma_without_deletion) : std::string();
+  std::snprintf(line, sizeof(line), "%-32s %15s%s %12s %9s %12s%s  %s\n", e.label().c_str(),
                 Format("%.7g", e.value).c_str(), UnitColumn(with_units, e.unit).c_str(),
                 Format("%.4g", e.cramer_rao_sigma).c_str(), Format("%.2f", percent).c_str(),
-                Format("%.4g", e.corrected_sigma).c_str(), Flags(e).c_str());
+                Format("%.4g", e.corrected_sigma).c_str(), deletion.c_str(), Flags(e).c_str());
   out << line;
 }
 
@@ -138,13 +141,27 @@ std::string EstimationSummary::EstimateTable() const {
   for (const ParameterEstimate& e : initial_states) {
     with_units = with_units || (e.free && !e.unit.empty());
   }
-  char line[320];
-  std::snprintf(line, sizeof(line), "%-32s %15s%s %12s %9s %12s  %s\n", "name", "value",
-                with_units ? " unit     " : "", "sigma", "sigma %", "corr. sigma", "flags");
+  bool with_deletion = false, with_instruments = false;
+  for (const ParameterEstimate& e : parameters) {
+    with_deletion = with_deletion || !std::isnan(e.sigma_without_deletion);
+    with_instruments = with_instruments || e.instrument;
+  }
+  char line[360];
+  std::snprintf(line, sizeof(line), "%-32s %15s%s %12s %9s %12s%s  %s\n", "name", "value",
+                with_units ? " unit     " : "", "sigma", "sigma %", "corr. sigma",
+                with_deletion ? " undel. sigma" : "", "flags");
   out << line;
-  for (const ParameterEstimate& e : parameters) EstimateRow(out, e, with_units);
+  for (const ParameterEstimate& e : parameters) {
+    if (!e.instrument) EstimateRow(out, e, with_units, with_deletion);
+  }
+  if (with_instruments) {
+    out << "instrument model:\n";
+    for (const ParameterEstimate& e : parameters) {
+      if (e.instrument) EstimateRow(out, e, with_units, with_deletion);
+    }
+  }
   for (const ParameterEstimate& e : initial_states) {
-    if (e.free) EstimateRow(out, e, with_units);
+    if (e.free) EstimateRow(out, e, with_units, with_deletion);
   }
   return out.str();
 }

@@ -3,10 +3,12 @@
 
 #include <Eigen/Cholesky>
 #include <Eigen/LU>
+#include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <functional>
 #include <limits>
+#include <cstdio>
 #include <sstream>
 
 #include "mlid/error.h"
@@ -42,6 +44,8 @@ bool OutputErrorOptions::IsValid(std::string* error, std::string* key) const {
   }
   v.Require(stabilisation_gain.allFinite(), "stabilisation_gain",
             "stabilisation_gain must be finite");
+  v.Require(wild_point_gate == 0.0 || wild_point_gate >= 3.0, "wild_point_gate",
+            "wild_point_gate must be 0 (off) or at least 3, got " + std::to_string(wild_point_gate));
   return v.Report(error, key);
 }
 
@@ -103,7 +107,34 @@ class OutputErrorLikelihood final : public Likelihood {
     if (options_.noise == NoiseCovariance::kGiven) {
       noise_ = options_.noise_covariance;
     }
+    used_count_ = Eigen::VectorXd::Constant(ny_, static_cast<double>(total_samples_));
+    for (const Segment& s : segments_) {
+      if (s.output_used.size() == 0) continue;
+      if (!masked_) used_count_.setZero();
+      masked_ = true;
+    }
+    if (masked_) {
+      for (const Segment& s : segments_) {
+        used_count_ += s.output_used.size() == 0
+                           ? Eigen::VectorXd::Constant(ny_, s.num_samples())
+                           : Eigen::VectorXd(s.output_used.rowwise().sum());
+      }
+    }
+    for (const OutputDelay& d : model.output_delays()) {
+      Delay delay;
+      delay.output = d.output;
+      delay.parameter = d.parameter;
+      for (size_t c = 0; c < map_.free_parameters.size(); ++c) {
+        if (map_.free_parameters[c] == d.parameter) delay.column = static_cast<int>(c);
+      }
+      delays_.push_back(delay);
+    }
   }
+
+  // The deleted samples count again (for the σ the deletion cost); the residuals there
+  // are taken as 0, so only the information matrix of such an evaluation means anything.
+  void IgnoreDeletions(bool ignore) { ignore_deletions_ = ignore; }
+  bool masked() const { return masked_; }
 
   int num_variables() const override { return map_.size; }
 
@@ -124,7 +155,9 @@ class OutputErrorLikelihood final : public Likelihood {
         return false;
       }
       if (derivatives && !exact && !ForwardDifferences(s, message)) return false;
+      if (!delays_.empty()) ApplyDelays(s, carry);
       residuals_[s] = segments_[s].measurements - outputs_[s];
+      if (Used(s) != nullptr) residuals_[s].array() *= Used(s)->array();
       residual_sum.noalias() += residuals_[s] * residuals_[s].transpose();
     }
     const double n = static_cast<double>(total_samples_);
@@ -132,6 +165,13 @@ class OutputErrorLikelihood final : public Likelihood {
       noise_ = residual_sum / n;
       if (options_.noise == NoiseCovariance::kEstimatedDiagonal) {
         noise_ = Eigen::MatrixXd(noise_.diagonal().asDiagonal());
+      }
+      if (masked_) {
+        // R_ii over the samples of output i that remain (a diagonal R: CheckInputs).
+        for (int i = 0; i < ny_; ++i) {
+          // An output with nothing left adds nothing (R_ii = 1, N_i = 0).
+          noise_(i, i) = used_count_[i] > 0.0 ? residual_sum(i, i) / used_count_[i] : 1.0;
+        }
       }
     }
     Eigen::LLT<Eigen::MatrixXd> llt(noise_);
@@ -159,6 +199,13 @@ class OutputErrorLikelihood final : public Likelihood {
       weighted = n * ny_;  // Σ vᵀ R̂⁻¹ v = N ny for the relaxed R̂ (diagonal or full)
     }
     out->cost = 0.5 * weighted + 0.5 * n * log_det;
+    if (masked_) {
+      // Each output's sums run over its N_i remaining samples: ½ Σ_i N_i (v̄_i + ln R_ii).
+      double log_term = 0.0;
+      for (int i = 0; i < ny_; ++i) log_term += used_count_[i] * std::log(noise_(i, i));
+      if (options_.noise != NoiseCovariance::kGiven) weighted = used_count_.sum();
+      out->cost = 0.5 * weighted + 0.5 * log_term;
+    }
     if (!derivatives) return true;
 
     out->gradient.setZero(map_.size);
@@ -174,7 +221,15 @@ class OutputErrorLikelihood final : public Likelihood {
       if (ns == 0) continue;  // nothing free in this segment (e.g. a prediction)
       const int count = segments_[s].num_samples();
       Eigen::MatrixXd white_residuals = residuals_[s];
-      if (diagonal) {
+      const Eigen::MatrixXd* used = ignore_deletions_ ? nullptr : Used(s);
+      if (diagonal && used != nullptr) {
+        const Eigen::VectorXd w = l_inverse.diagonal();
+        for (int k = 0; k < count; ++k) {
+          sens.middleRows(static_cast<Eigen::Index>(k) * ny_, ny_).array().colwise() *=
+              w.array() * used->col(k).array();
+        }
+        white_residuals.array().colwise() *= w.array();
+      } else if (diagonal) {
         const Eigen::VectorXd w = l_inverse.diagonal();
         for (int k = 0; k < count; ++k) {
           sens.middleRows(static_cast<Eigen::Index>(k) * ny_, ny_).array().colwise() *= w.array();
@@ -238,6 +293,60 @@ class OutputErrorLikelihood final : public Likelihood {
     return true;
   }
 
+  // The use mask of segment s, or null when every sample is used.
+  const Eigen::MatrixXd* Used(size_t s) const {
+    const Eigen::MatrixXd& used = segments_[s].output_used;
+    return used.size() == 0 ? nullptr : &used;
+  }
+
+  // The instrument time delays: output i seen τ late, z_i(t_k) = y_i(t_k − τ), by cubic
+  // (Catmull-Rom) interpolation of the simulated samples, held at the first (last)
+  // sample before (after) the record. The sensitivities are interpolated with the same
+  // weights, and the delay's own is −(1/Δt) times the interpolant's derivative: both
+  // exact for the interpolated output.
+  void ApplyDelays(size_t s, bool derivatives) {
+    const Segment& segment = segments_[s];
+    const int count = segment.num_samples();
+    const double dt = segment.sample_time_s;
+    Eigen::MatrixXd& sens = sensitivities_[s];
+    const Eigen::Index ns = derivatives ? sens.cols() : 0;
+    for (const Delay& d : delays_) {
+      const Eigen::RowVectorXd y = outputs_[s].row(d.output);
+      Eigen::MatrixXd rows(count, ns);
+      for (int k = 0; k < count && ns > 0; ++k) {
+        rows.row(k) = sens.row(static_cast<Eigen::Index>(k) * ny_ + d.output);
+      }
+      const double shift = theta_[d.parameter] / dt;
+      for (int k = 0; k < count; ++k) {
+        double u = k - shift;
+        bool clamped = false;
+        if (u <= 0.0 || u >= count - 1) {
+          clamped = true;
+          u = u <= 0.0 ? 0.0 : count - 1;
+        }
+        int m = std::min(static_cast<int>(std::floor(u)), count - 2);
+        if (count < 2) m = 0;
+        const double f = count < 2 ? 0.0 : u - m;
+        const int i0 = std::max(m - 1, 0), i1 = m, i2 = std::min(m + 1, count - 1),
+                  i3 = std::min(m + 2, count - 1);
+        const double f2 = f * f, f3 = f2 * f;
+        const double w0 = -0.5 * f + f2 - 0.5 * f3, w1 = 1.0 - 2.5 * f2 + 1.5 * f3,
+                     w2 = 0.5 * f + 2.0 * f2 - 1.5 * f3, w3 = -0.5 * f2 + 0.5 * f3;
+        outputs_[s](d.output, k) = w0 * y[i0] + w1 * y[i1] + w2 * y[i2] + w3 * y[i3];
+        if (ns == 0) continue;
+        const Eigen::Index row = static_cast<Eigen::Index>(k) * ny_ + d.output;
+        sens.row(row) = w0 * rows.row(i0) + w1 * rows.row(i1) + w2 * rows.row(i2) +
+                        w3 * rows.row(i3);
+        if (d.column >= 0) {
+          const double d0 = -0.5 + 2.0 * f - 1.5 * f2, d1 = -5.0 * f + 4.5 * f2,
+                       d2 = 0.5 + 4.0 * f - 4.5 * f2, d3 = -f + 1.5 * f2;
+          const double slope = d0 * y[i0] + d1 * y[i1] + d2 * y[i2] + d3 * y[i3];
+          sens(row, d.column) = clamped ? 0.0 : -slope / dt;
+        }
+      }
+    }
+  }
+
   // Writes θ and the initial states from the variable vector p.
   void Unpack(const Eigen::VectorXd& p) {
     x0_.resize(segments_.size());
@@ -296,6 +405,17 @@ class OutputErrorLikelihood final : public Likelihood {
   bool last_point_valid_ = false;
   int ny_;
   int total_samples_ = 0;
+  // Deleted samples: whether any segment has a mask, the samples each output keeps, and
+  // whether an evaluation counts the deleted ones again (IgnoreDeletions).
+  bool masked_ = false;
+  bool ignore_deletions_ = false;
+  Eigen::VectorXd used_count_;
+  struct Delay {
+    int output = -1;
+    int parameter = -1;
+    int column = -1;  // the delay's sensitivity column; -1 when it is held
+  };
+  std::vector<Delay> delays_;
 };
 
 void CheckInputs(const Model& model, const ParameterSet& parameters,
@@ -311,6 +431,41 @@ void CheckInputs(const Model& model, const ParameterSet& parameters,
                      std::to_string(options.noise_covariance.rows()) + "x" +
                      std::to_string(options.noise_covariance.cols()) + " but the model has " +
                      std::to_string(model.num_outputs()) + " outputs");
+  }
+  bool masked = false;
+  for (const Segment& s : segments) {
+    if (s.output_used.size() == 0) continue;
+    masked = true;
+    if (s.output_used.rows() != model.num_outputs() || s.output_used.cols() != s.num_samples()) {
+      throw InputError("segment '" + s.name + "': the use mask is " +
+                       std::to_string(s.output_used.rows()) + "x" +
+                       std::to_string(s.output_used.cols()) + " for " +
+                       std::to_string(model.num_outputs()) + " outputs and " +
+                       std::to_string(s.num_samples()) + " samples");
+    }
+  }
+  const bool full_r =
+      options.noise == NoiseCovariance::kEstimatedFull ||
+      (options.noise == NoiseCovariance::kGiven &&
+       !(options.noise_covariance - Eigen::MatrixXd(options.noise_covariance.diagonal().asDiagonal()))
+            .isZero(0.0));
+  if (masked && full_r) {
+    throw InputError(
+        "output error: deleted samples (failed channels, missing samples, wild points) need a "
+        "diagonal R; this case has noise = \"" +
+        std::string(ToString(options.noise)) + "\" with a full covariance");
+  }
+  if (!model.output_delays().empty()) {
+    if (options.stabilised()) {
+      throw InputError(
+          "output error: an instrument time delay cannot be estimated with a stabilisation "
+          "gain (the feedback would need the delayed output inside the simulation)");
+    }
+    if (options.sensitivities == OutputErrorOptions::Sensitivities::kForwardDifference) {
+      throw InputError(
+          "output error: an instrument time delay needs sensitivities = \"exact\" (the "
+          "forward differences of FVSysID do not carry the delay)");
+    }
   }
   if (options.stabilised() && (options.stabilisation_gain.rows() != model.num_states() ||
                                options.stabilisation_gain.cols() != model.num_outputs())) {
@@ -518,6 +673,47 @@ void AddColouredResidualCorrection(const OutputErrorLikelihood& likelihood,
   }
 }
 
+// What the deleted samples cost: the Cramér-Rao σ at the solution as they would be had
+// the deleted samples been measured (the information matrix with them counted), next to
+// the σ without them; a warning names the parameters whose σ grew by half or more and
+// those the deletion left unidentifiable.
+void AddDeletionCost(OutputErrorLikelihood* likelihood, const Eigen::VectorXd& solution,
+                     const std::vector<VariablePrior>& priors, const OutputErrorOptions& options,
+                     const std::function<ParameterEstimate&(int)>& estimate_for,
+                     EstimationSummary* out) {
+  LikelihoodPoint all;
+  std::string message;
+  likelihood->IgnoreDeletions(true);
+  const bool ok = likelihood->Evaluate(solution, true, &all, &message);
+  likelihood->IgnoreDeletions(false);
+  if (!ok) return;
+  AddPriors(priors, solution, true, &all);
+  const InformationInverse inverse =
+      InvertInformation(all.information, options.optimizer.rank_threshold);
+  if (!inverse.ok) return;
+  std::string grew, lost;
+  char buffer[160];
+  for (Eigen::Index v = 0; v < solution.size(); ++v) {
+    ParameterEstimate& e = estimate_for(static_cast<int>(v));
+    if (e.at_bound || inverse.covariance(v, v) < 0.0) continue;
+    e.sigma_without_deletion = std::sqrt(inverse.covariance(v, v));
+    if (e.unidentifiable || !std::isfinite(e.cramer_rao_sigma)) {
+      lost += (lost.empty() ? "" : ", ") + e.label();
+    } else if (e.cramer_rao_sigma > 1.5 * e.sigma_without_deletion) {
+      std::snprintf(buffer, sizeof(buffer), "%s%s (%.3g -> %.3g, x%.2f)", grew.empty() ? "" : ", ",
+                    e.label().c_str(), e.sigma_without_deletion, e.cramer_rao_sigma,
+                    e.cramer_rao_sigma / e.sigma_without_deletion);
+      grew += buffer;
+    }
+  }
+  if (!grew.empty()) {
+    out->warnings.push_back("the deleted samples raised the Cramer-Rao sigma of " + grew);
+  }
+  if (!lost.empty()) {
+    out->warnings.push_back("the deleted samples left unidentifiable: " + lost);
+  }
+}
+
 // Stabilised output error: the gain in the summary, and what it means for the estimates.
 void AddStabilisationNote(const Eigen::MatrixXd& gain, const ModelSignature& sig,
                           EstimationSummary* out) {
@@ -638,6 +834,9 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
 
   AddOutputFit(segments, likelihood.outputs(), sig.outputs, options.fit_max_lag, &out);
   AddColouredResidualWarnings(&out);
+  if (likelihood.masked() && inverted && n > 0) {
+    AddDeletionCost(&likelihood, gn.solution, priors, options, estimate_for, &out);
+  }
   JudgeConvergence(&out);
   if (!out.converged()) {
     out.warnings.push_back("the estimator did not converge: " + out.message);
@@ -701,10 +900,119 @@ const Eigen::VectorXd& OutputErrorProblem::lower() const { return impl_->lower; 
 const Eigen::VectorXd& OutputErrorProblem::upper() const { return impl_->upper; }
 const std::vector<std::string>& OutputErrorProblem::labels() const { return impl_->labels; }
 
+namespace {
+
+// Marks the samples whose residual exceeds `gate` robust σ of their output (1.4826 × the
+// median absolute residual over the samples still used) as wild in *segments; returns
+// how many it added.
+int DeleteWildPoints(const EstimationSummary& fit, const ModelSignature& sig, double gate,
+                     std::vector<Segment>* segments) {
+  const int ny = sig.num_outputs();
+  int added = 0;
+  for (int i = 0; i < ny; ++i) {
+    std::vector<double> magnitudes;
+    for (size_t s = 0; s < segments->size(); ++s) {
+      const Segment& seg = (*segments)[s];
+      for (int k = 0; k < seg.num_samples(); ++k) {
+        if (seg.output_used.size() != 0 && seg.output_used(i, k) == 0.0) continue;
+        magnitudes.push_back(std::abs(seg.measurements(i, k) - fit.model_outputs[s](i, k)));
+      }
+    }
+    if (magnitudes.size() < 10) continue;
+    std::nth_element(magnitudes.begin(), magnitudes.begin() + magnitudes.size() / 2,
+                     magnitudes.end());
+    const double sigma = 1.4826 * magnitudes[magnitudes.size() / 2];
+    if (!(sigma > 0.0)) continue;
+    for (size_t s = 0; s < segments->size(); ++s) {
+      Segment& seg = (*segments)[s];
+      const int count = seg.num_samples();
+      if (seg.output_used.size() == 0) seg.output_used = Eigen::MatrixXd::Ones(ny, count);
+      DeletedSamples* open = nullptr;
+      for (int k = 0; k < count; ++k) {
+        const bool wild = seg.output_used(i, k) != 0.0 &&
+                          std::abs(seg.measurements(i, k) - fit.model_outputs[s](i, k)) >
+                              gate * sigma;
+        if (!wild) {
+          open = nullptr;
+          continue;
+        }
+        seg.output_used(i, k) = 0.0;
+        ++added;
+        if (open != nullptr) {
+          open->end_s = seg.time_s[k];
+          ++open->samples;
+          continue;
+        }
+        DeletedSamples d;
+        d.channel = sig.outputs[i];
+        d.output = i;
+        d.reason = "wild";
+        d.begin_s = d.end_s = seg.time_s[k];
+        d.samples = 1;
+        seg.deleted.push_back(d);
+        open = &seg.deleted.back();
+      }
+    }
+  }
+  return added;
+}
+
+}  // namespace
+
 EstimationSummary EstimateOutputError(const Model& model, const ParameterSet& parameters,
                                       const std::vector<Segment>& segments,
                                       const OutputErrorOptions& options) {
-  return Run(model, parameters, segments, options, EstimationKind::kOutputError);
+  EstimationSummary out = Run(model, parameters, segments, options, EstimationKind::kOutputError);
+  if (options.wild_point_gate == 0.0) return out;
+  // Wild points: delete, refit from the estimate, until none is new.
+  constexpr int kMaxRounds = 5;
+  std::vector<Segment> working = segments;
+  int rounds = 0, total = 0;
+  bool settled = false;
+  while (out.converged() && rounds < kMaxRounds) {
+    const int added =
+        DeleteWildPoints(out, model.signature(), options.wild_point_gate, &working);
+    if (added == 0) {
+      settled = true;
+      break;
+    }
+    ++rounds;
+    total += added;
+    ParameterSet from_estimate;
+    for (int j = 0; j < parameters.size(); ++j) {
+      Parameter p = parameters[j];
+      p.value = std::clamp(out.parameters[j].value, p.lower, p.upper);
+      from_estimate.Add(p);
+    }
+    for (const GaussianPrior& g : parameters.priors()) from_estimate.AddPrior(g);
+    for (size_t s = 0; s < working.size(); ++s) {
+      for (int i = 0; i < model.num_states(); ++i) {
+        working[s].initial_state[i] =
+            out.initial_states[s * model.num_states() + i].value;
+      }
+    }
+    out = Run(model, from_estimate, working, options, EstimationKind::kOutputError);
+  }
+  // The table's start values are the case's, not the last round's.
+  for (int j = 0; j < parameters.size(); ++j) out.parameters[j].start_value = parameters[j].value;
+  for (size_t s = 0; s < segments.size(); ++s) {
+    for (int i = 0; i < model.num_states(); ++i) {
+      out.initial_states[s * model.num_states() + i].start_value = segments[s].initial_state[i];
+    }
+  }
+  if (total == 0 && (settled || !out.converged())) return out;
+  char buffer[200];
+  std::snprintf(buffer, sizeof(buffer),
+                "wild-point deletion (gate %.3g robust sigma): %d sample%s deleted in %d "
+                "refit%s",
+                options.wild_point_gate, total, total == 1 ? "" : "s", rounds,
+                rounds == 1 ? "" : "s");
+  out.warnings.push_back(std::string(buffer) +
+                         (settled || !out.converged()
+                              ? ""
+                              : "; still finding new ones after the last refit (the gate may be "
+                                "too tight for these residuals)"));
+  return out;
 }
 
 EstimationSummary PredictOutputError(const Model& model, const ParameterSet& parameters,

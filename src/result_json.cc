@@ -92,6 +92,10 @@ json Estimate(const ParameterEstimate& e) {
   j["unidentifiable"] = e.unidentifiable;
   j["highly_correlated"] = e.highly_correlated;
   j["unit"] = Unit(e.unit);
+  if (e.instrument) j["instrument"] = true;
+  if (!std::isnan(e.sigma_without_deletion)) {
+    j["std_dev_without_deletion"] = Number(e.sigma_without_deletion);
+  }
   return j;
 }
 
@@ -247,6 +251,20 @@ json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
   }
   j["fit"] = fit;
   j["segments"] = s.segment_names;
+  json deleted = json::array();
+  for (const EstimationSummary::Deletion& d : s.deletions) {
+    deleted.push_back({{"segment", d.segment},
+                       {"channel", d.samples.channel},
+                       {"output", d.samples.output >= 0 &&
+                                          d.samples.output < static_cast<int>(s.output_names.size())
+                                      ? json(s.output_names[d.samples.output])
+                                      : json(nullptr)},
+                       {"reason", d.samples.reason},
+                       {"begin_s", d.samples.begin_s},
+                       {"end_s", d.samples.end_s},
+                       {"samples", d.samples.samples}});
+  }
+  j["deleted"] = deleted;
   j["num_samples"] = s.num_samples;
   j["warnings"] = s.warnings;
   j["wall_time_s"] = s.wall_time_s;

@@ -21,6 +21,7 @@ void AppendParameterRows(const ParameterSet& set, const Eigen::VectorXd& values,
     pe.lower = set[j].lower;
     pe.upper = set[j].upper;
     pe.unit = set[j].unit;
+    pe.instrument = set[j].instrument;
     rows->push_back(pe);
   }
 }
@@ -120,8 +121,22 @@ void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen:
     const Eigen::Index row = static_cast<Eigen::Index>(i);
     std::vector<Eigen::VectorXd> measured, modelled;
     for (size_t s = 0; s < segments.size(); ++s) {
-      measured.push_back(segments[s].measurements.row(row).transpose());
-      modelled.push_back(outputs[s].row(row).transpose());
+      const Eigen::MatrixXd& used = segments[s].output_used;
+      if (used.size() == 0) {
+        measured.push_back(segments[s].measurements.row(row).transpose());
+        modelled.push_back(outputs[s].row(row).transpose());
+        continue;
+      }
+      // Deleted samples are left out: the figures are over what the estimator used.
+      const int kept = static_cast<int>(used.row(row).sum());
+      Eigen::VectorXd z(kept), y(kept);
+      for (int k = 0, m = 0; k < segments[s].num_samples(); ++k) {
+        if (used(row, k) == 0.0) continue;
+        z[m] = segments[s].measurements(row, k);
+        y[m++] = outputs[s](row, k);
+      }
+      measured.push_back(z);
+      modelled.push_back(y);
     }
     out->fit.push_back(ComputeOutputFit(output_names[i], measured, modelled, max_lag));
   }
@@ -172,7 +187,40 @@ void AddRecordPlausibilityWarnings(const std::vector<Segment>& segments,
                                 "milliseconds read as seconds, or the reverse?)");
       }
     }
+    for (const DeletedSamples& d : seg.deleted) out->deletions.push_back({seg.name, d});
+    // Wild points one line per channel (they are many and short); the rest per stretch.
+    std::vector<std::string> wild_channels;
+    for (const DeletedSamples& d : seg.deleted) {
+      if (d.reason != "wild" || IndexOf(wild_channels, d.channel) >= 0) continue;
+      wild_channels.push_back(d.channel);
+      int count = 0;
+      std::string times;
+      for (const DeletedSamples& e : seg.deleted) {
+        if (e.reason != "wild" || e.channel != d.channel) continue;
+        count += e.samples;
+        char t[40];
+        std::snprintf(t, sizeof(t), "%s%.6g", times.empty() ? "" : ", ", e.begin_s);
+        if (times.size() < 120) times += t;
+      }
+      out->warnings.push_back("segment '" + seg.name + "': " + std::to_string(count) +
+                              " wild point" + (count == 1 ? "" : "s") + " of channel '" +
+                              d.channel + "' deleted (at t = " + times +
+                              (times.size() >= 120 ? ", ..." : "") + " s)");
+    }
+    for (const DeletedSamples& d : seg.deleted) {
+      if (d.reason == "wild") continue;
+      char buffer[200];
+      std::snprintf(buffer, sizeof(buffer), "%d sample%s from %.6g s to %.6g s", d.samples,
+                    d.samples == 1 ? "" : "s", d.begin_s, d.end_s);
+      const std::string output =
+          d.output >= 0 && d.output < signature.num_outputs() ? signature.outputs[d.output] : "";
+      out->warnings.push_back("segment '" + seg.name + "': channel '" + d.channel + "'" +
+                              (output.empty() || output == d.channel ? ""
+                                                                     : " (output '" + output + "')") +
+                              " deleted (" + d.reason + "): " + buffer);
+    }
     for (int i = 0; i < seg.measurements.rows() && i < signature.num_outputs(); ++i) {
+      if (seg.output_used.size() != 0 && seg.output_used.row(i).minCoeff() == 0.0) continue;
       CheckChannel(seg, "output", signature.outputs[i], seg.measurements.row(i), &out->warnings);
     }
     for (int j = 0; j < seg.inputs.rows() && j < signature.num_inputs(); ++j) {

@@ -30,6 +30,7 @@ set(MLID_TESTS
   gridded_table_test
   handling_qualities_test
   hash_test
+  instruments_test
   input_file_test
   integrator_test
   jsbsim_test

@@ -10,6 +10,7 @@
 #include <vector>
 
 #include "mlid/gauss_newton.h"
+#include "mlid/segment.h"
 #include "mlid/statistics.h"
 
 namespace mlid {
@@ -34,6 +35,10 @@ struct ParameterEstimate {
   /// The σ corrected for coloured residuals (Morelli & Klein); NaN as above or when
   /// the correction was not computed.
   double corrected_sigma = std::numeric_limits<double>::quiet_NaN();
+  /// With deleted samples (failed channels, missing samples, wild points): the
+  /// Cramér-Rao σ at the same estimate had those samples been measured, the cost of the
+  /// deletion; NaN without deletions.
+  double sigma_without_deletion = std::numeric_limits<double>::quiet_NaN();
   /// Held at a bound at the solution (its σ is not reported).
   bool at_bound = false;
   /// Has a weight ≥ 0.1 in a dropped (unidentifiable) direction of the information
@@ -44,6 +49,9 @@ struct ParameterEstimate {
   /// The unit of `value` ("1/s^2"; Parameter::unit, or the state's declared unit for an
   /// initial state); "" when unknown. Reports print it; no value is converted.
   std::string unit;
+  /// A term of the instrument model (Parameter::instrument), kept apart from the
+  /// aerodynamic derivatives in reports, the result JSON and the derivative-set link.
+  bool instrument = false;
   /// The label used in reports: "CL_alpha" or "x0[segment].alpha".
   std::string label() const;
 };
@@ -141,6 +149,13 @@ struct EstimationSummary {
   std::vector<Eigen::MatrixXd> model_outputs;
   /// Segment names and sample counts.
   std::vector<std::string> segment_names;
+  /// The samples the estimator did not use (failed-channel deletion, Segment::deleted),
+  /// with the name of their segment.
+  struct Deletion {
+    std::string segment;
+    DeletedSamples samples;
+  };
+  std::vector<Deletion> deletions;
   int num_samples = 0;
 
   /// The fixed output-feedback gain K of stabilised output error (and of a prediction

@@ -105,6 +105,14 @@ class ModelEvaluator {
   std::vector<double> jacobian_state_, jacobian_parameters_;  // scratch, reused
 };
 
+/// An output that reaches the measurement late: z_i(t) = y_i(t − θ_j), with the delay
+/// θ_j a parameter of the model (InstrumentedModel, instruments.h). Output error applies
+/// it to the simulated output history; the filters refuse it.
+struct OutputDelay {
+  int output = -1;
+  int parameter = -1;
+};
+
 /// A continuous-time state-space model
 ///
 ///   ẋ(t) = f(t, x, u, θ; c),   y(t) = h(t, x, u, θ; c),
@@ -133,6 +141,9 @@ class Model {
 
   /// How Jacobians are computed (the CLI records it in the result's provenance).
   virtual JacobianMethod jacobian_method() const = 0;
+  /// The outputs whose delay is a parameter (none by default): h does not contain the
+  /// delay, the estimator applies it.
+  virtual std::vector<OutputDelay> output_delays() const { return {}; }
 
   int num_states() const { return signature().num_states(); }
   int num_inputs() const { return signature().num_inputs(); }

@@ -69,6 +69,12 @@ struct OutputErrorOptions {
   /// are conditional on it. Empty or all zero: plain output error, bit-identical. Case
   /// file: the `[stabilisation]` section (docs/case-file.md).
   Eigen::MatrixXd stabilisation_gain;
+  /// Wild-point deletion: after the fit, a sample whose residual exceeds this many
+  /// robust standard deviations of its channel (1.4826 × the median absolute residual)
+  /// is deleted (Segment::output_used) and the fit repeated from its estimate, until no
+  /// new wild point is found (at most 5 rounds). 0: off (the default); otherwise in
+  /// [3, 100].
+  double wild_point_gate = 0.0;
 
   /// True when stabilisation_gain has a non-zero element.
   bool stabilised() const;
@@ -103,6 +109,8 @@ struct OutputErrorOptions {
     v.Number("correlation_warning", o.correlation_warning, OptionRange::Open(0.0, 1.0),
              "|rho| above which a pair of estimates is flagged");
     v.Integer("fit_max_lag", o.fit_max_lag, 1, 10000, "lags of the whiteness figure");
+    v.Number("wild_point_gate", o.wild_point_gate, OptionRange::Closed(0.0, 100.0),
+             "residual test ratio above which a sample is deleted as wild (0: off)");
   }
 };
 
@@ -157,6 +165,13 @@ class OutputErrorProblem {
 /// data, so the estimates depend on K and are biased by it (the more, the larger K): use
 /// the smallest gain that keeps the simulation bounded. With turbulence, filter error
 /// (filter_error.h), whose gain is the Kalman gain of the estimated noise, is the method.
+///
+/// Deleted samples (Segment::output_used) drop out of every sum: R_ii is estimated over
+/// the N_i samples of output i that remain, and J = ½ Σ_k Σ_i w_ki v_ki²/R_ii +
+/// ½ Σ_i N_i ln R_ii (a diagonal R is then required). The summary then also gives each
+/// σ as it would be with the deleted samples measured (ParameterEstimate::
+/// sigma_without_deletion), the cost of the deletion. A model with output delays
+/// (Model::output_delays, InstrumentedModel) has them applied to its simulated outputs.
 EstimationSummary EstimateOutputError(const Model& model, const ParameterSet& parameters,
                                       const std::vector<Segment>& segments,
                                       const OutputErrorOptions& options = {});

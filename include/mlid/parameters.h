@@ -23,6 +23,9 @@ struct Parameter {
   /// The parameter's unit ("1/s^2", "rad/s^2"; UnitPowers notation, units.h) as the model
   /// file gives or implies it; "" when unknown. For reports only: no value is converted.
   std::string unit{};
+  /// A term of the instrument model (bias, scale factor, delay of a measured output;
+  /// instruments.h), reported apart from the model's own parameters.
+  bool instrument = false;
 };
 
 /// A Gaussian prior (a-priori weighting) on some parameters: θ_S ~ N(mean, covariance)

@@ -29,9 +29,21 @@ void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
   }
 }
 
-void CheckSegments(const std::vector<Segment>& segments, const ModelSignature& signature) {
+void CheckSegments(const std::vector<Segment>& segments, const Model& model) {
+  const ModelSignature& signature = model.signature();
   if (segments.empty()) throw InputError("filter error: no segments given");
+  for (const OutputDelay& d : model.output_delays()) {
+    throw InputError("filter error: the time delay of output '" + signature.outputs[d.output] +
+                     "' (parameter '" + signature.parameters[d.parameter] +
+                     "') is estimated by output error only; the filters would need the state "
+                     "at t - tau in their innovations");
+  }
   for (const Segment& seg : segments) {
+    if (seg.output_used.size() != 0 && (seg.output_used.array() == 0.0).any()) {
+      throw InputError("filter error: segment '" + seg.name +
+                       "' has deleted samples (failed channels, missing samples, wild points); "
+                       "the filters do not take them yet: use method = \"output-error\"");
+    }
     CheckSegment(seg, signature);
     if (seg.num_samples() < 2) {
       throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");

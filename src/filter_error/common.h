@@ -35,7 +35,10 @@ int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
 void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
 // Every filter's segments: at least one, each consistent with the model (CheckSegment)
 // and of at least 2 samples; InputError otherwise.
-void CheckSegments(const std::vector<Segment>& segments, const ModelSignature& signature);
+/// The segments fit the model and have two samples or more; throws InputError too for
+/// what the filters do not take yet: deleted samples (Segment::output_used) and an
+/// output delay (Model::output_delays), both estimated by output error.
+void CheckSegments(const std::vector<Segment>& segments, const Model& model);
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 

@@ -53,7 +53,7 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
                      std::to_string(p0.rows()) + "x" + std::to_string(p0.cols()) +
                      ", expected finite " + std::to_string(nx) + "x" + std::to_string(nx));
   }
-  filter_error::CheckSegments(segments, sig);
+  filter_error::CheckSegments(segments, m);
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {
     if (parameters[j].free) free_theta.push_back(j);

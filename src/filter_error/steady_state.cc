@@ -95,7 +95,7 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
                      " process-noise elements given, the model has " + std::to_string(nx) +
                      " states (one f_ii per state)");
   }
-  filter_error::CheckSegments(segments, m.signature());
+  filter_error::CheckSegments(segments, m);
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {
     if (parameters[j].free) free_theta.push_back(j);

@@ -1,0 +1,159 @@
+// SPDX-License-Identifier: Apache-2.0
+// [instruments] of a case file: the instrument model of each measured output (bias, per
+// segment or shared, scale factor, time delay), appended to the estimation model as an
+// InstrumentedModel (instruments.h).
+#include <cmath>
+#include <string>
+#include <vector>
+
+#include "case_reader.h"
+#include "mlid/error.h"
+#include "mlid/instruments.h"
+
+namespace mlid::internal {
+
+// One term: a number (its start value, free) or a table {value, free, lower, upper,
+// prior = {mean, sigma}} and, for a bias, per_segment.
+Parameter CaseReader::ReadInstrumentValue(const toml::value& v, const std::string& what,
+                                          bool* per_segment, GaussianPrior* prior) const {
+  Parameter p;
+  p.instrument = true;
+  *per_segment = false;
+  if (!v.is_table()) {
+    p.value = Number(v, what);
+    return p;
+  }
+  if (per_segment != nullptr && what.size() > 5 && what.compare(what.size() - 5, 5, ".bias") == 0) {
+    AllowKeys(v, {"value", "free", "lower", "upper", "prior", "per_segment"}, what);
+  } else {
+    AllowKeys(v, {"value", "free", "lower", "upper", "prior"}, what);
+  }
+  if (auto* x = Find(v, "value")) p.value = Number(*x, what + ".value");
+  if (auto* x = Find(v, "free")) p.free = Bool(*x, what + ".free");
+  if (auto* x = Find(v, "lower")) p.lower = Number(*x, what + ".lower", true);
+  if (auto* x = Find(v, "upper")) p.upper = Number(*x, what + ".upper", true);
+  if (auto* x = Find(v, "per_segment")) *per_segment = Bool(*x, what + ".per_segment");
+  if (p.lower > p.upper) {
+    Fail(v, what + ": the lower bound " + FormatNumber(p.lower) + " is above the upper bound " +
+                FormatNumber(p.upper));
+  }
+  if (!(p.lower <= p.value && p.value <= p.upper)) {
+    Fail(v, what + ": value " + FormatNumber(p.value) + " lies outside [" + FormatNumber(p.lower) +
+                ", " + FormatNumber(p.upper) + "]");
+  }
+  if (auto* x = Find(v, "prior")) {
+    AllowKeys(*x, {"mean", "sigma"}, what + ".prior");
+    if (!Find(*x, "mean") || !Find(*x, "sigma")) Fail(*x, what + ".prior needs mean and sigma");
+    const double s = Number(x->at("sigma"), what + ".prior.sigma");
+    if (!(s > 0.0) || !std::isfinite(s)) Fail(x->at("sigma"), what + ".prior.sigma must be > 0");
+    prior->mean = Eigen::VectorXd::Constant(1, Number(x->at("mean"), what + ".prior.mean"));
+    prior->covariance = Eigen::MatrixXd::Constant(1, 1, s * s);
+  }
+  return p;
+}
+
+// `[instruments.<output>]` with bias, scale and delay; remembered until the segments are
+// known (AssembleEstimationModel appends the terms after every other parameter).
+void CaseReader::ReadInstruments(const toml::value& section, const CaseDefinition& def) {
+  instruments_table_ = &section;
+  if (!section.is_table()) Fail(section, "[instruments] must be a table of model outputs");
+  const ModelSignature& sig = def.model.model->signature();
+  AllowKeys(section, sig.outputs, "[instruments] (the model's outputs)");
+  for (const auto& [output, table] : Entries(section)) {
+    const std::string where = "instruments." + output;
+    if (!table->is_table()) {
+      Fail(*table, where + " must be a table: [instruments." + output + "] bias = 0.0");
+    }
+    AllowKeys(*table, {"bias", "scale", "delay"}, "[" + where + "]");
+    const struct {
+      const char* key;
+      InstrumentTerm::Kind kind;
+    } kinds[] = {{"bias", InstrumentTerm::Kind::kBias},
+                 {"scale", InstrumentTerm::Kind::kScale},
+                 {"delay", InstrumentTerm::Kind::kDelay}};
+    for (const auto& k : kinds) {
+      const toml::value* v = Find(*table, k.key);
+      if (v == nullptr) continue;
+      PendingInstrument term;
+      term.term.kind = k.kind;
+      term.term.output = IndexOf(sig.outputs, output);
+      term.prior.names.clear();
+      term.parameter = ReadInstrumentValue(*v, where + "." + k.key, &term.per_segment, &term.prior);
+      term.where = v;
+      if (k.kind == InstrumentTerm::Kind::kDelay && def.method == EstimationMethod::kFilterError) {
+        Fail(*v, where + ".delay: a time delay is estimated by output error only (the filters "
+                         "would need the state at t - tau); this case is \"filter-error\"");
+      }
+      pending_instruments_.push_back(term);
+    }
+    if (Find(*table, "bias") == nullptr && Find(*table, "scale") == nullptr &&
+        Find(*table, "delay") == nullptr) {
+      Fail(*table, "[" + where + "] gives no term: bias, scale or delay");
+    }
+  }
+}
+
+// Wraps the estimation model in the instrument model and appends the terms' parameters
+// (and each segment's number, when a bias is per segment).
+void CaseReader::AssembleInstruments(CaseDefinition* def) const {
+  if (pending_instruments_.empty()) return;
+  std::vector<InstrumentTerm> terms;
+  std::vector<Parameter> parameters;
+  std::vector<GaussianPrior> priors;
+  std::vector<std::string> names;
+  for (const Segment& s : def->segments) names.push_back(s.name);
+  for (size_t a = 0; a < names.size(); ++a) {
+    for (size_t b = 0; b < a; ++b) {
+      if (names[a] != names[b]) continue;
+      for (const PendingInstrument& p : pending_instruments_) {
+        if (p.per_segment) {
+          Fail(*p.where, "a per-segment bias needs segments with distinct names; two are named '" +
+                             names[a] + "' ([[records]] name)");
+        }
+      }
+    }
+  }
+  const ModelSignature& sig = def->estimation_model->signature();
+  for (const PendingInstrument& p : pending_instruments_) {
+    const int copies = p.per_segment ? static_cast<int>(def->segments.size()) : 1;
+    for (int s = 0; s < copies; ++s) {
+      InstrumentTerm t = p.term;
+      t.segment = p.per_segment ? s : -1;
+      Parameter q = p.parameter;
+      q.name = InstrumentParameterName(sig.outputs[t.output], t.kind,
+                                       p.per_segment ? names[s] : std::string());
+      if (t.kind == InstrumentTerm::Kind::kDelay) {
+        q.unit = "s";
+      } else if (t.kind == InstrumentTerm::Kind::kScale) {
+        q.unit = "1";
+      } else if (!def->model.output_units.empty()) {
+        q.unit = def->model.output_units[t.output];
+      }
+      if (p.prior.mean.size() == 1) {
+        GaussianPrior g = p.prior;
+        g.names = {q.name};
+        priors.push_back(g);
+      }
+      terms.push_back(t);
+      parameters.push_back(q);
+    }
+  }
+  try {
+    def->estimation_model =
+        std::make_shared<InstrumentedModel>(def->estimation_model, terms, names);
+    for (const Parameter& q : parameters) def->parameters.Add(q);
+    for (const GaussianPrior& g : priors) def->parameters.AddPrior(g);
+  } catch (const InputError& e) {
+    Fail(*instruments_table_, std::string("[instruments]: ") + e.what());
+  }
+  const auto* model = static_cast<const InstrumentedModel*>(def->estimation_model.get());
+  if (model->has_segment_constant()) {
+    for (size_t s = 0; s < def->segments.size(); ++s) {
+      Eigen::VectorXd& c = def->segments[s].constants;
+      c.conservativeResize(c.size() + 1);
+      c[c.size() - 1] = static_cast<double>(s);
+    }
+  }
+}
+
+}  // namespace mlid::internal
