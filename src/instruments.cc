@@ -92,6 +92,11 @@ std::vector<OutputDelay> InstrumentedModel::output_delays() const {
   return delays;
 }
 
+int InstrumentedModel::parameter_segment(int parameter) const {
+  const int t = parameter - base_->num_parameters();
+  return t >= 0 && t < static_cast<int>(terms_.size()) ? terms_[t].segment : -1;
+}
+
 // The base model's evaluator with the bias and scale terms applied to its outputs. The
 // base reads the leading np_base entries of θ, of the parameter directions and of the
 // constants, so those arrays pass through unchanged.

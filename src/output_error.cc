@@ -56,28 +56,44 @@ bool OutputErrorOptions::stabilised() const {
 namespace {
 
 // The variables the optimiser moves: free model parameters first, then each
-// segment's free initial-state elements.
+// segment's free initial-state elements. A segment's sensitivities are taken for the
+// free parameters that enter it (a per-segment parameter, Model::parameter_segment,
+// enters its own segment only) and its own initial states: `columns` maps them to the
+// variables, so that the work per segment does not grow with the number of segments.
 struct VariableMap {
-  std::vector<int> free_parameters;           // indices into θ
-  std::vector<std::vector<int>> free_states;  // per segment, indices into x0
-  std::vector<int> state_offset;              // per segment, first variable
+  std::vector<int> free_parameters;                // indices into θ
+  std::vector<std::vector<int>> free_states;       // per segment, indices into x0
+  std::vector<int> state_offset;                   // per segment, first variable
+  std::vector<std::vector<int>> segment_parameters;  // per segment, θ indices it takes
+  std::vector<std::vector<int>> columns;           // per segment, variable of each column
   int size = 0;
 };
 
-VariableMap MapVariables(const ParameterSet& parameters, const std::vector<Segment>& segments) {
+VariableMap MapVariables(const Model& model, const ParameterSet& parameters,
+                         const std::vector<Segment>& segments) {
   VariableMap map;
   for (int j = 0; j < parameters.size(); ++j) {
     if (parameters[j].free) map.free_parameters.push_back(j);
   }
   map.size = static_cast<int>(map.free_parameters.size());
-  for (const Segment& s : segments) {
+  for (size_t s = 0; s < segments.size(); ++s) {
     std::vector<int> free;
-    for (size_t i = 0; i < s.initial_state_free.size(); ++i) {
-      if (s.initial_state_free[i]) free.push_back(static_cast<int>(i));
+    for (size_t i = 0; i < segments[s].initial_state_free.size(); ++i) {
+      if (segments[s].initial_state_free[i]) free.push_back(static_cast<int>(i));
+    }
+    std::vector<int> taken, columns;
+    for (size_t v = 0; v < map.free_parameters.size(); ++v) {
+      const int owner = model.parameter_segment(map.free_parameters[v]);
+      if (owner >= 0 && owner != static_cast<int>(s)) continue;
+      taken.push_back(map.free_parameters[v]);
+      columns.push_back(static_cast<int>(v));
     }
     map.state_offset.push_back(map.size);
+    for (size_t i = 0; i < free.size(); ++i) columns.push_back(map.size + static_cast<int>(i));
     map.size += static_cast<int>(free.size());
     map.free_states.push_back(std::move(free));
+    map.segment_parameters.push_back(std::move(taken));
+    map.columns.push_back(std::move(columns));
   }
   return map;
 }
@@ -96,7 +112,7 @@ class OutputErrorLikelihood final : public Likelihood {
         ny_(model.num_outputs()) {
     for (const Segment& s : segments_) {
       SensitivityPattern pattern;
-      pattern.parameters = map_.free_parameters;
+      pattern.parameters = map_.segment_parameters[patterns_.size()];
       pattern.initial_states = map_.free_states[patterns_.size()];
       patterns_.push_back(pattern);
       total_samples_ += s.num_samples();
@@ -124,8 +140,11 @@ class OutputErrorLikelihood final : public Likelihood {
       Delay delay;
       delay.output = d.output;
       delay.parameter = d.parameter;
-      for (size_t c = 0; c < map_.free_parameters.size(); ++c) {
-        if (map_.free_parameters[c] == d.parameter) delay.column = static_cast<int>(c);
+      for (const std::vector<int>& taken : map_.segment_parameters) {
+        delay.column.push_back(-1);
+        for (size_t c = 0; c < taken.size(); ++c) {
+          if (taken[c] == d.parameter) delay.column.back() = static_cast<int>(c);
+        }
       }
       delays_.push_back(delay);
     }
@@ -248,11 +267,7 @@ class OutputErrorLikelihood final : public Likelihood {
       m_seg = m_seg.selfadjointView<Eigen::Lower>();
       const Eigen::VectorXd g_seg = -(sens.transpose() * v);
       // Scatter into the variable space.
-      std::vector<int> index(ns);
-      const int npf = static_cast<int>(map_.free_parameters.size());
-      for (int j = 0; j < ns; ++j) {
-        index[j] = j < npf ? j : map_.state_offset[s] + (j - npf);
-      }
+      const std::vector<int>& index = map_.columns[s];
       for (int a = 0; a < ns; ++a) {
         out->gradient[index[a]] += g_seg[a];
         for (int b = 0; b < ns; ++b) out->information(index[a], index[b]) += m_seg(a, b);
@@ -337,11 +352,11 @@ class OutputErrorLikelihood final : public Likelihood {
         const Eigen::Index row = static_cast<Eigen::Index>(k) * ny_ + d.output;
         sens.row(row) = w0 * rows.row(i0) + w1 * rows.row(i1) + w2 * rows.row(i2) +
                         w3 * rows.row(i3);
-        if (d.column >= 0) {
+        if (d.column[s] >= 0) {
           const double d0 = -0.5 + 2.0 * f - 1.5 * f2, d1 = -5.0 * f + 4.5 * f2,
                        d2 = 0.5 + 4.0 * f - 4.5 * f2, d3 = -f + 1.5 * f2;
           const double slope = d0 * y[i0] + d1 * y[i1] + d2 * y[i2] + d3 * y[i3];
-          sens(row, d.column) = clamped ? 0.0 : -slope / dt;
+          sens(row, d.column[s]) = clamped ? 0.0 : -slope / dt;
         }
       }
     }
@@ -413,7 +428,7 @@ class OutputErrorLikelihood final : public Likelihood {
   struct Delay {
     int output = -1;
     int parameter = -1;
-    int column = -1;  // the delay's sensitivity column; -1 when it is held
+    std::vector<int> column;  // per segment, the delay's sensitivity column; -1: held
   };
   std::vector<Delay> delays_;
 };
@@ -645,14 +660,13 @@ void AddColouredResidualCorrection(const OutputErrorLikelihood& likelihood,
     // The sensitivity columns of a segment are the free parameters and its own
     // initial states; expand them to the full variable space.
     const int ns = static_cast<int>(blocks[s].cols() / std::max(1, segments[s].num_samples()));
-    const int npf = static_cast<int>(map.free_parameters.size());
     if (segments.size() > 1 || ns != n) {
       const int count = segments[s].num_samples();
       Eigen::MatrixXd full =
           Eigen::MatrixXd::Zero(sig.num_outputs(), static_cast<Eigen::Index>(count) * n);
       for (int k = 0; k < count; ++k) {
         for (int j = 0; j < ns; ++j) {
-          const int v = j < npf ? j : map.state_offset[s] + (j - npf);
+          const int v = map.columns[s][j];
           full.col(static_cast<Eigen::Index>(k) * n + v) =
               blocks[s].col(static_cast<Eigen::Index>(k) * ns + j);
         }
@@ -740,7 +754,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
                       EstimationKind method) {
   const auto started = std::chrono::steady_clock::now();
   CheckInputs(model, parameters, segments, options);
-  const VariableMap map = MapVariables(parameters, segments);
+  const VariableMap map = MapVariables(model, parameters, segments);
   OutputErrorLikelihood likelihood(model, parameters, segments, map, options);
 
   const int n = map.size;
@@ -855,7 +869,7 @@ struct OutputErrorProblem::Impl {
         segments(std::move(s)),
         options(o),
         map((CheckInputs(model, parameters, segments, options),
-             MapVariables(parameters, segments))),
+             MapVariables(model, parameters, segments))),
         likelihood(model, parameters, segments, map, options) {
     const int n = map.size;
     start.resize(n);

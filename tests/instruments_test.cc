@@ -397,6 +397,59 @@ TEST(WildPoints, OnePercentAreFoundAndDeletedAndTheEstimatesStayUnbiased) {
               injected, false_alarms, 3 * segment.num_samples() - injected);
 }
 
+// Many manoeuvres, each with its own initial state and its own a_z bias (a per-segment
+// instrument term): the sparse step (CHOLMOD on the arrow-shaped information matrix) and
+// the dense one reach the same estimates to round-off, and each segment's sensitivities
+// carry only its own bias.
+TEST(InstrumentModel, PerSegmentBiasesSparseAndDenseStepsAgree) {
+  const ModelDefinition def = ShortPeriod();
+  const int segments_count = 30;
+  std::vector<std::string> names;
+  for (int m = 0; m < segments_count; ++m) names.push_back("m" + std::to_string(m + 1));
+  using K = InstrumentTerm::Kind;
+  std::vector<InstrumentTerm> terms;
+  for (int m = 0; m < segments_count; ++m) terms.push_back({K::kBias, 2, m});
+  const InstrumentedModel model(def.model, terms, names);
+  ParameterSet parameters = InstrumentParameters(def, model);
+  Eigen::VectorXd theta = parameters.values();
+  std::vector<Segment> segments;
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  for (int m = 0; m < segments_count; ++m) {
+    Segment s = MakeSegmentOn(0.02, 300, 3);
+    s.name = names[m];
+    s.constants = Eigen::VectorXd::Constant(1, m);
+    s.initial_state << 0.01 * (m % 5), -0.02 * (m % 3);
+    s.initial_state_free = {true, true};
+    theta[5 + m] = 0.1 * std::sin(m);
+    s.measurements = Simulate(model, theta, s);
+    for (int k = 0; k < s.num_samples(); ++k) {
+      s.measurements(0, k) += 2e-3 * noise(rng);
+      s.measurements(1, k) += 3e-3 * noise(rng);
+      s.measurements(2, k) += 0.08 * noise(rng);
+    }
+    s.initial_state.setZero();
+    segments.push_back(s);
+  }
+  OutputErrorOptions sparse, dense;
+  sparse.optimizer.sparse_threshold = 1;
+  dense.optimizer.sparse_threshold = 0;
+  sparse.coloured_residual_correction = dense.coloured_residual_correction = false;
+  const EstimationSummary a = EstimateOutputError(model, parameters, segments, sparse);
+  const EstimationSummary b = EstimateOutputError(model, parameters, segments, dense);
+  ASSERT_TRUE(a.converged()) << a.message;
+  ASSERT_TRUE(b.converged()) << b.message;
+  EXPECT_EQ(a.iterations, b.iterations);
+  for (size_t j = 0; j < a.parameters.size(); ++j) {
+    SCOPED_TRACE(a.parameters[j].name);
+    EXPECT_NEAR(a.parameters[j].value, b.parameters[j].value,
+                1e-9 * std::max(1.0, std::abs(b.parameters[j].value)));
+    if (j >= 5) {  // each bias within 4 σ of its own truth
+      EXPECT_LT(std::abs(a.parameters[j].value - theta[j]), 4.0 * a.parameters[j].cramer_rao_sigma);
+    }
+  }
+}
+
 TEST(InstrumentModel, FilterErrorRefusesADelayAndDeletedSamples) {
   const ModelDefinition def = ShortPeriod();
   const auto model = Instrumented(def);

@@ -64,6 +64,7 @@ class InstrumentedModel final : public Model {
   std::unique_ptr<ModelEvaluator> NewEvaluator() const override;
   JacobianMethod jacobian_method() const override { return base_->jacobian_method(); }
   std::vector<OutputDelay> output_delays() const override;
+  int parameter_segment(int parameter) const override;
 
   const Model& base() const { return *base_; }
   const std::vector<InstrumentTerm>& terms() const { return terms_; }

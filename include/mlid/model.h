@@ -144,6 +144,11 @@ class Model {
   /// The outputs whose delay is a parameter (none by default): h does not contain the
   /// delay, the estimator applies it.
   virtual std::vector<OutputDelay> output_delays() const { return {}; }
+  /// The segment a parameter belongs to (−1, the default: every segment). A
+  /// per-segment parameter (a per-manoeuvre instrument bias) enters only the segment
+  /// whose number the model reads from its constants; the estimators then take its
+  /// sensitivity in that segment alone.
+  virtual int parameter_segment(int /*parameter*/) const { return -1; }
 
   int num_states() const { return signature().num_states(); }
   int num_inputs() const { return signature().num_inputs(); }
