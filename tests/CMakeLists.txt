@@ -6,6 +6,7 @@ find_package(GTest REQUIRED)
 set(MLID_TESTS
   aero_database_test
   aircraft_model_test
+  aircraft_reduction_null_test
   ascii_reader_test
   atmosphere_test
   autodiff_model_test

@@ -82,14 +82,27 @@ int AddedFullState(const AircraftModelOptions& o) {
   return -1;
 }
 
+// Number of frozen-quantity inputs under FrozenSource::kInputs (0 otherwise): V α q θ h
+// lateral-directional; β p r φ, and h unless it is a state, longitudinal.
+int NumFrozenInputs(const AircraftModelOptions& o) {
+  if (o.frozen_source != FrozenSource::kInputs) return 0;
+  if (o.reduction == AircraftReduction::kLateralDirectional) return 5;
+  if (o.reduction == AircraftReduction::kLongitudinal) {
+    return o.longitudinal_with_altitude ? 4 : 5;
+  }
+  return 0;
+}
+
 // The full state (u v w p q r φ θ ψ x y h T) of a reduced model at its state x: the
-// reduced states from x, the frozen ones from the reference state (V and α of its
-// air-relative velocity for the lateral-directional reduction), and the inertial velocity
-// from the air-relative one at the reduced attitude plus the wind and `gust` (body axes;
-// null without gusts). The one map from reduced to full states: AircraftModel::Evaluate
-// and AircraftModel::FullState both use it, ReduceState inverts it.
+// reduced states from x, the frozen ones from `frozen` (the frozen-quantity inputs, in
+// the order NumFrozenInputs counts them) or, when it is null, from the reference state
+// (V and α of its air-relative velocity for the lateral-directional reduction), and the
+// inertial velocity from the air-relative one at the reduced attitude plus the wind and
+// `gust` (body axes; null without gusts). The one map from reduced to full states:
+// AircraftModel::Evaluate and AircraftModel::FullState both use it, ReduceState inverts it.
 template <typename T>
-void FullFromReduced(const AircraftModelOptions& o, const T* x, const Vec3<T>* gust, T* full) {
+void FullFromReduced(const AircraftModelOptions& o, const T* x, const T* frozen,
+                     const Vec3<T>* gust, T* full) {
   using std::cos;
   using std::sin;
   using M = AircraftModel;
@@ -100,12 +113,30 @@ void FullFromReduced(const AircraftModelOptions& o, const T* x, const Vec3<T>* g
   if (o.reduction == AircraftReduction::kLongitudinal) {
     speed = x[0];
     alpha = x[1];
-    beta = T(0.0);
-    full[M::kP] = T(0.0);
     full[M::kQ] = x[2];
-    full[M::kR] = T(0.0);
-    full[M::kPhi] = T(0.0);
     full[M::kTheta] = x[3];
+    if (frozen != nullptr) {
+      beta = frozen[0];
+      full[M::kP] = frozen[1];
+      full[M::kR] = frozen[2];
+      full[M::kPhi] = frozen[3];
+      if (!o.longitudinal_with_altitude) full[M::kH] = frozen[4];
+    } else {
+      beta = T(0.0);
+      full[M::kP] = T(0.0);
+      full[M::kR] = T(0.0);
+      full[M::kPhi] = T(0.0);
+    }
+  } else if (frozen != nullptr) {
+    speed = frozen[0];
+    alpha = frozen[1];
+    full[M::kQ] = frozen[2];
+    full[M::kTheta] = frozen[3];
+    full[M::kH] = frozen[4];
+    beta = x[0];
+    full[M::kP] = x[1];
+    full[M::kR] = x[2];
+    full[M::kPhi] = x[3];
   } else {
     // Frozen V and α: those of the reference state's air-relative velocity.
     const Eigen::Matrix3d c_bn = BodyFromNed(ref[M::kPhi], ref[M::kTheta], ref[M::kPsi]);
@@ -139,6 +170,16 @@ const char* ToString(AircraftReduction reduction) {
       return "longitudinal";
     case AircraftReduction::kLateralDirectional:
       return "lateral-directional";
+  }
+  return "?";
+}
+
+const char* ToString(FrozenSource source) {
+  switch (source) {
+    case FrozenSource::kReferenceState:
+      return "reference state";
+    case FrozenSource::kInputs:
+      return "inputs";
   }
   return "?";
 }
@@ -179,6 +220,11 @@ bool AircraftModelOptions::IsValid(std::string* error) const {
     return Fail(error, std::string("lateral_with_heading needs the lateral-directional "
                                    "reduction, not the ") +
                            ToString(reduction) + " one");
+  }
+  if (frozen_source == FrozenSource::kInputs && reduction == AircraftReduction::kFull) {
+    return Fail(error,
+                "frozen_source = inputs needs a reduction (the full model freezes "
+                "nothing)");
   }
   if (reduction != AircraftReduction::kFull) {
     if (reference_state.size() != AircraftModel::kNumFullStates || !reference_state.allFinite()) {
@@ -223,12 +269,22 @@ AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftMode
     gust_input_ = static_cast<int>(inputs.size());
     inputs.insert(inputs.end(), {"ug", "vg", "wg"});
   }
+  if (NumFrozenInputs(options_) > 0) {
+    frozen_input_ = static_cast<int>(inputs.size());
+    if (options_.reduction == AircraftReduction::kLateralDirectional) {
+      inputs.insert(inputs.end(), {"V", "alpha", "q", "theta", "h"});
+    } else {
+      inputs.insert(inputs.end(), {"beta", "p", "r", "phi"});
+      if (!options_.longitudinal_with_altitude) inputs.push_back("h");
+    }
+  }
   for (size_t i = 0; i + 1 < inputs.size(); ++i) {
     for (size_t j = i + 1; j < inputs.size(); ++j) {
       if (inputs[i] == inputs[j]) {
         throw InputError("aircraft model: input name '" + inputs[i] +
                          "' is used twice (the aero model's inputs may not be called throttle, "
-                         "ug, vg or wg)");
+                         "ug, vg, wg, nor, with frozen_source = inputs, like the frozen "
+                         "quantities)");
       }
     }
   }
@@ -263,6 +319,10 @@ AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftMode
     // The reference point must be evaluable (inside the atmosphere, V > 0).
     const Eigen::VectorXd x = options_.reference_state;
     Eigen::VectorXd u = Eigen::VectorXd::Zero(signature_.num_inputs());
+    if (frozen_input_ >= 0) {
+      const Eigen::VectorXd frozen = FrozenInputs(x);
+      u.segment(frozen_input_, frozen.size()) = frozen;
+    }
     Eigen::VectorXd theta = nominal_parameters();
     Eigen::VectorXd xdot(kNumFullStates), y(kNumFullOutputs), rates(3);
     if (!FullEquations<double>(x.data(), u.data(), theta.data(), true, xdot.data(), y.data(),
@@ -489,11 +549,12 @@ bool AircraftModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T*
     return true;
   }
   T full[kNumFullStates];
+  const T* frozen = frozen_input_ >= 0 ? u + frozen_input_ : static_cast<const T*>(nullptr);
   if (gust_input_ >= 0) {
     const Vec3<T> gust(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
-    FullFromReduced(options_, x, &gust, full);
+    FullFromReduced(options_, x, frozen, &gust, full);
   } else {
-    FullFromReduced(options_, x, static_cast<const Vec3<T>*>(nullptr), full);
+    FullFromReduced(options_, x, frozen, static_cast<const Vec3<T>*>(nullptr), full);
   }
   const bool extra = AddedFullState(options_) >= 0;
   T xdot_full[kNumFullStates], rates[3];
@@ -549,15 +610,48 @@ Eigen::VectorXd AircraftModel::ReduceState(const Eigen::VectorXd& full_state) co
   return x;
 }
 
-Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state) const {
+Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state,
+                                         const Eigen::VectorXd& inputs) const {
   if (state.size() != num_states()) {
     throw InputError("aircraft model: the state has " + std::to_string(num_states()) +
                      " elements, got " + std::to_string(state.size()));
   }
   if (options_.reduction == AircraftReduction::kFull) return state;
+  const double* frozen = nullptr;
+  if (frozen_input_ >= 0) {
+    if (inputs.size() != num_inputs()) {
+      throw InputError(
+          "aircraft model: FullState of a reduction with frozen_source = inputs "
+          "needs the " +
+          std::to_string(num_inputs()) + " inputs, got " + std::to_string(inputs.size()));
+    }
+    frozen = inputs.data() + frozen_input_;
+  }
   Eigen::VectorXd full(kNumFullStates);
-  FullFromReduced(options_, state.data(), static_cast<const Vec3<double>*>(nullptr), full.data());
+  FullFromReduced(options_, state.data(), frozen, static_cast<const Vec3<double>*>(nullptr),
+                  full.data());
   return full;
+}
+
+Eigen::VectorXd AircraftModel::FrozenInputs(const Eigen::VectorXd& full_state) const {
+  if (full_state.size() != kNumFullStates) {
+    throw InputError("aircraft model: a full state has 13 elements, got " +
+                     std::to_string(full_state.size()));
+  }
+  const int n = NumFrozenInputs(options_);
+  Eigen::VectorXd frozen(n);
+  if (n == 0) return frozen;
+  const Eigen::Matrix3d c_bn = BodyFromNed(full_state[kPhi], full_state[kTheta], full_state[kPsi]);
+  const Eigen::Vector3d v_air = full_state.segment<3>(kU) - c_bn * options_.wind_ned_mps;
+  const double speed = v_air.norm();
+  if (options_.reduction == AircraftReduction::kLateralDirectional) {
+    frozen << speed, std::atan2(v_air[2], v_air[0]), full_state[kQ], full_state[kTheta],
+        full_state[kH];
+  } else {
+    frozen.head(4) << std::asin(v_air[1] / speed), full_state[kP], full_state[kR], full_state[kPhi];
+    if (n == 5) frozen[4] = full_state[kH];
+  }
+  return frozen;
 }
 
 std::unique_ptr<ModelEvaluator> AircraftModel::NewEvaluator() const {

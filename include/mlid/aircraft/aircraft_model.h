@@ -50,15 +50,40 @@ enum class AircraftReduction {
 };
 const char* ToString(AircraftReduction reduction);
 
+/// Where a reduction takes the quantities it does not integrate (its frozen quantities).
+enum class FrozenSource {
+  /// From `reference_state`: V α q θ h of a trim for the lateral-directional reduction,
+  /// β = p = r = φ = 0 (and h of the reference) for the longitudinal one. Right only while
+  /// the other axis stays at its trim; on a flown record the missing coupling biases the
+  /// estimates (docs/aircraft-model.md §3, null case).
+  kReferenceState,
+  /// From extra inputs appended after "throttle" (and the gust inputs), named as the
+  /// channels that measure them, so that a record's measured channels feed them directly
+  /// (Jategaonkar 2015, §3.5 and ch. 8; SIDPAC's measured-coupling practice):
+  ///   kLateralDirectional: "V" [m/s], "alpha" [rad], "q" [rad/s], "theta" [rad], "h" [m];
+  ///   kLongitudinal:       "beta" [rad], "p" [rad/s], "r" [rad/s], "phi" [rad], and "h" [m]
+  ///                        unless longitudinal_with_altitude makes h a state.
+  /// V, α and β are the air-relative quantities at the CG (a vane away from the CG reads
+  /// them with its lever arm, §3.8 of the docs: correct the channel or mount the vane at
+  /// the CG). ψ, x and y stay at the reference (ψ only turns the constant wind into body
+  /// axes) and thrust is quasi-steady, as with kReferenceState.
+  kInputs,
+};
+const char* ToString(FrozenSource source);
+
 /// Everything about the airframe that is not aerodynamics.
 struct AircraftModelOptions {
   /// Mass, centre of gravity (relative to the reference datum) and inertia. Empty: the
   /// derivative set's mass (an error when it has none).
   std::optional<MassProperties> mass;
   EngineOptions engine;
-  /// Air-data vane (α, β, V sensor) and accelerometer positions, relative to the datum,
-  /// body axes [m].
+  /// Air-data vane (α, β, V sensor) position relative to the reference datum (the frame
+  /// of MassProperties::cg_m), body axes [m]. The lever arm the vane sees is
+  /// r_v − r_cg: moving the CG with the vane fixed on the airframe changes the vane
+  /// readings, and a vane at cg_m reads the CG's V, α, β.
   Eigen::Vector3d vane_position_m = Eigen::Vector3d::Zero();
+  /// Accelerometer position relative to the reference datum, body axes [m]; its lever arm
+  /// is r_a − r_cg, as for the vane.
   Eigen::Vector3d accelerometer_position_m = Eigen::Vector3d::Zero();
   /// Constant wind: velocity of the air mass in north-east-down axes [m/s].
   Eigen::Vector3d wind_ned_mps = Eigen::Vector3d::Zero();
@@ -78,8 +103,12 @@ struct AircraftModelOptions {
   /// eighth output.
   bool lateral_with_heading = false;
   /// Reductions: the full 13-element state (u v w p q r φ θ ψ x y h T) that frozen
-  /// quantities are taken from (a trim point, trim.h). Required for the reductions.
+  /// quantities are taken from (a trim point, trim.h). Required for the reductions, also
+  /// with FrozenSource::kInputs (ψ and the check that the model can be evaluated).
   Eigen::VectorXd reference_state;
+  /// Reductions: where the frozen quantities come from (kInputs adds their inputs). The
+  /// default keeps them at `reference_state`; kInputs needs a reduction.
+  FrozenSource frozen_source = FrozenSource::kReferenceState;
   /// Uses central differences (step 1e-6 · max(|v|, 1)) for the Jacobians even when the
   /// aerodynamics are a DerivativeSetModel (for cross-checks); models built on any other
   /// AeroModel always do.
@@ -107,9 +136,20 @@ struct AircraftModelOptions {
 /// translational equations is solved exactly, so C_Lα̇ in a force coefficient is as
 /// exact as C_mα̇.
 ///
-/// Outputs are what flight-test instrumentation measures: at the vane (r_v relative to the
-/// CG) v_a + ω × r_v gives V, α and β; the accelerometer at r_a measures the specific force
-/// (F_a + F_T)/m + ω̇ × r_a + ω × (ω × r_a) [m/s²]; plus p q r, φ θ ψ, h and ṗ q̇ ṙ.
+/// Outputs are what flight-test instrumentation measures. The sensor positions are given
+/// relative to the reference datum and their lever arms are taken from the CG of the mass
+/// properties: l_v = vane_position_m − cg_m, l_a = accelerometer_position_m − cg_m. The
+/// vane sees v_a + ω × l_v, which gives V, α and β; the accelerometer measures the specific
+/// force (F_a + F_T)/m + ω̇ × l_a + ω × (ω × l_a) [m/s²]; plus p q r, φ θ ψ, h and ṗ q̇ ṙ.
+///
+/// The reductions evaluate these equations at a full state built from their own states and
+/// the frozen quantities (FrozenSource): from the reference state, or from inputs, in
+/// which case every coupling term reads the input — for the lateral-directional reduction
+/// φ̇ = p + (q sin φ + r cos φ) tan θ and the side gravity g cos θ sin φ with the measured
+/// q and θ, the Coriolis terms and the inertial velocity with the measured V, α and q, the
+/// dynamic pressure with the measured V and the ISA density at the measured h; for the
+/// longitudinal one the measured β, p, r, φ in v_a, ω × v, ω × Iω and the gravity
+/// components, and h when it is not a state.
 ///
 /// Signatures (names as CSV channels of `mlid estimate` read them, SI units):
 ///
@@ -117,7 +157,9 @@ struct AircraftModelOptions {
 ///                        y = V alpha beta p q r phi theta psi ax ay az h pdot qdot rdot
 ///   kLongitudinal:       x = V alpha q theta [h];  y = V alpha q theta ax az qdot [h]
 ///   kLateralDirectional: x = beta p r phi [psi];  y = beta p r phi ay pdot rdot [psi]
-///   u = the AeroModel's inputs, then "throttle" [0–1], then ug vg wg with gust inputs;
+///   u = the AeroModel's inputs, then "throttle" [0–1], then ug vg wg with gust inputs,
+///       then the frozen quantities with FrozenSource::kInputs (V alpha q theta h, or
+///       beta p r phi [h]);
 ///   θ = the DerivativeSetModel's constant terms by derivative name (none otherwise).
 ///
 /// Jacobians are exact (forward-mode AD through the derivative set, the atmosphere and the
@@ -147,12 +189,22 @@ class AircraftModel final : public Model {
   /// Index of the throttle input and of the first gust input (−1 without gusts).
   int throttle_input() const { return throttle_input_; }
   int first_gust_input() const { return gust_input_; }
+  /// Index of the first frozen-quantity input (FrozenSource::kInputs), else −1.
+  int first_frozen_input() const { return frozen_input_; }
 
   /// The model's state for a full 13-element state (identity for kFull; V α q θ [h] or
   /// β p r φ [ψ] of the air-relative velocity otherwise).
   Eigen::VectorXd ReduceState(const Eigen::VectorXd& full_state) const;
-  /// The full state a model state stands for (the frozen quantities from the reference).
-  Eigen::VectorXd FullState(const Eigen::VectorXd& state) const;
+  /// The full state a model state stands for: the frozen quantities from the reference,
+  /// or with FrozenSource::kInputs from `inputs` (the model's input vector, num_inputs();
+  /// required then, ignored otherwise).
+  Eigen::VectorXd FullState(const Eigen::VectorXd& state,
+                            const Eigen::VectorXd& inputs = Eigen::VectorXd()) const;
+  /// With FrozenSource::kInputs: the values of the frozen-quantity inputs at a full
+  /// 13-element state (V and α of its air-relative velocity without gusts, q, θ, h; or
+  /// β, p, r, φ [h]), in the order of the signature; empty otherwise. With them the
+  /// reduction reproduces the full model's equations at that state.
+  Eigen::VectorXd FrozenInputs(const Eigen::VectorXd& full_state) const;
   /// Commanded thrust T_c [N] at a throttle setting and altitude.
   double CommandedThrust(double throttle, double altitude_m) const;
 
@@ -180,6 +232,7 @@ class AircraftModel final : public Model {
   int num_aero_inputs_ = 0;
   int throttle_input_ = 0;
   int gust_input_ = -1;
+  int frozen_input_ = -1;
 };
 
 /// How SimulateFlight flies a model.
