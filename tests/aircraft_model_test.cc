@@ -433,6 +433,14 @@ Eigen::VectorXd DisturbedState() {
   return x;
 }
 
+// A level reference state of the reductions (the trim speed at 1000 m).
+Eigen::VectorXd LevelState() {
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(13);
+  x[AircraftModel::kU] = F::kSpeedMps;
+  x[AircraftModel::kH] = 1000.0;
+  return x;
+}
+
 TEST(AircraftModel, FlowAngleRatesAreSolvedExactly) {
   AircraftModelOptions options = NavionOptions();
   options.reduction = AircraftReduction::kLongitudinal;
@@ -613,6 +621,46 @@ TEST(AircraftModel, InstrumentsSeeLeverArms) {
   EXPECT_NEAR(y[14], omega_dot[1], 1e-12);
 }
 
+TEST(AircraftModel, SensorPositionsAreInTheDatumFrameAndTheArmsFromTheCg) {
+  // vane_position_m and accelerometer_position_m are relative to the reference datum, the
+  // frame of MassProperties::cg_m: the lever arms are r − r_cg. Moving the CG with the
+  // sensors fixed on the airframe changes the vane's α by about Δx_cg q/V, and a sensor
+  // placed at the CG reads the CG's own values.
+  const Eigen::Vector3d vane(3.0, 0.0, 0.0), cg(0.5, 0.0, 0.1);
+  AircraftModelOptions at_datum = NavionOptions();
+  at_datum.mass = *NavionSet().mass;
+  at_datum.mass->cg_m.setZero();
+  at_datum.vane_position_m = vane;
+  AircraftModelOptions moved = at_datum;
+  moved.mass->cg_m = cg;
+  const AircraftModel a(NavionAero(), at_datum), b(NavionAero(), moved);
+  const Eigen::VectorXd x = DisturbedState();
+  Eigen::VectorXd u(4);
+  u << 0.01, 0.02, -0.01, 0.5;
+  const Eigen::VectorXd theta = a.nominal_parameters();
+  const Eigen::VectorXd ya = Outputs(a, x, u, theta), yb = Outputs(b, x, u, theta);
+  const Eigen::Vector3d v = x.head<3>(), omega = x.segment<3>(3);
+  const Eigen::Vector3d v_vane_b = v + omega.cross(vane - cg);
+  EXPECT_NEAR(yb[1], std::atan2(v_vane_b[2], v_vane_b[0]), 1e-14);
+  EXPECT_NEAR(yb[0], v_vane_b.norm(), 1e-12);
+  const double q = x[AircraftModel::kQ];
+  const double expected_shift = q * cg[0] / v[0];  // the arm is cg[0] shorter
+  EXPECT_NEAR(yb[1] - ya[1], expected_shift, 0.05 * std::abs(expected_shift));
+  EXPECT_GT(std::abs(yb[1] - ya[1]), 1e-4);
+  // Sensors at the CG: the CG's α, β, V and specific force (the same as sensors at the
+  // datum with the CG at the datum, because the forces do not depend on the CG).
+  AircraftModelOptions at_cg = moved;
+  at_cg.vane_position_m = cg;
+  at_cg.accelerometer_position_m = cg;
+  AircraftModelOptions at_origin = at_datum;
+  at_origin.vane_position_m.setZero();
+  const AircraftModel c(NavionAero(), at_cg), o(NavionAero(), at_origin);
+  const Eigen::VectorXd yc = Outputs(c, x, u, theta), yo = Outputs(o, x, u, theta);
+  EXPECT_NEAR(yc[1], std::atan2(v[2], v[0]), 1e-14);
+  EXPECT_NEAR(yc[2], std::asin(v[1] / v.norm()), 1e-14);
+  for (int i : {9, 10, 11}) EXPECT_NEAR(yc[i], yo[i], 1e-12) << i;
+}
+
 TEST(AircraftModel, FreeFlightWithoutAerodynamicsConservesEnergyAndMomentum) {
   AircraftModelOptions options;
   MassProperties mass;
@@ -717,6 +765,165 @@ TEST(AircraftModel, ReductionsAgreeWithTheFullModel) {
   EXPECT_NEAR(xdot_lat[0], beta_dot, 1e-12);
 }
 
+// The inputs u of a reduction with FrozenSource::kInputs: the control inputs, then the
+// frozen quantities of the full state x_full.
+Eigen::VectorXd WithFrozenInputs(const AircraftModel& model, const Eigen::VectorXd& controls,
+                                 const Eigen::VectorXd& x_full) {
+  Eigen::VectorXd u(model.num_inputs());
+  const Eigen::VectorXd frozen = model.FrozenInputs(x_full);
+  EXPECT_EQ(model.first_frozen_input() + frozen.size(), model.num_inputs());
+  u.head(model.first_frozen_input()) = controls;
+  u.tail(frozen.size()) = frozen;
+  return u;
+}
+
+TEST(AircraftModel, ReductionsWithFrozenInputsReproduceTheFullModel) {
+  // Fed the frozen quantities of a full state, each reduction's equations are the full
+  // model's at that state (with quasi-steady thrust): every coupling term reads them.
+  const auto aero = std::make_shared<DerivativeSetModel>(SetWithFlowAngleRatesInForces());
+  AircraftModelOptions base = NavionOptions();
+  base.vane_position_m << 3.0, 0.2, -0.3;
+  base.accelerometer_position_m << 0.4, -0.1, 0.2;
+  const AircraftModel full(aero, base);
+  Eigen::VectorXd x_full = DisturbedState();
+  Eigen::VectorXd controls(4);
+  controls << -0.02, 0.015, -0.01, 0.4;
+  x_full[AircraftModel::kThrust] = full.CommandedThrust(0.4, x_full[AircraftModel::kH]);
+  const Eigen::VectorXd theta = full.nominal_parameters();
+  const Eigen::VectorXd xdot = Dynamics(full, x_full, controls, theta);
+  const Eigen::VectorXd y = Outputs(full, x_full, controls, theta);
+  const Eigen::Vector3d v = x_full.head<3>(), vd = xdot.head<3>();
+  const double speed = v.norm();
+  AircraftModelOptions lat_options = base, lon_options = base;
+  lat_options.reduction = AircraftReduction::kLateralDirectional;
+  lat_options.frozen_source = FrozenSource::kInputs;
+  lat_options.reference_state = LevelState();
+  lon_options.reduction = AircraftReduction::kLongitudinal;
+  lon_options.frozen_source = FrozenSource::kInputs;
+  lon_options.reference_state = LevelState();
+  lon_options.reference_state[AircraftModel::kPsi] = x_full[AircraftModel::kPsi];
+  const AircraftModel lat(aero, lat_options), lon(aero, lon_options);
+  EXPECT_EQ(lat.signature().inputs, (std::vector<std::string>{"de", "da", "dr", "throttle", "V",
+                                                              "alpha", "q", "theta", "h"}));
+  EXPECT_EQ(lon.signature().inputs,
+            (std::vector<std::string>{"de", "da", "dr", "throttle", "beta", "p", "r", "phi", "h"}));
+  EXPECT_EQ(lat.first_frozen_input(), 4);
+
+  const Eigen::VectorXd u_lat = WithFrozenInputs(lat, controls, x_full);
+  const Eigen::VectorXd x_lat = lat.ReduceState(x_full);
+  // ψ, x and y stay at the reference (without wind they enter nothing but themselves).
+  Eigen::VectorXd expected_full = x_full;
+  expected_full[AircraftModel::kPsi] = 0.0;
+  expected_full[AircraftModel::kX] = 0.0;
+  expected_full[AircraftModel::kY] = 0.0;
+  EXPECT_LT((lat.FullState(x_lat, u_lat) - expected_full).head(12).norm(), 1e-12);
+  const Eigen::VectorXd xdot_lat = Dynamics(lat, x_lat, u_lat, theta);
+  const double beta_dot =
+      (vd[1] * speed - v[1] * v.dot(vd) / speed) / (speed * std::sqrt(speed * speed - v[1] * v[1]));
+  EXPECT_NEAR(xdot_lat[0], beta_dot, 1e-12);
+  EXPECT_NEAR(xdot_lat[1], xdot[AircraftModel::kP], 1e-12);
+  EXPECT_NEAR(xdot_lat[2], xdot[AircraftModel::kR], 1e-12);
+  EXPECT_NEAR(xdot_lat[3], xdot[AircraftModel::kPhi], 1e-12);
+  const Eigen::VectorXd y_lat = Outputs(lat, x_lat, u_lat, theta);
+  const int lat_pick[] = {2, 3, 5, 6, 10, 13, 15};  // beta p r phi ay pdot rdot
+  for (int i = 0; i < 7; ++i) {
+    EXPECT_NEAR(y_lat[i], y[lat_pick[i]], 1e-12) << lat.signature().outputs[i];
+  }
+
+  const Eigen::VectorXd u_lon = WithFrozenInputs(lon, controls, x_full);
+  const Eigen::VectorXd x_lon = lon.ReduceState(x_full);
+  expected_full[AircraftModel::kPsi] = x_full[AircraftModel::kPsi];
+  EXPECT_LT((lon.FullState(x_lon, u_lon) - expected_full).head(12).norm(), 1e-12);
+  const Eigen::VectorXd xdot_lon = Dynamics(lon, x_lon, u_lon, theta);
+  EXPECT_NEAR(xdot_lon[0], v.dot(vd) / speed, 1e-12);
+  EXPECT_NEAR(xdot_lon[1], (v[0] * vd[2] - v[2] * vd[0]) / (v[0] * v[0] + v[2] * v[2]), 1e-12);
+  EXPECT_NEAR(xdot_lon[2], xdot[AircraftModel::kQ], 1e-12);
+  EXPECT_NEAR(xdot_lon[3], xdot[AircraftModel::kTheta], 1e-12);
+  const Eigen::VectorXd y_lon = Outputs(lon, x_lon, u_lon, theta);
+  const int lon_pick[] = {0, 1, 4, 7, 9, 11, 14};  // V alpha q theta ax az qdot
+  for (int i = 0; i < 7; ++i) {
+    EXPECT_NEAR(y_lon[i], y[lon_pick[i]], 1e-12) << lon.signature().outputs[i];
+  }
+  // With h as a state the longitudinal reduction reads four inputs.
+  lon_options.longitudinal_with_altitude = true;
+  const AircraftModel lon_h(aero, lon_options);
+  EXPECT_EQ(lon_h.num_inputs(), 8);
+  const Eigen::VectorXd xdot_lon_h =
+      Dynamics(lon_h, lon_h.ReduceState(x_full), WithFrozenInputs(lon_h, controls, x_full), theta);
+  EXPECT_NEAR(xdot_lon_h[2], xdot[AircraftModel::kQ], 1e-12);
+  EXPECT_NEAR(xdot_lon_h[4], xdot[AircraftModel::kH], 1e-12);
+}
+
+TEST(AircraftModel, FrozenInputsAtTheReferenceEqualTheReferenceReduction) {
+  // kInputs fed the reference state's frozen quantities is the default reduction, bit for
+  // bit (the default path is the one the reductions always had).
+  const auto aero = NavionAero();
+  Eigen::VectorXd x_ref(13);
+  x_ref << 53.0, 0.0, 2.0, 0.0, 0.05, 0.0, 0.0, 0.04, 0.3, 0.0, 0.0, 800.0, 300.0;
+  Eigen::VectorXd controls(4);
+  controls << -0.01, 0.02, 0.01, 0.3;
+  const Eigen::VectorXd theta = aero->parameter_values();
+  for (AircraftReduction reduction :
+       {AircraftReduction::kLateralDirectional, AircraftReduction::kLongitudinal}) {
+    AircraftModelOptions options = NavionOptions();
+    options.reduction = reduction;
+    options.reference_state = x_ref;
+    const AircraftModel frozen(aero, options);
+    options.frozen_source = FrozenSource::kInputs;
+    const AircraftModel measured(aero, options);
+    Eigen::VectorXd x = frozen.ReduceState(x_ref);
+    x[1] += 0.1;  // a roll rate, or an angle of attack
+    const Eigen::VectorXd u = WithFrozenInputs(measured, controls, x_ref);
+    EXPECT_EQ(Dynamics(frozen, x, controls, theta), Dynamics(measured, x, u, theta))
+        << ToString(reduction);
+    EXPECT_EQ(Outputs(frozen, x, controls, theta), Outputs(measured, x, u, theta))
+        << ToString(reduction);
+  }
+}
+
+TEST(AircraftModel, FrozenInputJacobiansMatchCentralDifferences) {
+  const auto aero = std::make_shared<DerivativeSetModel>(SetWithFlowAngleRatesInForces());
+  const Eigen::VectorXd x_full = DisturbedState();
+  Eigen::VectorXd controls(7);
+  controls << -0.03, 0.01, -0.02, 0.6, 1.0, -0.5, 0.7;
+  for (AircraftReduction reduction :
+       {AircraftReduction::kLateralDirectional, AircraftReduction::kLongitudinal}) {
+    AircraftModelOptions options = NavionOptions();
+    options.vane_position_m << 4.0, 0.3, -0.2;
+    options.accelerometer_position_m << 0.5, -0.1, 0.2;
+    options.wind_ned_mps << 3.0, -2.0, 0.5;
+    options.gust_inputs = true;
+    options.engine.density_exponent = 0.7;
+    options.reduction = reduction;
+    options.reference_state = LevelState();
+    options.frozen_source = FrozenSource::kInputs;
+    const AircraftModel ad(aero, options);
+    options.central_differences = true;
+    const AircraftModel cd(aero, options);
+    const Eigen::VectorXd x = ad.ReduceState(x_full);
+    const Eigen::VectorXd u = WithFrozenInputs(ad, controls, x_full);
+    const Eigen::VectorXd theta = ad.nominal_parameters();
+    Eigen::MatrixXd a1, b1, e1, a2, b2, e2;
+    const Eigen::VectorXd f1 = Dynamics(ad, x, u, theta, &a1, &b1, &e1);
+    const Eigen::VectorXd f2 = Dynamics(cd, x, u, theta, &a2, &b2, &e2);
+    EXPECT_EQ(f1, f2);
+    auto compare = [&](const Eigen::MatrixXd& exact, const Eigen::MatrixXd& fd, const char* what) {
+      for (int i = 0; i < exact.rows(); ++i) {
+        for (int j = 0; j < exact.cols(); ++j) {
+          EXPECT_NEAR(exact(i, j), fd(i, j), 2e-5 * (1.0 + std::abs(exact(i, j))))
+              << ToString(reduction) << " " << what << "(" << i << ", " << j << ")";
+        }
+      }
+    };
+    compare(a1, a2, "df/dx");
+    compare(b1, b2, "df/du");
+    compare(e1, e2, "df/dtheta");
+    // The frozen inputs do enter: V in the lateral dynamic pressure, β in the longitudinal
+    // side force and kinematics.
+    EXPECT_GT(b1.col(ad.first_frozen_input()).norm(), 1e-3) << ToString(reduction);
+  }
+}
+
 // Any AeroModel flies: a wrapper that is not a DerivativeSetModel takes the black-box path
 // (three evaluations for the flow-angle-rate parts, central-difference Jacobians).
 class BlackBox final : public AeroModel {
@@ -778,6 +985,26 @@ TEST(AircraftModel, BadInputIsRefusedWithAMessage) {
     FAIL();
   } catch (const InputError& e) {
     EXPECT_NE(std::string(e.what()).find("lateral_with_heading"), std::string::npos) << e.what();
+  }
+  // Inputs for the frozen quantities need a reduction, and so does FullState with them.
+  options = NavionOptions();
+  options.frozen_source = FrozenSource::kInputs;
+  try {
+    AircraftModel model(NavionAero(), options);
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("frozen_source"), std::string::npos) << e.what();
+  }
+  options.reduction = AircraftReduction::kLateralDirectional;
+  options.reference_state = LevelState();
+  {
+    const AircraftModel lat(NavionAero(), options);
+    try {
+      lat.FullState(Eigen::VectorXd::Zero(4));
+      FAIL();
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find("needs the 9 inputs"), std::string::npos) << e.what();
+    }
   }
   DerivativeSet no_mass = NavionSet();
   no_mass.mass.reset();
