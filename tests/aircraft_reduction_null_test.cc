@@ -219,10 +219,11 @@ TEST(AircraftReductionNull, LateralDirectionalWithMeasuredCouplingIsUnbiased) {
 
 TEST(AircraftReductionNull, LongitudinalWithMeasuredAltitudeAndLateralStatesIsUnbiased) {
   // An elevator 3-2-1-1 and 32 s of the phugoid it starts (40 s at 50 Hz): the full model
-  // stays wings level (the β, p, r, φ inputs read their noise) and climbs and descends by
-  // about 20 m, which changes the density that the reduction without an altitude state
-  // sees: from the measured h with kInputs, from the trim with kReferenceState. Nine
-  // derivatives, 20 % off at the start; the pooled bound is χ²_0.99(54) = 81.1.
+  // stays wings level (the β, p, r, φ inputs read their noise) and its altitude moves
+  // between −12 m and +8 m, which changes the density that the reduction without an
+  // altitude state sees: from the measured h with kInputs, from the trim with
+  // kReferenceState. Nine derivatives, 20 % off at the start; the pooled bound is
+  // χ²_0.99(54) = 81.1.
   const int n = 2001;
   const Eigen::VectorXd time = Eigen::VectorXd::LinSpaced(n, 0.0, 40.0);
   Eigen::MatrixXd pilot = Eigen::MatrixXd::Zero(3, n);

@@ -43,9 +43,11 @@ struct EngineOptions {
 enum class AircraftReduction {
   /// All six degrees of freedom: states u v w p q r φ θ ψ x y h T.
   kFull,
-  /// Longitudinal: states V α q θ [h]; β = p = r = φ = 0; thrust is quasi-steady (T = T_c).
+  /// Longitudinal: states V α q θ [h]; β = p = r = φ = 0 (or read from inputs:
+  /// FrozenSource); thrust is quasi-steady (T = T_c).
   kLongitudinal,
-  /// Lateral-directional: states β p r φ [ψ]; V, α, q, θ and h held at the reference state.
+  /// Lateral-directional: states β p r φ [ψ]; V, α, q, θ and h held at the reference state
+  /// (or read from inputs: FrozenSource).
   kLateralDirectional,
 };
 const char* ToString(AircraftReduction reduction);
@@ -59,7 +61,7 @@ enum class FrozenSource {
   kReferenceState,
   /// From extra inputs appended after "throttle" (and the gust inputs), named as the
   /// channels that measure them, so that a record's measured channels feed them directly
-  /// (Jategaonkar 2015, §3.5 and ch. 8; SIDPAC's measured-coupling practice):
+  /// (Jategaonkar 2015, ch. 3 and 8; SIDPAC's reduced models with measured V, α, θ):
   ///   kLateralDirectional: "V" [m/s], "alpha" [rad], "q" [rad/s], "theta" [rad], "h" [m];
   ///   kLongitudinal:       "beta" [rad], "p" [rad/s], "r" [rad/s], "phi" [rad], and "h" [m]
   ///                        unless longitudinal_with_altitude makes h a state.
