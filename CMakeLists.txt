@@ -103,6 +103,7 @@ add_library(mlid
   src/case_process_noise.cc
   src/case_records.cc
   src/case_stabilisation.cc
+  src/channel_screening.cc
   src/equation_error.cc
   src/error.cc
   src/estimation.cc

@@ -377,47 +377,6 @@ std::vector<CaseOptionRow> MakeOptionTable() {
   return rows;
 }
 
-// The visitor that reads the one field whose key is `key` by its declared type and
-// range: "options.max_iterations must lie in [0, 10000], got -1" at the value.
-class FieldReader {
- public:
-  FieldReader(const TomlReader& reader, const toml::value& value, const char* key, std::string what)
-      : r_(reader), v_(value), key_(key), what_(std::move(what)) {}
-  template <class E>
-  void Choice(const OptionName& name, E& value, OptionChoices<E> choices, const char*) {
-    if (Is(name)) value = r_.Choice(v_, what_, std::vector<std::pair<const char*, E>>(choices));
-  }
-  void Integer(const OptionName& name, int& value, int lower, int upper, const char*) {
-    if (Is(name)) value = r_.Integer(v_, what_, lower, upper);
-  }
-  void Number(const OptionName& name, double& value, const OptionRange& range, const char*) {
-    if (!Is(name)) return;
-    // ±inf only where the range closes on it (divergence_ratio's (1, inf]).
-    const bool infinite = (std::isinf(range.upper) && !range.upper_open) ||
-                          (std::isinf(range.lower) && !range.lower_open);
-    value = r_.Number(v_, what_, infinite);
-    if (!range.Contains(value)) {
-      const std::string d = range.Describe();
-      r_.Fail(v_, what_ + " must " + (d[0] == '(' || d[0] == '[' ? "lie in " : "be ") + d +
-                      ", got " + FormatOptionNumber(value));
-    }
-  }
-  void Bool(const OptionName& name, bool& value, const char*) {
-    if (Is(name)) value = r_.Bool(v_, what_);
-  }
-  template <class S>
-  void Nested(const char*, S& sub) {
-    S::VisitFields(sub, *this);
-  }
-
- private:
-  bool Is(const OptionName& name) const { return name.case_file && std::string(name.key) == key_; }
-  const TomlReader& r_;
-  const toml::value& v_;
-  const char* key_;
-  std::string what_;
-};
-
 void ReadRow(const TomlReader& r, const CaseOptionRow& row, const toml::value& v,
              CaseOptionState* s) {
   const std::string what = std::string("options.") + row.key;

@@ -9,12 +9,16 @@
 #ifndef MLID_SRC_CASE_READER_H_
 #define MLID_SRC_CASE_READER_H_
 
+#include <cmath>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "io/toml_reader.h"
 #include "mlid/case_file.h"
+#include "mlid/channel_screening.h"
 #include "mlid/error.h"
+#include "mlid/option_fields.h"
 
 namespace mlid::internal {
 
@@ -85,6 +89,48 @@ const std::vector<CaseOptionRow>& EquationErrorOptionTable();
 /// ExtendedFilterErrorOptions::VisitFields) with their defaults, for the docs check.
 std::vector<CaseOptionRow> FilterOptionRows(bool extended);
 
+/// The visitor that reads the one field whose key is `key` by its declared type and
+/// range (of an Options struct's VisitFields, option_fields.h): "options.max_iterations must lie in
+/// [0, 10000], got -1" at the value.
+class FieldReader {
+ public:
+  FieldReader(const TomlReader& reader, const toml::value& value, const char* key, std::string what)
+      : r_(reader), v_(value), key_(key), what_(std::move(what)) {}
+  template <class E>
+  void Choice(const OptionName& name, E& value, OptionChoices<E> choices, const char*) {
+    if (Is(name)) value = r_.Choice(v_, what_, std::vector<std::pair<const char*, E>>(choices));
+  }
+  void Integer(const OptionName& name, int& value, int lower, int upper, const char*) {
+    if (Is(name)) value = r_.Integer(v_, what_, lower, upper);
+  }
+  void Number(const OptionName& name, double& value, const OptionRange& range, const char*) {
+    if (!Is(name)) return;
+    // ±inf only where the range closes on it (divergence_ratio's (1, inf]).
+    const bool infinite = (std::isinf(range.upper) && !range.upper_open) ||
+                          (std::isinf(range.lower) && !range.lower_open);
+    value = r_.Number(v_, what_, infinite);
+    if (!range.Contains(value)) {
+      const std::string d = range.Describe();
+      r_.Fail(v_, what_ + " must " + (d[0] == '(' || d[0] == '[' ? "lie in " : "be ") + d +
+                      ", got " + FormatOptionNumber(value));
+    }
+  }
+  void Bool(const OptionName& name, bool& value, const char*) {
+    if (Is(name)) value = r_.Bool(v_, what_);
+  }
+  template <class S>
+  void Nested(const char*, S& sub) {
+    S::VisitFields(sub, *this);
+  }
+
+ private:
+  bool Is(const OptionName& name) const { return name.case_file && std::string(name.key) == key_; }
+  const TomlReader& r_;
+  const toml::value& v_;
+  const char* key_;
+  std::string what_;
+};
+
 class CaseReader : private TomlReader {
  public:
   CaseReader(const std::string& text, const std::string& source, const std::string& base)
@@ -117,6 +163,27 @@ class CaseReader : private TomlReader {
   void SelectSamples(const toml::value& entry, const std::string& where, CaseRecord* cr) const;
   void MakeSegments(const toml::value& entry, const std::string& where, CaseRecord* cr,
                     CaseDefinition* def) const;
+  // Failed-channel deletion of a [[records]] entry: missing_samples, delete_channels,
+  // screen and its options, against the entry's output channels.
+  struct DeletionWindowKey {
+    int output = -1;
+    double from_s = 0.0;
+    double to_s = 0.0;
+    const toml::value* at = nullptr;  // the window's table, for messages
+  };
+  struct RecordDeletions {
+    SegmentOptions segment;
+    std::vector<DeletionWindowKey> windows;
+    bool screen = false;
+    ChannelScreeningOptions screening;
+    std::vector<SaturationLimits> limits;  // per output, or empty
+  };
+  RecordDeletions ReadDeletions(const toml::value& entry, const std::string& where,
+                                const ModelSignature& sig,
+                                const std::vector<std::string>& out_channels) const;
+  int OutputOfChannel(const toml::value& at, const std::string& what, const std::string& name,
+                      const ModelSignature& sig,
+                      const std::vector<std::string>& out_channels) const;
   // Runs `read`, which reads or uses a record; its InputError (naming the record
   // file) is rethrown at the [[records]] entry's `file`, so that the message names
   // the case file and line too.

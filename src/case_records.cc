@@ -1,43 +1,71 @@
 // SPDX-License-Identifier: Apache-2.0
 // [[records]] of a case file: the record file in its format and time axis, the window of
 // samples, and the segments with their channels, constants and initial states.
+#include <cmath>
 #include <cstdint>
+#include <limits>
 #include <string>
 #include <vector>
 
 #include "case_reader.h"
+#include "mlid/channel_screening.h"
 #include "mlid/error.h"
 #include "mlid/io/ascii_reader.h"
 #include "mlid/io/csv_reader.h"
 #include "mlid/io/mat_reader.h"
 
 namespace mlid::internal {
+namespace {
+
+// The case-file keys of ChannelScreeningOptions' fields (its VisitFields).
+class KeyLister {
+ public:
+  void Bool(const OptionName& name, bool&, const char*) { keys.push_back(name.key); }
+  void Integer(const OptionName& name, int&, int, int, const char*) { keys.push_back(name.key); }
+  void Number(const OptionName& name, double&, const OptionRange&, const char*) {
+    keys.push_back(name.key);
+  }
+  std::vector<std::string> keys;
+};
+
+std::vector<std::string> ScreeningKeys() {
+  ChannelScreeningOptions o;
+  KeyLister lister;
+  ChannelScreeningOptions::VisitFields(o, lister);
+  return lister.keys;
+}
+
+}  // namespace
 
 void CaseReader::ReadRecord(const toml::value& entry, int index, CaseDefinition* def) {
   const std::string where = "[[records]] #" + std::to_string(index + 1);
-  AllowKeys(entry,
-            {"file",
-             "format",
-             "name",
-             "time_channel",
-             "separator",
-             "time_column",
-             "time_unit",
-             "columns",
-             "skip_lines",
-             "variable",
-             "split_at_time_jumps",
-             "regenerate_time_axis",
-             "time_step_tolerance",
-             "jump_factor",
-             "channels",
-             "initial_state",
-             "initial_state_from",
-             "estimate_initial_state",
-             "constants",
-             "first_sample",
-             "num_samples"},
-            where);
+  std::vector<std::string> keys = {"file",
+                                   "format",
+                                   "name",
+                                   "time_channel",
+                                   "separator",
+                                   "time_column",
+                                   "time_unit",
+                                   "columns",
+                                   "skip_lines",
+                                   "variable",
+                                   "split_at_time_jumps",
+                                   "regenerate_time_axis",
+                                   "time_step_tolerance",
+                                   "jump_factor",
+                                   "channels",
+                                   "initial_state",
+                                   "initial_state_from",
+                                   "estimate_initial_state",
+                                   "constants",
+                                   "first_sample",
+                                   "num_samples",
+                                   "missing_samples",
+                                   "delete_channels",
+                                   "screen",
+                                   "saturation_limits"};
+  for (const std::string& key : ScreeningKeys()) keys.push_back(key);
+  AllowKeys(entry, keys, where);
   if (!Find(entry, "file")) Fail(entry, where + " needs file = \"...\"");
   CaseRecord cr;
   cr.file = String(entry.at("file"), where + ".file");
@@ -249,6 +277,8 @@ void CaseReader::MakeSegments(const toml::value& entry, const std::string& where
     }
   }
 
+  const RecordDeletions deletions = ReadDeletions(entry, where, sig, out_channels);
+  std::vector<int> window_samples(deletions.windows.size(), 0);
   for (size_t piece = 0; piece < cr->records.size(); ++piece) {
     Record& record = cr->records[piece];
     if (auto* v = Find(entry, "name")) {
@@ -270,6 +300,11 @@ void CaseReader::MakeSegments(const toml::value& entry, const std::string& where
                                o < static_cast<int>(units.size()) ? units[o] : "",
                                "output '" + sig.outputs[o] + "'", &ignored)[0];
       });
+      if (!std::isfinite(x)) {
+        Fail(at, where + ": initial state '" + sig.states[state] +
+                     "' = \"measured\", but the first sample of channel '" + out_channels[o] +
+                     "' is missing (not finite); give its value instead");
+      }
       return x;
     };
     if (auto* v = Find(entry, "initial_state")) {
@@ -319,14 +354,123 @@ void CaseReader::MakeSegments(const toml::value& entry, const std::string& where
         if (o < 0)
           Fail(*v, where + ".initial_state_from: state '" + sig.states[i] +
                        "' has no output of the same name");
+        if (earlier.output_used.size() != 0 && earlier.output_used(o, 0) == 0.0)
+          Fail(*v, where + ".initial_state_from: the first sample of output '" + sig.outputs[o] +
+                       "' of segment " + std::to_string(from) + " is deleted");
         x0[i] = earlier.measurements(o, 0);
       }
     }
     InRecord(entry, where, [&] {
       def->segments.push_back(MakeSegment(record, sig, in_channels, out_channels, constants, x0,
-                                          free, def->model.input_units, def->model.output_units));
+                                          free, def->model.input_units, def->model.output_units,
+                                          deletions.segment));
     });
+    // The user's windows first (their samples are reported as the case file's), then
+    // the screening of what is left.
+    Segment& segment = def->segments.back();
+    std::vector<SampleStretch> windows;
+    for (size_t w = 0; w < deletions.windows.size(); ++w) {
+      const DeletionWindowKey& key = deletions.windows[w];
+      windows.push_back(DeletionWindow(segment, key.output, key.from_s, key.to_s));
+      window_samples[w] += windows.back().num_samples;
+    }
+    ApplyDeletions(windows, out_channels, &segment);
+    if (deletions.screen) {
+      ApplyDeletions(ScreenSegment(segment, deletions.screening, deletions.limits), out_channels,
+                     &segment);
+    }
   }
+  for (size_t w = 0; w < deletions.windows.size(); ++w) {
+    if (window_samples[w] > 0) continue;
+    const Eigen::VectorXd& first = cr->records.front().time_s();
+    const Eigen::VectorXd& last = cr->records.back().time_s();
+    Fail(*deletions.windows[w].at,
+         where + ".delete_channels[" + std::to_string(w + 1) +
+             "]: no sample of the record lies in " + FormatNumber(deletions.windows[w].from_s) +
+             " .. " + FormatNumber(deletions.windows[w].to_s) + " s (its time axis runs from " +
+             FormatNumber(first[0]) + " to " + FormatNumber(last[last.size() - 1]) + " s)");
+  }
+}
+
+// The output of the model that `name` names: a record channel that feeds one of the
+// model's outputs (its channel map), or the output's own name.
+int CaseReader::OutputOfChannel(const toml::value& at, const std::string& what,
+                                const std::string& name, const ModelSignature& sig,
+                                const std::vector<std::string>& out_channels) const {
+  const int by_channel = IndexOf(out_channels, name);
+  if (by_channel >= 0) return by_channel;
+  const int by_output = IndexOf(sig.outputs, name);
+  if (by_output >= 0) return by_output;
+  std::vector<std::string> names = out_channels;
+  for (const std::string& o : sig.outputs) {
+    if (IndexOf(names, o) < 0) names.push_back(o);
+  }
+  const std::string near = NearestSpelling(name, names);
+  std::string list;
+  for (const std::string& n : names) list += (list.empty() ? "" : ", ") + n;
+  Fail(at, what + ": '" + name + "' is not a measured output channel of this record" +
+               (near.empty() ? " (" : " (did you mean '" + near + "'? ") + "outputs: " + list +
+               ")");
+}
+
+// missing_samples, delete_channels, screen with its options and saturation_limits.
+CaseReader::RecordDeletions CaseReader::ReadDeletions(
+    const toml::value& entry, const std::string& where, const ModelSignature& sig,
+    const std::vector<std::string>& out_channels) const {
+  RecordDeletions d;
+  if (auto* v = Find(entry, "missing_samples")) {
+    d.segment.missing_output_samples = Choice<MissingOutputSamples>(
+        *v, where + ".missing_samples",
+        {{"error", MissingOutputSamples::kError}, {"delete", MissingOutputSamples::kDelete}});
+  }
+  if (auto* v = Find(entry, "delete_channels")) {
+    const toml::array& list = Array(*v, where + ".delete_channels");
+    for (size_t i = 0; i < list.size(); ++i) {
+      const std::string w = where + ".delete_channels[" + std::to_string(i + 1) + "]";
+      const toml::value& t = Table(list[i], w);
+      AllowKeys(t, {"channel", "from", "to"}, w);
+      const toml::value& channel = Require(t, "channel", w);
+      DeletionWindowKey key;
+      key.at = &t;
+      key.output = OutputOfChannel(channel, w + ".channel", String(channel, w + ".channel"), sig,
+                                   out_channels);
+      key.from_s = -std::numeric_limits<double>::infinity();
+      key.to_s = std::numeric_limits<double>::infinity();
+      if (auto* f = Find(t, "from")) key.from_s = Number(*f, w + ".from");
+      if (auto* f = Find(t, "to")) key.to_s = Number(*f, w + ".to");
+      if (key.from_s > key.to_s)
+        FailAt(t, "to",
+               w + ": from = " + FormatNumber(key.from_s) +
+                   " s is after to = " + FormatNumber(key.to_s) + " s (a window runs from <= to)");
+      d.windows.push_back(key);
+    }
+  }
+  if (auto* v = Find(entry, "screen")) d.screen = Bool(*v, where + ".screen");
+  // The screening's keys apply to screen = true; without it they are refused, not ignored.
+  std::vector<std::string> screening_keys = ScreeningKeys();
+  screening_keys.push_back("saturation_limits");
+  for (const std::string& key : screening_keys) {
+    if (!Find(entry, key)) continue;
+    if (!d.screen)
+      FailAt(entry, key,
+             where + "." + key + " applies to screened records; add screen = true to this entry");
+    if (key == "saturation_limits") continue;
+    FieldReader reader(*this, entry.at(key), key.c_str(), where + "." + key);
+    ChannelScreeningOptions::VisitFields(d.screening, reader);
+  }
+  if (auto* v = Find(entry, "saturation_limits")) {
+    const std::string w = where + ".saturation_limits";
+    if (!v->is_table()) Fail(*v, w + " must be a table channel = [lower, upper]");
+    d.limits.assign(sig.num_outputs(), SaturationLimits{});
+    for (const auto& [name, value] : Entries(*v)) {
+      const int o = OutputOfChannel(*value, w, name, sig, out_channels);
+      const std::vector<double> pair = Numbers(*value, w + "." + name);
+      if (pair.size() != 2 || !(pair[0] < pair[1]))
+        Fail(*value, w + "." + name + " must be [lower, upper] with lower < upper");
+      d.limits[o] = {pair[0], pair[1]};
+    }
+  }
+  return d;
 }
 
 }  // namespace mlid::internal

@@ -4,29 +4,39 @@
 #include <cmath>
 #include <sstream>
 
+#include "mlid/channel_screening.h"
 #include "mlid/error.h"
 #include "mlid/units.h"
 
 namespace mlid {
 namespace {
 
+// `what_now` says how the non-finite sample could be handled, for the message; empty:
+// non-finite samples are kept (and deleted by the caller).
 void FillRow(const Record& record, const std::string& channel, const std::string& role,
-             const std::string& unit, Eigen::MatrixXd* matrix, int row,
+             const std::string& unit, const std::string& what_now, Eigen::MatrixXd* matrix, int row,
              std::vector<std::string>* warnings) {
   std::string warning;
   const Eigen::VectorXd v = ChannelInModelUnit(record, channel, unit, role, &warning);
   if (!warning.empty()) warnings->push_back(warning);
-  for (int k = 0; k < v.size(); ++k) {
+  for (int k = 0; k < v.size() && !what_now.empty(); ++k) {
     if (!std::isfinite(v[k])) {
       std::ostringstream m;
       m << record.source() << ": channel '" << channel << "' (" << role
         << ") holds a non-finite value at sample " << k + 1 << " (t = " << record.time_s()[k]
-        << " s)";
+        << " s); " << what_now;
       throw InputError(m.str());
     }
   }
   matrix->row(row) = v.transpose();
 }
+
+constexpr const char* kInputNotFinite =
+    "an input drives the model at every sample and cannot be deleted: repair the record or "
+    "leave the sample out of the window (first_sample, num_samples)";
+constexpr const char* kOutputNotFinite =
+    "to delete missing output samples instead, set missing_samples = \"delete\" in the case "
+    "file's [[records]] entry (SegmentOptions::missing_output_samples = kDelete)";
 
 }  // namespace
 
@@ -61,7 +71,7 @@ Segment MakeSegment(const Record& record, const ModelSignature& signature,
                     const Eigen::VectorXd& constants, const Eigen::VectorXd& initial_state,
                     const std::vector<bool>& initial_state_free,
                     const std::vector<std::string>& input_units,
-                    const std::vector<std::string>& output_units) {
+                    const std::vector<std::string>& output_units, const SegmentOptions& options) {
   if (static_cast<int>(input_channels.size()) != signature.num_inputs()) {
     throw InputError(record.source() + ": " + std::to_string(input_channels.size()) +
                      " input channels given for a model with " +
@@ -96,15 +106,29 @@ Segment MakeSegment(const Record& record, const ModelSignature& signature,
   };
   for (int i = 0; i < signature.num_inputs(); ++i) {
     FillRow(record, input_channels[i], "input '" + signature.inputs[i] + "'", unit(input_units, i),
-            &s.inputs, i, &s.warnings);
+            kInputNotFinite, &s.inputs, i, &s.warnings);
   }
+  const bool delete_missing = options.missing_output_samples == MissingOutputSamples::kDelete;
   for (int i = 0; i < signature.num_outputs(); ++i) {
     FillRow(record, output_channels[i], "output '" + signature.outputs[i] + "'",
-            unit(output_units, i), &s.measurements, i, &s.warnings);
+            unit(output_units, i), delete_missing ? "" : kOutputNotFinite, &s.measurements, i,
+            &s.warnings);
   }
   s.constants = constants;
   s.initial_state = initial_state;
   s.initial_state_free = initial_state_free;
+  if (delete_missing && !s.measurements.allFinite()) {
+    ChannelScreeningOptions only_missing;
+    only_missing.detect_stuck = false;
+    only_missing.detect_saturated = false;
+    std::vector<SampleStretch> missing;
+    for (int i = 0; i < signature.num_outputs(); ++i) {
+      const std::vector<SampleStretch> found =
+          ScreenChannel(s.measurements.row(i).transpose(), only_missing, {}, i);
+      missing.insert(missing.end(), found.begin(), found.end());
+    }
+    ApplyDeletions(missing, output_channels, &s);
+  }
   CheckSegment(s, signature);
   return s;
 }
@@ -144,6 +168,26 @@ void CheckSegment(const Segment& s, const ModelSignature& signature) {
   if (!s.constants.allFinite()) bad("a constant is not finite");
   if (!s.inputs.allFinite()) bad("an input sample is not finite");
   if (!s.measurements.allFinite()) bad("a measured sample is not finite");
+  if (s.output_used.size() != 0) {
+    if (s.output_used.rows() != s.measurements.rows() || s.output_used.cols() != n) {
+      bad("output_used is " + std::to_string(s.output_used.rows()) + "x" +
+          std::to_string(s.output_used.cols()) + ", expected " +
+          std::to_string(s.measurements.rows()) + "x" + std::to_string(n) + " (or empty)");
+    }
+    for (int k = 0; k < n; ++k) {
+      for (int o = 0; o < s.output_used.rows(); ++o) {
+        const double u = s.output_used(o, k);
+        if (u != 0.0 && u != 1.0) {
+          bad("output_used(" + std::to_string(o) + ", " + std::to_string(k) + ") is " +
+              std::to_string(u) + ", expected 0 or 1");
+        }
+        if (u == 0.0 && s.measurements(o, k) != 0.0) {
+          bad("measurement " + std::to_string(o) + " at sample " + std::to_string(k + 1) +
+              " is deleted but not 0");
+        }
+      }
+    }
+  }
 }
 
 }  // namespace mlid

@@ -11,6 +11,7 @@ set(MLID_TESTS
   autodiff_model_test
   case_file_test
   case_options_test
+  channel_screening_test
   docs_examples_test
   cli_test
   control_system_test

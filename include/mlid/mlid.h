@@ -22,6 +22,7 @@
 #include "mlid/aircraft/turbulence.h"
 #include "mlid/autodiff_model.h"
 #include "mlid/case_file.h"
+#include "mlid/channel_screening.h"
 #include "mlid/equation_error.h"
 #include "mlid/error.h"
 #include "mlid/estimation.h"

@@ -64,10 +64,28 @@ struct Segment {
   int num_samples() const { return static_cast<int>(time_s.size()); }
 };
 
+/// What MakeSegment does with a non-finite sample (NaN, ±inf) of a measured output.
+enum class MissingOutputSamples {
+  /// Throw InputError naming the record, channel, sample and time; the default.
+  kError,
+  /// Delete it: output_used 0, measurement 0, and a "missing" stretch in `deleted`
+  /// (channel_screening.h, ApplyDeletions).
+  kDelete,
+};
+
+/// How MakeSegment builds a segment.
+struct SegmentOptions {
+  /// Non-finite output samples: an error, or deleted ("missing"). A non-finite input
+  /// sample is always an error: the inputs drive the model at every sample.
+  MissingOutputSamples missing_output_samples = MissingOutputSamples::kError;
+};
+
 /// Builds a segment from a record: inputs and measurements are taken from the named
 /// channels (one per model input / output, in the model's order). Throws InputError
-/// naming the record and the channel when one is missing or holds a non-finite value.
-/// The initial state defaults to `initial_state`; constants to `constants`.
+/// naming the record and the channel when one is missing or an input holds a
+/// non-finite value; a non-finite output sample is an error too unless
+/// `options.missing_output_samples` is kDelete (the message says so), and is then
+/// deleted. The initial state defaults to `initial_state`; constants to `constants`.
 ///
 /// `input_units` and `output_units` (nu and ny entries, or empty) are the units the
 /// model declares (ModelDefinition::input_units, output_units; "" for none): each
@@ -78,7 +96,8 @@ Segment MakeSegment(const Record& record, const ModelSignature& signature,
                     const Eigen::VectorXd& constants, const Eigen::VectorXd& initial_state,
                     const std::vector<bool>& initial_state_free,
                     const std::vector<std::string>& input_units = {},
-                    const std::vector<std::string>& output_units = {});
+                    const std::vector<std::string>& output_units = {},
+                    const SegmentOptions& options = {});
 
 /// The samples of a record's channel in the unit a model declares for it. `role` names
 /// the model quantity for messages ("output 'alpha'"). With `unit` empty, or a channel
@@ -91,8 +110,9 @@ Eigen::VectorXd ChannelInModelUnit(const Record& record, const std::string& chan
                                    const std::string& unit, const std::string& role,
                                    std::string* warning);
 
-/// Checks a segment against a model's dimensions; throws InputError naming the
-/// segment and the mismatching quantity.
+/// Checks a segment against a model's dimensions (and output_used: empty, or ny × N of
+/// 0 and 1 with every deleted measurement 0); throws InputError naming the segment and
+/// the mismatching quantity.
 void CheckSegment(const Segment& segment, const ModelSignature& signature);
 
 }  // namespace mlid
