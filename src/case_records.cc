@@ -100,6 +100,14 @@ void CaseReader::ReadRecordFile(const toml::value& entry, const std::string& whe
                  format + " record");
     }
   }
+  // With missing_samples = "delete", a record's missing samples are read as NaN, and
+  // MakeSegment deletes them from the outputs (an input's is an error there).
+  const bool allow_missing =
+      Find(entry, "missing_samples") != nullptr &&
+      Choice<MissingOutputSamples>(
+          entry.at("missing_samples"), where + ".missing_samples",
+          {{"error", MissingOutputSamples::kError}, {"delete", MissingOutputSamples::kDelete}}) ==
+          MissingOutputSamples::kDelete;
   TimeAxisOptions axis;
   if (auto* v = Find(entry, "time_step_tolerance")) {
     axis.relative_step_tolerance =
@@ -156,6 +164,7 @@ void CaseReader::ReadRecordFile(const toml::value& entry, const std::string& whe
   if (format == "csv") {
     CsvReadOptions o;
     o.time_axis = axis;
+    o.allow_missing_values = allow_missing;
     if (auto* v = Find(entry, "time_channel")) o.time_channel = String(*v, where + ".time_channel");
     if (auto* v = Find(entry, "separator")) {
       const std::string s = String(*v, where + ".separator");
@@ -173,6 +182,7 @@ void CaseReader::ReadRecordFile(const toml::value& entry, const std::string& whe
   } else if (format == "ascii") {
     AsciiReadOptions o;
     o.time_axis = axis;
+    o.allow_missing_values = allow_missing;
     o.columns = columns;
     o.split_at_time_jumps = split;
     if (auto* v = Find(entry, "time_column")) o.time_column = Integer(*v, where + ".time_column");
@@ -182,6 +192,7 @@ void CaseReader::ReadRecordFile(const toml::value& entry, const std::string& whe
   } else {
     MatReadOptions o;
     o.time_axis = axis;
+    o.allow_missing_values = allow_missing;
     o.columns = columns;
     o.split_at_time_jumps = split;
     if (auto* v = Find(entry, "variable")) o.variable = String(*v, where + ".variable");

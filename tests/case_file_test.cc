@@ -740,6 +740,207 @@ TEST(CaseFileUnits, AChannelWithoutAUnitIsTakenInTheModelsUnitWithAWarning) {
   EXPECT_TRUE(LoadCaseFile(f.case_file).segments[0].warnings.empty());
 }
 
+// --- failed-channel deletion: missing_samples, delete_channels, screen -----------------
+
+// The case's record with samples of its own: `edit(k, &alpha, &q)` may change sample k
+// (text fields, so that "" and "nan" can be written) before it is written.
+void WriteEditedRecord(
+    const std::string& path, int n,
+    const std::function<void(int, std::string*, std::string*, std::string*)>& edit) {
+  std::ostringstream text;
+  text.precision(17);
+  text << "time [s],de [rad],alpha [rad],q [rad/s]\n";
+  for (int k = 0; k < n; ++k) {
+    std::ostringstream de, alpha, q;
+    de.precision(17);
+    alpha.precision(17);
+    q.precision(17);
+    de << De(k);
+    alpha << Alpha(k);
+    q << Q(k);
+    std::string de_text = de.str(), alpha_text = alpha.str(), q_text = q.str();
+    edit(k, &de_text, &alpha_text, &q_text);
+    text << 0.1 * k << "," << de_text << "," << alpha_text << "," << q_text << "\n";
+  }
+  WriteText(path, text.str());
+}
+
+// The samples of output `o` that output_used deletes.
+int DeletedCount(const Segment& s, int o) {
+  if (s.output_used.size() == 0) return 0;
+  return static_cast<int>((s.output_used.row(o).array() == 0.0).count());
+}
+
+TEST(CaseFileDeletion, DeleteChannelsDeletesAWindowOrAWholeChannel) {
+  const CaseFiles f = WriteCase(kHead + R"(
+[[records]]
+file = "record.csv"
+delete_channels = [{ channel = "q" }, { channel = "alpha", from = 1.0, to = 1.5 }]
+)");
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  const Segment& s = c.segments.at(0);
+  ASSERT_EQ(s.deleted.size(), 2u);
+  EXPECT_EQ(s.deleted[0].channel, "alpha");
+  EXPECT_EQ(s.deleted[0].output, 0);
+  EXPECT_EQ(s.deleted[0].reason, "deleted by the case file");
+  EXPECT_DOUBLE_EQ(s.deleted[0].begin_s, 1.0);
+  EXPECT_DOUBLE_EQ(s.deleted[0].end_s, 1.5);
+  EXPECT_EQ(s.deleted[0].samples, 6);
+  EXPECT_EQ(s.deleted[1].channel, "q");
+  EXPECT_EQ(s.deleted[1].samples, 50);
+  EXPECT_DOUBLE_EQ(s.deleted[1].end_s, 4.9);
+  EXPECT_EQ(DeletedCount(s, 0), 6);
+  EXPECT_EQ(DeletedCount(s, 1), 50);
+  EXPECT_EQ(s.measurements(0, 10), 0.0);
+  EXPECT_NEAR(s.measurements(0, 9), Alpha(9), kSameSample);
+  EXPECT_NEAR(s.measurements(0, 16), Alpha(16), kSameSample);
+  ASSERT_EQ(s.warnings.size(), 1u);
+  EXPECT_NE(s.warnings[0].find("'q'"), std::string::npos) << s.warnings[0];
+}
+
+TEST(CaseFileDeletion, AChannelIsNamedByItsRecordChannelOrItsModelOutput) {
+  const CaseFiles f = WriteCase(kHead + R"(
+[[records]]
+file = "record.csv"
+channels = { alpha = "alpha_vane" }
+delete_channels = [{ channel = "alpha_vane", from = 0.0, to = 0.2 },
+                   { channel = "alpha", from = 4.0 }]
+)");
+  WriteRecord(f.record, 50, -1, {"de", "alpha_vane", "q"});
+  const Segment s = LoadCaseFile(f.case_file).segments.at(0);
+  ASSERT_EQ(s.deleted.size(), 2u);
+  EXPECT_EQ(s.deleted[0].channel, "alpha_vane");
+  EXPECT_EQ(s.deleted[0].samples, 3);
+  EXPECT_EQ(s.deleted[1].channel, "alpha_vane");
+  EXPECT_EQ(s.deleted[1].samples, 10);  // 4.0 ... 4.9 s
+}
+
+TEST(CaseFileDeletion, MissingSamplesAreAnErrorOrDeleted) {
+  const std::string text = kHead + kRecord;
+  CaseFiles f = WriteCase(text);
+  WriteEditedRecord(f.record, 50, [](int k, std::string*, std::string* alpha, std::string* q) {
+    if (k == 20) *alpha = "";
+    if (k == 21) *alpha = "nan";
+    if (k == 30) *q = "NaN";
+  });
+  // The default: the record reader refuses, and says how to delete instead.
+  const std::string message = LoadError(f.case_file);
+  for (const char* part : {"record.csv:22:", "'alpha'", "empty", "missing_samples = \"delete\""}) {
+    EXPECT_NE(message.find(part), std::string::npos) << part << " not in: " << message;
+  }
+  WriteText(f.case_file, text + "missing_samples = \"delete\"\n");
+  const Segment s = LoadCaseFile(f.case_file).segments.at(0);
+  ASSERT_EQ(s.deleted.size(), 2u);
+  EXPECT_EQ(s.deleted[0].reason, "missing");
+  EXPECT_EQ(s.deleted[0].channel, "alpha");
+  EXPECT_DOUBLE_EQ(s.deleted[0].begin_s, 2.0);
+  EXPECT_DOUBLE_EQ(s.deleted[0].end_s, 2.1);
+  EXPECT_EQ(s.deleted[0].samples, 2);
+  EXPECT_EQ(s.deleted[1].channel, "q");
+  EXPECT_EQ(s.deleted[1].samples, 1);
+  EXPECT_EQ(s.measurements(0, 21), 0.0);
+  EXPECT_EQ(DeletedCount(s, 0), 2);
+  EXPECT_EQ(DeletedCount(s, 1), 1);
+
+  // An input's missing sample cannot be deleted; a missing time is never read.
+  WriteEditedRecord(f.record, 50, [](int k, std::string* de, std::string*, std::string*) {
+    if (k == 7) *de = "nan";
+  });
+  const std::string input = LoadError(f.case_file);
+  for (const char* part : {"[[records]] #1", "'de'", "input", "sample 8", "cannot be deleted"}) {
+    EXPECT_NE(input.find(part), std::string::npos) << part << " not in: " << input;
+  }
+  WriteText(f.record, "time [s],de [rad],alpha [rad],q [rad/s]\n0,0,0,0\n,0,0,0\n0.2,0,0,0\n");
+  const std::string time = LoadError(f.case_file);
+  for (const char* part : {"record.csv:3:", "'time'", "the time is missing"}) {
+    EXPECT_NE(time.find(part), std::string::npos) << part << " not in: " << time;
+  }
+}
+
+TEST(CaseFileDeletion, ScreeningFindsAStuckChannelAndGivenSaturationLimits) {
+  const std::string text = kHead + kRecord + "screen = true\n";
+  CaseFiles f = WriteCase(text);
+  // q freezes at its value of sample 19 for samples 20..34 (16 equal samples in all).
+  WriteEditedRecord(f.record, 50, [](int k, std::string*, std::string*, std::string* q) {
+    if (k >= 20 && k <= 34) {
+      std::ostringstream frozen;
+      frozen.precision(17);
+      frozen << Q(19);
+      *q = frozen.str();
+    }
+  });
+  Segment s = LoadCaseFile(f.case_file).segments.at(0);
+  ASSERT_EQ(s.deleted.size(), 1u);
+  EXPECT_EQ(s.deleted[0].channel, "q");
+  EXPECT_EQ(s.deleted[0].reason, "stuck");
+  EXPECT_DOUBLE_EQ(s.deleted[0].begin_s, 1.9);
+  EXPECT_DOUBLE_EQ(s.deleted[0].end_s, 3.4);
+  EXPECT_EQ(s.deleted[0].samples, 16);
+
+  // A longer stuck_samples keeps it; saturation limits delete alpha from 0.1205 rad on
+  // (samples 21..49), and a case-file window comes first.
+  WriteText(f.case_file, text + R"(stuck_samples = 17
+saturation_limits = { alpha = [-1.0, 0.1205] }
+delete_channels = [{ channel = "alpha", from = 4.5 }]
+)");
+  s = LoadCaseFile(f.case_file).segments.at(0);
+  ASSERT_EQ(s.deleted.size(), 2u);
+  EXPECT_EQ(s.deleted[0].reason, "saturated");
+  EXPECT_DOUBLE_EQ(s.deleted[0].begin_s, 2.1);
+  EXPECT_DOUBLE_EQ(s.deleted[0].end_s, 4.4);
+  EXPECT_EQ(s.deleted[0].samples, 24);
+  EXPECT_EQ(s.deleted[1].reason, "deleted by the case file");
+  EXPECT_EQ(s.deleted[1].samples, 5);
+  EXPECT_EQ(DeletedCount(s, 0), 29);
+  EXPECT_EQ(DeletedCount(s, 1), 0);
+
+  // Without screen, the clean record is left whole.
+  WriteText(f.case_file, text);
+  WriteRecord(f.record, 50);
+  EXPECT_TRUE(LoadCaseFile(f.case_file).segments.at(0).deleted.empty());
+}
+
+TEST(CaseFileDeletion, ErrorsNameTheKeyAndLine) {
+  const std::string r = kHead + kRecord;
+  ExpectCaseError(r + "delete_channels = [{ channel = \"alhpa\" }]\n", "alhpa",
+                  {"[[records]] #1.delete_channels[1].channel", "'alhpa'",
+                   "not a measured output channel", "did you mean 'alpha'?", "outputs: alpha, q"});
+  ExpectCaseError(r + "delete_channels = [{ channel = \"alpha\", from = 3.0, to = 2.0 }]\n",
+                  "from = 3.0", {"delete_channels[1]", "from = 3 s is after to = 2 s"});
+  ExpectCaseError(r + "delete_channels = [{ channel = \"alpha\", form = 3.0 }]\n", "form",
+                  {"unknown key 'form'", "did you mean 'from'"});
+  ExpectCaseError(r + "delete_channels = [{ from = 3.0 }]\n", "from = 3.0",
+                  {"delete_channels[1] needs channel"});
+  ExpectCaseError(
+      r + "delete_channels = [{ channel = \"alpha\", from = 100.0, to = 120.0 }]\n", "from = 100.0",
+      {"delete_channels[1]", "no sample of the record lies in 100 .. 120 s", "0 to 4.9 s"});
+  ExpectCaseError(r + "delete_channels = \"alpha\"\n", "delete_channels",
+                  {"delete_channels", "array"});
+  ExpectCaseError(r + "missing_samples = \"drop\"\n", "missing_samples",
+                  {"[[records]] #1.missing_samples", "\"drop\"", "\"error\", \"delete\""});
+  ExpectCaseError(r + "screen = true\nstuck_samples = 1\n", "stuck_samples",
+                  {"[[records]] #1.stuck_samples must lie in [2, 1000000], got 1"});
+  ExpectCaseError(r + "screen = true\nstuck_tolerance = -0.5\n", "stuck_tolerance",
+                  {"[[records]] #1.stuck_tolerance", ">= 0"});
+  ExpectCaseError(r + "stuck_samples = 12\n", "stuck_samples",
+                  {"[[records]] #1.stuck_samples applies to screened records", "screen = true"});
+  ExpectCaseError(r + "screen = true\nsaturation_limits = { alpha = [1.0, -1.0] }\n",
+                  "saturation_limits", {"saturation_limits.alpha must be [lower, upper]"});
+  ExpectCaseError(r + "screen = true\nsaturation_limits = { alph = [-1.0, 1.0] }\n",
+                  "saturation_limits", {"saturation_limits", "'alph'", "did you mean 'alpha'?"});
+}
+
+TEST(CaseFileDeletion, AMeasuredInitialStateNeedsItsFirstSample) {
+  const std::string text =
+      kHead + kRecord + "missing_samples = \"delete\"\ninitial_state = \"measured\"\n";
+  CaseFiles f = WriteCase(text);
+  WriteEditedRecord(f.record, 50, [](int k, std::string*, std::string* alpha, std::string*) {
+    if (k == 0) *alpha = "nan";
+  });
+  ExpectLocatedError(f, text, "initial_state",
+                     {"initial state 'alpha'", "first sample", "missing"});
+}
+
 TEST(CaseFileErrors, UnknownKeyInOptions) {
   const std::string text = kHead + "\n[options]\nmax_iteration = 10\n" + kRecord;
   ExpectCaseError(text, "max_iteration", {"unknown key 'max_iteration'", "max_iterations"});

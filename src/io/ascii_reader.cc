@@ -23,6 +23,10 @@ namespace {
 using internal::ParseNumber;
 using internal::ReadWholeFile;
 
+constexpr const char* kMissingHint =
+    " (a missing sample? allow_missing_values, or missing_samples = \"delete\" in a case "
+    "file's [[records]], reads it as one)";
+
 bool IsBlank(char c) { return c == ' ' || c == '\t' || c == '\v' || c == '\f'; }
 
 // Parses a whole whitespace-free token as a finite double; on failure says why.
@@ -189,6 +193,11 @@ ParsedAscii ParseAscii(const std::string& path, const AsciiReadOptions& options)
       double value = 0.0;
       std::string why;
       if (!ParseNumber(fields[c.column - 1], &value, &why)) {
+        if (std::isnan(value) && i > 0 && options.allow_missing_values) {
+          samples.push_back(value);
+          continue;
+        }
+        if (std::isnan(value) && i > 0) why += kMissingHint;
         const bool first_row = out.origin.lines.empty();
         throw InputError(
             Located(path, line_no, Label(c) + ": " + why + (first_row ? HeaderHint(fields) : "")));

@@ -9,6 +9,7 @@
 #include <cstdlib>
 #include <cstring>
 #include <fstream>
+#include <limits>
 #include <sstream>
 #include <string_view>
 #include <utility>
@@ -27,6 +28,10 @@ std::string_view Trim(std::string_view s) {
   while (!s.empty() && std::isspace(static_cast<unsigned char>(s.back()))) s.remove_suffix(1);
   return s;
 }
+
+constexpr const char* kMissingHint =
+    " (a missing sample? allow_missing_values, or missing_samples = \"delete\" in a case "
+    "file's [[records]], reads it as one)";
 
 // Parses a whole field as a finite double; on failure returns why, for the message.
 bool ParseField(std::string_view field, double* value, std::string* why) {
@@ -201,9 +206,16 @@ ParsedCsv ParseCsv(const std::string& path, const CsvReadOptions& options) {
       double value = 0.0;
       std::string why;
       if (!ParseField(fields[i], &value, &why)) {
-        throw InputError(Located(
-            path, line_no,
-            "channel '" + header[i].name + "' (field " + std::to_string(i + 1) + "): " + why));
+        // A missing sample; a missing time is refused below, once the time channel is known.
+        if (options.allow_missing_values && (Trim(fields[i]).empty() || std::isnan(value))) {
+          samples.push_back(std::numeric_limits<double>::quiet_NaN());
+          continue;
+        }
+        const bool missing = Trim(fields[i]).empty() || std::isnan(value);
+        throw InputError(Located(path, line_no,
+                                 "channel '" + header[i].name + "' (field " +
+                                     std::to_string(i + 1) + "): " + why +
+                                     (missing ? kMissingHint : "")));
       }
       samples.push_back(header[i].conversion.ToSi(value));
     }
@@ -254,6 +266,15 @@ ParsedCsv ParseCsv(const std::string& path, const CsvReadOptions& options) {
   const int cols = static_cast<int>(header.size());
   const Eigen::Map<const Eigen::Matrix<double, Eigen::Dynamic, Eigen::Dynamic, Eigen::RowMajor>>
       table(samples.data(), rows, cols);
+  for (int r = 0; r < rows; ++r) {
+    if (std::isnan(table(r, time_index))) {
+      throw InputError(Located(path, out.origin.lines[r],
+                               "channel '" + time.name + "' (field " +
+                                   std::to_string(time_index + 1) +
+                                   "): the time is missing, expected a number (only the "
+                                   "channels other than time may miss samples)"));
+    }
+  }
   out.record.set_time_s(table.col(time_index));
   for (int i = 0; i < cols; ++i) {
     if (i == time_index) continue;

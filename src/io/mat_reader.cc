@@ -522,16 +522,24 @@ ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
     }
   }
 
-  auto read_column = [&](const MappedColumn& c) {
+  auto read_column = [&](const MappedColumn& c, bool may_miss) {
     Eigen::VectorXd values(static_cast<Eigen::Index>(rows));
     const size_t offset = (static_cast<size_t>(c.column) - 1) * rows;
     for (size_t r = 0; r < rows; ++r) {
       const double v = ElementAsDouble(*var, offset + r);
+      if (std::isnan(v) && may_miss && options.allow_missing_values) {
+        values[static_cast<Eigen::Index>(r)] = v;
+        continue;
+      }
       if (!std::isfinite(v)) {
-        throw InputError(Located(source, 0,
-                                 "row " + std::to_string(r + 1) + ": " + Label(c) +
-                                     ": the value is " + (std::isnan(v) ? "NaN" : "infinite") +
-                                     ", expected a finite number"));
+        throw InputError(Located(
+            source, 0,
+            "row " + std::to_string(r + 1) + ": " + Label(c) + ": the value is " +
+                (std::isnan(v) ? "NaN" : "infinite") + ", expected a finite number" +
+                (std::isnan(v) && may_miss
+                     ? " (a missing sample? allow_missing_values, or missing_samples = \"delete\" "
+                       "in a case file's [[records]], reads it as one)"
+                     : "")));
       }
       values[static_cast<Eigen::Index>(r)] = c.conversion.ToSi(v);
     }
@@ -540,13 +548,13 @@ ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
 
   ParsedMat out;
   out.record.set_source(source);
-  out.record.set_time_s(read_column(time));
+  out.record.set_time_s(read_column(time, false));
   for (const MappedColumn& c : columns) {
     Channel ch;
     ch.name = c.name;
     ch.source_unit = c.unit;
     ch.si_unit = c.conversion.si_unit;
-    ch.values = read_column(c);
+    ch.values = read_column(c, true);
     out.record.AddChannel(std::move(ch));
   }
   out.origin.time_label = Label(time);

@@ -35,11 +35,17 @@ struct AsciiReadOptions {
   /// When true, a time jump splits the file (ReadAsciiSegments); ReadAsciiRecord
   /// always refuses a jump.
   bool split_at_time_jumps = false;
+  /// Missing samples: with true, NaN in a mapped column other than time is read as NaN
+  /// (a missing sample, which MakeSegment deletes from a measured output when its
+  /// SegmentOptions ask, and refuses in an input); with false, an error. An infinite
+  /// value and a missing time are errors either way.
+  bool allow_missing_values = false;
 };
 
 /// Reads a whitespace-separated numeric file with the given column map. Throws
 /// InputError naming file, line and column for rows of different lengths, a column
-/// number beyond the row, non-numeric, NaN or infinite values, and time-axis faults.
+/// number beyond the row, non-numeric, NaN (unless options.allow_missing_values) or infinite
+/// values, and time-axis faults.
 ///
 /// The first data row fixes the number of columns; every later row must have as
 /// many. Only mapped columns are parsed (an unmapped column may hold anything).

@@ -20,6 +20,11 @@ struct CsvReadOptions {
   char separator = ',';
   /// Tolerances for the time axis.
   TimeAxisOptions time_axis;
+  /// Missing samples: with true, an empty field or NaN in a channel other than time is
+  /// read as NaN (a missing sample, which MakeSegment deletes from a measured output
+  /// when its SegmentOptions ask, and refuses in an input); with false, an error. An
+  /// infinite value and a missing time are errors either way.
+  bool allow_missing_values = false;
 };
 
 /// Reads a CSV record: optional leading "# key: value" metadata lines, one header
@@ -28,7 +33,8 @@ struct CsvReadOptions {
 ///
 /// Throws InputError naming file, line and channel for: a missing time channel,
 /// an unknown unit, a row with a different number of fields, an empty or
-/// non-numeric field, NaN or infinite samples, non-increasing time, or a step
+/// non-numeric field, NaN (unless options.allow_missing_values) or infinite samples,
+/// non-increasing time, or a step
 /// outside the time-axis tolerance. Nothing is silently dropped.
 ///
 /// Metadata lines split at the first ':' (key and value trimmed); other '#' lines,

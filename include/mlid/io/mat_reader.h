@@ -22,11 +22,17 @@ struct MatReadOptions {
   std::vector<ColumnSpec> columns;
   TimeAxisOptions time_axis;
   bool split_at_time_jumps = false;
+  /// Missing samples: with true, NaN in a column other than time is read as NaN (a
+  /// missing sample, which MakeSegment deletes from a measured output when its
+  /// SegmentOptions ask, and refuses in an input); with false, an error. An infinite
+  /// value and a missing time are errors either way.
+  bool allow_missing_values = false;
 };
 
 /// Reads a MATLAB v5 (or v7.3, when matio was built with HDF5) file through matio.
 /// Throws InputError naming file, variable and column for a missing variable, a
-/// non-numeric or non-2-D variable, a column out of range, NaN samples and
+/// non-numeric or non-2-D variable, a column out of range, NaN samples (unless
+/// options.allow_missing_values), infinite samples and
 /// time-axis faults.
 ///
 /// Real double, single and integer matrices are read (converted to double);
