@@ -3,6 +3,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <filesystem>
 #include <fstream>
 #include <string>
@@ -183,6 +184,20 @@ TEST(ReadAsciiRecord, SkipsHeaderLinesCommentsAndBlankLinesKeepingLineNumbers) {
 TEST(ReadAsciiRecord, RowOfDifferentLengthNamesTheLineAndColumn) {
   ExpectError("0 1 2\n0.1 1 2\n0.2 1\n", 3, {"2 columns", "line 1", "column 3", "'q'"});
   ExpectError("0 1 2\n0.1 1 2 3\n", 2, {"4 columns", "column 4 is extra"});
+}
+
+TEST(ReadAsciiRecord, MissingValuesAreReadAsNanOnlyWhenAllowed) {
+  const std::string text = "0 1 2\n0.1 NaN 2\n0.2 1 nan\n";
+  ExpectError(text, 2, {"column 2 ('alpha')", "NaN", "allow_missing_values"});
+  AsciiReadOptions o = ThreeColumns();
+  o.allow_missing_values = true;
+  const Record r = ReadAsciiRecord(WriteFile(text), o);
+  ASSERT_EQ(r.num_samples(), 3);
+  EXPECT_TRUE(std::isnan(r.values("alpha")[1]));
+  EXPECT_TRUE(std::isnan(r.values("q")[2]));
+  EXPECT_EQ(r.values("q")[1], 2.0);
+  ExpectError("0 1 2\nnan 1 2\n", 2, {"column 1 (time)", "NaN"}, o);
+  ExpectError("0 1 2\n0.1 1 -inf\n", 2, {"column 3 ('q')", "infinite"}, o);
 }
 
 TEST(ReadAsciiRecord, ColumnBeyondTheRowNamesTheChannel) {

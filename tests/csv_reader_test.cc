@@ -154,6 +154,33 @@ TEST(ReadCsvRecord, NanFieldNamesTheChannel) {
   ExpectError("time,alpha [deg],q\n0,1,2\n0.1,nan,2\n", 3, {"channel 'alpha'", "NaN"});
 }
 
+TEST(ReadCsvRecord, MissingValuesAreReadAsNanOnlyWhenAllowed) {
+  const std::string text = "time,alpha [deg],q\n0,1,2\n0.1,nan,\n0.2,NaN,3\n";
+  ExpectError(text, 3, {"channel 'alpha'", "NaN", "allow_missing_values"});
+  ExpectError("time,alpha [deg],q\n0,1,2\n0.1,1,\n", 3,
+              {"channel 'q'", "empty", "missing_samples = \"delete\""});
+  CsvReadOptions o;
+  o.allow_missing_values = true;
+  const Record r = ReadCsvRecord(WriteFile(text), o);
+  ASSERT_EQ(r.num_samples(), 3);
+  EXPECT_DOUBLE_EQ(r.values("alpha")[0], kDeg);
+  EXPECT_TRUE(std::isnan(r.values("alpha")[1]));
+  EXPECT_TRUE(std::isnan(r.values("alpha")[2]));
+  EXPECT_TRUE(std::isnan(r.values("q")[1]));
+  EXPECT_EQ(r.values("q")[2], 3.0);
+  // Infinity is not a missing sample, and the time may not miss.
+  ExpectError("time,alpha [deg],q\n0,1,2\n0.1,inf,2\n", 3, {"channel 'alpha'", "infinite"}, o);
+  ExpectError("time,alpha [deg],q\n0,1,2\n,1,2\n0.2,1,2\n", 3,
+              {"channel 'time' (field 1)", "the time is missing"}, o);
+  ExpectError("alpha [deg],t [s]\n1,0\n2,nan\n", 3,
+              {"channel 't' (field 2)", "the time is missing"}, [] {
+                CsvReadOptions t;
+                t.time_channel = "t";
+                t.allow_missing_values = true;
+                return t;
+              }());
+}
+
 TEST(ReadCsvRecord, InfiniteFieldNamesTheChannel) {
   ExpectError("time,alpha [deg],q\n0,1,2\n0.1,1,-inf\n", 3, {"channel 'q'", "infinite"});
   ExpectError("time,alpha [deg],q\n0,1,2\n0.1,1e999,1\n", 3, {"channel 'alpha'", "infinite"});

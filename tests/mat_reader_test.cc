@@ -269,6 +269,26 @@ TEST(ReadMatRecord, NonNumericVariableIsRefused) {
   ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }), {path, "'note'", "char"});
 }
 
+TEST(ReadMatRecord, MissingValuesAreReadAsNanOnlyWhenAllowed) {
+  const std::string path = TempPath(".mat");
+  MatVariable v = SmallMatrix();
+  v.column_major[6] = std::nan("");  // row 3 of column 2
+  WriteMat5(path, {v});
+  MatReadOptions o;
+  o.columns = {{2, "x", ""}};
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
+                 {"row 3", "column 2 ('x')", "NaN", "allow_missing_values"});
+  o.allow_missing_values = true;
+  const Record r = ReadMatRecord(path, o);
+  EXPECT_TRUE(std::isnan(r.values("x")[2]));
+  EXPECT_EQ(r.values("x")[3], 13.0);
+  // A missing time is refused all the same.
+  v = SmallMatrix();
+  v.column_major[1] = std::nan("");
+  WriteMat5(path, {v});
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }), {"row 2", "column 1 (time)", "NaN"});
+}
+
 TEST(ReadMatRecord, ColumnOutOfRangeNamesTheChannel) {
   const std::string path = TempPath(".mat");
   WriteMat5(path, {SmallMatrix()});
