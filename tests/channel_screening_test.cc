@@ -4,10 +4,14 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <fstream>
 #include <limits>
+#include <map>
 #include <random>
+#include <sstream>
 #include <stdexcept>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "mlid/error.h"
@@ -440,6 +444,80 @@ TEST(ChannelScreening, CheckSegmentChecksTheMask) {
   ExpectContains(InputErrorOf([&] { CheckSegment(s, sig); }), {"sample 4", "not 0"});
   s.measurements(1, 3) = 0.0;
   EXPECT_NO_THROW(CheckSegment(s, sig));
+}
+
+// docs/case-file.md documents every screening option as ChannelScreeningOptions declares
+// it: its [[records]] key, type, default and range (the rows of the table under
+// "### Failed-channel deletion").
+class DocumentedRowChecker {
+ public:
+  explicit DocumentedRowChecker(std::map<std::string, std::vector<std::string>> rows)
+      : rows_(std::move(rows)) {}
+  void Bool(const OptionName& name, bool value, const char*) {
+    Check(name.key, "bool", value ? "true" : "false", "");
+  }
+  void Integer(const OptionName& name, int value, int lower, int upper, const char*) {
+    Check(name.key, "integer", std::to_string(value),
+          "[" + std::to_string(lower) + ", " + std::to_string(upper) + "]");
+  }
+  void Number(const OptionName& name, double value, const OptionRange& range, const char*) {
+    Check(name.key, "number", FormatOptionNumber(value), range.Describe());
+  }
+  int checked = 0;
+
+ private:
+  static std::string Plain(std::string s) {
+    std::string out;
+    for (char c : s) {
+      if (c != '`') out += c;
+    }
+    return out;
+  }
+  void Check(const std::string& key, const std::string& type, const std::string& default_value,
+             const std::string& valid) {
+    ++checked;
+    const auto row = rows_.find(key);
+    ASSERT_NE(row, rows_.end()) << "docs/case-file.md has no row for [[records]] " << key;
+    ASSERT_GE(row->second.size(), 3u) << key;
+    EXPECT_EQ(row->second[0], type) << key;
+    EXPECT_EQ(Plain(row->second[1]), default_value) << key;
+    EXPECT_EQ(row->second[2], valid) << key;
+  }
+  std::map<std::string, std::vector<std::string>> rows_;
+};
+
+TEST(ChannelScreening, TheCaseFileDocumentsEveryOptionAsDeclared) {
+  std::ifstream in(std::string(MLID_SOURCE_DIR) + "/docs/case-file.md");
+  ASSERT_TRUE(in.good()) << "cannot read docs/case-file.md";
+  std::map<std::string, std::vector<std::string>> rows;  // key: type, default, valid
+  bool in_section = false;
+  std::string line;
+  while (std::getline(in, line)) {
+    if (line.rfind("### Failed-channel deletion", 0) == 0) {
+      in_section = true;
+      continue;
+    }
+    if (in_section && line.rfind("#", 0) == 0) break;
+    if (!in_section || line.rfind("| `", 0) != 0) continue;
+    std::vector<std::string> cells;
+    std::istringstream row(line.substr(1));
+    std::string cell;
+    while (std::getline(row, cell, '|')) {
+      cell.erase(0, cell.find_first_not_of(' '));
+      cell.erase(cell.find_last_not_of(' ') + 1);
+      cells.push_back(cell);
+    }
+    const std::string key = cells[0].substr(1, cells[0].size() - 2);
+    rows[key] = {cells.begin() + 1, cells.end()};
+  }
+  ASSERT_TRUE(in_section) << "no section '### Failed-channel deletion' in docs/case-file.md";
+  for (const char* key : {"missing_samples", "delete_channels", "screen", "saturation_limits"}) {
+    EXPECT_EQ(rows.count(key), 1u) << "docs/case-file.md has no row for [[records]] " << key;
+  }
+  DocumentedRowChecker checker(rows);
+  const ChannelScreeningOptions defaults;
+  ChannelScreeningOptions::VisitFields(defaults, checker);
+  EXPECT_EQ(checker.checked, 5);
 }
 
 }  // namespace
