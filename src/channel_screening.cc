@@ -5,6 +5,7 @@
 #include <cmath>
 #include <stdexcept>
 #include <tuple>
+#include <utility>
 
 #include "mlid/error.h"
 
@@ -26,21 +27,79 @@ DeletionReason ReasonOf(Mark m) {
   }
 }
 
-// Marks every maximal run of clean samples k for which `same(k)` holds (the sample
-// continues the run begun at `start`) and whose length is at least `min_length`.
-template <class Continues>
-void MarkRuns(std::vector<Mark>* marks, int min_length, Mark mark, Continues&& continues) {
-  const int n = static_cast<int>(marks->size());
+// Calls `run(first, length)` for every maximal run of clean samples in which each sample
+// after the first `continues(first, k)` the run.
+template <class Continues, class Run>
+void ForEachRun(const std::vector<Mark>& marks, Continues&& continues, Run&& run) {
+  const int n = static_cast<int>(marks.size());
   int k = 0;
   while (k < n) {
-    if ((*marks)[k] != Mark::kClean) {
+    if (marks[k] != Mark::kClean) {
       ++k;
       continue;
     }
     int end = k + 1;
-    while (end < n && (*marks)[end] == Mark::kClean && continues(k, end)) ++end;
-    if (end - k >= min_length) std::fill(marks->begin() + k, marks->begin() + end, mark);
+    while (end < n && marks[end] == Mark::kClean && continues(k, end)) ++end;
+    run(k, end - k);
     k = end;
+  }
+}
+
+// The shortest run of repeated values, at least `floor`, that the channel's own repeats
+// make improbable. A quantised channel repeats values in normal flight; a run of L repeats
+// is modelled as a Markov chain: P(repeat) = p0 per sample and P(repeat | repeat) = p1,
+// so that a segment of n samples is expected to hold n p0 p1^(L-2) runs of L or more.
+// The answer is the shortest L whose expectation is below `significance`. p0 and p1 are
+// estimated from the runs shorter than the answer (so that the failed stretches being
+// looked for do not inflate them), by a fixed-point iteration from `floor`: each pass
+// counts more runs, so the length only grows, and it stops when it does not.
+struct RunStatistics {
+  int improbable_length = 0;
+  double repeat_fraction = 0.0;  // p0, from the runs shorter than improbable_length
+};
+
+RunStatistics ImprobableRunLength(const std::vector<int>& runs, int floor, double significance) {
+  double samples = 0.0;
+  for (const int length : runs) samples += length;
+  RunStatistics stats{floor, 0.0};
+  int& threshold = stats.improbable_length;
+  for (int pass = 0; pass < 100; ++pass) {
+    double counted = 0.0, repeats = 0.0, repeats_after_repeat = 0.0;
+    for (const int length : runs) {
+      if (length >= threshold) continue;
+      counted += length;
+      repeats += length - 1;
+      repeats_after_repeat += std::max(length - 2, 0);
+    }
+    if (repeats == 0.0 || counted == 0.0) return stats;
+    const double p0 = repeats / counted;
+    stats.repeat_fraction = p0;
+    const double p1 = repeats_after_repeat / repeats;
+    int needed = 3;  // p1 = 0: no run of 3 is expected
+    if (p1 > 0.0) {
+      const double expected_pairs = samples * p0;
+      needed = expected_pairs <= significance
+                   ? 2
+                   : 2 + static_cast<int>(
+                             std::ceil(std::log(significance / expected_pairs) / std::log(p1)));
+    }
+    if (needed <= threshold) return stats;
+    threshold = needed;
+  }
+  return stats;
+}
+
+// Marks the runs of `length` >= `threshold` found by ForEachRun for which `keep(first,
+// length)` holds.
+template <class Continues, class Keep>
+void MarkRuns(std::vector<Mark>* marks, Mark mark, int threshold, Continues&& continues,
+              Keep&& keep) {
+  std::vector<std::pair<int, int>> found;
+  ForEachRun(*marks, continues, [&](int first, int length) {
+    if (length >= threshold && keep(first, length)) found.emplace_back(first, length);
+  });
+  for (const auto& [first, length] : found) {
+    std::fill(marks->begin() + first, marks->begin() + first + length, mark);
   }
 }
 
@@ -104,19 +163,57 @@ std::vector<SampleStretch> ScreenChannel(const Eigen::VectorXd& values,
       if (m == Mark::kClean) m = Mark::kStuck;
     }
   }
+  // Runs of repeats within the tolerance of their first sample (not of their neighbour,
+  // so that a slow drift is not taken for a frozen value), and their improbable length.
+  auto repeats = [&](int start, int k) {
+    return std::abs(values[k] - values[start]) <= options.stuck_tolerance;
+  };
+  auto improbable = [&](int floor) {
+    std::vector<int> runs;
+    ForEachRun(marks, repeats, [&runs](int, int length) { runs.push_back(length); });
+    return ImprobableRunLength(runs, floor, options.run_significance);
+  };
   if (options.detect_saturated && clean >= 2 && lowest < highest) {
     // Runs at the channel's own extremes: exact equality, as a clipping converter gives.
+    const int threshold = improbable(options.saturated_samples).improbable_length;
     for (const double extreme : {highest, lowest}) {
-      MarkRuns(&marks, options.saturated_samples, Mark::kSaturated,
-               [&](int, int k) { return values[k] == extreme && values[k - 1] == extreme; });
+      MarkRuns(
+          &marks, Mark::kSaturated, threshold,
+          [&](int, int k) { return values[k] == extreme && values[k - 1] == extreme; },
+          [](int, int) { return true; });
     }
   }
   if (options.detect_stuck) {
-    // A run whose every sample is within the tolerance of its first (not of its
-    // neighbour, so that a slow drift is not taken for a frozen value).
-    MarkRuns(&marks, options.stuck_samples, Mark::kStuck, [&](int start, int k) {
-      return std::abs(values[k] - values[start]) <= options.stuck_tolerance;
-    });
+    // A slow signal through a coarse converter holds one level for a while and then
+    // steps to the next one. In a channel that repeats values in its short runs (at
+    // least 1 sample in 100: it is quantised), a run that the channel enters and leaves
+    // by at most four resolution steps (the smallest change between its samples) is a
+    // level, not a frozen sensor. A frozen sensor is left by a jump, or by no sample at
+    // all (missing samples, or the end of the segment on both sides). In a channel
+    // without repeats the smallest change says nothing about a resolution.
+    const RunStatistics stats = improbable(options.stuck_samples);
+    const bool quantised = stats.repeat_fraction >= 0.01;
+    double resolution = std::numeric_limits<double>::infinity();
+    for (int k = 1; k < n; ++k) {
+      const double step = std::abs(values[k] - values[k - 1]);
+      if (marks[k] == Mark::kClean && marks[k - 1] == Mark::kClean && step > 0.0) {
+        resolution = std::min(resolution, step);
+      }
+    }
+    const double level_step = 4.0 * std::max(resolution, options.stuck_tolerance);
+    auto frozen = [&](int first, int length) {
+      const int last = first + length - 1;
+      if (!quantised) return true;
+      const bool before = first > 0, after = last < n - 1;
+      if (!before && !after) return true;
+      if ((before && marks[first - 1] != Mark::kClean) ||
+          (after && marks[last + 1] != Mark::kClean))
+        return true;
+      const bool small_entry = !before || std::abs(values[first] - values[first - 1]) <= level_step;
+      const bool small_exit = !after || std::abs(values[last + 1] - values[last]) <= level_step;
+      return !(small_entry && small_exit);
+    };
+    MarkRuns(&marks, Mark::kStuck, stats.improbable_length, repeats, frozen);
   }
   std::vector<SampleStretch> stretches;
   for (int k = 0; k < n;) {

@@ -15,6 +15,8 @@
 #include <vector>
 
 #include "mlid/error.h"
+#include "mlid/io/ascii_reader.h"
+#include "mlid/io/mat_reader.h"
 #include "mlid/record.h"
 #include "mlid/segment.h"
 
@@ -321,6 +323,90 @@ TEST(ChannelScreening, ACleanNoisyChannelIsNotDeleted) {
   }
 }
 
+// A slow signal through a coarse converter (a step of 2.5 noise σ): it holds levels for
+// many samples, which is quantisation, not a failure; a frozen stretch in it, left by a
+// jump, is still found.
+TEST(ChannelScreening, AQuantisedSlowChannelKeepsItsLevelsAndLosesAFrozenStretch) {
+  const int n = 3000;  // 120 s at 25 Hz
+  std::mt19937 rng(5);
+  std::normal_distribution<double> noise(0.0, 0.0004);
+  const double step = 0.001;
+  Eigen::VectorXd z(n);
+  for (int k = 0; k < n; ++k) {
+    const double t = 0.04 * k;
+    const double slow =
+        0.02 * std::sin(2.0 * kPi * 0.01 * t) + 0.005 * std::sin(2.0 * kPi * 0.13 * t);
+    z[k] = step * std::round((slow + noise(rng)) / step);
+  }
+  // Levels longer than stuck_samples, which the run-length floor alone would delete.
+  int long_levels = 0;
+  for (int k = 1, run = 1; k < n; ++k) {
+    run = z[k] == z[k - 1] ? run + 1 : 1;
+    if (run == ChannelScreeningOptions().stuck_samples) ++long_levels;
+  }
+  ASSERT_GE(long_levels, 3);
+  const std::vector<SampleStretch> clean = ScreenChannel(z, ChannelScreeningOptions());
+  EXPECT_TRUE(clean.empty()) << Describe(clean);
+
+  // The sensor freezes for 4 s while the signal moves on by 0.1 (100 levels: 0.1 is added
+  // to the slow signal during the freeze, as in a manoeuvre), and resumes with a jump.
+  Eigen::VectorXd frozen = z;
+  for (int k = 1501; k < 1600; ++k) frozen[k] = z[1500];
+  for (int k = 1600; k < 1700; ++k) frozen[k] = z[k] + 0.1;
+  const std::vector<SampleStretch> found = ScreenChannel(frozen, ChannelScreeningOptions());
+  ASSERT_EQ(found.size(), 1u) << Describe(found);
+  EXPECT_EQ(found[0].reason, DeletionReason::kStuck);
+  EXPECT_LE(found[0].first_sample, 1500);
+  EXPECT_GE(found[0].first_sample, 1480);  // the level the freeze began on may start earlier
+  EXPECT_EQ(found[0].last_sample(), 1599);
+}
+
+// The reference flight records (../shared/data/real): no motion channel of the HFB-320
+// and ATTAS records is deleted with the defaults, and the ATTAS radio altimeter, which
+// holds one reading throughout, is dead.
+TEST(ChannelScreening, TheReferenceFlightRecordsScreenClean) {
+  const std::string data = MLID_SHARED_DATA_DIR;
+  std::ifstream probe(data + "/fvsysid-flt_data/hfb320_1_10.asc");
+  if (!probe.good()) {
+    if (MLID_REQUIRE_REFERENCE_DATA) FAIL() << "reference data missing: " << data;
+    GTEST_SKIP() << "reference data missing: " << data;
+  }
+  AsciiReadOptions hfb;
+  for (int c = 2; c <= 20; ++c) hfb.columns.push_back({c, "column " + std::to_string(c), ""});
+  const Record hfb320 = ReadAsciiRecord(data + "/fvsysid-flt_data/hfb320_1_10.asc", hfb);
+  for (const Channel& c : hfb320.channels()) {
+    const std::vector<SampleStretch> found = ScreenChannel(c.values, ChannelScreeningOptions());
+    EXPECT_TRUE(found.empty()) << "hfb320_1_10.asc " << c.name << ": " << Describe(found);
+  }
+  // ATTAS: columns 2-19 and 21-22 are the accelerations, rates, attitudes, air data,
+  // altitude, angular accelerations, calibrated airspeed and elevator; 20 is HRADIO.
+  for (const char* file : {"fAttasElv1.mat", "fAttasAil1.mat", "fAttasRud1.mat"}) {
+    MatReadOptions o;
+    for (int c = 2; c <= 22; ++c) o.columns.push_back({c, "column " + std::to_string(c), ""});
+    const Record r = ReadMatRecord(data + "/fvsysid-flt_data/" + file, o);
+    for (const Channel& c : r.channels()) {
+      const std::vector<SampleStretch> found = ScreenChannel(c.values, ChannelScreeningOptions());
+      if (c.name == "column 20") {
+        ASSERT_EQ(found.size(), 1u) << file << " HRADIO: " << Describe(found);
+        EXPECT_EQ(found[0].reason, DeletionReason::kStuck);
+        EXPECT_EQ(found[0].num_samples, r.num_samples());
+      } else {
+        EXPECT_TRUE(found.empty()) << file << " " << c.name << ": " << Describe(found);
+      }
+    }
+  }
+  // The stall record: the rates and attitudes hold quantisation levels for up to 2 s.
+  AsciiReadOptions stall;
+  for (int c : {2, 3, 4, 7, 8, 9, 10, 11, 13, 14, 15, 21}) {
+    stall.columns.push_back({c, "column " + std::to_string(c), ""});
+  }
+  const Record qst = ReadAsciiRecord(data + "/fvsysid-flt_data/fAttas_qst01.asc", stall);
+  for (const Channel& c : qst.channels()) {
+    const std::vector<SampleStretch> found = ScreenChannel(c.values, ChannelScreeningOptions());
+    EXPECT_TRUE(found.empty()) << "fAttas_qst01.asc " << c.name << ": " << Describe(found);
+  }
+}
+
 TEST(ChannelScreening, ApplyDeletionsMergesContiguousStretchesOfOneReason) {
   Segment s = PlainSegment(2, 100);
   // Two touching stretches in one call, and a third that touches them in a later call.
@@ -517,7 +603,7 @@ TEST(ChannelScreening, TheCaseFileDocumentsEveryOptionAsDeclared) {
   DocumentedRowChecker checker(rows);
   const ChannelScreeningOptions defaults;
   ChannelScreeningOptions::VisitFields(defaults, checker);
-  EXPECT_EQ(checker.checked, 5);
+  EXPECT_EQ(checker.checked, 6);
 }
 
 }  // namespace

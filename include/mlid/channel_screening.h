@@ -21,14 +21,36 @@ namespace mlid {
 /// What is detected, per output channel z_k, k = 0 ... N-1 (samples already deleted in
 /// Segment::output_used are not looked at, and they break runs):
 ///  - missing: every non-finite sample (NaN, ±inf; a record's empty field reads as NaN);
-///  - saturated: every sample at or beyond the given SaturationLimits, and every run of at
-///    least `saturated_samples` consecutive samples equal to the channel's own largest (or
-///    smallest) used value (a sensor or recorder clipping at its range);
-///  - stuck: every run of at least `stuck_samples` consecutive samples within
-///    `stuck_tolerance` of the run's first sample (a frozen sensor or a dropout that holds
-///    the last value). A channel whose used samples all hold one value is dead: it is one
-///    stuck stretch (or one per run of used samples) covering every used sample.
+///  - saturated: every sample at or beyond the given SaturationLimits, and every run of
+///    at least L_sat consecutive samples equal to the channel's own largest (or smallest)
+///    used value (a sensor or recorder clipping at its range);
+///  - stuck: every run of at least L_stuck consecutive samples within `stuck_tolerance`
+///    of the run's first sample (a frozen sensor, or a dropout that holds the last value)
+///    that is not a quantisation level (below). A channel whose used samples all hold one
+///    value is dead: it is one stuck stretch (or one per run of used samples) covering
+///    every used sample.
 /// A sample is given one reason, in the order missing, saturated, stuck.
+///
+/// Quantised channels. Recorded channels are quantised, and a slow signal through a
+/// coarse converter repeats one value for many samples in normal flight (the ATTAS
+/// stall record of Jategaonkar (2015) at 25 Hz holds the yaw rate on one level for 2 s). Two
+/// rules keep such channels from being deleted:
+///  - the run lengths: L_stuck = max(stuck_samples, L*) and L_sat = max(saturated_samples,
+///    L*), where L* is the shortest run the channel's own repeats make improbable. With
+///    p0 the fraction of samples that repeat their predecessor and p1 the fraction of
+///    repeats followed by another, the expected number of runs of L or more in N samples
+///    is N p0 p1^(L-2), and L* is the shortest L for which it is below `run_significance`.
+///    p0 and p1 come from the runs shorter than L* (a fixed point from stuck_samples), so
+///    that the stretches looked for do not inflate them. A channel without repeats (a
+///    noisy analogue channel read at full precision) has L* = 2, so the floors apply.
+///  - the levels: in a channel with p0 ≥ 0.01, a run entered and left by steps of at most
+///    four times the channel's resolution (its smallest non-zero change between two
+///    samples, or stuck_tolerance when larger) is a level of a slow signal, not a frozen
+///    sensor. A run next to a missing, deleted or saturated sample, or spanning the whole
+///    segment, is frozen.
+/// On the reference records (HFB-320 at 10 Hz; ATTAS elevator, aileron, rudder and
+/// stall records at 25 Hz) the defaults delete no motion channel, and find the ATTAS radio
+/// altimeter dead (it holds one reading, 2517.2 m in the elevator record, throughout).
 
 /// Why samples of a measured output are deleted (the reasons of DeletedSamples).
 enum class DeletionReason {
@@ -63,17 +85,19 @@ struct SaturationLimits {
   double upper = std::numeric_limits<double>::infinity();
 };
 
-/// How the measured outputs are screened. The defaults are chosen so that a clean,
-/// noisy channel is never deleted (tests/channel_screening_test.cc simulates one): ten
+/// How the measured outputs are screened (the rules: ScreenChannel above). The defaults
+/// are chosen so that a clean channel is not deleted (tests/channel_screening_test.cc
+/// simulates noisy and quantised ones and screens the reference flight records): ten
 /// identical readings in a row do not happen for a sensor whose noise spans even one
-/// quantisation step (the chance of one repeat is then at most about 0.3, of nine in a row
-/// below 2e-5), and a smooth signal does not dwell at its extreme for five samples.
+/// quantisation step (the chance of one repeat is then at most about 0.3, of nine in a
+/// row below 2e-5), a smooth signal does not dwell at its extreme for five samples, and
+/// the channel's own repeat statistics lengthen both runs where it is quantised.
 struct ChannelScreeningOptions {
   /// Look for stuck runs and dead channels.
   bool detect_stuck = true;
   /// The shortest run of repeated values that is stuck [samples]; range [2, 1000000].
-  /// 10 is 0.1 s at 100 Hz and 0.4 s at 25 Hz. A channel quantised coarsely against its
-  /// noise (repeats of a few samples in steady flight) needs a longer run.
+  /// 10 is 0.1 s at 100 Hz and 0.4 s at 25 Hz. A quantised channel's own repeats make
+  /// the run it takes longer (run_significance).
   int stuck_samples = 10;
   /// Samples within this distance of a run's first sample repeat it [measurement unit];
   /// range ≥ 0. 0: only exact repeats, which is what a frozen digital sensor gives.
@@ -83,6 +107,11 @@ struct ChannelScreeningOptions {
   /// The shortest run at the channel's own largest or smallest value that is saturated
   /// [samples]; range [2, 1000000].
   int saturated_samples = 5;
+  /// How improbable a run must be, given the channel's own repeats, to be stuck or
+  /// saturated: the expected number of runs as long in the segment; range (0, 1). A
+  /// quantised channel repeats values in normal flight, so its runs must be longer than
+  /// stuck_samples (and saturated_samples) to count: see ScreenChannel.
+  double run_significance = 0.01;
 
   /// False, with a message naming the field, when an option is out of range; *key is
   /// then the option's key (the case file's [[records]] key of the same name).
@@ -101,6 +130,9 @@ struct ChannelScreeningOptions {
            "look for runs at the channel's own max/min and samples beyond its limits");
     v.Integer("saturated_samples", o.saturated_samples, 2, 1000000,
               "shortest run at the channel's own max or min that is saturated [samples]");
+    v.Number("run_significance", o.run_significance, OptionRange::Open(0.0, 1.0),
+             "expected number of runs as long, from the channel's own repeats, below which a "
+             "run is stuck or saturated");
   }
 };
 
