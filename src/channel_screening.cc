@@ -45,6 +45,11 @@ void ForEachRun(const std::vector<Mark>& marks, Continues&& continues, Run&& run
   }
 }
 
+struct RunStatistics {
+  int improbable_length = 0;
+  double repeat_fraction = 0.0;  // p0, from the runs shorter than improbable_length
+};
+
 // The shortest run of repeated values, at least `floor`, that the channel's own repeats
 // make improbable. A quantised channel repeats values in normal flight; a run of L repeats
 // is modelled as a Markov chain: P(repeat) = p0 per sample and P(repeat | repeat) = p1,
@@ -53,11 +58,6 @@ void ForEachRun(const std::vector<Mark>& marks, Continues&& continues, Run&& run
 // estimated from the runs shorter than the answer (so that the failed stretches being
 // looked for do not inflate them), by a fixed-point iteration from `floor`: each pass
 // counts more runs, so the length only grows, and it stops when it does not.
-struct RunStatistics {
-  int improbable_length = 0;
-  double repeat_fraction = 0.0;  // p0, from the runs shorter than improbable_length
-};
-
 RunStatistics ImprobableRunLength(const std::vector<int>& runs, int floor, double significance) {
   double samples = 0.0;
   for (const int length : runs) samples += length;
@@ -187,9 +187,9 @@ std::vector<SampleStretch> ScreenChannel(const Eigen::VectorXd& values,
     // A slow signal through a coarse converter holds one level for a while and then
     // steps to the next one. In a channel that repeats values in its short runs (at
     // least 1 sample in 100: it is quantised), a run that the channel enters and leaves
-    // by at most four resolution steps (the smallest change between its samples) is a
-    // level, not a frozen sensor. A frozen sensor is left by a jump, or by no sample at
-    // all (missing samples, or the end of the segment on both sides). In a channel
+    // by at most four resolution steps (the smallest change between its samples, or the
+    // tolerance when larger) is a level, not a frozen sensor. A frozen sensor is left by a jump, or
+    // by no sample at all (missing samples, or the end of the segment on both sides). In a channel
     // without repeats the smallest change says nothing about a resolution.
     const RunStatistics stats = improbable(options.stuck_samples);
     const bool quantised = stats.repeat_fraction >= 0.01;
