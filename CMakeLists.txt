@@ -104,6 +104,7 @@ add_library(mlid
   src/case_records.cc
   src/case_stabilisation.cc
   src/case_instruments.cc
+  src/case_aircraft.cc
   src/channel_screening.cc
   src/equation_error.cc
   src/error.cc

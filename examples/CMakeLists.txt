@@ -59,6 +59,9 @@ if(MLID_BUILD_TESTS)
                  COPYONLY)
   configure_file(aircraft/navion_longitudinal.toml ${_aircraft_out}/navion_longitudinal.toml
                  COPYONLY)
+  foreach(_file IN ITEMS estimate_aircraft.toml flight_3211.toml navion.toml)
+    configure_file(aircraft/${_file} ${_aircraft_out}/${_file} COPYONLY)
+  endforeach()
   add_test(NAME example_simulate_aircraft_3211
            COMMAND mlid_cli simulate examples/aircraft/flight_3211.toml
                    --out ${_aircraft_out}/navion_3211.csv
@@ -77,6 +80,13 @@ if(MLID_BUILD_TESTS)
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
   set_tests_properties(example_estimate_aircraft_longitudinal PROPERTIES
                        DEPENDS example_simulate_aircraft_3211)
+  # The same derivatives with the aircraft model of the flight file as the model ([aircraft]).
+  add_test(NAME example_estimate_aircraft_model
+           COMMAND mlid_cli estimate ${_aircraft_out}/estimate_aircraft.toml
+                   --out ${_aircraft_out}/navion_aircraft_result.json
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_estimate_aircraft_model PROPERTIES
+                       DEPENDS example_simulate_aircraft_3211 LABELS example)
   set_tests_properties(example_simulate_aircraft_3211 example_simulate_aircraft_bank_to_bank
                        example_estimate_aircraft_longitudinal PROPERTIES LABELS example)
   # An aero database over a 3 x 3 grid (airspeed x altitude): every cell's record is flown

@@ -183,6 +183,7 @@ std::vector<GaussianPrior> CaseReader::ReadPriors(const toml::value& priors,
 // `[case]`: name, method, the model file (loaded) and the derivative-set mapping.
 void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
   AllowKeys(c, {"name", "model", "method", "derivative_set"}, "[case]");
+  const toml::value* aircraft = Find(root(), "aircraft");
   if (auto* v = Find(c, "name")) def->name = String(*v, "case.name");
   if (auto* v = Find(c, "method")) {
     def->method = Choice<EstimationMethod>(*v, "case.method",
@@ -191,9 +192,19 @@ void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
                                             {"output_error", EstimationMethod::kOutputError},
                                             {"filter_error", EstimationMethod::kFilterError}});
   }
-  if (!Find(c, "model")) Fail(c, "[case] needs model = \"model.toml\"");
-  def->model_path = ResolvePath(c.at("model"), "case.model");
-  def->model = LoadModelFile(def->model_path);
+  if (aircraft != nullptr && Find(c, "model")) {
+    FailAt(c, "model",
+           "[case] model and [aircraft] both name the model to estimate; give one of them");
+  }
+  if (aircraft != nullptr) {
+    ReadAircraft(*aircraft, def);
+  } else {
+    if (!Find(c, "model")) {
+      Fail(c, "[case] needs model = \"model.toml\" (or an [aircraft] table with a flight file)");
+    }
+    def->model_path = ResolvePath(c.at("model"), "case.model");
+    def->model = LoadModelFile(def->model_path);
+  }
   if (auto* v = Find(c, "derivative_set")) {
     ReadDerivativeSet(*v, def->model.model->signature(), def);
   }
@@ -248,7 +259,7 @@ CaseDefinition CaseReader::Read() {
   AllowKeys(
       root,
       {"case", "options", "parameters", "priors", "process_noise", "records", "stabilisation",
-       "instruments"},
+       "instruments", "aircraft"},
       "the case file");
   CaseDefinition def;
   def.path = source();

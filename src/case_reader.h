@@ -207,6 +207,9 @@ class CaseReader : private TomlReader {
                           double default_lower, bool positive) const;
   void AssembleEstimationModel(CaseDefinition* def) const;
 
+  // case_aircraft.cc
+  void ReadAircraft(const toml::value& section, CaseDefinition* def) const;
+
   // case_instruments.cc
   void ReadInstruments(const toml::value& section, const CaseDefinition& def);
   Parameter ReadInstrumentValue(const toml::value& v, const std::string& what, bool* per_segment,

@@ -1,0 +1,152 @@
+// SPDX-License-Identifier: Apache-2.0
+// [aircraft] of a case file: the linked aircraft model (aircraft_model.h) of a flight file
+// as the model to estimate, instead of a text model: its derivative set's constant terms
+// are the parameters, the trim of the flight file is the reference and the default initial
+// state, and a reduction takes what it freezes from the measured channels.
+#include <memory>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "case_reader.h"
+#include "mlid/aircraft/derivative_set_model.h"
+#include "mlid/aircraft/flight_case.h"
+#include "mlid/aircraft/trim.h"
+#include "mlid/error.h"
+
+namespace mlid::internal {
+
+namespace {
+
+bool Longitudinal(aircraft::Coefficient c) {
+  using aircraft::Coefficient;
+  return c == Coefficient::kCD || c == Coefficient::kCL || c == Coefficient::kCX ||
+         c == Coefficient::kCZ || c == Coefficient::kCm;
+}
+
+}  // namespace
+
+void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) const {
+  using aircraft::AircraftReduction;
+  const std::string where = "[aircraft]";
+  AllowKeys(section, {"flight", "reduction", "with_altitude", "with_heading", "frozen_from",
+                      "estimate"},
+            where);
+  if (!Find(section, "flight")) {
+    Fail(section, "[aircraft] needs flight = \"flight.toml\" (a flight file: docs/cli.md)");
+  }
+  def->model_path = ResolvePath(section.at("flight"), "aircraft.flight");
+  aircraft::FlightCase flight;
+  try {
+    flight = aircraft::LoadFlightCase(def->model_path);
+  } catch (const InputError& e) {
+    Fail(section.at("flight"), std::string("aircraft.flight: ") + e.what());
+  }
+  aircraft::AircraftModelOptions options = flight.model_options;
+  if (auto* v = Find(section, "reduction")) {
+    options.reduction = Choice<AircraftReduction>(
+        *v, "aircraft.reduction",
+        {{"full", AircraftReduction::kFull},
+         {"longitudinal", AircraftReduction::kLongitudinal},
+         {"lateral-directional", AircraftReduction::kLateralDirectional}});
+  }
+  const bool reduced = options.reduction != AircraftReduction::kFull;
+  if (auto* v = Find(section, "with_altitude")) {
+    if (options.reduction != AircraftReduction::kLongitudinal) {
+      Fail(*v, "aircraft.with_altitude applies to reduction = \"longitudinal\"");
+    }
+    options.longitudinal_with_altitude = Bool(*v, "aircraft.with_altitude");
+  }
+  if (auto* v = Find(section, "with_heading")) {
+    if (options.reduction != AircraftReduction::kLateralDirectional) {
+      Fail(*v, "aircraft.with_heading applies to reduction = \"lateral-directional\"");
+    }
+    options.lateral_with_heading = Bool(*v, "aircraft.with_heading");
+  }
+  // A reduction takes what it freezes from the measurements by default: frozen at the
+  // trim, the missing coupling biases the derivatives (docs/aircraft-model.md, null case).
+  options.frozen_source = reduced ? aircraft::FrozenSource::kInputs
+                                  : aircraft::FrozenSource::kReferenceState;
+  if (auto* v = Find(section, "frozen_from")) {
+    if (!reduced) Fail(*v, "aircraft.frozen_from applies to a reduction");
+    options.frozen_source = Choice<aircraft::FrozenSource>(
+        *v, "aircraft.frozen_from",
+        {{"measurements", aircraft::FrozenSource::kInputs},
+         {"trim", aircraft::FrozenSource::kReferenceState}});
+  }
+  // The trim of the flight file: the reductions' reference and the default initial state.
+  aircraft::AircraftModelOptions full = flight.model_options;
+  full.reduction = AircraftReduction::kFull;
+  std::shared_ptr<const aircraft::AircraftModel> model;
+  aircraft::TrimSummary trim;
+  try {
+    const aircraft::AircraftModel full_model(flight.aero, full);
+    trim = aircraft::Trim(full_model, flight.trim, flight.trim_options);
+  } catch (const InputError& e) {
+    Fail(section.at("flight"), std::string("aircraft.flight: ") + e.what());
+  }
+  if (!trim.converged()) {
+    Fail(section.at("flight"), "aircraft.flight: the flight file's [trim] has no trim (" +
+                                   std::string(aircraft::ToString(trim.status)) +
+                                   "): " + trim.message);
+  }
+  options.reference_state = trim.state;
+  try {
+    model = std::make_shared<aircraft::AircraftModel>(flight.aero, options);
+  } catch (const InputError& e) {
+    Fail(section.at("flight"), std::string("aircraft.flight: ") + e.what());
+  }
+  const aircraft::DerivativeSetModel* set = model->derivative_set_model();
+  if (set == nullptr) {
+    Fail(section.at("flight"),
+         "aircraft.flight: the flight file's aerodynamics are not a derivative set; only a "
+         "derivative set's constant terms can be estimated");
+  }
+  // Which terms are estimated: `estimate`, or every constant term of the coefficients the
+  // reduction integrates.
+  const ModelSignature& sig = model->signature();
+  std::set<std::string> free;
+  if (auto* v = Find(section, "estimate")) {
+    if (!v->is_array()) Fail(*v, "aircraft.estimate must be an array of derivative names");
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, "aircraft.estimate");
+      if (IndexOf(sig.parameters, name) < 0) {
+        std::string known;
+        for (const std::string& p : sig.parameters) known += (known.empty() ? "" : ", ") + p;
+        Fail(n, "aircraft.estimate: '" + name +
+                    "' is not a constant term of the derivative set (" + known + ")");
+      }
+      free.insert(name);
+    }
+  } else {
+    for (const aircraft::CoefficientBuildup& b : set->set().coefficients) {
+      const bool enters = options.reduction == AircraftReduction::kFull ||
+                          (options.reduction == AircraftReduction::kLongitudinal) ==
+                              Longitudinal(b.coefficient);
+      for (const aircraft::AeroTerm& t : b.terms) {
+        if (enters && t.value.is_constant()) free.insert(t.derivative);
+      }
+    }
+  }
+  ModelDefinition m;
+  m.model = model;
+  m.source = def->model_path;
+  const Eigen::VectorXd nominal = model->nominal_parameters();
+  for (int j = 0; j < sig.num_parameters(); ++j) {
+    Parameter p;
+    p.name = sig.parameters[j];
+    p.value = nominal[j];
+    p.free = free.count(p.name) > 0;
+    m.parameters.Add(p);
+  }
+  m.initial_state = model->ReduceState(trim.state);
+  m.initial_state_free.assign(sig.num_states(), false);
+  m.input_channels = sig.inputs;
+  m.output_channels = sig.outputs;
+  m.state_units.assign(sig.num_states(), "");
+  m.input_units.assign(sig.num_inputs(), "");
+  m.output_units.assign(sig.num_outputs(), "");
+  def->model = std::move(m);
+}
+
+}  // namespace mlid::internal
