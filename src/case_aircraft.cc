@@ -147,6 +147,23 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   m.input_units.assign(sig.num_inputs(), "");
   m.output_units.assign(sig.num_outputs(), "");
   def->model = std::move(m);
+  // The result names its parameters as the set's derivatives: it carries the identity
+  // mapping, so that the estimate links back as a derivative set (LoadEstimateResult).
+  aircraft::DerivativeSetMapping mapping;
+  mapping.name = set->set().name + " (estimated)";
+  mapping.conventions = set->set().conventions;
+  mapping.condition = set->set().condition;
+  mapping.mass = model->mass();
+  mapping.input_names = set->set().input_names;
+  mapping.source = def->model_path;
+  for (const aircraft::CoefficientBuildup& b : set->set().coefficients) {
+    for (const aircraft::AeroTerm& t : b.terms) {
+      if (!t.value.is_constant()) continue;
+      mapping.terms.push_back({t.derivative, b.coefficient, t.derivative, t.regressor, 1.0});
+    }
+  }
+  def->derivative_set = std::move(mapping);
+  def->derivative_set_path = def->model_path;
 }
 
 }  // namespace mlid::internal

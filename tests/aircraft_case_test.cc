@@ -57,6 +57,9 @@ TEST(AircraftCase, EstimatesTheLongitudinalDerivativesOfTheSetFromAFlownRecord) 
                               p.name.rfind("Cm", 0) == 0;
     EXPECT_EQ(p.free, longitudinal) << p.name;
   }
+  // The result links back: the identity mapping of the set's constant terms.
+  ASSERT_TRUE(c.derivative_set.has_value());
+  EXPECT_EQ(c.derivative_set->terms.size(), static_cast<size_t>(sig.num_parameters()));
   // Start 20 % off the set's values; the estimates come back to them.
   ParameterSet start = c.parameters;
   for (int j = 0; j < start.size(); ++j) {
