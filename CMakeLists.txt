@@ -137,6 +137,7 @@ add_library(mlid
   src/parameters.cc
   src/process_noise_layout.cc
   src/process_noise_shaping.cc
+  src/reconstruction.cc
   src/record.cc
   src/residual_statistics.cc
   src/result_json.cc

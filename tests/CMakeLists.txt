@@ -47,6 +47,7 @@ set(MLID_TESTS
   prediction_test
   process_noise_layout_test
   process_noise_shaping_test
+  reconstruction_test
   record_test
   reference_case_test
   record_writer_test

@@ -27,9 +27,11 @@
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
 #include "mlid/process_noise_layout.h"
+#include "mlid/reconstruction.h"
 #include "mlid/result_json.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
+#include "mlid/units.h"
 #include "mlid/version.h"
 
 namespace {
@@ -96,12 +98,10 @@ void PrintResult(const mlid::EstimationSummary& s) {
   if (r != std::string::npos) std::cout << full.substr(r + table.size());
 }
 
-int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
-             bool quiet, const std::string& command) {
-  mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
-  // Before the run, so that a typo in a folder does not lose its result.
-  if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
-  if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
+// Runs the estimator the case names (its header, iteration log, equation-error start and
+// summary printed unless quiet): the one estimate path of `estimate` and `reconstruct`.
+mlid::EstimationSummary RunCase(mlid::CaseDefinition& c, bool quiet,
+                                std::optional<mlid::EquationErrorSummary>* equation_error) {
   bool first = true;  // outlives the run, which the callbacks below print
   if (!quiet) {
     std::cout << "mlid " << MLID_VERSION_STRING << ": " << (c.name.empty() ? c.path : c.name)
@@ -119,19 +119,18 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
     c.filter_error_options.extended.optimizer.callback = print;
   }
   // `[options] start = "equation-error"`: the regression's estimate is the start.
-  std::optional<mlid::EquationErrorSummary> equation_error;
   if (c.start == mlid::StartMethod::kEquationError) {
-    equation_error = mlid::StartFromEquationError(*c.estimation_model, c.parameters, c.segments,
-                                                  c.equation_error_options);
+    *equation_error = mlid::StartFromEquationError(*c.estimation_model, c.parameters, c.segments,
+                                                   c.equation_error_options);
     if (!quiet) {
       std::cout << "start values from the equation-error regression ([options] start):\n"
-                << equation_error->BriefReport() << "\n";
+                << (*equation_error)->BriefReport() << "\n";
     }
-    if (!equation_error->ok) {
+    if (!(*equation_error)->ok) {
       std::cerr << "mlid: warning: the equation-error start formed no estimate ("
-                << equation_error->message << "); starting from the given values\n";
+                << (*equation_error)->message << "); starting from the given values\n";
     }
-    c.parameters = equation_error->parameters;
+    c.parameters = (*equation_error)->parameters;
   }
   const bool filter_error = c.method == mlid::EstimationMethod::kFilterError;
   mlid::EstimationSummary s =
@@ -139,25 +138,103 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
           ? mlid::EstimateFilterError(*c.estimation_model, c.parameters, c.process_noise,
                                       c.segments, c.filter_error_options)
           : mlid::EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
+  // The callbacks print into `first`, which ends here.
+  c.options.optimizer.callback = nullptr;
+  c.filter_error_options.callback = nullptr;
+  c.filter_error_options.extended.optimizer.callback = nullptr;
   mlid::LabelUnits(c.model, &s);
   if (!quiet) PrintResult(s);
-  if (!out.empty()) {
-    mlid::Provenance provenance = MakeProvenance(c, command);
-    provenance.start_method = mlid::ToString(c.start);
-    provenance.equation_error = equation_error;
-    if (filter_error) {
-      mlid::WriteResultJson(out, s, c.filter_error_options, c.estimation_model->signature().states,
-                            provenance, c.process_noise.size());
-    } else {
-      mlid::WriteResultJson(out, s, c.options, provenance);
-    }
-    if (!quiet) std::cout << "\nresult written to " << out << "\n";
+  return s;
+}
+
+void WriteResult(const std::string& out, const mlid::EstimationSummary& s,
+                 const mlid::CaseDefinition& c, const std::string& command,
+                 const std::optional<mlid::EquationErrorSummary>& equation_error, bool quiet) {
+  mlid::Provenance provenance = MakeProvenance(c, command);
+  provenance.start_method = mlid::ToString(c.start);
+  provenance.equation_error = equation_error;
+  if (c.method == mlid::EstimationMethod::kFilterError) {
+    mlid::WriteResultJson(out, s, c.filter_error_options, c.estimation_model->signature().states,
+                          provenance, c.process_noise.size());
+  } else {
+    mlid::WriteResultJson(out, s, c.options, provenance);
   }
+  if (!quiet) std::cout << "\nresult written to " << out << "\n";
+}
+
+int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
+             bool quiet, const std::string& command) {
+  mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  // Before the run, so that a typo in a folder does not lose its result.
+  if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
+  if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
+  std::optional<mlid::EquationErrorSummary> equation_error;
+  const mlid::EstimationSummary s = RunCase(c, quiet, &equation_error);
+  if (!out.empty()) WriteResult(out, s, c, command, equation_error, quiet);
   if (!histories.empty()) {
     mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
     if (!quiet) std::cout << "time histories written to " << histories << "\n";
   }
   return EstimateStatus(s);
+}
+
+// The channels of a record in the units its file gave them (deg stays deg), SI where the
+// file gave none or one WriteCsvRecord does not know.
+std::map<std::string, std::string> SourceUnits(const mlid::Record& r) {
+  std::map<std::string, std::string> units;
+  for (const mlid::Channel& ch : r.channels()) {
+    mlid::UnitConversion conversion;
+    if (ch.source_unit.empty() || ch.si_unit.empty() ||
+        !mlid::LookupUnit(ch.source_unit, &conversion) || conversion.si_unit != ch.si_unit) {
+      continue;
+    }
+    units[ch.name] = ch.source_unit;
+  }
+  return units;
+}
+
+// mlid reconstruct: output error on a flight-path reconstruction case, the sensor-error
+// report, and the records with the estimated errors removed (reconstruction.h).
+int Reconstruct(const std::string& case_path, const std::string& out, const std::string& record,
+                bool quiet, const std::string& command) {
+  mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  if (c.method != mlid::EstimationMethod::kOutputError) {
+    throw mlid::InputError("reconstruct " + case_path +
+                           ": the reconstruction runs output error (its time delays need it); "
+                           "the case asks for method = \"" +
+                           mlid::ToString(c.method) + "\"");
+  }
+  if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
+  const auto target = [&](size_t s) {
+    return c.segments.size() == 1 ? record : record + "_" + std::to_string(s + 1) + ".csv";
+  };
+  if (!record.empty()) {
+    for (size_t s = 0; s < c.segments.size(); ++s)
+      mlid::CheckWritableOutput(target(s), "corrected record");
+  }
+  std::optional<mlid::EquationErrorSummary> equation_error;
+  const mlid::EstimationSummary s = RunCase(c, quiet, &equation_error);
+  const std::vector<mlid::SensorError> errors = mlid::SensorErrors(s, c);
+  if (!quiet) std::cout << "\n" << mlid::SensorErrorReport(errors);
+  if (!out.empty()) WriteResult(out, s, c, command, equation_error, quiet);
+  const int status = EstimateStatus(s);
+  if (!record.empty()) {
+    if (!s.converged()) {
+      std::cerr << "mlid: the estimate did not converge; no corrected record written\n";
+      return status;
+    }
+    for (size_t k = 0; k < c.segments.size(); ++k) {
+      mlid::Record r = mlid::CorrectRecord(s, c, static_cast<int>(k));
+      r.SetMetadata("generated_by", std::string("mlid ") + MLID_VERSION_STRING + " reconstruct");
+      r.SetMetadata("command", command);
+      mlid::WriteCsvRecord(r, target(k), SourceUnits(r));
+      if (!quiet) {
+        std::cout << "corrected record written to " << target(k) << ": " << r.num_samples()
+                  << " samples\n";
+      }
+    }
+  }
+  return status;
 }
 
 void ApplyResult(const std::string& result, mlid::CaseDefinition* c) {
@@ -666,6 +743,19 @@ int main(int argc, char** argv) {
       ->required();
   smooth->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
+  std::string record_out;
+  CLI::App* reconstruct = app.add_subcommand(
+      "reconstruct",
+      "data-compatibility check: estimate the sensor errors of a flight-path reconstruction "
+      "case and write the corrected record");
+  reconstruct
+      ->add_option("case", case_path, "case file with the kinematic model (docs/reconstruction.md)")
+      ->required();
+  reconstruct->add_option("--out,-o", out, "write the result as JSON");
+  reconstruct->add_option("--record", record_out,
+                          "write the corrected record (CSV; _N.csv per segment when several)");
+  reconstruct->add_flag("--quiet,-q", quiet, "print nothing but errors");
+
   std::string manifest, jsbsim_out, daveml_out, csv_out;
   int threads = 0;
   CLI::App* aerodb = app.add_subcommand(
@@ -729,6 +819,7 @@ int main(int argc, char** argv) {
     if (*predict) return Predict(case_path, result, out, histories, command);
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
     if (*smooth) return Smooth(case_path, result, out, command);
+    if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
     if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);

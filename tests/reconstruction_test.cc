@@ -1,0 +1,423 @@
+// SPDX-License-Identifier: Apache-2.0
+// Flight-path reconstruction (reconstruction.h, examples/models/kinematics.toml): a flight
+// whose kinematics are known in closed form, measured by sensors with known biases, scale
+// factors and a sub-sample time skew, plus noise. Output error on the kinematic model
+// recovers every sensor error within its Cramér-Rao σ over seeded runs; the corrected
+// record, re-checked, has no significant error left; `mlid reconstruct` writes the
+// result and the corrected CSV.
+#include "mlid/reconstruction.h"
+
+#include <gtest/gtest.h>
+#include <sys/wait.h>
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <nlohmann/json.hpp>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "mlid/case_file.h"
+#include "mlid/error.h"
+#include "mlid/io/csv_reader.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/model_file.h"
+#include "mlid/output_error.h"
+#include "test_files.h"
+
+namespace mlid {
+namespace {
+
+constexpr double kG = 9.80665;
+const std::string kModelFile = std::string(MLID_SOURCE_DIR) + "/examples/models/kinematics.toml";
+
+// c0 + c1 t + Σ a sin(ω t + φ), with its time derivative.
+struct Smooth {
+  double c0 = 0.0, c1 = 0.0;
+  std::vector<std::array<double, 3>> terms;  // a, ω, φ
+  double Value(double t) const {
+    double v = c0 + c1 * t;
+    for (const auto& [a, w, p] : terms) v += a * std::sin(w * t + p);
+    return v;
+  }
+  double Rate(double t) const {
+    double v = c1;
+    for (const auto& [a, w, p] : terms) v += a * w * std::cos(w * t + p);
+    return v;
+  }
+};
+
+// A manoeuvring flight in closed form: airspeed, angle of attack and sideslip, bank,
+// pitch and heading are smooth functions of time (no wind, so the air-relative velocity
+// is the earth-relative one); the body rates and the specific force follow from them by
+// the kinematic equations written out independently of the model file below.
+struct Flight {
+  Smooth V{60.0, 0.0, {{4.0, 0.25, 0.0}, {1.5, 1.1, 0.7}}};
+  Smooth alpha{0.06, 0.0, {{0.05, 0.9, 0.0}, {0.02, 2.1, 0.5}}};
+  Smooth beta{0.0, 0.0, {{0.04, 0.7, 1.0}, {0.015, 1.9, 0.0}}};
+  Smooth phi{0.0, 0.0, {{0.5, 0.35, 0.0}, {0.1, 1.3, 0.4}}};
+  Smooth theta{0.05, 0.0, {{0.08, 0.6, 0.3}, {0.02, 1.7, 0.0}}};
+  Smooth psi{0.5, 0.04, {{0.3, 0.2, 0.0}}};
+
+  // Body-axis velocity and its derivative.
+  void Velocity(double t, double uvw[3], double uvw_dot[3]) const {
+    const double v = V.Value(t), a = alpha.Value(t), b = beta.Value(t);
+    const double vd = V.Rate(t), ad = alpha.Rate(t), bd = beta.Rate(t);
+    uvw[0] = v * std::cos(a) * std::cos(b);
+    uvw[1] = v * std::sin(b);
+    uvw[2] = v * std::sin(a) * std::cos(b);
+    uvw_dot[0] = vd * std::cos(a) * std::cos(b) - v * std::sin(a) * ad * std::cos(b) -
+                 v * std::cos(a) * std::sin(b) * bd;
+    uvw_dot[1] = vd * std::sin(b) + v * std::cos(b) * bd;
+    uvw_dot[2] = vd * std::sin(a) * std::cos(b) + v * std::cos(a) * ad * std::cos(b) -
+                 v * std::sin(a) * std::sin(b) * bd;
+  }
+  // Body rates from the Euler-angle rates.
+  void Rates(double t, double pqr[3]) const {
+    const double f = phi.Value(t), th = theta.Value(t);
+    const double fd = phi.Rate(t), thd = theta.Rate(t), psd = psi.Rate(t);
+    pqr[0] = fd - psd * std::sin(th);
+    pqr[1] = thd * std::cos(f) + psd * std::cos(th) * std::sin(f);
+    pqr[2] = -thd * std::sin(f) + psd * std::cos(th) * std::cos(f);
+  }
+  // Specific force: v̇ = −ω × v + g_body + a.
+  void SpecificForce(double t, double a[3]) const {
+    double x[3], xd[3], w[3];
+    Velocity(t, x, xd);
+    Rates(t, w);
+    const double f = phi.Value(t), th = theta.Value(t);
+    a[0] = xd[0] - (w[2] * x[1] - w[1] * x[2]) + kG * std::sin(th);
+    a[1] = xd[1] - (w[0] * x[2] - w[2] * x[0]) - kG * std::cos(th) * std::sin(f);
+    a[2] = xd[2] - (w[1] * x[0] - w[0] * x[1]) - kG * std::cos(th) * std::cos(f);
+  }
+  double ClimbRate(double t) const {
+    double x[3], xd[3];
+    Velocity(t, x, xd);
+    const double f = phi.Value(t), th = theta.Value(t);
+    return x[0] * std::sin(th) - x[1] * std::sin(f) * std::cos(th) -
+           x[2] * std::cos(f) * std::cos(th);
+  }
+};
+
+// The sensor errors flown, and the noise.
+struct Sensors {
+  double b_ax = 0.08, b_ay = -0.05, b_az = 0.12;  // m/s^2
+  double b_p = 0.004, b_q = -0.003, b_r = 0.002;  // rad/s (0.23, -0.17, 0.11 deg/s)
+  double alpha_bias = 0.015, alpha_scale = 0.08;  // rad (0.86 deg), -
+  double alpha_delay = 0.013;                     // s: 0.65 of a sample
+  double beta_bias = -0.01, beta_scale = 0.05;    // rad, -
+  double sigma_v = 0.2, sigma_angle = 0.002, sigma_attitude = 0.003, sigma_h = 1.0;
+};
+
+constexpr double kSampleTime = 0.02;  // 50 Hz
+constexpr int kSamples = 1501;        // 30 s
+
+// The record the sensors write (channels in SI, named as kinematics.toml names them).
+Record Measure(const Flight& f, const Sensors& e, unsigned seed, double h0 = 1000.0) {
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> n01(0.0, 1.0);
+  const auto noise = [&](double sigma) { return sigma * n01(rng); };
+  Eigen::VectorXd t(kSamples);
+  std::map<std::string, Eigen::VectorXd> ch;
+  for (const char* name :
+       {"ax", "ay", "az", "p", "q", "r", "V", "alpha", "beta", "phi", "theta", "psi", "h"}) {
+    ch[name].resize(kSamples);
+  }
+  double h = h0;
+  for (int k = 0; k < kSamples; ++k) {
+    const double tk = k * kSampleTime;
+    t[k] = tk;
+    if (k > 0) {
+      // h by 3-point Gauss-Legendre over the interval: exact to far below the noise.
+      const double a = tk - kSampleTime, m = a + 0.5 * kSampleTime, d = 0.5 * kSampleTime;
+      const double x = std::sqrt(0.6) * d;
+      h += d * (5.0 * f.ClimbRate(m - x) + 8.0 * f.ClimbRate(m) + 5.0 * f.ClimbRate(m + x)) / 9.0;
+    }
+    double a[3], w[3];
+    f.SpecificForce(tk, a);
+    f.Rates(tk, w);
+    ch["ax"][k] = a[0] + e.b_ax;
+    ch["ay"][k] = a[1] + e.b_ay;
+    ch["az"][k] = a[2] + e.b_az;
+    ch["p"][k] = w[0] + e.b_p;
+    ch["q"][k] = w[1] + e.b_q;
+    ch["r"][k] = w[2] + e.b_r;
+    ch["V"][k] = f.V.Value(tk) + noise(e.sigma_v);
+    // The vane sees alpha late by the skew.
+    ch["alpha"][k] = (1.0 + e.alpha_scale) * f.alpha.Value(tk - e.alpha_delay) + e.alpha_bias +
+                     noise(e.sigma_angle);
+    ch["beta"][k] = (1.0 + e.beta_scale) * f.beta.Value(tk) + e.beta_bias + noise(e.sigma_angle);
+    ch["phi"][k] = f.phi.Value(tk) + noise(e.sigma_attitude);
+    ch["theta"][k] = f.theta.Value(tk) + noise(e.sigma_attitude);
+    ch["psi"][k] = f.psi.Value(tk) + noise(e.sigma_attitude);
+    ch["h"][k] = h + noise(e.sigma_h);
+  }
+  Record r("flight");
+  r.set_time_s(t);
+  const std::map<std::string, std::string> units = {
+      {"ax", "m/s^2"},  {"ay", "m/s^2"}, {"az", "m/s^2"},  {"p", "rad/s"},  {"q", "rad/s"},
+      {"r", "rad/s"},   {"V", "m/s"},    {"alpha", "rad"}, {"beta", "rad"}, {"phi", "rad"},
+      {"theta", "rad"}, {"psi", "rad"},  {"h", "m"}};
+  for (const auto& [name, values] : ch) {
+    Channel c;
+    c.name = name;
+    c.si_unit = units.at(name);
+    c.source_unit = units.at(name);
+    c.values = values;
+    r.AddChannel(c);
+  }
+  return r;
+}
+
+// A reconstruction case on `record_file`: x0 of u, v, w from a rough guess (V = 60 m/s,
+// alpha = 0.06 rad), the attitudes and h measured; the vane terms in [instruments].
+std::string CaseText(const std::string& record_file, bool with_delay = true) {
+  return "[case]\nname = \"reconstruction test\"\nmodel = \"" + kModelFile +
+         "\"\n\n[instruments]\nalpha = { bias = 0.0, scale = 0.0" +
+         (with_delay ? ", delay = { value = 0.0, lower = -0.1, upper = 0.1 }" : "") +
+         " }\nbeta = { bias = 0.0, scale = 0.0 }\n\n[[records]]\nfile = \"" + record_file +
+         "\"\ninitial_state = { u = 60.0, v = 0.0, w = 3.6, phi = \"measured\", theta = "
+         "\"measured\", psi = \"measured\", h = \"measured\" }\n";
+}
+
+struct Fit {
+  CaseDefinition c;
+  EstimationSummary s;
+  std::vector<SensorError> errors;
+};
+
+Fit Reconstruct(const std::string& dir, const Record& record, bool with_delay = true) {
+  WriteCsvRecord(record, dir + "/flight.csv");
+  testing_files::WriteText(dir + "/case.toml", CaseText("flight.csv", with_delay));
+  Fit r;
+  r.c = LoadCaseFile(dir + "/case.toml");
+  r.s = EstimateOutputError(*r.c.estimation_model, r.c.parameters, r.c.segments, r.c.options);
+  LabelUnits(r.c.model, &r.s);
+  r.errors = SensorErrors(r.s, r.c);
+  return r;
+}
+
+std::map<std::string, double> Truth(const Sensors& e) {
+  return {{"b_ax", e.b_ax},
+          {"b_ay", e.b_ay},
+          {"b_az", e.b_az},
+          {"b_p", e.b_p},
+          {"b_q", e.b_q},
+          {"b_r", e.b_r},
+          {"alpha.bias", e.alpha_bias},
+          {"alpha.scale", e.alpha_scale},
+          {"alpha.delay", e.alpha_delay},
+          {"beta.bias", e.beta_bias},
+          {"beta.scale", e.beta_scale}};
+}
+
+const SensorError& Named(const std::vector<SensorError>& errors, const std::string& parameter) {
+  for (const SensorError& e : errors) {
+    if (e.parameter == parameter) return e;
+  }
+  ADD_FAILURE() << "no sensor error '" << parameter << "'";
+  static const SensorError none;
+  return none;
+}
+
+TEST(Reconstruction, SensorErrorsAreTheInputBiasesThenTheInstrumentTerms) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  const Fit r = Reconstruct(dir, Measure(Flight(), Sensors(), 1));
+  ASSERT_TRUE(r.s.converged()) << r.s.BriefReport();
+  std::vector<std::string> order;
+  for (const SensorError& e : r.errors) order.push_back(e.parameter);
+  EXPECT_EQ(order,
+            (std::vector<std::string>{"b_ax", "b_ay", "b_az", "b_p", "b_q", "b_r", "alpha.bias",
+                                      "alpha.scale", "alpha.delay", "beta.bias", "beta.scale"}));
+  EXPECT_EQ(Named(r.errors, "b_ax").kind, SensorError::Kind::kInputBias);
+  EXPECT_EQ(Named(r.errors, "b_ax").sensor, "ax");
+  EXPECT_EQ(Named(r.errors, "b_ax").unit, "m/s^2");
+  EXPECT_EQ(Named(r.errors, "b_q").unit, "rad/s");
+  EXPECT_EQ(Named(r.errors, "alpha.delay").kind, SensorError::Kind::kDelay);
+  EXPECT_EQ(Named(r.errors, "alpha.delay").unit, "s");
+  EXPECT_EQ(Named(r.errors, "beta.scale").kind, SensorError::Kind::kScale);
+  EXPECT_EQ(Named(r.errors, "beta.scale").index, 2);
+  const std::string report = SensorErrorReport(r.errors);
+  EXPECT_NE(report.find("alpha"), std::string::npos) << report;
+  EXPECT_NE(report.find("delay"), std::string::npos) << report;
+  EXPECT_EQ(std::count(report.begin(), report.end(), '\n'), 13) << report;
+  // An explicit bias mapping that names what the model lacks is refused by name.
+  ReconstructionOptions wrong;
+  wrong.input_bias_parameters["ax"] = "bias_of_ax";
+  try {
+    SensorErrors(r.s, r.c, wrong);
+    ADD_FAILURE() << "no error for an unknown bias parameter";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("bias_of_ax"), std::string::npos) << e.what();
+  }
+}
+
+// Noise-free: what the discretisation (RK4 at 50 Hz with linearly interpolated inputs, the
+// cubic delay interpolant) leaves is far below the σ of the noisy runs.
+TEST(Reconstruction, NoiseFreeFlightGivesTheSensorErrorsExactly) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  Sensors clean;
+  clean.sigma_v = clean.sigma_angle = clean.sigma_attitude = clean.sigma_h = 0.0;
+  // R must stay invertible: noise 1e-3 of the noisy runs'.
+  clean.sigma_v = 2e-4;
+  clean.sigma_angle = 2e-6;
+  clean.sigma_attitude = 3e-6;
+  clean.sigma_h = 1e-3;
+  const Fit r = Reconstruct(dir, Measure(Flight(), clean, 2));
+  ASSERT_TRUE(r.s.converged()) << r.s.BriefReport();
+  const Fit noisy = Reconstruct(dir, Measure(Flight(), Sensors(), 2));
+  ASSERT_TRUE(noisy.s.converged()) << noisy.s.BriefReport();
+  for (const auto& [name, truth] : Truth(clean)) {
+    const SensorError& e = Named(r.errors, name);
+    const double sigma = Named(noisy.errors, name).cramer_rao_sigma;
+    EXPECT_LT(std::abs(e.value - truth), 0.1 * sigma)
+        << name << ": " << e.value << " against " << truth << ", noisy sigma " << sigma;
+  }
+}
+
+// Seeded runs: every error within 4 σ of the truth, and the scatter of (estimate − truth)/σ,
+// per term and over all of them, near 1 (Cramér-Rao consistent). 40 seeds (measured once):
+// RMS 0.94 over 440 estimates, per term 0.74 (beta.bias) to 1.12 (alpha.scale).
+TEST(Reconstruction, RecoversEverySensorErrorWithinItsCramerRaoSigma) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  const Sensors truth;
+  const std::map<std::string, double> values = Truth(truth);
+  std::map<std::string, Eigen::VectorXd> scatter;
+  double worst = 0.0;
+  for (unsigned seed = 100; seed < 120; ++seed) {
+    const Fit r = Reconstruct(dir, Measure(Flight(), truth, seed));
+    ASSERT_TRUE(r.s.converged()) << "seed " << seed << ": " << r.s.BriefReport();
+    for (const auto& [name, value] : values) {
+      const SensorError& e = Named(r.errors, name);
+      ASSERT_TRUE(std::isfinite(e.cramer_rao_sigma)) << name;
+      const double z = (e.value - value) / e.cramer_rao_sigma;
+      EXPECT_LT(std::abs(z), 4.0) << "seed " << seed << " " << name << ": " << e.value
+                                  << " against " << value << ", sigma " << e.cramer_rao_sigma;
+      Eigen::VectorXd& v = scatter[name];
+      v.conservativeResize(v.size() + 1);
+      v[v.size() - 1] = z;
+      worst = std::max(worst, std::abs(z));
+    }
+  }
+  double sum_squares = 0.0;
+  int count = 0;
+  for (const auto& [name, z] : scatter) {
+    const double rms = std::sqrt(z.squaredNorm() / z.size());
+    std::printf("%-12s RMS of (estimate - truth)/sigma over %d seeds: %.3f\n", name.c_str(),
+                static_cast<int>(z.size()), rms);
+    EXPECT_GT(rms, 0.4) << name;
+    EXPECT_LT(rms, 1.7) << name;
+    sum_squares += z.squaredNorm();
+    count += static_cast<int>(z.size());
+  }
+  const double rms = std::sqrt(sum_squares / count);
+  std::printf("all: RMS %.3f over %d estimates, worst %.2f sigma\n", rms, count, worst);
+  EXPECT_GT(rms, 0.8);
+  EXPECT_LT(rms, 1.2);
+}
+
+// The corrected record, reconstructed again, has nothing significant left, and its
+// corrected vane channels are the true angles within the noise.
+TEST(Reconstruction, CorrectedRecordShowsNoSignificantSensorErrors) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  const Flight flight;
+  const Fit r = Reconstruct(dir, Measure(flight, Sensors(), 21));
+  ASSERT_TRUE(r.s.converged()) << r.s.BriefReport();
+  const Record corrected = CorrectRecord(r.s, r.c, 0);
+  ASSERT_EQ(corrected.num_samples(), kSamples);
+  EXPECT_NE(corrected.metadata().at("corrected alpha").find("delay"), std::string::npos);
+  EXPECT_EQ(corrected.metadata().count("corrected V"), 0u);  // no term: copied as is
+  // The angle of attack, corrected, against the truth (away from the held end sample).
+  double mean = 0.0, square = 0.0;
+  for (int k = 0; k < kSamples - 1; ++k) {
+    const double d = corrected.values("alpha")[k] - flight.alpha.Value(k * kSampleTime);
+    mean += d;
+    square += d * d;
+  }
+  mean /= kSamples - 1;
+  const double rms = std::sqrt(square / (kSamples - 1));
+  const double noise = Sensors().sigma_angle / (1.0 + Sensors().alpha_scale);
+  EXPECT_LT(std::abs(mean), 4.0 * Named(r.errors, "alpha.bias").cramer_rao_sigma) << mean;
+  EXPECT_LT(rms, 1.2 * noise) << rms;
+  EXPECT_GT(rms, 0.8 * noise) << rms;
+  // The rate gyro, corrected: the truth exactly but for the estimate's error.
+  double w[3];
+  flight.Rates(0.5, w);
+  EXPECT_NEAR(corrected.values("q")[25], w[1], 4.0 * Named(r.errors, "b_q").cramer_rao_sigma);
+
+  const std::string again = dir + "/again";
+  std::filesystem::create_directories(again);
+  const Fit check = Reconstruct(again, corrected);
+  ASSERT_TRUE(check.s.converged()) << check.s.BriefReport();
+  for (const SensorError& e : check.errors) {
+    EXPECT_LT(std::abs(e.value), 3.5 * e.cramer_rao_sigma)
+        << e.parameter << " = " << e.value << " +- " << e.cramer_rao_sigma
+        << " left in the corrected record";
+  }
+}
+
+// A record whose channel is not the one the case fed the model is refused by name.
+TEST(Reconstruction, RefusesARecordChannelThatIsNotTheSegments) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  Fit r = Reconstruct(dir, Measure(Flight(), Sensors(), 3), false);
+  ASSERT_TRUE(r.s.converged()) << r.s.BriefReport();
+  r.c.segments[0].measurements(1, 10) += 0.1;  // as if alpha came from another channel
+  try {
+    CorrectRecord(r.s, r.c, 0);
+    ADD_FAILURE() << "no error for a channel that does not hold the segment's samples";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("'alpha'"), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(CorrectRecord(r.s, r.c, 1), InputError);
+}
+
+// `mlid reconstruct` on a generated case: exit 0, the report, the result JSON with the
+// instrument terms flagged, and a corrected CSV that ReadCsvRecord reads back.
+TEST(ReconstructionCli, WritesTheResultAndTheCorrectedRecord) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  WriteCsvRecord(Measure(Flight(), Sensors(), 31), dir + "/flight.csv");
+  testing_files::WriteText(dir + "/case.toml", CaseText("flight.csv"));
+  const std::string command = "cd '" + dir + "' && exec '" + std::string(MLID_CLI_PATH) +
+                              "' reconstruct case.toml --out result.json --record corrected.csv";
+  FILE* pipe = popen((command + " 2>stderr.txt").c_str(), "r");
+  ASSERT_NE(pipe, nullptr);
+  std::string out;
+  char buffer[4096];
+  size_t n;
+  while ((n = fread(buffer, 1, sizeof(buffer), pipe)) > 0) out.append(buffer, n);
+  const int status = pclose(pipe);
+  ASSERT_TRUE(WIFEXITED(status)) << out;
+  EXPECT_EQ(WEXITSTATUS(status), 0) << out;
+  EXPECT_NE(out.find("sensor errors"), std::string::npos) << out;
+  EXPECT_NE(out.find("corrected record written to corrected.csv"), std::string::npos) << out;
+
+  std::ifstream in(dir + "/result.json");
+  ASSERT_TRUE(in);
+  const nlohmann::json result = nlohmann::json::parse(in);
+  int instruments = 0;
+  for (const auto& p : result.at("parameters")) {
+    if (p.value("instrument", false)) ++instruments;
+  }
+  EXPECT_EQ(instruments, 5) << result.at("parameters").dump(1);
+
+  const Record corrected = ReadCsvRecord(dir + "/corrected.csv");
+  ASSERT_EQ(corrected.num_samples(), kSamples);
+  for (const char* name :
+       {"ax", "ay", "az", "p", "q", "r", "V", "alpha", "beta", "phi", "theta", "psi", "h"}) {
+    EXPECT_TRUE(corrected.HasChannel(name)) << name;
+  }
+  EXPECT_EQ(corrected.channel("alpha").si_unit, "rad");
+  EXPECT_NE(corrected.metadata().at("corrected az").find("bias"), std::string::npos);
+  // The accelerometer channel lost its bias (0.12 m/s^2) to within a few of its σ.
+  const Record raw = ReadCsvRecord(dir + "/flight.csv");
+  EXPECT_NEAR(raw.values("az")[100] - corrected.values("az")[100], Sensors().b_az, 0.01);
+}
+
+}  // namespace
+}  // namespace mlid
