@@ -150,6 +150,26 @@ if(MLID_BUILD_TESTS)
   set_tests_properties(example_gust_smooth PROPERTIES DEPENDS example_gust_estimate)
   set_tests_properties(example_gust_simulate example_gust_estimate example_gust_smooth
                        example_gust_estimate_discrete PROPERTIES LABELS example)
+  # Flight-path reconstruction (examples/reconstruct): simulate a record with biased
+  # accelerometers and gyros, then the data-compatibility check estimates the sensor errors
+  # and writes the corrected record. The case and the kinematic model are copied into the
+  # same layout next to the record.
+  set(_reconstruct_out ${CMAKE_CURRENT_BINARY_DIR}/reconstruct)
+  file(MAKE_DIRECTORY ${_reconstruct_out})
+  configure_file(reconstruct/reconstruct.toml ${_reconstruct_out}/reconstruct.toml COPYONLY)
+  configure_file(models/kinematics.toml ${CMAKE_CURRENT_BINARY_DIR}/models/kinematics.toml
+                 COPYONLY)
+  add_test(NAME example_reconstruct_simulate
+           COMMAND mlid_cli simulate examples/reconstruct/simulate.toml
+                   --out ${_reconstruct_out}/flight.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  add_test(NAME example_reconstruct
+           COMMAND mlid_cli reconstruct ${_reconstruct_out}/reconstruct.toml
+                   --out ${_reconstruct_out}/result.json --record ${_reconstruct_out}/corrected.csv
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_reconstruct PROPERTIES DEPENDS example_reconstruct_simulate)
+  set_tests_properties(example_reconstruct_simulate example_reconstruct PROPERTIES
+                       LABELS example)
   # Filter error and smoothing of the reference-case flight record (not shipped: run
   # only where the shared data are).
   if(EXISTS "${MLID_SHARED_DATA_DIR}/fvsysid-flt_data/hfb320_1_10.asc")
