@@ -273,12 +273,15 @@ TEST(Reconstruction, NoiseFreeFlightGivesTheSensorErrorsExactly) {
   ASSERT_TRUE(r.s.converged()) << r.s.BriefReport();
   const Fit noisy = Reconstruct(dir, Measure(Flight(), Sensors(), 2));
   ASSERT_TRUE(noisy.s.converged()) << noisy.s.BriefReport();
+  double worst = 0.0;
   for (const auto& [name, truth] : Truth(clean)) {
     const SensorError& e = Named(r.errors, name);
     const double sigma = Named(noisy.errors, name).cramer_rao_sigma;
     EXPECT_LT(std::abs(e.value - truth), 0.1 * sigma)
         << name << ": " << e.value << " against " << truth << ", noisy sigma " << sigma;
+    worst = std::max(worst, std::abs(e.value - truth) / sigma);
   }
+  std::printf("noise-free: largest |estimate - truth| %.2g of the noisy run's sigma\n", worst);
 }
 
 // Seeded runs: every error within 4 σ of the truth, and the scatter of (estimate − truth)/σ,
@@ -344,8 +347,10 @@ TEST(Reconstruction, CorrectedRecordShowsNoSignificantSensorErrors) {
   const double rms = std::sqrt(square / (kSamples - 1));
   const double noise = Sensors().sigma_angle / (1.0 + Sensors().alpha_scale);
   EXPECT_LT(std::abs(mean), 4.0 * Named(r.errors, "alpha.bias").cramer_rao_sigma) << mean;
-  EXPECT_LT(rms, 1.2 * noise) << rms;
-  EXPECT_GT(rms, 0.8 * noise) << rms;
+  // The shift by the delay interpolates the noise too: at 0.55 of a sample the cubic's
+  // weights leave sqrt(sum w^2) = 0.80 of it.
+  EXPECT_LT(rms, 1.1 * noise) << rms;
+  EXPECT_GT(rms, 0.6 * noise) << rms;
   // The rate gyro, corrected: the truth exactly but for the estimate's error.
   double w[3];
   flight.Rates(0.5, w);
@@ -355,11 +360,17 @@ TEST(Reconstruction, CorrectedRecordShowsNoSignificantSensorErrors) {
   std::filesystem::create_directories(again);
   const Fit check = Reconstruct(again, corrected);
   ASSERT_TRUE(check.s.converged()) << check.s.BriefReport();
+  double worst = 0.0;
   for (const SensorError& e : check.errors) {
     EXPECT_LT(std::abs(e.value), 3.5 * e.cramer_rao_sigma)
         << e.parameter << " = " << e.value << " +- " << e.cramer_rao_sigma
         << " left in the corrected record";
+    worst = std::max(worst, std::abs(e.value) / e.cramer_rao_sigma);
   }
+  std::printf(
+      "corrected record: angle of attack error mean %.2g rad, RMS %.3g rad (noise %.3g); "
+      "largest sensor error left %.2f sigma\n",
+      mean, rms, noise, worst);
 }
 
 // A record whose channel is not the one the case fed the model is refused by name.
@@ -377,25 +388,44 @@ TEST(Reconstruction, RefusesARecordChannelThatIsNotTheSegments) {
   EXPECT_THROW(CorrectRecord(r.s, r.c, 1), InputError);
 }
 
+struct CliRun {
+  int exit_code = -1;
+  std::string out, err;
+};
+
+// Runs `mlid <arguments>` in `dir`, stdout through a pipe and stderr to a file.
+CliRun Mlid(const std::string& arguments, const std::string& dir) {
+  CliRun r;
+  const std::string command = "cd '" + dir + "' && exec '" + std::string(MLID_CLI_PATH) + "' " +
+                              arguments + " 2>stderr.txt";
+  FILE* pipe = popen(command.c_str(), "r");
+  if (pipe == nullptr) {
+    ADD_FAILURE() << "popen failed: " << command;
+    return r;
+  }
+  char buffer[4096];
+  size_t n;
+  while ((n = fread(buffer, 1, sizeof(buffer), pipe)) > 0) r.out.append(buffer, n);
+  const int status = pclose(pipe);
+  if (WIFEXITED(status)) r.exit_code = WEXITSTATUS(status);
+  std::ifstream err(dir + "/stderr.txt");
+  std::ostringstream text;
+  text << err.rdbuf();
+  r.err = text.str();
+  return r;
+}
+
 // `mlid reconstruct` on a generated case: exit 0, the report, the result JSON with the
 // instrument terms flagged, and a corrected CSV that ReadCsvRecord reads back.
 TEST(ReconstructionCli, WritesTheResultAndTheCorrectedRecord) {
   const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
   WriteCsvRecord(Measure(Flight(), Sensors(), 31), dir + "/flight.csv");
   testing_files::WriteText(dir + "/case.toml", CaseText("flight.csv"));
-  const std::string command = "cd '" + dir + "' && exec '" + std::string(MLID_CLI_PATH) +
-                              "' reconstruct case.toml --out result.json --record corrected.csv";
-  FILE* pipe = popen((command + " 2>stderr.txt").c_str(), "r");
-  ASSERT_NE(pipe, nullptr);
-  std::string out;
-  char buffer[4096];
-  size_t n;
-  while ((n = fread(buffer, 1, sizeof(buffer), pipe)) > 0) out.append(buffer, n);
-  const int status = pclose(pipe);
-  ASSERT_TRUE(WIFEXITED(status)) << out;
-  EXPECT_EQ(WEXITSTATUS(status), 0) << out;
-  EXPECT_NE(out.find("sensor errors"), std::string::npos) << out;
-  EXPECT_NE(out.find("corrected record written to corrected.csv"), std::string::npos) << out;
+  const CliRun run = Mlid("reconstruct case.toml --out result.json --record corrected.csv", dir);
+  EXPECT_EQ(run.exit_code, 0) << run.out << run.err;
+  EXPECT_NE(run.out.find("sensor errors"), std::string::npos) << run.out;
+  EXPECT_NE(run.out.find("corrected record written to corrected.csv"), std::string::npos)
+      << run.out;
 
   std::ifstream in(dir + "/result.json");
   ASSERT_TRUE(in);
@@ -417,6 +447,35 @@ TEST(ReconstructionCli, WritesTheResultAndTheCorrectedRecord) {
   // The accelerometer channel lost its bias (0.12 m/s^2) to within a few of its σ.
   const Record raw = ReadCsvRecord(dir + "/flight.csv");
   EXPECT_NEAR(raw.values("az")[100] - corrected.values("az")[100], Sensors().b_az, 0.01);
+
+  // -q prints nothing.
+  const CliRun quiet = Mlid("reconstruct -q case.toml", dir);
+  EXPECT_EQ(quiet.exit_code, 0) << quiet.err;
+  EXPECT_TRUE(quiet.out.empty()) << quiet.out;
+}
+
+// Not converged: exit 3, the result written, no corrected record. A filter-error case is
+// refused (exit 1) before anything runs (with a delay the case reader refuses it already).
+TEST(ReconstructionCli, WritesNoCorrectedRecordFromAnEstimateThatDidNotConverge) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  WriteCsvRecord(Measure(Flight(), Sensors(), 32), dir + "/flight.csv");
+  std::string text = CaseText("flight.csv");
+  testing_files::WriteText(dir + "/short.toml", text.replace(text.find("\n\n[instruments]"), 0,
+                                                             "\n\n[options]\nmax_iterations = 1"));
+  const CliRun run = Mlid("reconstruct short.toml --out result.json --record corrected.csv", dir);
+  EXPECT_EQ(run.exit_code, 3) << run.out << run.err;
+  EXPECT_TRUE(std::filesystem::exists(dir + "/result.json"));
+  EXPECT_FALSE(std::filesystem::exists(dir + "/corrected.csv"));
+  EXPECT_NE(run.err.find("no corrected record written"), std::string::npos) << run.err;
+
+  std::string filter = CaseText("flight.csv", false);
+  filter.replace(filter.find("\n\n[instruments]"), 0,
+                 "\nmethod = \"filter-error\"\n\n[options]\nfilter = \"extended\"");
+  testing_files::WriteText(dir + "/filter.toml", filter);
+  const CliRun refused = Mlid("reconstruct filter.toml", dir);
+  EXPECT_EQ(refused.exit_code, 1) << refused.out << refused.err;
+  EXPECT_NE(refused.err.find("the reconstruction runs output error"), std::string::npos)
+      << refused.err;
 }
 
 }  // namespace
