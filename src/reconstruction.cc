@@ -206,7 +206,7 @@ std::string SensorErrorReport(const std::vector<SensorError>& errors) {
       << std::left << std::setw(10) << "  sensor" << std::setw(12) << "error" << std::setw(16)
       << "segment" << std::right << std::setw(15) << "value"
       << "  " << std::left << std::setw(8) << "unit" << std::right << std::setw(13) << "sigma"
-      << std::setw(13) << "corr. sigma" << std::setw(11) << "|value|/s"
+      << std::setw(13) << "corr. sigma" << std::setw(15) << "|value|/sigma"
       << "\n";
   for (const SensorError& e : errors) {
     out << "  " << std::left << std::setw(8) << e.sensor << std::setw(12) << ToString(e.kind)
@@ -220,10 +220,10 @@ std::string SensorErrorReport(const std::vector<SensorError>& errors) {
         out << std::setw(13) << e.corrected_sigma;
       else
         out << std::setw(13) << "-";
-      out << std::setw(11) << std::setprecision(3) << std::fixed
+      out << std::setw(15) << std::setprecision(3) << std::fixed
           << std::abs(e.value) / e.cramer_rao_sigma << std::defaultfloat;
     } else {
-      out << std::setw(13) << "-" << std::setw(13) << "-" << std::setw(11)
+      out << std::setw(13) << "-" << std::setw(13) << "-" << std::setw(15)
           << (e.free ? "-" : "fixed");
     }
     out << "\n";

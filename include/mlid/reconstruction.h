@@ -12,15 +12,15 @@
 
 namespace mlid {
 
-/// Flight-path reconstruction (the data-compatibility check of a flight record): a
-/// kinematic model driven by the accelerometers and rate gyros, with the biases of those
-/// sensors as parameters, is fitted by output error to the air-data and attitude
-/// sensors, whose bias, scale factor and time skew the case's `[instruments]` section
-/// adds (Jategaonkar 2015, ch. 10; Klein & Morelli 2006, ch. 10; Mulder et al. 1999).
-/// The shipped model is examples/models/kinematics.toml; the theory, the conventions and
-/// the measured figures are in docs/reconstruction.md. This room turns the estimate
-/// into a sensor-error report and a corrected record; the estimate itself is an
-/// ordinary EstimateOutputError of the case (output_error.h).
+// Flight-path reconstruction (the data-compatibility check of a flight record): a
+// kinematic model driven by the accelerometers and rate gyros, with the biases of those
+// sensors as parameters, is fitted by output error to the air-data and attitude
+// sensors, whose bias, scale factor and time skew the case's `[instruments]` section
+// adds (Jategaonkar 2015, ch. 10; Klein & Morelli 2006, ch. 10; Mulder et al. 1999).
+// The shipped model is examples/models/kinematics.toml; the theory, the conventions and
+// the measured figures are in docs/reconstruction.md. This room turns the estimate
+// into a sensor-error report and a corrected record; the estimate itself is an
+// ordinary EstimateOutputError of the case (output_error.h).
 
 /// One estimated error of one sensor.
 struct SensorError {
