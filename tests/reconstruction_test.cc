@@ -17,6 +17,7 @@
 #include <filesystem>
 #include <fstream>
 #include <map>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <sstream>
@@ -27,6 +28,7 @@
 #include "mlid/error.h"
 #include "mlid/io/csv_reader.h"
 #include "mlid/io/record_writer.h"
+#include "mlid/model.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
 #include "test_files.h"
@@ -224,6 +226,126 @@ const SensorError& Named(const std::vector<SensorError>& errors, const std::stri
   ADD_FAILURE() << "no sensor error '" << parameter << "'";
   static const SensorError none;
   return none;
+}
+
+// The model file's equations against the kinematics written out above: at points of the
+// flight, f(x, u, θ) is the flight's own state derivative and h(x, u, θ) its V, α, β, φ, θ,
+// ψ, h, with the biases in the inputs and θ; with a wind, V, α and β are those of the
+// air-relative velocity, the body-axis wind computed here by rotating it through ψ, θ, φ.
+TEST(Reconstruction, KinematicModelIsTheRigidBodyKinematics) {
+  const ModelDefinition m = LoadModelFile(kModelFile);
+  const ModelSignature& sig = m.model->signature();
+  ASSERT_EQ(sig.states, (std::vector<std::string>{"u", "v", "w", "phi", "theta", "psi", "h"}));
+  ASSERT_EQ(sig.inputs, (std::vector<std::string>{"ax", "ay", "az", "p", "q", "r"}));
+  ASSERT_EQ(sig.outputs,
+            (std::vector<std::string>{"V", "alpha", "beta", "phi", "theta", "psi", "h"}));
+  ASSERT_EQ(sig.parameters, (std::vector<std::string>{"b_ax", "b_ay", "b_az", "b_p", "b_q", "b_r",
+                                                      "w_n", "w_e", "w_d"}));
+  const Flight f;
+  const Sensors e;
+  std::unique_ptr<ModelEvaluator> evaluator = m.model->NewEvaluator();
+  for (const double wind : {0.0, 1.0}) {
+    const double w_ned[3] = {4.0 * wind, -3.0 * wind, 0.5 * wind};
+    const Eigen::VectorXd theta = (Eigen::VectorXd(9) << e.b_ax, e.b_ay, e.b_az, e.b_p, e.b_q,
+                                   e.b_r, w_ned[0], w_ned[1], w_ned[2])
+                                      .finished();
+    for (const double t : {0.0, 3.7, 11.2, 19.9, 28.4}) {
+      double uvw[3], uvw_dot[3], pqr[3], a[3];
+      f.Velocity(t, uvw, uvw_dot);
+      f.Rates(t, pqr);
+      f.SpecificForce(t, a);
+      const double phi = f.phi.Value(t), th = f.theta.Value(t), psi = f.psi.Value(t);
+      // The earth-relative velocity is uvw plus the wind: the air-relative one is the flight's.
+      const double cf = std::cos(phi), sf = std::sin(phi), ct = std::cos(th), st = std::sin(th),
+                   cp = std::cos(psi), sp = std::sin(psi);
+      const double l[3][3] = {{ct * cp, ct * sp, -st},
+                              {sf * st * cp - cf * sp, sf * st * sp + cf * cp, sf * ct},
+                              {cf * st * cp + sf * sp, cf * st * sp - sf * cp, cf * ct}};
+      double wind_body[3];
+      for (int i = 0; i < 3; ++i) {
+        wind_body[i] = l[i][0] * w_ned[0] + l[i][1] * w_ned[1] + l[i][2] * w_ned[2];
+      }
+      const Eigen::VectorXd x = (Eigen::VectorXd(7) << uvw[0] + wind_body[0], uvw[1] + wind_body[1],
+                                 uvw[2] + wind_body[2], phi, th, psi, 500.0)
+                                    .finished();
+      const Eigen::VectorXd u = (Eigen::VectorXd(6) << a[0] + e.b_ax, a[1] + e.b_ay, a[2] + e.b_az,
+                                 pqr[0] + e.b_p, pqr[1] + e.b_q, pqr[2] + e.b_r)
+                                    .finished();
+      ModelPoint point;
+      point.time_s = t;
+      point.state = x.data();
+      point.input = u.data();
+      point.parameters = theta.data();
+      point.constants = m.constants.data();
+      Eigen::VectorXd xdot(7), y(7);
+      ASSERT_TRUE(evaluator->Dynamics(point, xdot.data(), ModelJacobians()));
+      ASSERT_TRUE(evaluator->Outputs(point, y.data(), ModelJacobians()));
+      if (wind == 0.0) {
+        // The earth-relative velocity changes as the flight's (a constant wind rotates
+        // into body axes with the body, so only the windless case is compared here).
+        const double expected[7] = {uvw_dot[0],      uvw_dot[1],    uvw_dot[2],    f.phi.Rate(t),
+                                    f.theta.Rate(t), f.psi.Rate(t), f.ClimbRate(t)};
+        for (int i = 0; i < 7; ++i) {
+          EXPECT_NEAR(xdot[i], expected[i], 1e-12 * std::max(1.0, std::abs(expected[i])))
+              << "d" << sig.states[i] << "/dt at t = " << t;
+        }
+      }
+      const double expected_y[7] = {f.V.Value(t), f.alpha.Value(t), f.beta.Value(t), phi, th, psi,
+                                    500.0};
+      for (int i = 0; i < 7; ++i) {
+        EXPECT_NEAR(y[i], expected_y[i], 1e-12 * std::max(1.0, std::abs(expected_y[i])))
+            << sig.outputs[i] << " at t = " << t << ", wind " << wind;
+      }
+    }
+  }
+}
+
+// With the errors the record was made with (not estimates), (5) and (6) give back the true
+// inputs exactly and the true angles to the interpolation error of the delay shift.
+TEST(Reconstruction, CorrectRecordUndoesKnownErrors) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  Sensors quiet;
+  quiet.sigma_v = 2e-4;
+  quiet.sigma_angle = 2e-6;
+  quiet.sigma_attitude = 3e-6;
+  quiet.sigma_h = 1e-3;
+  const Flight flight;
+  const Record measured = Measure(flight, quiet, 4);
+  Fit r = Reconstruct(dir, measured);
+  const std::map<std::string, double> truth = Truth(quiet);
+  int set = 0;
+  for (ParameterEstimate& p : r.s.parameters) {
+    const auto at = truth.find(p.name);
+    if (at == truth.end()) continue;
+    p.value = at->second;
+    ++set;
+  }
+  ASSERT_EQ(set, 11);
+  const Record corrected = CorrectRecord(r.s, r.c, 0);
+  double worst_input = 0.0, worst_alpha = 0.0, worst_beta = 0.0;
+  for (int k = 0; k < kSamples; ++k) {
+    const double t = k * kSampleTime;
+    double a[3], w[3];
+    flight.SpecificForce(t, a);
+    flight.Rates(t, w);
+    worst_input = std::max({worst_input, std::abs(corrected.values("az")[k] - a[2]),
+                            std::abs(corrected.values("q")[k] - w[1])});
+    worst_beta = std::max(worst_beta, std::abs(corrected.values("beta")[k] - flight.beta.Value(t)));
+    // The last sample is held (nothing was measured after it), and the cubic through the
+    // first and the last interval repeats the end sample: those three are left out.
+    if (k > 0 && k < kSamples - 2) {
+      worst_alpha =
+          std::max(worst_alpha, std::abs(corrected.values("alpha")[k] - flight.alpha.Value(t)));
+    }
+  }
+  EXPECT_LT(worst_input, 1e-13);
+  EXPECT_LT(worst_beta, 1.5e-5);   // 1.9e-6 rad of noise left: 8 sigma
+  EXPECT_LT(worst_alpha, 1.5e-5);  // the noise and the cubic's error at 0.65 of a sample
+  std::printf("known errors removed: worst input %.1e, alpha %.1e rad, beta %.1e rad\n",
+              worst_input, worst_alpha, worst_beta);
+  // Channels without a term are copied bit for bit.
+  EXPECT_EQ(corrected.values("V"), measured.values("V"));
+  EXPECT_EQ(corrected.values("h"), measured.values("h"));
 }
 
 TEST(Reconstruction, SensorErrorsAreTheInputBiasesThenTheInstrumentTerms) {
