@@ -495,6 +495,52 @@ TEST(Reconstruction, CorrectedRecordShowsNoSignificantSensorErrors) {
       mean, rms, noise, worst);
 }
 
+// Two records with one β-vane bias each (per_segment): each is found in its own segment
+// and removed from its own record only; the shared terms are common to both.
+TEST(Reconstruction, PerSegmentBiasesCorrectTheirOwnRecords) {
+  const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
+  Sensors first, second;
+  second.beta_bias = 0.02;
+  WriteCsvRecord(Measure(Flight(), first, 41), dir + "/one.csv");
+  WriteCsvRecord(Measure(Flight(), second, 42, 1500.0), dir + "/two.csv");
+  std::string text = CaseText("one.csv");
+  text.replace(text.find("beta = { bias = 0.0,"), std::string("beta = { bias = 0.0,").size(),
+               "beta = { bias = { value = 0.0, per_segment = true },");
+  const std::string record = text.substr(text.find("[[records]]"));
+  std::string two = record;
+  two.replace(two.find("one.csv"), 7, "two.csv");
+  testing_files::WriteText(dir + "/case.toml", text + "\n" + two);
+  const CaseDefinition c = LoadCaseFile(dir + "/case.toml");
+  ASSERT_EQ(c.segments.size(), 2u);
+  EstimationSummary s =
+      EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
+  ASSERT_TRUE(s.converged()) << s.BriefReport();
+  LabelUnits(c.model, &s);
+  const std::vector<SensorError> errors = SensorErrors(s, c);
+  const SensorError& b1 = Named(errors, "beta.bias[one.csv]");
+  const SensorError& b2 = Named(errors, "beta.bias[two.csv]");
+  EXPECT_EQ(b1.segment, 0);
+  EXPECT_EQ(b2.segment, 1);
+  EXPECT_EQ(b2.segment_name, "two.csv");
+  EXPECT_LT(std::abs(b1.value - first.beta_bias), 4.0 * b1.cramer_rao_sigma) << b1.value;
+  EXPECT_LT(std::abs(b2.value - second.beta_bias), 4.0 * b2.cramer_rao_sigma) << b2.value;
+  const std::string report = SensorErrorReport(errors);
+  EXPECT_NE(report.find("two.csv"), std::string::npos) << report;
+
+  const std::vector<Record> corrected = CorrectRecords(s, c);
+  ASSERT_EQ(corrected.size(), 2u);
+  const double scale = Named(errors, "beta.scale").value;
+  for (int k : {0, 700, 1500}) {
+    EXPECT_NEAR(corrected[0].values("beta")[k],
+                (c.records[0].records[0].values("beta")[k] - b1.value) / (1.0 + scale), 1e-15);
+    EXPECT_NEAR(corrected[1].values("beta")[k],
+                (c.records[1].records[0].values("beta")[k] - b2.value) / (1.0 + scale), 1e-15);
+  }
+  // Each record says which bias it lost: its own.
+  EXPECT_NE(corrected[0].metadata().at("corrected beta"),
+            corrected[1].metadata().at("corrected beta"));
+}
+
 // A record whose channel is not the one the case fed the model is refused by name.
 TEST(Reconstruction, RefusesARecordChannelThatIsNotTheSegments) {
   const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
