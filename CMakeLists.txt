@@ -87,6 +87,7 @@ add_library(mlid
   src/aerodb/xml.cc
   src/aircraft/aircraft_model.cc
   src/aircraft/atmosphere.cc
+  src/aircraft/control_effects.cc
   src/aircraft/control_system.cc
   src/aircraft/derivative_set.cc
   src/aircraft/derivative_set_io.cc

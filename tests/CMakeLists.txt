@@ -14,6 +14,7 @@ set(MLID_TESTS
   case_options_test
   docs_examples_test
   cli_test
+  control_effects_test
   control_system_test
   csv_reader_test
   daveml_test
