@@ -13,6 +13,7 @@
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
+#include <limits>
 #include <memory>
 #include <random>
 #include <string>
@@ -62,6 +63,13 @@ ControlEffect Effect(Kind kind, const std::string& input, const std::string& nam
   e.kind = kind;
   e.input = input;
   e.name = name;
+  return e;
+}
+
+// A rate-limited lag on "de" with parameter names "<name>." and smoothing δ.
+ControlEffect RateLimit(const std::string& name, double delta) {
+  ControlEffect e = Effect(Kind::kRateLimitedLag, "de", name);
+  e.smoothing = delta;
   return e;
 }
 
@@ -212,6 +220,16 @@ TEST(ControlEffectsModel, AppendsItsStatesAndParametersAfterTheBase) {
   EXPECT_EQ(x0[3], 0.0);
   EXPECT_NEAR(x0[4], 0.03, 1e-15);
   EXPECT_NEAR(model.Surfaces(x0, Eigen::VectorXd::Constant(1, 0.02), theta)[0], 0.03, 1e-15);
+  // There the effect states are at rest.
+  auto evaluator = model.NewEvaluator();
+  ModelPoint point;
+  const Eigen::VectorXd u0 = Eigen::VectorXd::Constant(1, 0.02);
+  point.state = x0.data();
+  point.input = u0.data();
+  point.parameters = theta.data();
+  Eigen::VectorXd xdot(5);
+  ASSERT_TRUE(evaluator->Dynamics(point, xdot.data(), ModelJacobians()));
+  EXPECT_LT(xdot.tail(3).norm(), 1e-15);
 }
 
 TEST(ControlEffectsModel, RefusesBadEffectsNamingThem) {
@@ -253,9 +271,8 @@ TEST(ControlEffectsModel, JacobiansMatchCentralDifferences) {
   deadzone.smoothing = 1e-3;
   ControlEffect shaping = Effect(Kind::kShaping, "de");
   shaping.reference = 0.05;
-  const ControlEffectsModel all(def.model,
-                                {breakout, shaping, deadzone, Effect(Kind::kTimeDelay, "de"),
-                                 Effect(Kind::kRateLimitedLag, "de")});
+  const ControlEffectsModel all(def.model, {breakout, shaping, deadzone,
+                                            Effect(Kind::kTimeDelay, "de"), RateLimit("de", 0.1)});
   Eigen::VectorXd theta(all.num_parameters());
   // base, breakout, k, n, deadzone, τ, T, R
   theta << -1.2, -0.15, -5.0, -1.8, -7.0, 0.004, 1.3, 1.6, 0.006, 0.08, 0.05, 0.4;
@@ -383,7 +400,117 @@ TEST(ControlEffectsModel, LagAndPadeDelayFollowTheControlChannelOnADoublet) {
   }
 }
 
-// One Monte Carlo of 20 seeds: records `clean` plus noise, the estimate from `start`, and
+// The smoothed deadzone (CE-5) against the exact one (CS-3) on a sweep of commands: the
+// error is largest at the corners v = ±w, ε/2 − ε²/(8w), falls as ε²/(4 |v ∓ w|) away from
+// them, and is zero at v = 0; with w = 0 the effect is the identity to round-off.
+TEST(ControlEffectsModel, SmoothedDeadzoneIsWithinItsStatedErrorOfTheExactOne) {
+  const ModelDefinition def = ShortPeriod();
+  ControlEffect deadzone = Effect(Kind::kDeadzone, "de");
+  const double eps = 1e-3, w = 0.01;
+  deadzone.smoothing = eps;
+  const ControlEffectsModel model(def.model, {deadzone});
+  Eigen::VectorXd theta(6);
+  theta << def.parameters.values(), w;
+  const Eigen::Vector2d x = Eigen::Vector2d::Zero();
+  auto surface = [&](double v, double width) {
+    theta[5] = width;
+    return model.Surfaces(x, Eigen::VectorXd::Constant(1, v), theta)[0];
+  };
+  double largest = 0.0;
+  for (int i = -400; i <= 400; ++i) {
+    const double v = 1e-4 * i;
+    const double exact = std::abs(v) <= w ? 0.0 : v - w * (v > 0 ? 1.0 : -1.0);
+    const double error = std::abs(surface(v, w) - exact);
+    largest = std::max(largest, error);
+    const double distance = std::abs(std::abs(v) - w);
+    if (distance > 5.0 * eps) {
+      EXPECT_LT(error, 1.01 * eps * eps / (4.0 * distance)) << v;
+    }
+    EXPECT_NEAR(surface(v, 0.0), v, 1e-17 + 4e-16 * std::abs(v));
+  }
+  const double corner = 0.5 * eps - eps * eps / (8.0 * w);  // to O(ε⁴/w³)
+  EXPECT_NEAR(largest, corner, 1e-3 * eps);
+  EXPECT_NEAR(surface(w, w), corner, 1e-3 * eps);
+  EXPECT_EQ(surface(0.0, w), 0.0);
+}
+
+// The smoothed rate limit (CE-6, δ = 0.1) against ControlChannel's lag with a hard rate
+// limit (T = 0.05 s, R = 0.2 rad/s) on the multisine, whose peak rate is 0.33 rad/s: 1.2 %
+// of the amplitude at most, 0.4 % RMS, where the lag alone is 4.9 % RMS off.
+TEST(ControlEffectsModel, SmoothedRateLimitFollowsTheHardOne) {
+  const ModelDefinition def = ShortPeriod();
+  const auto model = std::make_shared<ControlEffectsModel>(
+      def.model, std::vector<ControlEffect>{RateLimit("de", 0.1)});
+  const Eigen::VectorXd pilot = Multisine();
+  ControlChannelOptions channel;
+  channel.actuator_time_constant_s = 0.05;
+  channel.rate_limit = 0.2;
+  const Eigen::VectorXd hard = ApplyControlChannel(
+      channel, Eigen::VectorXd::LinSpaced(kSamples, 0.0, kDt * (kSamples - 1)), pilot);
+  Eigen::VectorXd theta(7);
+  theta << def.parameters.values(), 0.05, 0.2;
+  Segment segment = MakeSegmentOn(pilot, model->num_states());
+  Eigen::MatrixXd states;
+  Simulate(*model, theta, segment, &states);
+  const Eigen::VectorXd smooth = states.row(2).transpose();
+  const double amplitude = pilot.cwiseAbs().maxCoeff();
+  const double max_error = (smooth - hard).cwiseAbs().maxCoeff() / amplitude;
+  const double rms_error = std::sqrt((smooth - hard).squaredNorm() / kSamples) / amplitude;
+  // Without the limit the lag alone is this far from the hard-limited surface.
+  ControlChannelOptions unlimited = channel;
+  unlimited.rate_limit = std::numeric_limits<double>::infinity();
+  const Eigen::VectorXd lag = ApplyControlChannel(
+      unlimited, Eigen::VectorXd::LinSpaced(kSamples, 0.0, kDt * (kSamples - 1)), pilot);
+  const double lag_rms = std::sqrt((lag - hard).squaredNorm() / kSamples) / amplitude;
+  std::printf(
+      "smoothed rate limit: max error %.3g, RMS %.3g of the amplitude (lag alone: RMS %.3g)\n",
+      max_error, rms_error, lag_rms);
+  EXPECT_LT(max_error, 0.015);
+  EXPECT_LT(rms_error, 0.005);
+  EXPECT_GT(lag_rms, 0.04);  // the limit is engaged
+}
+
+// The output-error gradient with every effect's parameters free (a chain of shaping,
+// deadzone, a second-order Padé delay and a rate-limited lag, and the base derivatives)
+// against central differences of the cost: the sensitivities through the integrator are
+// those of the simulation as run.
+TEST(ControlEffectsModel, OutputErrorGradientMatchesTheCostsDifferences) {
+  const ModelDefinition def = ShortPeriod();
+  ControlEffect shaping = Effect(Kind::kShaping, "de"), deadzone = Effect(Kind::kDeadzone, "de");
+  shaping.reference = 0.04;
+  deadzone.smoothing = 1e-3;
+  const auto model = std::make_shared<ControlEffectsModel>(
+      def.model, std::vector<ControlEffect>{shaping, deadzone, Effect(Kind::kTimeDelay, "de"),
+                                            RateLimit("de", 0.1)});
+  Eigen::VectorXd truth(model->num_parameters());
+  truth << def.parameters.values(), 0.9, 1.3, 0.004, 0.08, 0.05, 0.3;
+  Segment segment = MakeSegmentOn(Multisine(), model->num_states());
+  segment.measurements = Simulate(*model, truth, segment);
+  std::mt19937_64 rng(5);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  for (int k = 0; k < segment.num_samples(); ++k) {
+    for (int i = 0; i < 3; ++i) segment.measurements(i, k) += kNoise[i] * noise(rng);
+  }
+  ParameterSet parameters = Parameters(def, *model, {1.0, 1.2, 0.002, 0.06, 0.07, 0.5});
+  OutputErrorProblem problem(*model, parameters, {segment}, OutputErrorOptions());
+  const Eigen::VectorXd p = problem.start();
+  LikelihoodPoint at;
+  std::string message;
+  ASSERT_TRUE(problem.likelihood().Evaluate(p, true, &at, &message)) << message;
+  for (int j = 0; j < p.size(); ++j) {
+    const double h = 1e-6 * std::max(1.0, std::abs(p[j]));
+    Eigen::VectorXd plus = p, minus = p;
+    plus[j] += h;
+    minus[j] -= h;
+    LikelihoodPoint a, b;
+    ASSERT_TRUE(problem.likelihood().Evaluate(plus, false, &a, &message));
+    ASSERT_TRUE(problem.likelihood().Evaluate(minus, false, &b, &message));
+    const double fd = (a.cost - b.cost) / (2.0 * h);
+    EXPECT_NEAR(at.gradient[j], fd, 1e-5 * std::max(1.0, std::abs(fd))) << problem.labels()[j];
+  }
+}
+
+// One Monte Carlo of 50 seeds: records `clean` plus noise, the estimate from `start`, and
 // the consistency of every free parameter with its Cramér-Rao σ (|bias| ≤ 3 s/√N, s/σ in
 // [0.7, 1.4]); prints the table.
 void MonteCarlo(const char* title, const Model& model, const ParameterSet& start,
@@ -504,6 +631,32 @@ TEST(ControlEffectsEstimation, RecoversControlShaping) {
   start[4].free = false;  // Mde
   for (int j = 0; j < 4; ++j) start[j].value *= 1.15;
   MonteCarlo("shaping k = 0.8, n = 1.6 at c_r = 0.04 rad", *model, start, segment, truth, 4000);
+}
+
+// A rate-limited actuator (T = 0.05 s, R = 0.2 rad/s against the command's peak rate of
+// 0.33 rad/s) with the saturation smoothed over δ = 0.01, estimated from T = 0.1 s,
+// R = 0.3 rad/s: from records flown through the wrapper itself (CE-6), and from records
+// flown through ControlChannel's hard rate limit (CS-6), where the smoothing's bias stays
+// within the Monte Carlo's resolution.
+TEST(ControlEffectsEstimation, RecoversARateLimit) {
+  const ModelDefinition def = ShortPeriod();
+  const auto model = std::make_shared<ControlEffectsModel>(
+      def.model, std::vector<ControlEffect>{RateLimit("elevator", 0.01)});
+  Eigen::VectorXd truth(7);
+  truth << def.parameters.values(), 0.05, 0.2;
+  Segment segment = MakeSegmentOn(Multisine(), model->num_states());
+  segment.measurements = Simulate(*model, truth, segment);
+  ParameterSet start = Parameters(def, *model, {0.1, 0.3});
+  for (int j = 0; j < 5; ++j) start[j].value *= 1.1;
+  MonteCarlo("rate-limited lag T = 0.05 s, R = 0.2 rad/s", *model, start, segment, truth, 5000);
+  // The same from records flown through ControlChannel's hard rate limit.
+  ControlChannelOptions channel;
+  channel.actuator_time_constant_s = 0.05;
+  channel.rate_limit = 0.2;
+  const Eigen::VectorXd surface = ApplyControlChannel(
+      channel, Eigen::VectorXd::LinSpaced(kSamples, 0.0, kDt * (kSamples - 1)), Multisine());
+  segment.measurements = Simulate(*def.model, def.parameters.values(), MakeSegmentOn(surface, 2));
+  MonteCarlo("hard rate limit, estimated smoothed", *model, start, segment, truth, 6000);
 }
 
 }  // namespace

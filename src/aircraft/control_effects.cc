@@ -114,7 +114,8 @@ ControlEffectsModel::ControlEffectsModel(std::shared_ptr<const Model> base,
     if (e.kind == Kind::kShaping && !(e.reference > 0.0 && std::isfinite(e.reference))) {
       throw InputError(what + ": reference must be > 0 and finite");
     }
-    if ((e.kind == Kind::kDeadzone || e.kind == Kind::kBreakout) &&
+    if ((e.kind == Kind::kDeadzone || e.kind == Kind::kBreakout ||
+         e.kind == Kind::kRateLimitedLag) &&
         !(e.smoothing > 0.0 && std::isfinite(e.smoothing))) {
       throw InputError(what + ": smoothing must be > 0 and finite");
     }
@@ -292,15 +293,18 @@ class ControlEffectsModel::Evaluator : public ModelEvaluator {
           break;
         }
         case Kind::kRateLimitedLag: {  // (CE-6)
-          const double t = th[0], r = th[1];
+          const double t = th[0], r = th[1], delta = e.smoothing;
           if (!(t > 0.0) || !(r > 0.0)) return false;
-          const double err = v - s[0], z = err / (t * r), th_z = std::tanh(z);
-          const double sech2 = 1.0 - th_z * th_z;
-          c.rates[row] = r * th_z;
-          a.row(row) = (sech2 / t) * g.transpose();
-          a(row, ls) -= sech2 / t;
-          a(row, lp) -= sech2 * err / (t * t);
-          a(row, lp + 1) += th_z - sech2 * z;
+          // sat(z) = ½ (√((z + 1)² + δ²) − √((z − 1)² + δ²)), written as 2z / (r₊ + r₋).
+          const double err = v - s[0], z = err / (t * r);
+          const double rp = std::hypot(z + 1.0, delta), rm = std::hypot(z - 1.0, delta);
+          const double sat = 2.0 * z / (rp + rm);
+          const double slope = 0.5 * ((z + 1.0) / rp - (z - 1.0) / rm);
+          c.rates[row] = r * sat;
+          a.row(row) = (slope / t) * g.transpose();
+          a(row, ls) -= slope / t;
+          a(row, lp) -= r * z * slope / t;
+          a(row, lp + 1) += sat - z * slope;
           break;
         }
         case Kind::kTimeDelay: {

@@ -27,8 +27,9 @@ namespace mlid::aircraft {
 ///                       D_ε = ½[(v − w) + √((v − w)² + ε²)] + ½[(v + w) − √((v + w)² + ε²)]
 ///                                                                                    (CE-5)
 ///   kBreakout         as kDeadzone, on the pilot's force (the feel system's threshold)
-///   kRateLimitedLag   ṡ = R tanh((v − s)/(T R)),  v' = s: the lag (CE-1) for small
-///                     errors, the rate ±R for large ones                              (CE-6)
+///   kRateLimitedLag   ṡ = R sat_δ((v − s)/(T R)),  v' = s, with the smoothed saturation
+///                       sat_δ(z) = ½ [√((z + 1)² + δ²) − √((z − 1)² + δ²)]:
+///                     the lag (CE-1) for small errors, the rate ±R for large ones    (CE-6)
 ///
 /// Parameters (appended to θ, "<name>." prefix): kActuatorLag "lag" T [s];
 /// kTimeDelay "time_delay" τ [s]; kShaping "gearing" k [-] and "gearing_exponent" n [-];
@@ -64,9 +65,14 @@ struct ControlEffect {
   /// [command unit]; > 0, finite.
   double reference = 1.0;
   /// kDeadzone, kBreakout: ε, the smoothing width of the corners [command unit]; > 0,
-  /// finite. The largest error of (CE-5) against the exact deadzone is ε/2, at v = ±w; it
-  /// falls as ε²/(4 |v ∓ w|) away from the corners, and D_ε is exactly 0 at v = 0 and
-  /// exactly the identity at w = 0.
+  /// finite. The largest error of (CE-5) against the exact deadzone is ε/2 − ε²/(8w) (at
+  /// v = ±w); it falls as ε²/(4 |v ∓ w|) away from the corners, D_ε is exactly 0 at v = 0
+  /// and the identity at w = 0 (to round-off).
+  /// kRateLimitedLag: δ, the smoothing of the saturation (CE-6) [-, in units of the
+  /// normalised error z = (v − s)/(T R)]; > 0, finite. sat_δ tends to ±1 (the rate ±R) for
+  /// large |z|, its slope at z = 0 is 1/√(1 + δ²) (a lag of T √(1 + δ²)), and its largest
+  /// error against the hard saturation, δ/2 at |z| = 1, falls as δ²/(4 ||z| − 1|) away
+  /// from the corner.
   double smoothing = 1e-3;
 };
 
