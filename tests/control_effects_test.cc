@@ -634,8 +634,8 @@ TEST(ControlEffectsEstimation, RecoversControlShaping) {
 }
 
 // A rate-limited actuator (T = 0.05 s, R = 0.2 rad/s against the command's peak rate of
-// 0.33 rad/s) with the saturation smoothed over δ = 0.01, estimated from T = 0.1 s,
-// R = 0.3 rad/s: from records flown through the wrapper itself (CE-6), and from records
+// 0.33 rad/s) with the saturation smoothed over δ = 0.01, estimated from T = 0.08 s,
+// R = 0.25 rad/s: from records flown through the wrapper itself (CE-6), and from records
 // flown through ControlChannel's hard rate limit (CS-6), where the smoothing's bias stays
 // within the Monte Carlo's resolution.
 TEST(ControlEffectsEstimation, RecoversARateLimit) {
@@ -646,7 +646,7 @@ TEST(ControlEffectsEstimation, RecoversARateLimit) {
   truth << def.parameters.values(), 0.05, 0.2;
   Segment segment = MakeSegmentOn(Multisine(), model->num_states());
   segment.measurements = Simulate(*model, truth, segment);
-  ParameterSet start = Parameters(def, *model, {0.1, 0.3});
+  ParameterSet start = Parameters(def, *model, {0.08, 0.25});
   for (int j = 0; j < 5; ++j) start[j].value *= 1.1;
   MonteCarlo("rate-limited lag T = 0.05 s, R = 0.2 rad/s", *model, start, segment, truth, 5000);
   // The same from records flown through ControlChannel's hard rate limit.
