@@ -4,12 +4,14 @@
 // on the AircraftModel), the lag and the Padé delay against ControlChannel's open-loop
 // result on a doublet, and the estimation of each effect's parameters by output error from
 // records flown through ControlChannel (a pure delay, an exact lag, an exact deadzone) or
-// through the effect itself (shaping), over 20 seeds each: the scatter against the
-// Cramér-Rao σ the estimator reports.
+// through the effect itself (shaping, rate limit), over 50 seeds each: the bias and scatter
+// against the Cramér-Rao σ the estimator reports; and a delay with a lag on the
+// AircraftModel.
 #include "mlid/aircraft/control_effects.h"
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -657,6 +659,93 @@ TEST(ControlEffectsEstimation, RecoversARateLimit) {
       channel, Eigen::VectorXd::LinSpaced(kSamples, 0.0, kDt * (kSamples - 1)), Multisine());
   segment.measurements = Simulate(*def.model, def.parameters.values(), MakeSegmentOn(surface, 2));
   MonteCarlo("hard rate limit, estimated smoothed", *model, start, segment, truth, 6000);
+}
+
+// The AircraftModel (Navion, longitudinal reduction; 12 s at 50 Hz) flown with a 3-2-1-1
+// elevator command through ControlChannel's pure delay of 0.08 s and exact lag of 0.06 s; estimated
+// with both effects inside the model (Padé 2, then the lag) from τ = 0.02 s, T = 0.15 s and four
+// derivatives 15 % off, one seeded record: every free parameter within 3 σ of its truth.
+TEST(ControlEffectsEstimation, RecoversDelayAndLagOnTheAircraftModel) {
+  using F = testing::NavionFacts;
+  constexpr double kMaxThrust = 3000.0;
+  AircraftModelOptions options;
+  options.engine.max_thrust_n = kMaxThrust;
+  options.engine.time_constant_s = 1.5;
+  options.reduction = AircraftReduction::kLongitudinal;
+  Eigen::VectorXd trim = Eigen::VectorXd::Zero(13);
+  trim[AircraftModel::kU] = F::kSpeedMps;
+  const double drag = F::Qbar() * F::kAreaM2 * 0.05;
+  trim[AircraftModel::kThrust] = drag;
+  options.reference_state = trim;
+  const auto aircraft = std::make_shared<AircraftModel>(
+      std::make_shared<DerivativeSetModel>(testing::NavionSet()), options);
+  const auto model = std::make_shared<ControlEffectsModel>(
+      aircraft, std::vector<ControlEffect>{Effect(Kind::kTimeDelay, "de", "elevator"),
+                                           Effect(Kind::kActuatorLag, "de", "elevator")});
+  const int n = 601;
+  const Eigen::VectorXd time = Eigen::VectorXd::LinSpaced(n, 0.0, kDt * (n - 1));
+  InputSignal signal;
+  signal.shape = InputSignal::Shape::k3211;
+  signal.amplitude = 0.02;
+  signal.start_s = 1.0;
+  signal.pulse_s = 0.4;
+  const Eigen::VectorXd pilot = GenerateSignal(signal, time);
+  ControlChannelOptions channel;
+  channel.time_delay_s = 0.08;
+  channel.actuator_time_constant_s = 0.06;
+  const Eigen::VectorXd surface = ApplyControlChannel(channel, time, pilot);
+  Segment segment;
+  segment.name = "navion-3211";
+  segment.sample_time_s = kDt;
+  segment.time_s = time;
+  segment.inputs = Eigen::MatrixXd::Zero(4, n);
+  segment.inputs.row(3).setConstant(drag / kMaxThrust);
+  segment.inputs.row(0) = surface.transpose();
+  const Eigen::VectorXd x0 = aircraft->ReduceState(trim);
+  segment.initial_state = x0;
+  Simulator simulator(*aircraft, IntegratorOptions());
+  Eigen::MatrixXd y;
+  const SimulationStatus status =
+      simulator.Simulate(segment, aircraft->nominal_parameters(), x0, &y);
+  ASSERT_TRUE(status.ok) << status.message;
+  Eigen::VectorXd noise_std(7);
+  noise_std << 0.1, 0.002, 0.002, 0.002, 0.05, 0.1, 0.01;
+  std::mt19937_64 rng(77);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  for (int k = 0; k < n; ++k) {
+    for (int i = 0; i < 7; ++i) y(i, k) += noise_std[i] * noise(rng);
+  }
+  segment.measurements = y;
+  segment.inputs.row(0) = pilot.transpose();  // the wrapper reads the pilot's command
+  Eigen::VectorXd truth(model->num_parameters());
+  truth << aircraft->nominal_parameters(), 0.08, 0.06;
+  segment.initial_state =
+      model->InitialState(x0, segment.inputs.col(0), truth);  // at rest: the command is 0
+  segment.initial_state_free.assign(model->num_states(), false);
+  const std::vector<std::string> free = {"CLalpha", "Cmalpha", "Cmq", "Cmde"};
+  ParameterSet start;
+  for (int j = 0; j < aircraft->num_parameters(); ++j) {
+    Parameter p;
+    p.name = aircraft->signature().parameters[j];
+    p.value = truth[j];
+    p.free = std::find(free.begin(), free.end(), p.name) != free.end();
+    if (p.free) p.value *= 1.15;
+    start.Add(p);
+  }
+  std::vector<Parameter> effects = model->EffectParameters();
+  effects[0].value = 0.02;
+  effects[1].value = 0.15;
+  for (const Parameter& p : effects) start.Add(p);
+  const EstimationSummary s = EstimateOutputError(*model, start, {segment});
+  ASSERT_TRUE(s.converged()) << s.BriefReport();
+  for (const ParameterEstimate& e : s.parameters) {
+    if (!e.free) continue;
+    const int j = IndexOf(model->signature().parameters, e.name);
+    const double z = (e.value - truth[j]) / e.cramer_rao_sigma;
+    std::printf("%-20s %12.6g +- %10.4g (true %10.6g, %+.2f sigma)\n", e.name.c_str(), e.value,
+                e.cramer_rao_sigma, truth[j], z);
+    EXPECT_LT(std::abs(z), 3.0) << e.name;
+  }
 }
 
 }  // namespace
