@@ -210,6 +210,19 @@ TEST(ControlEffectsModel, AppendsItsStatesAndParametersAfterTheBase) {
   EXPECT_EQ(model.state_of(0), -1);
   EXPECT_EQ(model.EffectParameters().size(), 4u);
   EXPECT_EQ(model.EffectParameters()[3].name, "elevator.lag");
+  EXPECT_EQ(model.EffectParameters()[3].lower, 0.005);
+  // For an integration step of 0.02 s the bounds keep RK4 stable: τ ≥ 1.5 h, T ≥ 0.5 h,
+  // and τ starts at twice its bound.
+  const std::vector<Parameter> stable = model.EffectParameters(0.02);
+  EXPECT_EQ(stable[0].lower, -std::numeric_limits<double>::infinity());
+  EXPECT_EQ(stable[0].value, 1.0);
+  EXPECT_EQ(stable[1].lower, 1.0);
+  EXPECT_EQ(stable[1].value, 1.0);
+  EXPECT_NEAR(stable[2].lower, 0.03, 1e-15);
+  EXPECT_NEAR(stable[2].value, 0.06, 1e-15);
+  EXPECT_NEAR(stable[3].lower, 0.01, 1e-15);
+  EXPECT_EQ(stable[3].value, 0.05);
+  EXPECT_THROW(model.EffectParameters(-1.0), InputError);
   // Trim: a command of 0.02 rad with k = 1.5, n = 1 puts both delay states and the lag at
   // the shaped command 0.03 (z₂ = 0), and the surface there.
   Eigen::VectorXd theta(9);

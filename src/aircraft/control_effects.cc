@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/aircraft/control_effects.h"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <utility>
@@ -459,13 +460,16 @@ Eigen::VectorXd ControlEffectsModel::InitialState(const Eigen::VectorXd& base_st
   return x;
 }
 
-std::vector<Parameter> ControlEffectsModel::EffectParameters() const {
-  const double inf = std::numeric_limits<double>::infinity();
+std::vector<Parameter> ControlEffectsModel::EffectParameters(double integration_step_s) const {
+  if (!(integration_step_s >= 0.0) || !std::isfinite(integration_step_s)) {
+    throw InputError("control effects: EffectParameters needs an integration step >= 0 s");
+  }
+  const double inf = std::numeric_limits<double>::infinity(), h = integration_step_s;
   std::vector<Parameter> out;
   auto add = [&](int index, double value, double lower, const std::string& unit) {
     Parameter p;
     p.name = signature_.parameters[index];
-    p.value = value;
+    p.value = std::max(value, 2.0 * lower);
     p.lower = lower;
     p.upper = inf;
     p.unit = unit;
@@ -475,21 +479,26 @@ std::vector<Parameter> ControlEffectsModel::EffectParameters() const {
     const int j = parameter_index_[q];
     switch (effects_[q].kind) {
       case Kind::kActuatorLag:
-        add(j, 0.05, 0.005, "s");
+        add(j, 0.05, std::max(0.005, 0.5 * h), "s");
         break;
       case Kind::kTimeDelay:
-        add(j, 0.05, 0.01, "s");
+        add(j, 0.05, std::max(0.01, (effects_[q].pade_order == 1 ? 1.0 : 1.5) * h), "s");
         break;
-      case Kind::kShaping:
-        add(j, 1.0, -inf, "");
+      case Kind::kShaping: {
+        Parameter k;  // unbounded; add() would double a lower bound
+        k.name = signature_.parameters[j];
+        k.value = 1.0;
+        out.push_back(k);
         add(j + 1, 1.0, 1.0, "");
+        out.back().value = 1.0;
         break;
+      }
       case Kind::kDeadzone:
       case Kind::kBreakout:
         add(j, 0.0, 0.0, "");
         break;
       case Kind::kRateLimitedLag:
-        add(j, 0.05, 0.005, "s");
+        add(j, 0.05, std::max(0.005, 0.5 * h), "s");
         add(j + 1, 1.0, 1e-6, "");
         break;
     }

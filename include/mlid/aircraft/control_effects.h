@@ -92,7 +92,7 @@ const char* ToString(ControlEffect::Kind kind);
 /// model's are: ∂ẋ/∂s = f_u ∂g/∂s, ∂ẋ/∂θ_e = f_u ∂g/∂θ_e, ∂ẋ/∂u = f_u ∂g/∂u, and the
 /// effects' own derivatives in closed form (jacobian_method() is the base's). What is
 /// approximate is stated per effect: the delay is a Padé approximant of a pure delay,
-/// and the deadzone and breakout are smoothed over ε (CE-5).
+/// the deadzone and breakout are smoothed over ε (CE-5) and the rate limit over δ (CE-6).
 ///
 /// The initial effect states are part of the segment's initial state; InitialState puts
 /// them in equilibrium with the first command (s = v at t₀, z₁ = v, z₂ = 0). That
@@ -101,12 +101,12 @@ const char* ToString(ControlEffect::Kind kind);
 /// record at zero command.
 ///
 /// Stability of the explicit integrator: the lag's eigenvalue is −1/T, the first-order
-/// Padé's −2/τ, the second-order's (−3 ± i√3)/τ (modulus 3.46/τ). RK4 is stable for
-/// |λ| h < 2.78 (h the integration step): T > 0.36 h, τ > 0.72 h (order 1), τ > 1.25 h
-/// (order 2). Bound the parameters below accordingly, or raise
-/// IntegratorOptions::substeps. Dynamics returns false (cannot be evaluated) for T ≤ 0,
-/// τ ≤ 0, R ≤ 0, and for n < 1 at v = 0 (an infinite slope). Immutable and shareable
-/// like any Model; holds the base model by shared_ptr.
+/// Padé's −2/τ, the second-order's (−3 ± i√3)/τ (modulus 3.46/τ at 150°). RK4 is stable
+/// for |λ| h < 2.78 on the negative real axis and < 2.84 at 150° (h the integration step):
+/// T > 0.36 h, τ > 0.72 h (order 1), τ > 1.22 h (order 2). Bound the parameters below accordingly,
+/// or raise IntegratorOptions::substeps. Dynamics returns false (cannot be evaluated) for T ≤ 0, τ
+/// ≤ 0, R ≤ 0, and for n < 1 at v = 0 (an infinite slope). Immutable and shareable like any Model;
+/// holds the base model by shared_ptr.
 class ControlEffectsModel final : public Model {
  public:
   /// Throws InputError when an effect names no input of the base model, a parameter or
@@ -138,8 +138,11 @@ class ControlEffectsModel final : public Model {
 
   /// The effect parameters as Parameters (names, units, start values and lower bounds
   /// that keep them evaluable): T = 0.05 s ≥ 0.005 s, τ = 0.05 s ≥ 0.01 s, k = 1, n = 1
-  /// ≥ 1, w = F_b = 0 ≥ 0, R = 1 > 0. Append them to the base model's ParameterSet.
-  std::vector<Parameter> EffectParameters() const;
+  /// ≥ 1, w = F_b = 0 ≥ 0, R = 1 > 0. With `integration_step_s` h > 0 (Δt / substeps) the
+  /// lower bounds of T and τ are raised to keep RK4 stable with a margin, T ≥ 0.5 h,
+  /// τ ≥ h (order 1) or 1.5 h (order 2), and a start value below twice its bound is
+  /// raised to it. Append them to the base model's ParameterSet.
+  std::vector<Parameter> EffectParameters(double integration_step_s = 0.0) const;
 
   /// The surface each chain feeds the base (nu; inputs without effects pass through) at
   /// a point of the wrapper, e.g. to plot the estimated surface against a measured one.
