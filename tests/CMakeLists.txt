@@ -16,6 +16,7 @@ set(MLID_TESTS
   channel_screening_test
   docs_examples_test
   cli_test
+  control_effects_test
   control_system_test
   csv_reader_test
   daveml_test
