@@ -11,6 +11,7 @@
 #include "mlid/aircraft/aero_model.h"
 #include "mlid/aircraft/aircraft_model.h"
 #include "mlid/aircraft/atmosphere.h"
+#include "mlid/aircraft/control_effects.h"
 #include "mlid/aircraft/control_system.h"
 #include "mlid/aircraft/derivative_set.h"
 #include "mlid/aircraft/derivative_set_io.h"
