@@ -30,7 +30,7 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   using aircraft::AircraftReduction;
   const std::string where = "[aircraft]";
   AllowKeys(section, {"flight", "reduction", "with_altitude", "with_heading", "frozen_from",
-                      "estimate"},
+                      "estimate", "outputs"},
             where);
   if (!Find(section, "flight")) {
     Fail(section, "[aircraft] needs flight = \"flight.toml\" (a flight file: docs/cli.md)");
@@ -128,8 +128,30 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
       }
     }
   }
+  // The outputs the records measure: `outputs`, or all the model has.
+  std::vector<int> rows;
+  if (auto* v = Find(section, "outputs")) {
+    if (!v->is_array() || v->as_array().empty()) {
+      Fail(*v, "aircraft.outputs must be a non-empty array of the model's output names");
+    }
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, "aircraft.outputs");
+      const int i = IndexOf(sig.outputs, name);
+      if (i < 0) {
+        std::string known;
+        for (const std::string& o : sig.outputs) known += (known.empty() ? "" : ", ") + o;
+        Fail(n, "aircraft.outputs: '" + name + "' is not an output of the model (" + known + ")");
+      }
+      for (int r : rows) {
+        if (r == i) Fail(n, "aircraft.outputs: '" + name + "' is listed twice");
+      }
+      rows.push_back(i);
+    }
+  } else {
+    for (int i = 0; i < sig.num_outputs(); ++i) rows.push_back(i);
+  }
   ModelDefinition m;
-  m.model = model;
+  m.model = SelectOutputs(model, rows);
   m.source = def->model_path;
   const Eigen::VectorXd nominal = model->nominal_parameters();
   for (int j = 0; j < sig.num_parameters(); ++j) {
@@ -142,10 +164,10 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   m.initial_state = model->ReduceState(trim.state);
   m.initial_state_free.assign(sig.num_states(), false);
   m.input_channels = sig.inputs;
-  m.output_channels = sig.outputs;
+  m.output_channels = m.model->signature().outputs;
   m.state_units.assign(sig.num_states(), "");
   m.input_units.assign(sig.num_inputs(), "");
-  m.output_units.assign(sig.num_outputs(), "");
+  m.output_units.assign(rows.size(), "");
   def->model = std::move(m);
   // The result names its parameters as the set's derivatives: it carries the identity
   // mapping, so that the estimate links back as a derivative set (LoadEstimateResult).

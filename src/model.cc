@@ -2,8 +2,128 @@
 #include "mlid/model.h"
 
 #include <stdexcept>
+#include <utility>
 
 namespace mlid {
+
+namespace {
+
+class SelectedOutputsModel final : public Model {
+ public:
+  SelectedOutputsModel(std::shared_ptr<const Model> base, std::vector<int> outputs)
+      : base_(std::move(base)), rows_(std::move(outputs)) {
+    signature_ = base_->signature();
+    signature_.outputs.clear();
+    std::vector<bool> taken(base_->num_outputs(), false);
+    for (int i : rows_) {
+      if (i < 0 || i >= base_->num_outputs() || taken[i]) {
+        throw std::invalid_argument("SelectOutputs: output index " + std::to_string(i) +
+                                    " is out of range or repeated");
+      }
+      taken[i] = true;
+      signature_.outputs.push_back(base_->signature().outputs[i]);
+    }
+  }
+  const ModelSignature& signature() const override { return signature_; }
+  JacobianMethod jacobian_method() const override { return base_->jacobian_method(); }
+  std::vector<OutputDelay> output_delays() const override {
+    std::vector<OutputDelay> kept;
+    for (const OutputDelay& d : base_->output_delays()) {
+      for (size_t r = 0; r < rows_.size(); ++r) {
+        if (rows_[r] == d.output) kept.push_back({static_cast<int>(r), d.parameter});
+      }
+    }
+    return kept;
+  }
+  int parameter_segment(int parameter) const override {
+    return base_->parameter_segment(parameter);
+  }
+  std::unique_ptr<ModelEvaluator> NewEvaluator() const override;
+
+ private:
+  friend class SelectedOutputsEvaluator;
+  std::shared_ptr<const Model> base_;
+  std::vector<int> rows_;
+  ModelSignature signature_;
+};
+
+// The base's evaluator; outputs evaluated in full, then the chosen rows copied.
+class SelectedOutputsEvaluator final : public ModelEvaluator {
+ public:
+  explicit SelectedOutputsEvaluator(const SelectedOutputsModel& m)
+      : m_(m), base_(m.base_->NewEvaluator()) {
+    const ModelSignature& b = m.base_->signature();
+    nx_ = b.num_states();
+    nu_ = b.num_inputs();
+    np_ = b.num_parameters();
+    nyb_ = b.num_outputs();
+    base_->SetDimensions(nx_, nyb_, np_);
+    y_.resize(nyb_);
+    hx_.resize(static_cast<size_t>(nyb_) * nx_);
+    hu_.resize(static_cast<size_t>(nyb_) * nu_);
+    hp_.resize(static_cast<size_t>(nyb_) * np_);
+  }
+  bool Dynamics(const ModelPoint& point, double* xdot, const ModelJacobians& jac) override {
+    return base_->Dynamics(point, xdot, jac);
+  }
+  bool DynamicsTangent(const ModelPoint& point, const double* state_tangent,
+                       const int* parameter_direction, int num_directions, double* xdot,
+                       double* xdot_tangent) override {
+    return base_->DynamicsTangent(point, state_tangent, parameter_direction, num_directions, xdot,
+                                  xdot_tangent);
+  }
+  bool Outputs(const ModelPoint& point, double* y, const ModelJacobians& jac) override {
+    ModelJacobians b;
+    b.wrt_state = jac.wrt_state ? hx_.data() : nullptr;
+    b.wrt_input = jac.wrt_input ? hu_.data() : nullptr;
+    b.wrt_parameters = jac.wrt_parameters ? hp_.data() : nullptr;
+    if (!base_->Outputs(point, y_.data(), b)) return false;
+    const int ny = static_cast<int>(m_.rows_.size());
+    for (int r = 0; r < ny; ++r) {
+      const int i = m_.rows_[r];
+      y[r] = y_[i];
+      for (int c = 0; jac.wrt_state && c < nx_; ++c) jac.wrt_state[r + c * ny] = hx_[i + c * nyb_];
+      for (int c = 0; jac.wrt_input && c < nu_; ++c) jac.wrt_input[r + c * ny] = hu_[i + c * nyb_];
+      for (int c = 0; jac.wrt_parameters && c < np_; ++c) {
+        jac.wrt_parameters[r + c * ny] = hp_[i + c * nyb_];
+      }
+    }
+    return true;
+  }
+  bool OutputsTangent(const ModelPoint& point, const double* state_tangent,
+                      const int* parameter_direction, int num_directions, double* y,
+                      double* y_tangent) override {
+    yt_.resize(static_cast<size_t>(nyb_) * num_directions);
+    if (!base_->OutputsTangent(point, state_tangent, parameter_direction, num_directions,
+                               y_.data(), yt_.data())) {
+      return false;
+    }
+    const int ny = static_cast<int>(m_.rows_.size());
+    for (int r = 0; r < ny; ++r) {
+      const int i = m_.rows_[r];
+      y[r] = y_[i];
+      for (int d = 0; d < num_directions; ++d) y_tangent[r + d * ny] = yt_[i + d * nyb_];
+    }
+    return true;
+  }
+
+ private:
+  const SelectedOutputsModel& m_;
+  std::unique_ptr<ModelEvaluator> base_;
+  int nx_ = 0, nu_ = 0, np_ = 0, nyb_ = 0;
+  std::vector<double> y_, hx_, hu_, hp_, yt_;
+};
+
+std::unique_ptr<ModelEvaluator> SelectedOutputsModel::NewEvaluator() const {
+  return std::make_unique<SelectedOutputsEvaluator>(*this);
+}
+
+}  // namespace
+
+std::shared_ptr<const Model> SelectOutputs(std::shared_ptr<const Model> base,
+                                           std::vector<int> outputs) {
+  return std::make_shared<SelectedOutputsModel>(std::move(base), std::move(outputs));
+}
 
 int IndexOf(const std::vector<std::string>& names, const std::string& name) {
   for (size_t i = 0; i < names.size(); ++i) {

@@ -123,13 +123,15 @@ class OutputErrorLikelihood final : public Likelihood {
     if (options_.noise == NoiseCovariance::kGiven) {
       noise_ = options_.noise_covariance;
     }
+    // A segment deletes samples when its mask holds a zero (a mask of ones is no mask).
     used_count_ = Eigen::VectorXd::Constant(ny_, static_cast<double>(total_samples_));
     for (const Segment& s : segments_) {
-      if (s.output_used.size() == 0) continue;
-      if (!masked_) used_count_.setZero();
-      masked_ = true;
+      const bool deletes = s.output_used.size() != 0 && (s.output_used.array() == 0.0).any();
+      deletes_.push_back(deletes);
+      masked_ = masked_ || deletes;
     }
     if (masked_) {
+      used_count_.setZero();
       for (const Segment& s : segments_) {
         used_count_ += s.output_used.size() == 0
                            ? Eigen::VectorXd::Constant(ny_, s.num_samples())
@@ -310,8 +312,7 @@ class OutputErrorLikelihood final : public Likelihood {
 
   // The use mask of segment s, or null when every sample is used.
   const Eigen::MatrixXd* Used(size_t s) const {
-    const Eigen::MatrixXd& used = segments_[s].output_used;
-    return used.size() == 0 ? nullptr : &used;
+    return deletes_[s] ? &segments_[s].output_used : nullptr;
   }
 
   // The instrument time delays: output i seen τ late, z_i(t_k) = y_i(t_k − τ), by cubic
@@ -423,6 +424,7 @@ class OutputErrorLikelihood final : public Likelihood {
   // Deleted samples: whether any segment has a mask, the samples each output keeps, and
   // whether an evaluation counts the deleted ones again (IgnoreDeletions).
   bool masked_ = false;
+  std::vector<bool> deletes_;  // per segment: its mask deletes a sample
   bool ignore_deletions_ = false;
   Eigen::VectorXd used_count_;
   struct Delay {
@@ -450,7 +452,7 @@ void CheckInputs(const Model& model, const ParameterSet& parameters,
   bool masked = false;
   for (const Segment& s : segments) {
     if (s.output_used.size() == 0) continue;
-    masked = true;
+    masked = masked || (s.output_used.array() == 0.0).any();
     if (s.output_used.rows() != model.num_outputs() || s.output_used.cols() != s.num_samples()) {
       throw InputError("segment '" + s.name + "': the use mask is " +
                        std::to_string(s.output_used.rows()) + "x" +
@@ -951,6 +953,7 @@ int DeleteWildPoints(const EstimationSummary& fit, const ModelSignature& sig, do
           continue;
         }
         seg.output_used(i, k) = 0.0;
+        seg.measurements(i, k) = 0.0;  // a deleted measurement is 0 (CheckSegment)
         ++added;
         if (open != nullptr) {
           open->end_s = seg.time_s[k];

@@ -37,8 +37,10 @@ std::string FlyTheNavion(const std::string& dir) {
 
 std::string CaseText(const std::string& record, const std::string& extra) {
   return "[case]\nname = \"Navion longitudinal, the aircraft model\"\n\n[aircraft]\nflight = \"" +
-         kExamples + "flight_3211.toml\"\nreduction = \"longitudinal\"\n" + extra +
-         "\n[[records]]\nfile = \"" + record + "\"\ninitial_state = \"measured\"\n";
+         kExamples + "flight_3211.toml\"\nreduction = \"longitudinal\"\n" +
+         "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n" + extra +
+         "\n[[records]]\nfile = \"" + record +
+         "\"\ninitial_state = \"measured\"\nestimate_initial_state = true\n";
 }
 
 TEST(AircraftCase, EstimatesTheLongitudinalDerivativesOfTheSetFromAFlownRecord) {

@@ -306,7 +306,7 @@ TEST(FailedChannel, DeletedSamplesLeaveTheEstimatesWithinOneSigmaOfTheCleanOnes)
   failed.output_used = Eigen::MatrixXd::Ones(3, failed.num_samples());
   const int stuck = 400;  // t = 8 s
   for (int k = stuck; k < failed.num_samples(); ++k) {
-    failed.measurements(1, k) = k < 600 ? failed.measurements(1, stuck) : 0.0;
+    failed.measurements(1, k) = 0.0;  // a deleted sample is stored as 0
     failed.output_used(1, k) = 0.0;
   }
   failed.deleted.push_back({"q", 1, "stuck", 8.0, 11.98, 200});
@@ -368,7 +368,8 @@ TEST(WildPoints, OnePercentAreFoundAndDeletedAndTheEstimatesStayUnbiased) {
   options.wild_point_gate = 5.0;
   const EstimationSummary s = EstimateOutputError(*def.model, def.parameters, {segment}, options);
   ASSERT_TRUE(s.converged()) << s.message;
-  // The summary lists what it deleted, per segment and channel.
+  // The summary lists what it deleted, per segment and channel (the wild values, now 0
+  // in the deleted samples, were kept in `wild`).
   int found = 0, false_alarms = 0;
   for (const EstimationSummary::Deletion& deletion : s.deletions) {
     const DeletedSamples& d = deletion.samples;

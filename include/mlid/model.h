@@ -157,6 +157,14 @@ class Model {
   int num_constants() const { return signature().num_constants(); }
 };
 
+/// The model with only some of its outputs (`outputs`: indices into the base's, in the
+/// order wanted; each once): the states, inputs, parameters, constants, delays and
+/// per-segment parameters are the base's, h keeps the chosen rows with their exact
+/// Jacobians. For a model whose outputs are fixed (AircraftModel) fitted to a record that
+/// measures fewer. Throws std::invalid_argument for an index out of range or repeated.
+std::shared_ptr<const Model> SelectOutputs(std::shared_ptr<const Model> base,
+                                           std::vector<int> outputs);
+
 /// Index of `name` in `names`, or -1.
 int IndexOf(const std::vector<std::string>& names, const std::string& name);
 
