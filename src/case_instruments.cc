@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 // [instruments] of a case file: the instrument model of each measured output (bias, per
-// segment or shared, scale factor, time delay), appended to the estimation model as an
-// InstrumentedModel (instruments.h).
+// segment or shared, scale factor, time delay, sensor position), appended to the estimation model
+// as an InstrumentedModel (instruments.h).
 #include <cmath>
 #include <string>
 #include <vector>
@@ -9,6 +9,7 @@
 #include "case_reader.h"
 #include "mlid/error.h"
 #include "mlid/instruments.h"
+#include "mlid/units.h"
 
 namespace mlid::internal {
 
@@ -64,7 +65,7 @@ void CaseReader::ReadInstruments(const toml::value& section, const CaseDefinitio
     if (!table->is_table()) {
       Fail(*table, where + " must be a table: [instruments." + output + "] bias = 0.0");
     }
-    AllowKeys(*table, {"bias", "scale", "delay"}, "[" + where + "]");
+    AllowKeys(*table, {"bias", "scale", "delay", "position", "sensor"}, "[" + where + "]");
     const struct {
       const char* key;
       InstrumentTerm::Kind kind;
@@ -81,16 +82,132 @@ void CaseReader::ReadInstruments(const toml::value& section, const CaseDefinitio
       term.parameter = ReadInstrumentValue(*v, where + "." + k.key, &term.per_segment, &term.prior);
       term.where = v;
       if (k.kind == InstrumentTerm::Kind::kDelay && def.method == EstimationMethod::kFilterError) {
-        Fail(*v, where + ".delay: a time delay is estimated by output error only (the filters "
-                         "would need the state at t - tau); this case is \"filter-error\"");
+        Fail(*v, where +
+                     ".delay: a time delay is estimated by output error only (the filters "
+                     "would need the state at t - tau); this case is \"filter-error\"");
       }
       pending_instruments_.push_back(term);
     }
+    ReadSensorPosition(*table, where, output, def);
     if (Find(*table, "bias") == nullptr && Find(*table, "scale") == nullptr &&
-        Find(*table, "delay") == nullptr) {
-      Fail(*table, "[" + where + "] gives no term: bias, scale or delay");
+        Find(*table, "delay") == nullptr && Find(*table, "position") == nullptr) {
+      Fail(*table, "[" + where + "] gives no term: bias, scale, delay or position");
     }
   }
+}
+
+// `position = { x = 2.0, z = {value = 0.1, free = false}, rates = { q = "q_body" } }` and
+// `sensor`: the sensor's position relative to the CG (body axes: x forward, y right,
+// z down) [m], one term per component given.
+void CaseReader::ReadSensorPosition(const toml::value& table, const std::string& where,
+                                    const std::string& output, const CaseDefinition& def) {
+  using Sensor = InstrumentTerm::Sensor;
+  const toml::value* position = Find(table, "position");
+  const toml::value* sensor_value = Find(table, "sensor");
+  if (position == nullptr) {
+    if (sensor_value != nullptr) {
+      Fail(*sensor_value, where + ".sensor is given without a position (position = { x = ... })");
+    }
+    return;
+  }
+  const std::vector<std::pair<const char*, Sensor>> sensors = {
+      {"alpha-vane", Sensor::kAlphaVane},
+      {"beta-vane", Sensor::kBetaVane},
+      {"accelerometer-x", Sensor::kAccelerometerX},
+      {"accelerometer-y", Sensor::kAccelerometerY},
+      {"accelerometer-z", Sensor::kAccelerometerZ}};
+  Sensor sensor = Sensor::kNone;
+  if (sensor_value != nullptr) {
+    sensor = Choice(*sensor_value, where + ".sensor", sensors);
+  } else {
+    const std::vector<std::pair<const char*, Sensor>> by_name = {{"alpha", Sensor::kAlphaVane},
+                                                                 {"beta", Sensor::kBetaVane},
+                                                                 {"ax", Sensor::kAccelerometerX},
+                                                                 {"ay", Sensor::kAccelerometerY},
+                                                                 {"az", Sensor::kAccelerometerZ}};
+    for (const auto& [name, s] : by_name) {
+      if (output == name) sensor = s;
+    }
+    if (sensor == Sensor::kNone) {
+      Fail(*position, where +
+                          ".position needs sensor = \"alpha-vane\", \"beta-vane\", "
+                          "\"accelerometer-x\", \"accelerometer-y\" or \"accelerometer-z\" "
+                          "(only the outputs alpha, beta, ax, ay and az say it by their name)");
+    }
+  }
+  const std::string what = where + ".position";
+  if (!position->is_table()) {
+    Fail(*position, what +
+                        " must be a table of the sensor's position relative to the CG [m] "
+                        "(body axes: x forward, y right, z down): position = { x = 2.0 }");
+  }
+  AllowKeys(*position, {"x", "y", "z", "rates"}, what);
+  // An output's declared unit must be the SI one the correction is written in.
+  const bool vane = sensor == Sensor::kAlphaVane || sensor == Sensor::kBetaVane;
+  const int o = IndexOf(def.model.model->signature().outputs, output);
+  if (o >= 0 && o < static_cast<int>(def.model.output_units.size()) &&
+      !def.model.output_units[o].empty()) {
+    UnitConversion u;
+    const std::string& unit = def.model.output_units[o];
+    const std::string si = vane ? "rad" : "m/s^2";
+    if (!LookupUnit(unit, &u) || u.si_unit != si || u.scale != 1.0 || u.offset != 0.0) {
+      Fail(*position, what + ": the output '" + output + "' is in '" + unit +
+                          "'; a sensor position needs it in " + si +
+                          " (the lever-arm correction is written in SI units)");
+    }
+  }
+  SensorSignals signals;
+  if (const toml::value* rates = Find(*position, "rates")) {
+    const std::string rwhat = what + ".rates";
+    AllowKeys(*rates, {"p", "q", "r", "V", "pdot", "qdot", "rdot"}, rwhat);
+    const std::pair<const char*, SensorSignal*> fields[] = {
+        {"p", &signals.p},        {"q", &signals.q},        {"r", &signals.r},
+        {"V", &signals.airspeed}, {"pdot", &signals.p_dot}, {"qdot", &signals.q_dot},
+        {"rdot", &signals.r_dot}};
+    for (const auto& [key, field] : fields) {
+      if (const toml::value* v = Find(*rates, key)) {
+        field->name = String(*v, rwhat + "." + key);
+        pending_signal_names_.push_back({v, field->name, rwhat + "." + key});
+      }
+    }
+  }
+  const struct {
+    const char* key;
+    InstrumentTerm::Kind kind;
+  } components[] = {{"x", InstrumentTerm::Kind::kPositionX},
+                    {"y", InstrumentTerm::Kind::kPositionY},
+                    {"z", InstrumentTerm::Kind::kPositionZ}};
+  bool any = false;
+  for (const auto& c : components) {
+    const toml::value* v = Find(*position, c.key);
+    if (v == nullptr) continue;
+    any = true;
+    PendingInstrument term;
+    term.term.kind = c.kind;
+    term.term.output = IndexOf(def.model.model->signature().outputs, output);
+    term.term.sensor = sensor;
+    term.term.signals = signals;
+    term.prior.names.clear();
+    bool per_segment = false;
+    term.parameter = ReadInstrumentValue(*v, what + "." + c.key, &per_segment, &term.prior);
+    term.where = v;
+    // The small-angle vane forms have no α-vane z and no β-vane y: such a component
+    // records the geometry but cannot be estimated.
+    const bool inert =
+        (sensor == Sensor::kAlphaVane && c.kind == InstrumentTerm::Kind::kPositionZ) ||
+        (sensor == Sensor::kBetaVane && c.kind == InstrumentTerm::Kind::kPositionY);
+    if (inert && term.parameter.free) {
+      Fail(*v, what + "." + c.key + ": " +
+                   (sensor == Sensor::kAlphaVane ? "an alpha vane's z does not enter "
+                                                   "alpha_s = alpha + (-x q + y p)/V"
+                                                 : "a beta vane's y does not enter "
+                                                   "beta_s = beta + (x r - z p)/V") +
+                   " (small angles), so it cannot be estimated; give it as { value = ..., free "
+                   "= false } or leave it out");
+    }
+    pending_instruments_.push_back(term);
+  }
+  if (!any) Fail(*position, what + " gives no component: x, y or z [m]");
 }
 
 // Wraps the estimation model in the instrument model and appends the terms' parameters
@@ -114,6 +231,27 @@ void CaseReader::AssembleInstruments(CaseDefinition* def) const {
     }
   }
   const ModelSignature& sig = def->estimation_model->signature();
+  // A signal named in position.rates must be a name of the model (nearest spelling).
+  for (const PendingSignal& s : pending_signal_names_) {
+    std::vector<std::string> names = sig.outputs;
+    for (const auto* list : {&sig.states, &sig.inputs, &sig.constants}) {
+      names.insert(names.end(), list->begin(), list->end());
+    }
+    if (IndexOf(names, s.name) >= 0) continue;
+    const std::string near = NearestSpelling(s.name, names);
+    Fail(*s.where, s.what + " = \"" + s.name +
+                       "\" is not an output, state, input or constant of the model" +
+                       (near.empty() ? std::string() : " (did you mean '" + near + "'?)"));
+  }
+  // Each output's position terms alone, so that a signal the model lacks fails at them.
+  for (const PendingInstrument& p : pending_instruments_) {
+    if (!IsPosition(p.term.kind)) continue;
+    try {
+      InstrumentedModel(def->estimation_model, {p.term});
+    } catch (const InputError& e) {
+      Fail(*p.where, std::string("[instruments]: ") + e.what());
+    }
+  }
   for (const PendingInstrument& p : pending_instruments_) {
     const int copies = p.per_segment ? static_cast<int>(def->segments.size()) : 1;
     for (int s = 0; s < copies; ++s) {
@@ -124,6 +262,8 @@ void CaseReader::AssembleInstruments(CaseDefinition* def) const {
                                        p.per_segment ? names[s] : std::string());
       if (t.kind == InstrumentTerm::Kind::kDelay) {
         q.unit = "s";
+      } else if (IsPosition(t.kind)) {
+        q.unit = "m";
       } else if (t.kind == InstrumentTerm::Kind::kScale) {
         q.unit = "1";
       } else if (!def->model.output_units.empty()) {

@@ -214,6 +214,8 @@ class CaseReader : private TomlReader {
   void ReadInstruments(const toml::value& section, const CaseDefinition& def);
   Parameter ReadInstrumentValue(const toml::value& v, const std::string& what, bool* per_segment,
                                 GaussianPrior* prior) const;
+  void ReadSensorPosition(const toml::value& table, const std::string& where,
+                          const std::string& output, const CaseDefinition& def);
   void AssembleInstruments(CaseDefinition* def) const;
 
   bool central_differences_ = false;
@@ -227,6 +229,13 @@ class CaseReader : private TomlReader {
     const toml::value* where = nullptr;
   };
   std::vector<PendingInstrument> pending_instruments_;
+  // The signal names of [instruments.<output>] position.rates, checked against the
+  // estimation model when it is assembled.
+  struct PendingSignal {
+    const toml::value* where = nullptr;
+    std::string name, what;
+  };
+  std::vector<PendingSignal> pending_signal_names_;
   const toml::value* instruments_table_ = nullptr;
   // The gusts' intensities f_g (their process-noise elements, named when F is built)
   // and the `[process_noise.gusts]` table they came from.

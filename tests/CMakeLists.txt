@@ -33,6 +33,7 @@ set(MLID_TESTS
   gridded_table_test
   handling_qualities_test
   hash_test
+  instrument_position_test
   instruments_test
   input_file_test
   integrator_test
