@@ -94,8 +94,8 @@ const char* ToString(InstrumentTerm::Kind kind);
 /// in the order of the segments it gives the estimator (the case reader does).
 ///
 /// The position corrections are the small-angle forms of v_s = v_cg + ω × r and
-/// a_s = a_cg + ω̇ × r + ω × (ω × r) (Jategaonkar 2015 §10.2, Klein & Morelli 2006 §10.1,
-/// data compatibility), with ω = (p, q, r) and V the airspeed:
+/// a_s = a_cg + ω̇ × r + ω × (ω × r) (Jategaonkar 2015 ch. 10 and Klein & Morelli 2006
+/// ch. 10, data compatibility), with ω = (p, q, r) and V the airspeed:
 ///
 ///   α_s  = α + (−x q + y p)/V,                  β_s  = β + (x r − z p)/V,
 ///   a_x,s = a_x − (q² + r²) x + (p q − ṙ) y + (p r + q̇) z,
