@@ -160,17 +160,18 @@ void CaseReader::ReadSensorPosition(const toml::value& table, const std::string&
   if (const toml::value* rates = Find(*position, "rates")) {
     const std::string rwhat = what + ".rates";
     AllowKeys(*rates, {"p", "q", "r", "V", "pdot", "qdot", "rdot"}, rwhat);
-    const std::pair<const char*, SensorSignal*> fields[] = {
+    const std::pair<const char*, std::string*> fields[] = {
         {"p", &signals.p},        {"q", &signals.q},        {"r", &signals.r},
         {"V", &signals.airspeed}, {"pdot", &signals.p_dot}, {"qdot", &signals.q_dot},
         {"rdot", &signals.r_dot}};
     for (const auto& [key, field] : fields) {
       if (const toml::value* v = Find(*rates, key)) {
-        field->name = String(*v, rwhat + "." + key);
-        pending_signal_names_.push_back({v, field->name, rwhat + "." + key});
+        *field = String(*v, rwhat + "." + key);
+        pending_signal_names_.push_back({v, *field, rwhat + "." + key});
       }
     }
   }
+  CheckSignalUnits(*position, what, sensor, signals, def);
   const struct {
     const char* key;
     InstrumentTerm::Kind kind;
@@ -208,6 +209,63 @@ void CaseReader::ReadSensorPosition(const toml::value& table, const std::string&
     pending_instruments_.push_back(term);
   }
   if (!any) Fail(*position, what + " gives no component: x, y or z [m]");
+}
+
+// The declared units of the signals the given components read must be the SI ones the
+// correction is written in (rad/s, m/s, rad/s^2); a signal without a declared unit, or a
+// constant, is taken as SI.
+void CaseReader::CheckSignalUnits(const toml::value& position, const std::string& what,
+                                  InstrumentTerm::Sensor sensor, const SensorSignals& signals,
+                                  const CaseDefinition& def) const {
+  const ModelSignature& sig = def.model.model->signature();
+  const auto unit_of = [&](const std::string& name, std::string* unit) {
+    const struct {
+      const std::vector<std::string>* names;
+      const std::vector<std::string>* units;
+    } lists[] = {{&sig.outputs, &def.model.output_units},
+                 {&sig.states, &def.model.state_units},
+                 {&sig.inputs, &def.model.input_units}};
+    for (const auto& l : lists) {
+      const int i = IndexOf(*l.names, name);
+      if (i < 0) continue;
+      *unit = i < static_cast<int>(l.units->size()) ? (*l.units)[i] : std::string();
+      return true;
+    }
+    return false;
+  };
+  const std::pair<const char*, const std::string*> named[] = {
+      {"p", &signals.p},        {"q", &signals.q},        {"r", &signals.r},
+      {"V", &signals.airspeed}, {"pdot", &signals.p_dot}, {"qdot", &signals.q_dot},
+      {"rdot", &signals.r_dot}};
+  const auto name_of = [&](const std::string& key) {
+    for (const auto& [k, n] : named) {
+      if (key == k) return n->empty() ? key : *n;
+    }
+    return key;
+  };
+  for (const char* c : {"x", "y", "z"}) {
+    if (Find(position, c) == nullptr) continue;
+    const InstrumentTerm::Kind kind = c[0] == 'x'   ? InstrumentTerm::Kind::kPositionX
+                                      : c[0] == 'y' ? InstrumentTerm::Kind::kPositionY
+                                                    : InstrumentTerm::Kind::kPositionZ;
+    for (const std::string& key : PositionSignals(sensor, kind)) {
+      std::string name = name_of(key), unit;
+      std::string si = key == "V" ? "m/s" : key.size() == 4 ? "rad/s^2" : "rad/s";
+      if (!unit_of(name, &unit) && key.size() == 4 && name == key) {
+        // ṗ, q̇, ṙ from the state equation of the rate: the rate's unit decides.
+        name = name_of(key.substr(0, 1));
+        si = "rad/s";
+        if (!unit_of(name, &unit)) continue;
+      }
+      if (unit.empty()) continue;
+      UnitConversion u;
+      if (!LookupUnit(unit, &u) || u.si_unit != si || u.scale != 1.0 || u.offset != 0.0) {
+        Fail(position, what + ": the signal " + key + " ('" + name + "') is in '" + unit +
+                           "'; a sensor position needs it in " + si +
+                           " (the lever-arm correction is written in SI units)");
+      }
+    }
+  }
 }
 
 // Wraps the estimation model in the instrument model and appends the terms' parameters

@@ -216,6 +216,9 @@ class CaseReader : private TomlReader {
                                 GaussianPrior* prior) const;
   void ReadSensorPosition(const toml::value& table, const std::string& where,
                           const std::string& output, const CaseDefinition& def);
+  void CheckSignalUnits(const toml::value& position, const std::string& what,
+                        InstrumentTerm::Sensor sensor, const SensorSignals& signals,
+                        const CaseDefinition& def) const;
   void AssembleInstruments(CaseDefinition* def) const;
 
   bool central_differences_ = false;

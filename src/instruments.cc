@@ -150,6 +150,17 @@ unsigned SignalsOf(Sensor sensor, int c) {
 
 }  // namespace
 
+std::vector<std::string> PositionSignals(InstrumentTerm::Sensor sensor, InstrumentTerm::Kind kind) {
+  std::vector<std::string> names;
+  if (!IsPosition(kind)) return names;
+  const int c = static_cast<int>(kind) - static_cast<int>(InstrumentTerm::Kind::kPositionX);
+  const unsigned bits = SignalsOf(sensor, c);
+  for (int s = 0; s < kNumSignals; ++s) {
+    if (bits & (1u << s)) names.push_back(kSignalNames[s]);
+  }
+  return names;
+}
+
 std::string InstrumentParameterName(const std::string& output, InstrumentTerm::Kind kind,
                                     const std::string& segment) {
   std::string name = output + "." + ToString(kind);
@@ -257,12 +268,12 @@ void InstrumentedModel::ResolvePlacements() {
     }
     const InstrumentTerm& term = terms_[any_term];
     const std::string& output = b.outputs[placement.output];
-    const SensorSignal* named[kNumSignals] = {
+    const std::string* named[kNumSignals] = {
         &term.signals.p,     &term.signals.q,     &term.signals.r,    &term.signals.airspeed,
         &term.signals.p_dot, &term.signals.q_dot, &term.signals.r_dot};
     for (int s = 0; s < kNumSignals; ++s) {
       if ((needed & (1u << s)) == 0) continue;
-      const std::string name = named[s]->name.empty() ? kSignalNames[s] : named[s]->name;
+      const std::string name = named[s]->empty() ? kSignalNames[s] : *named[s];
       Source& src = placement.source[s];
       if (int i = IndexOf(b.outputs, name); i >= 0) {
         src = {Source::From::kOutput, i};
@@ -272,10 +283,10 @@ void InstrumentedModel::ResolvePlacements() {
         src = {Source::From::kInput, i};
       } else if (int i = IndexOf(b.constants, name); i >= 0) {
         src = {Source::From::kConstant, i};
-      } else if (s >= kPDot && named[s]->name.empty()) {
+      } else if (s >= kPDot && named[s]->empty()) {
         // The derivative of the state the rate signal names.
-        const SensorSignal* rate = named[s - kPDot];
-        const std::string state = rate->name.empty() ? kSignalNames[s - kPDot] : rate->name;
+        const std::string* rate = named[s - kPDot];
+        const std::string state = rate->empty() ? kSignalNames[s - kPDot] : *rate;
         const int i = IndexOf(b.states, state);
         if (i < 0) {
           throw InputError("instrument model: the position of output '" + output + "' (" +

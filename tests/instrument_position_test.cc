@@ -89,7 +89,7 @@ InstrumentTerm Position(K kind, int output, S sensor, const std::string& airspee
   t.kind = kind;
   t.output = output;
   t.sensor = sensor;
-  t.signals.airspeed.name = airspeed;
+  t.signals.airspeed = airspeed;
   return t;
 }
 
@@ -149,6 +149,10 @@ TEST(InstrumentPosition, NamesItsComponentsAfterTheOutput) {
   EXPECT_TRUE(IsPosition(K::kPositionY));
   EXPECT_FALSE(IsPosition(K::kScale));
   EXPECT_STREQ(ToString(S::kAccelerometerZ), "accelerometer-z");
+  EXPECT_EQ(PositionSignals(S::kAlphaVane, K::kPositionX), (std::vector<std::string>{"q", "V"}));
+  EXPECT_TRUE(PositionSignals(S::kAlphaVane, K::kPositionZ).empty());
+  EXPECT_EQ(PositionSignals(S::kAccelerometerY, K::kPositionZ),
+            (std::vector<std::string>{"q", "r", "pdot"}));
 }
 
 // The corrected outputs minus the base's against v_s = v + ω × r (vanes: Δα = Δw/V,
@@ -274,7 +278,7 @@ TEST(InstrumentPosition, RefusesAMissingSensorOrSignalAndDisagreeingComponents) 
   EXPECT_NE(message({Position(K::kPositionX, kAlpha, S::kNone)}).find("needs its sensor"),
             std::string::npos);
   InstrumentTerm renamed = Position(K::kPositionX, kAlpha, S::kAlphaVane);
-  renamed.signals.q.name = "q_body";
+  renamed.signals.q = "q_body";
   EXPECT_NE(message({renamed}).find("needs the pitch rate q [rad/s], but the model has no output, "
                                     "state, input or constant 'q_body'"),
             std::string::npos)
@@ -285,7 +289,7 @@ TEST(InstrumentPosition, RefusesAMissingSensorOrSignalAndDisagreeingComponents) 
             std::string::npos);
   // A signal read from an output that is itself corrected.
   InstrumentTerm circular = Position(K::kPositionX, kAy, S::kAccelerometerY);
-  circular.signals.r_dot.name = "az";
+  circular.signals.r_dot = "az";
   EXPECT_NE(message({circular, Position(K::kPositionX, kAz, S::kAccelerometerZ)})
                 .find("has a position correction itself"),
             std::string::npos);
@@ -484,7 +488,7 @@ TEST(InstrumentPositionCase, ReadsComponentsSensorAndRenamedRates) {
     ++positions;
     if (t.output == kBeta) {
       EXPECT_EQ(t.sensor, S::kBetaVane);
-      EXPECT_EQ(t.signals.airspeed.name, "Vtas");
+      EXPECT_EQ(t.signals.airspeed, "Vtas");
     }
     if (t.output == kAz) {
       EXPECT_EQ(t.sensor, S::kAccelerometerZ);
@@ -515,6 +519,47 @@ TEST(InstrumentPositionCase, ErrorsAreLocatedWithTheNearestSpelling) {
   // An accelerometer on an output whose rates do not exist fails at the component.
   ExpectCaseError("az = { position = { x = 1.0, rates = { p = \"Vtas\", pdot = \"nope\" } } }\n",
                   "nope", {"rates.pdot = \"nope\" is not an output"});
+}
+
+// A rate or an output in another unit than the SI one the correction is written in.
+TEST(InstrumentPositionCase, RefusesSignalsAndOutputsNotInSiUnits) {
+  const auto message = [](const std::string& from, const std::string& to,
+                          const std::string& instruments) {
+    const CaseFiles f = WriteCase(instruments);
+    std::string model = kModel;
+    model.replace(model.find(from), from.size(), to);
+    testing_files::WriteText(f.dir + "/model.toml", model);
+    try {
+      LoadCaseFile(f.case_file);
+    } catch (const InputError& e) {
+      return std::string(e.what());
+    }
+    return std::string("no error");
+  };
+  const std::string deg_q = message("q = { initial = 0.0, free = false }",
+                                    "q = { initial = 0.0, free = false, unit = \"deg/s\" }",
+                                    "alpha = { position = { x = 3.0 } }\n");
+  EXPECT_NE(deg_q.find(":9:"), std::string::npos) << deg_q;
+  EXPECT_NE(deg_q.find("the signal q ('q') is in 'deg/s'; a sensor position needs it in rad/s"),
+            std::string::npos)
+      << deg_q;
+  // ṙ from the state equation of r, which is in deg/s.
+  const std::string deg_r = message("r = { initial = 0.0, free = false }",
+                                    "r = { initial = 0.0, free = false, unit = \"deg/s\" }",
+                                    "ay = { position = { x = 1.0 } }\n");
+  EXPECT_NE(deg_r.find("the signal rdot ('r') is in 'deg/s'"), std::string::npos) << deg_r;
+  // The same rate is fine for a component that does not read it (an α vane's x reads q, V).
+  EXPECT_EQ(message("r = { initial = 0.0, free = false }",
+                    "r = { initial = 0.0, free = false, unit = \"deg/s\" }",
+                    "alpha = { position = { x = 3.0 } }\n"),
+            "no error");
+  const std::string in_g =
+      message("az = \"-V * (Za * alpha + Zde * de)\"",
+              "az = { equation = \"-V * (Za * alpha + Zde * de)\", unit = \"g\" }",
+              "az = { position = { x = 1.0 } }\n");
+  EXPECT_NE(in_g.find("the output 'az' is in 'g'; a sensor position needs it in m/s^2"),
+            std::string::npos)
+      << in_g;
 }
 
 }  // namespace

@@ -10,23 +10,17 @@
 
 namespace mlid {
 
-/// Where a sensor-position term reads one of its signals from the base model.
-struct SensorSignal {
-  /// The base model's output, else state, else input, else constant of this name; empty:
-  /// the default name (p, q, r, V; for ṗ, q̇, ṙ an output pdot, qdot, rdot, else the
-  /// derivative of the state that the p, q or r signal names, from the base's dynamics).
-  std::string name;
-};
-
-/// The signals a sensor-position correction reads, in SI units (rad/s, m/s, rad/s²).
+/// The signals a sensor-position correction reads from the base model, in SI units. Each
+/// names the base's output, else state, else input, else constant of that name; empty:
+/// the default name (p, q, r, V; for ṗ, q̇, ṙ an output pdot, qdot, rdot, else the
+/// derivative of the state that the p, q or r signal names, from the base's dynamics).
 struct SensorSignals {
-  SensorSignal p, q, r;              ///< body-axis roll, pitch, yaw rates [rad/s]
-  SensorSignal airspeed;             ///< V [m/s], vanes only (default name "V")
-  SensorSignal p_dot, q_dot, r_dot;  ///< angular accelerations [rad/s²]
+  std::string p, q, r;              ///< body-axis roll, pitch, yaw rates [rad/s]
+  std::string airspeed;             ///< V [m/s], vanes only (default name "V")
+  std::string p_dot, q_dot, r_dot;  ///< angular accelerations [rad/s²]
   bool operator==(const SensorSignals& o) const {
-    return p.name == o.p.name && q.name == o.q.name && r.name == o.r.name &&
-           airspeed.name == o.airspeed.name && p_dot.name == o.p_dot.name &&
-           q_dot.name == o.q_dot.name && r_dot.name == o.r_dot.name;
+    return p == o.p && q == o.q && r == o.r && airspeed == o.airspeed && p_dot == o.p_dot &&
+           q_dot == o.q_dot && r_dot == o.r_dot;
   }
 };
 
@@ -73,6 +67,10 @@ bool IsPosition(InstrumentTerm::Kind kind);
 /// "alpha-vane", "beta-vane", "accelerometer-x", "accelerometer-y", "accelerometer-z",
 /// "none".
 const char* ToString(InstrumentTerm::Sensor sensor);
+
+/// The signals the position component `kind` of `sensor` reads, by their case-file keys
+/// ("p", "q", "r", "V", "pdot", "qdot", "rdot"): an α vane's x reads q and V.
+std::vector<std::string> PositionSignals(InstrumentTerm::Sensor sensor, InstrumentTerm::Kind kind);
 
 /// "bias", "scale", "delay", "x", "y" or "z".
 const char* ToString(InstrumentTerm::Kind kind);
