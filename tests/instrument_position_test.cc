@@ -2,8 +2,8 @@
 // Sensor-position (lever-arm) terms of the instrument model (instruments.h): the corrected
 // outputs against the rigid-body formulas v + ω × r and a + ω̇ × r + ω × (ω × r) written
 // here independently, exact Jacobians and tangents through every kind of signal source,
-// recovery of vane and accelerometer positions from a wrong start over 20 seeds, and the
-// case file's position keys and their errors.
+// recovery of vane and accelerometer positions from a wrong start over 20 seeds (and by
+// filter error on one record), and the case file's position keys and their errors.
 #include <gtest/gtest.h>
 
 #include <Eigen/Dense>
@@ -16,6 +16,7 @@
 
 #include "mlid/case_file.h"
 #include "mlid/error.h"
+#include "mlid/filter_error.h"
 #include "mlid/instruments.h"
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
@@ -385,6 +386,61 @@ TEST(InstrumentPosition, MonteCarloRecoversVaneAndAccelerometerPositionsFromAWro
     EXPECT_LT(std::abs(mean - truth[t]), 3.0 * scatter / std::sqrt(seeds));
     std::printf("%-8s truth %.3f m: mean %.4f m, mean sigma %.2e m, scatter/sigma %.2f\n",
                 name.c_str(), truth[t], mean, mean_sigma, scatter / mean_sigma);
+  }
+}
+
+// The filter-error method takes the position terms too (they are part of h): one record
+// with the true positions, every position from 0, a small fixed process noise.
+TEST(InstrumentPosition, FilterErrorRecoversThePositionsToo) {
+  const ModelDefinition def = Coupled();
+  const auto model = std::make_shared<InstrumentedModel>(
+      def.model, std::vector<InstrumentTerm>{Position(K::kPositionX, kAlpha, S::kAlphaVane),
+                                             Position(K::kPositionX, kAy, S::kAccelerometerY),
+                                             Position(K::kPositionZ, kAy, S::kAccelerometerY)});
+  const double truth[3] = {3.0, 1.5, 0.4};
+  ParameterSet parameters = def.parameters;
+  for (int t = 0; t < 3; ++t) {
+    Parameter p;
+    p.name = model->signature().parameters[kNpBase + t];
+    p.instrument = true;
+    parameters.Add(p);
+  }
+  Eigen::VectorXd theta_true = parameters.values();
+  for (int t = 0; t < 3; ++t) theta_true[kNpBase + t] = truth[t];
+  const int count = 1000;
+  Segment segment;
+  segment.name = "coupled";
+  segment.sample_time_s = 0.02;
+  segment.time_s.resize(count);
+  segment.inputs.resize(kNu, count);
+  for (int k = 0; k < count; ++k) {
+    segment.time_s[k] = k * 0.02;
+    segment.inputs.col(k) << Controls(k * 0.02), kV;
+  }
+  segment.constants = Eigen::VectorXd::Constant(1, kV);
+  segment.initial_state = Eigen::VectorXd::Zero(kNx);
+  segment.initial_state_free.assign(kNx, false);
+  Simulator simulator(*model, IntegratorOptions());
+  const SimulationStatus status =
+      simulator.Simulate(segment, theta_true, segment.initial_state, &segment.measurements);
+  ASSERT_TRUE(status.ok) << status.message;
+  Eigen::VectorXd sigma(kNy);
+  sigma << 1e-3, 1e-3, 2e-3, 2e-3, 2e-3, 0.01, 0.05, 0.05, 0.05;
+  std::mt19937_64 rng(77);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  for (int k = 0; k < count; ++k) {
+    for (int i = 0; i < kNy; ++i) segment.measurements(i, k) += sigma[i] * noise(rng);
+  }
+  ParameterSet f;
+  for (int i = 0; i < kNx; ++i) f.Add({"f" + std::to_string(i + 1), 1e-4, false});
+  const EstimationSummary s = EstimateFilterError(*model, parameters, f, {segment});
+  ASSERT_TRUE(s.converged()) << s.message;
+  for (int t = 0; t < 3; ++t) {
+    const ParameterEstimate& e = s.parameters[kNpBase + t];
+    EXPECT_LT(std::abs(e.value - truth[t]), 4.0 * e.cramer_rao_sigma)
+        << e.name << ": " << e.value << " +- " << e.cramer_rao_sigma;
+    std::printf("filter error: %-6s %.4f +- %.4f m (truth %.1f)\n", e.name.c_str(), e.value,
+                e.cramer_rao_sigma, truth[t]);
   }
 }
 
