@@ -577,6 +577,67 @@ TEST(InstrumentPositionCase, ErrorsAreLocatedWithTheNearestSpelling) {
                   "nope", {"rates.pdot = \"nope\" is not an output"});
 }
 
+// End to end: a record simulated with the α vane at x = 3 m and the a_y accelerometer at
+// x = 1.5 m, z = 0.4 m, written as CSV, and a case that starts both at the CG: the estimates
+// are within 4 σ of the truth, in metres, marked as instrument terms.
+TEST(InstrumentPositionCase, ACaseRecoversThePositionsOfItsRecord) {
+  const std::string instruments =
+      "alpha = { position = { x = 0.0 } }\n"
+      "ay = { position = { x = 0.0, z = { value = 0.0, lower = -2.0, upper = 2.0 } } }\n";
+  const CaseFiles f = WriteCase(instruments);
+  const ModelDefinition def = Coupled();
+  const InstrumentedModel truth_model(def.model,
+                                      {Position(K::kPositionX, kAlpha, S::kAlphaVane),
+                                       Position(K::kPositionX, kAy, S::kAccelerometerY),
+                                       Position(K::kPositionZ, kAy, S::kAccelerometerY)});
+  Eigen::VectorXd theta(kNpBase + 3);
+  theta << def.parameters.values(), 3.0, 1.5, 0.4;
+  const int count = 1000;
+  Segment segment;
+  segment.sample_time_s = 0.02;
+  segment.time_s.resize(count);
+  segment.inputs.resize(kNu, count);
+  for (int k = 0; k < count; ++k) {
+    segment.time_s[k] = k * 0.02;
+    segment.inputs.col(k) << Controls(k * 0.02), kV;
+  }
+  segment.constants = Eigen::VectorXd::Constant(1, kV);
+  segment.initial_state = Eigen::VectorXd::Zero(kNx);
+  Simulator simulator(truth_model, IntegratorOptions());
+  Eigen::MatrixXd y;
+  ASSERT_TRUE(simulator.Simulate(segment, theta, segment.initial_state, &y).ok);
+  Eigen::VectorXd sigma(kNy);
+  sigma << 1e-3, 1e-3, 2e-3, 2e-3, 2e-3, 0.01, 0.05, 0.05, 0.05;
+  std::mt19937_64 rng(91);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  std::ostringstream csv;
+  csv.precision(17);
+  csv << "time [s],de [rad],da [rad],dr [rad],Vtas [m/s],alpha [rad],beta [rad],p [rad/s],"
+         "q [rad/s],r_m [rad/s],qdot [rad/s^2],ax [m/s^2],ay [m/s^2],az [m/s^2]\n";
+  for (int k = 0; k < count; ++k) {
+    csv << segment.time_s[k];
+    for (int j = 0; j < kNu; ++j) csv << "," << segment.inputs(j, k);
+    for (int i = 0; i < kNy; ++i) csv << "," << y(i, k) + sigma[i] * noise(rng);
+    csv << "\n";
+  }
+  testing_files::WriteText(f.dir + "/record.csv", csv.str());
+  const CaseDefinition c = LoadCaseFile(f.case_file);
+  const EstimationSummary s =
+      EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
+  ASSERT_TRUE(s.converged()) << s.message;
+  const std::pair<const char*, double> truth[] = {{"alpha.x", 3.0}, {"ay.x", 1.5}, {"ay.z", 0.4}};
+  for (const auto& [name, value] : truth) {
+    const int j = c.parameters.Find(name);
+    ASSERT_GE(j, 0) << name;
+    const ParameterEstimate& e = s.parameters[j];
+    EXPECT_EQ(e.name, name);
+    EXPECT_TRUE(e.instrument);
+    EXPECT_EQ(e.unit, "m");
+    EXPECT_LT(std::abs(e.value - value), 4.0 * e.cramer_rao_sigma)
+        << name << ": " << e.value << " +- " << e.cramer_rao_sigma;
+  }
+}
+
 // A rate or an output in another unit than the SI one the correction is written in.
 TEST(InstrumentPositionCase, RefusesSignalsAndOutputsNotInSiUnits) {
   const auto message = [](const std::string& from, const std::string& to,
