@@ -105,7 +105,10 @@ TEST(AircraftCase, ErrorsNameTheKey) {
   EXPECT_NE(message(CaseText(record, "estimate = [\"Cmalfa\"]\n")).find(
                 "aircraft.estimate: 'Cmalfa' is not a constant term of the derivative set"),
             std::string::npos);
-  EXPECT_NE(message(CaseText(record, "reduction = \"sideways\"\n")).find("aircraft.reduction"),
+  EXPECT_NE(message(CaseText(record, "frozen_from = \"sideways\"\n"))
+                .find("aircraft.frozen_from = \"sideways\" is not one of"),
+            std::string::npos);
+  EXPECT_NE(message(CaseText(record, "with_altitude = 1\n")).find("aircraft.with_altitude"),
             std::string::npos);
   EXPECT_NE(message(CaseText(record, "with_heading = true\n"))
                 .find("aircraft.with_heading applies to reduction = \"lateral-directional\""),

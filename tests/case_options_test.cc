@@ -194,8 +194,9 @@ TEST(CaseOptionTable, TheDocumentedTypeDefaultAndRangeOfEachDeclaredKeyAreTheDec
   const std::vector<DocumentedTable> doc = DocumentedTables("## `[options]`");
   ASSERT_EQ(doc.size(), 2u);  // output error, [options.equation_error]
   // noise, the integrator's 3, the optimizer's 10, sensitivities and their step, the
-  // start search's 3, coloured_residual_correction, correlation_warning, fit_max_lag.
-  EXPECT_EQ(ExpectDocumented(CaseOptionTable(), doc[0], true), 22);
+  // start search's 3, coloured_residual_correction, correlation_warning, fit_max_lag,
+  // wild_point_gate.
+  EXPECT_EQ(ExpectDocumented(CaseOptionTable(), doc[0], true), 23);
   EXPECT_EQ(ExpectDocumented(EquationErrorOptionTable(), doc[1], true), 4);
 }
 
