@@ -1,10 +1,12 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/estimation.h"
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <ostream>
 #include <sstream>
+#include <stdexcept>
 
 namespace mlid {
 
@@ -223,6 +225,110 @@ std::string EstimationSummary::FullReport() const {
     for (const std::string& w : warnings) out << "  " << w << "\n";
   }
   return out.str();
+}
+
+namespace {
+
+// What the σ of a segment-fit table is and how to read the ratios in its units.
+const char* NoiseReferenceMeaning(FitNoiseReference reference) {
+  switch (reference) {
+    case FitNoiseReference::kIdentification:
+      return "the noise of the identification (the R of the parameters' result): rms/sigma is "
+             "absolute, about 1 where the model explains the record";
+    case FitNoiseReference::kGiven:
+      return "the given R of the case: rms/sigma is absolute, about 1 where the model explains "
+             "the record";
+    case FitNoiseReference::kOwnEstimate:
+      return "this run's own R, estimated from these residuals: rms/sigma pooled over the "
+             "segments is 1 by construction, so the ratios only compare segments with each "
+             "other (r1 is absolute)";
+  }
+  return "?";
+}
+
+}  // namespace
+
+std::string EstimationSummary::SegmentFitTable() const {
+  if (segment_fit.empty()) return "";
+  std::ostringstream out;
+  size_t segment_width = 7, output_width = 6, unit_width = 4;
+  std::vector<FitNoiseReference> references;
+  for (const SegmentFit& f : segment_fit) {
+    segment_width = std::max(segment_width, f.segment.size());
+    output_width = std::max(output_width, f.output.size());
+    if (std::find(references.begin(), references.end(), f.noise_reference) == references.end()) {
+      references.push_back(f.noise_reference);
+    }
+  }
+  const auto unit_of = [this](const std::string& output) {
+    for (size_t i = 0; i < output_names.size() && i < output_units.size(); ++i) {
+      if (output_names[i] == output && !output_units[i].empty()) return output_units[i];
+    }
+    return std::string("-");
+  };
+  for (const std::string& u : output_units) unit_width = std::max(unit_width, u.size());
+  out << "\nfit per segment and output (residual rms and mean in units of the output's noise "
+         "sigma, r1 their lag-1 autocorrelation);\n";
+  for (FitNoiseReference r : references) {
+    out << "sigma is " << NoiseReferenceMeaning(r);
+    if (references.size() > 1) {
+      std::string names;
+      for (const SegmentFit& f : segment_fit) {
+        if (f.noise_reference != r || names.find(" " + f.output + ",") != std::string::npos) {
+          continue;
+        }
+        names += " " + f.output + ",";
+      }
+      names.pop_back();
+      out << " (outputs" << names << ")";
+    }
+    out << "\n";
+  }
+  const int sw = static_cast<int>(segment_width), ow = static_cast<int>(output_width),
+            uw = static_cast<int>(unit_width);
+  char line[512];
+  std::snprintf(line, sizeof(line), "  %-*s  %-*s %7s %13s %-*s %10s %10s %8s\n", sw, "segment", ow,
+                "output", "N", "rms", uw, "unit", "rms/sigma", "mean/sigma", "r1");
+  out << line;
+  std::string flagged;
+  for (const SegmentFit& f : segment_fit) {
+    std::snprintf(line, sizeof(line), "  %-*s  %-*s %7d %13.5e %-*s %10.3f %10.3f %8.3f%s\n", sw,
+                  f.segment.c_str(), ow, f.output.c_str(), f.num_samples, f.residual_rms, uw,
+                  unit_of(f.output).c_str(), f.rms_over_noise, f.mean_residual_over_noise,
+                  f.autocorrelation_lag1, f.flagged() ? "  <-" : "");
+    out << line;
+    if (f.flagged()) flagged += (flagged.empty() ? "" : ", ") + f.segment + " " + f.output;
+  }
+  std::snprintf(line, sizeof(line), "flagged (rms/sigma > %.3g or r1 > %.3g", kSegmentFitRmsLimit,
+                kSegmentFitLag1Limit);
+  out << line << ", where the model misses the record): " << (flagged.empty() ? "none" : flagged)
+      << "\n";
+  return out.str();
+}
+
+int ReferSegmentFitToNoise(const std::vector<std::string>& output_names,
+                           const Eigen::MatrixXd& noise_covariance, EstimationSummary* summary) {
+  const Eigen::Index n = static_cast<Eigen::Index>(output_names.size());
+  if (noise_covariance.rows() != n || noise_covariance.cols() != n) {
+    throw std::invalid_argument("ReferSegmentFitToNoise: " + std::to_string(n) +
+                                " output names but a noise covariance of " +
+                                std::to_string(noise_covariance.rows()) + " x " +
+                                std::to_string(noise_covariance.cols()));
+  }
+  int found = 0;
+  for (const std::string& name : summary->output_names) {
+    const auto at = std::find(output_names.begin(), output_names.end(), name);
+    if (at == output_names.end()) continue;
+    ++found;
+    const Eigen::Index i = at - output_names.begin();
+    const double variance = noise_covariance(i, i);
+    for (SegmentFit& f : summary->segment_fit) {
+      if (f.output != name) continue;
+      SetSegmentFitNoise(variance > 0.0 ? std::sqrt(variance) : -1.0,
+                         FitNoiseReference::kIdentification, &f);
+    }
+  }
+  return found;
 }
 
 }  // namespace mlid

@@ -251,4 +251,60 @@ OutputFit ComputeOutputFit(const std::string& name, const std::vector<Eigen::Vec
   return fit;
 }
 
+const char* ToString(FitNoiseReference reference) {
+  switch (reference) {
+    case FitNoiseReference::kOwnEstimate:
+      return "own estimate";
+    case FitNoiseReference::kGiven:
+      return "given";
+    case FitNoiseReference::kIdentification:
+      return "identification";
+  }
+  return "?";
+}
+
+bool SegmentFit::flagged() const {
+  return rms_over_noise > kSegmentFitRmsLimit || autocorrelation_lag1 > kSegmentFitLag1Limit;
+}
+
+void SetSegmentFitNoise(double noise_sigma, FitNoiseReference reference, SegmentFit* fit) {
+  const double nan = std::numeric_limits<double>::quiet_NaN();
+  const bool usable = noise_sigma > 0.0 && std::isfinite(noise_sigma);
+  fit->noise_sigma = usable ? noise_sigma : nan;
+  fit->noise_reference = reference;
+  fit->rms_over_noise = usable ? fit->residual_rms / noise_sigma : nan;
+  fit->mean_residual_over_noise = usable ? fit->mean_residual / noise_sigma : nan;
+}
+
+SegmentFit ComputeSegmentFit(const std::string& segment, const std::string& output,
+                             const Eigen::RowVectorXd& residuals, const Eigen::RowVectorXd& used,
+                             double noise_sigma, FitNoiseReference reference) {
+  if (used.size() != 0 && used.size() != residuals.size()) {
+    throw std::invalid_argument("ComputeSegmentFit('" + segment + "', '" + output +
+                                "'): " + std::to_string(residuals.size()) +
+                                " residuals but a mask of " + std::to_string(used.size()));
+  }
+  SegmentFit fit;
+  fit.segment = segment;
+  fit.output = output;
+  const auto in_use = [&](Eigen::Index k) { return used.size() == 0 || used[k] != 0.0; };
+  double sum = 0.0, sum_sq = 0.0, lag1 = 0.0;
+  int n = 0;
+  for (Eigen::Index k = 0; k < residuals.size(); ++k) {
+    if (!in_use(k)) continue;
+    ++n;
+    sum += residuals[k];
+    sum_sq += residuals[k] * residuals[k];
+    if (k + 1 < residuals.size() && in_use(k + 1)) lag1 += residuals[k] * residuals[k + 1];
+  }
+  fit.num_samples = n;
+  if (n > 0) {
+    fit.residual_rms = std::sqrt(sum_sq / n);
+    fit.mean_residual = sum / n;
+    fit.autocorrelation_lag1 = sum_sq > 0.0 ? lag1 / sum_sq : 0.0;
+  }
+  SetSegmentFitNoise(noise_sigma, reference, &fit);
+  return fit;
+}
+
 }  // namespace mlid

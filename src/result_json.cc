@@ -3,6 +3,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <ctime>
@@ -250,6 +251,26 @@ json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
                    {"num_samples", f.num_samples}});
   }
   j["fit"] = fit;
+  json segment_fit = json::array();
+  for (const SegmentFit& f : s.segment_fit) {
+    const auto at = std::find(s.output_names.begin(), s.output_names.end(), f.output);
+    segment_fit.push_back(
+        {{"segment", f.segment},
+         {"output", f.output},
+         {"unit", at == s.output_names.end()
+                      ? json(nullptr)
+                      : OutputUnit(s, static_cast<size_t>(at - s.output_names.begin()))},
+         {"num_samples", f.num_samples},
+         {"residual_rms", Number(f.residual_rms)},
+         {"mean_residual", Number(f.mean_residual)},
+         {"noise_sigma", Number(f.noise_sigma)},
+         {"noise_reference", ToString(f.noise_reference)},
+         {"rms_over_noise", Number(f.rms_over_noise)},
+         {"mean_residual_over_noise", Number(f.mean_residual_over_noise)},
+         {"autocorrelation_lag1", Number(f.autocorrelation_lag1)},
+         {"flagged", f.flagged()}});
+  }
+  j["segment_fit"] = segment_fit;
   j["segments"] = s.segment_names;
   json deleted = json::array();
   for (const EstimationSummary::Deletion& d : s.deletions) {

@@ -4,6 +4,7 @@
 #include <cctype>
 #include <cmath>
 #include <cstdio>
+#include <limits>
 
 #include "mlid/statistics.h"
 
@@ -140,6 +141,24 @@ void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen:
     }
     out->fit.push_back(ComputeOutputFit(output_names[i], measured, modelled, max_lag));
   }
+  const FitNoiseReference reference = out->noise_covariance_source == NoiseCovarianceSource::kGiven
+                                          ? FitNoiseReference::kGiven
+                                          : FitNoiseReference::kOwnEstimate;
+  const Eigen::Index ny = static_cast<Eigen::Index>(output_names.size());
+  const bool have_noise = out->noise_covariance.rows() == ny && out->noise_covariance.cols() == ny;
+  for (size_t s = 0; s < segments.size(); ++s) {
+    const Eigen::MatrixXd residuals = segments[s].measurements - outputs[s];
+    const Eigen::MatrixXd& used = segments[s].output_used;
+    for (Eigen::Index i = 0; i < ny; ++i) {
+      const double variance =
+          have_noise ? out->noise_covariance(i, i) : std::numeric_limits<double>::quiet_NaN();
+      out->segment_fit.push_back(ComputeSegmentFit(
+          segments[s].name, output_names[i], residuals.row(i),
+          used.size() == 0 ? Eigen::RowVectorXd() : Eigen::RowVectorXd(used.row(i)),
+          variance > 0.0 ? std::sqrt(variance) : std::numeric_limits<double>::quiet_NaN(),
+          reference));
+    }
+  }
 }
 
 namespace {
@@ -214,10 +233,10 @@ void AddRecordPlausibilityWarnings(const std::vector<Segment>& segments,
                     d.samples == 1 ? "" : "s", d.begin_s, d.end_s);
       const std::string output =
           d.output >= 0 && d.output < signature.num_outputs() ? signature.outputs[d.output] : "";
-      out->warnings.push_back("segment '" + seg.name + "': channel '" + d.channel + "'" +
-                              (output.empty() || output == d.channel ? ""
-                                                                     : " (output '" + output + "')") +
-                              " deleted (" + d.reason + "): " + buffer);
+      out->warnings.push_back(
+          "segment '" + seg.name + "': channel '" + d.channel + "'" +
+          (output.empty() || output == d.channel ? "" : " (output '" + output + "')") +
+          " deleted (" + d.reason + "): " + buffer);
     }
     for (int i = 0; i < seg.measurements.rows() && i < signature.num_outputs(); ++i) {
       if (seg.output_used.size() != 0 && seg.output_used.row(i).minCoeff() == 0.0) continue;

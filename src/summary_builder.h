@@ -55,7 +55,9 @@ void RecordOptimizerRun(const GaussNewtonSummary& run, EstimationSummary* out);
 bool AddCramerRaoBounds(const CramerRaoInputs& in, EstimationSummary* out);
 
 // Fit figures per output (statistics.h, ComputeOutputFit) over all segments: measured
-// z of the segments against `outputs` (per segment ny × N).
+// z of the segments against `outputs` (per segment ny × N); and per segment and output
+// (ComputeSegmentFit) in units of σ_i = √R_ii of out->noise_covariance, which the caller
+// sets first (with out->noise_covariance_source). Deleted samples are left out of both.
 void AddOutputFit(const std::vector<Segment>& segments, const std::vector<Eigen::MatrixXd>& outputs,
                   const std::vector<std::string>& output_names, int max_lag,
                   EstimationSummary* out);

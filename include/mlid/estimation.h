@@ -145,6 +145,14 @@ struct EstimationSummary {
   double noise_determinant = 0.0;
   /// Fit per output, over all segments.
   std::vector<OutputFit> fit;
+  /// Fit per segment and output, in units of each output's noise σ_i (statistics.h),
+  /// segment-major: every output of the first segment, then of the next. The estimators
+  /// fill it with σ_i = √R_ii of noise_covariance (FitNoiseReference::kOwnEstimate, or
+  /// kGiven with NoiseCovarianceSource::kGiven); a prediction refers it to the
+  /// identification's R with ReferSegmentFitToNoise. These are the figures that locate a
+  /// model's gap to a record: per manoeuvre and channel, where Theil U of the absolute
+  /// signals is dominated by the large ones (V, h).
+  std::vector<SegmentFit> segment_fit;
   /// Model outputs at the solution, per segment (ny × N).
   std::vector<Eigen::MatrixXd> model_outputs;
   /// Segment names and sample counts.
@@ -182,7 +190,21 @@ struct EstimationSummary {
   std::string IterationTable() const;
   /// The estimate table only.
   std::string EstimateTable() const;
+  /// The segment_fit table: one line per segment and output with N, RMS [unit], RMS/σ,
+  /// mean/σ and r1, a "<-" on each flagged cell (SegmentFit::flagged), a header line saying
+  /// where σ comes from and what that means, and a closing line naming the flagged cells
+  /// (or saying there are none). "" when segment_fit is empty.
+  std::string SegmentFitTable() const;
 };
+
+/// Refers summary->segment_fit to the noise covariance of another run, `noise_covariance`
+/// (ny × ny, SI) of the outputs `output_names` — a prediction's to the R its parameters
+/// were identified with (a result file's "noise_covariance"), so that RMS/σ is absolute
+/// instead of 1 by construction. Each output found by name gets σ_i = √R_ii and
+/// FitNoiseReference::kIdentification; the others keep their σ. Returns how many of the
+/// summary's outputs were found. Throws std::invalid_argument when the sizes disagree.
+int ReferSegmentFitToNoise(const std::vector<std::string>& output_names,
+                           const Eigen::MatrixXd& noise_covariance, EstimationSummary* summary);
 
 /// Formats one iteration line as the CLI prints it (header when `header`).
 std::string FormatIteration(const IterationRecord& record, bool header = false);

@@ -3,6 +3,7 @@
 #define MLID_STATISTICS_H_
 
 #include <Eigen/Core>
+#include <limits>
 #include <string>
 #include <vector>
 
@@ -96,6 +97,75 @@ struct OutputFit {
 /// pooled). `measured[s]` and `modelled[s]` are the samples of segment s.
 OutputFit ComputeOutputFit(const std::string& name, const std::vector<Eigen::VectorXd>& measured,
                            const std::vector<Eigen::VectorXd>& modelled, int max_lag = 20);
+
+/// Where the noise standard deviation σ_i of a SegmentFit comes from, which says how to read
+/// its ratios.
+enum class FitNoiseReference {
+  /// The run's own noise covariance, estimated from the same residuals (relaxed R, or
+  /// the filter's estimated σ or innovation covariance): pooled over the segments the mean
+  /// square of residual / σ is 1 by construction, so the ratios are relative (one segment
+  /// against the others), not absolute.
+  kOwnEstimate,
+  /// The run's noise covariance held at a given value (NoiseCovariance::kGiven).
+  kGiven,
+  /// The noise covariance of another run, the identification a prediction checks
+  /// (ReferSegmentFitToNoise, estimation.h): the ratios say how far this record's
+  /// residuals exceed the noise the identification found.
+  kIdentification,
+};
+/// "own estimate", "given", "identification".
+const char* ToString(FitNoiseReference reference);
+
+/// Fit figures of one output in one segment (manoeuvre), in units of that output's noise
+/// standard deviation σ_i. A model that explains the segment leaves white residuals of
+/// the noise's size: rms_over_noise ≈ 1 (within about 1/√(2N)), mean_residual_over_noise
+/// ≈ 0 (within 1/√N) and autocorrelation_lag1 ≈ 0 (within ±1.96/√N). An unmodelled
+/// effect adds a systematic part e: rms_over_noise = √(1 + rms(e)²/σ²), and a smooth e
+/// drives autocorrelation_lag1 towards 1.
+struct SegmentFit {
+  /// Segment::name.
+  std::string segment;
+  /// Output name.
+  std::string output;
+  /// Samples used (Segment::output_used; deleted samples are left out).
+  int num_samples = 0;
+  /// √(Σ v_k² / N), v = z − y [output unit, SI].
+  double residual_rms = std::numeric_limits<double>::quiet_NaN();
+  /// Σ v_k / N [output unit, SI].
+  double mean_residual = std::numeric_limits<double>::quiet_NaN();
+  /// σ_i = √R_ii the ratios below are in [output unit, SI]; NaN when R_ii is not positive.
+  double noise_sigma = std::numeric_limits<double>::quiet_NaN();
+  FitNoiseReference noise_reference = FitNoiseReference::kOwnEstimate;
+  /// residual_rms / σ_i [-].
+  double rms_over_noise = std::numeric_limits<double>::quiet_NaN();
+  /// mean_residual / σ_i [-].
+  double mean_residual_over_noise = std::numeric_limits<double>::quiet_NaN();
+  /// r(1)/r(0) = Σ v_k v_{k+1} / Σ v_k², the sum over pairs of adjacent samples both used
+  /// (not mean-removed, as OutputFit's: a bias drives it towards 1 too) [-].
+  double autocorrelation_lag1 = std::numeric_limits<double>::quiet_NaN();
+  /// Whether the cell is where a model misses the record: rms_over_noise >
+  /// kSegmentFitRmsLimit or autocorrelation_lag1 > kSegmentFitLag1Limit.
+  bool flagged() const;
+};
+
+/// rms_over_noise above this flags a SegmentFit: a systematic residual at least 1.1 σ in
+/// rms (√(1.5² − 1)), ten times the sampling scatter of the ratio at N = 200 (1/√(2N)).
+constexpr double kSegmentFitRmsLimit = 1.5;
+/// autocorrelation_lag1 above this flags a SegmentFit (white residuals: ±1.96/√N): the
+/// coloured-residual limit of the estimators' warning, and the figure that still locates
+/// a segment when σ is the run's own estimate (a ratio is then relative).
+constexpr double kSegmentFitLag1Limit = 0.9;
+
+/// The SegmentFit of one output in one segment from its residuals v = z − y (1 × N) and
+/// its use mask (1 × N, 1 used and 0 deleted; empty: every sample used), with the noise
+/// standard deviation `noise_sigma` [output unit, SI].
+SegmentFit ComputeSegmentFit(const std::string& segment, const std::string& output,
+                             const Eigen::RowVectorXd& residuals, const Eigen::RowVectorXd& used,
+                             double noise_sigma, FitNoiseReference reference);
+
+/// Puts a SegmentFit in units of another σ_i (rms_over_noise, mean_residual_over_noise,
+/// noise_sigma, noise_reference).
+void SetSegmentFitNoise(double noise_sigma, FitNoiseReference reference, SegmentFit* fit);
 
 }  // namespace mlid
 

@@ -277,10 +277,33 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   mlid::EstimationSummary s =
       mlid::PredictOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
   mlid::LabelUnits(c.model, &s);
+  // The per-segment figures in units of the identification's noise: its R, when the
+  // result records one (this run's own R would make RMS/sigma 1 by construction).
+  std::string noise_note;
+  if (!result.empty()) {
+    const mlid::ResultFile r = mlid::ReadResultFile(result);
+    if (r.noise_covariance.size() == 0) {
+      noise_note = result + " records no noise_covariance: sigma is this run's own";
+    } else if (mlid::ReferSegmentFitToNoise(r.outputs, r.noise_covariance, &s) <
+               static_cast<int>(s.output_names.size())) {
+      noise_note = result + " lacks some of the outputs: theirs is this run's own sigma";
+    }
+    if (r.method == mlid::EstimationKind::kFilterError && r.noise_covariance.size() > 0) {
+      const bool innovation = r.filter.value_or(mlid::FilterErrorOptions::Filter::kSteadyState) ==
+                              mlid::FilterErrorOptions::Filter::kSteadyState;
+      noise_note += std::string(noise_note.empty() ? "" : "; ") + result +
+                    " is a filter-error result" +
+                    (innovation ? " whose R is the innovation covariance" : "") +
+                    ": this simulation's residuals also hold the response to the turbulence "
+                    "its filter followed, so rms/sigma exceeds 1 wherever the record is rough";
+    }
+  }
   std::cout << "mlid " << MLID_VERSION_STRING << ": prediction of "
             << (c.name.empty() ? c.path : c.name) << " with parameters from "
             << (result.empty() ? c.model_path : result) << "\n";
   PrintResult(s);
+  std::cout << s.SegmentFitTable();
+  if (!noise_note.empty()) std::cout << "note: " << noise_note << "\n";
   if (!out.empty()) mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
   if (!histories.empty()) mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
   return EstimateStatus(s);
