@@ -46,6 +46,7 @@ set(MLID_TESTS
   option_fields_test
   output_error_test
   parameters_test
+  prediction_figures_test
   prediction_test
   process_noise_layout_test
   process_noise_shaping_test
