@@ -314,6 +314,49 @@ TEST(Cli, PredictWithParametersFromAResult) {
       ReadResultParameters(dir + "/prediction.json");
   EXPECT_EQ(held, estimated);
   EXPECT_TRUE(fs::exists(dir + "/prediction.csv"));
+  // The per-record table after the fit per output, in units of the result's R; the
+  // estimation record predicted by its own estimate flags nothing.
+  const size_t fit = r.out.find("fit per output:");
+  const size_t table = r.out.find("fit per segment and output");
+  ASSERT_NE(fit, std::string::npos) << r.Describe();
+  ASSERT_NE(table, std::string::npos) << r.Describe();
+  EXPECT_LT(fit, table) << r.Describe();
+  ExpectContains(r.out, "sigma is the noise of the identification", r);
+  ExpectContains(r.out, "rms/sigma mean/sigma       r1", r);
+  const std::regex row(
+      R"(\n  hfb320_3211\.csv  V +[0-9]+ +[-0-9.e+]+ m/s +[0-9.]+ +[-0-9.]+ +[-0-9.]+\n)");
+  EXPECT_TRUE(std::regex_search(r.out, row)) << r.Describe();
+  ExpectContains(r.out,
+                 "flagged (rms/sigma > 1.5 or r1 > 0.9, where the model misses the "
+                 "record): none",
+                 r);
+  const json prediction = json::parse(ReadText(dir + "/prediction.json"));
+  ASSERT_EQ(prediction.at("segment_fit").size(), 7u) << prediction.at("segment_fit").dump();
+  EXPECT_EQ(prediction.at("segment_fit")[0].at("noise_reference"), "identification");
+  EXPECT_EQ(prediction.at("segment_fit")[0].at("unit"), "m/s");
+  // Without --parameters sigma is the prediction's own, and the table says so.
+  const CliRun own = Mlid({"predict", kEstimateCase}, dir);
+  ExpectNoCrash(own);
+  ExpectContains(own.out, "sigma is this run's own R, estimated from these residuals", own);
+  // A result with the R of another record: the gap is flagged. Halve every sigma (R / 4):
+  // RMS/sigma about 2 in every cell.
+  json quarter = json::parse(ReadText(dir + "/result.json"));
+  for (json& row_values : quarter.at("noise_covariance")) {
+    for (json& v : row_values) v = v.get<double>() / 4.0;
+  }
+  WriteText(dir + "/quarter.json", quarter.dump());
+  const CliRun flagged = Mlid({"predict", kEstimateCase, "--parameters", "quarter.json"}, dir);
+  ExpectNoCrash(flagged);
+  ExpectContains(flagged.out, "): hfb320_3211.csv V, hfb320_3211.csv alpha", flagged);
+  ExpectContains(flagged.out, "  <-\n", flagged);
+  // A result without noise_covariance: the note says sigma is the run's own.
+  json bare = json::parse(ReadText(dir + "/result.json"));
+  bare.erase("noise_covariance");
+  WriteText(dir + "/bare.json", bare.dump());
+  const CliRun no_r = Mlid({"predict", kEstimateCase, "--parameters", "bare.json"}, dir);
+  ExpectNoCrash(no_r);
+  ExpectContains(no_r.out, "note: bare.json records no noise_covariance: sigma is this run's own",
+                 no_r);
   // A result file that is not JSON: an input error naming it.
   WriteText(dir + "/broken.json", "{ not json");
   const CliRun bad = Mlid({"predict", kEstimateCase, "--parameters", "broken.json"}, dir);

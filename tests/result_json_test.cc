@@ -253,6 +253,48 @@ TEST(SummaryToJson, SchemaOfARealEstimation) {
             "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad");
 }
 
+// segment_fit: one entry per segment and output, segment-major, bit for bit the summary's,
+// in units of the estimate's own R (relaxed, so "own estimate"), and referred to another
+// R the ratios change with it.
+TEST(SummaryToJson, SegmentFitPerSegmentAndOutput) {
+  Problem p = SmallProblem();
+  ASSERT_TRUE(p.summary.converged()) << p.summary.FullReport();
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/abc.csv", "abc");
+  json j = json::parse(SummaryToJson(p.summary, p.options, MakeProvenance(dir + "/abc.csv")));
+  const json cells = j.at("segment_fit");  // a copy: j is written again below
+  ASSERT_EQ(cells.size(), 4u) << cells.dump();
+  for (size_t c = 0; c < cells.size(); ++c) {
+    const json& e = cells[c];
+    const SegmentFit& f = p.summary.segment_fit.at(c);
+    EXPECT_EQ(e.at("segment"), c < 2 ? "segment 1" : "segment 2") << e.dump();
+    EXPECT_EQ(e.at("output"), c % 2 == 0 ? "alpha" : "q") << e.dump();
+    EXPECT_EQ(e.at("num_samples").get<int>(), 300);
+    EXPECT_EQ(e.at("residual_rms").get<double>(), f.residual_rms);
+    EXPECT_EQ(e.at("mean_residual").get<double>(), f.mean_residual);
+    EXPECT_EQ(e.at("noise_sigma").get<double>(),
+              std::sqrt(p.summary.noise_covariance(c % 2, c % 2)));
+    EXPECT_EQ(e.at("noise_reference"), "own estimate");
+    EXPECT_EQ(e.at("rms_over_noise").get<double>(), f.rms_over_noise);
+    EXPECT_EQ(e.at("mean_residual_over_noise").get<double>(), f.mean_residual_over_noise);
+    EXPECT_EQ(e.at("autocorrelation_lag1").get<double>(), f.autocorrelation_lag1);
+    EXPECT_EQ(e.at("flagged").get<bool>(), f.flagged());
+    // The model fits its own records: white residuals of the noise's size.
+    EXPECT_NEAR(f.rms_over_noise, 1.0, 0.1) << e.dump();
+    EXPECT_FALSE(f.flagged()) << e.dump();
+    EXPECT_TRUE(e.at("unit").is_null()) << e.dump();  // the model declares no units
+  }
+  // Referred to an R four times the variance of q: q's ratios halve, alpha's are kept.
+  Eigen::MatrixXd r = p.summary.noise_covariance;
+  r(1, 1) *= 4.0;
+  ASSERT_EQ(ReferSegmentFitToNoise(p.summary.output_names, r, &p.summary), 2);
+  j = json::parse(SummaryToJson(p.summary, p.options, MakeProvenance(dir + "/abc.csv")));
+  EXPECT_EQ(j.at("segment_fit")[1].at("noise_reference"), "identification");
+  EXPECT_DOUBLE_EQ(j.at("segment_fit")[1].at("rms_over_noise").get<double>(),
+                   0.5 * cells[1].at("rms_over_noise").get<double>());
+  EXPECT_EQ(j.at("segment_fit")[0].at("rms_over_noise"), cells[0].at("rms_over_noise"));
+}
+
 TEST(SummaryToJson, EstimatesAreConsistentWithTheirStdDev) {
   const Problem& p = SmallProblem();
   const double truth[] = {-1.0, 1.0, -4.0, -2.0, -5.0};
