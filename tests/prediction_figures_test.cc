@@ -232,6 +232,29 @@ TEST_F(PredictionFiguresTest, EffectInOneSegmentAndChannelIsFlaggedThereOnly) {
   EXPECT_LT(s.fit[1].theil_inequality, 0.3) << "q Theil U " << s.fit[1].theil_inequality;
 }
 
+// A q-gyro bias of 2 σ in the slow doublet only (a wrong bias parameter of one manoeuvre):
+// flagged there, by RMS/σ ≈ √(1 + 2²) and by the mean, and nowhere else. Measured (Release
+// build): slow_doublet q rms/sigma 2.16, mean/sigma 1.94, r1 0.80 (the free x0 takes a little
+// of the bias); the other cells 0.98 to 1.05.
+TEST_F(PredictionFiguresTest, BiasInOneSegmentAndChannelIsFlaggedThereOnly) {
+  std::vector<Segment> segments = ThreeSegments();
+  const double sigma_q = std::sqrt(TrueNoise()(1, 1));
+  segments[2].measurements.row(1).array() += 2.0 * sigma_q;
+  EstimationSummary s = Predict(segments);
+  ASSERT_EQ(ReferSegmentFitToNoise({"alpha", "q"}, TrueNoise(), &s), 2);
+  const std::string cells = Cells(s);
+  for (const SegmentFit& f : s.segment_fit) {
+    const bool gap = f.segment == "slow_doublet" && f.output == "q";
+    EXPECT_EQ(f.flagged(), gap) << f.segment << " " << f.output << "\n" << cells;
+    if (gap) {
+      EXPECT_GT(f.rms_over_noise, 1.8) << cells;
+      EXPECT_GT(f.mean_residual_over_noise, 1.5) << cells;
+    } else {
+      EXPECT_LT(f.rms_over_noise, 1.2) << cells;
+    }
+  }
+}
+
 // Samples deleted by the mask (Segment::output_used) are left out of the figures: a wild
 // stretch of q in the doublet, deleted, leaves that cell unflagged with N reduced.
 TEST_F(PredictionFiguresTest, DeletedSamplesAreLeftOut) {
