@@ -81,9 +81,12 @@ if(MLID_BUILD_TESTS)
   set_tests_properties(example_estimate_aircraft_longitudinal PROPERTIES
                        DEPENDS example_simulate_aircraft_3211)
   # The same derivatives with the aircraft model of the flight file as the model ([aircraft]).
+  # Exit status 4: converged, white residuals, with the warning that the frozen input beta
+  # is constant to the last digit (the simulated wings-level record has no sideslip at all).
   add_test(NAME example_estimate_aircraft_model
-           COMMAND mlid_cli estimate ${_aircraft_out}/estimate_aircraft.toml
-                   --out ${_aircraft_out}/navion_aircraft_result.json
+           COMMAND sh -c "\"$0\" estimate \"$1\" --out \"$2\"; test $? -eq 4"
+                   $<TARGET_FILE:mlid_cli> ${_aircraft_out}/estimate_aircraft.toml
+                   ${_aircraft_out}/navion_aircraft_result.json
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
   set_tests_properties(example_estimate_aircraft_model PROPERTIES
                        DEPENDS example_simulate_aircraft_3211 LABELS example)

@@ -180,6 +180,16 @@ std::vector<SensorError> SensorErrors(const EstimationSummary& summary, const Ca
   if (instrumented == nullptr) return errors;
   for (size_t t = 0; t < instrumented->terms().size(); ++t) {
     const InstrumentTerm& term = instrumented->terms()[t];
+    if (term.kind == InstrumentTerm::Kind::kPositionX ||
+        term.kind == InstrumentTerm::Kind::kPositionY ||
+        term.kind == InstrumentTerm::Kind::kPositionZ) {
+      throw InputError("reconstruction: the sensor position of output '" +
+                       sig.outputs[term.output] + "' (" +
+                       sig.parameters[instrumented->parameter_of(static_cast<int>(t))] +
+                       ") is not corrected in a record yet (the correction needs the rates at "
+                       "every sample); estimate it with mlid estimate, or give [instruments] "
+                       "bias, scale and delay only");
+    }
     SensorError::Kind kind = SensorError::Kind::kOutputBias;
     if (term.kind == InstrumentTerm::Kind::kScale) kind = SensorError::Kind::kScale;
     if (term.kind == InstrumentTerm::Kind::kDelay) kind = SensorError::Kind::kDelay;
