@@ -352,6 +352,21 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
     nc_base_ = b.num_constants();
     base_->SetDimensions(nx_, ny_, npb_);
     jp_.resize(static_cast<size_t>(std::max(nx_, ny_)) * npb_);
+    // The terms by kind, and the biases by segment: an evaluation visits only the terms
+    // of its own segment, so that a per-manoeuvre bias costs its manoeuvre alone.
+    for (size_t t = 0; t < m.terms_.size(); ++t) {
+      const InstrumentTerm& term = m.terms_[t];
+      if (term.kind == InstrumentTerm::Kind::kScale) scales_.push_back(static_cast<int>(t));
+      if (term.kind != InstrumentTerm::Kind::kBias) continue;
+      if (term.segment < 0) {
+        shared_biases_.push_back(static_cast<int>(t));
+        continue;
+      }
+      if (static_cast<int>(segment_biases_.size()) <= term.segment) {
+        segment_biases_.resize(term.segment + 1);
+      }
+      segment_biases_[term.segment].push_back(static_cast<int>(t));
+    }
     if (m.needs_dynamics_) {
       xdot_.resize(nx_);
       fx_.resize(static_cast<size_t>(nx_) * nx_);
@@ -374,10 +389,8 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
     if (!base_->Outputs(point, y, b)) return false;
     if (jac.wrt_parameters != nullptr) CopyParameterJacobian(ny_, jac.wrt_parameters);
     if (!m_.placements_.empty() && !ApplyPositions(point, y, jac)) return false;
-    const int segment = Segment(point);
-    for (size_t t = 0; t < m_.terms_.size(); ++t) {
+    for (const int t : scales_) {
       const InstrumentTerm& term = m_.terms_[t];
-      if (term.kind != InstrumentTerm::Kind::kScale) continue;
       const double s = point.parameters[m_.parameter_of(static_cast<int>(t))];
       const int i = term.output;
       if (jac.wrt_parameters != nullptr) {  // the base's columns and the positions'
@@ -392,11 +405,9 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
       }
       y[i] *= 1.0 + s;
     }
-    for (size_t t = 0; t < m_.terms_.size(); ++t) {
+    for (const int t : Biases(point)) {
       const InstrumentTerm& term = m_.terms_[t];
-      if (term.kind != InstrumentTerm::Kind::kBias) continue;
-      if (term.segment >= 0 && term.segment != segment) continue;
-      const int j = m_.parameter_of(static_cast<int>(t));
+      const int j = m_.parameter_of(t);
       y[term.output] += point.parameters[j];
       if (jac.wrt_parameters != nullptr) jac.wrt_parameters[term.output + j * ny_] = 1.0;
     }
@@ -421,22 +432,18 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
                                                           num_directions, y, y_tangent)) {
       return false;
     }
-    const int segment = Segment(point);
-    for (size_t t = 0; t < m_.terms_.size(); ++t) {
+    for (const int t : scales_) {
       const InstrumentTerm& term = m_.terms_[t];
-      if (term.kind != InstrumentTerm::Kind::kScale) continue;
-      const int j = m_.parameter_of(static_cast<int>(t));
+      const int j = m_.parameter_of(t);
       const double s = point.parameters[j];
       const int i = term.output;
       for (int d = 0; d < num_directions; ++d) y_tangent[i + d * ny_] *= 1.0 + s;
       if (parameter_direction[j] >= 0) y_tangent[i + parameter_direction[j] * ny_] += y[i];
       y[i] *= 1.0 + s;
     }
-    for (size_t t = 0; t < m_.terms_.size(); ++t) {
+    for (const int t : Biases(point)) {
       const InstrumentTerm& term = m_.terms_[t];
-      if (term.kind != InstrumentTerm::Kind::kBias) continue;
-      if (term.segment >= 0 && term.segment != segment) continue;
-      const int j = m_.parameter_of(static_cast<int>(t));
+      const int j = m_.parameter_of(t);
       y[term.output] += point.parameters[j];
       if (parameter_direction[j] >= 0) y_tangent[term.output + parameter_direction[j] * ny_] += 1.0;
     }
@@ -444,6 +451,19 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
   }
 
  private:
+  // The bias terms that apply at `point`: the shared ones, then its segment's.
+  const std::vector<int>& Biases(const ModelPoint& point) {
+    const int segment = Segment(point);
+    if (segment < 0 || segment >= static_cast<int>(segment_biases_.size()) ||
+        segment_biases_[segment].empty()) {
+      return shared_biases_;
+    }
+    biases_ = shared_biases_;
+    biases_.insert(biases_.end(), segment_biases_[segment].begin(),
+                   segment_biases_[segment].end());
+    return biases_;
+  }
+
   using Source = InstrumentedModel::Source;
   using Placement = InstrumentedModel::Placement;
 
@@ -617,6 +637,8 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
     return true;
   }
 
+  std::vector<int> scales_, shared_biases_, biases_;
+  std::vector<std::vector<int>> segment_biases_;
   const InstrumentedModel& m_;
   std::unique_ptr<ModelEvaluator> base_;
   int nx_ = 0, nu_ = 0, ny_ = 0, npb_ = 0, np_ = 0, nc_base_ = 0;
