@@ -129,10 +129,18 @@ void BM_ManoeuvresSparseIterationWithDelay(benchmark::State& state) {
   Iteration(state, true, true);
 }
 
-BENCHMARK(BM_ManoeuvresSparseIteration)->Arg(10)->Arg(30)->Arg(100)->Arg(300)->Unit(
-    benchmark::kMillisecond);
-BENCHMARK(BM_ManoeuvresDenseIteration)->Arg(10)->Arg(30)->Arg(100)->Arg(300)->Unit(
-    benchmark::kMillisecond);
+BENCHMARK(BM_ManoeuvresSparseIteration)
+    ->Arg(10)
+    ->Arg(30)
+    ->Arg(100)
+    ->Arg(300)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ManoeuvresDenseIteration)
+    ->Arg(10)
+    ->Arg(30)
+    ->Arg(100)
+    ->Arg(300)
+    ->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ManoeuvresSparseIterationWithDelay)->Arg(10)->Arg(100)->Unit(benchmark::kMillisecond);
 
 }  // namespace

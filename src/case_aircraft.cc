@@ -29,8 +29,9 @@ bool Longitudinal(aircraft::Coefficient c) {
 void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) const {
   using aircraft::AircraftReduction;
   const std::string where = "[aircraft]";
-  AllowKeys(section, {"flight", "reduction", "with_altitude", "with_heading", "frozen_from",
-                      "estimate", "outputs"},
+  AllowKeys(section,
+            {"flight", "reduction", "with_altitude", "with_heading", "frozen_from", "estimate",
+             "outputs"},
             where);
   if (!Find(section, "flight")) {
     Fail(section, "[aircraft] needs flight = \"flight.toml\" (a flight file: docs/cli.md)");
@@ -65,14 +66,14 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   }
   // A reduction takes what it freezes from the measurements by default: frozen at the
   // trim, the missing coupling biases the derivatives (docs/aircraft-model.md, null case).
-  options.frozen_source = reduced ? aircraft::FrozenSource::kInputs
-                                  : aircraft::FrozenSource::kReferenceState;
+  options.frozen_source =
+      reduced ? aircraft::FrozenSource::kInputs : aircraft::FrozenSource::kReferenceState;
   if (auto* v = Find(section, "frozen_from")) {
     if (!reduced) Fail(*v, "aircraft.frozen_from applies to a reduction");
-    options.frozen_source = Choice<aircraft::FrozenSource>(
-        *v, "aircraft.frozen_from",
-        {{"measurements", aircraft::FrozenSource::kInputs},
-         {"trim", aircraft::FrozenSource::kReferenceState}});
+    options.frozen_source =
+        Choice<aircraft::FrozenSource>(*v, "aircraft.frozen_from",
+                                       {{"measurements", aircraft::FrozenSource::kInputs},
+                                        {"trim", aircraft::FrozenSource::kReferenceState}});
   }
   // The trim of the flight file: the reductions' reference and the default initial state.
   aircraft::AircraftModelOptions full = flight.model_options;
@@ -113,16 +114,16 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
       if (IndexOf(sig.parameters, name) < 0) {
         std::string known;
         for (const std::string& p : sig.parameters) known += (known.empty() ? "" : ", ") + p;
-        Fail(n, "aircraft.estimate: '" + name +
-                    "' is not a constant term of the derivative set (" + known + ")");
+        Fail(n, "aircraft.estimate: '" + name + "' is not a constant term of the derivative set (" +
+                    known + ")");
       }
       free.insert(name);
     }
   } else {
     for (const aircraft::CoefficientBuildup& b : set->set().coefficients) {
-      const bool enters = options.reduction == AircraftReduction::kFull ||
-                          (options.reduction == AircraftReduction::kLongitudinal) ==
-                              Longitudinal(b.coefficient);
+      const bool enters =
+          options.reduction == AircraftReduction::kFull ||
+          (options.reduction == AircraftReduction::kLongitudinal) == Longitudinal(b.coefficient);
       for (const aircraft::AeroTerm& t : b.terms) {
         if (enters && t.value.is_constant()) free.insert(t.derivative);
       }

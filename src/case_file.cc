@@ -256,11 +256,10 @@ void CaseReader::CheckSteadyStateRules(const toml::value& root, const CaseDefini
 
 CaseDefinition CaseReader::Read() {
   const toml::value& root = TomlReader::root();
-  AllowKeys(
-      root,
-      {"case", "options", "parameters", "priors", "process_noise", "records", "stabilisation",
-       "instruments", "aircraft"},
-      "the case file");
+  AllowKeys(root,
+            {"case", "options", "parameters", "priors", "process_noise", "records", "stabilisation",
+             "instruments", "aircraft"},
+            "the case file");
   CaseDefinition def;
   def.path = source();
   if (!Find(root, "case")) Fail(root, "the case file needs a [case] table with model = \"...\"");

@@ -459,8 +459,7 @@ class InstrumentedModel::Evaluator : public ModelEvaluator {
       return shared_biases_;
     }
     biases_ = shared_biases_;
-    biases_.insert(biases_.end(), segment_biases_[segment].begin(),
-                   segment_biases_[segment].end());
+    biases_.insert(biases_.end(), segment_biases_[segment].begin(), segment_biases_[segment].end());
     return biases_;
   }
 

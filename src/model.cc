@@ -94,8 +94,8 @@ class SelectedOutputsEvaluator final : public ModelEvaluator {
                       const int* parameter_direction, int num_directions, double* y,
                       double* y_tangent) override {
     yt_.resize(static_cast<size_t>(nyb_) * num_directions);
-    if (!base_->OutputsTangent(point, state_tangent, parameter_direction, num_directions,
-                               y_.data(), yt_.data())) {
+    if (!base_->OutputsTangent(point, state_tangent, parameter_direction, num_directions, y_.data(),
+                               yt_.data())) {
       return false;
     }
     const int ny = static_cast<int>(m_.rows_.size());

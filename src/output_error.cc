@@ -6,9 +6,9 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cstdio>
 #include <functional>
 #include <limits>
-#include <cstdio>
 #include <sstream>
 
 #include "mlid/error.h"
@@ -44,8 +44,9 @@ bool OutputErrorOptions::IsValid(std::string* error, std::string* key) const {
   }
   v.Require(stabilisation_gain.allFinite(), "stabilisation_gain",
             "stabilisation_gain must be finite");
-  v.Require(wild_point_gate == 0.0 || wild_point_gate >= 3.0, "wild_point_gate",
-            "wild_point_gate must be 0 (off) or at least 3, got " + std::to_string(wild_point_gate));
+  v.Require(
+      wild_point_gate == 0.0 || wild_point_gate >= 3.0, "wild_point_gate",
+      "wild_point_gate must be 0 (off) or at least 3, got " + std::to_string(wild_point_gate));
   return v.Report(error, key);
 }
 
@@ -61,11 +62,11 @@ namespace {
 // enters its own segment only) and its own initial states: `columns` maps them to the
 // variables, so that the work per segment does not grow with the number of segments.
 struct VariableMap {
-  std::vector<int> free_parameters;                // indices into θ
-  std::vector<std::vector<int>> free_states;       // per segment, indices into x0
-  std::vector<int> state_offset;                   // per segment, first variable
+  std::vector<int> free_parameters;                  // indices into θ
+  std::vector<std::vector<int>> free_states;         // per segment, indices into x0
+  std::vector<int> state_offset;                     // per segment, first variable
   std::vector<std::vector<int>> segment_parameters;  // per segment, θ indices it takes
-  std::vector<std::vector<int>> columns;           // per segment, variable of each column
+  std::vector<std::vector<int>> columns;             // per segment, variable of each column
   int size = 0;
 };
 
@@ -133,9 +134,8 @@ class OutputErrorLikelihood final : public Likelihood {
     if (masked_) {
       used_count_.setZero();
       for (const Segment& s : segments_) {
-        used_count_ += s.output_used.size() == 0
-                           ? Eigen::VectorXd::Constant(ny_, s.num_samples())
-                           : Eigen::VectorXd(s.output_used.rowwise().sum());
+        used_count_ += s.output_used.size() == 0 ? Eigen::VectorXd::Constant(ny_, s.num_samples())
+                                                 : Eigen::VectorXd(s.output_used.rowwise().sum());
       }
     }
     for (const OutputDelay& d : model.output_delays()) {
@@ -351,8 +351,8 @@ class OutputErrorLikelihood final : public Likelihood {
         outputs_[s](d.output, k) = w0 * y[i0] + w1 * y[i1] + w2 * y[i2] + w3 * y[i3];
         if (ns == 0) continue;
         const Eigen::Index row = static_cast<Eigen::Index>(k) * ny_ + d.output;
-        sens.row(row) = w0 * rows.row(i0) + w1 * rows.row(i1) + w2 * rows.row(i2) +
-                        w3 * rows.row(i3);
+        sens.row(row) =
+            w0 * rows.row(i0) + w1 * rows.row(i1) + w2 * rows.row(i2) + w3 * rows.row(i3);
         if (d.column[s] >= 0) {
           const double d0 = -0.5 + 2.0 * f - 1.5 * f2, d1 = -5.0 * f + 4.5 * f2,
                        d2 = 0.5 + 4.0 * f - 4.5 * f2, d3 = -f + 1.5 * f2;
@@ -461,11 +461,11 @@ void CheckInputs(const Model& model, const ParameterSet& parameters,
                        std::to_string(s.num_samples()) + " samples");
     }
   }
-  const bool full_r =
-      options.noise == NoiseCovariance::kEstimatedFull ||
-      (options.noise == NoiseCovariance::kGiven &&
-       !(options.noise_covariance - Eigen::MatrixXd(options.noise_covariance.diagonal().asDiagonal()))
-            .isZero(0.0));
+  const bool full_r = options.noise == NoiseCovariance::kEstimatedFull ||
+                      (options.noise == NoiseCovariance::kGiven &&
+                       !(options.noise_covariance -
+                         Eigen::MatrixXd(options.noise_covariance.diagonal().asDiagonal()))
+                            .isZero(0.0));
   if (masked && full_r) {
     throw InputError(
         "output error: deleted samples (failed channels, missing samples, wild points) need a "
@@ -945,9 +945,9 @@ int DeleteWildPoints(const EstimationSummary& fit, const ModelSignature& sig, do
       if (seg.output_used.size() == 0) seg.output_used = Eigen::MatrixXd::Ones(ny, count);
       DeletedSamples* open = nullptr;
       for (int k = 0; k < count; ++k) {
-        const bool wild = seg.output_used(i, k) != 0.0 &&
-                          std::abs(seg.measurements(i, k) - fit.model_outputs[s](i, k)) >
-                              gate * sigma;
+        const bool wild =
+            seg.output_used(i, k) != 0.0 &&
+            std::abs(seg.measurements(i, k) - fit.model_outputs[s](i, k)) > gate * sigma;
         if (!wild) {
           open = nullptr;
           continue;
@@ -987,8 +987,7 @@ EstimationSummary EstimateOutputError(const Model& model, const ParameterSet& pa
   int rounds = 0, total = 0;
   bool settled = false;
   while (out.converged() && rounds < kMaxRounds) {
-    const int added =
-        DeleteWildPoints(out, model.signature(), options.wild_point_gate, &working);
+    const int added = DeleteWildPoints(out, model.signature(), options.wild_point_gate, &working);
     if (added == 0) {
       settled = true;
       break;
@@ -1004,8 +1003,7 @@ EstimationSummary EstimateOutputError(const Model& model, const ParameterSet& pa
     for (const GaussianPrior& g : parameters.priors()) from_estimate.AddPrior(g);
     for (size_t s = 0; s < working.size(); ++s) {
       for (int i = 0; i < model.num_states(); ++i) {
-        working[s].initial_state[i] =
-            out.initial_states[s * model.num_states() + i].value;
+        working[s].initial_state[i] = out.initial_states[s * model.num_states() + i].value;
       }
     }
     out = Run(model, from_estimate, working, options, EstimationKind::kOutputError);

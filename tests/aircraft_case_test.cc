@@ -55,8 +55,8 @@ TEST(AircraftCase, EstimatesTheLongitudinalDerivativesOfTheSetFromAFlownRecord) 
   }
   // Every constant term of CD, CL and Cm is free; the lateral ones are held.
   for (const Parameter& p : c.parameters.parameters()) {
-    const bool longitudinal = p.name.rfind("CD", 0) == 0 || p.name.rfind("CL", 0) == 0 ||
-                              p.name.rfind("Cm", 0) == 0;
+    const bool longitudinal =
+        p.name.rfind("CD", 0) == 0 || p.name.rfind("CL", 0) == 0 || p.name.rfind("Cm", 0) == 0;
     EXPECT_EQ(p.free, longitudinal) << p.name;
   }
   // The result links back: the identity mapping of the set's constant terms.
@@ -67,7 +67,8 @@ TEST(AircraftCase, EstimatesTheLongitudinalDerivativesOfTheSetFromAFlownRecord) 
   for (int j = 0; j < start.size(); ++j) {
     if (start[j].free) start[j].value *= 1.2;
   }
-  const EstimationSummary s = EstimateOutputError(*c.estimation_model, start, c.segments, c.options);
+  const EstimationSummary s =
+      EstimateOutputError(*c.estimation_model, start, c.segments, c.options);
   ASSERT_TRUE(s.converged()) << s.message;
   int checked = 0;
   for (int j = 0; j < s.parameters.size(); ++j) {
@@ -83,9 +84,9 @@ TEST(AircraftCase, EstimatesTheLongitudinalDerivativesOfTheSetFromAFlownRecord) 
 TEST(AircraftCase, TheTermsToEstimateCanBeNamed) {
   const std::string dir = FreshDirectory("named");
   const std::string record = FlyTheNavion(dir);
-  const CaseDefinition c = ParseCaseText(
-      CaseText(record, "estimate = [\"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n"),
-      dir + "/case.toml", dir);
+  const CaseDefinition c =
+      ParseCaseText(CaseText(record, "estimate = [\"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n"),
+                    dir + "/case.toml", dir);
   int free = 0;
   for (const Parameter& p : c.parameters.parameters()) free += p.free ? 1 : 0;
   EXPECT_EQ(free, 4);
@@ -102,8 +103,8 @@ TEST(AircraftCase, ErrorsNameTheKey) {
     }
     return std::string("no error");
   };
-  EXPECT_NE(message(CaseText(record, "estimate = [\"Cmalfa\"]\n")).find(
-                "aircraft.estimate: 'Cmalfa' is not a constant term of the derivative set"),
+  EXPECT_NE(message(CaseText(record, "estimate = [\"Cmalfa\"]\n"))
+                .find("aircraft.estimate: 'Cmalfa' is not a constant term of the derivative set"),
             std::string::npos);
   EXPECT_NE(message(CaseText(record, "frozen_from = \"sideways\"\n"))
                 .find("aircraft.frozen_from = \"sideways\" is not one of"),

@@ -488,17 +488,19 @@ TEST(InstrumentModel, AttasLateralBiasesAsInstrumentsEqualBiasesInTheEquations) 
   setenv("MLID_SHARED_DATA", kData.c_str(), 1);
   const CaseDefinition in_equations = LoadCaseFile(kTestData + "attas_lateral_biases_case.toml");
   const CaseDefinition as_instruments = LoadCaseFile(kTestData + "attas_lateral_instruments.toml");
-  const EstimationSummary a = EstimateOutputError(
-      *in_equations.estimation_model, in_equations.parameters, in_equations.segments,
-      in_equations.options);
-  const EstimationSummary b = EstimateOutputError(*as_instruments.estimation_model,
-                                                  as_instruments.parameters,
-                                                  as_instruments.segments, as_instruments.options);
+  const EstimationSummary a =
+      EstimateOutputError(*in_equations.estimation_model, in_equations.parameters,
+                          in_equations.segments, in_equations.options);
+  const EstimationSummary b =
+      EstimateOutputError(*as_instruments.estimation_model, as_instruments.parameters,
+                          as_instruments.segments, as_instruments.options);
   ASSERT_TRUE(a.converged()) << a.message;
   ASSERT_TRUE(b.converged()) << b.message;
-  const std::vector<std::pair<std::string, std::string>> biases = {
-      {"b_pdot", "pdot.bias"}, {"b_rdot", "rdot.bias"}, {"b_ay", "ay.bias"},
-      {"b_p", "p.bias"},       {"b_r", "r.bias"}};
+  const std::vector<std::pair<std::string, std::string>> biases = {{"b_pdot", "pdot.bias"},
+                                                                   {"b_rdot", "rdot.bias"},
+                                                                   {"b_ay", "ay.bias"},
+                                                                   {"b_p", "p.bias"},
+                                                                   {"b_r", "r.bias"}};
   const auto value = [](const EstimationSummary& s, const std::string& name) {
     for (const ParameterEstimate& e : s.parameters) {
       if (e.name == name) return std::make_pair(e.value, e.cramer_rao_sigma);
