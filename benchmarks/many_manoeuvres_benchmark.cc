@@ -17,31 +17,11 @@
 #include "mlid/output_error.h"
 #include "mlid/simulation.h"
 #include "mlid/sparse_solve.h"
+#include "short_period_model.h"
 
 namespace {
 
-const char* kModel = R"MODEL(
-[model]
-name = "short period"
-[parameters]
-Za = -1.2
-Zde = -0.15
-Ma = -5.0
-Mq = -1.8
-Mde = -7.0
-[states]
-alpha = { initial = 0.0, free = true }
-q = { initial = 0.0, free = true }
-[inputs]
-de = { channel = "de" }
-[dynamics]
-alpha = "Za * alpha + q + Zde * de"
-q = "Ma * alpha + Mq * q + Mde * de"
-[outputs]
-alpha = "alpha"
-q = "q"
-az = "-60 * (Za * alpha + Zde * de)"
-)MODEL";
+const char* const kModel = mlid::testing_models::kShortPeriodModel;
 
 struct Problem {
   std::shared_ptr<const mlid::Model> model;

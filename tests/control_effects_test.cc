@@ -30,35 +30,15 @@
 #include "mlid/output_error.h"
 #include "mlid/simulation.h"
 #include "monte_carlo_support.h"
+#include "short_period_model.h"
 
 namespace mlid::aircraft {
 namespace {
 
 using Kind = ControlEffect::Kind;
 
-// A short-period model with a normal-acceleration output (as tests/instruments_test.cc).
-const char* kModel = R"MODEL(
-[model]
-name = "short period"
-[parameters]
-Za = -1.2
-Zde = -0.15
-Ma = -5.0
-Mq = -1.8
-Mde = -7.0
-[states]
-alpha = { initial = 0.0, free = false }
-q = { initial = 0.0, free = false }
-[inputs]
-de = { channel = "de" }
-[dynamics]
-alpha = "Za * alpha + q + Zde * de"
-q = "Ma * alpha + Mq * q + Mde * de"
-[outputs]
-alpha = "alpha"
-q = "q"
-az = "-60 * (Za * alpha + Zde * de)"
-)MODEL";
+// The shared short-period model with a normal-acceleration output (short_period_model.h).
+const char* const kModel = testing_models::kShortPeriodModel;
 
 ControlEffect Effect(Kind kind, const std::string& input, const std::string& name = "") {
   ControlEffect e;

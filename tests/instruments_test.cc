@@ -22,6 +22,7 @@
 #include "mlid/model_file.h"
 #include "mlid/output_error.h"
 #include "mlid/simulation.h"
+#include "short_period_model.h"
 
 namespace mlid {
 namespace {
@@ -30,28 +31,7 @@ const std::string kData = MLID_SHARED_DATA_DIR;
 const std::string kTestData = std::string(MLID_SOURCE_DIR) + "/tests/data/";
 
 // A short-period model with a normal-acceleration output.
-const char* kModel = R"MODEL(
-[model]
-name = "short period"
-[parameters]
-Za = -1.2
-Zde = -0.15
-Ma = -5.0
-Mq = -1.8
-Mde = -7.0
-[states]
-alpha = { initial = 0.0, free = false }
-q = { initial = 0.0, free = false }
-[inputs]
-de = { channel = "de" }
-[dynamics]
-alpha = "Za * alpha + q + Zde * de"
-q = "Ma * alpha + Mq * q + Mde * de"
-[outputs]
-alpha = "alpha"
-q = "q"
-az = "-60 * (Za * alpha + Zde * de)"
-)MODEL";
+const char* const kModel = testing_models::kShortPeriodModel;
 
 const double kTrue[5] = {-1.2, -0.15, -5.0, -1.8, -7.0};
 
