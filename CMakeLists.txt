@@ -146,6 +146,7 @@ add_library(mlid
   src/result_json.cc
   src/segment.cc
   src/instruments.cc
+  src/state_deletion.cc
   src/simulate_record.cc
   src/simulation.cc
   src/simulation_case.cc

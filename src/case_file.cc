@@ -310,6 +310,7 @@ CaseDefinition CaseReader::Read() {
     record_of.resize(def.segments.size(), static_cast<int>(i));
   }
   AssembleEstimationModel(&def);
+  AssembleFrozenStates(&def);
   if (auto* v = Find(root, "instruments")) {
     ReadInstruments(*v, def);
     AssembleInstruments(&def);

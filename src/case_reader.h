@@ -207,6 +207,9 @@ class CaseReader : private TomlReader {
                           double default_lower, bool positive) const;
   void AssembleEstimationModel(CaseDefinition* def) const;
 
+  // case_records.cc: state deletion, after the records
+  void AssembleFrozenStates(CaseDefinition* def) const;
+
   // case_aircraft.cc
   void ReadAircraft(const toml::value& section, CaseDefinition* def) const;
 
@@ -232,6 +235,10 @@ class CaseReader : private TomlReader {
     const toml::value* where = nullptr;
   };
   std::vector<PendingInstrument> pending_instruments_;
+  // Per segment, the states it freezes ([[records]] freeze_states), and where the first
+  // was named.
+  std::vector<std::vector<std::string>> frozen_states_;
+  const toml::value* freeze_at_ = nullptr;
   // The signal names of [instruments.<output>] position.rates, checked against the
   // estimation model when it is assembled.
   struct PendingSignal {

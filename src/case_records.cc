@@ -13,6 +13,7 @@
 #include "mlid/io/ascii_reader.h"
 #include "mlid/io/csv_reader.h"
 #include "mlid/io/mat_reader.h"
+#include "mlid/state_deletion.h"
 
 namespace mlid::internal {
 namespace {
@@ -63,7 +64,8 @@ void CaseReader::ReadRecord(const toml::value& entry, int index, CaseDefinition*
                                    "missing_samples",
                                    "delete_channels",
                                    "screen",
-                                   "saturation_limits"};
+                                   "saturation_limits",
+                                   "freeze_states"};
   for (const std::string& key : ScreeningKeys()) keys.push_back(key);
   AllowKeys(entry, keys, where);
   if (!Find(entry, "file")) Fail(entry, where + " needs file = \"...\"");
@@ -72,8 +74,88 @@ void CaseReader::ReadRecord(const toml::value& entry, int index, CaseDefinition*
   cr.path = ResolvePath(entry.at("file"), where + ".file");
   ReadRecordFile(entry, where, &cr);
   SelectSamples(entry, where, &cr);
+  const size_t first_segment = def->segments.size();
   MakeSegments(entry, where, &cr, def);
   def->records.push_back(std::move(cr));
+  // State deletion: the states this record's segments freeze to their measurements.
+  frozen_states_.resize(def->segments.size());
+  if (auto* v = Find(entry, "freeze_states")) {
+    if (!v->is_array()) Fail(*v, where + ".freeze_states must be an array of state names");
+    const ModelSignature& sig = def->model.model->signature();
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, where + ".freeze_states");
+      if (IndexOf(sig.states, name) < 0) {
+        const std::string near = NearestSpelling(name, sig.states);
+        std::string list;
+        for (const std::string& st : sig.states) list += (list.empty() ? "" : ", ") + st;
+        Fail(n, where + ".freeze_states: '" + name + "' is not a state of the model (" +
+                    (near.empty() ? "" : "did you mean '" + near + "'? ") + "states: " + list +
+                    ")");
+      }
+      if (IndexOf(sig.outputs, name) < 0) {
+        Fail(n, where + ".freeze_states: state '" + name +
+                    "' has no output of the same name, whose measurement would replace it");
+      }
+      for (size_t s = first_segment; s < def->segments.size(); ++s) {
+        frozen_states_[s].push_back(name);
+      }
+      if (freeze_at_ == nullptr) freeze_at_ = &n;
+    }
+  }
+}
+
+// State deletion: wraps the estimation model in a FrozenStatesModel over every state some
+// segment freezes; each segment gets the states' measurements as inputs and its freeze
+// flags as constants, and its summary a line saying what it froze.
+void CaseReader::AssembleFrozenStates(CaseDefinition* def) const {
+  std::vector<std::string> names;
+  for (const std::vector<std::string>& list : frozen_states_) {
+    for (const std::string& n : list) {
+      if (IndexOf(names, n) < 0) names.push_back(n);
+    }
+  }
+  if (names.empty()) return;
+  try {
+    def->estimation_model = std::make_shared<FrozenStatesModel>(def->estimation_model, names);
+  } catch (const InputError& e) {
+    Fail(*freeze_at_, std::string("freeze_states: ") + e.what());
+  }
+  const ModelSignature& sig = def->model.model->signature();
+  for (size_t s = 0; s < def->segments.size(); ++s) {
+    Segment& seg = def->segments[s];
+    const int nu = static_cast<int>(seg.inputs.rows()), nc = static_cast<int>(seg.constants.size());
+    seg.inputs.conservativeResize(nu + static_cast<int>(names.size()), Eigen::NoChange);
+    seg.constants.conservativeResize(nc + static_cast<int>(names.size()));
+    for (size_t k = 0; k < names.size(); ++k) {
+      const int o = IndexOf(sig.outputs, names[k]);
+      const bool frozen = IndexOf(frozen_states_[s], names[k]) >= 0;
+      seg.constants[nc + static_cast<int>(k)] = frozen ? 1.0 : 0.0;
+      seg.inputs.row(nu + static_cast<int>(k)) = seg.measurements.row(o);
+      if (!frozen) continue;
+      if (seg.output_used.size() != 0 && (seg.output_used.row(o).array() == 0.0).any()) {
+        Fail(*freeze_at_, "freeze_states: segment '" + seg.name + "' freezes state '" + names[k] +
+                              "', but samples of its measurement are deleted");
+      }
+      // The output now repeats its measurement: it leaves the fit (a zero residual would
+      // make its R singular), as a deletion of the whole channel.
+      if (seg.output_used.size() == 0) {
+        seg.output_used = Eigen::MatrixXd::Ones(seg.measurements.rows(), seg.num_samples());
+      }
+      seg.output_used.row(o).setZero();
+      seg.measurements.row(o).setZero();
+      DeletedSamples d;
+      d.channel = def->model.output_channels[o];
+      d.output = o;
+      d.reason = "frozen state";
+      d.begin_s = seg.time_s[0];
+      d.end_s = seg.time_s[seg.num_samples() - 1];
+      d.samples = seg.num_samples();
+      seg.deleted.push_back(d);
+      seg.warnings.push_back("segment '" + seg.name + "': state '" + names[k] +
+                             "' frozen to its measurement (state deletion): its equation is not "
+                             "integrated, its output leaves the fit");
+    }
+  }
 }
 
 // The record file in its format (given, or from the extension), with the format's keys

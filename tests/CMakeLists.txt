@@ -62,6 +62,7 @@ set(MLID_TESTS
   simulation_test
   sparse_solve_test
   start_search_test
+  state_deletion_test
   statistics_test
   toml_reader_test
   trim_test

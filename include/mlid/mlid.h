@@ -54,6 +54,7 @@
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
 #include "mlid/sparse_solve.h"
+#include "mlid/state_deletion.h"
 #include "mlid/start_search.h"
 #include "mlid/statistics.h"
 #include "mlid/units.h"

@@ -18,7 +18,8 @@ struct DeletedSamples {
   /// The record's channel and the model output it feeds.
   std::string channel;
   int output = -1;
-  /// "missing", "stuck", "saturated", "wild" or "deleted by the case file".
+  /// "missing", "stuck", "saturated", "wild", "deleted by the case file" or "frozen state"
+  /// (state deletion: the output of a state frozen to its measurement).
   std::string reason;
   /// Time of the first and the last deleted sample [s], and how many were deleted.
   double begin_s = 0.0;
