@@ -71,7 +71,7 @@ TEST(AircraftCase, EstimatesTheLongitudinalDerivativesOfTheSetFromAFlownRecord) 
       EstimateOutputError(*c.estimation_model, start, c.segments, c.options);
   ASSERT_TRUE(s.converged()) << s.message;
   int checked = 0;
-  for (int j = 0; j < s.parameters.size(); ++j) {
+  for (size_t j = 0; j < s.parameters.size(); ++j) {
     const ParameterEstimate& e = s.parameters[j];
     if (!e.free || !std::isfinite(e.cramer_rao_sigma)) continue;
     SCOPED_TRACE(e.name);

@@ -89,8 +89,7 @@ TEST(FrozenStatesModel, JacobiansMoveTheFrozenStateToItsInputExactly) {
                            : evaluator->Outputs(p, v.data(), jac));
       if (flag == 1.0) {
         // The measured V stands for the state: V' = 0, the output V is the measurement.
-        if (dynamics) EXPECT_EQ(v[2], 0.0);
-        if (!dynamics) EXPECT_EQ(v[2], 103.0);
+        EXPECT_EQ(v[2], dynamics ? 0.0 : 103.0);
       }
       for (int j = 0; j < nx; ++j) {
         Eigen::VectorXd a = x, b = x;
