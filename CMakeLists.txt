@@ -121,6 +121,7 @@ add_library(mlid
   src/filter_error/problem.cc
   src/filter_error/steady_state.cc
   src/filter_error/steady_state_estimate.cc
+  src/gap.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc

@@ -1,0 +1,230 @@
+// SPDX-License-Identifier: Apache-2.0
+// mlid gap on "airplane" records made from the Navion of examples/aircraft/flight_3211.toml
+// with an effect the simulator lacks (a 0.1 s elevator delay, a 0.01 rad alpha-vane bias,
+// C_mq 30 % off) plus seeded measurement noise; the diagnosis, told nothing, must rank the
+// withheld effect first, accept it and estimate it within 2σ, and say "none" without one.
+#include "mlid/gap.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <fstream>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "mlid/aircraft/control_effects.h"
+#include "mlid/aircraft/flight_case.h"
+#include "mlid/error.h"
+#include "mlid/instruments.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/output_error.h"
+
+namespace mlid {
+namespace {
+
+const std::string kDir = std::string(MLID_SOURCE_DIR) + "/examples/aircraft";
+
+// Noise levels of flight_3211.toml's [noise], in the model's output order.
+double NoiseStd(const std::string& output) {
+  if (output == "V") return 0.1;
+  if (output == "ax") return 0.02;
+  if (output == "az") return 0.05;
+  return 0.001;
+}
+
+// Three clean 12 s, 25 Hz elevator 3-2-1-1 records of different amplitude and pulse, and the
+// simulator case that reads them (the flight file's derivative set, longitudinal).
+std::string WriteRecordsAndCase(const std::string& dir) {
+  const double amplitude[3] = {0.02, -0.025, 0.03};
+  const double pulse[3] = {0.6, 0.5, 0.4};
+  std::string records;
+  for (int r = 0; r < 3; ++r) {
+    aircraft::FlightCase flight = aircraft::LoadFlightCase(kDir + "/flight_3211.toml");
+    flight.noise.clear();
+    flight.sample_time_s = 0.04;
+    flight.duration_s = 12.0;
+    for (auto& [name, signal] : flight.signals) {
+      if (name != "de") continue;
+      signal.amplitude = amplitude[r];
+      signal.pulse_s = pulse[r];
+    }
+    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
+    const std::string file = "airplane_" + std::to_string(r) + ".csv";
+    WriteCsvRecord(result.record, dir + "/" + file);
+    records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
+  }
+  const std::string path = dir + "/simulator.toml";
+  std::ofstream out(path);
+  out << "[case]\nname = \"Navion simulator\"\n[aircraft]\nflight = \"" << kDir
+      << "/flight_3211.toml\"\nreduction = \"longitudinal\"\n"
+      << "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n"
+      << "estimate = [\"CD0\", \"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n"
+      << records;
+  return path;
+}
+
+const CaseDefinition& Simulator() {
+  static const CaseDefinition c = [] {
+    const std::string dir = testing::TempDir() + "/gap_test";
+    std::system(("mkdir -p '" + dir + "'").c_str());
+    return LoadCaseFile(WriteRecordsAndCase(dir));
+  }();
+  return c;
+}
+
+// The simulator case with its records replaced by what `truth` (with `theta`) flies from the
+// same initial conditions, plus seeded noise.
+CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint64_t seed,
+                        bool control_effects) {
+  CaseDefinition c = Simulator();
+  std::vector<Segment> flown = c.segments;
+  if (control_effects) {
+    const auto& wrapped = dynamic_cast<const aircraft::ControlEffectsModel&>(truth);
+    for (Segment& s : flown) {
+      s.initial_state = wrapped.InitialState(s.initial_state, s.inputs.col(0), theta.values());
+      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
+    }
+  }
+  const EstimationSummary p = PredictOutputError(truth, theta, flown);
+  EXPECT_EQ(p.model_outputs.size(), c.segments.size()) << p.message;
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  const std::vector<std::string>& outputs = truth.signature().outputs;
+  for (size_t s = 0; s < c.segments.size(); ++s) {
+    Eigen::MatrixXd z = p.model_outputs[s];
+    for (int k = 0; k < z.cols(); ++k) {
+      for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
+    }
+    c.segments[s].measurements = z;
+  }
+  return c;
+}
+
+const std::vector<GapRole> kRoles = {GapRole::kIdentify, GapRole::kIdentify, GapRole::kProof};
+
+void Print(const GapSummary& g) { std::printf("%s", g.FullReport().c_str()); }
+
+TEST(Gap, ElevatorTimeDelayIsRankedFirstAcceptedAndEstimated) {
+  const CaseDefinition& sim = Simulator();
+  aircraft::ControlEffect delay;
+  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
+  delay.input = "de";
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : truth.EffectParameters()) {
+    p.value = 0.1;
+    theta.Add(p);
+  }
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles);
+  Print(g);
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "time_delay");
+  EXPECT_EQ(best.target, "de");
+  EXPECT_TRUE(best.accepted);
+  EXPECT_EQ(g.verdict, "effect");
+  ASSERT_EQ(best.parameters.size(), 1u);
+  EXPECT_LT(std::abs(best.parameters[0].value - 0.1), 2.0 * best.parameters[0].std_dev)
+      << best.parameters[0].value << " ± " << best.parameters[0].std_dev;
+  EXPECT_TRUE(g.gap_significant);
+  EXPECT_LT(g.gap_after, g.gap_before);
+  EXPECT_LT(std::abs(g.gap_after), g.gap_limit);
+}
+
+TEST(Gap, AlphaVaneBiasIsRankedFirstAcceptedAndEstimated) {
+  const CaseDefinition& sim = Simulator();
+  InstrumentTerm bias;
+  bias.kind = InstrumentTerm::Kind::kBias;
+  bias.output = 1;  // alpha
+  ASSERT_EQ(sim.estimation_model->signature().outputs[1], "alpha");
+  const InstrumentedModel truth(sim.estimation_model, {bias});
+  ParameterSet theta = sim.parameters;
+  Parameter b;
+  b.name = truth.signature().parameters.back();
+  b.value = 0.01;
+  theta.Add(b);
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 202, false), kRoles);
+  Print(g);
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "sensor_bias");
+  EXPECT_EQ(best.target, "alpha");
+  EXPECT_TRUE(best.accepted);
+  EXPECT_EQ(g.verdict, "effect");
+  ASSERT_EQ(best.parameters.size(), 1u);
+  EXPECT_LT(std::abs(best.parameters[0].value - 0.01), 2.0 * best.parameters[0].std_dev)
+      << best.parameters[0].value << " ± " << best.parameters[0].std_dev;
+  EXPECT_LT(g.gap_after, g.gap_before);
+}
+
+TEST(Gap, AWrongDerivativeIsNamed) {
+  const CaseDefinition& sim = Simulator();
+  ParameterSet theta = sim.parameters;
+  const double cmq = 1.3 * theta[theta.IndexOrThrow("Cmq")].value;
+  theta.SetValue("Cmq", cmq);
+  const GapSummary g = DiagnoseGap(Airplane(*sim.estimation_model, theta, 303, false), kRoles);
+  Print(g);
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "derivative");
+  EXPECT_EQ(best.target, "Cmq");
+  EXPECT_TRUE(best.accepted);
+  EXPECT_EQ(g.verdict, "derivative");
+  ASSERT_EQ(best.parameters.size(), 1u);
+  EXPECT_LT(std::abs(best.parameters[0].value - cmq), 2.0 * best.parameters[0].std_dev);
+  bool named = false;
+  for (const GapDerivative& d : g.derivatives) {
+    if (d.name == "Cmq") named = d.differs;
+  }
+  EXPECT_TRUE(named) << "the derivative fit should list Cmq as differing";
+}
+
+TEST(Gap, WithoutAnEffectTheVerdictIsNone) {
+  const CaseDefinition& sim = Simulator();
+  const GapSummary g =
+      DiagnoseGap(Airplane(*sim.estimation_model, sim.parameters, 404, false), kRoles);
+  Print(g);
+  EXPECT_EQ(g.verdict, "none");
+  EXPECT_TRUE(g.accepted.empty());
+  EXPECT_FALSE(g.gap_significant);
+  for (const GapDerivative& d : g.derivatives) EXPECT_FALSE(d.differs) << d.name << " " << d.z;
+}
+
+TEST(Gap, RolesMustMatchTheRecords) {
+  const CaseDefinition& sim = Simulator();
+  EXPECT_THROW(DiagnoseGap(sim, {GapRole::kIdentify}), InputError);
+  EXPECT_THROW(DiagnoseGap(sim, {GapRole::kProof, GapRole::kProof, GapRole::kProof}), InputError);
+}
+
+TEST(Gap, GapFileErrorsNameTheKey) {
+  const std::string dir = testing::TempDir() + "/gap_test";
+  Simulator();
+  try {
+    ParseGapText("[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"fit\", \"proof\"]\n",
+                 "bad.toml", dir);
+    ADD_FAILURE() << "no error";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("bad.toml:3"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("roles"), std::string::npos) << e.what();
+  }
+  try {
+    ParseGapText("[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"proof\"]\n",
+                 "short.toml", dir);
+    ADD_FAILURE() << "no error";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("short.toml:3"), std::string::npos) << e.what();
+  }
+  const GapFile f = ParseGapText(
+      "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"identify\", \"proof\"]\n"
+      "controls = [\"de\"]\ncatalogue = [\"time_delay\"]\n",
+      "good.toml", dir);
+  EXPECT_EQ(f.roles.size(), 3u);
+  EXPECT_TRUE(f.options.time_delay);
+  EXPECT_FALSE(f.options.sensor_bias);
+}
+
+}  // namespace
+}  // namespace mlid
