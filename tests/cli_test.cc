@@ -1665,3 +1665,64 @@ TEST(CliStart, Hfb320FilterErrorFromFiftyPercentOff) {
 
 }  // namespace
 }  // namespace mlid
+
+namespace mlid {
+namespace {
+
+// mlid gap on three seeded flights of the shipped Navion 3-2-1-1 (two identify, one proof),
+// the simulator being the same flight file: nothing is missing, so the verdict is "none",
+// exit status 0, and gap.json holds the ranked candidates and the proof figures. A role
+// that is neither identify nor proof is an input error naming the gap file's line.
+TEST(CliGap, TheShippedNavionAgainstItselfHasNoGap) {
+  const std::string dir = TestDirectory() + "/gap";
+  fs::create_directories(dir);
+  for (const char* f : {"flight_3211.toml", "navion.toml"}) {
+    fs::copy_file(kSource + "/examples/aircraft/" + f, dir + "/" + f,
+                  fs::copy_options::overwrite_existing);
+  }
+  std::string records;
+  for (int seed = 1; seed <= 3; ++seed) {
+    const std::string csv = "navion_" + std::to_string(seed) + ".csv";
+    const CliRun sim =
+        Mlid({"simulate", "flight_3211.toml", "--out", csv, "--seed", std::to_string(seed)}, dir);
+    ASSERT_EQ(sim.exit_code, 0) << sim.Describe();
+    records += "[[records]]\nfile = \"" + csv + "\"\ninitial_state = \"measured\"\n";
+  }
+  WriteText(dir + "/simulator.toml",
+            "[case]\nname = \"Navion simulator\"\n[aircraft]\nflight = \"flight_3211.toml\"\n"
+            "reduction = \"longitudinal\"\n"
+            "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n"
+            "estimate = [\"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n" +
+                records);
+  WriteText(dir + "/gap.toml",
+            "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"identify\", \"proof\"]\n");
+  const CliRun r = Mlid({"gap", "gap.toml", "--out", "gap.json"}, dir);
+  ExpectNoCrash(r);
+  ASSERT_EQ(r.exit_code, 0) << r.Describe();
+  EXPECT_NE(r.out.find("verdict none"), std::string::npos) << r.Describe();
+  const json j = json::parse(ReadText(dir + "/gap.json"));
+  EXPECT_EQ(j.at("verdict"), "none");
+  EXPECT_TRUE(j.at("accepted").empty());
+  ASSERT_FALSE(j.at("candidates").empty());
+  double previous = -1e300;
+  for (const json& c : j.at("candidates")) {
+    EXPECT_FALSE(c.at("accepted").get<bool>());
+    EXPECT_TRUE(c.contains("parameters") && c.contains("delta_bic") && c.contains("score"));
+    if (c.at("delta_bic").is_number()) {
+      EXPECT_GE(c.at("delta_bic").get<double>(), previous);  // ranked
+      previous = c.at("delta_bic").get<double>();
+    }
+  }
+  EXPECT_EQ(j.at("gap").at("before").at("cells").size(), 6u);  // one proof record, 6 channels
+  EXPECT_LT(std::abs(j.at("gap").at("before").at("value").get<double>()),
+            j.at("gap").at("limit").get<double>());
+
+  WriteText(dir + "/bad.toml",
+            "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"fit\", \"proof\"]\n");
+  const CliRun bad = Mlid({"gap", "bad.toml"}, dir);
+  EXPECT_EQ(bad.exit_code, 1) << bad.Describe();
+  EXPECT_NE(bad.err.find("bad.toml:3"), std::string::npos) << bad.Describe();
+}
+
+}  // namespace
+}  // namespace mlid

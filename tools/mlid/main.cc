@@ -23,6 +23,7 @@
 #include "mlid/error.h"
 #include "mlid/extended_kalman.h"
 #include "mlid/filter_error.h"
+#include "mlid/gap.h"
 #include "mlid/io/hash.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
@@ -667,6 +668,30 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
   return kExitOk;
 }
 
+// mlid gap: the sim-to-real gap diagnosis of a gap file (docs/gap.md).
+int Gap(const std::string& gap_path, const std::string& out, bool quiet) {
+  const mlid::GapFile file = mlid::LoadGapFile(gap_path);
+  if (!out.empty()) {
+    std::ofstream probe(out, std::ios::app);
+    if (!probe) throw mlid::InputError("gap: cannot write '" + out + "'");
+  }
+  const mlid::GapSummary s = mlid::DiagnoseGap(file.simulator, file.roles, file.options);
+  if (!quiet) std::cout << s.FullReport();
+  if (!out.empty()) {
+    std::ofstream json(out, std::ios::binary | std::ios::trunc);
+    json << mlid::GapJson(s);
+    if (!json) throw mlid::InputError("gap: cannot write '" + out + "'");
+    if (!quiet) std::cout << "wrote " << out << "\n";
+  }
+  if (!s.derivative_fit_converged) {
+    std::cerr << "mlid: gap " << gap_path
+              << ": the derivative fit on the identify records did not converge (exit status "
+                 "3); the figures are written\n";
+    return kExitNotConverged;
+  }
+  return kExitOk;
+}
+
 // mlid export: one derivative set (a derivative-set file, an estimate result, or the
 // aerodynamics, mass, engine and surface limits of a flight file) to JSBSim / DAVE-ML.
 int Export(const std::string& input, const std::string& mapping_path, const std::string& jsbsim,
@@ -806,6 +831,13 @@ int main(int argc, char** argv) {
                          "JSBSim release status: alpha, beta (default) or production");
   export_cmd->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
+  std::string gap_path;
+  CLI::App* gap = app.add_subcommand(
+      "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
+  gap->add_option("gap", gap_path, "gap file (TOML, docs/gap.md)")->required();
+  gap->add_option("--out,-o", out, "write gap.json");
+  gap->add_flag("--quiet,-q", quiet, "print nothing but errors");
+
   app.footer(
       "Exit status: 0 done (an estimate converged, nothing to warn of); 1 bad input (a file, "
       "an option or the command line, named in the message); 2 internal error; 3 the estimate "
@@ -844,6 +876,7 @@ int main(int argc, char** argv) {
     if (*smooth) return Smooth(case_path, result, out, command);
     if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
     if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
+    if (*gap) return Gap(gap_path, out, quiet);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
     }
