@@ -95,6 +95,29 @@ if(MLID_BUILD_TESTS)
   # An aero database over a 3 x 3 grid (airspeed x altitude): every cell's record is flown
   # by `mlid simulate` first, then `mlid aerodb` estimates and exports; the exports are
   # validated against the schemas when ../shared/schemas is there.
+  # mlid gap (examples/gap, docs/gap.md): the airplane (the Navion with C_mq 30 % stronger)
+  # flies three seeded 3-2-1-1 records; the shipped Navion is the simulator. The diagnosis
+  # must say "derivative" (C_mq). The simulator case reads ../aircraft/flight_3211.toml,
+  # so the records and the gap files go beside the aircraft copies above.
+  set(_gap_out ${CMAKE_CURRENT_BINARY_DIR}/gap)
+  file(MAKE_DIRECTORY ${_gap_out})
+  foreach(_file IN ITEMS gap.toml simulator.toml)
+    configure_file(gap/${_file} ${_gap_out}/${_file} COPYONLY)
+  endforeach()
+  set(_gap_records)
+  foreach(_seed IN ITEMS 1 2 3)
+    add_test(NAME example_gap_simulate_airplane_${_seed}
+             COMMAND mlid_cli simulate examples/gap/airplane_3211.toml
+                     --out ${_gap_out}/airplane_${_seed}.csv --seed ${_seed}
+             WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+    set_tests_properties(example_gap_simulate_airplane_${_seed} PROPERTIES LABELS example)
+    list(APPEND _gap_records example_gap_simulate_airplane_${_seed})
+  endforeach()
+  add_test(NAME example_gap
+           COMMAND sh -c "\"$0\" gap \"$1\" --out \"$2\" && grep -q '\"verdict\": \"derivative\"' \"$2\""
+                   $<TARGET_FILE:mlid_cli> ${_gap_out}/gap.toml ${_gap_out}/gap.json
+           WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
+  set_tests_properties(example_gap PROPERTIES LABELS example DEPENDS "${_gap_records}")
   set(_aerodb_out ${_aircraft_out}/aerodb)
   file(MAKE_DIRECTORY ${_aerodb_out})
   file(GLOB _aerodb_inputs ${CMAKE_CURRENT_SOURCE_DIR}/aircraft/aerodb/*.toml)
