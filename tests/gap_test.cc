@@ -193,6 +193,30 @@ TEST(Gap, WithoutAnEffectTheVerdictIsNone) {
   for (const GapDerivative& d : g.derivatives) EXPECT_FALSE(d.differs) << d.name << " " << d.z;
 }
 
+// The delay again, with a catalogue that cannot explain it (biases only): nothing is
+// accepted and the proof gap stays significant, so the verdict is "unexplained".
+TEST(Gap, AnEffectOutsideTheCatalogueIsUnexplained) {
+  const CaseDefinition& sim = Simulator();
+  aircraft::ControlEffect delay;
+  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
+  delay.input = "de";
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : truth.EffectParameters()) {
+    p.value = 0.1;
+    theta.Add(p);
+  }
+  GapOptions options;
+  options.time_delay = options.actuator_lag = options.derivative = false;
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 505, true), kRoles, options);
+  Print(g);
+  EXPECT_EQ(g.candidates.size(), 6u);  // one bias per output
+  EXPECT_TRUE(g.accepted.empty());
+  EXPECT_TRUE(g.gap_significant) << g.gap_before << " against " << g.gap_limit;
+  EXPECT_EQ(g.verdict, "unexplained");
+  EXPECT_EQ(g.gap_after, g.gap_before);
+}
+
 TEST(Gap, RolesMustMatchTheRecords) {
   const CaseDefinition& sim = Simulator();
   EXPECT_THROW(DiagnoseGap(sim, {GapRole::kIdentify}), InputError);

@@ -91,8 +91,10 @@ struct GapSummary {
   std::vector<std::string> segment_names;
   std::vector<GapRole> roles;
   std::vector<std::string> output_names;
-  /// The noise standard deviation σ_i of each output [output unit, SI]: √R̂_ii of the
-  /// output-error fit of the simulator with its derivatives free on the identify records.
+  /// The noise standard deviation σ_i of each output [output unit, SI]: the smallest
+  /// √R̂_ii over the output-error fits on the identify records (the simulator held, its
+  /// derivatives free, every converged candidate), the channel's best explanation; a fit
+  /// that lacks the effect puts it into its R̂ (docs/gap.md, "The noise level").
   Eigen::VectorXd noise_sigma;
   /// The simulator flown with its parameters held on every record, per record and
   /// channel, in units of noise_sigma (FitNoiseReference::kIdentification).
@@ -130,6 +132,12 @@ struct GapSummary {
 /// the case must be an output-error case) and the case's records, segment s having the
 /// role roles[s] (one per segment, at least one identify and one proof). Throws
 /// InputError on bad roles or options; a failed fit is reported in its candidate.
+///
+/// Each candidate adds k = 1 parameter and is fitted on the identify records with the
+/// simulator's parameters held; with J the negative log-likelihood (final_cost) and n the
+/// residuals used, score = 2 (J_simulator − J) and ΔBIC = −score + k ln n (docs/gap.md,
+/// G-1, G-2). The best-ranked candidate with ΔBIC < −bic_margin whose proof gap figure
+/// falls below gap_before − ½ gap_limit is accepted.
 GapSummary DiagnoseGap(const CaseDefinition& simulator, const std::vector<GapRole>& roles,
                        const GapOptions& options = {});
 
