@@ -244,6 +244,21 @@ std::string CandidateLine(const GapCandidate& k) {
 
 }  // namespace
 
+bool GapOptions::IsValid(std::string* error) const {
+  std::string message;
+  if (!(bic_margin > 0.0) || !std::isfinite(bic_margin)) {
+    message = "bic_margin must be positive and finite";
+  } else if (!(derivative_z_limit > 0.0) || !std::isfinite(derivative_z_limit)) {
+    message = "derivative_z_limit must be positive and finite";
+  } else {
+    for (const std::string& c : controls) {
+      if (c.empty()) message = "controls: an empty input name";
+    }
+  }
+  if (error != nullptr) *error = message;
+  return message.empty();
+}
+
 const char* ToString(GapRole role) { return role == GapRole::kIdentify ? "identify" : "proof"; }
 
 GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& roles,
@@ -256,9 +271,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     throw InputError("gap: " + std::to_string(roles.size()) + " roles for " +
                      std::to_string(c.segments.size()) + " records of the simulator case");
   }
-  if (!(options.bic_margin > 0.0) || !(options.derivative_z_limit > 0.0)) {
-    throw InputError("gap: bic_margin and derivative_z_limit must be positive");
-  }
+  std::string invalid;
+  if (!options.IsValid(&invalid)) throw InputError("gap: " + invalid);
   const std::vector<Segment> identify = SegmentsOf(c, roles, GapRole::kIdentify);
   const std::vector<Segment> proof = SegmentsOf(c, roles, GapRole::kProof);
   if (identify.empty() || proof.empty()) {

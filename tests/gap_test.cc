@@ -221,6 +221,12 @@ TEST(Gap, RolesMustMatchTheRecords) {
   const CaseDefinition& sim = Simulator();
   EXPECT_THROW(DiagnoseGap(sim, {GapRole::kIdentify}), InputError);
   EXPECT_THROW(DiagnoseGap(sim, {GapRole::kProof, GapRole::kProof, GapRole::kProof}), InputError);
+  GapOptions bad;
+  bad.bic_margin = 0.0;
+  std::string error;
+  EXPECT_FALSE(bad.IsValid(&error));
+  EXPECT_NE(error.find("bic_margin"), std::string::npos) << error;
+  EXPECT_THROW(DiagnoseGap(sim, kRoles, bad), InputError);
 }
 
 TEST(Gap, GapFileErrorsNameTheKey) {

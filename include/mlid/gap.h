@@ -38,6 +38,10 @@ struct GapOptions {
   bool actuator_lag = true;
   bool sensor_bias = true;
   bool derivative = true;
+
+  /// False, with a message naming the field, when bic_margin or derivative_z_limit is not
+  /// positive and finite or a control name is empty.
+  bool IsValid(std::string* error) const;
 };
 
 /// One parameter of a candidate, at its estimate.
