@@ -9,6 +9,7 @@
 
 #include <cmath>
 #include <cstdio>
+#include <filesystem>
 #include <fstream>
 #include <memory>
 #include <random>
@@ -69,7 +70,7 @@ std::string WriteRecordsAndCase(const std::string& dir) {
 const CaseDefinition& Simulator() {
   static const CaseDefinition c = [] {
     const std::string dir = testing::TempDir() + "/gap_test";
-    std::system(("mkdir -p '" + dir + "'").c_str());
+    std::filesystem::create_directories(dir);
     return LoadCaseFile(WriteRecordsAndCase(dir));
   }();
   return c;
