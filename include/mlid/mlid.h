@@ -30,6 +30,7 @@
 #include "mlid/expression.h"
 #include "mlid/extended_kalman.h"
 #include "mlid/filter_error.h"
+#include "mlid/gap.h"
 #include "mlid/gauss_newton.h"
 #include "mlid/instruments.h"
 #include "mlid/integrator.h"
