@@ -860,9 +860,11 @@ TEST(CaseFileDeletion, MissingSamplesAreAnErrorOrDeleted) {
 TEST(CaseFileDeletion, ScreeningFindsAStuckChannelAndGivenSaturationLimits) {
   const std::string text = kHead + kRecord + "screen = true\n";
   CaseFiles f = WriteCase(text);
-  // q freezes at its value of sample 19 for samples 20..34 (16 equal samples in all).
+  // q freezes at its value of sample 19 for samples 20..34 (16 equal samples in all). The
+  // frozen value is written for sample 19 too, from the same expression: clang may contract
+  // Q(19) into a fused multiply-add in one place and not in the other (kSameSample).
   WriteEditedRecord(f.record, 50, [](int k, std::string*, std::string*, std::string* q) {
-    if (k >= 20 && k <= 34) {
+    if (k >= 19 && k <= 34) {
       std::ostringstream frozen;
       frozen.precision(17);
       frozen << Q(19);

@@ -134,6 +134,7 @@ Point APoint(const ModelDefinition& def, const InstrumentedModel& model,
   pt.theta.head(kNpBase) = def.parameters.values();
   for (int t = 0; t < static_cast<int>(model.terms().size()); ++t) {
     const int c = static_cast<int>(model.terms()[t].kind) - static_cast<int>(K::kPositionX);
+    if (c < 0 || c > 2) continue;  // a scale factor or a bias: set by the caller
     pt.theta[model.parameter_of(t)] = position[c];
   }
   return pt;
