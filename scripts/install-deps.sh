@@ -1,12 +1,19 @@
 #!/bin/sh
 # SPDX-License-Identifier: Apache-2.0
 # Installs every Debian 12 package mlid needs to build, test and benchmark. Run as root.
+# libjs-dygraphs: the charting library embedded into HTML reports (docs/report.md);
+# chromium: the headless browser the report tests render them in. pybind11 and NumPy: the
+# Python module (docs/python.md), pytest and matplotlib its tests and example. OpenMPI:
+# batch jobs across machines (mpirun -np N mlid aerodb|montecarlo, docs/performance.md).
 set -eu
 PACKAGES="build-essential cmake pkg-config git ca-certificates
   libeigen3-dev libceres-dev libnlopt-cxx-dev libsuitesparse-dev libmatio-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libtoml11-dev nlohmann-json3-dev libcli11-dev libssl-dev
-  libxml2-dev libxml2-utils"
+  libxml2-dev libxml2-utils
+  libjs-dygraphs chromium
+  pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib
+  libopenmpi-dev openmpi-bin"
 missing=""
 for p in $PACKAGES; do
   dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing="$missing $p"
