@@ -2,6 +2,8 @@
 #include "mlid/gap.h"
 
 #include <algorithm>
+#include <atomic>
+#include <exception>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -10,6 +12,7 @@
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <thread>
 #include <utility>
 
 #include "io/input_file.h"
@@ -23,15 +26,6 @@ namespace mlid {
 namespace {
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
-
-std::vector<Segment> SegmentsOf(const CaseDefinition& c, const std::vector<GapRole>& roles,
-                                GapRole role) {
-  std::vector<Segment> out;
-  for (size_t s = 0; s < c.segments.size(); ++s) {
-    if (roles[s] == role) out.push_back(c.segments[s]);
-  }
-  return out;
-}
 
 ParameterSet Held(const ParameterSet& parameters) {
   ParameterSet held;
@@ -73,13 +67,49 @@ double GapFigure(const std::vector<SegmentFit>& fits) {
   return sum / static_cast<double>(fits.size());
 }
 
+// One term of the catalogue: what a candidate adds to the simulator (docs/gap.md, "The
+// catalogue"). A candidate of selection step s is the terms accepted before it plus one.
+struct Term {
+  std::string effect;  // the catalogue name: "time_delay", "sensor_bias", ...
+  std::string target;  // the input, the output channel or the derivative
+  enum class Where { kControl, kInstrument, kDerivative } where = Where::kDerivative;
+  aircraft::ControlEffect control;
+  InstrumentTerm instrument;
+  std::string derivative;
+  // Terms of one group exclude each other: a rate-limited lag is a lag, and a channel or
+  // an input has one term of each kind.
+  std::string Group() const {
+    return (effect == "rate_limit" ? std::string("actuator_lag") : effect) + ":" + target;
+  }
+};
+
+// The order of a control chain from the pilot's command to the surface: gearing and
+// thresholds at the stick, then the delay, then the actuator.
+int ChainRank(aircraft::ControlEffect::Kind k) {
+  using K = aircraft::ControlEffect::Kind;
+  switch (k) {
+    case K::kShaping:
+      return 0;
+    case K::kDeadzone:
+    case K::kBreakout:
+      return 1;
+    case K::kTimeDelay:
+      return 2;
+    case K::kActuatorLag:
+    case K::kRateLimitedLag:
+      return 3;
+  }
+  return 4;
+}
+
 // A candidate's model, parameters and segments (the effect states appended to the
 // initial states, held).
 struct Built {
   std::shared_ptr<const Model> model;
   ParameterSet parameters;
   std::vector<Segment> identify, proof;
-  std::vector<std::string> fitted;  // the candidate's free parameters
+  std::vector<std::string> fitted;  // every free parameter (the accepted terms' too)
+  std::vector<std::string> added;   // the newest term's parameters
 };
 
 void ExtendInitialStates(const aircraft::ControlEffectsModel& model, const Eigen::VectorXd& theta,
@@ -92,63 +122,96 @@ void ExtendInitialStates(const aircraft::ControlEffectsModel& model, const Eigen
   }
 }
 
-Built ControlCandidate(const CaseDefinition& c, const std::vector<Segment>& identify,
-                       const std::vector<Segment>& proof, aircraft::ControlEffect::Kind kind,
-                       const std::string& input) {
-  aircraft::ControlEffect effect;
-  effect.kind = kind;
-  effect.input = input;
-  auto model = std::make_shared<aircraft::ControlEffectsModel>(
-      c.estimation_model, std::vector<aircraft::ControlEffect>{effect});
-  Built b;
-  b.model = model;
-  b.parameters = Held(c.parameters);
-  const double h = identify.front().sample_time_s / c.options.integrator.substeps;
-  for (Parameter p : model->EffectParameters(h)) {
-    p.free = true;
-    p.upper = 1.0;  // [s]: a delay or lag beyond a second is not an unmodelled detail
-    b.parameters.Add(p);
-    b.fitted.push_back(p.name);
+// The largest |command| of input j on the segments (the shaping's reference c_r).
+double Amplitude(const std::vector<Segment>& segments, int j) {
+  double a = 0.0;
+  for (const Segment& s : segments) {
+    if (s.inputs.cols() > 0) a = std::max(a, s.inputs.row(j).cwiseAbs().maxCoeff());
   }
-  b.identify = identify;
-  b.proof = proof;
-  const Eigen::VectorXd theta = b.parameters.values();
-  ExtendInitialStates(*model, theta, &b.identify);
-  ExtendInitialStates(*model, theta, &b.proof);
-  return b;
+  return a;
 }
 
-Built BiasCandidate(const CaseDefinition& c, const std::vector<Segment>& identify,
-                    const std::vector<Segment>& proof, int output) {
-  InstrumentTerm term;
-  term.kind = InstrumentTerm::Kind::kBias;
-  term.output = output;
-  auto model =
-      std::make_shared<InstrumentedModel>(c.estimation_model, std::vector<InstrumentTerm>{term});
+// The simulator with `terms` added; parameters at `at` where it names them (the accepted
+// terms' estimates), every term's parameters free, the simulator's held. The last term
+// is the newest (its parameters are `added`).
+Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const ParameterSet& at,
+            const std::vector<Segment>& identify, const std::vector<Segment>& proof) {
   Built b;
+  b.identify = identify;
+  b.proof = proof;
+  std::shared_ptr<const Model> model = c.estimation_model;
+  ParameterSet parameters = Held(c.parameters);
+  std::vector<aircraft::ControlEffect> controls;
+  std::vector<InstrumentTerm> instruments;
+  for (const Term& t : terms) {
+    if (t.where == Term::Where::kControl) controls.push_back(t.control);
+    if (t.where == Term::Where::kInstrument) instruments.push_back(t.instrument);
+  }
+  std::stable_sort(controls.begin(), controls.end(),
+                   [](const aircraft::ControlEffect& x, const aircraft::ControlEffect& y) {
+                     return ChainRank(x.kind) < ChainRank(y.kind);
+                   });
+  std::vector<Parameter> extra;
+  if (!controls.empty()) {
+    auto wrapped = std::make_shared<aircraft::ControlEffectsModel>(model, controls);
+    const double h = identify.front().sample_time_s / c.options.integrator.substeps;
+    for (Parameter p : wrapped->EffectParameters(h)) {
+      p.free = true;
+      const bool seconds = p.unit == "s";
+      if (seconds) p.upper = 1.0;  // a delay or lag beyond a second is no unmodelled detail
+      extra.push_back(p);
+    }
+    model = wrapped;
+  }
+  if (!instruments.empty()) {
+    auto wrapped = std::make_shared<InstrumentedModel>(model, instruments);
+    const std::vector<std::string>& names = wrapped->signature().parameters;
+    for (size_t t = 0; t < instruments.size(); ++t) {
+      Parameter p;
+      p.name = names[names.size() - instruments.size() + t];
+      p.value = 0.0;
+      p.free = true;
+      p.instrument = true;
+      if (instruments[t].kind == InstrumentTerm::Kind::kDelay) {
+        p.lower = -0.5;  // [s]: a skew of the channel either way
+        p.upper = 0.5;
+        p.unit = "s";
+      }
+      extra.push_back(p);
+    }
+    model = wrapped;
+  }
+  for (const Parameter& p : extra) parameters.Add(p);
+  for (const Term& t : terms) {
+    if (t.where == Term::Where::kDerivative) {
+      parameters[parameters.IndexOrThrow(t.derivative)].free = true;
+    }
+  }
+  for (const Parameter& p : at.parameters()) {
+    if (parameters.Find(p.name) >= 0) parameters.SetValue(p.name, p.value);
+  }
+  for (const Parameter& p : parameters.parameters()) {
+    if (p.free) b.fitted.push_back(p.name);
+  }
+  // The newest term's parameters: those no earlier term has (names are unique per term).
+  const Term& newest = terms.back();
+  if (newest.where == Term::Where::kDerivative) {
+    b.added.push_back(newest.derivative);
+  } else {
+    for (const std::string& name : b.fitted) {
+      if (at.Find(name) < 0) b.added.push_back(name);
+    }
+  }
   b.model = model;
-  b.parameters = Held(c.parameters);
-  Parameter p;
-  p.name = model->signature().parameters.back();
-  p.value = 0.0;
-  p.free = true;
-  p.instrument = true;
-  b.parameters.Add(p);
-  b.fitted.push_back(p.name);
-  b.identify = identify;
-  b.proof = proof;
-  return b;
-}
-
-Built DerivativeCandidate(const CaseDefinition& c, const std::vector<Segment>& identify,
-                          const std::vector<Segment>& proof, const std::string& name) {
-  Built b;
-  b.model = c.estimation_model;
-  b.parameters = Held(c.parameters);
-  b.parameters[b.parameters.IndexOrThrow(name)].free = true;
-  b.fitted.push_back(name);
-  b.identify = identify;
-  b.proof = proof;
+  b.parameters = parameters;
+  if (const auto* effects = dynamic_cast<const aircraft::ControlEffectsModel*>(
+          instruments.empty() ? model.get()
+                              : &static_cast<const InstrumentedModel&>(*model).base())) {
+    const Eigen::VectorXd theta =
+        b.parameters.values().head(effects->num_parameters());  // instrument terms come last
+    ExtendInitialStates(*effects, theta, &b.identify);
+    ExtendInitialStates(*effects, theta, &b.proof);
+  }
   return b;
 }
 
@@ -159,14 +222,14 @@ struct Fitted {
   Eigen::VectorXd noise_sigma;  // √R̂_ii of the fit (empty when it gave none)
 };
 
-Fitted Fit(const Built& b, const std::string& effect, const std::string& target,
-           const CaseDefinition& c) {
+Fitted Fit(const Built& b, const Term& term, const CaseDefinition& c) {
   Fitted f;
   GapCandidate& k = f.candidate;
-  k.effect = effect;
-  k.target = target;
+  k.effect = term.effect;
+  k.target = term.target;
   OutputErrorOptions options = c.options;
   options.coloured_residual_correction = false;
+  options.optimizer.callback = nullptr;  // fits run on worker threads
   const EstimationSummary s = EstimateOutputError(*b.model, b.parameters, b.identify, options);
   k.converged = s.converged();
   k.cost = s.final_cost;
@@ -175,7 +238,7 @@ Fitted Fit(const Built& b, const std::string& effect, const std::string& target,
   for (const ParameterEstimate& e : s.parameters) {
     if (e.kind != ParameterEstimate::Kind::kParameter) continue;
     at.SetValue(e.name, e.value);
-    if (std::find(b.fitted.begin(), b.fitted.end(), e.name) != b.fitted.end()) {
+    if (std::find(b.added.begin(), b.added.end(), e.name) != b.added.end()) {
       k.parameters.push_back({e.name, e.value, e.cramer_rao_sigma});
     }
   }
@@ -186,6 +249,120 @@ Fitted Fit(const Built& b, const std::string& effect, const std::string& target,
   return f;
 }
 
+// Runs work(i) for i = 0..n-1 on `threads` threads (0: every core). Each result lands at
+// its index, so the outcome does not depend on the thread count or the schedule.
+template <typename Result, typename Work>
+std::vector<Result> ParallelMap(int n, int threads, const Work& work) {
+  std::vector<Result> out(static_cast<size_t>(n));
+  int count = threads > 0 ? threads : static_cast<int>(std::thread::hardware_concurrency());
+  count = std::max(1, std::min(count, n));
+  std::atomic<int> next{0};
+  std::vector<std::exception_ptr> errors(static_cast<size_t>(n));
+  auto run = [&] {
+    for (int i = next++; i < n; i = next++) {
+      try {
+        out[static_cast<size_t>(i)] = work(i);
+      } catch (...) {
+        errors[static_cast<size_t>(i)] = std::current_exception();
+      }
+    }
+  };
+  std::vector<std::thread> pool;
+  for (int t = 1; t < count; ++t) pool.emplace_back(run);
+  run();
+  for (std::thread& t : pool) t.join();
+  for (const std::exception_ptr& e : errors) {
+    if (e) std::rethrow_exception(e);  // the first in index order: deterministic
+  }
+  return out;
+}
+
+// The noise σ of each output from the measurements alone: the robust spread of their
+// third differences, pooled over the segments. For white noise of σ, Δ³z has the
+// variance 20 σ² (the coefficients 1, −3, 3, −1); a signal that is smooth at the sample
+// rate adds little, and the median absolute deviation ignores the few samples where an
+// input step puts a corner into it: σ = 1.4826 · median |Δ³z| / √20. NaN for a channel
+// with too few used samples or quantised so coarsely that the median is zero.
+Eigen::VectorXd NoiseFromDifferences(const std::vector<Segment>& segments, int ny) {
+  Eigen::VectorXd sigma = Eigen::VectorXd::Constant(ny, kNaN);
+  for (int i = 0; i < ny; ++i) {
+    std::vector<double> d;
+    for (const Segment& s : segments) {
+      const bool masked = s.output_used.rows() > i;
+      for (int k = 3; k < s.num_samples(); ++k) {
+        bool used = true;
+        for (int m = k - 3; m <= k && masked; ++m) used = used && s.output_used(i, m) != 0.0;
+        if (!used) continue;
+        const auto& z = s.measurements;
+        const double v = z(i, k) - 3.0 * z(i, k - 1) + 3.0 * z(i, k - 2) - z(i, k - 3);
+        if (std::isfinite(v)) d.push_back(std::abs(v));
+      }
+    }
+    if (d.size() < 20) continue;
+    const auto mid = d.begin() + static_cast<std::ptrdiff_t>(d.size() / 2);
+    std::nth_element(d.begin(), mid, d.end());
+    if (*mid > 0.0) sigma[i] = 1.4826 * *mid / std::sqrt(20.0);
+  }
+  return sigma;
+}
+
+// The trim check of one record: the quiet lead (the samples before any input moves by a
+// tenth of its excursion on the record, at most `lead_s`), and the initial state of every
+// state the case took from the first measured sample of the output of the same name
+// replaced by the intercept at t₀ of a straight line fitted to that output over the lead.
+// One noisy sample put an initial-condition error of about one σ into such a state,
+// which the candidates would otherwise be blamed for; the line's intercept has about 2/√n
+// of it and follows a slow drift.
+GapTrim TrimCheck(const Model& model, double lead_s, Segment* s) {
+  GapTrim t;
+  t.record = s->name;
+  const int n = s->num_samples();
+  if (n < 3 || s->inputs.cols() != n) return t;
+  int lead = std::min(n, static_cast<int>(std::floor(lead_s / s->sample_time_s)) + 1);
+  for (int j = 0; j < s->inputs.rows(); ++j) {
+    const double range = s->inputs.row(j).maxCoeff() - s->inputs.row(j).minCoeff();
+    if (!(range > 0.0)) continue;
+    for (int k = 1; k < lead; ++k) {
+      if (std::abs(s->inputs(j, k) - s->inputs(j, 0)) > 0.1 * range) {
+        lead = k;
+        break;
+      }
+    }
+  }
+  t.lead_samples = lead;
+  if (lead < 3) return t;
+  const ModelSignature& sig = model.signature();
+  for (int x = 0; x < static_cast<int>(sig.states.size()) &&
+                  x < static_cast<int>(s->initial_state.size());
+       ++x) {
+    const auto o = std::find(sig.outputs.begin(), sig.outputs.end(), sig.states[x]);
+    if (o == sig.outputs.end()) continue;
+    const int i = static_cast<int>(o - sig.outputs.begin());
+    const bool from_first_sample = s->initial_state[x] == s->measurements(i, 0);
+    const bool free = static_cast<size_t>(x) < s->initial_state_free.size() &&
+                      s->initial_state_free[static_cast<size_t>(x)];
+    if (!from_first_sample || free) continue;
+    // Least squares z = a + b k over k = 0..lead-1 (used samples): x0 = a.
+    double sk = 0.0, sz = 0.0, skk = 0.0, skz = 0.0, m = 0.0;
+    for (int k = 0; k < lead; ++k) {
+      if (s->output_used.rows() > i && s->output_used(i, k) == 0.0) continue;
+      const double z = s->measurements(i, k);
+      if (!std::isfinite(z)) continue;
+      sk += k;
+      sz += z;
+      skk += static_cast<double>(k) * k;
+      skz += k * z;
+      m += 1.0;
+    }
+    const double det = m * skk - sk * sk;
+    if (m < 3.0 || !(det > 0.0)) continue;
+    const double a = (skk * sz - sk * skz) / det;
+    t.states.push_back({sig.states[static_cast<size_t>(x)], s->initial_state[x], a});
+    s->initial_state[x] = a;
+  }
+  return t;
+}
+
 // Whether input j moves in any of the segments.
 bool Moves(const std::vector<Segment>& segments, int j) {
   for (const Segment& s : segments) {
@@ -194,6 +371,18 @@ bool Moves(const std::vector<Segment>& segments, int j) {
     }
   }
   return false;
+}
+
+// Whether input j starts near zero on every segment (within a tenth of its excursion): a
+// command about a neutral, where a deadzone or a power-law gearing acts. An elevator
+// trimmed away from zero has its threshold at the trim, which these terms do not model.
+bool AboutNeutral(const std::vector<Segment>& segments, int j) {
+  for (const Segment& s : segments) {
+    if (s.inputs.cols() == 0) return false;
+    const double range = s.inputs.row(j).maxCoeff() - s.inputs.row(j).minCoeff();
+    if (!(std::abs(s.inputs(j, 0)) <= 0.1 * range)) return false;
+  }
+  return true;
 }
 
 std::vector<std::string> Controls(const Model& model, const std::vector<Segment>& identify,
@@ -219,6 +408,130 @@ std::vector<std::string> Controls(const Model& model, const std::vector<Segment>
   return out;
 }
 
+// The derivative of the simulator's set that carries the downwash lag: the C_m term whose
+// regressor is α̇ c̄/(2V) (empty without one).
+std::string DownwashTerm(const CaseDefinition& c) {
+  if (!c.derivative_set) return "";
+  for (const aircraft::ParameterMapping& t : c.derivative_set->terms) {
+    const bool alpha_dot = t.regressor.size() == 1 && t.regressor[0] == "alphadot_hat";
+    if (alpha_dot && t.coefficient == aircraft::Coefficient::kCm &&
+        c.parameters.Find(t.parameter) >= 0) {
+      return t.parameter;
+    }
+  }
+  return "";
+}
+
+// The catalogue the options select, for the simulator case and its identify records.
+std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>& identify,
+                            const GapOptions& options,
+                            const std::vector<GapDerivative>& derivatives) {
+  using K = aircraft::ControlEffect::Kind;
+  const Model& model = *c.estimation_model;
+  const std::vector<std::string>& inputs = model.signature().inputs;
+  std::vector<Term> out;
+  auto control = [&](const std::string& effect, K kind, const std::string& input) {
+    Term t;
+    t.effect = effect;
+    t.target = input;
+    t.where = Term::Where::kControl;
+    t.control.kind = kind;
+    t.control.input = input;
+    if (kind == K::kShaping) {
+      const int j = static_cast<int>(std::find(inputs.begin(), inputs.end(), input) -
+                                     inputs.begin());
+      const double a = Amplitude(identify, j);
+      t.control.reference = a > 0.0 ? a : 1.0;
+    }
+    if (kind == K::kDeadzone) {
+      // ε a fiftieth of the excursion: sharp against the record, smooth for Gauss-Newton.
+      const int j = static_cast<int>(std::find(inputs.begin(), inputs.end(), input) -
+                                     inputs.begin());
+      const double a = Amplitude(identify, j);
+      t.control.smoothing = a > 0.0 ? a / 50.0 : 1e-3;
+    }
+    out.push_back(t);
+  };
+  for (const std::string& u : Controls(model, identify, options)) {
+    const int j = static_cast<int>(std::find(inputs.begin(), inputs.end(), u) - inputs.begin());
+    if (options.time_delay) control("time_delay", K::kTimeDelay, u);
+    if (options.actuator_lag) control("actuator_lag", K::kActuatorLag, u);
+    if (options.rate_limit) control("rate_limit", K::kRateLimitedLag, u);
+    if (AboutNeutral(identify, j)) {
+      if (options.deadzone) control("deadzone", K::kDeadzone, u);
+      if (options.control_shaping) control("control_shaping", K::kShaping, u);
+    }
+  }
+  const int ny = model.num_outputs();
+  auto instrument = [&](const std::string& effect, InstrumentTerm::Kind kind) {
+    for (int i = 0; i < ny; ++i) {
+      Term t;
+      t.effect = effect;
+      t.target = model.signature().outputs[static_cast<size_t>(i)];
+      t.where = Term::Where::kInstrument;
+      t.instrument.kind = kind;
+      t.instrument.output = i;
+      out.push_back(t);
+    }
+  };
+  if (options.sensor_bias) instrument("sensor_bias", InstrumentTerm::Kind::kBias);
+  if (options.sensor_scale) instrument("sensor_scale", InstrumentTerm::Kind::kScale);
+  if (options.sensor_delay) instrument("sensor_delay", InstrumentTerm::Kind::kDelay);
+  const std::string downwash = options.downwash_lag ? DownwashTerm(c) : "";
+  if (!downwash.empty()) {
+    Term t;
+    t.effect = "downwash_lag";
+    t.target = downwash;
+    t.derivative = downwash;
+    out.push_back(t);
+  }
+  if (options.derivative) {
+    for (const GapDerivative& d : derivatives) {
+      if (d.name == downwash) continue;  // the downwash_lag candidate above
+      Term t;
+      t.effect = "derivative";
+      t.target = d.name;
+      t.derivative = d.name;
+      out.push_back(t);
+    }
+  }
+  return out;
+}
+
+// The manoeuvre that would separate two candidates the identify records cannot
+// (docs/gap.md, "Ambiguity").
+std::string SeparatingManoeuvre(const GapCandidate& a, const GapCandidate& b) {
+  auto is = [&](const std::string& x, const std::string& y) {
+    return (a.effect == x && b.effect == y) || (a.effect == y && b.effect == x);
+  };
+  auto pitch_damping = [](const GapCandidate& k) {
+    return k.effect == "downwash_lag" || (k.effect == "derivative" && k.target == "Cmq");
+  };
+  if (pitch_damping(a) && pitch_damping(b)) {
+    return "a manoeuvre in which the pitch rate and the angle-of-attack rate differ: a "
+           "pull-up or wind-up turn, or a phugoid excited by an elevator pulse and left to run "
+           "(q = theta-dot while alpha stays nearly constant); on short-period manoeuvres "
+           "alpha-dot follows q, and Cmq and Cmalphadot act as their sum";
+  }
+  if (is("time_delay", "actuator_lag") || is("time_delay", "rate_limit") ||
+      is("actuator_lag", "rate_limit")) {
+    return "sharper inputs on " + a.target +
+           ": steps of several sizes, or a frequency sweep to a higher frequency (a delay "
+           "and a lag differ in phase above omega*tau ~ 1, a rate limit grows with the step "
+           "size)";
+  }
+  if (is("deadzone", "control_shaping")) {
+    return "inputs on " + a.target +
+           " of several amplitudes, some smaller than the suspected threshold";
+  }
+  if (a.effect == "sensor_bias" || b.effect == "sensor_bias") {
+    return "a manoeuvre from another trim (airspeed, angle of attack): a constant sensor "
+           "offset stays, a change of the aerodynamics moves";
+  }
+  return "a manoeuvre that excites " + a.effect + " " + a.target + " and " + b.effect + " " +
+         b.target + " differently: another input axis, amplitude or frequency band";
+}
+
 std::string Cell(const SegmentFit& f) {
   char line[200];
   std::snprintf(line, sizeof line, "  %-16s %-8s RMS/σ %7.3f  mean/σ %+7.3f  r1 %+6.3f%s\n",
@@ -235,10 +548,15 @@ std::string CandidateLine(const GapCandidate& k) {
                   p.name.c_str(), p.value, p.std_dev);
     params += text;
   }
-  char line[400];
-  std::snprintf(line, sizeof line, "  %-12s %-10s ΔBIC %10.1f  proof G %8.3f  %s%s%s\n",
-                k.effect.c_str(), k.target.c_str(), k.delta_bic, k.proof_gap, params.c_str(),
-                k.accepted ? "  accepted" : "", k.converged ? "" : "  (not converged)");
+  std::string ambiguous;
+  for (const std::string& a : k.ambiguous_with) ambiguous += (ambiguous.empty() ? "" : ", ") + a;
+  if (!ambiguous.empty()) ambiguous = "  ambiguous with " + ambiguous;
+  char line[600];
+  std::snprintf(line, sizeof line, "  %d %-15s %-10s ΔBIC %10.1f  proof G %8.3f  %s%s%s%s\n",
+                k.step, k.effect.c_str(), k.target.c_str(), k.delta_bic, k.proof_gap,
+                params.c_str(), k.accepted ? "  accepted" : "",
+                k.converged ? "" : (k.message.empty() ? "  (not converged)" : "  (failed)"),
+                ambiguous.c_str());
   return line;
 }
 
@@ -250,6 +568,12 @@ bool GapOptions::IsValid(std::string* error) const {
     message = "bic_margin must be positive and finite";
   } else if (!(derivative_z_limit > 0.0) || !std::isfinite(derivative_z_limit)) {
     message = "derivative_z_limit must be positive and finite";
+  } else if (max_effects < 1 || max_effects > 10) {
+    message = "max_effects must be within [1, 10]";
+  } else if (!(trim_lead_s >= 0.0) || !(trim_lead_s <= 60.0)) {
+    message = "trim_lead_s must be within [0, 60] s";
+  } else if (threads < 0 || threads > 1024) {
+    message = "threads must be within [0, 1024] (0: every core)";
   } else {
     for (const std::string& c : controls) {
       if (c.empty()) message = "controls: an empty input name";
@@ -273,22 +597,32 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   }
   std::string invalid;
   if (!options.IsValid(&invalid)) throw InputError("gap: " + invalid);
-  const std::vector<Segment> identify = SegmentsOf(c, roles, GapRole::kIdentify);
-  const std::vector<Segment> proof = SegmentsOf(c, roles, GapRole::kProof);
+  GapSummary g;
+  std::vector<Segment> segments = c.segments;
+  if (options.trim_lead_s > 0.0) {
+    for (Segment& s : segments) {
+      g.trim.push_back(TrimCheck(*c.estimation_model, options.trim_lead_s, &s));
+    }
+  }
+  std::vector<Segment> identify, proof;
+  for (size_t s = 0; s < segments.size(); ++s) {
+    (roles[s] == GapRole::kIdentify ? identify : proof).push_back(segments[s]);
+  }
   if (identify.empty() || proof.empty()) {
     throw InputError("gap: needs at least one identify and one proof record");
   }
   const Model& model = *c.estimation_model;
   const int ny = model.num_outputs();
-  GapSummary g;
   g.output_names = model.signature().outputs;
   for (const Segment& s : c.segments) g.segment_names.push_back(s.name);
   g.roles = roles;
+  OutputErrorOptions quiet = c.options;
+  quiet.optimizer.callback = nullptr;
 
   // The derivative fit and the simulator held, on the identify records.
-  const EstimationSummary free_fit = EstimateOutputError(model, c.parameters, identify, c.options);
+  const EstimationSummary free_fit = EstimateOutputError(model, c.parameters, identify, quiet);
   g.derivative_fit_converged = free_fit.converged();
-  const EstimationSummary held = PredictOutputError(model, c.parameters, identify, c.options);
+  const EstimationSummary held = PredictOutputError(model, c.parameters, identify, quiet);
   g.simulator_cost = held.final_cost;
   for (const ParameterEstimate& e : free_fit.parameters) {
     if (e.kind != ParameterEstimate::Kind::kParameter || !e.free) continue;
@@ -306,42 +640,11 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     g.num_data +=
         s.output_used.size() > 0 ? static_cast<int>(s.output_used.sum()) : s.num_samples() * ny;
   }
-
-  // The catalogue, fitted on the identify records.
   const double log_n = std::log(static_cast<double>(std::max(g.num_data, 1)));
-  std::vector<Fitted> fitted;
-  std::vector<Built> built;
-  auto add = [&](Built b, const std::string& effect, const std::string& target) {
-    Fitted f = Fit(b, effect, target, c);
-    f.candidate.score = 2.0 * (g.simulator_cost - f.candidate.cost);
-    f.candidate.delta_bic = -f.candidate.score + static_cast<double>(b.fitted.size()) * log_n;
-    fitted.push_back(std::move(f));
-    built.push_back(std::move(b));
-  };
-  for (const std::string& u : Controls(model, identify, options)) {
-    if (options.time_delay) {
-      add(ControlCandidate(c, identify, proof, aircraft::ControlEffect::Kind::kTimeDelay, u),
-          "time_delay", u);
-    }
-    if (options.actuator_lag) {
-      add(ControlCandidate(c, identify, proof, aircraft::ControlEffect::Kind::kActuatorLag, u),
-          "actuator_lag", u);
-    }
-  }
-  if (options.sensor_bias) {
-    for (int i = 0; i < ny; ++i) {
-      add(BiasCandidate(c, identify, proof, i), "sensor_bias", g.output_names[i]);
-    }
-  }
-  if (options.derivative) {
-    for (const GapDerivative& d : g.derivatives) {
-      add(DerivativeCandidate(c, identify, proof, d.name), "derivative", d.name);
-    }
-  }
 
   // The noise level σ_i: the smallest √R̂_ii of the fits on the identify records (the
-  // simulator held, its derivatives free, each candidate), the best explanation of
-  // channel i. A fit that leaves an effect out puts the effect into its R̂.
+  // simulator held, its derivatives free, each candidate of each step), the best
+  // explanation of channel i. A fit that leaves an effect out puts the effect into R̂.
   g.noise_sigma = held.noise_covariance.rows() == ny
                       ? Eigen::VectorXd(held.noise_covariance.diagonal().cwiseSqrt())
                       : Eigen::VectorXd::Constant(ny, kNaN);
@@ -355,51 +658,177 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   if (free_fit.noise_covariance.rows() == ny) {
     lower(free_fit.noise_covariance.diagonal().cwiseSqrt());
   }
-  for (const Fitted& f : fitted) {
-    if (f.candidate.converged) lower(f.noise_sigma);
-  }
+  // And the measurements' own noise level: a systematic residual that no fit explains
+  // goes into every R̂, never into the third differences.
+  g.noise_sigma_differences = NoiseFromDifferences(identify, ny);
+  lower(g.noise_sigma_differences);
 
-  // Where the gap lies: the simulator on every record; each candidate on the proof records.
-  g.simulator_fit = Figures(model, c.parameters, c.segments, c.options, g.noise_sigma);
-  g.proof_before = Figures(model, c.parameters, proof, c.options, g.noise_sigma);
-  g.gap_before = GapFigure(g.proof_before);
-  double cell_samples = 0.0;
-  for (const SegmentFit& f : g.proof_before) cell_samples += f.num_samples;
-  cell_samples /= static_cast<double>(std::max<size_t>(g.proof_before.size(), 1));
-  g.gap_limit = std::max(0.1, 5.0 * std::sqrt(2.0 / std::max(cell_samples, 1.0)));
-  g.gap_significant = g.gap_before > g.gap_limit;
-  for (size_t i = 0; i < fitted.size(); ++i) {
-    GapCandidate k = fitted[i].candidate;
-    k.proof_fit = Figures(*built[i].model, fitted[i].at, built[i].proof, c.options, g.noise_sigma);
-    k.proof_gap = GapFigure(k.proof_fit);
-    g.candidates.push_back(std::move(k));
-  }
-  std::stable_sort(g.candidates.begin(), g.candidates.end(),
-                   [](const GapCandidate& a, const GapCandidate& b) {
-                     const double x = std::isfinite(a.delta_bic) ? a.delta_bic : 1e300;
-                     const double y = std::isfinite(b.delta_bic) ? b.delta_bic : 1e300;
-                     return x < y;
-                   });
-
-  // Acceptance: the best candidate the test favours whose proof gap shrinks.
-  const double shrink = 0.5 * g.gap_limit;
-  g.gap_after = g.gap_before;
-  g.proof_after = g.proof_before;
-  for (size_t i = 0; i < g.candidates.size(); ++i) {
-    GapCandidate& k = g.candidates[i];
-    if (k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
-        k.proof_gap < g.gap_before - shrink) {
-      k.accepted = true;
-      g.accepted.push_back(static_cast<int>(i));
-      g.gap_after = k.proof_gap;
-      g.proof_after = k.proof_fit;
-      break;
+  // Forward selection: fit every catalogue term on top of those accepted so far, accept
+  // the best the test favours whose proof gap shrinks, repeat until none is accepted.
+  const std::vector<Term> catalogue = Catalogue(c, identify, options, g.derivatives);
+  std::vector<Term> chosen;
+  ParameterSet at = c.parameters;  // the accepted model's parameters at its fit
+  std::shared_ptr<const Model> current_model = c.estimation_model;
+  std::vector<Segment> current_proof = proof;
+  double current_cost = g.simulator_cost;
+  std::vector<double> first_step_bic(catalogue.size(), kNaN);
+  for (int step = 1; step <= options.max_effects; ++step) {
+    // After the first step only the terms that improved the simulator's fit alone
+    // (ΔBIC < 0 at step 1) are tried again: an effect the records show improves it.
+    std::vector<Term> tried;
+    for (size_t t = 0; t < catalogue.size(); ++t) {
+      bool taken = false;
+      for (const Term& a : chosen) taken = taken || a.Group() == catalogue[t].Group();
+      if (!taken && (step == 1 || first_step_bic[t] < 0.0)) tried.push_back(catalogue[t]);
     }
+    if (tried.empty()) break;
+    struct Outcome {
+      Built built;
+      Fitted fitted;
+      std::string error;
+    };
+    std::vector<Outcome> outcomes =
+        ParallelMap<Outcome>(static_cast<int>(tried.size()), options.threads, [&](int i) {
+          Outcome o;
+          std::vector<Term> terms = chosen;
+          terms.push_back(tried[static_cast<size_t>(i)]);
+          try {
+            o.built = Build(c, terms, at, identify, proof);
+            o.fitted = Fit(o.built, terms.back(), c);
+          } catch (const InputError& e) {  // a term this model cannot take
+            o.fitted.candidate.effect = terms.back().effect;
+            o.fitted.candidate.target = terms.back().target;
+            o.fitted.candidate.message = e.what();
+            o.fitted.candidate.cost = kNaN;
+          }
+          return o;
+        });
+    for (const Outcome& o : outcomes) {
+      if (o.fitted.candidate.converged) lower(o.fitted.noise_sigma);
+    }
+    // The figures of this step, all with the σ known now.
+    const std::vector<SegmentFit> current_fit =
+        Figures(*current_model, at, current_proof, quiet, g.noise_sigma);
+    const double current_gap = GapFigure(current_fit);
+    if (step == 1) {
+      double cell_samples = 0.0;
+      for (const SegmentFit& f : current_fit) cell_samples += f.num_samples;
+      cell_samples /= static_cast<double>(std::max<size_t>(current_fit.size(), 1));
+      g.gap_limit = std::max(0.1, 5.0 * std::sqrt(2.0 / std::max(cell_samples, 1.0)));
+    }
+    std::vector<int> order;
+    std::vector<GapCandidate> step_candidates;
+    for (Outcome& o : outcomes) {
+      GapCandidate k = o.fitted.candidate;
+      k.step = step;
+      const double added = static_cast<double>(o.built.added.size());
+      k.score = 2.0 * (current_cost - k.cost);
+      k.delta_bic = -k.score + added * log_n;
+      if (o.built.model) {
+        k.proof_fit = Figures(*o.built.model, o.fitted.at, o.built.proof, quiet, g.noise_sigma);
+        k.proof_gap = GapFigure(k.proof_fit);
+      } else {
+        k.proof_gap = kNaN;
+      }
+      order.push_back(static_cast<int>(step_candidates.size()));
+      step_candidates.push_back(std::move(k));
+    }
+    std::stable_sort(order.begin(), order.end(), [&](int x, int y) {
+      const double a = step_candidates[static_cast<size_t>(x)].delta_bic;
+      const double b = step_candidates[static_cast<size_t>(y)].delta_bic;
+      return (std::isfinite(a) ? a : 1e300) < (std::isfinite(b) ? b : 1e300);
+    });
+    const double shrink = 0.5 * g.gap_limit;
+    auto passes = [&](const GapCandidate& k) {
+      return k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
+             k.proof_gap < current_gap - shrink;
+    };
+    int best = -1;
+    for (int i : order) {
+      if (passes(step_candidates[static_cast<size_t>(i)])) {
+        best = i;
+        break;
+      }
+    }
+    // Ambiguity: another candidate the identify records favour as strongly (its BIC within
+    // the margin of the best's) that shrinks the proof gap too: they cannot tell them apart.
+    std::vector<int> rivals;
+    if (best >= 0) {
+      const GapCandidate& b = step_candidates[static_cast<size_t>(best)];
+      for (int i : order) {
+        const GapCandidate& k = step_candidates[static_cast<size_t>(i)];
+        if (i != best && passes(k) && k.delta_bic - b.delta_bic < options.bic_margin) {
+          rivals.push_back(i);
+        }
+      }
+    }
+    if (step == 1) {
+      for (size_t t = 0; t < step_candidates.size(); ++t) {
+        first_step_bic[t] = step_candidates[t].delta_bic;  // tried == catalogue at step 1
+      }
+    }
+    const size_t base = g.candidates.size();
+    for (int i : order) g.candidates.push_back(step_candidates[static_cast<size_t>(i)]);
+    auto index_of = [&](int i) {
+      return static_cast<int>(base + static_cast<size_t>(
+                                         std::find(order.begin(), order.end(), i) - order.begin()));
+    };
+    if (best < 0) break;
+    GapCandidate& accepted = g.candidates[static_cast<size_t>(index_of(best))];
+    if (!rivals.empty()) {
+      GapAmbiguity a;
+      a.step = step;
+      a.candidates.push_back(index_of(best));
+      for (int r : rivals) {
+        GapCandidate& rival = g.candidates[static_cast<size_t>(index_of(r))];
+        a.candidates.push_back(index_of(r));
+        rival.ambiguous_with.push_back(accepted.effect + " " + accepted.target);
+        accepted.ambiguous_with.push_back(rival.effect + " " + rival.target);
+        a.suggestions.push_back(SeparatingManoeuvre(accepted, rival));
+      }
+      g.ambiguities.push_back(a);
+      break;  // neither is accepted: the records cannot say which
+    }
+    accepted.accepted = true;
+    g.accepted.push_back(index_of(best));
+    chosen.push_back(tried[static_cast<size_t>(best)]);
+    at = outcomes[static_cast<size_t>(best)].fitted.at;
+    current_model = outcomes[static_cast<size_t>(best)].built.model;
+    current_proof = outcomes[static_cast<size_t>(best)].built.proof;
+    current_cost = accepted.cost;
+    // A proof gap below half its significance level leaves nothing a further term could
+    // shrink by the margin acceptance asks (it would have to fall below zero).
+    if (accepted.proof_gap < shrink) break;
   }
-  if (!g.accepted.empty()) {
-    g.verdict = g.candidates[g.accepted.front()].effect == "derivative" ? "derivative" : "effect";
+
+  // Where the gap lies, with the final σ: the simulator on every record, and the proof
+  // records before (the simulator) and after (with every accepted term).
+  g.simulator_fit = Figures(model, c.parameters, segments, quiet, g.noise_sigma);
+  g.proof_before = Figures(model, c.parameters, proof, quiet, g.noise_sigma);
+  g.gap_before = GapFigure(g.proof_before);
+  g.gap_significant = g.gap_before > g.gap_limit;
+  if (chosen.empty()) {
+    g.proof_after = g.proof_before;
+    g.gap_after = g.gap_before;
   } else {
-    g.verdict = g.gap_significant ? "unexplained" : "none";
+    g.proof_after = Figures(*current_model, at, current_proof, quiet, g.noise_sigma);
+    g.gap_after = GapFigure(g.proof_after);
+  }
+  bool effect = false;
+  for (const Term& t : chosen) effect = effect || t.effect != "derivative";
+  g.explained_fraction = g.gap_significant && g.gap_before > 0.0
+                             ? 1.0 - std::max(g.gap_after, 0.0) / g.gap_before
+                             : kNaN;
+  if (!g.ambiguities.empty() && chosen.empty()) {
+    g.verdict = "ambiguous";
+  } else if (g.gap_after > g.gap_limit) {
+    // Accepted terms that leave a significant gap explain part of it, not the gap: the
+    // rest lives where the proof_after figures show it.
+    g.verdict = "unexplained";
+  } else if (!chosen.empty()) {
+    g.verdict = effect ? "effect" : "derivative";
+  } else {
+    g.verdict = "none";
   }
   return g;
 }
@@ -413,20 +842,50 @@ std::string GapSummary::BriefReport() const {
                 verdict.c_str(), gap_before, gap_after, gap_limit);
   out << line;
   for (int i : accepted) out << "accepted:" << CandidateLine(candidates[i]);
+  if (verdict == "unexplained" && !accepted.empty()) {
+    std::snprintf(line, sizeof line,
+                  "the accepted terms explain %.0f %% of the proof gap; what remains is "
+                  "significant (see the proof records after)\n",
+                  100.0 * explained_fraction);
+    out << line;
+  }
+  for (const GapAmbiguity& a : ambiguities) {
+    out << "ambiguous at step " << a.step << ": the identify records cannot tell apart\n";
+    for (int i : a.candidates) out << CandidateLine(candidates[i]);
+    for (size_t r = 0; r < a.suggestions.size(); ++r) {
+      out << "  to separate " << candidates[a.candidates[0]].effect << " "
+          << candidates[a.candidates[0]].target << " from "
+          << candidates[a.candidates[r + 1]].effect << " " << candidates[a.candidates[r + 1]].target
+          << ", fly " << a.suggestions[r] << "\n";
+    }
+  }
   const size_t shown = std::min<size_t>(candidates.size(), 5);
-  out << "best candidates:\n";
-  for (size_t i = 0; i < shown; ++i) out << CandidateLine(candidates[i]);
+  out << "best candidates of step 1 (step, effect, target):\n";
+  for (size_t i = 0; i < shown && candidates[i].step == 1; ++i) out << CandidateLine(candidates[i]);
   return out.str();
 }
 
 std::string GapSummary::FullReport() const {
   std::ostringstream out;
   out << BriefReport();
-  out << "noise σ (the smallest of the fits on the identify records):";
+  out << "noise σ (the smaller of the third-difference level and the fits' √R̂_ii):";
   for (int i = 0; i < noise_sigma.size(); ++i) {
     out << " " << output_names[i] << " " << noise_sigma[i];
   }
-  out << "\nthe simulator on every record (* flagged):\n";
+  out << "\n";
+  for (const GapTrim& t : trim) {
+    if (t.states.empty()) continue;
+    out << "trim check " << t.record << ": x0 from a line over the " << t.lead_samples
+        << " samples before the inputs move:";
+    for (const GapTrim::State& x : t.states) {
+      char text[160];
+      std::snprintf(text, sizeof text, " %s %.6g -> %.6g", x.name.c_str(), x.first_sample,
+                    x.lead_fit);
+      out << text;
+    }
+    out << "\n";
+  }
+  out << "the simulator on every record (* flagged):\n";
   for (const SegmentFit& f : simulator_fit) out << Cell(f);
   out << "derivatives identified on the identify records"
       << (derivative_fit_converged ? "" : " (fit not converged)") << ":\n";
@@ -437,7 +896,7 @@ std::string GapSummary::FullReport() const {
         d.name.c_str(), d.simulator, d.identified, d.sigma, d.z, d.differs ? "  differs" : "");
     out << line;
   }
-  out << "candidates (ranked):\n";
+  out << "candidates (by step, ranked):\n";
   for (const GapCandidate& k : candidates) out << CandidateLine(k);
   out << "proof records after:\n";
   for (const SegmentFit& f : proof_after) out << Cell(f);
@@ -475,14 +934,17 @@ json CandidateJson(const GapCandidate& k) {
         {{"name", p.name}, {"value", Number(p.value)}, {"std_dev", Number(p.std_dev)}});
   }
   json j = {{"effect", k.effect}};
-  j[k.effect == "sensor_bias" ? "channel" : (k.effect == "derivative" ? "derivative" : "axis")] =
-      k.target;
+  const bool channel = k.effect.rfind("sensor_", 0) == 0;
+  const bool derivative = k.effect == "derivative" || k.effect == "downwash_lag";
+  j[channel ? "channel" : (derivative ? "derivative" : "axis")] = k.target;
+  j["step"] = k.step;
   j["parameters"] = params;
   j["score"] = Number(k.score);
   j["delta_bic"] = Number(k.delta_bic);
   j["proof_gap"] = Number(k.proof_gap);
   j["converged"] = k.converged;
   j["accepted"] = k.accepted;
+  j["ambiguous_with"] = k.ambiguous_with;
   if (!k.message.empty()) j["message"] = k.message;
   return j;
 }
@@ -492,12 +954,23 @@ json CandidateJson(const GapCandidate& k) {
 std::string GapJson(const GapSummary& g) {
   json j;
   j["verdict"] = g.verdict;
+  j["explained_fraction"] = Number(g.explained_fraction);
   json candidates = json::array();
   for (const GapCandidate& k : g.candidates) candidates.push_back(CandidateJson(k));
   j["candidates"] = candidates;
   json accepted = json::array();
   for (int i : g.accepted) accepted.push_back(CandidateJson(g.candidates[i]));
   j["accepted"] = accepted;
+  json ambiguities = json::array();
+  for (const GapAmbiguity& a : g.ambiguities) {
+    json names = json::array();
+    for (int i : a.candidates) {
+      names.push_back(g.candidates[static_cast<size_t>(i)].effect + " " +
+                      g.candidates[static_cast<size_t>(i)].target);
+    }
+    ambiguities.push_back({{"step", a.step}, {"candidates", names}, {"separate_by", a.suggestions}});
+  }
+  j["ambiguities"] = ambiguities;
   j["gap"] = {{"figure", "mean over proof cells of (RMS/sigma)^2 - 1"},
               {"limit", Number(g.gap_limit)},
               {"significant", g.gap_significant},
@@ -508,11 +981,29 @@ std::string GapJson(const GapSummary& g) {
     records.push_back({{"name", g.segment_names[s]}, {"role", ToString(g.roles[s])}});
   }
   j["records"] = records;
+  json trim = json::array();
+  for (const GapTrim& t : g.trim) {
+    json states = json::array();
+    for (const GapTrim::State& x : t.states) {
+      states.push_back({{"state", x.name},
+                        {"first_sample", Number(x.first_sample)},
+                        {"lead_fit", Number(x.lead_fit)}});
+    }
+    trim.push_back({{"record", t.record}, {"lead_samples", t.lead_samples}, {"initial_state", states}});
+  }
+  j["trim"] = trim;
   json sigma = json::object();
   for (int i = 0; i < g.noise_sigma.size(); ++i)
     sigma[g.output_names[i]] = Number(g.noise_sigma[i]);
-  j["noise_sigma"] = {{"source", "smallest sqrt(R_ii) of the fits on the identify records"},
-                      {"sigma", sigma}};
+  json differences = json::object();
+  for (int i = 0; i < g.noise_sigma_differences.size(); ++i) {
+    differences[g.output_names[i]] = Number(g.noise_sigma_differences[i]);
+  }
+  j["noise_sigma"] = {{"source",
+                       "the smaller of the measurements' third-difference noise level and the "
+                       "smallest sqrt(R_ii) of the fits on the identify records"},
+                      {"sigma", sigma},
+                      {"third_differences", differences}};
   j["simulator"] = Cells(g.simulator_fit);
   json derivatives = json::array();
   for (const GapDerivative& d : g.derivatives) {
@@ -534,7 +1025,10 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   reader.AllowKeys(root, {"gap"}, "the gap file");
   const toml::value& gap = reader.Table(reader.Require(root, "gap", "the gap file"), "[gap]");
   reader.AllowKeys(
-      gap, {"case", "roles", "controls", "bic_margin", "derivative_z_limit", "catalogue"}, "[gap]");
+      gap,
+      {"case", "roles", "controls", "bic_margin", "derivative_z_limit", "catalogue", "max_effects",
+       "threads", "trim_lead_s"},
+      "[gap]");
   GapFile f;
   f.path = source_name;
   std::string case_path = reader.String(reader.Require(gap, "case", "[gap]"), "gap.case");
@@ -560,23 +1054,35 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
     f.options.derivative_z_limit =
         reader.Number(*v, "gap.derivative_z_limit", internal::NumberRange::Positive());
   }
+  if (const toml::value* v = reader.Find(gap, "max_effects")) {
+    f.options.max_effects = reader.Integer(*v, "gap.max_effects", 1, 10);
+  }
+  if (const toml::value* v = reader.Find(gap, "trim_lead_s")) {
+    f.options.trim_lead_s =
+        reader.Number(*v, "gap.trim_lead_s", internal::NumberRange::Closed(0.0, 60.0));
+  }
+  if (const toml::value* v = reader.Find(gap, "threads")) {
+    f.options.threads = reader.Integer(*v, "gap.threads", 0, 1024);
+  }
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
-    f.options.time_delay = f.options.actuator_lag = f.options.sensor_bias = f.options.derivative =
-        false;
+    GapOptions& o = f.options;
+    const std::vector<std::pair<const char*, bool*>> kinds = {
+        {"time_delay", &o.time_delay},     {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},     {"deadzone", &o.deadzone},
+        {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
+        {"sensor_scale", &o.sensor_scale}, {"sensor_delay", &o.sensor_delay},
+        {"downwash_lag", &o.downwash_lag}, {"derivative", &o.derivative}};
+    for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
-      if (kind == "time_delay") {
-        f.options.time_delay = true;
-      } else if (kind == "actuator_lag") {
-        f.options.actuator_lag = true;
-      } else if (kind == "sensor_bias") {
-        f.options.sensor_bias = true;
-      } else if (kind == "derivative") {
-        f.options.derivative = true;
-      } else {
+      bool known = false;
+      std::string list;
+      for (const auto& k : kinds) {
+        if (kind == k.first) *k.second = known = true;
+        list += (list.empty() ? "" : ", ") + std::string(k.first);
+      }
+      if (!known) {
         reader.FailAt(gap, "catalogue",
-                      "gap.catalogue: expected time_delay, actuator_lag, sensor_bias or "
-                      "derivative, found \"" +
-                          kind + "\"");
+                      "gap.catalogue: expected one of " + list + ", found \"" + kind + "\"");
       }
     }
   }

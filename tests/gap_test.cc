@@ -196,7 +196,7 @@ TEST(Gap, WithoutAnEffectTheVerdictIsNone) {
 
 // The delay again, with a catalogue that cannot explain it (biases only): nothing is
 // accepted and the proof gap stays significant, so the verdict is "unexplained".
-TEST(Gap, AnEffectOutsideTheCatalogueIsUnexplained) {
+TEST(Gap, AnEffectOutsideASmallCatalogueIsUnexplained) {
   const CaseDefinition& sim = Simulator();
   aircraft::ControlEffect delay;
   delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
@@ -208,13 +208,174 @@ TEST(Gap, AnEffectOutsideTheCatalogueIsUnexplained) {
     theta.Add(p);
   }
   GapOptions options;
-  options.time_delay = options.actuator_lag = options.derivative = false;
+  options.time_delay = options.actuator_lag = options.derivative = options.rate_limit =
+      options.deadzone = options.control_shaping = options.sensor_scale = options.sensor_delay =
+          options.downwash_lag = false;
   const GapSummary g = DiagnoseGap(Airplane(truth, theta, 505, true), kRoles, options);
   Print(g);
-  EXPECT_EQ(g.candidates.size(), 6u);  // one bias per output
+  EXPECT_EQ(g.candidates.size(), 6u);  // one bias per output, one step
   EXPECT_TRUE(g.accepted.empty());
   EXPECT_TRUE(g.gap_significant) << g.gap_before << " against " << g.gap_limit;
   EXPECT_EQ(g.verdict, "unexplained");
+  EXPECT_EQ(g.gap_after, g.gap_before);
+}
+
+// An effect no catalogue holds, made up for the test: a 3 Hz structural vibration on the
+// pitch-rate gyro (0.004 rad/s, four noise σ). Whatever the full catalogue accepts, the
+// proof gap stays significant ("unexplained"), and it lives in q.
+TEST(Gap, AnEffectOutsideTheFullCatalogueIsUnexplainedAndLocated) {
+  const CaseDefinition& sim = Simulator();
+  CaseDefinition airplane = Airplane(*sim.estimation_model, sim.parameters, 606, false);
+  for (Segment& s : airplane.segments) {
+    for (int k = 0; k < s.num_samples(); ++k) {
+      s.measurements(2, k) += 0.004 * std::sin(2.0 * M_PI * 3.0 * s.sample_time_s * k);
+    }
+  }
+  const GapSummary g = DiagnoseGap(airplane, kRoles);
+  Print(g);
+  EXPECT_EQ(g.verdict, "unexplained");
+  EXPECT_GT(g.gap_after, g.gap_limit);
+  double worst = -1.0;
+  std::string where;
+  for (const SegmentFit& f : g.proof_after) {
+    if (f.rms_over_noise > worst) {
+      worst = f.rms_over_noise;
+      where = f.output;
+    }
+  }
+  EXPECT_EQ(where, "q") << "the remaining gap should be located in the pitch-rate channel";
+}
+
+// Two effects at once, an elevator delay and an alpha-vane bias: forward selection
+// accepts both (in either order) and the proof gap shrinks by at least 80 %.
+TEST(Gap, TwoEffectsAtOnceAreBothFound) {
+  const CaseDefinition& sim = Simulator();
+  aircraft::ControlEffect delay;
+  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
+  delay.input = "de";
+  auto delayed = std::make_shared<aircraft::ControlEffectsModel>(
+      sim.estimation_model, std::vector<aircraft::ControlEffect>{delay});
+  InstrumentTerm bias;
+  bias.kind = InstrumentTerm::Kind::kBias;
+  bias.output = 1;  // alpha
+  const InstrumentedModel truth(delayed, {bias});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : delayed->EffectParameters()) {
+    p.value = 0.08;
+    theta.Add(p);
+  }
+  Parameter b;
+  b.name = truth.signature().parameters.back();
+  b.value = 0.01;
+  theta.Add(b);
+  CaseDefinition airplane = Simulator();
+  {
+    // Fly the delayed model from the effect states' equilibrium, as Airplane() does for a
+    // control-effects model, then add the bias by the instrument model.
+    std::vector<Segment> flown = airplane.segments;
+    for (Segment& s : flown) {
+      s.initial_state = delayed->InitialState(s.initial_state, s.inputs.col(0),
+                                              theta.values().head(delayed->num_parameters()));
+      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
+    }
+    const EstimationSummary p = PredictOutputError(truth, theta, flown);
+    ASSERT_EQ(p.model_outputs.size(), airplane.segments.size()) << p.message;
+    std::mt19937_64 rng(707);
+    std::normal_distribution<double> noise(0.0, 1.0);
+    const std::vector<std::string>& outputs = truth.signature().outputs;
+    for (size_t s = 0; s < airplane.segments.size(); ++s) {
+      Eigen::MatrixXd z = p.model_outputs[s];
+      for (int k = 0; k < z.cols(); ++k) {
+        for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
+      }
+      airplane.segments[s].measurements = z;
+    }
+  }
+  const GapSummary g = DiagnoseGap(airplane, kRoles);
+  Print(g);
+  EXPECT_EQ(g.verdict, "effect");
+  ASSERT_EQ(g.accepted.size(), 2u);
+  bool found_delay = false, found_bias = false;
+  for (int i : g.accepted) {
+    const GapCandidate& k = g.candidates[static_cast<size_t>(i)];
+    ASSERT_FALSE(k.parameters.empty());
+    const GapParameter& p = k.parameters.front();
+    if (k.effect == "time_delay" && k.target == "de") {
+      found_delay = true;
+      EXPECT_LT(std::abs(p.value - 0.08), std::max(2.0 * p.std_dev, 0.05 * 0.08)) << p.value;
+    }
+    if (k.effect == "sensor_bias" && k.target == "alpha") {
+      found_bias = true;
+      EXPECT_LT(std::abs(p.value - 0.01), std::max(2.0 * p.std_dev, 0.05 * 0.01)) << p.value;
+    }
+  }
+  EXPECT_TRUE(found_delay);
+  EXPECT_TRUE(found_bias);
+  EXPECT_LT(g.gap_after, 0.2 * g.gap_before);
+}
+
+// Downwash lag (C_m on alpha-dot) missing from the simulator, on elevator 3-2-1-1
+// manoeuvres only.
+TEST(Gap, DownwashLagOnShortPeriodManoeuvres) {
+  CaseDefinition sim = Simulator();
+  const double truth = sim.parameters[sim.parameters.IndexOrThrow("Cmalphadot")].value;
+  ASSERT_LT(truth, 0.0);
+  CaseDefinition airplane = Airplane(*sim.estimation_model, sim.parameters, 808, false);
+  airplane.parameters.SetValue("Cmalphadot", 0.0);  // the simulator lacks it
+  const GapSummary g = DiagnoseGap(airplane, kRoles);
+  Print(g);
+  // The records separate the two here (docs/gap.md, "Downwash lag and C_mq"): alpha-dot
+  // is not q on these records, and C_mq alone leaves a proof gap that C_malphadot does not.
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "downwash_lag");
+  EXPECT_TRUE(best.accepted);
+  EXPECT_EQ(g.verdict, "effect");
+  EXPECT_TRUE(g.ambiguities.empty());
+  ASSERT_EQ(best.parameters.size(), 1u);
+  const GapParameter& p = best.parameters.front();
+  EXPECT_LT(std::abs(p.value - truth), std::max(2.0 * p.std_dev, 0.05 * std::abs(truth)))
+      << p.value << " ± " << p.std_dev;
+  EXPECT_LT(g.gap_after, 0.2 * g.gap_before);
+  for (const GapCandidate& k : g.candidates) {
+    if (k.step == 1 && k.effect == "derivative" && k.target == "Cmq") {
+      EXPECT_GT(k.delta_bic - best.delta_bic, GapOptions().bic_margin);
+    }
+  }
+}
+
+// Two candidates that both pass and lie within the margin of each other's ΔBIC are
+// "ambiguous", named with the manoeuvre that would separate them, and neither is
+// accepted. The delay and the lag differ by 1819 in ΔBIC on these records; a margin of
+// 5000 puts them within it.
+TEST(Gap, CandidatesWithinTheMarginAreAmbiguous) {
+  const CaseDefinition& sim = Simulator();
+  aircraft::ControlEffect delay;
+  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
+  delay.input = "de";
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : truth.EffectParameters()) {
+    p.value = 0.1;
+    theta.Add(p);
+  }
+  GapOptions options;
+  options.bic_margin = 5000.0;  // delay −7014, lag −5195 (docs/gap.md): 1819 apart
+  options.sensor_bias = options.sensor_scale = options.sensor_delay = options.derivative =
+      options.downwash_lag = options.deadzone = options.control_shaping = options.rate_limit =
+          false;
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles, options);
+  Print(g);
+  EXPECT_EQ(g.verdict, "ambiguous");
+  EXPECT_TRUE(g.accepted.empty());
+  ASSERT_EQ(g.ambiguities.size(), 1u);
+  ASSERT_EQ(g.ambiguities[0].candidates.size(), 2u);
+  EXPECT_EQ(g.candidates[static_cast<size_t>(g.ambiguities[0].candidates[0])].effect,
+            "time_delay");
+  EXPECT_EQ(g.candidates[static_cast<size_t>(g.ambiguities[0].candidates[1])].effect,
+            "actuator_lag");
+  ASSERT_EQ(g.ambiguities[0].suggestions.size(), 1u);
+  EXPECT_NE(g.ambiguities[0].suggestions[0].find("sharper inputs"), std::string::npos);
   EXPECT_EQ(g.gap_after, g.gap_before);
 }
 

@@ -30,17 +30,34 @@ struct GapOptions {
   /// A derivative identified on the identify records differs from the simulator's when
   /// |Δ|/σ exceeds this [-], (0, ∞).
   double derivative_z_limit = 3.0;
-  /// The inputs that get a time_delay and an actuator_lag candidate; empty: the model's
-  /// inputs named de, da, dr, df or throttle.
+  /// The inputs that get control-system candidates (time_delay, actuator_lag, rate_limit,
+  /// and deadzone and control_shaping where the command starts near zero); empty: the
+  /// model's inputs named de, da, dr, df or throttle that move on the identify records.
   std::vector<std::string> controls;
-  /// Which kinds of candidate the catalogue holds.
+  /// Which kinds of candidate the catalogue holds (docs/gap.md, "The catalogue").
   bool time_delay = true;
   bool actuator_lag = true;
+  bool rate_limit = true;
+  bool deadzone = true;
+  bool control_shaping = true;
   bool sensor_bias = true;
+  bool sensor_scale = true;
+  bool sensor_delay = true;
+  /// Frees the C_m term on α̇ c̄/(2V) of the simulator's derivative set (when it has one).
+  bool downwash_lag = true;
   bool derivative = true;
+  /// The trim check (docs/gap.md): over the quiet lead of each record, at most this long
+  /// [s], the initial state the case took from one measured sample is replaced by the
+  /// intercept of a line fitted to the lead; [0, 60], 0 turns it off.
+  double trim_lead_s = 1.0;
+  /// Forward selection stops after this many accepted terms, [1, 10].
+  int max_effects = 4;
+  /// Threads for the candidate fits (0: every core); the result is the same for any.
+  int threads = 0;
 
   /// False, with a message naming the field, when bic_margin or derivative_z_limit is not
-  /// positive and finite or a control name is empty.
+  /// positive and finite, max_effects or threads is out of range, or a control name is
+  /// empty.
   bool IsValid(std::string* error) const;
 };
 
@@ -55,18 +72,24 @@ struct GapParameter {
 /// One candidate effect: a parametrised term added to the simulator, fitted by output
 /// error on the identify records with the simulator's derivatives held (docs/gap.md).
 struct GapCandidate {
-  /// "time_delay", "actuator_lag", "sensor_bias" or "derivative".
+  /// "time_delay", "actuator_lag", "rate_limit", "deadzone", "control_shaping",
+  /// "sensor_bias", "sensor_scale", "sensor_delay", "downwash_lag" or "derivative".
   std::string effect;
-  /// The control input (time_delay, actuator_lag), the output channel (sensor_bias) or
-  /// the derivative's name (derivative).
+  /// The control input (time_delay … control_shaping), the output channel (sensor_*) or
+  /// the derivative's name (downwash_lag, derivative).
   std::string target;
+  /// The forward-selection step that fitted it (1: on the simulator alone; s: on the
+  /// simulator with the s − 1 terms accepted before).
+  int step = 1;
   std::vector<GapParameter> parameters;
   /// J, the negative log-likelihood (7) of docs/estimator.md at the candidate's fit.
   double cost = 0.0;
-  /// Likelihood-ratio statistic 2 (J_simulator − J_candidate) [-] (χ² with k degrees of
-  /// freedom when the candidate is not there).
+  /// Likelihood-ratio statistic 2 (J_before − J_candidate) [-] against the model of its
+  /// step (the simulator with the terms accepted before; χ² with k degrees of freedom when
+  /// the candidate is not there).
   double score = 0.0;
-  /// BIC_candidate − BIC_simulator = −score + k ln N [-]; negative favours the candidate.
+  /// BIC_candidate − BIC_before = −score + k ln N [-], k the candidate's own parameters;
+  /// negative favours the candidate.
   double delta_bic = 0.0;
   /// Gap figure on the proof records with the candidate in the simulator [-].
   double proof_gap = 0.0;
@@ -74,8 +97,21 @@ struct GapCandidate {
   std::vector<SegmentFit> proof_fit;
   bool converged = false;
   bool accepted = false;
+  /// The candidates of the same step the identify records cannot tell from this one
+  /// ("derivative Cmq"), GapAmbiguity.
+  std::vector<std::string> ambiguous_with;
   /// Why a fit failed, or empty.
   std::string message;
+};
+
+/// Candidates of one step that explain the identify records equally well: each passes
+/// the acceptance test and their ΔBIC differ by less than the margin (docs/gap.md).
+struct GapAmbiguity {
+  int step = 1;
+  /// Indices into GapSummary::candidates, the best first.
+  std::vector<int> candidates;
+  /// Per rival (candidates[1..]), the manoeuvre that would separate it from the best.
+  std::vector<std::string> suggestions;
 };
 
 /// A derivative of the simulator against the one identified on the identify records.
@@ -90,16 +126,37 @@ struct GapDerivative {
   bool differs = false;
 };
 
+/// The trim check of one record (GapOptions::trim_lead_s).
+struct GapTrim {
+  std::string record;
+  /// Samples before any input moves by a tenth of its excursion (at most trim_lead_s).
+  int lead_samples = 0;
+  /// The initial states replaced: the first sample, and the lead line's intercept.
+  struct State {
+    std::string name;
+    double first_sample = 0.0;
+    double lead_fit = 0.0;
+  };
+  std::vector<State> states;
+};
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
   std::vector<GapRole> roles;
+  /// Per record, in the case's order (empty with trim_lead_s = 0).
+  std::vector<GapTrim> trim;
   std::vector<std::string> output_names;
-  /// The noise standard deviation σ_i of each output [output unit, SI]: the smallest
+  /// The noise standard deviation σ_i of each output [output unit, SI]: the smallest of
   /// √R̂_ii over the output-error fits on the identify records (the simulator held, its
-  /// derivatives free, every converged candidate), the channel's best explanation; a fit
-  /// that lacks the effect puts it into its R̂ (docs/gap.md, "The noise level").
+  /// derivatives free, every converged candidate of every step) — the channel's best
+  /// explanation, since a fit that lacks the effect puts it into its R̂ — and of
+  /// noise_sigma_differences (docs/gap.md, "The noise level").
   Eigen::VectorXd noise_sigma;
+  /// σ_i from the identify records' measurements alone: 1.4826 · median |Δ³z_i| / √20
+  /// (NaN where it cannot be formed). Unlike every R̂, it does not grow with a systematic
+  /// residual no candidate explains.
+  Eigen::VectorXd noise_sigma_differences;
   /// The simulator flown with its parameters held on every record, per record and
   /// channel, in units of noise_sigma (FitNoiseReference::kIdentification).
   std::vector<SegmentFit> simulator_fit;
@@ -110,19 +167,27 @@ struct GapSummary {
   /// of the residuals the fits use.
   double simulator_cost = 0.0;
   int num_data = 0;
-  /// Ranked: accepted first, then by ΔBIC ascending.
+  /// Every candidate fitted, by step, and within a step by ΔBIC ascending.
   std::vector<GapCandidate> candidates;
-  /// Indices into candidates of the accepted ones (at most one in this slice).
+  /// Indices into candidates of the accepted ones, in the order forward selection took
+  /// them.
   std::vector<int> accepted;
-  /// "effect", "derivative", "none" or "unexplained".
+  /// Where selection stopped on candidates it could not tell apart.
+  std::vector<GapAmbiguity> ambiguities;
+  /// "effect" (an accepted term other than a derivative), "derivative" (only derivatives
+  /// accepted), "ambiguous" (nothing accepted, the first step ambiguous), "none" (nothing
+  /// accepted, the proof gap not significant) or "unexplained" (the proof gap after the
+  /// accepted terms, if any, still significant: they explain part of it at most).
   std::string verdict;
   /// Gap figure G = mean over proof cells of (RMS/σ)² − 1, before (the simulator) and
-  /// after (with the accepted candidate; = before when none is accepted).
+  /// after (with every accepted term; = before when none is accepted), with the final σ.
   double gap_before = 0.0;
   double gap_after = 0.0;
   /// G above this is significant: max(0.1, 5 √(2 / N̄)), N̄ the mean samples per proof cell.
   double gap_limit = 0.0;
   bool gap_significant = false;
+  /// 1 − max(G_after, 0) / G_before when the gap before was significant, else NaN.
+  double explained_fraction = 0.0;
   std::vector<SegmentFit> proof_before;
   std::vector<SegmentFit> proof_after;
 
@@ -137,11 +202,14 @@ struct GapSummary {
 /// role roles[s] (one per segment, at least one identify and one proof). Throws
 /// InputError on bad roles or options; a failed fit is reported in its candidate.
 ///
-/// Each candidate adds k = 1 parameter and is fitted on the identify records with the
-/// simulator's parameters held; with J the negative log-likelihood (final_cost) and n the
-/// residuals used, score = 2 (J_simulator − J) and ΔBIC = −score + k ln n (docs/gap.md,
-/// G-1, G-2). The best-ranked candidate with ΔBIC < −bic_margin whose proof gap figure
-/// falls below gap_before − ½ gap_limit is accepted.
+/// Forward selection (docs/gap.md): at each step every catalogue term not yet taken is
+/// added to the simulator with the terms accepted so far (theirs free, the simulator's
+/// parameters held) and fitted on the identify records; with J the negative
+/// log-likelihood (final_cost) and n the residuals used, score = 2 (J_before − J) and
+/// ΔBIC = −score + k ln n (G-1, G-2). The best-ranked candidate with ΔBIC < −bic_margin
+/// whose proof gap figure falls below the step's gap − ½ gap_limit is accepted, unless
+/// another such candidate lies within bic_margin of its ΔBIC (ambiguous: selection stops).
+/// The candidate fits of a step run on options.threads threads.
 GapSummary DiagnoseGap(const CaseDefinition& simulator, const std::vector<GapRole>& roles,
                        const GapOptions& options = {});
 
