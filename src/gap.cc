@@ -3,9 +3,9 @@
 
 #include <algorithm>
 #include <atomic>
-#include <exception>
 #include <cmath>
 #include <cstdio>
+#include <exception>
 #include <filesystem>
 #include <fstream>
 #include <limits>
@@ -85,8 +85,10 @@ struct Term {
 
 // The order of a control chain from the pilot's command to the surface: gearing and
 // thresholds at the stick, then the delay, then the actuator.
-int ChainRank(aircraft::ControlEffect::Kind k) {
-  using K = aircraft::ControlEffect::Kind;
+using Kind = aircraft::ControlEffect::Kind;
+
+int ChainRank(Kind k) {
+  using K = Kind;
   switch (k) {
     case K::kShaping:
       return 0;
@@ -110,6 +112,7 @@ struct Built {
   std::vector<Segment> identify, proof;
   std::vector<std::string> fitted;  // every free parameter (the accepted terms' too)
   std::vector<std::string> added;   // the newest term's parameters
+  OutputErrorOptions options;       // the case's, with the integrator substeps a delay needs
 };
 
 void ExtendInitialStates(const aircraft::ControlEffectsModel& model, const Eigen::VectorXd& theta,
@@ -152,11 +155,38 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
                      return ChainRank(x.kind) < ChainRank(y.kind);
                    });
   std::vector<Parameter> extra;
+  b.options = c.options;
+  b.options.optimizer.callback = nullptr;  // fits run on worker threads
+  b.options.coloured_residual_correction = false;
   if (!controls.empty()) {
     auto wrapped = std::make_shared<aircraft::ControlEffectsModel>(model, controls);
-    const double h = identify.front().sample_time_s / c.options.integrator.substeps;
+    // RK4 keeps the second-order Padé delay stable for τ ≥ 1.5 h: enough substeps that
+    // a delay down to 20 ms can be represented (3 at 25 Hz, 2 at 50 Hz).
+    bool delay = false;
+    for (const aircraft::ControlEffect& e : controls) delay = delay || e.kind == Kind::kTimeDelay;
+    if (delay) {
+      const int needed = static_cast<int>(std::ceil(1.5 * identify.front().sample_time_s / 0.02));
+      b.options.integrator.substeps = std::max(b.options.integrator.substeps, needed);
+    }
+    const double h = identify.front().sample_time_s / b.options.integrator.substeps;
     for (Parameter p : wrapped->EffectParameters(h)) {
       p.free = true;
+      const auto dot = p.name.rfind('.');
+      if (dot != std::string::npos && p.name.compare(dot, std::string::npos, ".rate_limit") == 0) {
+        // Start where the limit binds: half the largest rate the start lag passes on a
+        // step of the identify records' commands (a limit that never binds has no gradient).
+        const std::string input = p.name.substr(0, dot);
+        const auto& names = c.estimation_model->signature().inputs;
+        const int j =
+            static_cast<int>(std::find(names.begin(), names.end(), input) - names.begin());
+        double step = 0.0;
+        for (const Segment& s : identify) {
+          for (int k = 1; k < s.inputs.cols() && j < s.inputs.rows(); ++k) {
+            step = std::max(step, std::abs(s.inputs(j, k) - s.inputs(j, k - 1)));
+          }
+        }
+        if (step > 0.0) p.value = std::max(p.lower * 2.0, 0.5 * step / 0.05);
+      }
       const bool seconds = p.unit == "s";
       if (seconds) p.upper = 1.0;  // a delay or lag beyond a second is no unmodelled detail
       extra.push_back(p);
@@ -222,15 +252,12 @@ struct Fitted {
   Eigen::VectorXd noise_sigma;  // √R̂_ii of the fit (empty when it gave none)
 };
 
-Fitted Fit(const Built& b, const Term& term, const CaseDefinition& c) {
+Fitted Fit(const Built& b, const Term& term) {
   Fitted f;
   GapCandidate& k = f.candidate;
   k.effect = term.effect;
   k.target = term.target;
-  OutputErrorOptions options = c.options;
-  options.coloured_residual_correction = false;
-  options.optimizer.callback = nullptr;  // fits run on worker threads
-  const EstimationSummary s = EstimateOutputError(*b.model, b.parameters, b.identify, options);
+  const EstimationSummary s = EstimateOutputError(*b.model, b.parameters, b.identify, b.options);
   k.converged = s.converged();
   k.cost = s.final_cost;
   if (!k.converged) k.message = s.message;
@@ -332,8 +359,8 @@ GapTrim TrimCheck(const Model& model, double lead_s, Segment* s) {
   t.lead_samples = lead;
   if (lead < 3) return t;
   const ModelSignature& sig = model.signature();
-  for (int x = 0; x < static_cast<int>(sig.states.size()) &&
-                  x < static_cast<int>(s->initial_state.size());
+  for (int x = 0;
+       x < static_cast<int>(sig.states.size()) && x < static_cast<int>(s->initial_state.size());
        ++x) {
     const auto o = std::find(sig.outputs.begin(), sig.outputs.end(), sig.states[x]);
     if (o == sig.outputs.end()) continue;
@@ -438,15 +465,15 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
     t.control.kind = kind;
     t.control.input = input;
     if (kind == K::kShaping) {
-      const int j = static_cast<int>(std::find(inputs.begin(), inputs.end(), input) -
-                                     inputs.begin());
+      const int j =
+          static_cast<int>(std::find(inputs.begin(), inputs.end(), input) - inputs.begin());
       const double a = Amplitude(identify, j);
       t.control.reference = a > 0.0 ? a : 1.0;
     }
     if (kind == K::kDeadzone) {
       // ε a fiftieth of the excursion: sharp against the record, smooth for Gauss-Newton.
-      const int j = static_cast<int>(std::find(inputs.begin(), inputs.end(), input) -
-                                     inputs.begin());
+      const int j =
+          static_cast<int>(std::find(inputs.begin(), inputs.end(), input) - inputs.begin());
       const double a = Amplitude(identify, j);
       t.control.smoothing = a > 0.0 ? a / 50.0 : 1e-3;
     }
@@ -670,6 +697,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   ParameterSet at = c.parameters;  // the accepted model's parameters at its fit
   std::shared_ptr<const Model> current_model = c.estimation_model;
   std::vector<Segment> current_proof = proof;
+  OutputErrorOptions current_options = quiet;
   double current_cost = g.simulator_cost;
   std::vector<double> first_step_bic(catalogue.size(), kNaN);
   for (int step = 1; step <= options.max_effects; ++step) {
@@ -694,7 +722,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
           terms.push_back(tried[static_cast<size_t>(i)]);
           try {
             o.built = Build(c, terms, at, identify, proof);
-            o.fitted = Fit(o.built, terms.back(), c);
+            o.fitted = Fit(o.built, terms.back());
           } catch (const InputError& e) {  // a term this model cannot take
             o.fitted.candidate.effect = terms.back().effect;
             o.fitted.candidate.target = terms.back().target;
@@ -708,7 +736,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     }
     // The figures of this step, all with the σ known now.
     const std::vector<SegmentFit> current_fit =
-        Figures(*current_model, at, current_proof, quiet, g.noise_sigma);
+        Figures(*current_model, at, current_proof, current_options, g.noise_sigma);
     const double current_gap = GapFigure(current_fit);
     if (step == 1) {
       double cell_samples = 0.0;
@@ -725,7 +753,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       k.score = 2.0 * (current_cost - k.cost);
       k.delta_bic = -k.score + added * log_n;
       if (o.built.model) {
-        k.proof_fit = Figures(*o.built.model, o.fitted.at, o.built.proof, quiet, g.noise_sigma);
+        k.proof_fit =
+            Figures(*o.built.model, o.fitted.at, o.built.proof, o.built.options, g.noise_sigma);
         k.proof_gap = GapFigure(k.proof_fit);
       } else {
         k.proof_gap = kNaN;
@@ -757,7 +786,11 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       const GapCandidate& b = step_candidates[static_cast<size_t>(best)];
       for (int i : order) {
         const GapCandidate& k = step_candidates[static_cast<size_t>(i)];
-        if (i != best && passes(k) && k.delta_bic - b.delta_bic < options.bic_margin) {
+        // A term of the best's own group nests it or is nested by it (a rate-limited lag
+        // whose limit never binds is the lag): BIC's k ln n already chooses between them.
+        const bool nested =
+            tried[static_cast<size_t>(i)].Group() == tried[static_cast<size_t>(best)].Group();
+        if (i != best && !nested && passes(k) && k.delta_bic - b.delta_bic < options.bic_margin) {
           rivals.push_back(i);
         }
       }
@@ -770,8 +803,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     const size_t base = g.candidates.size();
     for (int i : order) g.candidates.push_back(step_candidates[static_cast<size_t>(i)]);
     auto index_of = [&](int i) {
-      return static_cast<int>(base + static_cast<size_t>(
-                                         std::find(order.begin(), order.end(), i) - order.begin()));
+      return static_cast<int>(
+          base + static_cast<size_t>(std::find(order.begin(), order.end(), i) - order.begin()));
     };
     if (best < 0) break;
     GapCandidate& accepted = g.candidates[static_cast<size_t>(index_of(best))];
@@ -795,6 +828,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     at = outcomes[static_cast<size_t>(best)].fitted.at;
     current_model = outcomes[static_cast<size_t>(best)].built.model;
     current_proof = outcomes[static_cast<size_t>(best)].built.proof;
+    current_options = outcomes[static_cast<size_t>(best)].built.options;
     current_cost = accepted.cost;
     // A proof gap below half its significance level leaves nothing a further term could
     // shrink by the margin acceptance asks (it would have to fall below zero).
@@ -811,7 +845,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     g.proof_after = g.proof_before;
     g.gap_after = g.gap_before;
   } else {
-    g.proof_after = Figures(*current_model, at, current_proof, quiet, g.noise_sigma);
+    g.proof_after = Figures(*current_model, at, current_proof, current_options, g.noise_sigma);
     g.gap_after = GapFigure(g.proof_after);
   }
   bool effect = false;
@@ -968,7 +1002,8 @@ std::string GapJson(const GapSummary& g) {
       names.push_back(g.candidates[static_cast<size_t>(i)].effect + " " +
                       g.candidates[static_cast<size_t>(i)].target);
     }
-    ambiguities.push_back({{"step", a.step}, {"candidates", names}, {"separate_by", a.suggestions}});
+    ambiguities.push_back(
+        {{"step", a.step}, {"candidates", names}, {"separate_by", a.suggestions}});
   }
   j["ambiguities"] = ambiguities;
   j["gap"] = {{"figure", "mean over proof cells of (RMS/sigma)^2 - 1"},
@@ -989,7 +1024,8 @@ std::string GapJson(const GapSummary& g) {
                         {"first_sample", Number(x.first_sample)},
                         {"lead_fit", Number(x.lead_fit)}});
     }
-    trim.push_back({{"record", t.record}, {"lead_samples", t.lead_samples}, {"initial_state", states}});
+    trim.push_back(
+        {{"record", t.record}, {"lead_samples", t.lead_samples}, {"initial_state", states}});
   }
   j["trim"] = trim;
   json sigma = json::object();
@@ -1024,11 +1060,10 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   const toml::value& root = reader.root();
   reader.AllowKeys(root, {"gap"}, "the gap file");
   const toml::value& gap = reader.Table(reader.Require(root, "gap", "the gap file"), "[gap]");
-  reader.AllowKeys(
-      gap,
-      {"case", "roles", "controls", "bic_margin", "derivative_z_limit", "catalogue", "max_effects",
-       "threads", "trim_lead_s"},
-      "[gap]");
+  reader.AllowKeys(gap,
+                   {"case", "roles", "controls", "bic_margin", "derivative_z_limit", "catalogue",
+                    "max_effects", "threads", "trim_lead_s"},
+                   "[gap]");
   GapFile f;
   f.path = source_name;
   std::string case_path = reader.String(reader.Require(gap, "case", "[gap]"), "gap.case");
@@ -1067,11 +1102,11 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
     GapOptions& o = f.options;
     const std::vector<std::pair<const char*, bool*>> kinds = {
-        {"time_delay", &o.time_delay},     {"actuator_lag", &o.actuator_lag},
-        {"rate_limit", &o.rate_limit},     {"deadzone", &o.deadzone},
+        {"time_delay", &o.time_delay},           {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},           {"deadzone", &o.deadzone},
         {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
-        {"sensor_scale", &o.sensor_scale}, {"sensor_delay", &o.sensor_delay},
-        {"downwash_lag", &o.downwash_lag}, {"derivative", &o.derivative}};
+        {"sensor_scale", &o.sensor_scale},       {"sensor_delay", &o.sensor_delay},
+        {"downwash_lag", &o.downwash_lag},       {"derivative", &o.derivative}};
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
       bool known = false;

@@ -30,6 +30,7 @@ set(MLID_TESTS
   filter_error_test
   flight_case_test
   froude_test
+  gap_family_test
   gap_test
   gauss_newton_test
   gridded_table_test

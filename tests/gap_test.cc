@@ -16,6 +16,7 @@
 #include <string>
 #include <vector>
 
+#include "gap_test_support.h"
 #include "mlid/aircraft/control_effects.h"
 #include "mlid/aircraft/flight_case.h"
 #include "mlid/error.h"
@@ -25,86 +26,6 @@
 
 namespace mlid {
 namespace {
-
-const std::string kDir = std::string(MLID_SOURCE_DIR) + "/examples/aircraft";
-
-// Noise levels of flight_3211.toml's [noise], in the model's output order.
-double NoiseStd(const std::string& output) {
-  if (output == "V") return 0.1;
-  if (output == "ax") return 0.02;
-  if (output == "az") return 0.05;
-  return 0.001;
-}
-
-// Three clean 12 s, 25 Hz elevator 3-2-1-1 records of different amplitude and pulse, and the
-// simulator case that reads them (the flight file's derivative set, longitudinal).
-std::string WriteRecordsAndCase(const std::string& dir) {
-  const double amplitude[3] = {0.02, -0.025, 0.03};
-  const double pulse[3] = {0.6, 0.5, 0.4};
-  std::string records;
-  for (int r = 0; r < 3; ++r) {
-    aircraft::FlightCase flight = aircraft::LoadFlightCase(kDir + "/flight_3211.toml");
-    flight.noise.clear();
-    flight.sample_time_s = 0.04;
-    flight.duration_s = 12.0;
-    for (auto& [name, signal] : flight.signals) {
-      if (name != "de") continue;
-      signal.amplitude = amplitude[r];
-      signal.pulse_s = pulse[r];
-    }
-    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
-    const std::string file = "airplane_" + std::to_string(r) + ".csv";
-    WriteCsvRecord(result.record, dir + "/" + file);
-    records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
-  }
-  const std::string path = dir + "/simulator.toml";
-  std::ofstream out(path);
-  out << "[case]\nname = \"Navion simulator\"\n[aircraft]\nflight = \"" << kDir
-      << "/flight_3211.toml\"\nreduction = \"longitudinal\"\n"
-      << "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n"
-      << "estimate = [\"CD0\", \"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n"
-      << records;
-  return path;
-}
-
-const CaseDefinition& Simulator() {
-  static const CaseDefinition c = [] {
-    const std::string dir = testing::TempDir() + "/gap_test";
-    std::filesystem::create_directories(dir);
-    return LoadCaseFile(WriteRecordsAndCase(dir));
-  }();
-  return c;
-}
-
-// The simulator case with its records replaced by what `truth` (with `theta`) flies from the
-// same initial conditions, plus seeded noise.
-CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint64_t seed,
-                        bool control_effects) {
-  CaseDefinition c = Simulator();
-  std::vector<Segment> flown = c.segments;
-  if (control_effects) {
-    const auto& wrapped = dynamic_cast<const aircraft::ControlEffectsModel&>(truth);
-    for (Segment& s : flown) {
-      s.initial_state = wrapped.InitialState(s.initial_state, s.inputs.col(0), theta.values());
-      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
-    }
-  }
-  const EstimationSummary p = PredictOutputError(truth, theta, flown);
-  EXPECT_EQ(p.model_outputs.size(), c.segments.size()) << p.message;
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> noise(0.0, 1.0);
-  const std::vector<std::string>& outputs = truth.signature().outputs;
-  for (size_t s = 0; s < c.segments.size(); ++s) {
-    Eigen::MatrixXd z = p.model_outputs[s];
-    for (int k = 0; k < z.cols(); ++k) {
-      for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
-    }
-    c.segments[s].measurements = z;
-  }
-  return c;
-}
-
-const std::vector<GapRole> kRoles = {GapRole::kIdentify, GapRole::kIdentify, GapRole::kProof};
 
 void Print(const GapSummary& g) { std::printf("%s", g.FullReport().c_str()); }
 
@@ -370,8 +291,7 @@ TEST(Gap, CandidatesWithinTheMarginAreAmbiguous) {
   EXPECT_TRUE(g.accepted.empty());
   ASSERT_EQ(g.ambiguities.size(), 1u);
   ASSERT_EQ(g.ambiguities[0].candidates.size(), 2u);
-  EXPECT_EQ(g.candidates[static_cast<size_t>(g.ambiguities[0].candidates[0])].effect,
-            "time_delay");
+  EXPECT_EQ(g.candidates[static_cast<size_t>(g.ambiguities[0].candidates[0])].effect, "time_delay");
   EXPECT_EQ(g.candidates[static_cast<size_t>(g.ambiguities[0].candidates[1])].effect,
             "actuator_lag");
   ASSERT_EQ(g.ambiguities[0].suggestions.size(), 1u);
