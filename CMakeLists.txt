@@ -24,6 +24,14 @@ set(MLID_SANITIZE "" CACHE STRING
     "Sanitizers for every target, as -fsanitize takes them (address,undefined); undefined
      behaviour then aborts, so it fails the tests")
 option(MLID_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang only)" OFF)
+# Batch jobs across machines (include/mlid/batch.h): the MPI transport is a module that
+# libmlid loads only under mpirun, so neither libmlid nor the tool links libmpi.
+# The module uses MPI's C API only (MPI_CXX_SKIP_MPICXX), through the C++ component as the
+# project compiles C++ only.
+set(MPI_CXX_SKIP_MPICXX ON)
+find_package(MPI COMPONENTS CXX QUIET)
+option(MLID_MPI "Build the MPI module mlid_mpi.so for mpirun -np N mlid aerodb/montecarlo
+       (ON when MPI is found)" ${MPI_CXX_FOUND})
 
 # Sanitizers and fuzzing instrument everything built here (the library, the CLI, the
 # tests), not the dependencies.
@@ -99,6 +107,7 @@ add_library(mlid
   src/aircraft/trim.cc
   src/aircraft/turbulence.cc
   src/autodiff_model.cc
+  src/batch.cc
   src/case_file.cc
   src/case_options.cc
   src/case_process_noise.cc
@@ -135,6 +144,7 @@ add_library(mlid
   src/kalman.cc
   src/manoeuvre.cc
   src/model.cc
+  src/monte_carlo.cc
   src/model_file.cc
   src/option_fields.cc
   src/output_error.cc
@@ -175,11 +185,33 @@ if(MLID_NATIVE_ARCH)
   target_compile_options(mlid PUBLIC -march=native)
 endif()
 set_target_properties(mlid PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION 0)
+# Where RunBatch looks for the MPI module of an installed mlid: <libdir>/mlid, relative to
+# the executable's folder and absolute.
+file(RELATIVE_PATH _mlid_mpi_relative "${CMAKE_INSTALL_FULL_BINDIR}"
+     "${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
+set_property(SOURCE src/batch.cc APPEND PROPERTY COMPILE_DEFINITIONS
+             MLID_MPI_MODULE_RELATIVE_DIR="${_mlid_mpi_relative}"
+             MLID_MPI_MODULE_INSTALL_DIR="${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
 
-add_executable(mlid_cli tools/mlid/main.cc)
+add_executable(mlid_cli tools/mlid/main.cc tools/mlid/montecarlo_command.cc)
 target_link_libraries(mlid_cli PRIVATE mlid::mlid CLI11::CLI11 nlohmann_json::nlohmann_json)
 set_target_properties(mlid_cli PROPERTIES OUTPUT_NAME mlid)
 mlid_target_warnings(mlid_cli)
+
+if(MLID_MPI)
+  if(NOT MPI_CXX_FOUND)
+    message(FATAL_ERROR "MLID_MPI is ON but no MPI was found (Debian: libopenmpi-dev)")
+  endif()
+  # Built beside the tool (the first place RunBatch looks) and installed in <libdir>/mlid.
+  add_library(mlid_mpi MODULE src/batch_mpi_module.cc)
+  target_link_libraries(mlid_mpi PRIVATE MPI::MPI_CXX)
+  target_include_directories(mlid_mpi PRIVATE "${PROJECT_SOURCE_DIR}/src")
+  set_target_properties(mlid_mpi PROPERTIES PREFIX "" LIBRARY_OUTPUT_DIRECTORY
+                                                      "${PROJECT_BINARY_DIR}")
+  mlid_target_warnings(mlid_mpi)
+  add_dependencies(mlid_cli mlid_mpi)
+  install(TARGETS mlid_mpi LIBRARY DESTINATION ${CMAKE_INSTALL_LIBDIR}/mlid)
+endif()
 
 # --- install and package config -------------------------------------------------------
 install(TARGETS mlid mlid_cli EXPORT mlidTargets

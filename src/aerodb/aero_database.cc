@@ -3,9 +3,9 @@
 
 #include <Eigen/Dense>
 #include <algorithm>
-#include <atomic>
 #include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
 #include <cstdlib>
 #include <fstream>
@@ -13,7 +13,6 @@
 #include <limits>
 #include <set>
 #include <sstream>
-#include <thread>
 #include <toml.hpp>
 
 #include "io/input_file.h"
@@ -395,26 +394,60 @@ const char* ToString(CellStatus status) {
 
 namespace {
 
-// 1-2. The estimations on a pool of threads; each result has its own slot.
+// A cell's estimation as RunBatch carries it between ranks: every number bit for bit.
+std::string SerialiseCell(const CellWork& w) {
+  BatchWriter out;
+  const AeroDatabaseCell& c = w.cell;
+  out.Int(w.ok ? 1 : 0);
+  out.Doubles(c.condition);
+  out.Int(static_cast<std::int64_t>(c.case_files.size()));
+  for (const std::string& f : c.case_files) out.String(f);
+  out.Int(c.status == CellStatus::kEstimated ? 0 : 1);
+  out.String(c.failure);
+  out.Int(c.iterations);
+  out.Doubles(c.values);
+  out.Doubles(c.sigmas);
+  out.Int(c.correlation.rows());
+  out.Doubles(
+      std::vector<double>(c.correlation.data(), c.correlation.data() + c.correlation.size()));
+  return out.Take();
+}
+
+CellWork DeserialiseCell(const std::string& bytes) {
+  BatchReader in(bytes);
+  CellWork w;
+  AeroDatabaseCell& c = w.cell;
+  w.ok = in.Int() != 0;
+  c.condition = in.Doubles();
+  c.case_files.resize(static_cast<size_t>(in.Int()));
+  for (std::string& f : c.case_files) f = in.String();
+  c.status = in.Int() == 0 ? CellStatus::kEstimated : CellStatus::kFilled;
+  c.failure = in.String();
+  c.iterations = static_cast<int>(in.Int());
+  c.values = in.Doubles();
+  c.sigmas = in.Doubles();
+  const Eigen::Index n = in.Int();
+  const std::vector<double> correlation = in.Doubles();
+  c.correlation = Eigen::Map<const Eigen::MatrixXd>(correlation.data(), n, n);
+  return w;
+}
+
+// 1-2. The estimations, spread over threads and MPI ranks by RunBatch; every rank gets
+// every cell back, in cell order.
 std::vector<CellWork> EstimateCells(const AeroDatabaseManifest& m,
-                                    const std::vector<std::string>& derivatives, int* num_threads) {
+                                    const std::vector<std::string>& derivatives,
+                                    AeroDatabaseSummary* out) {
   const int num_cells = m.num_cells();
-  int threads = m.options.num_threads;
-  if (threads == 0) threads = static_cast<int>(std::max(1u, std::thread::hardware_concurrency()));
-  threads = std::min(threads, num_cells);
-  *num_threads = threads;
-  std::vector<CellWork> work(num_cells);
-  std::atomic<int> next{0};
-  auto worker = [&]() {
-    for (int i = next++; i < num_cells; i = next++) work[i] = EstimateCell(m, i, derivatives);
-  };
-  if (threads <= 1) {
-    worker();
-  } else {
-    std::vector<std::thread> pool;
-    for (int t = 0; t < threads; ++t) pool.emplace_back(worker);
-    for (std::thread& t : pool) t.join();
-  }
+  BatchOptions batch;
+  batch.num_threads = m.options.num_threads;
+  batch.progress = m.options.progress;
+  const BatchSummary done = RunBatch(
+      num_cells, [&](int i) { return SerialiseCell(EstimateCell(m, i, derivatives)); }, batch);
+  out->num_threads = done.num_threads;
+  out->num_ranks = done.num_ranks;
+  std::vector<CellWork> work;
+  work.reserve(num_cells);
+  for (const std::string& bytes : done.results) work.push_back(DeserialiseCell(bytes));
   return work;
 }
 
@@ -631,7 +664,7 @@ AeroDatabaseSummary BuildAeroDatabase(const AeroDatabaseManifest& m) {
   for (const aircraft::ParameterMapping& p : m.mapping.terms)
     out.derivatives.push_back(p.derivative);
 
-  std::vector<CellWork> work = EstimateCells(m, out.derivatives, &out.num_threads);
+  std::vector<CellWork> work = EstimateCells(m, out.derivatives, &out);
   int estimated = 0;
   for (const CellWork& w : work) estimated += w.ok ? 1 : 0;
   if (estimated == 0) {
@@ -663,8 +696,9 @@ std::string AeroDatabaseSummary::BriefReport() const {
   std::ostringstream o;
   o << "aero database '" << set.name << "': " << cells.size() << " cells (" << estimated
     << " estimated, " << filled << " filled), " << derivatives.size() << " derivatives, " << jumps
-    << " jump flag(s); " << num_threads << " thread(s), " << std::setprecision(3) << wall_time_s
-    << " s";
+    << " jump flag(s); " << num_threads << " thread(s)"
+    << (num_ranks > 1 ? " × " + std::to_string(num_ranks) + " MPI ranks" : std::string()) << ", "
+    << std::setprecision(3) << wall_time_s << " s";
   return o.str();
 }
 

@@ -34,6 +34,7 @@
 #include "mlid/simulation_case.h"
 #include "mlid/units.h"
 #include "mlid/version.h"
+#include "montecarlo_command.h"
 
 namespace {
 
@@ -634,6 +635,9 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
   mlid::AeroDatabaseManifest m = mlid::LoadAeroDatabaseManifest(manifest_path);
   if (threads < 0) throw mlid::InputError("aerodb: --threads must be >= 0 (0 = all cores)");
   if (threads > 0) m.options.num_threads = threads;
+  // Under mpirun every rank estimates its share of the cells; rank 0 reports and writes.
+  const bool root = mlid_cli::SilenceOtherRanks();
+  m.options.progress = mlid_cli::BatchProgressPrinter("cell", quiet);
   if (!jsbsim.empty() && !m.mapping.mass) {
     throw mlid::InputError(manifest_path +
                            ": --jsbsim needs the aircraft's mass and inertia: "
@@ -653,6 +657,7 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
       }
     }
   }
+  if (!root) return kExitOk;
   if (!jsbsim.empty()) {
     mlid::WriteJsbsim(s.set, jsbsim);
     if (!quiet) std::cout << "wrote " << jsbsim << " (JSBSim aerodynamics)\n";
@@ -831,6 +836,9 @@ int main(int argc, char** argv) {
                          "JSBSim release status: alpha, beta (default) or production");
   export_cmd->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
+  mlid_cli::MonteCarloArguments montecarlo_args;
+  CLI::App* montecarlo = mlid_cli::AddMonteCarloCommand(app, &montecarlo_args);
+
   std::string gap_path;
   CLI::App* gap = app.add_subcommand(
       "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
@@ -877,6 +885,7 @@ int main(int argc, char** argv) {
     if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
     if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
     if (*gap) return Gap(gap_path, out, quiet);
+    if (*montecarlo) return mlid_cli::RunMonteCarloCommand(montecarlo_args);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
     }

@@ -3,19 +3,25 @@
 #define MLID_AERODB_AERO_DATABASE_H_
 
 #include <Eigen/Core>
+#include <functional>
 #include <string>
 #include <vector>
 
 #include "mlid/aircraft/derivative_set.h"
 #include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/batch.h"
 
 namespace mlid {
 
 /// Options of BuildAeroDatabase (`mlid aerodb`, docs/aero-database.md).
 struct AeroDatabaseOptions {
-  /// Worker threads for the per-cell estimations; 0 = std::thread::hardware_concurrency().
-  /// The result does not depend on it (each cell is estimated alone, on one thread).
+  /// Worker threads for the per-cell estimations, per MPI rank when the process was started
+  /// by mpirun (batch.h: the cells are split over the ranks); 0 =
+  /// std::thread::hardware_concurrency(). The result does not depend on it, nor on the
+  /// number of ranks (each cell is estimated alone, on one thread).
   int num_threads = 0;
+  /// Called on rank 0 once per finished cell estimation (batch.h); empty: silent.
+  std::function<void(const BatchProgress&)> progress;
   /// k of the jump test: neighbouring estimates θ₁, θ₂ of a derivative are flagged when
   /// |θ₁ − θ₂| > k √(σ₁² + σ₂²). > 0; 3 gives a false-alarm rate of 0.27 % per pair for
   /// Gaussian errors.
@@ -119,7 +125,9 @@ struct AeroDatabaseSummary {
   std::vector<std::string> derivatives;
   std::vector<AeroDatabaseCell> cells;
   std::vector<AeroDatabaseFlag> flags;
+  /// Threads per rank and MPI ranks of the estimations (1 without mpirun).
   int num_threads = 1;
+  int num_ranks = 1;
   double wall_time_s = 0.0;
 
   /// Cells estimated / filled, the number of jump flags, threads and wall time.
@@ -130,7 +138,8 @@ struct AeroDatabaseSummary {
 
 /// Builds the aero database of a manifest (docs/aero-database.md):
 ///  1. every cell with a case file is estimated (LoadCaseFile, then EstimateOutputError or
-///     EstimateFilterError by the case's method) on a pool of options.num_threads threads;
+///     EstimateFilterError by the case's method) by RunBatch (batch.h): on
+///     options.num_threads threads per rank, over the MPI ranks under mpirun;
 ///     a case that cannot be read, or whose estimation does not converge (with
 ///     link.require_converged), fails and gives no numbers; a cell with several case
 ///     files combines the estimates of those that did not fail by their information,
