@@ -11,6 +11,7 @@ set(MLID_TESTS
   ascii_reader_test
   atmosphere_test
   autodiff_model_test
+  batch_test
   case_file_test
   case_options_test
   channel_screening_test
@@ -98,3 +99,6 @@ foreach(name IN ITEMS case_options_test toml_reader_test)
     target_link_libraries(${name} PRIVATE toml11::toml11)
   endif()
 endforeach()
+
+# The batch tests over MPI ranks (mpirun -np 2 and 3 against one process).
+add_subdirectory(mpi)

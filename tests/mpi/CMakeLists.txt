@@ -1,0 +1,54 @@
+# SPDX-License-Identifier: Apache-2.0
+# Batch jobs over MPI ranks (include/mlid/batch.h, docs/montecarlo.md): `mpirun -np 2` and
+# `mpirun -np 3 --oversubscribe` (three ranks on CI's two cores) of batch_test, `mlid aerodb`
+# (the 3 x 3 Navion example) and `mlid montecarlo` (12 seeds of the HFB-320 example),
+# whose files must equal the single-process run's byte for byte. A few seconds each; they
+# share one lock so that two of them do not oversubscribe the cores further.
+
+# Started as if by mpirun without the module: a clear error, whether MLID_MPI is on or not.
+add_test(NAME mpi_module_missing
+         COMMAND ${CMAKE_COMMAND} -E env OMPI_COMM_WORLD_SIZE=2
+                 MLID_MPI_MODULE=${CMAKE_CURRENT_BINARY_DIR}/no-such-dir/mlid_mpi.so
+                 $<TARGET_FILE:mlid_cli> montecarlo
+                 ${PROJECT_SOURCE_DIR}/examples/hfb320/estimate.toml --seeds 2)
+set_tests_properties(mpi_module_missing PROPERTIES
+  PASS_REGULAR_EXPRESSION "started by mpirun \\(OMPI_COMM_WORLD_SIZE is set\\) but the MPI module mlid_mpi.so could not be loaded.*MLID_MPI=ON")
+
+if(NOT MLID_MPI)
+  return()
+endif()
+
+set(_aerodb ${CMAKE_CURRENT_BINARY_DIR}/aerodb)
+file(MAKE_DIRECTORY ${_aerodb})
+foreach(_file IN ITEMS case flight model)
+  foreach(_cell IN ITEMS 00 01 02 10 11 12 20 21 22)
+    configure_file(${PROJECT_SOURCE_DIR}/examples/aircraft/aerodb/${_file}_${_cell}.toml
+                   ${_aerodb}/${_file}_${_cell}.toml COPYONLY)
+  endforeach()
+endforeach()
+foreach(_file IN ITEMS aerodb/manifest.toml aerodb/mapping.toml navion.toml)
+  configure_file(${PROJECT_SOURCE_DIR}/examples/aircraft/${_file}
+                 ${CMAKE_CURRENT_BINARY_DIR}/${_file} COPYONLY)
+endforeach()
+add_test(NAME mpi_aerodb_records
+         COMMAND ${CMAKE_CURRENT_SOURCE_DIR}/simulate_records.sh $<TARGET_FILE:mlid_cli> ${_aerodb})
+set_tests_properties(mpi_aerodb_records PROPERTIES FIXTURES_SETUP mpi_aerodb)
+
+set(_compare ${CMAKE_CURRENT_SOURCE_DIR}/compare_ranks.sh $<TARGET_FILE:mlid_cli>
+             ${MPIEXEC_EXECUTABLE})
+foreach(_np IN ITEMS 2 3)
+  add_test(NAME mpi_aerodb_np${_np}
+           COMMAND ${_compare} ${_np} np${_np} ${_aerodb}
+                   aerodb manifest.toml --csv @OUT@.csv --jsbsim @OUT@.xml --daveml @OUT@.dml)
+  set_tests_properties(mpi_aerodb_np${_np} PROPERTIES FIXTURES_REQUIRED mpi_aerodb)
+  add_test(NAME mpi_montecarlo_np${_np}
+           COMMAND ${_compare} ${_np} np${_np} ${CMAKE_CURRENT_BINARY_DIR}
+                   montecarlo ${PROJECT_SOURCE_DIR}/examples/hfb320/estimate.toml --seeds 12
+                   --out @OUT@.json)
+  add_test(NAME mpi_batch_test_np${_np}
+           COMMAND ${CMAKE_COMMAND} -E env OMPI_ALLOW_RUN_AS_ROOT=1
+                   OMPI_ALLOW_RUN_AS_ROOT_CONFIRM=1 MLID_MPI_MODULE=$<TARGET_FILE:mlid_mpi>
+                   ${MPIEXEC_EXECUTABLE} -np ${_np} --oversubscribe $<TARGET_FILE:batch_test>)
+  set_tests_properties(mpi_aerodb_np${_np} mpi_montecarlo_np${_np} mpi_batch_test_np${_np}
+                       PROPERTIES RESOURCE_LOCK mpi TIMEOUT 120 LABELS mpi)
+endforeach()
