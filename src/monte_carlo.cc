@@ -360,7 +360,7 @@ std::string MonteCarloSummary::FullReport() const {
   if (noise_time_constant_s > 0.0) o << ", coloured with τ = " << noise_time_constant_s << " s";
   o << "\n ";
   for (size_t i = 0; i < outputs.size(); ++i) {
-    o << " σ(" << outputs[i]
+    o << (i ? ", " : " ") << "σ(" << outputs[i]
       << ") = " << Number(noise_std_dev[static_cast<Eigen::Index>(i)], "%.4g");
   }
   o << "\n\n" << Table();

@@ -15,6 +15,7 @@
 #include <vector>
 
 #include "mlid/manoeuvre.h"
+#include "mlid/monte_carlo.h"
 #include "mlid/parameters.h"
 #include "mlid/segment.h"
 
@@ -52,22 +53,33 @@ struct Statistics {
   Eigen::VectorXd ratio;       // s / mean σ
 };
 
-/// `values` and `sigmas` hold one estimate and its Cramér-Rao σ per run.
+/// `values` and `sigmas` hold one estimate and its Cramér-Rao σ per run: the statistics of
+/// SummariseMonteCarloRuns (monte_carlo.h, what `mlid montecarlo` reports).
 inline Statistics Summarise(const std::vector<Eigen::VectorXd>& values,
                             const std::vector<Eigen::VectorXd>& sigmas,
                             const Eigen::VectorXd& truth) {
-  const int n = static_cast<int>(values.size());
-  Statistics s;
-  s.mean = s.mean_sigma = Eigen::VectorXd::Zero(truth.size());
-  for (int r = 0; r < n; ++r) {
-    s.mean += values[r] / n;
-    s.mean_sigma += sigmas[r] / n;
+  std::vector<MonteCarloRun> runs(values.size());
+  for (size_t r = 0; r < values.size(); ++r) {
+    runs[r].converged = true;
+    runs[r].value = values[r];
+    runs[r].cramer_rao_sigma = sigmas[r];
   }
-  Eigen::VectorXd squares = Eigen::VectorXd::Zero(truth.size());
-  for (const Eigen::VectorXd& v : values) squares += (v - s.mean).cwiseAbs2();
-  s.sample_std_dev = (squares / (n - 1)).cwiseSqrt();
-  s.bias_score = (s.mean - truth).cwiseQuotient(s.sample_std_dev) * std::sqrt(double(n));
-  s.ratio = s.sample_std_dev.cwiseQuotient(s.mean_sigma);
+  const std::vector<MonteCarloParameter> p = SummariseMonteCarloRuns(
+      std::vector<std::string>(static_cast<size_t>(truth.size())), truth, runs, 2.0);
+  Statistics s;
+  const Eigen::Index n = truth.size();
+  s.mean.resize(n);
+  s.sample_std_dev.resize(n);
+  s.mean_sigma.resize(n);
+  s.bias_score.resize(n);
+  s.ratio.resize(n);
+  for (Eigen::Index j = 0; j < n; ++j) {
+    s.mean[j] = p[j].mean;
+    s.sample_std_dev[j] = p[j].std_dev;
+    s.mean_sigma[j] = p[j].mean_sigma;
+    s.bias_score[j] = p[j].bias_score;
+    s.ratio[j] = p[j].ratio;
+  }
   return s;
 }
 

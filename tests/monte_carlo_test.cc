@@ -3,6 +3,8 @@
 // with known truth: the scatter of the estimates must match the Cramér-Rao bounds the
 // estimator reports for white measurement noise, and the Morelli-Klein corrected bounds
 // for first-order coloured noise (for which the conventional bounds are too small).
+#include "mlid/monte_carlo.h"
+
 #include <gtest/gtest.h>
 
 #include <Eigen/Core>
@@ -11,18 +13,23 @@
 #include <cstdint>
 #include <cstdio>
 #include <exception>
+#include <filesystem>
 #include <iostream>
+#include <memory>
 #include <stdexcept>
 #include <string>
 #include <thread>
 #include <vector>
 
 #include "mlid/autodiff_model.h"
+#include "mlid/case_file.h"
+#include "mlid/error.h"
 #include "mlid/estimation.h"
 #include "mlid/manoeuvre.h"
 #include "mlid/output_error.h"
 #include "mlid/parameters.h"
 #include "mlid/record.h"
+#include "mlid/result_json.h"
 #include "mlid/segment.h"
 #include "mlid/simulation.h"
 #include "reference_models.h"
@@ -185,28 +192,32 @@ Eigen::VectorXd TrueNoiseSigma(const Model& model, const Segment& segment,
   return covariance.diagonal().cwiseSqrt();
 }
 
-// Simulates the truth with seeded noise and estimates from the start values.
+// The study of this file as a MonteCarloProblem (monte_carlo.h); `model` must outlive it.
+MonteCarloProblem Problem(const Model& model, const Segment& manoeuvre,
+                          double noise_time_constant_s) {
+  MonteCarloProblem p;
+  p.name = "HFB-320 Monte Carlo";
+  p.model = std::shared_ptr<const Model>(std::shared_ptr<const Model>(), &model);
+  p.start = StartSet(model.signature());
+  p.truth = TrueParameters();
+  p.segments = {manoeuvre};
+  p.noise_std_dev = NoiseStdDev();
+  p.noise_time_constant_s = noise_time_constant_s;
+  p.options = FullyConvergedOptions();
+  return p;
+}
+
+// Simulates the truth with seeded noise and estimates from the start values
+// (EstimateMonteCarloSeed), then adds the σ of the sandwich with the true noise.
 RunResult EstimateOnce(const Model& model, const Segment& manoeuvre, double noise_time_constant_s,
                        std::uint64_t seed) {
   RunResult run;
   run.seed = seed;
   try {
-    const ModelSignature& sig = model.signature();
-    MeasurementNoise noise;
-    noise.std_dev = NoiseStdDev();
-    noise.time_constant_s = noise_time_constant_s;
-    noise.seed = seed;
-    std::vector<std::string> inputs, outputs;
-    for (const std::string& n : sig.inputs) inputs.push_back("u:" + n);
-    for (const std::string& n : sig.outputs) outputs.push_back("y:" + n);
-    const Record record = SimulateRecord(model, TrueParameters(), manoeuvre, inputs, outputs,
-                                         IntegratorOptions(), noise);
-    Segment segment = manoeuvre;
-    for (int i = 0; i < sig.num_outputs(); ++i) {
-      segment.measurements.row(i) = record.values(outputs[i]).transpose();
-    }
+    std::vector<Segment> noisy;
     const EstimationSummary summary =
-        EstimateOutputError(model, StartSet(sig), {segment}, FullyConvergedOptions());
+        EstimateMonteCarloSeed(Problem(model, manoeuvre, noise_time_constant_s), seed, &noisy);
+    const Segment& segment = noisy.at(0);
     run.message = summary.message;
     if (!summary.converged()) return run;
     if (summary.free_labels.size() != static_cast<size_t>(kNumParameters)) {
@@ -406,6 +417,117 @@ TEST_F(MonteCarloTest, ColouredNoiseNeedsTheCorrectedBounds) {
     EXPECT_NEAR(s.true_noise_ratio[j], 1.0, 0.15)
         << names[j] << ": s " << s.sample_std_dev[j] << ", mean σ with the true noise "
         << s.mean_true_noise[j];
+  }
+}
+
+// RunMonteCarlo (monte_carlo.h), the study `mlid montecarlo` runs: each run is the seed's
+// own estimate, the statistics are those of this file's Summarise, and the JSON is the
+// same for any thread count.
+TEST_F(MonteCarloTest, RunMonteCarloGivesEachSeedsEstimateAndItsStatistics) {
+  const MonteCarloProblem problem = Problem(model_, manoeuvre_, 0.0);
+  MonteCarloOptions options;
+  options.num_seeds = 6;
+  options.first_seed = kFirstSeed;
+  options.num_threads = 1;
+  const MonteCarloSummary one = RunMonteCarlo(problem, options);
+  options.num_threads = 3;
+  const MonteCarloSummary three = RunMonteCarlo(problem, options);
+  EXPECT_EQ(MonteCarloJson(one), MonteCarloJson(three));
+  ASSERT_EQ(one.runs.size(), 6u);
+  EXPECT_EQ(one.num_converged, 6);
+  EXPECT_EQ(one.num_failed, 0);
+  ASSERT_EQ(one.parameters.size(), static_cast<size_t>(kNumParameters));
+
+  std::vector<RunResult> runs;
+  for (const MonteCarloRun& r : one.runs) {
+    const RunResult own = EstimateOnce(model_, manoeuvre_, 0.0, r.seed);
+    ASSERT_TRUE(own.ok) << own.message;
+    for (int j = 0; j < kNumParameters; ++j) {
+      EXPECT_EQ(r.value[j], own.value[j]) << "seed " << r.seed << ", " << one.parameters[j].name;
+      EXPECT_EQ(r.cramer_rao_sigma[j], own.cramer_rao_sigma[j]);
+    }
+    runs.push_back(own);
+  }
+  const Statistics s = Summarise(runs, model_.signature().parameters);
+  const Eigen::VectorXd truth = TrueParameters();
+  for (int j = 0; j < kNumParameters; ++j) {
+    const MonteCarloParameter& m = one.parameters[j];
+    EXPECT_EQ(m.name, model_.signature().parameters[j]);
+    EXPECT_EQ(m.truth, truth[j]);
+    EXPECT_NEAR(m.mean, s.mean[j], 1e-12 * std::abs(s.mean[j]));
+    EXPECT_NEAR(m.std_dev, s.sample_std_dev[j], 1e-9 * s.sample_std_dev[j]);
+    EXPECT_NEAR(m.mean_sigma, s.mean_cramer_rao[j], 1e-12 * s.mean_cramer_rao[j]);
+    EXPECT_NEAR(m.bias_score, s.bias_score[j], 1e-6);
+    EXPECT_NEAR(m.ratio, s.cramer_rao_ratio[j], 1e-9);
+    int covered = 0;
+    for (const RunResult& r : runs) {
+      covered += std::abs(r.value[j] - truth[j]) <= 2.0 * r.cramer_rao_sigma[j] ? 1 : 0;
+    }
+    EXPECT_EQ(m.coverage, covered / 6.0) << m.name;
+  }
+  EXPECT_NE(one.FullReport().find("6 converged, 0 not"), std::string::npos) << one.FullReport();
+}
+
+// Seeds that do not converge are counted and listed, never averaged in.
+TEST_F(MonteCarloTest, RunMonteCarloReportsSeedsThatDoNotConverge) {
+  MonteCarloProblem problem = Problem(model_, manoeuvre_, 0.0);
+  problem.options.optimizer.max_iterations = 1;
+  MonteCarloOptions options;
+  options.num_seeds = 3;
+  options.first_seed = 7;
+  const MonteCarloSummary s = RunMonteCarlo(problem, options);
+  EXPECT_EQ(s.num_converged, 0);
+  EXPECT_EQ(s.num_failed, 3);
+  for (const MonteCarloParameter& m : s.parameters) EXPECT_TRUE(std::isnan(m.mean)) << m.name;
+  const std::string report = s.FullReport();
+  EXPECT_NE(report.find("not converged (left out of the statistics)"), std::string::npos) << report;
+  EXPECT_NE(report.find("seed 9: "), std::string::npos) << report;
+  EXPECT_NE(MonteCarloJson(s).find("\"num_failed\": 3"), std::string::npos);
+  options.num_seeds = 1;
+  EXPECT_THROW(RunMonteCarlo(problem, options), InputError);
+}
+
+// The problem of a case file: with a result, its estimates are the truth and √diag R the
+// noise; without, the case's start values and the RMS of its records about them.
+TEST(MonteCarloCase, TruthAndNoiseComeFromTheResultOrTheCase) {
+  const std::string example = std::string(MLID_SOURCE_DIR) + "/examples/hfb320";
+  CaseDefinition c = LoadCaseFile(example + "/estimate.toml");
+  const MonteCarloProblem plain = MonteCarloProblemFromCase(c);
+  EXPECT_EQ(plain.truth, c.parameters.values());
+  const ModelSignature& sig = c.estimation_model->signature();
+  Simulator simulator(*c.estimation_model, c.options.integrator);
+  Eigen::MatrixXd y;
+  ASSERT_TRUE(simulator.Simulate(c.segments[0], plain.truth, c.segments[0].initial_state, &y).ok);
+  ASSERT_EQ(c.segments.size(), 1u);
+  for (int i = 0; i < sig.num_outputs(); ++i) {
+    const double rms = std::sqrt((c.segments[0].measurements.row(i) - y.row(i)).squaredNorm() /
+                                 c.segments[0].num_samples());
+    EXPECT_NEAR(plain.noise_std_dev[i], rms, 1e-12 * rms) << sig.outputs[i];
+  }
+
+  const EstimationSummary fit =
+      EstimateOutputError(*c.estimation_model, c.parameters, c.segments, c.options);
+  ASSERT_TRUE(fit.converged()) << fit.message;
+  const std::string dir = ::testing::TempDir() + "/monte_carlo_case";
+  std::filesystem::create_directories(dir);
+  WriteResultJson(dir + "/fit.json", fit, c.options, Provenance());
+  const MonteCarloProblem fitted = MonteCarloProblemFromCase(c, dir + "/fit.json");
+  for (int j = 0; j < sig.num_parameters(); ++j) {
+    EXPECT_EQ(fitted.truth[j], fit.parameters[j].value) << sig.parameters[j];
+  }
+  for (int i = 0; i < sig.num_outputs(); ++i) {
+    EXPECT_NEAR(fitted.noise_std_dev[i], std::sqrt(fit.noise_covariance(i, i)),
+                1e-12 * std::sqrt(fit.noise_covariance(i, i)));
+  }
+  EXPECT_NE(fitted.noise_source.find("fit.json"), std::string::npos);
+
+  CaseDefinition fe = c;
+  fe.method = EstimationMethod::kFilterError;
+  try {
+    MonteCarloProblemFromCase(fe);
+    ADD_FAILURE() << "a filter-error case was accepted";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("output-error"), std::string::npos) << e.what();
   }
 }
 

@@ -14,6 +14,14 @@ add_test(NAME mpi_module_missing
 set_tests_properties(mpi_module_missing PROPERTIES
   PASS_REGULAR_EXPRESSION "started by mpirun \\(OMPI_COMM_WORLD_SIZE is set\\) but the MPI module mlid_mpi.so could not be loaded.*MLID_MPI=ON")
 
+# The 50-cell database of the scaling figures (docs/performance.md): generated, flown and
+# built, so that the generator does not rot (about 15 s on a loaded 2-core machine).
+add_test(NAME example_aerodb50
+         COMMAND sh -c "\"$0\" \"$1\" \"$2\" && \"$2\" aerodb \"$1/cells/manifest.toml\" -q --csv \"$1/db.csv\" && test $(wc -l < \"$1/db.csv\") -eq 51"
+                 ${PROJECT_SOURCE_DIR}/examples/aerodb50/generate.sh
+                 ${CMAKE_CURRENT_BINARY_DIR}/aerodb50 $<TARGET_FILE:mlid_cli>)
+set_tests_properties(example_aerodb50 PROPERTIES LABELS example TIMEOUT 300)
+
 if(NOT MLID_MPI)
   return()
 endif()
