@@ -5,6 +5,13 @@
 # whose files must equal the single-process run's byte for byte. A few seconds each; they
 # share one lock so that two of them do not oversubscribe the cores further.
 
+# Not in the sanitizer build: its CI job builds each test by its name as a target (these are
+# scripts around the tool, not programs), and OpenMPI's own allocations would trip
+# LeakSanitizer. batch_test, a program, runs there as one process.
+if(MLID_SANITIZE)
+  return()
+endif()
+
 # Started as if by mpirun without the module: a clear error, whether MLID_MPI is on or not.
 add_test(NAME mpi_module_missing
          COMMAND ${CMAKE_COMMAND} -E env OMPI_COMM_WORLD_SIZE=2
@@ -13,6 +20,12 @@ add_test(NAME mpi_module_missing
                  ${PROJECT_SOURCE_DIR}/examples/hfb320/estimate.toml --seeds 2)
 set_tests_properties(mpi_module_missing PROPERTIES
   PASS_REGULAR_EXPRESSION "started by mpirun \\(OMPI_COMM_WORLD_SIZE is set\\) but the MPI module mlid_mpi.so could not be loaded.*MLID_MPI=ON")
+
+# Progress: one plain line per finished seed on stderr when it is not a terminal, in
+# order; nothing at all with -q.
+add_test(NAME progress_lines
+         COMMAND sh -c "test $(\"$0\" montecarlo \"$1\" --seeds 3 2>&1 >/dev/null | grep -cE '^seed [1-3]/3, [0-9.]+ s elapsed, [0-9.]+ s remaining$') -eq 3 && test -z \"$(\"$0\" montecarlo \"$1\" --seeds 3 -q 2>&1)\""
+                 $<TARGET_FILE:mlid_cli> ${PROJECT_SOURCE_DIR}/examples/hfb320/estimate.toml)
 
 # The 50-cell database of the scaling figures (docs/performance.md): generated, flown and
 # built, so that the generator does not rot (about 15 s on a loaded 2-core machine).
