@@ -198,6 +198,7 @@ BatchSummary RunBatch(int num_items, const std::function<std::string(int item)>&
   // Rank 0 reports every item finished anywhere; the others tell rank 0 of theirs.
   std::vector<int> finished_by_rank(world.size, 0);
   int reported = 0;
+  bool progress_failed = false;
   char error[kErrorSize] = "";
   auto report = [&]() {
     int total = 0;
@@ -206,13 +207,19 @@ BatchSummary RunBatch(int num_items, const std::function<std::string(int item)>&
         std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
     while (reported < total) {
       ++reported;
-      if (!options.progress) continue;
+      if (!options.progress || progress_failed) continue;
       BatchProgress p;
       p.finished = reported;
       p.total = num_items;
       p.elapsed_s = elapsed;
       p.remaining_s = elapsed * (num_items - reported) / reported;
-      options.progress(p);
+      // A callback that throws loses its progress lines, not the batch (the other ranks
+      // are in it too).
+      try {
+        options.progress(p);
+      } catch (...) {
+        progress_failed = true;
+      }
     }
   };
   auto receive = [&](bool wait) {
@@ -228,32 +235,38 @@ BatchSummary RunBatch(int num_items, const std::function<std::string(int item)>&
   std::vector<std::thread> pool;
   for (int t = 0; t < threads && count > 0; ++t) pool.emplace_back(worker);
   int sent = 0;
-  for (;;) {
-    int local = 0;
-    {
-      std::unique_lock<std::mutex> lock(mutex);
-      const int seen = world.rank == 0 ? finished_by_rank[0] : sent;
-      // Without MPI nothing but a finished item changes what there is to do; with MPI,
-      // rank 0 also looks for the other ranks' messages every 20 ms.
-      if (mpi) {
-        changed.wait_for(lock, std::chrono::milliseconds(20), [&] { return finished != seen; });
-      } else {
-        changed.wait(lock, [&] { return finished != seen || finished == count; });
-      }
-      local = finished;
-    }
-    if (world.rank == 0) {
-      finished_by_rank[0] = local;
-      if (mpi) {
-        while (receive(false)) {
+  try {
+    for (;;) {
+      int local = 0;
+      {
+        std::unique_lock<std::mutex> lock(mutex);
+        const int seen = world.rank == 0 ? finished_by_rank[0] : sent;
+        // Without MPI nothing but a finished item changes what there is to do; with MPI,
+        // rank 0 also looks for the other ranks' messages every 20 ms.
+        if (mpi) {
+          changed.wait_for(lock, std::chrono::milliseconds(20), [&] { return finished != seen; });
+        } else {
+          changed.wait(lock, [&] { return finished != seen || finished == count; });
         }
+        local = finished;
       }
-      report();
-    } else if (local != sent) {
-      Check(module->send_progress(local, error, sizeof(error)), error);
-      sent = local;
+      if (world.rank == 0) {
+        finished_by_rank[0] = local;
+        if (mpi) {
+          while (receive(false)) {
+          }
+        }
+        report();
+      } else if (local != sent) {
+        Check(module->send_progress(local, error, sizeof(error)), error);
+        sent = local;
+      }
+      if (local == count) break;
     }
-    if (local == count) break;
+  } catch (...) {
+    // An MPI failure: the workers finish their items before the error leaves.
+    for (std::thread& t : pool) t.join();
+    throw;
   }
   for (std::thread& t : pool) t.join();
 

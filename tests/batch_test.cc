@@ -95,6 +95,20 @@ TEST(Batch, ProgressCountsEveryItemOnRankZeroOnly) {
   EXPECT_EQ(seen.back().remaining_s, 0.0);
 }
 
+// A progress callback that throws stops the progress lines, not the batch.
+TEST(Batch, AThrowingProgressCallbackLosesOnlyItsLines) {
+  int calls = 0;
+  BatchOptions options;
+  options.num_threads = 2;
+  options.progress = [&](const BatchProgress&) {
+    ++calls;
+    throw std::runtime_error("terminal gone");
+  };
+  const BatchSummary s = RunBatch(6, Expected, options);
+  for (int i = 0; i < 6; ++i) EXPECT_EQ(s.results[i], Expected(i));
+  EXPECT_EQ(calls, IsBatchRoot() ? 1 : 0);
+}
+
 TEST(Batch, NoItemsIsAnEmptyBatch) {
   const BatchSummary s = RunBatch(0, Expected);
   EXPECT_TRUE(s.results.empty());
