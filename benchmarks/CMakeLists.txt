@@ -2,7 +2,7 @@
 # Google Benchmark programs; results and the machine they ran on are in docs/performance.md.
 find_package(benchmark REQUIRED)
 foreach(name IN ITEMS output_error_benchmark large_case_benchmark filter_error_benchmark
-                     many_manoeuvres_benchmark)
+                     many_manoeuvres_benchmark gap_benchmark)
   add_executable(${name} ${name}.cc)
   target_link_libraries(${name} PRIVATE mlid::mlid benchmark::benchmark)
   mlid_target_warnings(${name})

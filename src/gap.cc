@@ -2,22 +2,21 @@
 #include "mlid/gap.h"
 
 #include <algorithm>
-#include <atomic>
 #include <cmath>
+#include <cstdint>
 #include <cstdio>
-#include <exception>
 #include <filesystem>
 #include <fstream>
 #include <limits>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
-#include <thread>
 #include <utility>
 
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
+#include "mlid/batch.h"
 #include "mlid/error.h"
 #include "mlid/instruments.h"
 #include "mlid/output_error.h"
@@ -274,34 +273,6 @@ Fitted Fit(const Built& b, const Term& term) {
     f.noise_sigma = s.noise_covariance.diagonal().cwiseSqrt();
   }
   return f;
-}
-
-// Runs work(i) for i = 0..n-1 on `threads` threads (0: every core). Each result lands at
-// its index, so the outcome does not depend on the thread count or the schedule.
-template <typename Result, typename Work>
-std::vector<Result> ParallelMap(int n, int threads, const Work& work) {
-  std::vector<Result> out(static_cast<size_t>(n));
-  int count = threads > 0 ? threads : static_cast<int>(std::thread::hardware_concurrency());
-  count = std::max(1, std::min(count, n));
-  std::atomic<int> next{0};
-  std::vector<std::exception_ptr> errors(static_cast<size_t>(n));
-  auto run = [&] {
-    for (int i = next++; i < n; i = next++) {
-      try {
-        out[static_cast<size_t>(i)] = work(i);
-      } catch (...) {
-        errors[static_cast<size_t>(i)] = std::current_exception();
-      }
-    }
-  };
-  std::vector<std::thread> pool;
-  for (int t = 1; t < count; ++t) pool.emplace_back(run);
-  run();
-  for (std::thread& t : pool) t.join();
-  for (const std::exception_ptr& e : errors) {
-    if (e) std::rethrow_exception(e);  // the first in index order: deterministic
-  }
-  return out;
 }
 
 // The noise σ of each output from the measurements alone: the robust spread of their
@@ -697,6 +668,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   ParameterSet at = c.parameters;  // the accepted model's parameters at its fit
   std::shared_ptr<const Model> current_model = c.estimation_model;
   std::vector<Segment> current_proof = proof;
+  std::vector<Segment> current_identify = identify;
   OutputErrorOptions current_options = quiet;
   double current_cost = g.simulator_cost;
   std::vector<double> first_step_bic(catalogue.size(), kNaN);
@@ -710,27 +682,84 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       if (!taken && (step == 1 || first_step_bic[t] < 0.0)) tried.push_back(catalogue[t]);
     }
     if (tried.empty()) break;
+    // The fits of the step spread over MPI ranks and threads (batch.h): each item's fit
+    // travels as bytes, and every rank rebuilds the (cheap, deterministic) candidate
+    // models itself, so that all ranks carry on in step with identical results.
     struct Outcome {
       Built built;
       Fitted fitted;
-      std::string error;
     };
-    std::vector<Outcome> outcomes =
-        ParallelMap<Outcome>(static_cast<int>(tried.size()), options.threads, [&](int i) {
-          Outcome o;
-          std::vector<Term> terms = chosen;
-          terms.push_back(tried[static_cast<size_t>(i)]);
+    auto terms_of = [&](int i) {
+      std::vector<Term> terms = chosen;
+      terms.push_back(tried[static_cast<size_t>(i)]);
+      return terms;
+    };
+    BatchOptions batch;
+    batch.num_threads = options.threads;
+    const BatchSummary fits = RunBatch(
+        static_cast<int>(tried.size()),
+        [&](int i) {
+          BatchWriter w;
           try {
-            o.built = Build(c, terms, at, identify, proof);
-            o.fitted = Fit(o.built, terms.back());
+            const std::vector<Term> terms = terms_of(i);
+            const Built b = Build(c, terms, at, identify, proof);
+            const Fitted f = Fit(b, terms.back());
+            w.Int(1);
+            w.Int(f.candidate.converged ? 1 : 0);
+            w.Double(f.candidate.cost);
+            w.String(f.candidate.message);
+            w.Int(static_cast<std::int64_t>(f.candidate.parameters.size()));
+            for (const GapParameter& p : f.candidate.parameters) {
+              w.String(p.name);
+              w.Double(p.value);
+              w.Double(p.std_dev);
+            }
+            const Eigen::VectorXd values = f.at.values();
+            w.Doubles(std::vector<double>(values.data(), values.data() + values.size()));
+            w.Doubles(std::vector<double>(f.noise_sigma.data(),
+                                          f.noise_sigma.data() + f.noise_sigma.size()));
           } catch (const InputError& e) {  // a term this model cannot take
-            o.fitted.candidate.effect = terms.back().effect;
-            o.fitted.candidate.target = terms.back().target;
-            o.fitted.candidate.message = e.what();
-            o.fitted.candidate.cost = kNaN;
+            w = BatchWriter();
+            w.Int(0);
+            w.String(e.what());
           }
-          return o;
-        });
+          return w.Take();
+        },
+        batch);
+    std::vector<Outcome> outcomes(tried.size());
+    for (size_t i = 0; i < tried.size(); ++i) {
+      Outcome& o = outcomes[i];
+      GapCandidate& k = o.fitted.candidate;
+      k.effect = tried[i].effect;
+      k.target = tried[i].target;
+      BatchReader r(fits.results[i]);
+      if (r.Int() == 0) {
+        k.message = r.String();
+        k.cost = kNaN;
+        continue;
+      }
+      k.converged = r.Int() != 0;
+      k.cost = r.Double();
+      k.message = r.String();
+      const std::int64_t n = r.Int();
+      for (std::int64_t p = 0; p < n; ++p) {
+        GapParameter q;
+        q.name = r.String();
+        q.value = r.Double();
+        q.std_dev = r.Double();
+        k.parameters.push_back(q);
+      }
+      const std::vector<double> values = r.Doubles();
+      const std::vector<double> sigma = r.Doubles();
+      o.built = Build(c, terms_of(static_cast<int>(i)), at, identify, proof);
+      o.fitted.at = o.built.parameters;
+      const std::vector<Parameter>& all = o.built.parameters.parameters();
+      for (size_t j = 0; j < all.size() && j < values.size(); ++j) {
+        o.fitted.at.SetValue(all[j].name, values[j]);
+      }
+      o.fitted.noise_sigma =
+          Eigen::Map<const Eigen::VectorXd>(sigma.data(), static_cast<Eigen::Index>(sigma.size()));
+    }
     for (const Outcome& o : outcomes) {
       if (o.fitted.candidate.converged) lower(o.fitted.noise_sigma);
     }
@@ -828,6 +857,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     at = outcomes[static_cast<size_t>(best)].fitted.at;
     current_model = outcomes[static_cast<size_t>(best)].built.model;
     current_proof = outcomes[static_cast<size_t>(best)].built.proof;
+    current_identify = outcomes[static_cast<size_t>(best)].built.identify;
     current_options = outcomes[static_cast<size_t>(best)].built.options;
     current_cost = accepted.cost;
     // A proof gap below half its significance level leaves nothing a further term could
@@ -847,6 +877,32 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   } else {
     g.proof_after = Figures(*current_model, at, current_proof, current_options, g.noise_sigma);
     g.gap_after = GapFigure(g.proof_after);
+  }
+  // The time histories of every record: measured, the simulator, and the simulator with
+  // the accepted terms (for the report's overlays).
+  {
+    const EstimationSummary before = PredictOutputError(model, c.parameters, segments, quiet);
+    std::vector<Segment> after_segments;
+    size_t next_identify = 0, next_proof = 0;
+    for (size_t s = 0; s < segments.size(); ++s) {
+      after_segments.push_back(roles[s] == GapRole::kIdentify ? current_identify[next_identify++]
+                                                              : current_proof[next_proof++]);
+    }
+    const EstimationSummary after =
+        chosen.empty() ? EstimationSummary()
+                       : PredictOutputError(*current_model, at, after_segments, current_options);
+    for (size_t s = 0; s < segments.size(); ++s) {
+      GapHistory h;
+      h.record = segments[s].name;
+      h.role = roles[s];
+      h.time_s = segments[s].time_s;
+      h.inputs = segments[s].inputs;
+      h.measured = segments[s].measurements;
+      if (before.model_outputs.size() == segments.size()) h.simulator = before.model_outputs[s];
+      if (after.model_outputs.size() == segments.size()) h.corrected = after.model_outputs[s];
+      g.histories.push_back(std::move(h));
+    }
+    g.input_names = model.signature().inputs;
   }
   bool effect = false;
   for (const Term& t : chosen) effect = effect || t.effect != "derivative";

@@ -52,7 +52,9 @@ struct GapOptions {
   double trim_lead_s = 1.0;
   /// Forward selection stops after this many accepted terms, [1, 10].
   int max_effects = 4;
-  /// Threads for the candidate fits (0: every core); the result is the same for any.
+  /// Threads per rank for the candidate fits (0: every core). The fits of a step run as
+  /// one batch (batch.h): over the MPI ranks as well when the process was started by
+  /// mpirun. The result is the same for any count of either.
   int threads = 0;
 
   /// False, with a message naming the field, when bic_margin or derivative_z_limit is not
@@ -140,6 +142,18 @@ struct GapTrim {
   std::vector<State> states;
 };
 
+/// The time histories of one record, for plots (the report).
+struct GapHistory {
+  std::string record;
+  GapRole role = GapRole::kIdentify;
+  Eigen::VectorXd time_s;
+  /// nu × N commands, ny × N measurements.
+  Eigen::MatrixXd inputs, measured;
+  /// ny × N: the simulator flown on the record (empty when it could not be), and with the
+  /// accepted terms (empty when none was accepted).
+  Eigen::MatrixXd simulator, corrected;
+};
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
@@ -190,6 +204,9 @@ struct GapSummary {
   double explained_fraction = 0.0;
   std::vector<SegmentFit> proof_before;
   std::vector<SegmentFit> proof_after;
+  /// Every record in the case's order, and the model's input names.
+  std::vector<GapHistory> histories;
+  std::vector<std::string> input_names;
 
   /// A few lines: the verdict, the gap before and after, the best candidates.
   std::string BriefReport() const;
@@ -212,6 +229,16 @@ struct GapSummary {
 /// The candidate fits of a step run on options.threads threads.
 GapSummary DiagnoseGap(const CaseDefinition& simulator, const std::vector<GapRole>& roles,
                        const GapOptions& options = {});
+
+/// Writes the report of a diagnosis (docs/gap.md, "The report"): one self-contained HTML
+/// file at `html_path` and its Markdown twin beside it (report.h), in the memo's stages —
+/// the airplane's records, the same records flown in the simulator (overlays of airplane,
+/// simulator and simulator with the accepted terms, residual strips with ±2σ bands, the
+/// per-record figures and the derivatives), the plan (the accepted terms and every
+/// candidate with its evidence), and the proof records before and after. `lines` go under
+/// the title (the command, the files). Throws InputError when a file cannot be written.
+void WriteGapReport(const GapSummary& summary, const std::string& html_path,
+                    const std::vector<std::string>& lines = {});
 
 /// A gap file (docs/gap.md) as read.
 struct GapFile {
