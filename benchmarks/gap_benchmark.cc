@@ -57,7 +57,7 @@ const Case& TheCase() {
       records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
     }
     std::ofstream out(dir + "/simulator.toml");
-    out << "[aircraft]\nflight = \"" << kDir
+    out << "[case]\nname = \"Navion simulator, eight manoeuvres\"\n[aircraft]\nflight = \"" << kDir
         << "/flight_3211.toml\"\nreduction = \"longitudinal\"\n"
         << "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n"
         << "estimate = [\"CD0\", \"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n"
