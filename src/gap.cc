@@ -726,6 +726,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
           return w.Take();
         },
         batch);
+    g.num_ranks = fits.num_ranks;
+    g.num_threads = fits.num_threads;
     std::vector<Outcome> outcomes(tried.size());
     for (size_t i = 0; i < tried.size(); ++i) {
       Outcome& o = outcomes[i];
@@ -977,6 +979,7 @@ std::string GapSummary::FullReport() const {
   }
   out << "the simulator on every record (* flagged):\n";
   for (const SegmentFit& f : simulator_fit) out << Cell(f);
+  out << "candidate fits on " << num_threads << " thread(s) × " << num_ranks << " MPI ranks\n";
   out << "derivatives identified on the identify records"
       << (derivative_fit_converged ? "" : " (fit not converged)") << ":\n";
   for (const GapDerivative& d : derivatives) {

@@ -204,6 +204,10 @@ struct GapSummary {
   double explained_fraction = 0.0;
   std::vector<SegmentFit> proof_before;
   std::vector<SegmentFit> proof_after;
+  /// Where the candidate fits ran: MPI ranks and threads per rank (RunBatch). Not part of
+  /// gap.json, which is the same for any.
+  int num_ranks = 1;
+  int num_threads = 1;
   /// Every record in the case's order, and the model's input names.
   std::vector<GapHistory> histories;
   std::vector<std::string> input_names;

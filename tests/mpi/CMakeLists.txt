@@ -73,3 +73,13 @@ foreach(_np IN ITEMS 2 3)
   set_tests_properties(mpi_aerodb_np${_np} mpi_montecarlo_np${_np} mpi_batch_test_np${_np}
                        PROPERTIES RESOURCE_LOCK mpi TIMEOUT 120 LABELS mpi)
 endforeach()
+
+# The gap diagnosis's candidate fits over two ranks (examples/gap, its three records flown
+# by the example tests first): gap.json byte for byte as one process writes it.
+if(MLID_BUILD_EXAMPLES)
+  add_test(NAME mpi_gap_np2
+           COMMAND ${_compare} 2 np2 ${PROJECT_BINARY_DIR}/examples/gap
+                   gap gap.toml --out @OUT@.json)
+  set_tests_properties(mpi_gap_np2 PROPERTIES RESOURCE_LOCK mpi TIMEOUT 300 LABELS mpi
+                       DEPENDS "example_gap_simulate_airplane_1;example_gap_simulate_airplane_2;example_gap_simulate_airplane_3")
+endif()

@@ -18,6 +18,7 @@
 #include "mlid/aerodb/jsbsim.h"
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/flight_case.h"
+#include "mlid/batch.h"
 #include "mlid/case_file.h"
 #include "mlid/equation_error.h"
 #include "mlid/error.h"
@@ -674,13 +675,19 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
 }
 
 // mlid gap: the sim-to-real gap diagnosis of a gap file (docs/gap.md).
-int Gap(const std::string& gap_path, const std::string& out, bool quiet) {
-  const mlid::GapFile file = mlid::LoadGapFile(gap_path);
-  if (!out.empty()) {
-    std::ofstream probe(out, std::ios::app);
-    if (!probe) throw mlid::InputError("gap: cannot write '" + out + "'");
+int Gap(const std::string& gap_path, const std::string& out, const std::string& report, int threads,
+        const std::string& command, bool quiet) {
+  mlid::GapFile file = mlid::LoadGapFile(gap_path);
+  if (threads >= 0) file.options.threads = threads;
+  for (const std::string& path : {out, report}) {
+    if (path.empty()) continue;
+    std::ofstream probe(path, std::ios::app);
+    if (!probe) throw mlid::InputError("gap: cannot write '" + path + "'");
   }
   const mlid::GapSummary s = mlid::DiagnoseGap(file.simulator, file.roles, file.options);
+  // Under mpirun every rank ran the diagnosis (its candidate fits spread over them);
+  // rank 0 prints and writes.
+  if (!mlid::IsBatchRoot()) return s.derivative_fit_converged ? kExitOk : kExitNotConverged;
   if (!quiet) std::cout << s.FullReport();
   if (!out.empty()) {
     std::ofstream json(out, std::ios::binary | std::ios::trunc);
@@ -688,6 +695,7 @@ int Gap(const std::string& gap_path, const std::string& out, bool quiet) {
     if (!json) throw mlid::InputError("gap: cannot write '" + out + "'");
     if (!quiet) std::cout << "wrote " << out << "\n";
   }
+  (void)command;
   if (!s.derivative_fit_converged) {
     std::cerr << "mlid: gap " << gap_path
               << ": the derivative fit on the identify records did not converge (exit status "
@@ -839,11 +847,18 @@ int main(int argc, char** argv) {
   mlid_cli::MonteCarloArguments montecarlo_args;
   CLI::App* montecarlo = mlid_cli::AddMonteCarloCommand(app, &montecarlo_args);
 
-  std::string gap_path;
+  std::string gap_path, report_path;
   CLI::App* gap = app.add_subcommand(
       "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
   gap->add_option("gap", gap_path, "gap file (TOML, docs/gap.md)")->required();
   gap->add_option("--out,-o", out, "write gap.json");
+  gap->add_option("--report", report_path,
+                  "write the report: self-contained HTML and its Markdown twin (.md)");
+  int gap_threads = -1;
+  gap->add_option("--threads", gap_threads,
+                  "threads per process for the candidate fits (0 = all cores; overrides the "
+                  "gap file's; same result for any)")
+      ->check(CLI::Range(0, 1024));
   gap->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   app.footer(
@@ -884,7 +899,7 @@ int main(int argc, char** argv) {
     if (*smooth) return Smooth(case_path, result, out, command);
     if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
     if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
-    if (*gap) return Gap(gap_path, out, quiet);
+    if (*gap) return Gap(gap_path, out, report_path, gap_threads, command, quiet);
     if (*montecarlo) return mlid_cli::RunMonteCarloCommand(montecarlo_args);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
