@@ -410,6 +410,14 @@ std::vector<std::string> Controls(const Model& model, const std::vector<Segment>
 // regressor is α̇ c̄/(2V) (empty without one).
 std::string DownwashTerm(const CaseDefinition& c) {
   if (!c.derivative_set) return "";
+  // Only where the pitching moment is estimated at all (a lateral reduction has no C_m).
+  bool pitch = false;
+  for (const aircraft::ParameterMapping& t : c.derivative_set->terms) {
+    const int j = c.parameters.Find(t.parameter);
+    pitch = pitch || (t.coefficient == aircraft::Coefficient::kCm && j >= 0 &&
+                      c.parameters.parameters()[static_cast<size_t>(j)].free);
+  }
+  if (!pitch) return "";
   for (const aircraft::ParameterMapping& t : c.derivative_set->terms) {
     const bool alpha_dot = t.regressor.size() == 1 && t.regressor[0] == "alphadot_hat";
     if (alpha_dot && t.coefficient == aircraft::Coefficient::kCm &&

@@ -13,8 +13,11 @@
 #include <cmath>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
+#include <fstream>
 #include <functional>
 #include <memory>
+#include <random>
 #include <string>
 #include <vector>
 
@@ -22,6 +25,9 @@
 #include "mlid/aircraft/control_effects.h"
 #include "mlid/gap.h"
 #include "mlid/instruments.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/manoeuvre.h"
+#include "mlid/output_error.h"
 
 namespace mlid {
 namespace {
@@ -206,6 +212,153 @@ TEST(GapFamily, NullCasesAcceptNothing) {
     EXPECT_EQ(g.verdict, "none") << "seed " << seed;
     EXPECT_TRUE(g.accepted.empty()) << "seed " << seed;
   }
+}
+
+// The memo's aileron case (docs/gap.md, "The aileron shaping case"): the airplane's
+// aileron passes through a power-law shaping δ_af = c_r |δ_a / c_r|² sign δ_a (the law
+// that made the memo's simulator roll six times too slowly to small inputs); the
+// simulator is the plain Navion, lateral-directional. Identify records: aileron doublets
+// of three sizes and rudder doublets; proof record: a small held aileron step. The
+// diagnosis must find control_shaping on da with n ≈ 2, and the time to bank to 5° on the
+// proof record — several times too short in the simulator — must come within 10 % of the
+// airplane's with the fix.
+namespace lateral {
+
+const double kNoise = 0.002;  // beta p r phi [rad, rad/s]; ay 0.05 m/s²
+
+double Noise(const std::string& output) { return output == "ay" ? 0.05 : kNoise; }
+
+// Writes the four records and the lateral simulator case; returns the case path.
+std::string WriteCase(const std::string& dir) {
+  struct Flight {
+    double aileron, rudder, pulse_s, duration_s;
+    InputSignal::Shape shape;
+  };
+  const Flight flights[4] = {{0.02, 0.02, 1.5, 10.0, InputSignal::Shape::kDoublet},
+                             {-0.04, -0.015, 1.2, 10.0, InputSignal::Shape::kDoublet},
+                             {0.06, 0.01, 1.0, 10.0, InputSignal::Shape::kDoublet},
+                             {0.015, 0.0, 1.0, 14.0, InputSignal::Shape::kStep}};
+  std::string records;
+  for (int r = 0; r < 4; ++r) {
+    aircraft::FlightCase flight = aircraft::LoadFlightCase(kDir + "/flight_bank_to_bank.toml");
+    flight.noise.clear();
+    flight.turbulence.reset();
+    flight.programme.reset();
+    flight.sample_time_s = 0.04;
+    flight.duration_s = flights[r].duration_s;
+    flight.signals.clear();
+    InputSignal da;
+    da.shape = flights[r].shape;
+    da.amplitude = flights[r].aileron;
+    da.pulse_s = flights[r].pulse_s;
+    da.start_s = 1.0;
+    flight.signals.push_back({"da", da});
+    if (flights[r].rudder != 0.0) {
+      InputSignal dr;
+      dr.shape = InputSignal::Shape::kDoublet;
+      dr.amplitude = flights[r].rudder;
+      dr.pulse_s = 1.0;
+      dr.start_s = 6.0;
+      flight.signals.push_back({"dr", dr});
+    }
+    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
+    const std::string file = "lateral_" + std::to_string(r) + ".csv";
+    WriteCsvRecord(result.record, dir + "/" + file);
+    records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
+  }
+  const std::string path = dir + "/lateral.toml";
+  std::ofstream out(path);
+  out << "[case]\nname = \"Navion simulator, lateral\"\n[aircraft]\nflight = \"" << kDir
+      << "/flight_bank_to_bank.toml\"\nreduction = \"lateral-directional\"\n"
+      << "outputs = [\"beta\", \"p\", \"r\", \"phi\", \"ay\"]\n"
+      << "estimate = [\"Clbeta\", \"Clp\", \"Clda\", \"Cnbeta\", \"Cnr\", \"Cndr\"]\n"
+      << records;
+  return path;
+}
+
+// The first time |φ| reaches `angle` after t = 1 s (the step), NaN if never.
+double TimeToBank(const Eigen::VectorXd& t, const Eigen::RowVectorXd& phi, double angle) {
+  for (Eigen::Index k = 0; k < t.size(); ++k) {
+    if (t[k] >= 1.0 && std::abs(phi[k]) >= angle) return t[k] - 1.0;
+  }
+  return std::nan("");
+}
+
+}  // namespace lateral
+
+TEST(GapFamily, AileronShapingIsTheMemoCase) {
+  const std::string dir = testing::TempDir() + "/" MLID_GAP_TEST_NAME "_lateral";
+  std::filesystem::create_directories(dir);
+  const CaseDefinition sim = LoadCaseFile(lateral::WriteCase(dir));
+  const std::vector<GapRole> roles = {GapRole::kIdentify, GapRole::kIdentify, GapRole::kIdentify,
+                                      GapRole::kProof};
+  const std::vector<std::string>& inputs = sim.estimation_model->signature().inputs;
+  const auto da = std::find(inputs.begin(), inputs.end(), "da") - inputs.begin();
+  double reference = 0.0;
+  for (int s = 0; s < 3; ++s) {
+    reference = std::max(reference, sim.segments[s].inputs.row(da).cwiseAbs().maxCoeff());
+  }
+  aircraft::ControlEffect shaping;
+  shaping.kind = aircraft::ControlEffect::Kind::kShaping;
+  shaping.input = "da";
+  shaping.reference = reference;
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {shaping});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : truth.EffectParameters()) {
+    if (p.name == "da.gearing_exponent") p.value = 2.0;
+    theta.Add(p);
+  }
+  // The airplane: the records flown by the shaped model, plus noise.
+  CaseDefinition airplane = sim;
+  {
+    std::vector<Segment> flown = sim.segments;
+    for (Segment& s : flown) {
+      s.initial_state = truth.InitialState(s.initial_state, s.inputs.col(0), theta.values());
+      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
+    }
+    const EstimationSummary p = PredictOutputError(truth, theta, flown);
+    ASSERT_EQ(p.model_outputs.size(), sim.segments.size()) << p.message;
+    std::mt19937_64 rng(31);
+    std::normal_distribution<double> noise(0.0, 1.0);
+    const std::vector<std::string>& outputs = truth.signature().outputs;
+    for (size_t s = 0; s < sim.segments.size(); ++s) {
+      Eigen::MatrixXd z = p.model_outputs[s];
+      for (int k = 0; k < z.cols(); ++k) {
+        for (int i = 0; i < z.rows(); ++i) z(i, k) += lateral::Noise(outputs[i]) * noise(rng);
+      }
+      airplane.segments[s].measurements = z;
+    }
+  }
+  const GapSummary g = DiagnoseGap(airplane, roles);
+  std::printf("%s", g.BriefReport().c_str());
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "control_shaping");
+  EXPECT_EQ(best.target, "da");
+  EXPECT_TRUE(best.accepted);
+  double n = std::nan(""), sigma = std::nan("");
+  for (const GapParameter& p : best.parameters) {
+    if (p.name == "da.gearing_exponent") n = p.value, sigma = p.std_dev;
+  }
+  EXPECT_LT(std::abs(n - 2.0), std::max(2.0 * sigma, 0.1)) << n << " ± " << sigma;
+  EXPECT_LT(g.gap_after, 0.2 * g.gap_before);
+
+  // The memo's symptom on the proof record: time to bank to 5°.
+  const GapHistory& h = g.histories.back();
+  ASSERT_EQ(h.role, GapRole::kProof);
+  const int phi = 3;
+  ASSERT_EQ(g.output_names[phi], "phi");
+  const double angle = 5.0 * M_PI / 180.0;
+  const double real = lateral::TimeToBank(h.time_s, h.measured.row(phi), angle);
+  const double before = lateral::TimeToBank(h.time_s, h.simulator.row(phi), angle);
+  ASSERT_EQ(h.corrected.rows(), h.measured.rows());
+  const double after = lateral::TimeToBank(h.time_s, h.corrected.row(phi), angle);
+  std::printf(
+      "time to bank 5 deg on the proof record: airplane %.2f s, simulator %.2f s, "
+      "simulator with the fix %.2f s\n",
+      real, before, after);
+  EXPECT_GT(real / before, 2.0) << "the simulator should bank several times sooner";
+  EXPECT_LT(std::abs(after - real), 0.1 * real) << "within 10 % after the fix";
 }
 
 }  // namespace
