@@ -24,6 +24,36 @@ set(MLID_SANITIZE "" CACHE STRING
     "Sanitizers for every target, as -fsanitize takes them (address,undefined); undefined
      behaviour then aborts, so it fails the tests")
 option(MLID_FUZZ "Build the libFuzzer harnesses of tests/fuzz (clang only)" OFF)
+# The Python module (python/, docs/python.md): on by default when pybind11 and a Python 3
+# with NumPy are found. Debian's interpreter (the one with python3-numpy) is preferred over
+# whatever python3 comes first on PATH.
+if(NOT DEFINED Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(Python3_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python of the mlid module")
+endif()
+find_package(Python3 COMPONENTS Interpreter Development.Module NumPy QUIET)
+find_package(pybind11 CONFIG QUIET)
+if(NOT pybind11_FOUND)
+  set(_mlid_python_missing "pybind11 (pybind11-dev) not found")
+elseif(NOT Python3_Development.Module_FOUND)
+  set(_mlid_python_missing "no Python 3 headers for ${Python3_EXECUTABLE} (python3-dev)")
+elseif(NOT Python3_NumPy_FOUND)
+  set(_mlid_python_missing "${Python3_EXECUTABLE} has no NumPy (python3-numpy)")
+endif()
+if(DEFINED _mlid_python_missing)
+  option(MLID_PYTHON "Build the Python module (python/, docs/python.md)" OFF)
+else()
+  option(MLID_PYTHON "Build the Python module (python/, docs/python.md)" ON)
+endif()
+if(MLID_PYTHON AND DEFINED _mlid_python_missing)
+  message(FATAL_ERROR "MLID_PYTHON=ON but ${_mlid_python_missing}")
+elseif(MLID_PYTHON)
+  message(STATUS "Python module: on (${Python3_EXECUTABLE}, Python ${Python3_VERSION}, "
+                 "NumPy ${Python3_NumPy_VERSION}, pybind11 ${pybind11_VERSION})")
+elseif(DEFINED _mlid_python_missing)
+  message(STATUS "Python module: off (${_mlid_python_missing})")
+else()
+  message(STATUS "Python module: off (MLID_PYTHON=OFF)")
+endif()
 
 # Sanitizers and fuzzing instrument everything built here (the library, the CLI, the
 # tests), not the dependencies.
@@ -145,6 +175,7 @@ add_library(mlid
   src/record.cc
   src/residual_statistics.cc
   src/result_json.cc
+  src/result_mat.cc
   src/segment.cc
   src/instruments.cc
   src/state_deletion.cc
@@ -203,6 +234,9 @@ install(FILES "${PROJECT_BINARY_DIR}/mlidConfig.cmake"
               "${PROJECT_BINARY_DIR}/mlidConfigVersion.cmake"
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/mlid)
 
+if(MLID_PYTHON)
+  add_subdirectory(python)
+endif()
 if(MLID_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

@@ -196,7 +196,14 @@ void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
     FailAt(c, "model",
            "[case] model and [aircraft] both name the model to estimate; give one of them");
   }
-  if (aircraft != nullptr) {
+  if (given_model_ != nullptr) {
+    if (Find(c, "model")) {
+      FailAt(c, "model", "[case] model names a model file, and the model is given as text too");
+    }
+    if (aircraft != nullptr) Fail(*aircraft, "[aircraft] and a model given as text");
+    def->model_path = given_model_->source;
+    def->model = *given_model_;
+  } else if (aircraft != nullptr) {
     ReadAircraft(*aircraft, def);
   } else {
     if (!Find(c, "model")) {
@@ -339,6 +346,11 @@ const char* ToString(StartMethod start) {
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory) {
   return internal::CaseReader(text, source_name, base_directory).Read();
+}
+
+CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
+                             const std::string& base_directory, const ModelDefinition& model) {
+  return internal::CaseReader(text, source_name, base_directory, &model).Read();
 }
 
 std::string CaseDerivativeSetPath(const std::string& path) {

@@ -136,6 +136,11 @@ class CaseReader : private TomlReader {
  public:
   CaseReader(const std::string& text, const std::string& source, const std::string& base)
       : TomlReader(text, source, base) {}
+  /// The model to estimate given as a value (ParseCaseText's overload); `[case] model`
+  /// must then be absent.
+  CaseReader(const std::string& text, const std::string& source, const std::string& base,
+             const ModelDefinition* given_model)
+      : TomlReader(text, source, base), given_model_(given_model) {}
 
   CaseDefinition Read();
 
@@ -143,6 +148,8 @@ class CaseReader : private TomlReader {
   std::string DerivativeSetPath() const;
 
  private:
+  const ModelDefinition* given_model_ = nullptr;  // not owned; outlives Read()
+
   // case_file.cc
   void ReadCase(const toml::value& c, CaseDefinition* def);
   void ReadDerivativeSet(const toml::value& v, const ModelSignature& sig,

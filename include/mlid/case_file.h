@@ -140,6 +140,13 @@ std::string CaseDerivativeSetPath(const std::string& path);
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory);
 
+/// As ParseCaseText, with the model to estimate given as a value (a model defined in text,
+/// ParseModelText) instead of a `[case] model` file: the case text names no model file
+/// and has no `[aircraft]` table (InputError at the key otherwise). CaseDefinition::model_path
+/// is then `model.source` (the name ParseModelText was given), which names no file.
+CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
+                             const std::string& base_directory, const ModelDefinition& model);
+
 }  // namespace mlid
 
 #endif  // MLID_CASE_FILE_H_

@@ -30,6 +30,7 @@
 #include "mlid/process_noise_layout.h"
 #include "mlid/reconstruction.h"
 #include "mlid/result_json.h"
+#include "mlid/result_mat.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
 #include "mlid/units.h"
@@ -164,17 +165,22 @@ void WriteResult(const std::string& out, const mlid::EstimationSummary& s,
 }
 
 int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
-             bool quiet, const std::string& command) {
+             const std::string& mat, bool quiet, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
   // Before the run, so that a typo in a folder does not lose its result.
   if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
   if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
+  if (!mat.empty()) mlid::CheckWritableOutput(mat, ".mat result");
   std::optional<mlid::EquationErrorSummary> equation_error;
   const mlid::EstimationSummary s = RunCase(c, quiet, &equation_error);
   if (!out.empty()) WriteResult(out, s, c, command, equation_error, quiet);
   if (!histories.empty()) {
     mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
     if (!quiet) std::cout << "time histories written to " << histories << "\n";
+  }
+  if (!mat.empty()) {
+    mlid::WriteResultMat(mat, s, c.segments);
+    if (!quiet) std::cout << ".mat result written to " << mat << "\n";
   }
   return EstimateStatus(s);
 }
@@ -754,7 +760,7 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("mlid ") + MLID_VERSION_STRING);
 
-  std::string case_path, out, histories, result, sim_path;
+  std::string case_path, out, histories, result, sim_path, mat;
   bool quiet = false, states = false;
   long long seed = -1;
 
@@ -763,6 +769,7 @@ int main(int argc, char** argv) {
   estimate->add_option("case", case_path, "case file (TOML, docs/case-file.md)")->required();
   estimate->add_option("--out,-o", out, "write the result as JSON");
   estimate->add_option("--time-histories", histories, "write measured and model outputs as CSV");
+  estimate->add_option("--mat", mat, "write the result and time histories as a MATLAB .mat file");
   estimate->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* predict = app.add_subcommand("predict", "check a model on records not used to find it");
@@ -870,7 +877,7 @@ int main(int argc, char** argv) {
   if (quiet) std::cout.rdbuf(&discard);
   try {
     const std::string command = CommandLine(argc, argv);
-    if (*estimate) return Estimate(case_path, out, histories, quiet, command);
+    if (*estimate) return Estimate(case_path, out, histories, mat, quiet, command);
     if (*predict) return Predict(case_path, result, out, histories, command);
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
     if (*smooth) return Smooth(case_path, result, out, command);
