@@ -58,6 +58,7 @@ set(MLID_TESTS
   reference_case_test
   record_writer_test
   result_json_test
+  result_mat_test
   rig_test
   simulation_case_test
   simulation_test
@@ -98,3 +99,8 @@ foreach(name IN ITEMS case_options_test toml_reader_test)
     target_link_libraries(${name} PRIVATE toml11::toml11)
   endif()
 endforeach()
+
+# The Python module's tests (docs/python.md), when it is built.
+if(MLID_PYTHON)
+  add_subdirectory(python)
+endif()
