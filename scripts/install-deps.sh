@@ -5,6 +5,8 @@
 # chromium: the headless browser the report tests render them in. pybind11 and NumPy: the
 # Python module (docs/python.md), pytest and matplotlib its tests and example. OpenMPI:
 # batch jobs across machines (mpirun -np N mlid aerodb|montecarlo, docs/performance.md).
+# python3-scipy: its loadmat reads the .mat result back in the Python tests; octave: runs
+# examples/octave/read_result.m on it in CTest (67 MB download, --no-install-recommends).
 set -eu
 PACKAGES="build-essential cmake pkg-config git ca-certificates
   libeigen3-dev libceres-dev libnlopt-cxx-dev libsuitesparse-dev libmatio-dev
@@ -13,6 +15,7 @@ PACKAGES="build-essential cmake pkg-config git ca-certificates
   libxml2-dev libxml2-utils
   libjs-dygraphs chromium
   pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib
+  python3-scipy octave
   libopenmpi-dev openmpi-bin"
 missing=""
 for p in $PACKAGES; do

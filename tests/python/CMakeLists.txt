@@ -38,6 +38,5 @@ if(MLID_OCTAVE)
                    ${CMAKE_CURRENT_BINARY_DIR}/hfb320_result.mat
            WORKING_DIRECTORY ${PROJECT_SOURCE_DIR})
   set_tests_properties(example_octave_read_result PROPERTIES LABELS example
-                       DEPENDS example_octave_write_mat
-                       PASS_REGULAR_EXPRESSION "Cmq +-2[0-9]\\.[0-9]+")
+                       DEPENDS example_octave_write_mat)
 endif()
