@@ -182,6 +182,7 @@ add_library(mlid
   src/simulate_record.cc
   src/simulation.cc
   src/simulation_case.cc
+  src/smoothing.cc
   src/sparse_solve.cc
   src/start_search.cc
   src/statistics.cc

@@ -33,4 +33,10 @@ cmake -S examples/consumer -B "$BUILD_DIR/consumer" -DCMAKE_BUILD_TYPE=Release \
 cmake --build "$BUILD_DIR/consumer" -j "$JOBS"
 "$BUILD_DIR/consumer/consumer" examples/hfb320/hfb320_3211.csv > "$BUILD_DIR/consumer/run.log"
 tail -n 3 "$BUILD_DIR/consumer/run.log"
+# The installed Python module, when it was built (docs/python.md).
+PY_PACKAGE=$(find "$PREFIX" -path '*dist-packages/mlid/__init__.py' | head -n 1)
+if [ -n "$PY_PACKAGE" ]; then
+  PYTHONPATH="$(dirname "$(dirname "$PY_PACKAGE")")" /usr/bin/python3 -c \
+    "import mlid; print('installed mlid', mlid.__version__, mlid.estimate('examples/hfb320/estimate.toml'))"
+fi
 echo "check: all tests passed and the installed package builds a consumer"

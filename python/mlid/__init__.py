@@ -29,6 +29,7 @@ from ._mlid import (  # noqa: F401  (the public API)
     Record,
     Result,
     Segment,
+    SmoothedSegment,
     TimeHistory,
     __version__,
     aerodb,
@@ -91,6 +92,28 @@ def simulate(source, parameters=None, seed=-1, states=False):
         if "neither a flight file" not in str(error):
             raise
     return Case.load(path).simulate(parameters=parameters, seed=seed, states=states)
+
+
+def _case_smooth(case, result):
+    """mlid smooth CASE --parameters RESULT: the states of every segment from the extended
+    Kalman filter and RTS smoother at a filter-error result (a JSON path or a Result of
+    Case.estimate); a list of SmoothedSegment (each with .record, .ok, .write_csv)."""
+    if isinstance(result, Result):
+        import os
+        import tempfile
+        with tempfile.TemporaryDirectory() as folder:
+            path = os.path.join(folder, "result.json")
+            result.write_json(path)
+            return case._smooth(path)
+    return case._smooth(str(result))
+
+
+Case.smooth = _case_smooth
+
+
+def smooth(case, result):
+    """mlid smooth: see Case.smooth; case is a Case or a case-file path."""
+    return _as_case(case).smooth(result)
 
 
 # --- pandas, when it is installed (it is optional) ----------------------------------------

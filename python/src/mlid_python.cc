@@ -42,6 +42,7 @@
 #include "mlid/result_mat.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
+#include "mlid/smoothing.h"
 #include "mlid/version.h"
 
 namespace py = pybind11;
@@ -706,6 +707,14 @@ PYBIND11_MODULE(_mlid, m) {
           py::arg("parameters") = py::none(),
           "mlid predict: the model at the case's values, or at those of a result JSON path, a "
           "Result or a {name: value} dict")
+      .def(
+          "_smooth",
+          [](const Case& c, const std::string& result) {
+            mlid::CaseDefinition copy = *c.definition;
+            py::gil_scoped_release release;
+            return mlid::SmoothCase(std::move(copy), result);
+          },
+          py::arg("result"))
       .def("simulate", &SimulateCase, py::arg("parameters") = py::none(), py::arg("seed") = -1,
            py::arg("states") = false,
            "mlid simulate CASE: each segment on its recorded inputs; a list of Records")
@@ -855,6 +864,36 @@ PYBIND11_MODULE(_mlid, m) {
                mlid::ToString(r.summary.termination) + " after " +
                std::to_string(r.summary.iterations) + " iterations>";
       });
+
+  // --- smoothing
+  py::class_<mlid::SmoothedSegment>(m, "SmoothedSegment",
+                                    "One segment's states from the EKF and RTS smoother.")
+      .def_readonly("segment", &mlid::SmoothedSegment::segment)
+      .def_property_readonly(
+          "ok", [](const mlid::SmoothedSegment& s) { return s.filter.ok() && s.filter.smoothed; })
+      .def_property_readonly("status",
+                             [](const mlid::SmoothedSegment& s) {
+                               return std::string(mlid::ToString(s.filter.status));
+                             })
+      .def_property_readonly("message",
+                             [](const mlid::SmoothedSegment& s) { return s.filter.message; })
+      .def("brief_report", [](const mlid::SmoothedSegment& s) { return s.filter.BriefReport(); })
+      .def_property_readonly(
+          "record",
+          [](const mlid::SmoothedSegment& s) {
+            return s.filter.ok() && s.filter.smoothed ? py::cast(s.record) : py::none();
+          },
+          "inputs, outputs h(x(k|N)), state:<x> and state_sigma:<x> channels; None on failure")
+      .def(
+          "write_csv",
+          [](const mlid::SmoothedSegment& s, const std::string& path) {
+            if (!(s.filter.ok() && s.filter.smoothed)) {
+              throw mlid::InputError("segment '" + s.segment + "' was not smoothed (" +
+                                     s.filter.message + "); nothing to write to '" + path + "'");
+            }
+            mlid::WriteCsvRecord(s.record, path, s.units);
+          },
+          py::arg("path"), "as mlid smooth --out (the model's units)");
 
   // --- simulation
   m.def(

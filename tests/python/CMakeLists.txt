@@ -9,7 +9,8 @@ set(_python_env
     "MLID_REQUIRE_REFERENCE_DATA=$<BOOL:${MLID_REQUIRE_REFERENCE_DATA}>"
     "PYTHONDONTWRITEBYTECODE=1"
     "MPLBACKEND=Agg")
-foreach(_test IN ITEMS reference_case records models callbacks errors mat_result predict)
+foreach(_test IN ITEMS reference_case records models callbacks errors mat_result predict
+                       filter_error)
   add_test(NAME python_${_test}
            COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider
                    ${CMAKE_CURRENT_SOURCE_DIR}/test_${_test}.py

@@ -32,8 +32,10 @@ def compare(result, j):
     assert result.method == j["method"]
     assert result.iterations == j["iterations"]
     assert result.final_cost == j["final_cost"]
-    assert [p.name for p in result.parameters] == [p["name"] for p in j["parameters"]]
-    for p, q in zip(result.parameters, j["parameters"]):
+    # The JSON lists filter error's process noise F apart from θ; the summary has both.
+    listed = j["parameters"] + j.get("process_noise", [])
+    assert [p.name for p in result.parameters] == [p["name"] for p in listed]
+    for p, q in zip(result.parameters, listed):
         assert p.value == q["value"], (p.name, p.value, q["value"])
         assert same(p.cramer_rao_sigma, q["std_dev"]), (p.name, p.cramer_rao_sigma, q["std_dev"])
         assert same(p.corrected_sigma, q["corrected_std_dev"]), p.name
