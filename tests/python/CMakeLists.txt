@@ -10,7 +10,7 @@ set(_python_env
     "PYTHONDONTWRITEBYTECODE=1"
     "MPLBACKEND=Agg")
 foreach(_test IN ITEMS reference_case records models callbacks errors mat_result predict
-                       filter_error)
+                       filter_error batch)
   add_test(NAME python_${_test}
            COMMAND ${Python3_EXECUTABLE} -m pytest -q -p no:cacheprovider
                    ${CMAKE_CURRENT_SOURCE_DIR}/test_${_test}.py
