@@ -62,6 +62,7 @@ set(MLID_TESTS
   rig_test
   simulation_case_test
   simulation_test
+  smoothing_test
   sparse_solve_test
   start_search_test
   state_deletion_test
