@@ -33,7 +33,10 @@ endif()
 find_package(Python3 COMPONENTS Interpreter Development.Module NumPy QUIET)
 # pybind11 only after a complete Python 3: it then uses that one (FindPython mode); without
 # it pybind11 would search again on its own and fail the configure.
-if(NOT Python3_Interpreter_FOUND)
+if(MLID_SANITIZE OR MLID_FUZZ)
+  # An instrumented extension cannot be loaded by the uninstrumented interpreter.
+  set(_mlid_python_missing "a sanitizer or fuzzing build (MLID_SANITIZE, MLID_FUZZ)")
+elseif(NOT Python3_Interpreter_FOUND)
   set(_mlid_python_missing "no Python 3 interpreter")
 elseif(NOT Python3_Development.Module_FOUND)
   set(_mlid_python_missing "no Python 3 headers for ${Python3_EXECUTABLE} (python3-dev)")
