@@ -237,6 +237,7 @@ void CaseReader::CheckSteadyStateRules(const toml::value& root, const CaseDefini
       if (entry != nullptr && Find(*entry, "prior")) {
         Fail(entry->at("prior"), "parameters." + r.parameter + ".prior: " + r.message);
       }
+      if (!Find(root, "case")) Fail(root, "the model " + def.model_path + " puts " + r.message);
       FailAt(root.at("case"), "model", "the model file " + def.model_path + " puts " + r.message);
     }
     case Rule::kFreeInitialState:
@@ -269,8 +270,12 @@ CaseDefinition CaseReader::Read() {
             "the case file");
   CaseDefinition def;
   def.path = source();
-  if (!Find(root, "case")) Fail(root, "the case file needs a [case] table with model = \"...\"");
-  ReadCase(root.at("case"), &def);
+  // With the model given as a value, [case] (name, method) may be left out.
+  if (!Find(root, "case") && given_model_ == nullptr) {
+    Fail(root, "the case file needs a [case] table with model = \"...\"");
+  }
+  const toml::value no_case = toml::table{};
+  ReadCase(Find(root, "case") ? root.at("case") : no_case, &def);
   const ModelSignature& sig = def.model.model->signature();
 
   if (auto* v = Find(root, "options")) ReadOptions(*v, &def);

@@ -113,6 +113,11 @@ file = "{path.name}"
     assert result["Mq"].start_value == -0.5
     assert result["Mq"].value == pytest.approx(-1.2, abs=1e-6)
     assert result["Mde"].value == pytest.approx(-3.0, abs=1e-6)
+    # With the model given, [case] (name, method) may be left out.
+    bare = mlid.Case.from_text(case_text.replace('[case]\nname = "pitch"\n', ""),
+                               base_directory=str(tmp_path), model=PITCH_TEXT)
+    assert bare.name == "" and bare.method == "output-error"
+    assert [p.value for p in bare.parameters] == [-1.2, -3.0]
 
 
 def test_model_text_errors_name_the_line():
