@@ -101,7 +101,5 @@ foreach(name IN ITEMS case_options_test toml_reader_test)
   endif()
 endforeach()
 
-# The Python module's tests (docs/python.md), when it is built.
-if(MLID_PYTHON)
-  add_subdirectory(python)
-endif()
+# The Python module's tests (docs/python.md), when it is built, and the Octave example.
+add_subdirectory(python)

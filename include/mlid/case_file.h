@@ -142,7 +142,8 @@ CaseDefinition ParseCaseText(const std::string& text, const std::string& source_
 
 /// As ParseCaseText, with the model to estimate given as a value (a model defined in text,
 /// ParseModelText) instead of a `[case] model` file: the case text names no model file
-/// and has no `[aircraft]` table (InputError at the key otherwise). CaseDefinition::model_path
+/// and has no `[aircraft]` table (InputError at the key otherwise), and may leave out
+/// `[case]` (name and method) altogether. CaseDefinition::model_path
 /// is then `model.source` (the name ParseModelText was given), which names no file.
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory, const ModelDefinition& model);
