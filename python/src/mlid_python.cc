@@ -164,8 +164,11 @@ class RunGuard {
     if (callback_.is_none()) return true;
     try {
       const py::object answer = callback_(r);
-      // None (no return statement) continues; False stops.
-      return answer.is_none() || answer.cast<bool>();
+      // None (no return statement) continues; a false value stops.
+      if (answer.is_none()) return true;
+      const int truth = PyObject_IsTrue(answer.ptr());
+      if (truth < 0) throw py::error_already_set();
+      return truth == 1;
     } catch (py::error_already_set& e) {
       error_.emplace(std::move(e));
       return false;
@@ -550,6 +553,14 @@ PYBIND11_MODULE(_mlid, m) {
       .def("__getitem__",
            [](const mlid::Record& r, const std::string& name) {
              if (name == "time") return Eigen::VectorXd(r.time_s());
+             // A missing channel is a KeyError, with the library's message (the names).
+             if (!r.HasChannel(name)) {
+               try {
+                 r.channel(name);
+               } catch (const mlid::InputError& e) {
+                 throw py::key_error(e.what());
+               }
+             }
              return Eigen::VectorXd(r.values(name));
            })
       .def("__contains__", &mlid::Record::HasChannel)

@@ -23,6 +23,8 @@ def test_csv_record_units_and_metadata():
     assert r.metadata["noise_seed"] == "20261212"
     assert isinstance(r["V"], np.ndarray) and r["V"].dtype == np.float64
     assert "alpha" in r and "beta" not in r
+    with pytest.raises(KeyError, match="no channel 'beta'.*'alpha'"):
+        r["beta"]
 
 
 def test_ascii_columns_converted_to_si():
