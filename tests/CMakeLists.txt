@@ -59,9 +59,11 @@ set(MLID_TESTS
   reference_case_test
   record_writer_test
   result_json_test
+  result_mat_test
   rig_test
   simulation_case_test
   simulation_test
+  smoothing_test
   sparse_solve_test
   start_search_test
   state_deletion_test
@@ -102,3 +104,5 @@ endforeach()
 
 # The batch tests over MPI ranks (mpirun -np 2 and 3 against one process).
 add_subdirectory(mpi)
+# The Python module's tests (docs/python.md), when it is built, and the Octave example.
+add_subdirectory(python)
