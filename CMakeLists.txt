@@ -32,6 +32,45 @@ set(MPI_CXX_SKIP_MPICXX ON)
 find_package(MPI COMPONENTS CXX QUIET)
 option(MLID_MPI "Build the MPI module mlid_mpi.so for mpirun -np N mlid aerodb/montecarlo
        (ON when MPI is found)" ${MPI_CXX_FOUND})
+# The Python module (python/, docs/python.md): on by default when pybind11 and a Python 3
+# with NumPy are found. Debian's interpreter (the one with python3-numpy) is preferred over
+# whatever python3 comes first on PATH.
+if(NOT DEFINED Python3_EXECUTABLE AND EXISTS /usr/bin/python3)
+  set(Python3_EXECUTABLE /usr/bin/python3 CACHE FILEPATH "Python of the mlid module")
+endif()
+find_package(Python3 COMPONENTS Interpreter Development.Module NumPy QUIET)
+# pybind11 only after a complete Python 3: it then uses that one (FindPython mode); without
+# it pybind11 would search again on its own and fail the configure.
+if(MLID_SANITIZE OR MLID_FUZZ)
+  # An instrumented extension cannot be loaded by the uninstrumented interpreter.
+  set(_mlid_python_missing "a sanitizer or fuzzing build (MLID_SANITIZE, MLID_FUZZ)")
+elseif(NOT Python3_Interpreter_FOUND)
+  set(_mlid_python_missing "no Python 3 interpreter")
+elseif(NOT Python3_Development.Module_FOUND)
+  set(_mlid_python_missing "no Python 3 headers for ${Python3_EXECUTABLE} (python3-dev)")
+elseif(NOT Python3_NumPy_FOUND)
+  set(_mlid_python_missing "${Python3_EXECUTABLE} has no NumPy (python3-numpy)")
+else()
+  find_package(pybind11 CONFIG QUIET)
+  if(NOT pybind11_FOUND)
+    set(_mlid_python_missing "pybind11 (pybind11-dev) not found")
+  endif()
+endif()
+if(DEFINED _mlid_python_missing)
+  option(MLID_PYTHON "Build the Python module (python/, docs/python.md)" OFF)
+else()
+  option(MLID_PYTHON "Build the Python module (python/, docs/python.md)" ON)
+endif()
+if(MLID_PYTHON AND DEFINED _mlid_python_missing)
+  message(FATAL_ERROR "MLID_PYTHON=ON but ${_mlid_python_missing}")
+elseif(MLID_PYTHON)
+  message(STATUS "Python module: on (${Python3_EXECUTABLE}, Python ${Python3_VERSION}, "
+                 "NumPy ${Python3_NumPy_VERSION}, pybind11 ${pybind11_VERSION})")
+elseif(DEFINED _mlid_python_missing)
+  message(STATUS "Python module: off (${_mlid_python_missing})")
+else()
+  message(STATUS "Python module: off (MLID_PYTHON=OFF)")
+endif()
 
 # Sanitizers and fuzzing instrument everything built here (the library, the CLI, the
 # tests), not the dependencies.
@@ -155,12 +194,14 @@ add_library(mlid
   src/record.cc
   src/residual_statistics.cc
   src/result_json.cc
+  src/result_mat.cc
   src/segment.cc
   src/instruments.cc
   src/state_deletion.cc
   src/simulate_record.cc
   src/simulation.cc
   src/simulation_case.cc
+  src/smoothing.cc
   src/sparse_solve.cc
   src/start_search.cc
   src/statistics.cc
@@ -235,6 +276,9 @@ install(FILES "${PROJECT_BINARY_DIR}/mlidConfig.cmake"
               "${PROJECT_BINARY_DIR}/mlidConfigVersion.cmake"
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/mlid)
 
+if(MLID_PYTHON)
+  add_subdirectory(python)
+endif()
 if(MLID_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)

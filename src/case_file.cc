@@ -196,7 +196,14 @@ void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
     FailAt(c, "model",
            "[case] model and [aircraft] both name the model to estimate; give one of them");
   }
-  if (aircraft != nullptr) {
+  if (given_model_ != nullptr) {
+    if (Find(c, "model")) {
+      FailAt(c, "model", "[case] model names a model file, and the model is given as text too");
+    }
+    if (aircraft != nullptr) Fail(*aircraft, "[aircraft] and a model given as text");
+    def->model_path = given_model_->source;
+    def->model = *given_model_;
+  } else if (aircraft != nullptr) {
     ReadAircraft(*aircraft, def);
   } else {
     if (!Find(c, "model")) {
@@ -230,6 +237,7 @@ void CaseReader::CheckSteadyStateRules(const toml::value& root, const CaseDefini
       if (entry != nullptr && Find(*entry, "prior")) {
         Fail(entry->at("prior"), "parameters." + r.parameter + ".prior: " + r.message);
       }
+      if (!Find(root, "case")) Fail(root, "the model " + def.model_path + " puts " + r.message);
       FailAt(root.at("case"), "model", "the model file " + def.model_path + " puts " + r.message);
     }
     case Rule::kFreeInitialState:
@@ -262,8 +270,12 @@ CaseDefinition CaseReader::Read() {
             "the case file");
   CaseDefinition def;
   def.path = source();
-  if (!Find(root, "case")) Fail(root, "the case file needs a [case] table with model = \"...\"");
-  ReadCase(root.at("case"), &def);
+  // With the model given as a value, [case] (name, method) may be left out.
+  if (!Find(root, "case") && given_model_ == nullptr) {
+    Fail(root, "the case file needs a [case] table with model = \"...\"");
+  }
+  const toml::value no_case = toml::table{};
+  ReadCase(Find(root, "case") ? root.at("case") : no_case, &def);
   const ModelSignature& sig = def.model.model->signature();
 
   if (auto* v = Find(root, "options")) ReadOptions(*v, &def);
@@ -339,6 +351,11 @@ const char* ToString(StartMethod start) {
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory) {
   return internal::CaseReader(text, source_name, base_directory).Read();
+}
+
+CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
+                             const std::string& base_directory, const ModelDefinition& model) {
+  return internal::CaseReader(text, source_name, base_directory, &model).Read();
 }
 
 std::string CaseDerivativeSetPath(const std::string& path) {
