@@ -143,6 +143,8 @@ add_library(mlid
   src/process_noise_shaping.cc
   src/reconstruction.cc
   src/record.cc
+  src/report.cc
+  src/report/run_reports.cc
   src/residual_statistics.cc
   src/result_json.cc
   src/segment.cc
@@ -174,9 +176,25 @@ if(MLID_NATIVE_ARCH)
   # PUBLIC: the AD functors of users' models are compiled in their translation units.
   target_compile_options(mlid PUBLIC -march=native)
 endif()
+# The HTML reports (report.h) embed Debian's dygraphs (libjs-dygraphs) when they are
+# written; a missing file is an error at write time, not at build time.
+find_file(MLID_DYGRAPHS_JS dygraph.min.js PATHS /usr/share/javascript/dygraphs
+          DOC "dygraphs script embedded into HTML reports")
+find_file(MLID_DYGRAPHS_CSS dygraph.min.css PATHS /usr/share/javascript/dygraphs
+          DOC "dygraphs style sheet embedded into HTML reports")
+if(NOT MLID_DYGRAPHS_JS OR NOT MLID_DYGRAPHS_CSS)
+  message(WARNING "dygraphs not found (Debian: libjs-dygraphs): --report will fail at run time")
+  set(mlid_dygraphs_js "")
+  set(mlid_dygraphs_css "")
+else()
+  set(mlid_dygraphs_js "${MLID_DYGRAPHS_JS}")
+  set(mlid_dygraphs_css "${MLID_DYGRAPHS_CSS}")
+endif()
+set_source_files_properties(src/report.cc PROPERTIES COMPILE_DEFINITIONS
+  "MLID_DYGRAPHS_JS=\"${mlid_dygraphs_js}\";MLID_DYGRAPHS_CSS=\"${mlid_dygraphs_css}\"")
 set_target_properties(mlid PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION 0)
 
-add_executable(mlid_cli tools/mlid/main.cc)
+add_executable(mlid_cli tools/mlid/main.cc tools/mlid/report_command.cc)
 target_link_libraries(mlid_cli PRIVATE mlid::mlid CLI11::CLI11 nlohmann_json::nlohmann_json)
 set_target_properties(mlid_cli PROPERTIES OUTPUT_NAME mlid)
 mlid_target_warnings(mlid_cli)

@@ -34,6 +34,7 @@
 #include "mlid/simulation_case.h"
 #include "mlid/units.h"
 #include "mlid/version.h"
+#include "report_command.h"
 
 namespace {
 
@@ -164,13 +165,15 @@ void WriteResult(const std::string& out, const mlid::EstimationSummary& s,
 }
 
 int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
-             bool quiet, const std::string& command) {
+             const std::string& report, bool quiet, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
   // Before the run, so that a typo in a folder does not lose its result.
   if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
   if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   std::optional<mlid::EquationErrorSummary> equation_error;
   const mlid::EstimationSummary s = RunCase(c, quiet, &equation_error);
+  if (!report.empty()) mlid_cli::WriteEstimateReport(report, "estimate", s, c, command, {}, quiet);
   if (!out.empty()) WriteResult(out, s, c, command, equation_error, quiet);
   if (!histories.empty()) {
     mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
@@ -270,8 +273,9 @@ void ApplyInitialStates(const std::string& result, mlid::CaseDefinition* c) {
 }
 
 int Predict(const std::string& case_path, const std::string& result, const std::string& out,
-            const std::string& histories, const std::string& command) {
+            const std::string& histories, const std::string& report, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
   if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
   if (!result.empty()) ApplyResult(result, &c);
@@ -307,6 +311,11 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   if (!noise_note.empty()) std::cout << "note: " << noise_note << "\n";
   if (!out.empty()) mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
   if (!histories.empty()) mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
+  if (!report.empty()) {
+    const std::vector<std::string> notes =
+        noise_note.empty() ? std::vector<std::string>{} : std::vector<std::string>{noise_note};
+    mlid_cli::WriteEstimateReport(report, "predict", s, c, command, notes, false);
+  }
   return EstimateStatus(s);
 }
 
@@ -368,13 +377,14 @@ std::string UnitOf(const mlid::Record& r, const std::string& channel) {
 }
 
 int Smooth(const std::string& case_path, const std::string& result, const std::string& out,
-           const std::string& command) {
+           const std::string& report, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
   if (result.empty()) {
     throw mlid::InputError("smooth " + case_path +
                            ": --parameters RESULT.json (a filter-error result) is required");
   }
   if (out.empty()) throw mlid::InputError("smooth " + case_path + ": --out FILE.csv is required");
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   const mlid::ResultFile r = mlid::ReadResultFile(result);
   if (r.process_noise.empty()) {
     throw mlid::InputError(result + ": an \"" + (r.method ? mlid::ToString(*r.method) : "") +
@@ -459,6 +469,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   std::unique_ptr<mlid::ModelEvaluator> evaluator = c.estimation_model->NewEvaluator();
   const Eigen::VectorXd theta = c.parameters.values();
   int status = kExitOk;
+  std::vector<mlid::ExtendedKalmanResult> runs;  // for the report
   for (size_t s = 0; s < c.segments.size(); ++s) {
     const mlid::Segment& seg = c.segments[s];
     const mlid::Record& source = *records[s];
@@ -468,6 +479,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
         *c.estimation_model, seg, theta, process_noise_input, measurement_noise[s],
         seg.initial_state, initial_covariance, options);
     std::cout << "segment '" << seg.name << "': " << k.BriefReport() << "\n";
+    if (!report.empty()) runs.push_back(k);
     if (!k.ok() || !k.smoothed) {
       std::cerr << "mlid: smoothing segment '" << seg.name
                 << "' failed: " << mlid::ToString(k.status) << " (" << k.message << ")\n";
@@ -534,6 +546,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
     mlid::WriteCsvRecord(rec, target, units);
     std::cout << "wrote " << target << ": " << n << " samples\n";
   }
+  if (!report.empty()) mlid_cli::WriteSmoothReport(report, c, runs, result, command);
   return status;
 }
 
@@ -630,7 +643,8 @@ int Simulate(const std::string& path, const std::string& out, const std::string&
 }
 
 int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const std::string& daveml,
-           const std::string& csv, int threads, bool quiet) {
+           const std::string& csv, int threads, const std::string& report, bool quiet,
+           const std::string& command) {
   mlid::AeroDatabaseManifest m = mlid::LoadAeroDatabaseManifest(manifest_path);
   if (threads < 0) throw mlid::InputError("aerodb: --threads must be >= 0 (0 = all cores)");
   if (threads > 0) m.options.num_threads = threads;
@@ -640,8 +654,10 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
                            "add a [mass] table to the mapping " +
                            m.mapping.source);
   }
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   const mlid::AeroDatabaseSummary s = mlid::BuildAeroDatabase(m);
   if (!quiet) std::cout << s.FullReport() << "\n";
+  if (!report.empty()) mlid_cli::WriteAeroDbReport(report, s, manifest_path, command, quiet);
   // A cell without numbers (failed and not fillable) makes no exportable table.
   for (size_t c = 0; c < s.cells.size(); ++c) {
     for (size_t d = 0; d < s.cells[c].values.size(); ++d) {
@@ -754,7 +770,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("mlid ") + MLID_VERSION_STRING);
 
-  std::string case_path, out, histories, result, sim_path;
+  std::string case_path, out, histories, result, sim_path, report;
+  const char* report_help = "write an HTML report and its Markdown summary (docs/report.md)";
   bool quiet = false, states = false;
   long long seed = -1;
 
@@ -763,6 +780,7 @@ int main(int argc, char** argv) {
   estimate->add_option("case", case_path, "case file (TOML, docs/case-file.md)")->required();
   estimate->add_option("--out,-o", out, "write the result as JSON");
   estimate->add_option("--time-histories", histories, "write measured and model outputs as CSV");
+  estimate->add_option("--report", report, report_help);
   estimate->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* predict = app.add_subcommand("predict", "check a model on records not used to find it");
@@ -770,6 +788,7 @@ int main(int argc, char** argv) {
   predict->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
   predict->add_option("--out,-o", out, "write the prediction result as JSON");
   predict->add_option("--time-histories", histories, "write measured and model outputs as CSV");
+  predict->add_option("--report", report, report_help);
   predict->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* simulate = app.add_subcommand("simulate", "simulate a model and write a record");
@@ -789,6 +808,7 @@ int main(int argc, char** argv) {
   smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
   smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
       ->required();
+  smooth->add_option("--report", report, report_help);
   smooth->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   std::string record_out;
@@ -814,6 +834,7 @@ int main(int argc, char** argv) {
   aerodb->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
   aerodb->add_option("--csv", csv_out, "write the cells as CSV (values, sigmas, correlations)");
   aerodb->add_option("--threads", threads, "worker threads (0 = all cores; same output for any)");
+  aerodb->add_option("--report", report, report_help);
   aerodb->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   std::string export_input, mapping_path, release = "beta";
@@ -870,12 +891,14 @@ int main(int argc, char** argv) {
   if (quiet) std::cout.rdbuf(&discard);
   try {
     const std::string command = CommandLine(argc, argv);
-    if (*estimate) return Estimate(case_path, out, histories, quiet, command);
-    if (*predict) return Predict(case_path, result, out, histories, command);
+    if (*estimate) return Estimate(case_path, out, histories, report, quiet, command);
+    if (*predict) return Predict(case_path, result, out, histories, report, command);
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
-    if (*smooth) return Smooth(case_path, result, out, command);
+    if (*smooth) return Smooth(case_path, result, out, report, command);
     if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
-    if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
+    if (*aerodb) {
+      return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, report, quiet, command);
+    }
     if (*gap) return Gap(gap_path, out, quiet);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
