@@ -56,6 +56,7 @@ set(MLID_TESTS
   reconstruction_test
   record_test
   reference_case_test
+  report_test
   record_writer_test
   result_json_test
   rig_test
@@ -98,3 +99,34 @@ foreach(name IN ITEMS case_options_test toml_reader_test)
     target_link_libraries(${name} PRIVATE toml11::toml11)
   endif()
 endforeach()
+
+# The HTML reports opened in headless Chromium (tests/browser/, docs/report.md): script
+# errors, series and points of every plot, and a screenshot kept under Testing/.
+find_program(MLID_CHROMIUM NAMES chromium chromium-browser
+             DOC "headless browser of the report tests (Debian: chromium)")
+if(MLID_CHROMIUM AND MLID_DYGRAPHS_JS AND MLID_DYGRAPHS_CSS)
+  add_executable(report_browser_test browser/report_browser_test.cc)
+  target_link_libraries(report_browser_test PRIVATE mlid::mlid GTest::gtest GTest::gtest_main
+                        nlohmann_json::nlohmann_json)
+  mlid_target_warnings(report_browser_test)
+  file(MAKE_DIRECTORY "${PROJECT_BINARY_DIR}/Testing")
+  target_compile_definitions(report_browser_test PRIVATE
+    MLID_SHARED_DATA_DIR="${MLID_SHARED_DATA_DIR}"
+    MLID_REQUIRE_REFERENCE_DATA=$<BOOL:${MLID_REQUIRE_REFERENCE_DATA}>
+    MLID_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    MLID_CLI_PATH="$<TARGET_FILE:mlid_cli>"
+    MLID_CHROMIUM_PATH="${MLID_CHROMIUM}"
+    MLID_TESTING_DIR="${PROJECT_BINARY_DIR}/Testing")
+  add_dependencies(report_browser_test mlid_cli)
+  foreach(_case IN ITEMS Hfb320OutputErrorEstimate Hfb320FilterErrorEstimateAndSmooth
+                         NavionAeroDatabase)
+    add_test(NAME report_browser_${_case}
+             COMMAND report_browser_test --gtest_filter=ReportBrowser.${_case})
+    set_tests_properties(report_browser_${_case} PROPERTIES TIMEOUT 600 LABELS browser)
+  endforeach()
+elseif(MLID_REQUIRE_REFERENCE_DATA)
+  message(FATAL_ERROR "MLID_REQUIRE_REFERENCE_DATA: chromium or dygraphs is missing "
+                      "(scripts/install-deps.sh installs chromium and libjs-dygraphs)")
+else()
+  message(WARNING "chromium or dygraphs not found: the report browser tests are not built")
+endif()

@@ -227,10 +227,16 @@ Section EstimateSection(const EstimationSummary& s) {
         "small.",
         Emphasis::kWarning));
   } else {
-    sec.Add(
-        Text("σ quoted: the Cramér-Rao σ = √(M⁻¹)_jj, marked in bold. The summary quotes the "
-             "corrected σ (Morelli & Klein) instead only when one exceeds twice its Cramér-Rao σ "
-             "(coloured residuals); here none does."));
+    bool any_corrected = false;
+    for (const ParameterEstimate& e : s.parameters) {
+      any_corrected = any_corrected || std::isfinite(e.corrected_sigma);
+    }
+    sec.Add(Text(std::string("σ quoted: the Cramér-Rao σ = √(M⁻¹)_jj, marked in bold. ") +
+                 (any_corrected
+                      ? "The summary quotes the corrected σ (Morelli & Klein) instead only when "
+                        "one exceeds twice its Cramér-Rao σ (coloured residuals); here none does."
+                      : "The corrected σ (Morelli & Klein, for coloured residuals) was not "
+                        "computed for this run.")));
   }
   sec.Add(EstimateTable(s.parameters, corrected, with_deletion, "Model parameters"));
   if (!s.initial_states.empty()) {
