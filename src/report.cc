@@ -504,6 +504,14 @@ document.body.setAttribute('data-mlid-drawn','1');
 
 // ---- Markdown ----------------------------------------------------------------------------
 
+// "**Warning:** " (CommonMark closes the bold only before the space).
+std::string MarkdownLabel(Emphasis e) {
+  std::string label = EmphasisLabel(e);
+  if (label.empty()) return "";
+  label.pop_back();
+  return "**" + label + "** ";
+}
+
 std::string EscapeMarkdown(const std::string& text, bool in_table) {
   std::string out;
   for (const char c : text) {
@@ -530,8 +538,7 @@ void MarkdownSection(const Section& s, int level, std::ostream& out) {
       } else if (p->emphasis == Emphasis::kNormal) {
         out << EscapeMarkdown(p->text, false) << "\n\n";
       } else {
-        out << "> **" << EmphasisLabel(p->emphasis) << "**" << EscapeMarkdown(p->text, false)
-            << "\n\n";
+        out << "> " << MarkdownLabel(p->emphasis) << EscapeMarkdown(p->text, false) << "\n\n";
       }
     } else if (const Table* t = std::get_if<Table>(&b)) {
       if (!t->caption.empty()) out << "**" << EscapeMarkdown(t->caption, false) << "**\n\n";
@@ -638,8 +645,7 @@ std::string RenderMarkdown(const Document& document) {
   for (const std::string& l : d.lines) out << EscapeMarkdown(l, false) << "  \n";
   if (!d.lines.empty()) out << '\n';
   for (const Paragraph& p : d.status) {
-    out << "> **" << (p.emphasis == Emphasis::kNormal ? "" : EmphasisLabel(p.emphasis)) << "**"
-        << EscapeMarkdown(p.text, false) << "\n\n";
+    out << "> " << MarkdownLabel(p.emphasis) << EscapeMarkdown(p.text, false) << "\n\n";
   }
   for (const Section& s : d.sections) MarkdownSection(s, 2, out);
   return out.str();

@@ -174,7 +174,7 @@ TEST_P(DocExamples, PrintedOutputIsWhatTheToolPrints) {
 
 INSTANTIATE_TEST_SUITE_P(Docs, DocExamples,
                          ::testing::Values("docs/getting-started.md", "docs/cli.md",
-                                           "docs/case-file.md"),
+                                           "docs/case-file.md", "docs/report.md"),
                          [](const ::testing::TestParamInfo<std::string>& info) {
                            std::string name = fs::path(info.param).stem().string();
                            for (char& c : name) {

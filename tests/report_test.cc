@@ -4,6 +4,7 @@
 #include "mlid/report.h"
 
 #include <gtest/gtest.h>
+#include <sys/wait.h>
 
 #include <cmath>
 #include <cstdio>
@@ -12,6 +13,7 @@
 #include <map>
 #include <sstream>
 #include <stdexcept>
+#include <utility>
 
 #include "mlid/error.h"
 #include "mlid/report/run_reports.h"
@@ -218,8 +220,8 @@ TEST(Report, MarkdownTwinHasTablesWithUnitsStatusAndPlotLines) {
   s.Add(p);
   const std::string md = RenderMarkdown(d);
   EXPECT_NE(md.find("# HFB | fit\n"), std::string::npos) << md;
-  EXPECT_NE(md.find("> **Error: **did not converge"), std::string::npos) << md;
-  EXPECT_NE(md.find("> **Warning: **coloured residuals"), std::string::npos) << md;
+  EXPECT_NE(md.find("> **Error:** did not converge"), std::string::npos) << md;
+  EXPECT_NE(md.find("> **Warning:** coloured residuals"), std::string::npos) << md;
   EXPECT_NE(md.find("plain text with \\*stars\\*"), std::string::npos) << md;
   EXPECT_NE(md.find("```\nline 1\nline 2\n```"), std::string::npos) << md;
   EXPECT_NE(md.find("| name | value [1/s] | σ [1/s] |\n| :--- | ---: | ---: |\n"),
@@ -478,6 +480,35 @@ TEST(RunReports, AeroDatabaseReportDrawsEachDerivativeAgainstEachGridVariable) {
   EXPECT_EQ(by_altitude.series.size(), 3u);  // two Mach numbers and the markers
   EXPECT_DOUBLE_EQ(by_altitude.series[0].band[2], 0.01);
   EXPECT_NO_THROW(RenderHtml(d, FakeDygraphs()));
+}
+
+// `mlid CMD` with stderr captured: exit status and what it said.
+std::pair<int, std::string> Cli(const std::string& args) {
+  const std::string err = TempPath("cli.err");
+  const int rc = std::system((std::string(MLID_CLI_PATH) + " " + args + " 2> " + err).c_str());
+  return {WIFEXITED(rc) ? WEXITSTATUS(rc) : -1, ReadAll(err)};
+}
+
+TEST(ReportCli, ABadReportPathOrMissingDygraphsIsRefusedBeforeTheRun) {
+  const std::string case_path = std::string(MLID_SOURCE_DIR) + "/examples/hfb320/estimate.toml";
+  const std::string result = TempPath("never.json");
+  std::remove(result.c_str());
+  auto [rc, err] = Cli("estimate " + case_path + " -q --out " + result + " --report " +
+                       TempPath("no-such-dir/fit.html"));
+  EXPECT_EQ(rc, 1) << err;
+  EXPECT_NE(err.find("cannot write report"), std::string::npos) << err;
+  EXPECT_NE(err.find("no-such-dir"), std::string::npos) << err;
+  EXPECT_FALSE(std::ifstream(result).good()) << "the run went ahead";
+  const std::string missing = "MLID_DYGRAPHS_DIR=" + TempPath("no-dygraphs") + " ";
+  const int status =
+      std::system((missing + MLID_CLI_PATH + " estimate " + case_path + " -q --out " + result +
+                   " --report " + TempPath("fit.html") + " 2> " + TempPath("cli.err"))
+                      .c_str());
+  err = ReadAll(TempPath("cli.err"));
+  EXPECT_EQ(WIFEXITED(status) ? WEXITSTATUS(status) : -1, 1) << err;
+  EXPECT_NE(err.find("no-dygraphs/dygraph.min.js"), std::string::npos) << err;
+  EXPECT_NE(err.find("libjs-dygraphs"), std::string::npos) << err;
+  EXPECT_FALSE(std::ifstream(result).good()) << "the run went ahead";
 }
 
 }  // namespace
