@@ -118,12 +118,10 @@ if(MLID_CHROMIUM AND MLID_DYGRAPHS_JS AND MLID_DYGRAPHS_CSS)
     MLID_CHROMIUM_PATH="${MLID_CHROMIUM}"
     MLID_TESTING_DIR="${PROJECT_BINARY_DIR}/Testing")
   add_dependencies(report_browser_test mlid_cli)
-  foreach(_case IN ITEMS Hfb320OutputErrorEstimate Hfb320FilterErrorEstimateAndSmooth
-                         NavionAeroDatabase)
-    add_test(NAME report_browser_${_case}
-             COMMAND report_browser_test --gtest_filter=ReportBrowser.${_case})
-    set_tests_properties(report_browser_${_case} PROPERTIES TIMEOUT 600 LABELS browser)
-  endforeach()
+  # One CTest test named as its target (the sanitizer job of .ci/run builds its tests by
+  # name); ctest -L browser selects it.
+  add_test(NAME report_browser_test COMMAND report_browser_test)
+  set_tests_properties(report_browser_test PROPERTIES TIMEOUT 900 LABELS browser)
 elseif(MLID_REQUIRE_REFERENCE_DATA)
   message(FATAL_ERROR "MLID_REQUIRE_REFERENCE_DATA: chromium or dygraphs is missing "
                       "(scripts/install-deps.sh installs chromium and libjs-dygraphs)")

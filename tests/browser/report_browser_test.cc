@@ -83,20 +83,22 @@ std::string ChromiumCommand(const std::string& profile) {
 }
 
 // Opens `html` in headless Chromium: the DOM after the scripts ran, read back, and a
-// screenshot `png` of the top of the page (width 1400 px, `height` px).
+// screenshot `png` of the top of the page (width 1400 px, `height` px). The two browsers
+// run at once, each with its own profile: most of their time is start-up.
 SelfCheck OpenInChromium(const std::string& html, const std::string& png, int height) {
   const std::string absolute = fs::absolute(html).string();
   const std::string dom_path = html + ".dom.html";
-  const std::string profile = html + ".chromium";
   const std::string url = Quote("file://" + absolute);
-  EXPECT_EQ(RunCommand(ChromiumCommand(profile) + "--dump-dom " + url + " > " + Quote(dom_path) +
-                       " 2> " + Quote(html + ".chromium.log")),
-            0)
+  const std::string log = Quote(html + ".chromium.log");
+  fs::remove(png);
+  const std::string screenshot = ChromiumCommand(html + ".chromium-shot") +
+                                 "--hide-scrollbars --window-size=1400," + std::to_string(height) +
+                                 " --screenshot=" + Quote(png) + " " + url + " > " +
+                                 Quote(html + ".chromium-shot.log") + " 2>&1";
+  const std::string dump = ChromiumCommand(html + ".chromium") + "--dump-dom " + url + " > " +
+                           Quote(dom_path) + " 2> " + log;
+  EXPECT_EQ(RunCommand(screenshot + " & " + dump + "; s=$?; wait; exit $s"), 0)
       << "chromium failed; see " << html << ".chromium.log";
-  EXPECT_EQ(RunCommand(ChromiumCommand(profile) + "--hide-scrollbars --window-size=1400," +
-                       std::to_string(height) + " --screenshot=" + Quote(png) + " " + url +
-                       " 2>> " + Quote(html + ".chromium.log")),
-            0);
   SelfCheck check;
   check.dom = ReadAll(dom_path);
   check.drawn = check.dom.find("data-mlid-drawn=\"1\"") != std::string::npos;
