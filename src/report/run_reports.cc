@@ -108,18 +108,22 @@ bool QuoteCorrectedSigma(const EstimationSummary& summary) {
 
 std::vector<Paragraph> EstimationStatus(const EstimationSummary& s, const RunInfo& info) {
   std::vector<Paragraph> out;
-  if (s.method == EstimationKind::kPrediction) {
-    out.push_back(
-        Text("A prediction: the model at the given parameter values, nothing estimated "
-             "(" +
-                 std::string(ToString(s.termination)) + ").",
-             Emphasis::kNote));
-  } else if (!s.converged()) {
-    out.push_back(Text("The estimation did NOT converge: " + std::string(ToString(s.termination)) +
-                           " (" + s.message + ") after " + std::to_string(s.iterations) +
+  const bool prediction = s.method == EstimationKind::kPrediction;
+  if (!s.converged()) {
+    out.push_back(Text(std::string(prediction ? "The prediction's fit of the free initial states"
+                                              : "The estimation") +
+                           " did NOT converge: " + ToString(s.termination) + " (" + s.message +
+                           ") after " + std::to_string(s.iterations) +
                            " iterations. The numbers below are where the run stopped, not a "
                            "maximum-likelihood estimate; their σ do not describe it.",
                        Emphasis::kError));
+  } else if (prediction) {
+    out.push_back(Text("A prediction: every model parameter held at its given value; " +
+                           (s.iterations > 0 ? "the free initial states converged after " +
+                                                   std::to_string(s.iterations) + " iterations (" +
+                                                   s.message + ")."
+                                             : std::string("nothing estimated.")),
+                       Emphasis::kNote));
   } else {
     out.push_back(
         Text("Converged after " + std::to_string(s.iterations) + " iterations (" + s.message + ").",
@@ -218,7 +222,9 @@ Section EstimateSection(const EstimationSummary& s) {
     }
   }
   if (s.method == EstimationKind::kPrediction) {
-    sec.Add(Text("A prediction estimates nothing: the values are those given; no σ."));
+    sec.Add(
+        Text("A prediction holds every model parameter at its given value (no σ); only "
+             "free initial states are estimated, with their Cramér-Rao σ."));
   } else if (corrected) {
     sec.Add(Text(
         "σ quoted: the corrected σ (Morelli & Klein, for coloured residuals), marked in bold. The "
@@ -384,8 +390,9 @@ Section IterationSection(const EstimationSummary& s) {
   Section sec;
   sec.title = "Iterations";
   if (s.log.empty()) {
-    sec.Add(Text(s.method == EstimationKind::kPrediction ? "A prediction does not iterate."
-                                                         : "The run recorded no iterations."));
+    sec.Add(Text(s.method == EstimationKind::kPrediction
+                     ? "No iterations: the prediction has no free initial state to fit."
+                     : "The run recorded no iterations."));
     return sec;
   }
   Table t;
