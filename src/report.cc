@@ -436,7 +436,7 @@ h1{font-size:1.6em;margin-bottom:.2em}h2{border-bottom:1px solid #ccc;margin-top
 p.note,p.warning,p.error{padding:.4em .7em;border-left:5px solid;margin:.4em 0}
 p.note{border-color:#4a7ab5;background:#eef3fa}p.warning{border-color:#d39e00;background:#fff6dc}
 p.error{border-color:#c0392b;background:#fdecea;font-size:1.05em}
-pre{background:#f6f6f6;padding:.5em;overflow-x:auto;font-size:.85em}
+pre{background:#f6f6f6;padding:.5em;overflow-x:auto;font-size:.85em;white-space:pre-wrap}
 pre.error{background:#fdecea}pre.warning{background:#fff6dc}
 .tablewrap{overflow-x:auto;margin:.6em 0}
 table{border-collapse:collapse;font-size:.85em}caption{text-align:left;font-weight:600;padding:.2em 0}

@@ -418,11 +418,11 @@ TEST(RunReports, EstimationReportPlotsEveryOutputResidualAndInput) {
   info.input_units = {"rad", "N"};
   const Document d = EstimationReport(s, {SmallSegment()}, info);
   const auto plots = Plots(d.sections);
-  for (const char* id : {"iter-cost", "iter-detr", "iter-step", "seg0-out0-fit",
+  for (const char* id : {"iter-cost", "iter-detr", "iter-step", "iter-halvings", "seg0-out0-fit",
                          "seg0-out0-residual", "seg0-out0-acf", "seg0-in0", "seg0-in1"}) {
     EXPECT_EQ(plots.count(id), 1u) << id;
   }
-  EXPECT_EQ(plots.size(), 8u);
+  EXPECT_EQ(plots.size(), 9u);
   const Plot& fit = *plots.at("seg0-out0-fit");
   EXPECT_EQ(fit.y_label, "q [rad/s]");
   EXPECT_TRUE(std::isnan(fit.series[0].y[3]));  // the deleted sample is no point

@@ -400,7 +400,7 @@ Section IterationSection(const EstimationSummary& s) {
   t.columns = {{"iteration", ""},       {"cost J", ""},   {"det R", ""},
                {"relative change", ""}, {"halvings", ""}, {"LM λ", ""},
                {"relative step", ""},   {"step/σ", ""},   {"active bounds", ""}};
-  std::vector<double> it, cost, detr, step;
+  std::vector<double> it, cost, detr, step, halvings;
   bool any_detr = false;
   for (const IterationRecord& r : s.log) {
     t.rows.push_back({{std::to_string(r.iteration), Cell::Mark::kNone, {}},
@@ -419,6 +419,7 @@ Section IterationSection(const EstimationSummary& s) {
     detr.push_back(r.noise_determinant);
     any_detr = any_detr || (std::isfinite(r.noise_determinant) && r.noise_determinant > 0.0);
     step.push_back(r.iteration > 0 ? r.relative_step : kNaN);
+    halvings.push_back(r.step_halvings);
   }
   sec.Add(t);
   Plot pc;
@@ -445,8 +446,13 @@ Section IterationSection(const EstimationSummary& s) {
   ps.y_label = "relative step [-]";
   ps.series = {{"relative step", step, {}, {}, {}, false}};
   ps.log_y = true;
-  ps.caption = "Step halvings per iteration are in the table above.";
   sec.Add(ps);
+  Plot ph = pc;
+  ph.id = "iter-halvings";
+  ph.title = "Step halvings before each accepted step";
+  ph.y_label = "halvings";
+  ph.series = {{"halvings", halvings, {}, {}, {}, false}};
+  sec.Add(ph);
   return sec;
 }
 

@@ -160,6 +160,7 @@ std::map<std::string, Counts> ExpectedEstimatePlots(const mlid::CaseDefinition& 
   const int log = static_cast<int>(result.at("log").size());
   out["iter-cost"] = {1, log};
   out["iter-step"] = {1, log};
+  out["iter-halvings"] = {1, log};
   bool det_r = false;
   for (const auto& r : result.at("log")) {
     det_r = det_r || (r.at("noise_determinant").is_number() &&

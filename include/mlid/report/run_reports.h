@@ -28,8 +28,9 @@ namespace report {
 ///                             with the ±1.96/√N whiteness band (2)
 ///   seg<s>-out<i>-normalised  normalised innovation with ±2 (filter error, 2)
 ///   seg<s>-in<j>              input j of segment s (1)
-///   iter-cost, iter-detr, iter-step   the iteration history (1 each, one point per
-///                             IterationRecord; iter-detr only where det R is known)
+///   iter-cost, iter-detr, iter-step, iter-halvings   the iteration history (1 each,
+///                             one point per IterationRecord; iter-detr only where det R
+///                             is known)
 ///   seg<s>-state<j>           smoothed state j with its ±σ band (mlid smooth, 1)
 ///   seg<s>-out<i>-innovation  innovation with ±2√B_ii (mlid smooth, 2)
 ///   seg<s>-nis                normalised innovation squared and its mean (mlid smooth, 2)
@@ -77,7 +78,8 @@ Section EstimateSection(const EstimationSummary& summary);
 /// whiteness band) and per segment and output (SegmentFit, flagged cells marked).
 Section FitSection(const EstimationSummary& summary);
 /// "Iterations": the log as a table (cost, det R, relative change, halvings, LM λ,
-/// relative step, step/σ, active bounds) and the plots iter-cost, iter-detr, iter-step.
+/// relative step, step/σ, active bounds) and the plots iter-cost, iter-detr, iter-step,
+/// iter-halvings.
 /// A prediction (no log) gets a line saying so.
 Section IterationSection(const EstimationSummary& summary);
 /// "Deleted samples": EstimationSummary::deletions as a table ("none" when empty).
