@@ -318,7 +318,11 @@ void HtmlParagraph(const Paragraph& p, std::ostream& out) {
 }
 
 void HtmlTable(const Table& t, std::ostream& out) {
-  out << "<div class=\"tablewrap\"><table>";
+  bool heat = false;
+  for (const auto& row : t.rows) {
+    for (const Cell& c : row) heat = heat || c.heat.has_value();
+  }
+  out << "<div class=\"tablewrap\"><table" << (heat ? " class=\"heat\"" : "") << ">";
   if (!t.caption.empty()) out << "<caption>" << EscapeHtml(t.caption) << "</caption>";
   out << "<thead><tr>";
   for (const Column& c : t.columns) {
@@ -336,7 +340,13 @@ void HtmlTable(const Table& t, std::ostream& out) {
       out << "<td";
       if (!cls.empty()) out << " class=\"" << cls << "\"";
       if (c.heat && std::isfinite(*c.heat)) {
-        out << " style=\"background:" << HeatColour(*c.heat) << "\"";
+        // Dark cells get white text; a marked cell an outline (its class colour is hidden).
+        out << " style=\"background:" << HeatColour(*c.heat)
+            << (std::abs(*c.heat) > 0.55 ? ";color:#fff" : "")
+            << (c.mark != Cell::Mark::kNone ? ";font-weight:700;outline:2px solid #222;"
+                                              "outline-offset:-3px"
+                                            : "")
+            << "\"";
       }
       out << ">" << EscapeHtml(c.text) << "</td>";
     }
@@ -444,6 +454,7 @@ th,td{border:1px solid #ccc;padding:.15em .45em;text-align:right;white-space:now
 th{background:#f0f0f0;vertical-align:bottom}td:first-child,th:first-child{text-align:left}
 .unit{font-weight:normal;color:#555}td.quoted{font-weight:700;background:#e6f4e6}
 td.flag{background:#fff0c0}td.bad{background:#f8d0cc}
+table.heat th{white-space:normal;overflow-wrap:anywhere;max-width:6em;font-size:.9em}
 .plots{display:grid;grid-template-columns:repeat(auto-fill,minmax(430px,1fr));gap:.8em 1.2em}
 figure.plot{margin:0;min-width:0}.ptitle{font-weight:600;font-size:.9em}
 .graph{width:100%}.legend{font-size:.75em;min-height:1.2em}figcaption{font-size:.75em;color:#555}
