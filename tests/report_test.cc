@@ -511,6 +511,38 @@ TEST(ReportCli, ABadReportPathOrMissingDygraphsIsRefusedBeforeTheRun) {
   EXPECT_FALSE(std::ifstream(result).good()) << "the run went ahead";
 }
 
+void Replace(std::string* text, const std::string& from, const std::string& to) {
+  const size_t at = text->find(from);
+  ASSERT_NE(at, std::string::npos) << from;
+  text->replace(at, from.size(), to);
+}
+
+TEST(ReportCli, ARunThatDidNotConvergeSaysSoFirst) {
+  // The HFB-320 example stopped after two iterations.
+  const std::string dir = std::string(MLID_SOURCE_DIR) + "/examples/hfb320/";
+  std::string text = ReadAll(dir + "estimate.toml");
+  Replace(&text, "\"../models/hfb320.toml\"", "\"" + dir + "../models/hfb320.toml\"");
+  Replace(&text, "\"hfb320_mapping.toml\"", "\"" + dir + "hfb320_mapping.toml\"");
+  Replace(&text, "\"hfb320_3211.csv\"", "\"" + dir + "hfb320_3211.csv\"");
+  Replace(&text, "max_iterations = 50", "max_iterations = 2");
+  const std::string case_path = TempPath("two_iterations.toml");
+  std::ofstream(case_path) << text;
+  const std::string html = TempPath("two_iterations.html");
+  const auto [rc, err] = Cli("estimate " + case_path + " -q --report " + html);
+  EXPECT_EQ(rc, 3) << err;
+  const std::string page = ReadAll(html);
+  const size_t status = page.find("<div class=\"status\">");
+  const size_t error =
+      page.find("<p class=\"error\"><b>Error: </b>The estimation did NOT converge");
+  ASSERT_NE(status, std::string::npos);
+  ASSERT_NE(error, std::string::npos) << "no non-convergence error in the page";
+  EXPECT_LT(status, error);
+  EXPECT_LT(error, page.find("<section>"));
+  const std::string md = ReadAll(TempPath("two_iterations.md"));
+  EXPECT_NE(md.find("> **Error:** The estimation did NOT converge"), std::string::npos) << md;
+  EXPECT_LT(md.find("did NOT converge"), md.find("## Summary"));
+}
+
 }  // namespace
 }  // namespace report
 }  // namespace mlid
