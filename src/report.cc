@@ -488,7 +488,7 @@ data.plots.forEach(function(p){
     var s=p.s[j];
     var y=s.y!==undefined?s.y[i]:s.c;
     var b=s.b!==undefined?s.b[i]:(s.bc!==undefined?s.bc:null);
-    if(y===null||y===undefined){r.push(eb||bands?null:null);continue;}
+    if(y===null||y===undefined){r.push(null);continue;}
     if(eb){r.push([y,b===null?0:b]);}
     else if(bands){r.push(b===null?[y,y,y]:[y-b,y,y+b]);}
     else{r.push(y);}
