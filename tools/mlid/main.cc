@@ -173,12 +173,12 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
   if (!report.empty()) mlid_cli::CheckReportPath(report);
   std::optional<mlid::EquationErrorSummary> equation_error;
   const mlid::EstimationSummary s = RunCase(c, quiet, &equation_error);
-  if (!report.empty()) mlid_cli::WriteEstimateReport(report, "estimate", s, c, command, {}, quiet);
   if (!out.empty()) WriteResult(out, s, c, command, equation_error, quiet);
   if (!histories.empty()) {
     mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
     if (!quiet) std::cout << "time histories written to " << histories << "\n";
   }
+  if (!report.empty()) mlid_cli::WriteEstimateReport(report, "estimate", s, c, command, {}, quiet);
   return EstimateStatus(s);
 }
 
