@@ -170,6 +170,7 @@ add_library(mlid
   src/filter_error/steady_state.cc
   src/filter_error/steady_state_estimate.cc
   src/gap.cc
+  src/gap_report.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc
@@ -192,6 +193,8 @@ add_library(mlid
   src/process_noise_shaping.cc
   src/reconstruction.cc
   src/record.cc
+  src/report.cc
+  src/report/run_reports.cc
   src/residual_statistics.cc
   src/result_json.cc
   src/result_mat.cc
@@ -225,6 +228,22 @@ if(MLID_NATIVE_ARCH)
   # PUBLIC: the AD functors of users' models are compiled in their translation units.
   target_compile_options(mlid PUBLIC -march=native)
 endif()
+# The HTML reports (report.h) embed Debian's dygraphs (libjs-dygraphs) when they are
+# written; a missing file is an error at write time, not at build time.
+find_file(MLID_DYGRAPHS_JS dygraph.min.js PATHS /usr/share/javascript/dygraphs
+          DOC "dygraphs script embedded into HTML reports")
+find_file(MLID_DYGRAPHS_CSS dygraph.min.css PATHS /usr/share/javascript/dygraphs
+          DOC "dygraphs style sheet embedded into HTML reports")
+if(NOT MLID_DYGRAPHS_JS OR NOT MLID_DYGRAPHS_CSS)
+  message(WARNING "dygraphs not found (Debian: libjs-dygraphs): --report will fail at run time")
+  set(mlid_dygraphs_js "")
+  set(mlid_dygraphs_css "")
+else()
+  set(mlid_dygraphs_js "${MLID_DYGRAPHS_JS}")
+  set(mlid_dygraphs_css "${MLID_DYGRAPHS_CSS}")
+endif()
+set_source_files_properties(src/report.cc PROPERTIES COMPILE_DEFINITIONS
+  "MLID_DYGRAPHS_JS=\"${mlid_dygraphs_js}\";MLID_DYGRAPHS_CSS=\"${mlid_dygraphs_css}\"")
 set_target_properties(mlid PROPERTIES VERSION ${PROJECT_VERSION} SOVERSION 0)
 # Where RunBatch looks for the MPI module of an installed mlid: <libdir>/mlid, relative to
 # the executable's folder and absolute.
@@ -234,7 +253,8 @@ set_property(SOURCE src/batch.cc APPEND PROPERTY COMPILE_DEFINITIONS
              MLID_MPI_MODULE_RELATIVE_DIR="${_mlid_mpi_relative}"
              MLID_MPI_MODULE_INSTALL_DIR="${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
 
-add_executable(mlid_cli tools/mlid/main.cc tools/mlid/montecarlo_command.cc)
+add_executable(mlid_cli tools/mlid/main.cc tools/mlid/montecarlo_command.cc
+               tools/mlid/report_command.cc)
 target_link_libraries(mlid_cli PRIVATE mlid::mlid CLI11::CLI11 nlohmann_json::nlohmann_json)
 set_target_properties(mlid_cli PROPERTIES OUTPUT_NAME mlid)
 mlid_target_warnings(mlid_cli)

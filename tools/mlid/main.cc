@@ -37,6 +37,7 @@
 #include "mlid/units.h"
 #include "mlid/version.h"
 #include "montecarlo_command.h"
+#include "report_command.h"
 
 namespace {
 
@@ -167,12 +168,14 @@ void WriteResult(const std::string& out, const mlid::EstimationSummary& s,
 }
 
 int Estimate(const std::string& case_path, const std::string& out, const std::string& histories,
-             const std::string& mat, bool quiet, const std::string& command) {
+             const std::string& mat, const std::string& report, bool quiet,
+             const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
   // Before the run, so that a typo in a folder does not lose its result.
   if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
   if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
   if (!mat.empty()) mlid::CheckWritableOutput(mat, ".mat result");
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   std::optional<mlid::EquationErrorSummary> equation_error;
   const mlid::EstimationSummary s = RunCase(c, quiet, &equation_error);
   if (!out.empty()) WriteResult(out, s, c, command, equation_error, quiet);
@@ -184,6 +187,7 @@ int Estimate(const std::string& case_path, const std::string& out, const std::st
     mlid::WriteResultMat(mat, s, c.segments);
     if (!quiet) std::cout << ".mat result written to " << mat << "\n";
   }
+  if (!report.empty()) mlid_cli::WriteEstimateReport(report, "estimate", s, c, command, {}, quiet);
   return EstimateStatus(s);
 }
 
@@ -278,8 +282,9 @@ void ApplyInitialStates(const std::string& result, mlid::CaseDefinition* c) {
 }
 
 int Predict(const std::string& case_path, const std::string& result, const std::string& out,
-            const std::string& histories, const std::string& command) {
+            const std::string& histories, const std::string& report, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   if (!out.empty()) mlid::CheckWritableOutput(out, "result file");
   if (!histories.empty()) mlid::CheckWritableOutput(histories, "time histories");
   if (!result.empty()) ApplyResult(result, &c);
@@ -315,6 +320,11 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   if (!noise_note.empty()) std::cout << "note: " << noise_note << "\n";
   if (!out.empty()) mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
   if (!histories.empty()) mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
+  if (!report.empty()) {
+    const std::vector<std::string> notes =
+        noise_note.empty() ? std::vector<std::string>{} : std::vector<std::string>{noise_note};
+    mlid_cli::WriteEstimateReport(report, "predict", s, c, command, notes, false);
+  }
   return EstimateStatus(s);
 }
 
@@ -376,13 +386,14 @@ std::string UnitOf(const mlid::Record& r, const std::string& channel) {
 }
 
 int Smooth(const std::string& case_path, const std::string& result, const std::string& out,
-           const std::string& command) {
+           const std::string& report, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
   if (result.empty()) {
     throw mlid::InputError("smooth " + case_path +
                            ": --parameters RESULT.json (a filter-error result) is required");
   }
   if (out.empty()) throw mlid::InputError("smooth " + case_path + ": --out FILE.csv is required");
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   const mlid::ResultFile r = mlid::ReadResultFile(result);
   if (r.process_noise.empty()) {
     throw mlid::InputError(result + ": an \"" + (r.method ? mlid::ToString(*r.method) : "") +
@@ -467,6 +478,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   std::unique_ptr<mlid::ModelEvaluator> evaluator = c.estimation_model->NewEvaluator();
   const Eigen::VectorXd theta = c.parameters.values();
   int status = kExitOk;
+  std::vector<mlid::ExtendedKalmanResult> runs;  // for the report
   for (size_t s = 0; s < c.segments.size(); ++s) {
     const mlid::Segment& seg = c.segments[s];
     const mlid::Record& source = *records[s];
@@ -476,6 +488,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
         *c.estimation_model, seg, theta, process_noise_input, measurement_noise[s],
         seg.initial_state, initial_covariance, options);
     std::cout << "segment '" << seg.name << "': " << k.BriefReport() << "\n";
+    if (!report.empty()) runs.push_back(k);
     if (!k.ok() || !k.smoothed) {
       std::cerr << "mlid: smoothing segment '" << seg.name
                 << "' failed: " << mlid::ToString(k.status) << " (" << k.message << ")\n";
@@ -542,6 +555,7 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
     mlid::WriteCsvRecord(rec, target, units);
     std::cout << "wrote " << target << ": " << n << " samples\n";
   }
+  if (!report.empty()) mlid_cli::WriteSmoothReport(report, c, runs, result, command);
   return status;
 }
 
@@ -638,7 +652,8 @@ int Simulate(const std::string& path, const std::string& out, const std::string&
 }
 
 int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const std::string& daveml,
-           const std::string& csv, int threads, bool quiet) {
+           const std::string& csv, int threads, const std::string& report, bool quiet,
+           const std::string& command) {
   mlid::AeroDatabaseManifest m = mlid::LoadAeroDatabaseManifest(manifest_path);
   if (threads < 0) throw mlid::InputError("aerodb: --threads must be >= 0 (0 = all cores)");
   if (threads > 0) m.options.num_threads = threads;
@@ -651,8 +666,10 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
                            "add a [mass] table to the mapping " +
                            m.mapping.source);
   }
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   const mlid::AeroDatabaseSummary s = mlid::BuildAeroDatabase(m);
   if (!quiet) std::cout << s.FullReport() << "\n";
+  if (!report.empty()) mlid_cli::WriteAeroDbReport(report, s, manifest_path, command, quiet);
   // A cell without numbers (failed and not fillable) makes no exportable table.
   for (size_t c = 0; c < s.cells.size(); ++c) {
     for (size_t d = 0; d < s.cells[c].values.size(); ++d) {
@@ -685,11 +702,11 @@ int Gap(const std::string& gap_path, const std::string& out, const std::string& 
         const std::string& command, bool quiet) {
   mlid::GapFile file = mlid::LoadGapFile(gap_path);
   if (threads >= 0) file.options.threads = threads;
-  for (const std::string& path : {out, report}) {
-    if (path.empty()) continue;
-    std::ofstream probe(path, std::ios::app);
-    if (!probe) throw mlid::InputError("gap: cannot write '" + path + "'");
+  if (!out.empty()) {
+    std::ofstream probe(out, std::ios::app);
+    if (!probe) throw mlid::InputError("gap: cannot write '" + out + "'");
   }
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   const mlid::GapSummary s = mlid::DiagnoseGap(file.simulator, file.roles, file.options);
   // Under mpirun every rank ran the diagnosis (its candidate fits spread over them);
   // rank 0 prints and writes.
@@ -701,7 +718,12 @@ int Gap(const std::string& gap_path, const std::string& out, const std::string& 
     if (!json) throw mlid::InputError("gap: cannot write '" + out + "'");
     if (!quiet) std::cout << "wrote " << out << "\n";
   }
-  (void)command;
+  if (!report.empty()) {
+    mlid::WriteGapReport(s, report,
+                         {command, "mlid " MLID_VERSION_STRING, "gap file " + gap_path,
+                          "simulator case " + file.simulator.path});
+    if (!quiet) std::cout << "wrote " << report << " and its Markdown twin\n";
+  }
   if (!s.derivative_fit_converged) {
     std::cerr << "mlid: gap " << gap_path
               << ": the derivative fit on the identify records did not converge (exit status "
@@ -773,7 +795,8 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("mlid ") + MLID_VERSION_STRING);
 
-  std::string case_path, out, histories, result, sim_path, mat;
+  std::string case_path, out, histories, result, sim_path, mat, report;
+  const char* report_help = "write an HTML report and its Markdown summary (docs/report.md)";
   bool quiet = false, states = false;
   long long seed = -1;
 
@@ -783,6 +806,7 @@ int main(int argc, char** argv) {
   estimate->add_option("--out,-o", out, "write the result as JSON");
   estimate->add_option("--time-histories", histories, "write measured and model outputs as CSV");
   estimate->add_option("--mat", mat, "write the result and time histories as a MATLAB .mat file");
+  estimate->add_option("--report", report, report_help);
   estimate->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* predict = app.add_subcommand("predict", "check a model on records not used to find it");
@@ -790,6 +814,7 @@ int main(int argc, char** argv) {
   predict->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
   predict->add_option("--out,-o", out, "write the prediction result as JSON");
   predict->add_option("--time-histories", histories, "write measured and model outputs as CSV");
+  predict->add_option("--report", report, report_help);
   predict->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   CLI::App* simulate = app.add_subcommand("simulate", "simulate a model and write a record");
@@ -809,6 +834,7 @@ int main(int argc, char** argv) {
   smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
   smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
       ->required();
+  smooth->add_option("--report", report, report_help);
   smooth->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   std::string record_out;
@@ -834,6 +860,7 @@ int main(int argc, char** argv) {
   aerodb->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
   aerodb->add_option("--csv", csv_out, "write the cells as CSV (values, sigmas, correlations)");
   aerodb->add_option("--threads", threads, "worker threads (0 = all cores; same output for any)");
+  aerodb->add_option("--report", report, report_help);
   aerodb->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   std::string export_input, mapping_path, release = "beta";
@@ -854,13 +881,12 @@ int main(int argc, char** argv) {
   mlid_cli::MonteCarloArguments montecarlo_args;
   CLI::App* montecarlo = mlid_cli::AddMonteCarloCommand(app, &montecarlo_args);
 
-  std::string gap_path, report_path;
+  std::string gap_path;
   CLI::App* gap = app.add_subcommand(
       "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
   gap->add_option("gap", gap_path, "gap file (TOML, docs/gap.md)")->required();
   gap->add_option("--out,-o", out, "write gap.json");
-  gap->add_option("--report", report_path,
-                  "write the report: self-contained HTML and its Markdown twin (.md)");
+  gap->add_option("--report", report, report_help);
   int gap_threads = -1;
   gap->add_option("--threads", gap_threads,
                   "threads per process for the candidate fits (0 = all cores; overrides the "
@@ -900,13 +926,15 @@ int main(int argc, char** argv) {
   if (quiet) std::cout.rdbuf(&discard);
   try {
     const std::string command = CommandLine(argc, argv);
-    if (*estimate) return Estimate(case_path, out, histories, mat, quiet, command);
-    if (*predict) return Predict(case_path, result, out, histories, command);
+    if (*estimate) return Estimate(case_path, out, histories, mat, report, quiet, command);
+    if (*predict) return Predict(case_path, result, out, histories, report, command);
     if (*simulate) return Simulate(sim_path, out, result, seed, states);
-    if (*smooth) return Smooth(case_path, result, out, command);
+    if (*smooth) return Smooth(case_path, result, out, report, command);
     if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
-    if (*aerodb) return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, quiet);
-    if (*gap) return Gap(gap_path, out, report_path, gap_threads, command, quiet);
+    if (*aerodb) {
+      return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, report, quiet, command);
+    }
+    if (*gap) return Gap(gap_path, out, report, gap_threads, command, quiet);
     if (*montecarlo) return mlid_cli::RunMonteCarloCommand(montecarlo_args);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
