@@ -21,6 +21,27 @@ using report::Plot;
 using report::Series;
 using report::Table;
 
+Cell Text(const std::string& text, Cell::Mark mark = Cell::Mark::kNone) {
+  Cell c;
+  c.text = text;
+  c.mark = mark;
+  return c;
+}
+
+Series Line(const std::string& name, std::vector<double> y) {
+  Series s;
+  s.name = name;
+  s.y = std::move(y);
+  return s;
+}
+
+Paragraph Para(const std::string& text, Emphasis emphasis = Emphasis::kNormal) {
+  Paragraph p;
+  p.text = text;
+  p.emphasis = emphasis;
+  return p;
+}
+
 std::string Format(const char* format, double value) {
   char text[64];
   std::snprintf(text, sizeof text, format, value);
@@ -36,19 +57,22 @@ std::vector<double> Row(const Eigen::MatrixXd& m, int i) {
 Table CellTable(const std::string& caption, const std::vector<SegmentFit>& fits) {
   Table t;
   t.caption = caption;
-  t.columns = {{"record", ""},      {"channel", ""},     {"samples", ""},
-               {"RMS/σ", "-"},      {"mean/σ", "-"},     {"r1", "-"},
-               {"excess (RMS/σ)² − 1", "-"}, {"flagged", ""}};
+  t.columns = {{"record", ""},
+               {"channel", ""},
+               {"samples", ""},
+               {"RMS/σ", "-"},
+               {"mean/σ", "-"},
+               {"r1", "-"},
+               {"excess (RMS/σ)² − 1", "-"},
+               {"flagged", ""}};
   for (const SegmentFit& f : fits) {
     const Cell::Mark mark = f.flagged() ? Cell::Mark::kWarning : Cell::Mark::kNone;
-    t.rows.push_back({{f.segment},
-                      {f.output},
-                      {std::to_string(f.num_samples)},
-                      {report::TableNumber(f.rms_over_noise), mark},
-                      {report::TableNumber(f.mean_residual_over_noise)},
-                      {report::TableNumber(f.autocorrelation_lag1), mark},
-                      {report::TableNumber(f.rms_over_noise * f.rms_over_noise - 1.0)},
-                      {f.flagged() ? "yes" : ""}});
+    t.rows.push_back({Text(f.segment), Text(f.output), Text(std::to_string(f.num_samples)),
+                      Text(report::TableNumber(f.rms_over_noise), mark),
+                      Text(report::TableNumber(f.mean_residual_over_noise)),
+                      Text(report::TableNumber(f.autocorrelation_lag1), mark),
+                      Text(report::TableNumber(f.rms_over_noise * f.rms_over_noise - 1.0)),
+                      Text(f.flagged() ? "yes" : "")});
   }
   return t;
 }
@@ -57,8 +81,8 @@ std::string Parameters(const GapCandidate& k) {
   std::string out;
   for (const GapParameter& p : k.parameters) {
     char text[160];
-    std::snprintf(text, sizeof text, "%s%s = %.5g ± %.2g", out.empty() ? "" : ", ",
-                  p.name.c_str(), p.value, p.std_dev);
+    std::snprintf(text, sizeof text, "%s%s = %.5g ± %.2g", out.empty() ? "" : ", ", p.name.c_str(),
+                  p.value, p.std_dev);
     out += text;
   }
   return out;
@@ -67,8 +91,8 @@ std::string Parameters(const GapCandidate& k) {
 Table CandidateTable(const GapSummary& g, const std::string& caption, bool accepted_only) {
   Table t;
   t.caption = caption;
-  t.columns = {{"step", ""},     {"effect", ""},   {"target", ""},  {"estimate", ""},
-               {"ΔBIC", "-"},    {"score", "-"},   {"proof G", "-"}, {"status", ""}};
+  t.columns = {{"step", ""},  {"effect", ""}, {"target", ""},   {"estimate", ""},
+               {"ΔBIC", "-"}, {"score", "-"}, {"proof G", "-"}, {"status", ""}};
   for (const GapCandidate& k : g.candidates) {
     if (accepted_only && !k.accepted) continue;
     std::string status = k.accepted ? "accepted" : "";
@@ -77,17 +101,13 @@ Table CandidateTable(const GapSummary& g, const std::string& caption, bool accep
       for (const std::string& a : k.ambiguous_with) status += " " + a;
     }
     if (!k.converged) status += (status.empty() ? "" : "; ") + std::string("not converged");
-    const Cell::Mark mark = k.accepted ? Cell::Mark::kQuoted
+    const Cell::Mark mark = k.accepted                  ? Cell::Mark::kQuoted
                             : !k.ambiguous_with.empty() ? Cell::Mark::kWarning
                                                         : Cell::Mark::kNone;
-    t.rows.push_back({{std::to_string(k.step)},
-                      {k.effect, mark},
-                      {k.target, mark},
-                      {Parameters(k)},
-                      {report::TableNumber(k.delta_bic, 6), mark},
-                      {report::TableNumber(k.score, 6)},
-                      {report::TableNumber(k.proof_gap)},
-                      {status}});
+    t.rows.push_back({Text(std::to_string(k.step)), Text(k.effect, mark), Text(k.target, mark),
+                      Text(Parameters(k)), Text(report::TableNumber(k.delta_bic, 6), mark),
+                      Text(report::TableNumber(k.score, 6)), Text(report::TableNumber(k.proof_gap)),
+                      Text(status)});
   }
   return t;
 }
@@ -106,12 +126,13 @@ void RecordPlots(const GapSummary& g, const GapHistory& h, report::Section* sect
     overlay.x_label = "t [s]";
     overlay.y_label = name + " [SI]";
     overlay.x = t;
-    overlay.series.push_back({"airplane", Row(h.measured, i)});
-    if (flown) overlay.series.push_back({"simulator", Row(h.simulator, i)});
-    if (corrected) overlay.series.push_back({"simulator + fixes", Row(h.corrected, i)});
-    overlay.caption = "The airplane's record against the simulator flown from the record's "
-                      "initial state through its commands" +
-                      std::string(corrected ? ", and with the accepted terms." : ".");
+    overlay.series.push_back(Line("airplane", Row(h.measured, i)));
+    if (flown) overlay.series.push_back(Line("simulator", Row(h.simulator, i)));
+    if (corrected) overlay.series.push_back(Line("simulator + fixes", Row(h.corrected, i)));
+    overlay.caption =
+        "The airplane's record against the simulator flown from the record's "
+        "initial state through its commands" +
+        std::string(corrected ? ", and with the accepted terms." : ".");
     section->Add(overlay);
     if (!flown) continue;
     Plot strip;
@@ -121,9 +142,10 @@ void RecordPlots(const GapSummary& g, const GapHistory& h, report::Section* sect
     strip.y_label = name + " residual [SI]";
     strip.x = t;
     strip.height_px = 160;
-    strip.series.push_back({"airplane − simulator", Row(h.measured - h.simulator, i)});
+    strip.series.push_back(Line("airplane − simulator", Row(h.measured - h.simulator, i)));
     if (corrected) {
-      strip.series.push_back({"airplane − (simulator + fixes)", Row(h.measured - h.corrected, i)});
+      strip.series.push_back(
+          Line("airplane − (simulator + fixes)", Row(h.measured - h.corrected, i)));
     }
     const double sigma = i < g.noise_sigma.size() ? g.noise_sigma[i] : std::nan("");
     if (std::isfinite(sigma)) strip.series.push_back(Series::Band("±2σ noise", 0.0, 2.0 * sigma));
@@ -142,7 +164,7 @@ void RecordPlots(const GapSummary& g, const GapHistory& h, report::Section* sect
     for (int j = 0; j < h.inputs.rows(); ++j) {
       const Eigen::RowVectorXd u = h.inputs.row(j);
       if (u.maxCoeff() > u.minCoeff()) {
-        inputs.series.push_back({g.input_names[static_cast<size_t>(j)], Row(h.inputs, j)});
+        inputs.series.push_back(Line(g.input_names[static_cast<size_t>(j)], Row(h.inputs, j)));
       }
     }
     if (!inputs.series.empty()) section->Add(inputs);
@@ -161,38 +183,39 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
                 "Verdict: %s. Proof gap G = %.3f before, %.3f after (significant above %.3f).",
                 g.verdict.c_str(), g.gap_before, g.gap_after, g.gap_limit);
   const bool trouble = g.verdict == "unexplained" || g.verdict == "ambiguous";
-  doc.status.push_back({head, trouble ? Emphasis::kWarning : Emphasis::kNote});
+  doc.status.push_back(Para(head, trouble ? Emphasis::kWarning : Emphasis::kNote));
   if (g.verdict == "unexplained" && !g.accepted.empty()) {
-    doc.status.push_back({"The accepted terms explain " +
-                              Format("%.0f", 100.0 * g.explained_fraction) +
-                              " % of the proof gap; what remains is significant: see the "
-                              "proof records after the fixes.",
-                          Emphasis::kWarning});
+    doc.status.push_back(Para("The accepted terms explain " +
+                                  Format("%.0f", 100.0 * g.explained_fraction) +
+                                  " % of the proof gap; what remains is significant: see the "
+                                  "proof records after the fixes.",
+                              Emphasis::kWarning));
   }
   for (const GapAmbiguity& a : g.ambiguities) {
     for (size_t r = 0; r < a.suggestions.size(); ++r) {
       const GapCandidate& x = g.candidates[static_cast<size_t>(a.candidates[0])];
       const GapCandidate& y = g.candidates[static_cast<size_t>(a.candidates[r + 1])];
-      doc.status.push_back({"Ambiguous at step " + std::to_string(a.step) + ": " + x.effect +
-                                " " + x.target + " and " + y.effect + " " + y.target +
-                                " explain the identify records equally well. To separate "
-                                "them, fly " +
-                                a.suggestions[r] + ".",
-                            Emphasis::kWarning});
+      doc.status.push_back(Para("Ambiguous at step " + std::to_string(a.step) + ": " + x.effect +
+                                    " " + x.target + " and " + y.effect + " " + y.target +
+                                    " explain the identify records equally well. To separate "
+                                    "them, fly " +
+                                    a.suggestions[r] + ".",
+                                Emphasis::kWarning));
     }
   }
   if (!g.derivative_fit_converged) {
     doc.status.push_back(
-        {"The derivative fit on the identify records did not converge: its derivatives "
-         "below are not estimates.",
-         Emphasis::kError});
+        Para("The derivative fit on the identify records did not converge: its derivatives "
+             "below are not estimates.",
+             Emphasis::kError));
   }
 
   // 1. The airplane's records.
   report::Section& baseline = doc.AddSection("1. Baseline: the airplane's records");
   Table records;
-  records.caption = "Records and their roles: identify records find and fit the effects; "
-                    "proof records are never fitted and only show whether the gap shrinks.";
+  records.caption =
+      "Records and their roles: identify records find and fit the effects; "
+      "proof records are never fitted and only show whether the gap shrinks.";
   records.columns = {{"record", ""}, {"role", ""}, {"samples", ""}, {"trim check", ""}};
   for (size_t s = 0; s < g.histories.size(); ++s) {
     std::string trim = "-";
@@ -204,23 +227,22 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
                 Format("%.6g", x.lead_fit);
       }
     }
-    records.rows.push_back({{g.histories[s].record},
-                            {ToString(g.histories[s].role)},
-                            {std::to_string(g.histories[s].time_s.size())},
-                            {trim}});
+    records.rows.push_back({Text(g.histories[s].record), Text(ToString(g.histories[s].role)),
+                            Text(std::to_string(g.histories[s].time_s.size())), Text(trim)});
   }
   baseline.Add(records);
   Table sigma;
-  sigma.caption = "The noise level σ of each channel, the unit of every ratio in this "
-                  "report: the smaller of the measurements' third-difference level and the "
-                  "fits' √R̂_ii on the identify records.";
+  sigma.caption =
+      "The noise level σ of each channel, the unit of every ratio in this "
+      "report: the smaller of the measurements' third-difference level and the "
+      "fits' √R̂_ii on the identify records.";
   sigma.columns = {{"channel", ""}, {"σ", "SI"}, {"third differences", "SI"}};
   for (int i = 0; i < g.noise_sigma.size(); ++i) {
     const double d =
         i < g.noise_sigma_differences.size() ? g.noise_sigma_differences[i] : std::nan("");
-    sigma.rows.push_back({{g.output_names[static_cast<size_t>(i)]},
-                          {report::TableNumber(g.noise_sigma[i])},
-                          {report::TableNumber(d)}});
+    sigma.rows.push_back({Text(g.output_names[static_cast<size_t>(i)]),
+                          Text(report::TableNumber(g.noise_sigma[i])),
+                          Text(report::TableNumber(d))});
   }
   baseline.Add(sigma);
 
@@ -229,19 +251,18 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
   flown.Add(CellTable("Per record and channel, in noise σ: flagged where RMS/σ > 1.5 or r1 > 0.9.",
                       g.simulator_fit));
   Table derivatives;
-  derivatives.caption = "The simulator's derivatives against those identified on the identify "
-                        "records (Cramér-Rao σ); |z| above the limit differs. An unmodelled "
-                        "effect moves derivatives too: the plan below says why.";
+  derivatives.caption =
+      "The simulator's derivatives against those identified on the identify "
+      "records (Cramér-Rao σ); |z| above the limit differs. An unmodelled "
+      "effect moves derivatives too: the plan below says why.";
   derivatives.columns = {{"derivative", ""}, {"simulator", ""}, {"identified", ""},
-                         {"σ", ""},          {"z", "-"},       {"differs", ""}};
+                         {"σ", ""},          {"z", "-"},        {"differs", ""}};
   for (const GapDerivative& d : g.derivatives) {
     const Cell::Mark mark = d.differs ? Cell::Mark::kWarning : Cell::Mark::kNone;
-    derivatives.rows.push_back({{d.name, mark},
-                                {report::TableNumber(d.simulator, 5)},
-                                {report::TableNumber(d.identified, 5)},
-                                {report::TableNumber(d.sigma, 3)},
-                                {report::TableNumber(d.z, 3), mark},
-                                {d.differs ? "yes" : ""}});
+    derivatives.rows.push_back(
+        {Text(d.name, mark), Text(report::TableNumber(d.simulator, 5)),
+         Text(report::TableNumber(d.identified, 5)), Text(report::TableNumber(d.sigma, 3)),
+         Text(report::TableNumber(d.z, 3), mark), Text(d.differs ? "yes" : "")});
   }
   flown.Add(derivatives);
   for (const GapHistory& h : g.histories) {
@@ -250,13 +271,13 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
 
   // 3. The plan.
   report::Section& plan = doc.AddSection("3. The plan: the fixes and their evidence");
-  plan.Add(Paragraph{
-      "Each candidate is one term added to the simulator and fitted on the identify records; "
-      "ΔBIC < −margin favours it, and it is accepted only if the proof records' gap G also "
-      "shrinks by half its significance level. Forward selection repeats on top of the "
-      "accepted terms (docs/gap.md)."});
+  plan.Add(
+      Para("Each candidate is one term added to the simulator and fitted on the identify records; "
+           "ΔBIC < −margin favours it, and it is accepted only if the proof records' gap G also "
+           "shrinks by half its significance level. Forward selection repeats on top of the "
+           "accepted terms (docs/gap.md)."));
   if (g.accepted.empty()) {
-    plan.Add(Paragraph{"Nothing was accepted.", Emphasis::kNote});
+    plan.Add(Para("Nothing was accepted.", Emphasis::kNote));
   } else {
     plan.Add(CandidateTable(g, "The accepted terms, in the order selection took them.", true));
   }
@@ -264,9 +285,9 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
 
   // 4. The simulator after the fixes.
   report::Section& after = doc.AddSection("4. The simulator after the fixes (proof records)");
-  after.Add(Paragraph{"G = mean over proof cells of (RMS/σ)² − 1: " + Format("%.3f", g.gap_before) +
-                      " before, " + Format("%.3f", g.gap_after) + " after; significant above " +
-                      Format("%.3f", g.gap_limit) + "."});
+  after.Add(Para("G = mean over proof cells of (RMS/σ)² − 1: " + Format("%.3f", g.gap_before) +
+                 " before, " + Format("%.3f", g.gap_after) + " after; significant above " +
+                 Format("%.3f", g.gap_limit) + "."));
   after.Add(CellTable("Proof records before.", g.proof_before));
   after.Add(CellTable("Proof records after the accepted terms.", g.proof_after));
   report::WriteReport(doc, html_path);

@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-// The reports of `mlid estimate`, `mlid smooth` and `mlid aerodb` opened in a real browser
+// The reports of `mlid estimate`, `smooth`, `aerodb` and `gap` opened in a real browser
 // (headless Chromium): the page must draw without script errors, and each plot must hold
 // the series and points the test expects from the case, the result and the database it
 // computes itself. The page writes what the Dygraph objects hold into
@@ -328,3 +328,67 @@ TEST(ReportBrowser, NavionAeroDatabase) {
 }
 
 }  // namespace
+
+// The report of `mlid gap` on examples/gap (docs/gap.md, "The report"): per record and
+// channel the overlay of airplane, simulator and simulator with the accepted fix, and the
+// residual strip with the ±2σ band; per record the commands that move.
+TEST(ReportBrowser, GapDiagnosis) {
+  const fs::path dir = fs::path(kTesting) / "report-gap";
+  fs::create_directories(dir / "gap");
+  fs::create_directories(dir / "aircraft");
+  for (const char* f : {"flight_3211.toml", "navion.toml"}) {
+    fs::copy_file(fs::path(kSource) / "examples/aircraft" / f, dir / "aircraft" / f,
+                  fs::copy_options::overwrite_existing);
+  }
+  for (const char* f : {"gap.toml", "simulator.toml"}) {
+    fs::copy_file(fs::path(kSource) / "examples/gap" / f, dir / "gap" / f,
+                  fs::copy_options::overwrite_existing);
+  }
+  for (int seed = 1; seed <= 3; ++seed) {
+    const std::string record =
+        (dir / "gap" / ("airplane_" + std::to_string(seed) + ".csv")).string();
+    ASSERT_EQ(RunCommand("cd " + Quote(kSource) + " && " + Quote(kCli) +
+                         " simulate examples/gap/airplane_3211.toml --out " + Quote(record) +
+                         " --seed " + std::to_string(seed) + " > /dev/null"),
+              0);
+  }
+  const std::string html = kTesting + "/report-gap.html";
+  const std::string json = kTesting + "/report-gap.json";
+  ASSERT_EQ(RunCommand("cd " + Quote((dir / "gap").string()) + " && " + Quote(kCli) +
+                       " gap gap.toml -q --out " + Quote(json) + " --report " + Quote(html)),
+            0);
+  ExpectMarkdownTwin(html, "## 3. The plan");
+  const nlohmann::json g = ReadJson(json);
+  const bool fixed = !g.at("accepted").empty();
+  ASSERT_TRUE(fixed) << "the example's C_mq is accepted (docs/gap.md)";
+  std::map<std::string, Counts> expected;
+  std::map<std::string, int> samples;
+  std::vector<std::string> channels;
+  for (const auto& cell : g.at("simulator")) {
+    samples[cell.at("record").get<std::string>()] = cell.at("samples").get<int>();
+    const std::string ch = cell.at("channel").get<std::string>();
+    if (std::find(channels.begin(), channels.end(), ch) == channels.end()) channels.push_back(ch);
+  }
+  ASSERT_EQ(samples.size(), g.at("records").size());
+  for (const auto& [record, n] : samples) {
+    for (const std::string& ch : channels) {
+      expected["record-" + record + "-" + ch] = {fixed ? 3 : 2, n};
+      expected["residual-" + record + "-" + ch] = {fixed ? 3 : 2, n};
+    }
+  }
+  // The commands that move on each record, from the simulator case itself.
+  const mlid::CaseDefinition c = mlid::LoadCaseFile((dir / "gap/simulator.toml").string());
+  for (const mlid::Segment& s : c.segments) {
+    int moving = 0;
+    for (Eigen::Index j = 0; j < s.inputs.rows(); ++j) {
+      moving += s.inputs.row(j).maxCoeff() > s.inputs.row(j).minCoeff() ? 1 : 0;
+    }
+    if (moving > 0) expected["inputs-" + s.name] = {moving, s.num_samples()};
+  }
+  const SelfCheck check = OpenInChromium(html, kTesting + "/report-gap.png", 3000);
+  ExpectPlots(check, expected);
+  ExpectScreenshot(kTesting + "/report-gap.png");
+  const size_t status = check.dom.find("Verdict: derivative");
+  EXPECT_NE(status, std::string::npos);
+  EXPECT_LT(status, check.dom.find("<section>"));
+}
