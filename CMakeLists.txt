@@ -69,10 +69,22 @@ find_package(toml11 REQUIRED)
 find_package(nlohmann_json 3.10 REQUIRED)
 find_package(CLI11 REQUIRED)
 find_package(Threads REQUIRED)
-find_package(OpenSSL REQUIRED COMPONENTS Crypto)  # SHA-256 of input files for provenance
 find_package(Matio REQUIRED)          # cmake/FindMatio.cmake (pkg-config)
 find_package(MlidCholmod REQUIRED)    # cmake/FindMlidCholmod.cmake (find_library)
 find_package(LibXml2 REQUIRED)        # JSBSim and DAVE-ML: parse, and validate XSD/DTD in-process
+include(MlidSoname)                   # cmake/MlidSoname.cmake: mlid_soname()
+
+# --- libraries opened on first use ----------------------------------------------------
+# matio (.mat records, with HDF5, curl, GnuTLS, Kerberos ...: 37 libraries), libxml2 (JSBSim
+# and DAVE-ML, with ICU) and CHOLMOD (sparse steps, with METIS, LAPACK, OpenMP) are not
+# linked: the code that needs them opens them by their soname the first time it runs
+# (src/dynamic_library.h), so that a run which reads no .mat file, no XML and takes no
+# sparse step maps none of them (issue 11, docs/performance.md). Only their headers are
+# used at build time; at run time the same sonames must be installed (Debian's libmatio11,
+# libxml2 and libcholmod3, which the -dev packages depend on).
+mlid_soname(MLID_MATIO_SONAME "${Matio_LIBRARY}")
+mlid_soname(MLID_LIBXML2_SONAME "${LIBXML2_LIBRARY}")
+mlid_soname(MLID_CHOLMOD_SONAME "${MlidCholmod_LIBRARY}")
 
 configure_file(include/mlid/version.h.in
                "${PROJECT_BINARY_DIR}/include/mlid/version.h" @ONLY)
@@ -107,6 +119,7 @@ add_library(mlid
   src/case_instruments.cc
   src/case_aircraft.cc
   src/channel_screening.cc
+  src/dynamic_library.cc
   src/equation_error.cc
   src/error.cc
   src/estimation.cc
@@ -164,11 +177,21 @@ target_include_directories(mlid PUBLIC
   "$<BUILD_INTERFACE:${PROJECT_BINARY_DIR}/include>"
   "$<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>")
 target_include_directories(mlid PRIVATE "${PROJECT_SOURCE_DIR}/src")
+target_include_directories(mlid SYSTEM PRIVATE
+  "${Matio_INCLUDE_DIR}" "${MlidCholmod_INCLUDE_DIR}" ${LIBXML2_INCLUDE_DIRS})
+# On the files that open them only (the rest of the library compiles as before).
+set_source_files_properties(src/io/mat_reader.cc PROPERTIES
+  COMPILE_DEFINITIONS MLID_MATIO_LIBRARY="${MLID_MATIO_SONAME}")
+set_source_files_properties(src/aerodb/xml.cc PROPERTIES
+  COMPILE_DEFINITIONS MLID_LIBXML2_LIBRARY="${MLID_LIBXML2_SONAME}")
+set_source_files_properties(src/sparse_solve.cc PROPERTIES
+  COMPILE_DEFINITIONS MLID_CHOLMOD_LIBRARY="${MLID_CHOLMOD_SONAME}")
+set_source_files_properties(src/dynamic_library.cc PROPERTIES
+  COMPILE_DEFINITIONS MLID_INSTALL_MODULE_DIR="${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
 target_link_libraries(mlid
   PUBLIC Eigen3::Eigen Ceres::ceres
-  PRIVATE NLopt::nlopt toml11::toml11 nlohmann_json::nlohmann_json
-          Matio::Matio MlidCholmod::Cholmod OpenSSL::Crypto Threads::Threads
-          LibXml2::LibXml2)
+  PRIVATE NLopt::nlopt toml11::toml11 nlohmann_json::nlohmann_json Threads::Threads
+          ${CMAKE_DL_LIBS})
 mlid_target_warnings(mlid)
 if(MLID_NATIVE_ARCH)
   # PUBLIC: the AD functors of users' models are compiled in their translation units.
@@ -180,6 +203,15 @@ add_executable(mlid_cli tools/mlid/main.cc)
 target_link_libraries(mlid_cli PRIVATE mlid::mlid CLI11::CLI11 nlohmann_json::nlohmann_json)
 set_target_properties(mlid_cli PROPERTIES OUTPUT_NAME mlid)
 mlid_target_warnings(mlid_cli)
+# Start-up (issue 11): the C++ runtime linked into the tool instead of loaded (its
+# relocations and symbol look-ups were 1.6 M of the 1.8 M instructions of a C++ "hello";
+# the unwinder stays the shared libgcc_s), and only the libraries the tool calls recorded
+# as needed. Not with sanitizers, whose runtimes replace parts of it.
+option(MLID_CLI_STATIC_LIBSTDCXX "Link the C++ standard library into the mlid tool" ON)
+if(MLID_CLI_STATIC_LIBSTDCXX AND NOT MLID_SANITIZE AND NOT MLID_FUZZ)
+  target_link_options(mlid_cli PRIVATE -static-libstdc++)
+endif()
+target_link_options(mlid_cli PRIVATE -Wl,--as-needed)
 
 # --- install and package config -------------------------------------------------------
 install(TARGETS mlid mlid_cli EXPORT mlidTargets
@@ -191,8 +223,6 @@ install(DIRECTORY include/mlid DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}
 install(FILES "${PROJECT_BINARY_DIR}/include/mlid/version.h"
         DESTINATION ${CMAKE_INSTALL_INCLUDEDIR}/mlid)
 install(EXPORT mlidTargets NAMESPACE mlid::
-        DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/mlid)
-install(FILES cmake/FindMatio.cmake cmake/FindMlidCholmod.cmake
         DESTINATION ${CMAKE_INSTALL_LIBDIR}/cmake/mlid)
 configure_package_config_file(cmake/mlidConfig.cmake.in
   "${PROJECT_BINARY_DIR}/mlidConfig.cmake"

@@ -9,7 +9,7 @@ set -eu
 PACKAGES="build-essential cmake pkg-config git ca-certificates
   libeigen3-dev libceres-dev libnlopt-cxx-dev libsuitesparse-dev libmatio-dev
   libgtest-dev libgmock-dev libbenchmark-dev
-  libtoml11-dev nlohmann-json3-dev libcli11-dev libssl-dev
+  libtoml11-dev nlohmann-json3-dev libcli11-dev
   libxml2-dev libxml2-utils
   libjs-dygraphs chromium
   pybind11-dev python3-dev python3-numpy python3-pytest python3-matplotlib

@@ -3,7 +3,49 @@
 
 #include <cholmod.h>
 
+#include "dynamic_library.h"
+
 namespace mlid {
+namespace {
+
+// CHOLMOD (with METIS, LAPACK, BLAS and OpenMP) is opened the first time a sparse step is
+// taken, not at start-up (src/dynamic_library.h).
+struct CholmodApi {
+  decltype(&::cholmod_allocate_dense) allocate_dense;
+  decltype(&::cholmod_allocate_sparse) allocate_sparse;
+  decltype(&::cholmod_analyze) analyze;
+  decltype(&::cholmod_factorize) factorize;
+  decltype(&::cholmod_finish) finish;
+  decltype(&::cholmod_free_dense) free_dense;
+  decltype(&::cholmod_free_factor) free_factor;
+  decltype(&::cholmod_free_sparse) free_sparse;
+  decltype(&::cholmod_rcond) rcond;
+  decltype(&::cholmod_solve) solve;
+  decltype(&::cholmod_start) start;
+};
+
+const CholmodApi& Cholmod() {
+  static const CholmodApi api = [] {
+    const internal::DynamicLibrary library =
+        internal::DynamicLibrary::Open({MLID_CHOLMOD_LIBRARY}, "for sparse Cholesky steps");
+    CholmodApi a;
+    library.Bind(&a.allocate_dense, "cholmod_allocate_dense");
+    library.Bind(&a.allocate_sparse, "cholmod_allocate_sparse");
+    library.Bind(&a.analyze, "cholmod_analyze");
+    library.Bind(&a.factorize, "cholmod_factorize");
+    library.Bind(&a.finish, "cholmod_finish");
+    library.Bind(&a.free_dense, "cholmod_free_dense");
+    library.Bind(&a.free_factor, "cholmod_free_factor");
+    library.Bind(&a.free_sparse, "cholmod_free_sparse");
+    library.Bind(&a.rcond, "cholmod_rcond");
+    library.Bind(&a.solve, "cholmod_solve");
+    library.Bind(&a.start, "cholmod_start");
+    return a;
+  }();
+  return api;
+}
+
+}  // namespace
 
 bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
                          double min_reciprocal_condition, Eigen::VectorXd* x,
@@ -14,7 +56,7 @@ bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
     return false;
   }
   cholmod_common common;
-  cholmod_start(&common);
+  Cholmod().start(&common);
   common.print = 0;
   common.error_handler = nullptr;
   // Supernodal factorisations are always LLᵀ, so an indefinite matrix is detected
@@ -25,7 +67,7 @@ bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
   for (int j = 0; j < n; ++j) {
     for (int i = j; i < n; ++i) nonzeros += m(i, j) != 0.0;
   }
-  cholmod_sparse* a = cholmod_allocate_sparse(n, n, nonzeros, 1, 1, -1, CHOLMOD_REAL, &common);
+  cholmod_sparse* a = Cholmod().allocate_sparse(n, n, nonzeros, 1, 1, -1, CHOLMOD_REAL, &common);
   bool ok = a != nullptr;
   cholmod_factor* factor = nullptr;
   cholmod_dense* rhs = nullptr;
@@ -46,25 +88,25 @@ bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
       }
     }
     column[n] = static_cast<int>(k);
-    factor = cholmod_analyze(a, &common);
-    ok = factor != nullptr && cholmod_factorize(a, factor, &common) &&
+    factor = Cholmod().analyze(a, &common);
+    ok = factor != nullptr && Cholmod().factorize(a, factor, &common) &&
          common.status == CHOLMOD_OK && factor->minor == static_cast<size_t>(n);
     if (!ok && message) *message = "sparse Cholesky: matrix not positive definite";
   }
   if (ok) {
-    const double rcond = cholmod_rcond(factor, &common);
+    const double rcond = Cholmod().rcond(factor, &common);
     if (!(rcond * rcond >= min_reciprocal_condition)) {
       ok = false;
       if (message) *message = "sparse Cholesky: matrix too ill-conditioned for a plain solve";
     }
   }
   if (ok) {
-    rhs = cholmod_allocate_dense(n, 1, n, CHOLMOD_REAL, &common);
+    rhs = Cholmod().allocate_dense(n, 1, n, CHOLMOD_REAL, &common);
     ok = rhs != nullptr;
     if (ok) {
       double* r = static_cast<double*>(rhs->x);
       for (int i = 0; i < n; ++i) r[i] = b[i];
-      solution = cholmod_solve(CHOLMOD_A, factor, rhs, &common);
+      solution = Cholmod().solve(CHOLMOD_A, factor, rhs, &common);
       ok = solution != nullptr;
     }
     if (ok) {
@@ -75,11 +117,11 @@ bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
     }
     if (!ok && message) *message = "sparse Cholesky: solve failed";
   }
-  if (solution) cholmod_free_dense(&solution, &common);
-  if (rhs) cholmod_free_dense(&rhs, &common);
-  if (factor) cholmod_free_factor(&factor, &common);
-  if (a) cholmod_free_sparse(&a, &common);
-  cholmod_finish(&common);
+  if (solution) Cholmod().free_dense(&solution, &common);
+  if (rhs) Cholmod().free_dense(&rhs, &common);
+  if (factor) Cholmod().free_factor(&factor, &common);
+  if (a) Cholmod().free_sparse(&a, &common);
+  Cholmod().finish(&common);
   return ok;
 }
 

@@ -15,6 +15,7 @@ set(MLID_TESTS
   case_options_test
   channel_screening_test
   docs_examples_test
+  dynamic_library_test
   cli_test
   control_effects_test
   control_system_test
@@ -90,9 +91,9 @@ foreach(name IN LISTS MLID_TESTS)
   endif()
 endforeach()
 
-# The internal TOML reader and the case reader's option table are tested through their
-# private headers.
-foreach(name IN ITEMS case_options_test toml_reader_test)
+# The internal TOML reader, the case reader's option table and the loader of libraries
+# opened on first use are tested through their private headers.
+foreach(name IN ITEMS case_options_test dynamic_library_test toml_reader_test)
   if(TARGET ${name})
     target_include_directories(${name} PRIVATE "${PROJECT_SOURCE_DIR}/src")
     target_link_libraries(${name} PRIVATE toml11::toml11)

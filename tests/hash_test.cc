@@ -3,8 +3,11 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
+#include <cstdint>
 #include <filesystem>
 #include <fstream>
+#include <iostream>
 #include <string>
 
 #include "mlid/error.h"
@@ -31,6 +34,41 @@ TEST(Sha256OfFile, KnownVectors) {
   WriteText(dir + "/million", std::string(1000000, 'a'));
   EXPECT_EQ(Sha256OfFile(dir + "/million"),
             "cdc76e5c9914fb9281a1c7e284d73e67f1809a48a497200e046d39ccc7112cd0");
+}
+
+// FIPS 180-2 appendix B.2 (two blocks after padding), both compression functions.
+TEST(Sha256, TwoBlockVectorByBothImplementations) {
+  const std::string message = "abcdbcdecdefdefgefghfghighijhijkijkljklmklmnlmnomnopnopq";
+  for (Sha256::Implementation i :
+       {Sha256::Implementation::kAutomatic, Sha256::Implementation::kPortable}) {
+    Sha256 hash(i);
+    hash.Update(message.data(), message.size());
+    EXPECT_EQ(hash.HexDigest(), "248d6a61d20638b8e5c026930c3e6039a33ce45964ff2167f6ecedd419db06c1");
+  }
+}
+
+// The processor's SHA extensions (when it has them) against the portable code, on every
+// length from 0 to 300 bytes (all paddings, one to six blocks) fed in uneven pieces.
+TEST(Sha256, HardwareAndPortableAgreeOnEveryLengthAndSplit) {
+  std::string data(300, '\0');
+  uint32_t x = 12345;
+  for (char& c : data) {
+    x = x * 1103515245u + 12345u;
+    c = static_cast<char>(x >> 24);
+  }
+  for (size_t n = 0; n <= data.size(); ++n) {
+    Sha256 portable(Sha256::Implementation::kPortable);
+    portable.Update(data.data(), n);
+    Sha256 automatic;
+    for (size_t at = 0; at < n;) {
+      const size_t piece = std::min<size_t>(n - at, 1 + (at * 7) % 67);
+      automatic.Update(data.data() + at, piece);
+      at += piece;
+    }
+    ASSERT_EQ(automatic.HexDigest(), portable.HexDigest()) << n << " bytes";
+  }
+  std::cout << "SHA extensions " << (Sha256::HardwareAccelerated() ? "used" : "not available")
+            << "\n";
 }
 
 TEST(Sha256OfFile, AMissingFileIsAnInputErrorNamingIt) {

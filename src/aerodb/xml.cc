@@ -18,11 +18,74 @@
 #include <mutex>
 #include <set>
 
+#include "dynamic_library.h"
 #include "io/input_file.h"
 #include "mlid/error.h"
 
 namespace mlid::xml {
 namespace {
+
+// libxml2 (with ICU) is opened the first time XML is parsed or validated, not at start-up
+// (src/dynamic_library.h). The error handler and xmlFree are per-thread or global
+// variables in libxml2; their accessor functions are looked up like the rest.
+struct LibXml2Api {
+  decltype(&::xmlDocGetRootElement) DocGetRootElement;
+  decltype(&::xmlFreeDoc) FreeDoc;
+  decltype(&::xmlFreeDtd) FreeDtd;
+  decltype(&::xmlFreeValidCtxt) FreeValidCtxt;
+  decltype(&::xmlGetLineNo) GetLineNo;
+  decltype(&::xmlGetProp) GetProp;
+  decltype(&::xmlLoadCatalog) LoadCatalog;
+  decltype(&::xmlNewValidCtxt) NewValidCtxt;
+  decltype(&::xmlParseDTD) ParseDTD;
+  decltype(&::xmlReadFile) ReadFile;
+  decltype(&::xmlReadMemory) ReadMemory;
+  decltype(&::xmlSchemaFree) SchemaFree;
+  decltype(&::xmlSchemaFreeParserCtxt) SchemaFreeParserCtxt;
+  decltype(&::xmlSchemaFreeValidCtxt) SchemaFreeValidCtxt;
+  decltype(&::xmlSchemaNewParserCtxt) SchemaNewParserCtxt;
+  decltype(&::xmlSchemaNewValidCtxt) SchemaNewValidCtxt;
+  decltype(&::xmlSchemaParse) SchemaParse;
+  decltype(&::xmlSchemaValidateDoc) SchemaValidateDoc;
+  decltype(&::xmlSetStructuredErrorFunc) SetStructuredErrorFunc;
+  decltype(&::xmlValidateDtd) ValidateDtd;
+  decltype(&::__xmlStructuredError) StructuredError;
+  decltype(&::__xmlStructuredErrorContext) StructuredErrorContext;
+  xmlFreeFunc* Free;
+};
+
+const LibXml2Api& LibXml2() {
+  static const LibXml2Api api = [] {
+    const mlid::internal::DynamicLibrary library = mlid::internal::DynamicLibrary::Open(
+        {MLID_LIBXML2_LIBRARY}, "to read and validate JSBSim and DAVE-ML XML");
+    LibXml2Api a;
+    library.Bind(&a.DocGetRootElement, "xmlDocGetRootElement");
+    library.Bind(&a.FreeDoc, "xmlFreeDoc");
+    library.Bind(&a.FreeDtd, "xmlFreeDtd");
+    library.Bind(&a.FreeValidCtxt, "xmlFreeValidCtxt");
+    library.Bind(&a.GetLineNo, "xmlGetLineNo");
+    library.Bind(&a.GetProp, "xmlGetProp");
+    library.Bind(&a.LoadCatalog, "xmlLoadCatalog");
+    library.Bind(&a.NewValidCtxt, "xmlNewValidCtxt");
+    library.Bind(&a.ParseDTD, "xmlParseDTD");
+    library.Bind(&a.ReadFile, "xmlReadFile");
+    library.Bind(&a.ReadMemory, "xmlReadMemory");
+    library.Bind(&a.SchemaFree, "xmlSchemaFree");
+    library.Bind(&a.SchemaFreeParserCtxt, "xmlSchemaFreeParserCtxt");
+    library.Bind(&a.SchemaFreeValidCtxt, "xmlSchemaFreeValidCtxt");
+    library.Bind(&a.SchemaNewParserCtxt, "xmlSchemaNewParserCtxt");
+    library.Bind(&a.SchemaNewValidCtxt, "xmlSchemaNewValidCtxt");
+    library.Bind(&a.SchemaParse, "xmlSchemaParse");
+    library.Bind(&a.SchemaValidateDoc, "xmlSchemaValidateDoc");
+    library.Bind(&a.SetStructuredErrorFunc, "xmlSetStructuredErrorFunc");
+    library.Bind(&a.ValidateDtd, "xmlValidateDtd");
+    library.Bind(&a.StructuredError, "__xmlStructuredError");
+    library.Bind(&a.StructuredErrorContext, "__xmlStructuredErrorContext");
+    a.Free = static_cast<xmlFreeFunc*>(library.Symbol("xmlFree"));
+    return a;
+  }();
+  return api;
+}
 
 xmlNodePtr AsNode(void* p) { return static_cast<xmlNodePtr>(p); }
 
@@ -32,12 +95,12 @@ class ErrorCollector {
  public:
   explicit ErrorCollector(std::string file)
       : file_(std::move(file)),
-        previous_(xmlStructuredError),
-        previous_context_(xmlStructuredErrorContext) {
-    xmlSetStructuredErrorFunc(this, &ErrorCollector::Handle);
+        previous_(*LibXml2().StructuredError()),
+        previous_context_(*LibXml2().StructuredErrorContext()) {
+    LibXml2().SetStructuredErrorFunc(this, &ErrorCollector::Handle);
   }
   // Puts back whatever handler the application had installed.
-  ~ErrorCollector() { xmlSetStructuredErrorFunc(previous_context_, previous_); }
+  ~ErrorCollector() { LibXml2().SetStructuredErrorFunc(previous_context_, previous_); }
   ErrorCollector(const ErrorCollector&) = delete;
   ErrorCollector& operator=(const ErrorCollector&) = delete;
 
@@ -71,7 +134,7 @@ void LoadCatalogOnce(const std::string& catalog_path) {
   static std::set<std::string> loaded;
   std::lock_guard<std::mutex> lock(mutex);
   if (catalog_path.empty() || loaded.count(catalog_path) > 0) return;
-  if (xmlLoadCatalog(catalog_path.c_str()) != 0) {
+  if (LibXml2().LoadCatalog(catalog_path.c_str()) != 0) {
     throw InputError(Located(catalog_path, 0, "cannot load the XML catalog"));
   }
   loaded.insert(catalog_path);
@@ -81,10 +144,10 @@ xmlDocPtr ParseForValidation(const std::string& xml, bool is_text, const std::st
                              ErrorCollector* collector) {
   (void)collector;
   if (is_text) {
-    return xmlReadMemory(xml.data(), static_cast<int>(xml.size()), name.c_str(), nullptr,
-                         kParseOptions);
+    return LibXml2().ReadMemory(xml.data(), static_cast<int>(xml.size()), name.c_str(), nullptr,
+                                kParseOptions);
   }
-  return xmlReadFile(xml.c_str(), nullptr, kParseOptions);
+  return LibXml2().ReadFile(xml.c_str(), nullptr, kParseOptions);
 }
 
 }  // namespace
@@ -96,15 +159,15 @@ std::string Node::name() const {
 
 int Node::line() const {
   if (node_ == nullptr) return 0;
-  return static_cast<int>(xmlGetLineNo(AsNode(node_)));
+  return static_cast<int>(LibXml2().GetLineNo(AsNode(node_)));
 }
 
 std::optional<std::string> Node::Attribute(const char* name) const {
   if (node_ == nullptr) return std::nullopt;
-  xmlChar* value = xmlGetProp(AsNode(node_), reinterpret_cast<const xmlChar*>(name));
+  xmlChar* value = LibXml2().GetProp(AsNode(node_), reinterpret_cast<const xmlChar*>(name));
   if (value == nullptr) return std::nullopt;
   std::string result(reinterpret_cast<const char*>(value));
-  xmlFree(value);
+  (*LibXml2().Free)(value);
   return result;
 }
 
@@ -163,7 +226,7 @@ Node Node::Child(const char* name) const {
 struct Document::Impl {
   xmlDocPtr doc = nullptr;
   ~Impl() {
-    if (doc != nullptr) xmlFreeDoc(doc);
+    if (doc != nullptr) LibXml2().FreeDoc(doc);
   }
 };
 
@@ -184,7 +247,7 @@ Document Document::ParseFile(const std::string& path) {
     std::fclose(probe);
   }
   ErrorCollector collector(path);
-  document.impl_->doc = xmlReadFile(path.c_str(), nullptr, kParseOptions);
+  document.impl_->doc = LibXml2().ReadFile(path.c_str(), nullptr, kParseOptions);
   if (document.impl_->doc == nullptr) {
     throw InputError(collector.errors().empty() ? Located(path, 0, "not well-formed XML")
                                                 : collector.errors().front());
@@ -197,8 +260,8 @@ Document Document::ParseString(const std::string& text, const std::string& name)
   document.file_ = name;
   document.impl_ = std::make_unique<Impl>();
   ErrorCollector collector(name);
-  document.impl_->doc = xmlReadMemory(text.data(), static_cast<int>(text.size()), name.c_str(),
-                                      nullptr, kParseOptions);
+  document.impl_->doc = LibXml2().ReadMemory(text.data(), static_cast<int>(text.size()),
+                                             name.c_str(), nullptr, kParseOptions);
   if (document.impl_->doc == nullptr) {
     throw InputError(collector.errors().empty() ? Located(name, 0, "not well-formed XML")
                                                 : collector.errors().front());
@@ -208,7 +271,7 @@ Document Document::ParseString(const std::string& text, const std::string& name)
 
 Node Document::root() const {
   if (!impl_ || impl_->doc == nullptr) return Node();
-  return Node(xmlDocGetRootElement(impl_->doc));
+  return Node(LibXml2().DocGetRootElement(impl_->doc));
 }
 
 std::string ValidationResult::Message() const {
@@ -227,10 +290,10 @@ ValidationResult ValidateSchema(const std::string& xml, const std::string& xsd_p
   xmlSchemaPtr schema = nullptr;
   {
     ErrorCollector schema_errors(xsd_path);
-    xmlSchemaParserCtxtPtr parser = xmlSchemaNewParserCtxt(xsd_path.c_str());
+    xmlSchemaParserCtxtPtr parser = LibXml2().SchemaNewParserCtxt(xsd_path.c_str());
     if (parser != nullptr) {
-      schema = xmlSchemaParse(parser);
-      xmlSchemaFreeParserCtxt(parser);
+      schema = LibXml2().SchemaParse(parser);
+      LibXml2().SchemaFreeParserCtxt(parser);
     }
     if (schema == nullptr) {
       throw InputError(schema_errors.errors().empty()
@@ -241,13 +304,13 @@ ValidationResult ValidateSchema(const std::string& xml, const std::string& xsd_p
   ErrorCollector collector(file);
   xmlDocPtr doc = ParseForValidation(xml, is_text, name, &collector);
   if (doc != nullptr) {
-    xmlSchemaValidCtxtPtr validator = xmlSchemaNewValidCtxt(schema);
-    const int status = xmlSchemaValidateDoc(validator, doc);
-    xmlSchemaFreeValidCtxt(validator);
-    xmlFreeDoc(doc);
+    xmlSchemaValidCtxtPtr validator = LibXml2().SchemaNewValidCtxt(schema);
+    const int status = LibXml2().SchemaValidateDoc(validator, doc);
+    LibXml2().SchemaFreeValidCtxt(validator);
+    LibXml2().FreeDoc(doc);
     result.valid = status == 0;
   }
-  xmlSchemaFree(schema);
+  LibXml2().SchemaFree(schema);
   result.errors = collector.errors();
   if (!result.valid && result.errors.empty()) {
     result.errors.push_back(Located(file, 0, "does not validate against " + xsd_path));
@@ -264,7 +327,7 @@ ValidationResult ValidateDtd(const std::string& xml, const std::string& dtd_path
   xmlDtdPtr dtd = nullptr;
   {
     ErrorCollector dtd_errors(dtd_path);
-    dtd = xmlParseDTD(nullptr, reinterpret_cast<const xmlChar*>(dtd_path.c_str()));
+    dtd = LibXml2().ParseDTD(nullptr, reinterpret_cast<const xmlChar*>(dtd_path.c_str()));
     if (dtd == nullptr) {
       throw InputError(dtd_errors.errors().empty() ? Located(dtd_path, 0, "cannot load the DTD")
                                                    : dtd_errors.errors().front());
@@ -273,12 +336,12 @@ ValidationResult ValidateDtd(const std::string& xml, const std::string& dtd_path
   ErrorCollector collector(file);
   xmlDocPtr doc = ParseForValidation(xml, is_text, name, &collector);
   if (doc != nullptr) {
-    xmlValidCtxtPtr validator = xmlNewValidCtxt();
-    result.valid = xmlValidateDtd(validator, doc, dtd) == 1;
-    xmlFreeValidCtxt(validator);
-    xmlFreeDoc(doc);
+    xmlValidCtxtPtr validator = LibXml2().NewValidCtxt();
+    result.valid = LibXml2().ValidateDtd(validator, doc, dtd) == 1;
+    LibXml2().FreeValidCtxt(validator);
+    LibXml2().FreeDoc(doc);
   }
-  xmlFreeDtd(dtd);
+  LibXml2().FreeDtd(dtd);
   result.errors = collector.errors();
   if (!result.valid && result.errors.empty()) {
     result.errors.push_back(Located(file, 0, "does not validate against " + dtd_path));

@@ -16,6 +16,7 @@
 #include <system_error>
 #include <utility>
 
+#include "dynamic_library.h"
 #include "io/input_file.h"
 #include "mlid/error.h"
 #include "mlid/units.h"
@@ -23,11 +24,44 @@
 namespace mlid {
 namespace {
 
+// matio (and its HDF5, curl, GnuTLS ... stack, 37 libraries) is opened the first time a
+// .mat record is read, not at start-up (src/dynamic_library.h).
+struct MatioApi {
+  decltype(&::Mat_Close) Close;
+  decltype(&::Mat_GetVersion) GetVersion;
+  decltype(&::Mat_Open) Open;
+  decltype(&::Mat_Rewind) Rewind;
+  decltype(&::Mat_SizeOfClass) SizeOfClass;
+  decltype(&::Mat_VarFree) VarFree;
+  decltype(&::Mat_VarRead) VarRead;
+  decltype(&::Mat_VarReadInfo) VarReadInfo;
+  decltype(&::Mat_VarReadNextInfo) VarReadNextInfo;
+};
+
+const MatioApi& Matio() {
+  static const MatioApi api = [] {
+    const internal::DynamicLibrary library =
+        internal::DynamicLibrary::Open({MLID_MATIO_LIBRARY}, "to read .mat records");
+    MatioApi a;
+    library.Bind(&a.Close, "Mat_Close");
+    library.Bind(&a.GetVersion, "Mat_GetVersion");
+    library.Bind(&a.Open, "Mat_Open");
+    library.Bind(&a.Rewind, "Mat_Rewind");
+    library.Bind(&a.SizeOfClass, "Mat_SizeOfClass");
+    library.Bind(&a.VarFree, "Mat_VarFree");
+    library.Bind(&a.VarRead, "Mat_VarRead");
+    library.Bind(&a.VarReadInfo, "Mat_VarReadInfo");
+    library.Bind(&a.VarReadNextInfo, "Mat_VarReadNextInfo");
+    return a;
+  }();
+  return api;
+}
+
 struct MatCloser {
-  void operator()(mat_t* mat) const { Mat_Close(mat); }
+  void operator()(mat_t* mat) const { Matio().Close(mat); }
 };
 struct VarFreer {
-  void operator()(matvar_t* var) const { Mat_VarFree(var); }
+  void operator()(matvar_t* var) const { Matio().VarFree(var); }
 };
 using MatFile = std::unique_ptr<mat_t, MatCloser>;
 using MatVar = std::unique_ptr<matvar_t, VarFreer>;
@@ -112,8 +146,8 @@ bool IsUsableMatrix(const matvar_t& var) {
 // All variables of the file, described, and the usable ones (numeric 2-D with
 // at least two rows, i.e. time histories rather than scalars).
 void ListVariables(mat_t* mat, std::string* all, std::vector<std::string>* matrices) {
-  Mat_Rewind(mat);
-  while (matvar_t* raw = Mat_VarReadNextInfo(mat)) {
+  Matio().Rewind(mat);
+  while (matvar_t* raw = Matio().VarReadNextInfo(mat)) {
     MatVar var(raw);
     if (!all->empty()) *all += ", ";
     *all += Describe(*var);
@@ -121,7 +155,7 @@ void ListVariables(mat_t* mat, std::string* all, std::vector<std::string>* matri
       matrices->push_back(var->name);
     }
   }
-  Mat_Rewind(mat);
+  Matio().Rewind(mat);
 }
 
 template <typename T>
@@ -194,15 +228,15 @@ struct ParsedMat {
 // exhausts memory. Uncompressed data must be in the file; zlib inflates at most
 // about 1032:1, and a v7.3 (HDF5) file may be compressed too.
 void CheckDeclaredSize(mat_t* mat, const std::string& name, const std::string& path) {
-  MatVar info(Mat_VarReadInfo(mat, name.c_str()));
+  MatVar info(Matio().VarReadInfo(mat, name.c_str()));
   if (!info) return;  // Mat_VarRead says why
-  double declared = static_cast<double>(std::max<size_t>(Mat_SizeOfClass(info->class_type), 1));
+  double declared = static_cast<double>(std::max<size_t>(Matio().SizeOfClass(info->class_type), 1));
   for (int d = 0; d < info->rank; ++d) declared *= static_cast<double>(info->dims[d]);
   std::error_code error;
   const double file_size = static_cast<double>(std::filesystem::file_size(path, error));
   if (error) return;
   const bool compressed =
-      info->compression == MAT_COMPRESSION_ZLIB || Mat_GetVersion(mat) == MAT_FT_MAT73;
+      info->compression == MAT_COMPRESSION_ZLIB || Matio().GetVersion(mat) == MAT_FT_MAT73;
   const double limit = compressed ? 1100.0 * file_size : file_size;
   if (declared > limit) {
     std::string dims;
@@ -475,7 +509,7 @@ ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
     const std::uintmax_t file_size = std::filesystem::file_size(path, error);
     if (!error) HeaderCheck(path, file_size).Run();
   }
-  MatFile mat(Mat_Open(path.c_str(), MAT_ACC_RDONLY));
+  MatFile mat(Matio().Open(path.c_str(), MAT_ACC_RDONLY));
   if (!mat) {
     throw InputError(Located(path, 0,
                              "not a MATLAB file that matio can read (expected a v4, v5 or "
@@ -497,7 +531,7 @@ ParsedMat ParseMat(const std::string& path, const MatReadOptions& options) {
     name = matrices.front();
   }
   CheckDeclaredSize(mat.get(), name, path);
-  MatVar var(Mat_VarRead(mat.get(), name.c_str()));
+  MatVar var(Matio().VarRead(mat.get(), name.c_str()));
   if (!var) {
     throw InputError(Located(path, 0, "no variable '" + name + "'; variables: " + all));
   }
