@@ -113,6 +113,7 @@ add_library(mlid
   src/autodiff_model.cc
   src/case_file.cc
   src/case_options.cc
+  src/case_provenance.cc
   src/case_process_noise.cc
   src/case_records.cc
   src/case_stabilisation.cc
@@ -186,6 +187,7 @@ set_source_files_properties(src/aerodb/xml.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_LIBXML2_LIBRARY="${MLID_LIBXML2_SONAME}")
 set_source_files_properties(src/sparse_solve.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_CHOLMOD_LIBRARY="${MLID_CHOLMOD_SONAME}")
+set_source_files_properties(src/residual_statistics.cc PROPERTIES COMPILE_OPTIONS -fcx-limited-range)
 set_source_files_properties(src/dynamic_library.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_INSTALL_MODULE_DIR="${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
 target_link_libraries(mlid

@@ -22,3 +22,17 @@ add_executable(aircraft_benchmark aircraft_benchmark.cc)
 target_link_libraries(aircraft_benchmark PRIVATE mlid::mlid benchmark::benchmark)
 mlid_target_warnings(aircraft_benchmark)
 target_include_directories(aircraft_benchmark PRIVATE "${PROJECT_SOURCE_DIR}/tests")
+
+# The CLI as a whole process on the reference cases, beside an empty C program, and the
+# cases' parts (read, estimate, write) in process (docs/performance.md, issue 11).
+enable_language(C)
+add_executable(empty_program empty_program.c)
+add_executable(whole_process_benchmark whole_process_benchmark.cc)
+target_link_libraries(whole_process_benchmark PRIVATE mlid::mlid benchmark::benchmark)
+mlid_target_warnings(whole_process_benchmark)
+target_compile_definitions(whole_process_benchmark PRIVATE
+  MLID_SHARED_DATA_DIR="${MLID_SHARED_DATA_DIR}"
+  MLID_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  MLID_CLI_PATH="$<TARGET_FILE:mlid_cli>"
+  MLID_EMPTY_PROGRAM_PATH="$<TARGET_FILE:empty_program>")
+add_dependencies(whole_process_benchmark mlid_cli empty_program)

@@ -12,6 +12,9 @@
 #include <limits>
 #include <nlohmann/json.hpp>
 #include <sstream>
+#include <type_traits>
+#include <utility>
+#include <vector>
 
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/error.h"
@@ -52,50 +55,210 @@ using nlohmann::json;
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 
-json Number(double v) {
-  if (!std::isfinite(v)) return nullptr;
-  return v;
+// The result is written as text in one pass (issue 11: building nlohmann's tree and dumping
+// it took most of the writing), laid out exactly as nlohmann::json::dump(2) lays out its own:
+// two-space indent, the members of every object sorted by key, doubles by nlohmann's
+// shortest round-trip formatting, non-finite numbers as null. The files are byte-identical
+// to those written through the tree (result_json_test checks it); they are read back with
+// nlohmann.
+
+std::string NumberText(double v) {
+  if (!std::isfinite(v)) return "null";
+  char buffer[64];
+  const char* end = nlohmann::detail::to_chars(buffer, buffer + sizeof(buffer), v);
+  return std::string(buffer, static_cast<size_t>(end - buffer));
 }
+
+std::string IntegerText(long long v) { return std::to_string(v); }
+std::string BoolText(bool v) { return v ? "true" : "false"; }
+
+// A JSON string: quotes, and the escapes nlohmann writes (\" \\ \b \f \n \r \t, \u00xx for
+// the other control characters); UTF-8 passes through.
+std::string Quoted(const std::string& text) {
+  std::string out;
+  out.reserve(text.size() + 2);
+  out += '"';
+  for (const char c : text) {
+    switch (c) {
+      case '"':
+        out += "\\\"";
+        break;
+      case '\\':
+        out += "\\\\";
+        break;
+      case '\b':
+        out += "\\b";
+        break;
+      case '\f':
+        out += "\\f";
+        break;
+      case '\n':
+        out += "\\n";
+        break;
+      case '\r':
+        out += "\\r";
+        break;
+      case '\t':
+        out += "\\t";
+        break;
+      default:
+        if (static_cast<unsigned char>(c) < 0x20) {
+          char escape[8];
+          std::snprintf(escape, sizeof(escape), "\\u%04x", static_cast<unsigned>(c));
+          out += escape;
+        } else {
+          out += c;
+        }
+    }
+  }
+  out += '"';
+  return out;
+}
+
+// An array whose elements are at depth `depth` + 1 (the top-level value is at depth 0).
+class ArrayText {
+ public:
+  explicit ArrayText(int depth) : depth_(depth) {}
+  int inner() const { return depth_ + 1; }
+  void Add(std::string value) { elements_.push_back(std::move(value)); }
+  std::string Close() const {
+    if (elements_.empty()) return "[]";
+    const std::string indent(2 * static_cast<size_t>(inner()), ' ');
+    std::string out = "[\n";
+    for (size_t i = 0; i < elements_.size(); ++i) {
+      out += indent;
+      out += elements_[i];
+      out += i + 1 < elements_.size() ? ",\n" : "\n";
+    }
+    out.append(2 * static_cast<size_t>(depth_), ' ');
+    out += ']';
+    return out;
+  }
+
+ private:
+  int depth_;
+  std::vector<std::string> elements_;
+};
+
+// An object whose member values are at depth `depth` + 1; Set replaces a member of the same
+// key, as assigning to a key of nlohmann's tree does, and Close sorts the members by key.
+class ObjectText {
+ public:
+  explicit ObjectText(int depth) : depth_(depth) {}
+  int inner() const { return depth_ + 1; }
+  void Set(const std::string& key, std::string value) {
+    for (auto& member : members_) {
+      if (member.first == key) {
+        member.second = std::move(value);
+        return;
+      }
+    }
+    members_.emplace_back(key, std::move(value));
+  }
+  void Erase(const std::string& key) {
+    members_.erase(std::remove_if(members_.begin(), members_.end(),
+                                  [&key](const auto& m) { return m.first == key; }),
+                   members_.end());
+  }
+  void Number(const std::string& key, double v) { Set(key, NumberText(v)); }
+  void Integer(const std::string& key, long long v) { Set(key, IntegerText(v)); }
+  void Bool(const std::string& key, bool v) { Set(key, BoolText(v)); }
+  void String(const std::string& key, const std::string& v) { Set(key, Quoted(v)); }
+  std::string Close() {
+    if (members_.empty()) return "{}";
+    std::sort(members_.begin(), members_.end(),
+              [](const auto& a, const auto& b) { return a.first < b.first; });
+    const std::string indent(2 * static_cast<size_t>(inner()), ' ');
+    std::string out = "{\n";
+    for (size_t i = 0; i < members_.size(); ++i) {
+      out += indent;
+      out += Quoted(members_[i].first);
+      out += ": ";
+      out += members_[i].second;
+      out += i + 1 < members_.size() ? ",\n" : "\n";
+    }
+    out.append(2 * static_cast<size_t>(depth_), ' ');
+    out += '}';
+    return out;
+  }
+
+ private:
+  int depth_;
+  std::vector<std::pair<std::string, std::string>> members_;
+};
 
 // A unit, or null when unknown.
-json Unit(const std::string& unit) {
-  if (unit.empty()) return nullptr;
-  return unit;
-}
+std::string UnitText(const std::string& unit) { return unit.empty() ? "null" : Quoted(unit); }
 
 // The unit of output i, or null.
-json OutputUnit(const EstimationSummary& s, size_t i) {
-  return Unit(i < s.output_units.size() ? s.output_units[i] : std::string());
+std::string OutputUnit(const EstimationSummary& s, size_t i) {
+  return UnitText(i < s.output_units.size() ? s.output_units[i] : std::string());
 }
 
-json Matrix(const Eigen::MatrixXd& m) {
-  json rows = json::array();
-  for (int i = 0; i < m.rows(); ++i) {
-    json row = json::array();
-    for (int j = 0; j < m.cols(); ++j) row.push_back(Number(m(i, j)));
-    rows.push_back(row);
+std::string StringsText(const std::vector<std::string>& values, int depth) {
+  ArrayText a(depth);
+  for (const std::string& v : values) a.Add(Quoted(v));
+  return a.Close();
+}
+
+template <typename Number>
+std::string NumbersText(const std::vector<Number>& values, int depth) {
+  ArrayText a(depth);
+  for (const Number v : values) {
+    if constexpr (std::is_same_v<Number, bool>) {
+      a.Add(BoolText(v));
+    } else if constexpr (std::is_integral_v<Number>) {
+      a.Add(IntegerText(static_cast<long long>(v)));
+    } else {
+      a.Add(NumberText(v));
+    }
   }
-  return rows;
+  return a.Close();
 }
 
-json Estimate(const ParameterEstimate& e) {
-  json j;
-  j["name"] = e.name;
-  if (e.kind == ParameterEstimate::Kind::kInitialState) j["segment"] = e.segment;
-  j["value"] = e.value;
-  j["std_dev"] = Number(e.cramer_rao_sigma);
-  j["corrected_std_dev"] = Number(e.corrected_sigma);
-  j["start_value"] = e.start_value;
-  j["free"] = e.free;
-  j["lower"] = Number(e.lower);
-  j["upper"] = Number(e.upper);
-  j["at_bound"] = e.at_bound;
-  j["unidentifiable"] = e.unidentifiable;
-  j["highly_correlated"] = e.highly_correlated;
-  j["unit"] = Unit(e.unit);
-  if (e.instrument) j["instrument"] = true;
+std::string MatrixText(const Eigen::MatrixXd& m, int depth) {
+  ArrayText rows(depth);
+  for (Eigen::Index i = 0; i < m.rows(); ++i) {
+    ArrayText row(rows.inner());
+    for (Eigen::Index j = 0; j < m.cols(); ++j) row.Add(NumberText(m(i, j)));
+    rows.Add(row.Close());
+  }
+  return rows.Close();
+}
+
+// nlohmann's dump(2) of a tree placed at `depth`: its lines after the first indented by
+// the depth (a JSON text holds no raw newline inside a string).
+std::string Nested(const json& value, int depth) {
+  const std::string text = value.dump(2);
+  const std::string indent(2 * static_cast<size_t>(depth), ' ');
+  std::string out;
+  out.reserve(text.size() + text.size() / 8);
+  for (const char c : text) {
+    out += c;
+    if (c == '\n') out += indent;
+  }
+  return out;
+}
+
+// An estimate's members (not closed: the filter-error writer adds its state or output).
+ObjectText Estimate(const ParameterEstimate& e, int depth) {
+  ObjectText j(depth);
+  j.String("name", e.name);
+  if (e.kind == ParameterEstimate::Kind::kInitialState) j.String("segment", e.segment);
+  j.Number("value", e.value);
+  j.Number("std_dev", e.cramer_rao_sigma);
+  j.Number("corrected_std_dev", e.corrected_sigma);
+  j.Number("start_value", e.start_value);
+  j.Bool("free", e.free);
+  j.Number("lower", e.lower);
+  j.Number("upper", e.upper);
+  j.Bool("at_bound", e.at_bound);
+  j.Bool("unidentifiable", e.unidentifiable);
+  j.Bool("highly_correlated", e.highly_correlated);
+  j.Set("unit", UnitText(e.unit));
+  if (e.instrument) j.Bool("instrument", true);
   if (!std::isnan(e.sigma_without_deletion)) {
-    j["std_dev_without_deletion"] = Number(e.sigma_without_deletion);
+    j.Number("std_dev_without_deletion", e.sigma_without_deletion);
   }
   return j;
 }
@@ -104,36 +267,41 @@ json Estimate(const ParameterEstimate& e) {
 // key and case-file spelling.
 class OptionWriter {
  public:
-  explicit OptionWriter(json* j) : j_(j) {}
+  explicit OptionWriter(ObjectText* j) : j_(j) {}
   template <class E>
   void Choice(const OptionName& name, const E& value, OptionChoices<E> choices, const char*) {
     for (const auto& c : choices) {
-      if (name.case_file && c.second == value) (*j_)[name.key] = c.first;
+      if (name.case_file && c.second == value) j_->String(name.key, c.first);
     }
   }
-  void Integer(const OptionName& name, int value, int, int, const char*) { Write(name, value); }
-  void Number(const OptionName& name, double value, const OptionRange&, const char*) {
-    Write(name, mlid::Number(value));
+  void Integer(const OptionName& name, int value, int, int, const char*) {
+    Write(name, IntegerText(value));
   }
-  void Bool(const OptionName& name, bool value, const char*) { Write(name, value); }
+  void Number(const OptionName& name, double value, const OptionRange&, const char*) {
+    Write(name, NumberText(value));
+  }
+  void Bool(const OptionName& name, bool value, const char*) { Write(name, BoolText(value)); }
   template <class S>
   void Nested(const char*, const S& sub) {
     S::VisitFields(sub, *this);
   }
 
  private:
-  void Write(const OptionName& name, json value) {
-    if (name.case_file) (*j_)[name.key] = std::move(value);
+  void Write(const OptionName& name, std::string value) {
+    if (name.case_file) j_->Set(name.key, std::move(value));
   }
-  json* j_;
+  ObjectText* j_;
 };
 
-json Options(const OutputErrorOptions& o) {
-  json j = json::object();
+// The "options" object, at depth 1.
+std::string Options(const OutputErrorOptions& o) {
+  ObjectText j(1);
   OptionWriter writer(&j);
   OutputErrorOptions::VisitFields(o, writer);
-  if (o.noise == NoiseCovariance::kGiven) j["noise_covariance"] = Matrix(o.noise_covariance);
-  return j;
+  if (o.noise == NoiseCovariance::kGiven) {
+    j.Set("noise_covariance", MatrixText(o.noise_covariance, j.inner()));
+  }
+  return j.Close();
 }
 
 // The options' "filter", written and read back by this one spelling.
@@ -149,204 +317,222 @@ const char* ToText(FilterErrorOptions::Filter f) {
   return "?";
 }
 
-json Options(const FilterErrorOptions& o) {
-  json j = json::object();
+std::string VectorText(const Eigen::VectorXd& v, int depth) {
+  return NumbersText(std::vector<double>(v.data(), v.data() + v.size()), depth);
+}
+
+std::string Options(const FilterErrorOptions& o) {
+  ObjectText j(1);
   OptionWriter writer(&j);
   const bool extended = o.filter == FilterErrorOptions::Filter::kExtended;
   if (!extended && o.linearization_state.size() > 0) {
-    j["linearization_state"] = std::vector<double>(
-        o.linearization_state.data(), o.linearization_state.data() + o.linearization_state.size());
-    j["linearization_input"] = std::vector<double>(
-        o.linearization_input.data(), o.linearization_input.data() + o.linearization_input.size());
+    j.Set("linearization_state", VectorText(o.linearization_state, j.inner()));
+    j.Set("linearization_input", VectorText(o.linearization_input, j.inner()));
   }
   if (!EstimatesMeasurementNoise(o.filter)) {
     FilterErrorOptions::VisitFields(o, writer);  // the steady-state filter's and the shared ones
-    return j;
+    return j.Close();
   }
   // The filters with R estimated: the shared options, then their own optimiser, R, P_0 and
   // sensitivities.
   const ExtendedFilterErrorOptions& x = o.extended;
-  j["filter"] = ToText(o.filter);
+  j.String("filter", ToText(o.filter));
   IntegratorOptions::VisitFields(o.integrator, writer);
   ExtendedFilterErrorOptions::VisitFields(x, writer);
-  j.erase("noise_determinant_tolerance");  // of the optimiser, but not a key of these filters
+  j.Erase("noise_determinant_tolerance");  // of the optimiser, but not a key of these filters
   if (!extended) {                         // the EKF's alone
-    j.erase("curvature_difference");
-    j.erase("forward_curvature_step");
+    j.Erase("curvature_difference");
+    j.Erase("forward_curvature_step");
   }
-  j["measurement_noise_std"] = x.measurement_noise_sigma;
-  j["measurement_noise_free"] = x.measurement_noise_free;
-  if (extended) j["initial_covariance"] = Matrix(x.initial_covariance);
-  j["correlation_warning"] = o.correlation_warning;
-  j["fit_max_lag"] = o.fit_max_lag;
-  return j;
+  j.Set("measurement_noise_std", NumbersText(x.measurement_noise_sigma, j.inner()));
+  j.Set("measurement_noise_free", NumbersText(x.measurement_noise_free, j.inner()));
+  if (extended) j.Set("initial_covariance", MatrixText(x.initial_covariance, j.inner()));
+  j.Number("correlation_warning", o.correlation_warning);
+  j.Integer("fit_max_lag", o.fit_max_lag);
+  return j.Close();
 }
 
-// Everything but the options, which differ by method.
-json SummaryBody(const EstimationSummary& s, const Provenance& provenance) {
-  json j;
-  j["schema"] = "mlid-result/1";
-  j["method"] = ToString(s.method);
-  j["converged"] = s.converged();
-  j["termination"] = ToString(s.termination);
-  j["message"] = s.message;
-  j["iterations"] = s.iterations;
-  j["initial_cost"] = Number(s.initial_cost);
-  j["final_cost"] = Number(s.final_cost);
-  json log = json::array();
+// Everything but the options, which differ by method, into the top-level object `j`.
+void SummaryBody(const EstimationSummary& s, const Provenance& provenance, ObjectText* out) {
+  ObjectText& j = *out;
+  const int d = j.inner();  // depth of the top-level members' values
+  j.String("schema", "mlid-result/1");
+  j.String("method", ToString(s.method));
+  j.Bool("converged", s.converged());
+  j.String("termination", ToString(s.termination));
+  j.String("message", s.message);
+  j.Integer("iterations", s.iterations);
+  j.Number("initial_cost", s.initial_cost);
+  j.Number("final_cost", s.final_cost);
+  ArrayText log(d);
   for (const IterationRecord& r : s.log) {
-    log.push_back({{"iteration", r.iteration},
-                   {"cost", Number(r.cost)},
-                   {"noise_determinant", Number(r.noise_determinant)},
-                   {"relative_change", Number(r.relative_change)},
-                   {"step_halvings", r.step_halvings},
-                   {"lm_lambda", r.lm_lambda},
-                   {"relative_step", Number(r.relative_step)},
-                   {"sigma_step", Number(r.sigma_step)},
-                   {"active_bounds", r.active_bounds.size()}});
+    ObjectText e(log.inner());
+    e.Integer("iteration", r.iteration);
+    e.Number("cost", r.cost);
+    e.Number("noise_determinant", r.noise_determinant);
+    e.Number("relative_change", r.relative_change);
+    e.Integer("step_halvings", r.step_halvings);
+    e.Number("lm_lambda", r.lm_lambda);
+    e.Number("relative_step", r.relative_step);
+    e.Number("sigma_step", r.sigma_step);
+    e.Integer("active_bounds", static_cast<long long>(r.active_bounds.size()));
+    log.Add(e.Close());
   }
-  j["log"] = log;
-  json parameters = json::array();
-  for (const ParameterEstimate& e : s.parameters) parameters.push_back(Estimate(e));
-  j["parameters"] = parameters;
-  json states = json::array();
-  for (const ParameterEstimate& e : s.initial_states) states.push_back(Estimate(e));
-  j["initial_states"] = states;
-  j["free_labels"] = s.free_labels;
-  j["covariance"] = Matrix(s.covariance);
-  j["corrected_covariance"] = Matrix(s.corrected_covariance);
-  j["correlation"] = Matrix(s.correlation);
-  j["information_rank"] = s.information_rank;
-  j["dropped_directions"] = s.dropped_directions;
-  j["high_correlations"] = s.high_correlations;
-  j["outputs"] = s.output_names;
+  j.Set("log", log.Close());
+  ArrayText parameters(d);
+  for (const ParameterEstimate& e : s.parameters) {
+    parameters.Add(Estimate(e, parameters.inner()).Close());
+  }
+  j.Set("parameters", parameters.Close());
+  ArrayText states(d);
+  for (const ParameterEstimate& e : s.initial_states) {
+    states.Add(Estimate(e, states.inner()).Close());
+  }
+  j.Set("initial_states", states.Close());
+  j.Set("free_labels", StringsText(s.free_labels, d));
+  j.Set("covariance", MatrixText(s.covariance, d));
+  j.Set("corrected_covariance", MatrixText(s.corrected_covariance, d));
+  j.Set("correlation", MatrixText(s.correlation, d));
+  j.Integer("information_rank", s.information_rank);
+  j.Set("dropped_directions", StringsText(s.dropped_directions, d));
+  j.Set("high_correlations", StringsText(s.high_correlations, d));
+  j.Set("outputs", StringsText(s.output_names, d));
   if (s.stabilisation_gain.size() > 0) {
     // Stabilised output error's K by state and output: {"alpha": {"alpha": 0.2}, ...}.
-    json gain = json::object();
+    ObjectText gain(d);
     for (Eigen::Index i = 0; i < s.stabilisation_gain.rows(); ++i) {
-      json row = json::object();
+      ObjectText row(gain.inner());
       for (Eigen::Index k = 0; k < s.stabilisation_gain.cols(); ++k) {
-        row[s.output_names.at(k)] = s.stabilisation_gain(i, k);
+        row.Number(s.output_names.at(k), s.stabilisation_gain(i, k));
       }
-      gain[s.stabilisation_states.at(i)] = row;
+      gain.Set(s.stabilisation_states.at(i), row.Close());
     }
-    j["stabilisation_gain"] = gain;
+    j.Set("stabilisation_gain", gain.Close());
   }
-  json output_units = json::array();
-  for (size_t i = 0; i < s.output_names.size(); ++i) output_units.push_back(OutputUnit(s, i));
-  j["output_units"] = output_units;
-  j["noise_covariance"] = Matrix(s.noise_covariance);
-  j["noise_determinant"] = Number(s.noise_determinant);
-  json fit = json::array();
+  ArrayText output_units(d);
+  for (size_t i = 0; i < s.output_names.size(); ++i) output_units.Add(OutputUnit(s, i));
+  j.Set("output_units", output_units.Close());
+  j.Set("noise_covariance", MatrixText(s.noise_covariance, d));
+  j.Number("noise_determinant", s.noise_determinant);
+  ArrayText fit(d);
   for (size_t i = 0; i < s.fit.size(); ++i) {
     const OutputFit& f = s.fit[i];
-    fit.push_back({{"name", f.name},
-                   {"unit", OutputUnit(s, i)},
-                   {"residual_rms", Number(f.residual_rms)},
-                   {"theil_inequality", Number(f.theil_inequality)},
-                   {"coefficient_of_determination", Number(f.coefficient_of_determination)},
-                   {"autocorrelation_lag1", Number(f.autocorrelation_lag1)},
-                   {"autocorrelation_outside_band", Number(f.autocorrelation_outside_band)},
-                   {"max_lag", f.max_lag},
-                   {"num_samples", f.num_samples}});
+    ObjectText e(fit.inner());
+    e.String("name", f.name);
+    e.Set("unit", OutputUnit(s, i));
+    e.Number("residual_rms", f.residual_rms);
+    e.Number("theil_inequality", f.theil_inequality);
+    e.Number("coefficient_of_determination", f.coefficient_of_determination);
+    e.Number("autocorrelation_lag1", f.autocorrelation_lag1);
+    e.Number("autocorrelation_outside_band", f.autocorrelation_outside_band);
+    e.Integer("max_lag", f.max_lag);
+    e.Integer("num_samples", f.num_samples);
+    fit.Add(e.Close());
   }
-  j["fit"] = fit;
-  json segment_fit = json::array();
+  j.Set("fit", fit.Close());
+  ArrayText segment_fit(d);
   for (const SegmentFit& f : s.segment_fit) {
     const auto at = std::find(s.output_names.begin(), s.output_names.end(), f.output);
-    segment_fit.push_back(
-        {{"segment", f.segment},
-         {"output", f.output},
-         {"unit", at == s.output_names.end()
-                      ? json(nullptr)
-                      : OutputUnit(s, static_cast<size_t>(at - s.output_names.begin()))},
-         {"num_samples", f.num_samples},
-         {"residual_rms", Number(f.residual_rms)},
-         {"mean_residual", Number(f.mean_residual)},
-         {"noise_sigma", Number(f.noise_sigma)},
-         {"noise_reference", ToString(f.noise_reference)},
-         {"rms_over_noise", Number(f.rms_over_noise)},
-         {"mean_residual_over_noise", Number(f.mean_residual_over_noise)},
-         {"autocorrelation_lag1", Number(f.autocorrelation_lag1)},
-         {"flagged", f.flagged()}});
+    ObjectText e(segment_fit.inner());
+    e.String("segment", f.segment);
+    e.String("output", f.output);
+    e.Set("unit", at == s.output_names.end()
+                      ? std::string("null")
+                      : OutputUnit(s, static_cast<size_t>(at - s.output_names.begin())));
+    e.Integer("num_samples", f.num_samples);
+    e.Number("residual_rms", f.residual_rms);
+    e.Number("mean_residual", f.mean_residual);
+    e.Number("noise_sigma", f.noise_sigma);
+    e.String("noise_reference", ToString(f.noise_reference));
+    e.Number("rms_over_noise", f.rms_over_noise);
+    e.Number("mean_residual_over_noise", f.mean_residual_over_noise);
+    e.Number("autocorrelation_lag1", f.autocorrelation_lag1);
+    e.Bool("flagged", f.flagged());
+    segment_fit.Add(e.Close());
   }
-  j["segment_fit"] = segment_fit;
-  j["segments"] = s.segment_names;
-  json deleted = json::array();
-  for (const EstimationSummary::Deletion& d : s.deletions) {
-    deleted.push_back({{"segment", d.segment},
-                       {"channel", d.samples.channel},
-                       {"output", d.samples.output >= 0 &&
-                                          d.samples.output < static_cast<int>(s.output_names.size())
-                                      ? json(s.output_names[d.samples.output])
-                                      : json(nullptr)},
-                       {"reason", d.samples.reason},
-                       {"begin_s", d.samples.begin_s},
-                       {"end_s", d.samples.end_s},
-                       {"samples", d.samples.samples}});
+  j.Set("segment_fit", segment_fit.Close());
+  j.Set("segments", StringsText(s.segment_names, d));
+  ArrayText deleted(d);
+  for (const EstimationSummary::Deletion& x : s.deletions) {
+    ObjectText e(deleted.inner());
+    e.String("segment", x.segment);
+    e.String("channel", x.samples.channel);
+    e.Set("output",
+          x.samples.output >= 0 && x.samples.output < static_cast<int>(s.output_names.size())
+              ? Quoted(s.output_names[x.samples.output])
+              : std::string("null"));
+    e.String("reason", x.samples.reason);
+    e.Number("begin_s", x.samples.begin_s);
+    e.Number("end_s", x.samples.end_s);
+    e.Integer("samples", x.samples.samples);
+    deleted.Add(e.Close());
   }
-  j["deleted"] = deleted;
-  j["num_samples"] = s.num_samples;
-  j["warnings"] = s.warnings;
-  j["wall_time_s"] = s.wall_time_s;
-  json p;
-  p["mlid_version"] = MLID_VERSION_STRING;
-  p["command"] = provenance.command;
-  p["case_file"] = provenance.case_file;
-  p["model_file"] = provenance.model_file;
-  json files = json::array();
-  for (const auto& f : provenance.input_files)
-    files.push_back({{"path", f.first}, {"sha256", f.second}});
+  j.Set("deleted", deleted.Close());
+  j.Integer("num_samples", s.num_samples);
+  j.Set("warnings", StringsText(s.warnings, d));
+  j.Number("wall_time_s", s.wall_time_s);
+  ObjectText p(d);
+  p.String("mlid_version", MLID_VERSION_STRING);
+  p.String("command", provenance.command);
+  p.String("case_file", provenance.case_file);
+  p.String("model_file", provenance.model_file);
+  ArrayText files(p.inner());
+  for (const auto& f : provenance.input_files) {
+    ObjectText e(files.inner());
+    e.String("path", f.first);
+    e.String("sha256", f.second);
+    files.Add(e.Close());
+  }
   // The estimate -> derivative-set link: the case's mapping (given, or named by the
   // case file's [case] derivative_set) travels with the numbers it maps.
   const std::optional<aircraft::DerivativeSetMapping>& mapping = provenance.derivative_set;
   const std::string& mapping_path = provenance.derivative_set_path;
   if (mapping) {
-    json d = json::parse(aircraft::MappingToJson(*mapping));
+    json m = json::parse(aircraft::MappingToJson(*mapping));
     // The mapping file, beside the object it gave (input_files lists what the
     // estimation read; the reader of "derivative_set" ignores these two keys).
     if (!mapping_path.empty()) {
-      d["file"] = mapping_path;
-      d["sha256"] = Sha256OfFile(mapping_path);
+      m["file"] = mapping_path;
+      m["sha256"] = Sha256OfFile(mapping_path);
     }
-    j["derivative_set"] = d;
+    j.Set("derivative_set", Nested(m, d));
   }
   // Where the start values came from.
-  json start;
-  start["method"] = provenance.start_method;
+  ObjectText start(d);
+  start.String("method", provenance.start_method);
   if (provenance.equation_error) {
     const EquationErrorSummary& e = *provenance.equation_error;
-    start["formed"] = e.ok;
-    start["message"] = e.message;
-    start["iterations"] = e.iterations;
-    json equations = json::array();
+    start.Bool("formed", e.ok);
+    start.String("message", e.message);
+    start.Integer("iterations", e.iterations);
+    ArrayText equations(start.inner());
     for (size_t i = 0; i < e.equations.size(); ++i) {
-      equations.push_back(
-          {{"equation", e.equations[i]},
-           {"residual_rms",
-            Number(static_cast<Eigen::Index>(i) < e.residual_rms.size() ? e.residual_rms[i]
-                                                                        : kNaN)}});
+      ObjectText q(equations.inner());
+      q.String("equation", e.equations[i]);
+      q.Number("residual_rms",
+               static_cast<Eigen::Index>(i) < e.residual_rms.size() ? e.residual_rms[i] : kNaN);
+      equations.Add(q.Close());
     }
-    start["equations"] = equations;
-    start["undetermined"] = e.undetermined;
-    json values = json::array();
+    start.Set("equations", equations.Close());
+    start.Set("undetermined", StringsText(e.undetermined, start.inner()));
+    ArrayText values(start.inner());
     for (int i = 0; i < e.parameters.size(); ++i) {
       const Parameter& q = e.parameters[i];
       if (!q.free) continue;
-      values.push_back(
-          {{"name", q.name},
-           {"given", Number(i < e.start_values.size() ? e.start_values[i] : kNaN)},
-           {"start", Number(q.value)},
-           {"std_error", Number(i < e.standard_error.size() ? e.standard_error[i] : kNaN)}});
+      ObjectText v(values.inner());
+      v.String("name", q.name);
+      v.Number("given", i < e.start_values.size() ? e.start_values[i] : kNaN);
+      v.Number("start", q.value);
+      v.Number("std_error", i < e.standard_error.size() ? e.standard_error[i] : kNaN);
+      values.Add(v.Close());
     }
-    start["parameters"] = values;
+    start.Set("parameters", values.Close());
   }
-  j["start"] = start;
-  p["input_files"] = files;
-  p["timestamp_utc"] = provenance.timestamp_utc;
-  p["jacobian_method"] = provenance.jacobian_method;
-  j["provenance"] = p;
-  return j;
+  j.Set("start", start.Close());
+  p.Set("input_files", files.Close());
+  p.String("timestamp_utc", provenance.timestamp_utc);
+  p.String("jacobian_method", provenance.jacobian_method);
+  j.Set("provenance", p.Close());
 }
 
 json ReadJson(const std::string& path) {
@@ -392,10 +578,10 @@ std::string UtcTimestamp() {
 
 std::string SummaryToJson(const EstimationSummary& s, const OutputErrorOptions& options,
                           const Provenance& provenance) {
-  json j = SummaryBody(s, provenance);
-  j["options"] = Options(options);
-  // 17 significant digits: nlohmann writes doubles round-trippable by default.
-  return j.dump(2) + "\n";
+  ObjectText j(0);
+  SummaryBody(s, provenance, &j);
+  j.Set("options", Options(options));
+  return j.Close() + "\n";
 }
 
 std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& options,
@@ -421,33 +607,30 @@ std::string SummaryToJson(const EstimationSummary& s, const FilterErrorOptions& 
                      " process-noise elements" +
                      (extended ? " and " + std::to_string(nr) + " noise levels" : ""));
   }
-  json j = SummaryBody(s, provenance);
+  ObjectText j(0);
+  SummaryBody(s, provenance, &j);
   const size_t np = failed_at_start ? 0 : s.parameters.size() - nx - nr;
-  json parameters = json::array(), process_noise = json::array(), noise = json::array();
-  auto labelled = [](const char* key, const std::string& value, const json& e) {
-    json out;
-    out[key] = value;
-    for (auto it = e.begin(); it != e.end(); ++it) out[it.key()] = it.value();
-    return out;
-  };
+  const int d = j.inner();
+  ArrayText parameters(d), process_noise(d), noise(d);
   for (size_t i = 0; i < s.parameters.size(); ++i) {
-    const json e = Estimate(s.parameters[i]);
+    ObjectText e = Estimate(s.parameters[i], d + 1);
     if (i < np) {
-      parameters.push_back(e);
+      parameters.Add(e.Close());
     } else if (i < np + nx) {
       const auto [row, col] = layout.Element(static_cast<int>(i - np));
-      json entry = labelled("state", states[row], e);
-      if (col != row) entry["column"] = states[col];
-      process_noise.push_back(entry);
+      e.String("state", states[row]);
+      if (col != row) e.String("column", states[col]);
+      process_noise.Add(e.Close());
     } else {
-      noise.push_back(labelled("output", s.output_names[i - np - nx], e));
+      e.String("output", s.output_names[i - np - nx]);
+      noise.Add(e.Close());
     }
   }
-  j["parameters"] = parameters;
-  j["process_noise"] = process_noise;
-  if (extended) j["measurement_noise"] = noise;
-  j["options"] = Options(options);
-  return j.dump(2) + "\n";
+  j.Set("parameters", parameters.Close());
+  j.Set("process_noise", process_noise.Close());
+  if (extended) j.Set("measurement_noise", noise.Close());
+  j.Set("options", Options(options));
+  return j.Close() + "\n";
 }
 
 void CheckWritableOutput(const std::string& path, const std::string& what) {

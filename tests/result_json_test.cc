@@ -256,6 +256,38 @@ TEST(SummaryToJson, SchemaOfARealEstimation) {
 // segment_fit: one entry per segment and output, segment-major, bit for bit the summary's,
 // in units of the estimate's own R (relaxed, so "own estimate"), and referred to another
 // R the ratios change with it.
+// The writer produces its text in one pass; the layout is nlohmann's dump(2) of the same
+// values (sorted keys, two-space indent, its number formatting), so that result files stay
+// byte-identical to those written through a json tree. Strings with every escape, a
+// filter-error result (process noise, its own options) and non-finite numbers included.
+TEST(SummaryToJson, TextIsLaidOutAsNlohmannDumpsIt) {
+  const Problem& p = SmallProblem();
+  const std::string dir = TestDirectory();
+  WriteText(dir + "/abc.csv", "abc");
+  Provenance provenance = MakeProvenance(dir + "/abc.csv");
+  provenance.command =
+      std::string("mlid \"quoted\" \\ tab\t nl\n cr\r bs\b ff\f ") + '\x01' + " \xc3\xa9";
+  EstimationSummary s = p.summary;
+  s.warnings.push_back("a warning with \"quotes\"");
+  s.final_cost = std::numeric_limits<double>::quiet_NaN();
+  const std::string text = SummaryToJson(s, p.options, provenance);
+  EXPECT_EQ(text, json::parse(text).dump(2) + "\n");
+  EXPECT_EQ(json::parse(text).at("provenance").at("command"), provenance.command);
+  EXPECT_TRUE(json::parse(text).at("final_cost").is_null());
+
+  FilterErrorOptions fe;
+  const std::vector<std::string> states = {"alpha", "q"};
+  EstimationSummary f = p.summary;
+  for (const char* name : {"f_alpha", "f_q"}) {
+    ParameterEstimate e = f.parameters.front();
+    e.name = name;
+    f.parameters.push_back(e);
+  }
+  const std::string filter_text = SummaryToJson(f, fe, states, provenance, 2);
+  EXPECT_EQ(filter_text, json::parse(filter_text).dump(2) + "\n");
+  EXPECT_EQ(json::parse(filter_text).at("process_noise").size(), 2u);
+}
+
 TEST(SummaryToJson, SegmentFitPerSegmentAndOutput) {
   Problem p = SmallProblem();
   ASSERT_TRUE(p.summary.converged()) << p.summary.FullReport();

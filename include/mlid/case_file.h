@@ -16,6 +16,7 @@
 #include "mlid/parameters.h"
 #include "mlid/process_noise_shaping.h"
 #include "mlid/record.h"
+#include "mlid/result_json.h"
 #include "mlid/segment.h"
 
 namespace mlid {
@@ -139,6 +140,13 @@ std::string CaseDerivativeSetPath(const std::string& path);
 /// As LoadCaseFile, from text; relative paths are resolved against `base_directory`.
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
                              const std::string& base_directory);
+
+/// The provenance of a result of case `c` (result_json.h): `command`, the case and model
+/// files, every input file (case, model, records) with its SHA-256 in the order read, each
+/// distinct file hashed once however many records name it, the UTC time, the model's
+/// Jacobian method and the case's derivative-set mapping as loaded with the case. Throws
+/// InputError naming a file that can no longer be read.
+Provenance CaseProvenance(const CaseDefinition& c, const std::string& command);
 
 }  // namespace mlid
 

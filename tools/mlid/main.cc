@@ -71,24 +71,6 @@ std::string CommandLine(int argc, char** argv) {
   return out;
 }
 
-mlid::Provenance MakeProvenance(const mlid::CaseDefinition& c, const std::string& command) {
-  mlid::Provenance p;
-  p.command = command;
-  p.case_file = c.path;
-  p.model_file = c.model_path;
-  p.input_files.emplace_back(c.path, mlid::Sha256OfFile(c.path));
-  p.input_files.emplace_back(c.model_path, mlid::Sha256OfFile(c.model_path));
-  for (const mlid::CaseRecord& r : c.records) {
-    p.input_files.emplace_back(r.path, mlid::Sha256OfFile(r.path));
-  }
-  p.timestamp_utc = mlid::UtcTimestamp();
-  p.jacobian_method = mlid::ToString(c.estimation_model->jacobian_method());
-  // The mapping validated when the case was loaded, not a second reading of the file.
-  p.derivative_set = c.derivative_set;
-  p.derivative_set_path = c.derivative_set_path;
-  return p;
-}
-
 void PrintResult(const mlid::EstimationSummary& s) {
   std::cout << "\n" << s.BriefReport() << "\n\n" << s.EstimateTable();
   std::string full = s.FullReport();
@@ -151,7 +133,7 @@ mlid::EstimationSummary RunCase(mlid::CaseDefinition& c, bool quiet,
 void WriteResult(const std::string& out, const mlid::EstimationSummary& s,
                  const mlid::CaseDefinition& c, const std::string& command,
                  const std::optional<mlid::EquationErrorSummary>& equation_error, bool quiet) {
-  mlid::Provenance provenance = MakeProvenance(c, command);
+  mlid::Provenance provenance = mlid::CaseProvenance(c, command);
   provenance.start_method = mlid::ToString(c.start);
   provenance.equation_error = equation_error;
   if (c.method == mlid::EstimationMethod::kFilterError) {
@@ -305,7 +287,7 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   PrintResult(s);
   std::cout << s.SegmentFitTable();
   if (!noise_note.empty()) std::cout << "note: " << noise_note << "\n";
-  if (!out.empty()) mlid::WriteResultJson(out, s, c.options, MakeProvenance(c, command));
+  if (!out.empty()) mlid::WriteResultJson(out, s, c.options, mlid::CaseProvenance(c, command));
   if (!histories.empty()) mlid::WriteTimeHistoriesCsv(histories, s, c.segments);
   return EstimateStatus(s);
 }
