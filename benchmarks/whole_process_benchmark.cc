@@ -9,6 +9,7 @@
 #include <benchmark/benchmark.h>
 #include <fcntl.h>
 #include <spawn.h>
+#include <sys/resource.h>
 #include <sys/stat.h>
 #include <sys/wait.h>
 #include <unistd.h>
@@ -68,8 +69,10 @@ std::string OutputPath(const char* name) {
   return "/tmp/mlid_whole_process_" + std::to_string(getpid()) + "_" + name + ".json";
 }
 
-// Runs `argv` with standard output and error to /dev/null; returns its exit status, or -1.
-int Run(const std::vector<std::string>& argv) {
+// Runs `argv` with standard output and error to /dev/null; returns its exit status, or -1,
+// and adds the child's CPU time (user + system) to `*cpu_s`: on a shared machine the wall
+// time also holds the waits for a core, the CPU time does not.
+int Run(const std::vector<std::string>& argv, double* cpu_s) {
   std::vector<char*> args;
   for (const std::string& a : argv) args.push_back(const_cast<char*>(a.c_str()));
   args.push_back(nullptr);
@@ -82,14 +85,18 @@ int Run(const std::vector<std::string>& argv) {
   posix_spawn_file_actions_destroy(&actions);
   if (spawned != 0) return -1;
   int status = 0;
-  if (waitpid(pid, &status, 0) != pid || !WIFEXITED(status)) return -1;
+  rusage usage{};
+  if (wait4(pid, &status, 0, &usage) != pid || !WIFEXITED(status)) return -1;
+  *cpu_s += static_cast<double>(usage.ru_utime.tv_sec + usage.ru_stime.tv_sec) +
+            1e-6 * static_cast<double>(usage.ru_utime.tv_usec + usage.ru_stime.tv_usec);
   return WEXITSTATUS(status);
 }
 
 void RunProcess(benchmark::State& state, const std::vector<std::string>& argv,
                 std::vector<int> accepted_status) {
+  double cpu_s = 0.0;
   for (auto _ : state) {
-    const int status = Run(argv);
+    const int status = Run(argv, &cpu_s);
     bool ok = false;
     for (int a : accepted_status) ok = ok || status == a;
     if (!ok) {
@@ -97,6 +104,9 @@ void RunProcess(benchmark::State& state, const std::vector<std::string>& argv,
       break;
     }
   }
+  // The child's CPU time per run, in ms (the "CPU" column is the benchmark's own).
+  state.counters["child_cpu_ms"] =
+      benchmark::Counter(1e3 * cpu_s, benchmark::Counter::kAvgIterations);
 }
 
 void BM_EmptyCProgram(benchmark::State& state) {
