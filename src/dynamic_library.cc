@@ -49,7 +49,8 @@ std::vector<std::string> MlidModuleDirectories() {
     if (slash == std::string::npos) return;
     const std::string folder = binary.substr(0, slash);
     folders.push_back(folder);
-    folders.push_back(folder + "/../lib/mlid");
+    folders.push_back(folder + "/lib/mlid");     // the build tree: build/ and build/lib/mlid
+    folders.push_back(folder + "/../lib/mlid");  // an install: bin/ and lib/mlid
   };
   // A shared object that linked the library (a Python module, libmlid.so) names itself;
   // for the executable dladdr gives argv[0], so /proc/self/exe is asked instead.

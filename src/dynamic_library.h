@@ -52,9 +52,14 @@ class DynamicLibrary {
 
 /// The folders where mlid's own modules (shared objects built with the library) are
 /// looked for, in order: $MLID_MODULE_DIR when set, the folder of the binary that holds
-/// mlid's code (the executable, or the shared object that linked the library) and its
-/// ../lib/mlid, then the install prefix's lib/mlid. DynamicLibrary::Open takes
-/// `folder + "/" + file` from each.
+/// mlid's code (the shared object that linked the library, e.g. a Python module, and the
+/// executable), each with its lib/mlid and ../lib/mlid, then the install prefix's lib/mlid
+/// (CMAKE_INSTALL_FULL_LIBDIR/mlid). A module built into ${PROJECT_BINARY_DIR}/lib/mlid is
+/// so found from the tool (build/) and from the tests (build/tests/). Callers pass
+/// `folder + "/" + file` for each to DynamicLibrary::Open:
+///   std::vector<std::string> paths;
+///   for (const std::string& f : MlidModuleDirectories()) paths.push_back(f + "/libmlid_x.so");
+///   const DynamicLibrary x = DynamicLibrary::Open(paths, "to ...");
 std::vector<std::string> MlidModuleDirectories();
 
 }  // namespace mlid::internal
