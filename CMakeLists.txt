@@ -85,6 +85,10 @@ include(MlidSoname)                   # cmake/MlidSoname.cmake: mlid_soname()
 mlid_soname(MLID_MATIO_SONAME "${Matio_LIBRARY}")
 mlid_soname(MLID_LIBXML2_SONAME "${LIBXML2_LIBRARY}")
 mlid_soname(MLID_CHOLMOD_SONAME "${MlidCholmod_LIBRARY}")
+# NLopt (input design, the start search) likewise: its C library, through
+# src/nlopt_optimizer.h.
+get_target_property(MLID_NLOPT_FILE NLopt::nlopt LOCATION)
+mlid_soname(MLID_NLOPT_SONAME "${MLID_NLOPT_FILE}")
 
 configure_file(include/mlid/version.h.in
                "${PROJECT_BINARY_DIR}/include/mlid/version.h" @ONLY)
@@ -150,6 +154,7 @@ add_library(mlid
   src/manoeuvre.cc
   src/model.cc
   src/model_file.cc
+  src/nlopt_optimizer.cc
   src/option_fields.cc
   src/output_error.cc
   src/parameters.cc
@@ -179,12 +184,15 @@ target_include_directories(mlid PUBLIC
   "$<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>")
 target_include_directories(mlid PRIVATE "${PROJECT_SOURCE_DIR}/src")
 target_include_directories(mlid SYSTEM PRIVATE
-  "${Matio_INCLUDE_DIR}" "${MlidCholmod_INCLUDE_DIR}" ${LIBXML2_INCLUDE_DIRS})
+  "${Matio_INCLUDE_DIR}" "${MlidCholmod_INCLUDE_DIR}" ${LIBXML2_INCLUDE_DIRS}
+  $<TARGET_PROPERTY:NLopt::nlopt,INTERFACE_INCLUDE_DIRECTORIES>)
 # On the files that open them only (the rest of the library compiles as before).
 set_source_files_properties(src/io/mat_reader.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_MATIO_LIBRARY="${MLID_MATIO_SONAME}")
 set_source_files_properties(src/aerodb/xml.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_LIBXML2_LIBRARY="${MLID_LIBXML2_SONAME}")
+set_source_files_properties(src/nlopt_optimizer.cc PROPERTIES
+  COMPILE_DEFINITIONS MLID_NLOPT_LIBRARY="${MLID_NLOPT_SONAME}")
 set_source_files_properties(src/sparse_solve.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_CHOLMOD_LIBRARY="${MLID_CHOLMOD_SONAME}")
 set_source_files_properties(src/residual_statistics.cc PROPERTIES COMPILE_OPTIONS -fcx-limited-range)
@@ -192,7 +200,7 @@ set_source_files_properties(src/dynamic_library.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_INSTALL_MODULE_DIR="${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
 target_link_libraries(mlid
   PUBLIC Eigen3::Eigen Ceres::ceres
-  PRIVATE NLopt::nlopt toml11::toml11 nlohmann_json::nlohmann_json Threads::Threads
+  PRIVATE toml11::toml11 nlohmann_json::nlohmann_json Threads::Threads
           ${CMAKE_DL_LIBS})
 mlid_target_warnings(mlid)
 if(MLID_NATIVE_ARCH)

@@ -3,10 +3,10 @@
 
 #include <algorithm>
 #include <cmath>
-#include <nlopt.hpp>
 #include <sstream>
 
 #include "mlid/error.h"
+#include "nlopt_optimizer.h"
 
 namespace mlid {
 
@@ -296,14 +296,14 @@ MultisineDesign DesignMultisine(const MultisineOptions& options) {
       std::vector<double> x(phi.data(), phi.data() + n);
       for (double p : {8.0, 32.0, 128.0}) {
         NloptData data{&objective, p, 0};
-        nlopt::opt opt(nlopt::LD_LBFGS, static_cast<unsigned>(n));
-        opt.set_min_objective(NloptObjective, &data);
-        opt.set_maxeval(options.max_evaluations);
-        opt.set_ftol_rel(1e-12);
-        opt.set_xtol_rel(1e-10);
+        internal::NloptOptimizer opt(NLOPT_LD_LBFGS, static_cast<unsigned>(n));
+        opt.SetMinObjective(NloptObjective, &data);
+        opt.SetMaxEvaluations(options.max_evaluations);
+        opt.SetRelativeFunctionTolerance(1e-12);
+        opt.SetRelativeStepTolerance(1e-10);
         double f = 0.0;
         try {
-          opt.optimize(x, f);
+          opt.Optimize(x, f);
         } catch (const std::exception&) {
           // NLopt's roundoff-limited stop keeps the best x it found.
         }

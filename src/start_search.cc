@@ -3,7 +3,8 @@
 
 #include <cmath>
 #include <limits>
-#include <nlopt.hpp>
+
+#include "nlopt_optimizer.h"
 
 namespace mlid {
 
@@ -77,28 +78,28 @@ StartSearchResult SearchStart(Likelihood& likelihood, const Eigen::VectorXd& sta
   std::vector<double> unused;
   Cost(x, unused, &objective);  // the start itself
   try {
-    nlopt::opt global(nlopt::GN_DIRECT_L, static_cast<unsigned>(n));
-    global.set_lower_bounds(lo);
-    global.set_upper_bounds(hi);
-    global.set_min_objective(Cost, &objective);
-    global.set_maxeval(options.max_evaluations);
+    internal::NloptOptimizer global(NLOPT_GN_DIRECT_L, static_cast<unsigned>(n));
+    global.SetLowerBounds(lo);
+    global.SetUpperBounds(hi);
+    global.SetMinObjective(Cost, &objective);
+    global.SetMaxEvaluations(options.max_evaluations);
     double value = 0.0;
     std::vector<double> g = x;
-    global.optimize(g, value);
+    global.Optimize(g, value);
   } catch (const std::exception& e) {
     result.message = std::string("global stage stopped: ") + e.what() + "; ";
   }
   if (std::isfinite(objective.best)) {
     try {
-      nlopt::opt local(nlopt::LN_BOBYQA, static_cast<unsigned>(n));
-      local.set_lower_bounds(lo);
-      local.set_upper_bounds(hi);
-      local.set_min_objective(Cost, &objective);
-      local.set_maxeval(options.max_evaluations);
-      local.set_xtol_rel(1e-6);
+      internal::NloptOptimizer local(NLOPT_LN_BOBYQA, static_cast<unsigned>(n));
+      local.SetLowerBounds(lo);
+      local.SetUpperBounds(hi);
+      local.SetMinObjective(Cost, &objective);
+      local.SetMaxEvaluations(options.max_evaluations);
+      local.SetRelativeStepTolerance(1e-6);
       std::vector<double> l(objective.best_point.data(), objective.best_point.data() + n);
       double value = 0.0;
-      local.optimize(l, value);
+      local.Optimize(l, value);
     } catch (const std::exception& e) {
       result.message += std::string("local stage stopped: ") + e.what() + "; ";
     }
