@@ -81,7 +81,7 @@ include(MlidSoname)                   # cmake/MlidSoname.cmake: mlid_soname()
 # (src/dynamic_library.h), so that a run which reads no .mat file, no XML and takes no
 # sparse step maps none of them (issue 11, docs/performance.md). Only their headers are
 # used at build time; at run time the same sonames must be installed (Debian's libmatio11,
-# libxml2 and libcholmod3, which the -dev packages depend on).
+# libxml2, libcholmod3 and libnlopt0, which the -dev packages depend on).
 mlid_soname(MLID_MATIO_SONAME "${Matio_LIBRARY}")
 mlid_soname(MLID_LIBXML2_SONAME "${LIBXML2_LIBRARY}")
 mlid_soname(MLID_CHOLMOD_SONAME "${MlidCholmod_LIBRARY}")
