@@ -10,11 +10,39 @@
 #include <string>
 #include <vector>
 
+#include "dynamic_library.h"
 #include "mlid/error.h"
 #include "mlid/gauss_newton.h"
 
 namespace mlid {
 namespace {
+
+// matio is opened on first use (src/dynamic_library.h, docs/performance.md): the
+// functions the writer calls, looked up by name.
+struct MatioWriterApi {
+  decltype(&::Mat_CreateVer) CreateVer;
+  decltype(&::Mat_Close) Close;
+  decltype(&::Mat_VarCreate) VarCreate;
+  decltype(&::Mat_VarSetCell) VarSetCell;
+  decltype(&::Mat_VarWrite) VarWrite;
+  decltype(&::Mat_VarFree) VarFree;
+};
+
+const MatioWriterApi& Matio() {
+  static const MatioWriterApi api = [] {
+    const internal::DynamicLibrary library =
+        internal::DynamicLibrary::Open({MLID_MATIO_LIBRARY}, "to write .mat results");
+    MatioWriterApi a;
+    library.Bind(&a.CreateVer, "Mat_CreateVer");
+    library.Bind(&a.Close, "Mat_Close");
+    library.Bind(&a.VarCreate, "Mat_VarCreate");
+    library.Bind(&a.VarSetCell, "Mat_VarSetCell");
+    library.Bind(&a.VarWrite, "Mat_VarWrite");
+    library.Bind(&a.VarFree, "Mat_VarFree");
+    return a;
+  }();
+  return api;
+}
 
 // matio keeps pointers to the data it writes (MAT_F_DONT_COPY_DATA), so every buffer a
 // variable points into lives in the writer until the file is closed.
@@ -22,17 +50,17 @@ class MatWriter {
  public:
   explicit MatWriter(const std::string& path) : path_(path) {
     // Mat_CreateVer truncates an existing file; a missing folder gives nullptr.
-    file_ = Mat_CreateVer(path.c_str(), nullptr, MAT_FT_MAT5);
+    file_ = Matio().CreateVer(path.c_str(), nullptr, MAT_FT_MAT5);
     if (file_ == nullptr) throw InputError("cannot create the .mat file '" + path + "'");
   }
   ~MatWriter() {
-    if (file_ != nullptr) Mat_Close(file_);
+    if (file_ != nullptr) Matio().Close(file_);
   }
   MatWriter(const MatWriter&) = delete;
   MatWriter& operator=(const MatWriter&) = delete;
 
   void Close() {
-    const int status = Mat_Close(file_);
+    const int status = Matio().Close(file_);
     file_ = nullptr;
     if (status != 0) throw InputError("cannot write the .mat file '" + path_ + "'");
   }
@@ -40,7 +68,7 @@ class MatWriter {
   void Matrix(const std::string& name, const Eigen::MatrixXd& m) {
     doubles_.emplace_back(m);  // column-major, as MATLAB stores it
     size_t dims[2] = {static_cast<size_t>(m.rows()), static_cast<size_t>(m.cols())};
-    Write(Mat_VarCreate(name.c_str(), MAT_C_DOUBLE, MAT_T_DOUBLE, 2, dims, doubles_.back().data(),
+    Write(Matio().VarCreate(name.c_str(), MAT_C_DOUBLE, MAT_T_DOUBLE, 2, dims, doubles_.back().data(),
                         MAT_F_DONT_COPY_DATA));
   }
   void Scalar(const std::string& name, double v) {
@@ -52,18 +80,18 @@ class MatWriter {
   void Logical(const std::string& name, const std::vector<bool>& v) {
     bytes_.emplace_back(v.begin(), v.end());
     size_t dims[2] = {v.size(), 1};
-    Write(Mat_VarCreate(name.c_str(), MAT_C_UINT8, MAT_T_UINT8, 2, dims, bytes_.back().data(),
+    Write(Matio().VarCreate(name.c_str(), MAT_C_UINT8, MAT_T_UINT8, 2, dims, bytes_.back().data(),
                         MAT_F_DONT_COPY_DATA | MAT_F_LOGICAL));
   }
   void Text(const std::string& name, const std::string& text) { Write(Char(name.c_str(), text)); }
   // A cell array of char, n×1 (or 1×n when `row`).
   void Cell(const std::string& name, const std::vector<std::string>& texts, bool row = false) {
     size_t dims[2] = {row ? 1 : texts.size(), row ? texts.size() : 1};
-    matvar_t* cell = Mat_VarCreate(name.c_str(), MAT_C_CELL, MAT_T_CELL, 2, dims, nullptr, 0);
+    matvar_t* cell = Matio().VarCreate(name.c_str(), MAT_C_CELL, MAT_T_CELL, 2, dims, nullptr, 0);
     if (cell == nullptr) Fail(name);
     for (size_t i = 0; i < texts.size(); ++i) {
       matvar_t* element = Char(nullptr, texts[i]);
-      Mat_VarSetCell(cell, static_cast<int>(i), element);
+      Matio().VarSetCell(cell, static_cast<int>(i), element);
     }
     Write(cell);
   }
@@ -73,7 +101,7 @@ class MatWriter {
   matvar_t* Char(const char* name, const std::string& text) {
     texts_.push_back(text);
     size_t dims[2] = {text.empty() ? 0u : 1u, text.size()};
-    matvar_t* v = Mat_VarCreate(name, MAT_C_CHAR, MAT_T_UTF8, 2, dims, texts_.back().data(),
+    matvar_t* v = Matio().VarCreate(name, MAT_C_CHAR, MAT_T_UTF8, 2, dims, texts_.back().data(),
                                 MAT_F_DONT_COPY_DATA);
     if (v == nullptr) Fail(name != nullptr ? name : text);
     return v;
@@ -81,9 +109,9 @@ class MatWriter {
 
   void Write(matvar_t* v) {
     if (v == nullptr) Fail("a variable");
-    const int status = Mat_VarWrite(file_, v, MAT_COMPRESSION_NONE);
+    const int status = Matio().VarWrite(file_, v, MAT_COMPRESSION_NONE);
     const std::string name = v->name ? v->name : "";
-    Mat_VarFree(v);
+    Matio().VarFree(v);
     if (status != 0) Fail(name);
   }
   [[noreturn]] void Fail(const std::string& what) const {
