@@ -18,6 +18,7 @@
 #include "mlid/aerodb/jsbsim.h"
 #include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/flight_case.h"
+#include "mlid/batch.h"
 #include "mlid/case_file.h"
 #include "mlid/equation_error.h"
 #include "mlid/error.h"
@@ -679,19 +680,31 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
 }
 
 // mlid gap: the sim-to-real gap diagnosis of a gap file (docs/gap.md).
-int Gap(const std::string& gap_path, const std::string& out, bool quiet) {
-  const mlid::GapFile file = mlid::LoadGapFile(gap_path);
+int Gap(const std::string& gap_path, const std::string& out, const std::string& report, int threads,
+        const std::string& command, bool quiet) {
+  mlid::GapFile file = mlid::LoadGapFile(gap_path);
+  if (threads >= 0) file.options.threads = threads;
   if (!out.empty()) {
     std::ofstream probe(out, std::ios::app);
     if (!probe) throw mlid::InputError("gap: cannot write '" + out + "'");
   }
+  if (!report.empty()) mlid_cli::CheckReportPath(report);
   const mlid::GapSummary s = mlid::DiagnoseGap(file.simulator, file.roles, file.options);
+  // Under mpirun every rank ran the diagnosis (its candidate fits spread over them);
+  // rank 0 prints and writes.
+  if (!mlid::IsBatchRoot()) return s.derivative_fit_converged ? kExitOk : kExitNotConverged;
   if (!quiet) std::cout << s.FullReport();
   if (!out.empty()) {
     std::ofstream json(out, std::ios::binary | std::ios::trunc);
     json << mlid::GapJson(s);
     if (!json) throw mlid::InputError("gap: cannot write '" + out + "'");
     if (!quiet) std::cout << "wrote " << out << "\n";
+  }
+  if (!report.empty()) {
+    mlid::WriteGapReport(s, report,
+                         {command, "mlid " MLID_VERSION_STRING, "gap file " + gap_path,
+                          "simulator case " + file.simulator.path});
+    if (!quiet) std::cout << "wrote " << report << " and its Markdown twin\n";
   }
   if (!s.derivative_fit_converged) {
     std::cerr << "mlid: gap " << gap_path
@@ -855,6 +868,12 @@ int main(int argc, char** argv) {
       "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
   gap->add_option("gap", gap_path, "gap file (TOML, docs/gap.md)")->required();
   gap->add_option("--out,-o", out, "write gap.json");
+  gap->add_option("--report", report, report_help);
+  int gap_threads = -1;
+  gap->add_option("--threads", gap_threads,
+                  "threads per process for the candidate fits (0 = all cores; overrides the "
+                  "gap file's; same result for any)")
+      ->check(CLI::Range(0, 1024));
   gap->add_flag("--quiet,-q", quiet, "print nothing but errors");
 
   app.footer(
@@ -897,7 +916,7 @@ int main(int argc, char** argv) {
     if (*aerodb) {
       return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, report, quiet, command);
     }
-    if (*gap) return Gap(gap_path, out, quiet);
+    if (*gap) return Gap(gap_path, out, report, gap_threads, command, quiet);
     if (*montecarlo) return mlid_cli::RunMonteCarloCommand(montecarlo_args);
     if (*export_cmd) {
       return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);

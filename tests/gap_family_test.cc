@@ -1,0 +1,365 @@
+// SPDX-License-Identifier: Apache-2.0
+// The withheld-effect family of mlid gap (issue 13, docs/gap.md "The withheld-effect
+// family"): "airplane" records flown by the Navion WITH one catalogue effect, two
+// magnitudes each, plus seeded noise; the simulator is the same model WITHOUT it. The
+// diagnosis is told nothing and never fits the proof record. Required over the family:
+// the withheld effect ranked first and accepted in at least 90 % of the cases, its
+// magnitude within 2 σ (or 5 % where σ is smaller) in at least 90 %, the proof gap shrunk
+// by at least 80 % in every accepted case, and no effect accepted in the null cases.
+#define MLID_GAP_TEST_NAME "gap_family_test"
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <filesystem>
+#include <fstream>
+#include <functional>
+#include <memory>
+#include <random>
+#include <string>
+#include <vector>
+
+#include "gap_test_support.h"
+#include "mlid/aircraft/control_effects.h"
+#include "mlid/gap.h"
+#include "mlid/instruments.h"
+#include "mlid/io/record_writer.h"
+#include "mlid/manoeuvre.h"
+#include "mlid/output_error.h"
+
+namespace mlid {
+namespace {
+
+using Kind = aircraft::ControlEffect::Kind;
+
+// One member of the family: the effect, its magnitude, and how the airplane flies it.
+struct Member {
+  std::string effect, target;
+  // The parameter of the withheld effect the diagnosis must recover, and its true value.
+  std::string parameter;
+  double truth = 0.0;
+  std::function<CaseDefinition(std::uint64_t)> airplane;
+};
+
+// The largest |de| over the identify records (the control_shaping candidate's c_r).
+double ElevatorAmplitude() {
+  const CaseDefinition& sim = Simulator();
+  const std::vector<std::string>& inputs = sim.estimation_model->signature().inputs;
+  const auto j = std::find(inputs.begin(), inputs.end(), "de") - inputs.begin();
+  double a = 0.0;
+  for (size_t s = 0; s < kRoles.size(); ++s) {
+    if (kRoles[s] == GapRole::kIdentify) {
+      a = std::max(a, sim.segments[s].inputs.row(j).cwiseAbs().maxCoeff());
+    }
+  }
+  return a;
+}
+
+Member Control(const std::string& effect, Kind kind, const std::string& parameter, double value,
+               double lag = 0.0) {
+  Member m;
+  m.effect = effect;
+  m.target = "de";
+  m.parameter = "de." + parameter;
+  m.truth = value;
+  m.airplane = [=](std::uint64_t seed) {
+    const CaseDefinition& sim = Simulator();
+    aircraft::ControlEffect e;
+    e.kind = kind;
+    e.input = "de";
+    if (kind == Kind::kShaping) e.reference = ElevatorAmplitude();
+    if (kind == Kind::kDeadzone) e.smoothing = ElevatorAmplitude() / 50.0;
+    auto truth = std::make_shared<aircraft::ControlEffectsModel>(
+        sim.estimation_model, std::vector<aircraft::ControlEffect>{e});
+    ParameterSet theta = sim.parameters;
+    for (Parameter p : truth->EffectParameters()) {
+      if (p.name == "de." + parameter) p.value = value;
+      if (p.name == "de.lag" && lag > 0.0) p.value = lag;
+      theta.Add(p);
+    }
+    return Airplane(*truth, theta, seed, true, kind == Kind::kTimeDelay ? 4 : 1);
+  };
+  return m;
+}
+
+Member Sensor(const std::string& effect, InstrumentTerm::Kind kind, const std::string& output,
+              double value) {
+  Member m;
+  m.effect = effect;
+  m.target = output;
+  m.truth = value;
+  const std::vector<std::string>& outputs = Simulator().estimation_model->signature().outputs;
+  const int i =
+      static_cast<int>(std::find(outputs.begin(), outputs.end(), output) - outputs.begin());
+  InstrumentTerm t;
+  t.kind = kind;
+  t.output = i;
+  m.parameter = InstrumentedModel(Simulator().estimation_model, {t}).signature().parameters.back();
+  m.airplane = [=](std::uint64_t seed) {
+    const CaseDefinition& sim = Simulator();
+    const InstrumentedModel truth(sim.estimation_model, {t});
+    ParameterSet theta = sim.parameters;
+    Parameter p;
+    p.name = truth.signature().parameters.back();
+    p.value = value;
+    theta.Add(p);
+    return Airplane(truth, theta, seed, false);
+  };
+  return m;
+}
+
+// The airplane's derivative differs: `factor` times the simulator's, or `value` for a
+// term the simulator holds at zero (`simulator_zero`: the downwash lag).
+Member Derivative(const std::string& effect, const std::string& name, double factor,
+                  bool simulator_zero = false) {
+  Member m;
+  m.effect = effect;
+  m.target = name;
+  m.parameter = name;
+  const ParameterSet& p = Simulator().parameters;
+  m.truth = factor * p[p.IndexOrThrow(name)].value;
+  const double truth = m.truth;
+  m.airplane = [=](std::uint64_t seed) {
+    const CaseDefinition& sim = Simulator();
+    ParameterSet theta = sim.parameters;
+    theta.SetValue(name, truth);
+    CaseDefinition c = Airplane(*sim.estimation_model, theta, seed, false);
+    if (simulator_zero) c.parameters.SetValue(name, 0.0);
+    return c;
+  };
+  return m;
+}
+
+std::vector<Member> Family() {
+  using S = InstrumentTerm::Kind;
+  return {
+      Control("time_delay", Kind::kTimeDelay, "time_delay", 0.05),
+      Control("time_delay", Kind::kTimeDelay, "time_delay", 0.12),
+      Control("actuator_lag", Kind::kActuatorLag, "lag", 0.05),
+      Control("actuator_lag", Kind::kActuatorLag, "lag", 0.12),
+      Control("rate_limit", Kind::kRateLimitedLag, "rate_limit", 0.15, 0.03),
+      Control("rate_limit", Kind::kRateLimitedLag, "rate_limit", 0.3, 0.03),
+      Control("deadzone", Kind::kDeadzone, "deadzone", 0.003),
+      Control("deadzone", Kind::kDeadzone, "deadzone", 0.006),
+      Control("control_shaping", Kind::kShaping, "gearing_exponent", 1.5),
+      Control("control_shaping", Kind::kShaping, "gearing_exponent", 2.0),
+      Sensor("sensor_bias", S::kBias, "alpha", 0.005),
+      Sensor("sensor_bias", S::kBias, "q", 0.003),
+      Sensor("sensor_scale", S::kScale, "q", 0.1),
+      Sensor("sensor_scale", S::kScale, "alpha", 0.3),
+      Sensor("sensor_delay", S::kDelay, "q", 0.04),
+      Sensor("sensor_delay", S::kDelay, "az", 0.08),
+      Derivative("derivative", "Cmq", 1.3),
+      Derivative("derivative", "Cmde", 0.8),
+      Derivative("downwash_lag", "Cmalphadot", 1.0, true),
+      Derivative("downwash_lag", "Cmalphadot", 2.0, true),
+  };
+}
+
+TEST(GapFamily, EveryWithheldEffectIsFoundAndMeasured) {
+  const std::vector<Member> family = Family();
+  int first = 0, measured = 0, shrunk = 0;
+  std::printf("%-16s %-10s %10s | %-16s %-10s %-8s %22s %9s %9s\n", "withheld", "target", "truth",
+              "ranked first", "target", "accepted", "estimate", "G before", "G after");
+  // MLID_GAP_MEMBER=i runs member i alone with the full report (a diagnosis aid).
+  const char* only = std::getenv("MLID_GAP_MEMBER");
+  for (size_t m = 0; m < family.size(); ++m) {
+    if (only != nullptr && std::to_string(m) != only) continue;
+    const Member& w = family[m];
+    const GapSummary g = DiagnoseGap(w.airplane(1000 + m), kRoles);
+    if (only != nullptr) std::printf("%s", g.FullReport().c_str());
+    ASSERT_FALSE(g.candidates.empty());
+    const GapCandidate& best = g.candidates.front();
+    const bool right = best.effect == w.effect && best.target == w.target && best.accepted;
+    double value = std::nan(""), sigma = std::nan("");
+    for (const GapParameter& p : best.parameters) {
+      if (p.name == w.parameter) value = p.value, sigma = p.std_dev;
+    }
+    const bool close =
+        right && std::abs(value - w.truth) <= std::max(2.0 * sigma, 0.05 * std::abs(w.truth));
+    const bool shrinks = right && g.gap_after <= 0.2 * g.gap_before;
+    first += right;
+    measured += close;
+    shrunk += shrinks;
+    std::printf("%-16s %-10s %10.4g | %-16s %-10s %-8s %11.5g ± %8.2g %9.3f %9.3f %s\n",
+                w.effect.c_str(), w.target.c_str(), w.truth, best.effect.c_str(),
+                best.target.c_str(), best.accepted ? "yes" : "no", value, sigma, g.gap_before,
+                g.gap_after, g.verdict.c_str());
+    EXPECT_TRUE(g.gap_significant) << w.effect << " " << w.target << ": the effect is too small";
+  }
+  if (only != nullptr) return;
+  const double n = static_cast<double>(family.size());
+  std::printf(
+      "ranked first and accepted %d/%zu, magnitude within 2σ or 5 %% %d/%zu, proof gap "
+      "shrunk ≥ 80 %% %d/%zu\n",
+      first, family.size(), measured, family.size(), shrunk, family.size());
+  EXPECT_GE(first / n, 0.9);
+  EXPECT_GE(measured / n, 0.9);
+  EXPECT_EQ(shrunk, first) << "every correct attribution must shrink the proof gap by 80 %";
+}
+
+TEST(GapFamily, NullCasesAcceptNothing) {
+  const CaseDefinition& sim = Simulator();
+  for (std::uint64_t seed : {2001u, 2002u, 2003u}) {
+    const GapSummary g =
+        DiagnoseGap(Airplane(*sim.estimation_model, sim.parameters, seed, false), kRoles);
+    std::printf("null seed %llu: verdict %s, G %.3f (limit %.3f), best %s %s ΔBIC %.1f\n",
+                static_cast<unsigned long long>(seed), g.verdict.c_str(), g.gap_before, g.gap_limit,
+                g.candidates.front().effect.c_str(), g.candidates.front().target.c_str(),
+                g.candidates.front().delta_bic);
+    EXPECT_EQ(g.verdict, "none") << "seed " << seed;
+    EXPECT_TRUE(g.accepted.empty()) << "seed " << seed;
+  }
+}
+
+// The memo's aileron case (docs/gap.md, "The aileron shaping case"): the airplane's
+// aileron passes through a power-law shaping δ_af = c_r |δ_a / c_r|² sign δ_a (the law
+// that made the memo's simulator roll six times too slowly to small inputs); the
+// simulator is the plain Navion, lateral-directional. Identify records: aileron doublets
+// of three sizes and rudder doublets; proof record: a small held aileron step. The
+// diagnosis must find control_shaping on da with n ≈ 2, and the time to bank to 5° on the
+// proof record — several times too short in the simulator — must come within 10 % of the
+// airplane's with the fix.
+namespace lateral {
+
+const double kNoise = 0.002;  // beta p r phi [rad, rad/s]; ay 0.05 m/s²
+
+double Noise(const std::string& output) { return output == "ay" ? 0.05 : kNoise; }
+
+// Writes the four records and the lateral simulator case; returns the case path.
+std::string WriteCase(const std::string& dir) {
+  struct Flight {
+    double aileron, rudder, pulse_s, duration_s;
+    InputSignal::Shape shape;
+  };
+  const Flight flights[4] = {{0.02, 0.02, 1.5, 10.0, InputSignal::Shape::kDoublet},
+                             {-0.04, -0.015, 1.2, 10.0, InputSignal::Shape::kDoublet},
+                             {0.06, 0.01, 1.0, 10.0, InputSignal::Shape::kDoublet},
+                             {0.015, 0.0, 1.0, 14.0, InputSignal::Shape::kStep}};
+  std::string records;
+  for (int r = 0; r < 4; ++r) {
+    aircraft::FlightCase flight = aircraft::LoadFlightCase(kDir + "/flight_bank_to_bank.toml");
+    flight.noise.clear();
+    flight.turbulence.reset();
+    flight.programme.reset();
+    flight.sample_time_s = 0.04;
+    flight.duration_s = flights[r].duration_s;
+    flight.signals.clear();
+    InputSignal da;
+    da.shape = flights[r].shape;
+    da.amplitude = flights[r].aileron;
+    da.pulse_s = flights[r].pulse_s;
+    da.start_s = 1.0;
+    flight.signals.push_back({"da", da});
+    if (flights[r].rudder != 0.0) {
+      InputSignal dr;
+      dr.shape = InputSignal::Shape::kDoublet;
+      dr.amplitude = flights[r].rudder;
+      dr.pulse_s = 1.0;
+      dr.start_s = 6.0;
+      flight.signals.push_back({"dr", dr});
+    }
+    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
+    const std::string file = "lateral_" + std::to_string(r) + ".csv";
+    WriteCsvRecord(result.record, dir + "/" + file);
+    records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
+  }
+  const std::string path = dir + "/lateral.toml";
+  std::ofstream out(path);
+  out << "[case]\nname = \"Navion simulator, lateral\"\n[aircraft]\nflight = \"" << kDir
+      << "/flight_bank_to_bank.toml\"\nreduction = \"lateral-directional\"\n"
+      << "outputs = [\"beta\", \"p\", \"r\", \"phi\", \"ay\"]\n"
+      << "estimate = [\"Clbeta\", \"Clp\", \"Clda\", \"Cnbeta\", \"Cnr\", \"Cndr\"]\n"
+      << records;
+  return path;
+}
+
+// The first time |φ| reaches `angle` after t = 1 s (the step), NaN if never.
+double TimeToBank(const Eigen::VectorXd& t, const Eigen::RowVectorXd& phi, double angle) {
+  for (Eigen::Index k = 0; k < t.size(); ++k) {
+    if (t[k] >= 1.0 && std::abs(phi[k]) >= angle) return t[k] - 1.0;
+  }
+  return std::nan("");
+}
+
+}  // namespace lateral
+
+TEST(GapFamily, AileronShapingIsTheMemoCase) {
+  const std::string dir = testing::TempDir() + "/" MLID_GAP_TEST_NAME "_lateral";
+  std::filesystem::create_directories(dir);
+  const CaseDefinition sim = LoadCaseFile(lateral::WriteCase(dir));
+  const std::vector<GapRole> roles = {GapRole::kIdentify, GapRole::kIdentify, GapRole::kIdentify,
+                                      GapRole::kProof};
+  const std::vector<std::string>& inputs = sim.estimation_model->signature().inputs;
+  const auto da = std::find(inputs.begin(), inputs.end(), "da") - inputs.begin();
+  double reference = 0.0;
+  for (int s = 0; s < 3; ++s) {
+    reference = std::max(reference, sim.segments[s].inputs.row(da).cwiseAbs().maxCoeff());
+  }
+  aircraft::ControlEffect shaping;
+  shaping.kind = aircraft::ControlEffect::Kind::kShaping;
+  shaping.input = "da";
+  shaping.reference = reference;
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {shaping});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : truth.EffectParameters()) {
+    if (p.name == "da.gearing_exponent") p.value = 2.0;
+    theta.Add(p);
+  }
+  // The airplane: the records flown by the shaped model, plus noise.
+  CaseDefinition airplane = sim;
+  {
+    std::vector<Segment> flown = sim.segments;
+    for (Segment& s : flown) {
+      s.initial_state = truth.InitialState(s.initial_state, s.inputs.col(0), theta.values());
+      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
+    }
+    const EstimationSummary p = PredictOutputError(truth, theta, flown);
+    ASSERT_EQ(p.model_outputs.size(), sim.segments.size()) << p.message;
+    std::mt19937_64 rng(31);
+    std::normal_distribution<double> noise(0.0, 1.0);
+    const std::vector<std::string>& outputs = truth.signature().outputs;
+    for (size_t s = 0; s < sim.segments.size(); ++s) {
+      Eigen::MatrixXd z = p.model_outputs[s];
+      for (int k = 0; k < z.cols(); ++k) {
+        for (int i = 0; i < z.rows(); ++i) z(i, k) += lateral::Noise(outputs[i]) * noise(rng);
+      }
+      airplane.segments[s].measurements = z;
+    }
+  }
+  const GapSummary g = DiagnoseGap(airplane, roles);
+  std::printf("%s", g.BriefReport().c_str());
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "control_shaping");
+  EXPECT_EQ(best.target, "da");
+  EXPECT_TRUE(best.accepted);
+  double n = std::nan(""), sigma = std::nan("");
+  for (const GapParameter& p : best.parameters) {
+    if (p.name == "da.gearing_exponent") n = p.value, sigma = p.std_dev;
+  }
+  EXPECT_LT(std::abs(n - 2.0), std::max(2.0 * sigma, 0.1)) << n << " ± " << sigma;
+  EXPECT_LT(g.gap_after, 0.2 * g.gap_before);
+
+  // The memo's symptom on the proof record: time to bank to 5°.
+  const GapHistory& h = g.histories.back();
+  ASSERT_EQ(h.role, GapRole::kProof);
+  const int phi = 3;
+  ASSERT_EQ(g.output_names[phi], "phi");
+  const double angle = 5.0 * M_PI / 180.0;
+  const double real = lateral::TimeToBank(h.time_s, h.measured.row(phi), angle);
+  const double before = lateral::TimeToBank(h.time_s, h.simulator.row(phi), angle);
+  ASSERT_EQ(h.corrected.rows(), h.measured.rows());
+  const double after = lateral::TimeToBank(h.time_s, h.corrected.row(phi), angle);
+  std::printf(
+      "time to bank 5 deg on the proof record: airplane %.2f s, simulator %.2f s, "
+      "simulator with the fix %.2f s\n",
+      real, before, after);
+  EXPECT_GT(real / before, 2.0) << "the simulator should bank several times sooner";
+  EXPECT_LT(std::abs(after - real), 0.1 * real) << "within 10 % after the fix";
+}
+
+}  // namespace
+}  // namespace mlid
