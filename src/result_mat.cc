@@ -68,8 +68,8 @@ class MatWriter {
   void Matrix(const std::string& name, const Eigen::MatrixXd& m) {
     doubles_.emplace_back(m);  // column-major, as MATLAB stores it
     size_t dims[2] = {static_cast<size_t>(m.rows()), static_cast<size_t>(m.cols())};
-    Write(Matio().VarCreate(name.c_str(), MAT_C_DOUBLE, MAT_T_DOUBLE, 2, dims, doubles_.back().data(),
-                        MAT_F_DONT_COPY_DATA));
+    Write(Matio().VarCreate(name.c_str(), MAT_C_DOUBLE, MAT_T_DOUBLE, 2, dims,
+                            doubles_.back().data(), MAT_F_DONT_COPY_DATA));
   }
   void Scalar(const std::string& name, double v) {
     Matrix(name, Eigen::MatrixXd::Constant(1, 1, v));
@@ -81,7 +81,7 @@ class MatWriter {
     bytes_.emplace_back(v.begin(), v.end());
     size_t dims[2] = {v.size(), 1};
     Write(Matio().VarCreate(name.c_str(), MAT_C_UINT8, MAT_T_UINT8, 2, dims, bytes_.back().data(),
-                        MAT_F_DONT_COPY_DATA | MAT_F_LOGICAL));
+                            MAT_F_DONT_COPY_DATA | MAT_F_LOGICAL));
   }
   void Text(const std::string& name, const std::string& text) { Write(Char(name.c_str(), text)); }
   // A cell array of char, n×1 (or 1×n when `row`).
@@ -102,7 +102,7 @@ class MatWriter {
     texts_.push_back(text);
     size_t dims[2] = {text.empty() ? 0u : 1u, text.size()};
     matvar_t* v = Matio().VarCreate(name, MAT_C_CHAR, MAT_T_UTF8, 2, dims, texts_.back().data(),
-                                MAT_F_DONT_COPY_DATA);
+                                    MAT_F_DONT_COPY_DATA);
     if (v == nullptr) Fail(name != nullptr ? name : text);
     return v;
   }
