@@ -189,6 +189,7 @@ add_library(mlid
   src/filter_error/steady_state_estimate.cc
   src/gap.cc
   src/gap_report.cc
+  src/gap_location.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc

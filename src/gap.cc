@@ -566,6 +566,34 @@ std::string CandidateLine(const GapCandidate& k) {
   return line;
 }
 
+// "airplane_2 q: window 4.0-6.0 s 5.2 σ, band 1.56-3.12 Hz 63 × noise".
+std::string LocationLine(const GapLocation& l) {
+  char line[240];
+  std::string out = "  " + l.record + " " + l.output + ":";
+  if (l.worst_window >= 0) {
+    const GapLocation::Window& w = l.windows[static_cast<size_t>(l.worst_window)];
+    std::snprintf(line, sizeof line, " worst window %.2f-%.2f s (RMS %.2f σ", w.start_s, w.end_s,
+                  w.rms_over_noise);
+    out += line;
+    for (size_t r = 0; r < w.regime.size(); ++r) {
+      const double to_deg = w.regime[r] == "alpha" || w.regime[r] == "beta" ? 180.0 / M_PI : 1.0;
+      std::snprintf(line, sizeof line, ", %s %.3g to %.3g%s", w.regime[r].c_str(),
+                    to_deg * w.regime_min[static_cast<Eigen::Index>(r)],
+                    to_deg * w.regime_max[static_cast<Eigen::Index>(r)],
+                    to_deg != 1.0 ? " deg" : (w.regime[r] == "V" ? " m/s" : ""));
+      out += line;
+    }
+    out += ")";
+  }
+  if (l.worst_band >= 0) {
+    const GapLocation::Band& b = l.bands[static_cast<size_t>(l.worst_band)];
+    std::snprintf(line, sizeof line, ", worst band %.3g-%.3g Hz (power %.3g × the noise's)",
+                  b.low_hz, b.high_hz, b.power_over_noise);
+    out += line;
+  }
+  return out + "\n";
+}
+
 }  // namespace
 
 bool GapOptions::IsValid(std::string* error) const {
@@ -578,6 +606,8 @@ bool GapOptions::IsValid(std::string* error) const {
     message = "max_effects must be within [1, 10]";
   } else if (!(trim_lead_s >= 0.0) || !(trim_lead_s <= 60.0)) {
     message = "trim_lead_s must be within [0, 60] s";
+  } else if (!(window_s > 0.0) || !(window_s <= 3600.0)) {
+    message = "window_s must be within (0, 3600] s";
   } else if (threads < 0 || threads > 1024) {
     message = "threads must be within [0, 1024] (0: every core)";
   } else {
@@ -910,9 +940,41 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       h.measured = segments[s].measurements;
       if (before.model_outputs.size() == segments.size()) h.simulator = before.model_outputs[s];
       if (after.model_outputs.size() == segments.size()) h.corrected = after.model_outputs[s];
+      // Where the gap lies: per window and band, before and after the accepted terms.
+      if (h.simulator.size() > 0) {
+        const std::vector<GapLocation> cells =
+            LocateResiduals(h.record, h.role, g.output_names, h.time_s, h.measured - h.simulator,
+                            segments[s].output_used, g.noise_sigma, options.window_s, h.measured);
+        g.simulator_location.insert(g.simulator_location.end(), cells.begin(), cells.end());
+      }
+      if (h.corrected.size() > 0) {
+        const std::vector<GapLocation> cells = LocateResiduals(
+            h.record, h.role, g.output_names, h.time_s,
+            after_segments[s].measurements - h.corrected, after_segments[s].output_used,
+            g.noise_sigma, options.window_s, h.measured);
+        g.corrected_location.insert(g.corrected_location.end(), cells.begin(), cells.end());
+      }
       g.histories.push_back(std::move(h));
     }
     g.input_names = model.signature().inputs;
+  }
+  // What is left, when it is significant: the proof cells with the largest RMS/σ.
+  if (g.gap_after > g.gap_limit) {
+    const std::vector<GapLocation>& where =
+        chosen.empty() ? g.simulator_location : g.corrected_location;
+    std::vector<std::pair<double, int>> ranked;
+    for (const SegmentFit& f : g.proof_after) {
+      for (size_t k = 0; k < where.size(); ++k) {
+        if (where[k].record == f.segment && where[k].output == f.output &&
+            std::isfinite(f.rms_over_noise)) {
+          ranked.push_back({-f.rms_over_noise, static_cast<int>(k)});
+        }
+      }
+    }
+    std::stable_sort(ranked.begin(), ranked.end());
+    for (size_t k = 0; k < ranked.size() && k < 3; ++k) {
+      g.unexplained_cells.push_back(ranked[k].second);
+    }
   }
   bool effect = false;
   for (const Term& t : chosen) effect = effect || t.effect != "derivative";
@@ -948,6 +1010,12 @@ std::string GapSummary::BriefReport() const {
                   "significant (see the proof records after)\n",
                   100.0 * explained_fraction);
     out << line;
+  }
+  if (!unexplained_cells.empty()) {
+    out << "what is left lives in (proof records, largest RMS/σ first):\n";
+    const std::vector<GapLocation>& where =
+        accepted.empty() ? simulator_location : corrected_location;
+    for (int k : unexplained_cells) out << LocationLine(where[static_cast<size_t>(k)]);
   }
   for (const GapAmbiguity& a : ambiguities) {
     out << "ambiguous at step " << a.step << ": the identify records cannot tell apart\n";
@@ -987,6 +1055,10 @@ std::string GapSummary::FullReport() const {
   }
   out << "the simulator on every record (* flagged):\n";
   for (const SegmentFit& f : simulator_fit) out << Cell(f);
+  out << "where the simulator misses (flagged cells: worst window and band):\n";
+  for (size_t k = 0; k < simulator_fit.size() && k < simulator_location.size(); ++k) {
+    if (simulator_fit[k].flagged()) out << LocationLine(simulator_location[k]);
+  }
   out << "candidate fits on " << num_threads << " thread(s) × " << num_ranks << " MPI ranks\n";
   out << "derivatives identified on the identify records"
       << (derivative_fit_converged ? "" : " (fit not converged)") << ":\n";
@@ -1024,6 +1096,40 @@ json Cells(const std::vector<SegmentFit>& fits) {
                  {"r1", Number(f.autocorrelation_lag1)},
                  {"excess", Number(f.rms_over_noise * f.rms_over_noise - 1.0)},
                  {"flagged", f.flagged()}});
+  }
+  return a;
+}
+
+json Locations(const std::vector<GapLocation>& cells) {
+  json a = json::array();
+  for (const GapLocation& l : cells) {
+    json windows = json::array();
+    for (const GapLocation::Window& w : l.windows) {
+      json regime = json::object();
+      for (size_t r = 0; r < w.regime.size(); ++r) {
+        regime[w.regime[r]] = {Number(w.regime_min[static_cast<Eigen::Index>(r)]),
+                               Number(w.regime_max[static_cast<Eigen::Index>(r)])};
+      }
+      windows.push_back({{"start_s", w.start_s},
+                         {"end_s", w.end_s},
+                         {"samples", w.num_samples},
+                         {"rms_over_sigma", Number(w.rms_over_noise)},
+                         {"regime", regime}});
+    }
+    json bands = json::array();
+    for (const GapLocation::Band& b : l.bands) {
+      bands.push_back({{"low_hz", b.low_hz},
+                       {"high_hz", b.high_hz},
+                       {"bins", b.num_bins},
+                       {"power_over_sigma2", Number(b.power_over_noise)}});
+    }
+    a.push_back({{"record", l.record},
+                 {"role", ToString(l.role)},
+                 {"channel", l.output},
+                 {"windows", windows},
+                 {"bands", bands},
+                 {"worst_window", l.worst_window},
+                 {"worst_band", l.worst_band}});
   }
   return a;
 }
@@ -1108,6 +1214,32 @@ std::string GapJson(const GapSummary& g) {
                       {"sigma", sigma},
                       {"third_differences", differences}};
   j["simulator"] = Cells(g.simulator_fit);
+  j["location"] = {{"window_s", "see the windows' start_s and end_s"},
+                   {"simulator", Locations(g.simulator_location)},
+                   {"corrected", Locations(g.corrected_location)}};
+  {
+    const std::vector<GapLocation>& where =
+        g.accepted.empty() ? g.simulator_location : g.corrected_location;
+    json left = json::array();
+    for (int k : g.unexplained_cells) {
+      const GapLocation& l = where[static_cast<size_t>(k)];
+      json cell = {{"record", l.record}, {"channel", l.output}};
+      if (l.worst_window >= 0) {
+        const GapLocation::Window& w = l.windows[static_cast<size_t>(l.worst_window)];
+        cell["window"] = {{"start_s", w.start_s},
+                          {"end_s", w.end_s},
+                          {"rms_over_sigma", Number(w.rms_over_noise)}};
+      }
+      if (l.worst_band >= 0) {
+        const GapLocation::Band& b = l.bands[static_cast<size_t>(l.worst_band)];
+        cell["band"] = {{"low_hz", b.low_hz},
+                        {"high_hz", b.high_hz},
+                        {"power_over_sigma2", Number(b.power_over_noise)}};
+      }
+      left.push_back(cell);
+    }
+    j["unexplained"] = left;
+  }
   json derivatives = json::array();
   for (const GapDerivative& d : g.derivatives) {
     derivatives.push_back({{"name", d.name},
@@ -1129,7 +1261,7 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   const toml::value& gap = reader.Table(reader.Require(root, "gap", "the gap file"), "[gap]");
   reader.AllowKeys(gap,
                    {"case", "roles", "controls", "bic_margin", "derivative_z_limit", "catalogue",
-                    "max_effects", "threads", "trim_lead_s"},
+                    "max_effects", "threads", "trim_lead_s", "window_s"},
                    "[gap]");
   GapFile f;
   f.path = source_name;
@@ -1162,6 +1294,9 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "trim_lead_s")) {
     f.options.trim_lead_s =
         reader.Number(*v, "gap.trim_lead_s", internal::NumberRange::Closed(0.0, 60.0));
+  }
+  if (const toml::value* v = reader.Find(gap, "window_s")) {
+    f.options.window_s = reader.Number(*v, "gap.window_s", {0.0, 3600.0, true, false});
   }
   if (const toml::value* v = reader.Find(gap, "threads")) {
     f.options.threads = reader.Integer(*v, "gap.threads", 0, 1024);

@@ -171,6 +171,73 @@ void RecordPlots(const GapSummary& g, const GapHistory& h, report::Section* sect
   }
 }
 
+// "4.00–5.96 s: 3.01 σ (alpha −1.5 to 1.4 deg)".
+std::string WindowText(const GapLocation& l) {
+  if (l.worst_window < 0) return "-";
+  const GapLocation::Window& w = l.windows[static_cast<size_t>(l.worst_window)];
+  std::string text = Format("%.2f", w.start_s) + "–" + Format("%.2f", w.end_s) +
+                     " s: " + Format("%.3g", w.rms_over_noise) + " σ";
+  for (size_t r = 0; r < w.regime.size(); ++r) {
+    const bool angle = w.regime[r] == "alpha" || w.regime[r] == "beta";
+    const double to = angle ? 180.0 / M_PI : 1.0;
+    text += (r == 0 ? " (" : ", ") + w.regime[r] + " " +
+            Format("%.3g", to * w.regime_min[static_cast<Eigen::Index>(r)]) + " to " +
+            Format("%.3g", to * w.regime_max[static_cast<Eigen::Index>(r)]) + (angle ? " deg" : "");
+  }
+  return text + (w.regime.empty() ? "" : ")");
+}
+
+std::string BandText(const GapLocation& l) {
+  if (l.worst_band < 0) return "-";
+  const GapLocation::Band& b = l.bands[static_cast<size_t>(l.worst_band)];
+  return Format("%.3g", b.low_hz) + "–" + Format("%.3g", b.high_hz) +
+         " Hz: " + Format("%.3g", b.power_over_noise) + " × noise";
+}
+
+// Where the residuals of the given cells live: the worst window (with its regime) and the
+// worst band of each.
+Table LocationTable(const std::string& caption, const std::vector<GapLocation>& cells,
+                    const std::vector<int>& which) {
+  Table t;
+  t.caption = caption;
+  t.columns = {{"record", ""}, {"channel", ""}, {"worst window: RMS/σ", ""}, {"worst band", ""}};
+  for (int k : which) {
+    const GapLocation& l = cells[static_cast<size_t>(k)];
+    t.rows.push_back({Text(l.record), Text(l.output), Text(WindowText(l), Cell::Mark::kWarning),
+                      Text(BandText(l), Cell::Mark::kWarning)});
+  }
+  return t;
+}
+
+// Per record: each channel's residual power per octave band, over the noise's.
+void BandPlot(const GapSummary& g, const std::string& record, report::Section* section) {
+  Plot plot;
+  plot.id = "bands-" + record;
+  plot.title = "residual power per octave band, " + record;
+  plot.x_label = "band centre [Hz]";
+  plot.y_label = "power / σ² [-]";
+  plot.log_y = true;
+  plot.draw_points = true;
+  plot.height_px = 180;
+  for (const GapLocation& l : g.simulator_location) {
+    if (l.record != record || l.bands.empty()) continue;
+    if (plot.x.empty()) {
+      for (const GapLocation::Band& b : l.bands) {
+        plot.x.push_back(b.low_hz > 0.0 ? std::sqrt(b.low_hz * b.high_hz) : 0.5 * b.high_hz);
+      }
+    }
+    if (l.bands.size() != plot.x.size()) continue;
+    std::vector<double> y;
+    for (const GapLocation::Band& b : l.bands) y.push_back(b.power_over_noise);
+    plot.series.push_back(Line(l.output, y));
+  }
+  if (plot.series.empty()) return;
+  plot.caption =
+      "The simulator's residual: its periodogram averaged over each octave band, in units of "
+      "the noise variance; white noise at the noise level reads 1 in every band.";
+  section->Add(plot);
+}
+
 }  // namespace
 
 void WriteGapReport(const GapSummary& g, const std::string& html_path,
@@ -265,8 +332,23 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
          Text(report::TableNumber(d.z, 3), mark), Text(d.differs ? "yes" : "")});
   }
   flown.Add(derivatives);
+  {
+    std::vector<int> flagged;
+    for (size_t k = 0; k < g.simulator_fit.size() && k < g.simulator_location.size(); ++k) {
+      if (g.simulator_fit[k].flagged()) flagged.push_back(static_cast<int>(k));
+    }
+    if (!flagged.empty()) {
+      flown.Add(LocationTable(
+          "Where the simulator misses: the flagged cells' worst time window (with the flight "
+          "regime over it) and worst octave band.",
+          g.simulator_location, flagged));
+    }
+  }
   for (const GapHistory& h : g.histories) {
-    RecordPlots(g, h, &flown.AddSection("Record " + h.record + " (" + ToString(h.role) + ")"));
+    report::Section& record =
+        flown.AddSection("Record " + h.record + " (" + ToString(h.role) + ")");
+    RecordPlots(g, h, &record);
+    BandPlot(g, h.record, &record);
   }
 
   // 3. The plan.
@@ -290,6 +372,11 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
                  Format("%.3f", g.gap_limit) + "."));
   after.Add(CellTable("Proof records before.", g.proof_before));
   after.Add(CellTable("Proof records after the accepted terms.", g.proof_after));
+  if (!g.unexplained_cells.empty()) {
+    after.Add(LocationTable(
+        "What is left lives here: the proof cells with the largest RMS/σ after the fixes.",
+        g.accepted.empty() ? g.simulator_location : g.corrected_location, g.unexplained_cells));
+  }
   report::WriteReport(doc, html_path);
 }
 

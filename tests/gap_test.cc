@@ -165,6 +165,112 @@ TEST(Gap, AnEffectOutsideTheFullCatalogueIsUnexplainedAndLocated) {
     }
   }
   EXPECT_EQ(where, "q") << "the remaining gap should be located in the pitch-rate channel";
+  // Located to the band: the first cell of what is left is q, its worst band holds 3 Hz
+  // and its power there is far above the noise's.
+  ASSERT_FALSE(g.unexplained_cells.empty());
+  const std::vector<GapLocation>& cells =
+      g.accepted.empty() ? g.simulator_location : g.corrected_location;
+  const GapLocation& first = cells[static_cast<size_t>(g.unexplained_cells.front())];
+  EXPECT_EQ(first.output, "q");
+  EXPECT_EQ(first.role, GapRole::kProof);
+  ASSERT_GE(first.worst_band, 0);
+  const GapLocation::Band& band = first.bands[static_cast<size_t>(first.worst_band)];
+  EXPECT_LE(band.low_hz, 3.0);
+  EXPECT_GE(band.high_hz, 3.0);
+  EXPECT_GT(band.power_over_noise, 10.0);
+}
+
+// Another effect outside the catalogue, made up for the test: buffet, a 4 Hz vertical
+// vibration of 0.3 m/s² (six noise σ) in a_z whenever α is in the upper half of the
+// records' range. The verdict is "unexplained", and what is left is located to a_z, the
+// band that holds 4 Hz and a window whose α reaches the onset. (At 8 Hz, a third of the
+// 25 Hz sampling rate, the third differences of the noise level would take much of the
+// vibration for noise: a structural mode wants a faster record.)
+TEST(Gap, BuffetAboveAnAlphaOnsetIsUnexplainedAndLocatedToItsRegime) {
+  const CaseDefinition& sim = Simulator();
+  CaseDefinition airplane = Airplane(*sim.estimation_model, sim.parameters, 707, false);
+  double low = 1e9, high = -1e9;
+  for (const Segment& s : airplane.segments) {
+    low = std::min(low, s.measurements.row(1).minCoeff());
+    high = std::max(high, s.measurements.row(1).maxCoeff());
+  }
+  const double onset = high - 0.5 * (high - low);
+  for (Segment& s : airplane.segments) {
+    for (int k = 0; k < s.num_samples(); ++k) {
+      if (s.measurements(1, k) > onset) {
+        s.measurements(5, k) += 0.3 * std::sin(2.0 * M_PI * 4.0 * s.sample_time_s * k);
+      }
+    }
+  }
+  const GapSummary g = DiagnoseGap(airplane, kRoles);
+  std::printf("%s", g.BriefReport().c_str());
+  EXPECT_EQ(g.verdict, "unexplained");
+  ASSERT_FALSE(g.unexplained_cells.empty());
+  const std::vector<GapLocation>& cells =
+      g.accepted.empty() ? g.simulator_location : g.corrected_location;
+  const GapLocation& first = cells[static_cast<size_t>(g.unexplained_cells.front())];
+  EXPECT_EQ(first.output, "az");
+  ASSERT_GE(first.worst_band, 0);
+  const GapLocation::Band& band = first.bands[static_cast<size_t>(first.worst_band)];
+  EXPECT_LE(band.low_hz, 4.0);
+  EXPECT_GE(band.high_hz, 4.0);
+  ASSERT_GE(first.worst_window, 0);
+  const GapLocation::Window& window = first.windows[static_cast<size_t>(first.worst_window)];
+  ASSERT_GE(window.regime.size(), 1u);
+  EXPECT_EQ(window.regime[0], "alpha");
+  EXPECT_GT(window.regime_max[0], onset) << "the worst window should reach the buffet onset";
+  // The JSON carries it.
+  const std::string json = GapJson(g);
+  EXPECT_NE(json.find("\"unexplained\": ["), std::string::npos);
+  EXPECT_NE(json.find("\"power_over_sigma2\""), std::string::npos);
+}
+
+// LocateResiduals on white noise and on a burst: every window and band of white noise at σ
+// reads about 1, and a burst of 4 σ between 6 and 8 s is found in its window.
+TEST(GapLocation, WhiteNoiseReadsOneAndABurstIsFoundInItsWindow) {
+  const int n = 2000;
+  const double dt = 0.01;
+  Eigen::VectorXd t(n);
+  Eigen::MatrixXd v(2, n);
+  std::mt19937_64 rng(42);
+  std::normal_distribution<double> noise(0.0, 0.5);
+  for (int k = 0; k < n; ++k) {
+    t[k] = k * dt;
+    v(0, k) = noise(rng);
+    v(1, k) = noise(rng) + (t[k] >= 6.0 && t[k] < 8.0 ? 2.0 * std::sin(2 * M_PI * 10 * t[k]) : 0.0);
+  }
+  const std::vector<GapLocation> cells =
+      LocateResiduals("r", GapRole::kProof, {"white", "burst"}, t, v, Eigen::MatrixXd(),
+                      Eigen::Vector2d(0.5, 0.5), 2.0);
+  ASSERT_EQ(cells.size(), 2u);
+  ASSERT_EQ(cells[0].windows.size(), 10u);
+  for (const GapLocation::Window& w : cells[0].windows) {
+    // The RMS ratio of 200 white samples scatters by 1/√(2·200) = 0.05.
+    EXPECT_NEAR(w.rms_over_noise, 1.0, 0.2) << w.start_s;
+  }
+  ASSERT_GE(cells[0].bands.size(), 5u);
+  EXPECT_EQ(cells[0].bands.front().low_hz, 0.0);
+  EXPECT_NEAR(cells[0].bands.back().high_hz, 50.0, 1e-9);
+  for (const GapLocation::Band& b : cells[0].bands) {
+    // The mean of m periodogram ordinates (each exponential, mean 1) scatters by 1/√m.
+    EXPECT_NEAR(b.power_over_noise, 1.0, 5.0 / std::sqrt(b.num_bins)) << b.low_hz;
+  }
+  const GapLocation::Window& w = cells[1].windows[static_cast<size_t>(cells[1].worst_window)];
+  EXPECT_NEAR(w.start_s, 6.0, 1e-9);
+  EXPECT_NEAR(w.end_s, 7.99, 1e-9);
+  EXPECT_GT(w.rms_over_noise, 2.5);
+  const GapLocation::Band& b = cells[1].bands[static_cast<size_t>(cells[1].worst_band)];
+  EXPECT_LE(b.low_hz, 10.0);
+  EXPECT_GE(b.high_hz, 10.0);
+  // A deleted stretch counts as zero residual: masked, the burst is gone.
+  Eigen::MatrixXd used = Eigen::MatrixXd::Ones(2, n);
+  for (int k = 600; k < 800; ++k) used(1, k) = 0.0;
+  const std::vector<GapLocation> masked = LocateResiduals(
+      "r", GapRole::kProof, {"white", "burst"}, t, v, used, Eigen::Vector2d(0.5, 0.5), 2.0);
+  EXPECT_EQ(masked[1].windows[3].num_samples, 0);
+  for (const GapLocation::Band& band : masked[1].bands) {
+    EXPECT_NEAR(band.power_over_noise, 1.0, 5.0 / std::sqrt(band.num_bins)) << band.low_hz;
+  }
 }
 
 // Two effects at once, an elevator delay and an alpha-vane bias: forward selection

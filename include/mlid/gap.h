@@ -50,6 +50,10 @@ struct GapOptions {
   /// [s], the initial state the case took from one measured sample is replaced by the
   /// intercept of a line fitted to the lead; [0, 60], 0 turns it off.
   double trim_lead_s = 1.0;
+  /// The time windows of the location figures (GapLocation) [s], (0, 3600]: each record
+  /// is cut into windows this long (a last one shorter than half is joined to the one
+  /// before).
+  double window_s = 2.0;
   /// Forward selection stops after this many accepted terms, [1, 10].
   int max_effects = 4;
   /// Threads per rank for the candidate fits (0: every core). The fits of a step run as
@@ -154,6 +158,55 @@ struct GapHistory {
   Eigen::MatrixXd simulator, corrected;
 };
 
+/// Where in one record and channel a residual lives (docs/gap.md, "Where the gap lies"):
+/// its RMS per time window and its power per frequency band, both in units of the noise σ
+/// (1 for a white residual at the noise level).
+struct GapLocation {
+  std::string record;
+  GapRole role = GapRole::kIdentify;
+  std::string output;
+  struct Window {
+    double start_s = 0.0;
+    double end_s = 0.0;
+    /// Samples used in the window.
+    int num_samples = 0;
+    /// √(Σ v² / n) / σ over the window [-].
+    double rms_over_noise = 0.0;
+    /// The flight regime over the window: the least and largest measured value of each
+    /// output named alpha, beta, V or mach that the record has, in that order [SI].
+    std::vector<std::string> regime;
+    Eigen::VectorXd regime_min, regime_max;
+  };
+  /// Octave bands below the Nyquist frequency f_N: [f_N/2, f_N], [f_N/4, f_N/2], …, the
+  /// lowest from 0 (it holds the mean) so that every band has at least 4 DFT bins.
+  struct Band {
+    double low_hz = 0.0;
+    double high_hz = 0.0;
+    int num_bins = 0;
+    /// The residual's periodogram |V_k|²/n averaged over the band's bins, over σ² [-]:
+    /// 1 for white noise of standard deviation σ, whatever the band.
+    double power_over_noise = 0.0;
+  };
+  std::vector<Window> windows;
+  std::vector<Band> bands;
+  /// Indices of the window and the band with the largest figure (−1 when there is none).
+  int worst_window = -1;
+  int worst_band = -1;
+};
+
+/// The location figures of residuals v (ny × N, z − y) of one record sampled at `time_s`,
+/// with use mask `used` (ny × N, 1 used; empty: all used) and noise σ per output; windows
+/// `window_s` long, their regime from `measured` (ny × N; empty: none). Deleted samples
+/// count as zero residuals in the periodogram, which is scaled by N / n (n the samples
+/// used).
+std::vector<GapLocation> LocateResiduals(const std::string& record, GapRole role,
+                                         const std::vector<std::string>& outputs,
+                                         const Eigen::VectorXd& time_s,
+                                         const Eigen::MatrixXd& residuals,
+                                         const Eigen::MatrixXd& used,
+                                         const Eigen::VectorXd& noise_sigma, double window_s,
+                                         const Eigen::MatrixXd& measured = Eigen::MatrixXd());
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
@@ -211,6 +264,15 @@ struct GapSummary {
   /// Every record in the case's order, and the model's input names.
   std::vector<GapHistory> histories;
   std::vector<std::string> input_names;
+  /// Where the gap lies, per record and channel in the case's order: the simulator on
+  /// every record, and (when a term was accepted) the simulator with the accepted terms.
+  std::vector<GapLocation> simulator_location;
+  std::vector<GapLocation> corrected_location;
+  /// The proof cells (record, channel) of proof_after with the largest RMS/σ, at most
+  /// three, the largest first, when the gap after is significant: where what is left
+  /// lives (indices into corrected_location, or simulator_location when nothing was
+  /// accepted).
+  std::vector<int> unexplained_cells;
 
   /// A few lines: the verdict, the gap before and after, the best candidates.
   std::string BriefReport() const;

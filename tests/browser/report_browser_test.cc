@@ -376,6 +376,11 @@ TEST(ReportBrowser, GapDiagnosis) {
       expected["residual-" + record + "-" + ch] = {fixed ? 3 : 2, n};
     }
   }
+  // One band plot per record: a series per channel, a point per octave band.
+  for (const auto& cell : g.at("location").at("simulator")) {
+    expected["bands-" + cell.at("record").get<std::string>()] = {
+        static_cast<int>(channels.size()), static_cast<int>(cell.at("bands").size())};
+  }
   // The commands that move on each record, from the simulator case itself.
   const mlid::CaseDefinition c = mlid::LoadCaseFile((dir / "gap/simulator.toml").string());
   for (const mlid::Segment& s : c.segments) {
