@@ -190,6 +190,7 @@ add_library(mlid
   src/gap.cc
   src/gap_report.cc
   src/gap_location.cc
+  src/gap_qualification.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc

@@ -954,6 +954,11 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
             g.noise_sigma, options.window_s, h.measured);
         g.corrected_location.insert(g.corrected_location.end(), cells.begin(), cells.end());
       }
+      if (h.role == GapRole::kProof) {
+        g.qualification.push_back(QualifyRecord(h.record, h.role, model.signature().inputs,
+                                                g.output_names, h.time_s, h.inputs, h.measured,
+                                                h.simulator, h.corrected, g.noise_sigma));
+      }
       g.histories.push_back(std::move(h));
     }
     g.input_names = model.signature().inputs;
@@ -1016,6 +1021,23 @@ std::string GapSummary::BriefReport() const {
     const std::vector<GapLocation>& where =
         accepted.empty() ? simulator_location : corrected_location;
     for (int k : unexplained_cells) out << LocationLine(where[static_cast<size_t>(k)]);
+  }
+  for (const GapQualification& q : qualification) {
+    for (const GapQualification::Row& r : q.rows) {
+      std::snprintf(line, sizeof line,
+                    "qualification %s %s: airplane %.4g ± %.2g %s, simulator %.4g (margin "
+                    "%.2f), after %.4g (margin %.2f)%s\n",
+                    q.record.c_str(), r.name.c_str(), r.airplane, r.noise_scatter,
+                    r.unit == "1" ? "" : r.unit.c_str(), r.simulator, r.margin_before, r.corrected,
+                    r.margin_after,
+                    !r.resolved ? ": the record cannot resolve the tolerance (noise scatter "
+                                  "above half of it)"
+                    : r.margin_before > 1.0 && r.margin_after <= 1.0 ? ": fails, passes after"
+                    : r.margin_after > 1.0                           ? ": fails"
+                    : std::isfinite(r.margin_after)                  ? ""
+                                                                     : ": missing");
+      out << line;
+    }
   }
   for (const GapAmbiguity& a : ambiguities) {
     out << "ambiguous at step " << a.step << ": the identify records cannot tell apart\n";
@@ -1214,6 +1236,28 @@ std::string GapJson(const GapSummary& g) {
                       {"sigma", sigma},
                       {"third_differences", differences}};
   j["simulator"] = Cells(g.simulator_fit);
+  json qualification = json::array();
+  for (const GapQualification& q : g.qualification) {
+    json rows = json::array();
+    for (const GapQualification::Row& r : q.rows) {
+      rows.push_back({{"name", r.name},
+                      {"unit", r.unit},
+                      {"method", r.method},
+                      {"airplane", Number(r.airplane)},
+                      {"simulator", Number(r.simulator)},
+                      {"corrected", Number(r.corrected)},
+                      {"allowed", Number(r.allowed)},
+                      {"margin_before", Number(r.margin_before)},
+                      {"margin_after", Number(r.margin_after)},
+                      {"pass_before", r.resolved && r.margin_before <= 1.0},
+                      {"pass_after", r.resolved && r.margin_after <= 1.0},
+                      {"noise_scatter", Number(r.noise_scatter)},
+                      {"resolved", r.resolved},
+                      {"source", r.source}});
+    }
+    qualification.push_back({{"record", q.record}, {"figures", rows}});
+  }
+  j["qualification"] = qualification;
   j["location"] = {{"window_s", "see the windows' start_s and end_s"},
                    {"simulator", Locations(g.simulator_location)},
                    {"corrected", Locations(g.corrected_location)}};

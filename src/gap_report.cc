@@ -372,6 +372,33 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
                  Format("%.3f", g.gap_limit) + "."));
   after.Add(CellTable("Proof records before.", g.proof_before));
   after.Add(CellTable("Proof records after the accepted terms.", g.proof_after));
+  for (const GapQualification& q : g.qualification) {
+    if (q.rows.empty()) continue;
+    Table t;
+    t.caption = "Qualification figures of " + q.record +
+                ": margin = |simulator − airplane| / tolerance (Part 60; 1 or less passes).";
+    t.columns = {{"figure", ""},    {"unit", ""},    {"airplane", ""},       {"noise scatter", ""},
+                 {"simulator", ""}, {"margin", "-"}, {"with the fixes", ""}, {"margin after", "-"},
+                 {"tolerance", ""}, {"status", ""},  {"source", ""}};
+    for (const GapQualification::Row& r : q.rows) {
+      const auto mark = [&](double m) {
+        return r.resolved && m > 1.0 ? Cell::Mark::kWarning : Cell::Mark::kNone;
+      };
+      const std::string status = !r.resolved             ? "the record cannot resolve the tolerance"
+                                 : r.margin_after > 1.0  ? "fails"
+                                 : r.margin_before > 1.0 ? "fails before, passes after"
+                                                         : "passes";
+      t.rows.push_back({Text(r.name), Text(r.unit), Text(report::TableNumber(r.airplane, 4)),
+                        Text("±" + report::TableNumber(r.noise_scatter, 2)),
+                        Text(report::TableNumber(r.simulator, 4)),
+                        Text(report::TableNumber(r.margin_before, 3), mark(r.margin_before)),
+                        Text(report::TableNumber(r.corrected, 4)),
+                        Text(report::TableNumber(r.margin_after, 3), mark(r.margin_after)),
+                        Text("±" + report::TableNumber(r.allowed, 3)), Text(status),
+                        Text(r.source)});
+    }
+    after.Add(t);
+  }
   if (!g.unexplained_cells.empty()) {
     after.Add(LocationTable(
         "What is left lives here: the proof cells with the largest RMS/σ after the fixes.",

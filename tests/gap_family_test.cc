@@ -23,6 +23,7 @@
 
 #include "gap_test_support.h"
 #include "mlid/aircraft/control_effects.h"
+#include "mlid/aircraft/handling_qualities.h"
 #include "mlid/gap.h"
 #include "mlid/instruments.h"
 #include "mlid/io/record_writer.h"
@@ -359,6 +360,37 @@ TEST(GapFamily, AileronShapingIsTheMemoCase) {
       real, before, after);
   EXPECT_GT(real / before, 2.0) << "the simulator should bank several times sooner";
   EXPECT_LT(std::abs(after - real), 0.1 * real) << "within 10 % after the fix";
+
+  // The same symptom in the diagnosis' own qualification figures of the proof record: the
+  // time to bank fails its tolerance (±10 %) before the fix and passes after it. The steady
+  // roll rate, four times too fast, still passes Part 60's "±10 % or ±2 °/s" (0.035 rad/s)
+  // on an input this small, and moves onto the airplane's with the fix.
+  ASSERT_EQ(g.qualification.size(), 1u);
+  const GapQualification& q = g.qualification.front();
+  EXPECT_EQ(q.record, h.record);
+  const GapQualification::Row* bank = nullptr;
+  const GapQualification::Row* rate = nullptr;
+  for (const GapQualification::Row& r : q.rows) {
+    std::printf(
+        "qualification %s: airplane %.4g, simulator %.4g (margin %.2f), after %.4g "
+        "(margin %.2f)\n",
+        r.name.c_str(), r.airplane, r.simulator, r.margin_before, r.corrected, r.margin_after);
+    if (r.name == "time_to_bank_5") bank = &r;
+    if (r.name == "roll_mode.steady_roll_rate") rate = &r;
+  }
+  ASSERT_NE(bank, nullptr);
+  const double start = aircraft::InputStartTime(h.time_s, h.inputs.row(da).transpose());
+  const std::vector<aircraft::TimeToBank> reached =
+      aircraft::TimeToBankFromBankAngle(h.time_s, h.measured.row(phi).transpose(), start, {angle});
+  ASSERT_EQ(reached.size(), 1u);
+  EXPECT_NEAR(bank->airplane, reached.front().time_s, 1e-12)
+      << "the figure is the time to bank by the bank-angle method from the aileron's start";
+  EXPECT_TRUE(bank->resolved) << "noise scatter " << bank->noise_scatter;
+  EXPECT_GT(bank->margin_before, 1.0);
+  EXPECT_LE(bank->margin_after, 1.0);
+  ASSERT_NE(rate, nullptr);
+  EXPECT_GT(std::abs(rate->simulator / rate->airplane), 3.0);
+  EXPECT_LT(rate->margin_after, 0.1 * rate->margin_before);
 }
 
 }  // namespace

@@ -113,6 +113,15 @@ TEST(Gap, WithoutAnEffectTheVerdictIsNone) {
   EXPECT_TRUE(g.accepted.empty());
   EXPECT_FALSE(g.gap_significant);
   for (const GapDerivative& d : g.derivatives) EXPECT_FALSE(d.differs) << d.name << " " << d.z;
+  // The qualification figures of the proof record raise no false failure: the short period
+  // of a 3-2-1-1's free response is found, and a margin above 1 comes only with a noise
+  // scatter the tolerance cannot resolve.
+  ASSERT_EQ(g.qualification.size(), 1u);
+  EXPECT_FALSE(g.qualification.front().rows.empty());
+  for (const GapQualification::Row& r : g.qualification.front().rows) {
+    EXPECT_TRUE(!r.resolved || r.margin_before <= 1.0) << r.name << " margin " << r.margin_before;
+    EXPECT_EQ(r.margin_before, r.margin_after) << "nothing accepted: after is the simulator";
+  }
 }
 
 // The delay again, with a catalogue that cannot explain it (biases only): nothing is

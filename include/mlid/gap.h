@@ -207,6 +207,55 @@ std::vector<GapLocation> LocateResiduals(const std::string& record, GapRole role
                                          const Eigen::VectorXd& noise_sigma, double window_s,
                                          const Eigen::MatrixXd& measured = Eigen::MatrixXd());
 
+/// The qualification figures of one record (docs/gap.md, "The qualification figures"):
+/// each handling-quality figure its manoeuvre yields, on the airplane's record, the
+/// simulator and the simulator with the accepted terms, against its Part 60 tolerance.
+struct GapQualification {
+  std::string record;
+  GapRole role = GapRole::kProof;
+  struct Row {
+    /// "short_period.natural_frequency", "time_to_bank_5", ... (handling_qualities.h).
+    std::string name;
+    std::string unit;
+    /// The method that computed it on the airplane's record.
+    std::string method;
+    double airplane = 0.0;
+    /// NaN where the method found no figure in that response.
+    double simulator = 0.0;
+    double corrected = 0.0;
+    /// The tolerance band max(absolute, relative · |airplane|) [unit].
+    double allowed = 0.0;
+    /// |simulator − airplane| / allowed and |corrected − airplane| / allowed [-]: the
+    /// simulator passes at a margin ≤ 1; NaN when the figure is missing there.
+    double margin_before = 0.0;
+    double margin_after = 0.0;
+    /// Where the tolerance comes from (Part60Tolerances, or by analogy).
+    std::string source;
+    /// The scatter of the figure the record's noise alone causes: the standard deviation
+    /// of the method's figure over 16 replicas of the model response closest to the
+    /// airplane (with the fixes, else the simulator) plus white noise of the noise σ [unit].
+    double noise_scatter = 0.0;
+    /// Whether the record can check the tolerance: noise_scatter ≤ ½ allowed. A margin
+    /// above 1 on an unresolved figure is not a failure (docs/gap.md).
+    bool resolved = false;
+  };
+  std::vector<Row> rows;
+};
+
+/// The qualification figures of a record's histories (inputs named de, da and dr; outputs
+/// named q, p, r, phi): the short period on q after the elevator input ends, the Dutch roll
+/// on r after the rudder input ends, the time to bank (φ, or ∫p) from the aileron input's
+/// start, and the roll mode on p while a step of aileron holds. `corrected` empty: the
+/// simulator's figures stand for both. `noise_sigma` (per output) sets each figure's
+/// noise scatter (Row::noise_scatter).
+GapQualification QualifyRecord(const std::string& record, GapRole role,
+                               const std::vector<std::string>& input_names,
+                               const std::vector<std::string>& output_names,
+                               const Eigen::VectorXd& time_s, const Eigen::MatrixXd& inputs,
+                               const Eigen::MatrixXd& measured, const Eigen::MatrixXd& simulator,
+                               const Eigen::MatrixXd& corrected,
+                               const Eigen::VectorXd& noise_sigma);
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
@@ -273,6 +322,8 @@ struct GapSummary {
   /// lives (indices into corrected_location, or simulator_location when nothing was
   /// accepted).
   std::vector<int> unexplained_cells;
+  /// The qualification figures of the proof records, in the case's order.
+  std::vector<GapQualification> qualification;
 
   /// A few lines: the verdict, the gap before and after, the best candidates.
   std::string BriefReport() const;
