@@ -137,12 +137,13 @@ double Amplitude(const std::vector<Segment>& segments, int j) {
 // terms' estimates), every term's parameters free, the simulator's held. The last term
 // is the newest (its parameters are `added`).
 Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const ParameterSet& at,
-            const std::vector<Segment>& identify, const std::vector<Segment>& proof) {
+            const std::vector<Segment>& identify, const std::vector<Segment>& proof,
+            bool free_derivatives) {
   Built b;
   b.identify = identify;
   b.proof = proof;
   std::shared_ptr<const Model> model = c.estimation_model;
-  ParameterSet parameters = Held(c.parameters);
+  ParameterSet parameters = free_derivatives ? c.parameters : Held(c.parameters);
   std::vector<aircraft::ControlEffect> controls;
   std::vector<InstrumentTerm> instruments;
   for (const Term& t : terms) {
@@ -491,7 +492,7 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
     t.derivative = downwash;
     out.push_back(t);
   }
-  if (options.derivative) {
+  if (options.derivative && !options.free_derivatives) {
     for (const GapDerivative& d : derivatives) {
       if (d.name == downwash) continue;  // the downwash_lag candidate above
       Term t;
@@ -709,6 +710,19 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   std::vector<Segment> current_identify = identify;
   OutputErrorOptions current_options = quiet;
   double current_cost = g.simulator_cost;
+  if (options.free_derivatives) {
+    // Every step on top of the derivative fit: a term must improve on what the
+    // derivatives alone can do.
+    for (const ParameterEstimate& e : free_fit.parameters) {
+      if (e.kind == ParameterEstimate::Kind::kParameter && at.Find(e.name) >= 0) {
+        at.SetValue(e.name, e.value);
+      }
+    }
+    current_cost = free_fit.final_cost;
+  }
+  // Whether the model after selection differs from the simulator (a term accepted, or the
+  // derivatives refitted).
+  bool adjusted = options.free_derivatives;
   std::vector<double> first_step_bic(catalogue.size(), kNaN);
   for (int step = 1; step <= options.max_effects; ++step) {
     // After the first step only the terms that improved the simulator's fit alone
@@ -740,7 +754,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
           BatchWriter w;
           try {
             const std::vector<Term> terms = terms_of(i);
-            const Built b = Build(c, terms, at, identify, proof);
+            const Built b = Build(c, terms, at, identify, proof, options.free_derivatives);
             const Fitted f = Fit(b, terms.back());
             w.Int(1);
             w.Int(f.candidate.converged ? 1 : 0);
@@ -791,7 +805,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       }
       const std::vector<double> values = r.Doubles();
       const std::vector<double> sigma = r.Doubles();
-      o.built = Build(c, terms_of(static_cast<int>(i)), at, identify, proof);
+      o.built =
+          Build(c, terms_of(static_cast<int>(i)), at, identify, proof, options.free_derivatives);
       o.fitted.at = o.built.parameters;
       const std::vector<Parameter>& all = o.built.parameters.parameters();
       for (size_t j = 0; j < all.size() && j < values.size(); ++j) {
@@ -911,7 +926,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   g.proof_before = Figures(model, c.parameters, proof, quiet, g.noise_sigma);
   g.gap_before = GapFigure(g.proof_before);
   g.gap_significant = g.gap_before > g.gap_limit;
-  if (chosen.empty()) {
+  adjusted = adjusted || !chosen.empty();
+  if (!adjusted) {
     g.proof_after = g.proof_before;
     g.gap_after = g.gap_before;
   } else {
@@ -929,8 +945,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
                                                               : current_proof[next_proof++]);
     }
     const EstimationSummary after =
-        chosen.empty() ? EstimationSummary()
-                       : PredictOutputError(*current_model, at, after_segments, current_options);
+        !adjusted ? EstimationSummary()
+                  : PredictOutputError(*current_model, at, after_segments, current_options);
     for (size_t s = 0; s < segments.size(); ++s) {
       GapHistory h;
       h.record = segments[s].name;
@@ -965,8 +981,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   }
   // What is left, when it is significant: the proof cells with the largest RMS/σ.
   if (g.gap_after > g.gap_limit) {
-    const std::vector<GapLocation>& where =
-        chosen.empty() ? g.simulator_location : g.corrected_location;
+    const std::vector<GapLocation>& where = adjusted ? g.corrected_location : g.simulator_location;
     std::vector<std::pair<double, int>> ranked;
     for (const SegmentFit& f : g.proof_after) {
       for (size_t k = 0; k < where.size(); ++k) {
@@ -994,6 +1009,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     g.verdict = "unexplained";
   } else if (!chosen.empty()) {
     g.verdict = effect ? "effect" : "derivative";
+  } else if (options.free_derivatives && g.gap_significant) {
+    g.verdict = "derivative";  // the derivative fit alone closes the gap
   } else {
     g.verdict = "none";
   }
@@ -1018,18 +1035,17 @@ std::string GapSummary::BriefReport() const {
   }
   if (!unexplained_cells.empty()) {
     out << "what is left lives in (proof records, largest RMS/σ first):\n";
-    const std::vector<GapLocation>& where =
-        accepted.empty() ? simulator_location : corrected_location;
+    const std::vector<GapLocation>& where = AfterLocation();
     for (int k : unexplained_cells) out << LocationLine(where[static_cast<size_t>(k)]);
   }
   for (const GapQualification& q : qualification) {
     for (const GapQualification::Row& r : q.rows) {
       std::snprintf(line, sizeof line,
-                    "qualification %s %s: airplane %.4g ± %.2g %s, simulator %.4g (margin "
+                    "qualification %s %s: airplane %.4g ± %.2g%s%s, simulator %.4g (margin "
                     "%.2f), after %.4g (margin %.2f)%s\n",
                     q.record.c_str(), r.name.c_str(), r.airplane, r.noise_scatter,
-                    r.unit == "1" ? "" : r.unit.c_str(), r.simulator, r.margin_before, r.corrected,
-                    r.margin_after,
+                    r.unit == "1" ? "" : " ", r.unit == "1" ? "" : r.unit.c_str(), r.simulator,
+                    r.margin_before, r.corrected, r.margin_after,
                     !r.resolved ? ": the record cannot resolve the tolerance (noise scatter "
                                   "above half of it)"
                     : r.margin_before > 1.0 && r.margin_after <= 1.0 ? ": fails, passes after"
@@ -1262,8 +1278,7 @@ std::string GapJson(const GapSummary& g) {
                    {"simulator", Locations(g.simulator_location)},
                    {"corrected", Locations(g.corrected_location)}};
   {
-    const std::vector<GapLocation>& where =
-        g.accepted.empty() ? g.simulator_location : g.corrected_location;
+    const std::vector<GapLocation>& where = g.AfterLocation();
     json left = json::array();
     for (int k : g.unexplained_cells) {
       const GapLocation& l = where[static_cast<size_t>(k)];
@@ -1305,7 +1320,7 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   const toml::value& gap = reader.Table(reader.Require(root, "gap", "the gap file"), "[gap]");
   reader.AllowKeys(gap,
                    {"case", "roles", "controls", "bic_margin", "derivative_z_limit", "catalogue",
-                    "max_effects", "threads", "trim_lead_s", "window_s"},
+                    "max_effects", "threads", "trim_lead_s", "window_s", "derivatives"},
                    "[gap]");
   GapFile f;
   f.path = source_name;
@@ -1338,6 +1353,14 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "trim_lead_s")) {
     f.options.trim_lead_s =
         reader.Number(*v, "gap.trim_lead_s", internal::NumberRange::Closed(0.0, 60.0));
+  }
+  if (const toml::value* v = reader.Find(gap, "derivatives")) {
+    const std::string mode = reader.String(*v, "gap.derivatives");
+    if (mode != "held" && mode != "free") {
+      reader.FailAt(gap, "derivatives",
+                    "gap.derivatives: expected \"held\" or \"free\", found \"" + mode + "\"");
+    }
+    f.options.free_derivatives = mode == "free";
   }
   if (const toml::value* v = reader.Find(gap, "window_s")) {
     f.options.window_s = reader.Number(*v, "gap.window_s", {0.0, 3600.0, true, false});

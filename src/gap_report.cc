@@ -402,7 +402,7 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
   if (!g.unexplained_cells.empty()) {
     after.Add(LocationTable(
         "What is left lives here: the proof cells with the largest RMS/σ after the fixes.",
-        g.accepted.empty() ? g.simulator_location : g.corrected_location, g.unexplained_cells));
+        g.AfterLocation(), g.unexplained_cells));
   }
   report::WriteReport(doc, html_path);
 }

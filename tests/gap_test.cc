@@ -56,6 +56,56 @@ TEST(Gap, ElevatorTimeDelayIsRankedFirstAcceptedAndEstimated) {
   EXPECT_LT(std::abs(g.gap_after), g.gap_limit);
 }
 
+// The same delay with the derivatives free beside every term (gap.derivatives = "free"):
+// the derivatives refitted alone cannot absorb it, so the delay is still ranked first,
+// accepted and estimated within 2σ, and the derivative kind is not offered.
+TEST(Gap, WithTheDerivativesFreeTheDelayIsStillFound) {
+  const CaseDefinition& sim = Simulator();
+  aircraft::ControlEffect delay;
+  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
+  delay.input = "de";
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
+  ParameterSet theta = sim.parameters;
+  for (Parameter p : truth.EffectParameters()) {
+    p.value = 0.1;
+    theta.Add(p);
+  }
+  GapOptions options;
+  options.free_derivatives = true;
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles, options);
+  Print(g);
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "time_delay");
+  EXPECT_TRUE(best.accepted);
+  EXPECT_EQ(g.verdict, "effect");
+  ASSERT_EQ(best.parameters.size(), 1u);
+  EXPECT_LT(std::abs(best.parameters[0].value - 0.1), 2.0 * best.parameters[0].std_dev)
+      << best.parameters[0].value << " ± " << best.parameters[0].std_dev;
+  for (const GapCandidate& k : g.candidates) EXPECT_NE(k.effect, "derivative");
+  EXPECT_LT(std::abs(g.gap_after), g.gap_limit);
+}
+
+// C_mq 30 % off with the derivatives free: the derivative fit alone closes the gap, no
+// term is accepted on top of it, and the verdict is "derivative" with C_mq named.
+TEST(Gap, WithTheDerivativesFreeAWrongDerivativeIsTheVerdict) {
+  const CaseDefinition& sim = Simulator();
+  ParameterSet theta = sim.parameters;
+  theta.SetValue("Cmq", 1.3 * theta[theta.IndexOrThrow("Cmq")].value);
+  GapOptions options;
+  options.free_derivatives = true;
+  const GapSummary g =
+      DiagnoseGap(Airplane(*sim.estimation_model, theta, 303, false), kRoles, options);
+  Print(g);
+  EXPECT_TRUE(g.accepted.empty());
+  EXPECT_EQ(g.verdict, "derivative");
+  EXPECT_TRUE(g.gap_significant);
+  EXPECT_LT(std::abs(g.gap_after), g.gap_limit);
+  bool named = false;
+  for (const GapDerivative& d : g.derivatives) named = named || (d.name == "Cmq" && d.differs);
+  EXPECT_TRUE(named);
+}
+
 TEST(Gap, AlphaVaneBiasIsRankedFirstAcceptedAndEstimated) {
   const CaseDefinition& sim = Simulator();
   InstrumentTerm bias;
@@ -177,8 +227,7 @@ TEST(Gap, AnEffectOutsideTheFullCatalogueIsUnexplainedAndLocated) {
   // Located to the band: the first cell of what is left is q, its worst band holds 3 Hz
   // and its power there is far above the noise's.
   ASSERT_FALSE(g.unexplained_cells.empty());
-  const std::vector<GapLocation>& cells =
-      g.accepted.empty() ? g.simulator_location : g.corrected_location;
+  const std::vector<GapLocation>& cells = g.AfterLocation();
   const GapLocation& first = cells[static_cast<size_t>(g.unexplained_cells.front())];
   EXPECT_EQ(first.output, "q");
   EXPECT_EQ(first.role, GapRole::kProof);
@@ -215,8 +264,7 @@ TEST(Gap, BuffetAboveAnAlphaOnsetIsUnexplainedAndLocatedToItsRegime) {
   std::printf("%s", g.BriefReport().c_str());
   EXPECT_EQ(g.verdict, "unexplained");
   ASSERT_FALSE(g.unexplained_cells.empty());
-  const std::vector<GapLocation>& cells =
-      g.accepted.empty() ? g.simulator_location : g.corrected_location;
+  const std::vector<GapLocation>& cells = g.AfterLocation();
   const GapLocation& first = cells[static_cast<size_t>(g.unexplained_cells.front())];
   EXPECT_EQ(first.output, "az");
   ASSERT_GE(first.worst_band, 0);
@@ -444,13 +492,29 @@ TEST(Gap, GapFileErrorsNameTheKey) {
   } catch (const InputError& e) {
     EXPECT_NE(std::string(e.what()).find("short.toml:3"), std::string::npos) << e.what();
   }
+  for (const char* bad : {"derivatives = \"loose\"\n", "window_s = 0\n"}) {
+    try {
+      ParseGapText(std::string("[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", "
+                               "\"identify\", \"proof\"]\n") +
+                       bad,
+                   "keys.toml", dir);
+      ADD_FAILURE() << "no error for " << bad;
+    } catch (const InputError& e) {
+      EXPECT_NE(std::string(e.what()).find("keys.toml:4"), std::string::npos) << e.what();
+      EXPECT_NE(std::string(e.what()).find(std::string(bad).substr(0, 8)), std::string::npos)
+          << e.what();
+    }
+  }
   const GapFile f = ParseGapText(
       "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"identify\", \"proof\"]\n"
-      "controls = [\"de\"]\ncatalogue = [\"time_delay\"]\n",
+      "controls = [\"de\"]\ncatalogue = [\"time_delay\"]\nderivatives = \"free\"\n"
+      "window_s = 1.5\n",
       "good.toml", dir);
   EXPECT_EQ(f.roles.size(), 3u);
   EXPECT_TRUE(f.options.time_delay);
   EXPECT_FALSE(f.options.sensor_bias);
+  EXPECT_TRUE(f.options.free_derivatives);
+  EXPECT_EQ(f.options.window_s, 1.5);
 }
 
 }  // namespace

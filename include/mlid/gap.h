@@ -46,6 +46,10 @@ struct GapOptions {
   /// Frees the C_m term on α̇ c̄/(2V) of the simulator's derivative set (when it has one).
   bool downwash_lag = true;
   bool derivative = true;
+  /// The candidates' fits with the case's `estimate` derivatives held at the simulator's
+  /// values (false) or free beside each term (true: every step starts from the derivative
+  /// fit, and the `derivative` kind, already free, is not offered).
+  bool free_derivatives = false;
   /// The trim check (docs/gap.md): over the quiet lead of each record, at most this long
   /// [s], the initial state the case took from one measured sample is replaced by the
   /// intercept of a line fitted to the lead; [0, 60], 0 turns it off.
@@ -319,9 +323,13 @@ struct GapSummary {
   std::vector<GapLocation> corrected_location;
   /// The proof cells (record, channel) of proof_after with the largest RMS/σ, at most
   /// three, the largest first, when the gap after is significant: where what is left
-  /// lives (indices into corrected_location, or simulator_location when nothing was
-  /// accepted).
+  /// lives (indices into AfterLocation()).
   std::vector<int> unexplained_cells;
+  /// corrected_location when the model after selection differs from the simulator (a term
+  /// accepted, or the derivatives refitted), else simulator_location.
+  const std::vector<GapLocation>& AfterLocation() const {
+    return corrected_location.empty() ? simulator_location : corrected_location;
+  }
   /// The qualification figures of the proof records, in the case's order.
   std::vector<GapQualification> qualification;
 
