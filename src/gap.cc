@@ -270,6 +270,9 @@ Fitted Fit(const Built& b, const Term& term) {
     }
   }
   f.at = at;
+  const ResidualEvidence evidence = ComputeResidualEvidence(b.identify, s.model_outputs);
+  k.residual_r1 = evidence.mean_r1;
+  k.input_cross_correlation = evidence.max_cross_correlation;
   if (s.noise_covariance.rows() == b.model->num_outputs()) {
     f.noise_sigma = s.noise_covariance.diagonal().cwiseSqrt();
   }
@@ -559,9 +562,10 @@ std::string CandidateLine(const GapCandidate& k) {
   for (const std::string& a : k.ambiguous_with) ambiguous += (ambiguous.empty() ? "" : ", ") + a;
   if (!ambiguous.empty()) ambiguous = "  ambiguous with " + ambiguous;
   char line[600];
-  std::snprintf(line, sizeof line, "  %d %-15s %-10s ΔBIC %10.1f  proof G %8.3f  %s%s%s%s\n",
-                k.step, k.effect.c_str(), k.target.c_str(), k.delta_bic, k.proof_gap,
-                params.c_str(), k.accepted ? "  accepted" : "",
+  std::snprintf(line, sizeof line,
+                "  %d %-15s %-10s ΔBIC %10.1f  proof G %8.3f  r1 %5.2f  xc %4.2f  %s%s%s%s\n",
+                k.step, k.effect.c_str(), k.target.c_str(), k.delta_bic, k.proof_gap, k.residual_r1,
+                k.input_cross_correlation, params.c_str(), k.accepted ? "  accepted" : "",
                 k.converged ? "" : (k.message.empty() ? "  (not converged)" : "  (failed)"),
                 ambiguous.c_str());
   return line;
@@ -661,6 +665,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   g.derivative_fit_converged = free_fit.converged();
   const EstimationSummary held = PredictOutputError(model, c.parameters, identify, quiet);
   g.simulator_cost = held.final_cost;
+  g.simulator_evidence = ComputeResidualEvidence(identify, held.model_outputs);
   for (const ParameterEstimate& e : free_fit.parameters) {
     if (e.kind != ParameterEstimate::Kind::kParameter || !e.free) continue;
     GapDerivative d;
@@ -759,6 +764,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
             w.Int(1);
             w.Int(f.candidate.converged ? 1 : 0);
             w.Double(f.candidate.cost);
+            w.Double(f.candidate.residual_r1);
+            w.Double(f.candidate.input_cross_correlation);
             w.String(f.candidate.message);
             w.Int(static_cast<std::int64_t>(f.candidate.parameters.size()));
             for (const GapParameter& p : f.candidate.parameters) {
@@ -790,10 +797,13 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       if (r.Int() == 0) {
         k.message = r.String();
         k.cost = kNaN;
+        k.residual_r1 = k.input_cross_correlation = kNaN;
         continue;
       }
       k.converged = r.Int() != 0;
       k.cost = r.Double();
+      k.residual_r1 = r.Double();
+      k.input_cross_correlation = r.Double();
       k.message = r.String();
       const std::int64_t n = r.Int();
       for (std::int64_t p = 0; p < n; ++p) {
@@ -1065,6 +1075,11 @@ std::string GapSummary::BriefReport() const {
           << ", fly " << a.suggestions[r] << "\n";
     }
   }
+  std::snprintf(line, sizeof line,
+                "the simulator's residuals on the identify records: r1 %.2f, input "
+                "cross-correlation %.2f (white and unrelated: about 0)\n",
+                simulator_evidence.mean_r1, simulator_evidence.max_cross_correlation);
+  out << line;
   const size_t shown = std::min<size_t>(candidates.size(), 5);
   out << "best candidates of step 1 (step, effect, target):\n";
   for (size_t i = 0; i < shown && candidates[i].step == 1; ++i) out << CandidateLine(candidates[i]);
@@ -1187,6 +1202,8 @@ json CandidateJson(const GapCandidate& k) {
   j["score"] = Number(k.score);
   j["delta_bic"] = Number(k.delta_bic);
   j["proof_gap"] = Number(k.proof_gap);
+  j["residual_r1"] = Number(k.residual_r1);
+  j["input_cross_correlation"] = Number(k.input_cross_correlation);
   j["converged"] = k.converged;
   j["accepted"] = k.accepted;
   j["ambiguous_with"] = k.ambiguous_with;
@@ -1252,6 +1269,9 @@ std::string GapJson(const GapSummary& g) {
                       {"sigma", sigma},
                       {"third_differences", differences}};
   j["simulator"] = Cells(g.simulator_fit);
+  j["simulator_evidence"] = {
+      {"residual_r1", Number(g.simulator_evidence.mean_r1)},
+      {"input_cross_correlation", Number(g.simulator_evidence.max_cross_correlation)}};
   json qualification = json::array();
   for (const GapQualification& q : g.qualification) {
     json rows = json::array();

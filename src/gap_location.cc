@@ -134,4 +134,64 @@ std::vector<GapLocation> LocateResiduals(
   return cells;
 }
 
+ResidualEvidence ComputeResidualEvidence(const std::vector<Segment>& segments,
+                                         const std::vector<Eigen::MatrixXd>& outputs) {
+  ResidualEvidence e;
+  if (outputs.size() != segments.size() || segments.empty()) {
+    e.mean_r1 = e.max_cross_correlation = std::nan("");
+    return e;
+  }
+  double r1_sum = 0.0;
+  int cells = 0;
+  for (size_t s = 0; s < segments.size(); ++s) {
+    const Segment& seg = segments[s];
+    const Eigen::Index n = seg.measurements.cols();
+    if (outputs[s].rows() != seg.measurements.rows() || outputs[s].cols() != n || n < 3) continue;
+    Eigen::MatrixXd v = seg.measurements - outputs[s];
+    for (Eigen::Index i = 0; i < v.rows(); ++i) {
+      for (Eigen::Index k = 0; k < n; ++k) {
+        const bool used = seg.output_used.rows() <= i || seg.output_used(i, k) != 0.0;
+        if (!used || !std::isfinite(v(i, k))) v(i, k) = 0.0;  // not used: no contribution
+      }
+      const double square = v.row(i).squaredNorm();
+      if (!(square > 0.0)) continue;
+      r1_sum += v.row(i).head(n - 1).dot(v.row(i).tail(n - 1)) / square;
+      ++cells;
+    }
+    // The cross-correlation of mean-removed signals (a residual's offset is not the input's).
+    Eigen::MatrixXd w = v;
+    for (Eigen::Index i = 0; i < w.rows(); ++i) {
+      double sum = 0.0;
+      int used = 0;
+      for (Eigen::Index k = 0; k < n; ++k) {
+        if (seg.output_used.rows() > i && seg.output_used(i, k) == 0.0) continue;
+        sum += w(i, k);
+        ++used;
+      }
+      const double mean = used > 0 ? sum / used : 0.0;
+      for (Eigen::Index k = 0; k < n; ++k) {
+        if (seg.output_used.rows() <= i || seg.output_used(i, k) != 0.0) w(i, k) -= mean;
+      }
+    }
+    const int lags =
+        std::max(1, static_cast<int>(std::lround(1.0 / std::max(seg.sample_time_s, 1e-6))));
+    for (Eigen::Index j = 0; j < seg.inputs.rows(); ++j) {
+      if (seg.inputs.cols() != n) continue;
+      const Eigen::RowVectorXd u = seg.inputs.row(j).array() - seg.inputs.row(j).mean();
+      const double uu = u.squaredNorm();
+      if (!(uu > 0.0)) continue;  // an input that does not move
+      for (Eigen::Index i = 0; i < w.rows(); ++i) {
+        const double vv = w.row(i).squaredNorm();
+        if (!(vv > 0.0)) continue;
+        for (int l = 0; l <= lags && l < n; ++l) {
+          const double c = u.head(n - l).dot(w.row(i).tail(n - l)) / std::sqrt(uu * vv);
+          e.max_cross_correlation = std::max(e.max_cross_correlation, std::abs(c));
+        }
+      }
+    }
+  }
+  e.mean_r1 = cells > 0 ? r1_sum / cells : std::nan("");
+  return e;
+}
+
 }  // namespace mlid

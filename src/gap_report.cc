@@ -91,8 +91,9 @@ std::string Parameters(const GapCandidate& k) {
 Table CandidateTable(const GapSummary& g, const std::string& caption, bool accepted_only) {
   Table t;
   t.caption = caption;
-  t.columns = {{"step", ""},  {"effect", ""}, {"target", ""},   {"estimate", ""},
-               {"ΔBIC", "-"}, {"score", "-"}, {"proof G", "-"}, {"status", ""}};
+  t.columns = {{"step", ""},      {"effect", ""}, {"target", ""},   {"estimate", ""},
+               {"ΔBIC", "-"},     {"score", "-"}, {"proof G", "-"}, {"residual r1", "-"},
+               {"input xc", "-"}, {"status", ""}};
   for (const GapCandidate& k : g.candidates) {
     if (accepted_only && !k.accepted) continue;
     std::string status = k.accepted ? "accepted" : "";
@@ -107,7 +108,8 @@ Table CandidateTable(const GapSummary& g, const std::string& caption, bool accep
     t.rows.push_back({Text(std::to_string(k.step)), Text(k.effect, mark), Text(k.target, mark),
                       Text(Parameters(k)), Text(report::TableNumber(k.delta_bic, 6), mark),
                       Text(report::TableNumber(k.score, 6)), Text(report::TableNumber(k.proof_gap)),
-                      Text(status)});
+                      Text(report::TableNumber(k.residual_r1, 2)),
+                      Text(report::TableNumber(k.input_cross_correlation, 2)), Text(status)});
   }
   return t;
 }

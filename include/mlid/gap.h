@@ -7,6 +7,7 @@
 #include <vector>
 
 #include "mlid/case_file.h"
+#include "mlid/segment.h"
 #include "mlid/statistics.h"
 
 namespace mlid {
@@ -103,6 +104,12 @@ struct GapCandidate {
   double delta_bic = 0.0;
   /// Gap figure on the proof records with the candidate in the simulator [-].
   double proof_gap = 0.0;
+  /// The whiteness and input–residual figures of the fit's residuals on the identify
+  /// records (ResidualEvidence): the mean lag-1 autocorrelation over the record×channel
+  /// cells, and the largest |input–residual cross-correlation| over inputs, channels and
+  /// lags 0 … 1 s [-]. NaN when the fit failed.
+  double residual_r1 = 0.0;
+  double input_cross_correlation = 0.0;
   /// Per proof record and channel figures with the candidate in the simulator.
   std::vector<SegmentFit> proof_fit;
   bool converged = false;
@@ -260,6 +267,20 @@ GapQualification QualifyRecord(const std::string& record, GapRole role,
                                const Eigen::MatrixXd& corrected,
                                const Eigen::VectorXd& noise_sigma);
 
+/// Whiteness and input–residual evidence of a model's residuals v = z − y on records
+/// (GapCandidate::residual_r1, input_cross_correlation): r̄₁ = the mean over record×channel
+/// cells of Σ v_k v_{k+1} / Σ v_k² (pairs both used), and max |ρ_uv(ℓ)| = |Σ ũ_k ṽ_{k+ℓ}| /
+/// √(Σ ũ² Σ ṽ²) over the inputs that move, the channels and ℓ = 0 … round(1 s / Δt), with
+/// ũ = u − ū and ṽ = v − v̄ (deleted samples 0). White residuals unrelated to the inputs
+/// give r̄₁ ≈ 0 and ρ of order 2/√N; a slowly drifting residual correlates with an input
+/// that is mostly at rest, so ρ is evidence beside ΔBIC, not a test of its own.
+struct ResidualEvidence {
+  double mean_r1 = 0.0;
+  double max_cross_correlation = 0.0;
+};
+ResidualEvidence ComputeResidualEvidence(const std::vector<Segment>& segments,
+                                         const std::vector<Eigen::MatrixXd>& outputs);
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
@@ -287,6 +308,9 @@ struct GapSummary {
   /// of the residuals the fits use.
   double simulator_cost = 0.0;
   int num_data = 0;
+  /// The residual evidence of the simulator held on the identify records (compare each
+  /// candidate's).
+  ResidualEvidence simulator_evidence;
   /// Every candidate fitted, by step, and within a step by ΔBIC ascending.
   std::vector<GapCandidate> candidates;
   /// Indices into candidates of the accepted ones, in the order forward selection took
