@@ -207,6 +207,11 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
         p.upper = 0.5;
         p.unit = "s";
       }
+      if (IsPosition(instruments[t].kind)) {
+        p.lower = -30.0;  // [m]: within the airframe
+        p.upper = 30.0;
+        p.unit = "m";
+      }
       extra.push_back(p);
     }
     model = wrapped;
@@ -487,6 +492,34 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
   if (options.sensor_bias) instrument("sensor_bias", InstrumentTerm::Kind::kBias);
   if (options.sensor_scale) instrument("sensor_scale", InstrumentTerm::Kind::kScale);
   if (options.sensor_delay) instrument("sensor_delay", InstrumentTerm::Kind::kDelay);
+  if (options.sensor_position) {
+    // The component of the lever arm that enters each sensor most (instruments.h): a vane
+    // or an a_y / a_z accelerometer ahead of or behind the CG, an a_x one above or below.
+    using S = InstrumentTerm::Sensor;
+    using K = InstrumentTerm::Kind;
+    const struct {
+      const char* output;
+      S sensor;
+      K component;
+    } sensors[] = {{"alpha", S::kAlphaVane, K::kPositionX},
+                   {"beta", S::kBetaVane, K::kPositionX},
+                   {"ax", S::kAccelerometerX, K::kPositionZ},
+                   {"ay", S::kAccelerometerY, K::kPositionX},
+                   {"az", S::kAccelerometerZ, K::kPositionX}};
+    for (const auto& sensor : sensors) {
+      const auto& outputs = model.signature().outputs;
+      const auto it = std::find(outputs.begin(), outputs.end(), sensor.output);
+      if (it == outputs.end()) continue;
+      Term t;
+      t.effect = "sensor_position";
+      t.target = sensor.output;
+      t.where = Term::Where::kInstrument;
+      t.instrument.kind = sensor.component;
+      t.instrument.output = static_cast<int>(it - outputs.begin());
+      t.instrument.sensor = sensor.sensor;
+      out.push_back(t);
+    }
+  }
   const std::string downwash = options.downwash_lag ? DownwashTerm(c) : "";
   if (!downwash.empty()) {
     Term t;
@@ -1391,11 +1424,17 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
     GapOptions& o = f.options;
     const std::vector<std::pair<const char*, bool*>> kinds = {
-        {"time_delay", &o.time_delay},           {"actuator_lag", &o.actuator_lag},
-        {"rate_limit", &o.rate_limit},           {"deadzone", &o.deadzone},
-        {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
-        {"sensor_scale", &o.sensor_scale},       {"sensor_delay", &o.sensor_delay},
-        {"downwash_lag", &o.downwash_lag},       {"derivative", &o.derivative}};
+        {"time_delay", &o.time_delay},
+        {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},
+        {"deadzone", &o.deadzone},
+        {"control_shaping", &o.control_shaping},
+        {"sensor_bias", &o.sensor_bias},
+        {"sensor_scale", &o.sensor_scale},
+        {"sensor_delay", &o.sensor_delay},
+        {"sensor_position", &o.sensor_position},
+        {"downwash_lag", &o.downwash_lag},
+        {"derivative", &o.derivative}};
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
       bool known = false;

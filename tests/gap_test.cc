@@ -132,6 +132,36 @@ TEST(Gap, AlphaVaneBiasIsRankedFirstAcceptedAndEstimated) {
   EXPECT_LT(g.gap_after, g.gap_before);
 }
 
+// The α vane 4 m ahead of the centre of gravity (a nose boom) while the simulator has it at the CG
+// (α_vane = α − x q / V): sensor_position alpha is ranked first, accepted and estimated
+// within 2σ.
+TEST(Gap, AnAlphaVaneAheadOfTheCgIsFoundAsItsPosition) {
+  const CaseDefinition& sim = Simulator();
+  InstrumentTerm position;
+  position.kind = InstrumentTerm::Kind::kPositionX;
+  position.output = 1;  // alpha
+  position.sensor = InstrumentTerm::Sensor::kAlphaVane;
+  const InstrumentedModel truth(sim.estimation_model, {position});
+  ParameterSet theta = sim.parameters;
+  Parameter x;
+  x.name = truth.signature().parameters.back();
+  x.value = 4.0;
+  theta.Add(x);
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 212, false), kRoles);
+  Print(g);
+  ASSERT_FALSE(g.candidates.empty());
+  const GapCandidate& best = g.candidates.front();
+  EXPECT_EQ(best.effect, "sensor_position");
+  EXPECT_EQ(best.target, "alpha");
+  EXPECT_TRUE(best.accepted);
+  EXPECT_EQ(g.verdict, "effect");
+  ASSERT_EQ(best.parameters.size(), 1u);
+  EXPECT_EQ(best.parameters[0].name, "alpha.x");
+  EXPECT_LT(std::abs(best.parameters[0].value - 4.0), 2.0 * best.parameters[0].std_dev)
+      << best.parameters[0].value << " ± " << best.parameters[0].std_dev;
+  EXPECT_LT(std::abs(g.gap_after), g.gap_limit);
+}
+
 TEST(Gap, AWrongDerivativeIsNamed) {
   const CaseDefinition& sim = Simulator();
   ParameterSet theta = sim.parameters;

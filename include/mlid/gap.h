@@ -44,6 +44,10 @@ struct GapOptions {
   bool sensor_bias = true;
   bool sensor_scale = true;
   bool sensor_delay = true;
+  /// The lever arm of a vane or an accelerometer away from the centre of gravity: x of an
+  /// α or β vane and of an a_y or a_z accelerometer, z of an a_x one (outputs named alpha,
+  /// beta, ax, ay, az).
+  bool sensor_position = true;
   /// Frees the C_m term on α̇ c̄/(2V) of the simulator's derivative set (when it has one).
   bool downwash_lag = true;
   bool derivative = true;
@@ -84,7 +88,8 @@ struct GapParameter {
 /// error on the identify records with the simulator's derivatives held (docs/gap.md).
 struct GapCandidate {
   /// "time_delay", "actuator_lag", "rate_limit", "deadzone", "control_shaping",
-  /// "sensor_bias", "sensor_scale", "sensor_delay", "downwash_lag" or "derivative".
+  /// "sensor_bias", "sensor_scale", "sensor_delay", "sensor_position", "downwash_lag" or
+  /// "derivative".
   std::string effect;
   /// The control input (time_delay … control_shaping), the output channel (sensor_*) or
   /// the derivative's name (downwash_lag, derivative).
