@@ -86,7 +86,7 @@ Member Control(const std::string& effect, Kind kind, const std::string& paramete
 }
 
 Member Sensor(const std::string& effect, InstrumentTerm::Kind kind, const std::string& output,
-              double value) {
+              double value, InstrumentTerm::Sensor sensor = InstrumentTerm::Sensor::kNone) {
   Member m;
   m.effect = effect;
   m.target = output;
@@ -97,6 +97,7 @@ Member Sensor(const std::string& effect, InstrumentTerm::Kind kind, const std::s
   InstrumentTerm t;
   t.kind = kind;
   t.output = i;
+  t.sensor = sensor;
   m.parameter = InstrumentedModel(Simulator().estimation_model, {t}).signature().parameters.back();
   m.airplane = [=](std::uint64_t seed) {
     const CaseDefinition& sim = Simulator();
@@ -152,6 +153,8 @@ std::vector<Member> Family() {
       Sensor("sensor_scale", S::kScale, "alpha", 0.3),
       Sensor("sensor_delay", S::kDelay, "q", 0.04),
       Sensor("sensor_delay", S::kDelay, "az", 0.08),
+      Sensor("sensor_position", S::kPositionX, "alpha", 4.0, InstrumentTerm::Sensor::kAlphaVane),
+      Sensor("sensor_position", S::kPositionX, "az", 1.5, InstrumentTerm::Sensor::kAccelerometerZ),
       Derivative("derivative", "Cmq", 1.3),
       Derivative("derivative", "Cmde", 0.8),
       Derivative("downwash_lag", "Cmalphadot", 1.0, true),
