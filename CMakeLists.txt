@@ -119,19 +119,23 @@ find_package(Threads REQUIRED)
 find_package(Matio REQUIRED)          # cmake/FindMatio.cmake (pkg-config)
 find_package(MlidCholmod REQUIRED)    # cmake/FindMlidCholmod.cmake (find_library)
 find_package(LibXml2 REQUIRED)        # JSBSim and DAVE-ML: parse, and validate XSD/DTD in-process
+find_package(ZLIB REQUIRED)           # compressed .mat variables (src/io/mat_file.cc)
 include(MlidSoname)                   # cmake/MlidSoname.cmake: mlid_soname()
 
 # --- libraries opened on first use ----------------------------------------------------
-# matio (.mat records, with HDF5, curl, GnuTLS, Kerberos ...: 37 libraries), libxml2 (JSBSim
+# matio (v7.3 .mat records, with HDF5, curl, GnuTLS, Kerberos ...: 37 libraries), libxml2 (JSBSim
 # and DAVE-ML, with ICU) and CHOLMOD (sparse steps, with METIS, LAPACK, OpenMP) are not
 # linked: the code that needs them opens them by their soname the first time it runs
 # (src/dynamic_library.h), so that a run which reads no .mat file, no XML and takes no
 # sparse step maps none of them (issue 11, docs/performance.md). Only their headers are
 # used at build time; at run time the same sonames must be installed (Debian's libmatio11,
-# libxml2, libcholmod3 and libnlopt0, which the -dev packages depend on).
+# libxml2, libcholmod3, libnlopt0 and zlib1g, which the -dev packages depend on).
 mlid_soname(MLID_MATIO_SONAME "${Matio_LIBRARY}")
 mlid_soname(MLID_LIBXML2_SONAME "${LIBXML2_LIBRARY}")
 mlid_soname(MLID_CHOLMOD_SONAME "${MlidCholmod_LIBRARY}")
+# zlib likewise, by the project's own .mat reader on the first compressed variable.
+list(GET ZLIB_LIBRARIES 0 _mlid_zlib_file)
+mlid_soname(MLID_ZLIB_SONAME "${_mlid_zlib_file}")
 # NLopt (input design, the start search) likewise: its C library, through
 # src/nlopt_optimizer.h.
 get_target_property(MLID_NLOPT_FILE NLopt::nlopt LOCATION)
@@ -195,6 +199,7 @@ add_library(mlid
   src/io/csv_reader.cc
   src/io/hash.cc
   src/io/input_file.cc
+  src/io/mat_file.cc
   src/io/mat_reader.cc
   src/io/record_writer.cc
   src/io/text_input.cc
@@ -238,11 +243,13 @@ target_include_directories(mlid PUBLIC
   "$<INSTALL_INTERFACE:${CMAKE_INSTALL_INCLUDEDIR}>")
 target_include_directories(mlid PRIVATE "${PROJECT_SOURCE_DIR}/src")
 target_include_directories(mlid SYSTEM PRIVATE
-  "${Matio_INCLUDE_DIR}" "${MlidCholmod_INCLUDE_DIR}" ${LIBXML2_INCLUDE_DIRS}
+  "${Matio_INCLUDE_DIR}" "${MlidCholmod_INCLUDE_DIR}" ${LIBXML2_INCLUDE_DIRS} ${ZLIB_INCLUDE_DIRS}
   $<TARGET_PROPERTY:NLopt::nlopt,INTERFACE_INCLUDE_DIRECTORIES>)
 # On the files that open them only (the rest of the library compiles as before).
 set_source_files_properties(src/io/mat_reader.cc src/result_mat.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_MATIO_LIBRARY="${MLID_MATIO_SONAME}")
+set_source_files_properties(src/io/mat_file.cc PROPERTIES
+  COMPILE_DEFINITIONS MLID_ZLIB_LIBRARY="${MLID_ZLIB_SONAME}")
 set_source_files_properties(src/aerodb/xml.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_LIBXML2_LIBRARY="${MLID_LIBXML2_SONAME}")
 set_source_files_properties(src/nlopt_optimizer.cc PROPERTIES

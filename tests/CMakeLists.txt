@@ -105,6 +105,14 @@ foreach(name IN ITEMS case_options_test dynamic_library_test toml_reader_test)
   endif()
 endforeach()
 
+# The .mat reader (src/io/mat_file.h) against matio on the reference records, and on
+# compressed copies made with zlib: both linked into this test only.
+if(TARGET mat_reader_test)
+  target_include_directories(mat_reader_test PRIVATE "${PROJECT_SOURCE_DIR}/src")
+  target_include_directories(mat_reader_test SYSTEM PRIVATE "${Matio_INCLUDE_DIR}")
+  target_link_libraries(mat_reader_test PRIVATE "${Matio_LIBRARY}" ZLIB::ZLIB)
+endif()
+
 # The batch tests over MPI ranks (mpirun -np 2 and 3 against one process).
 add_subdirectory(mpi)
 # The Python module's tests (docs/python.md), when it is built, and the Octave example.

@@ -88,11 +88,13 @@ TEST(DynamicLibrary, ModuleFoldersStartWithTheEnvironmentThenTheExecutablesFolde
   EXPECT_TRUE(found) << beside;
 }
 
-// The .mat reader's libraries (matio and its HDF5 stack) are not mapped by a program that
-// reads only text records; the first .mat record maps them.
+// The .mat reader's libraries are not mapped by a program that reads only text records:
+// v4 and v5 files are read by mlid's own reader, which opens zlib on the first compressed
+// variable; matio and its HDF5 stack are opened only for a v7.3 (HDF5) file.
 TEST(DynamicLibrary, MatioIsMappedOnlyWhenAMatRecordIsRead) {
   ASSERT_FALSE(Mapped("libmatio")) << "matio mapped at start-up";
   ASSERT_FALSE(Mapped("libhdf5")) << "HDF5 mapped at start-up";
+  ASSERT_FALSE(Mapped("libz.so")) << "zlib mapped at start-up";
   const std::string csv = std::string(MLID_SOURCE_DIR) + "/examples/hfb320/hfb320_3211.csv";
   const Record text = ReadCsvRecord(csv);
   EXPECT_GT(text.num_samples(), 0);
@@ -106,7 +108,15 @@ TEST(DynamicLibrary, MatioIsMappedOnlyWhenAMatRecordIsRead) {
   o.columns = {{13, "alpha", "deg"}};
   const Record r = ReadMatRecord(mat, o);
   EXPECT_GT(r.num_samples(), 0);
-  EXPECT_TRUE(Mapped("libmatio"));
+  EXPECT_FALSE(Mapped("libmatio")) << "an uncompressed v5 record mapped matio";
+  EXPECT_FALSE(Mapped("libz.so")) << "an uncompressed v5 record mapped zlib";
+  MatReadOptions c;
+  c.columns = {{2, "x", ""}};
+  const Record compressed =
+      ReadMatRecord(std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/compressed_v5.mat", c);
+  EXPECT_EQ(compressed.num_samples(), 4);
+  EXPECT_TRUE(Mapped("libz.so"));
+  EXPECT_FALSE(Mapped("libmatio")) << "a compressed v5 record mapped matio";
 }
 
 }  // namespace

@@ -2,15 +2,20 @@
 #include "mlid/io/mat_reader.h"
 
 #include <gtest/gtest.h>
+#include <matio.h>
+#include <zlib.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <string>
 #include <vector>
 
+#include "io/mat_file.h"
 #include "mlid/error.h"
 #include "mlid/io/ascii_reader.h"
 
@@ -107,6 +112,11 @@ void WriteMat5(const std::string& path, const std::vector<MatVariable>& variable
 std::string TempPath(const std::string& suffix) {
   const auto* info = ::testing::UnitTest::GetInstance()->current_test_info();
   return ::testing::TempDir() + "mat_reader_test_" + info->name() + suffix;
+}
+
+std::string ReadFile(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
 }
 
 // t = 0, 0.1, 0.2, 0.3; x = 10, 11, 12, 13; alpha = 0, 90, 180, 270 deg.
@@ -353,9 +363,11 @@ TEST(ReadMatRecord, HeaderDeclaringMoreThanTheFileHoldsIsRefused) {
       std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/oversized_header.mat";
   MatReadOptions options;
   options.columns = {{2, "alpha", "deg"}};
-  ExpectContains(
-      MessageOf([&] { ReadMatRecord(path, options); }),
-      {"oversized_header.mat:", "declares", "more than the 448-byte file can hold", "damaged"});
+  // Its dimensions tag (0xffff0005) is a "small" element of 65535 bytes.
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, options); }),
+                 {"oversized_header.mat: variable #1: the dimensions tag is a small element of "
+                  "65535 bytes, at most 4 fit (at byte 152)",
+                  "damaged"});
 }
 
 // Headers whose tags declare more than the file holds (found by tests/fuzz/fuzz_mat): matio
@@ -370,16 +382,25 @@ TEST(ReadMatRecord, TagsDeclaringMoreThanTheFileHoldsAreRefused) {
       MessageOf([&] { ReadMatRecord(corpus + "oversized_dimensions_tag.mat", options); }),
       {"oversized_dimensions_tag.mat", "variable #1: the dimensions tag declares",
        "536870920 bytes where 128 remain", "damaged"});
-  // A top-level matrix element that declares 0 bytes: matio reads the next variable's
-  // dimensions tag as its own and allocated 4 GB (found by the CI's fuzz smoke run).
+  // A top-level matrix element that declares 0 bytes after one whose name tag is of type
+  // 256: matio read the next variable's dimensions tag as its own and allocated 4 GB
+  // (found by the CI's fuzz smoke run). The first variable's name tag is refused.
   ExpectContains(
       MessageOf([&] { ReadMatRecord(corpus + "empty_top_level_matrix.mat", options); }),
-      {"empty_top_level_matrix.mat", "variable #2 is a matrix element of 0 bytes", "damaged"});
-  // Dimensions of type miUINT16, which matio does not read: the name tag it reads next is
-  // the dimensions' data.
+      {"empty_top_level_matrix.mat: variable #1: the name is an element of type 256, expected "
+       "int8 (1) (at byte 168)",
+       "damaged"});
+  // And a whole first variable followed by a matrix element of 0 bytes.
+  const std::string empty = TempPath("_empty.mat");
+  std::ofstream(empty, std::ios::binary)
+      << ReadFile(corpus + "hand_written_v5.mat") << std::string("\x0e\0\0\0\0\0\0\0", 8);
+  ExpectContains(MessageOf([&] { ReadMatRecord(empty, options); }),
+                 {empty, "variable #2 is a matrix element of 0 bytes", "at byte 288", "damaged"});
+  // Dimensions of type miUINT16 (3 bytes), which MATLAB does not write.
   ExpectContains(
       MessageOf([&] { ReadMatRecord(corpus + "name_tag_after_uint16_dimensions.mat", options); }),
-      {"name_tag_after_uint16_dimensions.mat", "variable #1: the name tag declares 544105844 bytes",
+      {"name_tag_after_uint16_dimensions.mat",
+       "variable #1: the dimensions are an element of type 4 and 3 bytes, expected int32 (5)",
        "damaged"});
   ExpectContains(MessageOf([&] { ReadMatRecord(corpus + "v4_oversized_name.mat", options); }),
                  {"v4_oversized_name.mat",
@@ -415,22 +436,24 @@ void WriteMat5Elements(const std::string& path, const std::string& elements) {
 }
 
 // A cell array and a struct of 10^10 elements in a few bytes: matio allocated a pointer for
-// each (80 GB) before reading any. And cells nested deeper than matio's recursion should go.
+// each (80 GB) before reading any; each element takes a tag of 8 bytes at least.
 TEST(ReadMatRecord, CellsAndStructsDeclaringMoreThanTheFileHoldsAreRefused) {
   const std::string empty_parts(16, '\0');  // two empty elements (tags of 0 bytes)
   for (uint32_t class_type : {1u, 2u}) {
     const std::string path = TempPath("_" + std::to_string(class_type) + ".mat");
     WriteMat5Elements(path, Container(class_type, 100000, 100000, empty_parts));
     ExpectContains(MessageOf([&] { ReadMatRecord(path, MatReadOptions()); }),
-                   {path, "variable #1 declares 10000000000 elements in 16 bytes", "damaged"});
+                   {path, "variable #1: the ", class_type == 1 ? "cell array" : "struct",
+                    " declares 10000000000 elements in 16 bytes", "damaged"});
   }
+  // The contents of cells are never read: cells nested 1,000 deep are listed by the
+  // header of the outer one, and refused as not numeric.
   std::string nested = Container(1, 1, 1, std::string(8, '\0'));
-  for (int depth = 2; depth <= 65; ++depth) nested = Container(1, 1, 1, nested);
+  for (int depth = 2; depth <= 1000; ++depth) nested = Container(1, 1, 1, nested);
   const std::string path = TempPath("_nested.mat");
   WriteMat5Elements(path, nested);
   ExpectContains(MessageOf([&] { ReadMatRecord(path, MatReadOptions()); }),
-                 {path, "variable #1, cell 1, cell 1", "nested more than 64 cells or structs deep",
-                  "damaged"});
+                 {path, "0 numeric matrices", "variables: 'c' (1x1 cell)"});
 }
 
 // A v4 file (no header; per matrix: type 0000 = little-endian double, rows, columns,
@@ -454,6 +477,311 @@ TEST(ReadMatRecord, ReadsAV4MatrixAndRefusesOneLongerThanTheFile) {
   ExpectContains(MessageOf([&] { ReadMatRecord(corpus + "v4_wrapped_data_size.mat", options); }),
                  {"v4_wrapped_data_size.mat", "matrix #1's data of 33554432 x",
                   "elements is longer than", "damaged"});
+}
+
+// --- compressed variables (miCOMPRESSED, MATLAB's default since v7) ---------------------
+
+// An miCOMPRESSED element holding `element` (a whole miMATRIX element, tag included)
+// deflated by zlib.
+std::string Compressed(const std::string& element) {
+  uLongf size = compressBound(static_cast<uLong>(element.size()));
+  std::string out(size, '\0');
+  EXPECT_EQ(compress2(reinterpret_cast<Bytef*>(&out[0]), &size,
+                      reinterpret_cast<const Bytef*>(element.data()),
+                      static_cast<uLong>(element.size()), 6),
+            Z_OK);
+  out.resize(size);
+  std::string tag;
+  AppendU32(&tag, 15);  // miCOMPRESSED
+  AppendU32(&tag, static_cast<uint32_t>(out.size()));
+  return tag + out;
+}
+
+// The v5 file at `path` with each top-level element deflated, as MATLAB -v7 writes it.
+std::string CompressedCopy(const std::string& file) {
+  std::string out = file.substr(0, 128);
+  size_t pos = 128;
+  while (pos + 8 <= file.size()) {
+    uint32_t bytes;
+    std::memcpy(&bytes, &file[pos + 4], 4);
+    out += Compressed(file.substr(pos, 8 + bytes));
+    pos += 8 + bytes;
+  }
+  return out;
+}
+
+TEST(ReadMatRecord, ReadsACompressedV5MatrixAsTheUncompressedOne) {
+  const std::string plain = TempPath("_plain.mat");
+  WriteMat5(plain, {SmallMatrix("a"), SmallMatrix("flight")});
+  const std::string packed = TempPath("_packed.mat");
+  std::ofstream(packed, std::ios::binary) << CompressedCopy(ReadFile(plain));
+  MatReadOptions o;
+  o.variable = "flight";
+  o.columns = {{2, "x", ""}, {3, "alpha", "deg"}};
+  const Record a = ReadMatRecord(plain, o);
+  const Record b = ReadMatRecord(packed, o);
+  EXPECT_EQ(b.source(), packed + ":flight");
+  ASSERT_EQ(b.num_samples(), 4);
+  EXPECT_EQ(b.values("x"), a.values("x"));
+  EXPECT_EQ(b.values("alpha"), a.values("alpha"));
+  EXPECT_EQ(b.time_s(), a.time_s());
+  // The listing names both from the first bytes of each.
+  o.variable = "c";
+  ExpectContains(MessageOf([&] { ReadMatRecord(packed, o); }),
+                 {"'a' (4x3 double)", "'flight' (4x3 double)"});
+  // And the corpus seed.
+  MatReadOptions seed;
+  seed.columns = {{2, "x", ""}};
+  EXPECT_EQ(
+      ReadMatRecord(std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/compressed_v5.mat", seed)
+          .values("x")[3],
+      13.0);
+}
+
+// Compressed data that do not match their header: the matrix tag inside declares 2 GB
+// where 160 bytes inflate (tests/fuzz/corpus/mat), the stream runs on past what the tag
+// declares, stops short, is not zlib, or holds another compressed element.
+TEST(ReadMatRecord, ForgedCompressedVariablesAreRefused) {
+  const std::string corpus = std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/";
+  MatReadOptions o;
+  o.columns = {{2, "x", ""}};
+  o.variable = "flight";
+  ExpectContains(MessageOf([&] {
+                   ReadMatRecord(corpus + "compressed_declares_more_than_it_inflates.mat", o);
+                 }),
+                 {"compressed_declares_more_than_it_inflates.mat:flight",
+                  "the compressed data end after 160 of the 2147483640 bytes the variable declares",
+                  "inflated from byte 128", "damaged"});
+  // 134 MB of zeros declared, 1 MB present: refused after inflating what is there.
+  o.variable = "z";
+  ExpectContains(MessageOf([&] { ReadMatRecord(corpus + "compressed_zeros_short.mat", o); }),
+                 {"compressed_zeros_short.mat:z", "the compressed data end after", "damaged"});
+
+  std::string element;
+  {
+    const std::string plain = TempPath("_plain.mat");
+    WriteMat5(plain, {SmallMatrix("flight")});
+    element = ReadFile(plain).substr(128);
+  }
+  o.variable = "flight";
+  const std::string path = TempPath(".mat");
+  // Runs long: 8 bytes more than the matrix tag declares.
+  std::ofstream(path, std::ios::binary)
+      << Mat5Header() << Compressed(element + std::string(8, 'x'));
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
+                 {path + ":flight", "run on past the 160 bytes the variable declares", "damaged"});
+  // Stops short: the last 10 bytes of the zlib stream cut off (the element says so).
+  std::string cut = Compressed(element);
+  cut.resize(cut.size() - 10);
+  const uint32_t cut_bytes = static_cast<uint32_t>(cut.size() - 8);
+  std::memcpy(&cut[4], &cut_bytes, 4);
+  std::ofstream(path, std::ios::binary) << Mat5Header() << cut;
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }), {path + ":flight", "damaged"});
+  // Not zlib.
+  std::string garbage = Compressed(element);
+  for (size_t k = 8; k < garbage.size(); ++k) garbage[k] = static_cast<char>(0x5a ^ k);
+  std::ofstream(path, std::ios::binary) << Mat5Header() << garbage;
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
+                 {path, "variable #1: the compressed data are not a zlib stream", "damaged"});
+  // Compressed twice: nothing nests.
+  std::ofstream(path, std::ios::binary) << Mat5Header() << Compressed(Compressed(element));
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
+                 {path,
+                  "variable #1: the compressed data hold an element of type 15, expected a "
+                  "matrix (14)",
+                  "damaged"});
+}
+
+// A compressed variable declaring 16384 x 8192 uint8 elements (134 MB) inflates as a
+// growing buffer: refused when the stream ends, in well under a second, having held at
+// most twice what inflated (1 MB) rather than what was declared.
+TEST(ReadMatRecord, ACompressedVariableDeclaringMuchIsRefusedQuickly) {
+  const std::string path =
+      std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/compressed_zeros_short.mat";
+  MatReadOptions o;
+  o.columns = {{2, "x", ""}};
+  const auto start = std::chrono::steady_clock::now();
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
+                 {"compressed_zeros_short.mat:z",
+                  "the compressed data end after 1048632 of the 134217784 bytes", "damaged"});
+  // Generous for sanitizer builds; the point is "not minutes" (issue 15's matio input).
+  EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 5.0);
+}
+
+// MATLAB stores a double matrix whose values are small integers as uint8 (or int16 ...),
+// and a big-endian file ('MI') swaps every word: both read as the same doubles.
+TEST(ReadMatRecord, ReadsDoublesStoredAsIntegersAndBigEndianFiles) {
+  auto u32 = [](std::string* out, uint32_t v, bool big) {
+    for (int k = 0; k < 4; ++k) {
+      out->push_back(static_cast<char>(big ? (v >> (24 - 8 * k)) & 0xff : (v >> (8 * k)) & 0xff));
+    }
+  };
+  for (bool big : {false, true}) {
+    std::string body;
+    u32(&body, 6, big);  // array flags: double
+    u32(&body, 8, big);
+    u32(&body, 6, big);
+    u32(&body, 0, big);
+    u32(&body, 5, big);  // dimensions 3 x 2
+    u32(&body, 8, big);
+    u32(&body, 3, big);
+    u32(&body, 2, big);
+    u32(&body, 0x00010001, big);  // name "m", packed
+    body += std::string("m\0\0\0", 4);
+    u32(&body, 4, big);  // miUINT16, 6 elements: 0 1 2 10 20 65535
+    u32(&body, 12, big);
+    for (uint16_t v : {0, 1, 2, 10, 20, 65535}) {
+      body.push_back(static_cast<char>(big ? v >> 8 : v & 0xff));
+      body.push_back(static_cast<char>(big ? v & 0xff : v >> 8));
+    }
+    body.append(4, '\0');
+    std::string file = Mat5Header();
+    if (big) {
+      file[124] = 1;
+      file[125] = 0;
+      file[126] = 'M';
+      file[127] = 'I';
+    }
+    u32(&file, 14, big);
+    u32(&file, static_cast<uint32_t>(body.size()), big);
+    const std::string path = TempPath(big ? "_big.mat" : "_little.mat");
+    std::ofstream(path, std::ios::binary) << file << body;
+    MatReadOptions o;
+    o.columns = {{2, "y", ""}};
+    const Record r = ReadMatRecord(path, o);
+    ASSERT_EQ(r.num_samples(), 3) << path;
+    EXPECT_EQ(r.time_s()[2], 2.0);
+    EXPECT_EQ(r.values("y")[0], 10.0);
+    EXPECT_EQ(r.values("y")[2], 65535.0);
+  }
+}
+
+// --- against matio, on the reference records -------------------------------------------
+
+double MatioElement(const matvar_t& v, size_t k) {
+  switch (v.data_type) {
+    case MAT_T_DOUBLE:
+      return static_cast<const double*>(v.data)[k];
+    case MAT_T_SINGLE:
+      return static_cast<const float*>(v.data)[k];
+    case MAT_T_INT8:
+      return static_cast<const int8_t*>(v.data)[k];
+    case MAT_T_UINT8:
+      return static_cast<const uint8_t*>(v.data)[k];
+    case MAT_T_INT16:
+      return static_cast<const int16_t*>(v.data)[k];
+    case MAT_T_UINT16:
+      return static_cast<const uint16_t*>(v.data)[k];
+    case MAT_T_INT32:
+      return static_cast<const int32_t*>(v.data)[k];
+    case MAT_T_UINT32:
+      return static_cast<const uint32_t*>(v.data)[k];
+    case MAT_T_INT64:
+      return static_cast<double>(static_cast<const int64_t*>(v.data)[k]);
+    case MAT_T_UINT64:
+      return static_cast<double>(static_cast<const uint64_t*>(v.data)[k]);
+    default:
+      ADD_FAILURE() << "matio data type " << v.data_type;
+      return 0;
+  }
+}
+
+// Lists the file with both readers (names, classes, dimensions) and reads every real
+// numeric variable with both: the doubles must be the same bits. Returns the number of
+// elements compared.
+size_t CompareWithMatio(const std::string& path) {
+  internal::MatFile file(path);
+  mat_t* mat = Mat_Open(path.c_str(), MAT_ACC_RDONLY);
+  EXPECT_NE(mat, nullptr) << path;
+  if (mat == nullptr) return 0;
+  size_t compared = 0;
+  size_t index = 0;
+  while (matvar_t* info = Mat_VarReadNextInfo(mat)) {
+    EXPECT_LT(index, file.variables().size()) << path;
+    if (index >= file.variables().size()) {
+      Mat_VarFree(info);
+      break;
+    }
+    const internal::MatVariableInfo& mine = file.variables()[index];
+    EXPECT_EQ(mine.name, info->name) << path;
+    EXPECT_EQ(mine.mat_class, static_cast<int>(info->class_type)) << path << " " << mine.name;
+    EXPECT_EQ(mine.complex, info->isComplex != 0) << mine.name;
+    EXPECT_EQ(mine.logical, info->isLogical != 0) << mine.name;
+    EXPECT_EQ(mine.dims.size(), static_cast<size_t>(info->rank)) << mine.name;
+    for (int d = 0; d < info->rank && static_cast<size_t>(d) < mine.dims.size(); ++d) {
+      EXPECT_EQ(mine.dims[d], info->dims[d]) << mine.name;
+    }
+    if (mine.IsRealMatrix()) {
+      const internal::MatMatrix m = file.Read(index);
+      matvar_t* v = Mat_VarRead(mat, mine.name.c_str());
+      EXPECT_NE(v, nullptr) << mine.name;
+      if (v != nullptr) {
+        const size_t n = v->dims[0] * v->dims[1];
+        EXPECT_EQ(m.rows() * m.cols(), n) << mine.name;
+        size_t differ = 0;
+        for (size_t k = 0; k < n && k < m.rows() * m.cols(); ++k) {
+          const double a = m[k];
+          const double b = MatioElement(*v, k);
+          differ += std::memcmp(&a, &b, sizeof a) != 0;
+        }
+        EXPECT_EQ(differ, 0u) << path << ":" << mine.name;
+        compared += n;
+        Mat_VarFree(v);
+      }
+    }
+    Mat_VarFree(info);
+    ++index;
+  }
+  EXPECT_EQ(index, file.variables().size()) << path;
+  Mat_Close(mat);
+  return compared;
+}
+
+TEST(MatFile, ReadsEveryNumericVariableOfTheReferenceRecordsAsMatioDoes) {
+  const char* files[] = {
+      "fvsysid-flt_data/fAttasAil1.mat",          "fvsysid-flt_data/fAttasAilRud1.mat",
+      "fvsysid-flt_data/fAttasAilRud2.mat",       "fvsysid-flt_data/fAttasElv1.mat",
+      "fvsysid-flt_data/fAttasElv2.mat",          "fvsysid-flt_data/fAttasRud1.mat",
+      "sidpac-twin-otter/totter_f1_014_data.mat", "sidpac-twin-otter/totter_f1_017_data.mat"};
+  size_t total = 0;
+  for (const char* relative : files) {
+    const std::string path = DataPath(relative);
+    REQUIRE_REFERENCE_FILE(path);
+    const size_t plain = CompareWithMatio(path);
+    EXPECT_GT(plain, 0u) << path;
+    // The same file compressed, as MATLAB -v7 writes it, read by both.
+    const std::string packed = TempPath("_" + std::filesystem::path(path).filename().string());
+    std::ofstream(packed, std::ios::binary) << CompressedCopy(ReadFile(path));
+    EXPECT_EQ(CompareWithMatio(packed), plain) << packed;
+    total += plain;
+  }
+  // From 626 x 45 (each ATTAS elevator record) to 1001 x 90 (each Twin Otter fdata):
+  // 441,029 elements in all.
+  EXPECT_GT(total, 400000u);
+}
+
+// A v7.3 (HDF5) file is read through matio, as before.
+TEST(ReadMatRecord, ReadsAV73FileThroughMatio) {
+  const std::string path = TempPath(".mat");
+  std::remove(path.c_str());
+  mat_t* mat = Mat_CreateVer(path.c_str(), nullptr, MAT_FT_MAT73);
+  if (mat == nullptr) GTEST_SKIP() << "matio was built without HDF5";
+  MatVariable v = SmallMatrix();
+  size_t dims[2] = {4, 3};
+  matvar_t* var = Mat_VarCreate("flight", MAT_C_DOUBLE, MAT_T_DOUBLE, 2, dims,
+                                v.column_major.data(), MAT_F_DONT_COPY_DATA);
+  ASSERT_EQ(Mat_VarWrite(mat, var, MAT_COMPRESSION_NONE), 0);
+  Mat_VarFree(var);
+  Mat_Close(mat);
+  EXPECT_EQ(internal::MatFile(path).format(), internal::MatFormat::kV73);
+  MatReadOptions o;
+  o.columns = {{2, "x", ""}};
+  const Record r = ReadMatRecord(path, o);
+  ASSERT_EQ(r.num_samples(), 4);
+  EXPECT_EQ(r.values("x")[3], 13.0);
+  o.variable = "none";
+  ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
+                 {path, "no variable 'none'", "'flight' (4x3 double)"});
 }
 
 }  // namespace

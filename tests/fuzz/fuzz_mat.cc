@@ -1,6 +1,6 @@
 // SPDX-License-Identifier: Apache-2.0
-// The .mat reader (through matio) on any bytes: the only variable, time in column 1,
-// one channel in column 2.
+// The .mat reader (mlid's own v4/v5 reader, zlib for compressed variables; matio only for
+// v7.3) on any bytes: the only variable, time in column 1, one channel in column 2.
 #include "fuzz_input.h"
 #include "mlid/io/mat_reader.h"
 
