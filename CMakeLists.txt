@@ -246,7 +246,7 @@ target_include_directories(mlid SYSTEM PRIVATE
   "${Matio_INCLUDE_DIR}" "${MlidCholmod_INCLUDE_DIR}" ${LIBXML2_INCLUDE_DIRS} ${ZLIB_INCLUDE_DIRS}
   $<TARGET_PROPERTY:NLopt::nlopt,INTERFACE_INCLUDE_DIRECTORIES>)
 # On the files that open them only (the rest of the library compiles as before).
-set_source_files_properties(src/io/mat_reader.cc src/result_mat.cc PROPERTIES
+set_source_files_properties(src/io/mat_reader.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_MATIO_LIBRARY="${MLID_MATIO_SONAME}")
 set_source_files_properties(src/io/mat_file.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_ZLIB_LIBRARY="${MLID_ZLIB_SONAME}")

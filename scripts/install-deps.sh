@@ -7,9 +7,11 @@
 # batch jobs across machines (mpirun -np N mlid aerodb|montecarlo, docs/performance.md).
 # python3-scipy: its loadmat reads the .mat result back in the Python tests; octave: runs
 # examples/octave/read_result.m on it in CTest (67 MB download, --no-install-recommends).
+# zlib1g-dev: zlib's header for the .mat reader's compressed (v7) variables; libz is opened
+# on first use (src/io/mat_file.cc), and linked only into mat_reader_test.
 set -eu
 PACKAGES="build-essential cmake pkg-config git ca-certificates
-  libeigen3-dev libceres-dev libnlopt-cxx-dev libsuitesparse-dev libmatio-dev
+  libeigen3-dev libceres-dev libnlopt-cxx-dev libsuitesparse-dev libmatio-dev zlib1g-dev
   libgtest-dev libgmock-dev libbenchmark-dev
   libtoml11-dev nlohmann-json3-dev libcli11-dev
   libxml2-dev libxml2-utils

@@ -1,75 +1,56 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "mlid/result_mat.h"
 
-#include <matio.h>
-
 #include <Eigen/Core>
 #include <algorithm>
 #include <cstdint>
-#include <list>
+#include <cstring>
+#include <fstream>
 #include <string>
 #include <vector>
 
-#include "dynamic_library.h"
+#include "io/mat_file.h"
 #include "mlid/error.h"
 #include "mlid/gauss_newton.h"
+#include "mlid/version.h"
 
 namespace mlid {
 namespace {
 
-// matio is opened on first use (src/dynamic_library.h, docs/performance.md): the
-// functions the writer calls, looked up by name.
-struct MatioWriterApi {
-  decltype(&::Mat_CreateVer) CreateVer;
-  decltype(&::Mat_Close) Close;
-  decltype(&::Mat_VarCreate) VarCreate;
-  decltype(&::Mat_VarSetCell) VarSetCell;
-  decltype(&::Mat_VarWrite) VarWrite;
-  decltype(&::Mat_VarFree) VarFree;
-};
-
-const MatioWriterApi& Matio() {
-  static const MatioWriterApi api = [] {
-    const internal::DynamicLibrary library =
-        internal::DynamicLibrary::Open({MLID_MATIO_LIBRARY}, "to write .mat results");
-    MatioWriterApi a;
-    library.Bind(&a.CreateVer, "Mat_CreateVer");
-    library.Bind(&a.Close, "Mat_Close");
-    library.Bind(&a.VarCreate, "Mat_VarCreate");
-    library.Bind(&a.VarSetCell, "Mat_VarSetCell");
-    library.Bind(&a.VarWrite, "Mat_VarWrite");
-    library.Bind(&a.VarFree, "Mat_VarFree");
-    return a;
-  }();
-  return api;
-}
-
-// matio keeps pointers to the data it writes (MAT_F_DONT_COPY_DATA), so every buffer a
-// variable points into lives in the writer until the file is closed.
+// mlid's own writer of MATLAB v5 files (uncompressed, in the machine's byte order), the
+// elements the result needs: double matrices, logical columns, char rows and cells of them.
+// The format is the one src/io/mat_file.h reads (docs/record-formats.md); matio is needed
+// only to read v7.3 files.
 class MatWriter {
  public:
   explicit MatWriter(const std::string& path) : path_(path) {
-    // Mat_CreateVer truncates an existing file; a missing folder gives nullptr.
-    file_ = Matio().CreateVer(path.c_str(), nullptr, MAT_FT_MAT5);
-    if (file_ == nullptr) throw InputError("cannot create the .mat file '" + path + "'");
-  }
-  ~MatWriter() {
-    if (file_ != nullptr) Matio().Close(file_);
+    // Created (truncated) at once: a missing folder is named before anything is computed.
+    out_.open(path, std::ios::binary | std::ios::trunc);
+    if (!out_) throw InputError("cannot create the .mat file '" + path + "'");
+    std::string text = "MATLAB 5.0 MAT-file, Platform: " + std::string(kPlatform) +
+                       ", Created by: mlid " MLID_VERSION_STRING;
+    text.resize(116, ' ');
+    file_ = text;
+    file_.append(8, '\0');  // no subsystem data
+    const std::uint16_t version = 0x0100;
+    const std::uint16_t endian = ('M' << 8) | 'I';  // reads "IM" little-endian, "MI" big
+    Append(&file_, &version, 2);
+    Append(&file_, &endian, 2);
   }
   MatWriter(const MatWriter&) = delete;
   MatWriter& operator=(const MatWriter&) = delete;
 
   void Close() {
-    const int status = Matio().Close(file_);
-    file_ = nullptr;
-    if (status != 0) throw InputError("cannot write the .mat file '" + path_ + "'");
+    out_.write(file_.data(), static_cast<std::streamsize>(file_.size()));
+    out_.close();
+    if (!out_) throw InputError("cannot write the .mat file '" + path_ + "'");
   }
 
   void Matrix(const std::string& name, const Eigen::MatrixXd& m) {
-    doubles_.emplace_back(m);  // column-major, as MATLAB stores it
-    size_t dims[2] = {static_cast<size_t>(m.rows()), static_cast<size_t>(m.cols())};
-    Write(Matio().VarCreate(name.c_str(), MAT_C_DOUBLE, MAT_T_DOUBLE, 2, dims,
-                            doubles_.back().data(), MAT_F_DONT_COPY_DATA));
+    // Eigen::MatrixXd is column-major, as MATLAB stores it.
+    file_ += Numeric(name, internal::kMatDouble, 0, static_cast<std::uint64_t>(m.rows()),
+                     static_cast<std::uint64_t>(m.cols()), kMiDouble, m.data(),
+                     sizeof(double) * static_cast<std::size_t>(m.size()));
   }
   void Scalar(const std::string& name, double v) {
     Matrix(name, Eigen::MatrixXd::Constant(1, 1, v));
@@ -78,51 +59,79 @@ class MatWriter {
     Matrix(name, Eigen::Map<const Eigen::VectorXd>(v.data(), static_cast<Eigen::Index>(v.size())));
   }
   void Logical(const std::string& name, const std::vector<bool>& v) {
-    bytes_.emplace_back(v.begin(), v.end());
-    size_t dims[2] = {v.size(), 1};
-    Write(Matio().VarCreate(name.c_str(), MAT_C_UINT8, MAT_T_UINT8, 2, dims, bytes_.back().data(),
-                            MAT_F_DONT_COPY_DATA | MAT_F_LOGICAL));
+    const std::vector<std::uint8_t> bytes(v.begin(), v.end());
+    file_ += Numeric(name, internal::kMatUint8, kLogicalFlag, v.size(), 1, kMiUint8, bytes.data(),
+                     bytes.size());
   }
-  void Text(const std::string& name, const std::string& text) { Write(Char(name.c_str(), text)); }
+  void Text(const std::string& name, const std::string& text) { file_ += Char(name, text); }
   // A cell array of char, n×1 (or 1×n when `row`).
   void Cell(const std::string& name, const std::vector<std::string>& texts, bool row = false) {
-    size_t dims[2] = {row ? 1 : texts.size(), row ? texts.size() : 1};
-    matvar_t* cell = Matio().VarCreate(name.c_str(), MAT_C_CELL, MAT_T_CELL, 2, dims, nullptr, 0);
-    if (cell == nullptr) Fail(name);
-    for (size_t i = 0; i < texts.size(); ++i) {
-      matvar_t* element = Char(nullptr, texts[i]);
-      Matio().VarSetCell(cell, static_cast<int>(i), element);
-    }
-    Write(cell);
+    std::string parts;
+    for (const std::string& t : texts) parts += Char("", t);
+    file_ +=
+        Element(name, internal::kMatCell, 0, row ? 1 : texts.size(), row ? texts.size() : 1, parts);
   }
 
  private:
-  // A 1×N char (0×0 when empty, MATLAB's ''); name nullptr for a cell's element.
-  matvar_t* Char(const char* name, const std::string& text) {
-    texts_.push_back(text);
-    size_t dims[2] = {text.empty() ? 0u : 1u, text.size()};
-    matvar_t* v = Matio().VarCreate(name, MAT_C_CHAR, MAT_T_UTF8, 2, dims, texts_.back().data(),
-                                    MAT_F_DONT_COPY_DATA);
-    if (v == nullptr) Fail(name != nullptr ? name : text);
-    return v;
-  }
+  static constexpr std::uint32_t kMiInt8 = 1, kMiUint8 = 2, kMiInt32 = 5, kMiUint32 = 6,
+                                 kMiDouble = 9, kMiMatrix = 14, kMiUtf8 = 16;
+  static constexpr std::uint32_t kLogicalFlag = 0x0200;
+#if defined(__x86_64__)
+  static constexpr const char* kPlatform = "x86_64";
+#elif defined(__aarch64__)
+  static constexpr const char* kPlatform = "aarch64";
+#else
+  static constexpr const char* kPlatform = "unknown";
+#endif
 
-  void Write(matvar_t* v) {
-    if (v == nullptr) Fail("a variable");
-    const int status = Matio().VarWrite(file_, v, MAT_COMPRESSION_NONE);
-    const std::string name = v->name ? v->name : "";
-    Matio().VarFree(v);
-    if (status != 0) Fail(name);
+  static void Append(std::string* out, const void* data, std::size_t bytes) {
+    if (bytes > 0) out->append(static_cast<const char*>(data), bytes);
+  }
+  static void Word(std::string* out, std::uint32_t v) { Append(out, &v, 4); }
+  // A data element: its tag, its data, padding to 8 bytes.
+  static void Data(std::string* out, std::uint32_t type, const void* data, std::size_t bytes) {
+    Word(out, type);
+    Word(out, static_cast<std::uint32_t>(bytes));
+    Append(out, data, bytes);
+    out->append((8 - bytes % 8) % 8, '\0');
+  }
+  // An miMATRIX: array flags, dimensions, name, then `rest` (the data, or a cell's parts).
+  std::string Element(const std::string& name, int mat_class, std::uint32_t flags,
+                      std::uint64_t rows, std::uint64_t cols, const std::string& rest) const {
+    if (rows > 0x7fffffff || cols > 0x7fffffff || name.size() > 0xffff) Fail(name);
+    std::string body;
+    const std::uint32_t array_flags[2] = {static_cast<std::uint32_t>(mat_class) | flags, 0};
+    Data(&body, kMiUint32, array_flags, sizeof array_flags);
+    const std::int32_t dims[2] = {static_cast<std::int32_t>(rows), static_cast<std::int32_t>(cols)};
+    Data(&body, kMiInt32, dims, sizeof dims);
+    Data(&body, kMiInt8, name.data(), name.size());
+    body += rest;
+    if (body.size() > 0xffffffffu) Fail(name);
+    std::string element;
+    Word(&element, kMiMatrix);
+    Word(&element, static_cast<std::uint32_t>(body.size()));
+    return element + body;
+  }
+  std::string Numeric(const std::string& name, int mat_class, std::uint32_t flags,
+                      std::uint64_t rows, std::uint64_t cols, std::uint32_t type, const void* data,
+                      std::size_t bytes) const {
+    std::string rest;
+    Data(&rest, type, data, bytes);
+    return Element(name, mat_class, flags, rows, cols, rest);
+  }
+  // A 1×N char (0×0 when empty, MATLAB's ''), its UTF-8 bytes as miUTF8 as matio wrote it;
+  // name "" for a cell's element.
+  std::string Char(const std::string& name, const std::string& text) const {
+    return Numeric(name, internal::kMatChar, 0, text.empty() ? 0 : 1, text.size(), kMiUtf8,
+                   text.data(), text.size());
   }
   [[noreturn]] void Fail(const std::string& what) const {
     throw InputError("cannot write '" + what + "' to the .mat file '" + path_ + "'");
   }
 
   std::string path_;
-  mat_t* file_ = nullptr;
-  std::list<Eigen::MatrixXd> doubles_;  // std::list: element addresses stay put
-  std::list<std::vector<std::uint8_t>> bytes_;
-  std::list<std::string> texts_;
+  std::ofstream out_;
+  std::string file_;
 };
 
 }  // namespace

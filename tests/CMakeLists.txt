@@ -112,6 +112,11 @@ if(TARGET mat_reader_test)
   target_include_directories(mat_reader_test SYSTEM PRIVATE "${Matio_INCLUDE_DIR}")
   target_link_libraries(mat_reader_test PRIVATE "${Matio_LIBRARY}" ZLIB::ZLIB)
 endif()
+# The .mat result (mlid's own writer) read back by matio.
+if(TARGET result_mat_test)
+  target_include_directories(result_mat_test SYSTEM PRIVATE "${Matio_INCLUDE_DIR}")
+  target_link_libraries(result_mat_test PRIVATE "${Matio_LIBRARY}")
+endif()
 
 # The batch tests over MPI ranks (mpirun -np 2 and 3 against one process).
 add_subdirectory(mpi)

@@ -11,7 +11,7 @@
 namespace mlid {
 
 /// Writes an estimate (or a prediction) and its time histories as a MATLAB v5 .mat file
-/// (uncompressed, through matio), for MATLAB and Octave users: `r = load('result.mat')`.
+/// (uncompressed, by mlid's own writer), for MATLAB and Octave users: `r = load('result.mat')`.
 /// The variables (docs/python.md, "The .mat result"), all top-level and named as in the
 /// result JSON where it has the same quantity:
 ///

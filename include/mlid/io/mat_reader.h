@@ -29,11 +29,13 @@ struct MatReadOptions {
   bool allow_missing_values = false;
 };
 
-/// Reads a MATLAB v5 (or v7.3, when matio was built with HDF5) file through matio.
-/// Throws InputError naming file, variable and column for a missing variable, a
+/// Reads a MATLAB v4 or v5 file (compressed variables too) with mlid's own reader, or a
+/// v7.3 file (HDF5) through matio, opened on first use. Throws InputError naming file,
+/// variable and column for a missing variable, a
 /// non-numeric or non-2-D variable, a column out of range, NaN samples (unless
-/// options.allow_missing_values), infinite samples and
-/// time-axis faults.
+/// options.allow_missing_values), infinite samples and time-axis faults, and naming
+/// file, variable and byte offset for a damaged file ("f.mat:flight: ... (at byte 312):
+/// the file is damaged"); memory is bounded by the bytes the file holds.
 ///
 /// Real double, single and integer matrices are read (converted to double);
 /// complex, logical, sparse, char, struct and cell variables are refused. With an
