@@ -760,6 +760,24 @@ TEST(MatFile, ReadsEveryNumericVariableOfTheReferenceRecordsAsMatioDoes) {
   EXPECT_GT(total, 400000u);
 }
 
+// Files Octave 7 wrote (save -v7: compressed, -v6, -v4) of every class: double, single,
+// int16, int64, uint8, logical, complex, char, struct, cell, sparse, 3-D, empty. Both
+// readers list the same names, classes, sizes and flags, and read the same bits.
+TEST(MatFile, ListsAndReadsOctavesFilesAsMatioDoes) {
+  const std::string corpus = std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/";
+  // x, s, i16, i64, u8, sc, small: 40 + 40 + 40 + 4 + 10 + 1 + 4 elements.
+  EXPECT_EQ(CompareWithMatio(corpus + "octave_v7.mat"), 139u);
+  EXPECT_EQ(CompareWithMatio(corpus + "octave_v6.mat"), 139u);
+  // -v4 keeps x, s (as double), small, sc and c.
+  EXPECT_EQ(CompareWithMatio(corpus + "octave_v4.mat"), 85u);
+  internal::MatFile v7(corpus + "octave_v7.mat");
+  std::string all;
+  for (const internal::MatVariableInfo& v : v7.variables()) all += v.Describe() + " ";
+  ExpectContains(
+      all, {"'z' (10x4 complex double)", "'lg' (10x4 logical)", "'sp' (4x4 sparse)",
+            "'st' (1x1 struct)", "'ce' (1x3 cell)", "'big' (2x3x4 double)", "'e' (0x0 double)"});
+}
+
 // A v7.3 (HDF5) file is read through matio, as before.
 TEST(ReadMatRecord, ReadsAV73FileThroughMatio) {
   const std::string path = TempPath(".mat");
