@@ -538,24 +538,26 @@ TEST(ReadMatRecord, ReadsACompressedV5MatrixAsTheUncompressedOne) {
       13.0);
 }
 
-// Compressed data that do not match their header: the matrix tag inside declares 2 GB
-// where 160 bytes inflate (tests/fuzz/corpus/mat), the stream runs on past what the tag
-// declares, stops short, is not zlib, or holds another compressed element.
+// Compressed data that do not match their header (tests/fuzz/corpus/mat): the matrix tag
+// inside declares 2 GB in 89 compressed bytes (more than deflate's 1032:1 can hold: refused
+// before anything inflates), or 960 bytes where 160 inflate; the stream runs on past what
+// the tag declares, stops short, is not zlib, or holds another compressed element.
 TEST(ReadMatRecord, ForgedCompressedVariablesAreRefused) {
   const std::string corpus = std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/";
   MatReadOptions o;
   o.columns = {{2, "x", ""}};
   o.variable = "flight";
-  ExpectContains(MessageOf([&] {
-                   ReadMatRecord(corpus + "compressed_declares_more_than_it_inflates.mat", o);
-                 }),
-                 {"compressed_declares_more_than_it_inflates.mat:flight",
-                  "the compressed data end after 160 of the 2147483640 bytes the variable declares",
-                  "inflated from byte 128", "damaged"});
-  // 134 MB of zeros declared, 1 MB present: refused after inflating what is there.
-  o.variable = "z";
-  ExpectContains(MessageOf([&] { ReadMatRecord(corpus + "compressed_zeros_short.mat", o); }),
-                 {"compressed_zeros_short.mat:z", "the compressed data end after", "damaged"});
+  ExpectContains(
+      MessageOf(
+          [&] { ReadMatRecord(corpus + "compressed_declares_more_than_it_inflates.mat", o); }),
+      {"compressed_declares_more_than_it_inflates.mat: variable #1: the compressed matrix "
+       "declares 2147483632 bytes, more than its 89 compressed bytes inflate to (at most 92624)",
+       "inflated from byte 128", "damaged"});
+  ExpectContains(MessageOf([&] { ReadMatRecord(corpus + "compressed_ends_short.mat", o); }),
+                 {"compressed_ends_short.mat:flight: the compressed data end after 160 of the 960 "
+                  "bytes the variable declares (at byte 160 of the variable inflated from byte "
+                  "128)",
+                  "damaged"});
 
   std::string element;
   {
@@ -592,18 +594,19 @@ TEST(ReadMatRecord, ForgedCompressedVariablesAreRefused) {
                   "damaged"});
 }
 
-// A compressed variable declaring 16384 x 8192 uint8 elements (134 MB) inflates as a
-// growing buffer: refused when the stream ends, in well under a second, having held at
-// most twice what inflated (1 MB) rather than what was declared.
-TEST(ReadMatRecord, ACompressedVariableDeclaringMuchIsRefusedQuickly) {
+// A compressed variable declaring 1100 x 1000 uint8 elements (1.1 MB, within what its
+// 1077 compressed bytes could inflate to) of which 1 MB is present: the buffer grows with
+// the data and the variable is refused where the stream ends, quickly.
+TEST(ReadMatRecord, ACompressedVariableThatEndsShortIsRefusedQuickly) {
   const std::string path =
       std::string(MLID_SOURCE_DIR) + "/tests/fuzz/corpus/mat/compressed_zeros_short.mat";
   MatReadOptions o;
   o.columns = {{2, "x", ""}};
   const auto start = std::chrono::steady_clock::now();
   ExpectContains(MessageOf([&] { ReadMatRecord(path, o); }),
-                 {"compressed_zeros_short.mat:z",
-                  "the compressed data end after 1048632 of the 134217784 bytes", "damaged"});
+                 {"compressed_zeros_short.mat:z: the compressed data end after 1048632 of the "
+                  "1100056 bytes the variable declares",
+                  "damaged"});
   // Generous for sanitizer builds; the point is "not minutes" (issue 15's matio input).
   EXPECT_LT(std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count(), 5.0);
 }

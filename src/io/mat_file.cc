@@ -29,6 +29,8 @@ constexpr std::uint32_t kComplexFlag = 0x0800, kLogicalFlag = 0x0200;
 // The most a header (array flags, dimensions, name, field names) may take: 16,000
 // dimensions or a 65 kB name, far beyond MATLAB's (a name of at most 63 characters).
 constexpr std::uint64_t kMaxHeaderBytes = 65536;
+// zlib's deflate inflates at most 1032:1; a little more for the stream's header and trailer.
+constexpr std::uint64_t kMaxInflateRatio = 1040;
 // A top-level matrix holds at least its array flags (16 bytes), dimensions (16) and name
 // (8, packed).
 constexpr std::uint32_t kMinMatrixBytes = 40;
@@ -239,6 +241,7 @@ class ElementBytes {
   ElementBytes& operator=(const ElementBytes&) = delete;
 
   bool compressed() const { return compressed_; }
+  std::uint32_t stored_bytes() const { return stored_bytes_; }
   std::uint64_t limit() const { return limit_; }
   // The compressed element's size once its matrix tag is known.
   void set_limit(std::uint64_t limit) { limit_ = limit; }
@@ -456,6 +459,15 @@ std::uint64_t ReadMatrixHeader(ElementBytes& e, MatVariableInfo* info) {
     if (bytes < kMinMatrixBytes) {
       e.Damaged("the compressed matrix element of " + std::to_string(bytes) +
                     " bytes is too short to hold its array flags, dimensions and name",
+                0);
+    }
+    // Deflate packs at most 1032 bytes into one (258-byte matches of 2 bits): a matrix
+    // declared larger than its compressed bytes can hold is refused before it inflates.
+    const std::uint64_t most = kMaxInflateRatio * std::uint64_t{e.stored_bytes()} + 64;
+    if (8 + std::uint64_t{bytes} > most) {
+      e.Damaged("the compressed matrix declares " + std::to_string(bytes) +
+                    " bytes, more than its " + std::to_string(e.stored_bytes()) +
+                    " compressed bytes inflate to (at most " + std::to_string(most) + ")",
                 0);
     }
     e.set_limit(8 + std::uint64_t{bytes});

@@ -5,8 +5,9 @@
 //
 // Memory is bounded by what the file holds: no size a header declares is allocated before
 // it is checked against the bytes present (uncompressed) or the data have inflated to it
-// (compressed: the buffer grows as the stream inflates, up to the declared size; a stream
-// that ends short or runs long is refused). Listing inflates only the first few hundred
+// (compressed: a size beyond deflate's 1032:1 of the compressed bytes is refused at once,
+// and the buffer grows as the stream inflates, up to the declared size; a stream that ends
+// short or runs long is refused). Listing inflates only the first few hundred
 // bytes of a compressed variable. Nothing nests: the contents of cells and structs are
 // never read, and a compressed element may hold only a matrix.
 #ifndef MLID_SRC_IO_MAT_FILE_H_
