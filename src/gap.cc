@@ -16,6 +16,9 @@
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
+#include "mlid/aircraft/derivative_set_io.h"
+#include "mlid/aircraft/derivative_set_model.h"
+#include "mlid/aircraft/flight_case.h"
 #include "mlid/batch.h"
 #include "mlid/error.h"
 #include "mlid/instruments.h"
@@ -1039,6 +1042,43 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       g.unexplained_cells.push_back(ranked[k].second);
     }
   }
+  // The simulator after selection, for WriteCorrectedSimulator.
+  if (adjusted) {
+    for (const Parameter& p : at.parameters()) {
+      const int before = c.parameters.Find(p.name);
+      const bool added = before < 0;
+      if (!added && c.parameters.parameters()[static_cast<size_t>(before)].value == p.value) {
+        continue;
+      }
+      GapParameter q;
+      q.name = p.name;
+      q.value = p.value;
+      q.std_dev = kNaN;
+      for (int i : g.accepted) {
+        for (const GapParameter& k : g.candidates[static_cast<size_t>(i)].parameters) {
+          if (k.name == p.name) q.std_dev = k.std_dev;
+        }
+      }
+      for (const GapDerivative& d : g.derivatives) {
+        if (d.name == p.name && options.free_derivatives && !std::isfinite(q.std_dev)) {
+          q.std_dev = d.sigma;
+        }
+      }
+      g.corrected_parameters.push_back(q);
+    }
+  }
+  // The simulator's derivative set: the [aircraft] flight file's aerodynamics, when they
+  // are one (its model is wrapped: outputs selected, instruments).
+  if (c.derivative_set && !c.model_path.empty()) {
+    try {
+      const aircraft::FlightCase flight = aircraft::LoadFlightCase(c.model_path);
+      if (const auto* set = dynamic_cast<const aircraft::DerivativeSetModel*>(flight.aero.get())) {
+        g.simulator_set = set->set();
+      }
+    } catch (const InputError&) {
+      // Not a flight file (a text model with a mapping): no set to correct.
+    }
+  }
   bool effect = false;
   for (const Term& t : chosen) effect = effect || t.effect != "derivative";
   g.explained_fraction = g.gap_significant && g.gap_before > 0.0
@@ -1363,6 +1403,78 @@ std::string GapJson(const GapSummary& g) {
   }
   j["derivatives"] = derivatives;
   return j.dump(2) + "\n";
+}
+
+std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
+                                                 const std::string& directory) {
+  std::error_code error;
+  std::filesystem::create_directories(directory, error);
+  if (error) {
+    throw InputError("gap: cannot create the directory '" + directory + "': " + error.message());
+  }
+  std::vector<std::string> written;
+  std::ostringstream fixes;
+  fixes << "# The simulator after mlid gap's accepted terms (docs/gap.md, \"The corrected "
+           "simulator\").\n# verdict: "
+        << g.verdict << "\n";
+  if (g.simulator_set) {
+    aircraft::DerivativeSet set = *g.simulator_set;
+    std::string changed;
+    for (const GapParameter& p : g.corrected_parameters) {
+      if (aircraft::AeroTerm* t = set.FindTerm(p.name)) {
+        if (!t->value.is_constant()) continue;  // only constant terms are estimated
+        t->value = GriddedTable(p.value);
+        if (std::isfinite(p.std_dev)) t->sigma = GriddedTable(p.std_dev);
+        changed += (changed.empty() ? "" : ", ") + p.name;
+      }
+    }
+    set.provenance += std::string(set.provenance.empty() ? "" : "; ") +
+                      "corrected by mlid gap (verdict " + g.verdict + ")" +
+                      (changed.empty() ? "" : ": " + changed);
+    const std::string path = directory + "/derivative_set.toml";
+    aircraft::WriteDerivativeSetFile(path, set);
+    written.push_back(path);
+  }
+  // The terms: derivatives, the instrument model in the case file's own syntax, and the
+  // control-system terms (ControlEffectsModel) with their parameter names.
+  fixes << "\n[derivatives]\n";
+  std::ostringstream instruments, controls;
+  for (const GapParameter& p : g.corrected_parameters) {
+    char value[64];
+    std::snprintf(value, sizeof value, "%.17g", p.value);
+    const auto dot = p.name.rfind('.');
+    const std::string owner = dot == std::string::npos ? "" : p.name.substr(0, dot);
+    const std::string term = dot == std::string::npos ? p.name : p.name.substr(dot + 1);
+    const bool output =
+        std::find(g.output_names.begin(), g.output_names.end(), owner) != g.output_names.end();
+    const bool input =
+        std::find(g.input_names.begin(), g.input_names.end(), owner) != g.input_names.end();
+    char sigma[64] = "";
+    if (std::isfinite(p.std_dev)) std::snprintf(sigma, sizeof sigma, "  # ± %.3g", p.std_dev);
+    if (output) {
+      // The case file's syntax, held at the estimate: a bias, scale or delay is a key of
+      // the output's table, a lever-arm component one of its position table.
+      const bool position = term == "x" || term == "y" || term == "z";
+      instruments << "[instruments." << owner << "]\n"
+                  << (position ? "position = { " + term + " = " : term + " = ")
+                  << "{ value = " << value << ", free = false }" << (position ? " }" : "") << sigma
+                  << "\n";
+    } else if (input) {
+      controls << "[control_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
+    } else {
+      fixes << p.name << " = " << value << sigma << "\n";
+    }
+  }
+  fixes << "\n# The instrument model, as a case file's [instruments] reads it.\n"
+        << instruments.str()
+        << "\n# The control-system terms (ControlEffectsModel, docs/control-system.md).\n"
+        << controls.str();
+  const std::string path = directory + "/fixes.toml";
+  std::ofstream out(path, std::ios::binary);
+  out << fixes.str();
+  if (!out) throw InputError("gap: cannot write '" + path + "'");
+  written.push_back(path);
+  return written;
 }
 
 GapFile ParseGapText(const std::string& text, const std::string& source_name,

@@ -11,6 +11,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <memory>
 #include <random>
 #include <string>
@@ -18,6 +19,7 @@
 
 #include "gap_test_support.h"
 #include "mlid/aircraft/control_effects.h"
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/flight_case.h"
 #include "mlid/error.h"
 #include "mlid/instruments.h"
@@ -160,6 +162,34 @@ TEST(Gap, AnAlphaVaneAheadOfTheCgIsFoundAsItsPosition) {
   EXPECT_LT(std::abs(best.parameters[0].value - 4.0), 2.0 * best.parameters[0].std_dev)
       << best.parameters[0].value << " ± " << best.parameters[0].std_dev;
   EXPECT_LT(std::abs(g.gap_after), g.gap_limit);
+
+  // The corrected simulator: the derivative set unchanged but for its provenance, and the
+  // vane's position as a case file's [instruments] reads it — loaded back, it flies the
+  // proof record as the diagnosis' corrected model did.
+  const std::string dir = testing::TempDir() + "/gap_test/corrected_position";
+  const std::vector<std::string> files = WriteCorrectedSimulator(g, dir);
+  ASSERT_EQ(files.size(), 2u);
+  ASSERT_EQ(g.corrected_parameters.size(), 1u);
+  EXPECT_EQ(g.corrected_parameters[0].name, "alpha.x");
+  std::ifstream in(dir + "/fixes.toml");
+  const std::string fixes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  EXPECT_NE(fixes.find("[instruments.alpha]\nposition = { x = { value = "), std::string::npos)
+      << fixes;
+  const aircraft::DerivativeSet set = aircraft::LoadDerivativeSetFile(dir + "/derivative_set.toml");
+  EXPECT_NE(set.provenance.find("corrected by mlid gap"), std::string::npos);
+  const std::string text =
+      "[case]\nname = \"corrected\"\n[aircraft]\nflight = \"" + kDir +
+      "/flight_3211.toml\"\nreduction = \"longitudinal\"\n"
+      "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n"
+      "[[records]]\nfile = \"airplane_0.csv\"\ninitial_state = \"measured\"\n" +
+      fixes.substr(fixes.find("[instruments."));
+  const std::string case_path = testing::TempDir() + "/gap_test/corrected.toml";
+  std::ofstream(case_path) << text;
+  const CaseDefinition corrected = LoadCaseFile(case_path);
+  const ParameterSet& p = corrected.parameters;
+  ASSERT_GE(p.Find("alpha.x"), 0);
+  EXPECT_EQ(p[p.IndexOrThrow("alpha.x")].value, g.corrected_parameters[0].value);
+  EXPECT_FALSE(p[p.IndexOrThrow("alpha.x")].free);
 }
 
 TEST(Gap, AWrongDerivativeIsNamed) {

@@ -3,9 +3,11 @@
 #define MLID_GAP_H_
 
 #include <Eigen/Core>
+#include <optional>
 #include <string>
 #include <vector>
 
+#include "mlid/aircraft/derivative_set.h"
 #include "mlid/case_file.h"
 #include "mlid/segment.h"
 #include "mlid/statistics.h"
@@ -361,6 +363,13 @@ struct GapSummary {
   }
   /// The qualification figures of the proof records, in the case's order.
   std::vector<GapQualification> qualification;
+  /// The simulator after selection: every parameter whose value is not the simulator's
+  /// (a derivative refitted or accepted) or that an accepted term added (its effect or
+  /// instrument parameter), at its final value; std_dev where the fit gave one.
+  std::vector<GapParameter> corrected_parameters;
+  /// The simulator's own derivative set, when its model is a derivative-set aircraft
+  /// (WriteCorrectedSimulator writes it with corrected_parameters' derivatives).
+  std::optional<aircraft::DerivativeSet> simulator_set;
 
   /// A few lines: the verdict, the gap before and after, the best candidates.
   std::string BriefReport() const;
@@ -383,6 +392,15 @@ struct GapSummary {
 /// The candidate fits of a step run on options.threads threads.
 GapSummary DiagnoseGap(const CaseDefinition& simulator, const std::vector<GapRole>& roles,
                        const GapOptions& options = {});
+
+/// Writes the corrected simulator of a diagnosis into `directory` (created if missing;
+/// docs/gap.md, "The corrected simulator"): `derivative_set.toml`, the simulator's set with
+/// the corrected derivatives (when the simulator has a set), and `fixes.toml`, every
+/// corrected parameter with its value and σ, the instrument terms as the case file's
+/// `[instruments]` reads them. Returns the paths written. Throws InputError when a file
+/// cannot be written.
+std::vector<std::string> WriteCorrectedSimulator(const GapSummary& summary,
+                                                 const std::string& directory);
 
 /// Writes the report of a diagnosis (docs/gap.md, "The report"): one self-contained HTML
 /// file at `html_path` and its Markdown twin beside it (report.h), in the memo's stages —
