@@ -4,6 +4,7 @@
 #include <Eigen/Cholesky>
 #include <Eigen/Eigenvalues>
 #include <Eigen/QR>
+#include <algorithm>
 #include <array>
 #include <cmath>
 #include <limits>
@@ -306,7 +307,7 @@ class ForwardPass {
       if (!Predict(k)) return false;
     }
     r_.mean_normalised_innovation_squared = n_ > 0 ? nis_sum_ / n_ : 0.0;
-    r_.log_likelihood = -r_.cost - 0.5 * n_ * ny_ * std::log(kTwoPi);
+    r_.log_likelihood = -r_.cost - 0.5 * used_ * std::log(kTwoPi);
     return true;
   }
 
@@ -334,9 +335,30 @@ class ForwardPass {
     }
     r_.predicted_outputs.col(k) = y_;
     nu_ = z - y_;
+    // Deleted samples (Segment::output_used): the update uses the outputs present at k
+    // only. A deleted output o gets C_o = 0, ν_o = 0 and R's row and column o replaced by
+    // e_o: B is block-diagonal with B_oo = 1, K's column o is 0, and the sample's term
+    // ½ (νᵀ B⁻¹ ν + ln det B) is that of the present outputs (B_S = C_S P⁻ C_Sᵀ + R_SS).
+    deleted_.clear();
+    for (int o = 0; o < ny_ && segment_.output_used.size() != 0; ++o) {
+      if (segment_.output_used(o, k) == 0.0) deleted_.push_back(o);
+    }
+    const Eigen::MatrixXd* noise = &measurement_noise_;
+    if (!deleted_.empty()) {
+      noise_k_ = measurement_noise_;
+      for (int o : deleted_) {
+        c_.row(o).setZero();
+        nu_[o] = 0.0;
+        noise_k_.row(o).setZero();
+        noise_k_.col(o).setZero();
+        noise_k_(o, o) = 1.0;
+      }
+      noise = &noise_k_;
+    }
+    used_ += ny_ - static_cast<int>(deleted_.size());
     pct_.noalias() = p_pred_ * c_.transpose();
     b_.noalias() = c_ * pct_;
-    b_ += measurement_noise_;
+    b_ += *noise;
     Symmetrize(b_);
     llt_.compute(b_);
     if (llt_.info() != Eigen::Success || !(llt_.rcond() > kEpsilon)) {
@@ -357,7 +379,7 @@ class ForwardPass {
     if (options_.joseph_form) {
       a_.noalias() = i_kc_ * p_pred_;
       p_.noalias() = a_ * i_kc_.transpose();
-      pct_.noalias() = k_gain_ * measurement_noise_;
+      pct_.noalias() = k_gain_ * (*noise);
       p_.noalias() += pct_ * k_gain_.transpose();
     } else {
       p_.noalias() = i_kc_ * p_pred_;
@@ -382,7 +404,15 @@ class ForwardPass {
     nis_sum_ += nis;
     r_.innovations.col(k) = nu_;
     r_.normalised_innovation_squared[k] = nis;
+    for (int o : deleted_) {
+      // Not used: no innovation, no ratio (the histories hold NaN there).
+      r_.innovations(o, k) = kNaN;
+    }
     for (int i = 0; i < ny_; ++i) {
+      if (std::find(deleted_.begin(), deleted_.end(), i) != deleted_.end()) {
+        run_[i] = 0;
+        continue;
+      }
       const double normalised = nu_[i] / std::sqrt(b_(i, i));
       r_.normalised_innovations(i, k) = normalised;
       const double ratio = normalised * normalised;
@@ -454,6 +484,11 @@ class ForwardPass {
   ModelJacobians jac_h_;
   const double t0_;
   double nis_sum_ = 0.0;
+  // The outputs deleted at the current sample, R with them replaced, and the count of
+  // the (sample, output) pairs used.
+  std::vector<int> deleted_;
+  Eigen::MatrixXd noise_k_;
+  int used_ = 0;
 };
 
 // The Rauch-Tung-Striebel backward pass over the filtered result *r (n ≥ 1 samples);

@@ -297,5 +297,118 @@ TEST(ExtendedKalman, ReportsBadInputWithoutThrowing) {
   EXPECT_FALSE(e.smoothed);
 }
 
+// ---- Deleted samples (Segment::output_used): not used in the update ----
+
+// The ATTAS model with a third output (Za α + Zde δe).
+struct AttasWithAz : testing::AttasShortPeriod {
+  static constexpr int kNumOutputs = 3;
+  static ModelSignature Signature() {
+    ModelSignature s = testing::AttasShortPeriod::Signature();
+    s.outputs.push_back("az");
+    return s;
+  }
+  template <typename T>
+  bool Outputs(double, const T* x, const T* u, const T* p, const double*, T* y) const {
+    y[0] = x[0];
+    y[1] = x[1];
+    y[2] = p[1] * x[0] + p[3] * u[0];
+    return true;
+  }
+};
+
+struct DeletionSetup {
+  Eigen::VectorXd theta = Eigen::Map<const Eigen::VectorXd>(kAttasTruth, 8);
+  Eigen::MatrixXd f = Eigen::Vector2d(0.01, 0.03).asDiagonal();
+  Eigen::MatrixXd p0 = Eigen::Vector2d(1e-4, 4e-4).asDiagonal();
+  Eigen::Vector2d x0{0.05, 0.01};
+};
+
+TEST(ExtendedKalmanDeletion, AMaskOfOnesIsNoMask) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const DeletionSetup d;
+  const Eigen::MatrixXd r = Eigen::Vector2d(4e-6, 9e-6).asDiagonal();
+  const Segment s = AttasSegment(5);
+  Segment ones = s;
+  ones.output_used = Eigen::MatrixXd::Ones(2, s.num_samples());
+  const ExtendedKalmanResult a = RunExtendedKalmanFilter(model, s, d.theta, d.f, r, d.x0, d.p0);
+  const ExtendedKalmanResult b = RunExtendedKalmanFilter(model, ones, d.theta, d.f, r, d.x0, d.p0);
+  ASSERT_TRUE(a.ok() && b.ok()) << a.message << b.message;
+  EXPECT_EQ(a.cost, b.cost);
+  EXPECT_EQ(a.log_likelihood, b.log_likelihood);
+  EXPECT_TRUE(a.filtered_states == b.filtered_states);
+  EXPECT_TRUE(a.smoothed_states == b.smoothed_states);
+  EXPECT_TRUE(a.innovations == b.innovations);
+}
+
+// An output deleted at every sample is an output not measured: the filter and smoother
+// of the three-output model equal those of the two-output one (a full R, whose az row
+// and column the deletion replaces).
+TEST(ExtendedKalmanDeletion, AnOutputDeletedThroughoutIsNotMeasured) {
+  const AutoDiffModel<testing::AttasShortPeriod> two(testing::AttasShortPeriod::Signature());
+  const AutoDiffModel<AttasWithAz> three(AttasWithAz::Signature());
+  const DeletionSetup d;
+  Eigen::MatrixXd r2(2, 2), r3(3, 3);
+  r2 << 4e-6, 1e-6, 1e-6, 9e-6;
+  r3 << 4e-6, 1e-6, 2e-6, 1e-6, 9e-6, 3e-6, 2e-6, 3e-6, 1e-5;
+  const Segment s = AttasSegment(5);
+  Segment s3 = s;
+  s3.measurements.conservativeResize(3, Eigen::NoChange);
+  s3.measurements.row(2).setZero();
+  s3.output_used = Eigen::MatrixXd::Ones(3, s.num_samples());
+  s3.output_used.row(2).setZero();
+  const ExtendedKalmanResult a = RunExtendedKalmanFilter(two, s, d.theta, d.f, r2, d.x0, d.p0);
+  const ExtendedKalmanResult b = RunExtendedKalmanFilter(three, s3, d.theta, d.f, r3, d.x0, d.p0);
+  ASSERT_TRUE(a.ok() && b.ok()) << a.message << b.message;
+  EXPECT_NEAR(b.cost, a.cost, 1e-12 * std::abs(a.cost));
+  EXPECT_NEAR(b.log_likelihood, a.log_likelihood, 1e-12 * std::abs(a.log_likelihood));
+  EXPECT_LT(MaxAbs(b.filtered_states - a.filtered_states), 1e-15);
+  EXPECT_LT(MaxAbs(b.smoothed_states - a.smoothed_states), 1e-15);
+  EXPECT_LT(MaxAbs(b.smoothed_covariances[100] - a.smoothed_covariances[100]), 1e-18);
+  EXPECT_LT(MaxAbs(b.innovations.topRows(2) - a.innovations), 1e-15);
+  EXPECT_TRUE(b.innovations.row(2).array().isNaN().all());
+  EXPECT_EQ(b.innovation_ratio_exceedances[2], 0);
+  EXPECT_LT(MaxAbs(b.gains[50].col(2)), 1e-300);
+}
+
+// q deleted from 4 s to 6 s: the update there is the scalar one of α (K = P⁻ cᵀ / b,
+// b = c P⁻ cᵀ + R_αα), the covariance grows over the gap and the smoother bridges it.
+TEST(ExtendedKalmanDeletion, AWindowIsBridgedWithThePresentOutputs) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const DeletionSetup d;
+  const Eigen::MatrixXd r = Eigen::Vector2d(4e-6, 9e-6).asDiagonal();
+  const Segment s = AttasSegment(5);
+  Segment cut = s;
+  cut.output_used = Eigen::MatrixXd::Ones(2, s.num_samples());
+  int first = -1, last = -1;
+  for (int k = 0; k < s.num_samples(); ++k) {
+    if (s.time_s[k] < 4.0 || s.time_s[k] > 6.0) continue;
+    cut.output_used(1, k) = 0.0;
+    cut.measurements(1, k) = 0.0;
+    if (first < 0) first = k;
+    last = k;
+  }
+  const ExtendedKalmanResult a = RunExtendedKalmanFilter(model, s, d.theta, d.f, r, d.x0, d.p0);
+  const ExtendedKalmanResult b = RunExtendedKalmanFilter(model, cut, d.theta, d.f, r, d.x0, d.p0);
+  ASSERT_TRUE(a.ok() && b.ok()) << a.message << b.message;
+  const int k = (first + last) / 2;
+  const Eigen::MatrixXd& p = b.predicted_covariances[k];
+  const Eigen::Vector2d c(1.0, 0.0);
+  const double bk = c.dot(p * c) + r(0, 0);
+  const Eigen::Vector2d gain = p * c / bk;
+  EXPECT_LT(MaxAbs(b.gains[k].col(0) - gain), 1e-12 * MaxAbs(gain));
+  EXPECT_EQ(MaxAbs(b.gains[k].col(1)), 0.0);
+  EXPECT_NEAR(b.innovation_covariances[k](0, 0), bk, 1e-15);
+  // q is not observed over the gap: its variance grows there, above the clean filter's.
+  EXPECT_GT(b.filtered_covariances[last](1, 1), 2.0 * a.filtered_covariances[last](1, 1));
+  EXPECT_GT(b.filtered_covariances[last](1, 1), b.filtered_covariances[first](1, 1));
+  // Before the gap both filters are the same.
+  EXPECT_LT(MaxAbs(b.filtered_states.leftCols(first) - a.filtered_states.leftCols(first)), 1e-15);
+  // The smoother brings the gap's q variance down again (the data after it).
+  EXPECT_LT(b.smoothed_covariances[last](1, 1), 0.5 * b.filtered_covariances[last](1, 1));
+  // The log-likelihood counts the samples used.
+  const int used = 2 * s.num_samples() - (last - first + 1);
+  EXPECT_NEAR(b.log_likelihood, -b.cost - 0.5 * used * std::log(6.283185307179586), 1e-9);
+}
+
 }  // namespace
 }  // namespace mlid

@@ -1490,5 +1490,261 @@ TEST(FilterError, FullProcessNoiseNeedsAFilterThatEstimatesR) {
   }
 }
 
+// ---- Deleted samples (failed-channel deletion, issue 12) in the three filters ----
+
+// The ATTAS short-period model with a third output, a_z-like (Za α + Zde δe): deleting
+// it at every sample must give the two-output model's answers.
+struct AttasWithAz : testing::AttasShortPeriod {
+  static constexpr int kNumOutputs = 3;
+  static ModelSignature Signature() {
+    ModelSignature s = testing::AttasShortPeriod::Signature();
+    s.outputs.push_back("az");
+    return s;
+  }
+  template <typename T>
+  bool Outputs(double, const T* x, const T* u, const T* p, const double*, T* y) const {
+    y[0] = x[0];
+    y[1] = x[1];
+    y[2] = p[1] * x[0] + p[3] * u[0];
+    return true;
+  }
+};
+
+// The ATTAS record of RecoversTruthWithProcessNoise (state noise f = (0.004, 0.015)).
+Segment AttasProcessNoiseRecord(const Model& model, unsigned seed) {
+  Segment s = AttasRecord(model, seed, 0.0);
+  const testing::AttasShortPeriod functor;
+  const double f_true[2] = {0.004, 0.015};
+  std::mt19937 rng(seed + 2021);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  const int sub = 20;
+  const double h = s.sample_time_s / sub;
+  Eigen::Vector2d x = s.initial_state;
+  for (int k = 0; k < s.num_samples(); ++k) {
+    s.measurements(0, k) = x[0] + 1.5e-3 * noise(rng);
+    s.measurements(1, k) = x[1] + 2.5e-3 * noise(rng);
+    if (k + 1 == s.num_samples()) break;
+    for (int j = 0; j < sub; ++j) {
+      const double frac = (j + 0.5) / sub;
+      const double u = (1.0 - frac) * s.inputs(0, k) + frac * s.inputs(0, k + 1);
+      double xdot[2];
+      functor.Dynamics(0.0, x.data(), &u, kAttasTruth, nullptr, xdot);
+      for (int i = 0; i < 2; ++i) x[i] += h * xdot[i] + f_true[i] * std::sqrt(h) * noise(rng);
+    }
+  }
+  return s;
+}
+
+// Deletes output o of `s` for from_s ≤ t ≤ to_s (measurement 0 there, as MakeSegment does).
+void DeleteWindow(Segment* s, int o, double from_s, double to_s) {
+  if (s->output_used.size() == 0) {
+    s->output_used = Eigen::MatrixXd::Ones(s->measurements.rows(), s->num_samples());
+  }
+  for (int k = 0; k < s->num_samples(); ++k) {
+    if (s->time_s[k] < from_s || s->time_s[k] > to_s) continue;
+    s->output_used(o, k) = 0.0;
+    s->measurements(o, k) = 0.0;
+  }
+}
+
+struct FilterKind {
+  const char* name;
+  FilterErrorOptions::Filter filter;
+};
+const FilterKind kFilters[] = {
+    {"steady-state", FilterErrorOptions::Filter::kSteadyState},
+    {"extended", FilterErrorOptions::Filter::kExtended},
+    {"discrete-steady-state", FilterErrorOptions::Filter::kDiscreteSteadyState},
+};
+
+FilterErrorOptions DeletionOptions(FilterErrorOptions::Filter filter) {
+  FilterErrorOptions o;
+  o.filter = filter;
+  o.noise_determinant_tolerance = 1e-6;
+  o.max_iterations = 100;
+  return o;
+}
+
+TEST(FilterErrorDeletion, AMaskOfOnesIsNoMask) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Segment clean = AttasProcessNoiseRecord(model, 3);
+  Segment ones = clean;
+  ones.output_used = Eigen::MatrixXd::Ones(2, clean.num_samples());
+  for (const FilterKind& kind : kFilters) {
+    SCOPED_TRACE(kind.name);
+    const FilterErrorOptions o = DeletionOptions(kind.filter);
+    const EstimationSummary a =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {clean}, o);
+    const EstimationSummary b =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {ones}, o);
+    ASSERT_TRUE(a.converged()) << a.message;
+    ASSERT_EQ(a.parameters.size(), b.parameters.size());
+    EXPECT_EQ(a.iterations, b.iterations);
+    for (size_t j = 0; j < a.parameters.size(); ++j) {
+      EXPECT_EQ(a.parameters[j].value, b.parameters[j].value) << a.parameters[j].name;
+      EXPECT_EQ(a.parameters[j].cramer_rao_sigma, b.parameters[j].cramer_rao_sigma)
+          << a.parameters[j].name;
+    }
+    EXPECT_EQ(a.final_cost, b.final_cost);
+  }
+}
+
+// q deleted over a quarter of the record (a dropout from 5 s to 9 s): with the two
+// filters that take it, every estimate
+// stays within 1 σ of the clean record's, the σ of the q equation's parameters and of
+// f22 grow, and so does the σ on average.
+TEST(FilterErrorDeletion, AChannelDeletedOverAWindowCostsSigmaNotAccuracy) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Segment clean = AttasProcessNoiseRecord(model, 3);
+  Segment deleted = clean;
+  DeleteWindow(&deleted, 1, 5.0, 9.0);
+  // The steady-state filter of ml_fem2 refuses a deletion on part of a segment.
+  try {
+    EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {deleted},
+                        DeletionOptions(FilterErrorOptions::Filter::kSteadyState));
+    ADD_FAILURE() << "the steady-state filter took a partial deletion";
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("deletes output 'q' on part of its samples"),
+              std::string::npos)
+        << e.what();
+  }
+  for (const FilterKind& kind : kFilters) {
+    if (kind.filter == FilterErrorOptions::Filter::kSteadyState) continue;
+    SCOPED_TRACE(kind.name);
+    const FilterErrorOptions o = DeletionOptions(kind.filter);
+    const EstimationSummary a =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {clean}, o);
+    const EstimationSummary b =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {deleted}, o);
+    ASSERT_TRUE(a.converged()) << a.message;
+    ASSERT_TRUE(b.converged()) << b.message;
+    ASSERT_EQ(a.parameters.size(), b.parameters.size());
+    double ratio_sum = 0.0;
+    int compared = 0;
+    for (size_t j = 0; j < a.parameters.size(); ++j) {
+      const ParameterEstimate& pa = a.parameters[j];
+      const ParameterEstimate& pb = b.parameters[j];
+      if (!pa.free) continue;
+      ASSERT_TRUE(std::isfinite(pb.cramer_rao_sigma)) << pb.name;
+      const double ratio = pb.cramer_rao_sigma / pa.cramer_rao_sigma;
+      std::printf(
+          "%-22s %-16s clean %12.6g (%9.3g)  deleted %12.6g (%9.3g)  %+.2f sigma  "
+          "sigma x %.3f\n",
+          kind.name, pa.name.c_str(), pa.value, pa.cramer_rao_sigma, pb.value, pb.cramer_rao_sigma,
+          (pb.value - pa.value) / pa.cramer_rao_sigma, ratio);
+      // Within 1 σ of the deleted record's estimate (the larger σ); the σ at the two
+      // estimates (their F and R differ) may shrink a little for an α-equation term.
+      EXPECT_LT(std::abs(pb.value - pa.value), pb.cramer_rao_sigma) << pa.name;
+      EXPECT_GT(ratio, 0.95) << pa.name;
+      if (pa.name[0] == 'M' || pa.name == "f22") {
+        EXPECT_GT(ratio, 1.0) << pa.name;
+      }
+      ratio_sum += ratio;
+      ++compared;
+    }
+    EXPECT_GT(ratio_sum / compared, 1.0) << "the deletion must cost σ on average";
+  }
+}
+
+// az deleted at every sample: the three-output model gives the two-output model's
+// estimates and σ (its σ_az, not determined, is held).
+TEST(FilterErrorDeletion, AChannelDeletedAtEverySampleIsNotMeasured) {
+  const AutoDiffModel<testing::AttasShortPeriod> two(testing::AttasShortPeriod::Signature());
+  const AutoDiffModel<AttasWithAz> three(AttasWithAz::Signature());
+  const Segment clean = AttasProcessNoiseRecord(two, 3);
+  Segment with_az = clean;
+  with_az.measurements.conservativeResize(3, Eigen::NoChange);
+  with_az.measurements.row(2).setZero();
+  with_az.output_used = Eigen::MatrixXd::Ones(3, clean.num_samples());
+  with_az.output_used.row(2).setZero();
+  for (const FilterKind& kind : kFilters) {
+    SCOPED_TRACE(kind.name);
+    const FilterErrorOptions o = DeletionOptions(kind.filter);
+    const EstimationSummary a =
+        EstimateFilterError(two, AttasStart(), ProcessNoise({0.01, 0.01}, true), {clean}, o);
+    const EstimationSummary b =
+        EstimateFilterError(three, AttasStart(), ProcessNoise({0.01, 0.01}, true), {with_az}, o);
+    ASSERT_TRUE(a.converged()) << a.message;
+    ASSERT_TRUE(b.converged()) << b.message;
+    for (size_t j = 0; j < a.parameters.size(); ++j) {
+      const ParameterEstimate& pa = a.parameters[j];
+      const ParameterEstimate& pb = b.parameters[j];
+      ASSERT_EQ(pa.name, pb.name);
+      EXPECT_NEAR(pb.value, pa.value, 1e-9 * std::max(std::abs(pa.value), 1e-3)) << pa.name;
+      if (!pa.free) continue;
+      EXPECT_NEAR(pb.cramer_rao_sigma, pa.cramer_rao_sigma, 1e-6 * pa.cramer_rao_sigma) << pa.name;
+    }
+    if (EstimatesMeasurementNoise(kind.filter)) {
+      ASSERT_EQ(b.parameters.size(), a.parameters.size() + 1);
+      EXPECT_FALSE(b.parameters.back().free) << b.parameters.back().name;
+    }
+  }
+}
+
+// The exact sensitivities of all three filters hold on a record with deletions: one
+// output deleted over a window, the other at scattered samples (two patterns besides
+// the full one, and a sample with both deleted).
+TEST(FilterErrorDeletion, SensitivitiesMatchCentralDifferences) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasRecord(model, 11, 2e-3);
+  DeleteWindow(&s, 1, 5.0, 9.0);
+  for (int k = 7; k < s.num_samples(); k += 37) DeleteWindow(&s, 0, s.time_s[k], s.time_s[k]);
+  DeleteWindow(&s, 0, 6.0, 6.0);
+  {
+    FilterErrorOptions o;
+    o.linearization = FilterErrorOptions::Linearization::kExact;
+    FilterErrorProblem problem(model, AttasStart(), ProcessNoise({0.01, 0.03}, true), {s}, o);
+    problem.set_innovation_covariance(Eigen::Vector2d(4e-6, 9e-6).asDiagonal());
+    CheckSensitivities(problem, problem.start(), 1e-6);
+  }
+  for (auto filter :
+       {FilterErrorOptions::Filter::kExtended, FilterErrorOptions::Filter::kDiscreteSteadyState}) {
+    Segment free = s;
+    free.initial_state_free = {true, false};
+    FilterErrorOptions o;
+    o.filter = filter;
+    o.extended.measurement_noise_sigma = {2e-3, 3e-3};
+    if (filter == FilterErrorOptions::Filter::kExtended) {
+      o.extended.initial_covariance = Eigen::Vector2d(1e-6, 4e-6).asDiagonal();
+    }
+    ExtendedFilterErrorProblem problem(model, AttasStart(), ProcessNoise({0.01, 0.03}, true),
+                                       {free}, o);
+    CheckExtendedSensitivities(problem, problem.start(), 1e-5);
+  }
+}
+
+// The likelihood sums the present outputs only: at a sample that deletes one output the
+// term is that of the filter of the other alone (the EKF's B_S = C_S P C_Sᵀ + R_S).
+TEST(FilterErrorDeletion, TheLikelihoodSumsThePresentOutputs) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment s = AttasRecord(model, 11, 2e-3);
+  Segment cut = s;
+  DeleteWindow(&cut, 1, 0.0, 100.0);
+  FilterErrorOptions o;
+  o.filter = FilterErrorOptions::Filter::kExtended;
+  o.extended.measurement_noise_sigma = {2e-3, 3e-3};
+  ExtendedFilterErrorProblem full(model, AttasStart(), ProcessNoise({0.01, 0.03}, false), {s}, o);
+  ExtendedFilterErrorProblem part(model, AttasStart(), ProcessNoise({0.01, 0.03}, false), {cut}, o);
+  ExtendedFilterErrorEvaluation a, b;
+  std::string message;
+  ASSERT_TRUE(full.Evaluate(full.start(), false, &a, &message)) << message;
+  ASSERT_TRUE(part.Evaluate(part.start(), false, &b, &message)) << message;
+  // Without q the filter corrects with α alone: a different, and larger per output, cost.
+  EXPECT_NE(a.cost, b.cost);
+  for (int k = 0; k < s.num_samples(); ++k) {
+    ASSERT_EQ(b.innovations[0](1, k), 0.0);
+    ASSERT_EQ(b.innovation_covariances[0][k](1, 1), 1.0);
+    ASSERT_EQ(b.innovation_covariances[0][k](0, 1), 0.0);
+  }
+  // The q-free filter by hand: the scalar EKF on α with q predicted only.
+  double cost = 0.0;
+  for (int k = 0; k < s.num_samples(); ++k) {
+    const double bk = b.innovation_covariances[0][k](0, 0);
+    const double nu = b.innovations[0](0, k);
+    cost += 0.5 * (nu * nu / bk + std::log(bk));
+  }
+  EXPECT_NEAR(b.cost, cost, 1e-12 * std::abs(cost));
+}
+
 }  // namespace
 }  // namespace mlid

@@ -97,7 +97,8 @@ struct ExtendedKalmanResult {
   std::vector<Eigen::MatrixXd> transitions;
   /// Predicted outputs h(x̂_k⁻, u_k, θ) (ny × N) in SI units.
   Eigen::MatrixXd predicted_outputs;
-  /// Innovations ν_k = z_k − h(x̂_k⁻, u_k, θ) (ny × N), SI units.
+  /// Innovations ν_k = z_k − h(x̂_k⁻, u_k, θ) (ny × N), SI units; NaN (and NaN in
+  /// normalised_innovations) at a deleted sample (Segment::output_used), which is not used.
   Eigen::MatrixXd innovations;
   /// B_k = C_k P_k⁻ C_kᵀ + R (ny × ny each), C_k = ∂h/∂x at x̂_k⁻.
   std::vector<Eigen::MatrixXd> innovation_covariances;
@@ -115,7 +116,7 @@ struct ExtendedKalmanResult {
 
   /// cost = ½ Σ_k (ν_kᵀ B_k⁻¹ ν_k + ln det B_k), the innovations form of the negative
   /// log-likelihood (Schweppe 1965; Jategaonkar 2015, eq. 5.16); log_likelihood =
-  /// −cost − ½ N ny ln 2π.
+  /// −cost − ½ N ny ln 2π (N ny: the samples used, without deleted ones).
   double cost = 0.0;
   double log_likelihood = 0.0;
 
@@ -151,7 +152,13 @@ struct ExtendedKalmanResult {
 ///   G_k = P_k Φ_kᵀ (P_{k+1}⁻)⁻¹,   x̂_{k|N} = x̂_k + G_k (x̂_{k+1|N} − x̂_{k+1}⁻),
 ///   P_{k|N} = P_k + G_k (P_{k+1|N} − P_{k+1}⁻) G_kᵀ,
 ///
-/// (a pseudo-inverse where P_{k+1}⁻ is singular). On a model linear in x and u the
+/// (a pseudo-inverse where P_{k+1}⁻ is singular). A deleted sample (Segment::output_used
+/// 0: failed-channel deletion) is not used: the update at k takes the outputs S present
+/// there, B_k = C_S P_k⁻ C_Sᵀ + R_SS and K_k = P_k⁻ C_Sᵀ B_k⁻¹ (held at full size with
+/// C_o = 0, ν_o = 0 and R's row and column o set to e_o for each deleted o, so that K's
+/// column o is 0 and the cost has the present outputs' terms only); a sample with every
+/// output deleted is a pure prediction. The smoother then runs on that filter as it is.
+/// On a model linear in x and u the
 /// filter and smoother are kalman.h's RunKalmanFilter and RunRauchTungStriebelSmoother
 /// on the discrete system (Φ_k, Q_k) to round-off (tests/extended_kalman_test.cc).
 ///

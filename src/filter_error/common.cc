@@ -39,16 +39,22 @@ void CheckSegments(const std::vector<Segment>& segments, const Model& model) {
                      "at t - tau in their innovations");
   }
   for (const Segment& seg : segments) {
-    if (seg.output_used.size() != 0 && (seg.output_used.array() == 0.0).any()) {
-      throw InputError("filter error: segment '" + seg.name +
-                       "' has deleted samples (failed channels, missing samples, wild points); "
-                       "the filters do not take them yet: use method = \"output-error\"");
-    }
     CheckSegment(seg, signature);
     if (seg.num_samples() < 2) {
       throw InputError("filter error: segment '" + seg.name + "' has fewer than 2 samples");
     }
   }
+}
+
+bool DeletesSamples(const Segment& seg) {
+  return seg.output_used.size() != 0 && (seg.output_used.array() == 0.0).any();
+}
+
+Eigen::VectorXd UsedSamples(const Segment& seg, int ny) {
+  if (seg.output_used.size() == 0) {
+    return Eigen::VectorXd::Constant(ny, static_cast<double>(seg.num_samples()));
+  }
+  return seg.output_used.rowwise().sum();
 }
 
 }  // namespace mlid::filter_error

@@ -36,9 +36,19 @@ void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
 // Every filter's segments: at least one, each consistent with the model (CheckSegment)
 // and of at least 2 samples; InputError otherwise.
 /// The segments fit the model and have two samples or more; throws InputError too for
-/// what the filters do not take yet: deleted samples (Segment::output_used) and an
-/// output delay (Model::output_delays), both estimated by output error.
+/// what the filters do not take yet: an output delay (Model::output_delays), estimated
+/// by output error. Deleted samples (Segment::output_used) are taken: a filter leaves a
+/// deleted sample out of its measurement update (docs/filter-error.md, "Deleted samples").
 void CheckSegments(const std::vector<Segment>& segments, const Model& model);
+
+// Whether segment `seg` deletes a sample (its mask holds a 0; a mask of ones is no mask).
+bool DeletesSamples(const Segment& seg);
+// Per output, how many samples of `seg` are used (N_i; the sample count without a mask).
+Eigen::VectorXd UsedSamples(const Segment& seg, int ny);
+// Whether output i is used at sample k of `seg`.
+inline bool Used(const Segment& seg, int i, int k) {
+  return seg.output_used.size() == 0 || seg.output_used(i, k) != 0.0;
+}
 
 constexpr double kNaN = std::numeric_limits<double>::quiet_NaN();
 

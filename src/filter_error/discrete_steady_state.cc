@@ -27,6 +27,15 @@ struct ExtendedFilterErrorProblem::Impl::DiscreteRun {
   bool JacobianDerivatives(int d, Eigen::MatrixXd* dc, Eigen::MatrixXd* dphi, std::string* message);
   // The filter with the held gain over the segment's samples.
   bool Filter(std::string* message);
+  // Deleted samples: the update of a sample whose used outputs differ from the
+  // segment's measured ones (cached per pattern).
+  struct Pattern {
+    Eigen::VectorXd used;  // 1 = used at the sample
+    Eigen::MatrixXd b, w, kg;
+    double log_det = 0.0;
+    std::vector<Eigen::MatrixXd> db, dk;
+  };
+  const Pattern& PatternAt(int k);
 
   Impl& impl;
   const size_t s;
@@ -36,7 +45,12 @@ struct ExtendedFilterErrorProblem::Impl::DiscreteRun {
   const int nx, ny, count, m, npf, nff, nsf;
   const double dt;
   std::vector<int> dir_out, none;
-  const Eigen::VectorXd r;
+  // The outputs the segment measures (1; 0: deleted at every sample, which the filter
+  // then treats as not measured: C_o = 0, R_oo = 1), and whether some sample deletes
+  // one of those (the run then holds B_k per sample).
+  const Eigen::VectorXd measured;
+  const bool partial;
+  Eigen::VectorXd r;
   const Eigen::MatrixXd identity;
   Eigen::VectorXd x, y, nu_k, xp, xm;
   Eigen::MatrixXd c, cp, cm, phi, tp, tm;
@@ -57,8 +71,29 @@ struct ExtendedFilterErrorProblem::Impl::DiscreteRun {
   Eigen::LLT<Eigen::MatrixXd> llt;
   double log_det = 0.0;
   std::vector<Eigen::MatrixXd> db, dk;
+  // ∂P and ∂C along each direction (kept for the patterns of deleted samples).
+  std::vector<Eigen::MatrixXd> dp_dir, dc_dir;
+  std::vector<Pattern> patterns;
   Eigen::VectorXd theta_p, theta_m;
 };
+
+namespace {
+
+// 1 for each output a segment uses at some sample, 0 for one it deletes throughout.
+Eigen::VectorXd MeasuredOutputs(const Segment& seg, int ny) {
+  return (filter_error::UsedSamples(seg, ny).array() > 0.0).cast<double>().matrix();
+}
+
+// Whether some sample of `seg` deletes an output of `measured`.
+bool DeletesMeasured(const Segment& seg, const Eigen::VectorXd& measured) {
+  if (seg.output_used.size() == 0) return false;
+  for (Eigen::Index k = 0; k < seg.output_used.cols(); ++k) {
+    if (seg.output_used.col(k) != measured) return true;
+  }
+  return false;
+}
+
+}  // namespace
 
 ExtendedFilterErrorProblem::Impl::DiscreteRun::DiscreteRun(Impl& im, size_t segment,
                                                            bool with_derivatives,
@@ -78,6 +113,8 @@ ExtendedFilterErrorProblem::Impl::DiscreteRun::DiscreteRun(Impl& im, size_t segm
       dt(seg.sample_time_s),
       dir_out(im.np, -1),
       none(im.np, -1),
+      measured(MeasuredOutputs(seg, ny)),
+      partial(DeletesMeasured(seg, measured)),
       r(im.sigma.cwiseAbs2()),
       identity(Eigen::MatrixXd::Identity(nx, nx)),
       x(im.x0[segment]),
@@ -98,9 +135,16 @@ ExtendedFilterErrorProblem::Impl::DiscreteRun::DiscreteRun(Impl& im, size_t segm
       at_seg(chosen ? chosen_point : seg),
       db(m),
       dk(m),
+      dp_dir(m),
+      dc_dir(m),
       theta_p(im.np),
       theta_m(im.np) {
-  im.StartRun(count, m, SegmentRun::Covariance::kConstant, run);
+  for (int o = 0; o < ny; ++o) {
+    if (measured[o] == 0.0) r[o] = 1.0;
+  }
+  im.StartRun(count, m,
+              partial ? SegmentRun::Covariance::kPerSample : SegmentRun::Covariance::kConstant,
+              run);
   for (int v = 0; v < npf; ++v) dir_out[im.free_theta[v]] = v;
   for (size_t a = 0; a < im.free_x0[s].size() && derivatives; ++a) {
     xt(im.free_x0[s][a], im.num_global + static_cast<int>(a)) = 1.0;
@@ -136,6 +180,9 @@ bool ExtendedFilterErrorProblem::Impl::DiscreteRun::SteadyGain(std::string* mess
   if (!Linearise(x_lin, impl.theta, &c, &phi)) {
     *message = impl.Where(seg, 0) + ": the model cannot be linearised for the steady-state gain";
     return false;
+  }
+  for (int o = 0; o < ny; ++o) {
+    if (measured[o] == 0.0) c.row(o).setZero();
   }
   const Eigen::MatrixXd q = dt * impl.fm * impl.fm.transpose();
   p = Eigen::MatrixXd::Zero(nx, nx);
@@ -214,11 +261,14 @@ bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Direction(
     std::unique_ptr<LyapunovSolver>* stein, std::string* message) {
   Eigen::MatrixXd dc, dphi;
   if (!JacobianDerivatives(d, &dc, &dphi, message)) return false;
+  for (int o = 0; o < ny; ++o) {
+    if (measured[o] == 0.0) dc.row(o).setZero();
+  }
   Eigen::MatrixXd dr = Eigen::MatrixXd::Zero(ny, ny);
   const int sigma_d = d - npf - nff;
   if (sigma_d >= 0 && sigma_d < nsf) {
     const int i = impl.free_sigma[sigma_d];
-    dr(i, i) = 2.0 * r[i];
+    if (measured[i] != 0.0) dr(i, i) = 2.0 * r[i];
   }
   Eigen::MatrixXd rhs = Eigen::MatrixXd::Zero(nx, nx);
   const int f_d = d - npf;
@@ -241,8 +291,53 @@ bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Direction(
   const Eigen::MatrixXd dcpct = dc * p * c.transpose();
   db[d] = c * dp * c.transpose() + dcpct + dcpct.transpose() + dr;
   dk[d] = (dp * c.transpose() + p * dc.transpose() - kg * db[d]) * w;
-  run->covariance_sens[d] = db[d];
+  if (!partial) run->covariance_sens[d] = db[d];
+  dp_dir[d] = dp;
+  dc_dir[d] = dc;
   return true;
+}
+
+// The update of sample k when it deletes outputs the segment measures: with P held,
+// the present outputs S give B_S = C_S P C_Sᵀ + R_S and K_S = P C_Sᵀ B_S⁻¹, written at
+// full size with C_o = 0, B_oo = 1 for each deleted o (K's column o is then 0), and
+//   ∂B_S = ∂C_S P C_Sᵀ + C_S P ∂C_Sᵀ + C_S ∂P C_Sᵀ + ∂R_S,
+//   ∂K_S = (∂P C_Sᵀ + P ∂C_Sᵀ − K_S ∂B_S) B_S⁻¹.
+const ExtendedFilterErrorProblem::Impl::DiscreteRun::Pattern&
+ExtendedFilterErrorProblem::Impl::DiscreteRun::PatternAt(int k) {
+  const Eigen::VectorXd used = seg.output_used.col(k).cwiseProduct(measured);
+  for (const Pattern& pattern : patterns) {
+    if (pattern.used == used) return pattern;
+  }
+  Pattern& pattern = patterns.emplace_back();
+  pattern.used = used;
+  pattern.b = b;
+  Eigen::MatrixXd cs = c;
+  for (int o = 0; o < ny; ++o) {
+    if (used[o] != 0.0) continue;
+    cs.row(o).setZero();
+    pattern.b.row(o).setZero();
+    pattern.b.col(o).setZero();
+    pattern.b(o, o) = 1.0;
+  }
+  const Eigen::LLT<Eigen::MatrixXd> factor(pattern.b);
+  pattern.w = factor.solve(Eigen::MatrixXd::Identity(ny, ny));
+  pattern.kg = p * cs.transpose() * pattern.w;
+  pattern.log_det = 2.0 * factor.matrixLLT().diagonal().array().log().sum();
+  pattern.db.resize(m);
+  pattern.dk.resize(m);
+  for (int d = 0; d < m; ++d) {
+    Eigen::MatrixXd dcs = dc_dir[d];
+    pattern.db[d] = db[d];
+    for (int o = 0; o < ny; ++o) {
+      if (used[o] != 0.0) continue;
+      dcs.row(o).setZero();
+      pattern.db[d].row(o).setZero();
+      pattern.db[d].col(o).setZero();
+    }
+    pattern.dk[d] =
+        (dp_dir[d] * cs.transpose() + p * dcs.transpose() - pattern.kg * pattern.db[d]) * pattern.w;
+  }
+  return pattern;
 }
 
 bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Filter(std::string* message) {
@@ -261,19 +356,39 @@ bool ExtendedFilterErrorProblem::Impl::DiscreteRun::Filter(std::string* message)
       return false;
     }
     nu_k = seg.measurements.col(k) - y;
+    if (derivatives) nut = -yt;
+    for (int o = 0; o < ny; ++o) {
+      if (filter_error::Used(seg, o, k)) continue;
+      nu_k[o] = 0.0;  // a deleted sample is not used
+      if (derivatives) nut.row(o).setZero();
+    }
     run->outputs.col(k) = y;
     run->innovations.col(k) = nu_k;
-    if (!impl.ScoreSample(seg, k, nu_k, b, nu_k.dot(w * nu_k), log_det, &run_length, run,
-                          message)) {
+    // The segment's update, or that of the outputs present at k (PatternAt).
+    bool own = true;
+    for (int o = 0; o < ny && partial; ++o) {
+      own = own && filter_error::Used(seg, o, k) == (measured[o] != 0.0);
+    }
+    const Pattern* pattern = own ? nullptr : &PatternAt(k);
+    const Eigen::MatrixXd& bk = own ? b : pattern->b;
+    const Eigen::MatrixXd& wk = own ? w : pattern->w;
+    const Eigen::MatrixXd& kk = own ? kg : pattern->kg;
+    const std::vector<Eigen::MatrixXd>& dkk = own ? dk : pattern->dk;
+    if (!impl.ScoreSample(seg, k, nu_k, bk, nu_k.dot(wk * nu_k), own ? log_det : pattern->log_det,
+                          &run_length, run, message)) {
       return false;
     }
     if (derivatives) {
-      nut = -yt;
       run->innovation_sensitivities.middleRows(static_cast<Eigen::Index>(k) * ny, ny) = nut;
-      for (int d = 0; d < m; ++d) xt.col(d).noalias() += dk[d] * nu_k;
-      xt.noalias() += kg * nut;
+      if (partial) {
+        for (int d = 0; d < m; ++d) {
+          run->covariance_sens[static_cast<size_t>(k) * m + d] = own ? db[d] : pattern->db[d];
+        }
+      }
+      for (int d = 0; d < m; ++d) xt.col(d).noalias() += dkk[d] * nu_k;
+      xt.noalias() += kk * nut;
     }
-    x.noalias() += kg * nu_k;
+    x.noalias() += kk * nu_k;
     if (k + 1 == count) break;
     if (!stepper.Step(*impl.evaluator, seg, k, impl.theta.data(),
                       derivatives ? dir_out.data() : none.data(), &x, &xt, &fail_time)) {

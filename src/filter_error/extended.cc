@@ -36,6 +36,10 @@ struct ExtendedFilterErrorProblem::Impl::EkfRun {
   // width would be written past its end.
   std::vector<int> dir_out, dir_pred, none;
   const Eigen::VectorXd r;
+  // Deleted samples: whether the segment has any, and R of sample k's update, whose
+  // deleted outputs have R_ii = 1 with their rows of C, ν and ∂ν set to 0.
+  const bool deletes;
+  Eigen::VectorXd rk;
   const Eigen::MatrixXd identity;
   Eigen::VectorXd x, y, nu_k, binv_nu, xp, xm, yp, ym;
   Eigen::MatrixXd p, c, b, w, kg, l, pf;
@@ -72,6 +76,8 @@ ExtendedFilterErrorProblem::Impl::EkfRun::EkfRun(Impl& im, size_t s, bool with_d
       dir_pred(im.np, -1),
       none(im.np, -1),
       r(im.sigma.cwiseAbs2()),
+      deletes(filter_error::DeletesSamples(seg)),
+      rk(r),
       identity(Eigen::MatrixXd::Identity(nx, nx)),
       x(im.x0[s]),
       y(ny),
@@ -169,10 +175,24 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::Measure(int k, std::string* messa
     return false;
   }
   nu_k = seg.measurements.col(k) - y;
+  if (deletes) {
+    // The update uses the outputs present at k only. A deleted output o gets C_o = 0,
+    // ν_o = 0 and R_oo = 1: B is then block-diagonal with B_oo = 1, K's column o is 0,
+    // and the sample's term ½ (νᵀ B⁻¹ ν + ln det B) is that of the present outputs
+    // alone (docs/filter-error-ekf.md, "Deleted samples").
+    rk = r;
+    for (int o = 0; o < ny; ++o) {
+      if (filter_error::Used(seg, o, k)) continue;
+      c.row(o).setZero();
+      nu_k[o] = 0.0;
+      rk[o] = 1.0;
+      if (derivatives) yt.row(o).setZero();
+    }
+  }
   run->outputs.col(k) = y;
   run->innovations.col(k) = nu_k;
   b.noalias() = c * p * c.transpose();
-  b.diagonal() += r;
+  b.diagonal() += rk;
   llt.compute(b);
   if (llt.info() != Eigen::Success || !b.allFinite()) {
     int worst = 0;
@@ -219,6 +239,9 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::UpdateDerivatives(int k, std::str
         return false;
       }
       dc[d] = forward ? Eigen::MatrixXd((cp - c) / eps) : Eigen::MatrixXd((cp - cm) / (2.0 * eps));
+      for (int o = 0; o < ny && deletes; ++o) {
+        if (!filter_error::Used(seg, o, k)) dc[d].row(o).setZero();
+      }
     } else {
       dc[d].setZero(ny, nx);
     }
@@ -229,7 +252,7 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::UpdateDerivatives(int k, std::str
     const int sigma_d = d - npf - nff;
     if (sigma_d >= 0 && sigma_d < nsf) {
       const int i = impl.free_sigma[sigma_d];
-      db(i, i) += 2.0 * r[i];
+      if (filter_error::Used(seg, i, k)) db(i, i) += 2.0 * r[i];
     }
     dk[d].noalias() = (dp[d] * c.transpose() + p * dc[d].transpose() - kg * db) * w;
   }
@@ -242,18 +265,20 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::Correct(int k, std::string* messa
   l = identity;
   l.noalias() -= kg * c;
   pf.noalias() = l * p * l.transpose();
-  pf.noalias() += kg * r.asDiagonal() * kg.transpose();
+  pf.noalias() += kg * rk.asDiagonal() * kg.transpose();
   if (derivatives) {
     for (int d = 0; d < m; ++d) {
       xt.col(d).noalias() += dk[d] * nu_k + kg * nut.col(d);
       const Eigen::MatrixXd dl = -(dk[d] * c + kg * dc[d]);
-      Eigen::MatrixXd t = dl * p * l.transpose() + dk[d] * r.asDiagonal() * kg.transpose();
+      Eigen::MatrixXd t = dl * p * l.transpose() + dk[d] * rk.asDiagonal() * kg.transpose();
       dpf[d].noalias() = l * dp[d] * l.transpose();
       dpf[d] += t + t.transpose();
       const int sigma_d = d - npf - nff;
       if (sigma_d >= 0 && sigma_d < nsf) {
         const int i = impl.free_sigma[sigma_d];
-        dpf[d].noalias() += (2.0 * r[i]) * kg.col(i) * kg.col(i).transpose();
+        if (filter_error::Used(seg, i, k)) {
+          dpf[d].noalias() += (2.0 * r[i]) * kg.col(i) * kg.col(i).transpose();
+        }
       }
     }
   }
@@ -372,9 +397,14 @@ bool ExtendedFilterErrorProblem::Impl::RunOpenLoopSegment(size_t s, SegmentRun* 
       return false;
     }
     nu_k = seg.measurements.col(k) - y;
+    b = r.asDiagonal();
+    for (int o = 0; o < ny; ++o) {
+      if (filter_error::Used(seg, o, k)) continue;
+      nu_k[o] = 0.0;  // a deleted sample: as in EkfRun::Measure
+      b(o, o) = 1.0;
+    }
     run->outputs.col(k) = y;
     run->innovations.col(k) = nu_k;
-    b = r.asDiagonal();
     llt.compute(b);
     if (llt.info() != Eigen::Success || !b.allFinite()) {
       int worst = 0;

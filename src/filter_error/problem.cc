@@ -54,6 +54,8 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
                      ", expected finite " + std::to_string(nx) + "x" + std::to_string(nx));
   }
   filter_error::CheckSegments(segments, m);
+  used_count.setZero(ny);
+  for (const Segment& seg : segments) used_count += filter_error::UsedSamples(seg, ny);
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {
     if (parameters[j].free) free_theta.push_back(j);
@@ -62,7 +64,10 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
     if (process_noise[e].free) free_f.push_back(e);
   }
   for (int i = 0; i < ny; ++i) {
-    if (ext.measurement_noise_free.empty() || ext.measurement_noise_free[i]) {
+    // An output deleted at every sample is not measured: its σ is held (nothing
+    // determines it).
+    if ((ext.measurement_noise_free.empty() || ext.measurement_noise_free[i]) &&
+        used_count[i] > 0.0) {
       free_sigma.push_back(i);
     }
   }
@@ -120,8 +125,7 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
 
 // σ_i from the RMS of z − y of the start point's output-error simulation (K = 0).
 void ExtendedFilterErrorProblem::Impl::SigmaFromOutputError() {
-  Eigen::VectorXd sum = Eigen::VectorXd::Zero(ny);
-  int count = 0;
+  Eigen::VectorXd sum = Eigen::VectorXd::Zero(ny), count = Eigen::VectorXd::Zero(ny);
   Eigen::VectorXd f_saved = f;
   f.setZero();
   fm.setZero(nx, nx);
@@ -130,13 +134,13 @@ void ExtendedFilterErrorProblem::Impl::SigmaFromOutputError() {
     std::string message;
     if (!RunOpenLoopSegment(s, &runs.emplace_back(), &message)) continue;
     sum += runs.back().innovations.rowwise().squaredNorm();
-    count += segments[s].num_samples();
+    count += filter_error::UsedSamples(segments[s], ny);  // deleted samples have ν = 0
   }
   runs.clear();
   f = f_saved;
   fm = ProcessNoiseMatrix(f, nx);
   for (int i = 0; i < ny; ++i) {
-    const double rms = count > 0 ? std::sqrt(sum[i] / count) : 0.0;
+    const double rms = count[i] > 0.0 ? std::sqrt(sum[i] / count[i]) : 0.0;
     sigma[i] = rms > 0.0 && std::isfinite(rms) ? rms : 1.0;
   }
 }
@@ -477,13 +481,22 @@ int ExtendedFilterErrorProblem::Impl::RelaxStartNoise() {
     Eigen::VectorXd nu2 = Eigen::VectorXd::Zero(ny), cpc = Eigen::VectorXd::Zero(ny);
     for (size_t s = 0; s < e.innovations.size(); ++s) {
       nu2 += e.innovations[s].rowwise().squaredNorm();
-      for (const Eigen::MatrixXd& b : e.innovation_covariances[s]) cpc += b.diagonal();
+      const Segment& seg = segments[s];
+      for (size_t k = 0; k < e.innovation_covariances[s].size(); ++k) {
+        const Eigen::MatrixXd& b = e.innovation_covariances[s][k];
+        if (seg.output_used.size() == 0) {
+          cpc += b.diagonal();
+        } else {
+          // Deleted samples: ν = 0 and B_ii = 1 there, left out of both means.
+          cpc += b.diagonal().cwiseProduct(seg.output_used.col(static_cast<Eigen::Index>(k)));
+        }
+      }
     }
-    const double count = std::max(e.num_samples, 1);
     double moved = 0.0;
     for (size_t a = 0; a < free_sigma.size(); ++a) {
       const int i = free_sigma[a];
       const double r = sigma[i] * sigma[i];
+      const double count = std::max(used_count[i], 1.0);
       const double mean_nu2 = nu2[i] / count, mean_cpc = cpc[i] / count - r;
       const double r_new = std::min(std::max(mean_nu2 - mean_cpc, r), 1e2 * r);
       if (!(r_new > 0.0) || !std::isfinite(r_new)) continue;
@@ -580,7 +593,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
     ParameterEstimate pe;
     pe.name = "ln_sigma[" + sig.outputs[i] + "]";
     pe.value = std::log(sigma[i]);
-    pe.free = ext.measurement_noise_free.empty() || ext.measurement_noise_free[i];
+    pe.free = std::find(free_sigma.begin(), free_sigma.end(), i) != free_sigma.end();
     out.parameters.push_back(pe);
   }
   int v = 0;
@@ -640,9 +653,11 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   bounds.estimate_for = estimate_for;
   AddCramerRaoBounds(bounds, &out);
   const double mean_nis = e.mean_normalised_innovation_squared;
-  if (mean_nis > 2.0 * ny || mean_nis < 0.5 * ny) {
+  // Its expectation: the outputs used per sample (ny without deleted samples).
+  const double expected_nis = used_count.sum() / std::max(e.num_samples, 1);
+  if (mean_nis > 2.0 * expected_nis || mean_nis < 0.5 * expected_nis) {
     std::ostringstream os;
-    os << "the mean normalised innovation squared is " << mean_nis << " (expected " << ny
+    os << "the mean normalised innovation squared is " << mean_nis << " (expected " << expected_nis
        << " for a consistent filter)";
     out.warnings.push_back(os.str());
   }

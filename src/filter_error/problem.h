@@ -28,6 +28,8 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
   std::vector<std::string> labels;
   std::vector<VariablePrior> priors;
   Eigen::MatrixXd p0;
+  // Per output, the samples used over all segments (N_i; deleted samples excluded).
+  Eigen::VectorXd used_count;
   // Row and column of each process-noise element in F.
   std::vector<std::pair<int, int>> f_element;
   // Values at the current point; fm is F (nx × nx) from f.

@@ -96,6 +96,12 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
                      " states (one f_ii per state)");
   }
   filter_error::CheckSegments(segments, m);
+  used_count.setZero(ny);
+  for (const Segment& seg : segments) {
+    const Eigen::VectorXd used = filter_error::UsedSamples(seg, ny);
+    used_count += used;
+    measured.push_back((used.array() > 0.0).cast<double>().matrix());
+  }
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {
     if (parameters[j].free) free_theta.push_back(j);
@@ -111,6 +117,7 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
   int v = filter_error::PackVariables(parameters, free_theta, 0, &start, &lower, &upper, &labels);
   filter_error::PackVariables(process_noise, free_f, v, &start, &lower, &upper, &labels);
   r = Eigen::MatrixXd::Identity(ny, ny);
+  pattern_weight = Eigen::VectorXd::Ones(ny);
   theta = parameters.values();
   f = process_noise.values();
 }
@@ -165,7 +172,9 @@ bool FilterErrorProblem::Impl::Gain(const Segment& seg, const Eigen::VectorXd& t
     *message = "segment '" + seg.name + "': the model cannot be linearised at the first sample";
     return false;
   }
-  const Eigen::VectorXd r_inverse = r.diagonal().cwiseInverse();
+  // The outputs of the pattern (pattern_weight): an output deleted there is not
+  // measured, with weight 0 in the Riccati equation and a zero column of K.
+  const Eigen::VectorXd r_inverse = r.diagonal().cwiseInverse().cwiseProduct(pattern_weight);
   const Eigen::MatrixXd g = c->transpose() * r_inverse.asDiagonal() * (*c) / seg.sample_time_s;
   const Eigen::VectorXd q_diagonal = fv.cwiseAbs2();
   const Eigen::MatrixXd q = q_diagonal.asDiagonal();
@@ -206,7 +215,7 @@ bool FilterErrorProblem::Impl::GainDerivatives(const Segment& seg, const Eigen::
   // Differentiated Riccati equation: with A_cl = A − P G,
   //   A_cl dP + dP A_clᵀ + dA P + P dAᵀ − P dG P + dQ = 0,
   //   dK = dP Cᵀ R⁻¹ + P dCᵀ R⁻¹.
-  const Eigen::VectorXd r_inverse = r.diagonal().cwiseInverse();
+  const Eigen::VectorXd r_inverse = r.diagonal().cwiseInverse().cwiseProduct(pattern_weight);
   const double dt = seg.sample_time_s;
   const Eigen::MatrixXd g = c.transpose() * r_inverse.asDiagonal() * c / dt;
   const Eigen::MatrixXd closed = a - p * g;
@@ -341,7 +350,9 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
   for (size_t s = 0; s < ns_seg; ++s) {
     const Segment& seg = segments[s];
     const int count = seg.num_samples();
+    const bool deletes = filter_error::DeletesSamples(seg);
     Eigen::MatrixXd k, p, a, c;
+    pattern_weight = measured[s];
     if (gain_override) {
       if (!Linearize(seg, theta, &a, &c)) {
         *message = "segment '" + seg.name + "': the model cannot be linearised";
@@ -367,6 +378,34 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
     out->gains[s] = k;
     out->output_matrices[s] = c;
     out->kc_diagonal[s] = (k * c).diagonal();
+    // Samples that delete outputs the segment measures: the steady-state gain of the
+    // outputs present there, K_S = P_S C_Sᵀ R_S⁻¹ (P_S of the Riccati equation with
+    // G_S = C_Sᵀ R_S⁻¹ C_S / Δt), one per pattern; pattern[i] = −1: the segment's own.
+    std::vector<int> pattern(deletes ? count : 0, -1);
+    std::vector<Eigen::MatrixXd> pattern_gain;
+    std::vector<std::vector<Eigen::MatrixXd>> pattern_dk;
+    std::vector<Eigen::VectorXd> pattern_used;
+    for (int i = 0; i < count && deletes && !gain_override; ++i) {
+      const Eigen::VectorXd used = seg.output_used.col(i).cwiseProduct(measured[s]);
+      if (used == measured[s]) continue;
+      size_t at = 0;
+      while (at < pattern_used.size() && pattern_used[at] != used) ++at;
+      if (at == pattern_used.size()) {
+        pattern_used.push_back(used);
+        pattern_weight = used;
+        Eigen::MatrixXd ks, ps, as, cs;
+        if (!Gain(seg, theta, f, &ks, &ps, &as, &cs, message)) return false;
+        pattern_gain.push_back(ks);
+        pattern_dk.emplace_back();
+        std::vector<Eigen::MatrixXd> dcs;
+        if (derivatives &&
+            !GainDerivatives(seg, ks, ps, as, cs, &pattern_dk.back(), &dcs, message)) {
+          return false;
+        }
+        pattern_weight = measured[s];
+      }
+      pattern[i] = static_cast<int>(at);
+    }
 
     Eigen::MatrixXd& nu_k = out->innovations[s];
     Eigen::MatrixXd& y_k = out->predicted_outputs[s];
@@ -397,14 +436,26 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
         return false;
       }
       nu_now = seg.measurements.col(i) - y_k.col(i);
+      if (deletes) {
+        // A deleted sample is not used: ν_i = 0 (and ∂ν_i = 0) drops it from the
+        // likelihood and from the correction, which takes the pattern's gain.
+        for (int o = 0; o < ny; ++o) {
+          if (seg.output_used(o, i) != 0.0) continue;
+          nu_now[o] = 0.0;
+          if (derivatives) ys.row(o).setZero();
+        }
+      }
       nu_k.col(i) = nu_now;
       if (sens) sens->middleRows(static_cast<Eigen::Index>(i) * ny, ny) = -ys;
       if (i + 1 == count) break;
       // Correction x̂ = x̃ + K ν and its tangent X̂ = X̃ − K Y + Σ_v (∂K/∂p_v ν) e_vᵀ.
-      x.noalias() += k * nu_now;
+      const bool own = !deletes || pattern.empty() || pattern[i] < 0;
+      const Eigen::MatrixXd& kk = own ? k : pattern_gain[pattern[i]];
+      x.noalias() += kk * nu_now;
       if (derivatives) {
-        xs.noalias() -= k * ys;
-        for (int v = 0; v < n; ++v) xs.col(v).noalias() += dk[v] * nu_now;
+        const std::vector<Eigen::MatrixXd>& dkk = own ? dk : pattern_dk[pattern[i]];
+        xs.noalias() -= kk * ys;
+        for (int v = 0; v < n; ++v) xs.col(v).noalias() += dkk[v] * nu_now;
       }
       // Prediction by the integrator from the corrected state.
       double fail_time = kNaN;
@@ -440,10 +491,20 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
     }
   }
   out->num_samples = total;
-  const Eigen::VectorXd r_hat = residual_sum / total;
+  // R_ii over the N_i samples output i keeps (all N without deletions); an output with
+  // none keeps its held R_ii and adds nothing to J = ½ Σ νᵀ R⁻¹ ν + ½ Σ_i N_i ln R_ii.
+  Eigen::VectorXd r_hat(ny);
+  double log_term = 0.0;
+  for (int o = 0; o < ny; ++o) {
+    r_hat[o] = used_count[o] > 0.0 ? residual_sum[o] / used_count[o] : r(o, o);
+    log_term += used_count[o] * std::log(r(o, o));
+  }
+  if ((used_count.array() == static_cast<double>(total)).all()) {
+    log_term = total * r.diagonal().array().log().sum();  // no deletions: N ln det R
+  }
   out->innovation_covariance = r_hat.asDiagonal();
   out->innovation_determinant = out->innovation_covariance.diagonal().prod();
-  out->cost = 0.5 * weighted + 0.5 * total * r.diagonal().array().log().sum();
+  out->cost = 0.5 * weighted + 0.5 * log_term;
   if (!std::isfinite(out->cost) ||
       (derivatives && (!out->gradient.allFinite() || !out->information.allFinite()))) {
     *message = "the filter-error cost or its derivatives are not finite";
@@ -457,7 +518,9 @@ void FilterErrorProblem::Impl::CompensateProcessNoise(Eigen::VectorXd* p, const 
                                                       const Eigen::MatrixXd& r_old,
                                                       const Eigen::MatrixXd& r_new) const {
   const int npf = static_cast<int>(free_theta.size());
-  const Eigen::VectorXd ri_old = r_old.diagonal().cwiseInverse();
+  // Outputs without a used sample are not measured and take no part.
+  const Eigen::VectorXd ri_old = r_old.diagonal().cwiseInverse().cwiseProduct(
+      (used_count.array() > 0.0).cast<double>().matrix());
   const Eigen::VectorXd ratio = (r_new.diagonal().array() / r_old.diagonal().array()).sqrt();
   const Eigen::MatrixXd c2 = c.cwiseAbs2();
   const Eigen::VectorXd num = c2.transpose() * ri_old.cwiseProduct(ratio);

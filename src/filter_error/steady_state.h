@@ -24,6 +24,13 @@ struct FilterErrorProblem::Impl {
   Eigen::VectorXd start, lower, upper;
   std::vector<std::string> labels;
   Eigen::MatrixXd r;  // held innovation covariance
+  // Deleted samples: per output the samples used over all segments (N_i), and per
+  // segment the outputs it measures at all (1) or deletes throughout (0).
+  Eigen::VectorXd used_count;
+  std::vector<Eigen::VectorXd> measured;
+  // The outputs the gain being computed uses (Gain, GainDerivatives): a segment's
+  // measured ones, or those present at the samples of one deletion pattern.
+  Eigen::VectorXd pattern_weight;
   // Scratch.
   Eigen::VectorXd theta, f;
   // The innovation sensitivities ((N · ny) × n per segment, 0.5 MB on HFB-320) are
