@@ -17,6 +17,7 @@
 #include "mlid/output_error.h"
 #include "mlid/simulation.h"
 #include "mlid/sparse_solve.h"
+#include "mlid/statistics.h"
 #include "short_period_model.h"
 
 namespace {
@@ -103,6 +104,36 @@ void Iteration(benchmark::State& state, bool sparse, bool delay) {
   state.counters["variables"] = static_cast<double>(problem.start().size());
 }
 
+// The Cramér-Rao covariance of the same M: from the sparse factorisation
+// (SparseInformationInverse, all columns of M⁻¹) or by the dense rank-truncating
+// eigen-decomposition (InvertInformation), as the summary computes it.
+void Covariance(benchmark::State& state, bool sparse) {
+  const Problem p = MakeProblem(static_cast<int>(state.range(0)), false);
+  mlid::OutputErrorProblem problem(*p.model, p.parameters, p.segments, mlid::OutputErrorOptions());
+  mlid::LikelihoodPoint point;
+  std::string message;
+  if (!problem.likelihood().Evaluate(problem.start(), true, &point, &message)) {
+    state.SkipWithError(message.c_str());
+    return;
+  }
+  mlid::InformationInverse inverse;
+  for (auto _ : state) {
+    if (sparse) {
+      if (!mlid::SparseInformationInverse(point.information, 1e-10, &inverse, &message)) {
+        state.SkipWithError(message.c_str());
+        break;
+      }
+    } else {
+      inverse = mlid::InvertInformation(point.information, 1e-10);
+    }
+    benchmark::DoNotOptimize(inverse.covariance.data());
+  }
+  state.counters["variables"] = static_cast<double>(problem.start().size());
+}
+
+void BM_ManoeuvresSparseCovariance(benchmark::State& state) { Covariance(state, true); }
+void BM_ManoeuvresDenseCovariance(benchmark::State& state) { Covariance(state, false); }
+
 void BM_ManoeuvresSparseIteration(benchmark::State& state) { Iteration(state, true, false); }
 void BM_ManoeuvresDenseIteration(benchmark::State& state) { Iteration(state, false, false); }
 void BM_ManoeuvresSparseIterationWithDelay(benchmark::State& state) {
@@ -116,6 +147,18 @@ BENCHMARK(BM_ManoeuvresSparseIteration)
     ->Arg(300)
     ->Unit(benchmark::kMillisecond);
 BENCHMARK(BM_ManoeuvresDenseIteration)
+    ->Arg(10)
+    ->Arg(30)
+    ->Arg(100)
+    ->Arg(300)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ManoeuvresSparseCovariance)
+    ->Arg(10)
+    ->Arg(30)
+    ->Arg(100)
+    ->Arg(300)
+    ->Unit(benchmark::kMillisecond);
+BENCHMARK(BM_ManoeuvresDenseCovariance)
     ->Arg(10)
     ->Arg(30)
     ->Arg(100)

@@ -839,6 +839,7 @@ EstimationSummary Run(const Model& model, const ParameterSet& parameters,
   bounds.at_bound = &gn.at_bound;
   bounds.labels = &labels;
   bounds.rank_threshold = options.optimizer.rank_threshold;
+  bounds.sparse_threshold = options.optimizer.sparse_threshold;
   bounds.correlation_warning = options.correlation_warning;
   bounds.rank_in_direction_warning = true;
   bounds.estimate_for = estimate_for;

@@ -3,6 +3,8 @@
 
 #include <cholmod.h>
 
+#include <algorithm>
+
 #include "dynamic_library.h"
 
 namespace mlid {
@@ -45,7 +47,103 @@ const CholmodApi& Cholmod() {
   return api;
 }
 
+// The lower triangle of m in CHOLMOD's compressed-column form, exact zeros left out
+// (null when the allocation fails).
+cholmod_sparse* LowerTriangle(const Eigen::MatrixXd& m, cholmod_common* common) {
+  const int n = static_cast<int>(m.rows());
+  long nonzeros = 0;
+  for (int j = 0; j < n; ++j) {
+    for (int i = j; i < n; ++i) nonzeros += m(i, j) != 0.0;
+  }
+  cholmod_sparse* a = Cholmod().allocate_sparse(n, n, nonzeros, 1, 1, -1, CHOLMOD_REAL, common);
+  if (a == nullptr) return nullptr;
+  int* column = static_cast<int*>(a->p);
+  int* row = static_cast<int*>(a->i);
+  double* value = static_cast<double*>(a->x);
+  long k = 0;
+  for (int j = 0; j < n; ++j) {
+    column[j] = static_cast<int>(k);
+    for (int i = j; i < n; ++i) {
+      if (m(i, j) != 0.0) {
+        row[k] = i;
+        value[k] = m(i, j);
+        ++k;
+      }
+    }
+  }
+  column[n] = static_cast<int>(k);
+  return a;
+}
+
 }  // namespace
+
+bool SparseInformationInverse(const Eigen::MatrixXd& information, double relative_threshold,
+                              InformationInverse* out, std::string* message) {
+  const int n = static_cast<int>(information.rows());
+  auto fail = [&](const std::string& why) {
+    if (message) *message = "sparse covariance: " + why;
+    return false;
+  };
+  if (information.cols() != n || n == 0) return fail("not a square, non-empty matrix");
+  if (!information.allFinite()) return fail("the information matrix is not finite");
+  const Eigen::VectorXd d = information.diagonal();
+  if (!(d.array() > 0.0).all()) return fail("a diagonal element is not positive");
+  const Eigen::VectorXd scale = d.cwiseSqrt().cwiseInverse();
+  const Eigen::MatrixXd scaled = scale.asDiagonal() * information * scale.asDiagonal();
+  cholmod_common common;
+  Cholmod().start(&common);
+  common.print = 0;
+  common.error_handler = nullptr;
+  common.supernodal = CHOLMOD_SUPERNODAL;  // LLᵀ: an indefinite matrix is detected
+  cholmod_sparse* a = LowerTriangle(scaled, &common);
+  cholmod_factor* factor = a ? Cholmod().analyze(a, &common) : nullptr;
+  bool ok = factor != nullptr && Cholmod().factorize(a, factor, &common) &&
+            common.status == CHOLMOD_OK && factor->minor == static_cast<size_t>(n);
+  std::string why = ok ? "" : "the scaled information matrix is not positive definite";
+  // M̃⁻¹ by blocks of columns of the identity.
+  Eigen::MatrixXd inverse(n, n);
+  const int block = 256;
+  for (int first = 0; ok && first < n; first += block) {
+    const int width = std::min(block, n - first);
+    cholmod_dense* rhs = Cholmod().allocate_dense(n, width, n, CHOLMOD_REAL, &common);
+    ok = rhs != nullptr;
+    if (ok) {
+      Eigen::Map<Eigen::MatrixXd> r(static_cast<double*>(rhs->x), n, width);
+      r.setZero();
+      for (int c = 0; c < width; ++c) r(first + c, c) = 1.0;
+      cholmod_dense* x = Cholmod().solve(CHOLMOD_A, factor, rhs, &common);
+      ok = x != nullptr;
+      if (ok) {
+        inverse.middleCols(first, width) =
+            Eigen::Map<const Eigen::MatrixXd>(static_cast<const double*>(x->x), n, width);
+        Cholmod().free_dense(&x, &common);
+      }
+      Cholmod().free_dense(&rhs, &common);
+    }
+    if (!ok) why = "the solve for the columns of the inverse failed";
+  }
+  if (factor) Cholmod().free_factor(&factor, &common);
+  if (a) Cholmod().free_sparse(&a, &common);
+  Cholmod().finish(&common);
+  if (!ok) return fail(why);
+  if (!inverse.allFinite()) return fail("the inverse is not finite");
+  // λ_min / λ_max ≥ 1 / (n tr M̃⁻¹): when that is at least the rank threshold, the dense
+  // path would keep every eigenvalue.
+  const double trace = inverse.trace();
+  if (!(1.0 / (n * trace) >= relative_threshold)) {
+    return fail(
+        "the condition bound 1/(n tr M^-1) is below the rank threshold; the rank is "
+        "decided by the dense inverse");
+  }
+  out->covariance =
+      scale.asDiagonal() * (0.5 * (inverse + inverse.transpose())) * scale.asDiagonal();
+  out->rank = n;
+  out->dropped_directions.clear();
+  out->scaled_eigenvalues.resize(0);
+  out->ok = true;
+  out->message.clear();
+  return true;
+}
 
 bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
                          double min_reciprocal_condition, Eigen::VectorXd* x,

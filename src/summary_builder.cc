@@ -6,6 +6,7 @@
 #include <cstdio>
 #include <limits>
 
+#include "mlid/sparse_solve.h"
 #include "mlid/statistics.h"
 
 namespace mlid {
@@ -59,7 +60,11 @@ bool AddCramerRaoBounds(const CramerRaoInputs& in, EstimationSummary* out) {
   for (int a = 0; a < m; ++a) {
     for (int b = 0; b < m; ++b) reduced(a, b) = information(live[a], live[b]);
   }
-  const InformationInverse inverse = InvertInformation(reduced, in.rank_threshold);
+  InformationInverse inverse;
+  if (in.sparse_threshold <= 0 || m < in.sparse_threshold ||
+      !SparseInformationInverse(reduced, in.rank_threshold, &inverse, nullptr)) {
+    inverse = InvertInformation(reduced, in.rank_threshold);
+  }
   out->covariance = Eigen::MatrixXd::Zero(n, n);
   std::vector<std::string> live_labels;
   for (int v : live) live_labels.push_back(labels[v]);

@@ -33,6 +33,11 @@ struct CramerRaoInputs {
   const std::vector<bool>* at_bound = nullptr;
   const std::vector<std::string>* labels = nullptr;
   double rank_threshold = 1e-10;
+  // With at least this many variables not at a bound, the covariance comes from the
+  // sparse Cholesky factorisation when that is certain to equal the dense inverse
+  // (sparse_solve.h, SparseInformationInverse); 0: always the dense inverse. The
+  // estimators pass GaussNewtonOptions::sparse_threshold, the step's own rule.
+  int sparse_threshold = 0;
   double correlation_warning = 0.9;
   // Whether the warning of an undeterminable direction names the information matrix's
   // rank (output error does).

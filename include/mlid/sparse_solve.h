@@ -5,6 +5,8 @@
 #include <Eigen/Core>
 #include <string>
 
+#include "mlid/statistics.h"
+
 namespace mlid {
 
 /// Solves M x = b for a symmetric positive definite M by sparse Cholesky (CHOLMOD,
@@ -20,6 +22,23 @@ namespace mlid {
 /// rank-truncating dense path (statistics.h, InvertInformation).
 bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
                          double min_reciprocal_condition, Eigen::VectorXd* x, std::string* message);
+
+/// The Cramér-Rao covariance M⁻¹ of an information matrix M from its sparse Cholesky
+/// factorisation (CHOLMOD, as the sparse step), for the arrow-shaped M of many segments
+/// with their own initial states and biases: in the scaled space of InvertInformation,
+/// M̃ = D^-½ M D^-½ (D = diag M) is factored once, M̃⁻¹ is solved for column block by column
+/// block (O(n · nnz L) instead of the O(n³) of a dense eigen-decomposition), and
+/// M⁻¹ = D^-½ M̃⁻¹ D^-½.
+///
+/// The result is InvertInformation's (rank n, no dropped direction, scaled_eigenvalues
+/// empty) to round-off, and it is taken only when that is certain: M̃ has a unit diagonal,
+/// so λ_max ≤ tr M̃ = n and λ_min ≥ 1 / tr M̃⁻¹, and the bound 1 / (n tr M̃⁻¹) must be at
+/// least `relative_threshold` (InvertInformation's rank threshold: then it keeps every
+/// eigenvalue). Returns false (with *message) otherwise, and when a diagonal element is
+/// not positive, M̃ is not positive definite or not finite; the caller then inverts
+/// densely, with the rank decision.
+bool SparseInformationInverse(const Eigen::MatrixXd& information, double relative_threshold,
+                              InformationInverse* out, std::string* message);
 
 }  // namespace mlid
 

@@ -649,6 +649,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   bounds.at_bound = &gn.at_bound;
   bounds.labels = &labels;
   bounds.rank_threshold = ext.optimizer.rank_threshold;
+  bounds.sparse_threshold = ext.optimizer.sparse_threshold;
   bounds.correlation_warning = options.correlation_warning;
   bounds.estimate_for = estimate_for;
   AddCramerRaoBounds(bounds, &out);
