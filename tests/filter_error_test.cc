@@ -1681,6 +1681,46 @@ TEST(FilterErrorDeletion, AChannelDeletedAtEverySampleIsNotMeasured) {
   }
 }
 
+// Two manoeuvres, q deleted for the whole of the second (the gyro failed before it): all
+// three filters take it (ml_fem2 too: the second segment's Riccati equation and gain
+// leave q out, R_qq comes from the first alone), every σ grows, and every estimate stays
+// within 3 standard deviations of its difference from the two clean manoeuvres' (f22, whose
+// information is halved, moves most: 1.1–1.3 σ_cut, 2.2 of those).
+TEST(FilterErrorDeletion, AnOutputDeletedForAWholeSegment) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment first = AttasProcessNoiseRecord(model, 3);
+  Segment second = AttasProcessNoiseRecord(model, 4);
+  first.name = "run1";
+  second.name = "run2";
+  Segment cut = second;
+  DeleteWindow(&cut, 1, -1.0, 1e9);
+  for (const FilterKind& kind : kFilters) {
+    SCOPED_TRACE(kind.name);
+    const FilterErrorOptions o = DeletionOptions(kind.filter);
+    const EstimationSummary a = EstimateFilterError(
+        model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {first, second}, o);
+    const EstimationSummary b =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {first, cut}, o);
+    ASSERT_TRUE(a.converged()) << a.message;
+    ASSERT_TRUE(b.converged()) << b.message;
+    for (size_t j = 0; j < a.parameters.size(); ++j) {
+      const ParameterEstimate& pa = a.parameters[j];
+      const ParameterEstimate& pb = b.parameters[j];
+      if (!pa.free) continue;
+      ASSERT_TRUE(std::isfinite(pb.cramer_rao_sigma)) << pb.name;
+      std::printf("%-22s %-16s two %12.6g (%9.3g)  q cut %12.6g (%9.3g)  %+.2f sigma_cut\n",
+                  kind.name, pa.name.c_str(), pa.value, pa.cramer_rao_sigma, pb.value,
+                  pb.cramer_rao_sigma, (pb.value - pa.value) / pb.cramer_rao_sigma);
+      // The two estimates share the first manoeuvre: their difference has the standard
+      // deviation √(σ_cut² − σ_two²) (the nested estimates' rule), here within 3 of them.
+      ASSERT_GT(pb.cramer_rao_sigma, pa.cramer_rao_sigma) << pa.name;
+      const double sd = std::sqrt(pb.cramer_rao_sigma * pb.cramer_rao_sigma -
+                                  pa.cramer_rao_sigma * pa.cramer_rao_sigma);
+      EXPECT_LT(std::abs(pb.value - pa.value), 3.0 * sd) << pa.name;
+    }
+  }
+}
+
 // The exact sensitivities of all three filters hold on a record with deletions: one
 // output deleted over a window, the other at scattered samples (two patterns besides
 // the full one, and a sample with both deleted).

@@ -504,6 +504,15 @@ bool FilterErrorProblem::Impl::EvaluateExact(const Eigen::VectorXd& pv, bool der
   }
   out->innovation_covariance = r_hat.asDiagonal();
   out->innovation_determinant = out->innovation_covariance.diagonal().prod();
+  if (!(used_count.array() == static_cast<double>(total)).all()) {
+    // With deletions the relaxed cost is ½ Σ_i N_i (1 + ln R̂_ii): the det R̂ rule of
+    // ml_fem2 then compares Π_i R̂_ii^(N_i / N), which is det R̂ when every N_i = N.
+    double log_det = 0.0;
+    for (int o = 0; o < ny; ++o) {
+      if (used_count[o] > 0.0) log_det += used_count[o] / total * std::log(r_hat[o]);
+    }
+    out->innovation_determinant = std::exp(log_det);
+  }
   out->cost = 0.5 * weighted + 0.5 * log_term;
   if (!std::isfinite(out->cost) ||
       (derivatives && (!out->gradient.allFinite() || !out->information.allFinite()))) {
