@@ -431,7 +431,7 @@ TEST(InstrumentModel, PerSegmentBiasesSparseAndDenseStepsAgree) {
   }
 }
 
-TEST(InstrumentModel, FilterErrorRefusesADelayAndDeletedSamples) {
+TEST(InstrumentModel, FilterErrorRefusesADelayAndTheSteadyStateFilterAPartialDeletion) {
   const ModelDefinition def = ShortPeriod();
   const auto model = Instrumented(def);
   const ParameterSet parameters = InstrumentParameters(def, *model);
@@ -449,12 +449,24 @@ TEST(InstrumentModel, FilterErrorRefusesADelayAndDeletedSamples) {
   }
   segment.output_used = Eigen::MatrixXd::Ones(3, segment.num_samples());
   segment.output_used(1, 5) = 0.0;
+  segment.measurements(1, 5) = 0.0;
   try {
     EstimateFilterError(*def.model, def.parameters, f, {segment});
     ADD_FAILURE() << "no error";
   } catch (const InputError& e) {
-    EXPECT_NE(std::string(e.what()).find("has deleted samples"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("deletes output 'q' on part of its samples"),
+              std::string::npos)
+        << e.what();
+    EXPECT_NE(std::string(e.what()).find("filter = \"extended\""), std::string::npos) << e.what();
   }
+  // The filters that estimate R take the deleted sample (filter_error_test.cc,
+  // FilterErrorDeletion.*).
+  FilterErrorOptions extended;
+  extended.filter = FilterErrorOptions::Filter::kExtended;
+  extended.extended.optimizer.max_iterations = 2;  // the record is noise-free: no optimum
+  EstimationSummary e;
+  EXPECT_NO_THROW(e = EstimateFilterError(*def.model, def.parameters, f, {segment}, extended));
+  EXPECT_EQ(e.iterations, 2) << e.message;
 }
 
 // The real ATTAS lateral record: a bias on every output as the instrument model gives
