@@ -95,6 +95,11 @@ foreach(name IN LISTS MLID_TESTS)
     set_tests_properties(${name} PROPERTIES TIMEOUT 600)
   endif()
 endforeach()
+# The withheld-effect family: 25 whole diagnoses, about 3 min on two idle cores and near
+# the 600 s limit when the machine is shared.
+if(TARGET gap_family_test)
+  set_tests_properties(gap_family_test PROPERTIES TIMEOUT 1500)
+endif()
 
 # The internal TOML reader, the case reader's option table and the loader of libraries
 # opened on first use are tested through their private headers.
