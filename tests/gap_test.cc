@@ -250,7 +250,7 @@ TEST(Gap, AnEffectOutsideASmallCatalogueIsUnexplained) {
   GapOptions options;
   options.time_delay = options.actuator_lag = options.derivative = options.rate_limit =
       options.deadzone = options.control_shaping = options.sensor_scale = options.sensor_delay =
-          options.downwash_lag = false;
+          options.sensor_position = options.downwash_lag = false;
   const GapSummary g = DiagnoseGap(Airplane(truth, theta, 505, true), kRoles, options);
   Print(g);
   EXPECT_EQ(g.candidates.size(), 6u);  // one bias per output, one step
@@ -505,9 +505,9 @@ TEST(Gap, CandidatesWithinTheMarginAreAmbiguous) {
   }
   GapOptions options;
   options.bic_margin = 5000.0;  // delay −7014, lag −5195 (docs/gap.md): 1819 apart
-  options.sensor_bias = options.sensor_scale = options.sensor_delay = options.derivative =
-      options.downwash_lag = options.deadzone = options.control_shaping = options.rate_limit =
-          false;
+  options.sensor_bias = options.sensor_scale = options.sensor_delay = options.sensor_position =
+      options.derivative = options.downwash_lag = options.deadzone = options.control_shaping =
+          options.rate_limit = false;
   const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles, options);
   Print(g);
   EXPECT_EQ(g.verdict, "ambiguous");
