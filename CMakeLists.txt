@@ -296,15 +296,24 @@ add_executable(mlid_cli tools/mlid/main.cc tools/mlid/montecarlo_command.cc
 target_link_libraries(mlid_cli PRIVATE mlid::mlid CLI11::CLI11 nlohmann_json::nlohmann_json)
 set_target_properties(mlid_cli PROPERTIES OUTPUT_NAME mlid)
 mlid_target_warnings(mlid_cli)
-# Start-up (issue 11): the C++ runtime linked into the tool instead of loaded (its
-# relocations and symbol look-ups were 1.6 M of the 1.8 M instructions of a C++ "hello";
-# the unwinder stays the shared libgcc_s), and only the libraries the tool calls recorded
-# as needed. Not with sanitizers, whose runtimes replace parts of it.
-option(MLID_CLI_STATIC_LIBSTDCXX "Link the C++ standard library into the mlid tool" ON)
-if(MLID_CLI_STATIC_LIBSTDCXX AND NOT MLID_SANITIZE AND NOT MLID_FUZZ)
-  target_link_options(mlid_cli PRIVATE -static-libstdc++)
+# Start-up (issue 11): the C++ runtime and the unwinder linked into the tool instead of
+# loaded (the dynamic libstdc++'s relocations and symbol look-ups were 1.6 M of the 1.8 M
+# instructions of a C++ "hello"; libgcc_s was one more library to map), a
+# position-dependent executable (no relocation of its 44 kB of vtables and tables at
+# every start, 17 fewer page faults), unreferenced sections dropped, and only the
+# libraries the tool calls recorded as needed. Not with sanitizers, whose runtimes
+# replace parts of it.
+option(MLID_CLI_STATIC_LIBSTDCXX "Link the C++ standard library and libgcc into the mlid tool" ON)
+option(MLID_CLI_NO_PIE "Link the mlid tool as a position-dependent executable" ON)
+if(NOT MLID_SANITIZE AND NOT MLID_FUZZ)
+  if(MLID_CLI_STATIC_LIBSTDCXX)
+    target_link_options(mlid_cli PRIVATE -static-libstdc++ -static-libgcc)
+  endif()
+  if(MLID_CLI_NO_PIE)
+    target_link_options(mlid_cli PRIVATE -no-pie)
+  endif()
 endif()
-target_link_options(mlid_cli PRIVATE -Wl,--as-needed)
+target_link_options(mlid_cli PRIVATE -Wl,--as-needed -Wl,--gc-sections)
 
 if(MLID_MPI)
   if(NOT MPI_CXX_FOUND)

@@ -770,157 +770,246 @@ int Export(const std::string& input, const std::string& mapping_path, const std:
   return kExitOk;
 }
 
+// What the command line fills, for whichever subcommand it names.
+struct Arguments {
+  std::string case_path, out, histories, result, sim_path, mat, report, record_out;
+  std::string manifest, jsbsim_out, daveml_out, csv_out, export_input, mapping_path;
+  std::string release = "beta", gap_path;
+  bool quiet = false, states = false;
+  long long seed = -1;
+  int threads = 0, gap_threads = -1;
+  mlid_cli::MonteCarloArguments montecarlo;
+};
+
+const char* const kReportHelp = "write an HTML report and its Markdown summary (docs/report.md)";
+
+// One subcommand: its name, the function adding it and its options to the parser, and the
+// one running it. Only the subcommand named on the command line is built (start-up is a
+// measured part of every run, docs/performance.md); `mlid --help` builds them all.
+struct Subcommand {
+  const char* name;
+  void (*add)(CLI::App& app, Arguments* a);
+  int (*run)(const Arguments& a, const std::string& command);
+};
+
+const Subcommand kSubcommands[] = {
+    {"estimate",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand("estimate", "estimate parameters (output or filter error)");
+       c->add_option("case", a->case_path, "case file (TOML, docs/case-file.md)")->required();
+       c->add_option("--out,-o", a->out, "write the result as JSON");
+       c->add_option("--time-histories", a->histories, "write measured and model outputs as CSV");
+       c->add_option("--mat", a->mat, "write the result and time histories as a MATLAB .mat file");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Estimate(a.case_path, a.out, a.histories, a.mat, a.report, a.quiet, command);
+     }},
+    {"predict",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand("predict", "check a model on records not used to find it");
+       c->add_option("case", a->case_path, "case file naming the held-out records")->required();
+       c->add_option("--parameters,-p", a->result, "result JSON whose parameter values to use");
+       c->add_option("--out,-o", a->out, "write the prediction result as JSON");
+       c->add_option("--time-histories", a->histories, "write measured and model outputs as CSV");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Predict(a.case_path, a.result, a.out, a.histories, a.report, command);
+     }},
+    {"simulate",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand("simulate", "simulate a model and write a record");
+       c->add_option("file", a->sim_path,
+                     "flight file ([aircraft]), simulation file ([simulation]) or case file")
+           ->required();
+       c->add_option("--out,-o", a->out, "record to write (CSV)");
+       c->add_option("--parameters,-p", a->result, "result JSON whose parameter values to use");
+       c->add_option("--seed", a->seed, "noise seed (overrides the file's)");
+       c->add_flag("--states", a->states, "also write the states");
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string&) {
+       return Simulate(a.sim_path, a.out, a.result, a.seed, a.states);
+     }},
+    {"smooth",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "smooth",
+           "reconstruct the states with the EKF and RTS smoother of a filter-error result");
+       c->add_option("case", a->case_path, "case file naming the records")->required();
+       c->add_option("--parameters,-p", a->result, "filter-error result JSON (θ, F, R)")
+           ->required();
+       c->add_option("--out,-o", a->out, "record to write (CSV; _N.csv per segment when several)")
+           ->required();
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Smooth(a.case_path, a.result, a.out, a.report, command);
+     }},
+    {"reconstruct",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "reconstruct",
+           "data-compatibility check: estimate the sensor errors of a flight-path "
+           "reconstruction case and write the corrected record");
+       c->add_option("case", a->case_path,
+                     "case file with the kinematic model (docs/reconstruction.md)")
+           ->required();
+       c->add_option("--out,-o", a->out, "write the result as JSON");
+       c->add_option("--record", a->record_out,
+                     "write the corrected record (CSV; _N.csv per segment when several)");
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Reconstruct(a.case_path, a.out, a.record_out, a.quiet, command);
+     }},
+    {"aerodb",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "aerodb", "estimate every flight condition of a manifest and build the aero database");
+       c->add_option("manifest", a->manifest,
+                     "aero-database manifest (TOML, docs/aero-database.md)")
+           ->required();
+       c->add_option("--jsbsim", a->jsbsim_out, "write JSBSim aerodynamics (fdm_config XML)");
+       c->add_option("--daveml", a->daveml_out, "write a DAVE-ML 2.0 file");
+       c->add_option("--csv", a->csv_out, "write the cells as CSV (values, sigmas, correlations)");
+       c->add_option("--threads", a->threads,
+                     "worker threads (0 = all cores; same output for any)");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return AeroDb(a.manifest, a.jsbsim_out, a.daveml_out, a.csv_out, a.threads, a.report,
+                     a.quiet, command);
+     }},
+    {"export",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "export",
+           "write one derivative set (file, result JSON or flight file) as JSBSim/DAVE-ML");
+       c->add_option("input", a->export_input,
+                     "derivative-set TOML, estimate result JSON, or flight file ([aircraft])")
+           ->required();
+       c->add_option("--jsbsim", a->jsbsim_out, "write a JSBSim aircraft (fdm_config XML)");
+       c->add_option("--daveml", a->daveml_out, "write a DAVE-ML 2.0 file");
+       c->add_option("--mapping", a->mapping_path,
+                     "parameter-to-derivative mapping for a result JSON without one");
+       c->add_option("--release", a->release,
+                     "JSBSim release status: alpha, beta (default) or production");
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string&) {
+       return Export(a.export_input, a.mapping_path, a.jsbsim_out, a.daveml_out, a.release,
+                     a.quiet);
+     }},
+    {"montecarlo",
+     [](CLI::App& app, Arguments* a) { mlid_cli::AddMonteCarloCommand(app, &a->montecarlo); },
+     [](const Arguments& a, const std::string&) {
+       return mlid_cli::RunMonteCarloCommand(a.montecarlo);
+     }},
+    {"gap",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "gap",
+           "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
+       c->add_option("gap", a->gap_path, "gap file (TOML, docs/gap.md)")->required();
+       c->add_option("--out,-o", a->out, "write gap.json");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_option("--threads", a->gap_threads,
+                     "threads per process for the candidate fits (0 = all cores; overrides the "
+                     "gap file's; same result for any)")
+           ->check(CLI::Range(0, 1024));
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Gap(a.gap_path, a.out, a.report, a.gap_threads, command, a.quiet);
+     }},
+};
+
+// Levenshtein distance of two short names.
+size_t EditDistance(const std::string& a, const std::string& b) {
+  std::vector<size_t> row(b.size() + 1);
+  for (size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (size_t i = 1; i <= a.size(); ++i) {
+    size_t diagonal = row[0];
+    row[0] = i;
+    for (size_t j = 1; j <= b.size(); ++j) {
+      const size_t substitute = diagonal + (a[i - 1] == b[j - 1] ? 0 : 1);
+      diagonal = row[j];
+      row[j] = std::min({substitute, row[j] + 1, row[j - 1] + 1});
+    }
+  }
+  return row[b.size()];
+}
+
+// "mlid: error: unknown subcommand 'x' (did you mean 'y'? the subcommands are ...)".
+int UnknownSubcommand(const std::string& name) {
+  std::string names, nearest;
+  size_t best = name.size() >= 4 ? 3 : 2;  // closer than this to be suggested
+  for (const Subcommand& s : kSubcommands) {
+    names += (names.empty() ? "" : ", ") + std::string(s.name);
+    const size_t d = EditDistance(name, s.name);
+    if (d < best) best = d, nearest = s.name;
+  }
+  std::cerr << "mlid: error: unknown subcommand '" << name << "' ("
+            << (nearest.empty() ? "" : "did you mean '" + nearest + "'? ") << "the subcommands are "
+            << names << "; mlid --help)\n";
+  return kExitInputError;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  // `mlid help [SUBCOMMAND]` is `mlid [SUBCOMMAND] --help`.
+  std::vector<char*> args(argv, argv + argc);
+  char help_flag[] = "--help";
+  if (argc > 1 && std::string(argv[1]) == "help") {
+    args.erase(args.begin() + 1);
+    args.insert(args.begin() + (args.size() > 1 ? 2 : 1), help_flag);
+  }
+  const int n = static_cast<int>(args.size());
+  // The subcommand argv[1] names, if any; an unknown name fails here.
+  const Subcommand* named = nullptr;
+  if (n > 1 && args[1][0] != '-') {
+    for (const Subcommand& s : kSubcommands) {
+      if (std::string(args[1]) == s.name) named = &s;
+    }
+    if (!named) return UnknownSubcommand(args[1]);
+  }
   CLI::App app{"mlid: maximum-likelihood identification of aircraft from flight-test records"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("mlid ") + MLID_VERSION_STRING);
-
-  std::string case_path, out, histories, result, sim_path, mat, report;
-  const char* report_help = "write an HTML report and its Markdown summary (docs/report.md)";
-  bool quiet = false, states = false;
-  long long seed = -1;
-
-  CLI::App* estimate =
-      app.add_subcommand("estimate", "estimate parameters (output or filter error)");
-  estimate->add_option("case", case_path, "case file (TOML, docs/case-file.md)")->required();
-  estimate->add_option("--out,-o", out, "write the result as JSON");
-  estimate->add_option("--time-histories", histories, "write measured and model outputs as CSV");
-  estimate->add_option("--mat", mat, "write the result and time histories as a MATLAB .mat file");
-  estimate->add_option("--report", report, report_help);
-  estimate->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  CLI::App* predict = app.add_subcommand("predict", "check a model on records not used to find it");
-  predict->add_option("case", case_path, "case file naming the held-out records")->required();
-  predict->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
-  predict->add_option("--out,-o", out, "write the prediction result as JSON");
-  predict->add_option("--time-histories", histories, "write measured and model outputs as CSV");
-  predict->add_option("--report", report, report_help);
-  predict->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  CLI::App* simulate = app.add_subcommand("simulate", "simulate a model and write a record");
-  simulate
-      ->add_option("file", sim_path,
-                   "flight file ([aircraft]), simulation file ([simulation]) or case file")
-      ->required();
-  simulate->add_option("--out,-o", out, "record to write (CSV)");
-  simulate->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
-  simulate->add_option("--seed", seed, "noise seed (overrides the file's)");
-  simulate->add_flag("--states", states, "also write the states");
-  simulate->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  CLI::App* smooth = app.add_subcommand(
-      "smooth", "reconstruct the states with the EKF and RTS smoother of a filter-error result");
-  smooth->add_option("case", case_path, "case file naming the records")->required();
-  smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
-  smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
-      ->required();
-  smooth->add_option("--report", report, report_help);
-  smooth->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  std::string record_out;
-  CLI::App* reconstruct = app.add_subcommand(
-      "reconstruct",
-      "data-compatibility check: estimate the sensor errors of a flight-path reconstruction "
-      "case and write the corrected record");
-  reconstruct
-      ->add_option("case", case_path, "case file with the kinematic model (docs/reconstruction.md)")
-      ->required();
-  reconstruct->add_option("--out,-o", out, "write the result as JSON");
-  reconstruct->add_option("--record", record_out,
-                          "write the corrected record (CSV; _N.csv per segment when several)");
-  reconstruct->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  std::string manifest, jsbsim_out, daveml_out, csv_out;
-  int threads = 0;
-  CLI::App* aerodb = app.add_subcommand(
-      "aerodb", "estimate every flight condition of a manifest and build the aero database");
-  aerodb->add_option("manifest", manifest, "aero-database manifest (TOML, docs/aero-database.md)")
-      ->required();
-  aerodb->add_option("--jsbsim", jsbsim_out, "write JSBSim aerodynamics (fdm_config XML)");
-  aerodb->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
-  aerodb->add_option("--csv", csv_out, "write the cells as CSV (values, sigmas, correlations)");
-  aerodb->add_option("--threads", threads, "worker threads (0 = all cores; same output for any)");
-  aerodb->add_option("--report", report, report_help);
-  aerodb->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  std::string export_input, mapping_path, release = "beta";
-  CLI::App* export_cmd = app.add_subcommand(
-      "export", "write one derivative set (file, result JSON or flight file) as JSBSim/DAVE-ML");
-  export_cmd
-      ->add_option("input", export_input,
-                   "derivative-set TOML, estimate result JSON, or flight file ([aircraft])")
-      ->required();
-  export_cmd->add_option("--jsbsim", jsbsim_out, "write a JSBSim aircraft (fdm_config XML)");
-  export_cmd->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
-  export_cmd->add_option("--mapping", mapping_path,
-                         "parameter-to-derivative mapping for a result JSON without one");
-  export_cmd->add_option("--release", release,
-                         "JSBSim release status: alpha, beta (default) or production");
-  export_cmd->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  mlid_cli::MonteCarloArguments montecarlo_args;
-  CLI::App* montecarlo = mlid_cli::AddMonteCarloCommand(app, &montecarlo_args);
-
-  std::string gap_path;
-  CLI::App* gap = app.add_subcommand(
-      "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
-  gap->add_option("gap", gap_path, "gap file (TOML, docs/gap.md)")->required();
-  gap->add_option("--out,-o", out, "write gap.json");
-  gap->add_option("--report", report, report_help);
-  int gap_threads = -1;
-  gap->add_option("--threads", gap_threads,
-                  "threads per process for the candidate fits (0 = all cores; overrides the "
-                  "gap file's; same result for any)")
-      ->check(CLI::Range(0, 1024));
-  gap->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
+  Arguments a;
+  const bool version_only = n == 2 && std::string(args[1]) == "--version";
+  for (const Subcommand& s : kSubcommands) {
+    if (named ? &s == named : !version_only) s.add(app, &a);
+  }
   app.footer(
       "Exit status: 0 done (an estimate converged, nothing to warn of); 1 bad input (a file, "
       "an option or the command line, named in the message); 2 internal error; 3 the estimate "
       "did not converge or converged falsely (the result is still written); 4 the estimate "
       "converged with warnings the summary lists (a held bound, coloured residuals, a "
       "regenerated time axis, ...).");
-  if (argc > 1 && argv[1][0] != '-') {
-    const std::string name = argv[1];
-    bool known = false;
-    std::string names;
-    for (const CLI::App* sub : app.get_subcommands([](CLI::App*) { return true; })) {
-      known = known || sub->get_name() == name;
-      names += (names.empty() ? "" : ", ") + sub->get_name();
-    }
-    if (!known) {
-      std::cerr << "mlid: error: unknown subcommand '" << name << "' (the subcommands are " << names
-                << "; mlid --help)\n";
-      return kExitInputError;
-    }
-  }
   try {
-    app.parse(argc, argv);
+    app.parse(n, args.data());
   } catch (const CLI::ParseError& e) {
     // --help and --version exit 0; every malformed command line exits 1, like any
     // other input error (CLI11's own codes are not part of mlid's interface).
     return app.exit(e) == 0 ? kExitOk : kExitInputError;
   }
+  for (const Subcommand& s : kSubcommands) {
+    if (!named && app.get_subcommand(s.name)->parsed()) named = &s;  // after `--` and the like
+  }
+  if (!named) return kExitOk;
   // -q: what the subcommands print goes nowhere; errors still go to stderr.
   static NullBuffer discard;  // outlives main: std::cout is flushed after it returns
-  if (quiet) std::cout.rdbuf(&discard);
+  if (a.quiet) std::cout.rdbuf(&discard);
   try {
-    const std::string command = CommandLine(argc, argv);
-    if (*estimate) return Estimate(case_path, out, histories, mat, report, quiet, command);
-    if (*predict) return Predict(case_path, result, out, histories, report, command);
-    if (*simulate) return Simulate(sim_path, out, result, seed, states);
-    if (*smooth) return Smooth(case_path, result, out, report, command);
-    if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
-    if (*aerodb) {
-      return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, report, quiet, command);
-    }
-    if (*gap) return Gap(gap_path, out, report, gap_threads, command, quiet);
-    if (*montecarlo) return mlid_cli::RunMonteCarloCommand(montecarlo_args);
-    if (*export_cmd) {
-      return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
-    }
+    return named->run(a, CommandLine(argc, argv));
   } catch (const mlid::InputError& e) {
     std::cerr << "mlid: error: " << e.what() << "\n";
     return kExitInputError;
@@ -928,5 +1017,4 @@ int main(int argc, char** argv) {
     std::cerr << "mlid: internal error: " << e.what() << "\n";
     return 2;
   }
-  return kExitOk;
 }
