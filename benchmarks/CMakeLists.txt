@@ -12,6 +12,11 @@ foreach(name IN ITEMS output_error_benchmark large_case_benchmark filter_error_b
     MLID_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 endforeach()
 
+# The coloured-residual correction alone, at reference case 1's shapes (docs/performance.md).
+add_executable(coloured_residual_benchmark coloured_residual_benchmark.cc)
+target_link_libraries(coloured_residual_benchmark PRIVATE mlid::mlid benchmark::benchmark)
+mlid_target_warnings(coloured_residual_benchmark)
+
 # mlid aerodb over 50 flight conditions at 1 and 2 threads (docs/performance.md).
 add_executable(aerodb_benchmark aerodb_benchmark.cc)
 target_link_libraries(aerodb_benchmark PRIVATE mlid::mlid benchmark::benchmark)

@@ -4,10 +4,11 @@
 #include <climits>
 #include <cmath>
 #include <complex>
+#include <cstring>
 #include <limits>
+#include <memory>
 #include <stdexcept>
 #include <string>
-#include <unsupported/Eigen/FFT>
 #include <vector>
 
 #include "mlid/statistics.h"
@@ -32,6 +33,186 @@ std::string Shape(const Eigen::MatrixXd& m) {
   return std::to_string(m.rows()) + " x " + std::to_string(m.cols());
 }
 
+// The transforms of AccumulateSegment: forward DFTs, y_f = Σ_t x_t e^{−2πi f t / L}, of
+// kLanes complex sequences at once. Element (t, b) of a set of sequences is at
+// [t · kLanes + b] of separate real and imaginary arrays, so that every butterfly's
+// innermost loop runs over the lanes and vectorises (AVX2 where the CPU has it, chosen at
+// run time; SSE2 otherwise: the same operations in the same order, so the same bits).
+// Stockham autosort (no bit reversal), radix 4 first, then 2, 3 and 5; the twiddles
+// e^{−2πi t / L} come from one table per length.
+constexpr int kLanes = 4;
+
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && \
+    !defined(__clang__)
+#define MLID_LANE_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define MLID_LANE_CLONES
+#endif
+
+// kLanes doubles as one value (GCC/Clang vector extension): one AVX2 register, two SSE2;
+// loads and stores through it are unaligned and may alias the doubles.
+typedef double Lanes
+    __attribute__((vector_size(kLanes * sizeof(double)), aligned(sizeof(double)), may_alias));
+inline void Load(Lanes* v, const double* p) { *v = *reinterpret_cast<const Lanes*>(p); }
+inline void Store(double* p, const Lanes* v) { *reinterpret_cast<Lanes*>(p) = *v; }
+
+// One Stockham stage of sub-transforms of length `len` (m = len / R of them per stride s):
+// y[q + s (R p + k)] = w^{p k} Σ_j x[q + s (p + j m)] e^{−2πi j k / R}, w = e^{−2πi / len}.
+// The table holds e^{−2πi t / L} with L = len · step.
+template <int R>
+MLID_LANE_CLONES void Stage(int len, int s, int step, const double* __restrict wr,
+                            const double* __restrict wi, const double* __restrict xr,
+                            const double* __restrict xi, double* __restrict yr,
+                            double* __restrict yi) {
+  const int m = len / R;
+  const size_t jump = static_cast<size_t>(s) * m * kLanes;  // from x[.. + j m] to the next j
+  const size_t out_jump = static_cast<size_t>(s) * kLanes;  // from y[.. + k] to the next k
+  // ω = e^{−2πi/R}: radix 3, ω = −1/2 + i t3; radix 5, ω = c1 + i t1 and ω² = c2 + i t2.
+  const double t3 = wi[m * step], c1 = wr[m * step], t1 = wi[m * step];
+  const double c2 = wr[(2 * m * step) % (len * step)], t2 = wi[(2 * m * step) % (len * step)];
+  for (int p = 0; p < m; ++p) {
+    double tr[R], ti[R];  // w^{p k}
+    for (int k = 0; k < R; ++k) {
+      tr[k] = wr[p * k * step];
+      ti[k] = wi[p * k * step];
+    }
+    for (int q = 0; q < s; ++q) {
+      const size_t in = static_cast<size_t>(q + s * p) * kLanes;
+      const size_t out = static_cast<size_t>(q + s * R * p) * kLanes;
+      Lanes ar[R], ai[R], yr_[R], yi_[R];
+      for (int j = 0; j < R; ++j) {
+        Load(&ar[j], xr + in + j * jump);
+        Load(&ai[j], xi + in + j * jump);
+      }
+      if constexpr (R == 4) {
+        const Lanes t0r = ar[0] + ar[2], t0i = ai[0] + ai[2];
+        const Lanes t1r = ar[0] - ar[2], t1i = ai[0] - ai[2];
+        const Lanes t2r = ar[1] + ar[3], t2i = ai[1] + ai[3];
+        const Lanes t3r = ar[1] - ar[3], t3i = ai[1] - ai[3];
+        yr_[0] = t0r + t2r;
+        yi_[0] = t0i + t2i;
+        yr_[1] = t1r + t3i;  // t1 − i t3
+        yi_[1] = t1i - t3r;
+        yr_[2] = t0r - t2r;
+        yi_[2] = t0i - t2i;
+        yr_[3] = t1r - t3i;  // t1 + i t3
+        yi_[3] = t1i + t3r;
+      } else if constexpr (R == 2) {
+        yr_[0] = ar[0] + ar[1];
+        yi_[0] = ai[0] + ai[1];
+        yr_[1] = ar[0] - ar[1];
+        yi_[1] = ai[0] - ai[1];
+      } else if constexpr (R == 3) {
+        // y1,2 = a0 − (a1 + a2)/2 ± i t3 (a1 − a2).
+        const Lanes sr = ar[1] + ar[2], si = ai[1] + ai[2];
+        const Lanes dr = t3 * (ar[1] - ar[2]), di = t3 * (ai[1] - ai[2]);
+        const Lanes hr = ar[0] - 0.5 * sr, hi = ai[0] - 0.5 * si;
+        yr_[0] = ar[0] + sr;
+        yi_[0] = ai[0] + si;
+        yr_[1] = hr - di;
+        yi_[1] = hi + dr;
+        yr_[2] = hr + di;
+        yi_[2] = hi - dr;
+      } else {
+        // y1,4 = A1 ± i B1, y2,3 = A2 ± i B2 with A1 = a0 + c1 s1 + c2 s2,
+        // B1 = t1 d1 + t2 d2, A2 = a0 + c2 s1 + c1 s2, B2 = t2 d1 − t1 d2,
+        // s1 = a1 + a4, d1 = a1 − a4, s2 = a2 + a3, d2 = a2 − a3.
+        const Lanes s1r = ar[1] + ar[4], s1i = ai[1] + ai[4];
+        const Lanes d1r = ar[1] - ar[4], d1i = ai[1] - ai[4];
+        const Lanes s2r = ar[2] + ar[3], s2i = ai[2] + ai[3];
+        const Lanes d2r = ar[2] - ar[3], d2i = ai[2] - ai[3];
+        const Lanes a1r = ar[0] + c1 * s1r + c2 * s2r, a1i = ai[0] + c1 * s1i + c2 * s2i;
+        const Lanes b1r = t1 * d1r + t2 * d2r, b1i = t1 * d1i + t2 * d2i;
+        const Lanes a2r = ar[0] + c2 * s1r + c1 * s2r, a2i = ai[0] + c2 * s1i + c1 * s2i;
+        const Lanes b2r = t2 * d1r - t1 * d2r, b2i = t2 * d1i - t1 * d2i;
+        yr_[0] = ar[0] + s1r + s2r;
+        yi_[0] = ai[0] + s1i + s2i;
+        yr_[1] = a1r - b1i;
+        yi_[1] = a1i + b1r;
+        yr_[2] = a2r - b2i;
+        yi_[2] = a2i + b2r;
+        yr_[3] = a2r + b2i;
+        yi_[3] = a2i - b2r;
+        yr_[4] = a1r + b1i;
+        yi_[4] = a1i - b1r;
+      }
+      Store(yr + out, &yr_[0]);
+      Store(yi + out, &yi_[0]);
+      for (int k = 1; k < R; ++k) {
+        const Lanes vr = yr_[k] * tr[k] - yi_[k] * ti[k];
+        const Lanes vi = yr_[k] * ti[k] + yi_[k] * tr[k];
+        Store(yr + out + k * out_jump, &vr);
+        Store(yi + out + k * out_jump, &vi);
+      }
+    }
+  }
+}
+
+class LaneFft {
+ public:
+  explicit LaneFft(int length) : length_(length), wr_(length), wi_(length) {
+    for (int t = 0; t < length; ++t) {
+      const double angle = -2.0 * M_PI * static_cast<double>(t) / static_cast<double>(length);
+      wr_[t] = std::cos(angle);
+      wi_[t] = std::sin(angle);
+    }
+    int rest = length;
+    for (const int radix : {4, 2, 3, 5}) {
+      while (rest % radix == 0) {
+        radices_.push_back(radix);
+        rest /= radix;
+      }
+    }
+    if (rest != 1) throw std::logic_error("LaneFft: length with a prime factor above 5");
+    const size_t size = static_cast<size_t>(length) * kLanes;
+    work_r_.resize(size);
+    work_i_.resize(size);
+    input_r.resize(size);
+    input_i.resize(size);
+  }
+  int length() const { return length_; }
+  // The caller's buffers for Forward, length() · kLanes each.
+  std::vector<double> input_r, input_i;
+
+  // Transforms (re, im) in place; each holds length() · kLanes values.
+  void Forward(double* re, double* im) {
+    double *xr = re, *xi = im, *yr = work_r_.data(), *yi = work_i_.data();
+    int len = length_, stride = 1;
+    for (const int radix : radices_) {
+      const int step = length_ / len;
+      const double *wr = wr_.data(), *wi = wi_.data();
+      switch (radix) {
+        case 4:
+          Stage<4>(len, stride, step, wr, wi, xr, xi, yr, yi);
+          break;
+        case 2:
+          Stage<2>(len, stride, step, wr, wi, xr, xi, yr, yi);
+          break;
+        case 3:
+          Stage<3>(len, stride, step, wr, wi, xr, xi, yr, yi);
+          break;
+        default:
+          Stage<5>(len, stride, step, wr, wi, xr, xi, yr, yi);
+          break;
+      }
+      len /= radix;
+      stride *= radix;
+      std::swap(xr, yr);
+      std::swap(xi, yi);
+    }
+    if (xr != re) {
+      std::copy(xr, xr + static_cast<size_t>(length_) * kLanes, re);
+      std::copy(xi, xi + static_cast<size_t>(length_) * kLanes, im);
+    }
+  }
+
+ private:
+  int length_;
+  std::vector<double> wr_, wi_;  // e^{−2πi t / L}
+  std::vector<int> radices_;
+  std::vector<double> work_r_, work_i_;
+};
+
 // Adds Σ_i Σ_j S_iᵀ R⁻¹ R_vv(j − i) R⁻¹ S_j of one segment to `lag_sum`.
 //
 // With R_vv(τ) = (1/N) Σ_k v_k v_{k+τ}ᵀ the double sum is a Gram matrix,
@@ -40,51 +221,103 @@ std::string Shape(const Eigen::MatrixXd& m) {
 //   g(τ) = Σ_i S_iᵀ u_{i+τ},   u = R⁻¹ v,   |τ| < N,
 //
 // (substitute τ = k − i), so it is positive semi-definite by construction and only the np
-// correlations g need to be formed: g_r = Σ_q corr(S_qr, u_q) is one product per output and
-// parameter in the frequency domain, G_r = Σ_q conj(FFT S_qr) · FFT u_q. Zero padding to
-// L >= 2N − 1 keeps the circular correlation free of wrap-around for all lags.
-// Cost: ny² N + ny (np + 1) FFTs of length L + np² N; memory O((ny + np) L).
+// correlations g need to be formed: g_r = Σ_q corr(S_qr, u_q), whose transform is
+// G_r = Σ_q conj(FFT S_qr) · FFT u_q. Zero padding to L >= 2N − 1 keeps the circular
+// correlation free of wrap-around for all lags, and by Parseval's theorem the sum over all
+// lags is one over the frequencies, Σ_τ g(τ) g(τ)ᵀ = (1/L) Σ_f Re G(f) G(f)ᴴ: no inverse
+// transforms. The half spectrum of a real sequence suffices (bins 1 .. L/2 − 1 count twice),
+// and two real sequences go through one complex transform (x + i y).
+// Cost: ny² N + ny (np + 1) / 2 complex FFTs of length L + ny np L + np² L;
+// memory O((ny + np) L).
 void AccumulateSegment(const Eigen::MatrixXd& residuals, const Eigen::MatrixXd& sensitivities,
-                       const Eigen::MatrixXd& noise_covariance_inverse, Eigen::FFT<double>* fft,
-                       std::vector<double>* padded, Eigen::MatrixXd* lag_sum) {
+                       const Eigen::MatrixXd& noise_covariance_inverse,
+                       std::unique_ptr<LaneFft>* fft, Eigen::MatrixXd* lag_sum) {
   const Eigen::Index ny = residuals.rows();
   const Eigen::Index n = residuals.cols();
   const Eigen::Index np = lag_sum->rows();
   const int length = FftLength(2 * n - 1);
-  const Eigen::Index bins = length / 2 + 1;  // half spectrum of a real sequence
-  padded->assign(length, 0.0);
+  const Eigen::Index bins = length / 2 + 1;
+  if (!*fft || (*fft)->length() != length) *fft = std::make_unique<LaneFft>(length);
+  std::vector<double>& zr = (*fft)->input_r;
+  std::vector<double>& zi = (*fft)->input_i;
 
+  // The sequences: first the ny weighted residuals u_q, then the sensitivity S_qr as
+  // number ny + r ny + q (its place in a sample's ny × np block). Pairs of them are one
+  // complex sequence, kLanes pairs one transform.
   const Eigen::MatrixXd weighted = noise_covariance_inverse * residuals;  // u_k, ny x N
-  Eigen::MatrixXcd weighted_spectrum(bins, ny);
-  for (Eigen::Index q = 0; q < ny; ++q) {
-    for (Eigen::Index k = 0; k < n; ++k) (*padded)[k] = weighted(q, k);
-    fft->fwd(weighted_spectrum.col(q).data(), padded->data(), length);
-  }
-
-  Eigen::MatrixXcd correlation_spectrum = Eigen::MatrixXcd::Zero(bins, np);
-  Eigen::VectorXcd sensitivity_spectrum(bins);
-  for (Eigen::Index q = 0; q < ny; ++q) {
-    for (Eigen::Index r = 0; r < np; ++r) {
-      for (Eigen::Index k = 0; k < n; ++k) (*padded)[k] = sensitivities(q, k * np + r);
-      fft->fwd(sensitivity_spectrum.data(), padded->data(), length);
-      correlation_spectrum.col(r) +=
-          sensitivity_spectrum.conjugate().cwiseProduct(weighted_spectrum.col(q));
+  const Eigen::Index block = ny * np;
+  const Eigen::Index count = ny + block;
+  const double* s_data = sensitivities.data();
+  // Spectra (bins x ny) of the u_q, and G (bins x np).
+  Eigen::MatrixXd ur(bins, ny), ui(bins, ny);
+  Eigen::MatrixXd gr = Eigen::MatrixXd::Zero(bins, np), gi = Eigen::MatrixXd::Zero(bins, np);
+  Eigen::VectorXd xr(bins), xi(bins), yr(bins), yi(bins);  // one lane's two spectra
+  // The u_q come first and fill whole transforms of their own, so that their spectra are
+  // known before the first sensitivity's.
+  const Eigen::Index u_pairs = (ny + 1) / 2;
+  const Eigen::Index u_groups = (u_pairs + kLanes - 1) / kLanes;
+  const Eigen::Index s_pairs = (block + 1) / 2;
+  const Eigen::Index groups = u_groups + (s_pairs + kLanes - 1) / kLanes;
+  for (Eigen::Index g = 0; g < groups; ++g) {
+    // Sequence numbers of lane b's real and imaginary parts (-1: none).
+    Eigen::Index first[kLanes], second[kLanes];
+    for (int b = 0; b < kLanes; ++b) {
+      const bool of_u = g < u_groups;
+      const Eigen::Index pair = of_u ? g * kLanes + b : (g - u_groups) * kLanes + b;
+      const Eigen::Index offset = of_u ? 0 : ny, end = of_u ? ny : count;
+      first[b] = offset + 2 * pair < end ? offset + 2 * pair : -1;
+      second[b] = offset + 2 * pair + 1 < end ? offset + 2 * pair + 1 : -1;
+    }
+    std::fill(zr.begin(), zr.end(), 0.0);
+    std::fill(zi.begin(), zi.end(), 0.0);
+    for (int b = 0; b < kLanes; ++b) {
+      for (int half = 0; half < 2; ++half) {
+        const Eigen::Index c = half == 0 ? first[b] : second[b];
+        if (c < 0) continue;
+        // Sequence c at sample t: u_c(t), or S_qr(t) at s_data[t · ny np + c − ny].
+        const double* from = c < ny ? weighted.data() + c : s_data + (c - ny);
+        const Eigen::Index from_step = c < ny ? ny : block;
+        double* to = (half == 0 ? zr.data() : zi.data()) + b;
+        for (Eigen::Index t = 0; t < n; ++t) to[t * kLanes] = from[t * from_step];
+      }
+    }
+    (*fft)->Forward(zr.data(), zi.data());
+    // X(f) = (Z(f) + conj Z(L − f)) / 2, Y(f) = (Z(f) − conj Z(L − f)) / 2i.
+    for (int b = 0; b < kLanes; ++b) {
+      if (first[b] < 0) continue;
+      for (Eigen::Index f = 0; f < bins; ++f) {
+        const Eigen::Index mirror = f == 0 ? 0 : length - f;
+        const double a = zr[f * kLanes + b], bb = zi[f * kLanes + b];
+        const double c = zr[mirror * kLanes + b], d = zi[mirror * kLanes + b];
+        xr(f) = 0.5 * (a + c);
+        xi(f) = 0.5 * (bb - d);
+        yr(f) = 0.5 * (bb + d);
+        yi(f) = 0.5 * (c - a);
+      }
+      for (int half = 0; half < 2; ++half) {
+        const Eigen::Index c = half == 0 ? first[b] : second[b];
+        if (c < 0) continue;
+        const Eigen::VectorXd& sr = half == 0 ? xr : yr;
+        const Eigen::VectorXd& si = half == 0 ? xi : yi;
+        if (c < ny) {
+          ur.col(c) = sr;
+          ui.col(c) = si;
+        } else {
+          // Sequence c is S_qr: G_r += conj(S_qr) U_q = (sr ur + si ui) + i (sr ui − si ur).
+          const Eigen::Index q = (c - ny) % ny, r = (c - ny) / ny;
+          gr.col(r).array() += sr.array() * ur.col(q).array() + si.array() * ui.col(q).array();
+          gi.col(r).array() += sr.array() * ui.col(q).array() - si.array() * ur.col(q).array();
+        }
+      }
     }
   }
-
-  // Row τ mod L of `correlation` holds g(τ)ᵀ; rows N .. L − N are zero up to rounding and
-  // are left out.
-  Eigen::MatrixXd correlation(length, np);
-  for (Eigen::Index r = 0; r < np; ++r) {
-    fft->inv(correlation.col(r).data(), correlation_spectrum.col(r).data(), length);
-  }
-  const double inverse_n = 1.0 / static_cast<double>(n);
-  lag_sum->selfadjointView<Eigen::Lower>().rankUpdate(correlation.topRows(n).transpose(),
-                                                      inverse_n);
-  if (n > 1) {
-    lag_sum->selfadjointView<Eigen::Lower>().rankUpdate(correlation.bottomRows(n - 1).transpose(),
-                                                        inverse_n);
-  }
+  // Σ over the whole spectrum from the half: bins 1 .. L/2 − 1 stand for two (L is even).
+  const double root_two = std::sqrt(2.0);
+  gr.middleRows(1, bins - 2) *= root_two;
+  gi.middleRows(1, bins - 2) *= root_two;
+  const double scale = 1.0 / (static_cast<double>(n) * static_cast<double>(length));
+  lag_sum->selfadjointView<Eigen::Lower>().rankUpdate(gr.transpose(), scale);
+  lag_sum->selfadjointView<Eigen::Lower>().rankUpdate(gi.transpose(), scale);
 }
 
 }  // namespace
@@ -112,9 +345,8 @@ Eigen::MatrixXd ColouredResidualCovariance(const std::vector<ResidualSequence>& 
       0.5 * (noise_covariance_inverse + noise_covariance_inverse.transpose());
 
   Eigen::MatrixXd lag_sum = Eigen::MatrixXd::Zero(np, np);
-  Eigen::FFT<double> fft;
-  fft.SetFlag(Eigen::FFT<double>::HalfSpectrum);
-  std::vector<double> padded;
+  // The transform of the last length used on this thread, with its twiddles and buffers.
+  thread_local std::unique_ptr<LaneFft> fft;
   for (size_t s = 0; s < segments.size(); ++s) {
     const std::string where = "ColouredResidualCovariance: segment " + std::to_string(s) + ": ";
     const Eigen::MatrixXd* residuals = segments[s].residuals;
@@ -133,7 +365,7 @@ Eigen::MatrixXd ColouredResidualCovariance(const std::vector<ResidualSequence>& 
     if (n > INT_MAX / 4) {
       throw std::invalid_argument(where + std::to_string(n) + " samples exceed the FFT size limit");
     }
-    AccumulateSegment(*residuals, *sensitivities, weight, &fft, &padded, &lag_sum);
+    AccumulateSegment(*residuals, *sensitivities, weight, &fft, &lag_sum);
   }
   const Eigen::MatrixXd middle = lag_sum.selfadjointView<Eigen::Lower>();
   const Eigen::MatrixXd covariance = information_inverse * middle * information_inverse.transpose();

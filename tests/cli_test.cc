@@ -223,6 +223,18 @@ TEST(Cli, HelpGivesTheExitCodesAndABadSubcommandIsNamed) {
   EXPECT_EQ(r.exit_code, 1) << r.Describe();
   ExpectContains(r.err, "unknown subcommand 'frobnicate'", r);
   ExpectContains(r.err, "estimate, predict, simulate", r);
+  EXPECT_EQ(r.err.find("did you mean"), std::string::npos) << r.Describe();
+  // A near miss is named; `mlid help [SUBCOMMAND]` is `mlid [SUBCOMMAND] --help`.
+  const CliRun typo = Mlid({"estimat", "case.toml"}, dir);
+  EXPECT_EQ(typo.exit_code, 1) << typo.Describe();
+  ExpectContains(typo.err, "unknown subcommand 'estimat' (did you mean 'estimate'?", typo);
+  const CliRun help = Mlid({"help"}, dir);
+  EXPECT_EQ(help.exit_code, 0) << help.Describe();
+  EXPECT_EQ(help.out, h.out) << help.Describe();
+  const CliRun sub_help = Mlid({"help", "smooth"}, dir);
+  EXPECT_EQ(sub_help.exit_code, 0) << sub_help.Describe();
+  EXPECT_EQ(sub_help.out, Mlid({"smooth", "--help"}, dir).out) << sub_help.Describe();
+  ExpectContains(sub_help.out, "--parameters", sub_help);
 }
 
 // Issue 10: simulate CASE --parameters RESULT started from the case's x0 (the noisy first

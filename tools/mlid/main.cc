@@ -7,7 +7,6 @@
 #include <fstream>
 #include <iostream>
 #include <map>
-#include <memory>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -28,12 +27,12 @@
 #include "mlid/io/hash.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
-#include "mlid/process_noise_layout.h"
 #include "mlid/reconstruction.h"
 #include "mlid/result_json.h"
 #include "mlid/result_mat.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
+#include "mlid/smoothing.h"
 #include "mlid/units.h"
 #include "mlid/version.h"
 #include "montecarlo_command.h"
@@ -310,63 +309,7 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   return EstimateStatus(s);
 }
 
-// The measurement-noise covariance of the steady-state filter a filter-error result
-// describes, at each segment's linearisation, from the library's own filter: the
-// diagonal of G Gᵀ = R − C P Cᵀ = (I − C K) R (Jategaonkar 2015, ch. 5; K = P Cᵀ R⁻¹).
-// R is estimated diagonal, so the measurement noise is taken uncorrelated; the full
-// R − C P Cᵀ is in general not positive semi-definite.
-std::vector<Eigen::MatrixXd> MeasurementNoise(const mlid::CaseDefinition& c,
-                                              const mlid::ParameterSet& process_noise,
-                                              const Eigen::MatrixXd& innovation_covariance,
-                                              const std::string& result) {
-  // Everything held: the filter at the result's point, no variables.
-  mlid::ParameterSet held, held_noise;
-  for (mlid::Parameter p : c.parameters.parameters()) {
-    p.free = false;
-    held.Add(p);
-  }
-  for (mlid::Parameter p : process_noise.parameters()) {
-    p.free = false;
-    held_noise.Add(p);
-  }
-  // The filter holds x0; so does the smoother (P_0 = 0).
-  std::vector<mlid::Segment> segments = c.segments;
-  for (mlid::Segment& s : segments) s.initial_state_free.assign(s.initial_state_free.size(), false);
-  mlid::FilterErrorProblem problem(*c.estimation_model, held, held_noise, segments,
-                                   c.filter_error_options);
-  problem.set_innovation_covariance(innovation_covariance);
-  mlid::FilterErrorEvaluation e;
-  std::string message;
-  if (!problem.Evaluate(Eigen::VectorXd(0), false, &e, &message)) {
-    throw mlid::InputError(result + ": the steady-state filter of this result fails on " + c.path +
-                           ": " + message);
-  }
-  const mlid::ModelSignature& sig = c.estimation_model->signature();
-  std::vector<Eigen::MatrixXd> out;
-  for (size_t s = 0; s < c.segments.size(); ++s) {
-    const int ny = sig.num_outputs();
-    const Eigen::MatrixXd full =
-        (Eigen::MatrixXd::Identity(ny, ny) - e.output_matrices[s] * e.gains[s]) *
-        innovation_covariance;
-    Eigen::MatrixXd g = full.diagonal().asDiagonal();
-    for (int i = 0; i < ny; ++i) {
-      if (!(g(i, i) > 0.0)) {
-        throw mlid::InputError(result + ": segment '" + c.segments[s].name +
-                               "': the measurement-noise variance of output '" + sig.outputs[i] +
-                               "', R - C P C^T, is " + std::to_string(g(i, i)) +
-                               " (not positive): the filter's gain takes all of it");
-      }
-    }
-    out.push_back(g);
-  }
-  return out;
-}
-
-// The SI unit of a record channel, or "" when the record lacks it.
-std::string UnitOf(const mlid::Record& r, const std::string& channel) {
-  return r.HasChannel(channel) ? r.channel(channel).si_unit : std::string();
-}
-
+// mlid smooth: the library's SmoothCase (smoothing.h), one CSV record per segment.
 int Smooth(const std::string& case_path, const std::string& result, const std::string& out,
            const std::string& report, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
@@ -376,166 +319,26 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   }
   if (out.empty()) throw mlid::InputError("smooth " + case_path + ": --out FILE.csv is required");
   if (!report.empty()) mlid_cli::CheckReportPath(report);
-  const mlid::ResultFile r = mlid::ReadResultFile(result);
-  if (r.process_noise.empty()) {
-    throw mlid::InputError(result + ": an \"" + (r.method ? mlid::ToString(*r.method) : "") +
-                           "\" result has no process noise F; mlid smooth needs a filter-error "
-                           "result (method = \"filter-error\" in the case file)");
-  }
-  ApplyResult(result, &c);
-  const mlid::ModelSignature& sig = c.estimation_model->signature();
-  const int nx = sig.num_states(), ny = sig.num_outputs();
-  // F and R by name, checked against the model.
-  mlid::ParameterSet f = c.process_noise;
-  if (!mlid::ProcessNoiseLayout::IsLayout(f.size(), nx)) {
-    // An output-error case file: F takes the case's names for the result's values.
-    f = mlid::ParameterSet();
-    const mlid::ProcessNoiseLayout diagonal = mlid::ProcessNoiseLayout::Diagonal(nx);
-    for (int i = 0; i < nx; ++i) f.Add({diagonal.Name(i, i), 0.0, false, 0.0});
-  }
-  const mlid::ProcessNoiseLayout layout(f.size(), nx);
-  std::vector<bool> seen(nx, false);
-  for (const auto& [state, value] : r.process_noise) {
-    const int i = mlid::IndexOf(sig.states, state);
-    if (i < 0) {
-      throw mlid::InputError(result + ": process noise of '" + state +
-                             "', which is not a state of the model " + c.model_path);
-    }
-    if (!(value >= 0.0) || !std::isfinite(value)) {
-      throw mlid::InputError(result + ": process noise of '" + state + "' is " +
-                             std::to_string(value) + "; f_ii must be finite and >= 0");
-    }
-    f[layout.Index(i, i)].value = value;
-    seen[i] = true;
-  }
-  for (const mlid::ResultFile::ProcessNoiseElement& e : r.process_noise_off_diagonal) {
-    const int i = mlid::IndexOf(sig.states, e.row), j = mlid::IndexOf(sig.states, e.column);
-    if (i < 0 || j < 0 || j >= i || !std::isfinite(e.value)) {
-      throw mlid::InputError(result + ": process-noise element (" + e.row + ", " + e.column +
-                             ") is not below the diagonal of F over the states of the model " +
-                             c.model_path + ", or not finite");
-    }
-    if (!layout.full()) {
-      throw mlid::InputError(result + ": the result has a full F (element (" + e.row + ", " +
-                             e.column + ")); the case file " + case_path + " gives a diagonal one");
-    }
-    f[layout.Index(i, j)].value = e.value;
-  }
-  for (int i = 0; i < nx; ++i) {
-    if (!seen[i])
-      throw mlid::InputError(result + ": no process noise for state '" + sig.states[i] + "'");
-  }
-  if (r.outputs != sig.outputs || r.noise_covariance.rows() != ny) {
-    throw mlid::InputError(result +
-                           ": its outputs and noise_covariance do not match the outputs "
-                           "of the model " +
-                           c.model_path);
-  }
-  // An extended-filter result holds the measurement-noise R itself; a steady-state one
-  // the innovation covariance.
-  const bool measurement_r = r.filter && mlid::EstimatesMeasurementNoise(*r.filter);
-  const std::vector<Eigen::MatrixXd> measurement_noise =
-      measurement_r ? std::vector<Eigen::MatrixXd>(c.segments.size(), r.noise_covariance)
-                    : MeasurementNoise(c, f, r.noise_covariance, result);
-  const Eigen::MatrixXd process_noise_input = mlid::ProcessNoiseMatrix(f.values(), nx);
-
-  // The result's initial states (estimated ones, with filter = "extended") by segment
-  // and state name; P_0 as the estimator had it.
-  for (const mlid::ResultFile::InitialState& x0 : r.initial_states) {
-    const int i = mlid::IndexOf(sig.states, x0.state);
-    for (mlid::Segment& seg : c.segments) {
-      if (seg.name == x0.segment && i >= 0) seg.initial_state[i] = x0.value;
-    }
-  }
-  const Eigen::MatrixXd initial_covariance =
-      r.initial_covariance.rows() == nx ? r.initial_covariance : Eigen::MatrixXd::Zero(nx, nx);
-  mlid::ExtendedKalmanOptions options;
-  options.integrator = c.filter_error_options.integrator;
-  options.smooth = true;
-  // Records in segment order (a split record gives several).
-  std::vector<const mlid::Record*> records;
-  for (const mlid::CaseRecord& cr : c.records) {
-    for (const mlid::Record& rec : cr.records) records.push_back(&rec);
-  }
-  std::unique_ptr<mlid::ModelEvaluator> evaluator = c.estimation_model->NewEvaluator();
-  const Eigen::VectorXd theta = c.parameters.values();
+  std::vector<mlid::SmoothedSegment> smoothed = mlid::SmoothCase(c, result);
   int status = kExitOk;
   std::vector<mlid::ExtendedKalmanResult> runs;  // for the report
-  for (size_t s = 0; s < c.segments.size(); ++s) {
-    const mlid::Segment& seg = c.segments[s];
-    const mlid::Record& source = *records[s];
-    const std::string target =
-        c.segments.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
-    const mlid::ExtendedKalmanResult k = mlid::RunExtendedKalmanFilter(
-        *c.estimation_model, seg, theta, process_noise_input, measurement_noise[s],
-        seg.initial_state, initial_covariance, options);
-    std::cout << "segment '" << seg.name << "': " << k.BriefReport() << "\n";
+  for (size_t s = 0; s < smoothed.size(); ++s) {
+    mlid::SmoothedSegment& seg = smoothed[s];
+    const mlid::ExtendedKalmanResult& k = seg.filter;
+    std::cout << "segment '" << seg.segment << "': " << k.BriefReport() << "\n";
     if (!report.empty()) runs.push_back(k);
     if (!k.ok() || !k.smoothed) {
-      std::cerr << "mlid: smoothing segment '" << seg.name
+      std::cerr << "mlid: smoothing segment '" << seg.segment
                 << "' failed: " << mlid::ToString(k.status) << " (" << k.message << ")\n";
       status = kExitNotConverged;
       continue;
     }
-    mlid::Record rec(seg.name);
-    rec.set_time_s(seg.time_s);
-    const int n = seg.num_samples();
-    for (int i = 0; i < sig.num_inputs(); ++i) {
-      mlid::Channel ch;
-      ch.name = c.model.input_channels[i];
-      ch.si_unit = UnitOf(source, ch.name);
-      ch.values = seg.inputs.row(i).transpose();
-      rec.AddChannel(ch);
-    }
-    Eigen::MatrixXd y(ny, n);
-    for (int j = 0; j < n; ++j) {
-      mlid::ModelPoint point;
-      point.time_s = seg.time_s[j] - seg.time_s[0];
-      const Eigen::VectorXd x = k.smoothed_states.col(j);
-      const Eigen::VectorXd u = seg.inputs.col(j);
-      point.state = x.data();
-      point.input = u.data();
-      point.parameters = theta.data();
-      point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
-      Eigen::VectorXd yj(ny);
-      if (!evaluator->Outputs(point, yj.data(), mlid::ModelJacobians())) {
-        throw mlid::InputError("segment '" + seg.name + "': the output equations fail at the " +
-                               "smoothed state at t = " + std::to_string(seg.time_s[j]) + " s");
-      }
-      y.col(j) = yj;
-    }
-    for (int i = 0; i < ny; ++i) {
-      mlid::Channel ch;
-      ch.name = c.model.output_channels[i];
-      ch.si_unit = UnitOf(source, ch.name);
-      ch.values = y.row(i).transpose();
-      rec.AddChannel(ch);
-    }
-    for (int i = 0; i < nx; ++i) {
-      // A state's unit is that of the output of the same name, when there is one.
-      const int o = mlid::IndexOf(sig.outputs, sig.states[i]);
-      const std::string unit = o >= 0 ? UnitOf(source, c.model.output_channels[o]) : "";
-      mlid::Channel x, sigma;
-      x.name = "state:" + sig.states[i];
-      sigma.name = "state_sigma:" + sig.states[i];
-      x.si_unit = sigma.si_unit = unit;
-      x.values = k.smoothed_states.row(i).transpose();
-      sigma.values.resize(n);
-      for (int j = 0; j < n; ++j) {
-        sigma.values[j] = std::sqrt(std::max(k.smoothed_covariances[j](i, i), 0.0));
-      }
-      rec.AddChannel(x);
-      rec.AddChannel(sigma);
-    }
-    rec.SetMetadata("generated_by", std::string("mlid ") + MLID_VERSION_STRING + " smooth");
-    rec.SetMetadata("command", command);
-    rec.SetMetadata("parameters_from", result);
-    rec.SetMetadata("content",
-                    "RTS-smoothed states x(k|N) (state:*), their standard deviations "
-                    "(state_sigma:*), outputs h(x(k|N)) and the recorded inputs");
-    const std::map<std::string, std::string> units = mlid::LabelRecordUnits(c.model, &rec);
-    mlid::WriteCsvRecord(rec, target, units);
-    std::cout << "wrote " << target << ": " << n << " samples\n";
+    const std::string target =
+        smoothed.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
+    seg.record.SetMetadata("generated_by", std::string("mlid ") + MLID_VERSION_STRING + " smooth");
+    seg.record.SetMetadata("command", command);
+    mlid::WriteCsvRecord(seg.record, target, seg.units);
+    std::cout << "wrote " << target << ": " << seg.record.num_samples() << " samples\n";
   }
   if (!report.empty()) mlid_cli::WriteSmoothReport(report, c, runs, result, command);
   return status;
