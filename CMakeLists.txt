@@ -249,12 +249,6 @@ set_source_files_properties(src/nlopt_optimizer.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_NLOPT_LIBRARY="${MLID_NLOPT_SONAME}")
 set_source_files_properties(src/sparse_solve.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_CHOLMOD_LIBRARY="${MLID_CHOLMOD_SONAME}")
-# GCC only (clang 14 has no such flag): complex products and quotients without the C99
-# Annex G NaN/inf recovery in the correction's FFTs, bit-identical on finite data.
-if(CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
-  set_source_files_properties(src/residual_statistics.cc PROPERTIES
-    COMPILE_OPTIONS -fcx-limited-range)
-endif()
 set_source_files_properties(src/dynamic_library.cc PROPERTIES
   COMPILE_DEFINITIONS MLID_INSTALL_MODULE_DIR="${CMAKE_INSTALL_FULL_LIBDIR}/mlid")
 target_link_libraries(mlid

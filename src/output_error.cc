@@ -655,32 +655,24 @@ void AddColouredResidualCorrection(const OutputErrorLikelihood& likelihood,
                                    const std::function<ParameterEstimate&(int)>& estimate_for,
                                    EstimationSummary* out) {
   const int n = map.size;
-  std::vector<Eigen::MatrixXd> blocks(segments.size());
-  std::vector<ResidualSequence> sequences(segments.size());
-  for (size_t s = 0; s < segments.size(); ++s) {
-    blocks[s] = likelihood.SensitivityBlocks(s);
-    // The sensitivity columns of a segment are the free parameters and its own
-    // initial states; expand them to the full variable space.
-    const int ns = static_cast<int>(blocks[s].cols() / std::max(1, segments[s].num_samples()));
-    if (segments.size() > 1 || ns != n) {
-      const int count = segments[s].num_samples();
-      Eigen::MatrixXd full =
-          Eigen::MatrixXd::Zero(sig.num_outputs(), static_cast<Eigen::Index>(count) * n);
-      for (int k = 0; k < count; ++k) {
-        for (int j = 0; j < ns; ++j) {
-          const int v = map.columns[s][j];
-          full.col(static_cast<Eigen::Index>(k) * n + v) =
-              blocks[s].col(static_cast<Eigen::Index>(k) * ns + j);
-        }
-      }
-      blocks[s] = std::move(full);
-    }
-    sequences[s].residuals = &likelihood.residuals()[s];
-    sequences[s].sensitivities = &blocks[s];
-  }
   const Eigen::MatrixXd r_inverse = out->noise_covariance.llt().solve(
       Eigen::MatrixXd::Identity(sig.num_outputs(), sig.num_outputs()));
-  out->corrected_covariance = ColouredResidualCovariance(sequences, r_inverse, out->covariance);
+  // Per manoeuvre, then combined: each segment's bracket over its own sensitivity columns
+  // (the free parameters and its own initial states and instrument terms), scattered into
+  // the variables; the other segments' columns of a segment are zero and add nothing.
+  Eigen::MatrixXd middle = Eigen::MatrixXd::Zero(n, n);
+  for (size_t s = 0; s < segments.size(); ++s) {
+    const Eigen::MatrixXd block = likelihood.SensitivityBlocks(s);
+    const int ns = static_cast<int>(block.cols() / std::max(1, segments[s].num_samples()));
+    const ResidualSequence sequence{&likelihood.residuals()[s], &block};
+    const Eigen::MatrixXd lag_sum = ColouredResidualLagSum(sequence, r_inverse, ns);
+    const std::vector<int>& columns = map.columns[s];
+    for (int a = 0; a < ns; ++a) {
+      for (int b = 0; b < ns; ++b) middle(columns[a], columns[b]) += lag_sum(a, b);
+    }
+  }
+  const Eigen::MatrixXd corrected = out->covariance * middle * out->covariance.transpose();
+  out->corrected_covariance = 0.5 * (corrected + corrected.transpose());
   for (int v = 0; v < n; ++v) {
     ParameterEstimate& e = estimate_for(v);
     if (std::isfinite(e.cramer_rao_sigma) && out->corrected_covariance(v, v) >= 0.0) {

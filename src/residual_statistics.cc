@@ -3,7 +3,6 @@
 #include <algorithm>
 #include <climits>
 #include <cmath>
-#include <complex>
 #include <cstring>
 #include <limits>
 #include <memory>
@@ -322,6 +321,69 @@ void AccumulateSegment(const Eigen::MatrixXd& residuals, const Eigen::MatrixXd& 
 
 }  // namespace
 
+namespace {
+
+// R⁻¹ made exactly symmetric, after checking that it is to rounding: it enters on both
+// sides of R_vv, and the Gram form of AccumulateSegment needs it symmetric. (A NaN in R⁻¹
+// is not caught here: it propagates into the result.)
+Eigen::MatrixXd SymmetricWeight(const Eigen::MatrixXd& noise_covariance_inverse,
+                                const char* caller) {
+  const Eigen::Index ny = noise_covariance_inverse.rows();
+  const double asymmetry =
+      (noise_covariance_inverse - noise_covariance_inverse.transpose()).cwiseAbs().maxCoeff();
+  if (ny > 0 && asymmetry > 1e-10 * noise_covariance_inverse.cwiseAbs().maxCoeff()) {
+    throw std::invalid_argument(std::string(caller) +
+                                ": R⁻¹ is not symmetric (largest |R⁻¹ − R⁻ᵀ| entry " +
+                                std::to_string(asymmetry) + ")");
+  }
+  return 0.5 * (noise_covariance_inverse + noise_covariance_inverse.transpose());
+}
+
+// Adds the lag sum of one segment with np sensitivity columns to the lower triangle of
+// `lag_sum`, after checking its shapes (`where` starts the messages).
+void AddSegmentLagSum(const ResidualSequence& segment, const Eigen::MatrixXd& weight,
+                      const std::string& where, Eigen::MatrixXd* lag_sum) {
+  const Eigen::Index ny = weight.rows();
+  const Eigen::Index np = lag_sum->rows();
+  const Eigen::MatrixXd* residuals = segment.residuals;
+  const Eigen::MatrixXd* sensitivities = segment.sensitivities;
+  if (residuals == nullptr || sensitivities == nullptr) {
+    throw std::invalid_argument(where + "residuals or sensitivities not set");
+  }
+  const Eigen::Index n = residuals->cols();
+  if (residuals->rows() != ny || sensitivities->rows() != ny || sensitivities->cols() != n * np) {
+    throw std::invalid_argument(where + "expected residuals " + std::to_string(ny) + " x N and " +
+                                "sensitivities " + std::to_string(ny) + " x (N·" +
+                                std::to_string(np) + "), got " + Shape(*residuals) + " and " +
+                                Shape(*sensitivities));
+  }
+  if (n == 0) return;
+  if (n > INT_MAX / 4) {
+    throw std::invalid_argument(where + std::to_string(n) + " samples exceed the FFT size limit");
+  }
+  // The transform of the last length used on this thread, with its twiddles and buffers.
+  thread_local std::unique_ptr<LaneFft> fft;
+  AccumulateSegment(*residuals, *sensitivities, weight, &fft, lag_sum);
+}
+
+}  // namespace
+
+Eigen::MatrixXd ColouredResidualLagSum(const ResidualSequence& segment,
+                                       const Eigen::MatrixXd& noise_covariance_inverse,
+                                       int num_columns) {
+  const Eigen::Index ny = noise_covariance_inverse.rows();
+  if (noise_covariance_inverse.cols() != ny || num_columns < 0) {
+    throw std::invalid_argument("ColouredResidualLagSum: expected a square R⁻¹ and np >= 0, got " +
+                                Shape(noise_covariance_inverse) +
+                                " and np = " + std::to_string(num_columns));
+  }
+  const Eigen::MatrixXd weight =
+      SymmetricWeight(noise_covariance_inverse, "ColouredResidualLagSum");
+  Eigen::MatrixXd lag_sum = Eigen::MatrixXd::Zero(num_columns, num_columns);
+  AddSegmentLagSum(segment, weight, "ColouredResidualLagSum: ", &lag_sum);
+  return lag_sum.selfadjointView<Eigen::Lower>();
+}
+
 Eigen::MatrixXd ColouredResidualCovariance(const std::vector<ResidualSequence>& segments,
                                            const Eigen::MatrixXd& noise_covariance_inverse,
                                            const Eigen::MatrixXd& information_inverse) {
@@ -332,40 +394,12 @@ Eigen::MatrixXd ColouredResidualCovariance(const std::vector<ResidualSequence>& 
         "ColouredResidualCovariance: expected square R⁻¹ and M⁻¹, got R⁻¹ " +
         Shape(noise_covariance_inverse) + " and M⁻¹ " + Shape(information_inverse));
   }
-  // R⁻¹ enters on both sides of R_vv; the Gram form of AccumulateSegment needs it symmetric.
-  // (A NaN in R⁻¹ is not caught here: it propagates into the result.)
-  const double asymmetry =
-      (noise_covariance_inverse - noise_covariance_inverse.transpose()).cwiseAbs().maxCoeff();
-  if (ny > 0 && asymmetry > 1e-10 * noise_covariance_inverse.cwiseAbs().maxCoeff()) {
-    throw std::invalid_argument(
-        "ColouredResidualCovariance: R⁻¹ is not symmetric (largest |R⁻¹ − R⁻ᵀ| entry " +
-        std::to_string(asymmetry) + ")");
-  }
   const Eigen::MatrixXd weight =
-      0.5 * (noise_covariance_inverse + noise_covariance_inverse.transpose());
-
+      SymmetricWeight(noise_covariance_inverse, "ColouredResidualCovariance");
   Eigen::MatrixXd lag_sum = Eigen::MatrixXd::Zero(np, np);
-  // The transform of the last length used on this thread, with its twiddles and buffers.
-  thread_local std::unique_ptr<LaneFft> fft;
   for (size_t s = 0; s < segments.size(); ++s) {
-    const std::string where = "ColouredResidualCovariance: segment " + std::to_string(s) + ": ";
-    const Eigen::MatrixXd* residuals = segments[s].residuals;
-    const Eigen::MatrixXd* sensitivities = segments[s].sensitivities;
-    if (residuals == nullptr || sensitivities == nullptr) {
-      throw std::invalid_argument(where + "residuals or sensitivities not set");
-    }
-    const Eigen::Index n = residuals->cols();
-    if (residuals->rows() != ny || sensitivities->rows() != ny || sensitivities->cols() != n * np) {
-      throw std::invalid_argument(where + "expected residuals " + std::to_string(ny) + " x N and " +
-                                  "sensitivities " + std::to_string(ny) + " x (N·" +
-                                  std::to_string(np) + "), got " + Shape(*residuals) + " and " +
-                                  Shape(*sensitivities));
-    }
-    if (n == 0) continue;
-    if (n > INT_MAX / 4) {
-      throw std::invalid_argument(where + std::to_string(n) + " samples exceed the FFT size limit");
-    }
-    AccumulateSegment(*residuals, *sensitivities, weight, &fft, &lag_sum);
+    AddSegmentLagSum(segments[s], weight,
+                     "ColouredResidualCovariance: segment " + std::to_string(s) + ": ", &lag_sum);
   }
   const Eigen::MatrixXd middle = lag_sum.selfadjointView<Eigen::Lower>();
   const Eigen::MatrixXd covariance = information_inverse * middle * information_inverse.transpose();

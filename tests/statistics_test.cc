@@ -270,6 +270,79 @@ TEST(ColouredResidualCovariance, MatchesBruteForceDoubleSum) {
   EXPECT_GT(RelativeDifference(transposed_lags, brute), 1e-3);
 }
 
+// Issue 12: many manoeuvres, each with its own nuisance variable (an initial state, a
+// bias). The correction is formed per manoeuvre over the segment's own columns and
+// combined by scattering into the variables; it equals the correction of the segments
+// expanded to all variables (zeros in the other manoeuvre's columns), and it differs from
+// pooling the manoeuvres into one record, which mixes their colours (lags across the joint)
+// and normalises R_vv by the total length.
+TEST(ColouredResidualLagSum, ManoeuvresAreCorrectedOneByOneThenCombined) {
+  std::mt19937 rng(5);
+  const int ny = 2, shared = 2, n_vars = shared + 2;  // two shared, one own per manoeuvre
+  const std::vector<int> lengths = {300, 220};
+  std::vector<Eigen::MatrixXd> residuals, own_sensitivities, expanded;
+  for (size_t s = 0; s < lengths.size(); ++s) {
+    const int n = lengths[s];
+    // Manoeuvre 0 white, manoeuvre 1 strongly coloured (AR(1), φ = 0.9).
+    const Eigen::MatrixXd white = RandomMatrix(ny, n, &rng);
+    Eigen::MatrixXd v = white;
+    for (int k = 1; k < n && s == 1; ++k) v.col(k) = 0.9 * v.col(k - 1) + white.col(k);
+    residuals.push_back(v);
+    const Eigen::MatrixXd own = RandomMatrix(ny, n * (shared + 1), &rng);
+    own_sensitivities.push_back(own);
+    Eigen::MatrixXd full = Eigen::MatrixXd::Zero(ny, n * n_vars);
+    for (int k = 0; k < n; ++k) {
+      full.middleCols(k * n_vars, shared) = own.middleCols(k * (shared + 1), shared);
+      full.col(k * n_vars + shared + static_cast<int>(s)) = own.col(k * (shared + 1) + shared);
+    }
+    expanded.push_back(full);
+  }
+  const Eigen::MatrixXd r_inverse = RandomSpd(ny, &rng);
+  const Eigen::MatrixXd m_inverse = Inverse(RandomSpd(n_vars, &rng));
+
+  Eigen::MatrixXd middle = Eigen::MatrixXd::Zero(n_vars, n_vars);
+  std::vector<Eigen::MatrixXd> lag_sums;
+  for (size_t s = 0; s < lengths.size(); ++s) {
+    const ResidualSequence one{&residuals[s], &own_sensitivities[s]};
+    lag_sums.push_back(ColouredResidualLagSum(one, r_inverse, shared + 1));
+    const std::vector<int> columns = {0, 1, shared + static_cast<int>(s)};
+    for (int a = 0; a < shared + 1; ++a) {
+      for (int b = 0; b < shared + 1; ++b) middle(columns[a], columns[b]) += lag_sums[s](a, b);
+    }
+  }
+  const Eigen::MatrixXd combined = m_inverse * middle * m_inverse;
+  const Eigen::MatrixXd of_expanded =
+      ColouredResidualCovariance(Sequences(residuals, expanded), r_inverse, m_inverse);
+  EXPECT_LT(RelativeDifference(combined, of_expanded), 1e-12) << "per manoeuvre =\n"
+                                                              << combined << "\nexpanded =\n"
+                                                              << of_expanded;
+  EXPECT_LT(
+      RelativeDifference(of_expanded, BruteForce(residuals, expanded, r_inverse, m_inverse, 1)),
+      1e-10);
+  // A manoeuvre's own variable sees its own residuals only: its white ones give about
+  // Sᵀ R⁻¹ S, the coloured manoeuvre's about 1 + 2 Σ φ^τ = 19 times more per sample.
+  const double white_own = lag_sums[0](shared, shared) / lengths[0];
+  const double coloured_own = lag_sums[1](shared, shared) / lengths[1];
+  EXPECT_GT(coloured_own / white_own, 5.0) << white_own << " " << coloured_own;
+
+  // Pooled: the two manoeuvres end to end as one record.
+  Eigen::MatrixXd pooled_residuals(ny, lengths[0] + lengths[1]);
+  pooled_residuals << residuals[0], residuals[1];
+  Eigen::MatrixXd pooled_sensitivities(ny, (lengths[0] + lengths[1]) * n_vars);
+  pooled_sensitivities << expanded[0], expanded[1];
+  const Eigen::MatrixXd pooled = ColouredResidualCovariance(
+      {ResidualSequence{&pooled_residuals, &pooled_sensitivities}}, r_inverse, m_inverse);
+  EXPECT_GT(RelativeDifference(pooled, combined), 0.1) << "pooled =\n" << pooled;
+  const Eigen::MatrixXd pooled_middle = ColouredResidualLagSum(
+      ResidualSequence{&pooled_residuals, &pooled_sensitivities}, r_inverse, n_vars);
+  EXPECT_GT(std::abs(pooled_middle(shared, shared) / middle(shared, shared) - 1.0), 0.1);
+
+  // Shapes are checked as in ColouredResidualCovariance.
+  EXPECT_THROW(ColouredResidualLagSum(ResidualSequence{&residuals[0], &own_sensitivities[0]},
+                                      r_inverse, shared),
+               std::invalid_argument);
+}
+
 // Output 2 sees the same white noise as output 1 one sample later, v₂(k) = e(k − 1), and
 // the parameter's sensitivity is delayed the same way, s₂(k) = s₁(k − 1). The score
 // g = Σ_k s₁(k) e(k) + s₂(k) e(k − 1) = Σ_k [s₁(k) + s₂(k + 1)] e(k) has the exact variance

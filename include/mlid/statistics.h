@@ -70,6 +70,21 @@ Eigen::MatrixXd ColouredResidualCovariance(const std::vector<ResidualSequence>& 
                                            const Eigen::MatrixXd& noise_covariance_inverse,
                                            const Eigen::MatrixXd& information_inverse);
 
+/// The bracket of ColouredResidualCovariance for one segment,
+///
+///   Σ_i Σ_j S_iᵀ R⁻¹ R_vv(j − i) R⁻¹ S_j   (np × np, positive semi-definite),
+///
+/// over the segment's own `num_columns` = np sensitivity columns (`segment.sensitivities`
+/// is ny × (N · np)). Segments are independent, so the bracket of several is the sum of
+/// theirs, each scattered into the rows and columns of the variables it has: this is how
+/// output error forms the correction of many manoeuvres with their own initial states and
+/// biases (per manoeuvre, then combined; docs/estimator.md §11), without expanding every
+/// segment's sensitivities to all variables. Throws std::invalid_argument on bad shapes or
+/// an asymmetric R⁻¹, like ColouredResidualCovariance.
+Eigen::MatrixXd ColouredResidualLagSum(const ResidualSequence& segment,
+                                       const Eigen::MatrixXd& noise_covariance_inverse,
+                                       int num_columns);
+
 /// Fit figures of one output over one or more segments.
 struct OutputFit {
   std::string name;
