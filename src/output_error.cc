@@ -389,20 +389,12 @@ class OutputErrorLikelihood final : public Likelihood {
   const Eigen::MatrixXd& noise() const { return noise_; }
   int total_samples() const { return total_samples_; }
 
-  // Unwhitened output sensitivities of segment s as ny × (N · ns) (for the coloured
-  // residual correction), from the last evaluation with derivatives.
-  Eigen::MatrixXd SensitivityBlocks(size_t s) const {
-    const Eigen::MatrixXd& sens = sensitivities_[s];
-    const int ns = static_cast<int>(sens.cols());
-    const int count = segments_[s].num_samples();
-    const Eigen::MatrixXd unwhiten =
-        whitening_.triangularView<Eigen::Lower>().solve(Eigen::MatrixXd::Identity(ny_, ny_));
-    Eigen::MatrixXd out(ny_, static_cast<Eigen::Index>(count) * ns);
-    for (int k = 0; k < count; ++k) {
-      out.middleCols(static_cast<Eigen::Index>(k) * ns, ns).noalias() =
-          unwhiten * sens.middleRows(static_cast<Eigen::Index>(k) * ny_, ny_);
-    }
-    return out;
+  // The output sensitivities of segment s from the last evaluation with derivatives,
+  // whitened (L⁻¹ ∂y/∂p, deleted samples zero), (N · ny) × ns, and the L of the whitening:
+  // ∂y/∂p = L · whitened.
+  const Eigen::MatrixXd& whitened_sensitivities(size_t s) const { return sensitivities_[s]; }
+  Eigen::MatrixXd Unwhitening() const {
+    return whitening_.triangularView<Eigen::Lower>().solve(Eigen::MatrixXd::Identity(ny_, ny_));
   }
 
  private:
@@ -657,15 +649,20 @@ void AddColouredResidualCorrection(const OutputErrorLikelihood& likelihood,
   const int n = map.size;
   const Eigen::MatrixXd r_inverse = out->noise_covariance.llt().solve(
       Eigen::MatrixXd::Identity(sig.num_outputs(), sig.num_outputs()));
+  // The sensitivities are read whitened, in place: with ∂y/∂p = L S̃, the score
+  // Σ_i S_iᵀ R⁻¹ v_{i+τ} of (27) is Σ_i S̃_iᵀ u_{i+τ} with u = Lᵀ R⁻¹ v.
+  const Eigen::MatrixXd residual_weight = likelihood.Unwhitening().transpose() * r_inverse;
+  const Eigen::MatrixXd identity = Eigen::MatrixXd::Identity(sig.num_outputs(), sig.num_outputs());
   // Per manoeuvre, then combined: each segment's bracket over its own sensitivity columns
   // (the free parameters and its own initial states and instrument terms), scattered into
   // the variables; the other segments' columns of a segment are zero and add nothing.
   Eigen::MatrixXd middle = Eigen::MatrixXd::Zero(n, n);
   for (size_t s = 0; s < segments.size(); ++s) {
-    const Eigen::MatrixXd block = likelihood.SensitivityBlocks(s);
-    const int ns = static_cast<int>(block.cols() / std::max(1, segments[s].num_samples()));
-    const ResidualSequence sequence{&likelihood.residuals()[s], &block};
-    const Eigen::MatrixXd lag_sum = ColouredResidualLagSum(sequence, r_inverse, ns);
+    const Eigen::MatrixXd& whitened = likelihood.whitened_sensitivities(s);
+    const int ns = static_cast<int>(whitened.cols());
+    const Eigen::MatrixXd weighted = residual_weight * likelihood.residuals()[s];
+    const ResidualSequence sequence{&weighted, &whitened, true};
+    const Eigen::MatrixXd lag_sum = ColouredResidualLagSum(sequence, identity, ns);
     const std::vector<int>& columns = map.columns[s];
     for (int a = 0; a < ns; ++a) {
       for (int b = 0; b < ns; ++b) middle(columns[a], columns[b]) += lag_sum(a, b);

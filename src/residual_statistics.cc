@@ -228,7 +228,11 @@ class LaneFft {
 // and two real sequences go through one complex transform (x + i y).
 // Cost: ny² N + ny (np + 1) / 2 complex FFTs of length L + ny np L + np² L;
 // memory O((ny + np) L).
-void AccumulateSegment(const Eigen::MatrixXd& residuals, const Eigen::MatrixXd& sensitivities,
+//
+// The sensitivity S_qr at sample t is sensitivities[t · sample_stride + r · column_stride + q]
+// (either layout of ResidualSequence).
+void AccumulateSegment(const Eigen::MatrixXd& residuals, const double* sensitivities,
+                       Eigen::Index sample_stride, Eigen::Index column_stride,
                        const Eigen::MatrixXd& noise_covariance_inverse,
                        std::unique_ptr<LaneFft>* fft, Eigen::MatrixXd* lag_sum) {
   const Eigen::Index ny = residuals.rows();
@@ -241,12 +245,11 @@ void AccumulateSegment(const Eigen::MatrixXd& residuals, const Eigen::MatrixXd& 
   std::vector<double>& zi = (*fft)->input_i;
 
   // The sequences: first the ny weighted residuals u_q, then the sensitivity S_qr as
-  // number ny + r ny + q (its place in a sample's ny × np block). Pairs of them are one
-  // complex sequence, kLanes pairs one transform.
+  // number ny + r ny + q. Pairs of them are one complex sequence, kLanes pairs one
+  // transform.
   const Eigen::MatrixXd weighted = noise_covariance_inverse * residuals;  // u_k, ny x N
   const Eigen::Index block = ny * np;
   const Eigen::Index count = ny + block;
-  const double* s_data = sensitivities.data();
   // Spectra (bins x ny) of the u_q, and G (bins x np).
   Eigen::MatrixXd ur(bins, ny), ui(bins, ny);
   Eigen::MatrixXd gr = Eigen::MatrixXd::Zero(bins, np), gi = Eigen::MatrixXd::Zero(bins, np);
@@ -273,9 +276,10 @@ void AccumulateSegment(const Eigen::MatrixXd& residuals, const Eigen::MatrixXd& 
       for (int half = 0; half < 2; ++half) {
         const Eigen::Index c = half == 0 ? first[b] : second[b];
         if (c < 0) continue;
-        // Sequence c at sample t: u_c(t), or S_qr(t) at s_data[t · ny np + c − ny].
-        const double* from = c < ny ? weighted.data() + c : s_data + (c - ny);
-        const Eigen::Index from_step = c < ny ? ny : block;
+        // Sequence c at sample t: u_c(t), or S_qr(t) with c = ny + r ny + q.
+        const double* from = c < ny ? weighted.data() + c
+                                    : sensitivities + (c - ny) / ny * column_stride + (c - ny) % ny;
+        const Eigen::Index from_step = c < ny ? ny : sample_stride;
         double* to = (half == 0 ? zr.data() : zi.data()) + b;
         for (Eigen::Index t = 0; t < n; ++t) to[t * kLanes] = from[t * from_step];
       }
@@ -351,11 +355,16 @@ void AddSegmentLagSum(const ResidualSequence& segment, const Eigen::MatrixXd& we
     throw std::invalid_argument(where + "residuals or sensitivities not set");
   }
   const Eigen::Index n = residuals->cols();
-  if (residuals->rows() != ny || sensitivities->rows() != ny || sensitivities->cols() != n * np) {
-    throw std::invalid_argument(where + "expected residuals " + std::to_string(ny) + " x N and " +
-                                "sensitivities " + std::to_string(ny) + " x (N·" +
-                                std::to_string(np) + "), got " + Shape(*residuals) + " and " +
-                                Shape(*sensitivities));
+  const bool shaped = segment.sample_major
+                          ? sensitivities->rows() == n * ny && sensitivities->cols() == np
+                          : sensitivities->rows() == ny && sensitivities->cols() == n * np;
+  if (residuals->rows() != ny || !shaped) {
+    const std::string expected = segment.sample_major
+                                     ? "(N·" + std::to_string(ny) + ") x " + std::to_string(np)
+                                     : std::to_string(ny) + " x (N·" + std::to_string(np) + ")";
+    throw std::invalid_argument(where + "expected residuals " + std::to_string(ny) +
+                                " x N and sensitivities " + expected + ", got " +
+                                Shape(*residuals) + " and " + Shape(*sensitivities));
   }
   if (n == 0) return;
   if (n > INT_MAX / 4) {
@@ -363,7 +372,10 @@ void AddSegmentLagSum(const ResidualSequence& segment, const Eigen::MatrixXd& we
   }
   // The transform of the last length used on this thread, with its twiddles and buffers.
   thread_local std::unique_ptr<LaneFft> fft;
-  AccumulateSegment(*residuals, *sensitivities, weight, &fft, lag_sum);
+  const Eigen::Index sample_stride = segment.sample_major ? ny : ny * np;
+  const Eigen::Index column_stride = segment.sample_major ? n * ny : ny;
+  AccumulateSegment(*residuals, sensitivities->data(), sample_stride, column_stride, weight, &fft,
+                    lag_sum);
 }
 
 }  // namespace

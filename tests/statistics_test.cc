@@ -337,6 +337,20 @@ TEST(ColouredResidualLagSum, ManoeuvresAreCorrectedOneByOneThenCombined) {
       ResidualSequence{&pooled_residuals, &pooled_sensitivities}, r_inverse, n_vars);
   EXPECT_GT(std::abs(pooled_middle(shared, shared) / middle(shared, shared) - 1.0), 0.1);
 
+  // Output error's own layout, (N · ny) × np, read in place, gives the same.
+  const int n0 = lengths[0];
+  Eigen::MatrixXd sample_major(n0 * ny, shared + 1);
+  for (int k = 0; k < n0; ++k) {
+    sample_major.middleRows(k * ny, ny) =
+        own_sensitivities[0].middleCols(k * (shared + 1), shared + 1);
+  }
+  const Eigen::MatrixXd of_sample_major = ColouredResidualLagSum(
+      ResidualSequence{&residuals[0], &sample_major, true}, r_inverse, shared + 1);
+  EXPECT_LT(RelativeDifference(of_sample_major, lag_sums[0]), 1e-13);
+  EXPECT_THROW(ColouredResidualLagSum(ResidualSequence{&residuals[0], &sample_major, false},
+                                      r_inverse, shared + 1),
+               std::invalid_argument);
+
   // Shapes are checked as in ColouredResidualCovariance.
   EXPECT_THROW(ColouredResidualLagSum(ResidualSequence{&residuals[0], &own_sensitivities[0]},
                                       r_inverse, shared),

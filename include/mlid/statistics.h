@@ -51,6 +51,9 @@ Eigen::MatrixXd CorrelationFromCovariance(const Eigen::MatrixXd& covariance);
 struct ResidualSequence {
   const Eigen::MatrixXd* residuals = nullptr;
   const Eigen::MatrixXd* sensitivities = nullptr;
+  /// The other layout of `sensitivities`, output error's own: (N · ny) × np, row k · ny + q
+  /// holding ∂y_q(t_k)/∂p (read in place, no copy).
+  bool sample_major = false;
 };
 
 /// Parameter covariance corrected for coloured residuals (Morelli & Klein, "Determining
