@@ -60,6 +60,13 @@ const std::vector<ReferenceCase>& Cases() {
   return cases;
 }
 
+// The tool to run: the built one, or MLID_WHOLE_PROCESS_CLI (another build of it, for a
+// before/after comparison on the same machine and load).
+std::string Cli() {
+  const char* other = std::getenv("MLID_WHOLE_PROCESS_CLI");
+  return other != nullptr && *other != '\0' ? other : MLID_CLI_PATH;
+}
+
 bool HaveRecord(const ReferenceCase& c) {
   struct stat st;
   return stat((std::string(MLID_SHARED_DATA_DIR) + "/" + c.record).c_str(), &st) == 0;
@@ -113,15 +120,13 @@ void BM_EmptyCProgram(benchmark::State& state) {
   RunProcess(state, {MLID_EMPTY_PROGRAM_PATH}, {0});
 }
 
-void BM_MlidVersion(benchmark::State& state) {
-  RunProcess(state, {MLID_CLI_PATH, "--version"}, {0});
-}
+void BM_MlidVersion(benchmark::State& state) { RunProcess(state, {Cli(), "--version"}, {0}); }
 
 // `mlid estimate <case> --out <file> -q`: converged (0) or converged with warnings (4).
 void BM_WholeProcess(benchmark::State& state, const ReferenceCase& c) {
   if (!HaveRecord(c)) return state.SkipWithError("reference data missing");
   const std::string out = OutputPath(c.name);
-  RunProcess(state, {MLID_CLI_PATH, "estimate", c.case_file, "--out", out, "-q"}, {0, 4});
+  RunProcess(state, {Cli(), "estimate", c.case_file, "--out", out, "-q"}, {0, 4});
   std::remove(out.c_str());
 }
 
