@@ -51,6 +51,9 @@ Eigen::MatrixXd CorrelationFromCovariance(const Eigen::MatrixXd& covariance);
 struct ResidualSequence {
   const Eigen::MatrixXd* residuals = nullptr;
   const Eigen::MatrixXd* sensitivities = nullptr;
+  /// The other layout of `sensitivities`, output error's own: (N · ny) × np, row k · ny + q
+  /// holding ∂y_q(t_k)/∂p (read in place, no copy).
+  bool sample_major = false;
 };
 
 /// Parameter covariance corrected for coloured residuals (Morelli & Klein, "Determining
@@ -69,6 +72,21 @@ struct ResidualSequence {
 Eigen::MatrixXd ColouredResidualCovariance(const std::vector<ResidualSequence>& segments,
                                            const Eigen::MatrixXd& noise_covariance_inverse,
                                            const Eigen::MatrixXd& information_inverse);
+
+/// The bracket of ColouredResidualCovariance for one segment,
+///
+///   Σ_i Σ_j S_iᵀ R⁻¹ R_vv(j − i) R⁻¹ S_j   (np × np, positive semi-definite),
+///
+/// over the segment's own `num_columns` = np sensitivity columns (`segment.sensitivities`
+/// is ny × (N · np)). Segments are independent, so the bracket of several is the sum of
+/// theirs, each scattered into the rows and columns of the variables it has: this is how
+/// output error forms the correction of many manoeuvres with their own initial states and
+/// biases (per manoeuvre, then combined; docs/estimator.md §11), without expanding every
+/// segment's sensitivities to all variables. Throws std::invalid_argument on bad shapes or
+/// an asymmetric R⁻¹, like ColouredResidualCovariance.
+Eigen::MatrixXd ColouredResidualLagSum(const ResidualSequence& segment,
+                                       const Eigen::MatrixXd& noise_covariance_inverse,
+                                       int num_columns);
 
 /// Fit figures of one output over one or more segments.
 struct OutputFit {

@@ -7,7 +7,6 @@
 #include <fstream>
 #include <iostream>
 #include <map>
-#include <memory>
 #include <optional>
 #include <sstream>
 #include <string>
@@ -28,12 +27,12 @@
 #include "mlid/io/hash.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/output_error.h"
-#include "mlid/process_noise_layout.h"
 #include "mlid/reconstruction.h"
 #include "mlid/result_json.h"
 #include "mlid/result_mat.h"
 #include "mlid/simulation.h"
 #include "mlid/simulation_case.h"
+#include "mlid/smoothing.h"
 #include "mlid/units.h"
 #include "mlid/version.h"
 #include "montecarlo_command.h"
@@ -310,63 +309,7 @@ int Predict(const std::string& case_path, const std::string& result, const std::
   return EstimateStatus(s);
 }
 
-// The measurement-noise covariance of the steady-state filter a filter-error result
-// describes, at each segment's linearisation, from the library's own filter: the
-// diagonal of G Gᵀ = R − C P Cᵀ = (I − C K) R (Jategaonkar 2015, ch. 5; K = P Cᵀ R⁻¹).
-// R is estimated diagonal, so the measurement noise is taken uncorrelated; the full
-// R − C P Cᵀ is in general not positive semi-definite.
-std::vector<Eigen::MatrixXd> MeasurementNoise(const mlid::CaseDefinition& c,
-                                              const mlid::ParameterSet& process_noise,
-                                              const Eigen::MatrixXd& innovation_covariance,
-                                              const std::string& result) {
-  // Everything held: the filter at the result's point, no variables.
-  mlid::ParameterSet held, held_noise;
-  for (mlid::Parameter p : c.parameters.parameters()) {
-    p.free = false;
-    held.Add(p);
-  }
-  for (mlid::Parameter p : process_noise.parameters()) {
-    p.free = false;
-    held_noise.Add(p);
-  }
-  // The filter holds x0; so does the smoother (P_0 = 0).
-  std::vector<mlid::Segment> segments = c.segments;
-  for (mlid::Segment& s : segments) s.initial_state_free.assign(s.initial_state_free.size(), false);
-  mlid::FilterErrorProblem problem(*c.estimation_model, held, held_noise, segments,
-                                   c.filter_error_options);
-  problem.set_innovation_covariance(innovation_covariance);
-  mlid::FilterErrorEvaluation e;
-  std::string message;
-  if (!problem.Evaluate(Eigen::VectorXd(0), false, &e, &message)) {
-    throw mlid::InputError(result + ": the steady-state filter of this result fails on " + c.path +
-                           ": " + message);
-  }
-  const mlid::ModelSignature& sig = c.estimation_model->signature();
-  std::vector<Eigen::MatrixXd> out;
-  for (size_t s = 0; s < c.segments.size(); ++s) {
-    const int ny = sig.num_outputs();
-    const Eigen::MatrixXd full =
-        (Eigen::MatrixXd::Identity(ny, ny) - e.output_matrices[s] * e.gains[s]) *
-        innovation_covariance;
-    Eigen::MatrixXd g = full.diagonal().asDiagonal();
-    for (int i = 0; i < ny; ++i) {
-      if (!(g(i, i) > 0.0)) {
-        throw mlid::InputError(result + ": segment '" + c.segments[s].name +
-                               "': the measurement-noise variance of output '" + sig.outputs[i] +
-                               "', R - C P C^T, is " + std::to_string(g(i, i)) +
-                               " (not positive): the filter's gain takes all of it");
-      }
-    }
-    out.push_back(g);
-  }
-  return out;
-}
-
-// The SI unit of a record channel, or "" when the record lacks it.
-std::string UnitOf(const mlid::Record& r, const std::string& channel) {
-  return r.HasChannel(channel) ? r.channel(channel).si_unit : std::string();
-}
-
+// mlid smooth: the library's SmoothCase (smoothing.h), one CSV record per segment.
 int Smooth(const std::string& case_path, const std::string& result, const std::string& out,
            const std::string& report, const std::string& command) {
   mlid::CaseDefinition c = mlid::LoadCaseFile(case_path);
@@ -376,166 +319,26 @@ int Smooth(const std::string& case_path, const std::string& result, const std::s
   }
   if (out.empty()) throw mlid::InputError("smooth " + case_path + ": --out FILE.csv is required");
   if (!report.empty()) mlid_cli::CheckReportPath(report);
-  const mlid::ResultFile r = mlid::ReadResultFile(result);
-  if (r.process_noise.empty()) {
-    throw mlid::InputError(result + ": an \"" + (r.method ? mlid::ToString(*r.method) : "") +
-                           "\" result has no process noise F; mlid smooth needs a filter-error "
-                           "result (method = \"filter-error\" in the case file)");
-  }
-  ApplyResult(result, &c);
-  const mlid::ModelSignature& sig = c.estimation_model->signature();
-  const int nx = sig.num_states(), ny = sig.num_outputs();
-  // F and R by name, checked against the model.
-  mlid::ParameterSet f = c.process_noise;
-  if (!mlid::ProcessNoiseLayout::IsLayout(f.size(), nx)) {
-    // An output-error case file: F takes the case's names for the result's values.
-    f = mlid::ParameterSet();
-    const mlid::ProcessNoiseLayout diagonal = mlid::ProcessNoiseLayout::Diagonal(nx);
-    for (int i = 0; i < nx; ++i) f.Add({diagonal.Name(i, i), 0.0, false, 0.0});
-  }
-  const mlid::ProcessNoiseLayout layout(f.size(), nx);
-  std::vector<bool> seen(nx, false);
-  for (const auto& [state, value] : r.process_noise) {
-    const int i = mlid::IndexOf(sig.states, state);
-    if (i < 0) {
-      throw mlid::InputError(result + ": process noise of '" + state +
-                             "', which is not a state of the model " + c.model_path);
-    }
-    if (!(value >= 0.0) || !std::isfinite(value)) {
-      throw mlid::InputError(result + ": process noise of '" + state + "' is " +
-                             std::to_string(value) + "; f_ii must be finite and >= 0");
-    }
-    f[layout.Index(i, i)].value = value;
-    seen[i] = true;
-  }
-  for (const mlid::ResultFile::ProcessNoiseElement& e : r.process_noise_off_diagonal) {
-    const int i = mlid::IndexOf(sig.states, e.row), j = mlid::IndexOf(sig.states, e.column);
-    if (i < 0 || j < 0 || j >= i || !std::isfinite(e.value)) {
-      throw mlid::InputError(result + ": process-noise element (" + e.row + ", " + e.column +
-                             ") is not below the diagonal of F over the states of the model " +
-                             c.model_path + ", or not finite");
-    }
-    if (!layout.full()) {
-      throw mlid::InputError(result + ": the result has a full F (element (" + e.row + ", " +
-                             e.column + ")); the case file " + case_path + " gives a diagonal one");
-    }
-    f[layout.Index(i, j)].value = e.value;
-  }
-  for (int i = 0; i < nx; ++i) {
-    if (!seen[i])
-      throw mlid::InputError(result + ": no process noise for state '" + sig.states[i] + "'");
-  }
-  if (r.outputs != sig.outputs || r.noise_covariance.rows() != ny) {
-    throw mlid::InputError(result +
-                           ": its outputs and noise_covariance do not match the outputs "
-                           "of the model " +
-                           c.model_path);
-  }
-  // An extended-filter result holds the measurement-noise R itself; a steady-state one
-  // the innovation covariance.
-  const bool measurement_r = r.filter && mlid::EstimatesMeasurementNoise(*r.filter);
-  const std::vector<Eigen::MatrixXd> measurement_noise =
-      measurement_r ? std::vector<Eigen::MatrixXd>(c.segments.size(), r.noise_covariance)
-                    : MeasurementNoise(c, f, r.noise_covariance, result);
-  const Eigen::MatrixXd process_noise_input = mlid::ProcessNoiseMatrix(f.values(), nx);
-
-  // The result's initial states (estimated ones, with filter = "extended") by segment
-  // and state name; P_0 as the estimator had it.
-  for (const mlid::ResultFile::InitialState& x0 : r.initial_states) {
-    const int i = mlid::IndexOf(sig.states, x0.state);
-    for (mlid::Segment& seg : c.segments) {
-      if (seg.name == x0.segment && i >= 0) seg.initial_state[i] = x0.value;
-    }
-  }
-  const Eigen::MatrixXd initial_covariance =
-      r.initial_covariance.rows() == nx ? r.initial_covariance : Eigen::MatrixXd::Zero(nx, nx);
-  mlid::ExtendedKalmanOptions options;
-  options.integrator = c.filter_error_options.integrator;
-  options.smooth = true;
-  // Records in segment order (a split record gives several).
-  std::vector<const mlid::Record*> records;
-  for (const mlid::CaseRecord& cr : c.records) {
-    for (const mlid::Record& rec : cr.records) records.push_back(&rec);
-  }
-  std::unique_ptr<mlid::ModelEvaluator> evaluator = c.estimation_model->NewEvaluator();
-  const Eigen::VectorXd theta = c.parameters.values();
+  std::vector<mlid::SmoothedSegment> smoothed = mlid::SmoothCase(c, result);
   int status = kExitOk;
   std::vector<mlid::ExtendedKalmanResult> runs;  // for the report
-  for (size_t s = 0; s < c.segments.size(); ++s) {
-    const mlid::Segment& seg = c.segments[s];
-    const mlid::Record& source = *records[s];
-    const std::string target =
-        c.segments.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
-    const mlid::ExtendedKalmanResult k = mlid::RunExtendedKalmanFilter(
-        *c.estimation_model, seg, theta, process_noise_input, measurement_noise[s],
-        seg.initial_state, initial_covariance, options);
-    std::cout << "segment '" << seg.name << "': " << k.BriefReport() << "\n";
+  for (size_t s = 0; s < smoothed.size(); ++s) {
+    mlid::SmoothedSegment& seg = smoothed[s];
+    const mlid::ExtendedKalmanResult& k = seg.filter;
+    std::cout << "segment '" << seg.segment << "': " << k.BriefReport() << "\n";
     if (!report.empty()) runs.push_back(k);
     if (!k.ok() || !k.smoothed) {
-      std::cerr << "mlid: smoothing segment '" << seg.name
+      std::cerr << "mlid: smoothing segment '" << seg.segment
                 << "' failed: " << mlid::ToString(k.status) << " (" << k.message << ")\n";
       status = kExitNotConverged;
       continue;
     }
-    mlid::Record rec(seg.name);
-    rec.set_time_s(seg.time_s);
-    const int n = seg.num_samples();
-    for (int i = 0; i < sig.num_inputs(); ++i) {
-      mlid::Channel ch;
-      ch.name = c.model.input_channels[i];
-      ch.si_unit = UnitOf(source, ch.name);
-      ch.values = seg.inputs.row(i).transpose();
-      rec.AddChannel(ch);
-    }
-    Eigen::MatrixXd y(ny, n);
-    for (int j = 0; j < n; ++j) {
-      mlid::ModelPoint point;
-      point.time_s = seg.time_s[j] - seg.time_s[0];
-      const Eigen::VectorXd x = k.smoothed_states.col(j);
-      const Eigen::VectorXd u = seg.inputs.col(j);
-      point.state = x.data();
-      point.input = u.data();
-      point.parameters = theta.data();
-      point.constants = seg.constants.size() ? seg.constants.data() : nullptr;
-      Eigen::VectorXd yj(ny);
-      if (!evaluator->Outputs(point, yj.data(), mlid::ModelJacobians())) {
-        throw mlid::InputError("segment '" + seg.name + "': the output equations fail at the " +
-                               "smoothed state at t = " + std::to_string(seg.time_s[j]) + " s");
-      }
-      y.col(j) = yj;
-    }
-    for (int i = 0; i < ny; ++i) {
-      mlid::Channel ch;
-      ch.name = c.model.output_channels[i];
-      ch.si_unit = UnitOf(source, ch.name);
-      ch.values = y.row(i).transpose();
-      rec.AddChannel(ch);
-    }
-    for (int i = 0; i < nx; ++i) {
-      // A state's unit is that of the output of the same name, when there is one.
-      const int o = mlid::IndexOf(sig.outputs, sig.states[i]);
-      const std::string unit = o >= 0 ? UnitOf(source, c.model.output_channels[o]) : "";
-      mlid::Channel x, sigma;
-      x.name = "state:" + sig.states[i];
-      sigma.name = "state_sigma:" + sig.states[i];
-      x.si_unit = sigma.si_unit = unit;
-      x.values = k.smoothed_states.row(i).transpose();
-      sigma.values.resize(n);
-      for (int j = 0; j < n; ++j) {
-        sigma.values[j] = std::sqrt(std::max(k.smoothed_covariances[j](i, i), 0.0));
-      }
-      rec.AddChannel(x);
-      rec.AddChannel(sigma);
-    }
-    rec.SetMetadata("generated_by", std::string("mlid ") + MLID_VERSION_STRING + " smooth");
-    rec.SetMetadata("command", command);
-    rec.SetMetadata("parameters_from", result);
-    rec.SetMetadata("content",
-                    "RTS-smoothed states x(k|N) (state:*), their standard deviations "
-                    "(state_sigma:*), outputs h(x(k|N)) and the recorded inputs");
-    const std::map<std::string, std::string> units = mlid::LabelRecordUnits(c.model, &rec);
-    mlid::WriteCsvRecord(rec, target, units);
-    std::cout << "wrote " << target << ": " << n << " samples\n";
+    const std::string target =
+        smoothed.size() == 1 ? out : out + "_" + std::to_string(s + 1) + ".csv";
+    seg.record.SetMetadata("generated_by", std::string("mlid ") + MLID_VERSION_STRING + " smooth");
+    seg.record.SetMetadata("command", command);
+    mlid::WriteCsvRecord(seg.record, target, seg.units);
+    std::cout << "wrote " << target << ": " << seg.record.num_samples() << " samples\n";
   }
   if (!report.empty()) mlid_cli::WriteSmoothReport(report, c, runs, result, command);
   return status;
@@ -770,157 +573,246 @@ int Export(const std::string& input, const std::string& mapping_path, const std:
   return kExitOk;
 }
 
+// What the command line fills, for whichever subcommand it names.
+struct Arguments {
+  std::string case_path, out, histories, result, sim_path, mat, report, record_out;
+  std::string manifest, jsbsim_out, daveml_out, csv_out, export_input, mapping_path;
+  std::string release = "beta", gap_path;
+  bool quiet = false, states = false;
+  long long seed = -1;
+  int threads = 0, gap_threads = -1;
+  mlid_cli::MonteCarloArguments montecarlo;
+};
+
+const char* const kReportHelp = "write an HTML report and its Markdown summary (docs/report.md)";
+
+// One subcommand: its name, the function adding it and its options to the parser, and the
+// one running it. Only the subcommand named on the command line is built (start-up is a
+// measured part of every run, docs/performance.md); `mlid --help` builds them all.
+struct Subcommand {
+  const char* name;
+  void (*add)(CLI::App& app, Arguments* a);
+  int (*run)(const Arguments& a, const std::string& command);
+};
+
+const Subcommand kSubcommands[] = {
+    {"estimate",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand("estimate", "estimate parameters (output or filter error)");
+       c->add_option("case", a->case_path, "case file (TOML, docs/case-file.md)")->required();
+       c->add_option("--out,-o", a->out, "write the result as JSON");
+       c->add_option("--time-histories", a->histories, "write measured and model outputs as CSV");
+       c->add_option("--mat", a->mat, "write the result and time histories as a MATLAB .mat file");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Estimate(a.case_path, a.out, a.histories, a.mat, a.report, a.quiet, command);
+     }},
+    {"predict",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand("predict", "check a model on records not used to find it");
+       c->add_option("case", a->case_path, "case file naming the held-out records")->required();
+       c->add_option("--parameters,-p", a->result, "result JSON whose parameter values to use");
+       c->add_option("--out,-o", a->out, "write the prediction result as JSON");
+       c->add_option("--time-histories", a->histories, "write measured and model outputs as CSV");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Predict(a.case_path, a.result, a.out, a.histories, a.report, command);
+     }},
+    {"simulate",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand("simulate", "simulate a model and write a record");
+       c->add_option("file", a->sim_path,
+                     "flight file ([aircraft]), simulation file ([simulation]) or case file")
+           ->required();
+       c->add_option("--out,-o", a->out, "record to write (CSV)");
+       c->add_option("--parameters,-p", a->result, "result JSON whose parameter values to use");
+       c->add_option("--seed", a->seed, "noise seed (overrides the file's)");
+       c->add_flag("--states", a->states, "also write the states");
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string&) {
+       return Simulate(a.sim_path, a.out, a.result, a.seed, a.states);
+     }},
+    {"smooth",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "smooth",
+           "reconstruct the states with the EKF and RTS smoother of a filter-error result");
+       c->add_option("case", a->case_path, "case file naming the records")->required();
+       c->add_option("--parameters,-p", a->result, "filter-error result JSON (θ, F, R)")
+           ->required();
+       c->add_option("--out,-o", a->out, "record to write (CSV; _N.csv per segment when several)")
+           ->required();
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Smooth(a.case_path, a.result, a.out, a.report, command);
+     }},
+    {"reconstruct",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "reconstruct",
+           "data-compatibility check: estimate the sensor errors of a flight-path "
+           "reconstruction case and write the corrected record");
+       c->add_option("case", a->case_path,
+                     "case file with the kinematic model (docs/reconstruction.md)")
+           ->required();
+       c->add_option("--out,-o", a->out, "write the result as JSON");
+       c->add_option("--record", a->record_out,
+                     "write the corrected record (CSV; _N.csv per segment when several)");
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Reconstruct(a.case_path, a.out, a.record_out, a.quiet, command);
+     }},
+    {"aerodb",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "aerodb", "estimate every flight condition of a manifest and build the aero database");
+       c->add_option("manifest", a->manifest,
+                     "aero-database manifest (TOML, docs/aero-database.md)")
+           ->required();
+       c->add_option("--jsbsim", a->jsbsim_out, "write JSBSim aerodynamics (fdm_config XML)");
+       c->add_option("--daveml", a->daveml_out, "write a DAVE-ML 2.0 file");
+       c->add_option("--csv", a->csv_out, "write the cells as CSV (values, sigmas, correlations)");
+       c->add_option("--threads", a->threads,
+                     "worker threads (0 = all cores; same output for any)");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return AeroDb(a.manifest, a.jsbsim_out, a.daveml_out, a.csv_out, a.threads, a.report,
+                     a.quiet, command);
+     }},
+    {"export",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "export",
+           "write one derivative set (file, result JSON or flight file) as JSBSim/DAVE-ML");
+       c->add_option("input", a->export_input,
+                     "derivative-set TOML, estimate result JSON, or flight file ([aircraft])")
+           ->required();
+       c->add_option("--jsbsim", a->jsbsim_out, "write a JSBSim aircraft (fdm_config XML)");
+       c->add_option("--daveml", a->daveml_out, "write a DAVE-ML 2.0 file");
+       c->add_option("--mapping", a->mapping_path,
+                     "parameter-to-derivative mapping for a result JSON without one");
+       c->add_option("--release", a->release,
+                     "JSBSim release status: alpha, beta (default) or production");
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string&) {
+       return Export(a.export_input, a.mapping_path, a.jsbsim_out, a.daveml_out, a.release,
+                     a.quiet);
+     }},
+    {"montecarlo",
+     [](CLI::App& app, Arguments* a) { mlid_cli::AddMonteCarloCommand(app, &a->montecarlo); },
+     [](const Arguments& a, const std::string&) {
+       return mlid_cli::RunMonteCarloCommand(a.montecarlo);
+     }},
+    {"gap",
+     [](CLI::App& app, Arguments* a) {
+       CLI::App* c = app.add_subcommand(
+           "gap",
+           "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
+       c->add_option("gap", a->gap_path, "gap file (TOML, docs/gap.md)")->required();
+       c->add_option("--out,-o", a->out, "write gap.json");
+       c->add_option("--report", a->report, kReportHelp);
+       c->add_option("--threads", a->gap_threads,
+                     "threads per process for the candidate fits (0 = all cores; overrides the "
+                     "gap file's; same result for any)")
+           ->check(CLI::Range(0, 1024));
+       c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
+     },
+     [](const Arguments& a, const std::string& command) {
+       return Gap(a.gap_path, a.out, a.report, a.gap_threads, command, a.quiet);
+     }},
+};
+
+// Levenshtein distance of two short names.
+size_t EditDistance(const std::string& a, const std::string& b) {
+  std::vector<size_t> row(b.size() + 1);
+  for (size_t j = 0; j <= b.size(); ++j) row[j] = j;
+  for (size_t i = 1; i <= a.size(); ++i) {
+    size_t diagonal = row[0];
+    row[0] = i;
+    for (size_t j = 1; j <= b.size(); ++j) {
+      const size_t substitute = diagonal + (a[i - 1] == b[j - 1] ? 0 : 1);
+      diagonal = row[j];
+      row[j] = std::min({substitute, row[j] + 1, row[j - 1] + 1});
+    }
+  }
+  return row[b.size()];
+}
+
+// "mlid: error: unknown subcommand 'x' (did you mean 'y'? the subcommands are ...)".
+int UnknownSubcommand(const std::string& name) {
+  std::string names, nearest;
+  size_t best = name.size() >= 4 ? 3 : 2;  // closer than this to be suggested
+  for (const Subcommand& s : kSubcommands) {
+    names += (names.empty() ? "" : ", ") + std::string(s.name);
+    const size_t d = EditDistance(name, s.name);
+    if (d < best) best = d, nearest = s.name;
+  }
+  std::cerr << "mlid: error: unknown subcommand '" << name << "' ("
+            << (nearest.empty() ? "" : "did you mean '" + nearest + "'? ") << "the subcommands are "
+            << names << "; mlid --help)\n";
+  return kExitInputError;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
+  // `mlid help [SUBCOMMAND]` is `mlid [SUBCOMMAND] --help`.
+  std::vector<char*> args(argv, argv + argc);
+  char help_flag[] = "--help";
+  if (argc > 1 && std::string(argv[1]) == "help") {
+    args.erase(args.begin() + 1);
+    args.insert(args.begin() + (args.size() > 1 ? 2 : 1), help_flag);
+  }
+  const int n = static_cast<int>(args.size());
+  // The subcommand argv[1] names, if any; an unknown name fails here.
+  const Subcommand* named = nullptr;
+  if (n > 1 && args[1][0] != '-') {
+    for (const Subcommand& s : kSubcommands) {
+      if (std::string(args[1]) == s.name) named = &s;
+    }
+    if (!named) return UnknownSubcommand(args[1]);
+  }
   CLI::App app{"mlid: maximum-likelihood identification of aircraft from flight-test records"};
   app.require_subcommand(1);
   app.set_version_flag("--version", std::string("mlid ") + MLID_VERSION_STRING);
-
-  std::string case_path, out, histories, result, sim_path, mat, report;
-  const char* report_help = "write an HTML report and its Markdown summary (docs/report.md)";
-  bool quiet = false, states = false;
-  long long seed = -1;
-
-  CLI::App* estimate =
-      app.add_subcommand("estimate", "estimate parameters (output or filter error)");
-  estimate->add_option("case", case_path, "case file (TOML, docs/case-file.md)")->required();
-  estimate->add_option("--out,-o", out, "write the result as JSON");
-  estimate->add_option("--time-histories", histories, "write measured and model outputs as CSV");
-  estimate->add_option("--mat", mat, "write the result and time histories as a MATLAB .mat file");
-  estimate->add_option("--report", report, report_help);
-  estimate->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  CLI::App* predict = app.add_subcommand("predict", "check a model on records not used to find it");
-  predict->add_option("case", case_path, "case file naming the held-out records")->required();
-  predict->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
-  predict->add_option("--out,-o", out, "write the prediction result as JSON");
-  predict->add_option("--time-histories", histories, "write measured and model outputs as CSV");
-  predict->add_option("--report", report, report_help);
-  predict->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  CLI::App* simulate = app.add_subcommand("simulate", "simulate a model and write a record");
-  simulate
-      ->add_option("file", sim_path,
-                   "flight file ([aircraft]), simulation file ([simulation]) or case file")
-      ->required();
-  simulate->add_option("--out,-o", out, "record to write (CSV)");
-  simulate->add_option("--parameters,-p", result, "result JSON whose parameter values to use");
-  simulate->add_option("--seed", seed, "noise seed (overrides the file's)");
-  simulate->add_flag("--states", states, "also write the states");
-  simulate->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  CLI::App* smooth = app.add_subcommand(
-      "smooth", "reconstruct the states with the EKF and RTS smoother of a filter-error result");
-  smooth->add_option("case", case_path, "case file naming the records")->required();
-  smooth->add_option("--parameters,-p", result, "filter-error result JSON (θ, F, R)")->required();
-  smooth->add_option("--out,-o", out, "record to write (CSV; _N.csv per segment when several)")
-      ->required();
-  smooth->add_option("--report", report, report_help);
-  smooth->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  std::string record_out;
-  CLI::App* reconstruct = app.add_subcommand(
-      "reconstruct",
-      "data-compatibility check: estimate the sensor errors of a flight-path reconstruction "
-      "case and write the corrected record");
-  reconstruct
-      ->add_option("case", case_path, "case file with the kinematic model (docs/reconstruction.md)")
-      ->required();
-  reconstruct->add_option("--out,-o", out, "write the result as JSON");
-  reconstruct->add_option("--record", record_out,
-                          "write the corrected record (CSV; _N.csv per segment when several)");
-  reconstruct->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  std::string manifest, jsbsim_out, daveml_out, csv_out;
-  int threads = 0;
-  CLI::App* aerodb = app.add_subcommand(
-      "aerodb", "estimate every flight condition of a manifest and build the aero database");
-  aerodb->add_option("manifest", manifest, "aero-database manifest (TOML, docs/aero-database.md)")
-      ->required();
-  aerodb->add_option("--jsbsim", jsbsim_out, "write JSBSim aerodynamics (fdm_config XML)");
-  aerodb->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
-  aerodb->add_option("--csv", csv_out, "write the cells as CSV (values, sigmas, correlations)");
-  aerodb->add_option("--threads", threads, "worker threads (0 = all cores; same output for any)");
-  aerodb->add_option("--report", report, report_help);
-  aerodb->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  std::string export_input, mapping_path, release = "beta";
-  CLI::App* export_cmd = app.add_subcommand(
-      "export", "write one derivative set (file, result JSON or flight file) as JSBSim/DAVE-ML");
-  export_cmd
-      ->add_option("input", export_input,
-                   "derivative-set TOML, estimate result JSON, or flight file ([aircraft])")
-      ->required();
-  export_cmd->add_option("--jsbsim", jsbsim_out, "write a JSBSim aircraft (fdm_config XML)");
-  export_cmd->add_option("--daveml", daveml_out, "write a DAVE-ML 2.0 file");
-  export_cmd->add_option("--mapping", mapping_path,
-                         "parameter-to-derivative mapping for a result JSON without one");
-  export_cmd->add_option("--release", release,
-                         "JSBSim release status: alpha, beta (default) or production");
-  export_cmd->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
-  mlid_cli::MonteCarloArguments montecarlo_args;
-  CLI::App* montecarlo = mlid_cli::AddMonteCarloCommand(app, &montecarlo_args);
-
-  std::string gap_path;
-  CLI::App* gap = app.add_subcommand(
-      "gap", "sim-to-real gap: locate it and test candidate effects by likelihood (docs/gap.md)");
-  gap->add_option("gap", gap_path, "gap file (TOML, docs/gap.md)")->required();
-  gap->add_option("--out,-o", out, "write gap.json");
-  gap->add_option("--report", report, report_help);
-  int gap_threads = -1;
-  gap->add_option("--threads", gap_threads,
-                  "threads per process for the candidate fits (0 = all cores; overrides the "
-                  "gap file's; same result for any)")
-      ->check(CLI::Range(0, 1024));
-  gap->add_flag("--quiet,-q", quiet, "print nothing but errors");
-
+  Arguments a;
+  const bool version_only = n == 2 && std::string(args[1]) == "--version";
+  for (const Subcommand& s : kSubcommands) {
+    if (named ? &s == named : !version_only) s.add(app, &a);
+  }
   app.footer(
       "Exit status: 0 done (an estimate converged, nothing to warn of); 1 bad input (a file, "
       "an option or the command line, named in the message); 2 internal error; 3 the estimate "
       "did not converge or converged falsely (the result is still written); 4 the estimate "
       "converged with warnings the summary lists (a held bound, coloured residuals, a "
       "regenerated time axis, ...).");
-  if (argc > 1 && argv[1][0] != '-') {
-    const std::string name = argv[1];
-    bool known = false;
-    std::string names;
-    for (const CLI::App* sub : app.get_subcommands([](CLI::App*) { return true; })) {
-      known = known || sub->get_name() == name;
-      names += (names.empty() ? "" : ", ") + sub->get_name();
-    }
-    if (!known) {
-      std::cerr << "mlid: error: unknown subcommand '" << name << "' (the subcommands are " << names
-                << "; mlid --help)\n";
-      return kExitInputError;
-    }
-  }
   try {
-    app.parse(argc, argv);
+    app.parse(n, args.data());
   } catch (const CLI::ParseError& e) {
     // --help and --version exit 0; every malformed command line exits 1, like any
     // other input error (CLI11's own codes are not part of mlid's interface).
     return app.exit(e) == 0 ? kExitOk : kExitInputError;
   }
+  for (const Subcommand& s : kSubcommands) {
+    if (!named && app.get_subcommand(s.name)->parsed()) named = &s;  // after `--` and the like
+  }
+  if (!named) return kExitOk;
   // -q: what the subcommands print goes nowhere; errors still go to stderr.
   static NullBuffer discard;  // outlives main: std::cout is flushed after it returns
-  if (quiet) std::cout.rdbuf(&discard);
+  if (a.quiet) std::cout.rdbuf(&discard);
   try {
-    const std::string command = CommandLine(argc, argv);
-    if (*estimate) return Estimate(case_path, out, histories, mat, report, quiet, command);
-    if (*predict) return Predict(case_path, result, out, histories, report, command);
-    if (*simulate) return Simulate(sim_path, out, result, seed, states);
-    if (*smooth) return Smooth(case_path, result, out, report, command);
-    if (*reconstruct) return Reconstruct(case_path, out, record_out, quiet, command);
-    if (*aerodb) {
-      return AeroDb(manifest, jsbsim_out, daveml_out, csv_out, threads, report, quiet, command);
-    }
-    if (*gap) return Gap(gap_path, out, report, gap_threads, command, quiet);
-    if (*montecarlo) return mlid_cli::RunMonteCarloCommand(montecarlo_args);
-    if (*export_cmd) {
-      return Export(export_input, mapping_path, jsbsim_out, daveml_out, release, quiet);
-    }
+    return named->run(a, CommandLine(argc, argv));
   } catch (const mlid::InputError& e) {
     std::cerr << "mlid: error: " << e.what() << "\n";
     return kExitInputError;
@@ -928,5 +820,4 @@ int main(int argc, char** argv) {
     std::cerr << "mlid: internal error: " << e.what() << "\n";
     return 2;
   }
-  return kExitOk;
 }
