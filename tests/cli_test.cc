@@ -1708,10 +1708,15 @@ TEST(CliGap, TheShippedNavionAgainstItselfHasNoGap) {
                 records);
   WriteText(dir + "/gap.toml",
             "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"identify\", \"proof\"]\n");
-  const CliRun r = Mlid({"gap", "gap.toml", "--out", "gap.json"}, dir);
+  const CliRun r = Mlid({"gap", "gap.toml", "--out", "gap.json", "--corrected", "fixed"}, dir);
   ExpectNoCrash(r);
   ASSERT_EQ(r.exit_code, 0) << r.Describe();
   EXPECT_NE(r.out.find("verdict none"), std::string::npos) << r.Describe();
+  // Nothing accepted: the corrected simulator is the simulator, its set marked as checked.
+  EXPECT_NE(
+      ReadText(dir + "/fixed/derivative_set.toml").find("corrected by mlid gap (verdict none)"),
+      std::string::npos);
+  EXPECT_NE(ReadText(dir + "/fixed/fixes.toml").find("# verdict: none"), std::string::npos);
   const json j = json::parse(ReadText(dir + "/gap.json"));
   EXPECT_EQ(j.at("verdict"), "none");
   EXPECT_TRUE(j.at("accepted").empty());

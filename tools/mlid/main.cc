@@ -483,8 +483,8 @@ int AeroDb(const std::string& manifest_path, const std::string& jsbsim, const st
 }
 
 // mlid gap: the sim-to-real gap diagnosis of a gap file (docs/gap.md).
-int Gap(const std::string& gap_path, const std::string& out, const std::string& report, int threads,
-        const std::string& command, bool quiet) {
+int Gap(const std::string& gap_path, const std::string& out, const std::string& report,
+        const std::string& corrected, int threads, const std::string& command, bool quiet) {
   mlid::GapFile file = mlid::LoadGapFile(gap_path);
   if (threads >= 0) file.options.threads = threads;
   if (!out.empty()) {
@@ -508,6 +508,11 @@ int Gap(const std::string& gap_path, const std::string& out, const std::string& 
                          {command, "mlid " MLID_VERSION_STRING, "gap file " + gap_path,
                           "simulator case " + file.simulator.path});
     if (!quiet) std::cout << "wrote " << report << " and its Markdown twin\n";
+  }
+  if (!corrected.empty()) {
+    for (const std::string& path : mlid::WriteCorrectedSimulator(s, corrected)) {
+      if (!quiet) std::cout << "wrote " << path << "\n";
+    }
   }
   if (!s.derivative_fit_converged) {
     std::cerr << "mlid: gap " << gap_path
@@ -577,7 +582,7 @@ int Export(const std::string& input, const std::string& mapping_path, const std:
 struct Arguments {
   std::string case_path, out, histories, result, sim_path, mat, report, record_out;
   std::string manifest, jsbsim_out, daveml_out, csv_out, export_input, mapping_path;
-  std::string release = "beta", gap_path;
+  std::string release = "beta", gap_path, corrected;
   bool quiet = false, states = false;
   long long seed = -1;
   int threads = 0, gap_threads = -1;
@@ -722,6 +727,9 @@ const Subcommand kSubcommands[] = {
        c->add_option("gap", a->gap_path, "gap file (TOML, docs/gap.md)")->required();
        c->add_option("--out,-o", a->out, "write gap.json");
        c->add_option("--report", a->report, kReportHelp);
+       c->add_option("--corrected", a->corrected,
+                     "write the corrected simulator into this directory: derivative_set.toml "
+                     "and fixes.toml (docs/gap.md)");
        c->add_option("--threads", a->gap_threads,
                      "threads per process for the candidate fits (0 = all cores; overrides the "
                      "gap file's; same result for any)")
@@ -729,7 +737,7 @@ const Subcommand kSubcommands[] = {
        c->add_flag("--quiet,-q", a->quiet, "print nothing but errors");
      },
      [](const Arguments& a, const std::string& command) {
-       return Gap(a.gap_path, a.out, a.report, a.gap_threads, command, a.quiet);
+       return Gap(a.gap_path, a.out, a.report, a.corrected, a.gap_threads, command, a.quiet);
      }},
 };
 
