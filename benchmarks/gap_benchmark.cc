@@ -1,7 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 // mlid gap on one case of the withheld-effect family (docs/gap.md): eight 12 s, 25 Hz
 // elevator 3-2-1-1 manoeuvres of the Navion (six identify, two proof) flown with a 0.1 s
-// elevator delay plus noise, diagnosed with the full catalogue (29 candidates per step),
+// elevator delay plus noise, diagnosed with the full catalogue (32 candidates at step 1),
 // at 1 and 2 threads. Results in docs/performance.md.
 #include <benchmark/benchmark.h>
 
