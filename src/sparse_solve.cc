@@ -160,32 +160,12 @@ bool SparseCholeskySolve(const Eigen::MatrixXd& m, const Eigen::VectorXd& b,
   // Supernodal factorisations are always LLᵀ, so an indefinite matrix is detected
   // (a simplicial LDLᵀ would factor it).
   common.supernodal = CHOLMOD_SUPERNODAL;
-  // Lower triangle in compressed-column form, exact zeros left out.
-  long nonzeros = 0;
-  for (int j = 0; j < n; ++j) {
-    for (int i = j; i < n; ++i) nonzeros += m(i, j) != 0.0;
-  }
-  cholmod_sparse* a = Cholmod().allocate_sparse(n, n, nonzeros, 1, 1, -1, CHOLMOD_REAL, &common);
+  cholmod_sparse* a = LowerTriangle(m, &common);
   bool ok = a != nullptr;
   cholmod_factor* factor = nullptr;
   cholmod_dense* rhs = nullptr;
   cholmod_dense* solution = nullptr;
   if (ok) {
-    int* column = static_cast<int*>(a->p);
-    int* row = static_cast<int*>(a->i);
-    double* value = static_cast<double*>(a->x);
-    long k = 0;
-    for (int j = 0; j < n; ++j) {
-      column[j] = static_cast<int>(k);
-      for (int i = j; i < n; ++i) {
-        if (m(i, j) != 0.0) {
-          row[k] = i;
-          value[k] = m(i, j);
-          ++k;
-        }
-      }
-    }
-    column[n] = static_cast<int>(k);
     factor = Cholmod().analyze(a, &common);
     ok = factor != nullptr && Cholmod().factorize(a, factor, &common) &&
          common.status == CHOLMOD_OK && factor->minor == static_cast<size_t>(n);
