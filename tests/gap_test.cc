@@ -31,7 +31,8 @@ namespace {
 
 void Print(const GapSummary& g) { std::printf("%s", g.FullReport().c_str()); }
 
-TEST(Gap, ElevatorTimeDelayIsRankedFirstAcceptedAndEstimated) {
+// The airplane with a 0.1 s elevator delay the simulator lacks.
+CaseDefinition DelayedAirplane(std::uint64_t seed) {
   const CaseDefinition& sim = Simulator();
   aircraft::ControlEffect delay;
   delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
@@ -42,7 +43,23 @@ TEST(Gap, ElevatorTimeDelayIsRankedFirstAcceptedAndEstimated) {
     p.value = 0.1;
     theta.Add(p);
   }
-  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles);
+  return Airplane(truth, theta, seed, true);
+}
+
+// The airplane with one instrument term at `value` that the simulator lacks.
+CaseDefinition InstrumentedAirplane(const InstrumentTerm& term, double value, std::uint64_t seed) {
+  const CaseDefinition& sim = Simulator();
+  const InstrumentedModel truth(sim.estimation_model, {term});
+  ParameterSet theta = sim.parameters;
+  Parameter p;
+  p.name = truth.signature().parameters.back();
+  p.value = value;
+  theta.Add(p);
+  return Airplane(truth, theta, seed, false);
+}
+
+TEST(Gap, ElevatorTimeDelayIsRankedFirstAcceptedAndEstimated) {
+  const GapSummary g = DiagnoseGap(DelayedAirplane(101), kRoles);
   Print(g);
   ASSERT_FALSE(g.candidates.empty());
   const GapCandidate& best = g.candidates.front();
@@ -62,19 +79,9 @@ TEST(Gap, ElevatorTimeDelayIsRankedFirstAcceptedAndEstimated) {
 // the derivatives refitted alone cannot absorb it, so the delay is still ranked first,
 // accepted and estimated within 2σ, and the derivative kind is not offered.
 TEST(Gap, WithTheDerivativesFreeTheDelayIsStillFound) {
-  const CaseDefinition& sim = Simulator();
-  aircraft::ControlEffect delay;
-  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
-  delay.input = "de";
-  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
-  ParameterSet theta = sim.parameters;
-  for (Parameter p : truth.EffectParameters()) {
-    p.value = 0.1;
-    theta.Add(p);
-  }
   GapOptions options;
   options.free_derivatives = true;
-  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles, options);
+  const GapSummary g = DiagnoseGap(DelayedAirplane(101), kRoles, options);
   Print(g);
   ASSERT_FALSE(g.candidates.empty());
   const GapCandidate& best = g.candidates.front();
@@ -109,18 +116,11 @@ TEST(Gap, WithTheDerivativesFreeAWrongDerivativeIsTheVerdict) {
 }
 
 TEST(Gap, AlphaVaneBiasIsRankedFirstAcceptedAndEstimated) {
-  const CaseDefinition& sim = Simulator();
+  ASSERT_EQ(Simulator().estimation_model->signature().outputs[1], "alpha");
   InstrumentTerm bias;
   bias.kind = InstrumentTerm::Kind::kBias;
   bias.output = 1;  // alpha
-  ASSERT_EQ(sim.estimation_model->signature().outputs[1], "alpha");
-  const InstrumentedModel truth(sim.estimation_model, {bias});
-  ParameterSet theta = sim.parameters;
-  Parameter b;
-  b.name = truth.signature().parameters.back();
-  b.value = 0.01;
-  theta.Add(b);
-  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 202, false), kRoles);
+  const GapSummary g = DiagnoseGap(InstrumentedAirplane(bias, 0.01, 202), kRoles);
   Print(g);
   ASSERT_FALSE(g.candidates.empty());
   const GapCandidate& best = g.candidates.front();
@@ -134,22 +134,15 @@ TEST(Gap, AlphaVaneBiasIsRankedFirstAcceptedAndEstimated) {
   EXPECT_LT(g.gap_after, g.gap_before);
 }
 
-// The α vane 4 m ahead of the centre of gravity (a nose boom) while the simulator has it at the CG
-// (α_vane = α − x q / V): sensor_position alpha is ranked first, accepted and estimated
-// within 2σ.
+// The α vane 4 m ahead of the centre of gravity (a nose boom) while the simulator has it
+// at the CG (α_vane = α − x q / V): sensor_position alpha is ranked first, accepted and
+// estimated within 2σ.
 TEST(Gap, AnAlphaVaneAheadOfTheCgIsFoundAsItsPosition) {
-  const CaseDefinition& sim = Simulator();
   InstrumentTerm position;
   position.kind = InstrumentTerm::Kind::kPositionX;
   position.output = 1;  // alpha
   position.sensor = InstrumentTerm::Sensor::kAlphaVane;
-  const InstrumentedModel truth(sim.estimation_model, {position});
-  ParameterSet theta = sim.parameters;
-  Parameter x;
-  x.name = truth.signature().parameters.back();
-  x.value = 4.0;
-  theta.Add(x);
-  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 212, false), kRoles);
+  const GapSummary g = DiagnoseGap(InstrumentedAirplane(position, 4.0, 212), kRoles);
   Print(g);
   ASSERT_FALSE(g.candidates.empty());
   const GapCandidate& best = g.candidates.front();
@@ -237,21 +230,11 @@ TEST(Gap, WithoutAnEffectTheVerdictIsNone) {
 // The delay again, with a catalogue that cannot explain it (biases only): nothing is
 // accepted and the proof gap stays significant, so the verdict is "unexplained".
 TEST(Gap, AnEffectOutsideASmallCatalogueIsUnexplained) {
-  const CaseDefinition& sim = Simulator();
-  aircraft::ControlEffect delay;
-  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
-  delay.input = "de";
-  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
-  ParameterSet theta = sim.parameters;
-  for (Parameter p : truth.EffectParameters()) {
-    p.value = 0.1;
-    theta.Add(p);
-  }
   GapOptions options;
   options.time_delay = options.actuator_lag = options.derivative = options.rate_limit =
       options.deadzone = options.control_shaping = options.sensor_scale = options.sensor_delay =
           options.sensor_position = options.downwash_lag = false;
-  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 505, true), kRoles, options);
+  const GapSummary g = DiagnoseGap(DelayedAirplane(505), kRoles, options);
   Print(g);
   EXPECT_EQ(g.candidates.size(), 6u);  // one bias per output, one step
   EXPECT_TRUE(g.accepted.empty());
@@ -493,22 +476,12 @@ TEST(Gap, DownwashLagOnShortPeriodManoeuvres) {
 // accepted. The delay and the lag differ by 1819 in ΔBIC on these records; a margin of
 // 5000 puts them within it.
 TEST(Gap, CandidatesWithinTheMarginAreAmbiguous) {
-  const CaseDefinition& sim = Simulator();
-  aircraft::ControlEffect delay;
-  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
-  delay.input = "de";
-  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
-  ParameterSet theta = sim.parameters;
-  for (Parameter p : truth.EffectParameters()) {
-    p.value = 0.1;
-    theta.Add(p);
-  }
   GapOptions options;
   options.bic_margin = 5000.0;  // delay −7014, lag −5195 (docs/gap.md): 1819 apart
   options.sensor_bias = options.sensor_scale = options.sensor_delay = options.sensor_position =
       options.derivative = options.downwash_lag = options.deadzone = options.control_shaping =
           options.rate_limit = false;
-  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 101, true), kRoles, options);
+  const GapSummary g = DiagnoseGap(DelayedAirplane(101), kRoles, options);
   Print(g);
   EXPECT_EQ(g.verdict, "ambiguous");
   EXPECT_TRUE(g.accepted.empty());
