@@ -1027,7 +1027,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   }
   // What is left, when it is significant: the proof cells with the largest RMS/σ.
   if (g.gap_after > g.gap_limit) {
-    const std::vector<GapLocation>& where = adjusted ? g.corrected_location : g.simulator_location;
+    const std::vector<GapLocation>& where = g.AfterLocation();
     std::vector<std::pair<double, int>> ranked;
     for (const SegmentFit& f : g.proof_after) {
       for (size_t k = 0; k < where.size(); ++k) {
