@@ -476,6 +476,36 @@ TEST(AircraftModel, FlowAngleRatesAreSolvedExactly) {
   EXPECT_NE(alpha_dot, alpha_dot_q);  // the engine lag matters in the full model
 }
 
+// A gust acts on a reduction as on the full model: the reduced state is the velocity
+// relative to the steady wind, and the aerodynamics see it less the gust (a no-op gust
+// once made the reductions deaf to turbulence).
+TEST(AircraftModel, GustsActOnTheReductionsAsOnTheFullModel) {
+  const auto aero = std::make_shared<DerivativeSetModel>(SetWithFlowAngleRatesInForces());
+  AircraftModelOptions options = NavionOptions();
+  options.gust_inputs = true;
+  const AircraftModel full(aero, options);
+  options.reduction = AircraftReduction::kLongitudinal;
+  options.reference_state = LevelState();
+  options.frozen_source = FrozenSource::kReferenceState;
+  const AircraftModel lon(aero, options);
+  Eigen::VectorXd x_full = LevelState();
+  x_full[AircraftModel::kW] = 2.0;
+  x_full[AircraftModel::kThrust] = full.CommandedThrust(0.4, x_full[AircraftModel::kH]);
+  const Eigen::VectorXd theta = full.nominal_parameters();
+  Eigen::VectorXd calm(7), gusty(7);
+  calm << -0.02, 0.0, 0.0, 0.4, 0.0, 0.0, 0.0;
+  gusty << -0.02, 0.0, 0.0, 0.4, 1.0, 0.0, 1.5;  // u_g, w_g [m/s]
+  const Eigen::VectorXd x_lon = lon.ReduceState(x_full);
+  const Eigen::VectorXd full_calm = Dynamics(full, x_full, calm, theta);
+  const Eigen::VectorXd full_gusty = Dynamics(full, x_full, gusty, theta);
+  const Eigen::VectorXd lon_calm = Dynamics(lon, x_lon, calm, theta);
+  const Eigen::VectorXd lon_gusty = Dynamics(lon, x_lon, gusty, theta);
+  // The pitching acceleration the gust causes, in both.
+  const double full_change = full_gusty[AircraftModel::kQ] - full_calm[AircraftModel::kQ];
+  EXPECT_GT(std::abs(full_change), 1e-2);
+  EXPECT_NEAR(lon_gusty[2] - lon_calm[2], full_change, 1e-9 * (1.0 + std::abs(full_change)));
+}
+
 TEST(AircraftModel, JetJacobiansMatchCentralDifferences) {
   AircraftModelOptions options = NavionOptions();
   options.vane_position_m << 4.0, 0.3, -0.2;

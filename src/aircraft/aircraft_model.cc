@@ -97,12 +97,11 @@ int NumFrozenInputs(const AircraftModelOptions& o) {
 // reduced states from x, the frozen ones from `frozen` (the frozen-quantity inputs, in
 // the order NumFrozenInputs counts them) or, when it is null, from the reference state
 // (V and α of its air-relative velocity for the lateral-directional reduction), and the
-// inertial velocity from the air-relative one at the reduced attitude plus the wind and
-// `gust` (body axes; null without gusts). The one map from reduced to full states:
+// inertial velocity from the reduced V, α, β (relative to the steady wind, without the
+// gust) at the reduced attitude plus the wind. The one map from reduced to full states:
 // AircraftModel::Evaluate and AircraftModel::FullState both use it, ReduceState inverts it.
 template <typename T>
-void FullFromReduced(const AircraftModelOptions& o, const T* x, const T* frozen,
-                     const Vec3<T>* gust, T* full) {
+void FullFromReduced(const AircraftModelOptions& o, const T* x, const T* frozen, T* full) {
   using std::cos;
   using std::sin;
   using M = AircraftModel;
@@ -154,7 +153,6 @@ void FullFromReduced(const AircraftModelOptions& o, const T* x, const T* frozen,
                       speed * sin(alpha) * cos(beta));
   Vec3<T> v =
       v_air + BodyFromNed(full[M::kPhi], full[M::kTheta], full[M::kPsi]) * Cast<T>(o.wind_ned_mps);
-  if (gust != nullptr) v += *gust;
   full[M::kU] = v[0];
   full[M::kV] = v[1];
   full[M::kW] = v[2];
@@ -550,12 +548,10 @@ bool AircraftModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T*
   }
   T full[kNumFullStates];
   const T* frozen = frozen_input_ >= 0 ? u + frozen_input_ : static_cast<const T*>(nullptr);
-  if (gust_input_ >= 0) {
-    const Vec3<T> gust(u[gust_input_], u[gust_input_ + 1], u[gust_input_ + 2]);
-    FullFromReduced(options_, x, frozen, &gust, full);
-  } else {
-    FullFromReduced(options_, x, frozen, static_cast<const Vec3<T>*>(nullptr), full);
-  }
+  // The reduced V and α are those of the velocity relative to the steady wind, without
+  // the gust (as ReduceState and FullState have them): FullEquations subtracts the gust, so
+  // that the aerodynamics see it as the full model's do.
+  FullFromReduced(options_, x, frozen, full);
   const bool extra = AddedFullState(options_) >= 0;
   T xdot_full[kNumFullStates], rates[3];
   if (!FullEquations(full, u, theta, true, xdot_full, y_full, rates)) return false;
@@ -628,8 +624,7 @@ Eigen::VectorXd AircraftModel::FullState(const Eigen::VectorXd& state,
     frozen = inputs.data() + frozen_input_;
   }
   Eigen::VectorXd full(kNumFullStates);
-  FullFromReduced(options_, state.data(), frozen, static_cast<const Vec3<double>*>(nullptr),
-                  full.data());
+  FullFromReduced(options_, state.data(), frozen, full.data());
   return full;
 }
 
