@@ -21,8 +21,10 @@
 #include "mlid/aircraft/flight_case.h"
 #include "mlid/batch.h"
 #include "mlid/error.h"
+#include "mlid/filter_error.h"
 #include "mlid/instruments.h"
 #include "mlid/output_error.h"
+#include "mlid/process_noise_layout.h"
 
 namespace mlid {
 namespace {
@@ -67,6 +69,121 @@ double GapFigure(const std::vector<SegmentFit>& fits) {
   double sum = 0.0;
   for (const SegmentFit& f : fits) sum += f.rms_over_noise * f.rms_over_noise - 1.0;
   return sum / static_cast<double>(fits.size());
+}
+
+// The noise model of the fits (docs/gap.md, "Turbulence"): output error, or, once the
+// records are found turbulent, the filter-error method with the steady-state gain of the
+// discrete Riccati equation (kDiscreteSteadyState) and process noise F = diag(f_ii) on
+// the simulator's dynamic states.
+struct NoiseModel {
+  bool turbulent = false;
+  // f_ii over the simulator's states (those of its estimation model, before any term
+  // wraps it); free on the dynamic ones.
+  ParameterSet process_noise;
+  FilterErrorOptions options;
+};
+
+// The states turbulence moves directly: the airspeed and the flow angles (a gust changes
+// the air's velocity relative to the airframe; the rates and attitudes follow through the
+// aerodynamics). Process noise on these alone cannot follow a vibration of a rate gyro or
+// an accelerometer, which the filter would otherwise explain away as "turbulence".
+bool FlowState(const std::string& state) {
+  return state == "V" || state == "alpha" || state == "beta";
+}
+
+// The process noise of `model` (nx states): the simulator's f_ii in its leading states,
+// fixed zeros for the states a term appended.
+ParameterSet ExtendProcessNoise(const ParameterSet& simulator, const Model& model) {
+  ParameterSet out = simulator;
+  for (int i = simulator.size(); i < model.num_states(); ++i) {
+    Parameter p;
+    p.name = ProcessNoiseLayout::Diagonal(model.num_states()).Name(i, i);
+    p.value = 0.0;
+    p.free = false;
+    p.lower = 0.0;
+    out.Add(p);
+  }
+  return out;
+}
+
+// The filter's innovations on `segments` at held parameters and process noise, with the
+// measurement noise R = diag(σ²): per segment ν (ny × N) and √B_ii (ny), B = C P Cᵀ + R
+// the steady-state innovation covariance, and (`cost`, may be null) the negative
+// log-likelihood ½ Σ (νᵀ B⁻¹ ν + ln det B) of the records under the model. False when the
+// filter cannot be run.
+bool Innovations(const Model& model, const ParameterSet& parameters,
+                 const ParameterSet& process_noise, const std::vector<Segment>& segments,
+                 const FilterErrorOptions& options, const Eigen::VectorXd& sigma,
+                 std::vector<Eigen::MatrixXd>* innovations, std::vector<Eigen::VectorXd>* spread,
+                 double* cost = nullptr) {
+  FilterErrorOptions o = options;
+  o.extended.measurement_noise_sigma.assign(sigma.data(), sigma.data() + sigma.size());
+  o.extended.measurement_noise_free.assign(static_cast<size_t>(sigma.size()), false);
+  o.extended.start_relaxation_passes = 0;
+  std::vector<Segment> held = segments;
+  for (Segment& s : held) s.initial_state_free.assign(s.initial_state_free.size(), false);
+  try {
+    ExtendedFilterErrorProblem problem(model, Held(parameters), Held(process_noise), held, o);
+    ExtendedFilterErrorEvaluation e;
+    std::string message;
+    if (!problem.Evaluate(problem.start(), false, &e, &message)) return false;
+    if (cost != nullptr) *cost = e.cost;
+    innovations->clear();
+    spread->clear();
+    for (size_t s = 0; s < segments.size(); ++s) {
+      innovations->push_back(e.innovations[s]);
+      const std::vector<Eigen::MatrixXd>& b = e.innovation_covariances[s];
+      Eigen::VectorXd d = Eigen::VectorXd::Zero(sigma.size());
+      for (const Eigen::MatrixXd& m : b) d += m.diagonal();
+      spread->push_back((d / static_cast<double>(std::max<size_t>(b.size(), 1))).cwiseSqrt());
+    }
+  } catch (const InputError&) {
+    return false;
+  }
+  return true;
+}
+
+// Figures() of the filter: per record and channel the innovations in units of their
+// predicted standard deviation √B_ii, which reads 1 when the model with its process
+// noise explains the record as well as the noise allows.
+std::vector<SegmentFit> FilterFigures(const Model& model, const ParameterSet& parameters,
+                                      const ParameterSet& process_noise,
+                                      const std::vector<Segment>& segments,
+                                      const FilterErrorOptions& options,
+                                      const Eigen::VectorXd& sigma, double* cost = nullptr) {
+  std::vector<SegmentFit> fits;
+  std::vector<Eigen::MatrixXd> nu;
+  std::vector<Eigen::VectorXd> spread;
+  if (cost != nullptr) *cost = kNaN;
+  if (!Innovations(model, parameters, process_noise, segments, options, sigma, &nu, &spread,
+                   cost)) {
+    return fits;
+  }
+  const std::vector<std::string>& outputs = model.signature().outputs;
+  for (size_t s = 0; s < segments.size(); ++s) {
+    const Segment& seg = segments[s];
+    for (int i = 0; i < static_cast<int>(outputs.size()); ++i) {
+      const Eigen::RowVectorXd used = seg.output_used.rows() > i
+                                          ? Eigen::RowVectorXd(seg.output_used.row(i))
+                                          : Eigen::RowVectorXd();
+      fits.push_back(ComputeSegmentFit(seg.name, outputs[static_cast<size_t>(i)], nu[s].row(i),
+                                       used, spread[s][i], FitNoiseReference::kIdentification));
+    }
+  }
+  return fits;
+}
+
+// Figures() or FilterFigures(), as the noise model says.
+std::vector<SegmentFit> ModelFigures(const Model& model, const ParameterSet& parameters,
+                                     const NoiseModel& noise, const ParameterSet& process_noise,
+                                     const std::vector<Segment>& segments,
+                                     const OutputErrorOptions& options,
+                                     const Eigen::VectorXd& sigma, double* cost = nullptr) {
+  if (cost != nullptr) *cost = kNaN;
+  if (!noise.turbulent) return Figures(model, parameters, segments, options, sigma);
+  FilterErrorOptions fe = noise.options;
+  fe.integrator = options.integrator;
+  return FilterFigures(model, parameters, process_noise, segments, fe, sigma, cost);
 }
 
 // One term of the catalogue: what a candidate adds to the simulator (docs/gap.md, "The
@@ -115,6 +232,7 @@ struct Built {
   std::vector<std::string> fitted;  // every free parameter (the accepted terms' too)
   std::vector<std::string> added;   // the newest term's parameters
   OutputErrorOptions options;       // the case's, with the integrator substeps a delay needs
+  NoiseModel noise;                 // turbulent: process_noise extended to the model's states
 };
 
 void ExtendInitialStates(const aircraft::ControlEffectsModel& model, const Eigen::VectorXd& theta,
@@ -141,7 +259,7 @@ double Amplitude(const std::vector<Segment>& segments, int j) {
 // is the newest (its parameters are `added`).
 Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const ParameterSet& at,
             const std::vector<Segment>& identify, const std::vector<Segment>& proof,
-            bool free_derivatives) {
+            bool free_derivatives, const NoiseModel& noise) {
   Built b;
   b.identify = identify;
   b.proof = proof;
@@ -242,6 +360,11 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
   }
   b.model = model;
   b.parameters = parameters;
+  b.noise = noise;
+  if (noise.turbulent) {
+    b.noise.process_noise = ExtendProcessNoise(noise.process_noise, *model);
+    b.noise.options.integrator = b.options.integrator;
+  }
   if (const auto* effects = dynamic_cast<const aircraft::ControlEffectsModel*>(
           instruments.empty() ? model.get()
                               : &static_cast<const InstrumentedModel&>(*model).base())) {
@@ -257,21 +380,41 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
 struct Fitted {
   GapCandidate candidate;
   ParameterSet at;              // every parameter at the fit
+  ParameterSet process_noise;   // the f_ii at the fit (turbulent records)
   Eigen::VectorXd noise_sigma;  // √R̂_ii of the fit (empty when it gave none)
 };
+
+// The model fitted on the identify records by output error, or by the filter-error
+// method with the process noise free when the records are turbulent.
+EstimationSummary Estimate(const Built& b) {
+  if (!b.noise.turbulent) {
+    return EstimateOutputError(*b.model, b.parameters, b.identify, b.options);
+  }
+  return EstimateFilterError(*b.model, b.parameters, b.noise.process_noise, b.identify,
+                             b.noise.options);
+}
 
 Fitted Fit(const Built& b, const Term& term) {
   Fitted f;
   GapCandidate& k = f.candidate;
   k.effect = term.effect;
   k.target = term.target;
-  const EstimationSummary s = EstimateOutputError(*b.model, b.parameters, b.identify, b.options);
+  const EstimationSummary s = Estimate(b);
   k.converged = s.converged();
   k.cost = s.final_cost;
   if (!k.converged) k.message = s.message;
   ParameterSet at = b.parameters;
+  f.process_noise = b.noise.process_noise;
   for (const ParameterEstimate& e : s.parameters) {
     if (e.kind != ParameterEstimate::Kind::kParameter) continue;
+    if (f.process_noise.Find(e.name) >= 0 && at.Find(e.name) < 0) {
+      f.process_noise.SetValue(e.name, e.value);
+      if (std::find(b.added.begin(), b.added.end(), e.name) != b.added.end()) {
+        k.parameters.push_back({e.name, e.value, e.cramer_rao_sigma});
+      }
+      continue;
+    }
+    if (at.Find(e.name) < 0) continue;  // the filter's ln σ_i of R
     at.SetValue(e.name, e.value);
     if (std::find(b.added.begin(), b.added.end(), e.name) != b.added.end()) {
       k.parameters.push_back({e.name, e.value, e.cramer_rao_sigma});
@@ -597,11 +740,14 @@ std::string CandidateLine(const GapCandidate& k) {
   std::string ambiguous;
   for (const std::string& a : k.ambiguous_with) ambiguous += (ambiguous.empty() ? "" : ", ") + a;
   if (!ambiguous.empty()) ambiguous = "  ambiguous with " + ambiguous;
-  char line[600];
+  char proof[40] = "";
+  if (std::isfinite(k.proof_score)) std::snprintf(proof, sizeof proof, " 2ΔJ %8.1f", k.proof_score);
+  char line[640];
   std::snprintf(line, sizeof line,
-                "  %d %-15s %-10s ΔBIC %10.1f  proof G %8.3f  r1 %5.2f  xc %4.2f  %s%s%s%s\n",
-                k.step, k.effect.c_str(), k.target.c_str(), k.delta_bic, k.proof_gap, k.residual_r1,
-                k.input_cross_correlation, params.c_str(), k.accepted ? "  accepted" : "",
+                "  %d %-15s %-10s ΔBIC %10.1f  proof G %8.3f%s  r1 %5.2f  xc %4.2f  %s%s%s%s\n",
+                k.step, k.effect.c_str(), k.target.c_str(), k.delta_bic, k.proof_gap, proof,
+                k.residual_r1, k.input_cross_correlation, params.c_str(),
+                k.accepted ? "  accepted" : "",
                 k.converged ? "" : (k.message.empty() ? "  (not converged)" : "  (failed)"),
                 ambiguous.c_str());
   return line;
@@ -761,8 +907,27 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     }
     current_cost = free_fit.final_cost;
   }
-  // Whether the model after selection differs from the simulator (a term accepted, or the
-  // derivatives refitted).
+  // G above this is significant: from the samples per proof cell.
+  {
+    double cell_samples = 0.0;
+    int cells = 0;
+    for (const Segment& s : proof) {
+      for (int i = 0; i < ny; ++i, ++cells) {
+        cell_samples += s.output_used.rows() > i ? s.output_used.row(i).sum() : s.num_samples();
+      }
+    }
+    cell_samples /= static_cast<double>(std::max(cells, 1));
+    g.gap_limit = std::max(0.1, 5.0 * std::sqrt(2.0 / std::max(cell_samples, 1.0)));
+  }
+  const double shrink = 0.5 * g.gap_limit;
+  // The noise model (docs/gap.md, "Turbulence"): while the records are not found turbulent,
+  // each step also fits the model of the step with process noise on its flow states by
+  // the filter-error method; when it wins the step, every later fit is a filter-error fit.
+  NoiseModel noise;
+  ParameterSet current_process_noise;
+  double turbulence_first_bic = kNaN;
+  // Whether the model after selection differs from the simulator (a term accepted, the
+  // derivatives refitted, or the records turbulent).
   bool adjusted = options.free_derivatives;
   std::vector<double> first_step_bic(catalogue.size(), kNaN);
   for (int step = 1; step <= options.max_effects; ++step) {
@@ -795,7 +960,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
           BatchWriter w;
           try {
             const std::vector<Term> terms = terms_of(i);
-            const Built b = Build(c, terms, at, identify, proof, options.free_derivatives);
+            const Built b = Build(c, terms, at, identify, proof, options.free_derivatives, noise);
             const Fitted f = Fit(b, terms.back());
             w.Int(1);
             w.Int(f.candidate.converged ? 1 : 0);
@@ -813,6 +978,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
             w.Doubles(std::vector<double>(values.data(), values.data() + values.size()));
             w.Doubles(std::vector<double>(f.noise_sigma.data(),
                                           f.noise_sigma.data() + f.noise_sigma.size()));
+            const Eigen::VectorXd f_ii = f.process_noise.values();
+            w.Doubles(std::vector<double>(f_ii.data(), f_ii.data() + f_ii.size()));
           } catch (const InputError& e) {  // a term this model cannot take
             w = BatchWriter();
             w.Int(0);
@@ -851,8 +1018,9 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       }
       const std::vector<double> values = r.Doubles();
       const std::vector<double> sigma = r.Doubles();
-      o.built =
-          Build(c, terms_of(static_cast<int>(i)), at, identify, proof, options.free_derivatives);
+      const std::vector<double> f_ii = r.Doubles();
+      o.built = Build(c, terms_of(static_cast<int>(i)), at, identify, proof,
+                      options.free_derivatives, noise);
       o.fitted.at = o.built.parameters;
       const std::vector<Parameter>& all = o.built.parameters.parameters();
       for (size_t j = 0; j < all.size() && j < values.size(); ++j) {
@@ -860,20 +1028,105 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       }
       o.fitted.noise_sigma =
           Eigen::Map<const Eigen::VectorXd>(sigma.data(), static_cast<Eigen::Index>(sigma.size()));
+      o.fitted.process_noise = o.built.noise.process_noise;
+      for (size_t j = 0; j < f_ii.size() && static_cast<int>(j) < o.fitted.process_noise.size();
+           ++j) {
+        o.fitted.process_noise.SetValue(o.fitted.process_noise.parameters()[j].name, f_ii[j]);
+      }
     }
     for (const Outcome& o : outcomes) {
-      if (o.fitted.candidate.converged) lower(o.fitted.noise_sigma);
+      if (o.fitted.candidate.converged && !noise.turbulent) lower(o.fitted.noise_sigma);
+    }
+    // The noise model on top of the step's model (fitted after the terms, so that its fit
+    // does not lower σ: the filter's R may fall far below a sensor's noise where the
+    // process noise follows the channel).
+    std::optional<Fitted> turbulence;
+    NoiseModel trial;
+    if (options.turbulence && !noise.turbulent && (step == 1 || turbulence_first_bic < 0.0)) {
+      trial.turbulent = true;
+      trial.options.filter = FilterErrorOptions::Filter::kDiscreteSteadyState;
+      trial.options.extended.optimizer.max_iterations = 100;
+      const std::vector<std::string>& states = model.signature().states;
+      const int nx = model.num_states();
+      const EstimationSummary now =
+          PredictOutputError(*current_model, at, current_identify, current_options);
+      std::string target;
+      std::vector<std::string> added;
+      for (int i = 0; i < nx; ++i) {
+        Parameter p;
+        p.name = ProcessNoiseLayout::Diagonal(nx).Name(i, i);
+        p.lower = 0.0;
+        p.value = 0.0;
+        p.free = false;
+        p.unit = "/sqrt(s)";
+        const auto o = std::find(g.output_names.begin(), g.output_names.end(), states[i]);
+        if (FlowState(states[i]) && o != g.output_names.end()) {
+          // Start at the step's residual spread per √s: turbulence of that size explains
+          // it; F = 0 is a stationary point of J (it enters as F Fᵀ).
+          double sum = 0.0, n = 0.0;
+          const int row = static_cast<int>(o - g.output_names.begin());
+          for (size_t s = 0; s < current_identify.size() && s < now.model_outputs.size(); ++s) {
+            const Eigen::RowVectorXd v =
+                current_identify[s].measurements.row(row) - now.model_outputs[s].row(row);
+            for (int k = 0; k < v.size(); ++k) {
+              if (std::isfinite(v[k])) sum += v[k] * v[k], n += 1.0;
+            }
+          }
+          p.value = n > 0.0 ? std::sqrt(sum / n) : 0.0;
+          p.free = p.value > 0.0;
+        }
+        if (p.free) {
+          target += (target.empty() ? "" : " ") + states[i];
+          added.push_back(p.name);
+        }
+        trial.process_noise.Add(p);
+      }
+      if (!added.empty()) {
+        Built b;
+        if (chosen.empty()) {
+          b.model = c.estimation_model;
+          b.parameters = options.free_derivatives ? c.parameters : Held(c.parameters);
+          for (const Parameter& p : at.parameters()) b.parameters.SetValue(p.name, p.value);
+          b.identify = identify;
+          b.proof = proof;
+          b.options = quiet;
+          b.options.coloured_residual_correction = false;
+          b.noise = trial;
+          b.noise.options.integrator = b.options.integrator;
+        } else {
+          b = Build(c, chosen, at, identify, proof, options.free_derivatives, trial);
+        }
+        b.added = added;
+        Term t;
+        t.effect = "turbulence";
+        t.target = target;
+        Fitted f;
+        try {
+          f = Fit(b, t);
+        } catch (const InputError& e) {
+          f.candidate.effect = t.effect;
+          f.candidate.target = t.target;
+          f.candidate.message = e.what();
+          f.candidate.cost = kNaN;
+        }
+        GapCandidate& k = f.candidate;
+        k.step = step;
+        k.score = 2.0 * (current_cost - k.cost);
+        k.delta_bic = -k.score + static_cast<double>(added.size()) * log_n;
+        k.proof_fit =
+            FilterFigures(*b.model, f.at, f.process_noise, b.proof, b.noise.options, g.noise_sigma);
+        k.proof_gap = GapFigure(k.proof_fit);
+        if (step == 1) turbulence_first_bic = k.delta_bic;
+        turbulence = f;
+        trial.process_noise = f.process_noise;
+      }
     }
     // The figures of this step, all with the σ known now.
+    double current_proof_cost = kNaN;
     const std::vector<SegmentFit> current_fit =
-        Figures(*current_model, at, current_proof, current_options, g.noise_sigma);
+        ModelFigures(*current_model, at, noise, current_process_noise, current_proof,
+                     current_options, g.noise_sigma, &current_proof_cost);
     const double current_gap = GapFigure(current_fit);
-    if (step == 1) {
-      double cell_samples = 0.0;
-      for (const SegmentFit& f : current_fit) cell_samples += f.num_samples;
-      cell_samples /= static_cast<double>(std::max<size_t>(current_fit.size(), 1));
-      g.gap_limit = std::max(0.1, 5.0 * std::sqrt(2.0 / std::max(cell_samples, 1.0)));
-    }
     std::vector<int> order;
     std::vector<GapCandidate> step_candidates;
     for (Outcome& o : outcomes) {
@@ -883,9 +1136,12 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       k.score = 2.0 * (current_cost - k.cost);
       k.delta_bic = -k.score + added * log_n;
       if (o.built.model) {
+        double proof_cost = kNaN;
         k.proof_fit =
-            Figures(*o.built.model, o.fitted.at, o.built.proof, o.built.options, g.noise_sigma);
+            ModelFigures(*o.built.model, o.fitted.at, o.built.noise, o.fitted.process_noise,
+                         o.built.proof, o.built.options, g.noise_sigma, &proof_cost);
         k.proof_gap = GapFigure(k.proof_fit);
+        k.proof_score = 2.0 * (current_proof_cost - proof_cost);
       } else {
         k.proof_gap = kNaN;
       }
@@ -897,16 +1153,40 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       const double b = step_candidates[static_cast<size_t>(y)].delta_bic;
       return (std::isfinite(a) ? a : 1e300) < (std::isfinite(b) ? b : 1e300);
     });
-    const double shrink = 0.5 * g.gap_limit;
+    // The proof test: the proof figure shrinks; on turbulent records, where the filter's
+    // figure reads about 0 for any model it has fitted, the proof records' likelihood
+    // under the filter rises instead (2 ΔJ_proof above the margin).
     auto passes = [&](const GapCandidate& k) {
-      return k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
-             k.proof_gap < current_gap - shrink;
+      const bool proof = noise.turbulent
+                             ? k.proof_score > options.bic_margin
+                             : std::isfinite(k.proof_gap) && k.proof_gap < current_gap - shrink;
+      return k.converged && k.delta_bic < -options.bic_margin && proof;
     };
     int best = -1;
     for (int i : order) {
       if (passes(step_candidates[static_cast<size_t>(i)])) {
         best = i;
         break;
+      }
+    }
+    // The noise model wins the step when the test favours it more than the best term, the
+    // proof figure shrinks and what is left on the proof records is not significant: a
+    // systematic residual the filter can only partly follow is not turbulence.
+    if (turbulence) {
+      GapCandidate& k = turbulence->candidate;
+      k.accepted = k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
+                   k.proof_gap < current_gap - shrink && k.proof_gap <= g.gap_limit &&
+                   (best < 0 || k.delta_bic < step_candidates[static_cast<size_t>(best)].delta_bic);
+      g.turbulence = k;
+      if (k.accepted) {
+        noise = trial;
+        current_process_noise = turbulence->process_noise;
+        at = turbulence->at;
+        current_cost = k.cost;
+        // The step's term fits (output error) are set aside and the step is fitted again,
+        // by the filter.
+        --step;
+        continue;
       }
     }
     // Ambiguity: another candidate the identify records favour as strongly (its BIC within
@@ -960,10 +1240,19 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     current_proof = outcomes[static_cast<size_t>(best)].built.proof;
     current_identify = outcomes[static_cast<size_t>(best)].built.identify;
     current_options = outcomes[static_cast<size_t>(best)].built.options;
+    current_process_noise = outcomes[static_cast<size_t>(best)].fitted.process_noise;
+    if (noise.turbulent) {
+      // The simulator's f_ii at this fit start the next step's fits.
+      for (const Parameter& p : noise.process_noise.parameters()) {
+        noise.process_noise.SetValue(
+            p.name, current_process_noise[current_process_noise.Find(p.name)].value);
+      }
+    }
     current_cost = accepted.cost;
     // A proof gap below half its significance level leaves nothing a further term could
     // shrink by the margin acceptance asks (it would have to fall below zero).
-    if (accepted.proof_gap < shrink) break;
+    // (On turbulent records the filter's figure reads about 0 for any fitted model.)
+    if (!noise.turbulent && accepted.proof_gap < shrink) break;
   }
 
   // Where the gap lies, with the final σ: the simulator on every record, and the proof
@@ -972,12 +1261,13 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   g.proof_before = Figures(model, c.parameters, proof, quiet, g.noise_sigma);
   g.gap_before = GapFigure(g.proof_before);
   g.gap_significant = g.gap_before > g.gap_limit;
-  adjusted = adjusted || !chosen.empty();
+  adjusted = adjusted || !chosen.empty() || noise.turbulent;
   if (!adjusted) {
     g.proof_after = g.proof_before;
     g.gap_after = g.gap_before;
   } else {
-    g.proof_after = Figures(*current_model, at, current_proof, current_options, g.noise_sigma);
+    g.proof_after = ModelFigures(*current_model, at, noise, current_process_noise, current_proof,
+                                 current_options, g.noise_sigma);
     g.gap_after = GapFigure(g.proof_after);
   }
   // The time histories of every record: measured, the simulator, and the simulator with
@@ -993,6 +1283,22 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     const EstimationSummary after =
         !adjusted ? EstimationSummary()
                   : PredictOutputError(*current_model, at, after_segments, current_options);
+    // Under turbulence the residual left is the filter's innovation, in units of the
+    // noise σ where the filter predicts it (ν σ_i / √B_ii).
+    std::vector<Eigen::MatrixXd> innovations;
+    if (noise.turbulent) {
+      FilterErrorOptions fe = noise.options;
+      fe.integrator = current_options.integrator;
+      std::vector<Eigen::VectorXd> spread;
+      if (Innovations(*current_model, at, current_process_noise, after_segments, fe, g.noise_sigma,
+                      &innovations, &spread)) {
+        for (size_t s = 0; s < innovations.size(); ++s) {
+          innovations[s] = (g.noise_sigma.cwiseQuotient(spread[s])).asDiagonal() * innovations[s];
+        }
+      } else {
+        innovations.clear();
+      }
+    }
     for (size_t s = 0; s < segments.size(); ++s) {
       GapHistory h;
       h.record = segments[s].name;
@@ -1012,8 +1318,10 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       if (h.corrected.size() > 0) {
         const std::vector<GapLocation> cells = LocateResiduals(
             h.record, h.role, g.output_names, h.time_s,
-            after_segments[s].measurements - h.corrected, after_segments[s].output_used,
-            g.noise_sigma, options.window_s, h.measured);
+            innovations.size() == segments.size()
+                ? innovations[s]
+                : Eigen::MatrixXd(after_segments[s].measurements - h.corrected),
+            after_segments[s].output_used, g.noise_sigma, options.window_s, h.measured);
         g.corrected_location.insert(g.corrected_location.end(), cells.begin(), cells.end());
       }
       if (h.role == GapRole::kProof) {
@@ -1040,6 +1348,20 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     std::stable_sort(ranked.begin(), ranked.end());
     for (size_t k = 0; k < ranked.size() && k < 3; ++k) {
       g.unexplained_cells.push_back(ranked[k].second);
+    }
+  }
+  // The process noise of turbulent records at the last fit, by state.
+  if (noise.turbulent) {
+    const std::vector<std::string>& states = model.signature().states;
+    const GapCandidate& t = *g.turbulence;
+    for (int i = 0; i < model.num_states() && i < current_process_noise.size(); ++i) {
+      const Parameter& p = current_process_noise[i];
+      if (!p.free) continue;
+      GapParameter q{states[static_cast<size_t>(i)], p.value, kNaN};
+      for (const GapParameter& k : t.parameters) {
+        if (k.name == p.name && k.value == p.value) q.std_dev = k.std_dev;
+      }
+      g.process_noise.push_back(q);
     }
   }
   // The simulator after selection, for WriteCorrectedSimulator.
@@ -1108,6 +1430,11 @@ std::string GapSummary::BriefReport() const {
                 "%.3f)\n",
                 verdict.c_str(), gap_before, gap_after, gap_limit);
   out << line;
+  if (turbulent()) {
+    out << "the records are turbulent: every fit is a filter-error fit with this process "
+           "noise (not a fault of the simulator):\n"
+        << CandidateLine(*turbulence);
+  }
   for (int i : accepted) out << "accepted:" << CandidateLine(candidates[i]);
   if (verdict == "unexplained" && !accepted.empty()) {
     std::snprintf(line, sizeof line,
@@ -1153,9 +1480,13 @@ std::string GapSummary::BriefReport() const {
                 "cross-correlation %.2f (white and unrelated: about 0)\n",
                 simulator_evidence.mean_r1, simulator_evidence.max_cross_correlation);
   out << line;
-  const size_t shown = std::min<size_t>(candidates.size(), 5);
   out << "best candidates of step 1 (step, effect, target):\n";
-  for (size_t i = 0; i < shown && candidates[i].step == 1; ++i) out << CandidateLine(candidates[i]);
+  size_t shown = 0;
+  for (size_t i = 0; i < candidates.size() && shown < 5; ++i) {
+    if (candidates[i].step != 1) continue;
+    out << CandidateLine(candidates[i]);
+    ++shown;
+  }
   return out.str();
 }
 
@@ -1194,6 +1525,9 @@ std::string GapSummary::FullReport() const {
         line, sizeof line, "  %-12s simulator %11.5g  identified %11.5g ± %9.3g  %+7.1f σ%s\n",
         d.name.c_str(), d.simulator, d.identified, d.sigma, d.z, d.differs ? "  differs" : "");
     out << line;
+  }
+  if (turbulence && !turbulent()) {
+    out << "the noise model tried (the records are not turbulent):\n" << CandidateLine(*turbulence);
   }
   out << "candidates (by step, ranked):\n";
   for (const GapCandidate& k : candidates) out << CandidateLine(k);
@@ -1275,6 +1609,7 @@ json CandidateJson(const GapCandidate& k) {
   j["score"] = Number(k.score);
   j["delta_bic"] = Number(k.delta_bic);
   j["proof_gap"] = Number(k.proof_gap);
+  j["proof_score"] = Number(k.proof_score);
   j["residual_r1"] = Number(k.residual_r1);
   j["input_cross_correlation"] = Number(k.input_cross_correlation);
   j["converged"] = k.converged;
@@ -1296,6 +1631,13 @@ std::string GapJson(const GapSummary& g) {
   json accepted = json::array();
   for (int i : g.accepted) accepted.push_back(CandidateJson(g.candidates[i]));
   j["accepted"] = accepted;
+  j["turbulence"] = g.turbulence ? CandidateJson(*g.turbulence) : json(nullptr);
+  j["noise_model"] = g.turbulent() ? "filter-error" : "output-error";
+  json process_noise = json::object();
+  for (const GapParameter& p : g.process_noise) {
+    process_noise[p.name] = {{"value", Number(p.value)}, {"std_dev", Number(p.std_dev)}};
+  }
+  j["process_noise"] = process_noise;
   json ambiguities = json::array();
   for (const GapAmbiguity& a : g.ambiguities) {
     json names = json::array();
@@ -1307,11 +1649,14 @@ std::string GapJson(const GapSummary& g) {
         {{"step", a.step}, {"candidates", names}, {"separate_by", a.suggestions}});
   }
   j["ambiguities"] = ambiguities;
-  j["gap"] = {{"figure", "mean over proof cells of (RMS/sigma)^2 - 1"},
-              {"limit", Number(g.gap_limit)},
-              {"significant", g.gap_significant},
-              {"before", {{"value", Number(g.gap_before)}, {"cells", Cells(g.proof_before)}}},
-              {"after", {{"value", Number(g.gap_after)}, {"cells", Cells(g.proof_after)}}}};
+  j["gap"] = {
+      {"figure", g.turbulent() ? "mean over proof cells of (RMS/sigma)^2 - 1; after: of the "
+                                 "filter's innovations over their predicted sqrt(B_ii)"
+                               : "mean over proof cells of (RMS/sigma)^2 - 1"},
+      {"limit", Number(g.gap_limit)},
+      {"significant", g.gap_significant},
+      {"before", {{"value", Number(g.gap_before)}, {"cells", Cells(g.proof_before)}}},
+      {"after", {{"value", Number(g.gap_after)}, {"cells", Cells(g.proof_after)}}}};
   json records = json::array();
   for (size_t s = 0; s < g.segment_names.size(); ++s) {
     records.push_back({{"name", g.segment_names[s]}, {"role", ToString(g.roles[s])}});
@@ -1465,6 +1810,23 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
       fixes << p.name << " = " << value << sigma << "\n";
     }
   }
+  if (!g.process_noise.empty()) {
+    // The air the records were flown in: a filter-error case's process noise.
+    fixes << "\n# The records are turbulent: their process noise F = diag(f_ii) [state unit / "
+             "sqrt(s)],\n# as a filter-error case's [process_noise] reads it (not a fault of "
+             "the simulator).\n[process_noise]\n";
+    for (const GapParameter& p : g.process_noise) {
+      char line[160];
+      std::snprintf(line, sizeof line, "%s = { value = %.17g, free = false }", p.name.c_str(),
+                    p.value);
+      fixes << line;
+      if (std::isfinite(p.std_dev)) {
+        std::snprintf(line, sizeof line, "  # ± %.3g", p.std_dev);
+        fixes << line;
+      }
+      fixes << "\n";
+    }
+  }
   fixes << "\n# The instrument model, as a case file's [instruments] reads it.\n"
         << instruments.str()
         << "\n# The control-system terms (ControlEffectsModel, docs/control-system.md).\n"
@@ -1536,17 +1898,12 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
     GapOptions& o = f.options;
     const std::vector<std::pair<const char*, bool*>> kinds = {
-        {"time_delay", &o.time_delay},
-        {"actuator_lag", &o.actuator_lag},
-        {"rate_limit", &o.rate_limit},
-        {"deadzone", &o.deadzone},
-        {"control_shaping", &o.control_shaping},
-        {"sensor_bias", &o.sensor_bias},
-        {"sensor_scale", &o.sensor_scale},
-        {"sensor_delay", &o.sensor_delay},
-        {"sensor_position", &o.sensor_position},
-        {"downwash_lag", &o.downwash_lag},
-        {"derivative", &o.derivative}};
+        {"time_delay", &o.time_delay},           {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},           {"deadzone", &o.deadzone},
+        {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
+        {"sensor_scale", &o.sensor_scale},       {"sensor_delay", &o.sensor_delay},
+        {"sensor_position", &o.sensor_position}, {"downwash_lag", &o.downwash_lag},
+        {"derivative", &o.derivative},           {"turbulence", &o.turbulence}};
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
       bool known = false;

@@ -272,6 +272,22 @@ void WriteGapReport(const GapSummary& g, const std::string& html_path,
                                 Emphasis::kWarning));
     }
   }
+  if (g.turbulent()) {
+    const GapCandidate& t = *g.turbulence;
+    std::string f;
+    for (const GapParameter& p : t.parameters) {
+      f += (f.empty() ? "" : ", ") + p.name + " = " + Format("%.3g", p.value) + " ± " +
+           Format("%.2g", p.std_dev);
+    }
+    doc.status.push_back(
+        Para("The records are turbulent (process noise on " + t.target + ": " + f + ", ΔBIC " +
+                 Format("%.1f", t.delta_bic) +
+                 "): every candidate was fitted by the filter-error method, and the proof "
+                 "figures after are the filter's innovations over their predicted spread. "
+                 "Turbulence is the air the records were flown in, not a fault of the "
+                 "simulator.",
+             Emphasis::kNote));
+  }
   if (!g.derivative_fit_converged) {
     doc.status.push_back(
         Para("The derivative fit on the identify records did not converge: its derivatives "

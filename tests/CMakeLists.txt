@@ -34,6 +34,7 @@ set(MLID_TESTS
   froude_test
   gap_family_test
   gap_test
+  gap_turbulence_test
   gauss_newton_test
   gridded_table_test
   handling_qualities_test
@@ -99,6 +100,10 @@ endforeach()
 # the 600 s limit when the machine is shared.
 if(TARGET gap_family_test)
   set_tests_properties(gap_family_test PROPERTIES TIMEOUT 1500)
+endif()
+# Diagnoses on turbulent records: every candidate is a filter-error fit.
+if(TARGET gap_turbulence_test)
+  set_tests_properties(gap_turbulence_test PROPERTIES TIMEOUT 1500)
 endif()
 
 # The internal TOML reader, the case reader's option table and the loader of libraries

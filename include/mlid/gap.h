@@ -3,6 +3,7 @@
 #define MLID_GAP_H_
 
 #include <Eigen/Core>
+#include <limits>
 #include <optional>
 #include <string>
 #include <vector>
@@ -53,6 +54,10 @@ struct GapOptions {
   /// Frees the C_m term on α̇ c̄/(2V) of the simulator's derivative set (when it has one).
   bool downwash_lag = true;
   bool derivative = true;
+  /// Tries the noise model before the effects (docs/gap.md, "Turbulence"): process noise on
+  /// the simulator's dynamic states, fitted by the filter-error method; when accepted the
+  /// records are turbulent and every candidate is fitted by filter error.
+  bool turbulence = true;
   /// The candidates' fits with the case's `estimate` derivatives held at the simulator's
   /// values (false) or free beside each term (true: every step starts from the derivative
   /// fit, and the `derivative` kind, already free, is not offered).
@@ -90,14 +95,14 @@ struct GapParameter {
 /// error on the identify records with the simulator's derivatives held (docs/gap.md).
 struct GapCandidate {
   /// "time_delay", "actuator_lag", "rate_limit", "deadzone", "control_shaping",
-  /// "sensor_bias", "sensor_scale", "sensor_delay", "sensor_position", "downwash_lag" or
-  /// "derivative".
+  /// "sensor_bias", "sensor_scale", "sensor_delay", "sensor_position", "downwash_lag",
+  /// "derivative", or "turbulence" (the noise model, step 0).
   std::string effect;
   /// The control input (time_delay … control_shaping), the output channel (sensor_*) or
   /// the derivative's name (downwash_lag, derivative).
   std::string target;
   /// The forward-selection step that fitted it (1: on the simulator alone; s: on the
-  /// simulator with the s − 1 terms accepted before).
+  /// simulator with the s − 1 terms accepted before; 0: the noise model, "turbulence").
   int step = 1;
   std::vector<GapParameter> parameters;
   /// J, the negative log-likelihood (7) of docs/estimator.md at the candidate's fit.
@@ -111,6 +116,10 @@ struct GapCandidate {
   double delta_bic = 0.0;
   /// Gap figure on the proof records with the candidate in the simulator [-].
   double proof_gap = 0.0;
+  /// On turbulent records (GapSummary::turbulence): 2 (J_proof,before − J_proof) [-], the
+  /// rise of the proof records' log-likelihood under the filter (its parameters held at
+  /// the identify fit) against the model of its step; NaN on still-air records.
+  double proof_score = std::numeric_limits<double>::quiet_NaN();
   /// The whiteness and input–residual figures of the fit's residuals on the identify
   /// records (ResidualEvidence): the mean lag-1 autocorrelation over the record×channel
   /// cells, and the largest |input–residual cross-correlation| over inputs, channels and
@@ -323,6 +332,17 @@ struct GapSummary {
   /// Indices into candidates of the accepted ones, in the order forward selection took
   /// them.
   std::vector<int> accepted;
+  /// The noise model, tried before the terms (GapOptions::turbulence; absent when it was
+  /// not tried: the option off, or no dynamic state measured): process noise on the
+  /// simulator's dynamic states, step 0 (docs/gap.md, "Turbulence"). Accepted: the records
+  /// are turbulent and every fit after it is a filter-error fit. It is not one of
+  /// `candidates` or `accepted`, the simulator's terms: turbulence is the air the records
+  /// were flown in, not a fault of the simulator.
+  std::optional<GapCandidate> turbulence;
+  bool turbulent() const { return turbulence && turbulence->accepted; }
+  /// With turbulence: the process noise f_ii [state unit / √s] of the final fit, by state
+  /// name (std_dev from the turbulence candidate's fit when the value is still its own).
+  std::vector<GapParameter> process_noise;
   /// Where selection stopped on candidates it could not tell apart.
   std::vector<GapAmbiguity> ambiguities;
   /// "effect" (an accepted term other than a derivative), "derivative" (only derivatives
