@@ -160,6 +160,122 @@ bool Run(const TapeProgram& p, double* v, double* d) {
   return finite;
 }
 
+// The rows of Tape::EvaluateTangent are the x and θ columns of the derivative rows,
+// padded to a multiple of kLanes, so that every row operation is a whole number of vector
+// operations: AVX2 where the CPU has it (chosen at run time), SSE2 otherwise. Each entry
+// is the same expression as in Run<true> (pa · a + pb · b), with no contraction into FMA
+// on either path (the clone does not enable it): the same bits.
+constexpr int kLanes = internal::kTangentLanes;
+typedef double Lanes
+    __attribute__((vector_size(kLanes * sizeof(double)), aligned(sizeof(double)), may_alias));
+
+#if defined(__GNUC__) && defined(__x86_64__) && !defined(__SANITIZE_ADDRESS__) && \
+    !defined(__clang__)
+#define MLID_TANGENT_CLONES __attribute__((target_clones("avx2", "default")))
+#else
+#define MLID_TANGENT_CLONES
+#endif
+
+// As Run<true> over the rows `t` (`width` doubles each) of EvaluateTangent, in the
+// chunks of columns each register may depend on (TangentOp); the other entries of a row
+// keep the 0 they were created with, as in Run<true>. Registers without a row
+// (TangentOp::dst < 0) have partials no one reads: only their values are computed.
+MLID_TANGENT_CLONES
+bool RunTangent(const TapeProgram& p, double* v, double* t, int width) {
+  bool finite = true;
+  const Op* ops = p.ops.data();
+  const internal::TangentOp* tangent_ops = p.tangent_ops.data();
+  const int* chunks = p.tangent_chunks.data();
+  const int n = static_cast<int>(p.ops.size());
+  const CompiledTable* tables = p.tables.data();
+  for (int pc = 0; pc < n; ++pc) {
+    const Op& op = ops[pc];
+    if (op.code >= kFirstControl) {
+      const bool jump = op.code == OpCode::kJump ||
+                        (op.code == OpCode::kJumpIfZero ? v[op.a] == 0.0 : v[op.a] != 0.0);
+      if (jump) pc = op.aux - 1;
+      continue;
+    }
+    const internal::TangentOp& to = tangent_ops[pc];
+    if (to.dst < 0) {
+      const double value =
+          Apply<false>(op.code, v[op.a], v[op.b], op.aux, tables, nullptr, nullptr);
+      v[op.dst] = value;
+      finite &= std::isfinite(value);
+      continue;
+    }
+    double pa = 0.0, pb = 0.0, value;
+    const double x = v[op.a];
+    if (op.code == OpCode::kDiv && to.b < 0) {
+      // Division by a register without a row (a constant): ∂/∂b is not needed.
+      value = x / v[op.b];
+      pa = 1.0 / v[op.b];
+    } else {
+      value = Apply<true>(op.code, x, v[op.b], op.aux, tables, &pa, &pb);
+    }
+    v[op.dst] = value;
+    finite &= std::isfinite(value);
+    double* r = t + static_cast<ptrdiff_t>(to.dst) * width;
+    const int* k = chunks + to.chunks_begin;
+    const int* const end = chunks + to.chunks_end;
+    const Lanes va = {pa, pa, pa, pa}, vb = {pb, pb, pb, pb};
+    if (to.a >= 0) {
+      const double* ra = t + static_cast<ptrdiff_t>(to.a) * width;
+      if (to.b >= 0) {
+        const double* rb = t + static_cast<ptrdiff_t>(to.b) * width;
+        for (; k < end; ++k) {
+          const Lanes x = *reinterpret_cast<const Lanes*>(ra + *k);
+          const Lanes y = *reinterpret_cast<const Lanes*>(rb + *k);
+          *reinterpret_cast<Lanes*>(r + *k) = va * x + vb * y;
+        }
+      } else {
+        for (; k < end; ++k) {
+          *reinterpret_cast<Lanes*>(r + *k) = va * *reinterpret_cast<const Lanes*>(ra + *k);
+        }
+      }
+    } else if (to.b >= 0) {
+      const double* rb = t + static_cast<ptrdiff_t>(to.b) * width;
+      for (; k < end; ++k) {
+        *reinterpret_cast<Lanes*>(r + *k) = vb * *reinterpret_cast<const Lanes*>(rb + *k);
+      }
+    } else {
+      for (; k < end; ++k) std::fill(r + *k, r + *k + kLanes, 0.0);
+    }
+  }
+  return finite;
+}
+
+// R = J_x · X + J_θ · E (ModelEvaluator::Tangent's products, each element summed in its
+// order: 0 + Σ_c J(i, c) X(c, d), then + J_θ(i, j) for the parameters j of direction d in
+// ascending j), four rows i at a time. `jac` is mp × (nx + np), column-major, mp = m
+// rounded up to kLanes with zero rows; `out` is mp × ns.
+MLID_TANGENT_CLONES
+void TangentProducts(const double* jac, int mp, int nx, int np, const double* x_tangent,
+                     const int* parameter_direction, int ns, double* out) {
+  for (int d = 0; d < ns; ++d) {
+    double* col = out + static_cast<ptrdiff_t>(d) * mp;
+    const double* xd = x_tangent + static_cast<ptrdiff_t>(d) * nx;
+    for (int i = 0; i < mp; i += kLanes) {
+      Lanes acc = {0.0, 0.0, 0.0, 0.0};
+      for (int c = 0; c < nx; ++c) {
+        const Lanes xb = {xd[c], xd[c], xd[c], xd[c]};
+        acc = acc + *reinterpret_cast<const Lanes*>(jac + i + static_cast<ptrdiff_t>(c) * mp) * xb;
+      }
+      *reinterpret_cast<Lanes*>(col + i) = acc;
+    }
+  }
+  for (int j = 0; j < np; ++j) {
+    const int d = parameter_direction[j];
+    if (d < 0) continue;
+    double* col = out + static_cast<ptrdiff_t>(d) * mp;
+    const double* jc = jac + static_cast<ptrdiff_t>(nx + j) * mp;
+    for (int i = 0; i < mp; i += kLanes) {
+      *reinterpret_cast<Lanes*>(col + i) =
+          *reinterpret_cast<const Lanes*>(col + i) + *reinterpret_cast<const Lanes*>(jc + i);
+    }
+  }
+}
+
 }  // namespace
 
 void InterpolationTable::Validate() const {
@@ -321,6 +437,87 @@ bool Tape::Evaluate(const ModelPoint& point, double* results, const ModelJacobia
   return finite;
 }
 
+bool Tape::EvaluateTangent(const ModelPoint& point, const double* state_tangent,
+                           const int* parameter_direction, int num_directions, double* results,
+                           double* tangent, TapeWorkspace* workspace) const {
+  const TapeProgram& p = *program_;
+  if (workspace == nullptr || workspace->program_.get() != &p) {
+    throw std::invalid_argument("Tape::EvaluateTangent: the workspace was made for another tape");
+  }
+  const int nx = p.nx, nu = p.nu, np = p.np, nc = p.nc, ns = num_directions;
+  if ((p.nx > 0 && point.state == nullptr) || (p.nu > 0 && point.input == nullptr) ||
+      (p.np > 0 && point.parameters == nullptr) || (p.nc > 0 && point.constants == nullptr) ||
+      (!p.result_registers.empty() && results == nullptr) ||
+      (ns > 0 &&
+       ((nx > 0 && state_tangent == nullptr) || (np > 0 && parameter_direction == nullptr) ||
+        (!p.result_registers.empty() && tangent == nullptr)))) {
+    throw std::invalid_argument("Tape::EvaluateTangent: a required array is null");
+  }
+  TapeWorkspace& w = *workspace;
+  const int nxp = nx + np;
+  const int m = static_cast<int>(p.result_registers.size());
+  if (w.tangent_rows_.empty() && p.num_rows > 0) {
+    // The rows, with the unit seeds of x and θ (rows 0 .. nx-1 and nx+nu .. nx+nu+np-1,
+    // see Run) in their columns 0 .. nx+np-1; the inputs' rows stay 0.
+    w.tangent_width_ = std::max(kLanes, (nxp + kLanes - 1) / kLanes * kLanes);
+    w.tangent_rows_.assign(static_cast<size_t>(p.num_rows) * w.tangent_width_, 0.0);
+    for (int i = 0; i < nx; ++i)
+      w.tangent_rows_[static_cast<size_t>(i) * w.tangent_width_ + i] = 1.0;
+    for (int j = 0; j < np; ++j) {
+      w.tangent_rows_[static_cast<size_t>(nx + nu + j) * w.tangent_width_ + nx + j] = 1.0;
+    }
+    w.jacobian_.assign(static_cast<size_t>((m + kLanes - 1) / kLanes * kLanes) * nxp, 0.0);
+  }
+
+  double* v = w.values_.data();
+  std::copy(point.state, point.state + nx, v);
+  std::copy(point.input, point.input + nu, v + nx);
+  std::copy(point.parameters, point.parameters + np, v + nx + nu);
+  std::copy(point.constants, point.constants + nc, v + nx + nu + np);
+  v[p.time_register()] = point.time_s;
+  bool finite = true;
+  for (int i = 0; i < p.num_loaded(); ++i) finite &= std::isfinite(v[i]);
+  if (!finite) return false;
+  const int width = w.tangent_width_;
+  const double* t = w.tangent_rows_.data();
+  finite =
+      p.num_rows > 0 ? RunTangent(p, v, w.tangent_rows_.data(), width) : Run<false>(p, v, nullptr);
+
+  // J = [∂r/∂x, ∂r/∂θ] column-major (mp × (nx + np)), as Evaluate writes it.
+  const int mp = (m + kLanes - 1) / kLanes * kLanes;
+  double* jac = w.jacobian_.data();
+  for (int i = 0; i < m; ++i) {
+    const int reg = p.result_registers[i];
+    results[i] = v[reg];
+    finite &= std::isfinite(results[i]);
+    const int row = p.row_of_register.empty() ? -1 : p.row_of_register[reg];
+    if (row < 0) {
+      for (int c = 0; c < nxp; ++c) jac[i + static_cast<size_t>(c) * mp] = 0.0;
+      continue;
+    }
+    const double* r = t + static_cast<size_t>(row) * width;
+    for (int c = 0; c < nxp; ++c) {
+      jac[i + static_cast<size_t>(c) * mp] = r[c];
+      finite &= std::isfinite(r[c]);
+    }
+  }
+  if (!finite || ns <= 0 || m == 0) return finite;
+  if (mp == m) {
+    TangentProducts(jac, mp, nx, np, state_tangent, parameter_direction, ns, tangent);
+    return true;
+  }
+  if (w.tangent_products_.size() < static_cast<size_t>(mp) * ns) {
+    w.tangent_products_.resize(static_cast<size_t>(mp) * ns);
+  }
+  double* out = w.tangent_products_.data();
+  TangentProducts(jac, mp, nx, np, state_tangent, parameter_direction, ns, out);
+  for (int d = 0; d < ns; ++d) {
+    std::copy(out + static_cast<size_t>(d) * mp, out + static_cast<size_t>(d) * mp + m,
+              tangent + static_cast<size_t>(d) * m);
+  }
+  return true;
+}
+
 // ---------------------------------------------------------------------------------
 // TextModel.
 
@@ -341,6 +538,22 @@ class TextModelEvaluator : public ModelEvaluator {
 
   bool Outputs(const ModelPoint& point, double* output, const ModelJacobians& jacobians) override {
     return outputs_.Evaluate(point, output, jacobians, &outputs_workspace_);
+  }
+
+  // The tapes' directional mode: no Jacobians formed, no products.
+  bool DynamicsTangent(const ModelPoint& point, const double* state_tangent,
+                       const int* parameter_direction, int num_directions, double* state_derivative,
+                       double* state_derivative_tangent) override {
+    return dynamics_.EvaluateTangent(point, state_tangent, parameter_direction, num_directions,
+                                     state_derivative, state_derivative_tangent,
+                                     &dynamics_workspace_);
+  }
+
+  bool OutputsTangent(const ModelPoint& point, const double* state_tangent,
+                      const int* parameter_direction, int num_directions, double* output,
+                      double* output_tangent) override {
+    return outputs_.EvaluateTangent(point, state_tangent, parameter_direction, num_directions,
+                                    output, output_tangent, &outputs_workspace_);
   }
 
  private:

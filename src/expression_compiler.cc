@@ -319,6 +319,32 @@ class Codegen {
                                    depends[op.dst].end());
       op.columns_end = static_cast<int>(p_.dependency_columns.size());
     }
+    // The rows of EvaluateTangent: registers that depend on a state or a parameter.
+    const int first_parameter = p_.nx + p_.nu;
+    auto has_tangent_row = [&](int r) {
+      return !depends[r].empty() &&
+             (depends[r].front() < p_.nx || depends[r].back() >= first_parameter);
+    };
+    p_.tangent_ops.assign(p_.ops.size(), internal::TangentOp());
+    for (size_t i = 0; i < p_.ops.size(); ++i) {
+      const Op& op = p_.ops[i];
+      internal::TangentOp& t = p_.tangent_ops[i];
+      if (op.row_dst < 0 || !has_tangent_row(op.dst)) continue;
+      t.dst = op.row_dst;
+      t.a = op.row_a >= 0 && has_tangent_row(op.a) ? op.row_a : -1;
+      t.b = op.row_b >= 0 && has_tangent_row(op.b) ? op.row_b : -1;
+      t.chunks_begin = static_cast<int>(p_.tangent_chunks.size());
+      for (int c : depends[op.dst]) {
+        if (c >= p_.nx && c < first_parameter) continue;  // an input
+        const int column = c < p_.nx ? c : c - p_.nu;
+        const int chunk = column / internal::kTangentLanes * internal::kTangentLanes;
+        if (p_.tangent_chunks.size() == static_cast<size_t>(t.chunks_begin) ||
+            p_.tangent_chunks.back() != chunk) {
+          p_.tangent_chunks.push_back(chunk);
+        }
+      }
+      t.chunks_end = static_cast<int>(p_.tangent_chunks.size());
+    }
   }
 
  private:

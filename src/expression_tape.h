@@ -82,6 +82,22 @@ struct Op {
   int columns_end = 0;
 };
 
+// The rows of Tape::EvaluateTangent: the derivative rows restricted to the columns of x
+// and θ (the inputs are not varied), z' = (x, θ), in chunks of kTangentLanes columns (the
+// last one padded), so that a row operation is a whole number of vector operations. An
+// operation writes the chunks holding a column its register may depend on,
+// tangent_chunks[chunks_begin, chunks_end), every other entry of its row staying 0. A
+// register that depends on neither a state nor a parameter has no row (-1).
+constexpr int kTangentLanes = 4;
+
+struct TangentOp {
+  int dst = -1;
+  int a = -1;
+  int b = -1;
+  int chunks_begin = 0;
+  int chunks_end = 0;
+};
+
 struct CompiledTable {
   std::vector<double> x1, x2;  // breakpoints (x2 empty for 1-D)
   std::vector<double> f;       // values, row-major
@@ -97,6 +113,9 @@ struct TapeProgram {
   std::vector<int> row_of_register;  // -1 when inactive
   int num_rows = 0;
   std::vector<int> dependency_columns;
+  std::vector<TangentOp> tangent_ops;   // parallel to ops
+  std::vector<int> tangent_chunks;      // first columns of chunks, multiples of kTangentLanes
+  std::vector<int> tangent_parameters;  // parameter indices 0 .. np-1
   std::vector<CompiledTable> tables;
   std::vector<std::string> register_names;  // for Listing()
 

@@ -723,5 +723,97 @@ TEST(ExpressionTest, EvaluationDoesNotAllocate) {
   EXPECT_GT(g_allocations.load() - before, 0);
 }
 
+// EvaluateTangent against forming the Jacobians with Evaluate and multiplying in
+// ModelEvaluator::Tangent's order: the same bits, for every kind of operation, parameters
+// without a direction, state-only and parameter-only subexpressions, inputs, conditionals
+// both ways, tables, and direction counts that do and do not fill the vector width.
+TEST(ExpressionTest, TangentEqualsJacobianProductsBitForBit) {
+  ModelSignature s;
+  s.states = {"x0", "x1", "x2"};
+  s.inputs = {"u0", "u1"};
+  s.parameters = {"a", "b", "c", "d", "e", "f"};
+  s.constants = {"k"};
+  InterpolationTable t = Table1(TableExtrapolation::kLinear);
+  t.name = "tab";
+  ExpressionCompiler compiler(s, {t});
+  compiler.AddVariable("q", Text("0.5 * k * x0^2"), {});
+  compiler.AddVariable("w", Text("a * b / k + sin(c) * cos(c)"), {});  // parameters only
+  const std::vector<std::string> texts = {
+      "-q * (a + b * x0 / k) + u0 / k * cos(x1 + f) + sqrt(x2 * x2 + 1)",
+      "x1 > 0 ? w * exp(-x1) + tab(x0) : atan2(x2, x0) * d",
+      "x2",
+      "u1 * u0",  // inputs only: no tangent
+      "pow(abs(x0) + 1, e) - min(x1, c) * max(x2, 0.1) + tanh(u1 * f) / x0",
+      "w + e * d",
+      "1.25"};
+  std::vector<ExpressionText> results;
+  for (const std::string& r : texts) results.push_back(Text(r));
+  const Tape tape = compiler.Compile(results);
+  const int nx = 3, np = 6, m = tape.num_results();
+  TapeWorkspace ws(tape), jacobian_ws(tape);
+  double x[3], u[2], theta[6] = {0.7, -1.3, 0.4, 2.1, 0.6, -0.2}, k = 1.7;
+  ModelPoint point;
+  point.state = x;
+  point.input = u;
+  point.parameters = theta;
+  point.constants = &k;
+  // Directions: (initial-state directions after the parameters, as the simulator seeds
+  // them) for 1, 4, 5 and 9 directions; parameter 2 has none.
+  for (int ns : {5, 1, 4, 9, 5}) {
+    std::vector<int> direction(np, -1);
+    int next = 0;
+    for (int j = 0; j < np && next < ns; ++j) {
+      if (j != 2) direction[j] = next++;
+    }
+    for (int trial = 0; trial < 20; ++trial) {
+      x[0] = 0.3 + 0.1 * trial;
+      x[1] = trial % 2 ? -0.4 : 0.5 + 0.01 * trial;
+      x[2] = -0.9 + 0.07 * trial;
+      u[0] = 0.25 - 0.03 * trial;
+      u[1] = 1.5;
+      std::vector<double> state_tangent(static_cast<size_t>(nx) * ns);
+      for (size_t i = 0; i < state_tangent.size(); ++i) {
+        state_tangent[i] = std::sin(1.0 + 0.37 * static_cast<double>(i) + trial);
+      }
+      std::vector<double> values(m), tangent(static_cast<size_t>(m) * ns, -99.0);
+      ASSERT_TRUE(tape.EvaluateTangent(point, state_tangent.data(), direction.data(), ns,
+                                       values.data(), tangent.data(), &ws));
+      std::vector<double> expected_values(m), jx(static_cast<size_t>(m) * nx),
+          jp(static_cast<size_t>(m) * np);
+      ModelJacobians j;
+      j.wrt_state = jx.data();
+      j.wrt_parameters = jp.data();
+      ASSERT_TRUE(tape.Evaluate(point, expected_values.data(), j, &jacobian_ws));
+      for (int i = 0; i < m; ++i) {
+        EXPECT_EQ(values[i], expected_values[i]) << "result " << i;
+        for (int d = 0; d < ns; ++d) {
+          double sum = 0.0;
+          for (int c = 0; c < nx; ++c) sum += jx[i + c * m] * state_tangent[c + d * nx];
+          for (int p = 0; p < np; ++p) {
+            if (direction[p] == d) sum += jp[i + p * m];
+          }
+          EXPECT_EQ(tangent[i + d * m], sum)
+              << "result " << i << ", direction " << d << ", ns " << ns << ", trial " << trial;
+        }
+      }
+    }
+  }
+  // Evaluation after the first does not allocate, and a failing point fails: sqrt'(0).
+  const Tape root = Compile({"sqrt(x) * p"});
+  TapeWorkspace root_ws(root);
+  Point pt;
+  double r, rt[2], xt[4] = {1.0, 0.0, 0.0, 1.0};
+  const int dir[1] = {0};
+  ASSERT_TRUE(root.EvaluateTangent(pt.model_point(), xt, dir, 2, &r, rt, &root_ws));
+  const long before = g_allocations.load();
+  EXPECT_TRUE(root.EvaluateTangent(pt.model_point(), xt, dir, 2, &r, rt, &root_ws));
+  EXPECT_EQ(g_allocations.load() - before, 0);
+  // Direction 0 is x and p together, direction 1 is y.
+  EXPECT_DOUBLE_EQ(rt[0], 1.5 * 0.5 / std::sqrt(0.3) + std::sqrt(0.3));
+  EXPECT_EQ(rt[1], 0.0);
+  pt.x[0] = 0.0;
+  EXPECT_FALSE(root.EvaluateTangent(pt.model_point(), xt, dir, 2, &r, rt, &root_ws));
+}
+
 }  // namespace
 }  // namespace mlid

@@ -151,6 +151,18 @@ class Tape {
   bool Evaluate(const ModelPoint& point, double* results, const ModelJacobians& jacobians,
                 TapeWorkspace* workspace) const;
 
+  /// The results r and their directional derivatives along `num_directions` (ns)
+  /// tangents at once, R = ∂r/∂x · X + ∂r/∂θ · E (m × ns, column-major), as
+  /// ModelEvaluator::DynamicsTangent defines X (`state_tangent`, nx × ns) and E
+  /// (`parameter_direction`, np entries). The tape propagates only the derivative
+  /// columns of x and θ, in dense rows of a width the CPU's vector unit takes whole
+  /// (chosen at run time); the products are those of ModelEvaluator's default in the
+  /// same order, so the result is bit-identical to forming the Jacobians with Evaluate
+  /// and multiplying. Allocates on its first call only. Returns false as Evaluate.
+  bool EvaluateTangent(const ModelPoint& point, const double* state_tangent,
+                       const int* parameter_direction, int num_directions, double* results,
+                       double* tangent, TapeWorkspace* workspace) const;
+
   /// The number of results m.
   int num_results() const;
   /// Sizes of the inputs the tape reads (nx, nu, np, nc).
@@ -184,6 +196,13 @@ class TapeWorkspace {
   std::shared_ptr<const internal::TapeProgram> program_;
   std::vector<double> values_;
   std::vector<double> derivatives_;
+  // EvaluateTangent: the x and θ columns of the derivative rows (num_derivative_rows()
+  // × tangent_width_, the states' and parameters' unit seeds set once) and the
+  // Jacobians ∂r/∂x, ∂r/∂θ (m rounded up to the vector width × (nx + np)).
+  int tangent_width_ = 0;
+  std::vector<double> tangent_rows_;
+  std::vector<double> jacobian_;
+  std::vector<double> tangent_products_;  // R with m rounded up to the vector width
 };
 
 /// Compiles expressions over a model signature into tapes.
