@@ -133,7 +133,10 @@ bool Run(const TapeProgram& p, double* v, double* d) {
       continue;
     }
     double pa = 0.0, pb = 0.0;
-    const double value = Apply<kDerivatives>(op.code, v[op.a], v[op.b], op.aux, tables, &pa, &pb);
+    const double value =
+        (op.code == OpCode::kSin || op.code == OpCode::kCos) && op.aux >= 0
+            ? internal::SinCos(op.code, v[op.a], v + op.aux, &pa)
+            : Apply<kDerivatives>(op.code, v[op.a], v[op.b], op.aux, tables, &pa, &pb);
     v[op.dst] = value;
     finite &= std::isfinite(value);
     if constexpr (kDerivatives) {
@@ -197,16 +200,23 @@ bool RunTangent(const TapeProgram& p, double* v, double* t, int width) {
       continue;
     }
     const internal::TangentOp& to = tangent_ops[pc];
+    const bool cached_trigonometric =
+        (op.code == OpCode::kSin || op.code == OpCode::kCos) && op.aux >= 0;
     if (to.dst < 0) {
+      double unused;
       const double value =
-          Apply<false>(op.code, v[op.a], v[op.b], op.aux, tables, nullptr, nullptr);
+          cached_trigonometric
+              ? internal::SinCos(op.code, v[op.a], v + op.aux, &unused)
+              : Apply<false>(op.code, v[op.a], v[op.b], op.aux, tables, nullptr, nullptr);
       v[op.dst] = value;
       finite &= std::isfinite(value);
       continue;
     }
     double pa = 0.0, pb = 0.0, value;
     const double x = v[op.a];
-    if (op.code == OpCode::kDiv && to.b < 0) {
+    if (cached_trigonometric) {
+      value = internal::SinCos(op.code, x, v + op.aux, &pa);
+    } else if (op.code == OpCode::kDiv && to.b < 0) {
       // Division by a register without a row (a constant): ∂/∂b is not needed.
       value = x / v[op.b];
       pa = 1.0 / v[op.b];
@@ -372,6 +382,7 @@ TapeWorkspace::TapeWorkspace(const Tape& tape)
           static_cast<size_t>(program_->num_rows) * (program_->nx + program_->nu + program_->np),
           0.0) {
   for (const auto& [r, value] : program_->literals) values_[r] = value;
+  for (int r : program_->sincos_caches) std::fill_n(values_.begin() + r, 3, std::nan(""));
   // Unit seeds of the rows of x, u, θ (rows 0 .. nx+nu+np-1); see Run.
   const int nz = program_->nx + program_->nu + program_->np;
   for (int i = 0; i < nz; ++i) derivatives_[static_cast<size_t>(i) * nz + i] = 1.0;

@@ -319,6 +319,25 @@ class Codegen {
                                    depends[op.dst].end());
       op.columns_end = static_cast<int>(p_.dependency_columns.size());
     }
+    // sin and cos of one register share a cache (SinCos).
+    std::map<int, std::pair<bool, bool>> trigonometric;  // argument: (sin taken, cos taken)
+    for (const Op& op : p_.ops) {
+      if (op.code == OpCode::kSin) trigonometric[op.a].first = true;
+      if (op.code == OpCode::kCos) trigonometric[op.a].second = true;
+    }
+    std::map<int, int> cache_of;
+    for (const auto& [argument, taken] : trigonometric) {
+      if (!taken.first || !taken.second) continue;
+      cache_of[argument] = p_.num_registers;
+      p_.sincos_caches.push_back(p_.num_registers);
+      p_.num_registers += 3;
+    }
+    for (Op& op : p_.ops) {
+      if (op.code != OpCode::kSin && op.code != OpCode::kCos) continue;
+      const auto cache = cache_of.find(op.a);
+      if (cache != cache_of.end()) op.aux = cache->second;
+    }
+    p_.row_of_register.resize(p_.num_registers, -1);
     // The rows of EvaluateTangent: registers that depend on a state or a parameter.
     const int first_parameter = p_.nx + p_.nu;
     auto has_tangent_row = [&](int r) {

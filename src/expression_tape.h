@@ -8,6 +8,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstdint>
+#include <cstring>
 #include <string>
 #include <utility>
 #include <vector>
@@ -70,7 +71,9 @@ struct Op {
   int dst = -1;
   int a = 0;
   int b = 0;
-  int aux = -1;  // table index or jump target
+  // Table index, jump target, or for sin and cos of a register whose sine and cosine are
+  // both taken, the first of three registers caching (argument, sin, cos): see SinCos.
+  int aux = -1;
   // Derivative rows of dst, a and b; -1 where the register does not depend on
   // (x, u, θ) or the operand does not exist.
   int row_dst = -1;
@@ -117,6 +120,7 @@ struct TapeProgram {
   std::vector<int> tangent_chunks;      // first columns of chunks, multiples of kTangentLanes
   std::vector<int> tangent_parameters;  // parameter indices 0 .. np-1
   std::vector<CompiledTable> tables;
+  std::vector<int> sincos_caches;  // the first registers of the (argument, sin, cos) caches
   std::vector<std::string> register_names;  // for Listing()
 
   int num_loaded() const { return nx + nu + np + nc + 1; }
@@ -208,6 +212,24 @@ inline double Interpolate2(const CompiledTable& t, double x, double y, double* p
   *px = dr * ((1 - s) * (f10 - f00) + s * (f11 - f01));
   *py = ds * ((1 - r) * (f01 - f00) + r * (f11 - f10));
   return (1 - r) * ((1 - s) * f00 + s * f01) + r * ((1 - s) * f10 + s * f11);
+}
+
+// sin or cos (`code`) of x with its partial, through the cache (argument, sin, cos) that
+// the sin and the cos of one register share: one sincos for both (the bits of sin and cos
+// alone). The cache is keyed by the argument's bits, so it is right whichever of the two
+// ran first, or whether one was skipped by a conditional. Created as NaNs.
+inline double SinCos(OpCode code, double x, double* cache, double* partial) {
+  if (std::memcmp(&x, cache, sizeof x) != 0) {
+    cache[0] = x;
+    cache[1] = std::sin(x);
+    cache[2] = std::cos(x);
+  }
+  if (code == OpCode::kSin) {
+    *partial = cache[2];
+    return cache[1];
+  }
+  *partial = -cache[1];
+  return cache[2];
 }
 
 // ---------------------------------------------------------------------------------

@@ -745,6 +745,7 @@ TEST(ExpressionTest, TangentEqualsJacobianProductsBitForBit) {
       "u1 * u0",  // inputs only: no tangent
       "pow(abs(x0) + 1, e) - min(x1, c) * max(x2, 0.1) + tanh(u1 * f) / x0",
       "w + e * d",
+      "x0 > 0.8 ? sin(x2) : cos(x2) * sin(x2 * u1)",  // sin and cos of x2 in two branches
       "1.25"};
   std::vector<ExpressionText> results;
   for (const std::string& r : texts) results.push_back(Text(r));
@@ -813,6 +814,32 @@ TEST(ExpressionTest, TangentEqualsJacobianProductsBitForBit) {
   EXPECT_EQ(rt[1], 0.0);
   pt.x[0] = 0.0;
   EXPECT_FALSE(root.EvaluateTangent(pt.model_point(), xt, dir, 2, &r, rt, &root_ws));
+}
+
+// sin and cos of one register share one sincos through a cache keyed by the argument
+// (SinCos): right in either branch, whichever ran before, and with and without derivatives.
+TEST(ExpressionTest, SineAndCosineOfOneArgumentShareACache) {
+  const Tape tape = Compile({"x > 0 ? sin(y) * p : cos(y) + sin(p)", "cos(y) - sin(x) * cos(x)"});
+  TapeWorkspace ws(tape);
+  Point pt;
+  for (double x : {0.3, -0.2, 0.5, -0.4, -0.4}) {
+    for (double y : {-0.7, 0.1, 0.1}) {
+      pt.x[0] = x;
+      pt.x[1] = y;
+      double r[2], jx[4], ju[2], jp[2];
+      ModelJacobians j;
+      j.wrt_state = jx;
+      j.wrt_input = ju;
+      j.wrt_parameters = jp;
+      for (bool derivatives : {true, false}) {
+        ASSERT_TRUE(tape.Evaluate(pt.model_point(), r, derivatives ? j : ModelJacobians(), &ws));
+        EXPECT_EQ(r[0], x > 0 ? std::sin(y) * 1.5 : std::cos(y) + std::sin(1.5));
+        EXPECT_EQ(r[1], std::cos(y) - std::sin(x) * std::cos(x));
+      }
+      EXPECT_EQ(jx[2], x > 0 ? std::cos(y) * 1.5 : -std::sin(y));  // ∂r0/∂y
+      EXPECT_EQ(jx[3], -std::sin(y));                              // ∂r1/∂y
+    }
+  }
 }
 
 }  // namespace
