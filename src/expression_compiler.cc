@@ -319,6 +319,51 @@ class Codegen {
                                    depends[op.dst].end());
       op.columns_end = static_cast<int>(p_.dependency_columns.size());
     }
+    // sin and cos of one register share a cache (SinCos).
+    std::map<int, std::pair<bool, bool>> trigonometric;  // argument: (sin taken, cos taken)
+    for (const Op& op : p_.ops) {
+      if (op.code == OpCode::kSin) trigonometric[op.a].first = true;
+      if (op.code == OpCode::kCos) trigonometric[op.a].second = true;
+    }
+    std::map<int, int> cache_of;
+    for (const auto& [argument, taken] : trigonometric) {
+      if (!taken.first || !taken.second) continue;
+      cache_of[argument] = p_.num_registers;
+      p_.sincos_caches.push_back(p_.num_registers);
+      p_.num_registers += 3;
+    }
+    for (Op& op : p_.ops) {
+      if (op.code != OpCode::kSin && op.code != OpCode::kCos) continue;
+      const auto cache = cache_of.find(op.a);
+      if (cache != cache_of.end()) op.aux = cache->second;
+    }
+    p_.row_of_register.resize(p_.num_registers, -1);
+    // The rows of EvaluateTangent: registers that depend on a state or a parameter.
+    const int first_parameter = p_.nx + p_.nu;
+    auto has_tangent_row = [&](int r) {
+      return !depends[r].empty() &&
+             (depends[r].front() < p_.nx || depends[r].back() >= first_parameter);
+    };
+    p_.tangent_ops.assign(p_.ops.size(), internal::TangentOp());
+    for (size_t i = 0; i < p_.ops.size(); ++i) {
+      const Op& op = p_.ops[i];
+      internal::TangentOp& t = p_.tangent_ops[i];
+      if (op.row_dst < 0 || !has_tangent_row(op.dst)) continue;
+      t.dst = op.row_dst;
+      t.a = op.row_a >= 0 && has_tangent_row(op.a) ? op.row_a : -1;
+      t.b = op.row_b >= 0 && has_tangent_row(op.b) ? op.row_b : -1;
+      t.chunks_begin = static_cast<int>(p_.tangent_chunks.size());
+      for (int c : depends[op.dst]) {
+        if (c >= p_.nx && c < first_parameter) continue;  // an input
+        const int column = c < p_.nx ? c : c - p_.nu;
+        const int chunk = column / internal::kTangentLanes * internal::kTangentLanes;
+        if (p_.tangent_chunks.size() == static_cast<size_t>(t.chunks_begin) ||
+            p_.tangent_chunks.back() != chunk) {
+          p_.tangent_chunks.push_back(chunk);
+        }
+      }
+      t.chunks_end = static_cast<int>(p_.tangent_chunks.size());
+    }
   }
 
  private:
