@@ -1169,13 +1169,12 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
         break;
       }
     }
-    // The noise model wins the step when the test favours it more than the best term, the
-    // proof figure shrinks and what is left on the proof records is not significant: a
-    // systematic residual the filter can only partly follow is not turbulence.
+    // The noise model wins the step when the test favours it more than the best term and
+    // the proof figure shrinks.
     if (turbulence) {
       GapCandidate& k = turbulence->candidate;
       k.accepted = k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
-                   k.proof_gap < current_gap - shrink && k.proof_gap <= g.gap_limit &&
+                   k.proof_gap < current_gap - shrink &&
                    (best < 0 || k.delta_bic < step_candidates[static_cast<size_t>(best)].delta_bic);
       g.turbulence = k;
       if (k.accepted) {
