@@ -152,6 +152,7 @@ add_library(mlid
   src/aerodb/jsbsim_reader.cc
   src/aerodb/jsbsim_writer.cc
   src/aerodb/xml.cc
+  src/aircraft/aero_effects.cc
   src/aircraft/aircraft_model.cc
   src/aircraft/atmosphere.cc
   src/aircraft/control_effects.cc
@@ -192,6 +193,7 @@ add_library(mlid
   src/filter_error/steady_state.cc
   src/filter_error/steady_state_estimate.cc
   src/gap.cc
+  src/gap_aero.cc
   src/gap_report.cc
   src/gap_location.cc
   src/gap_qualification.cc

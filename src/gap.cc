@@ -13,6 +13,7 @@
 #include <sstream>
 #include <utility>
 
+#include "gap_aero.h"
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
@@ -74,8 +75,10 @@ double GapFigure(const std::vector<SegmentFit>& fits) {
 struct Term {
   std::string effect;  // the catalogue name: "time_delay", "sensor_bias", ...
   std::string target;  // the input, the output channel or the derivative
-  enum class Where { kControl, kInstrument, kDerivative } where = Where::kDerivative;
+  enum class Where { kControl, kInstrument, kDerivative, kAero } where = Where::kDerivative;
   aircraft::ControlEffect control;
+  aircraft::AeroEffect aero;              // kAero: in the aircraft model (gap_aero.h)
+  std::vector<Parameter> aero_parameters;  // kAero: its parameters' start values and bounds
   InstrumentTerm instrument;
   std::string derivative;
   // Terms of one group exclude each other: a rate-limited lag is a lag, and a channel or
@@ -149,9 +152,21 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
   ParameterSet parameters = free_derivatives ? c.parameters : Held(c.parameters);
   std::vector<aircraft::ControlEffect> controls;
   std::vector<InstrumentTerm> instruments;
+  std::vector<aircraft::AeroEffect> aero;
+  std::vector<Parameter> aero_parameters;
   for (const Term& t : terms) {
     if (t.where == Term::Where::kControl) controls.push_back(t.control);
     if (t.where == Term::Where::kInstrument) instruments.push_back(t.instrument);
+    if (t.where == Term::Where::kAero) {
+      aero.push_back(t.aero);
+      aero_parameters.insert(aero_parameters.end(), t.aero_parameters.begin(),
+                             t.aero_parameters.end());
+    }
+  }
+  if (!aero.empty()) {
+    // Inside the aircraft model: its parameters follow the set's in θ.
+    model = internal::WithAeroEffects(*model, aero);
+    parameters = internal::InSignatureOrder(*model, parameters, aero_parameters);
   }
   std::stable_sort(controls.begin(), controls.end(),
                    [](const aircraft::ControlEffect& x, const aircraft::ControlEffect& y) {
@@ -265,7 +280,11 @@ Fitted Fit(const Built& b, const Term& term) {
   GapCandidate& k = f.candidate;
   k.effect = term.effect;
   k.target = term.target;
-  const EstimationSummary s = EstimateOutputError(*b.model, b.parameters, b.identify, b.options);
+  const bool onset = term.where == Term::Where::kAero && term.aero_parameters.size() == 2;
+  const EstimationSummary s =
+      onset ? internal::FitWithOnset(*b.model, b.parameters, b.identify, b.options,
+                                     term.aero_parameters[1].name)
+            : EstimateOutputError(*b.model, b.parameters, b.identify, b.options);
   k.converged = s.converged();
   k.cost = s.final_cost;
   if (!k.converged) k.message = s.message;
@@ -443,7 +462,8 @@ std::string DownwashTerm(const CaseDefinition& c) {
 // The catalogue the options select, for the simulator case and its identify records.
 std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>& identify,
                             const GapOptions& options,
-                            const std::vector<GapDerivative>& derivatives) {
+                            const std::vector<GapDerivative>& derivatives,
+                            std::vector<std::string>* notes) {
   using K = aircraft::ControlEffect::Kind;
   const Model& model = *c.estimation_model;
   const std::vector<std::string>& inputs = model.signature().inputs;
@@ -521,6 +541,28 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
       t.instrument.output = static_cast<int>(it - outputs.begin());
       t.instrument.sensor = sensor.sensor;
       out.push_back(t);
+    }
+  }
+  // The aero terms, where the identify records can show them (gap_aero.h).
+  const struct {
+    bool on;
+    aircraft::AeroEffect::Kind kind;
+    const char* axis;
+  } aero[] = {{options.stall, aircraft::AeroEffect::Kind::kStall, "pitch"},
+              {options.wing_rock, aircraft::AeroEffect::Kind::kWingRock, "roll"},
+              {options.ram_drag, aircraft::AeroEffect::Kind::kRamDrag, "throttle"}};
+  for (const auto& a : aero) {
+    if (!a.on) continue;
+    Term t;
+    t.effect = aircraft::ToString(a.kind);
+    t.target = a.axis;
+    t.where = Term::Where::kAero;
+    t.aero.kind = a.kind;
+    std::string reason;
+    if (internal::OfferAeroTerm(model, identify, t.aero, &t.aero_parameters, &reason)) {
+      out.push_back(t);
+    } else {
+      notes->push_back(reason);
     }
   }
   const std::string downwash = options.downwash_lag ? DownwashTerm(c) : "";
@@ -743,7 +785,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
 
   // Forward selection: fit every catalogue term on top of those accepted so far, accept
   // the best the test favours whose proof gap shrinks, repeat until none is accepted.
-  const std::vector<Term> catalogue = Catalogue(c, identify, options, g.derivatives);
+  const std::vector<Term> catalogue =
+      Catalogue(c, identify, options, g.derivatives, &g.catalogue_notes);
   std::vector<Term> chosen;
   ParameterSet at = c.parameters;  // the accepted model's parameters at its fit
   std::shared_ptr<const Model> current_model = c.estimation_model;
@@ -1185,6 +1228,7 @@ std::string GapSummary::FullReport() const {
   for (size_t k = 0; k < simulator_fit.size() && k < simulator_location.size(); ++k) {
     if (simulator_fit[k].flagged()) out << LocationLine(simulator_location[k]);
   }
+  for (const std::string& note : catalogue_notes) out << "catalogue: " << note << "\n";
   out << "candidate fits on " << num_threads << " thread(s) × " << num_ranks << " MPI ranks\n";
   out << "derivatives identified on the identify records"
       << (derivative_fit_converged ? "" : " (fit not converged)") << ":\n";
@@ -1307,6 +1351,7 @@ std::string GapJson(const GapSummary& g) {
         {{"step", a.step}, {"candidates", names}, {"separate_by", a.suggestions}});
   }
   j["ambiguities"] = ambiguities;
+  j["catalogue_notes"] = g.catalogue_notes;
   j["gap"] = {{"figure", "mean over proof cells of (RMS/sigma)^2 - 1"},
               {"limit", Number(g.gap_limit)},
               {"significant", g.gap_significant},
@@ -1438,7 +1483,7 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
   // The terms: derivatives, the instrument model in the case file's own syntax, and the
   // control-system terms (ControlEffectsModel) with their parameter names.
   fixes << "\n[derivatives]\n";
-  std::ostringstream instruments, controls;
+  std::ostringstream instruments, controls, aero;
   for (const GapParameter& p : g.corrected_parameters) {
     char value[64];
     std::snprintf(value, sizeof value, "%.17g", p.value);
@@ -1461,6 +1506,8 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
                   << "\n";
     } else if (input) {
       controls << "[control_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
+    } else if (aircraft::AeroEffect::Kind k; aircraft::ParseAeroEffectKind(owner, &k)) {
+      aero << "[aero_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
     } else {
       fixes << p.name << " = " << value << sigma << "\n";
     }
@@ -1469,6 +1516,11 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
         << instruments.str()
         << "\n# The control-system terms (ControlEffectsModel, docs/control-system.md).\n"
         << controls.str();
+  if (!aero.str().empty()) {
+    fixes << "\n# The aero effects (AircraftModelOptions::aero_effects, docs/aircraft-model.md "
+             "§7).\n"
+          << aero.str();
+  }
   const std::string path = directory + "/fixes.toml";
   std::ofstream out(path, std::ios::binary);
   out << fixes.str();
@@ -1546,6 +1598,9 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
         {"sensor_delay", &o.sensor_delay},
         {"sensor_position", &o.sensor_position},
         {"downwash_lag", &o.downwash_lag},
+        {"stall", &o.stall},
+        {"wing_rock", &o.wing_rock},
+        {"ram_drag", &o.ram_drag},
         {"derivative", &o.derivative}};
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {

@@ -25,6 +25,8 @@ class SelectedOutputsModel final : public Model {
     }
   }
   const ModelSignature& signature() const override { return signature_; }
+  const std::shared_ptr<const Model>& base() const { return base_; }
+  const std::vector<int>& rows() const { return rows_; }
   JacobianMethod jacobian_method() const override { return base_->jacobian_method(); }
   std::vector<OutputDelay> output_delays() const override {
     std::vector<OutputDelay> kept;
@@ -123,6 +125,13 @@ std::unique_ptr<ModelEvaluator> SelectedOutputsModel::NewEvaluator() const {
 std::shared_ptr<const Model> SelectOutputs(std::shared_ptr<const Model> base,
                                            std::vector<int> outputs) {
   return std::make_shared<SelectedOutputsModel>(std::move(base), std::move(outputs));
+}
+
+std::shared_ptr<const Model> SelectedOutputsBase(const Model& model, std::vector<int>* outputs) {
+  const auto* selected = dynamic_cast<const SelectedOutputsModel*>(&model);
+  if (selected == nullptr) return nullptr;
+  if (outputs != nullptr) *outputs = selected->rows();
+  return selected->base();
 }
 
 int IndexOf(const std::vector<std::string>& names, const std::string& name) {

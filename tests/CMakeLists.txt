@@ -5,6 +5,7 @@ find_package(GTest REQUIRED)
 # source does not exist yet is skipped at configure time.
 set(MLID_TESTS
   aero_database_test
+  aero_effects_test
   aircraft_case_test
   aircraft_model_test
   aircraft_reduction_null_test

@@ -52,6 +52,13 @@ struct GapOptions {
   bool sensor_position = true;
   /// Frees the C_m term on α̇ c̄/(2V) of the simulator's derivative set (when it has one).
   bool downwash_lag = true;
+  /// The aero terms in the simulator's aircraft model (aircraft/aero_effects.h): a lift
+  /// break and a loss of roll damping above an onset α₀, offered where the identify
+  /// records' α spans at least 4 ramp widths (4°); ram drag, offered where the model has
+  /// an engine and the throttle moves on the identify records (docs/gap.md).
+  bool stall = true;
+  bool wing_rock = true;
+  bool ram_drag = true;
   bool derivative = true;
   /// The candidates' fits with the case's `estimate` derivatives held at the simulator's
   /// values (false) or free beside each term (true: every step starts from the derivative
@@ -90,11 +97,12 @@ struct GapParameter {
 /// error on the identify records with the simulator's derivatives held (docs/gap.md).
 struct GapCandidate {
   /// "time_delay", "actuator_lag", "rate_limit", "deadzone", "control_shaping",
-  /// "sensor_bias", "sensor_scale", "sensor_delay", "sensor_position", "downwash_lag" or
-  /// "derivative".
+  /// "sensor_bias", "sensor_scale", "sensor_delay", "sensor_position", "downwash_lag",
+  /// "stall", "wing_rock", "ram_drag" or "derivative".
   std::string effect;
-  /// The control input (time_delay … control_shaping), the output channel (sensor_*) or
-  /// the derivative's name (downwash_lag, derivative).
+  /// The control input (time_delay … control_shaping), the output channel (sensor_*),
+  /// the derivative's name (downwash_lag, derivative), or the axis of an aero term
+  /// ("pitch" for stall, "roll" for wing_rock, "throttle" for ram_drag).
   std::string target;
   /// The forward-selection step that fitted it (1: on the simulator alone; s: on the
   /// simulator with the s − 1 terms accepted before).
@@ -318,6 +326,9 @@ struct GapSummary {
   /// The residual evidence of the simulator held on the identify records (compare each
   /// candidate's).
   ResidualEvidence simulator_evidence;
+  /// Why a catalogue kind the options select was not offered ("stall: not offered, the
+  /// identify records' alpha spans 1.2 deg ..."), one line each.
+  std::vector<std::string> catalogue_notes;
   /// Every candidate fitted, by step, and within a step by ΔBIC ascending.
   std::vector<GapCandidate> candidates;
   /// Indices into candidates of the accepted ones, in the order forward selection took

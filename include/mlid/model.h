@@ -164,6 +164,10 @@ class Model {
 /// measures fewer. Throws std::invalid_argument for an index out of range or repeated.
 std::shared_ptr<const Model> SelectOutputs(std::shared_ptr<const Model> base,
                                            std::vector<int> outputs);
+/// The base of a model SelectOutputs made, and in *outputs (when not null) the rows it
+/// keeps; null for any other model (to rebuild the model on another base).
+std::shared_ptr<const Model> SelectedOutputsBase(const Model& model,
+                                                 std::vector<int>* outputs = nullptr);
 
 /// Index of `name` in `names`, or -1.
 int IndexOf(const std::vector<std::string>& names, const std::string& name);

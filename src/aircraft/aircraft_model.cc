@@ -192,6 +192,19 @@ bool AircraftModelOptions::IsValid(std::string* error) const {
   if (!(std::isfinite(engine.max_thrust_n) && engine.max_thrust_n >= 0.0)) {
     return Fail(error, "engine.max_thrust_n must be >= 0");
   }
+  for (size_t i = 0; i < aero_effects.size(); ++i) {
+    std::string message;
+    if (!aero_effects[i].IsValid(&message)) return Fail(error, "aero_effects: " + message);
+    for (size_t j = 0; j < i; ++j) {
+      if (aero_effects[j].kind == aero_effects[i].kind) {
+        return Fail(error, std::string("aero_effects: ") + ToString(aero_effects[i].kind) +
+                               " is given twice");
+      }
+    }
+    if (aero_effects[i].kind == AeroEffect::Kind::kRamDrag && !(engine.max_thrust_n > 0.0)) {
+      return Fail(error, "aero_effects: ram_drag needs an engine (engine.max_thrust_n > 0)");
+    }
+  }
   if (!(engine.density_exponent >= 0.0 && engine.density_exponent <= 2.0)) {
     return Fail(error, "engine.density_exponent must lie in [0, 2]");
   }
@@ -290,6 +303,16 @@ AircraftModel::AircraftModel(std::shared_ptr<const AeroModel> aero, AircraftMode
   }
   signature_.inputs = inputs;
   if (set_model_ != nullptr) signature_.parameters = set_model_->parameter_names();
+  first_effect_parameter_ = static_cast<int>(signature_.parameters.size());
+  for (const AeroEffect& e : options_.aero_effects) {
+    if (e.kind != AeroEffect::Kind::kRamDrag && set_model_ == nullptr) {
+      throw InputError(std::string("aircraft model: the aero effect ") + ToString(e.kind) +
+                       " needs a derivative set (its reference area, span and chord)");
+    }
+    for (const std::string& name : AeroEffectParameterNames(e)) {
+      signature_.parameters.push_back(name);
+    }
+  }
   const bool extra = AddedFullState(options_) >= 0;
   switch (options_.reduction) {
     case AircraftReduction::kFull:
@@ -344,8 +367,20 @@ Model::JacobianMethod AircraftModel::jacobian_method() const {
 }
 
 Eigen::VectorXd AircraftModel::nominal_parameters() const {
-  if (set_model_ == nullptr) return Eigen::VectorXd();
-  return set_model_->parameter_values();
+  Eigen::VectorXd theta(signature_.num_parameters());
+  if (set_model_ != nullptr) theta.head(first_effect_parameter_) = set_model_->parameter_values();
+  int j = first_effect_parameter_;
+  for (const AeroEffect& e : options_.aero_effects) {
+    for (const Parameter& p : AeroEffectParameters(e)) theta[j++] = p.value;
+  }
+  return theta;
+}
+
+std::shared_ptr<const AircraftModel> AircraftModel::WithAeroEffects(
+    std::vector<AeroEffect> effects) const {
+  AircraftModelOptions options = options_;
+  options.aero_effects = std::move(effects);
+  return std::make_shared<AircraftModel>(aero_, std::move(options));
 }
 
 double AircraftModel::CommandedThrust(double throttle, double altitude_m) const {
@@ -432,7 +467,16 @@ bool AircraftModel::FullEquations(const T* x, const T* u, const T* theta, bool q
                           options_.engine.density_exponent);
   }
   const T thrust = quasi_steady_thrust ? thrust_command : x[kThrust];
-  const Vec3<T> thrust_force = Cast<T>(thrust_direction_) * thrust;
+  Vec3<T> thrust_force = Cast<T>(thrust_direction_) * thrust;
+  // The aero effects' parameters (aero_effects.h), in θ after the set's.
+  const T* effect_theta = theta + first_effect_parameter_;
+  for (const AeroEffect& e : options_.aero_effects) {
+    if (e.kind == AeroEffect::Kind::kRamDrag) {
+      // Ram drag at the engine: −c_r (T / T_max) v_a, the momentum of the air swallowed.
+      thrust_force -= v_air * (effect_theta[0] * thrust / options_.engine.max_thrust_n);
+    }
+    effect_theta += e.kind == AeroEffect::Kind::kRamDrag ? 1 : 2;
+  }
   const Vec3<T> thrust_arm = Cast<T>(options_.engine.position_m - mass_.cg_m);
   const Vec3<T> thrust_moment = Cross(thrust_arm, thrust_force);
 
@@ -453,6 +497,25 @@ bool AircraftModel::FullEquations(const T* x, const T* u, const T* theta, bool q
   for (int i = 0; i < num_aero_inputs_; ++i) state.inputs[i] = u[i];
   AeroLoads<T> base, per_alpha_dot, per_beta_dot;
   if (!AeroAffine(state, theta, &base, &per_alpha_dot, &per_beta_dot)) return false;
+  if (!options_.aero_effects.empty() && set_model_ != nullptr) {
+    // Stall and wing rock: coefficient increments on the set's reference geometry.
+    const AeroConventions& conventions = set_model_->set().conventions;
+    const T v_norm = conventions.rate_normalization == RateNormalization::kReferenceSpeed
+                         ? T(conventions.reference_speed_mps)
+                         : speed;
+    const T p_hat = omega[0] * conventions.span_m / (2.0 * v_norm);
+    T d_lift(0.0), d_pitch(0.0), d_roll(0.0);
+    const T* e_theta = theta + first_effect_parameter_;
+    for (const AeroEffect& e : options_.aero_effects) {
+      AddAeroEffectCoefficients<T>(e, e_theta, alpha, p_hat, &d_lift, &d_pitch, &d_roll);
+      e_theta += e.kind == AeroEffect::Kind::kRamDrag ? 1 : 2;
+    }
+    const T qs = qbar * conventions.reference_area_m2;
+    base.force_body_n[0] += qs * d_lift * sin(alpha);  // −Z_s sin α with Z_s = −q̄S ΔC_L
+    base.force_body_n[2] -= qs * d_lift * cos(alpha);
+    base.moment_body_nm[0] += qs * conventions.span_m * d_roll;
+    base.moment_body_nm[1] += qs * conventions.chord_m * d_pitch;
+  }
 
   const Vec3<T> gravity_body = c_bn.col(2) * T(g);
   const Vec3<T> coriolis = Cross(omega, v);

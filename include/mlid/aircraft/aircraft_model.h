@@ -10,6 +10,7 @@
 #include <string>
 #include <vector>
 
+#include "mlid/aircraft/aero_effects.h"
 #include "mlid/aircraft/aero_model.h"
 #include "mlid/aircraft/derivative_set.h"
 #include "mlid/aircraft/derivative_set_model.h"
@@ -115,6 +116,10 @@ struct AircraftModelOptions {
   /// aerodynamics are a DerivativeSetModel (for cross-checks); models built on any other
   /// AeroModel always do.
   bool central_differences = false;
+  /// Terms added to the derivative set's loads (aero_effects.h): stall and wing rock need
+  /// a derivative set (its S, b, c̄), ram drag an engine (max_thrust_n > 0); at most one of
+  /// each kind. Their parameters follow the set's in θ. Empty: none (the default).
+  std::vector<AeroEffect> aero_effects;
 
   bool IsValid(std::string* error) const;
 };
@@ -162,7 +167,8 @@ struct AircraftModelOptions {
 ///   u = the AeroModel's inputs, then "throttle" [0–1], then ug vg wg with gust inputs,
 ///       then the frozen quantities with FrozenSource::kInputs (V alpha q theta h, or
 ///       beta p r phi [h]);
-///   θ = the DerivativeSetModel's constant terms by derivative name (none otherwise).
+///   θ = the DerivativeSetModel's constant terms by derivative name (none otherwise), then
+///       the aero effects' parameters (AeroEffectParameterNames).
 ///
 /// Jacobians are exact (forward-mode AD through the derivative set, the atmosphere and the
 /// equations) for a DerivativeSetModel, and central differences for any other AeroModel
@@ -186,8 +192,14 @@ class AircraftModel final : public Model {
   const AeroModel* aero() const { return aero_.get(); }
   /// The aerodynamic derivative set when the aero model is one, else null.
   const DerivativeSetModel* derivative_set_model() const { return set_model_; }
-  /// θ of the set (parameter order of the signature); empty without a derivative set.
+  /// θ of the set (parameter order of the signature), then the aero effects' parameters
+  /// at their "off" values (AeroEffectParameters); empty without a derivative set.
   Eigen::VectorXd nominal_parameters() const;
+  /// The same aircraft with `effects` in place of its aero effects (options().aero_effects).
+  /// Throws InputError as the constructor does.
+  std::shared_ptr<const AircraftModel> WithAeroEffects(std::vector<AeroEffect> effects) const;
+  /// θ index of the first aero-effect parameter (the set's count).
+  int first_effect_parameter() const { return first_effect_parameter_; }
   /// Index of the throttle input and of the first gust input (−1 without gusts).
   int throttle_input() const { return throttle_input_; }
   int first_gust_input() const { return gust_input_; }
@@ -235,6 +247,7 @@ class AircraftModel final : public Model {
   int throttle_input_ = 0;
   int gust_input_ = -1;
   int frozen_input_ = -1;
+  int first_effect_parameter_ = 0;
 };
 
 /// How SimulateFlight flies a model.
