@@ -33,6 +33,7 @@ set(MLID_TESTS
   filter_error_test
   flight_case_test
   froude_test
+  gap_aero_family_test
   gap_family_test
   gap_test
   gauss_newton_test
@@ -100,6 +101,10 @@ endforeach()
 # the 600 s limit when the machine is shared.
 if(TARGET gap_family_test)
   set_tests_properties(gap_family_test PROPERTIES TIMEOUT 1500)
+endif()
+# The aero terms' family (stall, wing_rock, ram_drag): 9 whole diagnoses.
+if(TARGET gap_aero_family_test)
+  set_tests_properties(gap_aero_family_test PROPERTIES TIMEOUT 900)
 endif()
 
 # The internal TOML reader, the case reader's option table and the loader of libraries
