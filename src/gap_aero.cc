@@ -90,6 +90,16 @@ bool OfferAeroTerm(const Model& model, const std::vector<Segment>& identify,
     *reason = kind + ": not offered, the simulator is not an [aircraft] model";
     return false;
   }
+  // Each term acts on the equations of one axis: where the reduction freezes them (from
+  // the measurements or the trim), it cannot change an output.
+  const aircraft::AircraftReduction reduction = aircraft->options().reduction;
+  const bool longitudinal = reduction != aircraft::AircraftReduction::kLateralDirectional;
+  const bool lateral = reduction != aircraft::AircraftReduction::kLongitudinal;
+  if (effect.kind == K::kWingRock ? !lateral : !longitudinal) {
+    *reason = kind + ": not offered, the " + aircraft::ToString(reduction) +
+              " reduction does not integrate the equations it acts on";
+    return false;
+  }
   if (effect.kind == K::kRamDrag) {
     if (!(aircraft->options().engine.max_thrust_n > 0.0)) {
       *reason = kind + ": not offered, the simulator has no engine";

@@ -13,6 +13,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <memory>
 #include <random>
 #include <string>
@@ -23,6 +24,7 @@
 #include "mlid/aircraft/aircraft_model.h"
 #include "mlid/aircraft/flight_case.h"
 #include "mlid/case_file.h"
+#include "mlid/error.h"
 #include "mlid/gap.h"
 #include "mlid/io/record_writer.h"
 #include "mlid/manoeuvre.h"
@@ -218,13 +220,15 @@ double AlphaRange(const CaseDefinition& c, double* low) {
 }
 
 // One member: a withheld term at its magnitude, diagnosed; prints the family-table row.
-void CheckMember(const CaseDefinition& sim, AeroEffect::Kind kind, const std::vector<double>& truth,
-                 std::uint64_t seed) {
+GapSummary CheckMember(const CaseDefinition& sim, AeroEffect::Kind kind,
+                       const std::vector<double>& truth, std::uint64_t seed) {
   AeroEffect effect;
   effect.kind = kind;
   const std::vector<std::string> names = aircraft::AeroEffectParameterNames(effect);
-  const GapSummary g = DiagnoseGap(Airplane(sim, {effect}, truth, seed), Roles(sim.segments.size()));
-  ASSERT_FALSE(g.candidates.empty());
+  const GapSummary g =
+      DiagnoseGap(Airplane(sim, {effect}, truth, seed), Roles(sim.segments.size()));
+  EXPECT_FALSE(g.candidates.empty());
+  if (g.candidates.empty()) return g;
   const GapCandidate& best = g.candidates.front();
   double value = std::nan(""), sigma = std::nan(""), onset = std::nan(""),
          onset_sigma = std::nan("");
@@ -237,29 +241,34 @@ void CheckMember(const CaseDefinition& sim, AeroEffect::Kind kind, const std::ve
       "ΔBIC %.1f |\n",
       aircraft::ToString(kind), names[0].c_str(), truth[0], best.effect.c_str(),
       best.target.c_str(), best.accepted ? " accepted" : "", value, sigma,
-      names.size() > 1 ? (std::to_string(onset / kDeg) + " ± " + std::to_string(onset_sigma / kDeg) +
-                          " deg (true " + std::to_string(truth[1] / kDeg) + ")")
-                             .c_str()
-                       : "-",
+      names.size() > 1
+          ? (std::to_string(onset / kDeg) + " ± " + std::to_string(onset_sigma / kDeg) +
+             " deg (true " + std::to_string(truth[1] / kDeg) + ")")
+                .c_str()
+          : "-",
       best.delta_bic, g.gap_before, g.gap_after, 100.0 * g.explained_fraction,
       g.candidates.size() > 1 ? g.candidates[1].effect.c_str() : "-",
       g.candidates.size() > 1 ? g.candidates[1].target.c_str() : "",
       g.candidates.size() > 1 ? g.candidates[1].delta_bic : 0.0);
   EXPECT_EQ(best.effect, aircraft::ToString(kind)) << g.BriefReport();
   EXPECT_TRUE(best.accepted) << g.BriefReport();
-  ASSERT_FALSE(g.accepted.empty());
-  EXPECT_EQ(g.candidates[static_cast<size_t>(g.accepted.front())].effect, aircraft::ToString(kind));
+  EXPECT_FALSE(g.accepted.empty());
+  if (!g.accepted.empty()) {
+    EXPECT_EQ(g.candidates[static_cast<size_t>(g.accepted.front())].effect,
+              aircraft::ToString(kind));
+  }
   EXPECT_LT(std::abs(value - truth[0]), std::max(2.0 * sigma, 0.05 * std::abs(truth[0])))
       << value << " ± " << sigma;
   EXPECT_GE(g.explained_fraction, 0.8) << g.BriefReport();
+  return g;
 }
 
 void CheckNull(const CaseDefinition& sim, const char* name, std::uint64_t seed) {
   const GapSummary g = DiagnoseGap(Airplane(sim, {}, {}, seed), Roles(sim.segments.size()));
-  std::printf("| null (%s records) | - | verdict %s | best %s %s ΔBIC %.1f | G %.3f (limit %.3f) |\n",
-              name, g.verdict.c_str(), g.candidates.front().effect.c_str(),
-              g.candidates.front().target.c_str(), g.candidates.front().delta_bic, g.gap_before,
-              g.gap_limit);
+  std::printf(
+      "| null (%s records) | - | verdict %s | best %s %s ΔBIC %.1f | G %.3f (limit %.3f) |\n", name,
+      g.verdict.c_str(), g.candidates.front().effect.c_str(), g.candidates.front().target.c_str(),
+      g.candidates.front().delta_bic, g.gap_before, g.gap_limit);
   for (const std::string& note : g.catalogue_notes) std::printf("  catalogue: %s\n", note.c_str());
   EXPECT_EQ(g.verdict, "none");
   EXPECT_TRUE(g.accepted.empty());
@@ -277,9 +286,46 @@ TEST(GapAeroFamily, RecordsReachTheOnsets) {
 
 TEST(GapAeroFamily, WithheldStallIsFound) {
   for (double k : {1.5, 3.0}) {
-    CheckMember(StallSimulator(), AeroEffect::Kind::kStall, {k, 3.0 * kDeg}, 4100 + k * 10);
+    const GapSummary g =
+        CheckMember(StallSimulator(), AeroEffect::Kind::kStall, {k, 3.0 * kDeg}, 4100 + k * 10);
+    if (k != 3.0) continue;
+    // gap.json and the corrected simulator carry the term under its own names.
+    const std::string json = GapJson(g);
+    EXPECT_NE(json.find("\"effect\": \"stall\""), std::string::npos);
+    EXPECT_NE(json.find("\"axis\": \"pitch\""), std::string::npos);
+    EXPECT_NE(json.find("\"stall.alpha0\""), std::string::npos);
+    const std::string dir = testing::TempDir() + "/gap_aero_family_test/corrected";
+    WriteCorrectedSimulator(g, dir);
+    std::ifstream in(dir + "/fixes.toml");
+    const std::string fixes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_NE(fixes.find("[aero_effects.stall]\nk = "), std::string::npos) << fixes;
+    EXPECT_NE(fixes.find("alpha0 = "), std::string::npos) << fixes;
   }
   CheckNull(StallSimulator(), "stall", 4201);
+}
+
+TEST(GapAeroFamily, GapFileNamesTheAeroKinds) {
+  const std::string dir = testing::TempDir() + "/gap_aero_family_test/stall";
+  StallSimulator();  // writes the case
+  const GapFile f = ParseGapText(
+      "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"identify\", \"proof\"]\n"
+      "catalogue = [\"stall\", \"ram_drag\"]\n",
+      "aero.toml", dir);
+  EXPECT_TRUE(f.options.stall);
+  EXPECT_TRUE(f.options.ram_drag);
+  EXPECT_FALSE(f.options.wing_rock);
+  EXPECT_FALSE(f.options.time_delay);
+  try {
+    ParseGapText(
+        "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"proof\"]\n"
+        "catalogue = [\"buffet\"]\n",
+        "aero.toml", dir);
+    FAIL() << "no error";
+  } catch (const InputError& e) {
+    const std::string what = e.what();
+    EXPECT_NE(what.find("aero.toml:4"), std::string::npos) << what;
+    EXPECT_NE(what.find("wing_rock"), std::string::npos) << what;
+  }
 }
 
 TEST(GapAeroFamily, WithheldWingRockIsFound) {
