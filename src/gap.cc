@@ -77,7 +77,7 @@ struct Term {
   std::string target;  // the input, the output channel or the derivative
   enum class Where { kControl, kInstrument, kDerivative, kAero } where = Where::kDerivative;
   aircraft::ControlEffect control;
-  aircraft::AeroEffect aero;              // kAero: in the aircraft model (gap_aero.h)
+  aircraft::AeroEffect aero;               // kAero: in the aircraft model (gap_aero.h)
   std::vector<Parameter> aero_parameters;  // kAero: its parameters' start values and bounds
   InstrumentTerm instrument;
   std::string derivative;

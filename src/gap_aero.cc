@@ -87,7 +87,9 @@ bool OfferAeroTerm(const Model& model, const std::vector<Segment>& identify,
   const std::string kind = aircraft::ToString(effect.kind);
   const aircraft::AircraftModel* aircraft = FindAircraftModel(model);
   if (aircraft == nullptr) {
-    *reason = kind + ": not offered, the simulator is not an [aircraft] model";
+    *reason = kind +
+              ": not offered, no aircraft model under the simulator's output selection and "
+              "instruments (an [aircraft] case without frozen states or per-record terms)";
     return false;
   }
   // Each term acts on the equations of one axis: where the reduction freezes them (from
