@@ -13,6 +13,7 @@
 #include <sstream>
 #include <utility>
 
+#include "gap_aero.h"
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
@@ -191,8 +192,10 @@ std::vector<SegmentFit> ModelFigures(const Model& model, const ParameterSet& par
 struct Term {
   std::string effect;  // the catalogue name: "time_delay", "sensor_bias", ...
   std::string target;  // the input, the output channel or the derivative
-  enum class Where { kControl, kInstrument, kDerivative } where = Where::kDerivative;
+  enum class Where { kControl, kInstrument, kDerivative, kAero } where = Where::kDerivative;
   aircraft::ControlEffect control;
+  aircraft::AeroEffect aero;               // kAero: in the aircraft model (gap_aero.h)
+  std::vector<Parameter> aero_parameters;  // kAero: its parameters' start values and bounds
   InstrumentTerm instrument;
   std::string derivative;
   // Terms of one group exclude each other: a rate-limited lag is a lag, and a channel or
@@ -267,9 +270,21 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
   ParameterSet parameters = free_derivatives ? c.parameters : Held(c.parameters);
   std::vector<aircraft::ControlEffect> controls;
   std::vector<InstrumentTerm> instruments;
+  std::vector<aircraft::AeroEffect> aero;
+  std::vector<Parameter> aero_parameters;
   for (const Term& t : terms) {
     if (t.where == Term::Where::kControl) controls.push_back(t.control);
     if (t.where == Term::Where::kInstrument) instruments.push_back(t.instrument);
+    if (t.where == Term::Where::kAero) {
+      aero.push_back(t.aero);
+      aero_parameters.insert(aero_parameters.end(), t.aero_parameters.begin(),
+                             t.aero_parameters.end());
+    }
+  }
+  if (!aero.empty()) {
+    // Inside the aircraft model: its parameters follow the set's in θ.
+    model = internal::WithAeroEffects(*model, aero);
+    parameters = internal::InSignatureOrder(*model, parameters, aero_parameters);
   }
   std::stable_sort(controls.begin(), controls.end(),
                    [](const aircraft::ControlEffect& x, const aircraft::ControlEffect& y) {
@@ -399,7 +414,12 @@ Fitted Fit(const Built& b, const Term& term) {
   GapCandidate& k = f.candidate;
   k.effect = term.effect;
   k.target = term.target;
-  const EstimationSummary s = Estimate(b);
+  const bool onset = term.where == Term::Where::kAero && term.aero_parameters.size() == 2;
+  const EstimationSummary s =
+      onset && !b.noise.turbulent
+          ? internal::FitWithOnset(*b.model, b.parameters, b.identify, b.options,
+                                   term.aero_parameters[1].name)
+          : Estimate(b);
   k.converged = s.converged();
   k.cost = s.final_cost;
   if (!k.converged) k.message = s.message;
@@ -586,7 +606,8 @@ std::string DownwashTerm(const CaseDefinition& c) {
 // The catalogue the options select, for the simulator case and its identify records.
 std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>& identify,
                             const GapOptions& options,
-                            const std::vector<GapDerivative>& derivatives) {
+                            const std::vector<GapDerivative>& derivatives,
+                            std::vector<std::string>* notes) {
   using K = aircraft::ControlEffect::Kind;
   const Model& model = *c.estimation_model;
   const std::vector<std::string>& inputs = model.signature().inputs;
@@ -664,6 +685,28 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
       t.instrument.output = static_cast<int>(it - outputs.begin());
       t.instrument.sensor = sensor.sensor;
       out.push_back(t);
+    }
+  }
+  // The aero terms, where the identify records can show them (gap_aero.h).
+  const struct {
+    bool on;
+    aircraft::AeroEffect::Kind kind;
+    const char* axis;
+  } aero[] = {{options.stall, aircraft::AeroEffect::Kind::kStall, "pitch"},
+              {options.wing_rock, aircraft::AeroEffect::Kind::kWingRock, "roll"},
+              {options.ram_drag, aircraft::AeroEffect::Kind::kRamDrag, "throttle"}};
+  for (const auto& a : aero) {
+    if (!a.on) continue;
+    Term t;
+    t.effect = aircraft::ToString(a.kind);
+    t.target = a.axis;
+    t.where = Term::Where::kAero;
+    t.aero.kind = a.kind;
+    std::string reason;
+    if (internal::OfferAeroTerm(model, identify, t.aero, &t.aero_parameters, &reason)) {
+      out.push_back(t);
+    } else {
+      notes->push_back(reason);
     }
   }
   const std::string downwash = options.downwash_lag ? DownwashTerm(c) : "";
@@ -889,7 +932,8 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
 
   // Forward selection: fit every catalogue term on top of those accepted so far, accept
   // the best the test favours whose proof gap shrinks, repeat until none is accepted.
-  const std::vector<Term> catalogue = Catalogue(c, identify, options, g.derivatives);
+  const std::vector<Term> catalogue =
+      Catalogue(c, identify, options, g.derivatives, &g.catalogue_notes);
   std::vector<Term> chosen;
   ParameterSet at = c.parameters;  // the accepted model's parameters at its fit
   std::shared_ptr<const Model> current_model = c.estimation_model;
@@ -1515,6 +1559,7 @@ std::string GapSummary::FullReport() const {
   for (size_t k = 0; k < simulator_fit.size() && k < simulator_location.size(); ++k) {
     if (simulator_fit[k].flagged()) out << LocationLine(simulator_location[k]);
   }
+  for (const std::string& note : catalogue_notes) out << "catalogue: " << note << "\n";
   out << "candidate fits on " << num_threads << " thread(s) × " << num_ranks << " MPI ranks\n";
   out << "derivatives identified on the identify records"
       << (derivative_fit_converged ? "" : " (fit not converged)") << ":\n";
@@ -1648,6 +1693,7 @@ std::string GapJson(const GapSummary& g) {
         {{"step", a.step}, {"candidates", names}, {"separate_by", a.suggestions}});
   }
   j["ambiguities"] = ambiguities;
+  j["catalogue_notes"] = g.catalogue_notes;
   j["gap"] = {
       {"figure", g.turbulent() ? "mean over proof cells of (RMS/sigma)^2 - 1; after: of the "
                                  "filter's innovations over their predicted sqrt(B_ii)"
@@ -1782,7 +1828,7 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
   // The terms: derivatives, the instrument model in the case file's own syntax, and the
   // control-system terms (ControlEffectsModel) with their parameter names.
   fixes << "\n[derivatives]\n";
-  std::ostringstream instruments, controls;
+  std::ostringstream instruments, controls, aero;
   for (const GapParameter& p : g.corrected_parameters) {
     char value[64];
     std::snprintf(value, sizeof value, "%.17g", p.value);
@@ -1805,6 +1851,8 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
                   << "\n";
     } else if (input) {
       controls << "[control_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
+    } else if (aircraft::AeroEffect::Kind k; aircraft::ParseAeroEffectKind(owner, &k)) {
+      aero << "[aero_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
     } else {
       fixes << p.name << " = " << value << sigma << "\n";
     }
@@ -1830,6 +1878,11 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
         << instruments.str()
         << "\n# The control-system terms (ControlEffectsModel, docs/control-system.md).\n"
         << controls.str();
+  if (!aero.str().empty()) {
+    fixes << "\n# The aero effects (AircraftModelOptions::aero_effects, docs/aircraft-model.md "
+             "§7).\n"
+          << aero.str();
+  }
   const std::string path = directory + "/fixes.toml";
   std::ofstream out(path, std::ios::binary);
   out << fixes.str();
@@ -1897,12 +1950,21 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
     GapOptions& o = f.options;
     const std::vector<std::pair<const char*, bool*>> kinds = {
-        {"time_delay", &o.time_delay},           {"actuator_lag", &o.actuator_lag},
-        {"rate_limit", &o.rate_limit},           {"deadzone", &o.deadzone},
-        {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
-        {"sensor_scale", &o.sensor_scale},       {"sensor_delay", &o.sensor_delay},
-        {"sensor_position", &o.sensor_position}, {"downwash_lag", &o.downwash_lag},
-        {"derivative", &o.derivative},           {"turbulence", &o.turbulence}};
+        {"time_delay", &o.time_delay},
+        {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},
+        {"deadzone", &o.deadzone},
+        {"control_shaping", &o.control_shaping},
+        {"sensor_bias", &o.sensor_bias},
+        {"sensor_scale", &o.sensor_scale},
+        {"sensor_delay", &o.sensor_delay},
+        {"sensor_position", &o.sensor_position},
+        {"downwash_lag", &o.downwash_lag},
+        {"stall", &o.stall},
+        {"wing_rock", &o.wing_rock},
+        {"ram_drag", &o.ram_drag},
+        {"derivative", &o.derivative},
+        {"turbulence", &o.turbulence}};
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
       bool known = false;

@@ -5,6 +5,7 @@ find_package(GTest REQUIRED)
 # source does not exist yet is skipped at configure time.
 set(MLID_TESTS
   aero_database_test
+  aero_effects_test
   aircraft_case_test
   aircraft_model_test
   aircraft_reduction_null_test
@@ -32,6 +33,7 @@ set(MLID_TESTS
   filter_error_test
   flight_case_test
   froude_test
+  gap_aero_family_test
   gap_family_test
   gap_test
   gap_turbulence_test
@@ -104,6 +106,10 @@ endif()
 # Diagnoses on turbulent records: every candidate is a filter-error fit.
 if(TARGET gap_turbulence_test)
   set_tests_properties(gap_turbulence_test PROPERTIES TIMEOUT 1500)
+endif()
+# The aero terms' family (stall, wing_rock, ram_drag): 9 whole diagnoses.
+if(TARGET gap_aero_family_test)
+  set_tests_properties(gap_aero_family_test PROPERTIES TIMEOUT 900)
 endif()
 
 # The internal TOML reader, the case reader's option table and the loader of libraries
