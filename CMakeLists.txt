@@ -192,6 +192,7 @@ add_library(mlid
   src/filter_error/steady_state.cc
   src/filter_error/steady_state_estimate.cc
   src/gap.cc
+  src/gap_buffet.cc
   src/gap_report.cc
   src/gap_location.cc
   src/gap_qualification.cc

@@ -7,12 +7,14 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <initializer_list>
 #include <limits>
 #include <memory>
 #include <nlohmann/json.hpp>
 #include <sstream>
 #include <utility>
 
+#include "gap_buffet.h"
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
@@ -966,6 +968,90 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     if (accepted.proof_gap < shrink) break;
   }
 
+  // Buffet (docs/gap.md, "Buffet"): a random term no deterministic fit can take, fitted
+  // by its own Whittle likelihood on the residual spectra of the model selection ended
+  // with, and accepted by the same rule (ΔBIC below −margin and the proof gap shrunk).
+  const auto row_of = [&](std::initializer_list<const char*> names) {
+    for (const char* name : names) {
+      const auto it = std::find(g.output_names.begin(), g.output_names.end(), name);
+      if (it != g.output_names.end()) return static_cast<int>(it - g.output_names.begin());
+    }
+    return -1;
+  };
+  const int alpha_row = row_of({"alpha"});
+  const int mach_row = row_of({"mach", "Mach"});
+  EstimationSummary proved;
+  // The proof cells of the model after selection with `sigma`, the channels of the
+  // accepted buffets in units of the noise and buffet they predict (G-8).
+  const auto proof_cells = [&](const Eigen::VectorXd& sigma,
+                               const std::vector<GapBuffet>& buffets) {
+    std::vector<SegmentFit> fits;
+    for (size_t s = 0;
+         s < current_proof.size() && proved.model_outputs.size() == current_proof.size(); ++s) {
+      const Segment& seg = current_proof[s];
+      const Eigen::MatrixXd v = seg.measurements - proved.model_outputs[s];
+      for (int i = 0; i < ny; ++i) {
+        const Eigen::RowVectorXd used = seg.output_used.rows() > i
+                                            ? Eigen::RowVectorXd(seg.output_used.row(i))
+                                            : Eigen::RowVectorXd();
+        fits.push_back(ComputeSegmentFit(seg.name, g.output_names[static_cast<size_t>(i)], v.row(i),
+                                         used, sigma[i], FitNoiseReference::kIdentification));
+        for (const GapBuffet& b : buffets) {
+          if (b.channel != fits.back().output) continue;
+          fits.back().rms_over_noise = internal::BuffetRmsRatio(
+              b, seg, proved.model_outputs[s], v.row(i), i, alpha_row, mach_row, sigma[i]);
+        }
+      }
+    }
+    return fits;
+  };
+  if (options.buffet && alpha_row >= 0) {
+    const EstimationSummary identified =
+        PredictOutputError(*current_model, at, current_identify, current_options);
+    proved = PredictOutputError(*current_model, at, current_proof, current_options);
+    std::vector<internal::BuffetFit> fits;
+    if (identified.model_outputs.size() == current_identify.size() &&
+        proved.model_outputs.size() == current_proof.size()) {
+      std::vector<Eigen::MatrixXd> residuals;
+      for (size_t s = 0; s < current_identify.size(); ++s) {
+        residuals.push_back(current_identify[s].measurements - identified.model_outputs[s]);
+      }
+      for (int i = 0; i < ny; ++i) {
+        const std::string& name = g.output_names[static_cast<size_t>(i)];
+        if (name != "ay" && name != "az") continue;  // the accelerometers' buffet
+        fits.push_back(internal::FitBuffet(current_identify, residuals, identified.model_outputs, i,
+                                           name, alpha_row, mach_row, options.window_s));
+      }
+    }
+    std::stable_sort(fits.begin(), fits.end(), [](const auto& x, const auto& y) {
+      const double a = x.candidate.delta_bic, b = y.candidate.delta_bic;
+      return (std::isfinite(a) ? a : 1e300) < (std::isfinite(b) ? b : 1e300);
+    });
+    for (internal::BuffetFit& f : fits) {
+      GapCandidate k = f.candidate;
+      k.step = static_cast<int>(chosen.size()) + 1;
+      // The channel's σ: the smaller of the diagnosis's and the Whittle fit's white level.
+      Eigen::VectorXd sigma = g.noise_sigma;
+      const int i = row_of({f.buffet.channel.c_str()});
+      if (k.converged && f.buffet.noise_sigma > 0.0 && f.buffet.noise_sigma < sigma[i]) {
+        sigma[i] = f.buffet.noise_sigma;
+      }
+      const double before = GapFigure(proof_cells(sigma, g.buffets));
+      std::vector<GapBuffet> with = g.buffets;
+      with.push_back(f.buffet);
+      k.proof_fit = proof_cells(sigma, with);
+      k.proof_gap = GapFigure(k.proof_fit);
+      k.accepted = k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
+                   k.proof_gap < before - 0.5 * g.gap_limit;
+      if (k.accepted) {
+        g.buffets.push_back(f.buffet);
+        g.noise_sigma = sigma;
+        g.accepted.push_back(static_cast<int>(g.candidates.size()));
+      }
+      g.candidates.push_back(k);
+    }
+  }
+
   // Where the gap lies, with the final σ: the simulator on every record, and the proof
   // records before (the simulator) and after (with every accepted term).
   g.simulator_fit = Figures(model, c.parameters, segments, quiet, g.noise_sigma);
@@ -978,6 +1064,10 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     g.gap_after = g.gap_before;
   } else {
     g.proof_after = Figures(*current_model, at, current_proof, current_options, g.noise_sigma);
+    g.gap_after = GapFigure(g.proof_after);
+  }
+  if (!g.buffets.empty()) {
+    g.proof_after = proof_cells(g.noise_sigma, g.buffets);
     g.gap_after = GapFigure(g.proof_after);
   }
   // The time histories of every record: measured, the simulator, and the simulator with
@@ -1079,7 +1169,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       // Not a flight file (a text model with a mapping): no set to correct.
     }
   }
-  bool effect = false;
+  bool effect = !g.buffets.empty();
   for (const Term& t : chosen) effect = effect || t.effect != "derivative";
   g.explained_fraction = g.gap_significant && g.gap_before > 0.0
                              ? 1.0 - std::max(g.gap_after, 0.0) / g.gap_before
@@ -1090,7 +1180,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     // Accepted terms that leave a significant gap explain part of it, not the gap: the
     // rest lives where the proof_after figures show it.
     g.verdict = "unexplained";
-  } else if (!chosen.empty()) {
+  } else if (!chosen.empty() || !g.buffets.empty()) {
     g.verdict = effect ? "effect" : "derivative";
   } else if (options.free_derivatives && g.gap_significant) {
     g.verdict = "derivative";  // the derivative fit alone closes the gap
@@ -1469,6 +1559,32 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
         << instruments.str()
         << "\n# The control-system terms (ControlEffectsModel, docs/control-system.md).\n"
         << controls.str();
+  // Buffet (docs/gap.md, "Buffet"): a random acceleration for the simulator to add.
+  for (const GapBuffet& b : g.buffets) {
+    fixes << "\n# Buffet in " << b.channel
+          << ": RMS growth * max(alpha - onset - onset_mach_slope (M - mach_reference), 0), "
+             "spectrum a resonance.\n[buffet."
+          << b.channel << "]\n";
+    auto key = [&](const char* name, double value, const std::string& parameter) {
+      char text[160];
+      std::snprintf(text, sizeof text, "%s = %.10g", name, value);
+      fixes << text;
+      for (const GapParameter& p : b.parameters) {
+        if (p.name == b.channel + ".buffet_" + parameter && std::isfinite(p.std_dev)) {
+          std::snprintf(text, sizeof text, "  # ± %.3g", p.std_dev);
+          fixes << text;
+        }
+      }
+      fixes << "\n";
+    };
+    key("onset", b.onset, "onset");
+    key("onset_mach_slope", b.onset_mach_slope, "onset_mach_slope");
+    key("mach_reference", b.mach_reference, "");
+    key("growth", b.growth, "growth");
+    key("frequency_hz", b.frequency_hz, "frequency");
+    key("damping", b.damping, "damping");
+    key("noise_sigma", b.noise_sigma, "");
+  }
   const std::string path = directory + "/fixes.toml";
   std::ofstream out(path, std::ios::binary);
   out << fixes.str();
@@ -1536,17 +1652,13 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
     GapOptions& o = f.options;
     const std::vector<std::pair<const char*, bool*>> kinds = {
-        {"time_delay", &o.time_delay},
-        {"actuator_lag", &o.actuator_lag},
-        {"rate_limit", &o.rate_limit},
-        {"deadzone", &o.deadzone},
-        {"control_shaping", &o.control_shaping},
-        {"sensor_bias", &o.sensor_bias},
-        {"sensor_scale", &o.sensor_scale},
-        {"sensor_delay", &o.sensor_delay},
-        {"sensor_position", &o.sensor_position},
-        {"downwash_lag", &o.downwash_lag},
-        {"derivative", &o.derivative}};
+        {"time_delay", &o.time_delay},           {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},           {"deadzone", &o.deadzone},
+        {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
+        {"sensor_scale", &o.sensor_scale},       {"sensor_delay", &o.sensor_delay},
+        {"sensor_position", &o.sensor_position}, {"downwash_lag", &o.downwash_lag},
+        {"derivative", &o.derivative},           {"buffet", &o.buffet},
+    };
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
       bool known = false;

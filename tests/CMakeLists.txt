@@ -32,6 +32,7 @@ set(MLID_TESTS
   filter_error_test
   flight_case_test
   froude_test
+  gap_buffet_test
   gap_family_test
   gap_test
   gauss_newton_test
@@ -99,6 +100,10 @@ endforeach()
 # the 600 s limit when the machine is shared.
 if(TARGET gap_family_test)
   set_tests_properties(gap_family_test PROPERTIES TIMEOUT 1500)
+endif()
+# Four whole diagnoses with the buffet candidate (about a minute on a shared machine).
+if(TARGET gap_buffet_test)
+  set_tests_properties(gap_buffet_test PROPERTIES TIMEOUT 900)
 endif()
 
 # The internal TOML reader, the case reader's option table and the loader of libraries

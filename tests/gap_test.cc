@@ -281,49 +281,8 @@ TEST(Gap, AnEffectOutsideTheFullCatalogueIsUnexplainedAndLocated) {
   EXPECT_GT(band.power_over_noise, 10.0);
 }
 
-// Another effect outside the catalogue, made up for the test: buffet, a 4 Hz vertical
-// vibration of 0.3 m/s² (six noise σ) in a_z whenever α is in the upper half of the
-// records' range. The verdict is "unexplained", and what is left is located to a_z, the
-// band that holds 4 Hz and a window whose α reaches the onset. (At 8 Hz, a third of the
-// 25 Hz sampling rate, the third differences of the noise level would take much of the
-// vibration for noise: a structural mode wants a faster record.)
-TEST(Gap, BuffetAboveAnAlphaOnsetIsUnexplainedAndLocatedToItsRegime) {
-  const CaseDefinition& sim = Simulator();
-  CaseDefinition airplane = Airplane(*sim.estimation_model, sim.parameters, 707, false);
-  double low = 1e9, high = -1e9;
-  for (const Segment& s : airplane.segments) {
-    low = std::min(low, s.measurements.row(1).minCoeff());
-    high = std::max(high, s.measurements.row(1).maxCoeff());
-  }
-  const double onset = high - 0.5 * (high - low);
-  for (Segment& s : airplane.segments) {
-    for (int k = 0; k < s.num_samples(); ++k) {
-      if (s.measurements(1, k) > onset) {
-        s.measurements(5, k) += 0.3 * std::sin(2.0 * M_PI * 4.0 * s.sample_time_s * k);
-      }
-    }
-  }
-  const GapSummary g = DiagnoseGap(airplane, kRoles);
-  std::printf("%s", g.BriefReport().c_str());
-  EXPECT_EQ(g.verdict, "unexplained");
-  ASSERT_FALSE(g.unexplained_cells.empty());
-  const std::vector<GapLocation>& cells = g.AfterLocation();
-  const GapLocation& first = cells[static_cast<size_t>(g.unexplained_cells.front())];
-  EXPECT_EQ(first.output, "az");
-  ASSERT_GE(first.worst_band, 0);
-  const GapLocation::Band& band = first.bands[static_cast<size_t>(first.worst_band)];
-  EXPECT_LE(band.low_hz, 4.0);
-  EXPECT_GE(band.high_hz, 4.0);
-  ASSERT_GE(first.worst_window, 0);
-  const GapLocation::Window& window = first.windows[static_cast<size_t>(first.worst_window)];
-  ASSERT_GE(window.regime.size(), 1u);
-  EXPECT_EQ(window.regime[0], "alpha");
-  EXPECT_GT(window.regime_max[0], onset) << "the worst window should reach the buffet onset";
-  // The JSON carries it.
-  const std::string json = GapJson(g);
-  EXPECT_NE(json.find("\"unexplained\": ["), std::string::npos);
-  EXPECT_NE(json.find("\"power_over_sigma2\""), std::string::npos);
-}
+// Buffet, once a made-up effect outside the catalogue here, is now a catalogue kind with a
+// random model of its own: gap_buffet_test.cc.
 
 // LocateResiduals on white noise and on a burst: every window and band of white noise at σ
 // reads about 1, and a burst of 4 σ between 6 and 8 s is found in its window.

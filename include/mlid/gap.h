@@ -53,6 +53,10 @@ struct GapOptions {
   /// Frees the C_m term on α̇ c̄/(2V) of the simulator's derivative set (when it has one).
   bool downwash_lag = true;
   bool derivative = true;
+  /// Buffet: a narrow-band random acceleration above an α onset, fitted by a Whittle
+  /// likelihood on the residual periodograms of the accelerometer channels (outputs named
+  /// ay, az) when the records measure alpha (docs/gap.md, "Buffet").
+  bool buffet = true;
   /// The candidates' fits with the case's `estimate` derivatives held at the simulator's
   /// values (false) or free beside each term (true: every step starts from the derivative
   /// fit, and the `derivative` kind, already free, is not offered).
@@ -288,6 +292,32 @@ struct ResidualEvidence {
 ResidualEvidence ComputeResidualEvidence(const std::vector<Segment>& segments,
                                          const std::vector<Eigen::MatrixXd>& outputs);
 
+/// An accepted buffet term (docs/gap.md, "Buffet", eq. G-5 … G-8): in accelerometer
+/// channel `channel` a random acceleration of variance b(α, M) = (growth · r)², r =
+/// max(α − α_on(M), 0), α_on(M) = onset + onset_mach_slope (M − mach_reference), whose
+/// spectrum is a second-order resonance of natural frequency frequency_hz and damping
+/// ratio `damping`, added to the white noise of standard deviation noise_sigma.
+struct GapBuffet {
+  std::string channel;
+  /// α₀ [rad].
+  double onset = 0.0;
+  /// α₁ [rad per unit Mach]; 0 and not estimated unless mach_slope_estimated.
+  double onset_mach_slope = 0.0;
+  /// M_ref, the mean Mach of the identify records (0 without a Mach channel) [-].
+  double mach_reference = 0.0;
+  bool mach_slope_estimated = false;
+  /// a: the buffet's RMS per radian of α above the onset [channel unit / rad].
+  double growth = 0.0;
+  double frequency_hz = 0.0;
+  double damping = 0.0;
+  /// The white noise level of the channel beside the buffet [channel unit].
+  double noise_sigma = 0.0;
+  /// The estimates with their Cramér-Rao σ (as the candidate's parameters).
+  std::vector<GapParameter> parameters;
+  /// b(α, M) [channel unit²].
+  double Variance(double alpha, double mach) const;
+};
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
@@ -323,6 +353,9 @@ struct GapSummary {
   /// Indices into candidates of the accepted ones, in the order forward selection took
   /// them.
   std::vector<int> accepted;
+  /// The accepted buffet terms (at most one per accelerometer channel; their candidates
+  /// are in `accepted` too).
+  std::vector<GapBuffet> buffets;
   /// Where selection stopped on candidates it could not tell apart.
   std::vector<GapAmbiguity> ambiguities;
   /// "effect" (an accepted term other than a derivative), "derivative" (only derivatives
