@@ -1041,8 +1041,20 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       with.push_back(f.buffet);
       k.proof_fit = proof_cells(sigma, with);
       k.proof_gap = GapFigure(k.proof_fit);
+      // And the channel explained: in units of noise and buffet its proof cells are near 1.
+      // Over a few buffet cycles their realisation scatters (0.5 … 1.6 in gap_buffet_test);
+      // a residual the model does not explain (an unmodelled delay's) stays far above 3.
+      bool explained = true;
+      for (const SegmentFit& cell : k.proof_fit) {
+        if (cell.output == k.target) explained = explained && cell.rms_over_noise <= std::sqrt(3.0);
+      }
       k.accepted = k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
-                   k.proof_gap < before - 0.5 * g.gap_limit;
+                   k.proof_gap < before - 0.5 * g.gap_limit && explained;
+      if (k.converged && !explained) {
+        k.message =
+            "buffet: the channel's proof residual exceeds 3 times the noise and buffet "
+            "variance (something else lives in it)";
+      }
       if (k.accepted) {
         g.buffets.push_back(f.buffet);
         g.noise_sigma = sigma;

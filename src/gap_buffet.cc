@@ -220,6 +220,10 @@ BuffetFit FitBuffet(const std::vector<Segment>& identify,
       sh.dt = dt;
       sh.m_lo = 2;  // the lowest ordinates carry the slow residual of the model, not buffet
       sh.m_hi = (n - 1) / 2;
+      if (sh.m_hi - sh.m_lo < 3) {
+        k.message = "buffet: a " + std::to_string(window_s) + " s window has too few ordinates";
+        return fit;
+      }
       sh.weights.resize(sh.m_hi - sh.m_lo + 1, n - 1);
       for (int m = sh.m_lo; m <= sh.m_hi; ++m) {
         for (int tau = 1; tau < n; ++tau) {
@@ -298,7 +302,8 @@ BuffetFit FitBuffet(const std::vector<Segment>& identify,
   p.alpha_range = range;
   double f_low = 1e300, f_high = 1e300;
   for (const Shape& sh : p.shapes) {
-    f_low = std::min(f_low, (sh.m_lo - 0.5) / (sh.n * sh.dt));
+    // A peak needs an ordinate on either side: one below the lowest kept is only a slope.
+    f_low = std::min(f_low, (sh.m_lo + 1.0) / (sh.n * sh.dt));
     f_high = std::min(f_high, 0.98 * 0.5 / sh.dt);
   }
   const int dim = p.mach_slope ? 6 : 5;
@@ -390,6 +395,13 @@ BuffetFit FitBuffet(const std::vector<Segment>& identify,
   if (p.mach_slope) b.parameters.push_back({c + "onset_mach_slope", t.slope, sd[5]});
   k.parameters = b.parameters;
   k.converged = std::isfinite(best_cost);
+  // A peak at the lowest frequency allowed is the tail of power below it: a slow residual.
+  if (t.frequency < f_low * 1.01 + 1e-9) {
+    k.converged = false;
+    k.message = "buffet: the peak lies at the lowest frequency the windows resolve (" +
+                std::to_string(f_low) + " Hz): a slow residual, not buffet";
+    return fit;
+  }
   if (!p.mach_slope) {
     k.message = mach < 0 ? "onset Mach slope held at 0: no mach channel"
                          : "onset Mach slope held at 0: the records span less than 0.05 Mach";

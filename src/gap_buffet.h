@@ -29,6 +29,8 @@ struct BuffetFit {
 /// outputs y, free of the vane's noise, which would otherwise jitter the ramp) and Mach from
 /// row `mach` (−1: none; the onset's Mach slope is estimated only when Mach spans more than
 /// 0.05).
+/// A peak found at the lowest frequency allowed (one ordinate above the lowest kept) is
+/// not converged: a slow residual's tail, not buffet.
 BuffetFit FitBuffet(const std::vector<Segment>& identify,
                     const std::vector<Eigen::MatrixXd>& residuals,
                     const std::vector<Eigen::MatrixXd>& regime, int channel,

@@ -8,6 +8,7 @@
 
 #include <gtest/gtest.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
@@ -18,6 +19,7 @@
 #include <vector>
 
 #include "gap_test_support.h"
+#include "mlid/aircraft/control_effects.h"
 #include "mlid/gap.h"
 #include "mlid/output_error.h"
 
@@ -150,6 +152,7 @@ TEST(GapBuffet, StrongBuffetAboveAnAlphaOnsetIsFoundAcceptedAndEstimated) {
   const std::vector<std::string> files = WriteCorrectedSimulator(g, dir);
   std::ifstream in(dir + "/fixes.toml");
   const std::string fixes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+  std::printf("%s", fixes.c_str());
   EXPECT_NE(fixes.find("[buffet.az]"), std::string::npos) << fixes;
   EXPECT_NE(fixes.find("onset = "), std::string::npos);
   EXPECT_NE(fixes.find("frequency_hz = "), std::string::npos);
@@ -203,6 +206,34 @@ TEST(GapBuffet, AGatedSineAboveAnAlphaOnsetIsTakenForBuffet) {
   EXPECT_TRUE(k->accepted);
   ExpectRecovered(Parameter(*k, "az.buffet_frequency"), 4.0);
   EXPECT_GE(g.explained_fraction, 0.8) << "G " << g.gap_before << " -> " << g.gap_after;
+}
+
+// A deterministic residual is no buffet: a 0.1 s elevator delay with a catalogue of sensor
+// biases and buffet only. The Whittle fit finds power in a_z (the delay's residual), but the
+// proof cell of a_z stays far above noise plus buffet, so it is not accepted: unexplained.
+TEST(GapBuffet, ADeterministicResidualIsNotTakenForBuffet) {
+  const CaseDefinition& sim = Simulator();
+  aircraft::ControlEffect delay;
+  delay.kind = aircraft::ControlEffect::Kind::kTimeDelay;
+  delay.input = "de";
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {delay});
+  ParameterSet theta = sim.parameters;
+  for (mlid::Parameter p : truth.EffectParameters()) {
+    p.value = 0.1;
+    theta.Add(p);
+  }
+  GapOptions options;
+  options.time_delay = options.actuator_lag = options.derivative = options.rate_limit =
+      options.deadzone = options.control_shaping = options.sensor_scale = options.sensor_delay =
+          options.sensor_position = options.downwash_lag = false;
+  const GapSummary g = DiagnoseGap(Airplane(truth, theta, 505, true), kRoles, options);
+  const GapCandidate* k = Find(g, "buffet", "az");
+  ASSERT_NE(k, nullptr);
+  std::printf("buffet az: ΔBIC %.1f, proof G %.3f (before %.3f): %s\n", k->delta_bic, k->proof_gap,
+              g.gap_before, k->message.c_str());
+  EXPECT_FALSE(k->accepted);
+  EXPECT_TRUE(g.buffets.empty());
+  EXPECT_EQ(g.verdict, "unexplained");
 }
 
 // Clean records (two seeds): the buffet candidates are fitted and rejected, verdict none.

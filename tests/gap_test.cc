@@ -233,7 +233,7 @@ TEST(Gap, AnEffectOutsideASmallCatalogueIsUnexplained) {
   GapOptions options;
   options.time_delay = options.actuator_lag = options.derivative = options.rate_limit =
       options.deadzone = options.control_shaping = options.sensor_scale = options.sensor_delay =
-          options.sensor_position = options.downwash_lag = false;
+          options.sensor_position = options.downwash_lag = options.buffet = false;
   const GapSummary g = DiagnoseGap(DelayedAirplane(505), kRoles, options);
   Print(g);
   EXPECT_EQ(g.candidates.size(), 6u);  // one bias per output, one step
