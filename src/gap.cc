@@ -1369,7 +1369,7 @@ json CandidateJson(const GapCandidate& k) {
         {{"name", p.name}, {"value", Number(p.value)}, {"std_dev", Number(p.std_dev)}});
   }
   json j = {{"effect", k.effect}};
-  const bool channel = k.effect.rfind("sensor_", 0) == 0;
+  const bool channel = k.effect.rfind("sensor_", 0) == 0 || k.effect == "buffet";
   const bool derivative = k.effect == "derivative" || k.effect == "downwash_lag";
   j[channel ? "channel" : (derivative ? "derivative" : "axis")] = k.target;
   j["step"] = k.step;

@@ -14,6 +14,7 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <nlohmann/json.hpp>
 #include <random>
 #include <string>
 #include <vector>
@@ -157,9 +158,13 @@ TEST(GapBuffet, StrongBuffetAboveAnAlphaOnsetIsFoundAcceptedAndEstimated) {
   EXPECT_NE(fixes.find("onset = "), std::string::npos);
   EXPECT_NE(fixes.find("frequency_hz = "), std::string::npos);
   EXPECT_NE(fixes.find("damping = "), std::string::npos);
-  const std::string json = GapJson(g);
-  EXPECT_NE(json.find("\"effect\": \"buffet\""), std::string::npos);
-  EXPECT_NE(json.find("\"az.buffet_onset\""), std::string::npos);
+  const nlohmann::json json = nlohmann::json::parse(GapJson(g));
+  ASSERT_EQ(json["accepted"].size(), 1u);
+  const nlohmann::json& accepted = json["accepted"][0];
+  EXPECT_EQ(accepted["effect"], "buffet");
+  EXPECT_EQ(accepted["channel"], "az");
+  EXPECT_EQ(accepted["parameters"][0]["name"], "az.buffet_onset");
+  EXPECT_EQ(json["verdict"], "effect");
 }
 
 TEST(GapBuffet, WeakerBuffetIsFoundAcceptedAndEstimated) {
