@@ -2,6 +2,7 @@
 #include "mlid/gap.h"
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
@@ -397,6 +398,17 @@ bool AboutNeutral(const std::vector<Segment>& segments, int j) {
   return true;
 }
 
+// Whether input `name` is a pilot's force (a stick or pedal force: Fes, Fas, Frp, or a
+// name holding "force"), on which a threshold is the feel system's breakout. On a surface
+// or stick-position command the same smoothed threshold is the deadzone (CE-5): the two are
+// one function, told apart only by what the command is.
+bool IsForceCommand(const std::string& name) {
+  std::string lower = name;
+  for (char& ch : lower) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  return name == "Fes" || name == "Fas" || name == "Frp" ||
+         lower.find("force") != std::string::npos;
+}
+
 std::vector<std::string> Controls(const Model& model, const std::vector<Segment>& identify,
                                   const GapOptions& options) {
   const std::vector<std::string>& inputs = model.signature().inputs;
@@ -414,7 +426,8 @@ std::vector<std::string> Controls(const Model& model, const std::vector<Segment>
   std::vector<std::string> out;
   for (int j = 0; j < static_cast<int>(inputs.size()); ++j) {
     const std::string& i = inputs[static_cast<size_t>(j)];
-    const bool control = i == "de" || i == "da" || i == "dr" || i == "df" || i == "throttle";
+    const bool control =
+        i == "de" || i == "da" || i == "dr" || i == "df" || i == "throttle" || IsForceCommand(i);
     if (control && Moves(identify, j)) out.push_back(i);  // a still input shows no delay
   }
   return out;
@@ -463,7 +476,7 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
       const double a = Amplitude(identify, j);
       t.control.reference = a > 0.0 ? a : 1.0;
     }
-    if (kind == K::kDeadzone) {
+    if (kind == K::kDeadzone || kind == K::kBreakout) {
       // ε a fiftieth of the excursion: sharp against the record, smooth for Gauss-Newton.
       const int j =
           static_cast<int>(std::find(inputs.begin(), inputs.end(), input) - inputs.begin());
@@ -478,7 +491,11 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
     if (options.actuator_lag) control("actuator_lag", K::kActuatorLag, u);
     if (options.rate_limit) control("rate_limit", K::kRateLimitedLag, u);
     if (AboutNeutral(identify, j)) {
-      if (options.deadzone) control("deadzone", K::kDeadzone, u);
+      if (IsForceCommand(u)) {
+        if (options.breakout) control("breakout", K::kBreakout, u);  // not also a deadzone
+      } else if (options.deadzone) {
+        control("deadzone", K::kDeadzone, u);
+      }
       if (options.control_shaping) control("control_shaping", K::kShaping, u);
     }
   }
@@ -1664,12 +1681,19 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
   if (const toml::value* v = reader.Find(gap, "catalogue")) {
     GapOptions& o = f.options;
     const std::vector<std::pair<const char*, bool*>> kinds = {
-        {"time_delay", &o.time_delay},           {"actuator_lag", &o.actuator_lag},
-        {"rate_limit", &o.rate_limit},           {"deadzone", &o.deadzone},
-        {"control_shaping", &o.control_shaping}, {"sensor_bias", &o.sensor_bias},
-        {"sensor_scale", &o.sensor_scale},       {"sensor_delay", &o.sensor_delay},
-        {"sensor_position", &o.sensor_position}, {"downwash_lag", &o.downwash_lag},
-        {"derivative", &o.derivative},           {"buffet", &o.buffet},
+        {"time_delay", &o.time_delay},
+        {"actuator_lag", &o.actuator_lag},
+        {"rate_limit", &o.rate_limit},
+        {"deadzone", &o.deadzone},
+        {"breakout", &o.breakout},
+        {"control_shaping", &o.control_shaping},
+        {"sensor_bias", &o.sensor_bias},
+        {"sensor_scale", &o.sensor_scale},
+        {"sensor_delay", &o.sensor_delay},
+        {"sensor_position", &o.sensor_position},
+        {"downwash_lag", &o.downwash_lag},
+        {"derivative", &o.derivative},
+        {"buffet", &o.buffet},
     };
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {

@@ -14,14 +14,17 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <memory>
 #include <nlohmann/json.hpp>
 #include <random>
 #include <string>
+#include <utility>
 #include <vector>
 
 #include "gap_test_support.h"
 #include "mlid/aircraft/control_effects.h"
 #include "mlid/gap.h"
+#include "mlid/model.h"
 #include "mlid/output_error.h"
 
 namespace mlid {
@@ -256,6 +259,141 @@ TEST(GapBuffet, CleanRecordsAcceptNoBuffet) {
     EXPECT_TRUE(g.buffets.empty());
     EXPECT_EQ(g.verdict, "none");
   }
+}
+
+// Breakout (docs/gap.md, "Breakout"): the simulator's elevator commanded by a stick force,
+// de = G · Fes with G = 0.002 rad/N (the 3-2-1-1 of 0.02 … 0.03 rad is a 10 … 15 N push and
+// pull); the airplane's feel system has a breakout of F_b the simulator lacks.
+constexpr double kGearing = 0.002;  // [rad/N]
+
+class StickForceModel final : public Model {
+ public:
+  explicit StickForceModel(std::shared_ptr<const Model> base)
+      : base_(std::move(base)), signature_(base_->signature()) {
+    signature_.inputs[0] = "Fes";
+  }
+  const ModelSignature& signature() const override { return signature_; }
+  JacobianMethod jacobian_method() const override { return base_->jacobian_method(); }
+  std::vector<OutputDelay> output_delays() const override { return base_->output_delays(); }
+  std::unique_ptr<ModelEvaluator> NewEvaluator() const override {
+    return std::make_unique<Evaluator>(*base_);
+  }
+
+ private:
+  class Evaluator final : public ModelEvaluator {
+   public:
+    explicit Evaluator(const Model& base)
+        : base_(base.NewEvaluator()),
+          input_(static_cast<size_t>(base.num_inputs())),
+          nx_(base.num_states()),
+          ny_(base.num_outputs()) {}
+    bool Dynamics(const ModelPoint& point, double* xdot, const ModelJacobians& j) override {
+      return Scaled(base_->Dynamics(Geared(point), xdot, j), j, nx_);
+    }
+    bool Outputs(const ModelPoint& point, double* y, const ModelJacobians& j) override {
+      return Scaled(base_->Outputs(Geared(point), y, j), j, ny_);
+    }
+
+   private:
+    ModelPoint Geared(const ModelPoint& point) {
+      for (size_t i = 0; i < input_.size(); ++i) input_[i] = point.input[i];
+      input_[0] *= kGearing;
+      ModelPoint p = point;
+      p.input = input_.data();
+      return p;
+    }
+    static bool Scaled(bool ok, const ModelJacobians& j, int rows) {
+      if (ok && j.wrt_input) {
+        for (int r = 0; r < rows; ++r) j.wrt_input[r] *= kGearing;  // column 0: ∂/∂Fes
+      }
+      return ok;
+    }
+    std::unique_ptr<ModelEvaluator> base_;
+    std::vector<double> input_;
+    int nx_, ny_;
+  };
+  std::shared_ptr<const Model> base_;
+  ModelSignature signature_;
+};
+
+// The simulator case with the stick force as its elevator command.
+CaseDefinition ForceSimulator() {
+  CaseDefinition c = Simulator();
+  c.estimation_model = std::make_shared<StickForceModel>(c.estimation_model);
+  for (Segment& s : c.segments) s.inputs.row(0) /= kGearing;
+  return c;
+}
+
+// The airplane: the force simulator with a breakout of `breakout` [N] on Fes, plus noise.
+CaseDefinition BreakoutAirplane(const CaseDefinition& sim, double breakout, std::uint64_t seed) {
+  aircraft::ControlEffect e;
+  e.kind = aircraft::ControlEffect::Kind::kBreakout;
+  e.input = "Fes";
+  e.smoothing = 15.0 / 50.0;  // ε: a fiftieth of the largest force, as the candidate's
+  const aircraft::ControlEffectsModel truth(sim.estimation_model, {e});
+  ParameterSet theta = sim.parameters;
+  for (mlid::Parameter p : truth.EffectParameters()) {
+    p.value = breakout;
+    theta.Add(p);
+  }
+  CaseDefinition c = sim;
+  std::vector<Segment> flown = c.segments;
+  for (Segment& s : flown) {
+    s.initial_state = truth.InitialState(s.initial_state, s.inputs.col(0), theta.values());
+    s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
+  }
+  const EstimationSummary p = PredictOutputError(truth, theta, flown, OutputErrorOptions());
+  EXPECT_EQ(p.model_outputs.size(), c.segments.size()) << p.message;
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  const std::vector<std::string>& outputs = truth.signature().outputs;
+  for (size_t s = 0; s < c.segments.size() && s < p.model_outputs.size(); ++s) {
+    Eigen::MatrixXd z = p.model_outputs[s];
+    for (int k = 0; k < z.cols(); ++k) {
+      for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
+    }
+    c.segments[s].measurements = z;
+  }
+  return c;
+}
+
+void ExpectBreakoutFound(double breakout, std::uint64_t seed) {
+  const CaseDefinition sim = ForceSimulator();
+  const GapSummary g = DiagnoseGap(BreakoutAirplane(sim, breakout, seed), kRoles);
+  std::printf("%s", g.BriefReport().c_str());
+  EXPECT_EQ(g.verdict, "effect");
+  ASSERT_FALSE(g.accepted.empty());
+  const GapCandidate& best = g.candidates[static_cast<size_t>(g.accepted.front())];
+  EXPECT_EQ(best.effect, "breakout");
+  EXPECT_EQ(best.target, "Fes");
+  ASSERT_EQ(best.parameters.size(), 1u);
+  ExpectRecovered(best.parameters[0], breakout);
+  EXPECT_GE(g.explained_fraction, 0.8) << "G " << g.gap_before << " -> " << g.gap_after;
+  std::printf("breakout Fes: ΔBIC %.1f, G %.3f -> %.3f\n", best.delta_bic, g.gap_before,
+              g.gap_after);
+  // On a force the threshold is offered once, as breakout, never also as a deadzone.
+  EXPECT_EQ(Find(g, "deadzone", "Fes"), nullptr);
+}
+
+TEST(GapBreakout, ABreakoutOnTheStickForceIsFoundAcceptedAndEstimated) {
+  ExpectBreakoutFound(1.5, 801);  // [N]
+}
+
+TEST(GapBreakout, ALargerBreakoutIsFoundAcceptedAndEstimated) {
+  ExpectBreakoutFound(3.0, 802);  // [N]
+}
+
+// On a surface command (the de records) the threshold is the deadzone, and breakout is not
+// offered beside it: the same function.
+TEST(GapBreakout, OnACommandRecordOnlyTheDeadzoneIsOffered) {
+  const CaseDefinition& sim = Simulator();
+  GapOptions options;
+  options.sensor_bias = options.sensor_scale = options.sensor_delay = options.sensor_position =
+      options.derivative = options.downwash_lag = options.buffet = false;
+  const GapSummary g =
+      DiagnoseGap(Airplane(*sim.estimation_model, sim.parameters, 803, false), kRoles, options);
+  EXPECT_NE(Find(g, "deadzone", "de"), nullptr);
+  EXPECT_EQ(Find(g, "breakout", "de"), nullptr);
 }
 
 }  // namespace

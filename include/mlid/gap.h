@@ -42,6 +42,10 @@ struct GapOptions {
   bool actuator_lag = true;
   bool rate_limit = true;
   bool deadzone = true;
+  /// The feel system's breakout (the smoothed threshold of CE-5) on a pilot's force input
+  /// (named Fes, Fas, Frp or holding "force"); such an input gets it instead of `deadzone`,
+  /// the same function, which a command input gets (docs/gap.md, "Breakout").
+  bool breakout = true;
   bool control_shaping = true;
   bool sensor_bias = true;
   bool sensor_scale = true;
