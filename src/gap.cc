@@ -1072,12 +1072,27 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
             "buffet: the channel's proof residual exceeds 3 times the noise and buffet "
             "variance (something else lives in it)";
       }
+      // Into the candidates of its step (the one selection stopped at) by ΔBIC, the
+      // indices after it moved on by one.
+      const auto rank = [](double v) { return std::isfinite(v) ? v : 1e300; };
+      int at_index = static_cast<int>(g.candidates.size());
+      for (int c2 = 0; c2 < static_cast<int>(g.candidates.size()); ++c2) {
+        const GapCandidate& other = g.candidates[static_cast<size_t>(c2)];
+        if (other.step == k.step && rank(other.delta_bic) > rank(k.delta_bic)) {
+          at_index = c2;
+          break;
+        }
+      }
+      for (int& i2 : g.accepted) i2 += i2 >= at_index ? 1 : 0;
+      for (GapAmbiguity& a : g.ambiguities) {
+        for (int& i2 : a.candidates) i2 += i2 >= at_index ? 1 : 0;
+      }
       if (k.accepted) {
         g.buffets.push_back(f.buffet);
         g.noise_sigma = sigma;
-        g.accepted.push_back(static_cast<int>(g.candidates.size()));
+        g.accepted.push_back(at_index);
       }
-      g.candidates.push_back(k);
+      g.candidates.insert(g.candidates.begin() + at_index, k);
     }
   }
 
