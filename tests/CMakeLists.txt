@@ -101,7 +101,7 @@ endforeach()
 if(TARGET gap_family_test)
   set_tests_properties(gap_family_test PROPERTIES TIMEOUT 1500)
 endif()
-# Four whole diagnoses with the buffet candidate (about a minute on a shared machine).
+# Ten whole diagnoses (buffet and breakout): 1.5 to 3 min on the shared 2-core machine.
 if(TARGET gap_buffet_test)
   set_tests_properties(gap_buffet_test PROPERTIES TIMEOUT 900)
 endif()
