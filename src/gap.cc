@@ -2,11 +2,13 @@
 #include "mlid/gap.h"
 
 #include <algorithm>
+#include <cctype>
 #include <cmath>
 #include <cstdint>
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <initializer_list>
 #include <limits>
 #include <memory>
 #include <nlohmann/json.hpp>
@@ -14,6 +16,7 @@
 #include <utility>
 
 #include "gap_aero.h"
+#include "gap_buffet.h"
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
@@ -415,11 +418,10 @@ Fitted Fit(const Built& b, const Term& term) {
   k.effect = term.effect;
   k.target = term.target;
   const bool onset = term.where == Term::Where::kAero && term.aero_parameters.size() == 2;
-  const EstimationSummary s =
-      onset && !b.noise.turbulent
-          ? internal::FitWithOnset(*b.model, b.parameters, b.identify, b.options,
-                                   term.aero_parameters[1].name)
-          : Estimate(b);
+  const EstimationSummary s = onset && !b.noise.turbulent
+                                  ? internal::FitWithOnset(*b.model, b.parameters, b.identify,
+                                                           b.options, term.aero_parameters[1].name)
+                                  : Estimate(b);
   k.converged = s.converged();
   k.cost = s.final_cost;
   if (!k.converged) k.message = s.message;
@@ -558,6 +560,17 @@ bool AboutNeutral(const std::vector<Segment>& segments, int j) {
   return true;
 }
 
+// Whether input `name` is a pilot's force (a stick or pedal force: Fes, Fas, Frp, or a
+// name holding "force"), on which a threshold is the feel system's breakout. On a surface
+// or stick-position command the same smoothed threshold is the deadzone (CE-5): the two are
+// one function, told apart only by what the command is.
+bool IsForceCommand(const std::string& name) {
+  std::string lower = name;
+  for (char& ch : lower) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+  return name == "Fes" || name == "Fas" || name == "Frp" ||
+         lower.find("force") != std::string::npos;
+}
+
 std::vector<std::string> Controls(const Model& model, const std::vector<Segment>& identify,
                                   const GapOptions& options) {
   const std::vector<std::string>& inputs = model.signature().inputs;
@@ -575,7 +588,8 @@ std::vector<std::string> Controls(const Model& model, const std::vector<Segment>
   std::vector<std::string> out;
   for (int j = 0; j < static_cast<int>(inputs.size()); ++j) {
     const std::string& i = inputs[static_cast<size_t>(j)];
-    const bool control = i == "de" || i == "da" || i == "dr" || i == "df" || i == "throttle";
+    const bool control =
+        i == "de" || i == "da" || i == "dr" || i == "df" || i == "throttle" || IsForceCommand(i);
     if (control && Moves(identify, j)) out.push_back(i);  // a still input shows no delay
   }
   return out;
@@ -625,7 +639,7 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
       const double a = Amplitude(identify, j);
       t.control.reference = a > 0.0 ? a : 1.0;
     }
-    if (kind == K::kDeadzone) {
+    if (kind == K::kDeadzone || kind == K::kBreakout) {
       // ε a fiftieth of the excursion: sharp against the record, smooth for Gauss-Newton.
       const int j =
           static_cast<int>(std::find(inputs.begin(), inputs.end(), input) - inputs.begin());
@@ -640,7 +654,11 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
     if (options.actuator_lag) control("actuator_lag", K::kActuatorLag, u);
     if (options.rate_limit) control("rate_limit", K::kRateLimitedLag, u);
     if (AboutNeutral(identify, j)) {
-      if (options.deadzone) control("deadzone", K::kDeadzone, u);
+      if (IsForceCommand(u)) {
+        if (options.breakout) control("breakout", K::kBreakout, u);  // not also a deadzone
+      } else if (options.deadzone) {
+        control("deadzone", K::kDeadzone, u);
+      }
       if (options.control_shaping) control("control_shaping", K::kShaping, u);
     }
   }
@@ -1298,6 +1316,118 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     if (!noise.turbulent && accepted.proof_gap < shrink) break;
   }
 
+  // Buffet (docs/gap.md, "Buffet"): a random term no deterministic fit can take, fitted
+  // by its own Whittle likelihood on the residual spectra of the model selection ended
+  // with, and accepted by the same rule (ΔBIC below −margin and the proof gap shrunk).
+  const auto row_of = [&](std::initializer_list<const char*> names) {
+    for (const char* name : names) {
+      const auto it = std::find(g.output_names.begin(), g.output_names.end(), name);
+      if (it != g.output_names.end()) return static_cast<int>(it - g.output_names.begin());
+    }
+    return -1;
+  };
+  const int alpha_row = row_of({"alpha"});
+  const int mach_row = row_of({"mach", "Mach"});
+  EstimationSummary proved;
+  // The proof cells of the model after selection with `sigma`, the channels of the
+  // accepted buffets in units of the noise and buffet they predict (G-8).
+  const auto proof_cells = [&](const Eigen::VectorXd& sigma,
+                               const std::vector<GapBuffet>& buffets) {
+    std::vector<SegmentFit> fits;
+    for (size_t s = 0;
+         s < current_proof.size() && proved.model_outputs.size() == current_proof.size(); ++s) {
+      const Segment& seg = current_proof[s];
+      const Eigen::MatrixXd v = seg.measurements - proved.model_outputs[s];
+      for (int i = 0; i < ny; ++i) {
+        const Eigen::RowVectorXd used = seg.output_used.rows() > i
+                                            ? Eigen::RowVectorXd(seg.output_used.row(i))
+                                            : Eigen::RowVectorXd();
+        fits.push_back(ComputeSegmentFit(seg.name, g.output_names[static_cast<size_t>(i)], v.row(i),
+                                         used, sigma[i], FitNoiseReference::kIdentification));
+        for (const GapBuffet& b : buffets) {
+          if (b.channel != fits.back().output) continue;
+          fits.back().rms_over_noise = internal::BuffetRmsRatio(
+              b, seg, proved.model_outputs[s], v.row(i), i, alpha_row, mach_row, sigma[i]);
+        }
+      }
+    }
+    return fits;
+  };
+  // (Not on turbulent records: the residuals it reads are output error's, full of gusts.)
+  if (options.buffet && alpha_row >= 0 && !noise.turbulent) {
+    const EstimationSummary identified =
+        PredictOutputError(*current_model, at, current_identify, current_options);
+    proved = PredictOutputError(*current_model, at, current_proof, current_options);
+    std::vector<internal::BuffetFit> fits;
+    if (identified.model_outputs.size() == current_identify.size() &&
+        proved.model_outputs.size() == current_proof.size()) {
+      std::vector<Eigen::MatrixXd> residuals;
+      for (size_t s = 0; s < current_identify.size(); ++s) {
+        residuals.push_back(current_identify[s].measurements - identified.model_outputs[s]);
+      }
+      for (int i = 0; i < ny; ++i) {
+        const std::string& name = g.output_names[static_cast<size_t>(i)];
+        if (name != "ay" && name != "az") continue;  // the accelerometers' buffet
+        fits.push_back(internal::FitBuffet(current_identify, residuals, identified.model_outputs, i,
+                                           name, alpha_row, mach_row, options.window_s));
+      }
+    }
+    std::stable_sort(fits.begin(), fits.end(), [](const auto& x, const auto& y) {
+      const double a = x.candidate.delta_bic, b = y.candidate.delta_bic;
+      return (std::isfinite(a) ? a : 1e300) < (std::isfinite(b) ? b : 1e300);
+    });
+    for (internal::BuffetFit& f : fits) {
+      GapCandidate k = f.candidate;
+      k.step = static_cast<int>(chosen.size()) + 1;
+      // The channel's σ: the smaller of the diagnosis's and the Whittle fit's white level.
+      Eigen::VectorXd sigma = g.noise_sigma;
+      const int i = row_of({f.buffet.channel.c_str()});
+      if (k.converged && f.buffet.noise_sigma > 0.0 && f.buffet.noise_sigma < sigma[i]) {
+        sigma[i] = f.buffet.noise_sigma;
+      }
+      const double before = GapFigure(proof_cells(sigma, g.buffets));
+      std::vector<GapBuffet> with = g.buffets;
+      with.push_back(f.buffet);
+      k.proof_fit = proof_cells(sigma, with);
+      k.proof_gap = GapFigure(k.proof_fit);
+      // And the channel explained: in units of noise and buffet its proof cells are near 1.
+      // Over a few buffet cycles their realisation scatters (0.5 … 1.6 in gap_buffet_test);
+      // a residual the model does not explain (an unmodelled delay's) stays far above 3.
+      bool explained = true;
+      for (const SegmentFit& cell : k.proof_fit) {
+        if (cell.output == k.target) explained = explained && cell.rms_over_noise <= std::sqrt(3.0);
+      }
+      k.accepted = k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
+                   k.proof_gap < before - 0.5 * g.gap_limit && explained;
+      if (k.converged && !explained) {
+        k.message =
+            "buffet: the channel's proof residual exceeds 3 times the noise and buffet "
+            "variance (something else lives in it)";
+      }
+      // Into the candidates of its step (the one selection stopped at) by ΔBIC, the
+      // indices after it moved on by one.
+      const auto rank = [](double v) { return std::isfinite(v) ? v : 1e300; };
+      int at_index = static_cast<int>(g.candidates.size());
+      for (int c2 = 0; c2 < static_cast<int>(g.candidates.size()); ++c2) {
+        const GapCandidate& other = g.candidates[static_cast<size_t>(c2)];
+        if (other.step == k.step && rank(other.delta_bic) > rank(k.delta_bic)) {
+          at_index = c2;
+          break;
+        }
+      }
+      for (int& i2 : g.accepted) i2 += i2 >= at_index ? 1 : 0;
+      for (GapAmbiguity& a : g.ambiguities) {
+        for (int& i2 : a.candidates) i2 += i2 >= at_index ? 1 : 0;
+      }
+      if (k.accepted) {
+        g.buffets.push_back(f.buffet);
+        g.noise_sigma = sigma;
+        g.accepted.push_back(at_index);
+      }
+      g.candidates.insert(g.candidates.begin() + at_index, k);
+    }
+  }
+
   // Where the gap lies, with the final σ: the simulator on every record, and the proof
   // records before (the simulator) and after (with every accepted term).
   g.simulator_fit = Figures(model, c.parameters, segments, quiet, g.noise_sigma);
@@ -1311,6 +1441,10 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
   } else {
     g.proof_after = ModelFigures(*current_model, at, noise, current_process_noise, current_proof,
                                  current_options, g.noise_sigma);
+    g.gap_after = GapFigure(g.proof_after);
+  }
+  if (!g.buffets.empty()) {
+    g.proof_after = proof_cells(g.noise_sigma, g.buffets);
     g.gap_after = GapFigure(g.proof_after);
   }
   // The time histories of every record: measured, the simulator, and the simulator with
@@ -1444,7 +1578,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       // Not a flight file (a text model with a mapping): no set to correct.
     }
   }
-  bool effect = false;
+  bool effect = !g.buffets.empty();
   for (const Term& t : chosen) effect = effect || t.effect != "derivative";
   g.explained_fraction = g.gap_significant && g.gap_before > 0.0
                              ? 1.0 - std::max(g.gap_after, 0.0) / g.gap_before
@@ -1455,7 +1589,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     // Accepted terms that leave a significant gap explain part of it, not the gap: the
     // rest lives where the proof_after figures show it.
     g.verdict = "unexplained";
-  } else if (!chosen.empty()) {
+  } else if (!chosen.empty() || !g.buffets.empty()) {
     g.verdict = effect ? "effect" : "derivative";
   } else if (options.free_derivatives && g.gap_significant) {
     g.verdict = "derivative";  // the derivative fit alone closes the gap
@@ -1645,7 +1779,7 @@ json CandidateJson(const GapCandidate& k) {
         {{"name", p.name}, {"value", Number(p.value)}, {"std_dev", Number(p.std_dev)}});
   }
   json j = {{"effect", k.effect}};
-  const bool channel = k.effect.rfind("sensor_", 0) == 0;
+  const bool channel = k.effect.rfind("sensor_", 0) == 0 || k.effect == "buffet";
   const bool derivative = k.effect == "derivative" || k.effect == "downwash_lag";
   j[channel ? "channel" : (derivative ? "derivative" : "axis")] = k.target;
   j["step"] = k.step;
@@ -1883,6 +2017,32 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
              "§7).\n"
           << aero.str();
   }
+  // Buffet (docs/gap.md, "Buffet"): a random acceleration for the simulator to add.
+  for (const GapBuffet& b : g.buffets) {
+    fixes << "\n# Buffet in " << b.channel
+          << ": RMS growth * max(alpha - onset - onset_mach_slope (M - mach_reference), 0), "
+             "spectrum a resonance.\n[buffet."
+          << b.channel << "]\n";
+    auto key = [&](const char* name, double value, const std::string& parameter) {
+      char text[160];
+      std::snprintf(text, sizeof text, "%s = %.10g", name, value);
+      fixes << text;
+      for (const GapParameter& p : b.parameters) {
+        if (p.name == b.channel + ".buffet_" + parameter && std::isfinite(p.std_dev)) {
+          std::snprintf(text, sizeof text, "  # ± %.3g", p.std_dev);
+          fixes << text;
+        }
+      }
+      fixes << "\n";
+    };
+    key("onset", b.onset, "onset");
+    key("onset_mach_slope", b.onset_mach_slope, "onset_mach_slope");
+    key("mach_reference", b.mach_reference, "");
+    key("growth", b.growth, "growth");
+    key("frequency_hz", b.frequency_hz, "frequency");
+    key("damping", b.damping, "damping");
+    key("noise_sigma", b.noise_sigma, "");
+  }
   const std::string path = directory + "/fixes.toml";
   std::ofstream out(path, std::ios::binary);
   out << fixes.str();
@@ -1954,6 +2114,7 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
         {"actuator_lag", &o.actuator_lag},
         {"rate_limit", &o.rate_limit},
         {"deadzone", &o.deadzone},
+        {"breakout", &o.breakout},
         {"control_shaping", &o.control_shaping},
         {"sensor_bias", &o.sensor_bias},
         {"sensor_scale", &o.sensor_scale},
@@ -1964,7 +2125,9 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
         {"wing_rock", &o.wing_rock},
         {"ram_drag", &o.ram_drag},
         {"derivative", &o.derivative},
-        {"turbulence", &o.turbulence}};
+        {"turbulence", &o.turbulence},
+        {"buffet", &o.buffet},
+    };
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {
       bool known = false;

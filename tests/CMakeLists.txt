@@ -34,6 +34,7 @@ set(MLID_TESTS
   flight_case_test
   froude_test
   gap_aero_family_test
+  gap_buffet_test
   gap_family_test
   gap_test
   gap_turbulence_test
@@ -110,6 +111,10 @@ endif()
 # The aero terms' family (stall, wing_rock, ram_drag): 9 whole diagnoses.
 if(TARGET gap_aero_family_test)
   set_tests_properties(gap_aero_family_test PROPERTIES TIMEOUT 900)
+endif()
+# Ten whole diagnoses (buffet and breakout): 1.5 to 3 min on the shared 2-core machine.
+if(TARGET gap_buffet_test)
+  set_tests_properties(gap_buffet_test PROPERTIES TIMEOUT 900)
 endif()
 
 # The internal TOML reader, the case reader's option table and the loader of libraries

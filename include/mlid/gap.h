@@ -43,6 +43,10 @@ struct GapOptions {
   bool actuator_lag = true;
   bool rate_limit = true;
   bool deadzone = true;
+  /// The feel system's breakout (the smoothed threshold of CE-5) on a pilot's force input
+  /// (named Fes, Fas, Frp or holding "force"); such an input gets it instead of `deadzone`,
+  /// the same function, which a command input gets (docs/gap.md, "Breakout").
+  bool breakout = true;
   bool control_shaping = true;
   bool sensor_bias = true;
   bool sensor_scale = true;
@@ -65,6 +69,10 @@ struct GapOptions {
   /// the simulator's dynamic states, fitted by the filter-error method; when accepted the
   /// records are turbulent and every candidate is fitted by filter error.
   bool turbulence = true;
+  /// Buffet: a narrow-band random acceleration above an α onset, fitted by a Whittle
+  /// likelihood on the residual periodograms of the accelerometer channels (outputs named
+  /// ay, az) when the records measure alpha (docs/gap.md, "Buffet").
+  bool buffet = true;
   /// The candidates' fits with the case's `estimate` derivatives held at the simulator's
   /// values (false) or free beside each term (true: every step starts from the derivative
   /// fit, and the `derivative` kind, already free, is not offered).
@@ -305,6 +313,32 @@ struct ResidualEvidence {
 ResidualEvidence ComputeResidualEvidence(const std::vector<Segment>& segments,
                                          const std::vector<Eigen::MatrixXd>& outputs);
 
+/// An accepted buffet term (docs/gap.md, "Buffet", eq. G-5 … G-8): in accelerometer
+/// channel `channel` a random acceleration of variance b(α, M) = (growth · r)², r =
+/// max(α − α_on(M), 0), α_on(M) = onset + onset_mach_slope (M − mach_reference), whose
+/// spectrum is a second-order resonance of natural frequency frequency_hz and damping
+/// ratio `damping`, added to the white noise of standard deviation noise_sigma.
+struct GapBuffet {
+  std::string channel;
+  /// α₀ [rad].
+  double onset = 0.0;
+  /// α₁ [rad per unit Mach]; 0 and not estimated unless mach_slope_estimated.
+  double onset_mach_slope = 0.0;
+  /// M_ref, the mean Mach of the identify records (0 without a Mach channel) [-].
+  double mach_reference = 0.0;
+  bool mach_slope_estimated = false;
+  /// a: the buffet's RMS per radian of α above the onset [channel unit / rad].
+  double growth = 0.0;
+  double frequency_hz = 0.0;
+  double damping = 0.0;
+  /// The white noise level of the channel beside the buffet [channel unit].
+  double noise_sigma = 0.0;
+  /// The estimates with their Cramér-Rao σ (as the candidate's parameters).
+  std::vector<GapParameter> parameters;
+  /// b(α, M) [channel unit²].
+  double Variance(double alpha, double mach) const;
+};
+
 /// The result of DiagnoseGap.
 struct GapSummary {
   std::vector<std::string> segment_names;
@@ -354,6 +388,9 @@ struct GapSummary {
   /// With turbulence: the process noise f_ii [state unit / √s] of the final fit, by state
   /// name (std_dev from the turbulence candidate's fit when the value is still its own).
   std::vector<GapParameter> process_noise;
+  /// The accepted buffet terms (at most one per accelerometer channel; their candidates
+  /// are in `accepted` too).
+  std::vector<GapBuffet> buffets;
   /// Where selection stopped on candidates it could not tell apart.
   std::vector<GapAmbiguity> ambiguities;
   /// "effect" (an accepted term other than a derivative), "derivative" (only derivatives
