@@ -1239,11 +1239,69 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
                    k.proof_gap < current_gap - shrink &&
                    (best < 0 || k.delta_bic < step_candidates[static_cast<size_t>(best)].delta_bic);
       g.turbulence = k;
+      std::optional<Fitted> alone;
+      if (k.accepted && !chosen.empty()) {
+        // The terms taken so far were chosen by output error on turbulent records, whose
+        // residuals held the gusts: they are set aside below and selection starts again from
+        // the simulator with the process noise alone, whose J is the new start.
+        Built b;
+        b.model = c.estimation_model;
+        b.parameters = options.free_derivatives ? c.parameters : Held(c.parameters);
+        if (options.free_derivatives) {
+          for (const ParameterEstimate& e : free_fit.parameters) {
+            if (e.kind == ParameterEstimate::Kind::kParameter && b.parameters.Find(e.name) >= 0) {
+              b.parameters.SetValue(e.name, e.value);
+            }
+          }
+        }
+        b.identify = identify;
+        b.proof = proof;
+        b.options = quiet;
+        b.options.coloured_residual_correction = false;
+        b.noise = trial;
+        ParameterSet f0;
+        for (int i = 0; i < model.num_states(); ++i) f0.Add(trial.process_noise[i]);
+        b.noise.process_noise = f0;
+        b.noise.options.integrator = b.options.integrator;
+        Term t;
+        t.effect = "turbulence";
+        alone = Fit(b, t);
+        if (!alone->candidate.converged) {
+          k.accepted = false;
+          k.message = "the simulator with the process noise alone did not converge: " +
+                      alone->candidate.message;
+          g.turbulence = k;
+        }
+      }
       if (k.accepted) {
         noise = trial;
         current_process_noise = turbulence->process_noise;
         at = turbulence->at;
         current_cost = k.cost;
+        if (alone) {
+          char note[200];
+          std::snprintf(note, sizeof note,
+                        "the records were found turbulent at step %d: the %zu candidates "
+                        "fitted by output error before were set aside and selection started "
+                        "again by the filter",
+                        step, g.candidates.size());
+          g.catalogue_notes.push_back(note);
+          g.candidates.clear();
+          g.accepted.clear();
+          g.ambiguities.clear();
+          chosen.clear();
+          noise.process_noise = alone->process_noise;
+          current_process_noise = alone->process_noise;
+          at = alone->at;
+          current_cost = alone->candidate.cost;
+          current_model = c.estimation_model;
+          current_proof = proof;
+          current_identify = identify;
+          current_options = quiet;
+          std::fill(first_step_bic.begin(), first_step_bic.end(), kNaN);
+          step = 0;  // the loop's ++ makes it step 1 again
+          continue;
+        }
         // The step's term fits (output error) are set aside and the step is fitted again,
         // by the filter.
         --step;
