@@ -1231,16 +1231,19 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
         break;
       }
     }
-    // The noise model wins the step when the test favours it more than the best term and
-    // it explains the proof records' gap: what it leaves is not significant, or at most a
-    // tenth of the gap. A deterministic miss the filter can only partly follow (it moves
+    // The noise model wins the step when the test favours it, it explains the proof
+    // records' gap better than the best passing term (by the shrink margin; on turbulent
+    // records output error's terms are fitted to residuals that hold the gusts, so their
+    // ΔBIC can exceed the noise model's) and what it leaves is not significant, or at most
+    // a tenth of the gap. A deterministic miss the filter can only partly follow (it moves
     // the flow states only) leaves far more: a 0.1 s delay in still air left 54 %.
     if (turbulence) {
       GapCandidate& k = turbulence->candidate;
-      k.accepted = k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
-                   k.proof_gap < current_gap - shrink &&
-                   (k.proof_gap <= g.gap_limit || k.proof_gap <= 0.1 * current_gap) &&
-                   (best < 0 || k.delta_bic < step_candidates[static_cast<size_t>(best)].delta_bic);
+      k.accepted =
+          k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
+          k.proof_gap < current_gap - shrink &&
+          (k.proof_gap <= g.gap_limit || k.proof_gap <= 0.1 * current_gap) &&
+          (best < 0 || k.proof_gap < step_candidates[static_cast<size_t>(best)].proof_gap - shrink);
       g.turbulence = k;
       std::optional<Fitted> alone;
       if (k.accepted && !chosen.empty()) {

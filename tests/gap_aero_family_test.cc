@@ -318,7 +318,7 @@ TEST(GapAeroFamily, GapFileNamesTheAeroKinds) {
   try {
     ParseGapText(
         "[gap]\ncase = \"simulator.toml\"\nroles = [\"identify\", \"proof\"]\n"
-        "catalogue = [\"buffet\"]\n",
+        "catalogue = [\"wingrock\"]\n",
         "aero.toml", dir);
     FAIL() << "no error";
   } catch (const InputError& e) {
