@@ -1107,7 +1107,10 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     if (options.turbulence && !noise.turbulent && (step == 1 || turbulence_first_bic < 0.0)) {
       trial.turbulent = true;
       trial.options.filter = FilterErrorOptions::Filter::kDiscreteSteadyState;
-      trial.options.extended.optimizer.max_iterations = 100;
+      // Stop when the next step would lower J by less than 5e-5 (J is of order 10⁴ here;
+      // the decisions turn on differences of 5 and more), after at most 200 iterations.
+      trial.options.extended.optimizer.max_iterations = 200;
+      trial.options.extended.optimizer.newton_decrement_tolerance = 1e-4;
       const std::vector<std::string>& states = model.signature().states;
       const int nx = model.num_states();
       const EstimationSummary now =
@@ -1237,10 +1240,17 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     // ΔBIC can exceed the noise model's) and what it leaves is not significant, or at most
     // a tenth of the gap. A deterministic miss the filter can only partly follow (it moves
     // the flow states only) leaves far more: a 0.1 s delay in still air left 54 %.
+    // A fit of it that ran out of iterations still counts: J at its last iterate bounds the
+    // converged J from above, so the converged ΔBIC would favour it more (it stays marked
+    // not converged, and says so).
+    auto stopped = [](const GapCandidate& k) {
+      return k.converged ||
+             (std::isfinite(k.cost) && k.message.find("max_iterations") != std::string::npos);
+    };
     if (turbulence) {
       GapCandidate& k = turbulence->candidate;
       k.accepted =
-          k.converged && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
+          stopped(k) && k.delta_bic < -options.bic_margin && std::isfinite(k.proof_gap) &&
           k.proof_gap < current_gap - shrink &&
           (k.proof_gap <= g.gap_limit || k.proof_gap <= 0.1 * current_gap) &&
           (best < 0 || k.proof_gap < step_candidates[static_cast<size_t>(best)].proof_gap - shrink);
@@ -1272,7 +1282,7 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
         Term t;
         t.effect = "turbulence";
         alone = Fit(b, t);
-        if (!alone->candidate.converged) {
+        if (!stopped(alone->candidate)) {
           k.accepted = false;
           k.message = "the simulator with the process noise alone did not converge: " +
                       alone->candidate.message;
