@@ -336,25 +336,7 @@ CaseDefinition BreakoutAirplane(const CaseDefinition& sim, double breakout, std:
     p.value = breakout;
     theta.Add(p);
   }
-  CaseDefinition c = sim;
-  std::vector<Segment> flown = c.segments;
-  for (Segment& s : flown) {
-    s.initial_state = truth.InitialState(s.initial_state, s.inputs.col(0), theta.values());
-    s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
-  }
-  const EstimationSummary p = PredictOutputError(truth, theta, flown, OutputErrorOptions());
-  EXPECT_EQ(p.model_outputs.size(), c.segments.size()) << p.message;
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> noise(0.0, 1.0);
-  const std::vector<std::string>& outputs = truth.signature().outputs;
-  for (size_t s = 0; s < c.segments.size() && s < p.model_outputs.size(); ++s) {
-    Eigen::MatrixXd z = p.model_outputs[s];
-    for (int k = 0; k < z.cols(); ++k) {
-      for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
-    }
-    c.segments[s].measurements = z;
-  }
-  return c;
+  return FlownBy(sim, sim.segments, truth, theta, seed, true);
 }
 
 void ExpectBreakoutFound(double breakout, std::uint64_t seed) {

@@ -81,14 +81,15 @@ const CaseDefinition& Simulator() {
   return c;
 }
 
-// The simulator case with its records replaced by what `truth` (with `theta`) flies from the
-// same initial conditions, plus seeded noise.
-// `substeps`: RK4 steps per sample for the flight (a Padé delay shorter than 1.5 sample
-// intervals needs more than one to be integrated stably).
-CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint64_t seed,
-                        bool control_effects, int substeps = 1) {
-  CaseDefinition c = Simulator();
-  std::vector<Segment> flown = c.segments;
+// `c` with its records' measurements replaced by what `truth` (with `theta`) flies on
+// `flown` (the same records, with any inputs the truth reads beside the case's), plus
+// seeded white noise of NoiseStd. `control_effects`: `truth` is a ControlEffectsModel, whose
+// states start in equilibrium with the first command. `substeps`: RK4 steps per sample for
+// the flight (a Padé delay shorter than 1.5 sample intervals needs more than one to be
+// integrated stably).
+CaseDefinition FlownBy(CaseDefinition c, std::vector<Segment> flown, const Model& truth,
+                       const ParameterSet& theta, std::uint64_t seed, bool control_effects,
+                       int substeps = 1) {
   if (control_effects) {
     const auto& wrapped = dynamic_cast<const aircraft::ControlEffectsModel&>(truth);
     for (Segment& s : flown) {
@@ -103,7 +104,7 @@ CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint
   std::mt19937_64 rng(seed);
   std::normal_distribution<double> noise(0.0, 1.0);
   const std::vector<std::string>& outputs = truth.signature().outputs;
-  for (size_t s = 0; s < c.segments.size(); ++s) {
+  for (size_t s = 0; s < c.segments.size() && s < p.model_outputs.size(); ++s) {
     Eigen::MatrixXd z = p.model_outputs[s];
     for (int k = 0; k < z.cols(); ++k) {
       for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
@@ -111,6 +112,13 @@ CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint
     c.segments[s].measurements = z;
   }
   return c;
+}
+
+// The simulator case with its records replaced by what `truth` (with `theta`) flies from the
+// same initial conditions, plus seeded noise.
+CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint64_t seed,
+                        bool control_effects, int substeps = 1) {
+  return FlownBy(Simulator(), Simulator().segments, truth, theta, seed, control_effects, substeps);
 }
 
 const std::vector<GapRole> kRoles = {GapRole::kIdentify, GapRole::kIdentify, GapRole::kProof};

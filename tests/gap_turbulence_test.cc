@@ -76,30 +76,7 @@ Turbulent TurbulentRecords(const std::string& dir, double sigma, std::uint64_t s
 // possibly wrapped, with `theta`) flies through the gusts, plus seeded noise.
 CaseDefinition TurbulentAirplane(const Turbulent& t, const Model& truth, const ParameterSet& theta,
                                  std::uint64_t seed, bool control_effects, int substeps = 1) {
-  CaseDefinition c = t.simulator;
-  std::vector<Segment> flown = t.truth.segments;
-  if (control_effects) {
-    const auto& wrapped = dynamic_cast<const aircraft::ControlEffectsModel&>(truth);
-    for (Segment& s : flown) {
-      s.initial_state = wrapped.InitialState(s.initial_state, s.inputs.col(0), theta.values());
-      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
-    }
-  }
-  OutputErrorOptions options;
-  options.integrator.substeps = substeps;
-  const EstimationSummary p = PredictOutputError(truth, theta, flown, options);
-  EXPECT_EQ(p.model_outputs.size(), c.segments.size()) << p.message;
-  std::mt19937_64 rng(seed);
-  std::normal_distribution<double> noise(0.0, 1.0);
-  const std::vector<std::string>& outputs = truth.signature().outputs;
-  for (size_t s = 0; s < c.segments.size() && s < p.model_outputs.size(); ++s) {
-    Eigen::MatrixXd z = p.model_outputs[s];
-    for (int k = 0; k < z.cols(); ++k) {
-      for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
-    }
-    c.segments[s].measurements = z;
-  }
-  return c;
+  return FlownBy(t.simulator, t.truth.segments, truth, theta, seed, control_effects, substeps);
 }
 
 std::string Dir(const std::string& name) {
