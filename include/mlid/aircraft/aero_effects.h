@@ -31,8 +31,8 @@ namespace mlid::aircraft {
 ///              (the momentum drag ṁ_air V of the air an engine swallows, with the mass
 ///              flow proportional to the thrust, ṁ_air = c_r T/T_max: c_r is the mass
 ///              flow at full sea-level thrust [kg/s]; it acts against the air-relative
-///              velocity v_a; Hill & Peterson 1992, the thrust equation; Stevens, Lewis & Johnson 2016,
-///              the engine model — the NATC memo's simulator lacked it and floated on power
+///              velocity v_a; Hill & Peterson 1992, the thrust equation; Stevens, Lewis & Johnson
+///              2016, the engine model — the NATC memo's simulator lacked it and floated on power
 ///              reductions).
 ///
 /// r_w is the softplus ramp r_w(x) = w ln(1 + e^{x/w}) of width w: smooth (Gauss-Newton
