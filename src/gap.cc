@@ -394,6 +394,29 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
   return b;
 }
 
+// The simulator with no term and the noise model `noise` on its own states (the first
+// f_ii of `noise`): its derivatives held (or free), started at `start` where it names them.
+Built NoiseAlone(const CaseDefinition& c, const ParameterSet& start,
+                 const std::vector<Segment>& identify, const std::vector<Segment>& proof,
+                 const OutputErrorOptions& quiet, bool free_derivatives, const NoiseModel& noise) {
+  Built b;
+  b.model = c.estimation_model;
+  b.parameters = free_derivatives ? c.parameters : Held(c.parameters);
+  for (const Parameter& p : start.parameters()) {
+    if (b.parameters.Find(p.name) >= 0) b.parameters.SetValue(p.name, p.value);
+  }
+  b.identify = identify;
+  b.proof = proof;
+  b.options = quiet;
+  b.options.coloured_residual_correction = false;
+  b.noise = noise;
+  ParameterSet own;
+  for (int i = 0; i < b.model->num_states(); ++i) own.Add(noise.process_noise[i]);
+  b.noise.process_noise = own;
+  b.noise.options.integrator = b.options.integrator;
+  return b;
+}
+
 // A candidate fitted on the identify records: its figures on the proof records wait for σ.
 struct Fitted {
   GapCandidate candidate;
@@ -1147,20 +1170,9 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
         trial.process_noise.Add(p);
       }
       if (!added.empty()) {
-        Built b;
-        if (chosen.empty()) {
-          b.model = c.estimation_model;
-          b.parameters = options.free_derivatives ? c.parameters : Held(c.parameters);
-          for (const Parameter& p : at.parameters()) b.parameters.SetValue(p.name, p.value);
-          b.identify = identify;
-          b.proof = proof;
-          b.options = quiet;
-          b.options.coloured_residual_correction = false;
-          b.noise = trial;
-          b.noise.options.integrator = b.options.integrator;
-        } else {
-          b = Build(c, chosen, at, identify, proof, options.free_derivatives, trial);
-        }
+        Built b = chosen.empty()
+                      ? NoiseAlone(c, at, identify, proof, quiet, options.free_derivatives, trial)
+                      : Build(c, chosen, at, identify, proof, options.free_derivatives, trial);
         b.added = added;
         Term t;
         t.effect = "turbulence";
@@ -1260,25 +1272,17 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
         // The terms taken so far were chosen by output error on turbulent records, whose
         // residuals held the gusts: they are set aside below and selection starts again from
         // the simulator with the process noise alone, whose J is the new start.
-        Built b;
-        b.model = c.estimation_model;
-        b.parameters = options.free_derivatives ? c.parameters : Held(c.parameters);
-        if (options.free_derivatives) {
-          for (const ParameterEstimate& e : free_fit.parameters) {
-            if (e.kind == ParameterEstimate::Kind::kParameter && b.parameters.Find(e.name) >= 0) {
-              b.parameters.SetValue(e.name, e.value);
-            }
+        ParameterSet start;
+        for (const ParameterEstimate& e : free_fit.parameters) {
+          if (options.free_derivatives && e.kind == ParameterEstimate::Kind::kParameter) {
+            Parameter p;
+            p.name = e.name;
+            p.value = e.value;
+            start.Add(p);
           }
         }
-        b.identify = identify;
-        b.proof = proof;
-        b.options = quiet;
-        b.options.coloured_residual_correction = false;
-        b.noise = trial;
-        ParameterSet f0;
-        for (int i = 0; i < model.num_states(); ++i) f0.Add(trial.process_noise[i]);
-        b.noise.process_noise = f0;
-        b.noise.options.integrator = b.options.integrator;
+        const Built b =
+            NoiseAlone(c, start, identify, proof, quiet, options.free_derivatives, trial);
         Term t;
         t.effect = "turbulence";
         alone = Fit(b, t);
