@@ -3,6 +3,7 @@
 // as the model to estimate, instead of a text model: its derivative set's constant terms
 // are the parameters, the trim of the flight file is the reference and the default initial
 // state, and a reduction takes what it freezes from the measured channels.
+#include <algorithm>
 #include <memory>
 #include <set>
 #include <string>
@@ -31,7 +32,7 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   const std::string where = "[aircraft]";
   AllowKeys(section,
             {"flight", "reduction", "with_altitude", "with_heading", "frozen_from", "estimate",
-             "outputs"},
+             "outputs", "surfaces"},
             where);
   if (!Find(section, "flight")) {
     Fail(section, "[aircraft] needs flight = \"flight.toml\" (a flight file: docs/cli.md)");
@@ -151,8 +152,29 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   } else {
     for (int i = 0; i < sig.num_outputs(); ++i) rows.push_back(i);
   }
+  // The control inputs whose surface positions the records measure too ("<input>_surface").
+  std::vector<int> surfaces;
+  if (auto* v = Find(section, "surfaces")) {
+    if (!v->is_array()) Fail(*v, "aircraft.surfaces must be an array of the model's input names");
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, "aircraft.surfaces");
+      const int j = IndexOf(sig.inputs, name);
+      if (j < 0) {
+        std::string known;
+        for (const std::string& u : sig.inputs) known += (known.empty() ? "" : ", ") + u;
+        Fail(n, "aircraft.surfaces: '" + name + "' is not an input of the model (" + known + ")");
+      }
+      if (std::find(surfaces.begin(), surfaces.end(), j) != surfaces.end()) {
+        Fail(n, "aircraft.surfaces: '" + name + "' is listed twice");
+      }
+      if (IndexOf(sig.outputs, name + "_surface") >= 0) {
+        Fail(n, "aircraft.surfaces: the model has an output named '" + name + "_surface' already");
+      }
+      surfaces.push_back(j);
+    }
+  }
   ModelDefinition m;
-  m.model = SelectOutputs(model, rows);
+  m.model = SelectOutputs(model, rows, surfaces);
   m.source = def->model_path;
   const Eigen::VectorXd nominal = model->nominal_parameters();
   for (int j = 0; j < sig.num_parameters(); ++j) {
@@ -168,7 +190,7 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   m.output_channels = m.model->signature().outputs;
   m.state_units.assign(sig.num_states(), "");
   m.input_units.assign(sig.num_inputs(), "");
-  m.output_units.assign(rows.size(), "");
+  m.output_units.assign(m.model->signature().outputs.size(), "");
   def->model = std::move(m);
   // The result names its parameters as the set's derivatives: it carries the identity
   // mapping, so that the estimate links back as a derivative set (LoadEstimateResult).

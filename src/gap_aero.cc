@@ -25,9 +25,9 @@ std::shared_ptr<const Model> WithAeroEffects(const Model& model,
   if (const auto* a = dynamic_cast<const aircraft::AircraftModel*>(&model)) {
     return a->WithAeroEffects(effects);
   }
-  std::vector<int> rows;
-  if (const auto base = SelectedOutputsBase(model, &rows)) {
-    return SelectOutputs(WithAeroEffects(*base, effects), rows);
+  std::vector<int> rows, surfaces;
+  if (const auto base = SelectedOutputsBase(model, &rows, &surfaces)) {
+    return SelectOutputs(WithAeroEffects(*base, effects), rows, surfaces);
   }
   if (const auto* i = dynamic_cast<const InstrumentedModel*>(&model)) {
     if (!i->has_segment_constant()) {

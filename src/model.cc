@@ -10,8 +10,9 @@ namespace {
 
 class SelectedOutputsModel final : public Model {
  public:
-  SelectedOutputsModel(std::shared_ptr<const Model> base, std::vector<int> outputs)
-      : base_(std::move(base)), rows_(std::move(outputs)) {
+  SelectedOutputsModel(std::shared_ptr<const Model> base, std::vector<int> outputs,
+                       std::vector<int> surfaces)
+      : base_(std::move(base)), rows_(std::move(outputs)), surfaces_(std::move(surfaces)) {
     signature_ = base_->signature();
     signature_.outputs.clear();
     std::vector<bool> taken(base_->num_outputs(), false);
@@ -23,10 +24,20 @@ class SelectedOutputsModel final : public Model {
       taken[i] = true;
       signature_.outputs.push_back(base_->signature().outputs[i]);
     }
+    std::vector<bool> echoed(base_->num_inputs(), false);
+    for (int j : surfaces_) {
+      if (j < 0 || j >= base_->num_inputs() || echoed[j]) {
+        throw std::invalid_argument("SelectOutputs: surface input index " + std::to_string(j) +
+                                    " is out of range or repeated");
+      }
+      echoed[j] = true;
+      signature_.outputs.push_back(base_->signature().inputs[j] + "_surface");
+    }
   }
   const ModelSignature& signature() const override { return signature_; }
   const std::shared_ptr<const Model>& base() const { return base_; }
   const std::vector<int>& rows() const { return rows_; }
+  const std::vector<int>& surfaces() const { return surfaces_; }
   JacobianMethod jacobian_method() const override { return base_->jacobian_method(); }
   std::vector<OutputDelay> output_delays() const override {
     std::vector<OutputDelay> kept;
@@ -45,7 +56,7 @@ class SelectedOutputsModel final : public Model {
  private:
   friend class SelectedOutputsEvaluator;
   std::shared_ptr<const Model> base_;
-  std::vector<int> rows_;
+  std::vector<int> rows_, surfaces_;
   ModelSignature signature_;
 };
 
@@ -80,8 +91,9 @@ class SelectedOutputsEvaluator final : public ModelEvaluator {
     b.wrt_input = jac.wrt_input ? hu_.data() : nullptr;
     b.wrt_parameters = jac.wrt_parameters ? hp_.data() : nullptr;
     if (!base_->Outputs(point, y_.data(), b)) return false;
-    const int ny = static_cast<int>(m_.rows_.size());
-    for (int r = 0; r < ny; ++r) {
+    const int nr = static_cast<int>(m_.rows_.size());
+    const int ny = nr + static_cast<int>(m_.surfaces_.size());
+    for (int r = 0; r < nr; ++r) {
       const int i = m_.rows_[r];
       y[r] = y_[i];
       for (int c = 0; jac.wrt_state && c < nx_; ++c) jac.wrt_state[r + c * ny] = hx_[i + c * nyb_];
@@ -89,6 +101,14 @@ class SelectedOutputsEvaluator final : public ModelEvaluator {
       for (int c = 0; jac.wrt_parameters && c < np_; ++c) {
         jac.wrt_parameters[r + c * ny] = hp_[i + c * nyb_];
       }
+    }
+    // A surface row: y = u_j, whose only derivative is ∂y/∂u_j = 1.
+    for (int r = nr; r < ny; ++r) {
+      const int j = m_.surfaces_[r - nr];
+      y[r] = point.input[j];
+      for (int c = 0; jac.wrt_state && c < nx_; ++c) jac.wrt_state[r + c * ny] = 0.0;
+      for (int c = 0; jac.wrt_input && c < nu_; ++c) jac.wrt_input[r + c * ny] = c == j ? 1.0 : 0.0;
+      for (int c = 0; jac.wrt_parameters && c < np_; ++c) jac.wrt_parameters[r + c * ny] = 0.0;
     }
     return true;
   }
@@ -100,11 +120,17 @@ class SelectedOutputsEvaluator final : public ModelEvaluator {
                                yt_.data())) {
       return false;
     }
-    const int ny = static_cast<int>(m_.rows_.size());
-    for (int r = 0; r < ny; ++r) {
+    const int nr = static_cast<int>(m_.rows_.size());
+    const int ny = nr + static_cast<int>(m_.surfaces_.size());
+    for (int r = 0; r < nr; ++r) {
       const int i = m_.rows_[r];
       y[r] = y_[i];
       for (int d = 0; d < num_directions; ++d) y_tangent[r + d * ny] = yt_[i + d * nyb_];
+    }
+    // A surface row depends on neither the state nor θ.
+    for (int r = nr; r < ny; ++r) {
+      y[r] = point.input[m_.surfaces_[r - nr]];
+      for (int d = 0; d < num_directions; ++d) y_tangent[r + d * ny] = 0.0;
     }
     return true;
   }
@@ -123,14 +149,17 @@ std::unique_ptr<ModelEvaluator> SelectedOutputsModel::NewEvaluator() const {
 }  // namespace
 
 std::shared_ptr<const Model> SelectOutputs(std::shared_ptr<const Model> base,
-                                           std::vector<int> outputs) {
-  return std::make_shared<SelectedOutputsModel>(std::move(base), std::move(outputs));
+                                           std::vector<int> outputs, std::vector<int> surfaces) {
+  return std::make_shared<SelectedOutputsModel>(std::move(base), std::move(outputs),
+                                                std::move(surfaces));
 }
 
-std::shared_ptr<const Model> SelectedOutputsBase(const Model& model, std::vector<int>* outputs) {
+std::shared_ptr<const Model> SelectedOutputsBase(const Model& model, std::vector<int>* outputs,
+                                                 std::vector<int>* surfaces) {
   const auto* selected = dynamic_cast<const SelectedOutputsModel*>(&model);
   if (selected == nullptr) return nullptr;
   if (outputs != nullptr) *outputs = selected->rows();
+  if (surfaces != nullptr) *surfaces = selected->surfaces();
   return selected->base();
 }
 

@@ -36,6 +36,8 @@ set(MLID_TESTS
   gap_aero_family_test
   gap_buffet_test
   gap_family_test
+  gap_lateral_family_test
+  gap_surface_test
   gap_test
   gap_turbulence_test
   gauss_newton_test

@@ -226,69 +226,6 @@ TEST(GapFamily, NullCasesAcceptNothing) {
 // diagnosis must find control_shaping on da with n ≈ 2, and the time to bank to 5° on the
 // proof record — several times too short in the simulator — must come within 10 % of the
 // airplane's with the fix.
-namespace lateral {
-
-const double kNoise = 0.002;  // beta p r phi [rad, rad/s]; ay 0.05 m/s²
-
-double Noise(const std::string& output) { return output == "ay" ? 0.05 : kNoise; }
-
-// Writes the four records and the lateral simulator case; returns the case path.
-std::string WriteCase(const std::string& dir) {
-  struct Flight {
-    double aileron, rudder, pulse_s, duration_s;
-    InputSignal::Shape shape;
-  };
-  const Flight flights[4] = {{0.02, 0.02, 1.5, 10.0, InputSignal::Shape::kDoublet},
-                             {-0.04, -0.015, 1.2, 10.0, InputSignal::Shape::kDoublet},
-                             {0.06, 0.01, 1.0, 10.0, InputSignal::Shape::kDoublet},
-                             {0.015, 0.0, 1.0, 14.0, InputSignal::Shape::kStep}};
-  std::string records;
-  for (int r = 0; r < 4; ++r) {
-    aircraft::FlightCase flight = aircraft::LoadFlightCase(kDir + "/flight_bank_to_bank.toml");
-    flight.noise.clear();
-    flight.turbulence.reset();
-    flight.programme.reset();
-    flight.sample_time_s = 0.04;
-    flight.duration_s = flights[r].duration_s;
-    flight.signals.clear();
-    InputSignal da;
-    da.shape = flights[r].shape;
-    da.amplitude = flights[r].aileron;
-    da.pulse_s = flights[r].pulse_s;
-    da.start_s = 1.0;
-    flight.signals.push_back({"da", da});
-    if (flights[r].rudder != 0.0) {
-      InputSignal dr;
-      dr.shape = InputSignal::Shape::kDoublet;
-      dr.amplitude = flights[r].rudder;
-      dr.pulse_s = 1.0;
-      dr.start_s = 6.0;
-      flight.signals.push_back({"dr", dr});
-    }
-    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
-    const std::string file = "lateral_" + std::to_string(r) + ".csv";
-    WriteCsvRecord(result.record, dir + "/" + file);
-    records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
-  }
-  const std::string path = dir + "/lateral.toml";
-  std::ofstream out(path);
-  out << "[case]\nname = \"Navion simulator, lateral\"\n[aircraft]\nflight = \"" << kDir
-      << "/flight_bank_to_bank.toml\"\nreduction = \"lateral-directional\"\n"
-      << "outputs = [\"beta\", \"p\", \"r\", \"phi\", \"ay\"]\n"
-      << "estimate = [\"Clbeta\", \"Clp\", \"Clda\", \"Cnbeta\", \"Cnr\", \"Cndr\"]\n"
-      << records;
-  return path;
-}
-
-// The first time |φ| reaches `angle` after t = 1 s (the step), NaN if never.
-double TimeToBank(const Eigen::VectorXd& t, const Eigen::RowVectorXd& phi, double angle) {
-  for (Eigen::Index k = 0; k < t.size(); ++k) {
-    if (t[k] >= 1.0 && std::abs(phi[k]) >= angle) return t[k] - 1.0;
-  }
-  return std::nan("");
-}
-
-}  // namespace lateral
 
 TEST(GapFamily, AileronShapingIsTheMemoCase) {
   const std::string dir = testing::TempDir() + "/" MLID_GAP_TEST_NAME "_lateral";
@@ -313,26 +250,8 @@ TEST(GapFamily, AileronShapingIsTheMemoCase) {
     theta.Add(p);
   }
   // The airplane: the records flown by the shaped model, plus noise.
-  CaseDefinition airplane = sim;
-  {
-    std::vector<Segment> flown = sim.segments;
-    for (Segment& s : flown) {
-      s.initial_state = truth.InitialState(s.initial_state, s.inputs.col(0), theta.values());
-      s.initial_state_free.assign(static_cast<size_t>(truth.num_states()), false);
-    }
-    const EstimationSummary p = PredictOutputError(truth, theta, flown);
-    ASSERT_EQ(p.model_outputs.size(), sim.segments.size()) << p.message;
-    std::mt19937_64 rng(31);
-    std::normal_distribution<double> noise(0.0, 1.0);
-    const std::vector<std::string>& outputs = truth.signature().outputs;
-    for (size_t s = 0; s < sim.segments.size(); ++s) {
-      Eigen::MatrixXd z = p.model_outputs[s];
-      for (int k = 0; k < z.cols(); ++k) {
-        for (int i = 0; i < z.rows(); ++i) z(i, k) += lateral::Noise(outputs[i]) * noise(rng);
-      }
-      airplane.segments[s].measurements = z;
-    }
-  }
+  const CaseDefinition airplane =
+      FlownBy(sim, sim.segments, truth, theta, 31, true, 1, lateral::Noise);
   const GapSummary g = DiagnoseGap(airplane, roles);
   std::printf("%s", g.BriefReport().c_str());
   ASSERT_FALSE(g.candidates.empty());

@@ -8,6 +8,7 @@
 
 #include <gtest/gtest.h>
 
+#include <cmath>
 #include <cstdint>
 #include <filesystem>
 #include <fstream>
@@ -21,6 +22,7 @@
 #include "mlid/gap.h"
 #include "mlid/instruments.h"
 #include "mlid/io/record_writer.h"
+#include "mlid/manoeuvre.h"
 #include "mlid/output_error.h"
 
 // The scratch folder of the records, one per test program (they may run at once).
@@ -42,8 +44,10 @@ double NoiseStd(const std::string& output) {
 }
 
 // Three clean 12 s, 25 Hz elevator 3-2-1-1 records of different amplitude and pulse, and the
-// simulator case that reads them (the flight file's derivative set, longitudinal).
-std::string WriteRecordsAndCase(const std::string& dir) {
+// simulator case that reads them (the flight file's derivative set, longitudinal). With
+// `surfaces` the records measure the elevator's position too (channel "de_surface", the
+// case's `surfaces = ["de"]`).
+std::string WriteRecordsAndCase(const std::string& dir, bool surfaces = false) {
   const double amplitude[3] = {0.02, -0.025, 0.03};
   const double pulse[3] = {0.6, 0.5, 0.4};
   std::string records;
@@ -57,7 +61,14 @@ std::string WriteRecordsAndCase(const std::string& dir) {
       signal.amplitude = amplitude[r];
       signal.pulse_s = pulse[r];
     }
-    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
+    aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
+    if (surfaces) {
+      Channel surface;
+      surface.name = "de_surface";
+      surface.si_unit = "rad";
+      surface.values = result.record.values("de");
+      result.record.AddChannel(surface);
+    }
     const std::string file = "airplane_" + std::to_string(r) + ".csv";
     WriteCsvRecord(result.record, dir + "/" + file);
     records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
@@ -68,7 +79,7 @@ std::string WriteRecordsAndCase(const std::string& dir) {
       << "/flight_3211.toml\"\nreduction = \"longitudinal\"\n"
       << "outputs = [\"V\", \"alpha\", \"q\", \"theta\", \"ax\", \"az\"]\n"
       << "estimate = [\"CD0\", \"CLalpha\", \"Cmalpha\", \"Cmq\", \"Cmde\"]\n"
-      << records;
+      << (surfaces ? "surfaces = [\"de\"]\n" : "") << records;
   return path;
 }
 
@@ -83,13 +94,13 @@ const CaseDefinition& Simulator() {
 
 // `c` with its records' measurements replaced by what `truth` (with `theta`) flies on
 // `flown` (the same records, with any inputs the truth reads beside the case's), plus
-// seeded white noise of NoiseStd. `control_effects`: `truth` is a ControlEffectsModel, whose
-// states start in equilibrium with the first command. `substeps`: RK4 steps per sample for
-// the flight (a Padé delay shorter than 1.5 sample intervals needs more than one to be
-// integrated stably).
+// seeded white noise of `noise_std` (NoiseStd by default). `control_effects`: `truth` is a
+// ControlEffectsModel, whose states start in equilibrium with the first command.
+// `substeps`: RK4 steps per sample for the flight (a Padé delay shorter than 1.5 sample
+// intervals needs more than one to be integrated stably).
 CaseDefinition FlownBy(CaseDefinition c, std::vector<Segment> flown, const Model& truth,
                        const ParameterSet& theta, std::uint64_t seed, bool control_effects,
-                       int substeps = 1) {
+                       int substeps = 1, double (*noise_std)(const std::string&) = NoiseStd) {
   if (control_effects) {
     const auto& wrapped = dynamic_cast<const aircraft::ControlEffectsModel&>(truth);
     for (Segment& s : flown) {
@@ -99,6 +110,10 @@ CaseDefinition FlownBy(CaseDefinition c, std::vector<Segment> flown, const Model
   }
   OutputErrorOptions options;
   options.integrator.substeps = substeps;
+  // R given: only the outputs are wanted, and a clean record may reproduce a channel exactly
+  // (a surface channel copied from its command).
+  options.noise = NoiseCovariance::kGiven;
+  options.noise_covariance = Eigen::MatrixXd::Identity(truth.num_outputs(), truth.num_outputs());
   const EstimationSummary p = PredictOutputError(truth, theta, flown, options);
   EXPECT_EQ(p.model_outputs.size(), c.segments.size()) << p.message;
   std::mt19937_64 rng(seed);
@@ -107,7 +122,7 @@ CaseDefinition FlownBy(CaseDefinition c, std::vector<Segment> flown, const Model
   for (size_t s = 0; s < c.segments.size() && s < p.model_outputs.size(); ++s) {
     Eigen::MatrixXd z = p.model_outputs[s];
     for (int k = 0; k < z.cols(); ++k) {
-      for (int i = 0; i < z.rows(); ++i) z(i, k) += NoiseStd(outputs[i]) * noise(rng);
+      for (int i = 0; i < z.rows(); ++i) z(i, k) += noise_std(outputs[i]) * noise(rng);
     }
     c.segments[s].measurements = z;
   }
@@ -116,10 +131,79 @@ CaseDefinition FlownBy(CaseDefinition c, std::vector<Segment> flown, const Model
 
 // The simulator case with its records replaced by what `truth` (with `theta`) flies from the
 // same initial conditions, plus seeded noise.
-CaseDefinition Airplane(const Model& truth, const ParameterSet& theta, std::uint64_t seed,
-                        bool control_effects, int substeps = 1) {
+[[maybe_unused]] CaseDefinition Airplane(const Model& truth, const ParameterSet& theta,
+                                         std::uint64_t seed, bool control_effects,
+                                         int substeps = 1) {
   return FlownBy(Simulator(), Simulator().segments, truth, theta, seed, control_effects, substeps);
 }
+
+// The lateral simulator (gap_family_test's aileron case, gap_lateral_family_test): the
+// Navion of examples/aircraft/flight_bank_to_bank.toml, lateral-directional, on four 25 Hz
+// records: aileron doublets of 0.02, −0.04 and 0.06 rad with rudder doublets of 0.02,
+// −0.015 and 0.01 rad from t = 6 s, and a 0.015 rad aileron step held for 13 s.
+namespace lateral {
+
+inline constexpr double kNoise = 0.002;  // beta p r phi [rad, rad/s]; ay 0.05 m/s²
+
+inline double Noise(const std::string& output) { return output == "ay" ? 0.05 : kNoise; }
+
+// Writes the four records and the lateral simulator case; returns the case path.
+inline std::string WriteCase(const std::string& dir) {
+  struct Flight {
+    double aileron, rudder, pulse_s, duration_s;
+    InputSignal::Shape shape;
+  };
+  const Flight flights[4] = {{0.02, 0.02, 1.5, 10.0, InputSignal::Shape::kDoublet},
+                             {-0.04, -0.015, 1.2, 10.0, InputSignal::Shape::kDoublet},
+                             {0.06, 0.01, 1.0, 10.0, InputSignal::Shape::kDoublet},
+                             {0.015, 0.0, 1.0, 14.0, InputSignal::Shape::kStep}};
+  std::string records;
+  for (int r = 0; r < 4; ++r) {
+    aircraft::FlightCase flight = aircraft::LoadFlightCase(kDir + "/flight_bank_to_bank.toml");
+    flight.noise.clear();
+    flight.turbulence.reset();
+    flight.programme.reset();
+    flight.sample_time_s = 0.04;
+    flight.duration_s = flights[r].duration_s;
+    flight.signals.clear();
+    InputSignal da;
+    da.shape = flights[r].shape;
+    da.amplitude = flights[r].aileron;
+    da.pulse_s = flights[r].pulse_s;
+    da.start_s = 1.0;
+    flight.signals.push_back({"da", da});
+    if (flights[r].rudder != 0.0) {
+      InputSignal dr;
+      dr.shape = InputSignal::Shape::kDoublet;
+      dr.amplitude = flights[r].rudder;
+      dr.pulse_s = 1.0;
+      dr.start_s = 6.0;
+      flight.signals.push_back({"dr", dr});
+    }
+    const aircraft::FlightCaseResult result = aircraft::SimulateFlightCase(flight);
+    const std::string file = "lateral_" + std::to_string(r) + ".csv";
+    WriteCsvRecord(result.record, dir + "/" + file);
+    records += "[[records]]\nfile = \"" + file + "\"\ninitial_state = \"measured\"\n";
+  }
+  const std::string path = dir + "/lateral.toml";
+  std::ofstream out(path);
+  out << "[case]\nname = \"Navion simulator, lateral\"\n[aircraft]\nflight = \"" << kDir
+      << "/flight_bank_to_bank.toml\"\nreduction = \"lateral-directional\"\n"
+      << "outputs = [\"beta\", \"p\", \"r\", \"phi\", \"ay\"]\n"
+      << "estimate = [\"Clbeta\", \"Clp\", \"Clda\", \"Cnbeta\", \"Cnr\", \"Cndr\"]\n"
+      << records;
+  return path;
+}
+
+// The first time |φ| reaches `angle` after t = 1 s (the step), NaN if never.
+inline double TimeToBank(const Eigen::VectorXd& t, const Eigen::RowVectorXd& phi, double angle) {
+  for (Eigen::Index k = 0; k < t.size(); ++k) {
+    if (t[k] >= 1.0 && std::abs(phi[k]) >= angle) return t[k] - 1.0;
+  }
+  return std::nan("");
+}
+
+}  // namespace lateral
 
 const std::vector<GapRole> kRoles = {GapRole::kIdentify, GapRole::kIdentify, GapRole::kProof};
 

@@ -158,16 +158,24 @@ class Model {
 };
 
 /// The model with only some of its outputs (`outputs`: indices into the base's, in the
-/// order wanted; each once): the states, inputs, parameters, constants, delays and
-/// per-segment parameters are the base's, h keeps the chosen rows with their exact
-/// Jacobians. For a model whose outputs are fixed (AircraftModel) fitted to a record that
-/// measures fewer. Throws std::invalid_argument for an index out of range or repeated.
+/// order wanted; each once), followed by the inputs `surfaces` (indices into the base's
+/// inputs; each once) as outputs of their own, named "<input>_surface": y = u_j, the
+/// position the base model sees (a recorded surface position; under a ControlEffectsModel
+/// it is the surface the effects put out, so a record that measures it shows them
+/// directly). The states, inputs, parameters, constants, delays and per-segment
+/// parameters are the base's; h keeps the chosen rows with their exact Jacobians. For a
+/// model whose outputs are fixed (AircraftModel) fitted to a record that measures fewer
+/// (or its surfaces too). Throws std::invalid_argument for an index out of range or
+/// repeated.
 std::shared_ptr<const Model> SelectOutputs(std::shared_ptr<const Model> base,
-                                           std::vector<int> outputs);
-/// The base of a model SelectOutputs made, and in *outputs (when not null) the rows it
-/// keeps; null for any other model (to rebuild the model on another base).
+                                           std::vector<int> outputs,
+                                           std::vector<int> surfaces = {});
+/// The base of a model SelectOutputs made, and in *outputs and *surfaces (when not null)
+/// the rows and the surface inputs it keeps; null for any other model (to rebuild the
+/// model on another base).
 std::shared_ptr<const Model> SelectedOutputsBase(const Model& model,
-                                                 std::vector<int>* outputs = nullptr);
+                                                 std::vector<int>* outputs = nullptr,
+                                                 std::vector<int>* surfaces = nullptr);
 
 /// Index of `name` in `names`, or -1.
 int IndexOf(const std::vector<std::string>& names, const std::string& name);
