@@ -81,11 +81,8 @@ void CaseReader::ReadInstruments(const toml::value& section, const CaseDefinitio
       term.prior.names.clear();
       term.parameter = ReadInstrumentValue(*v, where + "." + k.key, &term.per_segment, &term.prior);
       term.where = v;
-      if (k.kind == InstrumentTerm::Kind::kDelay && def.method == EstimationMethod::kFilterError) {
-        Fail(*v, where +
-                     ".delay: a time delay is estimated by output error only (the filters "
-                     "would need the state at t - tau); this case is \"filter-error\"");
-      }
+      // A delay with method "filter-error" is the time-varying filter's (filter =
+      // "extended"); the estimator refuses it for the steady-state filters, naming that.
       pending_instruments_.push_back(term);
     }
     ReadSensorPosition(*table, where, output, def);

@@ -65,10 +65,19 @@ StepMap::StepMap(const IntegratorOptions& options, int num_states)
 bool StepMap::Step(ModelEvaluator& evaluator, const Segment& segment, int k,
                    const double* parameters, const int* parameter_direction, Eigen::VectorXd* x,
                    Eigen::MatrixXd* tangent, double* fail_time) {
+  return StepPart(evaluator, segment, k, 0.0, 1.0, parameters, parameter_direction, x, tangent,
+                  fail_time);
+}
+
+bool StepMap::StepPart(ModelEvaluator& evaluator, const Segment& segment, int k, double from,
+                       double to, const double* parameters, const int* parameter_direction,
+                       Eigen::VectorXd* x, Eigen::MatrixXd* tangent, double* fail_time) {
   const Tableau& tab = TableauFor(options_.method);
   const int substeps = options_.substeps;
   const double dt = segment.sample_time_s;
-  const double h = dt / substeps;
+  // With from = 0 and to = 1 every expression below is Step's to the last bit.
+  const double part = to - from;
+  const double h = part * dt / substeps;
   const double t0 = segment.time_s[0];
   const bool zoh =
       options_.input_interpolation == IntegratorOptions::InputInterpolation::kZeroOrderHold;
@@ -93,7 +102,7 @@ bool StepMap::Step(ModelEvaluator& evaluator, const Segment& segment, int k,
         x_stage_.noalias() += (h * tab.a[st][j]) * k_.col(j);
         if (tangent) x_stage_tangent_.noalias() += (h * tab.a[st][j]) * k_tangent_[j];
       }
-      const double frac = (sub + tab.c[st]) / substeps;
+      const double frac = from + part * ((sub + tab.c[st]) / substeps);
       if (zoh || !inputs) {
         u_stage_ = u0;
       } else {

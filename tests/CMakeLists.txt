@@ -28,6 +28,7 @@ set(MLID_TESTS
   equation_error_test
   expression_test
   extended_kalman_test
+  filter_error_delay_test
   filter_error_extended_monte_carlo_test
   filter_error_monte_carlo_test
   filter_error_test

@@ -80,6 +80,17 @@ class StepMap {
             const int* parameter_direction, Eigen::VectorXd* x, Eigen::MatrixXd* tangent,
             double* fail_time);
 
+  /// Step over part of the interval: advances *x from t_k + from · Δt to t_k + to · Δt
+  /// (0 ≤ from ≤ to ≤ 1) in `substeps` equal steps of (to − from) Δt / substeps, the
+  /// input interpolated within the sample interval as Step does (fraction from +
+  /// (to − from) (i + c) / substeps at stage time c of step i). StepPart(…, 0, 1, …) is
+  /// Step, bit for bit; a zero-length part leaves x and the tangent unchanged. The
+  /// filter-error estimators split an interval at an instrument delay with it
+  /// (docs/filter-error-ekf.md §10).
+  bool StepPart(ModelEvaluator& evaluator, const Segment& segment, int k, double from, double to,
+                const double* parameters, const int* parameter_direction, Eigen::VectorXd* x,
+                Eigen::MatrixXd* tangent, double* fail_time);
+
  private:
   IntegratorOptions options_;
   int nx_;

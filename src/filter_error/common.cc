@@ -29,14 +29,16 @@ void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu) {
   }
 }
 
-void CheckSegments(const std::vector<Segment>& segments, const Model& model) {
+void CheckSegments(const std::vector<Segment>& segments, const Model& model, DelaySupport delays) {
   const ModelSignature& signature = model.signature();
   if (segments.empty()) throw InputError("filter error: no segments given");
   for (const OutputDelay& d : model.output_delays()) {
+    if (delays == DelaySupport::kSubSample) break;
     throw InputError("filter error: the time delay of output '" + signature.outputs[d.output] +
                      "' (parameter '" + signature.parameters[d.parameter] +
-                     "') is estimated by output error only; the filters would need the state "
-                     "at t - tau in their innovations");
+                     "') is taken by output error and by the time-varying filter only "
+                     "(filter = \"extended\"); this filter would need the state at t - tau "
+                     "in its innovations");
   }
   for (const Segment& seg : segments) {
     CheckSegment(seg, signature);

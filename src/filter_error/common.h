@@ -35,11 +35,23 @@ int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
 void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
 // Every filter's segments: at least one, each consistent with the model (CheckSegment)
 // and of at least 2 samples; InputError otherwise.
-/// The segments fit the model and have two samples or more; throws InputError too for
-/// what the filters do not take yet: an output delay (Model::output_delays), estimated
-/// by output error. Deleted samples (Segment::output_used) are taken: a filter leaves a
-/// deleted sample out of its measurement update (docs/filter-error.md, "Deleted samples").
-void CheckSegments(const std::vector<Segment>& segments, const Model& model);
+/// The segments fit the model and have two samples or more. An output delay
+/// (Model::output_delays) is refused unless `delays` names the filter that takes it
+/// (the time-varying filter, "extended"; docs/filter-error-ekf.md §10): the message
+/// then points at it. Deleted samples (Segment::output_used) are taken: a filter leaves
+/// a deleted sample out of its measurement update (docs/filter-error.md, "Deleted samples").
+enum class DelaySupport { kRefused, kSubSample };
+void CheckSegments(const std::vector<Segment>& segments, const Model& model,
+                   DelaySupport delays = DelaySupport::kRefused);
+
+// An instrument delay as the time-varying filter applies it: output `output` reads the
+// state at t_k − θ_parameter; `direction` is the delay's column among the filter's
+// directions (its index among the free θ), −1 when the delay is held.
+struct FilterDelay {
+  int output = -1;
+  int parameter = -1;
+  int direction = -1;
+};
 
 // Whether segment `seg` deletes a sample (its mask holds a 0; a mask of ones is no mask).
 bool DeletesSamples(const Segment& seg);

@@ -53,7 +53,10 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
                      std::to_string(p0.rows()) + "x" + std::to_string(p0.cols()) +
                      ", expected finite " + std::to_string(nx) + "x" + std::to_string(nx));
   }
-  filter_error::CheckSegments(segments, m);
+  filter_error::CheckSegments(segments, m,
+                              options.filter == FilterErrorOptions::Filter::kExtended
+                                  ? filter_error::DelaySupport::kSubSample
+                                  : filter_error::DelaySupport::kRefused);
   used_count.setZero(ny);
   for (const Segment& seg : segments) used_count += filter_error::UsedSamples(seg, ny);
   evaluator->SetDimensions(nx, ny, np);
@@ -120,7 +123,60 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
     }
   }
   MapPriors();
+  SetUpDelays();
   runs.resize(segments.size());
+}
+
+// A delay in 0 ≤ τ ≤ Δt splits the prediction interval before the sample it delays
+// (docs/filter-error-ekf.md §10); a longer one would need a stack of lagged states.
+void ExtendedFilterErrorProblem::Impl::SetUpDelays() {
+  const ModelSignature& sig = model.signature();
+  double dt_min = std::numeric_limits<double>::infinity();
+  std::string shortest;
+  for (const Segment& seg : segments) {
+    if (seg.sample_time_s < dt_min) {
+      dt_min = seg.sample_time_s;
+      shortest = seg.name;
+    }
+  }
+  for (const OutputDelay& od : model.output_delays()) {
+    filter_error::FilterDelay d;
+    d.output = od.output;
+    d.parameter = od.parameter;
+    for (size_t v = 0; v < free_theta.size(); ++v) {
+      if (free_theta[v] == od.parameter) d.direction = static_cast<int>(v);
+    }
+    const double tau = theta[od.parameter];
+    if (!(tau >= 0.0 && tau <= dt_min)) {
+      std::ostringstream os;
+      os << "filter error: the time delay of output '" << sig.outputs[od.output] << "' (parameter '"
+         << sig.parameters[od.parameter] << "') starts at " << tau
+         << " s; the time-varying filter takes 0 <= tau <= dt = " << dt_min << " s (segment '"
+         << shortest << "'): a longer delay would need lagged states, which it does not carry";
+      throw InputError(os.str());
+    }
+    if (d.direction >= 0) {
+      lower[d.direction] = std::max(lower[d.direction], 0.0);
+      upper[d.direction] = std::min(upper[d.direction], dt_min);
+    }
+    delays.push_back(d);
+  }
+}
+
+bool ExtendedFilterErrorProblem::Impl::DelaysInRange(const Segment& seg,
+                                                     std::string* message) const {
+  for (const filter_error::FilterDelay& d : delays) {
+    const double tau = theta[d.parameter];
+    if (tau >= 0.0 && tau <= seg.sample_time_s) continue;
+    std::ostringstream os;
+    os << "segment '" << seg.name << "': the time delay of output '"
+       << model.signature().outputs[d.output] << "' is " << tau
+       << " s, outside 0 <= tau <= dt = " << seg.sample_time_s
+       << " s that the time-varying filter takes";
+    *message = os.str();
+    return false;
+  }
+  return true;
 }
 
 // σ_i from the RMS of z − y of the start point's output-error simulation (K = 0).

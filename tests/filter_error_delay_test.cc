@@ -1,0 +1,439 @@
+// SPDX-License-Identifier: Apache-2.0
+// The instrument time delay in the time-varying filter (docs/filter-error-ekf.md §10):
+// τ = 0 is the filter without delay; the gradient, innovation and covariance
+// sensitivities (∂/∂τ included) against central differences of whole runs; a sub-sample
+// delay on a record with process noise recovered within its Cramér-Rao σ over 16 seeds;
+// with F = 0 the estimate against output error's (Catmull-Rom) one; the refusals; and
+// the case file's `[instruments.<output>] delay` with method "filter-error".
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstdio>
+#include <functional>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "mlid/case_file.h"
+#include "mlid/error.h"
+#include "mlid/filter_error.h"
+#include "mlid/instruments.h"
+#include "mlid/integrator.h"
+#include "mlid/model_file.h"
+#include "mlid/output_error.h"
+#include "short_period_model.h"
+#include "test_files.h"
+
+namespace mlid {
+namespace {
+
+using K = InstrumentTerm::Kind;
+
+constexpr double kDt = 0.05;        // record sample time [s]
+constexpr int kFine = 10;           // truth integrated on Δt / 10
+constexpr double kTau = 0.6 * kDt;  // the delay of alpha: 6 fine steps [s]
+const Eigen::Vector3d kSigma(2e-3, 3e-3, 0.08);
+
+ModelDefinition ShortPeriod() {
+  return ParseModelText(testing_models::kShortPeriodModel, "short_period.toml");
+}
+
+double Elevator(double t) {
+  return 0.03 * std::sin(2.0 * M_PI * 0.3 * t) + 0.02 * std::sin(2.0 * M_PI * 0.9 * t + 1.0) +
+         0.015 * std::sin(2.0 * M_PI * 1.7 * t + 2.0);
+}
+
+Segment MakeSegment(double dt, int count) {
+  Segment s;
+  s.name = "sp";
+  s.sample_time_s = dt;
+  s.time_s.resize(count);
+  s.inputs.resize(1, count);
+  for (int k = 0; k < count; ++k) {
+    s.time_s[k] = k * dt;
+    s.inputs(0, k) = Elevator(k * dt);
+  }
+  s.measurements = Eigen::MatrixXd::Zero(3, count);
+  s.initial_state = Eigen::VectorXd::Zero(2);
+  s.initial_state_free = {false, false};
+  return s;
+}
+
+// A record of `count` samples at kDt from the base model at its true parameters, with
+// continuous process noise of spectral density F Fᵀ (F = diag(f)) integrated on a grid
+// ten times finer (the input linear between the record's samples, as the estimator
+// takes it), alpha seen `tau` late (a whole number of fine steps; held at the first
+// sample before the record) and white measurement noise kSigma.
+Segment SimulateRecord(const Model& base, const Eigen::VectorXd& theta, const Eigen::Vector2d& f,
+                       double tau, int count, unsigned seed) {
+  Segment record = MakeSegment(kDt, count);
+  Segment fine = MakeSegment(kDt / kFine, (count - 1) * kFine + 1);
+  for (int n = 0; n < fine.num_samples(); ++n) {
+    const int k = std::min(n / kFine, count - 2);
+    const double a = static_cast<double>(n - k * kFine) / kFine;
+    fine.inputs(0, n) = (1.0 - a) * record.inputs(0, k) + a * record.inputs(0, k + 1);
+  }
+  std::mt19937_64 rng(seed);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  auto evaluator = base.NewEvaluator();
+  evaluator->SetDimensions(2, 3, base.num_parameters());
+  StepMap stepper(IntegratorOptions(), 2);
+  Eigen::MatrixXd states(2, fine.num_samples());
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(2);
+  std::vector<int> none(base.num_parameters(), -1);
+  const double h = kDt / kFine;
+  for (int n = 0; n < fine.num_samples(); ++n) {
+    states.col(n) = x;
+    if (n + 1 == fine.num_samples()) break;
+    double fail = 0.0;
+    EXPECT_TRUE(stepper.Step(*evaluator, fine, n, theta.data(), none.data(), &x, nullptr, &fail));
+    for (int i = 0; i < 2; ++i) x[i] += f[i] * std::sqrt(h) * normal(rng);
+  }
+  const int shift = static_cast<int>(std::lround(tau / h));
+  EXPECT_NEAR(shift * h, tau, 1e-12);
+  auto output = [&](int n) {
+    Eigen::VectorXd y(3);
+    ModelPoint point;
+    point.time_s = fine.time_s[n];
+    point.state = states.col(n).data();
+    point.input = fine.inputs.col(n).data();
+    point.parameters = theta.data();
+    EXPECT_TRUE(evaluator->Outputs(point, y.data(), {}));
+    return y;
+  };
+  for (int k = 0; k < count; ++k) {
+    record.measurements.col(k) = output(k * kFine);
+    record.measurements(0, k) = output(std::max(k * kFine - shift, 0))[0];
+    for (int i = 0; i < 3; ++i) record.measurements(i, k) += kSigma[i] * normal(rng);
+  }
+  return record;
+}
+
+Eigen::VectorXd TrueTheta() {
+  Eigen::VectorXd theta(5);
+  theta << -1.2, -0.15, -5.0, -1.8, -7.0;
+  return theta;
+}
+
+// The short-period model with instrument delays on `outputs` (their parameters appended
+// after the five aerodynamic ones, "alpha.delay", "q.delay").
+std::shared_ptr<InstrumentedModel> Delayed(const ModelDefinition& def,
+                                           const std::vector<int>& outputs) {
+  std::vector<InstrumentTerm> terms;
+  for (int o : outputs) terms.push_back({K::kDelay, o});
+  return std::make_shared<InstrumentedModel>(def.model, terms);
+}
+
+ParameterSet DelayParameters(const ModelDefinition& def, const Model& model,
+                             const std::vector<double>& values) {
+  ParameterSet set = def.parameters;
+  for (int j = def.model->num_parameters(); j < model.num_parameters(); ++j) {
+    Parameter p;
+    p.name = model.signature().parameters[j];
+    p.value = values[j - def.model->num_parameters()];
+    p.instrument = true;
+    set.Add(p);
+  }
+  return set;
+}
+
+ParameterSet ProcessNoise(double f11, double f22, bool free) {
+  ParameterSet f;
+  f.Add({"f11", f11});
+  f.Add({"f22", f22});
+  for (int e = 0; e < 2; ++e) f[e].free = free;
+  return f;
+}
+
+FilterErrorOptions Extended() {
+  FilterErrorOptions o;
+  o.filter = FilterErrorOptions::Filter::kExtended;
+  return o;
+}
+
+int IndexOfLabel(const std::vector<std::string>& labels, const std::string& name) {
+  for (size_t i = 0; i < labels.size(); ++i) {
+    if (labels[i] == name) return static_cast<int>(i);
+  }
+  return -1;
+}
+
+// τ = 0 (held or free): the cost, innovations, their covariances and every common
+// gradient entry are those of the filter on the model without delay, to round-off.
+TEST(FilterErrorDelay, ZeroDelayIsTheFilterWithoutDelay) {
+  const ModelDefinition def = ShortPeriod();
+  const Segment record =
+      SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03), 0.0, 300, 5);
+  FilterErrorOptions o = Extended();
+  o.extended.measurement_noise_sigma = {kSigma[0], kSigma[1], kSigma[2]};
+  ExtendedFilterErrorProblem plain(*def.model, def.parameters, ProcessNoise(0.005, 0.03, true),
+                                   {record}, o);
+  ExtendedFilterErrorEvaluation a;
+  std::string message;
+  ASSERT_TRUE(plain.Evaluate(plain.start(), true, &a, &message)) << message;
+  const auto model = Delayed(def, {0, 2});
+  for (const bool free : {false, true}) {
+    SCOPED_TRACE(free ? "tau free" : "tau held");
+    ParameterSet parameters = DelayParameters(def, *model, {0.0, 0.0});
+    parameters[5].free = parameters[6].free = free;
+    ExtendedFilterErrorProblem delayed(*model, parameters, ProcessNoise(0.005, 0.03, true),
+                                       {record}, o);
+    ExtendedFilterErrorEvaluation b;
+    ASSERT_TRUE(delayed.Evaluate(delayed.start(), true, &b, &message)) << message;
+    EXPECT_NEAR(b.cost, a.cost, 1e-12 * std::abs(a.cost));
+    EXPECT_LT((b.innovations[0] - a.innovations[0]).cwiseAbs().maxCoeff(), 1e-15);
+    double worst = 0.0;
+    for (size_t k = 0; k < a.innovation_covariances[0].size(); ++k) {
+      worst = std::max(
+          worst,
+          ((b.innovation_covariances[0][k] - a.innovation_covariances[0][k]).cwiseAbs().maxCoeff() /
+           a.innovation_covariances[0][k].cwiseAbs().maxCoeff()));
+    }
+    EXPECT_LT(worst, 1e-13);
+    for (int v = 0; v < plain.num_variables(); ++v) {
+      const int w = IndexOfLabel(delayed.labels(), plain.labels()[v]);
+      ASSERT_GE(w, 0) << plain.labels()[v];
+      EXPECT_NEAR(b.gradient[w], a.gradient[v], 1e-9 * std::max(1.0, std::abs(a.gradient[v])))
+          << plain.labels()[v];
+    }
+  }
+}
+
+// The exact sensitivities with two delays (alpha 0.6 Δt, az 0.25 Δt: two splits of
+// every interval), process noise and R free, against central differences of whole runs.
+// The delays' own columns follow the flow (∂z/∂τ = −f at the split, docs/filter-error-ekf.md
+// §10), which differs from the derivative of the RK4 map by O((λ Δt)⁴): they are held
+// to a looser bound, measured and printed.
+TEST(FilterErrorDelay, SensitivitiesMatchCentralDifferences) {
+  const ModelDefinition def = ShortPeriod();
+  const Segment record =
+      SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03), kTau, 300, 7);
+  const auto model = Delayed(def, {0, 2});
+  ParameterSet parameters = DelayParameters(def, *model, {kTau, 0.25 * kDt});
+  FilterErrorOptions o = Extended();
+  o.extended.curvature_difference = ExtendedFilterErrorOptions::CurvatureDifference::kCentral;
+  o.extended.initial_covariance = Eigen::Vector2d(1e-6, 4e-6).asDiagonal();
+  ExtendedFilterErrorProblem problem(*model, parameters, ProcessNoise(0.005, 0.03, true), {record},
+                                     o);
+  ASSERT_EQ(problem.labels()[5], "alpha.delay");
+  ASSERT_EQ(problem.labels()[6], "az.delay");
+  Eigen::VectorXd p = problem.start();
+  p[0] = -1.1;  // away from the truth: innovations not white
+  p[4] = -6.5;
+  ExtendedFilterErrorEvaluation at;
+  std::string message;
+  ASSERT_TRUE(problem.Evaluate(p, true, &at, &message, true)) << message;
+  const int n = problem.num_variables();
+  for (int v = 0; v < n; ++v) {
+    const bool delay = v == 5 || v == 6;
+    const double tolerance = delay ? 2e-4 : 1e-6;
+    const double h = 1e-5 * std::max(std::abs(p[v]), 1e-3);
+    Eigen::VectorXd pp = p, pm = p;
+    pp[v] += h;
+    pm[v] -= h;
+    ExtendedFilterErrorEvaluation ep, em;
+    ASSERT_TRUE(problem.Evaluate(pp, false, &ep, &message)) << message;
+    ASSERT_TRUE(problem.Evaluate(pm, false, &em, &message)) << message;
+    const double dcost = (ep.cost - em.cost) / (2.0 * h);
+    const double gradient_error = std::abs(at.gradient[v] - dcost) / std::max(std::abs(dcost), 1.0);
+    EXPECT_LT(gradient_error, tolerance)
+        << problem.labels()[v] << ": gradient " << at.gradient[v] << ", central " << dcost;
+    const Eigen::MatrixXd fd = (ep.innovations[0] - em.innovations[0]) / (2.0 * h);
+    const Eigen::Map<const Eigen::VectorXd> fd_column(fd.data(), fd.size());
+    const Eigen::VectorXd exact = at.innovation_sensitivities[0].col(v);
+    const double error = (exact - fd_column).cwiseAbs().maxCoeff() /
+                         std::max(fd_column.cwiseAbs().maxCoeff(), 1e-300);
+    EXPECT_LT(error, tolerance) << problem.labels()[v] << ": innovations";
+    double worst = 0.0, size = 0.0;
+    for (size_t k = 0; k < at.innovation_covariances[0].size(); ++k) {
+      const Eigen::MatrixXd fdb =
+          (ep.innovation_covariances[0][k] - em.innovation_covariances[0][k]) / (2.0 * h);
+      const Eigen::MatrixXd& db = at.covariance_sensitivities[0][k * n + v];
+      worst = std::max(worst, (db - fdb).cwiseAbs().maxCoeff());
+      size = std::max(size, fdb.cwiseAbs().maxCoeff());
+    }
+    EXPECT_LE(worst, tolerance * std::max(size, 1e-300)) << problem.labels()[v] << ": covariance";
+    if (delay) {
+      std::printf("%-12s gradient %.3e relative, innovations %.3e, covariance %.3e\n",
+                  problem.labels()[v].c_str(), gradient_error, error,
+                  worst / std::max(size, 1e-300));
+    }
+  }
+}
+
+// A delay of 0.6 Δt on alpha in records with process noise: over 16 seeds the estimate
+// is unbiased (|mean − τ| ≤ 3 s/√16) and its scatter s matches the mean Cramér-Rao σ
+// (s/σ within [0.6, 1.5], the 95 % range of s/σ for 16 seeds is about [0.66, 1.34]).
+TEST(FilterErrorDelay, MonteCarloRecoversASubSampleDelayWithProcessNoise) {
+  const ModelDefinition def = ShortPeriod();
+  const auto model = Delayed(def, {0});
+  const ParameterSet parameters = DelayParameters(def, *model, {0.2 * kDt});
+  const int seeds = 16;
+  std::vector<double> tau(seeds), sigma(seeds), f22(seeds);
+  for (int seed = 0; seed < seeds; ++seed) {
+    const Segment record = SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03),
+                                          kTau, 600, 100 + seed);
+    const EstimationSummary s = EstimateFilterError(
+        *model, parameters, ProcessNoise(0.01, 0.01, true), {record}, Extended());
+    ASSERT_TRUE(s.converged()) << s.message;
+    ASSERT_EQ(s.parameters[5].name, "alpha.delay");
+    tau[seed] = s.parameters[5].value;
+    sigma[seed] = s.parameters[5].cramer_rao_sigma;
+    f22[seed] = s.parameters[7].value;
+  }
+  double mean = 0.0, mean_sigma = 0.0;
+  for (int i = 0; i < seeds; ++i) {
+    mean += tau[i] / seeds;
+    mean_sigma += sigma[i] / seeds;
+  }
+  double var = 0.0;
+  for (int i = 0; i < seeds; ++i) var += (tau[i] - mean) * (tau[i] - mean) / (seeds - 1);
+  const double scatter = std::sqrt(var);
+  std::printf(
+      "tau: truth %.5f s, mean %.5f s, scatter %.3e s, mean CR sigma %.3e s, s/sigma %.3f\n", kTau,
+      mean, scatter, mean_sigma, scatter / mean_sigma);
+  EXPECT_LT(std::abs(mean - kTau), 3.0 * scatter / std::sqrt(seeds));
+  EXPECT_GT(scatter / mean_sigma, 0.6);
+  EXPECT_LT(scatter / mean_sigma, 1.5);
+}
+
+// With F = 0 the filter is output error: its delay estimate against output error's,
+// which interpolates the simulated outputs (Catmull-Rom) where the filter integrates to
+// the split; they agree to a small fraction of σ.
+TEST(FilterErrorDelay, WithoutProcessNoiseTheDelayIsOutputErrorsEstimate) {
+  const ModelDefinition def = ShortPeriod();
+  const auto model = Delayed(def, {0});
+  const ParameterSet parameters = DelayParameters(def, *model, {0.2 * kDt});
+  const Segment record =
+      SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.0, 0.0), kTau, 600, 41);
+  const EstimationSummary fe =
+      EstimateFilterError(*model, parameters, ProcessNoise(0.0, 0.0, false), {record}, Extended());
+  ASSERT_TRUE(fe.converged()) << fe.message;
+  const EstimationSummary oe = EstimateOutputError(*model, parameters, {record});
+  ASSERT_TRUE(oe.converged()) << oe.message;
+  const double sigma = oe.parameters[5].cramer_rao_sigma;
+  std::printf(
+      "tau: filter error %.6f s (sigma %.3e), output error %.6f s (sigma %.3e), "
+      "difference %.3f sigma\n",
+      fe.parameters[5].value, fe.parameters[5].cramer_rao_sigma, oe.parameters[5].value, sigma,
+      (fe.parameters[5].value - oe.parameters[5].value) / sigma);
+  EXPECT_LT(std::abs(fe.parameters[5].value - oe.parameters[5].value), 0.1 * sigma);
+  EXPECT_NEAR(fe.parameters[5].cramer_rao_sigma, sigma, 0.05 * sigma);
+  for (int j = 0; j < 5; ++j) {
+    EXPECT_LT(std::abs(fe.parameters[j].value - oe.parameters[j].value),
+              0.1 * oe.parameters[j].cramer_rao_sigma)
+        << oe.parameters[j].name;
+  }
+}
+
+std::string ErrorOf(const std::function<void()>& run) {
+  try {
+    run();
+  } catch (const InputError& e) {
+    return e.what();
+  }
+  ADD_FAILURE() << "no InputError";
+  return "";
+}
+
+// A delay beyond one sample, and a delay in a filter that does not take it: refused
+// with the output, the parameter and the bound.
+TEST(FilterErrorDelay, RefusesWhatItDoesNotTake) {
+  const ModelDefinition def = ShortPeriod();
+  const auto model = Delayed(def, {0});
+  const Segment record =
+      SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03), kTau, 100, 3);
+  const std::string longer = ErrorOf([&] {
+    EstimateFilterError(*model, DelayParameters(def, *model, {1.4 * kDt}),
+                        ProcessNoise(0.01, 0.01, true), {record}, Extended());
+  });
+  EXPECT_NE(longer.find("time delay of output 'alpha' (parameter 'alpha.delay') starts at 0.07 s"),
+            std::string::npos)
+      << longer;
+  EXPECT_NE(longer.find("0 <= tau <= dt = 0.05 s (segment 'sp')"), std::string::npos) << longer;
+  EXPECT_NE(longer.find("lagged states"), std::string::npos) << longer;
+  const std::string negative = ErrorOf([&] {
+    EstimateFilterError(*model, DelayParameters(def, *model, {-0.01}),
+                        ProcessNoise(0.01, 0.01, true), {record}, Extended());
+  });
+  EXPECT_NE(negative.find("starts at -0.01 s"), std::string::npos) << negative;
+  for (const auto filter : {FilterErrorOptions::Filter::kDiscreteSteadyState,
+                            FilterErrorOptions::Filter::kSteadyState}) {
+    FilterErrorOptions o;
+    o.filter = filter;
+    const std::string message = ErrorOf([&] {
+      EstimateFilterError(*model, DelayParameters(def, *model, {kTau}),
+                          ProcessNoise(0.01, 0.01, true), {record}, o);
+    });
+    EXPECT_NE(message.find("time delay of output 'alpha'"), std::string::npos) << message;
+    EXPECT_NE(message.find("filter = \"extended\""), std::string::npos) << message;
+  }
+  // The bounds the optimiser sees are narrowed to [0, Δt].
+  ExtendedFilterErrorProblem problem(*model, DelayParameters(def, *model, {kTau}),
+                                     ProcessNoise(0.01, 0.01, true), {record}, Extended());
+  EXPECT_EQ(problem.lower()[5], 0.0);
+  EXPECT_EQ(problem.upper()[5], kDt);
+  // A point outside them (a user's) is reported, not extrapolated.
+  Eigen::VectorXd p = problem.start();
+  p[5] = 1.2 * kDt;
+  ExtendedFilterErrorEvaluation at;
+  std::string why;
+  EXPECT_FALSE(problem.Evaluate(p, false, &at, &why));
+  EXPECT_NE(why.find("outside 0 <= tau <= dt = 0.05 s"), std::string::npos) << why;
+}
+
+// `[instruments.alpha] delay` in a case with method "filter-error" and the time-varying
+// filter: read, and estimated near the truth.
+TEST(FilterErrorDelay, CaseFileTakesTheDelayWithTheTimeVaryingFilter) {
+  const ModelDefinition def = ShortPeriod();
+  const Segment record =
+      SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03), kTau, 400, 77);
+  const std::string dir = testing_files::TestDirectory("mlid_filter_error_delay_test");
+  std::ostringstream csv;
+  csv.precision(17);
+  csv << "time [s],de [rad],alpha [rad],q [rad/s],az [m/s^2]\n";
+  for (int k = 0; k < record.num_samples(); ++k) {
+    csv << record.time_s[k] << "," << record.inputs(0, k) << "," << record.measurements(0, k) << ","
+        << record.measurements(1, k) << "," << record.measurements(2, k) << "\n";
+  }
+  testing_files::WriteText(dir + "/record.csv", csv.str());
+  testing_files::WriteText(dir + "/model.toml", testing_models::kShortPeriodModel);
+  const std::string head = R"([case]
+name = "delay in the filter"
+model = "model.toml"
+method = "filter-error"
+
+[instruments]
+alpha = { delay = { value = 0.01, free = true } }
+
+[process_noise]
+alpha = 0.01
+q = 0.01
+
+[[records]]
+file = "record.csv"
+estimate_initial_state = false
+)";
+  testing_files::WriteText(dir + "/case.toml", head + "\n[options]\nfilter = \"extended\"\n");
+  const CaseDefinition c = LoadCaseFile(dir + "/case.toml");
+  const int j = IndexOf(c.estimation_model->signature().parameters, "alpha.delay");
+  ASSERT_GE(j, 0);
+  const EstimationSummary s = EstimateFilterError(
+      *c.estimation_model, c.parameters, c.process_noise, c.segments, c.filter_error_options);
+  ASSERT_TRUE(s.converged()) << s.message;
+  EXPECT_TRUE(s.parameters[j].instrument);
+  EXPECT_LT(std::abs(s.parameters[j].value - kTau), 4.0 * s.parameters[j].cramer_rao_sigma)
+      << s.parameters[j].value << " +- " << s.parameters[j].cramer_rao_sigma;
+  // The steady-state filter (the default) is refused by the estimator, naming the fix.
+  testing_files::WriteText(dir + "/steady.toml", head);
+  const CaseDefinition steady = LoadCaseFile(dir + "/steady.toml");
+  const std::string message = ErrorOf([&] {
+    EstimateFilterError(*steady.estimation_model, steady.parameters, steady.process_noise,
+                        steady.segments, steady.filter_error_options);
+  });
+  EXPECT_NE(message.find("filter = \"extended\""), std::string::npos) << message;
+}
+
+}  // namespace
+}  // namespace mlid
