@@ -2,7 +2,7 @@
 // The instrument time delay in the time-varying filter (docs/filter-error-ekf.md §10):
 // τ = 0 is the filter without delay; the gradient, innovation and covariance
 // sensitivities (∂/∂τ included) against central differences of whole runs; a sub-sample
-// delay on a record with process noise recovered within its Cramér-Rao σ over 16 seeds;
+// delay on a record with process noise recovered within its Cramér-Rao σ over 20 seeds;
 // with F = 0 the estimate against output error's (Catmull-Rom) one; the refusals; and
 // the case file's `[instruments.<output>] delay` with method "filter-error".
 #include <gtest/gtest.h>
@@ -262,14 +262,14 @@ TEST(FilterErrorDelay, SensitivitiesMatchCentralDifferences) {
   }
 }
 
-// A delay of 0.6 Δt on alpha in records with process noise: over 16 seeds the estimate
-// is unbiased (|mean − τ| ≤ 3 s/√16) and its scatter s matches the mean Cramér-Rao σ
-// (s/σ within [0.6, 1.5], the 95 % range of s/σ for 16 seeds is about [0.66, 1.34]).
+// A delay of 0.6 Δt on alpha in records with process noise: over 20 seeds the estimate
+// is unbiased (|mean − τ| ≤ 3 s/√20) and its scatter s matches the mean Cramér-Rao σ
+// (s/σ within [0.6, 1.5], the 95 % range of s/σ for 20 seeds is about [0.69, 1.31]).
 TEST(FilterErrorDelay, MonteCarloRecoversASubSampleDelayWithProcessNoise) {
   const ModelDefinition def = ShortPeriod();
   const auto model = Delayed(def, {0});
   const ParameterSet parameters = DelayParameters(def, *model, {0.2 * kDt});
-  const int seeds = 16;
+  const int seeds = 20;
   std::vector<double> tau(seeds), sigma(seeds), f22(seeds);
   for (int seed = 0; seed < seeds; ++seed) {
     const Segment record = SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03),
