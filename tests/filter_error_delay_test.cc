@@ -1,5 +1,5 @@
 // SPDX-License-Identifier: Apache-2.0
-// The instrument time delay in the time-varying filter (docs/filter-error-ekf.md §10):
+// The instrument time delay in the time-varying filter (docs/filter-error-ekf.md §12):
 // τ = 0 is the filter without delay; the gradient, innovation and covariance
 // sensitivities (∂/∂τ included) against central differences of whole runs; a sub-sample
 // delay on a record with process noise recovered within its Cramér-Rao σ over 20 seeds;

@@ -86,7 +86,7 @@ class StepMap {
   /// (to − from) (i + c) / substeps at stage time c of step i). StepPart(…, 0, 1, …) is
   /// Step, bit for bit; a zero-length part leaves x and the tangent unchanged. The
   /// filter-error estimators split an interval at an instrument delay with it
-  /// (docs/filter-error-ekf.md §10).
+  /// (docs/filter-error-ekf.md §12).
   bool StepPart(ModelEvaluator& evaluator, const Segment& segment, int k, double from, double to,
                 const double* parameters, const int* parameter_direction, Eigen::VectorXd* x,
                 Eigen::MatrixXd* tangent, double* fail_time);

@@ -18,7 +18,7 @@ struct ExtendedFilterErrorProblem::Impl::EkfRun {
   bool Correct(int k, std::string* message);
   bool Predict(int k, std::string* message);
   bool TransitionDerivatives(int k, const Eigen::VectorXd& x_corrected, std::string* message);
-  // The same four steps with instrument delays (docs/filter-error-ekf.md §10): the
+  // The same four steps with instrument delays (docs/filter-error-ekf.md §12): the
   // prediction split at each t_k − τ, the update on the stacked states.
   void StartBlocks();
   bool MeasureDelayed(int k, std::string* message);

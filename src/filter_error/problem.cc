@@ -128,7 +128,7 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
 }
 
 // A delay in 0 ≤ τ ≤ Δt splits the prediction interval before the sample it delays
-// (docs/filter-error-ekf.md §10); a longer one would need a stack of lagged states.
+// (docs/filter-error-ekf.md §12); a longer one would need a stack of lagged states.
 void ExtendedFilterErrorProblem::Impl::SetUpDelays() {
   const ModelSignature& sig = model.signature();
   double dt_min = std::numeric_limits<double>::infinity();
