@@ -152,6 +152,20 @@ FilterErrorOptions Extended() {
   return o;
 }
 
+// The two filters that take a delay: the time-varying one and the exact steady-state one.
+class EachFilter : public ::testing::TestWithParam<FilterErrorOptions::Filter> {
+ protected:
+  FilterErrorOptions Options() const {
+    FilterErrorOptions o;
+    o.filter = GetParam();
+    return o;
+  }
+};
+
+std::string FilterName(const ::testing::TestParamInfo<FilterErrorOptions::Filter>& info) {
+  return info.param == FilterErrorOptions::Filter::kExtended ? "Extended" : "DiscreteSteadyState";
+}
+
 int IndexOfLabel(const std::vector<std::string>& labels, const std::string& name) {
   for (size_t i = 0; i < labels.size(); ++i) {
     if (labels[i] == name) return static_cast<int>(i);
@@ -161,11 +175,11 @@ int IndexOfLabel(const std::vector<std::string>& labels, const std::string& name
 
 // τ = 0 (held or free): the cost, innovations, their covariances and every common
 // gradient entry are those of the filter on the model without delay, to round-off.
-TEST(FilterErrorDelay, ZeroDelayIsTheFilterWithoutDelay) {
+TEST_P(EachFilter, ZeroDelayIsTheFilterWithoutDelay) {
   const ModelDefinition def = ShortPeriod();
   const Segment record =
       SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03), 0.0, 300, 5);
-  FilterErrorOptions o = Extended();
+  FilterErrorOptions o = Options();
   o.extended.measurement_noise_sigma = {kSigma[0], kSigma[1], kSigma[2]};
   ExtendedFilterErrorProblem plain(*def.model, def.parameters, ProcessNoise(0.005, 0.03, true),
                                    {record}, o);
@@ -201,17 +215,23 @@ TEST(FilterErrorDelay, ZeroDelayIsTheFilterWithoutDelay) {
 }
 
 // The exact sensitivities with two delays (alpha 0.6 Δt, az 0.25 Δt: two splits of
-// every interval), process noise and R free, against central differences of whole runs.
+// every interval), process noise, R free and deleted samples, against central
+// differences of whole runs.
 // The delays' own columns follow the flow (∂z/∂τ = −f at the split, docs/filter-error-ekf.md
 // §10), which differs from the derivative of the RK4 map by O((λ Δt)⁴): they are held
 // to a looser bound, measured and printed.
-TEST(FilterErrorDelay, SensitivitiesMatchCentralDifferences) {
+TEST_P(EachFilter, SensitivitiesMatchCentralDifferences) {
   const ModelDefinition def = ShortPeriod();
-  const Segment record =
+  Segment record =
       SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03), kTau, 300, 7);
+  // Deleted samples on the delayed channel and on q: the updates without them, and the
+  // steady-state filter's per-pattern gains.
+  record.output_used = Eigen::MatrixXd::Ones(3, record.num_samples());
+  for (int k = 100; k < 120; ++k) record.output_used(0, k) = record.measurements(0, k) = 0.0;
+  for (int k = 150; k < 155; ++k) record.output_used(1, k) = record.measurements(1, k) = 0.0;
   const auto model = Delayed(def, {0, 2});
   ParameterSet parameters = DelayParameters(def, *model, {kTau, 0.25 * kDt});
-  FilterErrorOptions o = Extended();
+  FilterErrorOptions o = Options();
   o.extended.curvature_difference = ExtendedFilterErrorOptions::CurvatureDifference::kCentral;
   o.extended.initial_covariance = Eigen::Vector2d(1e-6, 4e-6).asDiagonal();
   ExtendedFilterErrorProblem problem(*model, parameters, ProcessNoise(0.005, 0.03, true), {record},
@@ -265,7 +285,7 @@ TEST(FilterErrorDelay, SensitivitiesMatchCentralDifferences) {
 // A delay of 0.6 Δt on alpha in records with process noise: over 20 seeds the estimate
 // is unbiased (|mean − τ| ≤ 3 s/√20) and its scatter s matches the mean Cramér-Rao σ
 // (s/σ within [0.6, 1.5], the 95 % range of s/σ for 20 seeds is about [0.69, 1.31]).
-TEST(FilterErrorDelay, MonteCarloRecoversASubSampleDelayWithProcessNoise) {
+TEST_P(EachFilter, MonteCarloRecoversASubSampleDelayWithProcessNoise) {
   const ModelDefinition def = ShortPeriod();
   const auto model = Delayed(def, {0});
   const ParameterSet parameters = DelayParameters(def, *model, {0.2 * kDt});
@@ -275,7 +295,7 @@ TEST(FilterErrorDelay, MonteCarloRecoversASubSampleDelayWithProcessNoise) {
     const Segment record = SimulateRecord(*def.model, TrueTheta(), Eigen::Vector2d(0.005, 0.03),
                                           kTau, 600, 100 + seed);
     const EstimationSummary s = EstimateFilterError(
-        *model, parameters, ProcessNoise(0.01, 0.01, true), {record}, Extended());
+        *model, parameters, ProcessNoise(0.01, 0.01, true), {record}, Options());
     ASSERT_TRUE(s.converged()) << s.message;
     ASSERT_EQ(s.parameters[5].name, "alpha.delay");
     tau[seed] = s.parameters[5].value;
@@ -358,10 +378,9 @@ TEST(FilterErrorDelay, RefusesWhatItDoesNotTake) {
                         ProcessNoise(0.01, 0.01, true), {record}, Extended());
   });
   EXPECT_NE(negative.find("starts at -0.01 s"), std::string::npos) << negative;
-  for (const auto filter : {FilterErrorOptions::Filter::kDiscreteSteadyState,
-                            FilterErrorOptions::Filter::kSteadyState}) {
+  {
     FilterErrorOptions o;
-    o.filter = filter;
+    o.filter = FilterErrorOptions::Filter::kSteadyState;
     const std::string message = ErrorOf([&] {
       EstimateFilterError(*model, DelayParameters(def, *model, {kTau}),
                           ProcessNoise(0.01, 0.01, true), {record}, o);
@@ -434,6 +453,11 @@ estimate_initial_state = false
   });
   EXPECT_NE(message.find("filter = \"extended\""), std::string::npos) << message;
 }
+
+INSTANTIATE_TEST_SUITE_P(FilterErrorDelay, EachFilter,
+                         ::testing::Values(FilterErrorOptions::Filter::kExtended,
+                                           FilterErrorOptions::Filter::kDiscreteSteadyState),
+                         FilterName);
 
 }  // namespace
 }  // namespace mlid

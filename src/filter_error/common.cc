@@ -36,8 +36,9 @@ void CheckSegments(const std::vector<Segment>& segments, const Model& model, Del
     if (delays == DelaySupport::kSubSample) break;
     throw InputError("filter error: the time delay of output '" + signature.outputs[d.output] +
                      "' (parameter '" + signature.parameters[d.parameter] +
-                     "') is taken by output error and by the time-varying filter only "
-                     "(filter = \"extended\"); this filter would need the state at t - tau "
+                     "') is taken by output error and by the filters with R estimated "
+                     "(filter = \"extended\" or \"discrete-steady-state\", up to one "
+                     "sample); ml_fem2's steady-state filter would need the state at t - tau "
                      "in its innovations");
   }
   for (const Segment& seg : segments) {

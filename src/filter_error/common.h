@@ -37,8 +37,8 @@ void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
 // and of at least 2 samples; InputError otherwise.
 /// The segments fit the model and have two samples or more. An output delay
 /// (Model::output_delays) is refused unless `delays` names the filter that takes it
-/// (the time-varying filter, "extended"; docs/filter-error-ekf.md §12): the message
-/// then points at it. Deleted samples (Segment::output_used) are taken: a filter leaves
+/// (the filters with R estimated, "extended" and "discrete-steady-state";
+/// docs/filter-error-ekf.md §12): the message then points at them. Deleted samples (Segment::output_used) are taken: a filter leaves
 /// a deleted sample out of its measurement update (docs/filter-error.md, "Deleted samples").
 enum class DelaySupport { kRefused, kSubSample };
 void CheckSegments(const std::vector<Segment>& segments, const Model& model,

@@ -53,10 +53,7 @@ ExtendedFilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p,
                      std::to_string(p0.rows()) + "x" + std::to_string(p0.cols()) +
                      ", expected finite " + std::to_string(nx) + "x" + std::to_string(nx));
   }
-  filter_error::CheckSegments(segments, m,
-                              options.filter == FilterErrorOptions::Filter::kExtended
-                                  ? filter_error::DelaySupport::kSubSample
-                                  : filter_error::DelaySupport::kRefused);
+  filter_error::CheckSegments(segments, m, filter_error::DelaySupport::kSubSample);
   used_count.setZero(ny);
   for (const Segment& seg : segments) used_count += filter_error::UsedSamples(seg, ny);
   evaluator->SetDimensions(nx, ny, np);
