@@ -448,13 +448,13 @@ class ExtendedFilterErrorProblem {
   /// lower-triangular elements (ProcessNoiseMatrix) [state unit / √s];
   /// `options.extended` configures R, P_0 and the sensitivities. Throws InputError on
   /// inconsistent sizes or options. An instrument delay of the model
-  /// (Model::output_delays) is taken by Filter::kExtended only, for 0 ≤ τ ≤ Δt of every
-  /// segment: each prediction is split at t_k − τ and the update reads the delayed output
-  /// from the state there, with its cross-covariance to x_k (docs/filter-error-ekf.md
-  /// §12, (E28)–(E32)); the delay's variable bounds are narrowed to [0, Δt]. A start
-  /// value outside that range, or a delay with kDiscreteSteadyState, throws InputError
-  /// naming the output, the parameter and the bound; Evaluate at a point outside it
-  /// returns false with that message.
+  /// (Model::output_delays) is taken for 0 ≤ τ ≤ Δt of every segment: each prediction is
+  /// split at t_k − τ and the update reads the delayed output from the state there, with
+  /// its cross-covariance to x_k (docs/filter-error-ekf.md §12, (E28)–(E32); the
+  /// steady-state filter solves its Riccati equation for the stacked states). The delay's
+  /// variable bounds are narrowed to [0, Δt]. A start value outside that range throws
+  /// InputError naming the output, the parameter and the bound; Evaluate at a point
+  /// outside it returns false with that message.
   ExtendedFilterErrorProblem(const Model& model, const ParameterSet& parameters,
                              const ParameterSet& process_noise, std::vector<Segment> segments,
                              const FilterErrorOptions& options);
