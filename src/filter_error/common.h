@@ -33,18 +33,18 @@ int PackVariables(const ParameterSet& set, const std::vector<int>& free, int v,
 
 // A chosen linearisation point must fit the model (FilterErrorOptions::linearization_state).
 void CheckLinearizationPoint(const FilterErrorOptions& o, int nx, int nu);
-// Every filter's segments: at least one, each consistent with the model (CheckSegment)
-// and of at least 2 samples; InputError otherwise.
-/// The segments fit the model and have two samples or more. An output delay
-/// (Model::output_delays) is refused unless `delays` names the filter that takes it
-/// (the filters with R estimated, "extended" and "discrete-steady-state";
-/// docs/filter-error-ekf.md §12): the message then points at them. Deleted samples (Segment::output_used) are taken: a filter leaves
-/// a deleted sample out of its measurement update (docs/filter-error.md, "Deleted samples").
+// Which delays a filter takes: none (ml_fem2's steady-state filter) or 0 ≤ τ ≤ Δt (the
+// filters with R estimated, docs/filter-error-ekf.md §12).
 enum class DelaySupport { kRefused, kSubSample };
+// Every filter's segments: at least one, each consistent with the model (CheckSegment)
+// and of at least 2 samples; InputError otherwise, and for an output delay
+// (Model::output_delays) when `delays` is kRefused, the message naming the filters that
+// take it. Deleted samples (Segment::output_used) are taken: a filter leaves a deleted
+// sample out of its measurement update (docs/filter-error.md, "Deleted samples").
 void CheckSegments(const std::vector<Segment>& segments, const Model& model,
                    DelaySupport delays = DelaySupport::kRefused);
 
-// An instrument delay as the time-varying filter applies it: output `output` reads the
+// An instrument delay as the filters with R estimated apply it: output `output` reads the
 // state at t_k − θ_parameter; `direction` is the delay's column among the filter's
 // directions (its index among the free θ), −1 when the delay is held.
 struct FilterDelay {

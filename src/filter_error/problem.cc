@@ -148,8 +148,8 @@ void ExtendedFilterErrorProblem::Impl::SetUpDelays() {
       std::ostringstream os;
       os << "filter error: the time delay of output '" << sig.outputs[od.output] << "' (parameter '"
          << sig.parameters[od.parameter] << "') starts at " << tau
-         << " s; the time-varying filter takes 0 <= tau <= dt = " << dt_min << " s (segment '"
-         << shortest << "'): a longer delay would need lagged states, which it does not carry";
+         << " s; the filter takes 0 <= tau <= dt = " << dt_min << " s (segment '" << shortest
+         << "'): a longer delay would need lagged states, which it does not carry";
       throw InputError(os.str());
     }
     if (d.direction >= 0) {
@@ -168,8 +168,7 @@ bool ExtendedFilterErrorProblem::Impl::DelaysInRange(const Segment& seg,
     std::ostringstream os;
     os << "segment '" << seg.name << "': the time delay of output '"
        << model.signature().outputs[d.output] << "' is " << tau
-       << " s, outside 0 <= tau <= dt = " << seg.sample_time_s
-       << " s that the time-varying filter takes";
+       << " s, outside 0 <= tau <= dt = " << seg.sample_time_s << " s that the filter takes";
     *message = os.str();
     return false;
   }

@@ -30,8 +30,7 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
   Eigen::MatrixXd p0;
   // Per output, the samples used over all segments (N_i; deleted samples excluded).
   Eigen::VectorXd used_count;
-  // The instrument delays the time-varying filter applies (Model::output_delays; empty
-  // for every other filter, which refuses them), each 0 ≤ τ ≤ Δt.
+  // The instrument delays the filter applies (Model::output_delays), each 0 ≤ τ ≤ Δt.
   std::vector<filter_error::FilterDelay> delays;
   // Row and column of each process-noise element in F.
   std::vector<std::pair<int, int>> f_element;
@@ -48,8 +47,8 @@ struct ExtendedFilterErrorProblem::Impl final : public Likelihood {
 
   void SigmaFromOutputError();
 
-  // Takes the model's output delays (time-varying filter only): their directions, the
-  // start values checked against 0 ≤ τ ≤ Δt and the bounds narrowed to it.
+  // Takes the model's output delays: their directions, the start values checked against
+  // 0 ≤ τ ≤ Δt and the bounds narrowed to it.
   void SetUpDelays();
   // False with *message when a delay is outside 0 ≤ τ ≤ Δt of segment `seg`.
   bool DelaysInRange(const Segment& seg, std::string* message) const;
