@@ -212,6 +212,22 @@ TEST_P(EachFilter, ZeroDelayIsTheFilterWithoutDelay) {
           << plain.labels()[v];
     }
   }
+  // The central-difference sensitivities step one-sidedly at the bound τ = 0 (the filter
+  // is not defined below it): the delay's gradient is the exact one to O(h). (One delay:
+  // where two delays are equal the likelihood has a kink, docs/filter-error-ekf.md §12.)
+  const auto one = Delayed(def, {2});
+  FilterErrorOptions differenced = o;
+  differenced.extended.sensitivities =
+      ExtendedFilterErrorOptions::Sensitivities::kCentralDifference;
+  const ParameterSet at_zero = DelayParameters(def, *one, {0.0});
+  ExtendedFilterErrorProblem exact(*one, at_zero, ProcessNoise(0.005, 0.03, true), {record}, o);
+  ExtendedFilterErrorProblem by_differences(*one, at_zero, ProcessNoise(0.005, 0.03, true),
+                                            {record}, differenced);
+  ExtendedFilterErrorEvaluation e, c;
+  ASSERT_TRUE(exact.Evaluate(exact.start(), true, &e, &message)) << message;
+  ASSERT_TRUE(by_differences.Evaluate(by_differences.start(), true, &c, &message)) << message;
+  ASSERT_EQ(exact.labels()[5], "az.delay");
+  EXPECT_NEAR(c.gradient[5], e.gradient[5], 1e-3 * std::abs(e.gradient[5]));
 }
 
 // The exact sensitivities with two delays (alpha 0.6 Δt, az 0.25 Δt: two splits of

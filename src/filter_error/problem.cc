@@ -326,19 +326,28 @@ bool ExtendedFilterErrorProblem::Impl::DifferenceSegment(size_t s, const Eigen::
   for (int d = 0; d < m; ++d) {
     const int v = GlobalIndex(s, d);
     const double h = ext.difference_step * std::max(std::abs(pv[v]), 1e-3);
+    // A delay's difference stays inside 0 ≤ τ ≤ Δt (one-sided at a bound), where the
+    // filter is defined; every other variable's is central with 2h = h + h.
+    double h_plus = h, h_minus = h;
+    for (const filter_error::FilterDelay& delay : delays) {
+      if (delay.direction != v) continue;
+      h_plus = std::min(h, std::max(upper[v] - pv[v], 0.0));
+      h_minus = std::min(h, std::max(pv[v] - lower[v], 0.0));
+    }
     Eigen::VectorXd q = pv;
-    q[v] = pv[v] + h;
+    q[v] = pv[v] + h_plus;
     Unpack(q);
     if (!RunFilter(s, false, &plus, message)) return false;
-    q[v] = pv[v] - h;
+    q[v] = pv[v] - h_minus;
     Unpack(q);
     if (!RunFilter(s, false, &minus, message)) return false;
-    const Eigen::MatrixXd dnu = (plus.innovations - minus.innovations) / (2.0 * h);
+    const double span = h_plus + h_minus;
+    const Eigen::MatrixXd dnu = (plus.innovations - minus.innovations) / span;
     run->innovation_sensitivities.col(d) =
         Eigen::Map<const Eigen::VectorXd>(dnu.data(), dnu.size());
     for (int k = 0; k < count; ++k) {
       run->covariance_sens[static_cast<size_t>(k) * m + d] =
-          (plus.covariances[k] - minus.covariances[k]) / (2.0 * h);
+          (plus.covariances[k] - minus.covariances[k]) / span;
     }
   }
   Unpack(pv);
