@@ -1,8 +1,9 @@
 // SPDX-License-Identifier: Apache-2.0
 // StepMap, the one-sample map x_{k+1} = Φ(x_k, u_k, u_{k+1}, θ) with its tangents: the
 // transition of a linear system against RK4's closed form, the state and parameter
-// tangents of a nonlinear model against central differences of the map itself, the
-// Simulator's states reproduced bit for bit, and the failure time.
+// tangents of a nonlinear model against central differences of the map itself, the part
+// of an interval (StepPart) against the whole step, the Simulator's states reproduced bit
+// for bit, and the failure time.
 #include "mlid/integrator.h"
 
 #include <gtest/gtest.h>
@@ -133,6 +134,70 @@ TEST(StepMapTest, TangentsMatchCentralDifferencesOfTheMap) {
           << "state " << i << ", direction " << d;
     }
   }
+}
+
+// StepPart: the whole interval is Step bit for bit, a zero-length part changes nothing,
+// two parts meeting at s are one step to the method's order, and a part's map of a linear
+// system is the Taylor polynomial of its length with the input interpolated at its
+// stages (here held, so exactly that).
+TEST(StepMapTest, StepPartSplitsTheIntervalConsistently) {
+  const AutoDiffModel<Hfb320> model(Hfb320::Signature());
+  std::unique_ptr<ModelEvaluator> evaluator = model.NewEvaluator();
+  evaluator->SetDimensions(4, 7, 11);
+  Eigen::VectorXd theta(11);
+  theta << 0.12, 0.18, 0.39, -0.09, 0.15, 4.9, 0.12, 0.017, -0.8, -30.0, -1.6;
+  Eigen::MatrixXd u(2, 2);
+  u << -0.05, -0.06, 25000.0, 26000.0;
+  const Eigen::Vector4d x0(105.0, 0.11, 0.1, 0.02);
+  const Segment seg = MakeSegment(0.1, u, 7, x0);
+  IntegratorOptions options;
+  options.substeps = 2;
+  StepMap map(options, 4);
+  std::vector<int> direction(11, -1);
+  direction[9] = 4;
+  double fail_time = 0.0;
+  Eigen::VectorXd whole = x0, part = x0;
+  Eigen::MatrixXd whole_tangent = Eigen::MatrixXd::Identity(4, 5);
+  Eigen::MatrixXd part_tangent = whole_tangent;
+  ASSERT_TRUE(map.Step(*evaluator, seg, 0, theta.data(), direction.data(), &whole, &whole_tangent,
+                       &fail_time));
+  ASSERT_TRUE(map.StepPart(*evaluator, seg, 0, 0.0, 1.0, theta.data(), direction.data(), &part,
+                           &part_tangent, &fail_time));
+  EXPECT_TRUE(part == whole);
+  EXPECT_TRUE(part_tangent == whole_tangent);
+  Eigen::VectorXd same = x0;
+  Eigen::MatrixXd same_tangent = Eigen::MatrixXd::Identity(4, 5);
+  ASSERT_TRUE(map.StepPart(*evaluator, seg, 0, 0.4, 0.4, theta.data(), direction.data(), &same,
+                           &same_tangent, &fail_time));
+  EXPECT_TRUE(same == x0);
+  EXPECT_TRUE(same_tangent == Eigen::MatrixXd::Identity(4, 5));
+  Eigen::VectorXd split = x0;
+  ASSERT_TRUE(map.StepPart(*evaluator, seg, 0, 0.0, 0.37, theta.data(), direction.data(), &split,
+                           nullptr, &fail_time));
+  ASSERT_TRUE(map.StepPart(*evaluator, seg, 0, 0.37, 1.0, theta.data(), direction.data(), &split,
+                           nullptr, &fail_time));
+  // RK4 in steps of 0.05 s and of 0.0185/0.0315 s: both within 1e-7 relative of the flow.
+  for (int i = 0; i < 4; ++i) {
+    EXPECT_NEAR(split[i], whole[i], 1e-7 * std::max(std::abs(whole[i]), 1.0)) << "state " << i;
+  }
+  const AutoDiffModel<Lti> lti(LtiSignature());
+  std::unique_ptr<ModelEvaluator> lti_evaluator = lti.NewEvaluator();
+  lti_evaluator->SetDimensions(2, 2, 6);
+  Eigen::VectorXd a_theta(6);
+  a_theta << -0.8, 2.0, -1.5, -0.6, 0.5, -1.2;
+  Eigen::Matrix2d a;
+  a << a_theta[0], a_theta[2], a_theta[1], a_theta[3];
+  const Segment lti_seg = MakeSegment(0.1, Eigen::MatrixXd::Zero(1, 3), 2, Eigen::Vector2d(1, 0));
+  StepMap lti_map(IntegratorOptions{}, 2);
+  Eigen::VectorXd x = lti_seg.initial_state;
+  Eigen::MatrixXd phi = Eigen::MatrixXd::Identity(2, 2);
+  const std::vector<int> none(6, -1);
+  ASSERT_TRUE(lti_map.StepPart(*lti_evaluator, lti_seg, 0, 0.25, 0.85, a_theta.data(), none.data(),
+                               &x, &phi, &fail_time));
+  const Eigen::Matrix2d h = a * (0.6 * 0.1);
+  const Eigen::Matrix2d i = Eigen::Matrix2d::Identity();
+  const Eigen::Matrix2d taylor = i + h * (i + h / 2.0 * (i + h / 3.0 * (i + h / 4.0)));
+  EXPECT_LT((phi - taylor).cwiseAbs().maxCoeff(), 1e-15) << phi << "\n" << taylor;
 }
 
 TEST(StepMapTest, ReproducesTheSimulatorsStatesExactly) {
