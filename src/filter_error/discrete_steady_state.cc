@@ -9,7 +9,9 @@ namespace mlid {
 // B = C P Cᵀ + R and K = P Cᵀ B⁻¹ held over the segment. With `derivatives`, ∂P/∂p
 // solves the Stein equation ∂P = Φ_c ∂P Φ_cᵀ + S (Φ_c = Φ (I − K C); the terms in ∂K
 // cancel at the optimal gain), one solve per direction with one Schur factorisation.
-// The run goes SteadyGain → GainDerivatives (one Direction each) → Filter.
+// The run goes SteadyGain → GainDerivatives (one Direction each) → Filter. With
+// instrument delays every matrix is the stacked states' (docs/filter-error-ekf.md §12)
+// and FilterDelayed reads each output from its block.
 struct ExtendedFilterErrorProblem::Impl::DiscreteRun {
   DiscreteRun(Impl& impl, size_t s, bool derivatives, SegmentRun* run);
   // The linearisation (C at `at`, Φ over the first interval) at state `at` and θ `th`;

@@ -2,6 +2,8 @@
 // The time-varying filter (FilterErrorOptions::Filter::kExtended): the continuous-discrete
 // EKF on one segment, differentiated in forward mode along the segment's directions, and
 // the same recursion with K = 0 and B = R (output error) that gives σ its start values.
+// With instrument delays the prediction is split at each t_k − τ and the update runs on
+// the stacked states (docs/filter-error-ekf.md §12).
 #include <sstream>
 
 #include "filter_error/problem.h"
