@@ -623,7 +623,7 @@ TEST(ReconstructionCli, WritesTheResultAndTheCorrectedRecord) {
 }
 
 // Not converged: exit 3, the result written, no corrected record. A filter-error case is
-// refused (exit 1) before anything runs (with a delay the case reader refuses it already).
+// refused (exit 1) before anything runs.
 TEST(ReconstructionCli, WritesNoCorrectedRecordFromAnEstimateThatDidNotConverge) {
   const std::string dir = testing_files::TestDirectory("mlid_reconstruction_test");
   WriteCsvRecord(Measure(Flight(), Sensors(), 32), dir + "/flight.csv");
