@@ -1130,10 +1130,16 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     if (options.turbulence && !noise.turbulent && (step == 1 || turbulence_first_bic < 0.0)) {
       trial.turbulent = true;
       trial.options.filter = FilterErrorOptions::Filter::kDiscreteSteadyState;
-      // Stop when the next step would lower J by less than 5e-5 (J is of order 10⁴ here;
-      // the decisions turn on differences of 5 and more), after at most 200 iterations.
+      // Stop when the next step would lower J by less than 5e-3, after at most 200
+      // iterations. The decisions turn on differences of 5 and more in J; the fit converges
+      // linearly (the examples/gap records: J within 2.3 of its limit after 20 iterations,
+      // 0.5 after 40), and the decrement underestimates what is left about tenfold, so
+      // this stops within about 0.1 of the limit (there: after 74 iterations, 0.066 short,
+      // ΔBIC −2872.25 against −2872.38, f within 1 % or 0.05 σ, against 162 iterations at
+      // a decrement of 1e-4). The step rule in σ units is off: it held the fit to 130.
       trial.options.extended.optimizer.max_iterations = 200;
-      trial.options.extended.optimizer.newton_decrement_tolerance = 1e-4;
+      trial.options.extended.optimizer.newton_decrement_tolerance = 1e-2;
+      trial.options.extended.optimizer.sigma_step_tolerance = 0.0;
       const std::vector<std::string>& states = model.signature().states;
       const int nx = model.num_states();
       const EstimationSummary now =
