@@ -101,22 +101,6 @@ EstimationSummary EstimateFilterError(const Model& model, const ParameterSet& pa
     ExtendedFilterErrorProblem problem(model, parameters, process_noise, segments, options);
     return problem.impl_->Estimate(started);
   }
-  // The steady-state filter of ml_fem2 weights every sample with one innovation
-  // covariance R: an output missing on part of a segment breaks that (its F estimates
-  // go far off, tests/filter_error_test.cc), so only whole-segment deletions are taken.
-  for (const Segment& seg : segments) {
-    if (seg.output_used.size() == 0) continue;
-    for (Eigen::Index o = 0; o < seg.output_used.rows(); ++o) {
-      const double used = seg.output_used.row(o).sum();
-      if (used == 0.0 || used == seg.num_samples()) continue;
-      throw InputError("filter error: segment '" + seg.name + "' deletes output '" +
-                       model.signature().outputs[o] +
-                       "' on part of its samples; the steady-state filter (filter = "
-                       "\"steady-state\", ml_fem2) takes an output deleted for a whole "
-                       "segment only: use filter = \"extended\" or "
-                       "\"discrete-steady-state\", whose updates leave deleted samples out");
-    }
-  }
   FilterErrorProblem problem(model, parameters, process_noise, segments, options);
   return problem.impl_->Estimate(problem, started);
 }

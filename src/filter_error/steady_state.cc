@@ -101,6 +101,9 @@ FilterErrorProblem::Impl::Impl(const Model& m, const ParameterSet& p, const Para
     const Eigen::VectorXd used = filter_error::UsedSamples(seg, ny);
     used_count += used;
     measured.push_back((used.array() > 0.0).cast<double>().matrix());
+    for (Eigen::Index k = 0; k < seg.output_used.cols() && !partial_deletions; ++k) {
+      partial_deletions = seg.output_used.col(k) != measured.back();
+    }
   }
   evaluator->SetDimensions(nx, ny, np);
   for (int j = 0; j < np; ++j) {

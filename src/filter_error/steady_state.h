@@ -28,6 +28,8 @@ struct FilterErrorProblem::Impl {
   // segment the outputs it measures at all (1) or deletes throughout (0).
   Eigen::VectorXd used_count;
   std::vector<Eigen::VectorXd> measured;
+  // Whether a segment deletes an output it measures on part of its samples only.
+  bool partial_deletions = false;
   // The outputs the gain being computed uses (Gain, GainDerivatives): a segment's
   // measured ones, or those present at the samples of one deletion pattern.
   Eigen::VectorXd pattern_weight;

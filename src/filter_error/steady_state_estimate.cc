@@ -66,6 +66,8 @@ class FilterErrorProblem::Impl::SteadyStateLikelihood final : public Likelihood,
   Eigen::VectorXd full_p_;
   Eigen::MatrixXd full_r_;
   bool full_ok_ = false;
+  // Whether a relaxation of R has been kept (Relax).
+  bool relaxed_once_ = false;
 };
 
 bool FilterErrorProblem::Impl::SteadyStateLikelihood::Evaluate(const Eigen::VectorXd& p,
@@ -157,20 +159,34 @@ IterationHooks::Outcome FilterErrorProblem::Impl::SteadyStateLikelihood::Relax(
   }
   *p = p->cwiseMax(impl_.lower).cwiseMin(impl_.upper);
   if (!HoldNoise(r_new, message)) return Outcome::kFailed;
+  const Eigen::VectorXd p_compensated = *p;
   bool ok = Evaluate(*p, true, point, message);
+  const bool compensated_lowers_cost = ok && point->cost < trial_.cost;
   int f_halvings = 0;
+  bool relaxed = true;
   while (!ok || point->noise_determinant > accepted) {
     ++f_halvings;
     if (f_halvings < 3) {
       *p = 0.5 * (*p + p_before);
-    } else if (f_halvings == 3) {
+    } else if (f_halvings == 3 && impl_.partial_deletions && !relaxed_once_ &&
+               compensated_lowers_cost) {
+      // With an output deleted on part of a segment, the first relaxation rejected by
+      // the det R̂ rule: restoring would hold the start R (the output-error residuals')
+      // for good, since every later relaxation starts from the same point, and F would
+      // absorb the mismatch (docs/filter-error.md, "Deleted samples"). The compensated
+      // point is taken when it lowers the likelihood J(θ, F, R) itself.
+      *p = p_compensated;
+    } else if (f_halvings <= 4) {
       *p = p_before;
       problem_.set_innovation_covariance(r_old);
+      relaxed = false;
     } else {
       break;
     }
     ok = Evaluate(*p, true, point, message);
+    if (ok && *p == p_compensated) break;
   }
+  relaxed_once_ = relaxed_once_ || (ok && relaxed);
   if (ok) return Outcome::kDone;
   problem_.set_innovation_covariance(r_old);
   *message = "the filter with R relaxed could not be evaluated: " + *message;
