@@ -186,6 +186,7 @@ add_library(mlid
   src/expression_parser.cc
   src/extended_kalman.cc
   src/filter_error/common.cc
+  src/filter_error/deletion_cost.cc
   src/filter_error/discrete_steady_state.cc
   src/filter_error/extended.cc
   src/filter_error/filter_error.cc

@@ -693,30 +693,7 @@ void AddDeletionCost(OutputErrorLikelihood* likelihood, const Eigen::VectorXd& s
   likelihood->IgnoreDeletions(false);
   if (!ok) return;
   AddPriors(priors, solution, true, &all);
-  const InformationInverse inverse =
-      InvertInformation(all.information, options.optimizer.rank_threshold);
-  if (!inverse.ok) return;
-  std::string grew, lost;
-  char buffer[160];
-  for (Eigen::Index v = 0; v < solution.size(); ++v) {
-    ParameterEstimate& e = estimate_for(static_cast<int>(v));
-    if (e.at_bound || inverse.covariance(v, v) < 0.0) continue;
-    e.sigma_without_deletion = std::sqrt(inverse.covariance(v, v));
-    if (e.unidentifiable || !std::isfinite(e.cramer_rao_sigma)) {
-      lost += (lost.empty() ? "" : ", ") + e.label();
-    } else if (e.cramer_rao_sigma > 1.5 * e.sigma_without_deletion) {
-      std::snprintf(buffer, sizeof(buffer), "%s%s (%.3g -> %.3g, x%.2f)", grew.empty() ? "" : ", ",
-                    e.label().c_str(), e.sigma_without_deletion, e.cramer_rao_sigma,
-                    e.cramer_rao_sigma / e.sigma_without_deletion);
-      grew += buffer;
-    }
-  }
-  if (!grew.empty()) {
-    out->warnings.push_back("the deleted samples raised the Cramer-Rao sigma of " + grew);
-  }
-  if (!lost.empty()) {
-    out->warnings.push_back("the deleted samples left unidentifiable: " + lost);
-  }
+  ReportDeletionCost(all.information, options.optimizer.rank_threshold, estimate_for, out);
 }
 
 // Stabilised output error: the gain in the summary, and what it means for the estimates.

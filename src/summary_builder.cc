@@ -332,4 +332,32 @@ void JudgeConvergence(EstimationSummary* out) {
                  "small [stabilisation] gain) or filter error";
 }
 
+void ReportDeletionCost(const Eigen::MatrixXd& present, double rank_threshold,
+                        const std::function<ParameterEstimate&(int v)>& estimate_for,
+                        EstimationSummary* out) {
+  const InformationInverse inverse = InvertInformation(present, rank_threshold);
+  if (!inverse.ok) return;
+  std::string grew, lost;
+  char buffer[160];
+  for (Eigen::Index v = 0; v < present.rows(); ++v) {
+    ParameterEstimate& e = estimate_for(static_cast<int>(v));
+    if (e.at_bound || inverse.covariance(v, v) < 0.0) continue;
+    e.sigma_without_deletion = std::sqrt(inverse.covariance(v, v));
+    if (e.unidentifiable || !std::isfinite(e.cramer_rao_sigma)) {
+      lost += (lost.empty() ? "" : ", ") + e.label();
+    } else if (e.cramer_rao_sigma > 1.5 * e.sigma_without_deletion) {
+      std::snprintf(buffer, sizeof(buffer), "%s%s (%.3g -> %.3g, x%.2f)", grew.empty() ? "" : ", ",
+                    e.label().c_str(), e.sigma_without_deletion, e.cramer_rao_sigma,
+                    e.cramer_rao_sigma / e.sigma_without_deletion);
+      grew += buffer;
+    }
+  }
+  if (!grew.empty()) {
+    out->warnings.push_back("the deleted samples raised the Cramer-Rao sigma of " + grew);
+  }
+  if (!lost.empty()) {
+    out->warnings.push_back("the deleted samples left unidentifiable: " + lost);
+  }
+}
+
 }  // namespace mlid

@@ -59,6 +59,16 @@ void RecordOptimizerRun(const GaussNewtonSummary& run, EstimationSummary* out);
 // information could not be inverted (the covariance is then zero).
 bool AddCramerRaoBounds(const CramerRaoInputs& in, EstimationSummary* out);
 
+// What deleted samples (Segment::output_used) cost: `present` is the information matrix
+// at the solution as if every deleted sample had been measured (over the same variables
+// as estimate_for, priors included). Each row not at a bound gets its
+// sigma_without_deletion from the rank-truncated inverse of `present`; one warning names
+// the parameters whose σ the deletion raised by half or more, another those it left
+// unidentifiable. Call after AddCramerRaoBounds.
+void ReportDeletionCost(const Eigen::MatrixXd& present, double rank_threshold,
+                        const std::function<ParameterEstimate&(int v)>& estimate_for,
+                        EstimationSummary* out);
+
 // Fit figures per output (statistics.h, ComputeOutputFit) over all segments: measured
 // z of the segments against `outputs` (per segment ny × N); and per segment and output
 // (ComputeSegmentFit) in units of σ_i = √R_ii of out->noise_covariance, which the caller

@@ -1584,8 +1584,10 @@ TEST(FilterErrorDeletion, AMaskOfOnesIsNoMask) {
       EXPECT_EQ(a.parameters[j].value, b.parameters[j].value) << a.parameters[j].name;
       EXPECT_EQ(a.parameters[j].cramer_rao_sigma, b.parameters[j].cramer_rao_sigma)
           << a.parameters[j].name;
+      EXPECT_TRUE(std::isnan(b.parameters[j].sigma_without_deletion)) << a.parameters[j].name;
     }
     EXPECT_EQ(a.final_cost, b.final_cost);
+    EXPECT_EQ(a.warnings, b.warnings);
   }
 }
 
@@ -1779,6 +1781,135 @@ TEST(FilterErrorDeletion, TheLikelihoodSumsThePresentOutputs) {
     cost += 0.5 * (nu * nu / bk + std::log(bk));
   }
   EXPECT_NEAR(b.cost, cost, 1e-12 * std::abs(cost));
+}
+
+// ---- The cost of deleted samples at the same estimate (deletion_cost.h) ----
+
+// AttasWithAz's record with az measured (1e-3 noise), and with az deleted everywhere.
+Segment WithAz(const Segment& clean, unsigned seed) {
+  Segment s = clean;
+  s.measurements.conservativeResize(3, Eigen::NoChange);
+  std::mt19937 rng(seed + 77);
+  std::normal_distribution<double> noise(0.0, 1.0);
+  for (int k = 0; k < s.num_samples(); ++k) {
+    s.measurements(2, k) = kAttasTruth[1] * clean.measurements(0, k) +
+                           kAttasTruth[3] * clean.inputs(0, k) + 1e-3 * noise(rng);
+  }
+  return s;
+}
+
+// q deleted from 5 s to 9 s: at the deleted record's estimate the σ as if q had been
+// measured there differ from the σ with the deletion by less than 1.5 % for every model
+// parameter. That is below what the fill with predictions resolves: measured, σ without
+// came out 0.1–1 % above σ with for the q equation's terms (the filled samples, whose
+// innovations are 0, pull the sensitivities after them in, and carry none of the
+// information an innovation gives through the gain), so the direction is not asserted.
+TEST(FilterErrorDeletionCost, AWindowCostsSigmaAtTheSameEstimate) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  const Segment clean = AttasProcessNoiseRecord(model, 3);
+  Segment deleted = clean;
+  DeleteWindow(&deleted, 1, 5.0, 9.0);
+  for (const FilterKind& kind : kFilters) {
+    SCOPED_TRACE(kind.name);
+    const FilterErrorOptions o = DeletionOptions(kind.filter);
+    const EstimationSummary a =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {clean}, o);
+    const EstimationSummary b =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {deleted}, o);
+    ASSERT_TRUE(b.converged()) << b.message;
+    for (int j = 0; j < model.num_parameters(); ++j) {
+      const ParameterEstimate& pa = a.parameters[static_cast<size_t>(j)];
+      const ParameterEstimate& pb = b.parameters[static_cast<size_t>(j)];
+      ASSERT_TRUE(std::isfinite(pb.sigma_without_deletion)) << pb.name;
+      std::printf("%-22s %-5s clean %9.4g  deleted %9.4g  without %9.4g (x%.4f)\n", kind.name,
+                  pb.name.c_str(), pa.cramer_rao_sigma, pb.cramer_rao_sigma,
+                  pb.sigma_without_deletion, pb.cramer_rao_sigma / pb.sigma_without_deletion);
+      EXPECT_NEAR(pb.sigma_without_deletion / pb.cramer_rao_sigma, 1.0, 0.015) << pb.name;
+      // At the two estimates (their F and R differ) the σ differ by up to 11 % (the
+      // filter of §11's Z terms); the deletion's own cost is the ratio printed.
+      EXPECT_NEAR(pb.sigma_without_deletion / pa.cramer_rao_sigma, 1.0, 0.12) << pb.name;
+    }
+  }
+}
+
+// Two manoeuvres, q deleted for the whole of the second: the σ as if it had been measured
+// are those of the two clean manoeuvres to 10 % for the model parameters (measured
+// 0.92–0.99; the filled samples carry the predictions, not the clean record's
+// innovations), and below the σ with the deletion.
+TEST(FilterErrorDeletionCost, AWholeSegmentCostsWhatTheCleanPairSays) {
+  const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
+  Segment first = AttasProcessNoiseRecord(model, 3);
+  Segment second = AttasProcessNoiseRecord(model, 4);
+  first.name = "run1";
+  second.name = "run2";
+  Segment cut = second;
+  DeleteWindow(&cut, 1, -1.0, 1e9);
+  for (const FilterKind& kind : kFilters) {
+    SCOPED_TRACE(kind.name);
+    const FilterErrorOptions o = DeletionOptions(kind.filter);
+    const EstimationSummary a = EstimateFilterError(
+        model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {first, second}, o);
+    const EstimationSummary b =
+        EstimateFilterError(model, AttasStart(), ProcessNoise({0.01, 0.01}, true), {first, cut}, o);
+    ASSERT_TRUE(b.converged()) << b.message;
+    for (int j = 0; j < model.num_parameters(); ++j) {
+      const ParameterEstimate& pa = a.parameters[j];
+      const ParameterEstimate& pb = b.parameters[j];
+      EXPECT_LT(pb.sigma_without_deletion, pb.cramer_rao_sigma) << pb.name;
+      EXPECT_NEAR(pb.sigma_without_deletion / pa.cramer_rao_sigma, 0.95, 0.05) << pb.name;
+    }
+  }
+}
+
+// az deleted at every sample: the σ are the two-output model's
+// (AChannelDeletedAtEverySampleIsNotMeasured); with az's noise given, the filters with R
+// estimated say what measuring az would have given: Za and Zde (which az measures) within
+// 25 % of the σ of the record with az (measured 1.18, at the other estimate), and far below the σ
+// without it. ml_fem2, with no R for az, leaves it deleted: the σ without the deletion are the σ.
+TEST(FilterErrorDeletionCost, AChannelDeletedEverywhereAgainstTheRecordWithIt) {
+  const AutoDiffModel<testing::AttasShortPeriod> two(testing::AttasShortPeriod::Signature());
+  const AutoDiffModel<AttasWithAz> three(AttasWithAz::Signature());
+  const Segment with_az = WithAz(AttasProcessNoiseRecord(two, 3), 3);
+  Segment without_az = with_az;
+  without_az.measurements.row(2).setZero();
+  without_az.output_used = Eigen::MatrixXd::Ones(3, with_az.num_samples());
+  without_az.output_used.row(2).setZero();
+  for (const FilterKind& kind : kFilters) {
+    SCOPED_TRACE(kind.name);
+    FilterErrorOptions o = DeletionOptions(kind.filter);
+    if (EstimatesMeasurementNoise(kind.filter))
+      o.extended.measurement_noise_sigma = {1.5e-3, 2.5e-3, 1e-3};
+    const EstimationSummary a =
+        EstimateFilterError(three, AttasStart(), ProcessNoise({0.01, 0.01}, true), {with_az}, o);
+    const EstimationSummary b =
+        EstimateFilterError(three, AttasStart(), ProcessNoise({0.01, 0.01}, true), {without_az}, o);
+    ASSERT_TRUE(a.converged()) << a.message;
+    ASSERT_TRUE(b.converged()) << b.message;
+    for (int j = 0; j < three.num_parameters(); ++j) {
+      const ParameterEstimate& pa = a.parameters[j];
+      const ParameterEstimate& pb = b.parameters[j];
+      std::printf("%-22s %-5s with az %9.4g  deleted %9.4g  without %9.4g\n", kind.name,
+                  pb.name.c_str(), pa.cramer_rao_sigma, pb.cramer_rao_sigma,
+                  pb.sigma_without_deletion);
+      if (!EstimatesMeasurementNoise(kind.filter)) {
+        EXPECT_EQ(pb.sigma_without_deletion, pb.cramer_rao_sigma) << pb.name;
+        continue;
+      }
+      EXPECT_LE(pb.sigma_without_deletion, pb.cramer_rao_sigma * (1.0 + 1e-9)) << pb.name;
+      if (pb.name == "Za" || pb.name == "Zde") {
+        EXPECT_NEAR(pb.sigma_without_deletion / pa.cramer_rao_sigma, 1.0, 0.25) << pb.name;
+        EXPECT_LT(pb.sigma_without_deletion, 0.5 * pb.cramer_rao_sigma) << pb.name;
+      }
+    }
+    if (EstimatesMeasurementNoise(kind.filter)) {
+      bool warned = false;
+      for (const std::string& w : b.warnings) {
+        warned = warned || (w.find("the deleted samples raised the Cramer-Rao sigma of") == 0 &&
+                            w.find("Za (") != std::string::npos);
+      }
+      EXPECT_TRUE(warned) << "no warning names Za";
+    }
+  }
 }
 
 }  // namespace

@@ -1,6 +1,7 @@
 // SPDX-License-Identifier: Apache-2.0
 #include "filter_error/problem.h"
 
+#include "filter_error/deletion_cost.h"
 #include "mlid/process_noise_layout.h"
 #include "summary_builder.h"
 
@@ -653,6 +654,7 @@ EstimationSummary ExtendedFilterErrorProblem::Impl::Estimate(
   bounds.correlation_warning = options.correlation_warning;
   bounds.estimate_for = estimate_for;
   AddCramerRaoBounds(bounds, &out);
+  AddExtendedDeletionCost(this, gn.solution, estimate_for, &out);  // with deleted samples
   const double mean_nis = e.mean_normalised_innovation_squared;
   // Its expectation: the outputs used per sample (ny without deleted samples).
   const double expected_nis = used_count.sum() / std::max(e.num_samples, 1);

@@ -2,6 +2,7 @@
 // ml_fem2's estimation (FilterErrorOptions::Filter::kSteadyState) on the one optimiser:
 // the steady-state filter is its likelihood, and the R relaxation, the F compensation
 // and the KC ≤ 1 step constraint of FVSysID are its hooks (gauss_newton.h).
+#include "filter_error/deletion_cost.h"
 #include "filter_error/steady_state.h"
 #include "mlid/gauss_newton.h"
 #include "summary_builder.h"
@@ -304,6 +305,7 @@ void FilterErrorProblem::Impl::Summarize(const GaussNewtonSummary& run,
   bounds.correlation_warning = options.correlation_warning;
   bounds.estimate_for = [&](int v) -> ParameterEstimate& { return out.parameters[row_of[v]]; };
   AddCramerRaoBounds(bounds, &out);
+  AddSteadyStateDeletionCost(this, p, bounds.estimate_for, &out);  // with deleted samples
   for (size_t s = 0; s < segments.size(); ++s) {
     for (int i = 0; i < nx; ++i) {
       if (e.kc_diagonal[s][i] > 1.0 + 1e-9) {
