@@ -431,7 +431,7 @@ TEST(InstrumentModel, PerSegmentBiasesSparseAndDenseStepsAgree) {
   }
 }
 
-TEST(InstrumentModel, FilterErrorRefusesADelayAndTheSteadyStateFilterAPartialDeletion) {
+TEST(InstrumentModel, FilterErrorRefusesADelayAndEveryFilterTakesAPartialDeletion) {
   const ModelDefinition def = ShortPeriod();
   const auto model = Instrumented(def);
   const ParameterSet parameters = InstrumentParameters(def, *model);
@@ -450,17 +450,11 @@ TEST(InstrumentModel, FilterErrorRefusesADelayAndTheSteadyStateFilterAPartialDel
   segment.output_used = Eigen::MatrixXd::Ones(3, segment.num_samples());
   segment.output_used(1, 5) = 0.0;
   segment.measurements(1, 5) = 0.0;
-  try {
-    EstimateFilterError(*def.model, def.parameters, f, {segment});
-    ADD_FAILURE() << "no error";
-  } catch (const InputError& e) {
-    EXPECT_NE(std::string(e.what()).find("deletes output 'q' on part of its samples"),
-              std::string::npos)
-        << e.what();
-    EXPECT_NE(std::string(e.what()).find("filter = \"extended\""), std::string::npos) << e.what();
-  }
-  // The filters that estimate R take the deleted sample (filter_error_test.cc,
-  // FilterErrorDeletion.*).
+  // Every filter takes the deleted sample (filter_error_test.cc, FilterErrorDeletion.*),
+  // ml_fem2 (the default) too.
+  FilterErrorOptions fem2;
+  fem2.max_iterations = 2;
+  EXPECT_NO_THROW(EstimateFilterError(*def.model, def.parameters, f, {segment}, fem2));
   FilterErrorOptions extended;
   extended.filter = FilterErrorOptions::Filter::kExtended;
   extended.extended.optimizer.max_iterations = 2;  // the record is noise-free: no optimum
