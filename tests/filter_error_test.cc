@@ -1800,10 +1800,10 @@ Segment WithAz(const Segment& clean, unsigned seed) {
 
 // q deleted from 5 s to 9 s: at the deleted record's estimate the σ as if q had been
 // measured there differ from the σ with the deletion by less than 1.5 % for every model
-// parameter. That is below what the fill with predictions resolves: measured, σ without
-// came out 0.1–1 % above σ with for the q equation's terms (the filled samples, whose
-// innovations are 0, pull the sensitivities after them in, and carry none of the
-// information an innovation gives through the gain), so the direction is not asserted.
+// parameter: the dropout costs little. The q equation's Zq gains in each filter
+// (σ x1.009–1.010). Measured, the others lie between x0.991 (Ma, the filter of §11) and
+// x1.008: the filled samples also pull the sensitivities after them in, so that below
+// about 1 % the direction is not determined (docs/filter-error-ekf.md, "Deleted samples").
 TEST(FilterErrorDeletionCost, AWindowCostsSigmaAtTheSameEstimate) {
   const AutoDiffModel<testing::AttasShortPeriod> model(testing::AttasShortPeriod::Signature());
   const Segment clean = AttasProcessNoiseRecord(model, 3);
@@ -1825,6 +1825,9 @@ TEST(FilterErrorDeletionCost, AWindowCostsSigmaAtTheSameEstimate) {
                   pb.name.c_str(), pa.cramer_rao_sigma, pb.cramer_rao_sigma,
                   pb.sigma_without_deletion, pb.cramer_rao_sigma / pb.sigma_without_deletion);
       EXPECT_NEAR(pb.sigma_without_deletion / pb.cramer_rao_sigma, 1.0, 0.015) << pb.name;
+      if (pb.name == "Zq") {
+        EXPECT_LT(pb.sigma_without_deletion, pb.cramer_rao_sigma);
+      }
       // At the two estimates (their F and R differ) the σ differ by up to 11 % (the
       // filter of §11's Z terms); the deletion's own cost is the ratio printed.
       EXPECT_NEAR(pb.sigma_without_deletion / pa.cramer_rao_sigma, 1.0, 0.12) << pb.name;
@@ -1855,6 +1858,9 @@ TEST(FilterErrorDeletionCost, AWholeSegmentCostsWhatTheCleanPairSays) {
     for (int j = 0; j < model.num_parameters(); ++j) {
       const ParameterEstimate& pa = a.parameters[j];
       const ParameterEstimate& pb = b.parameters[j];
+      std::printf("%-22s %-5s two %9.4g  q cut %9.4g  without %9.4g (x%.3f of two)\n", kind.name,
+                  pb.name.c_str(), pa.cramer_rao_sigma, pb.cramer_rao_sigma,
+                  pb.sigma_without_deletion, pb.sigma_without_deletion / pa.cramer_rao_sigma);
       EXPECT_LT(pb.sigma_without_deletion, pb.cramer_rao_sigma) << pb.name;
       EXPECT_NEAR(pb.sigma_without_deletion / pa.cramer_rao_sigma, 0.95, 0.05) << pb.name;
     }
@@ -1864,8 +1870,9 @@ TEST(FilterErrorDeletionCost, AWholeSegmentCostsWhatTheCleanPairSays) {
 // az deleted at every sample: the σ are the two-output model's
 // (AChannelDeletedAtEverySampleIsNotMeasured); with az's noise given, the filters with R
 // estimated say what measuring az would have given: Za and Zde (which az measures) within
-// 25 % of the σ of the record with az (measured 1.18, at the other estimate), and far below the σ
-// without it. ml_fem2, with no R for az, leaves it deleted: the σ without the deletion are the σ.
+// 25 % of the σ of the record with az (measured 1.18, at the other estimate) and far
+// below the σ without it, with a warning naming them. ml_fem2, with no R for az, gives no
+// σ without the deletion and a warning that says why.
 TEST(FilterErrorDeletionCost, AChannelDeletedEverywhereAgainstTheRecordWithIt) {
   const AutoDiffModel<testing::AttasShortPeriod> two(testing::AttasShortPeriod::Signature());
   const AutoDiffModel<AttasWithAz> three(AttasWithAz::Signature());
@@ -1892,7 +1899,7 @@ TEST(FilterErrorDeletionCost, AChannelDeletedEverywhereAgainstTheRecordWithIt) {
                   pb.name.c_str(), pa.cramer_rao_sigma, pb.cramer_rao_sigma,
                   pb.sigma_without_deletion);
       if (!EstimatesMeasurementNoise(kind.filter)) {
-        EXPECT_EQ(pb.sigma_without_deletion, pb.cramer_rao_sigma) << pb.name;
+        EXPECT_TRUE(std::isnan(pb.sigma_without_deletion)) << pb.name;
         continue;
       }
       EXPECT_LE(pb.sigma_without_deletion, pb.cramer_rao_sigma * (1.0 + 1e-9)) << pb.name;
@@ -1901,7 +1908,15 @@ TEST(FilterErrorDeletionCost, AChannelDeletedEverywhereAgainstTheRecordWithIt) {
         EXPECT_LT(pb.sigma_without_deletion, 0.5 * pb.cramer_rao_sigma) << pb.name;
       }
     }
-    if (EstimatesMeasurementNoise(kind.filter)) {
+    if (!EstimatesMeasurementNoise(kind.filter)) {
+      bool named = false;
+      for (const std::string& w : b.warnings) {
+        named = named || w.find(
+                             "the cost of deleting output 'az' at every sample is not "
+                             "computed: nothing gives its noise") == 0;
+      }
+      EXPECT_TRUE(named) << "no warning names az";
+    } else {
       bool warned = false;
       for (const std::string& w : b.warnings) {
         warned = warned || (w.find("the deleted samples raised the Cramer-Rao sigma of") == 0 &&
