@@ -1832,6 +1832,17 @@ TEST(FilterErrorDeletionCost, AWindowCostsSigmaAtTheSameEstimate) {
       // filter of §11's Z terms); the deletion's own cost is the ratio printed.
       EXPECT_NEAR(pb.sigma_without_deletion / pa.cramer_rao_sigma, 1.0, 0.12) << pb.name;
     }
+    // ln σ_q: its information counts the samples q keeps, so σ / σ without ≈ √(N / N_q)
+    // (measured 1.145 and 1.157 against 1.155); f22's σ falls too (x1.12–1.16).
+    const double n = deleted.num_samples(), n_q = deleted.output_used.row(1).sum();
+    for (const ParameterEstimate& pb : b.parameters) {
+      if (pb.name == "ln_sigma[q]") {
+        EXPECT_NEAR(pb.cramer_rao_sigma / pb.sigma_without_deletion, std::sqrt(n / n_q), 0.02);
+      }
+      if (pb.name == "f22") {
+        EXPECT_GT(pb.cramer_rao_sigma / pb.sigma_without_deletion, 1.1);
+      }
+    }
   }
 }
 

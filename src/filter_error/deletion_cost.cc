@@ -5,20 +5,18 @@
 
 #include "summary_builder.h"
 
-#ifndef MLID_DELETION_DRAWS
-#define MLID_DELETION_DRAWS 16
-#endif
-
 namespace mlid {
 namespace {
 
-// The passes that refine the filled measurements, and the innovation (in units of σ_i)
-// below which a filled sample counts as predicted exactly.
+// The passes that refine the filled measurements, and the change (in units of σ_i) below
+// which a fill counts as the filled run's own. The refinement is a fixed-point iteration
+// on a causal recursion and converges geometrically (by about 0.83 per pass on a 4 s
+// dropout of the ATTAS record); after 50 passes the σ agree with 200 passes' to 1e-4.
 constexpr int kMaxFillPasses = 50;
-constexpr double kFillTolerance = 1e-9;
+constexpr double kFillTolerance = 1e-6;
 // The draws of the filled innovations the information is averaged over (0: each filled
 // innovation at its conditional mean), and their seed.
-constexpr int kDraws = MLID_DELETION_DRAWS;
+constexpr int kDraws = 16;
 constexpr unsigned kDrawSeed = 20121;
 
 // `masked` with its masks lifted except for the outputs in `kept` (1: stays deleted
