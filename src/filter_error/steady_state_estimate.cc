@@ -164,7 +164,7 @@ IterationHooks::Outcome FilterErrorProblem::Impl::SteadyStateLikelihood::Relax(
   bool ok = Evaluate(*p, true, point, message);
   const bool compensated_lowers_cost = ok && point->cost < trial_.cost;
   int f_halvings = 0;
-  bool relaxed = true;
+  bool relaxed = true, kept_compensated = false;
   while (!ok || point->noise_determinant > accepted) {
     ++f_halvings;
     if (f_halvings < 3) {
@@ -177,15 +177,16 @@ IterationHooks::Outcome FilterErrorProblem::Impl::SteadyStateLikelihood::Relax(
       // absorb the mismatch (docs/filter-error.md, "Deleted samples"). The compensated
       // point is taken when it lowers the likelihood J(θ, F, R) itself.
       *p = p_compensated;
-    } else if (f_halvings <= 4) {
+      kept_compensated = true;
+    } else if (f_halvings == 3 || (f_halvings == 4 && kept_compensated)) {
       *p = p_before;
       problem_.set_innovation_covariance(r_old);
-      relaxed = false;
+      relaxed = kept_compensated = false;
     } else {
       break;
     }
     ok = Evaluate(*p, true, point, message);
-    if (ok && *p == p_compensated) break;
+    if (ok && kept_compensated) break;
   }
   relaxed_once_ = relaxed_once_ || (ok && relaxed);
   if (ok) return Outcome::kDone;
