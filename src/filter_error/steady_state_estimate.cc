@@ -2,6 +2,7 @@
 // ml_fem2's estimation (FilterErrorOptions::Filter::kSteadyState) on the one optimiser:
 // the steady-state filter is its likelihood, and the R relaxation, the F compensation
 // and the KC ≤ 1 step constraint of FVSysID are its hooks (gauss_newton.h).
+#include "filter_error/deletion_cost.h"
 #include "filter_error/steady_state.h"
 #include "mlid/gauss_newton.h"
 #include "summary_builder.h"
@@ -66,6 +67,8 @@ class FilterErrorProblem::Impl::SteadyStateLikelihood final : public Likelihood,
   Eigen::VectorXd full_p_;
   Eigen::MatrixXd full_r_;
   bool full_ok_ = false;
+  // Whether a relaxation of R has been kept (Relax).
+  bool relaxed_once_ = false;
 };
 
 bool FilterErrorProblem::Impl::SteadyStateLikelihood::Evaluate(const Eigen::VectorXd& p,
@@ -157,20 +160,35 @@ IterationHooks::Outcome FilterErrorProblem::Impl::SteadyStateLikelihood::Relax(
   }
   *p = p->cwiseMax(impl_.lower).cwiseMin(impl_.upper);
   if (!HoldNoise(r_new, message)) return Outcome::kFailed;
+  const Eigen::VectorXd p_compensated = *p;
   bool ok = Evaluate(*p, true, point, message);
+  const bool compensated_lowers_cost = ok && point->cost < trial_.cost;
   int f_halvings = 0;
+  bool relaxed = true, kept_compensated = false;
   while (!ok || point->noise_determinant > accepted) {
     ++f_halvings;
     if (f_halvings < 3) {
       *p = 0.5 * (*p + p_before);
-    } else if (f_halvings == 3) {
+    } else if (f_halvings == 3 && impl_.partial_deletions && !relaxed_once_ &&
+               compensated_lowers_cost) {
+      // With an output deleted on part of a segment, the first relaxation rejected by
+      // the det R̂ rule: restoring would hold the start R (the output-error residuals')
+      // for good, since every later relaxation starts from the same point, and F would
+      // absorb the mismatch (docs/filter-error.md, "Deleted samples"). The compensated
+      // point is taken when it lowers the likelihood J(θ, F, R) itself.
+      *p = p_compensated;
+      kept_compensated = true;
+    } else if (f_halvings == 3 || (f_halvings == 4 && kept_compensated)) {
       *p = p_before;
       problem_.set_innovation_covariance(r_old);
+      relaxed = kept_compensated = false;
     } else {
       break;
     }
     ok = Evaluate(*p, true, point, message);
+    if (ok && kept_compensated) break;
   }
+  relaxed_once_ = relaxed_once_ || (ok && relaxed);
   if (ok) return Outcome::kDone;
   problem_.set_innovation_covariance(r_old);
   *message = "the filter with R relaxed could not be evaluated: " + *message;
@@ -288,6 +306,7 @@ void FilterErrorProblem::Impl::Summarize(const GaussNewtonSummary& run,
   bounds.correlation_warning = options.correlation_warning;
   bounds.estimate_for = [&](int v) -> ParameterEstimate& { return out.parameters[row_of[v]]; };
   AddCramerRaoBounds(bounds, &out);
+  AddSteadyStateDeletionCost(this, p, bounds.estimate_for, &out);  // with deleted samples
   for (size_t s = 0; s < segments.size(); ++s) {
     for (int i = 0; i < nx; ++i) {
       if (e.kc_diagonal[s][i] > 1.0 + 1e-9) {
