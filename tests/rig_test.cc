@@ -190,17 +190,24 @@ TEST(RigModel, PitchModeIsTheClosedFormWeathercockWithFrictionAndNoPhugoid) {
   }
 }
 
-TEST(RigModel, JacobiansMatchCentralDifferencesIncludingTheJointDamping) {
+TEST(RigModel, JacobiansMatchCentralDifferencesIncludingTheJointFriction) {
   const DerivativeSet set = NavionSet();
-  const RigModel rig(std::make_shared<DerivativeSetModel>(set), FullScaleRig(set));
-  EXPECT_EQ(rig.signature().parameters.back(), "rig_damping_yaw");
+  RigOptions options = FullScaleRig(set);
+  options.joint_friction_nm << 30.0, 50.0, 20.0;
+  options.friction_smoothing_rad_s = 0.2;  // the rates below sit on the tanh's slope
+  options.tunnel_speed_input = true;
+  const RigModel rig(std::make_shared<DerivativeSetModel>(set), options);
+  const std::vector<std::string>& names = rig.signature().parameters;
+  ASSERT_GE(names.size(), 6u);
+  for (int i = 0; i < 6; ++i) EXPECT_EQ(names[names.size() - 6 + i], kRigParameterNames[i]);
+  EXPECT_EQ(rig.signature().inputs.back(), "V");
   EXPECT_EQ(rig.jacobian_method(), Model::JacobianMethod::kAutomatic);
-  Eigen::VectorXd x(6), u(3);
+  Eigen::VectorXd x(6), u(4);
   x << 0.3, -0.2, 0.25, 0.4, 0.2, -0.3;
-  u << 0.02, -0.01, 0.03;
+  u << 0.02, -0.01, 0.03, F::kSpeedMps;
   const Eigen::VectorXd theta = rig.nominal_parameters();
   auto eval = rig.NewEvaluator();
-  Eigen::MatrixXd a(6, 6), b(6, 3), e(6, theta.size());
+  Eigen::MatrixXd a(6, 6), b(6, 4), e(6, theta.size());
   Eigen::VectorXd xdot(6);
   ModelPoint point{0.0, x.data(), u.data(), theta.data(), nullptr};
   ModelJacobians jac{a.data(), b.data(), e.data()};
@@ -219,6 +226,13 @@ TEST(RigModel, JacobiansMatchCentralDifferencesIncludingTheJointDamping) {
     const Eigen::VectorXd fd = (f(xp, u, theta) - f(xm, u, theta)) / (2 * h);
     EXPECT_LT((a.col(j) - fd).cwiseAbs().maxCoeff(), 1e-6 * (1.0 + fd.norm())) << "x" << j;
   }
+  for (int j = 0; j < 4; ++j) {  // the controls and the tunnel speed
+    Eigen::VectorXd up = u, um = u;
+    up[j] += h;
+    um[j] -= h;
+    const Eigen::VectorXd fd = (f(x, up, theta) - f(x, um, theta)) / (2 * h);
+    EXPECT_LT((b.col(j) - fd).cwiseAbs().maxCoeff(), 1e-6 * (1.0 + fd.norm())) << "u" << j;
+  }
   for (int j = 0; j < theta.size(); ++j) {
     Eigen::VectorXd tp = theta, tm = theta;
     tp[j] += h;
@@ -227,8 +241,49 @@ TEST(RigModel, JacobiansMatchCentralDifferencesIncludingTheJointDamping) {
     EXPECT_LT((e.col(j) - fd).cwiseAbs().maxCoeff(), 1e-6 * (1.0 + fd.norm()))
         << rig.signature().parameters[j];
   }
-  // The pitch joint's damping moves q̇ by −θ̇ cos φ / Iyy-ish: not zero.
+  // The pitch joint's damping and Coulomb torque move q̇ (−θ̇ cos φ / Iyy-ish): not zero.
+  EXPECT_NE(e(1, theta.size() - 5), 0.0);
   EXPECT_NE(e(1, theta.size() - 2), 0.0);
+  EXPECT_NE(b(1, 3), 0.0);  // the tunnel speed changes the aerodynamic moment
+}
+
+TEST(RigModel, CoulombFrictionIsTheSlidingTorqueAboutEachJointAxis) {
+  // Away from a rate reversal (|ε̇| ≫ w) the smoothed Coulomb term is ∓T_j e_j exactly:
+  // ω̇ changes by I⁻¹ (−T_j sign(ε̇_j) e_j).
+  const DerivativeSet set = NavionSet();
+  RigOptions plain = FullScaleRig(set);
+  RigOptions dry = plain;
+  dry.joint_friction_nm << 30.0, 50.0, 20.0;
+  const RigModel a(std::make_shared<DerivativeSetModel>(set), plain);
+  const RigModel b(std::make_shared<DerivativeSetModel>(set), dry);
+  Eigen::VectorXd x(6), u = Eigen::VectorXd::Zero(3);
+  x << 0.3, -0.2, 0.25, 0.4, 0.2, -0.3;
+  const double phi = x[3], th = x[4];
+  const double phi_dot = x[0] + (x[1] * std::sin(phi) + x[2] * std::cos(phi)) * std::tan(th);
+  const double theta_dot = x[1] * std::cos(phi) - x[2] * std::sin(phi);
+  const double psi_dot = (x[1] * std::sin(phi) + x[2] * std::cos(phi)) / std::cos(th);
+  const Eigen::Vector3d e_phi(1.0, 0.0, 0.0), e_theta(0.0, std::cos(phi), -std::sin(phi)),
+      e_psi(-std::sin(th), std::sin(phi) * std::cos(th), std::cos(phi) * std::cos(th));
+  const double w = dry.friction_smoothing_rad_s;
+  const Eigen::Vector3d moment = -30.0 * std::tanh(phi_dot / w) * e_phi -
+                                 50.0 * std::tanh(theta_dot / w) * e_theta -
+                                 20.0 * std::tanh(psi_dot / w) * e_psi;
+  const MassProperties& m = *set.mass;
+  Eigen::Matrix3d inertia;
+  inertia << m.ixx_kgm2, 0.0, -m.ixz_kgm2, 0.0, m.iyy_kgm2, 0.0, -m.ixz_kgm2, 0.0, m.izz_kgm2;
+  const Eigen::Vector3d expected = inertia.inverse() * moment;
+  Eigen::VectorXd xa(6), xb(6);
+  const Eigen::VectorXd ta = a.nominal_parameters(), tb = b.nominal_parameters();
+  ModelPoint pa{0.0, x.data(), u.data(), ta.data(), nullptr};
+  ModelPoint pb{0.0, x.data(), u.data(), tb.data(), nullptr};
+  ASSERT_TRUE(a.NewEvaluator()->Dynamics(pa, xa.data(), ModelJacobians()));
+  ASSERT_TRUE(b.NewEvaluator()->Dynamics(pb, xb.data(), ModelJacobians()));
+  for (int i = 0; i < 3; ++i) {
+    EXPECT_NEAR(xb[i] - xa[i], expected[i], 1e-12) << i;
+    EXPECT_GT(std::abs(expected[i]), 1e-3) << i;
+  }
+  EXPECT_EQ(xb.tail<3>(), xa.tail<3>());  // friction is a torque: the kinematics do not see it
+  EXPECT_NEAR(std::tanh(phi_dot / w), phi_dot > 0 ? 1.0 : -1.0, 1e-9);
 }
 
 TEST(RigModel, RefusesBadOptions) {
@@ -244,6 +299,26 @@ TEST(RigModel, RefusesBadOptions) {
   options = FullScaleRig(set);
   options.joint_damping_nms_rad[1] = -1.0;
   EXPECT_THROW(RigModel(std::make_shared<DerivativeSetModel>(set), options), InputError);
+  options = FullScaleRig(set);
+  options.joint_friction_nm[2] = -1.0;
+  EXPECT_THROW(RigModel(std::make_shared<DerivativeSetModel>(set), options), InputError);
+  options = FullScaleRig(set);
+  options.friction_smoothing_rad_s = 0.0;
+  try {
+    RigModel rig(std::make_shared<DerivativeSetModel>(set), options);
+    FAIL();
+  } catch (const InputError& e) {
+    EXPECT_NE(std::string(e.what()).find("friction_smoothing_rad_s"), std::string::npos)
+        << e.what();
+  }
+  // With the tunnel speed an input, a sample without flow cannot be evaluated.
+  options = FullScaleRig(set);
+  options.tunnel_speed_input = true;
+  const RigModel rig(std::make_shared<DerivativeSetModel>(set), options);
+  Eigen::VectorXd x = Eigen::VectorXd::Zero(6), u = Eigen::VectorXd::Zero(4), xdot(6);
+  const Eigen::VectorXd theta = rig.nominal_parameters();
+  ModelPoint point{0.0, x.data(), u.data(), theta.data(), nullptr};
+  EXPECT_FALSE(rig.NewEvaluator()->Dynamics(point, xdot.data(), ModelJacobians()));
 }
 
 }  // namespace

@@ -46,6 +46,13 @@ bool RigOptions::IsValid(std::string* error) const {
   if (!joint_damping_nms_rad.allFinite() || (joint_damping_nms_rad.array() < 0.0).any()) {
     return Fail(error, "rig joint_damping_nms_rad must be finite and >= 0");
   }
+  if (!joint_friction_nm.allFinite() || (joint_friction_nm.array() < 0.0).any()) {
+    return Fail(error, "rig joint_friction_nm must be finite and >= 0");
+  }
+  if (!(std::isfinite(friction_smoothing_rad_s) && friction_smoothing_rad_s > 0.0)) {
+    return Fail(error, "rig friction_smoothing_rad_s must be positive, got " +
+                           std::to_string(friction_smoothing_rad_s));
+  }
   return true;
 }
 
@@ -59,6 +66,13 @@ RigModel::RigModel(std::shared_ptr<const AeroModel> aero, RigOptions options)
   inertia_inverse_ = inertia_.inverse();
   signature_.states = {"p", "q", "r", "phi", "theta", "psi"};
   if (aero_) signature_.inputs = aero_->input_names();
+  num_aero_inputs_ = signature_.num_inputs();
+  if (options_.tunnel_speed_input) {
+    if (IndexOf(signature_.inputs, "V") >= 0) {
+      throw InputError("rig: the aero model already has an input called V (the tunnel speed)");
+    }
+    signature_.inputs.push_back("V");
+  }
   if (signature_.num_inputs() > 16) {
     throw InputError("rig: the aero model has " + std::to_string(signature_.num_inputs()) +
                      " inputs, at most 16 are supported");
@@ -69,7 +83,7 @@ RigModel::RigModel(std::shared_ptr<const AeroModel> aero, RigOptions options)
     signature_.parameters = set_model_->parameter_names();
     num_aero_parameters_ = static_cast<int>(signature_.parameters.size());
   }
-  for (const char* name : {"rig_damping_roll", "rig_damping_pitch", "rig_damping_yaw"}) {
+  for (const char* name : kRigParameterNames) {
     if (IndexOf(signature_.parameters, name) >= 0) {
       throw InputError(std::string("rig: the derivative set already has a term called ") + name);
     }
@@ -83,9 +97,10 @@ Model::JacobianMethod RigModel::jacobian_method() const {
 }
 
 Eigen::VectorXd RigModel::nominal_parameters() const {
-  Eigen::VectorXd theta(num_aero_parameters_ + 3);
+  Eigen::VectorXd theta(num_aero_parameters_ + 6);
   if (set_model_ != nullptr) theta.head(num_aero_parameters_) = set_model_->parameter_values();
-  theta.tail<3>() = options_.joint_damping_nms_rad;
+  theta.segment<3>(num_aero_parameters_) = options_.joint_damping_nms_rad;
+  theta.tail<3>() = options_.joint_friction_nm;
   return theta;
 }
 
@@ -97,11 +112,13 @@ bool RigModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) c
   using std::sin;
   using std::sqrt;
   using std::tan;
+  using std::tanh;
   const Vec3<T> omega(x[kP], x[kQ], x[kR]);
   const T &phi = x[kPhi], &th = x[kTheta], &psi = x[kPsi];
   const T cf = cos(phi), sf = sin(phi), ct = cos(th), st = sin(th), cp = cos(psi), sp = sin(psi);
   if (!(std::abs(ScalarPart(ct)) > 1e-9)) return false;  // gimbal lock
-  const double v = options_.tunnel_speed_mps;
+  const T v = options_.tunnel_speed_input ? u[num_aero_inputs_] : T(options_.tunnel_speed_mps);
+  if (!(ScalarPart(v) > 0.0)) return false;  // no flow: α and β are undefined
   // First column of C_bn times V: the air's velocity relative to the body.
   const Vec3<T> v_air(ct * cp * v, (sf * st * cp - cf * sp) * v, (cf * st * cp + sf * sp) * v);
   const T uw_sq = v_air[0] * v_air[0] + v_air[2] * v_air[2];
@@ -121,12 +138,12 @@ bool RigModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) c
   state.p_rad_s = omega[0];
   state.q_rad_s = omega[1];
   state.r_rad_s = omega[2];
-  state.true_airspeed_mps = T(v);
-  state.mach = T(v / options_.speed_of_sound_mps);
-  state.dynamic_pressure_pa = T(0.5 * options_.density_kg_m3 * v * v);
+  state.true_airspeed_mps = v;
+  state.mach = v / options_.speed_of_sound_mps;
+  state.dynamic_pressure_pa = 0.5 * options_.density_kg_m3 * v * v;
   state.density_kg_m3 = T(options_.density_kg_m3);
   state.altitude_m = T(options_.altitude_m);
-  const int ni = signature_.num_inputs();
+  const int ni = num_aero_inputs_;
   state.inputs.resize(ni);
   for (int i = 0; i < ni; ++i) state.inputs[i] = u[i];
   AeroLoads<T> loads;
@@ -144,15 +161,21 @@ bool RigModel::Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) c
   const Vec3<T> arm = arm_d.cast<T>();
   Vec3<T> moment = loads.moment_body_nm + Cross(arm, loads.force_body_n);
 
-  // Euler-angle (joint) rates and the joint friction about each joint axis.
+  // Euler-angle (joint) rates and the joint friction about each joint axis: viscous c_j ε̇_j
+  // and the smoothed Coulomb T_j tanh(ε̇_j / w).
   const T tt = tan(th);
   const T phi_dot = omega[0] + (omega[1] * sf + omega[2] * cf) * tt;
   const T theta_dot = omega[1] * cf - omega[2] * sf;
   const T psi_dot = (omega[1] * sf + omega[2] * cf) / ct;
   const T* damping = theta + num_aero_parameters_;
-  moment[0] -= damping[0] * phi_dot;
-  moment += -damping[1] * theta_dot * Vec3<T>(T(0.0), cf, -sf);
-  moment += -damping[2] * psi_dot * Vec3<T>(-st, sf * ct, cf * ct);
+  const T* coulomb = damping + 3;
+  const double w = options_.friction_smoothing_rad_s;
+  const T joint_roll = damping[0] * phi_dot + coulomb[0] * tanh(phi_dot / w);
+  const T joint_pitch = damping[1] * theta_dot + coulomb[1] * tanh(theta_dot / w);
+  const T joint_yaw = damping[2] * psi_dot + coulomb[2] * tanh(psi_dot / w);
+  moment[0] -= joint_roll;
+  moment += -joint_pitch * Vec3<T>(T(0.0), cf, -sf);
+  moment += -joint_yaw * Vec3<T>(-st, sf * ct, cf * ct);
 
   const Eigen::Matrix<T, 3, 3> inertia = inertia_.cast<T>();
   const Vec3<T> omega_dot =

@@ -33,16 +33,31 @@ struct RigOptions {
   /// Nominal viscous friction of the three gimbal joints [N·m·s/rad], ≥ 0: the inner joint
   /// (roll, about body x, rate φ̇), the middle (pitch, about the intermediate y axis, rate θ̇)
   /// and the outer (yaw, about the vertical, rate ψ̇). Each joint j exerts −c_j (joint rate)
-  /// about its own axis. These are the last three parameters of the model
+  /// about its own axis. These follow the derivative set's parameters in θ
   /// ("rig_damping_roll", "rig_damping_pitch", "rig_damping_yaw"), so they can be identified.
   Eigen::Vector3d joint_damping_nms_rad = Eigen::Vector3d::Zero();
+  /// Nominal Coulomb (dry) friction of the three joints [N·m], ≥ 0, in the same order: the
+  /// joint exerts −T_j tanh(ε̇_j / w) about its axis, the sliding torque T_j smoothed over
+  /// the joint rate w = friction_smoothing_rad_s so that the likelihood stays differentiable
+  /// (the stiction band of a real joint, where it sticks, is not modelled). The last three
+  /// parameters of the model ("rig_friction_roll", "rig_friction_pitch", "rig_friction_yaw").
+  Eigen::Vector3d joint_friction_nm = Eigen::Vector3d::Zero();
+  /// w [rad/s], > 0: the joint rate over which the Coulomb torque changes sign. Well below
+  /// the rates of the decays to be fitted (the torque is within 1 % of ±T_j beyond 2.65 w)
+  /// and large enough that the friction's slope T_j / (w I) near a rate reversal stays
+  /// within what the integrator's step resolves (docs/aircraft-model.md §5).
+  double friction_smoothing_rad_s = 0.01;
+  /// When true the tunnel speed is the model's last input, named "V" [m/s] (> 0 at every
+  /// sample), so that records flown at several tunnel speeds share one model; when false
+  /// it is tunnel_speed_mps.
+  bool tunnel_speed_input = false;
 
   bool IsValid(std::string* error) const;
 };
 
 /// The rig's equations:
 ///
-///   I ω̇ + ω × I ω = M_a,pivot + Σ_j −c_j ε̇_j e_j,
+///   I ω̇ + ω × I ω = M_a,pivot − Σ_j (c_j ε̇_j + T_j tanh(ε̇_j / w)) e_j,
 ///   φ̇ = p + (q sin φ + r cos φ) tan θ,  θ̇ = q cos φ − r sin φ,  ψ̇ = (q sin φ + r cos φ)/cos θ,
 ///
 /// with the Euler-angle joint rates ε̇ = (φ̇, θ̇, ψ̇) and joint axes e_φ = (1, 0, 0),
@@ -52,10 +67,22 @@ struct RigOptions {
 /// alone changes the flow angles). The aerodynamic moment is moved from the moment
 /// reference point to the pivot with the aerodynamic force.
 ///
-/// Signature: x = p q r phi theta psi;  u = the AeroModel's inputs;
-/// y = alpha beta p q r phi theta psi pdot qdot rdot;  θ = the DerivativeSetModel's constant
-/// terms, then the three joint dampings. Jacobians are exact (AD) for a DerivativeSetModel
-/// and central differences for any other AeroModel.
+/// Signature: x = p q r phi theta psi;  u = the AeroModel's inputs (then V, with
+/// tunnel_speed_input); y = alpha beta p q r phi theta psi pdot qdot rdot;  θ = the
+/// DerivativeSetModel's constant terms, then the three viscous joint dampings c_j, then the
+/// three Coulomb torques T_j (kRigParameterNames). Jacobians are exact (AD) for a
+/// DerivativeSetModel and central differences for any other AeroModel.
+///
+/// The aerodynamic damping moment of a rate, q̄ S l C_lp p l/(2V) = ¼ ρ V S l² C_lp p, grows
+/// with the tunnel speed while c_j does not: one tunnel speed determines only their sum,
+/// decays at several speeds separate them (docs/aircraft-model.md §5). T_j decays the
+/// amplitude linearly rather than geometrically and is separable at one speed.
+/// The rig's own parameters, in θ after the derivative set's: the viscous dampings c_j
+/// [N·m·s/rad] and the Coulomb torques T_j [N·m] of the roll, pitch and yaw joints.
+inline constexpr const char* kRigParameterNames[6] = {"rig_damping_roll",   "rig_damping_pitch",
+                                                      "rig_damping_yaw",    "rig_friction_roll",
+                                                      "rig_friction_pitch", "rig_friction_yaw"};
+
 class RigModel final : public Model {
  public:
   enum State { kP = 0, kQ, kR, kPhi, kTheta, kPsi };
@@ -66,8 +93,12 @@ class RigModel final : public Model {
   std::unique_ptr<ModelEvaluator> NewEvaluator() const override;
   JacobianMethod jacobian_method() const override;
   const RigOptions& options() const { return options_; }
-  /// The set's θ followed by the nominal joint dampings.
+  /// The set's θ followed by the nominal joint dampings and Coulomb torques.
   Eigen::VectorXd nominal_parameters() const;
+  /// Count of the derivative set's parameters at the head of θ (0 for other aerodynamics).
+  int num_aero_parameters() const { return num_aero_parameters_; }
+  /// The aerodynamics (the derivative-set model, or null for other aerodynamics).
+  const DerivativeSetModel* derivative_set_model() const { return set_model_; }
 
   template <typename T>
   bool Evaluate(const T* x, const T* u, const T* theta, T* xdot, T* y) const;
@@ -79,6 +110,7 @@ class RigModel final : public Model {
   Eigen::Matrix3d inertia_, inertia_inverse_;
   ModelSignature signature_;
   int num_aero_parameters_ = 0;
+  int num_aero_inputs_ = 0;
 };
 
 }  // namespace mlid::aircraft
