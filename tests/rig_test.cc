@@ -4,8 +4,14 @@
 #include <gtest/gtest.h>
 
 #include <Eigen/Eigenvalues>
+#include <algorithm>
 #include <cmath>
+#include <cstdint>
+#include <cstdio>
 #include <memory>
+#include <random>
+#include <string>
+#include <vector>
 
 #include "aircraft_test_sets.h"
 #include "mlid/aircraft/aircraft_model.h"
@@ -13,6 +19,7 @@
 #include "mlid/aircraft/froude.h"
 #include "mlid/aircraft/trim.h"
 #include "mlid/error.h"
+#include "mlid/output_error.h"
 #include "mlid/simulation.h"
 
 namespace mlid::aircraft {
@@ -319,6 +326,250 @@ TEST(RigModel, RefusesBadOptions) {
   const Eigen::VectorXd theta = rig.nominal_parameters();
   ModelPoint point{0.0, x.data(), u.data(), theta.data(), nullptr};
   EXPECT_FALSE(rig.NewEvaluator()->Dynamics(point, xdot.data(), ModelJacobians()));
+}
+
+// The separation study (docs/aircraft-model.md §5, "Friction and aerodynamic damping"): the
+// Navion as a 1:4 Froude-scaled model on the rig, its pitch and yaw joints with viscous and
+// Coulomb friction, free decays from initial displacements in θ and ψ (4 s at 100 Hz, rates
+// and attitudes measured with noise) at the given tunnel speeds.
+struct SeparationStudy {
+  FroudeScale scale{0.25, 1.0};
+  DerivativeSet model_set;
+  RigOptions options;
+  std::shared_ptr<const Model> rig;  // p q r phi theta psi measured
+  Eigen::VectorXd truth;
+  ParameterSet parameters;  // start: the set's values, friction 0
+
+  // Pitch friction ≈ 25 % of the aerodynamic damping at the middle speed, yaw ≈ 30 %.
+  static constexpr double kDamping[3] = {0.0, 6.0, 2.0};  // N·m·s/rad
+  static constexpr double kCoulomb[3] = {0.0, 1.0, 0.5};  // N·m
+
+  SeparationStudy() {
+    model_set = ScaleDerivativeSet(NavionSet(), scale);
+    options.mass = *model_set.mass;
+    options.tunnel_speed_mps = F::kSpeedMps * scale.speed_ratio();
+    options.density_kg_m3 = F::Density();
+    options.tunnel_speed_input = true;
+    options.friction_smoothing_rad_s = 0.05;
+    auto full =
+        std::make_shared<RigModel>(std::make_shared<DerivativeSetModel>(model_set), options);
+    rig = SelectOutputs(full, {2, 3, 4, 5, 6, 7});
+    truth = full->nominal_parameters();
+    const int na = full->num_aero_parameters();
+    for (int j = 0; j < 3; ++j) {
+      truth[na + j] = kDamping[j];
+      truth[na + 3 + j] = kCoulomb[j];
+    }
+    const std::vector<std::string>& names = full->signature().parameters;
+    for (size_t j = 0; j < names.size(); ++j) {
+      Parameter p;
+      p.name = names[j];
+      p.value = j < static_cast<size_t>(na) ? truth[j] : 0.0;
+      p.free = names[j] == "Cmalpha" || names[j] == "Cmq" || names[j] == "Cnbeta" ||
+               names[j] == "Cnr" || names[j] == "rig_damping_pitch" ||
+               names[j] == "rig_damping_yaw" || names[j] == "rig_friction_pitch" ||
+               names[j] == "rig_friction_yaw";
+      parameters.Add(p);
+    }
+  }
+
+  std::vector<Segment> Records(const std::vector<double>& speeds, std::uint64_t seed) const {
+    std::vector<Segment> out;
+    std::mt19937_64 rng(seed);
+    std::normal_distribution<double> noise(0.0, 1.0);
+    const double sigma[6] = {0.003, 0.003, 0.003, 0.001, 0.001, 0.001};
+    const double displacement[2][2] = {{0.12, 0.15}, {-0.09, -0.2}};  // θ0, ψ0 [rad]
+    for (double v : speeds) {
+      for (const auto& d : displacement) {
+        Segment s;
+        s.name = "decay_" + std::to_string(static_cast<int>(v)) + "_" + std::to_string(out.size());
+        s.sample_time_s = 0.01;
+        s.time_s = Eigen::VectorXd::LinSpaced(401, 0.0, 4.0);
+        s.inputs = Eigen::MatrixXd::Zero(4, 401);
+        s.inputs.row(3).setConstant(v);
+        s.initial_state = Eigen::VectorXd::Zero(6);
+        s.initial_state[4] = d[0];
+        s.initial_state[5] = d[1];
+        s.measurements = Eigen::MatrixXd::Zero(6, 401);
+        Simulator simulator(*rig, IntegratorOptions());
+        Eigen::MatrixXd y;
+        const SimulationStatus status = simulator.Simulate(s, truth, s.initial_state, &y);
+        EXPECT_TRUE(status.ok) << status.message;
+        for (int k = 0; k < y.cols(); ++k) {
+          for (int i = 0; i < 6; ++i) y(i, k) += sigma[i] * noise(rng);
+        }
+        s.measurements = y;
+        out.push_back(s);
+      }
+    }
+    return out;
+  }
+
+  struct Fit {
+    EstimationSummary summary;
+    double Value(const std::string& name) const { return Find(name).value; }
+    double Sigma(const std::string& name) const { return Find(name).cramer_rao_sigma; }
+    const ParameterEstimate& Find(const std::string& name) const {
+      for (const ParameterEstimate& e : summary.parameters) {
+        if (e.name == name) return e;
+      }
+      ADD_FAILURE() << name;
+      return summary.parameters.front();
+    }
+    double Correlation(const std::string& a, const std::string& b) const {
+      const auto& l = summary.free_labels;
+      const auto ia = std::find(l.begin(), l.end(), a) - l.begin();
+      const auto ib = std::find(l.begin(), l.end(), b) - l.begin();
+      if (ia >= static_cast<long>(l.size()) || ib >= static_cast<long>(l.size())) return NAN;
+      return summary.correlation(ia, ib);
+    }
+  };
+
+  Fit Estimate(const std::vector<Segment>& records, const ParameterSet& start) const {
+    Fit f;
+    f.summary = EstimateOutputError(*rig, start, records);
+    return f;
+  }
+  double Truth(const std::string& name) const {
+    return truth[IndexOf(rig->signature().parameters, name)];
+  }
+};
+
+// Over 8 seeds, each of the eight estimates (the aerodynamic damping and stiffness of pitch
+// and yaw, the viscous and Coulomb friction of both joints) must scatter about the truth as
+// its Cramér-Rao σ says: within 2 σ in at least 85 % of the 64 cases, RMS of Δ/σ in [0.5,
+// 1.5] per parameter. With one tunnel speed the correlation of c_j with its aerodynamic
+// damping derivative is measured.
+TEST(RigModel, DecaysAtThreeTunnelSpeedsSeparateJointFrictionFromAerodynamicDamping) {
+  const SeparationStudy study;
+  const std::vector<std::string> names = {"Cmalpha",
+                                          "Cmq",
+                                          "Cnbeta",
+                                          "Cnr",
+                                          "rig_damping_pitch",
+                                          "rig_damping_yaw",
+                                          "rig_friction_pitch",
+                                          "rig_friction_yaw"};
+  constexpr int kSeeds = 8;
+  std::vector<double> sum_z2(names.size(), 0.0), sum_z(names.size(), 0.0);
+  int within = 0;
+  double rho_pitch = 0.0, rho_yaw = 0.0;
+  for (int seed = 1; seed <= kSeeds; ++seed) {
+    const SeparationStudy::Fit fit =
+        study.Estimate(study.Records({18.0, 26.8, 36.0}, 100 + seed), study.parameters);
+    ASSERT_TRUE(fit.summary.converged()) << fit.summary.message;
+    for (size_t i = 0; i < names.size(); ++i) {
+      const double value = fit.Value(names[i]), sigma = fit.Sigma(names[i]);
+      const double truth = study.Truth(names[i]), z = (value - truth) / sigma;
+      ASSERT_TRUE(std::isfinite(z)) << names[i];
+      if (seed == 1) {
+        std::printf("three speeds, seed 101: %-18s %10.5f ± %8.5f  truth %9.5f  (%+.2f σ)\n",
+                    names[i].c_str(), value, sigma, truth, z);
+      }
+      sum_z2[i] += z * z;
+      sum_z[i] += z;
+      within += std::abs(z) < 2.0;
+    }
+    rho_pitch = std::max(rho_pitch, std::abs(fit.Correlation("rig_damping_pitch", "Cmq")));
+    rho_yaw = std::max(rho_yaw, std::abs(fit.Correlation("rig_damping_yaw", "Cnr")));
+  }
+  for (size_t i = 0; i < names.size(); ++i) {
+    const double rms = std::sqrt(sum_z2[i] / kSeeds);
+    std::printf("%-18s mean Δ/σ %+.2f, RMS Δ/σ %.2f over %d seeds\n", names[i].c_str(),
+                sum_z[i] / kSeeds, rms, kSeeds);
+    EXPECT_GT(rms, 0.5) << names[i];
+    EXPECT_LT(rms, 1.5) << names[i];
+  }
+  std::printf("within 2 σ: %d of %zu; largest |correlation| c_pitch/Cmq %.3f, c_yaw/Cnr %.3f\n",
+              within, kSeeds * names.size(), rho_pitch, rho_yaw);
+  EXPECT_GE(within, static_cast<int>(0.85 * kSeeds * names.size()));
+
+  // One tunnel speed, the same count of records: the aerodynamic damping ¼ρVSl²C and the
+  // joint's c act as one number where the motion is about that joint alone.
+  const SeparationStudy::Fit single =
+      study.Estimate(study.Records({26.8, 26.8, 26.8}, 101), study.parameters);
+  ASSERT_TRUE(single.summary.converged()) << single.summary.message;
+  const SeparationStudy::Fit three =
+      study.Estimate(study.Records({18.0, 26.8, 36.0}, 101), study.parameters);
+  const double rho1_pitch = single.Correlation("rig_damping_pitch", "Cmq");
+  const double rho1_yaw = single.Correlation("rig_damping_yaw", "Cnr");
+  std::printf(
+      "one speed: correlation c_pitch/Cmq %.4f, c_yaw/Cnr %.5f; σ(c_yaw) %.4g (three "
+      "speeds %.4g), σ(Cnr) %.4g (%.4g), σ(c_pitch) %.4g (%.4g), σ(Cmq) %.4g (%.4g)\n",
+      rho1_pitch, rho1_yaw, single.Sigma("rig_damping_yaw"), three.Sigma("rig_damping_yaw"),
+      single.Sigma("Cnr"), three.Sigma("Cnr"), single.Sigma("rig_damping_pitch"),
+      three.Sigma("rig_damping_pitch"), single.Sigma("Cmq"), three.Sigma("Cmq"));
+  EXPECT_GT(std::abs(rho1_yaw), 0.99);
+  EXPECT_GT(single.Sigma("rig_damping_yaw"), 3.0 * three.Sigma("rig_damping_yaw"));
+}
+
+// The Froude-scaled rig's results at full scale (docs/aircraft-model.md §5): the identified
+// derivatives are non-dimensional and carry over unchanged (ScaleDerivativeSet with the
+// inverse scale restores S, b, c̄, mass and inertia); the joint friction is the rig's, not
+// the aircraft's: it is removed, not scaled. Left in the aerodynamic damping (friction held
+// at zero), it would be carried to full scale as a false C_mq.
+TEST(RigModel, FroudeScaledResultsMapBackToFullScaleWithTheFrictionRemoved) {
+  const SeparationStudy study;
+  const SeparationStudy::Fit fit =
+      study.Estimate(study.Records({18.0, 26.8, 36.0}, 101), study.parameters);
+  ASSERT_TRUE(fit.summary.converged()) << fit.summary.message;
+  DerivativeSet identified = study.model_set;
+  for (CoefficientBuildup& c : identified.coefficients) {
+    for (AeroTerm& t : c.terms) {
+      for (const ParameterEstimate& e : fit.summary.parameters) {
+        if (e.name == t.derivative && e.free) {
+          t.value = GriddedTable(e.value);
+          t.sigma = GriddedTable(e.cramer_rao_sigma);
+        }
+      }
+    }
+  }
+  const DerivativeSet full = ScaleDerivativeSet(identified, study.scale.Inverse());
+  const DerivativeSet navion = NavionSet();
+  EXPECT_NEAR(full.conventions.reference_area_m2, navion.conventions.reference_area_m2, 1e-12);
+  EXPECT_NEAR(full.conventions.span_m, navion.conventions.span_m, 1e-12);
+  EXPECT_NEAR(full.conventions.chord_m, navion.conventions.chord_m, 1e-12);
+  EXPECT_NEAR(full.mass->iyy_kgm2, navion.mass->iyy_kgm2, 1e-9 * navion.mass->iyy_kgm2);
+  auto value = [](const DerivativeSet& set, const std::string& name) {
+    for (const CoefficientBuildup& c : set.coefficients) {
+      for (const AeroTerm& t : c.terms) {
+        if (t.derivative == name) return t.value.Evaluate({});
+      }
+    }
+    ADD_FAILURE() << name;
+    return std::nan("");
+  };
+  for (const char* name : {"Cmalpha", "Cmq", "Cnbeta", "Cnr"}) {
+    EXPECT_EQ(value(full, name), fit.Value(name)) << name;  // non-dimensional: unchanged
+    EXPECT_LT(std::abs(value(full, name) - value(navion, name)), 2.0 * fit.Sigma(name)) << name;
+  }
+  // The set has no friction terms: nothing of the joints reaches the full-scale aircraft.
+  for (const CoefficientBuildup& c : full.coefficients) {
+    for (const AeroTerm& t : c.terms) EXPECT_EQ(t.derivative.rfind("rig_", 0), std::string::npos);
+  }
+
+  // Friction held at zero, one tunnel speed: C_mq takes the joint's viscous friction,
+  // ΔC_mq = −c_θ / (¼ ρ V S c̄²), as a false aerodynamic damping.
+  ParameterSet lumped = study.parameters;
+  for (const char* name :
+       {"rig_damping_pitch", "rig_damping_yaw", "rig_friction_pitch", "rig_friction_yaw"}) {
+    lumped[lumped.IndexOrThrow(name)].free = false;
+  }
+  const double v = 26.8;
+  const SeparationStudy::Fit wrong = study.Estimate(study.Records({v, v, v}, 101), lumped);
+  ASSERT_TRUE(wrong.summary.converged()) << wrong.summary.message;
+  const AeroConventions& k = study.model_set.conventions;
+  const double delta =
+      -SeparationStudy::kDamping[1] /
+      (0.25 * study.options.density_kg_m3 * v * k.reference_area_m2 * k.chord_m * k.chord_m);
+  const double cmq_truth = value(navion, "Cmq");
+  std::printf(
+      "friction lumped into the aerodynamics at %.1f m/s: Cmq %.3f ± %.3f (truth %.3f, "
+      "the viscous friction alone predicts %.3f); separated %.3f ± %.3f\n",
+      v, wrong.Value("Cmq"), wrong.Sigma("Cmq"), cmq_truth, cmq_truth + delta, fit.Value("Cmq"),
+      fit.Sigma("Cmq"));
+  EXPECT_LT(wrong.Value("Cmq"), cmq_truth + 0.5 * delta);  // at least half the friction taken
+  EXPECT_GT(std::abs(wrong.Value("Cmq") - cmq_truth), 10.0 * wrong.Sigma("Cmq"));
 }
 
 }  // namespace
