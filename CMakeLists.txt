@@ -198,6 +198,7 @@ add_library(mlid
   src/gap_report.cc
   src/gap_location.cc
   src/gap_qualification.cc
+  src/gap_rig.cc
   src/gauss_newton.cc
   src/integrator.cc
   src/io/ascii_reader.cc

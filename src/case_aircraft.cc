@@ -3,14 +3,17 @@
 // as the model to estimate, instead of a text model: its derivative set's constant terms
 // are the parameters, the trim of the flight file is the reference and the default initial
 // state, and a reduction takes what it freezes from the measured channels.
+#include <cmath>
 #include <memory>
 #include <set>
 #include <string>
 #include <vector>
 
 #include "case_reader.h"
+#include "mlid/aircraft/derivative_set_io.h"
 #include "mlid/aircraft/derivative_set_model.h"
 #include "mlid/aircraft/flight_case.h"
+#include "mlid/aircraft/rig.h"
 #include "mlid/aircraft/trim.h"
 #include "mlid/error.h"
 
@@ -180,6 +183,167 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   mapping.input_names = set->set().input_names;
   mapping.source = def->model_path;
   for (const aircraft::CoefficientBuildup& b : set->set().coefficients) {
+    for (const aircraft::AeroTerm& t : b.terms) {
+      if (!t.value.is_constant()) continue;
+      mapping.terms.push_back({t.derivative, b.coefficient, t.derivative, t.regressor, 1.0});
+    }
+  }
+  def->derivative_set = std::move(mapping);
+  def->derivative_set_path = def->model_path;
+}
+
+// [rig] of a case file: the 3-DOF wind-tunnel rig (aircraft/rig.h) on a derivative set as
+// the model to estimate: the set's constant terms and the joints' viscous and Coulomb
+// friction are the parameters (docs/case-file.md, "[rig]").
+void CaseReader::ReadRig(const toml::value& section, CaseDefinition* def) const {
+  const std::string where = "[rig]";
+  AllowKeys(section,
+            {"derivative_set", "tunnel_speed", "density", "speed_of_sound", "altitude", "damping",
+             "friction", "friction_smoothing", "estimate", "outputs"},
+            where);
+  if (!Find(section, "derivative_set")) {
+    Fail(section, "[rig] needs derivative_set = \"set.toml\" (a derivative-set file)");
+  }
+  def->model_path = ResolvePath(section.at("derivative_set"), "rig.derivative_set");
+  aircraft::DerivativeSet set;
+  try {
+    set = aircraft::LoadDerivativeSetFile(def->model_path);
+  } catch (const InputError& e) {
+    Fail(section.at("derivative_set"), std::string("rig.derivative_set: ") + e.what());
+  }
+  if (!set.mass) {
+    Fail(section.at("derivative_set"),
+         "rig.derivative_set: the set has no [mass]; the rig needs the model's inertia");
+  }
+  aircraft::RigOptions options;
+  options.mass = *set.mass;
+  if (!Find(section, "tunnel_speed")) {
+    Fail(section, "[rig] needs tunnel_speed = <m/s> or \"record\" (each record's channel V)");
+  }
+  const toml::value& speed = section.at("tunnel_speed");
+  if (speed.is_string()) {
+    const std::string& text = String(speed, "rig.tunnel_speed");
+    if (text != "record") {
+      Fail(speed,
+           "rig.tunnel_speed: expected a speed in m/s or \"record\", found \"" + text + "\"");
+    }
+    options.tunnel_speed_input = true;
+    options.tunnel_speed_mps = 1.0;  // not used: each sample's V is the input
+  } else {
+    options.tunnel_speed_mps = Number(speed, "rig.tunnel_speed", NumberRange::Positive());
+  }
+  if (auto* v = Find(section, "density")) {
+    options.density_kg_m3 = Number(*v, "rig.density", NumberRange::Positive());
+  }
+  if (auto* v = Find(section, "speed_of_sound")) {
+    options.speed_of_sound_mps = Number(*v, "rig.speed_of_sound", NumberRange::Positive());
+  }
+  if (auto* v = Find(section, "altitude")) options.altitude_m = Number(*v, "rig.altitude");
+  auto joints = [&](const char* key, Eigen::Vector3d* out) {
+    const toml::value* v = Find(section, key);
+    if (v == nullptr) return;
+    const std::string what = std::string("rig.") + key;
+    const std::vector<double> x = Numbers(*v, what);
+    if (x.size() != 3) {
+      Fail(*v, what + ": expected 3 numbers (roll, pitch, yaw joints), found " +
+                   std::to_string(x.size()));
+    }
+    for (int j = 0; j < 3; ++j) {
+      if (!(std::isfinite(x[j]) && x[j] >= 0.0)) {
+        Fail(*v, what + ": the values must be finite and >= 0, found " + std::to_string(x[j]));
+      }
+      (*out)[j] = x[j];
+    }
+  };
+  joints("damping", &options.joint_damping_nms_rad);
+  joints("friction", &options.joint_friction_nm);
+  if (auto* v = Find(section, "friction_smoothing")) {
+    options.friction_smoothing_rad_s =
+        Number(*v, "rig.friction_smoothing", NumberRange::Positive());
+  }
+  std::shared_ptr<const aircraft::RigModel> model;
+  try {
+    model = std::make_shared<aircraft::RigModel>(
+        std::make_shared<aircraft::DerivativeSetModel>(set), options);
+  } catch (const InputError& e) {
+    Fail(section.at("derivative_set"), std::string("rig.derivative_set: ") + e.what());
+  }
+  const ModelSignature& sig = model->signature();
+  // Which terms are estimated: `estimate`, or every constant term of the moments (the rig
+  // integrates rotation only).
+  std::set<std::string> free;
+  if (auto* v = Find(section, "estimate")) {
+    if (!v->is_array()) Fail(*v, "rig.estimate must be an array of parameter names");
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, "rig.estimate");
+      if (IndexOf(sig.parameters, name) < 0) {
+        std::string known;
+        for (const std::string& p : sig.parameters) known += (known.empty() ? "" : ", ") + p;
+        Fail(n, "rig.estimate: '" + name + "' is not a parameter of the rig (" + known + ")");
+      }
+      free.insert(name);
+    }
+  } else {
+    using aircraft::Coefficient;
+    for (const aircraft::CoefficientBuildup& b : set.coefficients) {
+      const bool moment = b.coefficient == Coefficient::kCl || b.coefficient == Coefficient::kCm ||
+                          b.coefficient == Coefficient::kCn;
+      for (const aircraft::AeroTerm& t : b.terms) {
+        if (moment && t.value.is_constant()) free.insert(t.derivative);
+      }
+    }
+  }
+  std::vector<int> rows;
+  if (auto* v = Find(section, "outputs")) {
+    if (!v->is_array() || v->as_array().empty()) {
+      Fail(*v, "rig.outputs must be a non-empty array of the rig's output names");
+    }
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, "rig.outputs");
+      const int i = IndexOf(sig.outputs, name);
+      if (i < 0) {
+        std::string known;
+        for (const std::string& o : sig.outputs) known += (known.empty() ? "" : ", ") + o;
+        Fail(n, "rig.outputs: '" + name + "' is not an output of the rig (" + known + ")");
+      }
+      for (int r : rows) {
+        if (r == i) Fail(n, "rig.outputs: '" + name + "' is listed twice");
+      }
+      rows.push_back(i);
+    }
+  } else {
+    for (int i = 0; i < sig.num_outputs(); ++i) rows.push_back(i);
+  }
+  ModelDefinition m;
+  m.model = SelectOutputs(model, rows);
+  m.source = def->model_path;
+  const Eigen::VectorXd nominal = model->nominal_parameters();
+  for (int j = 0; j < sig.num_parameters(); ++j) {
+    Parameter p;
+    p.name = sig.parameters[j];
+    p.value = nominal[j];
+    p.free = free.count(p.name) > 0;
+    if (j >= model->num_aero_parameters())
+      p.unit = j < model->num_aero_parameters() + 3 ? "N*m*s/rad" : "N*m";
+    m.parameters.Add(p);
+  }
+  m.initial_state = Eigen::VectorXd::Zero(sig.num_states());
+  m.initial_state_free.assign(sig.num_states(), false);
+  m.input_channels = sig.inputs;
+  m.output_channels = m.model->signature().outputs;
+  m.state_units.assign(sig.num_states(), "");
+  m.input_units.assign(sig.num_inputs(), "");
+  m.output_units.assign(rows.size(), "");
+  def->model = std::move(m);
+  // The result links back as the set (the friction is the rig's, not a term of the set).
+  aircraft::DerivativeSetMapping mapping;
+  mapping.name = set.name + " (estimated on the rig)";
+  mapping.conventions = set.conventions;
+  mapping.condition = set.condition;
+  mapping.mass = set.mass;
+  mapping.input_names = set.input_names;
+  mapping.source = def->model_path;
+  for (const aircraft::CoefficientBuildup& b : set.coefficients) {
     for (const aircraft::AeroTerm& t : b.terms) {
       if (!t.value.is_constant()) continue;
       mapping.terms.push_back({t.derivative, b.coefficient, t.derivative, t.regressor, 1.0});

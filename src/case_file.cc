@@ -184,6 +184,10 @@ std::vector<GaussianPrior> CaseReader::ReadPriors(const toml::value& priors,
 void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
   AllowKeys(c, {"name", "model", "method", "derivative_set"}, "[case]");
   const toml::value* aircraft = Find(root(), "aircraft");
+  const toml::value* rig = Find(root(), "rig");  // case_aircraft.cc: the 3-DOF rig
+  if (aircraft != nullptr && rig != nullptr) {
+    Fail(*rig, "[aircraft] and [rig] both name the model to estimate; give one of them");
+  }
   if (auto* v = Find(c, "name")) def->name = String(*v, "case.name");
   if (auto* v = Find(c, "method")) {
     def->method = Choice<EstimationMethod>(*v, "case.method",
@@ -196,15 +200,21 @@ void CaseReader::ReadCase(const toml::value& c, CaseDefinition* def) {
     FailAt(c, "model",
            "[case] model and [aircraft] both name the model to estimate; give one of them");
   }
+  if (rig != nullptr && Find(c, "model")) {
+    FailAt(c, "model", "[case] model and [rig] both name the model to estimate; give one of them");
+  }
   if (given_model_ != nullptr) {
     if (Find(c, "model")) {
       FailAt(c, "model", "[case] model names a model file, and the model is given as text too");
     }
     if (aircraft != nullptr) Fail(*aircraft, "[aircraft] and a model given as text");
+    if (rig != nullptr) Fail(*rig, "[rig] and a model given as text");
     def->model_path = given_model_->source;
     def->model = *given_model_;
   } else if (aircraft != nullptr) {
     ReadAircraft(*aircraft, def);
+  } else if (rig != nullptr) {
+    ReadRig(*rig, def);
   } else {
     if (!Find(c, "model")) {
       Fail(c, "[case] needs model = \"model.toml\" (or an [aircraft] table with a flight file)");
@@ -266,7 +276,7 @@ CaseDefinition CaseReader::Read() {
   const toml::value& root = TomlReader::root();
   AllowKeys(root,
             {"case", "options", "parameters", "priors", "process_noise", "records", "stabilisation",
-             "instruments", "aircraft"},
+             "instruments", "aircraft", "rig"},
             "the case file");
   CaseDefinition def;
   def.path = source();

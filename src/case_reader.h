@@ -219,6 +219,7 @@ class CaseReader : private TomlReader {
 
   // case_aircraft.cc
   void ReadAircraft(const toml::value& section, CaseDefinition* def) const;
+  void ReadRig(const toml::value& section, CaseDefinition* def) const;
 
   // case_instruments.cc
   void ReadInstruments(const toml::value& section, const CaseDefinition& def);

@@ -17,6 +17,7 @@
 
 #include "gap_aero.h"
 #include "gap_buffet.h"
+#include "gap_rig.h"
 #include "io/input_file.h"
 #include "io/toml_reader.h"
 #include "mlid/aircraft/control_effects.h"
@@ -195,12 +196,13 @@ std::vector<SegmentFit> ModelFigures(const Model& model, const ParameterSet& par
 struct Term {
   std::string effect;  // the catalogue name: "time_delay", "sensor_bias", ...
   std::string target;  // the input, the output channel or the derivative
-  enum class Where { kControl, kInstrument, kDerivative, kAero } where = Where::kDerivative;
+  enum class Where { kControl, kInstrument, kDerivative, kAero, kRig } where = Where::kDerivative;
   aircraft::ControlEffect control;
   aircraft::AeroEffect aero;               // kAero: in the aircraft model (gap_aero.h)
   std::vector<Parameter> aero_parameters;  // kAero: its parameters' start values and bounds
   InstrumentTerm instrument;
   std::string derivative;
+  std::vector<std::string> rig_parameters;  // kRig: the joint's damping and Coulomb torque
   // Terms of one group exclude each other: a rate-limited lag is a lag, and a channel or
   // an input has one term of each kind.
   std::string Group() const {
@@ -360,6 +362,9 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
     if (t.where == Term::Where::kDerivative) {
       parameters[parameters.IndexOrThrow(t.derivative)].free = true;
     }
+    for (const std::string& name : t.rig_parameters) {  // kRig: the rig's own parameters
+      parameters[parameters.IndexOrThrow(name)].free = true;
+    }
   }
   for (const Parameter& p : at.parameters()) {
     if (parameters.Find(p.name) >= 0) parameters.SetValue(p.name, p.value);
@@ -371,6 +376,8 @@ Built Build(const CaseDefinition& c, const std::vector<Term>& terms, const Param
   const Term& newest = terms.back();
   if (newest.where == Term::Where::kDerivative) {
     b.added.push_back(newest.derivative);
+  } else if (newest.where == Term::Where::kRig) {
+    b.added = newest.rig_parameters;
   } else {
     for (const std::string& name : b.fitted) {
       if (at.Find(name) < 0) b.added.push_back(name);
@@ -735,9 +742,21 @@ std::vector<Term> Catalogue(const CaseDefinition& c, const std::vector<Segment>&
     t.derivative = downwash;
     out.push_back(t);
   }
+  // The rig's joint friction (a [rig] case): per joint, its viscous and Coulomb terms.
+  if (options.rig_friction) {
+    for (const internal::RigFrictionCandidate& r : internal::RigFrictionTerms(c, identify, notes)) {
+      Term t;
+      t.effect = "rig_friction";
+      t.target = r.axis;
+      t.where = Term::Where::kRig;
+      t.rig_parameters = r.parameters;
+      out.push_back(t);
+    }
+  }
   if (options.derivative && !options.free_derivatives) {
     for (const GapDerivative& d : derivatives) {
-      if (d.name == downwash) continue;  // the downwash_lag candidate above
+      if (d.name == downwash) continue;            // the downwash_lag candidate above
+      if (d.name.rfind("rig_", 0) == 0) continue;  // the rig's friction: rig_friction
       Term t;
       t.effect = "derivative";
       t.target = d.name;
@@ -769,6 +788,10 @@ std::string SeparatingManoeuvre(const GapCandidate& a, const GapCandidate& b) {
            ": steps of several sizes, or a frequency sweep to a higher frequency (a delay "
            "and a lag differ in phase above omega*tau ~ 1, a rate limit grows with the step "
            "size)";
+  }
+  if (a.effect == "rig_friction" || b.effect == "rig_friction") {
+    return "free decays at another tunnel speed: the aerodynamic damping grows with the "
+           "tunnel speed, the joint friction does not";
   }
   if (is("deadzone", "control_shaping")) {
     return "inputs on " + a.target +
@@ -2201,6 +2224,7 @@ GapFile ParseGapText(const std::string& text, const std::string& source_name,
         {"derivative", &o.derivative},
         {"turbulence", &o.turbulence},
         {"buffet", &o.buffet},
+        {"rig_friction", &o.rig_friction},  // a [rig] case's joints (gap_rig.h)
     };
     for (const auto& k : kinds) *k.second = false;
     for (const std::string& kind : reader.Strings(*v, "gap.catalogue")) {

@@ -36,6 +36,7 @@ set(MLID_TESTS
   gap_aero_family_test
   gap_buffet_test
   gap_family_test
+  gap_rig_test
   gap_test
   gap_turbulence_test
   gauss_newton_test
@@ -111,6 +112,10 @@ endif()
 # The aero terms' family (stall, wing_rock, ram_drag): 9 whole diagnoses.
 if(TARGET gap_aero_family_test)
   set_tests_properties(gap_aero_family_test PROPERTIES TIMEOUT 900)
+endif()
+# The rig family: six whole diagnoses on free decays (docs/gap.md, "The rig family").
+if(TARGET gap_rig_test)
+  set_tests_properties(gap_rig_test PROPERTIES TIMEOUT 900)
 endif()
 # Ten whole diagnoses (buffet and breakout): 1.5 to 3 min on the shared 2-core machine.
 if(TARGET gap_buffet_test)

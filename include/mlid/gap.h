@@ -65,6 +65,12 @@ struct GapOptions {
   bool wing_rock = true;
   bool ram_drag = true;
   bool derivative = true;
+  /// Joint friction of a 3-DOF wind-tunnel rig (aircraft/rig.h, a `[rig]` case): per gimbal
+  /// axis (roll, pitch, yaw) the viscous damping and the Coulomb torque of that joint, both
+  /// freed from the simulator's values; offered when the model has the rig's parameters
+  /// rig_damping_<axis> and rig_friction_<axis>, the case does not already estimate them,
+  /// and the joint's angle or rate moves on the identify records (docs/gap.md, "The rig").
+  bool rig_friction = true;
   /// Tries the noise model before the effects (docs/gap.md, "Turbulence"): process noise on
   /// the simulator's dynamic states, fitted by the filter-error method; when accepted the
   /// records are turbulent and every candidate is fitted by filter error.
@@ -111,11 +117,13 @@ struct GapParameter {
 struct GapCandidate {
   /// "time_delay", "actuator_lag", "rate_limit", "deadzone", "control_shaping",
   /// "sensor_bias", "sensor_scale", "sensor_delay", "sensor_position", "downwash_lag",
-  /// "stall", "wing_rock", "ram_drag", "derivative", or "turbulence" (the noise model).
+  /// "stall", "wing_rock", "ram_drag", "rig_friction", "derivative", or "turbulence" (the
+  /// noise model).
   std::string effect;
   /// The control input (time_delay … control_shaping), the output channel (sensor_*),
-  /// the derivative's name (downwash_lag, derivative), or the axis of an aero term
-  /// ("pitch" for stall, "roll" for wing_rock, "throttle" for ram_drag).
+  /// the derivative's name (downwash_lag, derivative), the axis of an aero term
+  /// ("pitch" for stall, "roll" for wing_rock, "throttle" for ram_drag), or the rig's joint
+  /// ("roll", "pitch", "yaw" for rig_friction).
   std::string target;
   /// The forward-selection step that fitted it (1: on the simulator alone; s: on the
   /// simulator with the s − 1 terms accepted before; 0: the noise model, "turbulence").
