@@ -2059,7 +2059,7 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
   // The terms: derivatives, the instrument model in the case file's own syntax, and the
   // control-system terms (ControlEffectsModel) with their parameter names.
   fixes << "\n[derivatives]\n";
-  std::ostringstream instruments, controls, aero;
+  std::ostringstream instruments, controls, aero, rig;
   for (const GapParameter& p : g.corrected_parameters) {
     char value[64];
     std::snprintf(value, sizeof value, "%.17g", p.value);
@@ -2084,6 +2084,8 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
       controls << "[control_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
     } else if (aircraft::AeroEffect::Kind k; aircraft::ParseAeroEffectKind(owner, &k)) {
       aero << "[aero_effects." << owner << "]\n" << term << " = " << value << sigma << "\n";
+    } else if (p.name.rfind("rig_", 0) == 0) {  // rig_damping_<axis>, rig_friction_<axis>
+      rig << p.name << " = " << value << sigma << "\n";
     } else {
       fixes << p.name << " = " << value << sigma << "\n";
     }
@@ -2109,6 +2111,12 @@ std::vector<std::string> WriteCorrectedSimulator(const GapSummary& g,
         << instruments.str()
         << "\n# The control-system terms (ControlEffectsModel, docs/control-system.md).\n"
         << controls.str();
+  if (!rig.str().empty()) {
+    fixes << "\n# The rig's joint friction (aircraft/rig.h): the [rig] damping [N m s/rad] and "
+             "friction [N m]\n# of the roll, pitch and yaw joints; the rig's, not the "
+             "aircraft's (docs/gap.md, \"The rig\").\n[rig_friction]\n"
+          << rig.str();
+  }
   if (!aero.str().empty()) {
     fixes << "\n# The aero effects (AircraftModelOptions::aero_effects, docs/aircraft-model.md "
              "§7).\n"

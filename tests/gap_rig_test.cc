@@ -15,6 +15,7 @@
 #include <cstdio>
 #include <filesystem>
 #include <fstream>
+#include <iterator>
 #include <memory>
 #include <random>
 #include <string>
@@ -128,8 +129,11 @@ GapOptions Options() {
 // The simulator case with its records flown by the same rig with the joint friction
 // `values` (rig_damping_<axis>, rig_friction_<axis>), plus seeded noise.
 CaseDefinition Airplane(const std::vector<std::pair<std::string, double>>& values,
-                        std::uint64_t seed) {
+                        std::uint64_t seed, double one_speed_mps = 0.0) {
   CaseDefinition c = Simulator();
+  if (one_speed_mps > 0.0) {
+    for (Segment& s : c.segments) s.inputs.row(3).setConstant(one_speed_mps);
+  }
   ParameterSet theta = c.parameters;
   for (const auto& [name, value] : values) theta.SetValue(name, value);
   const EstimationSummary p = PredictOutputError(*c.estimation_model, theta, c.segments);
@@ -184,6 +188,14 @@ void CheckMember(const std::string& axis, double c, double t, std::uint64_t seed
   EXPECT_LT(std::abs(cv - c), std::max(2.0 * cs, 0.05 * c)) << cv << " ± " << cs;
   EXPECT_LT(std::abs(tv - t), std::max(2.0 * ts, 0.05 * t)) << tv << " ± " << ts;
   EXPECT_GE(g.explained_fraction, 0.8) << g.BriefReport();
+  if (c == 6.0) {
+    const std::vector<std::string> files = WriteCorrectedSimulator(g, Dir() + "/fixes_" + axis);
+    std::ifstream in(files.back());
+    const std::string fixes((std::istreambuf_iterator<char>(in)), std::istreambuf_iterator<char>());
+    EXPECT_NE(fixes.find("[rig_friction]\nrig_damping_" + axis + " = "), std::string::npos)
+        << fixes;
+    EXPECT_NE(GapJson(g).find("\"effect\": \"rig_friction\""), std::string::npos);
+  }
 }
 
 TEST(GapRig, TheRigCaseOffersRigFrictionPerMovingJoint) {
@@ -238,14 +250,55 @@ TEST(GapRig, BothJointsAtOnceAreFound) {
   EXPECT_GE(g.explained_fraction, 0.8) << g.BriefReport();
 }
 
+// Every decay at 26.8 m/s. With the derivatives held (the default) the simulator's C_nr
+// fixes the aerodynamic damping and the joint's c is determined at one speed too; with them
+// free beside the term (derivatives = "free") c and C_nr act as their sum there, and only
+// decays at several speeds tell them apart. Measured: σ(c) at one and at three speeds.
+TEST(GapRig, OneTunnelSpeedLeavesTheViscousPartPoorlyDetermined) {
+  const auto start = std::chrono::steady_clock::now();
+  GapOptions options = Options();
+  options.free_derivatives = true;
+  const std::vector<std::pair<std::string, double>> friction = {{"rig_damping_yaw", 2.0},
+                                                                {"rig_friction_yaw", 0.5}};
+  const GapSummary g = DiagnoseGap(Airplane(friction, 13, 26.8), Roles(), options);
+  const GapSummary three = DiagnoseGap(Airplane(friction, 13), Roles(), options);
+  ASSERT_FALSE(g.candidates.empty());
+  ASSERT_FALSE(three.candidates.empty());
+  auto sigma = [](const GapCandidate& k, const std::string& name, double* value) {
+    for (const GapParameter& p : k.parameters) {
+      if (p.name == name) {
+        *value = p.value;
+        return p.std_dev;
+      }
+    }
+    return std::nan("");
+  };
+  const GapCandidate& best = g.candidates.front();
+  double c1 = 0, t1 = 0, c3 = 0, t3 = 0;
+  const double sc1 = sigma(best, "rig_damping_yaw", &c1),
+               st1 = sigma(best, "rig_friction_yaw", &t1);
+  const double sc3 = sigma(three.candidates.front(), "rig_damping_yaw", &c3);
+  const double st3 = sigma(three.candidates.front(), "rig_friction_yaw", &t3);
+  std::printf(
+      "| one speed, derivatives free, yaw c = 2, T = 0.5 | %s %s%s | c %.4g ± %.2g (three speeds "
+      "%.4g ± %.2g), "
+      "T %.4g ± %.2g (%.4g ± %.2g) | %.1f | %s | %.1f s |\n",
+      best.effect.c_str(), best.target.c_str(), best.accepted ? " accepted" : "", c1, sc1, c3, sc3,
+      t1, st1, t3, st3, best.delta_bic, g.verdict.c_str(), Seconds(start));
+  EXPECT_GT(sc1, 3.0 * sc3);
+}
+
 TEST(GapRig, NoFrictionAcceptsNothing) {
   const auto start = std::chrono::steady_clock::now();
   const GapSummary g = DiagnoseGap(Airplane({}, 16), Roles(), Options());
   ASSERT_FALSE(g.candidates.empty());
-  std::printf("| null | verdict %s | best %s %s ΔBIC %.1f | G %.3f (limit %.3f) | %.1f s |\n",
-              g.verdict.c_str(), g.candidates.front().effect.c_str(),
-              g.candidates.front().target.c_str(), g.candidates.front().delta_bic, g.gap_before,
-              g.gap_limit, Seconds(start));
+  int step1 = 0;
+  for (const GapCandidate& k : g.candidates) step1 += k.step == 1;
+  std::printf(
+      "| null | verdict %s | best %s %s ΔBIC %.1f | G %.3f (limit %.3f) | %d "
+      "candidates | %.1f s |\n",
+      g.verdict.c_str(), g.candidates.front().effect.c_str(), g.candidates.front().target.c_str(),
+      g.candidates.front().delta_bic, g.gap_before, g.gap_limit, step1, Seconds(start));
   for (const std::string& note : g.catalogue_notes) std::printf("  catalogue: %s\n", note.c_str());
   EXPECT_EQ(g.verdict, "none") << g.BriefReport();
   EXPECT_TRUE(g.accepted.empty());
