@@ -106,7 +106,8 @@ struct CaseDefinition {
   /// state on, counting the gust states); states not listed in `[process_noise]` have
   /// f_ii = 0, fixed.
   ParameterSet process_noise;
-  /// Path of the model file.
+  /// Path of the model file (with `[aircraft]` the flight file, with `[rig]` the rig's
+  /// derivative-set file).
   std::string model_path;
   /// `[case] derivative_set`: the mapping file (docs/derivative-set.md § 3) that says
   /// which parameter is which derivative and under which conventions the model is
@@ -143,7 +144,7 @@ CaseDefinition ParseCaseText(const std::string& text, const std::string& source_
 
 /// As ParseCaseText, with the model to estimate given as a value (a model defined in text,
 /// ParseModelText) instead of a `[case] model` file: the case text names no model file
-/// and has no `[aircraft]` table (InputError at the key otherwise), and may leave out
+/// and has no `[aircraft]` or `[rig]` table (InputError at the key otherwise), and may leave out
 /// `[case]` (name and method) altogether. CaseDefinition::model_path
 /// is then `model.source` (the name ParseModelText was given), which names no file.
 CaseDefinition ParseCaseText(const std::string& text, const std::string& source_name,
