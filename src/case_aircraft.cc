@@ -323,8 +323,9 @@ void CaseReader::ReadRig(const toml::value& section, CaseDefinition* def) const 
     p.name = sig.parameters[j];
     p.value = nominal[j];
     p.free = free.count(p.name) > 0;
-    if (j >= model->num_aero_parameters())
+    if (j >= model->num_aero_parameters()) {  // the joints' viscous, then Coulomb friction
       p.unit = j < model->num_aero_parameters() + 3 ? "N*m*s/rad" : "N*m";
+    }
     m.parameters.Add(p);
   }
   m.initial_state = Eigen::VectorXd::Zero(sig.num_states());

@@ -25,7 +25,8 @@ struct RigOptions {
   /// Tunnel speed [m/s] > 0 (the air flows along the tunnel axis, north in the NED frame,
   /// towards the model: at φ = θ = ψ = 0 the model faces the flow), air density [kg/m³] > 0,
   /// speed of sound [m/s] > 0 (for the Mach number the aerodynamics read), and the altitude
-  /// the aerodynamics see [m].
+  /// the aerodynamics see [m]. With tunnel_speed_input the speed is each sample's input V
+  /// and tunnel_speed_mps is not used (it must still be positive).
   double tunnel_speed_mps = 0.0;
   double density_kg_m3 = 1.225;
   double speed_of_sound_mps = 340.294;
@@ -55,6 +56,12 @@ struct RigOptions {
   bool IsValid(std::string* error) const;
 };
 
+/// The rig's own parameters, in θ after the derivative set's: the viscous dampings c_j
+/// [N·m·s/rad] and the Coulomb torques T_j [N·m] of the roll, pitch and yaw joints.
+inline constexpr const char* kRigParameterNames[6] = {"rig_damping_roll",   "rig_damping_pitch",
+                                                      "rig_damping_yaw",    "rig_friction_roll",
+                                                      "rig_friction_pitch", "rig_friction_yaw"};
+
 /// The rig's equations:
 ///
 ///   I ω̇ + ω × I ω = M_a,pivot − Σ_j (c_j ε̇_j + T_j tanh(ε̇_j / w)) e_j,
@@ -77,12 +84,6 @@ struct RigOptions {
 /// with the tunnel speed while c_j does not: one tunnel speed determines only their sum,
 /// decays at several speeds separate them (docs/aircraft-model.md §5). T_j decays the
 /// amplitude linearly rather than geometrically and is separable at one speed.
-/// The rig's own parameters, in θ after the derivative set's: the viscous dampings c_j
-/// [N·m·s/rad] and the Coulomb torques T_j [N·m] of the roll, pitch and yaw joints.
-inline constexpr const char* kRigParameterNames[6] = {"rig_damping_roll",   "rig_damping_pitch",
-                                                      "rig_damping_yaw",    "rig_friction_roll",
-                                                      "rig_friction_pitch", "rig_friction_yaw"};
-
 class RigModel final : public Model {
  public:
   enum State { kP = 0, kQ, kR, kPhi, kTheta, kPsi };
