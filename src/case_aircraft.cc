@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <memory>
+#include <optional>
 #include <set>
 #include <string>
 #include <vector>
@@ -28,7 +29,58 @@ bool Longitudinal(aircraft::Coefficient c) {
          c == Coefficient::kCZ || c == Coefficient::kCm;
 }
 
+// The mapping of an estimate whose parameters are the constant terms of `set` by their own
+// names (so that it links back as a derivative set, LoadEstimateResult).
+aircraft::DerivativeSetMapping IdentityMapping(const aircraft::DerivativeSet& set,
+                                               const std::string& suffix,
+                                               const std::optional<aircraft::MassProperties>& mass,
+                                               const std::string& source) {
+  aircraft::DerivativeSetMapping mapping;
+  mapping.name = set.name + suffix;
+  mapping.conventions = set.conventions;
+  mapping.condition = set.condition;
+  mapping.mass = mass;
+  mapping.input_names = set.input_names;
+  mapping.source = source;
+  for (const aircraft::CoefficientBuildup& b : set.coefficients) {
+    for (const aircraft::AeroTerm& t : b.terms) {
+      if (!t.value.is_constant()) continue;
+      mapping.terms.push_back({t.derivative, b.coefficient, t.derivative, t.regressor, 1.0});
+    }
+  }
+  return mapping;
+}
+
 }  // namespace
+
+std::vector<int> CaseReader::ReadOutputRows(const toml::value& section,
+                                            const std::vector<std::string>& outputs,
+                                            const std::string& table,
+                                            const std::string& model) const {
+  std::vector<int> rows;
+  const std::string key = table + ".outputs";
+  if (auto* v = Find(section, "outputs")) {
+    if (!v->is_array() || v->as_array().empty()) {
+      Fail(*v, key + " must be a non-empty array of the " + model + "'s output names");
+    }
+    for (const toml::value& n : v->as_array()) {
+      const std::string name = String(n, key);
+      const int i = IndexOf(outputs, name);
+      if (i < 0) {
+        std::string known;
+        for (const std::string& o : outputs) known += (known.empty() ? "" : ", ") + o;
+        Fail(n, key + ": '" + name + "' is not an output of the " + model + " (" + known + ")");
+      }
+      if (std::find(rows.begin(), rows.end(), i) != rows.end()) {
+        Fail(n, key + ": '" + name + "' is listed twice");
+      }
+      rows.push_back(i);
+    }
+  } else {
+    for (int i = 0; i < static_cast<int>(outputs.size()); ++i) rows.push_back(i);
+  }
+  return rows;
+}
 
 void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) const {
   using aircraft::AircraftReduction;
@@ -134,27 +186,7 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
     }
   }
   // The outputs the records measure: `outputs`, or all the model has.
-  std::vector<int> rows;
-  if (auto* v = Find(section, "outputs")) {
-    if (!v->is_array() || v->as_array().empty()) {
-      Fail(*v, "aircraft.outputs must be a non-empty array of the model's output names");
-    }
-    for (const toml::value& n : v->as_array()) {
-      const std::string name = String(n, "aircraft.outputs");
-      const int i = IndexOf(sig.outputs, name);
-      if (i < 0) {
-        std::string known;
-        for (const std::string& o : sig.outputs) known += (known.empty() ? "" : ", ") + o;
-        Fail(n, "aircraft.outputs: '" + name + "' is not an output of the model (" + known + ")");
-      }
-      for (int r : rows) {
-        if (r == i) Fail(n, "aircraft.outputs: '" + name + "' is listed twice");
-      }
-      rows.push_back(i);
-    }
-  } else {
-    for (int i = 0; i < sig.num_outputs(); ++i) rows.push_back(i);
-  }
+  const std::vector<int> rows = ReadOutputRows(section, sig.outputs, "aircraft", "model");
   // The control inputs whose surface positions the records measure too ("<input>_surface").
   std::vector<int> surfaces;
   if (auto* v = Find(section, "surfaces")) {
@@ -197,20 +229,7 @@ void CaseReader::ReadAircraft(const toml::value& section, CaseDefinition* def) c
   def->model = std::move(m);
   // The result names its parameters as the set's derivatives: it carries the identity
   // mapping, so that the estimate links back as a derivative set (LoadEstimateResult).
-  aircraft::DerivativeSetMapping mapping;
-  mapping.name = set->set().name + " (estimated)";
-  mapping.conventions = set->set().conventions;
-  mapping.condition = set->set().condition;
-  mapping.mass = model->mass();
-  mapping.input_names = set->set().input_names;
-  mapping.source = def->model_path;
-  for (const aircraft::CoefficientBuildup& b : set->set().coefficients) {
-    for (const aircraft::AeroTerm& t : b.terms) {
-      if (!t.value.is_constant()) continue;
-      mapping.terms.push_back({t.derivative, b.coefficient, t.derivative, t.regressor, 1.0});
-    }
-  }
-  def->derivative_set = std::move(mapping);
+  def->derivative_set = IdentityMapping(set->set(), " (estimated)", model->mass(), def->model_path);
   def->derivative_set_path = def->model_path;
 }
 
@@ -315,27 +334,7 @@ void CaseReader::ReadRig(const toml::value& section, CaseDefinition* def) const 
       }
     }
   }
-  std::vector<int> rows;
-  if (auto* v = Find(section, "outputs")) {
-    if (!v->is_array() || v->as_array().empty()) {
-      Fail(*v, "rig.outputs must be a non-empty array of the rig's output names");
-    }
-    for (const toml::value& n : v->as_array()) {
-      const std::string name = String(n, "rig.outputs");
-      const int i = IndexOf(sig.outputs, name);
-      if (i < 0) {
-        std::string known;
-        for (const std::string& o : sig.outputs) known += (known.empty() ? "" : ", ") + o;
-        Fail(n, "rig.outputs: '" + name + "' is not an output of the rig (" + known + ")");
-      }
-      for (int r : rows) {
-        if (r == i) Fail(n, "rig.outputs: '" + name + "' is listed twice");
-      }
-      rows.push_back(i);
-    }
-  } else {
-    for (int i = 0; i < sig.num_outputs(); ++i) rows.push_back(i);
-  }
+  const std::vector<int> rows = ReadOutputRows(section, sig.outputs, "rig", "rig");
   ModelDefinition m;
   m.model = SelectOutputs(model, rows);
   m.source = def->model_path;
@@ -359,20 +358,7 @@ void CaseReader::ReadRig(const toml::value& section, CaseDefinition* def) const 
   m.output_units.assign(rows.size(), "");
   def->model = std::move(m);
   // The result links back as the set (the friction is the rig's, not a term of the set).
-  aircraft::DerivativeSetMapping mapping;
-  mapping.name = set.name + " (estimated on the rig)";
-  mapping.conventions = set.conventions;
-  mapping.condition = set.condition;
-  mapping.mass = set.mass;
-  mapping.input_names = set.input_names;
-  mapping.source = def->model_path;
-  for (const aircraft::CoefficientBuildup& b : set.coefficients) {
-    for (const aircraft::AeroTerm& t : b.terms) {
-      if (!t.value.is_constant()) continue;
-      mapping.terms.push_back({t.derivative, b.coefficient, t.derivative, t.regressor, 1.0});
-    }
-  }
-  def->derivative_set = std::move(mapping);
+  def->derivative_set = IdentityMapping(set, " (estimated on the rig)", set.mass, def->model_path);
   def->derivative_set_path = def->model_path;
 }
 

@@ -220,6 +220,11 @@ class CaseReader : private TomlReader {
   // case_aircraft.cc
   void ReadAircraft(const toml::value& section, CaseDefinition* def) const;
   void ReadRig(const toml::value& section, CaseDefinition* def) const;
+  // The rows `<table>.outputs` names among `outputs` (all of them without the key);
+  // `model` names the model in messages ("model", "rig").
+  std::vector<int> ReadOutputRows(const toml::value& section,
+                                  const std::vector<std::string>& outputs, const std::string& table,
+                                  const std::string& model) const;
 
   // case_instruments.cc
   void ReadInstruments(const toml::value& section, const CaseDefinition& def);

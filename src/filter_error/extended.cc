@@ -26,6 +26,11 @@ struct ExtendedFilterErrorProblem::Impl::EkfRun {
   bool MeasureDelayed(int k, std::string* message);
   bool UpdateDerivativesDelayed(int k, std::string* message);
   bool CorrectDelayed(int k, std::string* message);
+  // Along each direction: x̂ += ∂K ν + K ∂ν, and the derivative of the Joseph update
+  // P⁺ = L S Lᵀ + K R Kᵀ (L = I − K H, rows of S for x_k) from ∂K, ∂H and ∂S.
+  void JosephDerivatives(int k, const Eigen::MatrixXd& h, const Eigen::MatrixXd& s,
+                         const Eigen::MatrixXd& l, const std::vector<Eigen::MatrixXd>& dh,
+                         const std::vector<Eigen::MatrixXd>& ds);
   bool PredictDelayed(int k, std::string* message);
   double EpsilonFor(const Eigen::MatrixXd& tangent, int d, const Eigen::VectorXd& at) const;
   void PerturbTheta(int d, double eps);
@@ -345,27 +350,31 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::Correct(int k, std::string* messa
   l.noalias() -= kg * c;
   pf.noalias() = l * p * l.transpose();
   pf.noalias() += kg * rk.asDiagonal() * kg.transpose();
-  if (derivatives) {
-    for (int d = 0; d < m; ++d) {
-      xt.col(d).noalias() += dk[d] * nu_k + kg * nut.col(d);
-      const Eigen::MatrixXd dl = -(dk[d] * c + kg * dc[d]);
-      Eigen::MatrixXd t = dl * p * l.transpose() + dk[d] * rk.asDiagonal() * kg.transpose();
-      dpf[d].noalias() = l * dp[d] * l.transpose();
-      dpf[d] += t + t.transpose();
-      const int sigma_d = d - npf - nff;
-      if (sigma_d >= 0 && sigma_d < nsf) {
-        const int i = impl.free_sigma[sigma_d];
-        if (filter_error::Used(seg, i, k)) {
-          dpf[d].noalias() += (2.0 * r[i]) * kg.col(i) * kg.col(i).transpose();
-        }
-      }
-    }
-  }
+  if (derivatives) JosephDerivatives(k, c, p, l, dc, dp);
   if (!x.allFinite() || !pf.allFinite()) {
     *message = impl.Where(seg, k) + ": the filter diverged: the corrected state is not finite";
     return false;
   }
   return true;
+}
+
+void ExtendedFilterErrorProblem::Impl::EkfRun::JosephDerivatives(
+    int k, const Eigen::MatrixXd& h, const Eigen::MatrixXd& s, const Eigen::MatrixXd& lj,
+    const std::vector<Eigen::MatrixXd>& dh, const std::vector<Eigen::MatrixXd>& ds) {
+  for (int d = 0; d < m; ++d) {
+    xt.col(d).noalias() += dk[d] * nu_k + kg * nut.col(d);
+    const Eigen::MatrixXd dl = -(dk[d] * h + kg * dh[d]);
+    Eigen::MatrixXd t = dl * s * lj.transpose() + dk[d] * rk.asDiagonal() * kg.transpose();
+    dpf[d].noalias() = lj * ds[d] * lj.transpose();
+    dpf[d] += t + t.transpose();
+    const int sigma_d = d - npf - nff;
+    if (sigma_d >= 0 && sigma_d < nsf) {
+      const int i = impl.free_sigma[sigma_d];
+      if (filter_error::Used(seg, i, k)) {
+        dpf[d].noalias() += (2.0 * r[i]) * kg.col(i) * kg.col(i).transpose();
+      }
+    }
+  }
 }
 
 // Prediction: state, transition and tangents in one stacked RK pass, then
@@ -597,20 +606,7 @@ bool ExtendedFilterErrorProblem::Impl::EkfRun::CorrectDelayed(int k, std::string
   pf.noalias() += kg * rk.asDiagonal() * kg.transpose();
   if (derivatives) {
     xt = zx[nd];
-    for (int d = 0; d < m; ++d) {
-      xt.col(d).noalias() += dk[d] * nu_k + kg * nut.col(d);
-      const Eigen::MatrixXd dl = -(dk[d] * hz + kg * dhz[d]);
-      Eigen::MatrixXd t = dl * sz * lz.transpose() + dk[d] * rk.asDiagonal() * kg.transpose();
-      dpf[d].noalias() = lz * dsz[d] * lz.transpose();
-      dpf[d] += t + t.transpose();
-      const int sigma_d = d - npf - nff;
-      if (sigma_d >= 0 && sigma_d < nsf) {
-        const int i = impl.free_sigma[sigma_d];
-        if (filter_error::Used(seg, i, k)) {
-          dpf[d].noalias() += (2.0 * r[i]) * kg.col(i) * kg.col(i).transpose();
-        }
-      }
-    }
+    JosephDerivatives(k, hz, sz, lz, dhz, dsz);
   }
   if (!x.allFinite() || !pf.allFinite()) {
     *message = impl.Where(seg, k) + ": the filter diverged: the corrected state is not finite";
