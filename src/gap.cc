@@ -1045,6 +1045,12 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
     for (size_t t = 0; t < catalogue.size(); ++t) {
       bool taken = false;
       for (const Term& a : chosen) taken = taken || a.Group() == catalogue[t].Group();
+      // On turbulent records a sensor delay would be a filter-error fit on stacked states,
+      // 1.7-2.5 times a plain one per evaluation (filter-error-ekf.md §12): not offered
+      // (docs/gap.md).
+      const bool delay = catalogue[t].where == Term::Where::kInstrument &&
+                         catalogue[t].instrument.kind == InstrumentTerm::Kind::kDelay;
+      if (noise.turbulent && delay) continue;
       if (!taken && (step == 1 || first_step_bic[t] < 0.0)) tried.push_back(catalogue[t]);
     }
     if (tried.empty()) break;
@@ -1324,6 +1330,11 @@ GapSummary DiagnoseGap(const CaseDefinition& c, const std::vector<GapRole>& role
       }
       if (k.accepted) {
         noise = trial;
+        if (options.sensor_delay) {
+          g.catalogue_notes.push_back(
+              "sensor_delay: not offered on turbulent records (its filter-error fit costs "
+              "1.7-2.5 times a plain one; docs/gap.md)");
+        }
         current_process_noise = turbulence->process_noise;
         at = turbulence->at;
         current_cost = k.cost;
